@@ -1,0 +1,1 @@
+"""The companion product: fixed-rate loop, mission, CLI, config, logs, plots, systemd."""

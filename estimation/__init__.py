@@ -1,0 +1,1 @@
+"""Kalman filters for the vehicle and the car (numpy, filterpy only; no clock, no I/O)."""

@@ -1,0 +1,1 @@
+"""MAVLink I/O: the only package that knows MAVLink, frames and geodesy."""

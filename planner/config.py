@@ -1,0 +1,112 @@
+"""Planner configuration: frozen dataclasses, defaults with units in one place.
+
+`companion.config` loads YAML into these; nothing here reads files.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class AxisLoop:
+    """Closed attitude loop of one tilt axis: ``dd_angle = -b0*angle - b1*d_angle + a*cmd``.
+
+    Defaults: natural frequency 8 rad/s, damping 0.7, unit DC gain (``a = b0``).
+    """
+
+    a: float = 64.0
+    b0: float = 64.0
+    b1: float = 11.2
+
+
+@dataclass(frozen=True)
+class QuadModelConfig:
+    """The paper's 10-state LTI model (section III-A) with DESIGN.md §2 signs."""
+
+    pitch: AxisLoop = field(default_factory=AxisLoop)  # theta: accelerates +x (East)
+    roll: AxisLoop = field(default_factory=AxisLoop)  # phi: ddy = -g*phi
+    mass_kg: float = 1.5
+    g_m_s2: float = 9.81
+
+
+@dataclass(frozen=True)
+class BoundsConfig:
+    """The paper's "Updating B_v": window, EMA weights and prior bounds."""
+
+    window: int = 10  # L, samples
+    beta_v: float = 0.8
+    beta_lo: float = 0.8
+    beta_hi: float = 0.8
+    v_max_m_s: float = 2.5  # V-bar: the car's known top speed
+    theta_lo_rad: float = -math.pi / 6  # Theta-lo: prior lower slip bound
+    theta_hi_rad: float = math.pi / 6  # Theta-hi: prior upper slip bound
+    min_speed_m_s: float = 0.05  # slower samples have no defined direction: skipped
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """State and input boxes (the paper's X and U) and the terminal altitude band."""
+
+    v_xy_max_m_s: float = 12.0
+    v_z_max_m_s: float = 3.0
+    tilt_max_rad: float = 0.35
+    tilt_rate_max_rad_s: float = 3.0
+    tilt_cmd_max_rad: float = 0.35
+    thrust_min_ratio: float = 0.5  # Tz bounds as multiples of m*g
+    thrust_max_ratio: float = 1.6
+    z_min_m: float = 0.5  # lowest allowed altitude above the car's ground
+    z_max_m: float = 30.0  # H: the terminal set's top (the "captured" height)
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """Diagonal weights of the tracking cost (paper III-C), per state in the paper's order."""
+
+    q_pos: float = 200.0
+    q_vel: float = 20.0
+    q_tilt: float = 1.0
+    q_tilt_rate: float = 0.05
+    q_z: float = 50.0
+    q_vz: float = 5.0
+    r_tilt_cmd: float = 1.0
+    r_thrust: float = 0.01
+    terminal_factor: float = 5.0  # terminal weight = factor * stage weight
+    slack_l1: float = 1.0e4  # exact penalty: large L1 on every slack
+    slack_l2: float = 1.0e2  # small L2 keeps the QP strictly convex in the slacks
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """PIQP settings and the per-cycle time budget."""
+
+    eps_abs: float = 1.0e-7
+    eps_rel: float = 1.0e-8
+    max_iter: int = 60
+    time_budget_s: float = 0.05  # a solve slower than this is "late": fall back
+
+
+@dataclass(frozen=True)
+class MpcConfig:
+    horizon: int = 20  # N
+    dt_s: float = 0.1  # Delta-T
+    terminal_polygon_sides: int = 16  # M-gon inscribed in B_f
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    predictor: str = "ctrv"  # paper | cv | ctrv
+    reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
+    follow_height_m: float = 2.0
+    yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
+    model: QuadModelConfig = field(default_factory=QuadModelConfig)
+    bounds: BoundsConfig = field(default_factory=BoundsConfig)
+    mpc: MpcConfig = field(default_factory=MpcConfig)
+
+
+PREDICTORS = ("paper", "cv", "ctrv")
+REFERENCE_ENDS = ("car", "paper")
