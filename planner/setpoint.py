@@ -1,0 +1,54 @@
+"""Sampling a plan between its knots: the setpoint streamed at >= 20 Hz (DESIGN.md §3).
+
+Position and velocity come from cubic Hermite interpolation of the plan's knots (position with
+velocity slopes, velocity with acceleration slopes), acceleration from the planned tilt
+(``g*theta``, ``-g*phi``) and thrust (``Tz/m - g``), held constant over each step as the model's
+zero-order hold makes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.types import IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, PlanResult
+
+
+@dataclass(frozen=True)
+class PlanSample:
+    """The plan at one instant, local ENU."""
+
+    t_s: float
+    p_m: np.ndarray  # (3,)
+    v_m_s: np.ndarray  # (3,)
+    a_m_s2: np.ndarray  # (3,)
+
+
+def _hermite(y0, m0, y1, m1, h, s):
+    """Cubic Hermite on [0, h] at fraction ``s`` in [0, 1]."""
+    s2, s3 = s * s, s * s * s
+    return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * m1
+
+
+def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float) -> PlanSample:
+    """The planned position, velocity and acceleration at ``t_s`` (clamped to the plan's span)."""
+    x = plan.states
+    n = plan.inputs.shape[0]
+    h = plan.dt_s
+    tau = min(max(t_s - plan.t0_s, 0.0), n * h)
+    k = min(int(tau // h), n - 1)
+    s = (tau - k * h) / h
+    acc = np.empty((n + 1, 3))
+    acc[:, 0] = g_m_s2 * x[:, ITH]
+    acc[:, 1] = -g_m_s2 * x[:, IPHI]
+    az = plan.inputs[:, 2] / mass_kg - g_m_s2
+    acc[:n, 2] = az
+    acc[n, 2] = az[-1]
+    p0, p1 = x[k, [IX, IY, IZ]], x[k + 1, [IX, IY, IZ]]
+    v0, v1 = x[k, [IVX, IVY, IVZ]], x[k + 1, [IVX, IVY, IVZ]]
+    p = _hermite(p0, v0, p1, v1, h, s)
+    v = _hermite(v0, acc[k], v1, acc[k + 1], h, s)
+    a = (1.0 - s) * acc[k] + s * acc[k + 1]
+    a[2] = acc[k, 2]
+    return PlanSample(t_s=t_s, p_m=p, v_m_s=v, a_m_s2=a)
