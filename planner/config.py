@@ -73,7 +73,7 @@ class CostConfig:
     r_tilt_cmd: float = 1.0
     r_thrust: float = 0.01
     terminal_factor: float = 5.0  # terminal weight = factor * stage weight
-    slack_l1: float = 1.0e4  # exact penalty: large L1 on every slack
+    slack_l1: float = 1.0e5  # exact penalty: must exceed the constraints' multipliers
     slack_l2: float = 1.0e2  # small L2 keeps the QP strictly convex in the slacks
 
 

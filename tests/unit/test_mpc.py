@@ -1,0 +1,142 @@
+"""The tracking MPC's QP: constraints, exact slacks, accuracy against a second solver."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from planner.config import LimitsConfig, MpcConfig, PlannerConfig
+from planner.min_jerk import min_jerk_reference
+from planner.model import discrete_model
+from planner.mpc import SLACK_TOL, TrackingMpc
+from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ
+
+CFG = PlannerConfig()
+MODEL = discrete_model(CFG.model, CFG.mpc.dt_s)
+
+
+def _hover(x=0.0, y=0.0, z=2.0):
+    x0 = np.zeros(10)
+    x0[[IX, IY, IZ]] = [x, y, z]
+    return x0
+
+
+def _ref(x0, end_xy, end_v=(0.0, 0.0)):
+    return min_jerk_reference(x0, np.r_[end_xy, 2.0], np.r_[end_v, 0.0], np.zeros(3), 20, 0.1, 9.81)
+
+
+def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
+    """Feasibility of the hard problem (all slacks forced to zero) by an LP."""
+    keep = np.ones(mpc.nz, dtype=bool)
+    keep[mpc.isl[1:].ravel()] = False
+    keep[mpc.isf] = False
+    a_eq = mpc._a_eq.tocsc()[:, keep]
+    b_eq = mpc._b_eq.copy()
+    b_eq[:10] = x0
+    g = mpc._g.tocsc()[:, keep]
+    hu = mpc._hu.copy()
+    hu[mpc._term_rows] = mpc._normals @ car_p + radius * mpc._apothem_factor
+    hl = mpc._hl
+    up = np.isfinite(hu)
+    lo = np.isfinite(hl)
+    a_ub = sp.vstack([g[up], -g[lo]])
+    b_ub = np.r_[hu[up], -hl[lo]]
+    bounds = list(zip(np.where(np.isfinite(mpc._xl[keep]), mpc._xl[keep], None), np.where(np.isfinite(mpc._xu[keep]), mpc._xu[keep], None)))
+    res = linprog(np.zeros(keep.sum()), A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
+    return res.status == 0
+
+
+def test_returned_plan_obeys_dynamics_and_every_constraint():
+    mpc = TrackingMpc(MODEL, CFG.mpc)
+    rng = np.random.default_rng(0)
+    lim = CFG.mpc.limits
+    for _ in range(10):
+        x0 = _hover(*rng.uniform(-2, 2, 2))
+        x0[[IVX, IVY]] = rng.uniform(-2, 2, 2)
+        car = rng.uniform(-3, 3, 2)
+        sol = mpc.solve(x0, _ref(x0, car + rng.uniform(-1, 1, 2)), car, 5.0)
+        assert sol.ok and sol.max_slack <= SLACK_TOL
+        x, u = sol.states, sol.inputs
+        assert np.allclose(x[0], x0, atol=1e-7)
+        for k in range(20):
+            assert np.allclose(x[k + 1], MODEL.step(x[k], u[k]), atol=1e-6)
+        tol = 1e-6
+        assert np.all(np.abs(u[:, :2]) <= lim.tilt_cmd_max_rad + tol)
+        mg = MODEL.u_hover[2]
+        assert np.all(u[:, 2] >= lim.thrust_min_ratio * mg - tol) and np.all(u[:, 2] <= lim.thrust_max_ratio * mg + tol)
+        assert np.all(np.abs(x[1:, [ITH, IPHI]]) <= lim.tilt_max_rad + tol)
+        assert np.all(np.abs(x[1:, [IDTH, IDPHI]]) <= lim.tilt_rate_max_rad_s + tol)
+        assert np.all(np.abs(x[1:, [IVX, IVY]]) <= lim.v_xy_max_m_s + tol)
+        assert np.all(np.abs(x[1:, IVZ]) <= lim.v_z_max_m_s + tol)
+        assert np.all(x[1:, IZ] >= lim.z_min_m - tol)
+        # Terminal position inside the inscribed 16-gon, hence inside B_f.
+        d = x[-1, [IX, IY]] - car
+        assert np.all(mpc._normals @ d <= 5.0 * mpc._apothem_factor + tol)
+
+
+def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
+    lim = LimitsConfig(v_xy_max_m_s=2.0, tilt_max_rad=0.3)
+    cfg = MpcConfig(limits=lim)
+    mpc = TrackingMpc(discrete_model(CFG.model, cfg.dt_s), cfg)
+    rng = np.random.default_rng(1)
+    seen = {True: 0, False: 0}
+    for _ in range(40):
+        x0 = _hover()
+        x0[[IVX, IVY]] = rng.uniform(-3.0, 3.0, 2)  # sometimes above the 2 m/s bound
+        car = rng.uniform(-8, 8, 2)
+        radius = rng.uniform(0.5, 5.0)
+        feasible = _hard_feasible(mpc, x0, car, radius)
+        sol = mpc.solve(x0, _ref(x0, car), car, radius)
+        assert sol.ok
+        seen[feasible] += 1
+        if feasible:
+            assert sol.max_slack <= SLACK_TOL
+        else:
+            assert sol.max_slack > SLACK_TOL
+    assert seen[True] >= 5 and seen[False] >= 5  # both cases exercised
+
+
+def test_piqp_first_input_matches_osqp_near_saturation():
+    osqp = pytest.importorskip("osqp")
+    mpc = TrackingMpc(MODEL, CFG.mpc)
+    x0 = _hover()
+    x0[IVX] = -1.0  # moving the wrong way: the first tilt commands saturate
+    car = np.array([4.0, 2.0])
+    ref = _ref(x0, car + [2.0, 1.0], end_v=(2.0, 1.0))
+    sol = mpc.solve(x0, ref, car, 5.0)
+    assert sol.ok and sol.max_slack <= SLACK_TOL  # hard-feasible: no L1 term active
+    assert abs(sol.inputs[0, 0]) > 0.9 * CFG.mpc.limits.tilt_cmd_max_rad
+    # The same QP in OSQP's form l <= A z <= u.
+    big = 1e20
+    a = sp.vstack([mpc._a_eq, mpc._g, sp.eye(mpc.nz)]).tocsc()
+    l = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hl), mpc._hl, -big), np.where(np.isfinite(mpc._xl), mpc._xl, -big)]
+    u = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hu), mpc._hu, big), np.where(np.isfinite(mpc._xu), mpc._xu, big)]
+    prob = osqp.OSQP()
+    prob.setup(mpc._p, mpc._c, a, l, u, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+    z = prob.solve().x
+    assert np.max(np.abs(sol.inputs[0, :2] - z[mpc.iu[0, :2]])) < 1e-5  # rad
+    assert abs(sol.inputs[0, 2] - z[mpc.iu[0, 2]]) < 1e-5 * MODEL.u_hover[2]  # relative thrust
+
+
+def test_updates_reuse_the_solver_without_rebuilding_it():
+    mpc = TrackingMpc(MODEL, CFG.mpc)
+    solver = mpc.solver
+    for i in range(3):
+        x0 = _hover(0.1 * i)
+        assert mpc.solve(x0, _ref(x0, [1.0, 0.0]), np.array([1.0, 0.0]), 5.0).ok
+    assert mpc.solver is solver
+
+
+def test_bad_shapes_and_non_finite_inputs_are_rejected():
+    from planner.errors import PlanningError
+
+    mpc = TrackingMpc(MODEL, CFG.mpc)
+    x0 = _hover()
+    with pytest.raises(PlanningError):
+        mpc.solve(x0[:9], _ref(x0, [1, 0]), np.zeros(2), 5.0)
+    bad = x0.copy()
+    bad[0] = np.nan
+    with pytest.raises(PlanningError):
+        mpc.solve(bad, _ref(x0, [1, 0]), np.zeros(2), 5.0)
+    with pytest.raises(PlanningError):
+        mpc.solve(x0, _ref(x0, [1, 0]), np.zeros(2), 0.0)
