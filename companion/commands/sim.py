@@ -1,0 +1,118 @@
+"""`chase sim`: fly a named scenario in lock-step simulated time and report the figures."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from companion.errors import UsageError
+from planner.config import PREDICTORS, PlannerConfig
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="fly a named car scenario in simulation (faster than real time)",
+        description="Fly a named car scenario against the simulated quadrotor in lock-step simulated time, "
+        "print the tracking-error summary and write DIR/run.csv and DIR/chase.png.",
+    )
+    p.add_argument("--scenario", default="circle", help="circle | random | rc-driver | figure8 | outdoor (default circle)")
+    p.add_argument("--car-path", metavar="FILE.csv", help="replay a recorded car path (columns t,x,y in metres, ENU)")
+    p.add_argument("--predictor", default=None, help=f"{' | '.join(PREDICTORS)} (default from config: ctrv)")
+    p.add_argument("--horizon", type=int, default=None, help="MPC horizon N in steps (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scenario's randomness (default 0)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    p.add_argument("--quad", default="px4", help="simulated airframe: px4 | crazyflie (default px4)")
+    p.add_argument("--out", default="runs/sim", metavar="DIR", help="output folder (default runs/sim)")
+    p.add_argument("--no-plot", action="store_true", help="skip chase.png")
+    p.set_defaults(func=run)
+
+
+def _planner_config(args) -> PlannerConfig:
+    cfg = PlannerConfig()
+    if args.predictor is not None:
+        if args.predictor not in PREDICTORS:
+            raise UsageError(f"unknown predictor {args.predictor!r} (choose from {', '.join(PREDICTORS)})")
+        cfg = dataclasses.replace(cfg, predictor=args.predictor)
+    if args.horizon is not None:
+        if args.horizon <= 0:
+            raise UsageError(f"--horizon must be a positive number of steps, got {args.horizon}")
+        cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, horizon=args.horizon))
+    # Lock-step runs must not depend on the machine's speed: no wall-clock budget here.
+    solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=0.0)
+    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=solver))
+
+
+def write_run_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl_mock.scenarios import SCENARIO_NAMES, ScenarioError, make_scenario
+
+    from companion.sim import RUN_COLUMNS, SimOptions, run_inproc, scenario_planner_config
+
+    if args.duration <= 0:
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    if not args.car_path and args.scenario not in SCENARIO_NAMES:
+        raise UsageError(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIO_NAMES)})")
+    from sitl_mock.params import QUAD_PRESETS
+
+    if args.quad not in QUAD_PRESETS:
+        raise UsageError(f"unknown quad {args.quad!r} (choose from {', '.join(QUAD_PRESETS)})")
+    cfg = _planner_config(args)
+    try:
+        scenario = make_scenario(args.scenario, seed=args.seed, car_path=args.car_path)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from exc
+    cfg = scenario_planner_config(cfg, scenario)
+    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad)
+
+    bar = None
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.duration, unit="sim s", desc=f"sim {scenario.name}", file=sys.stderr)
+
+        def progress(t: float) -> None:
+            bar.n = round(min(t, args.duration), 2)
+            bar.refresh()
+
+    result = run_inproc(cfg, scenario, opts, progress=progress)
+    if bar is not None:
+        bar.close()
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_run_csv(out / "run.csv", result.rows, RUN_COLUMNS)
+    s = result.summary
+    summary = {
+        "scenario": scenario.name,
+        "predictor": cfg.predictor,
+        "horizon": cfg.mpc.horizon,
+        "seed": args.seed,
+        "duration_s": args.duration,
+        "wall_s": result.wall_s,
+        "speedup": args.duration / result.wall_s if result.wall_s > 0 else None,
+        **s.as_dict(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(s.one_line(f"{scenario.name} [{cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
+          + f" | {args.duration / result.wall_s:.0f}x real time")
+    if not args.no_plot:
+        from companion.plotting import plot_chase
+
+        png = plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor})")
+        print(f"wrote {out / 'run.csv'} and {png}")
+    else:
+        print(f"wrote {out / 'run.csv'}")
+    return 0

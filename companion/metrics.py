@@ -1,0 +1,78 @@
+"""Tracking-error figures as DESIGN.md §4 defines them.
+
+The error is the horizontal distance between the TRUE quad and the TRUE car (the simulator's
+ground truth, never estimates); steady state starts ``steady_after_s`` after the chase starts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrackingSummary:
+    steady_after_s: float
+    rms_m: float
+    p95_m: float
+    max_m: float
+    solve_median_ms: float
+    solve_p99_ms: float
+    infeasible_fraction: float  # cycles whose hard problem needed slack (or fell back)
+    fallback_fraction: float
+    cycles: int
+    duration_s: float
+
+    def one_line(self, name: str = "") -> str:
+        head = f"{name}: " if name else ""
+        return (
+            f"{head}steady-state (t>={self.steady_after_s:g}s) RMS {self.rms_m:.3f} m, p95 {self.p95_m:.3f} m, "
+            f"max {self.max_m:.3f} m | solve median {self.solve_median_ms:.2f} ms, p99 {self.solve_p99_ms:.2f} ms | "
+            f"infeasible w/o slack {100 * self.infeasible_fraction:.1f} % of {self.cycles} cycles"
+        )
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def horizontal_error_m(quad_xy: np.ndarray, car_xy: np.ndarray) -> np.ndarray:
+    q = np.asarray(quad_xy, dtype=float)
+    c = np.asarray(car_xy, dtype=float)
+    return np.hypot(q[:, 0] - c[:, 0], q[:, 1] - c[:, 1])
+
+
+def tracking_summary(
+    t_s: np.ndarray,
+    quad_xy: np.ndarray,
+    car_xy: np.ndarray,
+    solve_ms: np.ndarray,
+    hard_feasible: np.ndarray,
+    fallback: np.ndarray,
+    steady_after_s: float = 10.0,
+) -> TrackingSummary:
+    """Summary over the truth samples ``t_s`` (any rate) and the planning cycles' solve data."""
+    t = np.asarray(t_s, dtype=float)
+    err = horizontal_error_m(quad_xy, car_xy)
+    steady = err[t >= t[0] + steady_after_s] if t.size else err
+    if steady.size == 0:
+        rms = p95 = mx = math.nan
+    else:
+        rms = float(np.sqrt(np.mean(steady**2)))
+        p95 = float(np.percentile(steady, 95))
+        mx = float(np.max(steady))
+    solve = np.asarray(solve_ms, dtype=float)
+    n = int(solve.size)
+    return TrackingSummary(
+        steady_after_s=steady_after_s,
+        rms_m=rms,
+        p95_m=p95,
+        max_m=mx,
+        solve_median_ms=float(np.median(solve)) if n else math.nan,
+        solve_p99_ms=float(np.percentile(solve, 99)) if n else math.nan,
+        infeasible_fraction=float(np.mean(~np.asarray(hard_feasible, dtype=bool))) if n else math.nan,
+        fallback_fraction=float(np.mean(np.asarray(fallback, dtype=bool))) if n else math.nan,
+        cycles=n,
+        duration_s=float(t[-1] - t[0]) if t.size else 0.0,
+    )

@@ -1,0 +1,219 @@
+"""`chase sim` in process: the planner against sitl_mock's physics in lock-step simulated time.
+
+Each planning cycle (every ``dt``) the planner gets the quad's true state and the car
+measurements that have arrived (noise, delay and loss as the scenario says) and plans; between
+cycles the latest plan is sampled into position/velocity/acceleration setpoints at
+``setpoint_rate_hz`` (>= 20 Hz) for sitl_mock's PX4-like controller. Nothing reads a wall clock
+except to time the solver.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude
+from planner.config import PlannerConfig
+from planner.planner import Planner
+from planner.setpoint import sample_plan
+from planner.types import CarMeasurement, PlanResult, PlanStatus
+from sitl_mock.car_sensor import CarSensor
+from sitl_mock.params import QUAD_PRESETS
+from sitl_mock.scenarios import Scenario
+from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
+
+from companion.metrics import TrackingSummary, tracking_summary
+
+RUN_COLUMNS = (
+    "t",
+    "quad_x",
+    "quad_y",
+    "quad_z",
+    "quad_vx",
+    "quad_vy",
+    "quad_vz",
+    "car_x",
+    "car_y",
+    "car_vx",
+    "car_vy",
+    "meas_x",
+    "meas_y",
+    "pred_x",
+    "pred_y",
+    "status",
+    "hard_feasible",
+    "solve_ms",
+    "iterations",
+    "sp_x",
+    "sp_y",
+    "sp_z",
+    "sp_vx",
+    "sp_vy",
+    "sp_vz",
+    "sp_ax",
+    "sp_ay",
+    "sp_az",
+)
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    duration_s: float = 60.0
+    seed: int = 0
+    setpoint_rate_hz: float = 50.0
+    quad: str = "px4"
+    steady_after_s: float = 10.0
+
+
+@dataclass
+class SimRun:
+    """A finished simulation: one row per planning cycle, truth at the setpoint rate, summary."""
+
+    rows: list[dict]
+    truth_t_s: np.ndarray
+    truth_quad_xy: np.ndarray
+    truth_car_xy: np.ndarray
+    summary: TrackingSummary
+    wall_s: float
+
+
+def scenario_planner_config(cfg: PlannerConfig, scenario: Scenario) -> PlannerConfig:
+    """The planner's known car top speed (the paper's V-bar) from the scenario's."""
+    bounds = dataclasses.replace(cfg.bounds, v_max_m_s=float(scenario.car_speed_max_m_s))
+    return dataclasses.replace(cfg, bounds=bounds)
+
+
+def quad_state_from_truth(truth: VehicleTruth) -> np.ndarray:
+    """The paper's 10-state X from the simulator's (NED) truth, via link.frames."""
+    p = ned_to_enu(truth.p_ned_m)
+    v = ned_to_enu(truth.v_ned_m_s)
+    rates = truth.rates_body_rad_s
+    th, dth, ph, dph = paper_tilt_from_attitude(truth.roll_rad, truth.pitch_rad, truth.yaw_rad, rates[0], rates[1], rates[2])
+    return np.array([p[0], v[0], th, dth, p[1], v[1], ph, dph, p[2], v[2]])
+
+
+def car_measurement(sample) -> CarMeasurement:
+    return CarMeasurement(
+        t_s=float(sample.t_stamp_s),
+        p_m=np.asarray(sample.p_enu_m, dtype=float),
+        v_m_s=np.asarray(sample.v_enu_m_s, dtype=float),
+        heading_rad=float(sample.heading_rad),
+        yaw_rate_rad_s=float(sample.yaw_rate_rad_s),
+    )
+
+
+def run_inproc(
+    cfg: PlannerConfig,
+    scenario: Scenario,
+    opts: SimOptions = SimOptions(),
+    progress: Callable[[float], None] | None = None,
+) -> SimRun:
+    """Fly ``scenario`` for ``opts.duration_s`` with the planner in the loop."""
+    wall0 = time.perf_counter()
+    dt = cfg.mpc.dt_s
+    sp_period = 1.0 / opts.setpoint_rate_hz
+    per_cycle = max(1, int(round(dt / sp_period)))
+    sp_period = dt / per_cycle
+    n_cycles = int(math.floor(opts.duration_s / dt + 1e-9))
+
+    planner = Planner(cfg)
+    sensor = CarSensor(scenario.measurement, scenario.car, seed=opts.seed)
+    vehicle = VehicleSim(QUAD_PRESETS[opts.quad], seed=opts.seed)
+    car0 = scenario.car.state(0.0)
+    start_enu = np.array([0.0, 0.0, cfg.follow_height_m])
+    vehicle.reset(0.0, enu_to_ned(start_enu), yaw_rad=0.0, airborne=True)
+    mass, g = cfg.model.mass_kg, cfg.model.g_m_s2
+
+    rows: list[dict] = []
+    tt, qxy, cxy = [], [], []
+    last_meas = None
+    plan: PlanResult | None = None
+    for cycle in range(n_cycles):
+        t = cycle * dt
+        for sample in sensor.poll(t):
+            last_meas = car_measurement(sample)
+            planner.update_car(last_meas)
+        truth = vehicle.truth()
+        x0 = quad_state_from_truth(truth)
+        if last_meas is None:
+            plan = planner.hold(t, x0)
+        else:
+            plan = planner.plan(t, x0)
+        car = scenario.car.state(t)
+        first_sp = None
+        for j in range(per_cycle):
+            ts = t + j * sp_period
+            if j > 0:
+                for sample in sensor.poll(ts):
+                    last_meas = car_measurement(sample)
+                    planner.update_car(last_meas)
+            s = sample_plan(plan, ts, mass, g)
+            if first_sp is None:
+                first_sp = s
+            vehicle.set_setpoint(
+                LocalSetpoint(
+                    position_ned_m=enu_to_ned(s.p_m),
+                    velocity_ned_m_s=enu_to_ned(s.v_m_s),
+                    accel_ned_m_s2=enu_to_ned(s.a_m_s2),
+                    yaw_rad=0.0,
+                )
+            )
+            vehicle.advance(ts + sp_period)
+            tr = vehicle.truth()
+            cs = scenario.car.state(ts + sp_period)
+            p = ned_to_enu(tr.p_ned_m)
+            tt.append(ts + sp_period)
+            qxy.append((p[0], p[1]))
+            cxy.append((cs.p_enu_m[0], cs.p_enu_m[1]))
+        pred_end = plan.prediction.p_m[-1] if plan.prediction is not None else (math.nan, math.nan)
+        rows.append(
+            {
+                "t": t,
+                "quad_x": x0[0],
+                "quad_y": x0[4],
+                "quad_z": x0[8],
+                "quad_vx": x0[1],
+                "quad_vy": x0[5],
+                "quad_vz": x0[9],
+                "car_x": car.p_enu_m[0],
+                "car_y": car.p_enu_m[1],
+                "car_vx": car.v_enu_m_s[0],
+                "car_vy": car.v_enu_m_s[1],
+                "meas_x": last_meas.p_m[0] if last_meas else math.nan,
+                "meas_y": last_meas.p_m[1] if last_meas else math.nan,
+                "pred_x": pred_end[0],
+                "pred_y": pred_end[1],
+                "status": plan.status.value,
+                "hard_feasible": int(plan.hard_feasible),
+                "solve_ms": 1e3 * plan.solve_time_s,
+                "iterations": plan.iterations,
+                "sp_x": first_sp.p_m[0],
+                "sp_y": first_sp.p_m[1],
+                "sp_z": first_sp.p_m[2],
+                "sp_vx": first_sp.v_m_s[0],
+                "sp_vy": first_sp.v_m_s[1],
+                "sp_vz": first_sp.v_m_s[2],
+                "sp_ax": first_sp.a_m_s2[0],
+                "sp_ay": first_sp.a_m_s2[1],
+                "sp_az": first_sp.a_m_s2[2],
+            }
+        )
+        if progress is not None:
+            progress(t + dt)
+
+    planned = [r for r in rows if r["status"] != PlanStatus.HOLD.value or r["iterations"] > 0]
+    summary = tracking_summary(
+        np.asarray(tt),
+        np.asarray(qxy),
+        np.asarray(cxy),
+        np.array([r["solve_ms"] for r in planned]),
+        np.array([bool(r["hard_feasible"]) for r in planned]),
+        np.array([r["status"].startswith("fallback") or r["status"] == "hold" for r in planned]),
+        steady_after_s=opts.steady_after_s,
+    )
+    return SimRun(rows, np.asarray(tt), np.asarray(qxy), np.asarray(cxy), summary, time.perf_counter() - wall0)

@@ -1,0 +1,130 @@
+"""One planning cycle: prediction -> minimum-jerk reference -> MPC -> fallbacks (paper III).
+
+Pure: every call takes the time ``t_s``; the planner never reads a clock except to measure
+its own solve time, which it reports and (when ``solver.time_budget_s > 0``) holds to.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from planner.config import PREDICTORS, REFERENCE_ENDS, PlannerConfig
+from planner.errors import PlanningError
+from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
+from planner.min_jerk import min_jerk_reference
+from planner.model import discrete_model
+from planner.mpc import SLACK_TOL, TrackingMpc
+from planner.predictors import make_predictor
+from planner.types import N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
+
+_log = logging.getLogger("planner")
+
+
+class Planner:
+    """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
+
+    def __init__(self, cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
+        if cfg.predictor not in PREDICTORS:
+            raise PlanningError(f"planner.predictor: unknown {cfg.predictor!r} (choose from {', '.join(PREDICTORS)})")
+        if cfg.reference_end not in REFERENCE_ENDS:
+            raise PlanningError(
+                f"planner.reference_end: unknown {cfg.reference_end!r} (choose from {', '.join(REFERENCE_ENDS)})"
+            )
+        if cfg.mpc.horizon < 1:
+            raise PlanningError(f"planner.mpc.horizon must be positive, got {cfg.mpc.horizon}")
+        if not cfg.mpc.dt_s > 0.0:
+            raise PlanningError(f"planner.mpc.dt_s must be positive, got {cfg.mpc.dt_s}")
+        self.cfg = cfg
+        self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
+        self.mpc = TrackingMpc(self.model, cfg.mpc, kkt_solver=kkt_solver)
+        self.predictor = make_predictor(cfg)
+        self.previous: PlanResult | None = None
+        self.last_car: CarMeasurement | None = None
+
+    def update_car(self, car: CarMeasurement) -> None:
+        """Feed one car measurement (or filtered estimate) to the predictor."""
+        self.predictor.update(car)
+        self.last_car = car
+
+    def plan(self, t_s: float, x0: np.ndarray) -> PlanResult:
+        """Plan from the quad state ``x0`` (paper order, ENU) at time ``t_s``."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (N_STATES,) or not np.all(np.isfinite(x0)):
+            raise PlanningError(f"x0 must be 10 finite values, got {x0!r}")
+        if self.last_car is None:
+            raise PlanningError("plan() before any car measurement")
+        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
+        prediction = self.predictor.predict(t_s)
+        reference = self.reference(x0, prediction)
+        car_now = prediction.p_m[0]
+        sol = self.mpc.solve(x0, reference, car_now, prediction.bf_radius_m)
+        budget = self.cfg.mpc.solver.time_budget_s
+        late = budget > 0.0 and sol.solve_time_s > budget
+        if sol.ok and not late and all_finite(sol.states, sol.inputs):
+            hard = sol.max_slack <= SLACK_TOL
+            result = PlanResult(
+                t0_s=t_s,
+                dt_s=dt,
+                status=PlanStatus.OPTIMAL if hard else PlanStatus.SOFT,
+                hard_feasible=hard,
+                solve_time_s=sol.solve_time_s,
+                iterations=sol.iterations,
+                states=sol.states,
+                inputs=sol.inputs,
+                reference=reference,
+                prediction=prediction,
+            )
+        else:
+            why = "late" if late else f"solver status {sol.status}"
+            _log.warning("QP %s at t=%.3f: falling back", why, t_s)
+            result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
+        self.previous = result
+        return result
+
+    def reference(self, x0: np.ndarray, prediction: CarPrediction) -> np.ndarray:
+        """The 10-state reference to ``follow_height`` above the predicted end point."""
+        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
+        end_p = np.array([prediction.p_m[-1, 0], prediction.p_m[-1, 1], self.cfg.follow_height_m])
+        if self.cfg.reference_end == "car":
+            end_v = np.array([prediction.v_m_s[-1, 0], prediction.v_m_s[-1, 1], 0.0])
+            end_a = np.array([prediction.a_m_s2[-1, 0], prediction.a_m_s2[-1, 1], 0.0])
+        else:
+            end_v = np.zeros(3)
+            end_a = np.zeros(3)
+        return min_jerk_reference(x0, end_p, end_v, end_a, n, dt, self.cfg.model.g_m_s2)
+
+    def _fallback(self, t_s, x0, car_now, reference, prediction, solve_time_s, iterations) -> PlanResult:
+        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
+        plan = None
+        status = PlanStatus.HOLD
+        if self.previous is not None:
+            plan = shifted_plan(self.previous, t_s, n, self.model.u_hover)
+            status = PlanStatus.FALLBACK_SHIFTED
+        if plan is None or not all_finite(*plan):
+            plan = terminal_plan(self.model, x0, car_now, n, self.cfg.mpc.limits.tilt_cmd_max_rad)
+            status = PlanStatus.FALLBACK_TERMINAL
+        if not all_finite(*plan):
+            plan = hold_plan(self.model, x0, n)
+            status = PlanStatus.HOLD
+        states, inputs = plan
+        return PlanResult(
+            t0_s=t_s,
+            dt_s=dt,
+            status=status,
+            hard_feasible=False,
+            solve_time_s=solve_time_s,
+            iterations=iterations,
+            states=states,
+            inputs=inputs,
+            reference=reference,
+            prediction=prediction,
+        )
+
+
+    def hold(self, t_s: float, x0: np.ndarray) -> PlanResult:
+        """A HOLD plan at ``x0`` (for the companion when it has nothing to chase)."""
+        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
+        states, inputs = hold_plan(self.model, np.asarray(x0, dtype=float), n)
+        return PlanResult(t_s, dt, PlanStatus.HOLD, False, 0.0, 0, states, inputs, states.copy(), None)
