@@ -1,0 +1,288 @@
+"""The mission state machine (DESIGN.md §5 "Mission"): one enum, one pure `transition`.
+
+``idle -> connected -> armed -> airborne -> chasing``, then the target-loss ladder
+``chasing -> coasting -> holding -> climbing -> landing | returning`` driven by the target's age,
+and ``failsafe`` whenever the operator takes over, the link is lost or the battery is low.
+
+`transition` reads no clock and does nothing: the loop feeds it events (a `Tick` each cycle
+with the target's age), and acts on the state it returns. `setpoint_kind` says what the
+companion streams in each state. Rules that are easy to get wrong, stated once:
+
+- **The operator always wins.** `OperatorTookOver` (the autopilot left offboard/GUIDED without
+  our asking, via RC or a ground station) moves any armed state to `failsafe`, where the
+  companion commands nothing. So do `BatteryLow` and `LinkLost`: the autopilot's own failsafe
+  acts. `failsafe` is sticky: only disarming (`Disarmed` -> `connected`) leaves it, so a
+  companion can never grab a vehicle back from the pilot mid-air.
+- **The ladder counts from the later of "last fresh target" and "entered this rung".** A chase
+  requested before any target was seen (age infinite) still coasts for ``coast_s`` and so on,
+  instead of falling straight through to landing. A fresh target (age <= ``coast_s``) returns
+  ``coasting``/``holding``/``climbing`` to ``chasing``; ``landing``/``returning`` are committed
+  and need an explicit `ChaseRequested`.
+- **"Hold" by request is the autopilot's hold.** `HoldRequested` pauses the chase: state
+  ``airborne`` (the companion streams nothing, the loop puts the autopilot in its hold mode),
+  so a returning target does not restart a chase the operator paused. ``holding`` is the
+  ladder's rung, where the companion itself holds position waiting for the target.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass
+from typing import Union
+
+_log = logging.getLogger("companion")
+
+LAST_STEPS = ("land", "return")
+
+
+class MissionState(str, enum.Enum):
+    IDLE = "idle"  # no link to the vehicle
+    CONNECTED = "connected"  # link up, disarmed
+    ARMED = "armed"  # armed on the ground
+    AIRBORNE = "airborne"  # in the air, not chasing: the autopilot holds
+    CHASING = "chasing"  # fresh target: MPC setpoints
+    COASTING = "coasting"  # target stale: follow the prediction
+    HOLDING = "holding"  # prediction too old: hold position
+    CLIMBING = "climbing"  # held too long: climb to the safe altitude
+    LANDING = "landing"  # last step "land": the autopilot lands
+    RETURNING = "returning"  # last step "return": the autopilot returns to launch
+    FAILSAFE = "failsafe"  # operator, link or battery: command nothing
+
+
+class SetpointKind(str, enum.Enum):
+    """What the companion streams in a state (``NONE``: nothing, the autopilot is in charge)."""
+
+    CHASE = "chase"
+    PREDICTION = "prediction"
+    HOLD = "hold"
+    CLIMB = "climb"
+    NONE = "none"
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """The target-loss ladder (DESIGN.md §5): thresholds on seconds without a fresh target."""
+
+    coast_s: float = 1.0  # chasing -> coasting (follow the prediction)
+    hold_s: float = 3.0  # coasting -> holding (hold position)
+    climb_s: float = 10.0  # holding -> climbing (to safe_altitude_m)
+    land_s: float = 30.0  # climbing -> the last step
+    safe_altitude_m: float = 10.0  # climbing's target height above home (never descends to it)
+    last_step: str = "land"  # land | return
+
+    def validate(self) -> None:
+        if not 0.0 < self.coast_s < self.hold_s < self.climb_s < self.land_s:
+            raise ValueError(
+                "need 0 < coast_s < hold_s < climb_s < land_s, got "
+                f"{self.coast_s}, {self.hold_s}, {self.climb_s}, {self.land_s}"
+            )
+        if not self.safe_altitude_m > 0.0:
+            raise ValueError(f"safe_altitude_m: must be > 0, got {self.safe_altitude_m}")
+        if self.last_step not in LAST_STEPS:
+            raise ValueError(f"last_step: expected one of {', '.join(LAST_STEPS)}, got {self.last_step!r}")
+
+
+# --- Events: frozen dataclasses, so the ones that carry data look like the ones that do not.
+
+
+@dataclass(frozen=True)
+class LinkUp:
+    """Heartbeats from the vehicle arrive."""
+
+
+@dataclass(frozen=True)
+class LinkLost:
+    """No heartbeat from the vehicle within the link timeout."""
+
+
+@dataclass(frozen=True)
+class Armed:
+    """The vehicle reports armed."""
+
+
+@dataclass(frozen=True)
+class Disarmed:
+    """The vehicle reports disarmed."""
+
+
+@dataclass(frozen=True)
+class Airborne:
+    """The vehicle left the ground (land detector / takeoff complete)."""
+
+
+@dataclass(frozen=True)
+class Landed:
+    """The vehicle is on the ground, still armed."""
+
+
+@dataclass(frozen=True)
+class ChaseRequested:
+    """The operator asked to chase (``chase chase``, ``run --auto``)."""
+
+
+@dataclass(frozen=True)
+class HoldRequested:
+    """The operator asked to pause the chase and hold (``chase hold``)."""
+
+
+@dataclass(frozen=True)
+class LandRequested:
+    """The operator asked to land (``chase land``, SIGTERM with on_sigterm=land)."""
+
+
+@dataclass(frozen=True)
+class ReturnRequested:
+    """The operator asked to return to launch."""
+
+
+@dataclass(frozen=True)
+class OperatorTookOver:
+    """The autopilot left offboard/GUIDED without the companion asking (RC or GCS)."""
+
+
+@dataclass(frozen=True)
+class BatteryLow:
+    """The autopilot reports a low battery (its own failsafe will act)."""
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One loop cycle: drives the target-loss ladder.
+
+    ``target_age_s``: seconds since the last fresh target measurement (``math.inf`` if none
+    yet); ``time_in_state_s``: seconds since the mission entered its current state.
+    """
+
+    target_age_s: float
+    time_in_state_s: float
+
+    def __post_init__(self) -> None:
+        if math.isnan(self.target_age_s) or self.target_age_s < 0.0:
+            raise ValueError(f"target_age_s must be >= 0, got {self.target_age_s}")
+        if not math.isfinite(self.time_in_state_s) or self.time_in_state_s < 0.0:
+            raise ValueError(f"time_in_state_s must be finite and >= 0, got {self.time_in_state_s}")
+
+
+Event = Union[
+    LinkUp, LinkLost, Armed, Disarmed, Airborne, Landed, ChaseRequested, HoldRequested,
+    LandRequested, ReturnRequested, OperatorTookOver, BatteryLow, Tick,
+]
+
+S = MissionState
+# Armed, so the operator, the link and the battery can send us to failsafe.
+ARMED_STATES = frozenset(
+    {S.ARMED, S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.LANDING, S.RETURNING}
+)
+IN_AIR_STATES = ARMED_STATES - {S.ARMED}
+LADDER_STATES = (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING)
+
+_SETPOINTS = {
+    S.CHASING: SetpointKind.CHASE,
+    S.COASTING: SetpointKind.PREDICTION,
+    S.HOLDING: SetpointKind.HOLD,
+    S.CLIMBING: SetpointKind.CLIMB,
+}
+
+
+def setpoint_kind(state: MissionState) -> SetpointKind:
+    """What the companion streams in ``state``; ``NONE`` in every state the autopilot leads."""
+    return _SETPOINTS.get(MissionState(state), SetpointKind.NONE)
+
+
+def streams_setpoints(state: MissionState) -> bool:
+    """True in the states where the companion must keep the setpoint stream (>= 20 Hz) alive."""
+    return setpoint_kind(state) is not SetpointKind.NONE
+
+
+def _ladder(state: MissionState, tick: Tick, cfg: MissionConfig) -> MissionState:
+    # Rung i starts at entry[i] s without a target and ends at limit[i]; the rung is left when
+    # both the target's age and the time spent on this rung say so (see the module docstring).
+    entry = {S.CHASING: 0.0, S.COASTING: cfg.coast_s, S.HOLDING: cfg.hold_s, S.CLIMBING: cfg.climb_s}
+    limit = {S.CHASING: cfg.coast_s, S.COASTING: cfg.hold_s, S.HOLDING: cfg.climb_s, S.CLIMBING: cfg.land_s}
+    if state is not S.CHASING and tick.target_age_s <= cfg.coast_s:
+        return S.CHASING
+    # 1e-9 s: loop times are sums of float ticks; 2.0 must not read as 1.9999999999999998.
+    if tick.target_age_s > limit[state] and tick.time_in_state_s >= limit[state] - entry[state] - 1e-9:
+        if state is S.CLIMBING:
+            return S.LANDING if cfg.last_step == "land" else S.RETURNING
+        return LADDER_STATES[LADDER_STATES.index(state) + 1]
+    return state
+
+
+def transition(state: MissionState, event: Event, cfg: MissionConfig) -> MissionState:
+    """The mission's next state: pure, total (an event that does not apply changes nothing).
+
+    Parameters
+    ----------
+    state : MissionState
+    event : one of the event dataclasses above
+    cfg : MissionConfig
+        The ladder thresholds (s) and the last step.
+
+    Returns
+    -------
+    MissionState
+        The new state; ``state`` itself when ``event`` means nothing there.
+    """
+    state = MissionState(state)
+    if isinstance(event, (OperatorTookOver, BatteryLow)):
+        return S.FAILSAFE if state in ARMED_STATES else state
+    if isinstance(event, LinkLost):
+        if state is S.CONNECTED:
+            return S.IDLE
+        return S.FAILSAFE if state in ARMED_STATES else state
+    if isinstance(event, Disarmed):
+        return S.CONNECTED if state in ARMED_STATES or state is S.FAILSAFE else state
+    if state is S.FAILSAFE:
+        return state
+    if isinstance(event, LinkUp):
+        return S.CONNECTED if state is S.IDLE else state
+    if isinstance(event, Armed):
+        return S.ARMED if state is S.CONNECTED else state
+    if isinstance(event, Airborne):
+        return S.AIRBORNE if state is S.ARMED else state
+    if isinstance(event, Landed):
+        return S.ARMED if state in IN_AIR_STATES else state
+    if state not in IN_AIR_STATES:
+        return state  # requests and ticks mean nothing on the ground
+    if isinstance(event, ChaseRequested):
+        return S.CHASING if state in (S.AIRBORNE, S.LANDING, S.RETURNING) else state
+    if isinstance(event, HoldRequested):
+        return S.AIRBORNE
+    if isinstance(event, LandRequested):
+        return S.LANDING
+    if isinstance(event, ReturnRequested):
+        return S.RETURNING
+    if isinstance(event, Tick):
+        return _ladder(state, event, cfg) if state in LADDER_STATES else state
+    raise TypeError(f"not a mission event: {event!r}")
+
+
+class Mission:
+    """The state plus when it was entered: turns loop time into `Tick` events and logs changes.
+
+    Time is passed in (``t_s``, the run's clock), never read here.
+    """
+
+    def __init__(self, cfg: MissionConfig, t_s: float, state: MissionState = MissionState.IDLE) -> None:
+        self.cfg = cfg
+        self.state = MissionState(state)
+        self.entered_s = t_s
+
+    def time_in_state_s(self, t_s: float) -> float:
+        return max(0.0, t_s - self.entered_s)
+
+    def handle(self, event: Event, t_s: float) -> MissionState:
+        """Apply ``event`` at time ``t_s``; returns the (possibly unchanged) state."""
+        new = transition(self.state, event, self.cfg)
+        if new is not self.state:
+            _log.info("mission: %s -> %s on %s", self.state.value, new.value, type(event).__name__)
+            self.state = new
+            self.entered_s = t_s
+        return new
+
+    def tick(self, t_s: float, target_age_s: float) -> MissionState:
+        """One loop cycle with the target's age (s, ``math.inf`` if never seen)."""
+        return self.handle(Tick(target_age_s, self.time_in_state_s(t_s)), t_s)

@@ -1,0 +1,273 @@
+"""The mission state machine: every state, every event, the target-loss ladder."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.mission import (
+    Airborne,
+    Armed,
+    BatteryLow,
+    ChaseRequested,
+    Disarmed,
+    HoldRequested,
+    Landed,
+    LandRequested,
+    LinkLost,
+    LinkUp,
+    Mission,
+    MissionConfig,
+    MissionState,
+    OperatorTookOver,
+    ReturnRequested,
+    SetpointKind,
+    Tick,
+    setpoint_kind,
+    streams_setpoints,
+    transition,
+)
+
+S = MissionState
+CFG = MissionConfig()  # coast 1 s, hold 3 s, climb 10 s, land 30 s, last step land
+
+# Ticks named by what they say about the target. Time in state is long enough for every rung,
+# so only the target's age decides (the rung timing has its own tests below).
+FRESH = Tick(target_age_s=0.2, time_in_state_s=100.0)
+STALE = Tick(target_age_s=2.0, time_in_state_s=100.0)  # past coast_s
+OLD = Tick(target_age_s=5.0, time_in_state_s=100.0)  # past hold_s
+VERY_OLD = Tick(target_age_s=20.0, time_in_state_s=100.0)  # past climb_s
+GONE = Tick(target_age_s=math.inf, time_in_state_s=100.0)  # past land_s
+
+EVENTS = {
+    "link_up": LinkUp(),
+    "link_lost": LinkLost(),
+    "armed": Armed(),
+    "disarmed": Disarmed(),
+    "airborne": Airborne(),
+    "landed": Landed(),
+    "chase_requested": ChaseRequested(),
+    "hold_requested": HoldRequested(),
+    "land_requested": LandRequested(),
+    "return_requested": ReturnRequested(),
+    "operator_took_over": OperatorTookOver(),
+    "battery_low": BatteryLow(),
+    "tick_fresh": FRESH,
+    "tick_stale": STALE,
+    "tick_old": OLD,
+    "tick_very_old": VERY_OLD,
+    "tick_gone": GONE,
+}
+
+IN_AIR = (S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.LANDING, S.RETURNING)
+ARMED_ALL = (S.ARMED,) + IN_AIR
+
+# Every transition that changes the state. Any (state, event) pair not listed must leave the
+# state unchanged: the parametrised test below checks all 11 x 17 pairs against this table.
+CHANGES: dict[tuple[MissionState, str], MissionState] = {
+    (S.IDLE, "link_up"): S.CONNECTED,
+    (S.CONNECTED, "link_lost"): S.IDLE,
+    (S.CONNECTED, "armed"): S.ARMED,
+    (S.ARMED, "airborne"): S.AIRBORNE,
+    (S.AIRBORNE, "chase_requested"): S.CHASING,
+    (S.AIRBORNE, "land_requested"): S.LANDING,
+    (S.AIRBORNE, "return_requested"): S.RETURNING,
+    (S.FAILSAFE, "disarmed"): S.CONNECTED,
+    # the ladder, up ...
+    (S.CHASING, "tick_stale"): S.COASTING,
+    (S.CHASING, "tick_old"): S.COASTING,
+    (S.CHASING, "tick_very_old"): S.COASTING,
+    (S.CHASING, "tick_gone"): S.COASTING,
+    (S.COASTING, "tick_old"): S.HOLDING,
+    (S.COASTING, "tick_very_old"): S.HOLDING,
+    (S.COASTING, "tick_gone"): S.HOLDING,
+    (S.HOLDING, "tick_very_old"): S.CLIMBING,
+    (S.HOLDING, "tick_gone"): S.CLIMBING,
+    (S.CLIMBING, "tick_gone"): S.LANDING,
+    # ... and down when the target is back
+    (S.COASTING, "tick_fresh"): S.CHASING,
+    (S.HOLDING, "tick_fresh"): S.CHASING,
+    (S.CLIMBING, "tick_fresh"): S.CHASING,
+    # a committed last step is left only by an explicit request
+    (S.LANDING, "chase_requested"): S.CHASING,
+    (S.RETURNING, "chase_requested"): S.CHASING,
+    (S.LANDING, "return_requested"): S.RETURNING,
+    (S.RETURNING, "land_requested"): S.LANDING,
+}
+for _s in IN_AIR:
+    CHANGES[(_s, "landed")] = S.ARMED
+    if _s is not S.AIRBORNE:
+        CHANGES[(_s, "hold_requested")] = S.AIRBORNE
+    if _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING):
+        CHANGES[(_s, "land_requested")] = S.LANDING
+        CHANGES[(_s, "return_requested")] = S.RETURNING
+for _s in ARMED_ALL:
+    CHANGES[(_s, "disarmed")] = S.CONNECTED
+    # the operator always wins; link and battery hand over to the autopilot's failsafe
+    CHANGES[(_s, "operator_took_over")] = S.FAILSAFE
+    CHANGES[(_s, "battery_low")] = S.FAILSAFE
+    CHANGES[(_s, "link_lost")] = S.FAILSAFE
+
+PAIRS = [(state, name) for state in MissionState for name in EVENTS]
+
+
+@pytest.mark.parametrize(("state", "event_name"), PAIRS, ids=[f"{s.value}-{e}" for s, e in PAIRS])
+def test_every_event_in_every_state_gives_the_tabled_state_or_leaves_it_unchanged(state, event_name):
+    expected = CHANGES.get((state, event_name), state)
+    assert transition(state, EVENTS[event_name], CFG) is expected
+
+
+def test_the_table_changes_something_in_every_state():
+    changed_from = {state for state, _ in CHANGES}
+    assert changed_from == set(MissionState)
+
+
+def test_every_state_is_reachable_from_idle():
+    reached, frontier = {S.IDLE}, [S.IDLE]
+    while frontier:
+        state = frontier.pop()
+        for event in EVENTS.values():
+            new = transition(state, event, CFG)
+            if new not in reached:
+                reached.add(new)
+                frontier.append(new)
+    assert reached == set(MissionState)
+
+
+def test_the_last_step_return_makes_the_ladder_end_in_returning():
+    cfg = MissionConfig(last_step="return")
+    assert transition(S.CLIMBING, GONE, cfg) is S.RETURNING
+
+
+def test_a_non_event_is_a_type_error_not_a_silent_no_op():
+    with pytest.raises(TypeError, match="not a mission event"):
+        transition(S.CHASING, "link_lost", CFG)
+
+
+def test_transition_accepts_the_state_by_its_value():
+    assert transition("idle", LinkUp(), CFG) is S.CONNECTED
+
+
+@pytest.mark.parametrize(
+    ("state", "kind"),
+    [
+        (S.IDLE, SetpointKind.NONE),
+        (S.CONNECTED, SetpointKind.NONE),
+        (S.ARMED, SetpointKind.NONE),
+        (S.AIRBORNE, SetpointKind.NONE),
+        (S.CHASING, SetpointKind.CHASE),
+        (S.COASTING, SetpointKind.PREDICTION),
+        (S.HOLDING, SetpointKind.HOLD),
+        (S.CLIMBING, SetpointKind.CLIMB),
+        (S.LANDING, SetpointKind.NONE),
+        (S.RETURNING, SetpointKind.NONE),
+        (S.FAILSAFE, SetpointKind.NONE),
+    ],
+)
+def test_each_state_streams_its_kind_of_setpoint_or_nothing(state, kind):
+    assert setpoint_kind(state) is kind
+    assert streams_setpoints(state) is (kind is not SetpointKind.NONE)
+
+
+def test_the_failsafe_and_every_ground_state_stream_no_setpoints():
+    for state in (S.IDLE, S.CONNECTED, S.ARMED, S.FAILSAFE):
+        assert not streams_setpoints(state)
+
+
+# --- The ladder in time, through Mission (time passed in, as the loop does).
+
+
+def _run(mission: Mission, last_fresh_s: float | None, t_end_s: float, dt_s: float = 0.05):
+    """Tick from the mission's entry time to t_end; returns (t, state) at each change."""
+    changes = []
+    n = int(round((t_end_s - mission.entered_s) / dt_s))
+    t0 = mission.entered_s
+    for i in range(1, n + 1):
+        t = t0 + i * dt_s
+        age = math.inf if last_fresh_s is None else t - last_fresh_s
+        before = mission.state
+        if mission.tick(t, age) is not before:
+            changes.append((round(t, 6), mission.state))
+    return changes
+
+
+def test_a_lost_target_walks_the_ladder_at_the_configured_ages():
+    mission = Mission(CFG, t_s=0.0, state=S.CHASING)
+    changes = _run(mission, last_fresh_s=0.0, t_end_s=40.0)
+    assert changes == [
+        (1.05, S.COASTING),
+        (3.05, S.HOLDING),
+        (10.05, S.CLIMBING),
+        (30.05, S.LANDING),
+    ]
+
+
+def test_a_chase_requested_before_any_target_still_coasts_holds_and_climbs_in_time():
+    mission = Mission(CFG, t_s=0.0, state=S.AIRBORNE)
+    mission.handle(ChaseRequested(), t_s=5.0)
+    changes = _run(mission, last_fresh_s=None, t_end_s=40.0)
+    assert changes == [
+        (6.0, S.COASTING),
+        (8.0, S.HOLDING),
+        (15.0, S.CLIMBING),
+        (35.0, S.LANDING),
+    ]
+
+
+def test_a_target_that_comes_back_while_holding_resumes_the_chase():
+    mission = Mission(CFG, t_s=0.0, state=S.CHASING)
+    _run(mission, last_fresh_s=0.0, t_end_s=5.0)
+    assert mission.state is S.HOLDING
+    assert mission.tick(5.05, target_age_s=0.0) is S.CHASING
+    assert mission.entered_s == 5.05
+
+
+def test_a_hold_request_is_not_undone_by_a_fresh_target():
+    mission = Mission(CFG, t_s=0.0, state=S.CHASING)
+    mission.handle(HoldRequested(), t_s=1.0)
+    assert mission.tick(2.0, target_age_s=0.0) is S.AIRBORNE
+
+
+def test_the_operator_taking_over_mid_chase_stops_the_ladder_for_good():
+    mission = Mission(CFG, t_s=0.0, state=S.COASTING)
+    mission.handle(OperatorTookOver(), t_s=1.0)
+    for event in EVENTS.values():
+        if not isinstance(event, Disarmed):
+            assert mission.handle(event, t_s=2.0) is S.FAILSAFE
+    assert mission.handle(Disarmed(), t_s=3.0) is S.CONNECTED
+
+
+def test_mission_keeps_its_entry_time_when_an_event_changes_nothing():
+    mission = Mission(CFG, t_s=0.0, state=S.CHASING)
+    mission.handle(ChaseRequested(), t_s=4.0)
+    assert mission.entered_s == 0.0
+    assert mission.time_in_state_s(4.5) == 4.5
+
+
+@pytest.mark.parametrize(
+    ("age", "in_state"), [(-0.1, 0.0), (math.nan, 0.0), (0.0, -1.0), (0.0, math.inf), (0.0, math.nan)]
+)
+def test_a_tick_with_a_negative_or_undefined_time_is_rejected(age, in_state):
+    with pytest.raises(ValueError):
+        Tick(age, in_state)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"coast_s": 0.0},
+        {"coast_s": 3.0},  # not below hold_s
+        {"climb_s": 40.0},  # not below land_s
+        {"safe_altitude_m": 0.0},
+        {"last_step": "crash"},
+    ],
+)
+def test_mission_config_validation_rejects_an_unordered_or_unknown_ladder(kwargs):
+    with pytest.raises(ValueError):
+        MissionConfig(**kwargs).validate()
+
+
+def test_the_default_mission_config_is_valid_and_has_the_design_thresholds():
+    CFG.validate()
+    assert (CFG.coast_s, CFG.hold_s, CFG.climb_s, CFG.land_s) == (1.0, 3.0, 10.0, 30.0)
