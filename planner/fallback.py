@@ -50,9 +50,11 @@ def terminal_controller_input(
 
     With ``B_dag`` the 2x2 map from tilt commands to the one-step horizontal displacement, pick
     ``u = B_dag^-1 (lam*d - w)`` with ``d`` the unit direction to the car, ``w`` the drift
-    ``[(A - I) x]_xy``, and the largest ``lam`` keeping ``|u| <= tilt_cmd_max``; ``lam`` is also
-    capped at the distance to the car so the controller does not overshoot a close target.
-    The paper's zero thrust would be free fall; we hold hover thrust (zero vertical change).
+    ``[(A - I) x]_xy``, and the largest ``lam`` keeping ``|u| <= tilt_cmd_max``. Unlike the
+    paper's plain supremum, ``lam`` is also capped at the one-step distance from which the quad
+    can still brake at half its tilt authority (``dt * sqrt(2 a_brake d)``): the supremum makes a
+    second-order vehicle overshoot a close target and oscillate. The paper's zero thrust would
+    be free fall; we hold hover thrust (zero vertical change).
     """
     b_dag = model.b[np.ix_(_IPOS, [0, 1])]
     drift = (model.a @ x - x)[_IPOS]
@@ -65,7 +67,8 @@ def terminal_controller_input(
         lam_cap = 0.0
     else:
         direction = to_car / dist
-        lam_cap = dist
+        a_brake = 0.5 * model.g_m_s2 * np.tan(tilt_cmd_max_rad)
+        lam_cap = min(dist, model.dt_s * np.sqrt(2.0 * a_brake * dist))
     inv = np.linalg.inv(b_dag)
     base = -inv @ drift  # u at lam = 0
     slope = inv @ direction  # du/dlam

@@ -1,0 +1,130 @@
+"""The planning cycle: prediction -> reference -> MPC, and its fallbacks."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import planner.planner as planner_module
+from planner.config import PlannerConfig
+from planner.errors import PlanningError
+from planner.fallback import terminal_controller_input
+from planner.planner import Planner
+from planner.setpoint import sample_plan
+from planner.types import IVX, IVY, IX, IY, IZ, CarMeasurement, PlanStatus
+
+
+def _car(t, r=2.0, w=0.5):
+    p = np.array([r * math.cos(w * t), r * math.sin(w * t)])
+    v = np.array([-r * w * math.sin(w * t), r * w * math.cos(w * t)])
+    return CarMeasurement(t_s=t, p_m=p, v_m_s=v, heading_rad=math.atan2(v[1], v[0]))
+
+
+def _x0(x=2.0, y=0.0, z=2.0):
+    x0 = np.zeros(10)
+    x0[[IX, IY, IZ]] = [x, y, z]
+    return x0
+
+
+def _planner(**kw):
+    return Planner(dataclasses.replace(PlannerConfig(), **kw))
+
+
+def test_a_cycle_on_the_circle_is_optimal_and_aims_at_the_predicted_car():
+    p = _planner()
+    for k in range(11):
+        p.update_car(_car(0.1 * k))
+    res = p.plan(1.0, _x0(*_car(1.0).p_m))
+    assert res.status is PlanStatus.OPTIMAL and res.hard_feasible
+    assert res.states.shape == (21, 10) and res.inputs.shape == (20, 3)
+    end = res.prediction.p_m[-1]
+    truth = _car(3.0).p_m  # ctrv, 2 s ahead
+    assert np.hypot(*(end - truth)) < 0.05
+    assert np.hypot(res.states[-1, IX] - end[0], res.states[-1, IY] - end[1]) < 0.2
+
+
+def _force_failure(p: Planner):
+    p.mpc.solver.settings.max_iter = 1  # a real PIQP failure: iteration limit
+
+
+def test_forced_solver_failure_without_a_previous_plan_uses_the_terminal_controller():
+    p = _planner()
+    p.update_car(_car(0.0))
+    _force_failure(p)
+    res = p.plan(0.0, _x0(0.0, -1.0))
+    assert res.status is PlanStatus.FALLBACK_TERMINAL and not res.hard_feasible
+    assert np.all(np.isfinite(res.states)) and np.all(np.isfinite(res.inputs))
+    # It flies toward the car: the distance shrinks over the horizon.
+    car = _car(0.0).p_m
+    d = np.hypot(res.states[:, IX] - car[0], res.states[:, IY] - car[1])
+    assert d[-1] < d[0]
+
+
+def test_forced_solver_failure_after_a_good_plan_shifts_the_previous_plan():
+    p = _planner()
+    p.update_car(_car(0.0))
+    good = p.plan(0.0, _x0())
+    assert good.status is PlanStatus.OPTIMAL
+    _force_failure(p)
+    p.update_car(_car(0.1))
+    res = p.plan(0.1, good.states[1])
+    assert res.status is PlanStatus.FALLBACK_SHIFTED
+    assert np.allclose(res.states[:20], good.states[1:])
+    assert np.all(np.isfinite(res.states))
+
+
+def test_a_late_solve_falls_back_when_a_budget_is_set():
+    cfg = PlannerConfig()
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
+    p = Planner(cfg)
+    p.update_car(_car(0.0))
+    assert p.plan(0.0, _x0()).status is PlanStatus.FALLBACK_TERMINAL
+
+
+def test_hold_is_the_last_resort_when_every_other_plan_is_not_finite(monkeypatch):
+    p = _planner()
+    p.update_car(_car(0.0))
+    _force_failure(p)
+    monkeypatch.setattr(planner_module, "terminal_plan", lambda *a, **k: (np.full((21, 10), np.nan), np.zeros((20, 3))))
+    res = p.plan(0.0, _x0(1.0, 1.0))
+    assert res.status is PlanStatus.HOLD
+    assert np.allclose(res.states[:, [IX, IY, IZ]], [1.0, 1.0, 2.0]) and np.all(res.states[:, IVX] == 0.0)
+
+
+def test_terminal_controller_uses_the_largest_admissible_tilt_toward_a_far_car():
+    p = _planner()
+    u = terminal_controller_input(p.model, _x0(0.0, 0.0), np.array([10.0, 0.0]), 0.35)
+    assert u[0] == pytest.approx(0.35) and abs(u[1]) < 1e-9 and u[2] == pytest.approx(p.model.u_hover[2])
+
+
+def test_bad_configuration_and_input_are_rejected():
+    with pytest.raises(PlanningError):
+        _planner(predictor="kalman")
+    with pytest.raises(PlanningError):
+        _planner(reference_end="somewhere")
+    p = _planner()
+    with pytest.raises(PlanningError):
+        p.plan(0.0, _x0())  # no car yet
+    p.update_car(_car(0.0))
+    with pytest.raises(PlanningError):
+        p.plan(0.0, np.full(10, np.nan))
+
+
+def test_plan_samples_interpolate_between_knots_and_hit_them_exactly():
+    p = _planner()
+    p.update_car(_car(0.0))
+    res = p.plan(0.0, _x0())
+    s = sample_plan(res, 0.3, p.cfg.model.mass_kg, p.cfg.model.g_m_s2)
+    assert np.allclose(s.p_m, res.states[3, [IX, IY, IZ]])
+    mid = sample_plan(res, 0.35, p.cfg.model.mass_kg, p.cfg.model.g_m_s2)
+    lo, hi = res.states[3, [IX, IY]], res.states[4, [IX, IY]]
+    assert np.all(mid.p_m[:2] >= np.minimum(lo, hi) - 1e-6) and np.all(mid.p_m[:2] <= np.maximum(lo, hi) + 1e-6)
+    assert np.all(np.isfinite(mid.a_m_s2))
+
+
+def test_paper_reference_end_is_at_rest():
+    p = _planner(reference_end="paper")
+    p.update_car(_car(0.0))
+    res = p.plan(0.0, _x0())
+    assert np.allclose(res.reference[-1, [IVX, IVY]], 0.0)
