@@ -16,6 +16,7 @@ from companion.errors import ChaseError
 # Subcommand modules, in the order `chase --help` lists them.
 COMMAND_MODULES = (
     "companion.commands.sim",
+    "companion.commands.config_cmd",
 )
 
 _log = logging.getLogger("companion")

@@ -1,0 +1,539 @@
+"""The one configuration file: YAML loaded into frozen dataclasses (DESIGN.md §5 "Config").
+
+`yaml` is imported here and nowhere else (STYLE.md house rule 2). Defaults live in the
+dataclasses themselves (each package owns its section: `planner.config.PlannerConfig`,
+`companion.mission.MissionConfig`, ...); this module only walks them:
+
+- ``from_dict(cls, data)`` builds a dataclass from plain data, field by field, recursively, and
+  fails on the first unknown key or wrong type with the key's path
+  (``planner.mpc.horizon: expected int, got 'twenty'``);
+- after construction every dataclass's optional ``validate()`` runs (plus the checks below for
+  sections whose owners do not define one), so range and enum errors name the key path too;
+- ``load_config(path, overrides)`` reads the file, applies ``--set a.b.c=VALUE`` overrides
+  *before* validation, and returns a `ChaseConfig`;
+- ``to_dict`` / ``dump_yaml`` write the config back (the run folder's ``config.yaml`` and
+  ``chase config --print-defaults``) in a form ``load_config`` reads back unchanged.
+
+Every error is a `companion.errors.ConfigError` (exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import enum
+import math
+import re
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator, Literal, Union
+
+import yaml
+
+from companion.errors import ConfigError
+from companion.mission import MissionConfig
+from planner.config import (
+    PREDICTORS,
+    REFERENCE_ENDS,
+    BoundsConfig,
+    CostConfig,
+    LimitsConfig,
+    MpcConfig,
+    PlannerConfig,
+    SolverConfig,
+)
+
+SIGTERM_ACTIONS = ("land", "hold", "handback")
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    """Where and what each run records (DESIGN.md §5 "Logs")."""
+
+    runs_dir: str = "runs"  # every run writes <runs_dir>/<UTC timestamp>/
+    tlog: bool = True  # record the raw MAVLink stream to flight.tlog
+    flush_interval_s: float = 0.5  # cycles.csv is flushed at least this often (a crash loses less)
+
+    def validate(self) -> None:
+        if not self.runs_dir:
+            raise ValueError("runs_dir: must not be empty")
+        if not 0.0 < self.flush_interval_s <= 1.0:
+            raise ValueError(f"flush_interval_s: must be in (0, 1] s, got {self.flush_interval_s}")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """How `chase run` behaves under systemd (DESIGN.md §5 "systemd")."""
+
+    watchdog: bool = True  # send WATCHDOG=1 each healthy cycle when systemd asks for it
+    on_sigterm: str = "land"  # land | hold | handback: what a stop request does in the air
+
+    def validate(self) -> None:
+        if self.on_sigterm not in SIGTERM_ACTIONS:
+            raise ValueError(f"on_sigterm: expected one of {', '.join(SIGTERM_ACTIONS)}, got {self.on_sigterm!r}")
+
+
+@dataclass(frozen=True)
+class ChaseConfig:
+    """The whole configuration of one run: one section per package."""
+
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Checks for sections whose package defines no validate() (planner/ may not import companion).
+# Each raises ValueError("<field>: <what is wrong>"); the loader prefixes the section's path.
+
+
+def _check_planner(cfg: PlannerConfig) -> None:
+    if cfg.predictor not in PREDICTORS:
+        raise ValueError(f"predictor: expected one of {', '.join(PREDICTORS)}, got {cfg.predictor!r}")
+    if cfg.reference_end not in REFERENCE_ENDS:
+        raise ValueError(f"reference_end: expected one of {', '.join(REFERENCE_ENDS)}, got {cfg.reference_end!r}")
+    _positive(cfg, "follow_height_m", "yaw_rate_smoothing_s")
+
+
+def _check_mpc(cfg: MpcConfig) -> None:
+    _positive(cfg, "horizon", "dt_s")
+    if cfg.terminal_polygon_sides < 3:
+        raise ValueError(f"terminal_polygon_sides: must be >= 3, got {cfg.terminal_polygon_sides}")
+
+
+def _check_bounds(cfg: BoundsConfig) -> None:
+    _positive(cfg, "window", "v_max_m_s")
+    for name in ("beta_v", "beta_lo", "beta_hi"):
+        value = getattr(cfg, name)
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name}: must be in [0, 1], got {value}")
+    if cfg.theta_lo_rad > cfg.theta_hi_rad:
+        raise ValueError(f"theta_lo_rad: must be <= theta_hi_rad ({cfg.theta_hi_rad}), got {cfg.theta_lo_rad}")
+    if cfg.min_speed_m_s < 0.0:
+        raise ValueError(f"min_speed_m_s: must be >= 0, got {cfg.min_speed_m_s}")
+
+
+def _check_limits(cfg: LimitsConfig) -> None:
+    _positive(cfg, "v_xy_max_m_s", "v_z_max_m_s", "tilt_max_rad", "tilt_rate_max_rad_s", "tilt_cmd_max_rad")
+    if not 0.0 <= cfg.thrust_min_ratio < 1.0 < cfg.thrust_max_ratio:
+        raise ValueError(
+            "thrust_min_ratio: need 0 <= thrust_min_ratio < 1 < thrust_max_ratio so hover is admissible, "
+            f"got {cfg.thrust_min_ratio} and {cfg.thrust_max_ratio}"
+        )
+    if not 0.0 <= cfg.z_min_m < cfg.z_max_m:
+        raise ValueError(f"z_min_m: need 0 <= z_min_m < z_max_m, got {cfg.z_min_m} and {cfg.z_max_m}")
+
+
+def _check_cost(cfg: CostConfig) -> None:
+    for f in dataclasses.fields(cfg):
+        if getattr(cfg, f.name) < 0.0:
+            raise ValueError(f"{f.name}: must be >= 0, got {getattr(cfg, f.name)}")
+    _positive(cfg, "slack_l1")
+
+
+def _check_solver(cfg: SolverConfig) -> None:
+    _positive(cfg, "eps_abs", "eps_rel", "max_iter", "time_budget_s")
+
+
+def _positive(cfg: object, *names: str) -> None:
+    for name in names:
+        value = getattr(cfg, name)
+        if not value > 0:
+            raise ValueError(f"{name}: must be > 0, got {value}")
+
+
+_EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {
+    PlannerConfig: _check_planner,
+    MpcConfig: _check_mpc,
+    BoundsConfig: _check_bounds,
+    LimitsConfig: _check_limits,
+    CostConfig: _check_cost,
+    SolverConfig: _check_solver,
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# The generic loader.
+
+
+# What a section's own checks (__post_init__ or validate()) raise for a bad value.
+_CONSTRUCTION_ERRORS: tuple[type[Exception], ...] = (TypeError, ValueError)
+
+
+class ConfigKeyError(ConfigError):
+    """A `ConfigError` about one key: ``key_path`` (dotted, "" for the root) and ``detail``."""
+
+    def __init__(self, key_path: str, detail: str) -> None:
+        super().__init__(f"{key_path}: {detail}" if key_path else detail)
+        self.key_path = key_path
+        self.detail = detail
+
+
+def _join(path: str, name: str) -> str:
+    return f"{path}.{name}" if path else name
+
+
+def _type_name(tp: Any) -> str:
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    if isinstance(tp, type):
+        return tp.__name__
+    return str(tp).replace("typing.", "")
+
+
+def from_dict(cls: type, data: Any, path: str = "") -> Any:
+    """Build the frozen dataclass ``cls`` from plain data (a YAML mapping), checking every key.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass; its fields may be nested dataclasses, ``int``, ``float``, ``str``, ``bool``,
+        enums, ``Literal``, tuples/lists of those, or ``Optional`` of any of them.
+    data : mapping or None
+        Keys are field names; a missing key keeps the field's default, ``None`` means "all
+        defaults". ints are accepted for floats; a bool is not an int.
+    path : str
+        The dotted key path of ``data`` inside the file, used in error messages.
+
+    Returns
+    -------
+    An instance of ``cls``, after its ``validate()`` (if any) has passed.
+
+    Raises
+    ------
+    ConfigKeyError
+        Unknown key (with a did-you-mean hint), wrong type, missing required key, or a failed
+        validation, naming the key path: ``planner.mpc.horzion: unknown key (did you mean horizon?)``.
+    """
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"from_dict needs a dataclass, got {cls!r}")
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigKeyError(path, f"expected a mapping, got {_describe(data)}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = typing.get_type_hints(cls)
+    for key in data:
+        if not isinstance(key, str):
+            raise ConfigKeyError(path, f"keys must be strings, got {key!r}")
+        if key not in fields:
+            close = difflib.get_close_matches(key, list(fields), n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]}?)" if close else f" (known: {', '.join(fields)})"
+            raise ConfigKeyError(_join(path, key), f"unknown key{hint}")
+    kwargs = {}
+    for name, f in fields.items():
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], _join(path, name))
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigKeyError(_join(path, name), "missing required key")
+    try:
+        obj = cls(**kwargs)
+    except _CONSTRUCTION_ERRORS as exc:  # a section that checks itself in __post_init__
+        raise _field_error(cls, path, set(fields), str(exc)) from exc
+    _validate(obj, path, set(fields))
+    return obj
+
+
+def _field_error(cls: type, path: str, names: set[str], message: str) -> ConfigKeyError:
+    # Convention: "<field>: <problem>", also accepted as "<Class>.<field>: ..." or
+    # "<section>.<field>: ..."; a message that names no field stays at the section's path.
+    head, sep, rest = message.partition(": ")
+    if sep:
+        owner, dot, name = head.rpartition(".")
+        if not dot and head in names:
+            return ConfigKeyError(_join(path, head), rest)
+        if dot and name in names and owner in (cls.__name__, path, path.rpartition(".")[2]):
+            return ConfigKeyError(_join(path, name), rest)
+    return ConfigKeyError(path, message)
+
+
+def _validate(obj: Any, path: str, names: set[str]) -> None:
+    checks = []
+    if callable(getattr(obj, "validate", None)):
+        checks.append(obj.validate)
+    if type(obj) in _EXTERNAL_CHECKS:
+        checks.append(lambda: _EXTERNAL_CHECKS[type(obj)](obj))
+    for check in checks:
+        try:
+            check()
+        except _CONSTRUCTION_ERRORS as exc:
+            raise _field_error(type(obj), path, names, str(exc)) from exc
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    return repr(value)
+
+
+def _convert(tp: Any, value: Any, path: str) -> Any:
+    origin = typing.get_origin(tp)
+    if tp is Any:
+        return value
+    if origin is Union or origin is types.UnionType:
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        options = [a for a in args if a is not type(None)]
+        for option in options:
+            try:
+                return _convert(option, value, path)
+            except ConfigKeyError:
+                if len(options) == 1:
+                    raise
+        raise ConfigKeyError(path, f"expected {' or '.join(_type_name(a) for a in args)}, got {_describe(value)}")
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, path)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value in choices and type(value) in {type(c) for c in choices}:
+            return value
+        raise ConfigKeyError(path, f"expected one of {', '.join(map(str, choices))}, got {_describe(value)}")
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            choices = ", ".join(str(m.value) for m in tp)
+            raise ConfigKeyError(path, f"expected one of {choices}, got {_describe(value)}") from None
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise ConfigKeyError(path, f"expected bool, got {_describe(value)}")
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigKeyError(path, f"expected int, got {_describe(value)}")
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if math.isnan(value):
+                raise ConfigKeyError(path, "expected float, got nan")
+            return float(value)
+        raise ConfigKeyError(path, f"expected float, got {_describe(value)}")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        hint = " (quote it: YAML reads yes/no/on/off as booleans)" if isinstance(value, bool) else ""
+        raise ConfigKeyError(path, f"expected str, got {_describe(value)}{hint}")
+    if tp in (tuple, list):
+        # An unparametrised sequence (e.g. of (name, rate) pairs): nested lists become tuples so
+        # the frozen dataclass stays hashable; the section's own checks judge the items.
+        if not isinstance(value, (list, tuple)):
+            raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
+        return _freeze(value) if tp is tuple else list(value)
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
+        args = typing.get_args(tp)
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigKeyError(path, f"expected a list of {len(args)} items, got {len(value)}")
+            item_types = list(args)
+        else:
+            item_types = [args[0] if args else Any] * len(value)
+        items = [_convert(t, v, f"{path}[{i}]") for i, (t, v) in enumerate(zip(item_types, value))]
+        return tuple(items) if origin is tuple else items
+    raise TypeError(f"{path}: unsupported config field type {tp!r}")
+
+
+def _freeze(value: Any) -> Any:
+    if isinstance(value, (list, tuple)):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML in and out.
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that rejects duplicate keys and reads ``1e-7`` as a float (YAML 1.2 habit).
+
+    PyYAML follows YAML 1.1, where ``1e-7`` (no dot) is a *string*: an operator writing a solver
+    tolerance that way would get a confusing type error, so floats follow YAML 1.2's pattern.
+    """
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def _construct_mapping_no_duplicates(loader: _Loader, node: yaml.MappingNode) -> dict:
+    loader.flatten_mapping(node)
+    seen: dict = {}
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r}", key_node.start_mark
+            )
+        seen[key] = loader.construct_object(value_node, deep=True)
+    return seen
+
+
+_Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping_no_duplicates)
+
+
+def _parse_yaml(text: str, source: str) -> Any:
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ConfigError(f"{source}: invalid YAML{where}: {exc.problem}") from exc
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{source}: invalid YAML: {exc}") from exc
+
+
+class _Dumper(yaml.SafeDumper):
+    """Block-style sections, one key a line; lists of numbers on one line (``[1.0, 2.0]``)."""
+
+
+def _represent_list(dumper: _Dumper, data: list) -> yaml.Node:
+    flow = all(not isinstance(v, (dict, list)) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _represent_list)
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain data (dicts, lists, scalars) for a config dataclass; ``from_dict`` inverts it."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (tuple, list)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    return obj
+
+
+def dump_yaml(cfg: Any, header: str | None = None) -> str:
+    """YAML text of a config dataclass, every key in field order; ``header`` becomes # comments."""
+    text = yaml.dump(to_dict(cfg), Dumper=_Dumper, sort_keys=False, default_flow_style=False, allow_unicode=True)
+    if header:
+        text = "".join(f"# {line}\n".replace("# \n", "#\n") for line in header.splitlines()) + text
+    return text
+
+
+def iter_keys(obj: Any, path: str = "") -> Iterator[tuple[str, Any]]:
+    """Every leaf key of a config dataclass as ``(dotted_path, value)``, in field order."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        key = _join(path, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from iter_keys(value, key)
+        else:
+            yield key, value
+
+
+def format_value(value: Any) -> str:
+    """A leaf value as one line of YAML (how docs/config.md writes defaults)."""
+    data = to_dict(value)
+    return yaml.safe_dump(data, default_flow_style=True, width=10_000).strip().removesuffix("\n...").strip()
+
+
+# ---------------------------------------------------------------------------------------------
+# Overrides and the entry point.
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"a.b.c=VALUE"`` -> (["a", "b", "c"], VALUE parsed as a YAML scalar or flow list)."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not sep or not key or any(not p for p in parts):
+        raise ConfigError(f"--set {text}: expected KEY=VALUE with a dotted key, e.g. planner.mpc.horizon=30")
+    value = _parse_yaml(raw, f"--set {key}")
+    if isinstance(value, dict):
+        raise ConfigError(f"--set {key}: a value must be a scalar or a list, not a mapping")
+    return parts, value
+
+
+def apply_override(data: dict, parts: list[str], value: Any) -> dict:
+    """A copy of ``data`` with ``value`` at the key path ``parts`` (sections created as needed)."""
+    out = dict(data)
+    node = out
+    for i, part in enumerate(parts[:-1]):
+        child = node.get(part)
+        if child is None:
+            child = {}
+        elif not isinstance(child, dict):
+            raise ConfigError(f"--set {'.'.join(parts)}: {'.'.join(parts[: i + 1])} is a value, not a section")
+        else:
+            child = dict(child)
+        node[part] = child
+        node = child
+    node[parts[-1]] = value
+    return out
+
+
+def load_config(path: str | None, overrides: list[str] | tuple[str, ...] = ()) -> ChaseConfig:
+    """Read the YAML file ``path`` (None: defaults), apply ``--set`` overrides, validate.
+
+    Overrides are applied to the file's data before anything is checked, so an override may
+    fix a bad value in the file. Errors name where the bad value came from::
+
+        chase.yaml: planner.mpc.horizon: expected int, got 'twenty'
+        --set planner.mpc.horzion: unknown key (did you mean horizon?)
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, invalid YAML, unknown key, wrong type, failed validation.
+    """
+    source = path if path is not None else "defaults"
+    data: Any = {}
+    if path is not None:
+        try:
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read()
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read config file: {exc.strerror or exc}") from exc
+        data = _parse_yaml(text, path)
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a mapping of sections at the top level, got {_describe(data)}")
+    parsed = [parse_override(text) for text in overrides]
+    for parts, value in parsed:
+        data = apply_override(data, parts, value)
+    try:
+        return from_dict(ChaseConfig, data)
+    except ConfigKeyError as exc:
+        keys = [".".join(parts) for parts, _ in parsed]
+        if any(k == exc.key_path or k.startswith(exc.key_path + ".") or exc.key_path.startswith(k + ".") for k in keys):
+            raise ConfigError(f"--set {exc}") from exc
+        raise ConfigError(f"{source}: {exc}") from exc
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--config FILE`` and repeatable ``--set KEY=VALUE``, the same on every subcommand."""
+    parser.add_argument("--config", metavar="FILE", default=None, help="YAML config file (default: built-in defaults)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key, e.g. --set planner.mpc.horizon=30 (repeatable; VALUE is YAML)",
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> ChaseConfig:
+    """The config named by the arguments `add_config_arguments` added."""
+    return load_config(args.config, args.overrides)
