@@ -1,0 +1,510 @@
+"""The car filter: constant velocity (linear KF) or constant turn rate and velocity (EKF).
+
+Implements issue 4's car estimator for DESIGN.md §3's Kalman-filter predictor and the paper's
+car measurements (section III, "Updating B_v"): the planner needs the car's position,
+velocity, heading and yaw rate at "now + link latency", so the filter
+
+- takes each measurement at its own time stamp (irregular dt; process noise scales with dt),
+  drops out-of-order and duplicate stamps, and drops non-finite values without touching the
+  state (all counted);
+- gates outliers by the squared Mahalanobis distance of the innovation against a chi-square
+  quantile, but re-initialises on the next measurement after ``reinit_after_rejections``
+  consecutive rejections or once the track is lost, so a real jump is not gated forever;
+- estimates the course and, for CTRV, the yaw rate from the track when the car does not send
+  them (a second position without velocity initialises the velocity by finite difference);
+- predicts to any query time without changing its state, and reports freshness by the age of
+  the last accepted measurement.
+
+Both models use filterpy's update step (``KalmanFilter`` for CV, ``ExtendedKalmanFilter``
+with a wrapped angle residual for CTRV); the CTRV prediction is written out here because
+filterpy's EKF predicts linearly. CTRV state ``[x, y, course, speed, yaw_rate]``: its
+position step is ``p += speed*dt*sinc(w*dt/2)*(cos, sin)(course + w*dt/2)``, which is exact
+for a constant turn and smooth through ``w -> 0`` (no division by the yaw rate).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+from scipy.special import chdtri
+
+from estimation.config import CarFilterConfig
+from estimation.types import CarEstimate, CarObservation, EstimationError, FilterCounters, Freshness
+
+_log = logging.getLogger("estimation")
+
+_TWO_PI = 2.0 * math.pi
+_SERIES_BELOW = 1.0e-3  # |w*dt/2| under which sinc uses its Taylor series (no 0/0)
+_MAX_MEAS_DIM = 6
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle (rad) to (-pi, pi]."""
+    w = math.remainder(a, _TWO_PI)
+    return math.pi if w == -math.pi else w
+
+
+def _sinc(u: float) -> tuple[float, float]:
+    """``sin(u)/u`` and its derivative, smooth at ``u = 0``."""
+    if abs(u) < _SERIES_BELOW:
+        u2 = u * u
+        return 1.0 - u2 / 6.0 + u2 * u2 / 120.0, -u / 3.0 + u2 * u / 30.0
+    s, c = math.sin(u), math.cos(u)
+    return s / u, (u * c - s) / (u * u)
+
+
+def ctrv_transition(x: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """CTRV mean step over ``dt_s`` (s, any sign) and its Jacobian.
+
+    Parameters
+    ----------
+    x : (5,) array
+        ``[x_m, y_m, course_rad, speed_m_s, yaw_rate_rad_s]``.
+    dt_s : float
+        Step (s).
+
+    Returns
+    -------
+    x_next : (5,) array, course wrapped to (-pi, pi]
+    F : (5, 5) array, d x_next / d x
+    """
+    px, py, h, s, w = x
+    u = 0.5 * w * dt_s
+    sig, dsig = _sinc(u)
+    mid = h + u
+    c, sn = math.cos(mid), math.sin(mid)
+    arc = s * dt_s * sig
+    x_next = np.array([px + arc * c, py + arc * sn, wrap_angle(h + w * dt_s), s, w])
+    k = 0.5 * s * dt_s * dt_s
+    F = np.array(
+        [
+            [1.0, 0.0, -arc * sn, dt_s * sig * c, k * (dsig * c - sig * sn)],
+            [0.0, 1.0, arc * c, dt_s * sig * sn, k * (dsig * sn + sig * c)],
+            [0.0, 0.0, 1.0, 0.0, dt_s],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    return x_next, F
+
+
+def ctrv_process_noise(
+    x: np.ndarray, dt_s: float, accel_psd: float, lateral_psd: float, yaw_accel_psd: float
+) -> np.ndarray:
+    """Discrete process noise of CTRV over ``dt_s`` (s > 0), linearised about ``x``.
+
+    White noise of density ``accel_psd`` (m^2/s^3) on the speed and ``yaw_accel_psd``
+    (rad^2/s^5) on the yaw rate, integrated exactly through the linearised chains
+    along-track ``[position, speed]`` and across-track ``[offset/speed, course, yaw_rate]``.
+    """
+    h, s, w = x[2], x[3], x[4]
+    mid = h + 0.5 * w * dt_s
+    u = np.array([math.cos(mid), math.sin(mid)])
+    n = np.array([-u[1], u[0]])
+    dt2 = dt_s * dt_s
+    dt3 = dt2 * dt_s
+    qa, ql, qw = accel_psd, lateral_psd, yaw_accel_psd
+    Q = np.zeros((5, 5))
+    # The acceleration noise is 2-D: its across-track share is not in the CTRV state, but it
+    # lets a turn onset (which CTRV can only explain through the yaw rate) move the position.
+    Q[:2, :2] = (qa * dt3 / 3.0) * np.outer(u, u) + (ql * dt3 / 3.0 + qw * s * s * dt3 * dt2 / 20.0) * np.outer(n, n)
+    Q[:2, 2] = (qw * s * dt2 * dt2 / 8.0) * n
+    Q[:2, 3] = (qa * dt2 / 2.0) * u
+    Q[:2, 4] = (qw * s * dt3 / 6.0) * n
+    Q[2, 2] = qw * dt3 / 3.0
+    Q[2, 4] = qw * dt2 / 2.0
+    Q[3, 3] = qa * dt_s
+    Q[4, 4] = qw * dt_s
+    Q[2:, :2] = Q[:2, 2:].T
+    Q[4, 2] = Q[2, 4]
+    return Q
+
+
+def _cv_transition(dt_s: float) -> np.ndarray:
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = dt_s
+    return F
+
+
+def _cv_process_noise(dt_s: float, accel_psd: float) -> np.ndarray:
+    dt2 = dt_s * dt_s
+    Q = np.zeros((4, 4))
+    Q[0, 0] = Q[1, 1] = accel_psd * dt2 * dt_s / 3.0
+    Q[0, 2] = Q[2, 0] = Q[1, 3] = Q[3, 1] = accel_psd * dt2 / 2.0
+    Q[2, 2] = Q[3, 3] = accel_psd * dt_s
+    return Q
+
+
+def _finite_or_nan(value: float) -> bool:
+    return not math.isinf(value)
+
+
+class CarFilter:
+    """Tracks one car from time-stamped observations (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : CarFilterConfig
+        Model, noise, gate and staleness thresholds.
+    """
+
+    def __init__(self, cfg: CarFilterConfig) -> None:
+        if not isinstance(cfg, CarFilterConfig):
+            raise EstimationError(f"CarFilter: expected a CarFilterConfig, got {type(cfg).__name__}")
+        self._cfg = cfg
+        self._ctrv = cfg.model == "ctrv"
+        n = 5 if self._ctrv else 4
+        self._kf = ExtendedKalmanFilter(dim_x=n, dim_z=2) if self._ctrv else KalmanFilter(dim_x=n, dim_z=2)
+        # Index k holds the squared-distance gate for a k-dimensional measurement.
+        self._gate = [math.inf] + [float(chdtri(k, 1.0 - cfg.gate_probability)) for k in range(1, _MAX_MEAS_DIM + 1)]
+        self._counts = {name: 0 for name in FilterCounters.__dataclass_fields__}
+        self.reset()
+
+    # -- public interface -------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the track (the counters are kept); the next measurement initialises."""
+        self._x: np.ndarray | None = None
+        self._P: np.ndarray | None = None
+        self._t_last_s = math.nan
+        self._rejections = 0
+        self._nis_avg = 1.0  # fading-memory mean of d2 / dim(z); 1 when the model fits
+        self._t_maneuver_s = -math.inf  # last manoeuvre detection
+        self._q_scale = 1.0  # process-noise level in effect after the last update
+        self._first: tuple[float, np.ndarray, float] | None = None  # awaiting a 2nd position
+        self._heading: tuple[float, float] | None = None  # last measured body heading (t, rad)
+
+    @property
+    def config(self) -> CarFilterConfig:
+        return self._cfg
+
+    @property
+    def ready(self) -> bool:
+        """True once a measurement was accepted, so `estimate` can answer."""
+        return self._x is not None
+
+    @property
+    def last_measurement_t_s(self) -> float:
+        """Stamp (s) of the last accepted measurement; NaN before the first."""
+        return self._t_last_s
+
+    @property
+    def counters(self) -> FilterCounters:
+        """A snapshot of what happened to the measurements so far."""
+        return FilterCounters(**self._counts)
+
+    def update(self, obs: CarObservation) -> bool:
+        """Fuse one observation; True when accepted.
+
+        Rejections (invalid values, out-of-order or duplicate stamps, gated outliers) are
+        counted and leave the state exactly as it was.
+        """
+        if not isinstance(obs, CarObservation):
+            raise EstimationError(f"CarFilter.update: expected a CarObservation, got {type(obs).__name__}")
+        sigma = self._position_sigma(obs)
+        if sigma is None:
+            self._counts["invalid"] += 1
+            return False
+        if self._x is not None:
+            if obs.t_s == self._t_last_s:
+                self._counts["duplicates"] += 1
+                return False
+            if obs.t_s < self._t_last_s:
+                self._counts["out_of_order"] += 1
+                return False
+            if obs.t_s - self._t_last_s > self._cfg.lost_after_s:
+                self._initialise(obs, sigma, "track lost")
+                return True
+            if self._rejections >= self._cfg.reinit_after_rejections:
+                self._initialise(obs, sigma, f"{self._rejections} consecutive rejections")
+                return True
+            if self._first is not None and obs.v_m_s is None:
+                self._initialise_two_point(obs, sigma)
+                return True
+        else:
+            self._initialise(obs, sigma, "")
+            return True
+        return self._fuse(obs, sigma)
+
+    def estimate(self, t_s: float) -> CarEstimate:
+        """The state predicted to ``t_s`` (s); the filter is not changed.
+
+        Raises
+        ------
+        EstimationError
+            Before the first accepted measurement, or for a non-finite ``t_s``.
+        """
+        if self._x is None:
+            raise EstimationError("CarFilter.estimate: no car measurement accepted yet")
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise EstimationError(f"CarFilter.estimate: t_s must be finite, got {t_s}")
+        dt = t_s - self._t_last_s
+        x, P = self._predict(self._x, self._P, dt, self._q_scale)
+        if self._ctrv:
+            h, s, w = x[2], x[3], x[4]
+            c, sn = math.cos(h), math.sin(h)
+            v = np.array([s * c, s * sn])
+            a = np.array([-w * s * sn, w * s * c])
+            speed, course, yaw_rate = abs(s), h, w
+        else:
+            v = x[2:4].copy()
+            a = np.zeros(2)
+            speed = math.hypot(v[0], v[1])
+            course, yaw_rate = math.atan2(v[1], v[0]), 0.0
+        if self._heading is not None:
+            heading = wrap_angle(self._heading[1] + yaw_rate * (t_s - self._heading[0]))
+        else:
+            heading = course
+        p = x[:2].copy()
+        for arr in (p, v, a, P):
+            arr.setflags(write=False)
+        return CarEstimate(
+            t_s=t_s,
+            p_m=p,
+            v_m_s=v,
+            a_m_s2=a,
+            heading_rad=heading,
+            yaw_rate_rad_s=float(yaw_rate),
+            speed_m_s=float(speed),
+            cov=P,
+            freshness=Freshness.from_age(dt, self._cfg.stale_after_s, self._cfg.lost_after_s),
+            age_s=dt,
+            model=self._cfg.model,
+        )
+
+    # -- internals --------------------------------------------------------------------------
+
+    def _position_sigma(self, obs: CarObservation) -> float | None:
+        """The position sigma to use (m), or None when any value is unusable."""
+        if not (math.isfinite(obs.t_s) and np.isfinite(obs.p_m).all()):
+            return None
+        if obs.v_m_s is not None and not np.isfinite(obs.v_m_s).all():
+            return None
+        if not (_finite_or_nan(obs.heading_rad) and _finite_or_nan(obs.yaw_rate_rad_s)):
+            return None
+        sigma = obs.pos_sigma_m
+        if math.isnan(sigma):
+            return self._cfg.pos_sigma_m
+        return sigma if math.isfinite(sigma) and sigma > 0.0 else None
+
+    def _predict(
+        self, x: np.ndarray, P: np.ndarray, dt: float, q_scale: float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance at ``dt`` (s) after the last update.
+
+        Backwards (``dt < 0``, a query before the last stamp) moves only the mean: process
+        noise does not shrink going back, so the last covariance is kept as a bound.
+        """
+        cfg = self._cfg
+        if dt == 0.0:
+            return x.copy(), P.copy()
+        if self._ctrv:
+            x_next, F = ctrv_transition(x, dt)
+            if dt < 0.0:
+                return x_next, P.copy()
+            Q = ctrv_process_noise(
+                x,
+                dt,
+                q_scale * cfg.accel_psd_m2_s3,
+                q_scale * cfg.lateral_accel_psd_m2_s3,
+                q_scale * cfg.yaw_accel_psd_rad2_s5,
+            )
+        else:
+            F = _cv_transition(dt)
+            x_next = F @ x
+            if dt < 0.0:
+                return x_next, P.copy()
+            Q = _cv_process_noise(dt, q_scale * cfg.accel_psd_m2_s3)
+        return x_next, F @ P @ F.T + Q
+
+    def _fuse(self, obs: CarObservation, sigma: float) -> bool:
+        """Predict to the stamp, update, gate; commit only an accepted update.
+
+        Process noise has two levels (Bar-Shalom, Li & Kirubarajan, "Estimation with
+        Applications to Tracking and Navigation", §11.2, noise-level switching): a quiet
+        level that averages well on steady motion (constant turns included) and a manoeuvre
+        level ``maneuver_q_factor`` times larger. The manoeuvre level is used for
+        ``maneuver_hold_s`` after the fading-memory average of the normalised innovation
+        squared exceeds ``maneuver_nis_threshold``, or after a measurement that the quiet
+        level would gate passes the gate at the manoeuvre level.
+        """
+        cfg = self._cfg
+        dt = obs.t_s - self._t_last_s
+        z, r_diag, rows = self._measurement(obs, sigma)
+        gate = self._gate[len(z)]
+        maneuvering = obs.t_s - self._t_maneuver_s < cfg.maneuver_hold_s
+        scale = cfg.maneuver_q_factor if maneuvering else 1.0
+        x, P, d2 = self._try_update(dt, z, np.diag(r_diag), rows, scale)
+        if d2 > gate and not maneuvering and cfg.maneuver_q_factor > 1.0:
+            x, P, d2 = self._try_update(dt, z, np.diag(r_diag), rows, cfg.maneuver_q_factor)
+            if d2 <= gate:
+                self._t_maneuver_s = obs.t_s
+        if d2 > gate:
+            self._rejections += 1
+            self._counts["gated"] += 1
+            if self._rejections == 1:
+                _log.debug("car measurement at t=%.3f s gated (d2=%.1f)", obs.t_s, d2)
+            return False
+        a = cfg.nis_memory
+        self._nis_avg = a * self._nis_avg + (1.0 - a) * d2 / len(z)
+        if self._nis_avg > cfg.maneuver_nis_threshold:
+            self._t_maneuver_s = obs.t_s
+        self._x, self._P = (_normalise_ctrv(x, P) if self._ctrv else (x, P))
+        self._q_scale = cfg.maneuver_q_factor if obs.t_s - self._t_maneuver_s < cfg.maneuver_hold_s else 1.0
+        self._accept(obs)
+        return True
+
+    def _try_update(
+        self, dt: float, z: np.ndarray, R: np.ndarray, rows: list[str], q_scale: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """filterpy update from the prediction over ``dt``; returns (x, P, squared distance)."""
+        kf = self._kf
+        kf.x, kf.P = self._predict(self._x, self._P, dt, q_scale)
+        if self._ctrv:
+            layout = _CtrvRows(rows)
+            kf.update(z, layout.jacobian, layout.predict, R=R, residual=layout.residual)
+        else:
+            kf.update(z, R=R, H=_cv_h(rows))
+        return kf.x, kf.P, float(kf.y @ kf.SI @ kf.y)
+
+    def _measurement(self, obs: CarObservation, sigma: float) -> tuple[np.ndarray, list[float], list[str]]:
+        cfg = self._cfg
+        z = [obs.p_m[0], obs.p_m[1]]
+        r = [sigma * sigma, sigma * sigma]
+        rows = ["x", "y"]
+        if obs.v_m_s is not None:
+            z += [obs.v_m_s[0], obs.v_m_s[1]]
+            r += [cfg.vel_sigma_m_s**2] * 2
+            rows += ["vx", "vy"]
+        if self._ctrv:
+            if cfg.fuse_heading_as_course and not math.isnan(obs.heading_rad):
+                z.append(wrap_angle(obs.heading_rad))
+                r.append(cfg.heading_sigma_rad**2)
+                rows.append("heading")
+            if not math.isnan(obs.yaw_rate_rad_s):
+                z.append(obs.yaw_rate_rad_s)
+                r.append(cfg.yaw_rate_sigma_rad_s**2)
+                rows.append("yaw_rate")
+        return np.array(z), r, rows
+
+    def _accept(self, obs: CarObservation) -> None:
+        self._t_last_s = obs.t_s
+        self._rejections = 0
+        self._counts["accepted"] += 1
+        if not math.isnan(obs.heading_rad):
+            self._heading = (obs.t_s, wrap_angle(obs.heading_rad))
+
+    def _initialise(self, obs: CarObservation, sigma: float, reason: str) -> None:
+        """Start the track from one observation (velocity unknown unless measured)."""
+        cfg = self._cfg
+        if reason:
+            self._counts["reinitialised"] += 1
+            _log.info("car filter re-initialised at t=%.3f s: %s", obs.t_s, reason)
+        self._heading = None
+        self._rejections = 0
+        self._nis_avg = 1.0
+        self._t_maneuver_s = -math.inf
+        self._q_scale = 1.0
+        if obs.v_m_s is not None:
+            self._first = None
+            v, v_var = obs.v_m_s, cfg.vel_sigma_m_s**2
+        else:
+            self._first = (obs.t_s, obs.p_m.copy(), sigma)
+            v, v_var = np.zeros(2), cfg.init_speed_sigma_m_s**2
+        self._set_state(obs, sigma, v, v_var)
+        self._accept(obs)
+
+    def _initialise_two_point(self, obs: CarObservation, sigma: float) -> None:
+        """Second position of a new track: velocity by finite difference over the two stamps."""
+        t0, p0, sigma0 = self._first
+        dt = obs.t_s - t0
+        v = (obs.p_m - p0) / dt
+        # The chord's velocity is the mean over dt; the acceleration noise adds the rest.
+        v_var = (sigma0 * sigma0 + sigma * sigma) / (dt * dt) + self._cfg.accel_psd_m2_s3 * dt
+        self._first = None
+        self._set_state(obs, sigma, v, v_var)
+        self._accept(obs)
+
+    def _set_state(self, obs: CarObservation, sigma: float, v: np.ndarray, v_var: float) -> None:
+        cfg = self._cfg
+        if not self._ctrv:
+            self._x = np.array([obs.p_m[0], obs.p_m[1], v[0], v[1]])
+            self._P = np.diag([sigma * sigma, sigma * sigma, v_var, v_var])
+            return
+        speed = math.hypot(v[0], v[1])
+        if speed > math.sqrt(v_var):
+            course, course_var = math.atan2(v[1], v[0]), v_var / (speed * speed)
+        elif not math.isnan(obs.heading_rad):
+            course, course_var = wrap_angle(obs.heading_rad), (math.pi / 2.0) ** 2
+        else:
+            course, course_var = 0.0, math.pi**2
+        if math.isnan(obs.yaw_rate_rad_s):
+            w, w_var = 0.0, cfg.init_yaw_rate_sigma_rad_s**2
+        else:
+            w, w_var = obs.yaw_rate_rad_s, cfg.yaw_rate_sigma_rad_s**2
+        self._x = np.array([obs.p_m[0], obs.p_m[1], course, speed, w])
+        self._P = np.diag([sigma * sigma, sigma * sigma, course_var, v_var, w_var])
+
+
+class _CtrvRows:
+    """CTRV measurement function and Jacobian for one observation's row layout."""
+
+    __slots__ = ("rows", "heading_row")
+
+    def __init__(self, rows: list[str]) -> None:
+        self.rows = rows
+        self.heading_row = rows.index("heading") if "heading" in rows else -1
+
+    def residual(self, z_meas: np.ndarray, z_pred: np.ndarray) -> np.ndarray:
+        y = z_meas - z_pred
+        if self.heading_row >= 0:
+            y[self.heading_row] = wrap_angle(y[self.heading_row])
+        return y
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        h, s, w = x[2], x[3], x[4]
+        values = {"x": x[0], "y": x[1], "vx": s * math.cos(h), "vy": s * math.sin(h), "heading": h, "yaw_rate": w}
+        return np.array([values[r] for r in self.rows])
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        h, s = x[2], x[3]
+        c, sn = math.cos(h), math.sin(h)
+        H = np.zeros((len(self.rows), 5))
+        for i, r in enumerate(self.rows):
+            if r == "x":
+                H[i, 0] = 1.0
+            elif r == "y":
+                H[i, 1] = 1.0
+            elif r == "vx":
+                H[i, 2], H[i, 3] = -s * sn, c
+            elif r == "vy":
+                H[i, 2], H[i, 3] = s * c, sn
+            elif r == "heading":
+                H[i, 2] = 1.0
+            else:
+                H[i, 4] = 1.0
+        return H
+
+
+_CV_H = {"x": (1.0, 0.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0, 0.0), "vx": (0.0, 0.0, 1.0, 0.0), "vy": (0.0, 0.0, 0.0, 1.0)}
+
+
+def _cv_h(rows: list[str]) -> np.ndarray:
+    return np.array([_CV_H[r] for r in rows])
+
+
+def _normalise_ctrv(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wrap the course and keep the speed non-negative: (course, -s) is (course + pi, s)."""
+    x = x.copy()
+    if x[3] < 0.0:
+        x[3] = -x[3]
+        x[2] += math.pi
+        P = P.copy()
+        P[3, :] = -P[3, :]
+        P[:, 3] = -P[:, 3]
+    x[2] = wrap_angle(x[2])
+    return x, 0.5 * (P + P.T)

@@ -1,0 +1,162 @@
+"""Filter configuration: frozen dataclasses, defaults with units in one place.
+
+`companion.config` loads YAML into these; nothing here reads files. Every value is checked
+when the object is built, so a bad setting fails at start-up with the field's name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from estimation.types import EstimationError
+
+CAR_MODELS = ("ctrv", "cv")
+
+
+def _check_positive(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise EstimationError(f"{type(obj).__name__}.{name}: expected a finite number > 0, got {value!r}")
+
+
+def _check_thresholds(obj: object) -> None:
+    _check_positive(obj, "stale_after_s", "lost_after_s")
+    if obj.lost_after_s <= obj.stale_after_s:  # type: ignore[attr-defined]
+        raise EstimationError(
+            f"{type(obj).__name__}.lost_after_s: must exceed stale_after_s "
+            f"({obj.stale_after_s}), got {obj.lost_after_s}"  # type: ignore[attr-defined]
+        )
+
+
+@dataclass(frozen=True)
+class CarFilterConfig:
+    """The car filter (constant velocity or constant turn rate and velocity).
+
+    Process noise is continuous white noise: ``accel_psd_m2_s3`` on the acceleration (per
+    axis for CV, along the track for CTRV), ``yaw_accel_psd_rad2_s5`` on the yaw acceleration
+    (CTRV). The default sigmas apply when an observation does not bring its own. The gate
+    rejects a measurement whose squared Mahalanobis distance exceeds the chi-square quantile
+    ``gate_probability`` for its dimension (1.0 disables gating); after
+    ``reinit_after_rejections`` consecutive rejections, or once the track is lost, the next
+    measurement re-initialises the filter so a real jump is not gated forever.
+    """
+
+    model: str = "ctrv"  # "ctrv" | "cv"
+    accel_psd_m2_s3: float = 0.2
+    lateral_accel_psd_m2_s3: float = 0.02  # CTRV: across-track, outside the turn model
+    yaw_accel_psd_rad2_s5: float = 0.002
+    pos_sigma_m: float = 0.05
+    vel_sigma_m_s: float = 0.1
+    heading_sigma_rad: float = 0.05
+    yaw_rate_sigma_rad_s: float = 0.05
+    # The CTRV state's angle is the course (direction of motion); a body heading differs from
+    # it by the slip angle, so it is fused only when the car is known not to slip.
+    fuse_heading_as_course: bool = False
+    gate_probability: float = 0.999
+    reinit_after_rejections: int = 5
+    maneuver_q_factor: float = 1000.0  # manoeuvre / quiet process noise (1 disables switching)
+    maneuver_nis_threshold: float = 3.0  # fading-memory NIS per dimension that means "manoeuvre"
+    maneuver_hold_s: float = 1.0
+    nis_memory: float = 0.8  # fading factor of the NIS average (effective window 1/(1-a))
+    stale_after_s: float = 0.5
+    lost_after_s: float = 3.0
+    init_speed_sigma_m_s: float = 10.0  # before the track gives a velocity
+    init_yaw_rate_sigma_rad_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.model not in CAR_MODELS:
+            raise EstimationError(f"CarFilterConfig.model: expected one of {CAR_MODELS}, got {self.model!r}")
+        _check_positive(
+            self,
+            "accel_psd_m2_s3",
+            "lateral_accel_psd_m2_s3",
+            "yaw_accel_psd_rad2_s5",
+            "pos_sigma_m",
+            "vel_sigma_m_s",
+            "heading_sigma_rad",
+            "yaw_rate_sigma_rad_s",
+            "init_speed_sigma_m_s",
+            "init_yaw_rate_sigma_rad_s",
+            "maneuver_nis_threshold",
+            "maneuver_hold_s",
+        )
+        f = self.maneuver_q_factor
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f < 1.0:
+            raise EstimationError(f"CarFilterConfig.maneuver_q_factor: expected a finite number >= 1, got {f!r}")
+        a = self.nis_memory
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 <= a < 1.0:
+            raise EstimationError(f"CarFilterConfig.nis_memory: expected 0 <= a < 1, got {a!r}")
+        p = self.gate_probability
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p <= 1.0:
+            raise EstimationError(f"CarFilterConfig.gate_probability: expected 0 < p <= 1, got {p!r}")
+        n = self.reinit_after_rejections
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise EstimationError(f"CarFilterConfig.reinit_after_rejections: expected an int >= 1, got {n!r}")
+        if not isinstance(self.fuse_heading_as_course, bool):
+            raise EstimationError(
+                f"CarFilterConfig.fuse_heading_as_course: expected a bool, got {self.fuse_heading_as_course!r}"
+            )
+        _check_thresholds(self)
+
+
+@dataclass(frozen=True)
+class VehicleFilterConfig:
+    """The vehicle's 10-state smoother (see `estimation.vehicle_filter` for the model).
+
+    ``tilt_jerk_psd_rad2_s5`` is the white noise on the tilt acceleration of each horizontal
+    axis, ``vert_accel_psd_m2_s3`` on the vertical acceleration; the sigmas are the noise the
+    filter assumes on what the autopilot reports. ``g_m_s2`` must equal the planner's model
+    gravity (the tilt -> acceleration gain of DESIGN.md §2).
+    """
+
+    g_m_s2: float = 9.81
+    pos_sigma_m: float = 0.02
+    vel_sigma_m_s: float = 0.05
+    tilt_sigma_rad: float = 0.01
+    tilt_rate_sigma_rad_s: float = 0.05
+    tilt_jerk_psd_rad2_s5: float = 400.0
+    vert_accel_psd_m2_s3: float = 4.0
+    stale_after_s: float = 0.5
+    lost_after_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, *(f.name for f in fields(self) if f.name not in ("stale_after_s", "lost_after_s")))
+        _check_thresholds(self)
+
+
+@dataclass(frozen=True)
+class EstimationConfig:
+    """Both filters plus the latency compensation rule the companion applies when it queries.
+
+    The filters predict to whatever time they are asked for; the companion asks for
+    ``query_time_s(now, measured one-way latency)``: ``now + measured + latency_s`` when
+    ``compensate_latency``, else ``now`` (DESIGN.md §3, "Setpoints").
+    """
+
+    car: CarFilterConfig = field(default_factory=CarFilterConfig)
+    vehicle: VehicleFilterConfig = field(default_factory=VehicleFilterConfig)
+    compensate_latency: bool = True
+    latency_s: float = 0.0  # fixed one-way latency added to the TIMESYNC estimate (s)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.car, CarFilterConfig) or not isinstance(self.vehicle, VehicleFilterConfig):
+            raise EstimationError("EstimationConfig.car / .vehicle: expected CarFilterConfig / VehicleFilterConfig")
+        if not isinstance(self.compensate_latency, bool):
+            raise EstimationError(
+                f"EstimationConfig.compensate_latency: expected a bool, got {self.compensate_latency!r}"
+            )
+        lat = self.latency_s
+        if isinstance(lat, bool) or not isinstance(lat, (int, float)) or not math.isfinite(lat) or lat < 0:
+            raise EstimationError(f"EstimationConfig.latency_s: expected a finite number >= 0, got {lat!r}")
+
+    def query_time_s(self, now_s: float, measured_latency_s: float = 0.0) -> float:
+        """The time (s) to ask the filters for: now plus the link latency when compensating.
+
+        A non-finite or negative ``measured_latency_s`` (no TIMESYNC yet) counts as zero.
+        """
+        if not self.compensate_latency:
+            return now_s
+        measured = measured_latency_s if math.isfinite(measured_latency_s) and measured_latency_s > 0 else 0.0
+        return now_s + measured + self.latency_s
