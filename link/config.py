@@ -1,0 +1,135 @@
+"""`LinkConfig`: how to reach the autopilot and the car, and how to talk to them (DESIGN.md §5).
+
+Defaults live here and nowhere else. Validation happens on construction, so a bad value fails
+with the key's name before anything opens a socket.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from link.ports import LinkConfigError
+
+AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
+
+# What the companion needs, and at what rate (Hz). MAVLink message ids.
+DEFAULT_STREAM_RATES_HZ = (
+    ("LOCAL_POSITION_NED", 50.0),
+    ("ATTITUDE", 50.0),
+    ("GLOBAL_POSITION_INT", 10.0),
+    ("EXTENDED_SYS_STATE", 2.0),
+    ("SYS_STATUS", 1.0),
+    ("HOME_POSITION", 0.5),
+)
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Link settings.
+
+    Attributes
+    ----------
+    connect : str
+        Autopilot connection string (``udpin:0.0.0.0:14540``, ``udpout:host:port``,
+        ``tcp:host:port``, ``/dev/ttyAMA0:921600``, ``pipe:NAME``).
+    target : str
+        Car connection string; ``""`` means the same link as the autopilot.
+    autopilot : str
+        ``auto`` (from HEARTBEAT.autopilot), ``px4`` or ``ardupilot``.
+    own_sysid : int
+        Our system id; 0 means "the vehicle's" (learned from its heartbeat).
+    own_compid : int
+        Our component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    target_sysid, target_compid : int
+        The car's MAVLink identity.
+    stream_rates_hz : tuple of (message name, Hz)
+        Requested with SET_MESSAGE_INTERVAL once the autopilot is seen.
+    command_timeout_s : float
+        How long to wait for each COMMAND_ACK.
+    command_retries : int
+        Resends after the first attempt (confirmation incremented each time).
+    signing_key_file : str
+        MAVLink 2 signing key (32 raw bytes, 64 hex characters, or a passphrase hashed with
+        SHA-256 like MAVProxy's ``signing setup``); ``""`` means unsigned.
+    setpoint_rate_hz : float
+        SET_POSITION_TARGET_LOCAL_NED rate, at least 20 Hz.
+    tlog_path : str
+        Record raw traffic here (pymavlink .tlog); ``""`` means no recording.
+    heartbeat_rate_hz : float
+        Our HEARTBEAT rate (1 Hz by MAVLink convention).
+    offboard_prestream_s : float
+        PX4: how long setpoints stream before the switch to OFFBOARD.
+    """
+
+    connect: str = "udpin:0.0.0.0:14540"
+    target: str = ""
+    autopilot: str = "auto"
+    own_sysid: int = 0
+    own_compid: int = 191
+    target_sysid: int = 2
+    target_compid: int = 1
+    stream_rates_hz: tuple = DEFAULT_STREAM_RATES_HZ
+    command_timeout_s: float = 1.0
+    command_retries: int = 3
+    signing_key_file: str = ""
+    setpoint_rate_hz: float = 50.0
+    tlog_path: str = ""
+    heartbeat_rate_hz: float = 1.0
+    offboard_prestream_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            want = {"str": str, "int": int, "float": (int, float), "tuple": tuple}[f.type]
+            if isinstance(value, bool) or not isinstance(value, want):
+                raise LinkConfigError(f"link.{f.name}: expected {f.type}, got {value!r}")
+        if not self.connect:
+            raise LinkConfigError("link.connect: must not be empty")
+        if self.autopilot not in AUTOPILOT_CHOICES:
+            raise LinkConfigError(f"link.autopilot: expected one of {AUTOPILOT_CHOICES}, got {self.autopilot!r}")
+        for name, lo in (("own_sysid", 0), ("own_compid", 1), ("target_sysid", 1), ("target_compid", 0)):
+            value = getattr(self, name)
+            if not lo <= value <= 255:
+                raise LinkConfigError(f"link.{name}: expected {lo}..255, got {value}")
+        if not (math.isfinite(self.command_timeout_s) and self.command_timeout_s > 0.0):
+            raise LinkConfigError(f"link.command_timeout_s: expected > 0, got {self.command_timeout_s}")
+        if not 0 <= self.command_retries <= 20:
+            raise LinkConfigError(f"link.command_retries: expected 0..20, got {self.command_retries}")
+        if not (math.isfinite(self.setpoint_rate_hz) and self.setpoint_rate_hz >= 20.0):
+            raise LinkConfigError(f"link.setpoint_rate_hz: expected >= 20 Hz, got {self.setpoint_rate_hz}")
+        if not (math.isfinite(self.heartbeat_rate_hz) and self.heartbeat_rate_hz > 0.0):
+            raise LinkConfigError(f"link.heartbeat_rate_hz: expected > 0, got {self.heartbeat_rate_hz}")
+        if not (math.isfinite(self.offboard_prestream_s) and self.offboard_prestream_s >= 0.0):
+            raise LinkConfigError(f"link.offboard_prestream_s: expected >= 0, got {self.offboard_prestream_s}")
+        for i, item in enumerate(self.stream_rates_hz):
+            ok = (
+                isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
+                and isinstance(item[1], (int, float)) and not isinstance(item[1], bool)
+                and math.isfinite(item[1]) and item[1] >= 0.0
+            )
+            if not ok:
+                raise LinkConfigError(f"link.stream_rates_hz[{i}]: expected (message name, Hz >= 0), got {item!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict, path: str = "link") -> "LinkConfig":
+        """Build from a parsed YAML mapping; unknown keys are errors naming the key path."""
+        if not isinstance(data, dict):
+            raise LinkConfigError(f"{path}: expected a mapping, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise LinkConfigError(f"{path}.{unknown[0]}: unknown key")
+        values = dict(data)
+        if "stream_rates_hz" in values and isinstance(values["stream_rates_hz"], dict):
+            values["stream_rates_hz"] = tuple((str(k), v) for k, v in values["stream_rates_hz"].items())
+        return cls(**values)
+
+    @property
+    def target_connect(self) -> str:
+        """The car's connection string (the autopilot's when ``target`` is empty)."""
+        return self.target or self.connect
+
+    @property
+    def car_on_autopilot_link(self) -> bool:
+        return not self.target or self.target == self.connect

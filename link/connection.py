@@ -1,0 +1,335 @@
+"""Connection strings, byte transports and the live MAVLink connection (DESIGN.md §5).
+
+Accepted strings, as MAVProxy and MAVSDK users type them:
+
+- ``udpin:HOST:PORT`` / ``udp:HOST:PORT`` / ``udp://HOST:PORT`` / ``udpin://HOST:PORT``: listen
+  (HOST may be empty: ``udp://:14540``), answer whoever talks to us;
+- ``udpout:HOST:PORT`` / ``udpout://HOST:PORT``: send to a listener;
+- ``tcp:HOST:PORT`` / ``tcp://HOST:PORT``: connect to a TCP server;
+- ``/dev/ttyAMA0:921600``, ``/dev/ttyUSB0,57600``, ``serial:///dev/ttyUSB0:57600``: serial;
+- ``pipe:NAME``: an in-process byte pipe registered with `register_pipe` (tests, lock-step).
+
+`MavlinkConnection` owns one transport and one `link.codec.Codec`; it sends our HEARTBEAT,
+records a .tlog, and hands every decoded message to the handlers that claim its source.
+Packets nobody claims are ignored and counted per (sysid, compid), logged once per source.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections import Counter, deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from link import codec as _codec
+from link.messages import Decoder
+from link.ports import Clock, ConnectionStringError, LinkError
+from link.signing import signing_timestamp
+
+_log = logging.getLogger("link")
+
+MAV_TYPE_ONBOARD_CONTROLLER = _codec.const("MAV_TYPE_ONBOARD_CONTROLLER")
+MAV_AUTOPILOT_INVALID = _codec.const("MAV_AUTOPILOT_INVALID")
+MAV_STATE_ACTIVE = _codec.const("MAV_STATE_ACTIVE")
+
+
+# ------------------------------------------------------------------------ connection strings
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """A parsed connection string. ``kind``: udpin, udpout, tcp, serial or pipe."""
+
+    kind: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+    name: str = ""
+
+    @property
+    def address(self) -> str:
+        if self.kind == "serial":
+            return self.device
+        if self.kind == "pipe":
+            return self.name
+        return f"{self.host}:{self.port}"
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device}:{self.baud}"
+        return f"{self.kind}:{self.address}"
+
+
+_SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcp": "tcp", "serial": "serial", "pipe": "pipe"}
+_HOST_RE = re.compile(r"^[A-Za-z0-9_.\-]*$")
+
+
+def _port(text: str, original: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 65535:
+        raise ConnectionStringError(f"connection {original!r}: port must be 1..65535, got {text!r}")
+    return int(text)
+
+
+def _serial(rest: str, original: str) -> ConnectionSpec:
+    device, sep, baud = rest.rpartition(":") if ":" in rest else rest.rpartition(",")
+    if not sep:
+        device, baud = rest, "57600"
+    if not device.startswith("/") and not device.upper().startswith("COM"):
+        raise ConnectionStringError(f"connection {original!r}: serial device must be a path like /dev/ttyAMA0")
+    if not baud.isdigit() or int(baud) <= 0:
+        raise ConnectionStringError(f"connection {original!r}: baud rate must be a positive integer, got {baud!r}")
+    return ConnectionSpec("serial", device=device, baud=int(baud))
+
+
+def parse_connection_string(text: str) -> ConnectionSpec:
+    """Parse a MAVProxy/MAVSDK-style connection string (forms in the module docstring).
+
+    Raises
+    ------
+    ConnectionStringError
+        Anything else, with a message naming the string and the accepted forms.
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ConnectionStringError(f"connection string must be a non-empty string, got {text!r}")
+    s = text.strip()
+    if s.startswith("/"):
+        return _serial(s, text)
+    scheme, sep, rest = s.partition(":")
+    if not sep or scheme.lower() not in _SCHEMES:
+        raise ConnectionStringError(
+            f"connection {text!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
+            f"/dev/DEVICE:BAUD or pipe:NAME"
+        )
+    kind = _SCHEMES[scheme.lower()]
+    if rest.startswith("//"):
+        rest = rest[2:]
+    if kind == "serial":
+        return _serial(rest, text)
+    if kind == "pipe":
+        if not rest or not re.fullmatch(r"[A-Za-z0-9_.\-]+", rest):
+            raise ConnectionStringError(f"connection {text!r}: pipe name must be letters, digits, _ . -")
+        return ConnectionSpec("pipe", name=rest)
+    host, sep, port = rest.rpartition(":")
+    if not sep:
+        raise ConnectionStringError(f"connection {text!r}: expected {scheme}:HOST:PORT")
+    if not _HOST_RE.match(host):
+        raise ConnectionStringError(f"connection {text!r}: bad host {host!r}")
+    if not host:
+        if kind != "udpin":
+            raise ConnectionStringError(f"connection {text!r}: {kind} needs a host")
+        host = "0.0.0.0"
+    return ConnectionSpec(kind, host=host, port=_port(port, text))
+
+
+# ------------------------------------------------------------------------ transports
+class Transport(Protocol):
+    """Bytes in and out, never blocking."""
+
+    def read(self) -> bytes: ...
+
+    def write(self, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class PipeEnd:
+    """One end of an in-process byte pipe: what one end writes, the other reads."""
+
+    def __init__(self, inbox: deque, outbox: deque) -> None:
+        self._inbox, self._outbox = inbox, outbox
+        self.closed = False
+
+    def read(self) -> bytes:
+        return self._inbox.popleft() if self._inbox else b""
+
+    def write(self, data: bytes) -> None:
+        if not self.closed:
+            self._outbox.append(bytes(data))
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def pipe_pair() -> tuple[PipeEnd, PipeEnd]:
+    """Two connected pipe ends (packet boundaries are kept, like UDP)."""
+    a_to_b: deque = deque()
+    b_to_a: deque = deque()
+    return PipeEnd(b_to_a, a_to_b), PipeEnd(a_to_b, b_to_a)
+
+
+_PIPES: dict[str, Transport] = {}
+
+
+def register_pipe(name: str, transport: Transport) -> None:
+    """Make ``pipe:NAME`` open ``transport`` (an object with read/write/close)."""
+    _PIPES[name] = transport
+
+
+def unregister_pipe(name: str) -> None:
+    _PIPES.pop(name, None)
+
+
+def open_transport(spec: ConnectionSpec | str) -> Transport:
+    """Open the transport a connection string names (sockets via mavutil, pipes in process)."""
+    if isinstance(spec, str):
+        spec = parse_connection_string(spec)
+    if spec.kind == "pipe":
+        try:
+            return _PIPES[spec.name]
+        except KeyError:
+            raise LinkError(f"no pipe named {spec.name!r} is registered") from None
+    return _codec.MavutilTransport(spec.kind, spec.address, baud=spec.baud or 57600)
+
+
+# ------------------------------------------------------------------------ the connection
+class Handler(Protocol):
+    """Something that consumes decoded messages from chosen sources."""
+
+    def wants(self, sysid: int, compid: int, msg_type: str) -> bool: ...
+
+    def handle(self, decoded, msg_type: str, sysid: int, compid: int) -> None: ...
+
+
+class TlogWriter:
+    """Raw traffic in pymavlink .tlog format: 8-byte big-endian usec, then the packet.
+
+    The stamp is ``epoch_s + clock.now()`` so a lock-step run writes simulated time.
+    """
+
+    def __init__(self, path: str | Path, clock: Clock, epoch_s: float = 0.0) -> None:
+        try:
+            self._f = open(path, "ab")
+        except OSError as exc:
+            raise LinkError(f"cannot open tlog {path}: {exc.strerror}") from exc
+        self._clock, self._epoch_s = clock, epoch_s
+
+    def write(self, packet: bytes) -> None:
+        self._f.write(_codec.tlog_record(int((self._epoch_s + self._clock.now()) * 1e6), packet))
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class MavlinkConnection:
+    """One MAVLink link: transport + codec + our heartbeat + dispatch to handlers.
+
+    Parameters
+    ----------
+    transport : Transport or str
+        An open transport or a connection string.
+    clock : Clock
+        Arrival timestamps and the heartbeat schedule.
+    sysid, compid : int
+        Our identity (sysid may be changed later with `set_sysid`, e.g. to the vehicle's).
+    signing_key : bytes or None
+        32-byte MAVLink 2 signing key; when set, unsigned packets are rejected and counted.
+    tlog_path : str or None
+        Record all raw traffic there.
+    heartbeat_rate_hz : float
+        Our HEARTBEAT rate (0 disables it).
+    unix_time_s : float
+        Wall-clock time now, for the signing timestamp and .tlog stamps (the caller reads the
+        wall clock; tests pass a constant).
+    """
+
+    def __init__(
+        self,
+        transport: Transport | str,
+        clock: Clock,
+        sysid: int = 1,
+        compid: int = 191,
+        signing_key: bytes | None = None,
+        tlog_path: str | Path | None = None,
+        heartbeat_rate_hz: float = 1.0,
+        unix_time_s: float = 0.0,
+    ) -> None:
+        self.clock = clock
+        self.transport = open_transport(transport) if isinstance(transport, str) else transport
+        self.codec = _codec.Codec(sysid, compid)
+        self.decoder = Decoder()
+        if signing_key is not None:
+            self.codec.enable_signing(signing_key, link_id=0, initial_timestamp=signing_timestamp(unix_time_s))
+        self._tlog = TlogWriter(tlog_path, clock, epoch_s=unix_time_s) if tlog_path else None
+        self._handlers: list[Handler] = []
+        self.ignored_sources: Counter = Counter()
+        self._hb_period_s = 1.0 / heartbeat_rate_hz if heartbeat_rate_hz > 0 else math.inf
+        self._next_hb_s = -math.inf
+        self.closed = False
+
+    # -- identity / dialect
+    def set_sysid(self, sysid: int) -> None:
+        self.codec.set_source(sysid, self.codec.compid)
+
+    def set_flavour(self, flavour) -> None:
+        self.codec.set_flavour(flavour)
+
+    def add_handler(self, handler: Handler) -> None:
+        if handler not in self._handlers:
+            self._handlers.append(handler)
+
+    def remove_handler(self, handler: Handler) -> None:
+        if handler in self._handlers:
+            self._handlers.remove(handler)
+
+    # -- I/O
+    def send(self, name: str, *args, **kwargs) -> None:
+        """Encode and send one message now (and record it)."""
+        if self.closed:
+            raise LinkError("connection is closed")
+        packet = self.codec.encode(name, *args, **kwargs)
+        self.transport.write(packet)
+        if self._tlog is not None:
+            self._tlog.write(packet)
+
+    def send_heartbeat(self) -> None:
+        self.send("HEARTBEAT", MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+
+    def poll(self, max_reads: int = 1000) -> int:
+        """Send the heartbeat when due, read everything available, dispatch. Returns #messages."""
+        if self.closed:
+            return 0
+        now = self.clock.now()
+        if now >= self._next_hb_s:
+            self._next_hb_s = now + self._hb_period_s
+            self.send_heartbeat()
+        n = 0
+        for _ in range(max_reads):
+            data = self.transport.read()
+            if not data:
+                break
+            t = self.clock.now()
+            for msg in self.codec.parse(data):
+                if self._tlog is not None:
+                    self._tlog.write(_codec.raw_bytes(msg))
+                n += self._dispatch(msg, t)
+        return n
+
+    def _dispatch(self, msg, t_arrival_s: float) -> int:
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        takers = [h for h in self._handlers if h.wants(src[0], src[1], kind)]
+        if not takers:
+            if src not in self.ignored_sources:
+                _log.info("ignoring MAVLink from unconfigured system %d/%d (counted)", *src)
+            self.ignored_sources[src] += 1
+            return 0
+        decoded = self.decoder.decode(msg, t_arrival_s)
+        if decoded is None:
+            return 0
+        for h in takers:
+            h.handle(decoded, kind, src[0], src[1])
+        return 1
+
+    @property
+    def ignored_count(self) -> int:
+        return sum(self.ignored_sources.values())
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.transport.close()
+        if self._tlog is not None:
+            self._tlog.close()

@@ -1,0 +1,222 @@
+"""The ports `link` offers the companion: `Autopilot`, `TargetSource`, `Clock` (DESIGN.md §5).
+
+Adapters: `link.mavlink_autopilot` (pymavlink), `link.mavsdk_autopilot` (MAVSDK),
+`link.fake_autopilot` (in-process, for unit tests); `link.target_sources` (MAVLink car,
+scripted, recorded log). Everything that waits polls non-blocking and calls
+``clock.sleep(small)``, so with a simulated clock the same code runs in lock-step.
+
+The errors here are `link`'s own (it may not import `companion`); each carries an
+``exit_code`` like `companion.errors.ChaseError` so the CLI can map them in one place.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+# --------------------------------------------------------------------------------------- errors
+class LinkError(Exception):
+    """A MAVLink link failure the operator reads as one line (exit code 1)."""
+
+    exit_code = 1
+
+
+class LinkConfigError(LinkError):
+    """Bad link configuration or connection string, naming the key (exit code 2)."""
+
+    exit_code = 2
+
+
+class ConnectionStringError(LinkConfigError):
+    """A connection string that is not one of the accepted forms."""
+
+
+class NotReady(LinkError):
+    """The autopilot is not (yet) in a state that allows the request."""
+
+
+class CommandTimeout(LinkError):
+    """No COMMAND_ACK arrived for a command after every retry."""
+
+    def __init__(self, command: int, attempts: int, timeout_s: float) -> None:
+        super().__init__(f"command {command}: no COMMAND_ACK after {attempts} attempt(s) of {timeout_s:g} s")
+        self.command = command
+        self.attempts = attempts
+
+
+class CommandDenied(LinkError):
+    """The autopilot answered a command with a MAV_RESULT other than ACCEPTED."""
+
+    def __init__(self, command: int, result: int, text: str = "") -> None:
+        detail = f" ({text})" if text else ""
+        super().__init__(f"command {command} refused by the autopilot: MAV_RESULT {result}{detail}")
+        self.command = command
+        self.result = result
+
+
+class CommandUnsupported(CommandDenied):
+    """MAV_RESULT_UNSUPPORTED: the autopilot does not know the command."""
+
+
+class CommandFailed(CommandDenied):
+    """MAV_RESULT_FAILED: the command was valid but executing it failed."""
+
+
+class ModeChangeFailed(LinkError):
+    """The mode change was accepted but the autopilot never reported the new mode."""
+
+
+class InvalidSetpoint(LinkError, ValueError):
+    """A setpoint with no field, a wrong shape, or a non-finite value (nothing was sent)."""
+
+
+class OperatorTookOver(LinkError):
+    """The mode was changed by RC/GCS while we were in control: we stop commanding."""
+
+
+# --------------------------------------------------------------------------------------- values
+class Flavour(str, enum.Enum):
+    """Which autopilot dialect and mode table applies (from HEARTBEAT.autopilot)."""
+
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE from EXTENDED_SYS_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+_NAN3 = np.full(3, math.nan)
+
+
+def _nan3() -> np.ndarray:
+    return _NAN3.copy()
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Latest vehicle state in the planner's frame (local ENU around the EKF origin, SI).
+
+    ``tilt`` is the paper's ``(theta, dtheta, phi, dphi)`` (DESIGN.md §2) from ATTITUDE via
+    `link.frames.paper_tilt_from_attitude`. NaN means "not received yet". ``t_*_s`` are
+    arrival times on the injected clock; ``home_enu_m`` is HOME_POSITION in the local frame.
+    """
+
+    t_s: float
+    connected: bool
+    flavour: Flavour | None
+    armed: bool
+    mode: str
+    landed_state: LandedState
+    in_control: bool
+    operator_took_over: bool
+    t_position_s: float = math.nan
+    position_enu_m: np.ndarray = field(default_factory=_nan3)
+    velocity_enu_m_s: np.ndarray = field(default_factory=_nan3)
+    t_attitude_s: float = math.nan
+    roll_rad: float = math.nan
+    pitch_rad: float = math.nan
+    yaw_enu_rad: float = math.nan
+    tilt: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
+    battery_voltage_v: float = math.nan
+    battery_remaining_pct: float = math.nan
+    home_enu_m: np.ndarray = field(default_factory=_nan3)
+    origin_lat_deg: float = math.nan
+    origin_lon_deg: float = math.nan
+    origin_alt_m: float = math.nan
+    link_latency_s: float = math.nan
+
+
+@dataclass(frozen=True)
+class TargetObservation:
+    """One car state from a `TargetSource`, local ENU metres around the vehicle's origin.
+
+    ``t_s`` is when the state was valid on our clock (arrival time, or the sender's time
+    mapped to our clock when known); ``t_arrival_s`` the arrival on our clock; ``t_sender_s``
+    the sender's own timestamp (NaN when the message has none). ``velocity_enu_m_s`` and
+    ``heading_rad`` (ENU, from +x counter-clockwise) are NaN when the source does not send them.
+    """
+
+    t_s: float
+    t_arrival_s: float
+    t_sender_s: float
+    position_enu_m: np.ndarray
+    velocity_enu_m_s: np.ndarray
+    heading_rad: float
+    source: str
+
+
+# --------------------------------------------------------------------------------------- ports
+@runtime_checkable
+class Clock(Protocol):
+    """The run's one clock (`companion.clock.RealClock` / `SimClock` satisfy it)."""
+
+    def now(self) -> float: ...
+
+    def sleep(self, duration_s: float) -> None: ...
+
+
+@runtime_checkable
+class Autopilot(Protocol):
+    """A flight controller we command (DESIGN.md §5). Every method returns when done or raises."""
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Block (through the clock) until heartbeat and a valid local position; NotReady after."""
+
+    def poll(self) -> None:
+        """Read whatever arrived, send periodic traffic (heartbeat, TIMESYNC); never blocks."""
+
+    def arm(self) -> None: ...
+
+    def disarm(self, force: bool = False) -> None: ...
+
+    def takeoff(self, alt_m: float) -> None: ...
+
+    def land(self) -> None: ...
+
+    def hold(self) -> None: ...
+
+    def return_to_launch(self) -> None: ...
+
+    def start_offboard(self) -> None:
+        """PX4: pre-stream setpoints, then OFFBOARD; ArduPilot: GUIDED."""
+
+    def stop_offboard(self) -> None:
+        """Stop commanding (we no longer claim control; no mode change)."""
+
+    def send_setpoint(
+        self,
+        position_enu_m=None,
+        velocity_enu_m_s=None,
+        accel_enu_m_s2=None,
+        yaw_rad: float | None = None,
+        yaw_rate_rad_s: float | None = None,
+    ) -> None: ...
+
+    def telemetry(self) -> Telemetry: ...
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class TargetSource(Protocol):
+    """Where the car's state comes from (DESIGN.md §5)."""
+
+    def drain(self) -> list[TargetObservation]:
+        """Every observation that arrived since the last call, oldest first (never blocks)."""
+
+    def latest(self) -> TargetObservation | None:
+        """The newest observation seen so far (None before the first)."""
+
+    def close(self) -> None: ...
