@@ -81,8 +81,12 @@ class CostConfig:
 class SolverConfig:
     """PIQP settings and the per-cycle time budget."""
 
+    # PIQP's defaults leave ~1e-3 rad first-input errors near saturation; these keep the first
+    # input within ~3e-5 rad of a 1e-10 solve (tests/unit/test_mpc.py checks against OSQP).
     eps_abs: float = 1.0e-7
     eps_rel: float = 1.0e-8
+    eps_duality_gap_abs: float = 1.0e-6
+    eps_duality_gap_rel: float = 1.0e-7
     max_iter: int = 60
     time_budget_s: float = 0.05  # a solve slower than this is "late": fall back
 

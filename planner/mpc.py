@@ -2,7 +2,9 @@
 
 Decision vector, stage by stage so PIQP's sparse solver sees the multistage structure::
 
-    z = [x_0, u_0 | x_1, u_1, s_1 | ... | x_{N-1}, u_{N-1}, s_{N-1} | x_N, s_N, s_f]
+    z = [u_0, x_1, s_1 | u_1, x_2, s_2 | ... | u_{N-1}, x_N, s_N | s_f]
+
+(``x_0`` is the measured state, not a variable: it enters the first dynamics row's right-hand side.)
 
 ``s_k`` (5 per stage) soften the stage's state boxes (horizontal speed, vertical speed, tilt,
 tilt rate, altitude) and ``s_f`` the terminal polygon (DESIGN.md §3): a regular M-gon inscribed
@@ -76,19 +78,18 @@ class TrackingMpc:
     # ----------------------------------------------------------------------------- layout
     def _layout(self) -> None:
         n = self.n
+        # Index of x_k (k = 1..N; row 0 unused: x_0 is data), u_k (k = 0..N-1), s_k (k = 1..N).
         self.ix = np.zeros((n + 1, NX), dtype=int)
         self.iu = np.zeros((n, NU), dtype=int)
-        self.isl = np.zeros((n + 1, NS), dtype=int)  # row 0 unused (x_0 is given)
+        self.isl = np.zeros((n + 1, NS), dtype=int)
         k_off = 0
-        for k in range(n + 1):
-            self.ix[k] = np.arange(k_off, k_off + NX)
+        for k in range(n):
+            self.iu[k] = np.arange(k_off, k_off + NU)
+            k_off += NU
+            self.ix[k + 1] = np.arange(k_off, k_off + NX)
             k_off += NX
-            if k < n:
-                self.iu[k] = np.arange(k_off, k_off + NU)
-                k_off += NU
-            if k >= 1:
-                self.isl[k] = np.arange(k_off, k_off + NS)
-                k_off += NS
+            self.isl[k + 1] = np.arange(k_off, k_off + NS)
+            k_off += NS
         self.isf = k_off
         self.nz = k_off + 1
 
@@ -109,7 +110,7 @@ class TrackingMpc:
         pdiag = np.zeros(nz)
         self._q_stage = q
         self._q_term = q * cost.terminal_factor
-        for k in range(n + 1):
+        for k in range(1, n + 1):
             pdiag[self.ix[k]] = self._q_term if k == n else q
         for k in range(n):
             pdiag[self.iu[k]] = r
@@ -119,9 +120,10 @@ class TrackingMpc:
         self._c = np.zeros(nz)
         self._c[self.isl[1:].ravel()] = cost.slack_l1
         self._c[self.isf] = cost.slack_l1
-        self._c_u = np.tile(-r * m.u_hover, n)  # (u - u_hover)' R (u - u_hover) linear part
+        self._c[self.iu.ravel()] = np.tile(-r * m.u_hover, n)  # (u - u_hover)' R (u - u_hover)
+        self._ix_flat = self.ix[1:].ravel()
 
-        # Equalities: x_0 = x_init; x_{k+1} - A x_k - B u_k = c.
+        # Equalities: x_1 - B u_0 = A x_0 + c; x_{k+1} - A x_k - B u_k = c.
         rows, cols, vals = [], [], []
 
         def put(r0, cidx, block):
@@ -130,15 +132,15 @@ class TrackingMpc:
             cols.extend(cidx[cc])
             vals.extend(block[rr, cc])
 
-        put(0, self.ix[0], np.eye(NX))
         for k in range(n):
-            r0 = NX * (k + 1)
+            r0 = NX * k
             put(r0, self.ix[k + 1], np.eye(NX))
-            put(r0, self.ix[k], -m.a)
+            if k > 0:
+                put(r0, self.ix[k], -m.a)
             put(r0, self.iu[k], -m.b)
-        n_eq = NX * (n + 1)
+        n_eq = NX * n
         self._a_eq = sp.csc_matrix((vals, (rows, cols)), shape=(n_eq, nz))
-        self._b_eq = np.concatenate([np.zeros(NX), np.tile(m.c, n)])
+        self._b_eq = np.tile(m.c, n)
 
         # Softened inequalities, stage by stage: x_i -/+ s <= / >= bound.
         rows, cols, vals, hl, hu = [], [], [], [], []
@@ -214,6 +216,8 @@ class TrackingMpc:
         s = self.solver.settings
         s.eps_abs = cfg.solver.eps_abs
         s.eps_rel = cfg.solver.eps_rel
+        s.eps_duality_gap_abs = cfg.solver.eps_duality_gap_abs
+        s.eps_duality_gap_rel = cfg.solver.eps_duality_gap_rel
         s.max_iter = cfg.solver.max_iter
         s.verbose = False
         s.compute_timings = False
@@ -243,11 +247,10 @@ class TrackingMpc:
             raise PlanningError(f"mpc.solve: terminal radius must be positive, got {bf_radius_m}")
 
         c = self._c
-        qref = reference * self._q_stage
+        qref = reference[1:] * self._q_stage
         qref[-1] = reference[-1] * self._q_term
-        c[self.ix.ravel()] = -qref.ravel()
-        c[self.iu.ravel()] = self._c_u
-        self._b_eq[:NX] = x0
+        c[self._ix_flat] = -qref.ravel()
+        self._b_eq[:NX] = self.model.a @ x0 + self.model.c
         self._hu[self._term_rows] = self._normals @ car_p_m + bf_radius_m * self._apothem_factor
 
         t_start = time.perf_counter()
@@ -260,7 +263,9 @@ class TrackingMpc:
         ok = status == piqp.PIQP_SOLVED and np.all(np.isfinite(z))
         if not ok:
             return QpSolution(False, str(status), None, None, math.inf, iterations, solve_time)
-        states = z[self.ix]
+        states = np.empty((n + 1, NX))
+        states[0] = x0
+        states[1:] = z[self.ix[1:]]
         inputs = z[self.iu]
         slacks = np.concatenate([z[self.isl[1:].ravel()], [z[self.isf]]])
         return QpSolution(True, "solved", states, inputs, float(np.max(slacks)), iterations, solve_time)

@@ -32,7 +32,7 @@ def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
     keep[mpc.isf] = False
     a_eq = mpc._a_eq.tocsc()[:, keep]
     b_eq = mpc._b_eq.copy()
-    b_eq[:10] = x0
+    b_eq[:10] = mpc.model.a @ x0 + mpc.model.c
     g = mpc._g.tocsc()[:, keep]
     hu = mpc._hu.copy()
     hu[mpc._term_rows] = mpc._normals @ car_p + radius * mpc._apothem_factor
