@@ -1,0 +1,364 @@
+"""A PX4-like cascaded multicopter controller for the simulated vehicle (DESIGN.md §6).
+
+Structure of PX4's ``PositionControl`` / ``AttitudeControl`` / rate controller / mixer:
+
+- position P -> velocity setpoint (+ velocity feed-forward), limited per MPC_XY_VEL_MAX and
+  MPC_Z_VEL_MAX;
+- velocity PID -> acceleration (+ acceleration feed-forward) -> thrust vector, tilt-limited
+  (vertical thrust has priority) and thrust-limited, with anti-windup;
+- thrust direction + yaw -> attitude setpoint; attitude P on the quaternion error with
+  PX4's reduced-attitude yaw weighting (roll/pitch before yaw) and yaw-rate feed-forward;
+- body-rate P -> torques (with the gyroscopic term) -> X mixer that keeps roll/pitch
+  authority first, then thrust, then yaw.
+
+Setpoint fields follow MAVLink's type_mask: any may be absent (NaN). Per axis: position given
+-> position control with the velocity as feed-forward; velocity only -> velocity control;
+acceleration only -> open-loop acceleration; nothing -> hold the position the axis had when
+the setpoint arrived. The position/velocity loop runs every ``gains.outer_period_s``, the
+attitude and rate loops at every physics step. The controller sees the true state (a mock
+autopilot with a perfect estimator).
+"""
+
+from __future__ import annotations
+
+import math
+
+from sitl_mock.params import GRAVITY_M_S2, QuadParams
+from sitl_mock.quadrotor import PITCH_SIGNS, ROLL_SIGNS, YAW_SIGNS, QuadrotorBody
+
+_NAN = math.nan
+# Hold ("brake"): below this horizontal speed the position to hold is latched.
+_BRAKE_LATCH_SPEED_M_S = 0.3
+# On the ground, an upward velocity setpoint faster than this means "take off".
+_TAKEOFF_SPEED_M_S = 0.1
+# Deceleration the position loop plans with along z (well inside the thrust margin).
+_BRAKE_Z_M_S2 = 3.0
+
+
+def _qmul(a: tuple, b: tuple) -> tuple:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _quat_from_axes(x: tuple, y: tuple, z: tuple) -> tuple:
+    """Quaternion of the rotation whose matrix has columns x, y, z (Shepperd's method)."""
+    m00, m10, m20 = x
+    m01, m11, m21 = y
+    m02, m12, m22 = z
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    if m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    if m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+
+
+def attitude_from_thrust_and_yaw(fx: float, fy: float, fz: float, yaw_rad: float) -> tuple:
+    """Attitude quaternion (w, x, y, z) whose body -z points along the specific force ``f`` [NED].
+
+    PX4's ``bodyzToAttitude``: body z = -f/|f|, body x in the plane of the yaw heading.
+    """
+    n = math.sqrt(fx * fx + fy * fy + fz * fz)
+    zx, zy, zz = -fx / n, -fy / n, -fz / n
+    cx, cy = -math.sin(yaw_rad), math.cos(yaw_rad)  # y axis of the yaw-only frame
+    # x_B = y_C x z_B
+    xx, xy, xz = cy * zz, -cx * zz, cx * zy - cy * zx
+    xn = math.sqrt(xx * xx + xy * xy + xz * xz)
+    if xn < 1e-9:
+        # Thrust horizontal along y_C: any x perpendicular works; keep North-ish.
+        xx, xy, xz, xn = 0.0, 0.0, 1.0, 1.0
+    xx, xy, xz = xx / xn, xy / xn, xz / xn
+    # y_B = z_B x x_B
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    return _quat_from_axes((xx, xy, xz), (yx, yy, yz), (zx, zy, zz))
+
+
+class CascadedController:
+    """PX4-like position/velocity/attitude/rate cascade producing rotor thrust commands [N].
+
+    Parameters
+    ----------
+    params : the nominal vehicle the controller is tuned for (mass, inertia, limits, gains).
+    """
+
+    def __init__(self, params: QuadParams) -> None:
+        self.params = params
+        g = params.gains
+        self._kp = (g.pos_p_xy_1_s, g.pos_p_xy_1_s, g.pos_p_z_1_s)
+        self._kv = (g.vel_p_xy_1_s, g.vel_p_xy_1_s, g.vel_p_z_1_s)
+        self._ki = (g.vel_i_xy_1_s2, g.vel_i_xy_1_s2, g.vel_i_z_1_s2)
+        self._kd = (g.vel_d_xy, g.vel_d_xy, g.vel_d_z)
+        self._i_lim = g.vel_i_limit_m_s2
+        self._outer_period = g.outer_period_s
+        self._k_att = g.att_p_rp_1_s
+        self._yaw_w = min(max(g.att_p_yaw_1_s / g.att_p_rp_1_s, 0.0), 1.0)
+        self._k_rate = (g.rate_p_rp_1_s, g.rate_p_rp_1_s, g.rate_p_yaw_1_s)
+        self._m = params.mass_kg
+        self._j = tuple(float(i) for i in params.inertia_kg_m2)
+        self._d4 = 4.0 * params.arm_length_m / math.sqrt(2.0)
+        self._km4 = 4.0 * params.yaw_moment_m
+        self._f_max = params.max_thrust_n / 4.0
+        self._acc_max = params.max_thrust_n / params.mass_kg
+        self._acc_min = params.min_thrust_ratio * self._acc_max
+        self._tan_tilt = math.tan(params.max_tilt_rad)
+        # Half the deceleration the tilt limit allows: leaves margin for drag and altitude hold.
+        self._brake_xy = 0.5 * GRAVITY_M_S2 * self._tan_tilt
+        self._vmax_xy = params.max_vel_xy_m_s
+        self._vmax_z = params.max_vel_z_m_s
+        self._rmax = (params.max_rate_rp_rad_s, params.max_rate_rp_rad_s, params.max_rate_yaw_rad_s)
+        self.f_cmd = [0.0, 0.0, 0.0, 0.0]
+        self._pos_sp = [_NAN, _NAN, _NAN]
+        self._vel_sp = [_NAN, _NAN, _NAN]
+        self._vel_ff = [0.0, 0.0, 0.0]
+        self._acc_ff = [0.0, 0.0, 0.0]
+        self._acc_ff_given = [False, False, False]
+        self._yaw_sp = 0.0
+        self._yaw_rate_ff = 0.0
+        self._yaw_integrates = False
+        self._braking = False
+        self._integ = [0.0, 0.0, 0.0]
+        self._since_outer = math.inf
+        self._qd = (1.0, 0.0, 0.0, 0.0)
+        self._thrust_n = 0.0
+
+    # ----------------------------------------------------------------- setpoints
+    def hold(self, body: QuadrotorBody) -> None:
+        """Brake to a stop, then hold the position where the vehicle stopped; hold altitude and yaw."""
+        self.set_target(body, (_NAN, _NAN, body.pz), (0.0, 0.0, _NAN), (_NAN,) * 3, _NAN, _NAN)
+        speed = math.hypot(body.vx, body.vy)
+        self._braking = speed > _BRAKE_LATCH_SPEED_M_S
+        if not self._braking:
+            self._pos_sp[0], self._pos_sp[1] = body.px, body.py
+            self._vel_sp[0] = self._vel_sp[1] = _NAN
+
+    def set_target(
+        self,
+        body: QuadrotorBody,
+        pos: tuple,
+        vel: tuple,
+        acc: tuple,
+        yaw_rad: float,
+        yaw_rate_rad_s: float,
+    ) -> None:
+        """Take a setpoint: three 3-tuples [m, m/s, m/s^2 NED] and yaw [rad], yaw rate [rad/s]; NaN = absent."""
+        p_now = (body.px, body.py, body.pz)
+        self._braking = False
+        for i in range(3):
+            p, v, a = pos[i], vel[i], acc[i]
+            has_p, has_v, has_a = math.isfinite(p), math.isfinite(v), math.isfinite(a)
+            self._acc_ff[i] = a if has_a else 0.0
+            self._acc_ff_given[i] = has_a
+            if has_p:
+                self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = p, _NAN, v if has_v else 0.0
+            elif has_v:
+                self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = _NAN, v, 0.0
+            elif has_a:
+                self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = _NAN, _NAN, 0.0
+            else:
+                # Nothing commanded on this axis: hold where it is (PX4 would reject; holding is safe).
+                self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = p_now[i], _NAN, 0.0
+        # Without a yaw the previous yaw setpoint stays: re-latching the measured yaw at every
+        # setpoint would let the heading random-walk at the setpoint rate.
+        if math.isfinite(yaw_rad):
+            self._yaw_sp = yaw_rad
+        self._yaw_integrates = not math.isfinite(yaw_rad) and math.isfinite(yaw_rate_rad_s)
+        self._yaw_rate_ff = yaw_rate_rad_s if math.isfinite(yaw_rate_rad_s) else 0.0
+        # Run the outer loop at once so a new setpoint acts at the next step.
+        self._since_outer = math.inf
+
+    def reset(self, body: QuadrotorBody) -> None:
+        """Forget integrators and hold the current position and yaw (no braking phase)."""
+        self._integ = [0.0, 0.0, 0.0]
+        self.set_target(body, (body.px, body.py, body.pz), (_NAN,) * 3, (_NAN,) * 3, body.yaw_rad(), _NAN)
+        self._qd = (body.qw, body.qx, body.qy, body.qz)
+        self._thrust_n = self.params.hover_thrust_n
+
+    @property
+    def collective_thrust_n(self) -> float:
+        """The collective thrust the outer loop asks for [N]."""
+        return self._thrust_n
+
+    # ----------------------------------------------------------------- loops
+    def _outer(self, body: QuadrotorBody, dt: float) -> None:
+        p = (body.px, body.py, body.pz)
+        v = (body.vx, body.vy, body.vz)
+        a = (body.ax, body.ay, body.az)
+        if self._braking and math.hypot(body.vx, body.vy) < _BRAKE_LATCH_SPEED_M_S:
+            self._braking = False
+            self._pos_sp[0], self._pos_sp[1] = body.px, body.py
+            self._vel_sp[0] = self._vel_sp[1] = _NAN
+        vsp = [_NAN, _NAN, _NAN]
+        pv = [0.0, 0.0, 0.0]
+        for i in range(3):
+            ps = self._pos_sp[i]
+            if ps == ps:
+                pv[i] = self._kp[i] * (ps - p[i])
+        # Far from the position setpoint the P velocity is capped at what can still be braked
+        # from: v <= sqrt(2 a e). Linear P alone overshoots a 10 m step by metres; PX4 relies on
+        # its trajectory generator for this, which the mock does not have.
+        e_xy = math.hypot(pv[0], pv[1]) / self._kp[0]
+        v_xy = math.hypot(pv[0], pv[1])
+        v_cap = math.sqrt(2.0 * self._brake_xy * e_xy)
+        if v_xy > v_cap:
+            pv[0] *= v_cap / v_xy
+            pv[1] *= v_cap / v_xy
+        v_cap_z = math.sqrt(2.0 * _BRAKE_Z_M_S2 * abs(pv[2]) / self._kp[2])
+        if abs(pv[2]) > v_cap_z:
+            pv[2] = math.copysign(v_cap_z, pv[2])
+        for i in range(3):
+            ps = self._pos_sp[i]
+            if ps == ps:
+                vsp[i] = pv[i] + self._vel_ff[i]
+            else:
+                vsp[i] = self._vel_sp[i]
+        # Velocity limits (PX4 constrains the velocity setpoint, feed-forward included).
+        if vsp[0] == vsp[0] and vsp[1] == vsp[1]:
+            n = math.hypot(vsp[0], vsp[1])
+            if n > self._vmax_xy:
+                vsp[0] *= self._vmax_xy / n
+                vsp[1] *= self._vmax_xy / n
+        if vsp[2] == vsp[2]:
+            vsp[2] = min(max(vsp[2], -self._vmax_z), self._vmax_z)
+
+        acc = [0.0, 0.0, 0.0]
+        ev = [0.0, 0.0, 0.0]
+        integ = self._integ
+        if body.on_ground:
+            integ[0] = integ[1] = integ[2] = 0.0
+            climbing = vsp[2] < -_TAKEOFF_SPEED_M_S if vsp[2] == vsp[2] else self._acc_ff[2] < 0.0
+            if not climbing:
+                # PX4's land detector: landed and not asked to climb -> idle thrust, level.
+                self._qd = attitude_from_thrust_and_yaw(0.0, 0.0, -1.0, self._yaw_sp)
+                self._thrust_n = self._m * self._acc_min
+                return
+        for i in range(3):
+            if vsp[i] == vsp[i]:
+                e = vsp[i] - v[i]
+                ev[i] = e
+                a_ref = self._acc_ff[i]
+                acc[i] = a_ref + self._kv[i] * e + integ[i] + self._kd[i] * (a_ref - a[i])
+            else:
+                acc[i] = self._acc_ff[i]
+
+        # Thrust vector per unit mass, NED; thrust acts upward so its z is negative.
+        fx, fy = acc[0], acc[1]
+        fu_raw = GRAVITY_M_S2 - acc[2]
+        fu = min(max(fu_raw, self._acc_min), self._acc_max)
+        sat_z = fu != fu_raw
+        hn = math.hypot(fx, fy)
+        h_lim = min(fu * self._tan_tilt, math.sqrt(max(self._acc_max * self._acc_max - fu * fu, 0.0)))
+        sat_xy = hn > h_lim
+        if sat_xy:
+            fx *= h_lim / hn
+            fy *= h_lim / hn
+        # Anti-windup: integrate only while the output is not saturated (or the error unwinds it).
+        lim = self._i_lim
+        for i in range(2):
+            if vsp[i] == vsp[i] and (not sat_xy or ev[i] * integ[i] < 0.0):
+                integ[i] = min(max(integ[i] + self._ki[i] * ev[i] * dt, -lim), lim)
+        if vsp[2] == vsp[2] and (not sat_z or (fu_raw < fu) == (ev[2] < 0.0)):
+            integ[2] = min(max(integ[2] + self._ki[2] * ev[2] * dt, -lim), lim)
+
+        if self._yaw_integrates:
+            self._yaw_sp = math.remainder(self._yaw_sp + self._yaw_rate_ff * dt, 2.0 * math.pi)
+        self._qd = attitude_from_thrust_and_yaw(fx, fy, -fu, self._yaw_sp)
+        self._thrust_n = self._m * math.sqrt(fx * fx + fy * fy + fu * fu)
+
+    def _inner(self, body: QuadrotorBody) -> None:
+        q = (body.qw, body.qx, body.qy, body.qz)
+        qw, qx, qy, qz = q
+        qd = self._qd
+        # PX4 AttitudeControl::update: reduced attitude first, yaw blended in with weight yaw_w.
+        ezx, ezy, ezz = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        dw, dx, dy, dz = qd
+        edx, edy, edz = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy)
+        dot = ezx * edx + ezy * edy + ezz * edz
+        cx, cy, cz = ezy * edz - ezz * edy, ezz * edx - ezx * edz, ezx * edy - ezy * edx
+        rw = 1.0 + dot
+        rn = math.sqrt(rw * rw + cx * cx + cy * cy + cz * cz)
+        red_ok = rn > 1e-6
+        if red_ok:
+            r = (rw / rn, cx / rn, cy / rn, cz / rn)
+            red_ok = abs(r[1]) <= 1.0 - 1e-5 and abs(r[2]) <= 1.0 - 1e-5
+        if red_ok:
+            qd_red = _qmul(r, q)
+            mw, mx, my, mz = _qmul((qd_red[0], -qd_red[1], -qd_red[2], -qd_red[3]), qd)
+            if mw < 0.0:
+                mw, mz = -mw, -mz
+            mw = min(max(mw, -1.0), 1.0)
+            mz = min(max(mz, -1.0), 1.0)
+            yw = self._yaw_w
+            qd = _qmul(qd_red, (math.cos(yw * math.acos(mw)), 0.0, 0.0, math.sin(yw * math.asin(mz))))
+        ew, ex, ey, ez = _qmul((qw, -qx, -qy, -qz), qd)
+        k = 2.0 * self._k_att if ew >= 0.0 else -2.0 * self._k_att
+        yr = self._yaw_rate_ff
+        # World-z yaw-rate feed-forward expressed in body axes (third row of R).
+        rsx = k * ex + yr * 2.0 * (qx * qz - qw * qy)
+        rsy = k * ey + yr * 2.0 * (qy * qz + qw * qx)
+        rsz = k * ez + yr * (1.0 - 2.0 * (qx * qx + qy * qy))
+        rmx, rmy, rmz = self._rmax
+        rsx = min(max(rsx, -rmx), rmx)
+        rsy = min(max(rsy, -rmy), rmy)
+        rsz = min(max(rsz, -rmz), rmz)
+
+        wx, wy, wz = body.wx, body.wy, body.wz
+        jx, jy, jz = self._j
+        kr = self._k_rate
+        tx = jx * kr[0] * (rsx - wx) + (jz - jy) * wy * wz
+        ty = jy * kr[1] * (rsy - wy) + (jx - jz) * wz * wx
+        tz = jz * kr[2] * (rsz - wz) + (jy - jx) * wx * wy
+        self._mix(self._thrust_n, tx, ty, tz)
+
+    def _mix(self, thrust: float, tx: float, ty: float, tz: float) -> None:
+        """X mixer with roll/pitch priority: thrust moves to fit, yaw is scaled down to fit."""
+        f_max = self._f_max
+        ax, ay = tx / self._d4, ty / self._d4
+        diff = [ROLL_SIGNS[i] * ax + PITCH_SIGNS[i] * ay for i in range(4)]
+        lo, hi = min(diff), max(diff)
+        spread = hi - lo
+        if spread > f_max:
+            s = f_max / spread
+            diff = [d * s for d in diff]
+            lo, hi = lo * s, hi * s
+        base = min(max(0.25 * thrust, -lo), f_max - hi)
+        yaw = tz / self._km4
+        scale = 1.0
+        f = self.f_cmd
+        for i in range(4):
+            fi = base + diff[i]
+            y = YAW_SIGNS[i] * yaw
+            if y > 0.0 and fi + y > f_max:
+                scale = min(scale, (f_max - fi) / y)
+            elif y < 0.0 and fi + y < 0.0:
+                scale = min(scale, -fi / y)
+            f[i] = fi
+        scale = max(scale, 0.0)
+        for i in range(4):
+            f[i] += scale * YAW_SIGNS[i] * yaw
+
+    def update(self, body: QuadrotorBody, h: float, armed: bool) -> list[float]:
+        """Controller step of ``h`` seconds; returns the rotor thrust commands [N] (all 0 if disarmed)."""
+        f = self.f_cmd
+        if not armed:
+            f[0] = f[1] = f[2] = f[3] = 0.0
+            self._integ = [0.0, 0.0, 0.0]
+            return f
+        self._since_outer += h
+        if self._since_outer >= self._outer_period - 1e-9:
+            dt = self._since_outer if math.isfinite(self._since_outer) else self._outer_period
+            self._since_outer = 0.0
+            self._outer(body, dt)
+        self._inner(body)
+        return f

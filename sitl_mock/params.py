@@ -1,0 +1,163 @@
+"""Physical and controller parameters of the simulated quadrotors (DESIGN.md §6).
+
+The simulator's model is deliberately *not* the planner's LTI model: a rigid body with four
+lagged, saturating motors in an X layout, linear drag and a PX4-like cascaded controller.
+Numbers are plausible values for the two classes of vehicle, not identified from a real one;
+each preset's docstring says where its numbers come from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+GRAVITY_M_S2 = 9.80665
+
+
+class QuadParamsError(ValueError):
+    """A quadrotor parameter set that cannot describe a flyable vehicle."""
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Gains of the PX4-like cascade (names follow PX4's MPC_* / MC_* parameters).
+
+    Position P [1/s] -> velocity PID [1/s, 1/s^2, -] -> acceleration -> thrust vector and
+    attitude -> attitude P [1/s] -> body-rate P [1/s]. The ``*_xy`` gains act on North and East,
+    ``*_z`` on Down. The defaults are stiffer than PX4's stock gains (MPC_XY_P 0.95,
+    MPC_XY_VEL_P_ACC 1.8): the brief asks for centimetre tracking of a feed-forward trajectory,
+    which a well-tuned PX4 vehicle achieves.
+    """
+
+    pos_p_xy_1_s: float = 2.0
+    pos_p_z_1_s: float = 2.0
+    vel_p_xy_1_s: float = 5.0
+    vel_i_xy_1_s2: float = 3.0
+    vel_d_xy: float = 0.05
+    vel_p_z_1_s: float = 6.0
+    vel_i_z_1_s2: float = 3.0
+    vel_d_z: float = 0.0
+    vel_i_limit_m_s2: float = 3.0
+    att_p_rp_1_s: float = 12.0
+    att_p_yaw_1_s: float = 3.0
+    rate_p_rp_1_s: float = 40.0
+    rate_p_yaw_1_s: float = 15.0
+    # Period of the position/velocity loop: PX4 runs it at the estimator rate (~100 Hz); the
+    # attitude and rate loops run at every physics step.
+    outer_period_s: float = 0.01
+
+
+@dataclass(frozen=True)
+class QuadParams:
+    """A multirotor in an X layout (body FRD, motors at +-45 deg, arm length to each motor).
+
+    Attributes
+    ----------
+    mass_kg : total mass.
+    inertia_kg_m2 : diagonal of the inertia tensor (Ixx, Iyy, Izz) about the body FRD axes.
+    arm_length_m : centre-to-motor distance.
+    max_thrust_ratio : total maximum thrust over weight (thrust-to-weight ratio).
+    min_thrust_ratio : the controller's lowest collective thrust in flight, as a fraction of
+        the maximum (PX4 MPC_THR_MIN); motors themselves can go to zero when disarmed.
+    yaw_moment_m : yaw torque per newton of rotor thrust (rotor drag-torque / thrust ratio).
+    max_tilt_rad : tilt limit of the thrust vector (PX4 MPC_TILTMAX_AIR).
+    motor_tau_s : first-order time constant of each rotor's thrust.
+    drag_coeff_n_s_m : linear drag force per m/s of air-relative velocity (all axes).
+    max_vel_xy_m_s, max_vel_z_m_s : velocity-setpoint limits of the controller.
+    max_rate_rp_rad_s, max_rate_yaw_rad_s : body-rate setpoint limits.
+    gains : the cascaded controller's gains.
+    """
+
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]
+    arm_length_m: float
+    max_thrust_ratio: float
+    max_tilt_rad: float
+    motor_tau_s: float
+    drag_coeff_n_s_m: float
+    max_vel_xy_m_s: float
+    max_vel_z_m_s: float
+    min_thrust_ratio: float = 0.08
+    yaw_moment_m: float = 0.016
+    max_rate_rp_rad_s: float = math.radians(220.0)
+    max_rate_yaw_rad_s: float = math.radians(200.0)
+    gains: ControllerGains = field(default_factory=ControllerGains)
+
+    def __post_init__(self) -> None:
+        positive = {
+            "mass_kg": self.mass_kg,
+            "arm_length_m": self.arm_length_m,
+            "motor_tau_s": self.motor_tau_s,
+            "max_vel_xy_m_s": self.max_vel_xy_m_s,
+            "max_vel_z_m_s": self.max_vel_z_m_s,
+            "yaw_moment_m": self.yaw_moment_m,
+            "max_rate_rp_rad_s": self.max_rate_rp_rad_s,
+            "max_rate_yaw_rad_s": self.max_rate_yaw_rad_s,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise QuadParamsError(f"QuadParams.{name} must be a positive number, got {value!r}")
+        if len(self.inertia_kg_m2) != 3 or not all(math.isfinite(i) and i > 0.0 for i in self.inertia_kg_m2):
+            raise QuadParamsError(f"QuadParams.inertia_kg_m2 must be 3 positive numbers, got {self.inertia_kg_m2!r}")
+        if not (math.isfinite(self.max_thrust_ratio) and self.max_thrust_ratio > 1.0):
+            raise QuadParamsError(f"QuadParams.max_thrust_ratio must exceed 1 to hover, got {self.max_thrust_ratio!r}")
+        if not (0.0 <= self.min_thrust_ratio < 1.0 / self.max_thrust_ratio):
+            raise QuadParamsError(
+                f"QuadParams.min_thrust_ratio must be in [0, 1/max_thrust_ratio), got {self.min_thrust_ratio!r}"
+            )
+        if not (0.0 < self.max_tilt_rad < math.pi / 2.0):
+            raise QuadParamsError(f"QuadParams.max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
+        if not (math.isfinite(self.drag_coeff_n_s_m) and self.drag_coeff_n_s_m >= 0.0):
+            raise QuadParamsError(f"QuadParams.drag_coeff_n_s_m must be >= 0, got {self.drag_coeff_n_s_m!r}")
+
+    @property
+    def hover_thrust_n(self) -> float:
+        """Thrust that balances gravity [N]."""
+        return self.mass_kg * GRAVITY_M_S2
+
+    @property
+    def max_thrust_n(self) -> float:
+        """Total maximum thrust of the four rotors [N]."""
+        return self.max_thrust_ratio * self.mass_kg * GRAVITY_M_S2
+
+
+PX4_QUAD = QuadParams(
+    mass_kg=1.5,
+    # The 3DR Iris model of PX4's Gazebo SITL: 1.5 kg, Ixx = Iyy = 0.029125, Izz = 0.055225 kg m^2,
+    # arm ~0.25 m. Thrust-to-weight 2 (PX4's default hover thrust MPC_THR_HOVER = 0.5).
+    inertia_kg_m2=(0.029125, 0.029125, 0.055225),
+    arm_length_m=0.25,
+    max_thrust_ratio=2.0,
+    # PX4 MPC_TILTMAX_AIR default 45 deg; velocity limits MPC_XY_VEL_MAX 12 m/s, MPC_Z_VEL_MAX_UP 3 m/s.
+    max_tilt_rad=math.radians(45.0),
+    # Brushless motors with 10-inch props spin up in a few tens of ms.
+    motor_tau_s=0.02,
+    # Assumed rotor-induced drag: 0.1 m/s^2 of deceleration per m/s of airspeed.
+    drag_coeff_n_s_m=0.15,
+    max_vel_xy_m_s=12.0,
+    max_vel_z_m_s=3.0,
+    yaw_moment_m=0.016,
+)
+"""A ~1.5 kg PX4-class quadrotor (Iris-like)."""
+
+CRAZYFLIE_QUAD = QuadParams(
+    mass_kg=0.030,
+    # Crazyflie 2.x with a battery and a marker deck (~30 g); inertia from Förster's system
+    # identification of the Crazyflie 2.0 (Ixx = Iyy = 1.66e-5, Izz = 2.93e-5 kg m^2), arm 46 mm.
+    inertia_kg_m2=(1.66e-5, 1.66e-5, 2.93e-5),
+    arm_length_m=0.046,
+    # Four ~0.15 N rotors: thrust-to-weight ~2.
+    max_thrust_ratio=2.0,
+    max_tilt_rad=math.radians(35.0),
+    # Small brushed motors and props react faster than the big brushless ones.
+    motor_tau_s=0.015,
+    # Assumed: 0.2 m/s^2 per m/s (small vehicles have relatively more drag).
+    drag_coeff_n_s_m=0.006,
+    max_vel_xy_m_s=3.0,
+    max_vel_z_m_s=1.5,
+    yaw_moment_m=0.006,
+    max_rate_yaw_rad_s=math.radians(120.0),
+)
+"""A ~30 g Crazyflie-class quadrotor."""
+
+QUAD_PRESETS: dict[str, QuadParams] = {"px4": PX4_QUAD, "crazyflie": CRAZYFLIE_QUAD}

@@ -1,0 +1,273 @@
+"""The simulated vehicle others build on: quadrotor + cascaded controller + wind (DESIGN.md §6).
+
+Local frame NED with the origin at home, like a real autopilot's LOCAL_POSITION_NED; the
+ground is the plane ``z = 0`` (``z <= 0`` is at or above it). Time is an argument: the
+vehicle integrates up to the time it is given at a fixed physics step and never reads a clock.
+
+Taking off is a setpoint above the ground while armed; landing is a descending velocity
+setpoint until ground contact (``VehicleTruth.on_ground``); a disarmed vehicle's rotors stop
+(on the ground it rests, in the air it falls).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_mock.controller import CascadedController
+from sitl_mock.params import QuadParams
+from sitl_mock.quadrotor import QuadrotorBody
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+class VehicleSimError(ValueError):
+    """Bad input to the simulated vehicle (time going backwards, malformed setpoint, ...)."""
+
+
+def _vec3_or_none(name: str, value) -> np.ndarray | None:
+    if value is None:
+        return None
+    arr = np.array(value, dtype=float).reshape(-1)
+    if arr.shape != (3,):
+        raise VehicleSimError(f"LocalSetpoint.{name} must have 3 elements, got shape {np.shape(value)}")
+    if np.any(np.isinf(arr)):
+        raise VehicleSimError(f"LocalSetpoint.{name} must be finite (NaN marks an absent axis), got {arr}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class LocalSetpoint:
+    """A SET_POSITION_TARGET_LOCAL_NED-like setpoint; ``None`` (or a NaN element) = not controlled.
+
+    Attributes
+    ----------
+    position_ned_m : (3,) position [m NED]; velocity then acts as feed-forward.
+    velocity_ned_m_s : (3,) velocity [m/s NED].
+    accel_ned_m_s2 : (3,) acceleration feed-forward [m/s^2 NED].
+    yaw_rad : heading [rad, NED: clockwise from North].
+    yaw_rate_rad_s : yaw rate [rad/s]; feed-forward with a yaw, integrated without one.
+    """
+
+    position_ned_m: np.ndarray | None = None
+    velocity_ned_m_s: np.ndarray | None = None
+    accel_ned_m_s2: np.ndarray | None = None
+    yaw_rad: float | None = None
+    yaw_rate_rad_s: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position_ned_m", _vec3_or_none("position_ned_m", self.position_ned_m))
+        object.__setattr__(self, "velocity_ned_m_s", _vec3_or_none("velocity_ned_m_s", self.velocity_ned_m_s))
+        object.__setattr__(self, "accel_ned_m_s2", _vec3_or_none("accel_ned_m_s2", self.accel_ned_m_s2))
+        for name in ("yaw_rad", "yaw_rate_rad_s"):
+            value = getattr(self, name)
+            if value is not None:
+                value = float(value)
+                if math.isinf(value):
+                    raise VehicleSimError(f"LocalSetpoint.{name} must be finite or None, got {value}")
+                object.__setattr__(self, name, value)
+
+
+@dataclass(frozen=True)
+class VehicleTruth:
+    """The vehicle's true state at ``t_s`` (NED, body FRD), as a perfect LOCAL_POSITION_NED + ATTITUDE.
+
+    Attributes
+    ----------
+    t_s : simulated time [s].
+    p_ned_m, v_ned_m_s, a_ned_m_s2 : (3,) position [m], velocity [m/s], acceleration [m/s^2].
+    q_wxyz : (4,) attitude quaternion, body FRD -> NED.
+    roll_rad, pitch_rad, yaw_rad : ZYX Euler angles, as MAVLink ATTITUDE.
+    rates_body_rad_s : (3,) body rates (p, q, r) FRD [rad/s].
+    on_ground : resting on the ground plane.
+    armed : motors armed.
+    thrust_ratio : collective thrust over maximum thrust, in [0, 1].
+    """
+
+    t_s: float
+    p_ned_m: np.ndarray
+    v_ned_m_s: np.ndarray
+    a_ned_m_s2: np.ndarray
+    q_wxyz: np.ndarray
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rates_body_rad_s: np.ndarray
+    on_ground: bool
+    armed: bool
+    thrust_ratio: float
+
+
+class VehicleSim:
+    """Quadrotor under its PX4-like controller, integrated at a fixed step in simulated time.
+
+    Parameters
+    ----------
+    params : vehicle (e.g. ``QUAD_PRESETS["px4"]``); the controller is tuned for the same one.
+    seed : seeds the wind gusts.
+    wind_ned_m_s : constant wind (3,) [m/s NED]; None = still air.
+    physics_dt_s : fixed integration step [s].
+    gust_std_m_s : standard deviation of Ornstein-Uhlenbeck gusts per axis [m/s]; 0 = none.
+    gust_tau_s : correlation time of the gusts [s].
+    controller_params : parameters the controller believes in (default: ``params``), to model a
+        vehicle that differs from its tuning (e.g. a heavier payload).
+    """
+
+    def __init__(
+        self,
+        params: QuadParams,
+        seed: int = 0,
+        wind_ned_m_s=None,
+        physics_dt_s: float = 0.002,
+        gust_std_m_s: float = 0.0,
+        gust_tau_s: float = 2.0,
+        controller_params: QuadParams | None = None,
+    ) -> None:
+        if not (math.isfinite(physics_dt_s) and 0.0 < physics_dt_s <= 0.02):
+            raise VehicleSimError(f"physics_dt_s must be in (0, 0.02] s, got {physics_dt_s!r}")
+        if not (math.isfinite(gust_std_m_s) and gust_std_m_s >= 0.0):
+            raise VehicleSimError(f"gust_std_m_s must be >= 0, got {gust_std_m_s!r}")
+        if not (math.isfinite(gust_tau_s) and gust_tau_s > 0.0):
+            raise VehicleSimError(f"gust_tau_s must be positive, got {gust_tau_s!r}")
+        wind = np.zeros(3) if wind_ned_m_s is None else np.asarray(wind_ned_m_s, dtype=float).reshape(-1)
+        if wind.shape != (3,) or not np.all(np.isfinite(wind)):
+            raise VehicleSimError(f"wind_ned_m_s must be 3 finite numbers, got {wind_ned_m_s!r}")
+        self.params = params
+        self._dt = float(physics_dt_s)
+        self._wind = tuple(float(w) for w in wind)
+        self._gust_std = float(gust_std_m_s)
+        self._gust_tau = float(gust_tau_s)
+        self._rng = np.random.default_rng(seed)
+        self._noise = np.empty((0, 3))
+        self._noise_i = 0
+        self._gust = [0.0, 0.0, 0.0]
+        self._body = QuadrotorBody(params)
+        self._ctrl = CascadedController(controller_params or params)
+        self._armed = False
+        self._t = 0.0
+        self._ctrl.reset(self._body)
+
+    # ----------------------------------------------------------------- state changes
+    def reset(self, t_s: float, p_ned_m, yaw_rad: float = 0.0, airborne: bool = False) -> None:
+        """Place the vehicle at rest at ``t_s``: on the ground disarmed, or hovering armed (``airborne``).
+
+        ``p_ned_m`` (3,) [m NED]; on the ground its z must be 0, airborne it must be above (< 0).
+        """
+        p = np.asarray(p_ned_m, dtype=float).reshape(-1)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise VehicleSimError(f"p_ned_m must be 3 finite numbers, got {p_ned_m!r}")
+        if not (math.isfinite(t_s) and math.isfinite(yaw_rad)):
+            raise VehicleSimError(f"t_s and yaw_rad must be finite, got {t_s!r}, {yaw_rad!r}")
+        if airborne and p[2] >= 0.0:
+            raise VehicleSimError(f"airborne reset needs a position above the ground (z < 0 NED), got z = {p[2]}")
+        if not airborne and p[2] != 0.0:
+            raise VehicleSimError(f"a reset on the ground needs z = 0 (NED), got z = {p[2]}; use airborne=True")
+        rotor = self.params.hover_thrust_n / 4.0 if airborne else 0.0
+        self._body.place(p[0], p[1], p[2], yaw_rad, rotor)
+        self._armed = bool(airborne)
+        self._gust = [0.0, 0.0, 0.0]
+        self._t = float(t_s)
+        self._ctrl.reset(self._body)
+
+    def arm(self) -> None:
+        """Arm the motors; the vehicle holds where it is (on the ground: idles until asked to climb)."""
+        if not self._armed:
+            self._armed = True
+            self._ctrl.reset(self._body)
+
+    def disarm(self) -> None:
+        """Stop the motors (a vehicle in the air falls)."""
+        self._armed = False
+
+    def set_setpoint(self, sp: LocalSetpoint | None) -> None:
+        """Track ``sp`` from now on; ``None`` brakes to a stop and holds that position."""
+        body = self._body
+        if sp is None:
+            self._ctrl.hold(body)
+            return
+        if not isinstance(sp, LocalSetpoint):
+            raise VehicleSimError(f"set_setpoint takes a LocalSetpoint or None, got {type(sp).__name__}")
+        pos = _NAN3 if sp.position_ned_m is None else tuple(float(x) for x in sp.position_ned_m)
+        vel = _NAN3 if sp.velocity_ned_m_s is None else tuple(float(x) for x in sp.velocity_ned_m_s)
+        acc = _NAN3 if sp.accel_ned_m_s2 is None else tuple(float(x) for x in sp.accel_ned_m_s2)
+        yaw = math.nan if sp.yaw_rad is None else sp.yaw_rad
+        yaw_rate = math.nan if sp.yaw_rate_rad_s is None else sp.yaw_rate_rad_s
+        self._ctrl.set_target(body, pos, vel, acc, yaw, yaw_rate)
+
+    # ----------------------------------------------------------------- time
+    @property
+    def t_s(self) -> float:
+        """Current simulated time [s]."""
+        return self._t
+
+    @property
+    def armed(self) -> bool:
+        return self._armed
+
+    @property
+    def on_ground(self) -> bool:
+        return self._body.on_ground
+
+    def advance(self, t_s: float) -> None:
+        """Integrate from the current time up to ``t_s`` [s] at ``physics_dt_s`` (last step shortened)."""
+        if not math.isfinite(t_s) or t_s < self._t - 1e-9:
+            raise VehicleSimError(f"advance to t = {t_s!r} s: must be finite and not before now ({self._t} s)")
+        dt = self._dt
+        body, ctrl, armed = self._body, self._ctrl, self._armed
+        wn, we, wd = self._wind
+        gusts = self._gust_std > 0.0
+        t = self._t
+        while True:
+            rem = t_s - t
+            if rem <= 1e-9:
+                break
+            h = dt if rem >= dt * (1.0 - 1e-6) else rem
+            if gusts:
+                gn, ge, gd = self._gust_step(h)
+                f_cmd = ctrl.update(body, h, armed)
+                body.step(h, f_cmd, wn + gn, we + ge, wd + gd)
+            else:
+                f_cmd = ctrl.update(body, h, armed)
+                body.step(h, f_cmd, wn, we, wd)
+            t += h
+        self._t = max(t_s, self._t)
+
+    def _gust_step(self, h: float) -> list[float]:
+        if self._noise_i >= len(self._noise):
+            # Draw noise in blocks: one generator call per 2048 steps, not per step.
+            self._noise = self._rng.standard_normal((2048, 3))
+            self._noise_i = 0
+        n = self._noise[self._noise_i]
+        self._noise_i += 1
+        a = h / self._gust_tau
+        s = self._gust_std * math.sqrt(2.0 * a)
+        g = self._gust
+        for i in range(3):
+            g[i] += -a * g[i] + s * float(n[i])
+        return g
+
+    # ----------------------------------------------------------------- output
+    def truth(self) -> VehicleTruth:
+        """The true state now."""
+        b = self._body
+        qw, qx, qy, qz = b.qw, b.qx, b.qy, b.qz
+        roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+        pitch = math.asin(min(max(2.0 * (qw * qy - qz * qx), -1.0), 1.0))
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return VehicleTruth(
+            t_s=self._t,
+            p_ned_m=np.array([b.px, b.py, b.pz]),
+            v_ned_m_s=np.array([b.vx, b.vy, b.vz]),
+            a_ned_m_s2=np.array([b.ax, b.ay, b.az]),
+            q_wxyz=np.array([qw, qx, qy, qz]),
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_rad=yaw,
+            rates_body_rad_s=np.array([b.wx, b.wy, b.wz]),
+            on_ground=b.on_ground,
+            armed=self._armed,
+            thrust_ratio=b.thrust_n() / self.params.max_thrust_n,
+        )
