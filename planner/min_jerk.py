@@ -47,6 +47,61 @@ def evaluate_quintic(coeffs: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.
     return p, v, a, j
 
 
+class MinJerkBasis:
+    """Precomputed linear map from boundary states to the sampled quintic, for a fixed horizon.
+
+    The quintic is linear in its boundary values, so ``[p, v, a, j]`` at the N+1 knots are one
+    (4(N+1), 6) matrix times ``[p0, v0, a0, pf, vf, af]`` per axis: the planner's hot path pays
+    one small matrix product per cycle instead of solving and evaluating polynomials.
+    """
+
+    def __init__(self, horizon: int, dt_s: float):
+        if horizon < 1:
+            raise PlanningError(f"horizon must be >= 1, got {horizon}")
+        self.horizon = horizon
+        self.dt_s = dt_s
+        s = np.arange(horizon + 1) * dt_s
+        basis = np.empty((4 * (horizon + 1), 6))
+        for i in range(6):
+            unit = np.zeros(6)
+            unit[i] = 1.0
+            c = quintic_coefficients(*unit, horizon * dt_s)
+            basis[:, i] = np.concatenate(evaluate_quintic(c, s))[:, 0]
+        self._basis = basis
+
+    def sample(self, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``start``/``end`` are (3, D) stacks of (p, v, a); returns p, v, a, j each (N+1, D)."""
+        out = self._basis @ np.concatenate([start, end])
+        k = self.horizon + 1
+        return out[:k], out[k : 2 * k], out[2 * k : 3 * k], out[3 * k :]
+
+
+def reference_from_samples(p, v, a, j, g_m_s2: float) -> np.ndarray:
+    """The (N+1, 10) state reference from sampled 3-D position, velocity, acceleration, jerk."""
+    ref = np.empty((p.shape[0], N_STATES))
+    ref[:, IX], ref[:, IY], ref[:, IZ] = p[:, 0], p[:, 1], p[:, 2]
+    ref[:, IVX], ref[:, IVY], ref[:, IVZ] = v[:, 0], v[:, 1], v[:, 2]
+    ref[:, ITH] = a[:, 0] / g_m_s2
+    ref[:, IDTH] = j[:, 0] / g_m_s2
+    ref[:, IPHI] = -a[:, 1] / g_m_s2
+    ref[:, IDPHI] = -j[:, 1] / g_m_s2
+    return ref
+
+
+def quad_boundary_state(x0: np.ndarray, g_m_s2: float) -> np.ndarray:
+    """(3, 3) stack of the quad's position, velocity and acceleration (read from its tilt)."""
+    x0 = np.asarray(x0, dtype=float)
+    if x0.shape != (N_STATES,) or not np.all(np.isfinite(x0)):
+        raise PlanningError(f"x0 must be 10 finite values, got shape {x0.shape}")
+    return np.array(
+        [
+            [x0[IX], x0[IY], x0[IZ]],
+            [x0[IVX], x0[IVY], x0[IVZ]],
+            [g_m_s2 * x0[ITH], -g_m_s2 * x0[IPHI], 0.0],
+        ]
+    )
+
+
 def min_jerk_reference(
     x0: np.ndarray,
     end_p_m: np.ndarray,
@@ -61,22 +116,9 @@ def min_jerk_reference(
     The quad's current acceleration is read from its tilt (``g*theta``, ``-g*phi``); vertical
     acceleration starts at zero (the model's thrust is an input, not a state).
     """
-    x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (N_STATES,) or not np.all(np.isfinite(x0)):
-        raise PlanningError(f"x0 must be 10 finite values, got shape {x0.shape}")
     if horizon < 1:
         raise PlanningError(f"horizon must be >= 1, got {horizon}")
-    p0 = x0[[IX, IY, IZ]]
-    v0 = x0[[IVX, IVY, IVZ]]
-    a0 = np.array([g_m_s2 * x0[ITH], -g_m_s2 * x0[IPHI], 0.0])
-    coeffs = quintic_coefficients(p0, v0, a0, end_p_m, end_v_m_s, end_a_m_s2, horizon * dt_s)
-    s = np.arange(horizon + 1) * dt_s
-    p, v, a, j = evaluate_quintic(coeffs, s)
-    ref = np.empty((horizon + 1, N_STATES))
-    ref[:, IX], ref[:, IY], ref[:, IZ] = p[:, 0], p[:, 1], p[:, 2]
-    ref[:, IVX], ref[:, IVY], ref[:, IVZ] = v[:, 0], v[:, 1], v[:, 2]
-    ref[:, ITH] = a[:, 0] / g_m_s2
-    ref[:, IDTH] = j[:, 0] / g_m_s2
-    ref[:, IPHI] = -a[:, 1] / g_m_s2
-    ref[:, IDPHI] = -j[:, 1] / g_m_s2
-    return ref
+    start = quad_boundary_state(x0, g_m_s2)
+    coeffs = quintic_coefficients(start[0], start[1], start[2], end_p_m, end_v_m_s, end_a_m_s2, horizon * dt_s)
+    p, v, a, j = evaluate_quintic(coeffs, np.arange(horizon + 1) * dt_s)
+    return reference_from_samples(p, v, a, j, g_m_s2)

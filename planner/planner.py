@@ -10,10 +10,10 @@ import logging
 
 import numpy as np
 
-from planner.config import PREDICTORS, REFERENCE_ENDS, PlannerConfig
+from planner.config import REFERENCE_ENDS, PlannerConfig
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
-from planner.min_jerk import min_jerk_reference
+from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
 from planner.mpc import SLACK_TOL, TrackingMpc
 from planner.predictors import make_predictor
@@ -26,8 +26,6 @@ class Planner:
     """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
 
     def __init__(self, cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
-        if cfg.predictor not in PREDICTORS:
-            raise PlanningError(f"planner.predictor: unknown {cfg.predictor!r} (choose from {', '.join(PREDICTORS)})")
         if cfg.reference_end not in REFERENCE_ENDS:
             raise PlanningError(
                 f"planner.reference_end: unknown {cfg.reference_end!r} (choose from {', '.join(REFERENCE_ENDS)})"
@@ -40,6 +38,7 @@ class Planner:
         self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
         self.mpc = TrackingMpc(self.model, cfg.mpc, kkt_solver=kkt_solver)
         self.predictor = make_predictor(cfg)
+        self._min_jerk = MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s)
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
 
@@ -85,15 +84,15 @@ class Planner:
 
     def reference(self, x0: np.ndarray, prediction: CarPrediction) -> np.ndarray:
         """The 10-state reference to ``follow_height`` above the predicted end point."""
-        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
-        end_p = np.array([prediction.p_m[-1, 0], prediction.p_m[-1, 1], self.cfg.follow_height_m])
+        g = self.cfg.model.g_m_s2
+        end = np.zeros((3, 3))
+        end[0, :2] = prediction.p_m[-1]
+        end[0, 2] = self.cfg.follow_height_m
         if self.cfg.reference_end == "car":
-            end_v = np.array([prediction.v_m_s[-1, 0], prediction.v_m_s[-1, 1], 0.0])
-            end_a = np.array([prediction.a_m_s2[-1, 0], prediction.a_m_s2[-1, 1], 0.0])
-        else:
-            end_v = np.zeros(3)
-            end_a = np.zeros(3)
-        return min_jerk_reference(x0, end_p, end_v, end_a, n, dt, self.cfg.model.g_m_s2)
+            end[1, :2] = prediction.v_m_s[-1]
+            end[2, :2] = prediction.a_m_s2[-1]
+        p, v, a, j = self._min_jerk.sample(quad_boundary_state(x0, g), end)
+        return reference_from_samples(p, v, a, j, g)
 
     def _fallback(self, t_s, x0, car_now, reference, prediction, solve_time_s, iterations) -> PlanResult:
         n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s

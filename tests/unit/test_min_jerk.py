@@ -50,3 +50,15 @@ def test_bad_input_is_rejected():
         min_jerk_reference(np.full(10, np.nan), np.zeros(3), np.zeros(3), np.zeros(3), 10, 0.1, 9.81)
     with pytest.raises(PlanningError):
         min_jerk_reference(np.zeros(10), np.zeros(3), np.zeros(3), np.zeros(3), 0, 0.1, 9.81)
+
+
+def test_precomputed_basis_equals_the_direct_quintic():
+    from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
+
+    rng = np.random.default_rng(4)
+    x0 = rng.normal(size=10)
+    end = rng.normal(size=(3, 3))
+    basis = MinJerkBasis(20, 0.1)
+    ref_fast = reference_from_samples(*basis.sample(quad_boundary_state(x0, 9.81), end), 9.81)
+    ref = min_jerk_reference(x0, end[0], end[1], end[2], 20, 0.1, 9.81)
+    assert np.allclose(ref_fast, ref, atol=1e-9)
