@@ -17,6 +17,7 @@ from companion.errors import ChaseError
 COMMAND_MODULES = (
     "companion.commands.sim",
     "companion.commands.config_cmd",
+    "companion.commands.mock",
 )
 
 _log = logging.getLogger("companion")

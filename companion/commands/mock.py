@@ -1,0 +1,105 @@
+"""`chase mock`: run sitl_mock as a process, a MAVLink vehicle and car on UDP (DESIGN.md §5, §6).
+
+Prints one line when the endpoints are up, runs in real time (optionally sped up) until
+SIGINT/SIGTERM or ``--duration``, and exits 0. Bad options exit 2 with one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from companion.errors import UsageError
+
+DEFAULT_VEHICLE = {"px4": "udpout:127.0.0.1:14540", "ardupilot": "udpout:127.0.0.1:14550"}
+DEFAULT_CAR_ONLY = "udpout:127.0.0.1:14560"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "mock",
+        help="run the simulated vehicle and car as a MAVLink process (for MAVSDK, MAVProxy, QGC)",
+        description="Run sitl_mock in real time: a PX4- or ArduPilot-like copter and a car speaking MAVLink 2 "
+        "over UDP. Defaults: px4 sends to udpout:127.0.0.1:14540 (where MAVSDK/the companion listens, like "
+        "PX4 SITL's offboard link), ardupilot to udpout:127.0.0.1:14550 (the GCS port); the car shares the "
+        "vehicle's endpoint unless --car is given.",
+    )
+    p.add_argument("--autopilot", default="px4", help="px4 | ardupilot (default px4)")
+    p.add_argument("--vehicle", metavar="CONN", help="vehicle endpoint: udpout:HOST:PORT | udpin:HOST:PORT")
+    p.add_argument("--car", metavar="CONN", help="car endpoint (default: the vehicle's; --car-only: "
+                   f"{DEFAULT_CAR_ONLY})")
+    p.add_argument("--scenario", default="circle", help="car scenario: circle | random | rc-driver | ... (default circle)")
+    p.add_argument("--car-path", metavar="FILE.csv", help="replay a recorded car path instead of the scenario's driver")
+    p.add_argument("--car-rate", type=float, default=None, metavar="HZ", help="car publication rate (default: scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of noise and faults (default 0)")
+    p.add_argument("--faults", default="clean", help="link fault profile: clean | rc-lab | lossy | outage (default clean)")
+    p.add_argument("--quad", default="px4", help="airframe: px4 | crazyflie (default px4)")
+    p.add_argument("--home", default=None, metavar="LAT,LON,ALT", help="home in degrees and metres (default PX4 SITL's)")
+    p.add_argument("--car-only", action="store_true", help="only the car (pair it with a real PX4/ArduPilot SITL)")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--heartbeat-hz", type=float, default=1.0, help="vehicle HEARTBEAT rate (default 1; tests use more)")
+    p.add_argument("--ready-after", type=float, default=1.0, metavar="S", help="seconds until ready to arm (default 1)")
+    p.add_argument("--start-airborne", action="store_true", help="start hovering armed at 2 m")
+    p.set_defaults(func=run)
+
+
+def _parse_home(text: str | None):
+    from sitl_mock.world import DEFAULT_HOME
+
+    if text is None:
+        return DEFAULT_HOME
+    parts = text.split(",")
+    try:
+        if len(parts) != 3:
+            raise ValueError
+        return tuple(float(x) for x in parts)
+    except ValueError:
+        raise UsageError(f"--home must be LAT,LON,ALT (numbers), got {text!r}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl_mock.realtime import RealtimeError, run_realtime
+    from sitl_mock.scenarios import ScenarioError, make_scenario
+    from sitl_mock.world import MockWorld, WorldError
+
+    flavour = args.autopilot.lower()
+    if flavour not in DEFAULT_VEHICLE:
+        raise UsageError(f"--autopilot must be px4 or ardupilot, got {args.autopilot!r}")
+    if not (0.01 <= args.speedup <= 100.0):
+        raise UsageError(f"--speedup must be in [0.01, 100], got {args.speedup}")
+    if args.duration is not None and not args.duration > 0.0:
+        raise UsageError(f"--duration must be positive, got {args.duration}")
+    home = _parse_home(args.home)
+    vehicle = args.vehicle or DEFAULT_VEHICLE[flavour]
+    car = args.car or (DEFAULT_CAR_ONLY if args.car_only else None)
+    try:
+        scenario = make_scenario(args.scenario, seed=args.seed, car_path=args.car_path)
+        world = MockWorld(autopilot=flavour, scenario=scenario, seed=args.seed,
+                          vehicle_endpoint=None if args.car_only else vehicle, car_endpoint=car,
+                          faults=args.faults, quad=args.quad, home=home, heartbeat_hz=args.heartbeat_hz,
+                          car_only=args.car_only, car_rate_hz=args.car_rate, ready_after_s=args.ready_after)
+    except (ScenarioError, WorldError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+
+    stop = {"flag": False}
+
+    def _on_signal(signum, frame):  # noqa: ARG001 - signal API
+        stop["flag"] = True
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    what = "car" if args.car_only else f"{flavour} vehicle on {vehicle}, car"
+    print(f"chase mock: up: {what} sysid {world.car_sysid} on {car or vehicle}, scenario {scenario.name}, "
+          f"faults {args.faults}", flush=True)
+    try:
+        t = run_realtime(world, speedup=args.speedup, duration_s=args.duration, should_stop=lambda: stop["flag"])
+    except RealtimeError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        world.close()
+    c = world.counters
+    print(f"chase mock: stopped at t={t:.1f} s; in {c.messages_in} msgs ({c.malformed} malformed, "
+          f"{c.unknown} unknown), out {c.messages_out}", file=sys.stderr)
+    return 0

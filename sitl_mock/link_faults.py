@@ -1,0 +1,190 @@
+"""Seeded link faults for one direction of a MAVLink link, in simulated time.
+
+A :class:`FaultyChannel` takes datagrams with the time they were sent and hands them out when
+they are due: after a latency plus jitter, unless lost (independently or in a burst outage);
+some are held back extra (reordering), sent twice (duplication) or have a byte flipped so the
+MAVLink CRC fails (corruption). One channel per direction, each with its own seed, so the
+uplink's faults do not depend on how much telemetry was sent.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+
+class FaultProfileError(ValueError):
+    """An unknown profile name or a parameter out of range."""
+
+
+@dataclass(frozen=True)
+class FaultProfile:
+    """Fault parameters of one link direction.
+
+    Attributes
+    ----------
+    latency_s : float
+        Constant one-way delay.
+    jitter_s : float
+        Standard deviation of a Gaussian delay added per datagram (delay never below 0).
+    loss : float
+        Independent drop probability per datagram, [0, 1].
+    outage_rate_hz : float
+        Rate of burst outages (Poisson) during which every datagram is dropped.
+    outage_duration_s : float
+        Length of each outage.
+    reorder : float
+        Probability a datagram is held back by an extra ``reorder_delay_s``.
+    reorder_delay_s : float
+        Extra delay of a reordered datagram.
+    duplicate : float
+        Probability a datagram is delivered twice.
+    corrupt : float
+        Probability a datagram gets one byte flipped (fails the MAVLink CRC).
+    """
+
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    outage_rate_hz: float = 0.0
+    outage_duration_s: float = 0.0
+    reorder: float = 0.0
+    reorder_delay_s: float = 0.02
+    duplicate: float = 0.0
+    corrupt: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("latency_s", "jitter_s", "outage_rate_hz", "outage_duration_s", "reorder_delay_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise FaultProfileError(f"{name} must be finite and >= 0, got {v}")
+        for name in ("loss", "reorder", "duplicate", "corrupt"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise FaultProfileError(f"{name} must be a probability in [0, 1], got {v}")
+
+    @property
+    def is_clean(self) -> bool:
+        return self == FaultProfile()
+
+
+PROFILES: Mapping[str, FaultProfile] = MappingProxyType({
+    "clean": FaultProfile(),
+    # The paper's experiment (DESIGN.md §4): 50 ms latency, 10 ms jitter, 5 % loss.
+    "rc-lab": FaultProfile(latency_s=0.05, jitter_s=0.01, loss=0.05),
+    "lossy": FaultProfile(latency_s=0.03, jitter_s=0.015, loss=0.2, reorder=0.05, duplicate=0.02, corrupt=0.02),
+    # A 1.5 s blackout about every 10 s on top of a mildly bad link.
+    "outage": FaultProfile(latency_s=0.02, jitter_s=0.005, loss=0.02, outage_rate_hz=0.1, outage_duration_s=1.5),
+})
+
+
+def profile(name: str) -> FaultProfile:
+    """The named profile; raises :class:`FaultProfileError` naming the known ones."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise FaultProfileError(f"unknown fault profile {name!r}; known: {', '.join(PROFILES)}") from None
+
+
+@dataclass(frozen=True)
+class ChannelCounters:
+    """What a channel did so far."""
+
+    submitted: int
+    delivered: int
+    lost: int
+    outage_lost: int
+    duplicated: int
+    corrupted: int
+    reordered: int
+
+
+class FaultyChannel:
+    """One direction of a faulty link: ``submit(t, datagram)``, then ``deliver(t)``.
+
+    Parameters
+    ----------
+    fault : FaultProfile
+        The faults to apply.
+    seed : int
+        Seed of this channel's own random generator.
+    """
+
+    def __init__(self, fault: FaultProfile, seed: int = 0) -> None:
+        self.fault = fault
+        self._rng = np.random.default_rng(seed)
+        self._heap: list[tuple[float, int, bytes]] = []
+        self._seq = 0
+        self._next_outage_t: float | None = None
+        self._outage_end_t = -math.inf
+        self._c = dict(submitted=0, delivered=0, lost=0, outage_lost=0, duplicated=0, corrupted=0, reordered=0)
+
+    def counters(self) -> ChannelCounters:
+        return ChannelCounters(**self._c)
+
+    def in_outage(self, t_s: float) -> bool:
+        """Whether ``t_s`` falls inside a burst outage (draws outage times lazily, in order)."""
+        f = self.fault
+        if f.outage_rate_hz <= 0.0 or f.outage_duration_s <= 0.0:
+            return False
+        if self._next_outage_t is None:
+            self._next_outage_t = float(self._rng.exponential(1.0 / f.outage_rate_hz))
+        while t_s >= self._next_outage_t:
+            self._outage_end_t = self._next_outage_t + f.outage_duration_s
+            self._next_outage_t = self._outage_end_t + float(self._rng.exponential(1.0 / f.outage_rate_hz))
+        return t_s < self._outage_end_t
+
+    def submit(self, t_s: float, datagram: bytes) -> None:
+        """Queue a datagram sent at ``t_s`` (it may be dropped, delayed, duplicated, corrupted)."""
+        f = self.fault
+        self._c["submitted"] += 1
+        if f.is_clean:
+            self._push(t_s, bytes(datagram))
+            return
+        if self.in_outage(t_s):
+            self._c["outage_lost"] += 1
+            return
+        # Draw every random number for every datagram so one fault's setting does not shift
+        # the others' random streams.
+        u_loss, u_reorder, u_dup, u_corrupt = self._rng.random(4)
+        jitter = float(self._rng.normal(0.0, 1.0)) * f.jitter_s
+        corrupt_at = float(self._rng.random())
+        if u_loss < f.loss:
+            self._c["lost"] += 1
+            return
+        data = bytearray(datagram)
+        if u_corrupt < f.corrupt and len(data) > 0:
+            # Flip a payload or CRC byte (after the 10-byte MAVLink 2 header) so the frame still
+            # parses but fails its CRC, like line noise that the checksum catches.
+            lo = 10 if len(data) > 12 else 0
+            i = lo + int(corrupt_at * (len(data) - lo))
+            data[i] ^= 0xA5
+            self._c["corrupted"] += 1
+        delay = max(0.0, f.latency_s + jitter)
+        if u_reorder < f.reorder:
+            delay += f.reorder_delay_s
+            self._c["reordered"] += 1
+        self._push(t_s + delay, bytes(data))
+        if u_dup < f.duplicate:
+            self._c["duplicated"] += 1
+            self._push(t_s + delay, bytes(data))
+
+    def _push(self, due_s: float, data: bytes) -> None:
+        heapq.heappush(self._heap, (due_s, self._seq, data))
+        self._seq += 1
+
+    def deliver(self, t_s: float) -> list[bytes]:
+        """Datagrams due by ``t_s``, in arrival order."""
+        out = []
+        while self._heap and self._heap[0][0] <= t_s + 1e-12:
+            out.append(heapq.heappop(self._heap)[2])
+        self._c["delivered"] += len(out)
+        return out
+
+    def pending(self) -> int:
+        return len(self._heap)
