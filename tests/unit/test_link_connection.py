@@ -1,6 +1,5 @@
 """Connection strings, LinkConfig, codec, signing, .tlog and source filtering (issue 4)."""
 
-import math
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm

@@ -1,0 +1,209 @@
+"""An in-process `Autopilot` for unit tests of the companion (no MAVLink, no sockets).
+
+A kinematic vehicle: in offboard it moves toward the setpoint (velocity feed-forward plus a
+proportional position term, speed-limited); takeoff climbs, land descends and disarms on
+touchdown, hold stops. Tests can script refusals (`deny`), an operator's mode change
+(`operator_set_mode`) or a lost position (`position_valid = False`), and read back every
+command and setpoint it received. Time comes only from the injected clock.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from link.frames import paper_tilt_from_attitude
+from link.ports import (
+    Clock,
+    CommandDenied,
+    Flavour,
+    InvalidSetpoint,
+    LandedState,
+    NotReady,
+    OperatorTookOver,
+    Telemetry,
+)
+
+_MODES = {
+    Flavour.PX4: {"offboard": "OFFBOARD", "hold": "AUTO.LOITER", "land": "AUTO.LAND", "rtl": "AUTO.RTL", "takeoff": "AUTO.TAKEOFF"},
+    Flavour.ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "rtl": "RTL", "takeoff": "GUIDED"},
+}
+
+
+class FakeAutopilot:
+    """Satisfies `link.ports.Autopilot`. ``commands`` and ``setpoints`` record what it was told."""
+
+    def __init__(self, clock: Clock, flavour: Flavour = Flavour.PX4, max_speed_m_s: float = 5.0,
+                 climb_rate_m_s: float = 1.5, position_gain_1_s: float = 2.0) -> None:
+        self.clock = clock
+        self.flavour = flavour
+        self._modes = _MODES[flavour]
+        self.mode = self._modes["hold"] if flavour is Flavour.PX4 else "STABILIZE"
+        self.armed = False
+        self.in_control = False
+        self.operator_took_over = False
+        self.position_valid = True
+        self.heard = True
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.max_speed_m_s = max_speed_m_s
+        self.climb_rate_m_s = climb_rate_m_s
+        self.k = position_gain_1_s
+        self._takeoff_alt_m = 0.0
+        self._sp: dict = {}
+        self._t = clock.now()
+        self._denials: dict[str, Exception] = {}
+        self.commands: list[tuple[float, str]] = []
+        self.setpoints: list[tuple[float, dict]] = []
+        self.battery_remaining_pct = 100.0
+
+    # -- scripting
+    def deny(self, command: str, error: Exception | None = None) -> None:
+        """Make the next ``command`` (method name, e.g. "arm") raise ``error`` (CommandDenied)."""
+        self._denials[command] = error or CommandDenied(0, 2, f"scripted refusal of {command}")
+
+    def operator_set_mode(self, mode: str) -> None:
+        """The pilot flips a switch: a mode change we did not ask for."""
+        self.poll()
+        self.mode = mode
+        if self.in_control:
+            self.in_control = False
+            self.operator_took_over = True
+
+    def _cmd(self, name: str) -> None:
+        self.poll()
+        self.commands.append((self.clock.now(), name))
+        err = self._denials.pop(name, None)
+        if err is not None:
+            raise err
+
+    # -- dynamics
+    def poll(self) -> None:
+        now = self.clock.now()
+        dt = now - self._t
+        self._t = now
+        if dt <= 0.0 or not self.armed:
+            self.v = np.zeros(3)
+            return
+        v = np.zeros(3)
+        if self.mode == self._modes["offboard"] and self._sp and (self.in_control or self.flavour is Flavour.ARDUPILOT):
+            v = self._sp.get("v", np.zeros(3)).copy()
+            if "p" in self._sp:
+                v += self.k * (self._sp["p"] - self.p)
+        if self._takeoff_alt_m > 0.0 and not self.in_control:
+            v = np.array([0.0, 0.0, self.climb_rate_m_s if self.p[2] < self._takeoff_alt_m else 0.0])
+            if self.p[2] >= self._takeoff_alt_m:
+                self._takeoff_alt_m = 0.0
+                if self.flavour is Flavour.PX4:
+                    self.mode = self._modes["hold"]
+        if self.mode == self._modes["land"]:
+            v = np.array([0.0, 0.0, -0.7])
+        speed = float(np.linalg.norm(v))
+        if speed > self.max_speed_m_s:
+            v *= self.max_speed_m_s / speed
+        self.v = v
+        self.p = self.p + v * dt
+        if self.p[2] <= 0.0:
+            self.p[2] = 0.0
+            self.v[2] = max(self.v[2], 0.0)
+            if self.mode == self._modes["land"]:
+                self.armed = False
+
+    # -- the port
+    def wait_ready(self, timeout_s: float) -> None:
+        deadline = self.clock.now() + timeout_s
+        while not (self.heard and self.position_valid):
+            if self.clock.now() >= deadline:
+                raise NotReady(f"fake autopilot not ready after {timeout_s:g} s")
+            self.clock.sleep(0.01)
+
+    def arm(self) -> None:
+        self._cmd("arm")
+        if self.flavour is Flavour.ARDUPILOT:
+            self.mode = "GUIDED"
+        self.armed = True
+
+    def disarm(self, force: bool = False) -> None:
+        self._cmd("disarm")
+        self.armed = False
+        self.in_control = False
+
+    def takeoff(self, alt_m: float) -> None:
+        if isinstance(alt_m, bool) or not isinstance(alt_m, (int, float)) or not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
+            raise InvalidSetpoint(f"takeoff altitude must be in [0.5, 500] m, got {alt_m!r}")
+        if not self.armed:
+            raise NotReady("takeoff needs an armed vehicle")
+        self._cmd("takeoff")
+        self._takeoff_alt_m = float(alt_m)
+        self.mode = self._modes["takeoff"]
+
+    def _set_mode(self, role: str) -> None:
+        self._cmd(role)
+        self.in_control = False
+        self._takeoff_alt_m = 0.0
+        self.mode = self._modes[role]
+
+    def land(self) -> None:
+        self._set_mode("land")
+
+    def hold(self) -> None:
+        self._set_mode("hold")
+
+    def return_to_launch(self) -> None:
+        self._set_mode("rtl")
+
+    def start_offboard(self) -> None:
+        if not self.position_valid:
+            raise NotReady("offboard needs a valid local position")
+        self._cmd("start_offboard")
+        self._takeoff_alt_m = 0.0
+        self.operator_took_over = False
+        self.mode = self._modes["offboard"]
+        self.in_control = True
+
+    def stop_offboard(self) -> None:
+        self.in_control = False
+
+    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
+                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
+        fields = {}
+        for key, name, value in (("p", "position_enu_m", position_enu_m), ("v", "velocity_enu_m_s", velocity_enu_m_s),
+                                 ("a", "accel_enu_m_s2", accel_enu_m_s2)):
+            if value is not None:
+                arr = np.asarray(value, dtype=float)
+                if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+                    raise InvalidSetpoint(f"{name} must be 3 finite numbers (ENU), got {value!r}")
+                fields[key] = arr.copy()
+        for key, name, value in (("yaw", "yaw_rad", yaw_rad), ("yaw_rate", "yaw_rate_rad_s", yaw_rate_rad_s)):
+            if value is not None:
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                    raise InvalidSetpoint(f"{name} must be a finite number, got {value!r}")
+                fields[key] = float(value)
+        if not fields:
+            raise InvalidSetpoint("a setpoint needs at least one field")
+        if self.operator_took_over:
+            raise OperatorTookOver(f"mode is {self.mode}: the operator took over")
+        self.poll()
+        self._sp = fields
+        self.setpoints.append((self.clock.now(), fields))
+
+    def telemetry(self) -> Telemetry:
+        self.poll()
+        airborne = self.armed and self.p[2] > 0.05
+        landed = LandedState.IN_AIR if airborne else LandedState.ON_GROUND
+        nan3 = np.full(3, math.nan)
+        return Telemetry(
+            t_s=self.clock.now(), connected=self.heard, flavour=self.flavour, armed=self.armed, mode=self.mode,
+            landed_state=landed, in_control=self.in_control, operator_took_over=self.operator_took_over,
+            t_position_s=self.clock.now() if self.position_valid else math.nan,
+            position_enu_m=self.p.copy() if self.position_valid else nan3,
+            velocity_enu_m_s=self.v.copy() if self.position_valid else nan3,
+            t_attitude_s=self.clock.now(), roll_rad=0.0, pitch_rad=0.0, yaw_enu_rad=math.pi / 2,
+            tilt=paper_tilt_from_attitude(0.0, 0.0, 0.0), battery_voltage_v=16.0,
+            battery_remaining_pct=self.battery_remaining_pct, home_enu_m=np.zeros(3),
+            link_latency_s=0.0,
+        )
+
+    def close(self) -> None:
+        return None
