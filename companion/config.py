@@ -34,6 +34,9 @@ import yaml
 
 from companion.errors import ConfigError
 from companion.mission import MissionConfig
+from estimation.config import EstimationConfig
+from link.config import LinkConfig
+from link.ports import LinkConfigError
 from planner.config import (
     PREDICTORS,
     REFERENCE_ENDS,
@@ -79,10 +82,20 @@ class ServiceConfig:
 class ChaseConfig:
     """The whole configuration of one run: one section per package."""
 
+    link: LinkConfig = field(default_factory=LinkConfig)
+    estimation: EstimationConfig = field(default_factory=EstimationConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
     log: LogConfig = field(default_factory=LogConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
+
+    def validate(self) -> None:
+        # The filter turns tilt into acceleration with its own g: it must be the planner's.
+        if self.estimation.vehicle.g_m_s2 != self.planner.model.g_m_s2:
+            raise ValueError(
+                f"estimation.vehicle.g_m_s2: must equal planner.model.g_m_s2 ({self.planner.model.g_m_s2}), "
+                f"got {self.estimation.vehicle.g_m_s2}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -135,7 +148,9 @@ def _check_cost(cfg: CostConfig) -> None:
 
 
 def _check_solver(cfg: SolverConfig) -> None:
-    _positive(cfg, "eps_abs", "eps_rel", "max_iter", "time_budget_s")
+    _positive(cfg, *(f.name for f in dataclasses.fields(cfg) if f.name.startswith("eps_")), "max_iter")
+    if cfg.time_budget_s < 0.0:  # 0 means "no budget" (lock-step simulation)
+        raise ValueError(f"time_budget_s: must be >= 0, got {cfg.time_budget_s}")
 
 
 def _positive(cfg: object, *names: str) -> None:
@@ -160,7 +175,7 @@ _EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {
 
 
 # What a section's own checks (__post_init__ or validate()) raise for a bad value.
-_CONSTRUCTION_ERRORS: tuple[type[Exception], ...] = (TypeError, ValueError)
+_CONSTRUCTION_ERRORS: tuple[type[Exception], ...] = (TypeError, ValueError, LinkConfigError)
 
 
 class ConfigKeyError(ConfigError):
@@ -238,15 +253,16 @@ def from_dict(cls: type, data: Any, path: str = "") -> Any:
 
 
 def _field_error(cls: type, path: str, names: set[str], message: str) -> ConfigKeyError:
-    # Convention: "<field>: <problem>", also accepted as "<Class>.<field>: ..." or
-    # "<section>.<field>: ..."; a message that names no field stays at the section's path.
+    # Convention: "<field>: <problem>" (an index allowed: "<field>[2]: ..."), also accepted as
+    # "<Class>.<field>: ...", "<section>.<field>: ..." or a key path below this section
+    # ("vehicle.g_m_s2: ..."); a message that names no field stays at the section's path.
     head, sep, rest = message.partition(": ")
-    if sep:
+    if sep and " " not in head:
         owner, dot, name = head.rpartition(".")
-        if not dot and head in names:
-            return ConfigKeyError(_join(path, head), rest)
-        if dot and name in names and owner in (cls.__name__, path, path.rpartition(".")[2]):
+        if dot and name.split("[")[0] in names and owner in (cls.__name__, path, path.rpartition(".")[2]):
             return ConfigKeyError(_join(path, name), rest)
+        if head.split(".")[0].split("[")[0] in names:
+            return ConfigKeyError(_join(path, head), rest)
     return ConfigKeyError(path, message)
 
 
@@ -321,7 +337,10 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         raise ConfigKeyError(path, f"expected str, got {_describe(value)}{hint}")
     if tp in (tuple, list):
         # An unparametrised sequence (e.g. of (name, rate) pairs): nested lists become tuples so
-        # the frozen dataclass stays hashable; the section's own checks judge the items.
+        # the frozen dataclass stays hashable; the section's own checks judge the items. A
+        # mapping is read as its (key, value) pairs: `stream_rates_hz: {ATTITUDE: 50}`.
+        if isinstance(value, dict) and tp is tuple:
+            return tuple((k, _freeze(v)) for k, v in value.items())
         if not isinstance(value, (list, tuple)):
             raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
         return _freeze(value) if tp is tuple else list(value)
@@ -496,7 +515,6 @@ def load_config(path: str | None, overrides: list[str] | tuple[str, ...] = ()) -
     ConfigError
         Unreadable file, invalid YAML, unknown key, wrong type, failed validation.
     """
-    source = path if path is not None else "defaults"
     data: Any = {}
     if path is not None:
         try:
@@ -518,7 +536,10 @@ def load_config(path: str | None, overrides: list[str] | tuple[str, ...] = ()) -
         keys = [".".join(parts) for parts, _ in parsed]
         if any(k == exc.key_path or k.startswith(exc.key_path + ".") or exc.key_path.startswith(k + ".") for k in keys):
             raise ConfigError(f"--set {exc}") from exc
-        raise ConfigError(f"{source}: {exc}") from exc
+        if path is None:  # the defaults are valid (tested), so an override broke a cross-check
+            which = f" {overrides[0]}" if len(overrides) == 1 else ""
+            raise ConfigError(f"--set{which}: {exc}") from exc
+        raise ConfigError(f"{path}: {exc}") from exc
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:

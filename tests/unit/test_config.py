@@ -1,0 +1,340 @@
+"""The config loader: key paths in every error, overrides, round trips, the docs cover every key."""
+
+from __future__ import annotations
+
+import argparse
+import enum
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Optional
+
+import pytest
+
+from companion.commands import config_cmd
+from companion.config import (
+    ChaseConfig,
+    ConfigKeyError,
+    add_config_arguments,
+    config_from_args,
+    dump_yaml,
+    format_value,
+    from_dict,
+    iter_keys,
+    load_config,
+    to_dict,
+)
+from companion.errors import ConfigError
+
+DOCS = Path(__file__).resolve().parents[2] / "docs"
+
+
+def _write(tmp_path: Path, text: str) -> str:
+    path = tmp_path / "chase.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+# --- The generic loader on a small schema of its own.
+
+
+class Colour(enum.Enum):
+    RED = "red"
+    BLUE = "blue"
+
+
+@dataclass(frozen=True)
+class Inner:
+    gain: float = 1.0
+    steps: int = 3
+
+    def validate(self) -> None:
+        if self.steps <= 0:
+            raise ValueError(f"steps: must be > 0, got {self.steps}")
+
+
+@dataclass(frozen=True)
+class Outer:
+    name: str = "x"
+    on: bool = False
+    inner: Inner = field(default_factory=Inner)
+    point_m: tuple[float, float] = (0.0, 0.0)
+    weights: tuple[float, ...] = ()
+    ids: list[int] = field(default_factory=list)
+    limit_m: Optional[float] = None
+    mode: Literal["a", "b"] = "a"
+    colour: Colour = Colour.RED
+    pairs: tuple = ()
+
+
+@dataclass(frozen=True)
+class Required:
+    must: int
+
+
+def test_missing_keys_keep_their_defaults_and_none_means_all_defaults():
+    assert from_dict(Outer, {}) == Outer()
+    assert from_dict(Outer, None) == Outer()
+    assert from_dict(Outer, {"inner": None}) == Outer()
+
+
+def test_every_supported_field_type_is_converted():
+    data = {
+        "name": "y",
+        "on": True,
+        "inner": {"gain": 2, "steps": 5},
+        "point_m": [1, 2.5],
+        "weights": [1, 2, 3],
+        "ids": [4, 5],
+        "limit_m": 3,
+        "mode": "b",
+        "colour": "blue",
+        "pairs": [["A", 1.0], ["B", 2]],
+    }
+    out = from_dict(Outer, data)
+    assert out == Outer("y", True, Inner(2.0, 5), (1.0, 2.5), (1.0, 2.0, 3.0), [4, 5], 3.0, "b", Colour.BLUE,
+                        (("A", 1.0), ("B", 2)))
+    assert type(out.inner.gain) is float and type(out.limit_m) is float
+    assert from_dict(Outer, {"limit_m": None}).limit_m is None
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"inner": {"steps": "twenty"}}, "inner.steps: expected int, got 'twenty'"),
+        ({"inner": {"steps": 20.0}}, "inner.steps: expected int, got 20.0"),
+        ({"inner": {"steps": True}}, "inner.steps: expected int, got True"),
+        ({"inner": {"gain": True}}, "inner.gain: expected float, got True"),
+        ({"inner": {"gain": float("nan")}}, "inner.gain: expected float, got nan"),
+        ({"on": "yes please"}, "on: expected bool, got 'yes please'"),
+        ({"name": False}, r"name: expected str, got False \(quote it"),
+        ({"inner": 3}, "inner: expected a mapping, got 3"),
+        ({"point_m": [1.0]}, "point_m: expected a list of 2 items, got 1"),
+        ({"weights": [1.0, "x"]}, r"weights\[1\]: expected float, got 'x'"),
+        ({"ids": 4}, "ids: expected a list, got 4"),
+        ({"mode": "c"}, "mode: expected one of a, b, got 'c'"),
+        ({"colour": "green"}, "colour: expected one of red, blue, got 'green'"),
+        ({"inner": {"gian": 1.0}}, r"inner.gian: unknown key \(did you mean gain\?\)"),
+        ({"zzz": 1}, r"zzz: unknown key \(known: name, on, inner"),
+        ({"inner": {"steps": 0}}, "inner.steps: must be > 0, got 0"),
+        ({1: 2}, "keys must be strings"),
+    ],
+)
+def test_a_bad_value_is_an_error_naming_its_key_path(data, message):
+    with pytest.raises(ConfigKeyError, match=f"^{message}"):
+        from_dict(Outer, data)
+
+
+def test_a_required_key_that_is_missing_is_named():
+    with pytest.raises(ConfigKeyError, match="^must: missing required key$"):
+        from_dict(Required, {})
+
+
+def test_to_dict_inverts_from_dict():
+    value = Outer("y", True, Inner(2.0, 5), (1.0, 2.5), (1.0,), [4], None, "b", Colour.BLUE, (("A", 1.0),))
+    assert from_dict(Outer, to_dict(value)) == value
+
+
+# --- The real config.
+
+
+def test_no_file_and_no_overrides_gives_the_defaults():
+    assert load_config(None, []) == ChaseConfig()
+
+
+def test_the_file_error_names_the_file_and_the_key_path(tmp_path):
+    path = _write(tmp_path, "planner:\n  mpc:\n    horizon: twenty\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(path, [])
+    assert str(info.value) == f"{path}: planner.mpc.horizon: expected int, got 'twenty'"
+    assert info.value.exit_code == 2
+
+
+def test_a_misspelt_key_suggests_the_right_one(tmp_path):
+    path = _write(tmp_path, "planner:\n  mpc:\n    horzion: 30\n")
+    with pytest.raises(ConfigError, match=r"planner\.mpc\.horzion: unknown key \(did you mean horizon\?\)"):
+        load_config(path, [])
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("planner:\n  predictor: kalman\n", "planner.predictor: expected one of paper, cv, ctrv, got 'kalman'"),
+        ("planner:\n  reference_end: x\n", "planner.reference_end: expected one of car, paper"),
+        ("planner:\n  mpc:\n    horizon: 0\n", "planner.mpc.horizon: must be > 0, got 0"),
+        ("planner:\n  mpc:\n    terminal_polygon_sides: 2\n", "planner.mpc.terminal_polygon_sides: must be >= 3"),
+        ("planner:\n  bounds:\n    beta_v: 1.5\n", r"planner.bounds.beta_v: must be in \[0, 1\]"),
+        ("planner:\n  mpc:\n    limits:\n      thrust_max_ratio: 0.9\n", "planner.mpc.limits.thrust_min_ratio: need"),
+        ("mission:\n  hold_s: 0.5\n", "mission: need 0 < coast_s < hold_s < climb_s < land_s"),
+        ("mission:\n  last_step: crash\n", "mission.last_step: expected one of land, return"),
+        ("service:\n  on_sigterm: explode\n", "service.on_sigterm: expected one of land, hold, handback"),
+        ("log:\n  flush_interval_s: 2\n", r"log.flush_interval_s: must be in \(0, 1\] s"),
+    ],
+)
+def test_values_out_of_range_or_outside_their_choices_are_refused_with_the_key_path(tmp_path, text, message):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=f"^{re.escape(path)}: {message}"):
+        load_config(path, [])
+
+
+def test_overrides_are_applied_before_validation_so_they_can_fix_the_file(tmp_path):
+    path = _write(tmp_path, "planner:\n  mpc:\n    horizon: 0\n    dt_s: 0.05\n")
+    cfg = load_config(path, ["planner.mpc.horizon=30"])
+    assert cfg.planner.mpc.horizon == 30
+    assert cfg.planner.mpc.dt_s == 0.05  # the rest of the file still applies
+
+
+def test_an_override_below_a_value_the_file_sets_is_refused(tmp_path):
+    path = _write(tmp_path, "planner:\n  predictor: cv\n")
+    with pytest.raises(ConfigError, match="^--set planner.predictor.name: planner.predictor is a value, not a section"):
+        load_config(path, ["planner.predictor.name=x"])
+
+
+def test_override_values_are_yaml_scalars():
+    cfg = load_config(None, [
+        "log.tlog=off",
+        "planner.mpc.solver.eps_abs=1e-8",
+        "planner.follow_height_m=3",
+        "service.on_sigterm=hold",
+        "log.runs_dir='/var/lib/chase/runs'",
+    ])
+    assert cfg.log.tlog is False
+    assert cfg.planner.mpc.solver.eps_abs == 1e-8
+    assert cfg.planner.follow_height_m == 3.0
+    assert cfg.service.on_sigterm == "hold"
+    assert cfg.log.runs_dir == "/var/lib/chase/runs"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("planner.mpc.horizon=twenty", "--set planner.mpc.horizon: expected int, got 'twenty'"),
+        ("planner.mpc.horzion=3", r"--set planner.mpc.horzion: unknown key \(did you mean horizon\?\)"),
+        ("planner.mpc.horizon", "--set planner.mpc.horizon: expected KEY=VALUE"),
+        ("planner..horizon=3", "--set planner..horizon=3: expected KEY=VALUE"),
+        ("=3", "--set =3: expected KEY=VALUE"),
+        ("planner.predictor.name=x", "--set planner.predictor: expected str, got a mapping"),
+        ("planner.mpc={horizon: 3}", "--set planner.mpc: a value must be a scalar or a list"),
+        ("planner.mpc.horizon=[1", "--set planner.mpc.horizon: invalid YAML"),
+        ("mission.coast_s=5", "--set mission: need 0 < coast_s"),
+    ],
+)
+def test_a_bad_override_is_an_error_naming_it(override, message):
+    with pytest.raises(ConfigError, match=f"^{message}"):
+        load_config(None, [override])
+
+
+def test_yaml_floats_without_a_dot_are_floats_not_strings(tmp_path):
+    path = _write(tmp_path, "planner:\n  mpc:\n    solver:\n      eps_abs: 1e-6\n      eps_rel: 2E-7\n")
+    solver = load_config(path, []).planner.mpc.solver
+    assert (solver.eps_abs, solver.eps_rel) == (1e-6, 2e-7)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("planner:\n  predictor: cv\n  predictor: paper\n", "invalid YAML at line 3, column 3: duplicate key 'predictor'"),
+        ("planner: [1, 2\n", "invalid YAML at line 2"),
+        ("- planner\n", "expected a mapping of sections at the top level, got a list"),
+    ],
+)
+def test_a_file_that_is_not_a_config_mapping_is_refused(tmp_path, text, message):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError, match=f"^{re.escape(path)}: {message}"):
+        load_config(path, [])
+
+
+def test_an_empty_file_is_the_defaults(tmp_path):
+    assert load_config(_write(tmp_path, "# nothing set\n"), []) == ChaseConfig()
+
+
+def test_a_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read config file"):
+        load_config(str(tmp_path / "nope.yaml"), [])
+
+
+def test_dump_yaml_reads_back_unchanged_with_defaults_and_with_changes(tmp_path):
+    changed = load_config(None, ["planner.bounds.theta_lo_rad=-0.3", "mission.safe_altitude_m=25", "log.tlog=false"])
+    for cfg in (ChaseConfig(), changed):
+        path = _write(tmp_path, dump_yaml(cfg, header="a header\n\nsecond line"))
+        assert load_config(path, []) == cfg
+
+
+def test_config_arguments_give_the_same_config_as_load_config(tmp_path):
+    path = _write(tmp_path, "mission:\n  last_step: return\n")
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser)
+    args = parser.parse_args(["--config", path, "--set", "planner.mpc.horizon=25", "--set", "log.tlog=no"])
+    cfg = config_from_args(args)
+    assert (cfg.mission.last_step, cfg.planner.mpc.horizon, cfg.log.tlog) == ("return", 25, False)
+
+
+# --- `chase config` and the documentation.
+
+
+def _config_cmd(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser()
+    config_cmd.register(parser.add_subparsers())
+    args = parser.parse_args(["config", *argv])
+    return args.func(args)
+
+
+def test_print_defaults_prints_every_key_in_yaml_that_loads_back_as_the_defaults(tmp_path, capsys):
+    assert _config_cmd(["--print-defaults"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("# chase configuration")
+    assert load_config(_write(tmp_path, out), []) == ChaseConfig()
+
+
+def test_check_says_ok_for_a_good_file_and_dumps_the_result_on_request(tmp_path, capsys):
+    path = _write(tmp_path, "planner:\n  predictor: cv\n")
+    assert _config_cmd(["--check", path]) == 0
+    assert capsys.readouterr().out == f"{path}: ok\n"
+    assert _config_cmd(["--check", path, "--set", "planner.mpc.horizon=12", "--dump"]) == 0
+    dumped = load_config(_write(tmp_path, capsys.readouterr().out), [])
+    assert (dumped.planner.predictor, dumped.planner.mpc.horizon) == ("cv", 12)
+
+
+def test_check_of_a_bad_file_raises_the_config_error_the_cli_turns_into_exit_2(tmp_path):
+    path = _write(tmp_path, "planner:\n  horizon: 20\n")
+    with pytest.raises(ConfigError, match=r"planner.horizon: unknown key") as info:
+        _config_cmd(["--check", path])
+    assert info.value.exit_code == 2
+
+
+def test_print_defaults_refuses_overrides(capsys):
+    assert _config_cmd(["--print-defaults", "--set", "planner.mpc.horizon=3"]) == 2
+    assert "go with --check" in capsys.readouterr().err
+
+
+def test_the_config_subcommand_is_registered_in_the_cli():
+    from companion import cli
+
+    assert "companion.commands.config_cmd" in cli.COMMAND_MODULES
+
+
+def _documented_rows() -> dict[str, str]:
+    rows = {}
+    for line in (DOCS / "config.md").read_text().splitlines():
+        m = re.match(r"^\| `([a-z0-9_.]+)` \| `(.*?)` \|", line)
+        if m:
+            rows[m.group(1)] = m.group(2)
+    return rows
+
+
+def test_docs_config_md_documents_every_key_with_its_default_and_nothing_else():
+    keys = dict(iter_keys(ChaseConfig()))
+    rows = _documented_rows()
+    missing = [k for k in keys if k not in rows]
+    stale = [k for k in rows if k not in keys]
+    assert not missing, f"docs/config.md lacks {missing}"
+    assert not stale, f"docs/config.md documents keys that do not exist: {stale}"
+    wrong = {k: (rows[k], format_value(v)) for k, v in keys.items() if rows[k] != format_value(v)}
+    assert not wrong, f"docs/config.md defaults differ (doc, code): {wrong}"
+
+
+def test_the_documented_example_config_loads_and_changes_something():
+    cfg = load_config(str(DOCS / "chase.example.yaml"), [])
+    assert cfg != ChaseConfig()
+    # the example is what deploy.md installs: a real vehicle, the service settings spelled out
+    assert cfg.service.on_sigterm in ("land", "hold", "handback")
