@@ -212,6 +212,7 @@ class MavlinkAutopilot:
         self._att: M.Attitude | None = None
         self._landed = LandedState.UNDEFINED
         self._battery = (math.nan, math.nan)
+        self._prearm_ok: bool | None = None
         self._home: M.HomePosition | None = None
         self._origin: GeodeticOrigin | None = None
         self._origin_from_ekf = False
@@ -245,6 +246,7 @@ class MavlinkAutopilot:
             self._landed = LandedState(d.landed_state)
         elif isinstance(d, M.SysStatus):
             self._battery = (d.battery_voltage_v, d.battery_remaining_pct)
+            self._prearm_ok = d.prearm_ok
         elif isinstance(d, M.CommandAck):
             if d.target_system in (0, self.conn.codec.sysid):
                 self._acks.append(d)
@@ -401,17 +403,23 @@ class MavlinkAutopilot:
 
     # ------------------------------------------------------------------ the port
     def wait_ready(self, timeout_s: float) -> None:
-        """Until the autopilot is heard and LOCAL_POSITION_NED is fresh; NotReady naming what is missing."""
+        """Until the autopilot is heard, LOCAL_POSITION_NED is fresh and, when disarmed and the
+        autopilot reports it in SYS_STATUS, its pre-arm check passes. NotReady names what is missing."""
         deadline = self.clock.now() + timeout_s
         self.poll()
-        while not self._ready():
+        while (missing := self._missing()) is not None:
             if self.clock.now() >= deadline:
-                missing = "autopilot heartbeat" if self.ap_id is None else "a valid local position (LOCAL_POSITION_NED)"
                 raise NotReady(f"not ready after {timeout_s:g} s: no {missing}")
             self._sleep_poll()
 
-    def _ready(self) -> bool:
-        return self.ap_id is not None and self._position_fresh()
+    def _missing(self) -> str | None:
+        if self.ap_id is None:
+            return "autopilot heartbeat"
+        if not self._position_fresh():
+            return "valid local position (LOCAL_POSITION_NED)"
+        if not self.armed and self._prearm_ok is False:
+            return "pre-arm check pass (SYS_STATUS)"
+        return None
 
     def _position_fresh(self) -> bool:
         return self._pos is not None and self.clock.now() - self._pos.t_arrival_s <= POSITION_FRESH_S

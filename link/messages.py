@@ -126,13 +126,25 @@ class ExtendedSysState:
     landed_state: int
 
 
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
+
+
 @dataclass(frozen=True)
 class SysStatus:
-    """SYS_STATUS battery fields; NaN where the sender reports "unknown"."""
+    """SYS_STATUS: battery (NaN where the sender reports "unknown") and sensor health bits."""
 
     t_arrival_s: float
     battery_voltage_v: float
     battery_remaining_pct: float
+    sensors_present: int = 0
+    sensors_health: int = 0
+
+    @property
+    def prearm_ok(self) -> bool | None:
+        """The autopilot's pre-arm verdict (PX4 and ArduPilot report it); None if not reported."""
+        if not self.sensors_present & MAV_SYS_STATUS_PREARM_CHECK:
+            return None
+        return bool(self.sensors_health & MAV_SYS_STATUS_PREARM_CHECK)
 
 
 @dataclass(frozen=True)
@@ -304,7 +316,7 @@ def _sys_status(m, t: float) -> SysStatus:
     remaining = math.nan if m.battery_remaining < 0 else float(m.battery_remaining)
     if remaining > 100.0:
         raise InvalidMessage(f"battery_remaining {remaining}")
-    return SysStatus(t, voltage, remaining)
+    return SysStatus(t, voltage, remaining, int(m.onboard_control_sensors_present), int(m.onboard_control_sensors_health))
 
 
 def _command_ack(m, t: float) -> CommandAck:

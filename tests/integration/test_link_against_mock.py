@@ -1,0 +1,100 @@
+"""The pymavlink adapter through UDP loopback against sitl_mock's MockWorld, in lock-step.
+
+The SimClock's ticker is ``world.step_to``: every wait in the adapter advances simulated time
+and steps the mock, so a whole flight (ready, arm, takeoff, offboard, setpoints, land) runs
+deterministically in a few seconds of CPU, both autopilot flavours, and the MAVLink car source
+receives the mock's car on the same link.
+"""
+
+import math
+import socket
+
+import numpy as np
+import pytest
+
+from companion.clock import SimClock
+from link.config import LinkConfig
+from link.connection import MavlinkConnection
+from link.mavlink_autopilot import MavlinkAutopilot
+from link.ports import Flavour, LandedState
+from link.target_sources import MavlinkCarSource
+from sitl_mock.scenarios import make_scenario
+from sitl_mock.world import MockWorld
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture(params=["px4", "ardupilot"])
+def rig(request):
+    port = _free_udp_port()
+    clock = SimClock(tick_s=0.005)
+    config = LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=0.5, command_retries=2)
+    conn = MavlinkConnection(config.connect, clock, sysid=1, compid=config.own_compid)
+    world = MockWorld(autopilot=request.param, scenario=make_scenario("circle", seed=3), seed=3,
+                      vehicle_endpoint=f"udpout:127.0.0.1:{port}")
+    clock.add_ticker(world.step_to)
+    ap = MavlinkAutopilot(config, clock, connection=conn)
+    car = MavlinkCarSource(conn, config.target_sysid, config.target_compid, origin_fn=lambda: ap.origin)
+    yield request.param, clock, world, ap, car
+    ap.close()
+    world.close()
+
+
+def _run(clock, ap, duration_s, step=None, dt=0.02):
+    end = clock.now() + duration_s
+    while clock.now() < end:
+        if step is not None:
+            step()
+        clock.sleep(dt)
+        ap.poll()
+
+
+def _until(clock, ap, predicate, timeout_s):
+    end = clock.now() + timeout_s
+    while not predicate():
+        assert clock.now() < end, "condition not reached in simulated time"
+        clock.sleep(0.02)
+        ap.poll()
+
+
+def test_full_flight_against_the_mock_in_lock_step(rig):
+    flavour, clock, world, ap, car = rig
+    ap.wait_ready(timeout_s=15.0)
+    assert ap.flavour is Flavour(flavour)
+    ap.arm()
+    assert ap.armed
+    ap.takeoff(2.0)
+    _until(clock, ap, lambda: ap.telemetry().position_enu_m[2] > 1.8, 15.0)
+    ap.start_offboard()
+    assert ap.telemetry().in_control
+    target = np.array([1.5, -1.0, 2.5])
+    _run(clock, ap, 6.0, step=lambda: ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3)))
+    tel = ap.telemetry()
+    assert np.linalg.norm(tel.position_enu_m - target) < 0.3  # the mock flew where we told it, in ENU
+    assert tel.landed_state is LandedState.IN_AIR and not tel.operator_took_over
+    assert abs(tel.tilt[0]) < 0.2 and abs(tel.tilt[2]) < 0.2
+    assert math.isfinite(tel.link_latency_s) and tel.link_latency_s < 0.05
+    ap.land()
+    _until(clock, ap, lambda: not ap.armed, 30.0)
+    assert ap.telemetry().position_enu_m[2] < 0.2
+    assert ap.conn.decoder.dropped.total() == 0 and ap.conn.codec.stats.bad_data == 0
+
+
+def test_mavlink_car_source_receives_the_mock_car_in_the_vehicle_frame(rig):
+    flavour, clock, world, ap, car = rig
+    ap.wait_ready(timeout_s=15.0)
+    _run(clock, ap, 3.0)
+    obs = car.drain()
+    assert len(obs) > 10
+    last = obs[-1]
+    truth = world.scenario.car.state(last.t_sender_s if math.isfinite(last.t_sender_s) else last.t_s)
+    # position agrees with the mock's truth at the sender's timestamp to noise level
+    assert np.linalg.norm(last.position_enu_m[:2] - np.asarray(truth.p_enu_m)[:2]) < 0.1
+    assert all(b.t_arrival_s >= a.t_arrival_s for a, b in zip(obs, obs[1:]))
+    assert car.latest() is last
