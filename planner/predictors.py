@@ -28,6 +28,9 @@ from planner.types import CarMeasurement, CarPrediction
 _SMALL_TURN_RAD = 1e-6
 
 
+MAX_CLOCK_SKEW_S = 0.05  # a measurement this far "in the future" is clock jitter, not an error
+
+
 class Predictor(Protocol):
     """What the planner needs from a car predictor."""
 
@@ -80,11 +83,13 @@ class _LatestMeasurement:
         if not math.isfinite(t_s):
             raise PlanningError(f"predict time must be finite, got {t_s!r}")
         latency = t_s - self._car.t_s
-        if latency < 0.0:
+        if latency < -MAX_CLOCK_SKEW_S:
             raise PlanningError(
                 f"predict time {t_s} s is before the latest measurement at {self._car.t_s} s"
             )
-        return latency
+        # A measurement stamped a hair after "now" (float rounding, clock-offset jitter between the
+        # car's clock and ours) is taken as current rather than extrapolated backwards.
+        return max(latency, 0.0)
 
     def _result(self, t_s, p, v, a, centre=None, radius=math.nan) -> CarPrediction:
         if centre is None:

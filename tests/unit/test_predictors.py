@@ -249,6 +249,15 @@ def test_predicting_before_the_latest_measurement_is_an_error(name):
 
 
 @pytest.mark.parametrize("name", PREDICTORS)
+def test_a_measurement_stamped_a_hair_after_now_counts_as_current(name):
+    pred = make_predictor(config(name))
+    car = circle_car(0.30000000000000004, 0.5)
+    pred.update(car)
+    out = pred.predict(0.3)  # float rounding between two clocks' multiples of dt
+    np.testing.assert_allclose(out.p_m[0], car.p_m)
+
+
+@pytest.mark.parametrize("name", PREDICTORS)
 def test_all_outputs_are_finite_with_the_right_shapes(name):
     pred = make_predictor(config(name))
     zero, east = np.zeros(2), np.array([0.1, 0.0])
