@@ -1,0 +1,178 @@
+"""sitl_mock's PX4-like cascade: feed-forward tracking, setpoint masks, yaw, wind, hold."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sitl_mock.params import QUAD_PRESETS
+from sitl_mock.vehicle import LocalSetpoint, VehicleSim
+
+PX4 = QUAD_PRESETS["px4"]
+RADIUS_M, OMEGA_RAD_S, ALT_NED_M = 2.0, 0.5, -2.0
+
+
+def _circle(t: float):
+    c, s = math.cos(OMEGA_RAD_S * t), math.sin(OMEGA_RAD_S * t)
+    r, w = RADIUS_M, OMEGA_RAD_S
+    return (np.array([r * c, r * s, ALT_NED_M]), np.array([-r * w * s, r * w * c, 0.0]),
+            np.array([-r * w * w * c, -r * w * w * s, 0.0]))
+
+
+def _circle_errors(params, setpoint_period_s: float, duration_s: float = 30.0, settle_s: float = 10.0):
+    """Distance to the continuous circle, sampled 10x per setpoint period after ``settle_s``."""
+    sim = VehicleSim(params)
+    sim.reset(0.0, _circle(0.0)[0], airborne=True)
+    errors = []
+    for k in range(int(round(duration_s / setpoint_period_s))):
+        t = k * setpoint_period_s
+        p, v, a = _circle(t)
+        sim.set_setpoint(LocalSetpoint(position_ned_m=p, velocity_ned_m_s=v, accel_ned_m_s2=a))
+        for j in range(1, 11):
+            tj = t + 0.1 * j * setpoint_period_s
+            sim.advance(tj)
+            if tj >= settle_s:
+                errors.append(float(np.linalg.norm(sim.truth().p_ned_m - _circle(tj)[0])))
+    return np.array(errors)
+
+
+@pytest.mark.parametrize("name", sorted(QUAD_PRESETS))
+def test_circle_given_as_position_velocity_acceleration_is_tracked_within_a_centimetre(name):
+    errors = _circle_errors(QUAD_PRESETS[name], setpoint_period_s=0.01)
+    assert errors.max() < 0.01
+
+
+def test_circle_without_feed_forward_lags_by_more_than_with_it():
+    # The same circle as position-only setpoints: what feed-forward buys (guards the test above).
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, _circle(0.0)[0], airborne=True)
+    errs = []
+    for k in range(1500):
+        t = 0.02 * k
+        sim.set_setpoint(LocalSetpoint(position_ned_m=_circle(t)[0]))
+        sim.advance(t + 0.02)
+        if t > 10.0:
+            errs.append(np.linalg.norm(sim.truth().p_ned_m - _circle(t + 0.02)[0]))
+    assert min(errs) > 0.1
+
+
+def test_velocity_only_setpoint_reaches_the_velocity_and_holds_altitude():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(velocity_ned_m_s=[2.0, -1.0, 0.0]))
+    sim.advance(6.0)
+    tr = sim.truth()
+    assert np.allclose(tr.v_ned_m_s, [2.0, -1.0, 0.0], atol=0.01)
+    assert tr.p_ned_m[2] == pytest.approx(-5.0, abs=0.05)
+    assert tr.p_ned_m[0] > 9.0  # it really travelled
+
+
+def test_velocity_setpoint_is_limited_to_the_maximum_speed():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(velocity_ned_m_s=[40.0, 0.0, 0.0]))
+    sim.advance(15.0)
+    assert np.linalg.norm(sim.truth().v_ned_m_s[:2]) == pytest.approx(PX4.max_vel_xy_m_s, abs=0.05)
+
+
+@pytest.mark.parametrize("name", sorted(QUAD_PRESETS))
+@pytest.mark.parametrize("step_m, overshoot_max_m", [(2.0, 0.05), (10.0, 0.3)])
+def test_position_only_step_settles_without_large_overshoot(name, step_m, overshoot_max_m):
+    sim = VehicleSim(QUAD_PRESETS[name])
+    sim.reset(0.0, [0.0, 0.0, -3.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[step_m, 0.0, -3.0]))
+    xs = []
+    for k in range(1, 1001):
+        sim.advance(0.01 * k)
+        xs.append(sim.truth().p_ned_m[0])
+    assert max(xs) - step_m < overshoot_max_m
+    assert xs[-1] == pytest.approx(step_m, abs=0.02)
+    assert xs[99] > 0.15 * step_m  # it moved briskly in the first second
+
+
+def test_axes_without_any_setpoint_hold_their_position():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [1.0, 2.0, -4.0], airborne=True)
+    # Only North is commanded: East and Down hold where they were.
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[5.0, math.nan, math.nan]))
+    sim.advance(10.0)
+    assert np.allclose(sim.truth().p_ned_m, [5.0, 2.0, -4.0], atol=0.03)
+
+
+def test_acceleration_feed_forward_alone_accelerates_the_vehicle():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[math.nan, math.nan, -5.0], accel_ned_m_s2=[1.0, 0.0, math.nan]))
+    sim.advance(2.0)
+    # Drag takes a little: v = 2 m/s without it.
+    assert 1.6 < sim.truth().v_ned_m_s[0] < 2.05
+
+
+def test_yaw_setpoint_is_reached_and_yaw_rate_setpoint_turns_at_that_rate():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -3.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 0.0, -3.0], yaw_rad=math.pi / 2.0))
+    sim.advance(4.0)
+    tr = sim.truth()
+    assert tr.yaw_rad == pytest.approx(math.pi / 2.0, abs=0.01)
+    assert np.allclose(tr.p_ned_m, [0.0, 0.0, -3.0], atol=0.05)  # yaw does not disturb position
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 0.0, -3.0], yaw_rate_rad_s=0.5))
+    sim.advance(6.0)
+    y0 = sim.truth().yaw_rad
+    sim.advance(7.0)
+    assert math.remainder(sim.truth().yaw_rad - y0, 2 * math.pi) == pytest.approx(0.5, abs=0.02)
+
+
+def test_yaw_half_a_turn_away_is_reached_through_the_short_way_and_wraps():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -3.0], yaw_rad=3.0, airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 0.0, -3.0], yaw_rad=-3.0))
+    sim.advance(3.0)
+    assert math.remainder(sim.truth().yaw_rad + 3.0, 2 * math.pi) == pytest.approx(0.0, abs=0.01)
+
+
+def test_constant_wind_is_rejected_by_the_integrator():
+    sim = VehicleSim(PX4, wind_ned_m_s=[4.0, -3.0, 0.0])
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.advance(1.0)
+    pushed = np.linalg.norm(sim.truth().p_ned_m[:2])
+    sim.advance(15.0)
+    tr = sim.truth()
+    assert pushed > 0.01  # the wind does push at first
+    assert np.linalg.norm(tr.p_ned_m - [0.0, 0.0, -5.0]) < 0.01
+    # The vehicle leans into the wind: drag ~ 0.15 N s/m * 5 m/s on 1.5 kg -> ~3 deg.
+    assert math.hypot(tr.roll_rad, tr.pitch_rad) > math.radians(2.0)
+
+
+def test_gusts_are_seeded_and_stay_bounded():
+    def run(seed):
+        sim = VehicleSim(PX4, seed=seed, wind_ned_m_s=[2.0, 0.0, 0.0], gust_std_m_s=1.5)
+        sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+        out = []
+        for k in range(1, 201):
+            sim.advance(0.1 * k)
+            out.append(sim.truth().p_ned_m.copy())
+        return np.array(out)
+
+    a, b, c = run(1), run(1), run(2)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert np.max(np.linalg.norm(a - [0.0, 0.0, -5.0], axis=1)) < 0.3
+    assert np.max(np.linalg.norm(a - [0.0, 0.0, -5.0], axis=1)) > 0.005
+
+
+def test_hold_brakes_from_speed_and_then_keeps_the_stopping_point():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(velocity_ned_m_s=[6.0, 0.0, 0.0]))
+    sim.advance(5.0)
+    sim.set_setpoint(None)
+    sim.advance(8.0)
+    stop = sim.truth().p_ned_m.copy()
+    sim.advance(15.0)
+    tr = sim.truth()
+    assert np.linalg.norm(tr.v_ned_m_s) < 0.01
+    assert np.linalg.norm(tr.p_ned_m - stop) < 0.1
+    assert tr.p_ned_m[2] == pytest.approx(-5.0, abs=0.1)
