@@ -80,10 +80,15 @@ class FakeAutopilot:
 
     # -- dynamics
     def poll(self) -> None:
+        """Integrate from the last poll to ``clock.now()`` in steps of at most 10 ms."""
         now = self.clock.now()
-        dt = now - self._t
-        self._t = now
-        if dt <= 0.0 or not self.armed:
+        while self._t < now:
+            dt = min(0.01, now - self._t)
+            self._t += dt
+            self._step(dt)
+
+    def _step(self, dt: float) -> None:
+        if not self.armed:
             self.v = np.zeros(3)
             return
         v = np.zeros(3)
@@ -92,8 +97,8 @@ class FakeAutopilot:
             if "p" in self._sp:
                 v += self.k * (self._sp["p"] - self.p)
         if self._takeoff_alt_m > 0.0 and not self.in_control:
-            v = np.array([0.0, 0.0, self.climb_rate_m_s if self.p[2] < self._takeoff_alt_m else 0.0])
-            if self.p[2] >= self._takeoff_alt_m:
+            v = np.array([0.0, 0.0, min(self.climb_rate_m_s, (self._takeoff_alt_m - self.p[2]) / dt)])
+            if self.p[2] >= self._takeoff_alt_m - 1e-6:
                 self._takeoff_alt_m = 0.0
                 if self.flavour is Flavour.PX4:
                     self.mode = self._modes["hold"]

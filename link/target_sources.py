@@ -146,7 +146,7 @@ class ScriptedTargetSource:
     """A car that follows a function of time or a CSV path, sampled at ``rate_hz`` on the clock.
 
     ``path`` is either ``f(t_s) -> (position_enu_m (3,), velocity_enu_m_s (3,))`` or a CSV file
-    (``t_s,x_m,y_m[,z_m]``, linear interpolation, velocity by finite differences, held at the ends).
+    (``t_s,x_m,y_m[,z_m]``, linear interpolation, the segment's velocity; held still outside).
     """
 
     def __init__(self, path, clock: Clock, rate_hz: float = 10.0, name: str = "scripted") -> None:
@@ -156,12 +156,15 @@ class ScriptedTargetSource:
             self._fn = path
         else:
             t, p = _load_path_csv(path)
-            v = np.gradient(p, t, axis=0)
+            slopes = np.diff(p, axis=0) / np.diff(t)[:, None]
 
-            def fn(ts: float, t=t, p=p, v=v):
+            def fn(ts: float, t=t, p=p, slopes=slopes):
+                # Linear interpolation, and the velocity of the segment we are on (zero outside).
                 pos = np.array([np.interp(ts, t, p[:, i]) for i in range(3)])
-                vel = np.array([np.interp(ts, t, v[:, i]) for i in range(3)]) if t[0] <= ts <= t[-1] else np.zeros(3)
-                return pos, vel
+                if not t[0] <= ts <= t[-1]:
+                    return pos, np.zeros(3)
+                k = min(int(np.searchsorted(t, ts, side="right")) - 1, len(slopes) - 1)
+                return pos, slopes[k].copy()
 
             self._fn = fn
         self.clock = clock

@@ -54,6 +54,7 @@ class ScriptedAutopilot:
         self.next_hb = 0.0
         self.next_stream = {}
         self.landed_state = 1
+        self.prearm_ok = True
         clock.add_ticker(self.tick)
 
     def send(self, msg):
@@ -84,6 +85,10 @@ class ScriptedAutopilot:
             elif msg_id == common.MAVLINK_MSG_ID_HOME_POSITION:
                 self.send(self.mav.home_position_encode(473977420, 85455940, 488000, 0.0, 0.0, 0.0, [1, 0, 0, 0],
                                                         0.0, 0.0, 0.0))
+            elif msg_id == common.MAVLINK_MSG_ID_SYS_STATUS:
+                bit = common.MAV_SYS_STATUS_PREARM_CHECK
+                self.send(self.mav.sys_status_encode(bit, bit, bit if self.prearm_ok else 0, 0, 16000, -1, 80,
+                                                     0, 0, 0, 0, 0, 0))
             elif msg_id == common.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
                 self.send(self.mav.extended_sys_state_encode(0, self.landed_state))
 
@@ -156,6 +161,16 @@ def test_wait_ready_times_out_with_not_ready_naming_what_is_missing():
         ap.wait_ready(timeout_s=2.0)
     assert ap.conn.decoder.dropped["LOCAL_POSITION_NED"] > 0
     assert math.isnan(ap.telemetry().position_enu_m[0])
+
+
+def test_wait_ready_waits_for_the_pre_arm_check_the_autopilot_reports():
+    clock, peer, ap = _setup()
+    peer.prearm_ok = False
+    with pytest.raises(NotReady, match="pre-arm"):
+        ap.wait_ready(timeout_s=3.0)
+    peer.prearm_ok = True
+    ap.wait_ready(timeout_s=3.0)
+    assert ap.telemetry().battery_remaining_pct == 80.0
 
 
 def test_command_without_ack_is_retried_with_confirmation_incremented_then_times_out():

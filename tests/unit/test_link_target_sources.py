@@ -1,0 +1,111 @@
+"""TargetSource adapters: MAVLink car (sysid/compid filter, geodetic -> local), scripted, tlog replay."""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common
+
+from companion.clock import SimClock
+from link.codec import tlog_record
+from link.connection import MavlinkConnection, pipe_pair
+from link.geodetic import GeodeticOrigin, enu_to_geodetic
+from link.ports import LinkConfigError, LinkError, TargetSource
+from link.target_sources import MavlinkCarSource, ScriptedTargetSource, TlogTargetSource
+
+ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)
+
+
+def _packet(mav, msg):
+    buf = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256
+    return buf
+
+
+def _global_position(mav, p_enu, t_ms=100):
+    lat, lon, alt = enu_to_geodetic(p_enu, ORIGIN)
+    return mav.global_position_int_encode(t_ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0,
+                                          100, -50, 0, 4500)
+
+
+def test_mavlink_car_takes_only_the_configured_system_and_converts_to_local_enu():
+    clock = SimClock()
+    ours, theirs = pipe_pair()
+    conn = MavlinkConnection(ours, clock, heartbeat_rate_hz=0)
+    origin = {"value": None}
+    car = MavlinkCarSource(conn, 2, 1, origin_fn=lambda: origin["value"], owns_connection=True)
+    assert isinstance(car, TargetSource)
+    car_mav, other = common.MAVLink(None, 2, 1), common.MAVLink(None, 3, 1)
+    theirs.write(_packet(car_mav, _global_position(car_mav, [10.0, 20.0, 0.5])))
+    assert car.drain() == [] and car.dropped_no_origin == 1  # no origin yet: dropped, counted
+    origin["value"] = ORIGIN
+    theirs.write(_packet(car_mav, _global_position(car_mav, [10.0, 20.0, 0.5], t_ms=200)))
+    theirs.write(_packet(other, _global_position(other, [99.0, 99.0, 0.0])))
+    (obs,) = car.drain()
+    assert np.allclose(obs.position_enu_m, [10.0, 20.0, 0.5], atol=0.02)  # 1e-7 deg quantisation
+    assert np.allclose(obs.velocity_enu_m_s, [-0.5, 1.0, 0.0])
+    assert obs.heading_rad == pytest.approx(math.pi / 4) and obs.t_sender_s == pytest.approx(0.2)
+    assert conn.ignored_sources[(3, 1)] == 1 and car.latest() is obs and car.drain() == []
+
+
+def test_mavlink_car_odometry_needs_no_origin():
+    clock = SimClock()
+    ours, theirs = pipe_pair()
+    conn = MavlinkConnection(ours, clock, heartbeat_rate_hz=0)
+    car = MavlinkCarSource(conn, 2, 1, origin_fn=lambda: None, owns_connection=True)
+    mav = common.MAVLink(None, 2, 1)
+    nan21 = [math.nan] * 21
+    theirs.write(_packet(mav, mav.odometry_encode(1_000_000, 1, 1, 4.0, 3.0, 0.0, [1, 0, 0, 0], 1.0, 0.0, 0.0,
+                                                  0, 0, 0, nan21, nan21)))
+    (obs,) = car.drain()
+    assert np.allclose(obs.position_enu_m, [3.0, 4.0, 0.0]) and np.allclose(obs.velocity_enu_m_s, [0.0, 1.0, 0.0])
+    assert obs.heading_rad == pytest.approx(math.pi / 2)
+
+
+def test_scripted_source_samples_a_function_at_its_rate_on_the_clock():
+    clock = SimClock(tick_s=0.01)
+    src = ScriptedTargetSource(lambda t: ([math.cos(t), math.sin(t), 0.0], [-math.sin(t), math.cos(t), 0.0]),
+                               clock, rate_hz=10.0)
+    clock.sleep(1.0)
+    obs = src.drain()
+    assert len(obs) == 11  # t = 0.0, 0.1, ..., 1.0
+    assert obs[-1].t_s == pytest.approx(1.0)
+    assert np.allclose(obs[-1].position_enu_m, [math.cos(1.0), math.sin(1.0), 0.0])
+    assert obs[0].heading_rad == pytest.approx(math.pi / 2)
+
+
+def test_scripted_source_reads_a_csv_path_and_rejects_bad_ones(tmp_path):
+    path = tmp_path / "car.csv"
+    path.write_text("t_s,x_m,y_m\n0,0,0\n1,2,0\n2,2,2\n")
+    clock = SimClock(tick_s=0.05)
+    src = ScriptedTargetSource(path, clock, rate_hz=2.0)
+    clock.sleep(0.5)
+    obs = src.drain()
+    assert np.allclose(obs[-1].position_enu_m, [1.0, 0.0, 0.0]) and obs[-1].velocity_enu_m_s[0] == pytest.approx(2.0)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,x_m,y_m\n0,0,0\n0,1,1\n")
+    with pytest.raises(LinkConfigError, match="increase"):
+        ScriptedTargetSource(bad, clock)
+    with pytest.raises(LinkConfigError, match="rate"):
+        ScriptedTargetSource(path, clock, rate_hz=0.0)
+
+
+def test_tlog_replay_plays_the_car_back_in_clock_time_with_the_logged_origin(tmp_path):
+    vehicle, car = common.MAVLink(None, 1, 1), common.MAVLink(None, 2, 1)
+    lat, lon, alt = ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m
+    records = [tlog_record(5_000_000, _packet(vehicle, vehicle.gps_global_origin_encode(round(lat * 1e7),
+                                                                                          round(lon * 1e7), round(alt * 1000))))]
+    for k in range(5):
+        records.append(tlog_record(5_000_000 + k * 100_000, _packet(car, _global_position(car, [k * 1.0, 0.0, 0.0], k * 100))))
+    path = tmp_path / "flight.tlog"
+    path.write_bytes(b"".join(records) + b"\x00\x01")  # a truncated trailing record is ignored
+    clock = SimClock(tick_s=0.01)
+    src = TlogTargetSource(path, clock, sysid=2, compid=1)
+    assert src.origin is not None and src.origin.lat_deg == pytest.approx(lat)
+    clock.sleep(0.25)
+    obs = src.drain()
+    assert len(obs) == 3 and np.allclose(obs[-1].position_enu_m, [2.0, 0.0, 0.0], atol=0.02)
+    clock.sleep(1.0)
+    assert len(src.drain()) == 2 and src.finished
+    with pytest.raises(LinkError, match="no car messages"):
+        TlogTargetSource(path, clock, sysid=9, compid=1)
