@@ -92,13 +92,20 @@ def ctrv_transition(x: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def ctrv_process_noise(
-    x: np.ndarray, dt_s: float, accel_psd: float, lateral_psd: float, yaw_accel_psd: float
+    x: np.ndarray,
+    dt_s: float,
+    accel_psd: float,
+    lateral_psd: float,
+    yaw_accel_psd: float,
+    ref_speed_m_s: float = math.inf,
 ) -> np.ndarray:
     """Discrete process noise of CTRV over ``dt_s`` (s > 0), linearised about ``x``.
 
     White noise of density ``accel_psd`` (m^2/s^3) on the speed and ``yaw_accel_psd``
-    (rad^2/s^5) on the yaw rate, integrated exactly through the linearised chains
-    along-track ``[position, speed]`` and across-track ``[offset/speed, course, yaw_rate]``.
+    (rad^2/s^5, reduced by ``(ref_speed_m_s / speed)^2`` above ``ref_speed_m_s``) on the
+    yaw rate, integrated exactly through the linearised chains along-track
+    ``[position, speed]`` and across-track ``[offset/speed, course, yaw_rate]``, plus
+    ``lateral_psd`` (m^2/s^3) of across-track acceleration outside the turn model.
     """
     h, s, w = x[2], x[3], x[4]
     mid = h + 0.5 * w * dt_s
@@ -107,6 +114,10 @@ def ctrv_process_noise(
     dt2 = dt_s * dt_s
     dt3 = dt2 * dt_s
     qa, ql, qw = accel_psd, lateral_psd, yaw_accel_psd
+    if abs(s) > ref_speed_m_s:
+        # A car's lateral acceleration is speed * yaw rate and bounded by grip, so the faster
+        # it goes the slower its yaw rate can change: scale the yaw noise by (v_ref / v)^2.
+        qw *= (ref_speed_m_s / s) ** 2
     Q = np.zeros((5, 5))
     # The acceleration noise is 2-D: its across-track share is not in the CTRV state, but it
     # lets a turn onset (which CTRV can only explain through the yaw rate) move the position.
@@ -312,6 +323,7 @@ class CarFilter:
                 q_scale * cfg.accel_psd_m2_s3,
                 q_scale * cfg.lateral_accel_psd_m2_s3,
                 q_scale * cfg.yaw_accel_psd_rad2_s5,
+                cfg.yaw_noise_ref_speed_m_s,
             )
         else:
             F = _cv_transition(dt)

@@ -47,6 +47,7 @@ class CarFilterConfig:
     accel_psd_m2_s3: float = 0.2
     lateral_accel_psd_m2_s3: float = 0.02  # CTRV: across-track, outside the turn model
     yaw_accel_psd_rad2_s5: float = 0.002
+    yaw_noise_ref_speed_m_s: float = 2.0  # CTRV: yaw noise falls as (ref / speed)^2 above it
     pos_sigma_m: float = 0.05
     vel_sigma_m_s: float = 0.1
     heading_sigma_rad: float = 0.05
@@ -73,6 +74,7 @@ class CarFilterConfig:
             "accel_psd_m2_s3",
             "lateral_accel_psd_m2_s3",
             "yaw_accel_psd_rad2_s5",
+            "yaw_noise_ref_speed_m_s",
             "pos_sigma_m",
             "vel_sigma_m_s",
             "heading_sigma_rad",
@@ -117,6 +119,7 @@ class VehicleFilterConfig:
     tilt_sigma_rad: float = 0.01
     tilt_rate_sigma_rad_s: float = 0.05
     tilt_jerk_psd_rad2_s5: float = 400.0
+    accel_psd_m2_s3: float = 1.0  # horizontal acceleration the tilt does not explain (drag, ...)
     vert_accel_psd_m2_s3: float = 4.0
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0

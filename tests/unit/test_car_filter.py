@@ -1,0 +1,368 @@
+"""Car filter (estimation.car_filter) on seeded synthetic tracks, simulated time only."""
+
+from __future__ import annotations
+
+import ast
+import math
+import pathlib
+
+import numpy as np
+import pytest
+
+from estimation.car_filter import CarFilter, ctrv_transition, wrap_angle
+from estimation.config import CarFilterConfig, EstimationConfig
+from estimation.types import CarObservation, EstimationError, Freshness
+
+MOCAP_SIGMA_M = 0.005
+
+
+def circle(t: np.ndarray, radius_m: float = 2.0, speed_m_s: float = 1.0):
+    """The paper's circle scenario: position, velocity, course and yaw rate at ``t``."""
+    w = speed_m_s / radius_m
+    p = np.stack([radius_m * np.cos(w * t), radius_m * np.sin(w * t)], axis=-1)
+    v = np.stack([-speed_m_s * np.sin(w * t), speed_m_s * np.cos(w * t)], axis=-1)
+    course = np.array([wrap_angle(w * tk + math.pi / 2) for tk in t])
+    return p, v, course, w
+
+
+def feed(f: CarFilter, t: np.ndarray, p: np.ndarray, sigma_m: float, seed: int, v=None, v_sigma=0.0):
+    """Noisy observations of ``p`` (and ``v``) into ``f``; the estimates at each stamp."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k, tk in enumerate(t):
+        vel = None if v is None else v[k] + rng.normal(0.0, v_sigma, 2)
+        f.update(CarObservation(tk, p[k] + rng.normal(0.0, sigma_m, 2), vel, pos_sigma_m=sigma_m))
+        out.append(f.estimate(tk))
+    return out
+
+
+def sharp_track(duration_s: float = 20.0, dt_s: float = 0.01, seed: int = 3):
+    """An RC-car-like track: bursts of acceleration and sharp turns behind a 0.15 s steering lag."""
+    rng = np.random.default_rng(seed)
+    n = int(duration_s / dt_s)
+    w_cmd, a_cmd = np.zeros(n), np.zeros(n)
+    k = 0
+    while k < n:
+        length = int(rng.uniform(0.5, 1.5) / dt_s)
+        w_cmd[k : k + length] = rng.choice([0.0, 0.0, rng.uniform(-2.0, 2.0)])
+        a_cmd[k : k + length] = rng.uniform(-2.0, 2.0)
+        k += length
+    w, s, h, p = 0.0, 1.0, 0.0, np.zeros(2)
+    ps = np.zeros((n, 2))
+    for i in range(1, n):
+        w += (w_cmd[i] - w) * dt_s / 0.15
+        s = min(max(s + a_cmd[i] * dt_s, 0.3), 2.5)
+        h += w * dt_s
+        p = p + s * dt_s * np.array([math.cos(h), math.sin(h)])
+        ps[i] = p
+    return np.arange(n) * dt_s, ps
+
+
+@pytest.mark.parametrize("with_velocity", [False, True])
+def test_ctrv_on_the_circle_beats_mocap_noise_and_finds_the_yaw_rate(with_velocity):
+    t = np.arange(0.0, 20.0, 0.1)
+    p, v, course, w = circle(t)
+    f = CarFilter(CarFilterConfig(model="ctrv"))
+    est = feed(f, t, p, MOCAP_SIGMA_M, seed=0, v=v if with_velocity else None, v_sigma=0.02)
+    after = t >= 3.0
+    err = np.array([e.p_m for e in est]) - p
+    rmse_per_axis = np.sqrt(np.mean(err[after] ** 2))
+    yaw_err = np.abs([e.yaw_rate_rad_s - w for e in est])[after]
+    heading_err = np.abs([wrap_angle(e.heading_rad - c) for e, c in zip(est, course)])[after]
+    assert rmse_per_axis < 0.9 * MOCAP_SIGMA_M
+    assert yaw_err.max() < 0.05
+    assert heading_err.max() < 0.03  # course from the track: the car sent no heading
+    assert f.counters.accepted == len(t) and f.counters.gated == 0
+
+
+def test_ctrv_acceleration_is_omega_cross_v_on_the_circle():
+    t = np.arange(0.0, 10.0, 0.1)
+    p, v, _, w = circle(t)
+    f = CarFilter(CarFilterConfig())
+    est = feed(f, t, p, MOCAP_SIGMA_M, seed=1)[-1]
+    a_true = -w * w * p[-1]  # centripetal: omega^2 * r towards the centre
+    assert np.linalg.norm(est.a_m_s2 - a_true) < 0.05
+    assert est.speed_m_s == pytest.approx(1.0, abs=0.02)
+
+
+def test_gating_rejects_5_m_outliers_without_pulling_the_estimate():
+    t = np.arange(0.0, 15.0, 0.1)
+    p, _, _, _ = circle(t)
+    rng = np.random.default_rng(2)
+    f = CarFilter(CarFilterConfig())
+    outlier_steps = set(range(35, len(t), 10))
+    worst = 0.0
+    for k, tk in enumerate(t):
+        z = p[k] + rng.normal(0.0, MOCAP_SIGMA_M, 2)
+        if k in outlier_steps:
+            angle = rng.uniform(-math.pi, math.pi)
+            z = p[k] + 5.0 * np.array([math.cos(angle), math.sin(angle)])
+        accepted = f.update(CarObservation(tk, z, pos_sigma_m=MOCAP_SIGMA_M))
+        assert accepted is (k not in outlier_steps)
+        if tk >= 3.0:
+            worst = max(worst, float(np.linalg.norm(f.estimate(tk).p_m - p[k])))
+    assert f.counters.gated == len(outlier_steps)
+    assert f.counters.reinitialised == 0
+    assert worst < 0.02  # a 5 m pull would show as metres, not centimetres
+
+
+def test_a_real_jump_is_accepted_after_consecutive_rejections():
+    # Without noise-level switching, which could otherwise take a persisting jump as a manoeuvre.
+    cfg = CarFilterConfig(model="cv", reinit_after_rejections=3, maneuver_q_factor=1.0)
+    f = CarFilter(cfg)
+    t = np.arange(0.0, 6.0, 0.1)
+    p = np.stack([1.0 * t, np.zeros_like(t)], axis=-1)
+    p[t >= 3.0] += [0.0, 4.0]  # the source jumps (e.g. a new origin): real, not an outlier
+    results = [f.update(CarObservation(tk, pk, pos_sigma_m=0.01)) for tk, pk in zip(t, p)]
+    jump = int(np.argmax(t >= 3.0))
+    assert results[jump : jump + 3] == [False, False, False]
+    assert results[jump + 3] is True
+    assert f.counters.reinitialised == 1
+    final = f.estimate(t[-1])
+    assert np.linalg.norm(final.p_m - p[-1]) < 0.03
+    assert np.linalg.norm(final.v_m_s - [1.0, 0.0]) < 0.1
+
+
+def test_a_2_s_gap_makes_the_track_stale_then_lost_at_the_configured_times():
+    cfg = CarFilterConfig(stale_after_s=0.5, lost_after_s=1.5)
+    f = CarFilter(cfg)
+    t = np.arange(0.0, 5.0, 0.1)
+    p, _, _, _ = circle(t)
+    feed(f, t, p, MOCAP_SIGMA_M, seed=3)
+    t_last = t[-1]
+    assert f.estimate(t_last + 0.49).freshness is Freshness.FRESH
+    assert f.estimate(t_last + 0.51).freshness is Freshness.STALE
+    assert f.estimate(t_last + 1.49).freshness is Freshness.STALE
+    assert f.estimate(t_last + 1.51).freshness is Freshness.LOST
+    # Coasting follows the turn: 0.5 s into the gap the prediction is still on the circle.
+    p_gap, _, _, _ = circle(np.array([t_last + 0.5]))
+    assert np.linalg.norm(f.estimate(t_last + 0.5).p_m - p_gap[0]) < 0.02
+    # After the 2 s gap the next measurement re-initialises the lost track.
+    t_back = t_last + 2.0
+    p_back, _, _, _ = circle(np.array([t_back]))
+    assert f.update(CarObservation(t_back, p_back[0], pos_sigma_m=MOCAP_SIGMA_M))
+    assert f.counters.reinitialised == 1
+    back = f.estimate(t_back)
+    assert back.freshness is Freshness.FRESH and back.age_s == 0.0
+    assert np.allclose(back.p_m, p_back[0])
+
+
+def test_out_of_order_and_duplicate_stamps_are_dropped_and_counted():
+    f = CarFilter(CarFilterConfig())
+    t = np.arange(0.0, 2.0, 0.1)
+    p, _, _, _ = circle(t)
+    feed(f, t, p, MOCAP_SIGMA_M, seed=4)
+    before = f.estimate(2.5)
+    assert not f.update(CarObservation(t[-1], p[-1] + 0.01))  # duplicate stamp
+    assert not f.update(CarObservation(t[-5], p[-5]))  # older than the last accepted
+    assert not f.update(CarObservation(t[-2], p[-2]))
+    after = f.estimate(2.5)
+    counts = f.counters
+    assert (counts.duplicates, counts.out_of_order, counts.accepted) == (1, 2, len(t))
+    assert np.array_equal(before.p_m, after.p_m) and np.array_equal(before.cov, after.cov)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(t_s=math.nan, p_m=[1.0, 0.0]),
+        dict(t_s=3.0, p_m=[math.nan, 0.0]),
+        dict(t_s=3.0, p_m=[1.0, math.inf]),
+        dict(t_s=3.0, p_m=[1.0, 0.0], v_m_s=[math.nan, 0.0]),
+        dict(t_s=3.0, p_m=[1.0, 0.0], heading_rad=math.inf),
+        dict(t_s=3.0, p_m=[1.0, 0.0], yaw_rate_rad_s=-math.inf),
+        dict(t_s=3.0, p_m=[1.0, 0.0], pos_sigma_m=-0.1),
+        dict(t_s=3.0, p_m=[1.0, 0.0], pos_sigma_m=math.inf),
+    ],
+)
+def test_non_finite_input_is_dropped_counted_and_changes_nothing(bad):
+    f = CarFilter(CarFilterConfig())
+    t = np.arange(0.0, 2.0, 0.1)
+    p, _, _, _ = circle(t)
+    feed(f, t, p, MOCAP_SIGMA_M, seed=5)
+    before = f.estimate(2.5)
+    assert f.update(CarObservation(**bad)) is False
+    after = f.estimate(2.5)
+    assert f.counters.invalid == 1 and f.last_measurement_t_s == t[-1]
+    assert np.array_equal(before.p_m, after.p_m) and np.array_equal(before.cov, after.cov)
+
+
+def test_cv_tracks_a_straight_line():
+    t = np.arange(0.0, 10.0, 0.1)
+    v_true = np.array([1.5, -0.8])
+    p = np.array([3.0, 1.0]) + t[:, None] * v_true
+    f = CarFilter(CarFilterConfig(model="cv"))
+    est = feed(f, t, p, 0.01, seed=6)
+    after = t >= 3.0
+    err = np.array([e.p_m for e in est]) - p
+    assert np.sqrt(np.mean(err[after] ** 2)) < 0.01
+    v_err = np.array([e.v_m_s for e in est])[after] - v_true
+    # Finite differences of the positions would scatter by 0.2 m/s (2-D) and the mean would lag.
+    assert np.sqrt(np.mean(np.sum(v_err**2, axis=1))) < 0.12
+    assert np.linalg.norm(v_err.mean(axis=0)) < 0.03
+    last = est[-1]
+    assert last.heading_rad == pytest.approx(math.atan2(v_true[1], v_true[0]), abs=0.02)
+    assert last.yaw_rate_rad_s == 0.0 and np.array_equal(last.a_m_s2, [0.0, 0.0])
+    assert last.cov.shape == (4, 4) and last.model == "cv"
+    # Prediction to "now + latency" moves along the line.
+    ahead = f.estimate(t[-1] + 0.2)
+    assert np.linalg.norm(ahead.p_m - (p[-1] + 0.2 * v_true)) < 0.02
+
+
+def test_irregular_stamps_still_converge():
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.04, 0.16, 200))
+    p, _, _, w = circle(t)
+    f = CarFilter(CarFilterConfig())
+    est = feed(f, t, p, MOCAP_SIGMA_M, seed=8)
+    after = t >= t[0] + 3.0
+    err = np.array([e.p_m for e in est]) - p
+    assert np.sqrt(np.mean(err[after] ** 2)) < MOCAP_SIGMA_M
+    assert np.abs([e.yaw_rate_rad_s - w for e in est])[after].max() < 0.05
+
+
+@pytest.mark.parametrize("model", ["ctrv", "cv"])
+def test_gps_like_noise_on_a_10_m_s_track_is_smoothed(model):
+    t = np.arange(0.0, 30.0, 0.2)  # 5 Hz
+    p = np.stack([10.0 * t, np.zeros_like(t)], axis=-1)
+    f = CarFilter(CarFilterConfig(model=model, pos_sigma_m=0.5))
+    rng = np.random.default_rng(9)
+    est = []
+    for tk, pk in zip(t, p):
+        f.update(CarObservation(tk, pk + rng.normal(0.0, 0.5, 2)))  # sigma from the config
+        est.append(f.estimate(tk))
+    after = t >= 10.0  # the speed takes a few seconds to settle from a two-point start
+    err = np.array([e.p_m for e in est]) - p
+    assert np.sqrt(np.mean(err[after] ** 2)) < 0.3  # per axis, against 0.5 m of noise
+    speed_err = np.abs([e.speed_m_s - 10.0 for e in est])[after]
+    assert np.sqrt(np.mean(speed_err**2)) < 0.3
+    assert f.counters.gated <= 1  # 0.1 % false alarms expected at the 0.999 gate
+
+
+def test_sharp_turns_are_followed_because_the_noise_level_switches():
+    t, p = sharp_track()
+    every = slice(0, len(t), 10)  # 10 Hz of a 100 Hz truth
+    ts, ps = t[every], p[every]
+    quiet_only = CarFilter(CarFilterConfig(maneuver_q_factor=1.0))
+    switching = CarFilter(CarFilterConfig())
+    est = feed(switching, ts, ps, MOCAP_SIGMA_M, seed=10)
+    feed(quiet_only, ts, ps, MOCAP_SIGMA_M, seed=10)
+    err = np.array([e.p_m for e in est]) - ps
+    assert switching.counters.gated == 0 and switching.counters.reinitialised == 0
+    assert np.sqrt(np.mean(err[20:] ** 2)) < 1.5 * MOCAP_SIGMA_M
+    assert quiet_only.counters.gated > 5  # the quiet level alone cannot follow these turns
+
+
+def test_estimate_predicts_without_changing_the_filter():
+    t = np.arange(0.0, 4.0, 0.1)
+    p, _, _, _ = circle(t)
+    probed, twin = CarFilter(CarFilterConfig()), CarFilter(CarFilterConfig())
+    rng_a, rng_b = np.random.default_rng(11), np.random.default_rng(11)
+    for tk, pk in zip(t, p):
+        probed.update(CarObservation(tk, pk + rng_a.normal(0.0, MOCAP_SIGMA_M, 2)))
+        probed.estimate(tk + 5.0)
+        probed.estimate(tk - 0.05)
+        twin.update(CarObservation(tk, pk + rng_b.normal(0.0, MOCAP_SIGMA_M, 2)))
+    a, b = probed.estimate(t[-1] + 0.1), twin.estimate(t[-1] + 0.1)
+    assert np.array_equal(a.p_m, b.p_m) and np.array_equal(a.cov, b.cov)
+    with pytest.raises(ValueError):
+        a.p_m[0] = 0.0  # estimates are read-only snapshots
+
+
+def test_a_sent_body_heading_is_reported_and_turned_by_the_yaw_rate():
+    t = np.arange(0.0, 6.0, 0.1)
+    p, _, course, w = circle(t)
+    slip = 0.2  # body points 0.2 rad off the direction of motion
+    f = CarFilter(CarFilterConfig())
+    rng = np.random.default_rng(12)
+    for k, tk in enumerate(t):
+        f.update(CarObservation(tk, p[k] + rng.normal(0.0, MOCAP_SIGMA_M, 2), heading_rad=course[k] + slip))
+    est = f.estimate(t[-1] + 0.2)
+    assert est.heading_rad == pytest.approx(wrap_angle(course[-1] + slip + 0.2 * w), abs=0.02)
+    # The slip stays visible to the planner: velocity direction is the course, not the heading.
+    assert wrap_angle(math.atan2(est.v_m_s[1], est.v_m_s[0]) - est.heading_rad) == pytest.approx(-slip, abs=0.03)
+
+
+@pytest.mark.parametrize("w", [0.0, 1e-9, 1e-4, 0.7, -2.0])
+def test_ctrv_jacobian_matches_finite_differences_through_zero_yaw_rate(w):
+    x = np.array([1.0, -2.0, 0.4, 1.3, w])
+    dt = 0.1
+    _, F = ctrv_transition(x, dt)
+    eps = 1e-6
+    for j in range(5):
+        dx = np.zeros(5)
+        dx[j] = eps
+        hi, _ = ctrv_transition(x + dx, dt)
+        lo, _ = ctrv_transition(x - dx, dt)
+        diff = hi - lo
+        diff[2] = wrap_angle(diff[2])
+        assert np.allclose(diff / (2 * eps), F[:, j], atol=1e-7), j
+
+
+def test_ctrv_step_is_exact_on_a_constant_turn_and_continuous_at_zero_yaw_rate():
+    p, _, course, w = circle(np.array([0.0, 0.7]))
+    x0 = np.array([p[0, 0], p[0, 1], course[0], 1.0, w])
+    x1, _ = ctrv_transition(x0, 0.7)
+    assert np.allclose(x1[:2], p[1], atol=1e-12) and x1[2] == pytest.approx(course[1], abs=1e-12)
+    straight, _ = ctrv_transition(np.array([0.0, 0.0, 0.3, 2.0, 0.0]), 1.0)
+    nearly, _ = ctrv_transition(np.array([0.0, 0.0, 0.3, 2.0, 1e-7]), 1.0)
+    assert np.allclose(straight[:2], [2.0 * math.cos(0.3), 2.0 * math.sin(0.3)], atol=1e-15)
+    assert np.allclose(straight[:2], nearly[:2], atol=1e-6)
+
+
+def test_estimate_before_any_measurement_is_an_error_and_bad_types_are_refused():
+    f = CarFilter(CarFilterConfig())
+    assert not f.ready
+    with pytest.raises(EstimationError, match="no car measurement"):
+        f.estimate(0.0)
+    with pytest.raises(EstimationError):
+        f.update((0.0, [1.0, 2.0]))
+    with pytest.raises(EstimationError, match="p_m"):
+        CarObservation(0.0, [1.0, 2.0, 3.0])
+    with pytest.raises(EstimationError, match="v_m_s"):
+        CarObservation(0.0, [1.0, 2.0], v_m_s=[1.0])
+    assert f.counters.invalid == 0 and not f.ready
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("model", "kinematic"),
+        ("accel_psd_m2_s3", 0.0),
+        ("pos_sigma_m", -1.0),
+        ("gate_probability", 0.0),
+        ("gate_probability", 1.5),
+        ("reinit_after_rejections", 0),
+        ("stale_after_s", math.nan),
+        ("lost_after_s", 0.4),  # not above stale_after_s
+        ("maneuver_q_factor", 0.5),
+        ("nis_memory", 1.0),
+    ],
+)
+def test_car_config_rejects_bad_values_naming_the_field(field, value):
+    with pytest.raises(EstimationError, match=field):
+        CarFilterConfig(**{field: value})
+
+
+def test_query_time_adds_the_link_latency_only_when_compensating():
+    cfg = EstimationConfig(latency_s=0.02)
+    assert cfg.query_time_s(10.0, 0.05) == pytest.approx(10.07)
+    assert cfg.query_time_s(10.0, math.nan) == pytest.approx(10.02)
+    assert EstimationConfig(compensate_latency=False, latency_s=0.02).query_time_s(10.0, 0.05) == 10.0
+    with pytest.raises(EstimationError, match="latency_s"):
+        EstimationConfig(latency_s=-0.01)
+
+
+def test_estimation_imports_only_numpy_scipy_filterpy_and_itself():
+    allowed = {"numpy", "scipy", "filterpy", "estimation", "__future__"}
+    package = pathlib.Path(__file__).resolve().parents[2] / "estimation"
+    stdlib = {"math", "enum", "dataclasses", "logging", "functools", "typing"}
+    for path in package.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                roots = {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                roots = {(node.module or "").split(".")[0]}
+            else:
+                continue
+            assert roots <= allowed | stdlib, f"{path.name} imports {roots - allowed - stdlib}"
