@@ -7,6 +7,7 @@ import os
 import socket
 import tempfile
 import uuid
+from pathlib import Path
 
 import pytest
 
@@ -148,3 +149,25 @@ def test_reading_the_process_environment_by_default(systemd, monkeypatch):
     with Notifier() as notifier:
         notifier.ready()
     assert _received(sock) == ["READY=1"]
+
+
+def _unit_settings() -> dict[str, list[str]]:
+    path = Path(__file__).resolve().parents[2] / "docs" / "chase.service"
+    settings: dict[str, list[str]] = {}
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line and not line.startswith(("#", "[")):
+            key, _, value = line.partition("=")
+            settings.setdefault(key, []).append(value)
+    return settings
+
+
+def test_the_service_unit_asks_for_the_notifications_this_module_sends():
+    unit = _unit_settings()
+    assert unit["Type"] == ["notify"] and unit["NotifyAccess"] == ["main"]
+    assert unit["WatchdogSec"] == ["2"]  # WATCHDOG_USEC=2000000: pinged every 0.5 s at most
+    assert unit["Restart"] == ["on-failure"] and unit["RestartPreventExitStatus"] == ["2"]
+    assert unit["User"] == ["chase"]
+    assert unit["ExecStart"] == ["chase run --config /etc/chase/chase.yaml"]
+    # the notify socket is AF_UNIX: a hardening line that dropped it would silence READY
+    assert "AF_UNIX" in unit["RestrictAddressFamilies"][0].split()
