@@ -1,0 +1,212 @@
+"""The vehicle filter: the MPC's initial state X0, smoothed and predicted past the link latency.
+
+The planner needs ``X0 = [x, vx, theta, dtheta, y, vy, phi, dphi, z, vz]`` (DESIGN.md §2) at
+"now + latency", but the autopilot reports position and velocity from its own EKF (already
+filtered) and the tilts and body rates from its attitude estimator, late by the link. So this
+is deliberately a *light* filter:
+
+- one linear Kalman filter (filterpy) over the whole state whose horizontal axes are the
+  chains ``p -> v -> tilt -> tilt rate`` with ``ddx = g*theta`` and ``ddy = -g*phi``, driven
+  by white noise on the tilt acceleration, and a vertical ``[z, vz]`` with white
+  acceleration;
+- because the model integrates the *measured* tilt into the acceleration, it adds no lag on
+  a constant-acceleration (constant tilt) track and predicts it forward exactly; the
+  smoothing only trims the noise the autopilot's own filters left, with the default
+  sigmas small so the lag on real manoeuvres stays at the level of the data's noise;
+- latency compensation is the same model run forward to the query time, so the prediction
+  uses the tilt -> acceleration relation of DESIGN.md §2 (``p + v*t + g*theta*t^2/2 +
+  g*dtheta*t^3/6``);
+- no gating (the autopilot's estimate is not an outlier source we can out-guess), but the
+  same validation and staleness rules as the car filter: non-finite values, out-of-order and
+  duplicate stamps are dropped and counted, and a track lost for ``lost_after_s`` is
+  re-initialised from the next measurement.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from estimation.config import VehicleFilterConfig
+from estimation.types import (
+    N_VEHICLE_STATES,
+    EstimationError,
+    FilterCounters,
+    Freshness,
+    VehicleEstimate,
+    VehicleObservation,
+)
+
+_log = logging.getLogger("estimation")
+
+# (first state of the chain, sign of g in its acceleration): x accelerates with +g*theta,
+# y with -g*phi (DESIGN.md §2).
+_TILT_AXES = ((0, 1.0), (4, -1.0))
+_IZ = 8
+
+
+def vehicle_transition(dt_s: float, g_m_s2: float) -> np.ndarray:
+    """The (10, 10) transition over ``dt_s`` (s, any sign) of the constant-tilt-rate model."""
+    F = np.eye(N_VEHICLE_STATES)
+    dt2 = dt_s * dt_s
+    for i, sign in _TILT_AXES:
+        sg = sign * g_m_s2
+        F[i, i + 1] = dt_s
+        F[i, i + 2] = sg * dt2 / 2.0
+        F[i, i + 3] = sg * dt2 * dt_s / 6.0
+        F[i + 1, i + 2] = sg * dt_s
+        F[i + 1, i + 3] = sg * dt2 / 2.0
+        F[i + 2, i + 3] = dt_s
+    F[_IZ, _IZ + 1] = dt_s
+    return F
+
+
+def vehicle_process_noise(dt_s: float, cfg: VehicleFilterConfig) -> np.ndarray:
+    """The (10, 10) discrete process noise over ``dt_s`` (s > 0).
+
+    White noise of density ``tilt_jerk_psd_rad2_s5`` on each tilt acceleration, integrated
+    exactly through ``[p, v, tilt, tilt rate]`` (the chain's impulse response is
+    ``(sg*s^3/6, sg*s^2/2, s, 1)``), plus white accelerations ``accel_psd_m2_s3`` on each
+    horizontal velocity (what the tilt does not explain: drag, thrust changes) and
+    ``vert_accel_psd_m2_s3`` on the vertical one. A polynomial in ``dt_s`` with
+    coefficients fixed by ``cfg``, evaluated in one product.
+    """
+    return np.tensordot(dt_s ** np.arange(8.0), _noise_polynomial(cfg), axes=1)
+
+
+@functools.lru_cache(maxsize=8)
+def _noise_polynomial(cfg: VehicleFilterConfig) -> np.ndarray:
+    """Coefficients ``C[p]`` (8, 10, 10) with ``Q(dt) = sum_p C[p] * dt**p``."""
+    C = np.zeros((8, N_VEHICLE_STATES, N_VEHICLE_STATES))
+    powers = (3, 2, 1, 0)
+    for i, sign in _TILT_AXES:
+        sg = sign * cfg.g_m_s2
+        coef = (sg / 6.0, sg / 2.0, 1.0, 1.0)
+        for a in range(4):
+            for b in range(4):
+                p = powers[a] + powers[b] + 1
+                C[p, i + a, i + b] += cfg.tilt_jerk_psd_rad2_s5 * coef[a] * coef[b] / p
+    for i, q in ((0, cfg.accel_psd_m2_s3), (4, cfg.accel_psd_m2_s3), (_IZ, cfg.vert_accel_psd_m2_s3)):
+        C[3, i, i] += q / 3.0
+        C[2, i, i + 1] += q / 2.0
+        C[2, i + 1, i] += q / 2.0
+        C[1, i + 1, i + 1] += q
+    C.setflags(write=False)
+    return C
+
+
+class VehicleFilter:
+    """Smooths the vehicle's reported state and predicts it to query times (module docstring).
+
+    Parameters
+    ----------
+    cfg : VehicleFilterConfig
+        Noise levels, gravity (must match the planner's model) and staleness thresholds.
+    """
+
+    def __init__(self, cfg: VehicleFilterConfig) -> None:
+        if not isinstance(cfg, VehicleFilterConfig):
+            raise EstimationError(f"VehicleFilter: expected a VehicleFilterConfig, got {type(cfg).__name__}")
+        self._cfg = cfg
+        n = N_VEHICLE_STATES
+        sig = np.array([cfg.pos_sigma_m, cfg.vel_sigma_m_s, cfg.tilt_sigma_rad, cfg.tilt_rate_sigma_rad_s] * 2)
+        self._r_diag = np.concatenate([sig, [cfg.pos_sigma_m, cfg.vel_sigma_m_s]]) ** 2
+        self._kf = KalmanFilter(dim_x=n, dim_z=n)
+        self._kf.H = np.eye(n)
+        self._kf.R = np.diag(self._r_diag)
+        self._counts = {name: 0 for name in FilterCounters.__dataclass_fields__}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the state (the counters are kept); the next measurement initialises."""
+        self._x: np.ndarray | None = None
+        self._P: np.ndarray | None = None
+        self._t_last_s = math.nan
+
+    @property
+    def config(self) -> VehicleFilterConfig:
+        return self._cfg
+
+    @property
+    def ready(self) -> bool:
+        """True once a measurement was accepted, so `estimate` can answer."""
+        return self._x is not None
+
+    @property
+    def last_measurement_t_s(self) -> float:
+        """Stamp (s) of the last accepted measurement; NaN before the first."""
+        return self._t_last_s
+
+    @property
+    def counters(self) -> FilterCounters:
+        """A snapshot of what happened to the measurements so far (``gated`` stays 0)."""
+        return FilterCounters(**self._counts)
+
+    def update(self, obs: VehicleObservation) -> bool:
+        """Fuse one observation; True when accepted (rejections leave the state unchanged)."""
+        if not isinstance(obs, VehicleObservation):
+            raise EstimationError(f"VehicleFilter.update: expected a VehicleObservation, got {type(obs).__name__}")
+        z = obs.state_vector()
+        if not (math.isfinite(obs.t_s) and np.isfinite(z).all()):
+            self._counts["invalid"] += 1
+            return False
+        if self._x is not None:
+            if obs.t_s == self._t_last_s:
+                self._counts["duplicates"] += 1
+                return False
+            if obs.t_s < self._t_last_s:
+                self._counts["out_of_order"] += 1
+                return False
+        if self._x is None or obs.t_s - self._t_last_s > self._cfg.lost_after_s:
+            if self._x is not None:
+                self._counts["reinitialised"] += 1
+                _log.info("vehicle filter re-initialised at t=%.3f s: no data for %.2f s", obs.t_s, obs.t_s - self._t_last_s)
+            self._x, self._P = z, np.diag(self._r_diag)
+        else:
+            kf = self._kf
+            kf.x, kf.P = self._predict(obs.t_s - self._t_last_s)
+            kf.update(z)
+            self._x, self._P = kf.x, kf.P
+        self._t_last_s = obs.t_s
+        self._counts["accepted"] += 1
+        return True
+
+    def estimate(self, t_s: float) -> VehicleEstimate:
+        """X0 predicted to ``t_s`` (s) with the tilt -> acceleration model; state unchanged.
+
+        Raises
+        ------
+        EstimationError
+            Before the first accepted measurement, or for a non-finite ``t_s``.
+        """
+        if self._x is None:
+            raise EstimationError("VehicleFilter.estimate: no vehicle measurement accepted yet")
+        t_s = float(t_s)
+        if not math.isfinite(t_s):
+            raise EstimationError(f"VehicleFilter.estimate: t_s must be finite, got {t_s}")
+        dt = t_s - self._t_last_s
+        x, P = self._predict(dt)
+        x.setflags(write=False)
+        P.setflags(write=False)
+        cfg = self._cfg
+        return VehicleEstimate(
+            t_s=t_s,
+            x=x,
+            cov=P,
+            freshness=Freshness.from_age(dt, cfg.stale_after_s, cfg.lost_after_s),
+            age_s=dt,
+        )
+
+    def _predict(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance ``dt`` (s) after the last update (backwards: mean only)."""
+        if dt == 0.0:
+            return self._x.copy(), self._P.copy()
+        F = vehicle_transition(dt, self._cfg.g_m_s2)
+        x = F @ self._x
+        if dt < 0.0:
+            return x, self._P.copy()
+        return x, F @ self._P @ F.T + vehicle_process_noise(dt, self._cfg)
