@@ -174,9 +174,12 @@ class CarTrajectory:
         if n_needed <= len(self._rows):
             return
         n_target = n_needed + int(self._CHUNK_S / self.step_s)
+        n_done = len(self._arr)
         while len(self._rows) < n_target:
             self._integrate_step()
-        self._arr = np.array(self._rows)
+        # Convert only the new rows (and the last old one, whose acceleration was just set).
+        keep = max(n_done - 1, 0)
+        self._arr = np.concatenate([self._arr[:keep], np.array(self._rows[keep:])])
 
     # ----------------------------------------------------------------- queries
     def state(self, t_s: float) -> CarTruth:
