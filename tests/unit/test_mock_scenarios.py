@@ -169,3 +169,26 @@ def test_bad_car_path_files_are_clear_errors(tmp_path, text, match):
 def test_missing_car_path_file_is_a_clear_error(tmp_path):
     with pytest.raises(ScenarioError, match="not found"):
         make_scenario("random", car_path=tmp_path / "nope.csv")
+
+
+# ----------------------------------------------------------------------------- truth recorder
+def test_truth_recorder_keeps_quad_and_car_in_enu_with_their_horizontal_distance():
+    from sitl_mock.params import QUAD_PRESETS
+    from sitl_mock.truth import TruthRecorder
+    from sitl_mock.vehicle import VehicleSim, VehicleSimError
+
+    sc = make_scenario("circle")
+    sim = VehicleSim(QUAD_PRESETS["px4"])
+    sim.reset(0.0, [1.0, -3.0, -2.0], airborne=True)  # NED: 1 m North, 3 m West, 2 m up
+    rec = TruthRecorder(sim, sc.car)
+    for k in range(11):
+        sim.advance(0.1 * k)
+        rec.record(0.1 * k)
+    out = rec.arrays()
+    assert len(rec) == 11 and out.t_s.shape == (11,)
+    assert np.allclose(out.quad_p_enu_m[0], [-3.0, 1.0, 2.0])
+    assert np.allclose(out.car_p_enu_m[5], sc.car.state(0.5).p_enu_m)
+    assert out.horizontal_error_m[0] == pytest.approx(math.hypot(3.0, 1.0))
+    with pytest.raises(VehicleSimError, match="advance the vehicle first"):
+        rec.record(2.0)
+    assert len(rec) == 11
