@@ -79,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         world = MockWorld(autopilot=flavour, scenario=scenario, seed=args.seed,
                           vehicle_endpoint=None if args.car_only else vehicle, car_endpoint=car,
                           faults=args.faults, quad=args.quad, home=home, heartbeat_hz=args.heartbeat_hz,
-                          car_only=args.car_only, car_rate_hz=args.car_rate, ready_after_s=args.ready_after)
+                          car_only=args.car_only, car_rate_hz=args.car_rate, ready_after_s=args.ready_after,
+                          start_airborne=args.start_airborne)
     except (ScenarioError, WorldError, ValueError) as exc:
         raise UsageError(str(exc)) from None
 
