@@ -1,0 +1,385 @@
+"""The `Autopilot` port over MAVSDK 4.1 (PX4 actions and offboard; DESIGN.md §5).
+
+mavsdk is imported only here, and its asyncio stays inside: a private event loop runs on a
+daemon thread; each port method submits a coroutine and waits for it by polling through the
+injected clock (``clock.sleep(POLL_S)``), like the pymavlink adapter. Telemetry arrives by
+``subscribe_*`` tasks on that loop that store the latest values.
+
+MAVSDK streams the last offboard setpoint itself at 20 Hz, so stopping "just the stream" is
+not possible: `stop_offboard` calls ``offboard.stop()``, which puts PX4 in Hold. MAVSDK's NED
+setpoints carry an absolute yaw (degrees) and no yaw rate: without ``yaw_rad`` the current
+heading is held, and ``yaw_rate_rad_s`` raises `InvalidSetpoint`. PX4 only: MAVSDK's
+actions do not cover ArduPilot's GUIDED flow (use the pymavlink adapter there).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import threading
+
+import numpy as np
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
+from mavsdk.asyncio.plugins.offboard import (
+    AccelerationNed,
+    OffboardAsync,
+    OffboardError,
+    OffboardResult,
+    PositionNedYaw,
+    VelocityNedYaw,
+)
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+from link.config import LinkConfig
+from link.connection import parse_connection_string
+from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
+from link.ports import (
+    Clock,
+    CommandDenied,
+    CommandFailed,
+    CommandTimeout,
+    CommandUnsupported,
+    Flavour,
+    InvalidSetpoint,
+    LandedState,
+    LinkConfigError,
+    LinkError,
+    NotReady,
+    OperatorTookOver,
+    Telemetry,
+)
+
+_log = logging.getLogger("link")
+
+POLL_S = 0.005
+
+# MAVSDK's FlightMode -> the PX4 mode names the pymavlink adapter reports.
+_MODE_NAMES = {
+    FlightMode.READY: "AUTO.READY", FlightMode.TAKEOFF: "AUTO.TAKEOFF", FlightMode.HOLD: "AUTO.LOITER",
+    FlightMode.MISSION: "AUTO.MISSION", FlightMode.RETURN_TO_LAUNCH: "AUTO.RTL", FlightMode.LAND: "AUTO.LAND",
+    FlightMode.OFFBOARD: "OFFBOARD", FlightMode.FOLLOW_ME: "AUTO.FOLLOW_TARGET", FlightMode.MANUAL: "MANUAL",
+    FlightMode.ALTCTL: "ALTCTL", FlightMode.POSCTL: "POSCTL", FlightMode.ACRO: "ACRO",
+    FlightMode.STABILIZED: "STABILIZED", FlightMode.RATTITUDE: "RATTITUDE",
+}
+
+
+def mavsdk_url(connect: str) -> str:
+    """Our connection string -> MAVSDK's URL (``udpin:0.0.0.0:14540`` -> ``udpin://0.0.0.0:14540``)."""
+    spec = parse_connection_string(connect)
+    if spec.kind in ("udpin", "udpout"):
+        return f"{spec.kind}://{spec.host}:{spec.port}"
+    if spec.kind == "tcp":
+        return f"tcpout://{spec.host}:{spec.port}"
+    if spec.kind == "serial":
+        return f"serial://{spec.device}:{spec.baud}"
+    raise LinkConfigError(f"link.connect: MAVSDK cannot open {connect!r} (udpin, udpout, tcp or serial)")
+
+
+def _map_error(exc: Exception, what: str) -> LinkError:
+    """MAVSDK's ActionError/OffboardError -> our typed errors (the MAVSDK result in the text)."""
+    result = getattr(exc, "result", None)
+    name = getattr(result, "name", str(result))
+    code = int(result) if result is not None else -1
+    if result in (ActionResult.TIMEOUT, OffboardResult.TIMEOUT) and isinstance(exc, (ActionError, OffboardError)):
+        return CommandTimeout(0, 1, 0.0)
+    if isinstance(exc, ActionError):
+        if result == ActionResult.UNSUPPORTED:
+            return CommandUnsupported(0, code, f"{what}: {name}")
+        if result == ActionResult.FAILED:
+            return CommandFailed(0, code, f"{what}: {name}")
+        if result in (ActionResult.NO_SYSTEM, ActionResult.CONNECTION_ERROR):
+            return NotReady(f"{what}: {name}")
+        return CommandDenied(0, code, f"{what}: {name}")
+    if isinstance(exc, OffboardError):
+        if result in (OffboardResult.NO_SYSTEM, OffboardResult.CONNECTION_ERROR, OffboardResult.NO_SETPOINT_SET):
+            return NotReady(f"{what}: {name}")
+        if result == OffboardResult.FAILED:
+            return CommandFailed(0, code, f"{what}: {name}")
+        return CommandDenied(0, code, f"{what}: {name}")
+    return LinkError(f"{what}: {exc}")
+
+
+class MavsdkAutopilot:
+    """`link.ports.Autopilot` over MAVSDK (PX4).
+
+    Parameters
+    ----------
+    config : LinkConfig
+        ``connect`` is converted to a MAVSDK URL; ``own_compid`` is our component id.
+    clock : Clock
+        Every wait polls through it (a real clock in practice: MAVSDK runs in real time).
+    """
+
+    def __init__(self, config: LinkConfig, clock: Clock) -> None:
+        if config.autopilot == "ardupilot":
+            raise LinkConfigError("link.autopilot: the MAVSDK adapter drives PX4 only; use the pymavlink adapter")
+        self.config = config
+        self.clock = clock
+        self._url = mavsdk_url(config.connect)
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="mavsdk-loop", daemon=True)
+        self._thread.start()
+        self._mavsdk = None
+        self._system = None
+        self._action = self._offboard = self._telemetry = None
+        self._tasks: list = []
+        self._latest: dict = {}
+        self.in_control = False
+        self.operator_took_over = False
+        self._pending = None
+        self._closed = False
+
+    # ------------------------------------------------------------------ loop plumbing
+    def _submit(self, coro):
+        if self._closed:
+            coro.close()
+            raise LinkError("MAVSDK adapter is closed")
+        return asyncio.run_coroutine_threadsafe(coro, self._loop)
+
+    def _call(self, coro, timeout_s: float, what: str):
+        fut = self._submit(coro)
+        deadline = self.clock.now() + timeout_s
+        while not fut.done():
+            if self.clock.now() >= deadline:
+                fut.cancel()
+                raise CommandTimeout(0, 1, timeout_s)
+            self.clock.sleep(POLL_S)
+        try:
+            return fut.result()
+        except (ActionError, OffboardError) as exc:
+            raise _map_error(exc, what) from exc
+        except MavsdkError as exc:
+            raise LinkError(f"{what}: {exc}") from exc
+
+    @property
+    def _timeout_s(self) -> float:
+        return self.config.command_timeout_s * (self.config.command_retries + 1)
+
+    # ------------------------------------------------------------------ connection and telemetry
+    async def _connect(self, timeout_s: float):
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        cfg.component_id = self.config.own_compid
+        if self.config.own_sysid:
+            cfg.system_id = self.config.own_sysid
+        self._mavsdk = Mavsdk(cfg)
+        await self._mavsdk.add_any_connection(self._url)
+        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            return False
+        self._system = system
+        self._action = ActionAsync(system)
+        self._offboard = OffboardAsync(system)
+        self._telemetry = TelemetryAsync(system)
+        t = self._telemetry
+        for name, gen in (("pv", t.subscribe_position_velocity_ned()), ("att", t.subscribe_attitude_euler()),
+                          ("rates", t.subscribe_attitude_angular_velocity_body()), ("armed", t.subscribe_armed()),
+                          ("mode", t.subscribe_flight_mode()), ("landed", t.subscribe_landed_state()),
+                          ("battery", t.subscribe_battery()), ("health", t.subscribe_health())):
+            self._tasks.append(asyncio.ensure_future(self._pump(name, gen)))
+        return True
+
+    async def _pump(self, name: str, gen) -> None:
+        async for value in gen:
+            self._latest[name] = (self.clock.now(), value)
+            if name == "mode":
+                self._on_mode(value)
+
+    def _on_mode(self, mode) -> None:
+        if self.in_control and mode != FlightMode.OFFBOARD:
+            self.in_control = False
+            self.operator_took_over = True
+            _log.warning("mode changed to %s while we were in control: stopping", _MODE_NAMES.get(mode, mode))
+
+    def _value(self, name: str):
+        item = self._latest.get(name)
+        return item[1] if item is not None else None
+
+    def poll(self) -> None:
+        """Nothing to do: MAVSDK's own threads receive; telemetry is pumped on the private loop."""
+        return None
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Connect (first call), then wait for position and MAVSDK's health ``is_armable``."""
+        deadline = self.clock.now() + timeout_s
+        if self._system is None:
+            if not self._call(self._connect(timeout_s), timeout_s + 1.0, "connect"):
+                raise NotReady(f"not ready after {timeout_s:g} s: no autopilot on {self._url}")
+        while True:
+            health = self._value("health")
+            ok = self._value("pv") is not None and health is not None and health.is_local_position_ok
+            if ok and (health.is_armable or bool(self._value("armed"))):
+                return
+            if self.clock.now() >= deadline:
+                raise NotReady(f"not ready after {timeout_s:g} s: no valid local position / not armable")
+            self.clock.sleep(POLL_S * 4)
+
+    def _require(self) -> None:
+        if self._system is None:
+            raise NotReady("no autopilot yet (call wait_ready first)")
+
+    # ------------------------------------------------------------------ actions
+    def arm(self) -> None:
+        self._require()
+        self._call(self._action.arm(), self._timeout_s, "arm")
+
+    def disarm(self, force: bool = False) -> None:
+        self._require()
+        self.in_control = False
+        self._call(self._action.kill() if force else self._action.disarm(), self._timeout_s, "disarm")
+
+    def takeoff(self, alt_m: float) -> None:
+        if isinstance(alt_m, bool) or not isinstance(alt_m, (int, float)) or not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
+            raise InvalidSetpoint(f"takeoff altitude must be in [0.5, 500] m, got {alt_m!r}")
+        self._require()
+        if not self._value("armed"):
+            raise NotReady("takeoff needs an armed vehicle")
+        self._call(self._action.set_takeoff_altitude(float(alt_m)), self._timeout_s, "set_takeoff_altitude")
+        self._call(self._action.takeoff(), self._timeout_s, "takeoff")
+
+    def _leave(self, coro, what: str) -> None:
+        self.in_control = False
+        self._call(coro, self._timeout_s, what)
+
+    def land(self) -> None:
+        self._require()
+        self._leave(self._action.land(), "land")
+
+    def hold(self) -> None:
+        self._require()
+        self._leave(self._action.hold(), "hold")
+
+    def return_to_launch(self) -> None:
+        self._require()
+        self._leave(self._action.return_to_launch(), "return_to_launch")
+
+    def start_offboard(self) -> None:
+        """Set a first setpoint (hold here, current heading), then ``offboard.start()``."""
+        self._require()
+        pv = self._value("pv")
+        if pv is None:
+            raise NotReady("offboard needs a valid local position")
+        self.operator_took_over = False
+        here = PositionNedYaw(pv.position.north_m, pv.position.east_m, pv.position.down_m, self._yaw_ned_deg())
+        self._call(self._offboard.set_position_ned(here), self._timeout_s, "offboard setpoint")
+        self._call(self._offboard.start(), self._timeout_s, "offboard start")
+        self.in_control = True
+
+    def stop_offboard(self) -> None:
+        """``offboard.stop()``: MAVSDK would otherwise keep re-sending the last setpoint."""
+        if self._system is None or not self.in_control:
+            self.in_control = False
+            return
+        self.in_control = False
+        self._call(self._offboard.stop(), self._timeout_s, "offboard stop")
+
+    def _yaw_ned_deg(self) -> float:
+        att = self._value("att")
+        return float(att.yaw_deg) if att is not None and math.isfinite(att.yaw_deg) else 0.0
+
+    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
+                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
+        """Offboard setpoint through MAVSDK's NED setters (submitted without waiting).
+
+        An error of the previous submission is raised on the next call.
+        """
+        vecs = {}
+        for name, value in (("position_enu_m", position_enu_m), ("velocity_enu_m_s", velocity_enu_m_s),
+                            ("accel_enu_m_s2", accel_enu_m_s2)):
+            if value is not None:
+                v = np.asarray(value, dtype=float)
+                if v.shape != (3,) or not np.all(np.isfinite(v)):
+                    raise InvalidSetpoint(f"{name} must be 3 finite numbers (ENU), got {value!r}")
+                vecs[name] = enu_to_ned(v)
+        if yaw_rate_rad_s is not None:
+            raise InvalidSetpoint("MAVSDK NED offboard setpoints take an absolute yaw, not a yaw rate")
+        if yaw_rad is not None and (isinstance(yaw_rad, bool) or not isinstance(yaw_rad, (int, float)) or not math.isfinite(yaw_rad)):
+            raise InvalidSetpoint(f"yaw_rad must be a finite number, got {yaw_rad!r}")
+        if not vecs:
+            raise InvalidSetpoint("a MAVSDK setpoint needs a position, velocity or acceleration")
+        if self.operator_took_over:
+            raise OperatorTookOver("the operator took over, not sending setpoints")
+        self._require()
+        if self._pending is not None and self._pending.done():
+            exc = self._pending.exception()
+            self._pending = None
+            if exc is not None:
+                raise _map_error(exc, "offboard setpoint")
+        yaw_deg = math.degrees(yaw_enu_to_ned(yaw_rad)) if yaw_rad is not None else self._yaw_ned_deg()
+        p, v, a = vecs.get("position_enu_m"), vecs.get("velocity_enu_m_s"), vecs.get("accel_enu_m_s2")
+        ob = self._offboard
+        pos = PositionNedYaw(*map(float, p), yaw_deg) if p is not None else None
+        vel = VelocityNedYaw(*map(float, v), yaw_deg) if v is not None else None
+        acc = AccelerationNed(*map(float, a)) if a is not None else None
+        if pos is not None and vel is not None and acc is not None:
+            coro = ob.set_position_velocity_acceleration_ned(pos, vel, acc)
+        elif pos is not None and vel is not None:
+            coro = ob.set_position_velocity_ned(pos, vel)
+        elif pos is not None and acc is None:
+            coro = ob.set_position_ned(pos)
+        elif vel is not None and pos is None and acc is None:
+            coro = ob.set_velocity_ned(vel)
+        elif acc is not None and pos is None and vel is None:
+            coro = ob.set_acceleration_ned(acc)
+        else:
+            raise InvalidSetpoint("MAVSDK has no setter for this field combination (position+acceleration, "
+                                  "velocity+acceleration)")
+        self._pending = self._submit(coro)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def mode(self) -> str:
+        m = self._value("mode")
+        return _MODE_NAMES.get(m, "") if m is not None else ""
+
+    @property
+    def armed(self) -> bool:
+        return bool(self._value("armed"))
+
+    def telemetry(self) -> Telemetry:
+        kw = {}
+        item = self._latest.get("pv")
+        if item is not None:
+            t, pv = item
+            kw.update(t_position_s=t,
+                      position_enu_m=ned_to_enu([pv.position.north_m, pv.position.east_m, pv.position.down_m]),
+                      velocity_enu_m_s=ned_to_enu([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s]))
+        item = self._latest.get("att")
+        if item is not None:
+            t, att = item
+            roll, pitch, yaw = (math.radians(x) for x in (att.roll_deg, att.pitch_deg, att.yaw_deg))
+            rates = self._value("rates")
+            p, q, r = (rates.roll_rad_s, rates.pitch_rad_s, rates.yaw_rad_s) if rates is not None else (0.0, 0.0, 0.0)
+            rates_ok = all(math.isfinite(x) for x in (p, q, r))
+            kw.update(t_attitude_s=t, roll_rad=roll, pitch_rad=pitch, yaw_enu_rad=yaw_ned_to_enu(yaw),
+                      tilt=paper_tilt_from_attitude(roll, pitch, yaw, *((p, q, r) if rates_ok else (0.0, 0.0, 0.0))))
+        battery = self._value("battery")
+        if battery is not None:
+            kw.update(battery_voltage_v=float(battery.voltage_v), battery_remaining_pct=float(battery.remaining_percent))
+        landed = self._value("landed")
+        return Telemetry(
+            t_s=self.clock.now(), connected=self._system is not None, flavour=Flavour.PX4, armed=self.armed,
+            mode=self.mode, landed_state=LandedState(int(landed)) if landed is not None else LandedState.UNDEFINED,
+            in_control=self.in_control, operator_took_over=self.operator_took_over, **kw,
+        )
+
+    def close(self) -> None:
+        if self._closed:
+            return
+
+        async def _shutdown():
+            for task in self._tasks:
+                task.cancel()
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+            if self._mavsdk is not None:
+                self._mavsdk.destroy()
+
+        try:
+            asyncio.run_coroutine_threadsafe(_shutdown(), self._loop).result(timeout=5.0)
+        except (TimeoutError, MavsdkError, RuntimeError) as exc:
+            _log.warning("MAVSDK shutdown: %s", exc)
+        self._closed = True
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=5.0)
