@@ -107,6 +107,14 @@ class PlannerConfig:
     reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
     follow_height_m: float = 2.0
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
+    # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
+    # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
+    # measurement by x0_blend and reset to the measurement beyond the reset thresholds;
+    # "measured" = the measured state every cycle.
+    x0_source: str = "plan"
+    x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
+    x0_reset_m: float = 0.5  # planned position this far from the measured one: restart from the measurement
+    x0_reset_m_s: float = 1.0  # same for velocity
     model: QuadModelConfig = field(default_factory=QuadModelConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -114,3 +122,4 @@ class PlannerConfig:
 
 PREDICTORS = ("paper", "cv", "ctrv")
 REFERENCE_ENDS = ("car", "paper")
+X0_SOURCES = ("plan", "measured")

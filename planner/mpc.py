@@ -10,8 +10,14 @@ Decision vector, stage by stage so PIQP's sparse solver sees the multistage stru
 tilt rate, altitude) and ``s_f`` the terminal polygon (DESIGN.md §3): a regular M-gon inscribed
 in ``B_f = {|p - p_car| <= V*N*dt}``. Every slack costs an exact (large) L1 plus a small L2
 penalty, so the QP is always feasible and the slacks are zero whenever the hard problem is.
-The QP is set up once; each cycle updates vectors only (x0, reference, terminal offsets).
-PIQP is imported here and nowhere else.
+
+Two PIQP solvers are set up once, and each cycle updates vectors only (x0, reference, terminal
+offsets). The *hard* QP (no slacks: the state boxes become plain variable bounds, which PIQP
+handles at almost no cost) is solved first; only when it is infeasible (or fails) is the
+*soft* QP solved. With an exact penalty both have the same minimiser whenever the hard problem
+is feasible, so this changes nothing but the time (the hard QP is ~2.5x cheaper), and "slack
+is zero whenever the hard problem is feasible" holds by construction. PIQP is imported here
+and nowhere else.
 """
 
 from __future__ import annotations
@@ -212,22 +218,56 @@ class TrackingMpc:
         xl[self.isf] = 0.0
         self._xl, self._xu = xl, xu
 
-        self.solver = piqp.SparseSolver()
-        s = self.solver.settings
-        s.eps_abs = cfg.solver.eps_abs
-        s.eps_rel = cfg.solver.eps_rel
-        s.eps_duality_gap_abs = cfg.solver.eps_duality_gap_abs
-        s.eps_duality_gap_rel = cfg.solver.eps_duality_gap_rel
-        s.max_iter = cfg.solver.max_iter
+        self.solver = self._new_solver(kkt_solver)
+        self.solver.setup(self._p, self._c, self._a_eq, self._b_eq, self._g, self._hl, self._hu, self._xl, self._xu)
+
+        # The hard QP: slack columns dropped, state boxes as variable bounds, terminal rows kept.
+        keep = np.ones(nz, dtype=bool)
+        keep[self.isl[1:].ravel()] = False
+        keep[self.isf] = False
+        self._keep = keep
+        hard_index = np.cumsum(keep) - 1
+        self._hix_flat = hard_index[self._ix_flat]
+        self._hiu = hard_index[self.iu]
+        self._hix = hard_index[self.ix]
+        xl_h, xu_h = xl[keep].copy(), xu[keep].copy()
+        for k in range(1, n + 1):
+            for i_state, _, bound in boxes:
+                xl_h[self._hix[k, i_state]] = -bound
+                xu_h[self._hix[k, i_state]] = bound
+            xl_h[self._hix[k, IZ]] = lim.z_min_m
+            xu_h[self._hix[k, IZ]] = lim.z_max_m
+        self._c_hard = self._c[keep].copy()
+        self._hu_hard = self._hu[self._term_rows].copy()
+        self.hard_solver = self._new_solver(kkt_solver)
+        self.hard_solver.setup(
+            self._p[keep][:, keep].tocsc(),
+            self._c_hard,
+            self._a_eq[:, keep].tocsc(),
+            self._b_eq,
+            self._g[self._term_rows][:, keep].tocsc(),
+            np.full(sides, -np.inf),
+            self._hu_hard,
+            xl_h,
+            xu_h,
+        )
+
+    def _new_solver(self, kkt_solver: str):
+        solver = piqp.SparseSolver()
+        s = solver.settings
+        cfg = self.cfg.solver
+        s.eps_abs = cfg.eps_abs
+        s.eps_rel = cfg.eps_rel
+        s.eps_duality_gap_abs = cfg.eps_duality_gap_abs
+        s.eps_duality_gap_rel = cfg.eps_duality_gap_rel
+        s.max_iter = cfg.max_iter
         s.verbose = False
         s.compute_timings = False
         try:
             s.kkt_solver = getattr(piqp.KKTSolver, kkt_solver)
         except AttributeError as exc:
             raise PlanningError(f"unknown PIQP KKT solver {kkt_solver!r}") from exc
-        c0 = self._c.copy()
-        self.solver.setup(self._p, c0, self._a_eq, self._b_eq, self._g, self._hl, self._hu, self._xl, self._xu)
-        self._solved_once = False
+        return solver
 
     # ------------------------------------------------------------------------------ solve
     def solve(self, x0: np.ndarray, reference: np.ndarray, car_p_m: np.ndarray, bf_radius_m: float) -> QpSolution:
@@ -254,21 +294,37 @@ class TrackingMpc:
         self._hu[self._term_rows] = self._normals @ car_p_m + bf_radius_m * self._apothem_factor
 
         t_start = time.perf_counter()
-        self.solver.update(c=c, b=self._b_eq, h_u=self._hu)
-        status = self.solver.solve()
-        solve_time = time.perf_counter() - t_start
-        res = self.solver.result
+        self._c_hard[self._hix_flat] = c[self._ix_flat]
+        self._hu_hard[:] = self._hu[self._term_rows]
+        self.hard_solver.update(c=self._c_hard, b=self._b_eq, h_u=self._hu_hard)
+        status = self.hard_solver.solve()
+        res = self.hard_solver.result
         iterations = int(res.info.iter)
         z = np.asarray(res.x)
-        ok = status == piqp.PIQP_SOLVED and np.all(np.isfinite(z))
-        if not ok:
+        if status == piqp.PIQP_SOLVED and np.all(np.isfinite(z)):
+            return QpSolution(
+                True, "solved", self._states(x0, z, self._hix), z[self._hiu], 0.0, iterations,
+                time.perf_counter() - t_start,
+            )
+        # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
+        self.solver.update(c=c, b=self._b_eq, h_u=self._hu)
+        status = self.solver.solve()
+        res = self.solver.result
+        iterations += int(res.info.iter)
+        z = np.asarray(res.x)
+        solve_time = time.perf_counter() - t_start
+        if not (status == piqp.PIQP_SOLVED and np.all(np.isfinite(z))):
             return QpSolution(False, str(status), None, None, math.inf, iterations, solve_time)
-        states = np.empty((n + 1, NX))
-        states[0] = x0
-        states[1:] = z[self.ix[1:]]
-        inputs = z[self.iu]
         slacks = np.concatenate([z[self.isl[1:].ravel()], [z[self.isf]]])
-        return QpSolution(True, "solved", states, inputs, float(np.max(slacks)), iterations, solve_time)
+        return QpSolution(
+            True, "solved", self._states(x0, z, self.ix), z[self.iu], float(np.max(slacks)), iterations, solve_time
+        )
+
+    def _states(self, x0: np.ndarray, z: np.ndarray, index: np.ndarray) -> np.ndarray:
+        states = np.empty((self.n + 1, NX))
+        states[0] = x0
+        states[1:] = z[index[1:]]
+        return states
 
     # -------------------------------------------------------------------------- accessors
     def terminal_polygon(self, car_p_m: np.ndarray, bf_radius_m: float) -> np.ndarray:

@@ -7,17 +7,18 @@ its own solve time, which it reports and (when ``solver.time_budget_s > 0``) hol
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
-from planner.config import REFERENCE_ENDS, PlannerConfig
+from planner.config import REFERENCE_ENDS, X0_SOURCES, PlannerConfig
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
 from planner.mpc import SLACK_TOL, TrackingMpc
 from planner.predictors import make_predictor
-from planner.types import N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
+from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
 _log = logging.getLogger("planner")
 
@@ -30,6 +31,10 @@ class Planner:
             raise PlanningError(
                 f"planner.reference_end: unknown {cfg.reference_end!r} (choose from {', '.join(REFERENCE_ENDS)})"
             )
+        if cfg.x0_source not in X0_SOURCES:
+            raise PlanningError(f"planner.x0_source: unknown {cfg.x0_source!r} (choose from {', '.join(X0_SOURCES)})")
+        if not 0.0 <= cfg.x0_blend <= 1.0:
+            raise PlanningError(f"planner.x0_blend must be in [0, 1], got {cfg.x0_blend}")
         if cfg.mpc.horizon < 1:
             raise PlanningError(f"planner.mpc.horizon must be positive, got {cfg.mpc.horizon}")
         if not cfg.mpc.dt_s > 0.0:
@@ -47,13 +52,34 @@ class Planner:
         self.predictor.update(car)
         self.last_car = car
 
-    def plan(self, t_s: float, x0: np.ndarray) -> PlanResult:
-        """Plan from the quad state ``x0`` (paper order, ENU) at time ``t_s``."""
-        x0 = np.asarray(x0, dtype=float)
-        if x0.shape != (N_STATES,) or not np.all(np.isfinite(x0)):
-            raise PlanningError(f"x0 must be 10 finite values, got {x0!r}")
+    def initial_state(self, t_s: float, x_measured: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Where this solve starts: the previous plan at ``t_s`` or the measurement (see config)."""
+        cfg = self.cfg
+        prev = self.previous
+        if cfg.x0_source == "measured" or prev is None:
+            return x_measured, False
+        tau = (t_s - prev.t0_s) / prev.dt_s
+        n = prev.states.shape[0] - 1
+        if not 0.0 <= tau <= n:
+            return x_measured, False
+        k = min(int(tau), n - 1)
+        s = tau - k
+        x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
+        err = x_measured - x_plan
+        if math.hypot(err[IX], err[IY]) > cfg.x0_reset_m or abs(err[IZ]) > cfg.x0_reset_m:
+            return x_measured, False
+        if math.hypot(err[IVX], err[IVY]) > cfg.x0_reset_m_s or abs(err[IVZ]) > cfg.x0_reset_m_s:
+            return x_measured, False
+        return x_plan + cfg.x0_blend * err, True
+
+    def plan(self, t_s: float, x_measured: np.ndarray) -> PlanResult:
+        """Plan at time ``t_s`` given the measured quad state (paper order, ENU)."""
+        x_measured = np.asarray(x_measured, dtype=float)
+        if x_measured.shape != (N_STATES,) or not np.all(np.isfinite(x_measured)):
+            raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
+        x0, from_plan = self.initial_state(t_s, x_measured)
         n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
         prediction = self.predictor.predict(t_s)
         reference = self.reference(x0, prediction)
@@ -74,6 +100,7 @@ class Planner:
                 inputs=sol.inputs,
                 reference=reference,
                 prediction=prediction,
+                x0_from_plan=from_plan,
             )
         else:
             why = "late" if late else f"solver status {sol.status}"

@@ -73,3 +73,4 @@ class PlanResult:
     inputs: np.ndarray
     reference: np.ndarray  # (N+1, 10)
     prediction: CarPrediction | None
+    x0_from_plan: bool = False  # the solve started from the previous plan, not the measurement

@@ -120,11 +120,20 @@ def test_piqp_first_input_matches_osqp_near_saturation():
 
 def test_updates_reuse_the_solver_without_rebuilding_it():
     mpc = TrackingMpc(MODEL, CFG.mpc)
-    solver = mpc.solver
+    solvers = (mpc.hard_solver, mpc.solver)
     for i in range(3):
         x0 = _hover(0.1 * i)
         assert mpc.solve(x0, _ref(x0, [1.0, 0.0]), np.array([1.0, 0.0]), 5.0).ok
-    assert mpc.solver is solver
+    assert (mpc.hard_solver, mpc.solver) == solvers
+
+
+def test_an_infeasible_hard_problem_is_solved_softly_with_the_violation_in_the_slack():
+    mpc = TrackingMpc(MODEL, CFG.mpc)
+    x0 = _hover()
+    x0[IVX] = 14.0  # above the 12 m/s box: no input can fix x_1
+    sol = mpc.solve(x0, _ref(x0, [5.0, 0.0]), np.array([5.0, 0.0]), 5.0)
+    assert sol.ok and sol.max_slack > 0.1
+    assert np.all(np.isfinite(sol.states)) and np.all(np.abs(sol.inputs[:, :2]) <= CFG.mpc.limits.tilt_cmd_max_rad + 1e-6)
 
 
 def test_bad_shapes_and_non_finite_inputs_are_rejected():

@@ -45,7 +45,8 @@ def test_a_cycle_on_the_circle_is_optimal_and_aims_at_the_predicted_car():
 
 
 def _force_failure(p: Planner):
-    p.mpc.solver.settings.max_iter = 1  # a real PIQP failure: iteration limit
+    for solver in (p.mpc.hard_solver, p.mpc.solver):
+        solver.settings.max_iter = 1  # a real PIQP failure: iteration limit
 
 
 def test_forced_solver_failure_without_a_previous_plan_uses_the_terminal_controller():
