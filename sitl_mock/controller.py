@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 
 from sitl_mock.params import GRAVITY_M_S2, QuadParams
-from sitl_mock.quadrotor import PITCH_SIGNS, ROLL_SIGNS, YAW_SIGNS, QuadrotorBody
+from sitl_mock.quadrotor import QuadrotorBody
 
 _NAN = math.nan
 # Hold ("brake"): below this horizontal speed the position to hold is latched.
@@ -309,9 +309,9 @@ class CascadedController:
         rsy = k * ey + yr * 2.0 * (qy * qz + qw * qx)
         rsz = k * ez + yr * (1.0 - 2.0 * (qx * qx + qy * qy))
         rmx, rmy, rmz = self._rmax
-        rsx = min(max(rsx, -rmx), rmx)
-        rsy = min(max(rsy, -rmy), rmy)
-        rsz = min(max(rsz, -rmz), rmz)
+        rsx = rmx if rsx > rmx else (-rmx if rsx < -rmx else rsx)
+        rsy = rmy if rsy > rmy else (-rmy if rsy < -rmy else rsy)
+        rsz = rmz if rsz > rmz else (-rmz if rsz < -rmz else rsz)
 
         wx, wy, wz = body.wx, body.wy, body.wz
         jx, jy, jz = self._j
@@ -322,31 +322,36 @@ class CascadedController:
         self._mix(self._thrust_n, tx, ty, tz)
 
     def _mix(self, thrust: float, tx: float, ty: float, tz: float) -> None:
-        """X mixer with roll/pitch priority: thrust moves to fit, yaw is scaled down to fit."""
+        """X mixer with roll/pitch priority: thrust moves to fit, yaw is scaled down to fit.
+
+        With the X layout's sign patterns (``ROLL_SIGNS``, ``PITCH_SIGNS``) the roll/pitch parts
+        of motors 1 and 3 are the negatives of motors 0 and 2, so the spread is ``2 max|d|``.
+        """
         f_max = self._f_max
         ax, ay = tx / self._d4, ty / self._d4
-        diff = [ROLL_SIGNS[i] * ax + PITCH_SIGNS[i] * ay for i in range(4)]
-        lo, hi = min(diff), max(diff)
-        spread = hi - lo
-        if spread > f_max:
-            s = f_max / spread
-            diff = [d * s for d in diff]
-            lo, hi = lo * s, hi * s
-        base = min(max(0.25 * thrust, -lo), f_max - hi)
-        yaw = tz / self._km4
-        scale = 1.0
+        d0, d2 = ay - ax, ax + ay
+        m = abs(d0) if abs(d0) > abs(d2) else abs(d2)
+        if 2.0 * m > f_max:
+            s = 0.5 * f_max / m
+            d0, d2, m = d0 * s, d2 * s, 0.5 * f_max
+        base = 0.25 * thrust
+        if base < m:
+            base = m
+        elif base > f_max - m:
+            base = f_max - m
+        f0, f1, f2, f3 = base + d0, base - d0, base + d2, base - d2
+        y = tz / self._km4
+        # Motors 0 and 1 add +y (CCW rotors), 2 and 3 add -y: scale y so all stay in [0, f_max].
+        if y > 0.0:
+            room = min(f_max - max(f0, f1), min(f2, f3))
+            if y > room:
+                y = room if room > 0.0 else 0.0
+        elif y < 0.0:
+            room = min(min(f0, f1), f_max - max(f2, f3))
+            if -y > room:
+                y = -room if room > 0.0 else 0.0
         f = self.f_cmd
-        for i in range(4):
-            fi = base + diff[i]
-            y = YAW_SIGNS[i] * yaw
-            if y > 0.0 and fi + y > f_max:
-                scale = min(scale, (f_max - fi) / y)
-            elif y < 0.0 and fi + y < 0.0:
-                scale = min(scale, -fi / y)
-            f[i] = fi
-        scale = max(scale, 0.0)
-        for i in range(4):
-            f[i] += scale * YAW_SIGNS[i] * yaw
+        f[0], f[1], f[2], f[3] = f0 + y, f1 + y, f2 - y, f3 - y
 
     def update(self, body: QuadrotorBody, h: float, armed: bool) -> list[float]:
         """Controller step of ``h`` seconds; returns the rotor thrust commands [N] (all 0 if disarmed)."""

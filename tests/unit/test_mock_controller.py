@@ -176,3 +176,25 @@ def test_hold_brakes_from_speed_and_then_keeps_the_stopping_point():
     assert np.linalg.norm(tr.v_ned_m_s) < 0.01
     assert np.linalg.norm(tr.p_ned_m - stop) < 0.1
     assert tr.p_ned_m[2] == pytest.approx(-5.0, abs=0.1)
+
+
+def test_mixer_produces_the_requested_thrust_and_torques_and_gives_up_yaw_first_when_saturated():
+    from sitl_mock.controller import CascadedController
+    from sitl_mock.quadrotor import PITCH_SIGNS, ROLL_SIGNS, YAW_SIGNS
+
+    ctrl = CascadedController(PX4)
+    d = PX4.arm_length_m / math.sqrt(2.0)
+
+    def wrench(f):
+        return (sum(f), d * sum(s * x for s, x in zip(ROLL_SIGNS, f)), d * sum(s * x for s, x in zip(PITCH_SIGNS, f)),
+                PX4.yaw_moment_m * sum(s * x for s, x in zip(YAW_SIGNS, f)))
+
+    ctrl._mix(14.0, 0.3, -0.2, 0.05)
+    assert np.allclose(wrench(ctrl.f_cmd), (14.0, 0.3, -0.2, 0.05), atol=1e-12)
+    # A yaw demand no rotor can give: roll, pitch and thrust kept, yaw reduced, rotors in range.
+    ctrl._mix(14.0, 0.3, -0.2, 5.0)
+    f = ctrl.f_cmd
+    got = wrench(f)
+    assert min(f) >= -1e-12 and max(f) <= PX4.max_thrust_n / 4.0 + 1e-12
+    assert np.allclose(got[:3], (14.0, 0.3, -0.2), atol=1e-12)
+    assert 0.0 < got[3] < 5.0
