@@ -109,29 +109,29 @@ def ctrv_process_noise(
     """
     h, s, w = x[2], x[3], x[4]
     mid = h + 0.5 * w * dt_s
-    u = np.array([math.cos(mid), math.sin(mid)])
-    n = np.array([-u[1], u[0]])
-    dt2 = dt_s * dt_s
-    dt3 = dt2 * dt_s
+    ux, uy = math.cos(mid), math.sin(mid)  # along-track; across-track is (-uy, ux)
     qa, ql, qw = accel_psd, lateral_psd, yaw_accel_psd
     if abs(s) > ref_speed_m_s:
         # A car's lateral acceleration is speed * yaw rate and bounded by grip, so the faster
         # it goes the slower its yaw rate can change: scale the yaw noise by (v_ref / v)^2.
         qw *= (ref_speed_m_s / s) ** 2
-    Q = np.zeros((5, 5))
-    # The acceleration noise is 2-D: its across-track share is not in the CTRV state, but it
-    # lets a turn onset (which CTRV can only explain through the yaw rate) move the position.
-    Q[:2, :2] = (qa * dt3 / 3.0) * np.outer(u, u) + (ql * dt3 / 3.0 + qw * s * s * dt3 * dt2 / 20.0) * np.outer(n, n)
-    Q[:2, 2] = (qw * s * dt2 * dt2 / 8.0) * n
-    Q[:2, 3] = (qa * dt2 / 2.0) * u
-    Q[:2, 4] = (qw * s * dt3 / 6.0) * n
-    Q[2, 2] = qw * dt3 / 3.0
-    Q[2, 4] = qw * dt2 / 2.0
-    Q[3, 3] = qa * dt_s
-    Q[4, 4] = qw * dt_s
-    Q[2:, :2] = Q[:2, 2:].T
-    Q[4, 2] = Q[2, 4]
-    return Q
+    dt2 = dt_s * dt_s
+    dt3 = dt2 * dt_s
+    along = qa * dt3 / 3.0  # [position, speed] chain
+    across = ql * dt3 / 3.0 + qw * s * s * dt3 * dt2 / 20.0  # [offset, course, yaw rate] chain
+    pos_course = qw * s * dt2 * dt2 / 8.0
+    pos_speed = qa * dt2 / 2.0
+    pos_yaw = qw * s * dt3 / 6.0
+    xy = (along - across) * ux * uy
+    return np.array(
+        [
+            [along * ux * ux + across * uy * uy, xy, -pos_course * uy, pos_speed * ux, -pos_yaw * uy],
+            [xy, along * uy * uy + across * ux * ux, pos_course * ux, pos_speed * uy, pos_yaw * ux],
+            [-pos_course * uy, pos_course * ux, qw * dt3 / 3.0, 0.0, qw * dt2 / 2.0],
+            [pos_speed * ux, pos_speed * uy, 0.0, qa * dt_s, 0.0],
+            [-pos_yaw * uy, pos_yaw * ux, qw * dt2 / 2.0, 0.0, qw * dt_s],
+        ]
+    )
 
 
 def _cv_transition(dt_s: float) -> np.ndarray:
@@ -232,8 +232,12 @@ class CarFilter:
             if self._rejections >= self._cfg.reinit_after_rejections:
                 self._initialise(obs, sigma, f"{self._rejections} consecutive rejections")
                 return True
-            if self._first is not None and obs.v_m_s is None:
-                self._initialise_two_point(obs, sigma)
+            if self._first is not None:
+                # The track has one position and no velocity yet: start it properly now.
+                if obs.v_m_s is None:
+                    self._initialise_two_point(obs, sigma)
+                else:
+                    self._initialise(obs, sigma, "")
                 return True
         else:
             self._initialise(obs, sigma, "")
@@ -266,7 +270,7 @@ class CarFilter:
             a = np.zeros(2)
             speed = math.hypot(v[0], v[1])
             course, yaw_rate = math.atan2(v[1], v[0]), 0.0
-        if self._heading is not None:
+        if self._heading is not None and self._t_last_s - self._heading[0] <= self._cfg.stale_after_s:
             heading = wrap_angle(self._heading[1] + yaw_rate * (t_s - self._heading[0]))
         else:
             heading = course

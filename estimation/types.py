@@ -108,8 +108,9 @@ class CarEstimate:
     """The car filter's state predicted to ``t_s`` (local ENU).
 
     ``heading_rad`` is the car body's heading when the car sends one (the last received
-    heading, turned by the yaw-rate estimate to ``t_s``), otherwise the course (direction of
-    motion) estimated from the track. ``a_m_s2`` is the model's acceleration (omega x v for
+    heading, turned by the yaw-rate estimate to ``t_s``; used while it is no more than
+    ``stale_after_s`` older than the last accepted measurement), otherwise the course
+    (direction of motion) estimated from the track. ``a_m_s2`` is the model's acceleration (omega x v for
     CTRV, zero for CV). ``cov`` is the filter's state covariance in the model's state order:
     CV ``[x, y, vx, vy]``, CTRV ``[x, y, course, speed, yaw_rate]``; ``pos_cov_m2`` is its
     position block, common to both. ``age_s`` is ``t_s`` minus the time of the last accepted

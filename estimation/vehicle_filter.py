@@ -164,7 +164,8 @@ class VehicleFilter:
         if self._x is None or obs.t_s - self._t_last_s > self._cfg.lost_after_s:
             if self._x is not None:
                 self._counts["reinitialised"] += 1
-                _log.info("vehicle filter re-initialised at t=%.3f s: no data for %.2f s", obs.t_s, obs.t_s - self._t_last_s)
+                gap = obs.t_s - self._t_last_s
+                _log.info("vehicle filter re-initialised at t=%.3f s: no data for %.2f s", obs.t_s, gap)
             self._x, self._P = z, np.diag(self._r_diag)
         else:
             kf = self._kf

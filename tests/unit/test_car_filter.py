@@ -9,7 +9,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from estimation.car_filter import CarFilter, ctrv_transition, wrap_angle
+from estimation.car_filter import CarFilter, ctrv_process_noise, ctrv_transition, wrap_angle
 from estimation.config import CarFilterConfig, EstimationConfig
 from estimation.types import CarObservation, EstimationError, Freshness
 
@@ -283,6 +283,31 @@ def test_a_sent_body_heading_is_reported_and_turned_by_the_yaw_rate():
     assert wrap_angle(math.atan2(est.v_m_s[1], est.v_m_s[0]) - est.heading_rad) == pytest.approx(-slip, abs=0.03)
 
 
+def test_a_heading_that_stops_arriving_gives_way_to_the_course():
+    t = np.arange(0.0, 6.0, 0.1)
+    p, _, course, _ = circle(t)
+    f = CarFilter(CarFilterConfig(stale_after_s=0.5))
+    rng = np.random.default_rng(13)
+    for k, tk in enumerate(t):
+        heading = course[k] + 0.3 if tk < 3.0 else math.nan  # the source drops its heading at 3 s
+        f.update(CarObservation(tk, p[k] + rng.normal(0.0, MOCAP_SIGMA_M, 2), heading_rad=heading))
+    assert f.estimate(t[-1]).heading_rad == pytest.approx(course[-1], abs=0.03)
+
+
+def test_a_reversing_car_keeps_a_non_negative_speed_and_turns_its_course_around():
+    t = np.arange(0.0, 10.0, 0.1)
+    x = t - t * t / 8.0  # 1 m/s forwards, stops at 4 s, then backs up
+    f = CarFilter(CarFilterConfig())
+    rng = np.random.default_rng(14)
+    for tk, xk in zip(t, x):
+        f.update(CarObservation(tk, [xk, 0.0] + rng.normal(0.0, MOCAP_SIGMA_M, 2), pos_sigma_m=MOCAP_SIGMA_M))
+    est = f.estimate(t[-1])
+    v_true = 1.0 - t[-1] / 4.0
+    assert est.speed_m_s >= 0.0 and abs(abs(est.heading_rad) - math.pi) < 0.05
+    assert np.linalg.norm(est.v_m_s - [v_true, 0.0]) < 0.1
+    assert f.counters.gated == 0
+
+
 @pytest.mark.parametrize("w", [0.0, 1e-9, 1e-4, 0.7, -2.0])
 def test_ctrv_jacobian_matches_finite_differences_through_zero_yaw_rate(w):
     x = np.array([1.0, -2.0, 0.4, 1.3, w])
@@ -308,6 +333,27 @@ def test_ctrv_step_is_exact_on_a_constant_turn_and_continuous_at_zero_yaw_rate()
     nearly, _ = ctrv_transition(np.array([0.0, 0.0, 0.3, 2.0, 1e-7]), 1.0)
     assert np.allclose(straight[:2], [2.0 * math.cos(0.3), 2.0 * math.sin(0.3)], atol=1e-15)
     assert np.allclose(straight[:2], nearly[:2], atol=1e-6)
+
+
+def test_ctrv_process_noise_is_the_integral_of_the_linearised_noise_on_a_straight_track():
+    from scipy.linalg import expm
+
+    h, s, dt, qa, qw = 0.6, 1.5, 0.2, 0.3, 0.05
+    x = np.array([0.0, 0.0, h, s, 0.0])
+    A = np.zeros((5, 5))  # continuous Jacobian at zero yaw rate
+    A[0, 2], A[1, 2] = -s * math.sin(h), s * math.cos(h)
+    A[0, 3], A[1, 3] = math.cos(h), math.sin(h)
+    A[2, 4] = 1.0
+    G = np.zeros((5, 2))
+    G[3, 0] = G[4, 1] = 1.0  # white speed and yaw-rate derivatives
+    n = 2000
+    Q = np.zeros((5, 5))
+    for tau in (np.arange(n) + 0.5) * dt / n:
+        Phi_G = expm(A * tau) @ G
+        Q += Phi_G @ np.diag([qa, qw]) @ Phi_G.T * dt / n
+    got = ctrv_process_noise(x, dt, qa, 0.0, qw)
+    assert np.allclose(got, Q, rtol=1e-5, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(ctrv_process_noise(np.array([0, 0, 1.0, 4.0, 0.8]), 0.1, qa, 0.02, qw, 2.0)) > 0)
 
 
 def test_estimate_before_any_measurement_is_an_error_and_bad_types_are_refused():

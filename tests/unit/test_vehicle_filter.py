@@ -133,7 +133,7 @@ def test_non_finite_input_is_dropped_counted_and_changes_nothing(field, value):
     f.update(observation(0.0, truth[0]))
     f.update(observation(0.02, truth[1]))
     before = f.estimate(0.1)
-    good = dict(t_s=0.04, p_m=[0.0, 0.0, 0.0], v_m_s=[0.0, 0.0, 0.0], theta_rad=0.0, dtheta_rad_s=0.0, phi_rad=0.0, dphi_rad_s=0.0)
+    good = dict(t_s=0.04, p_m=[0.0] * 3, v_m_s=[0.0] * 3, theta_rad=0.0, dtheta_rad_s=0.0, phi_rad=0.0, dphi_rad_s=0.0)
     good[field] = value
     assert f.update(VehicleObservation(**good)) is False
     after = f.estimate(0.1)
