@@ -19,9 +19,11 @@ import numpy as np
 
 from link import codec as _codec
 from link import messages as M
+from link.config import LinkConfig
 from link.connection import MavlinkConnection
 from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu, origin_from_home
 from link.ports import Clock, LinkConfigError, LinkError, TargetObservation
+from link.signing import load_signing_key
 
 _log = logging.getLogger("link")
 
@@ -121,6 +123,21 @@ class MavlinkCarSource:
         self.conn.remove_handler(self)
         if self._owns:
             self.conn.close()
+
+
+def open_mavlink_car(config: LinkConfig, clock: Clock, origin_fn: Callable[[], GeodeticOrigin | None],
+                     autopilot_connection: MavlinkConnection | None = None,
+                     unix_time_s: float = 0.0) -> MavlinkCarSource:
+    """The MAVLink car as configured: on the autopilot's connection when ``config.target`` is
+    empty (or equal to ``connect``) and one is given, else on its own connection (same identity
+    and signing key as the autopilot link; it sends our heartbeat so udpout peers learn us).
+    """
+    if config.car_on_autopilot_link and autopilot_connection is not None:
+        return MavlinkCarSource(autopilot_connection, config.target_sysid, config.target_compid, origin_fn)
+    key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
+    conn = MavlinkConnection(config.target_connect, clock, sysid=config.own_sysid or 1, compid=config.own_compid,
+                             signing_key=key, heartbeat_rate_hz=config.heartbeat_rate_hz, unix_time_s=unix_time_s)
+    return MavlinkCarSource(conn, config.target_sysid, config.target_compid, origin_fn, owns_connection=True)
 
 
 def _load_path_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

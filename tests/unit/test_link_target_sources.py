@@ -109,3 +109,29 @@ def test_tlog_replay_plays_the_car_back_in_clock_time_with_the_logged_origin(tmp
     assert len(src.drain()) == 2 and src.finished
     with pytest.raises(LinkError, match="no car messages"):
         TlogTargetSource(path, clock, sysid=9, compid=1)
+
+
+def test_open_mavlink_car_shares_the_autopilot_link_or_opens_its_own():
+    from link.config import LinkConfig
+    from link.connection import register_pipe, unregister_pipe
+    from link.target_sources import open_mavlink_car
+
+    clock = SimClock()
+    shared, _ = pipe_pair()
+    ap_conn = MavlinkConnection(shared, clock, heartbeat_rate_hz=0)
+    same = open_mavlink_car(LinkConfig(connect="pipe:ap"), clock, lambda: ORIGIN, autopilot_connection=ap_conn)
+    assert same.conn is ap_conn
+    car_end, peer = pipe_pair()
+    register_pipe("car-link", car_end)
+    try:
+        own = open_mavlink_car(LinkConfig(connect="pipe:ap", target="pipe:car-link", target_sysid=5), clock,
+                               lambda: ORIGIN, autopilot_connection=ap_conn)
+        assert own.conn is not ap_conn and own.sysid == 5
+        mav = common.MAVLink(None, 5, 1)
+        peer.write(_packet(mav, _global_position(mav, [1.0, 2.0, 0.0])))
+        (obs,) = own.drain()  # its own connection is polled by the source
+        assert np.allclose(obs.position_enu_m[:2], [1.0, 2.0], atol=0.02)
+        assert peer.read()[0] == 0xFD  # our heartbeat went out on the car link
+        own.close()
+    finally:
+        unregister_pipe("car-link")
