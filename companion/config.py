@@ -40,6 +40,7 @@ from link.ports import LinkConfigError
 from planner.config import (
     PREDICTORS,
     REFERENCE_ENDS,
+    X0_SOURCES,
     BoundsConfig,
     CostConfig,
     LimitsConfig,
@@ -108,7 +109,11 @@ def _check_planner(cfg: PlannerConfig) -> None:
         raise ValueError(f"predictor: expected one of {', '.join(PREDICTORS)}, got {cfg.predictor!r}")
     if cfg.reference_end not in REFERENCE_ENDS:
         raise ValueError(f"reference_end: expected one of {', '.join(REFERENCE_ENDS)}, got {cfg.reference_end!r}")
-    _positive(cfg, "follow_height_m", "yaw_rate_smoothing_s")
+    if cfg.x0_source not in X0_SOURCES:
+        raise ValueError(f"x0_source: expected one of {', '.join(X0_SOURCES)}, got {cfg.x0_source!r}")
+    if not 0.0 <= cfg.x0_blend <= 1.0:
+        raise ValueError(f"x0_blend: must be in [0, 1], got {cfg.x0_blend}")
+    _positive(cfg, "follow_height_m", "yaw_rate_smoothing_s", "x0_reset_m", "x0_reset_m_s")
 
 
 def _check_mpc(cfg: MpcConfig) -> None:
@@ -522,6 +527,8 @@ def load_config(path: str | None, overrides: list[str] | tuple[str, ...] = ()) -
                 text = fh.read()
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read config file: {exc.strerror or exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path}: not a UTF-8 text file (byte {exc.start})") from exc
         data = _parse_yaml(text, path)
         if data is None:
             data = {}

@@ -12,6 +12,7 @@ import argparse
 import sys
 
 from companion.config import ChaseConfig, dump_yaml, load_config
+from companion.errors import UsageError
 
 DEFAULTS_HEADER = (
     "chase configuration: every key with its default.\n"
@@ -44,8 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.print_defaults:
         if args.overrides or args.dump:
-            print("chase: error: --set and --dump go with --check, not --print-defaults", file=sys.stderr)
-            return 2
+            raise UsageError("--set and --dump go with --check, not --print-defaults")
         sys.stdout.write(dump_yaml(ChaseConfig(), header=DEFAULTS_HEADER))
         return 0
     cfg = load_config(args.check, args.overrides)

@@ -24,7 +24,7 @@ from companion.config import (
     load_config,
     to_dict,
 )
-from companion.errors import ConfigError
+from companion.errors import ConfigError, UsageError
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 
@@ -161,6 +161,12 @@ def test_a_misspelt_key_suggests_the_right_one(tmp_path):
     [
         ("planner:\n  predictor: kalman\n", "planner.predictor: expected one of paper, cv, ctrv, got 'kalman'"),
         ("planner:\n  reference_end: x\n", "planner.reference_end: expected one of car, paper"),
+        ("planner:\n  x0_source: guess\n", "planner.x0_source: expected one of plan, measured"),
+        ("planner:\n  x0_blend: 1.5\n", r"planner.x0_blend: must be in \[0, 1\]"),
+        ("link:\n  autopilot: inav\n", "link.autopilot: expected one of"),
+        ("link:\n  own_sysid: 300\n", "link.own_sysid: expected 0..255, got 300"),
+        ("estimation:\n  car:\n    model: ukf\n", "estimation.car.model: expected one of"),
+        ("estimation:\n  vehicle:\n    g_m_s2: 9.8\n", "estimation.vehicle.g_m_s2: must equal planner.model.g_m_s2"),
         ("planner:\n  mpc:\n    horizon: 0\n", "planner.mpc.horizon: must be > 0, got 0"),
         ("planner:\n  mpc:\n    terminal_polygon_sides: 2\n", "planner.mpc.terminal_polygon_sides: must be >= 3"),
         ("planner:\n  bounds:\n    beta_v: 1.5\n", r"planner.bounds.beta_v: must be in \[0, 1\]"),
@@ -302,9 +308,29 @@ def test_check_of_a_bad_file_raises_the_config_error_the_cli_turns_into_exit_2(t
     assert info.value.exit_code == 2
 
 
-def test_print_defaults_refuses_overrides(capsys):
-    assert _config_cmd(["--print-defaults", "--set", "planner.mpc.horizon=3"]) == 2
-    assert "go with --check" in capsys.readouterr().err
+def test_print_defaults_refuses_overrides():
+    with pytest.raises(UsageError, match="go with --check"):
+        _config_cmd(["--print-defaults", "--set", "planner.mpc.horizon=3"])
+
+
+def test_the_chase_cli_checks_a_config_with_exit_0_or_a_one_line_error_and_exit_2(tmp_path, capsys):
+    from companion import cli
+
+    good = _write(tmp_path, "planner:\n  predictor: cv\n")
+    assert cli.main(["config", "--check", good]) == 0
+    assert capsys.readouterr().out == f"{good}: ok\n"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("planner:\n  mpc:\n    horizon: twenty\n")
+    assert cli.main(["config", "--check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"chase: error: {bad}: planner.mpc.horizon: expected int, got 'twenty'\n"
+
+
+def test_a_file_that_is_not_text_is_a_config_error(tmp_path):
+    path = tmp_path / "chase.yaml"
+    path.write_bytes(b"planner:\n  predictor: \xff\xfe\n")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        load_config(str(path), [])
 
 
 def test_the_config_subcommand_is_registered_in_the_cli():
@@ -327,7 +353,7 @@ def test_docs_config_md_documents_every_key_with_its_default_and_nothing_else():
     rows = _documented_rows()
     missing = [k for k in keys if k not in rows]
     stale = [k for k in rows if k not in keys]
-    assert not missing, f"docs/config.md lacks {missing}"
+    assert not missing, f"docs/config.md lacks {missing}: add a row | `key` | `default` | unit | meaning |"
     assert not stale, f"docs/config.md documents keys that do not exist: {stale}"
     wrong = {k: (rows[k], format_value(v)) for k, v in keys.items() if rows[k] != format_value(v)}
     assert not wrong, f"docs/config.md defaults differ (doc, code): {wrong}"
@@ -338,3 +364,14 @@ def test_the_documented_example_config_loads_and_changes_something():
     assert cfg != ChaseConfig()
     # the example is what deploy.md installs: a real vehicle, the service settings spelled out
     assert cfg.service.on_sigterm in ("land", "hold", "handback")
+
+
+def test_stream_rates_read_as_a_list_of_pairs_or_a_mapping(tmp_path):
+    as_list = _write(tmp_path, "link:\n  stream_rates_hz:\n  - [ATTITUDE, 100]\n  - [HOME_POSITION, 0.5]\n")
+    rates = load_config(as_list, []).link.stream_rates_hz
+    assert rates == (("ATTITUDE", 100), ("HOME_POSITION", 0.5))
+    as_map = _write(tmp_path, "link:\n  stream_rates_hz:\n    ATTITUDE: 100\n    HOME_POSITION: 0.5\n")
+    assert load_config(as_map, []).link.stream_rates_hz == rates
+    bad = _write(tmp_path, "link:\n  stream_rates_hz: [[ATTITUDE, -1]]\n")
+    with pytest.raises(ConfigError, match=r"link.stream_rates_hz\[0\]: expected \(message name, Hz >= 0\)"):
+        load_config(bad, [])
