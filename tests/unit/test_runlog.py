@@ -183,3 +183,17 @@ def test_a_non_positive_flush_interval_is_refused(tmp_path):
     with pytest.raises(RunLogError, match="flush_interval_s"):
         RunLog.create(tmp_path / "runs", COLUMNS, flush_interval_s=0.0)
     assert not (tmp_path / "runs").exists()
+
+
+def test_chase_sims_columns_are_a_valid_cycles_csv_that_the_plot_reader_reads_back(tmp_path):
+    from companion.plotting import read_columns
+    from companion.sim import RUN_COLUMNS
+
+    with RunLog(tmp_path / "r", RUN_COLUMNS) as log:
+        for i in range(3):
+            log.write_cycle({"t": 0.1 * i, "quad_x": 1.0 / 7.0 * i, "car_x": -2.5, "pred_x": None,
+                             "status": PlanStatus.SOFT, "solve_ms": 3.25})
+    cols = read_columns(log.cycles_path, ("t", "quad_x", "car_x", "pred_x", "solve_ms"))
+    assert cols["quad_x"].tolist() == [0.0, 1.0 / 7.0, 2.0 / 7.0]
+    assert cols["car_x"].tolist() == [-2.5] * 3 and cols["solve_ms"].tolist() == [3.25] * 3
+    assert np.isnan(cols["pred_x"]).all()  # no prediction yet: blank cells read as NaN
