@@ -1,9 +1,6 @@
 """The MAVSDK adapter against `chase mock` run as a process, in real time (UDP loopback)."""
 
 import socket
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -33,23 +30,6 @@ def test_connection_strings_become_mavsdk_urls():
         mavsdk_url("pipe:x")
 
 
-@pytest.fixture
-def mock_px4():
-    port = _free_udp_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "mock", "--autopilot", "px4", "--vehicle", f"udpout:127.0.0.1:{port}",
-         "--duration", "90", "--heartbeat-hz", "5", "--ready-after", "0.5"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
-    yield port, proc
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
-
-
 def _until(clock, predicate, timeout_s):
     end = clock.now() + timeout_s
     while not predicate():
@@ -57,8 +37,9 @@ def _until(clock, predicate, timeout_s):
         clock.sleep(0.05)
 
 
-def test_mavsdk_adapter_flies_the_mock_px4(mock_px4):
-    port, proc = mock_px4
+def test_mavsdk_adapter_flies_the_mock_px4(start_mock):
+    port = _free_udp_port()
+    mock = start_mock(port, "--duration", "90")
     clock = RealClock()
     ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1), clock)
     try:
@@ -81,4 +62,4 @@ def test_mavsdk_adapter_flies_the_mock_px4(mock_px4):
         _until(clock, lambda: ap.telemetry().position_enu_m[2] < 0.3, 15.0)
     finally:
         ap.close()
-        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        assert mock.proc.poll() is None, mock.stderr_text()
