@@ -128,20 +128,30 @@ class CascadedController:
         self._yaw_rate_ff = 0.0
         self._yaw_integrates = False
         self._braking = False
+        self._holding = False
+        self._axis_held = [False, False, False]
         self._integ = [0.0, 0.0, 0.0]
-        self._since_outer = math.inf
+        self._since_outer = 0.0
+        self._outer_due = True
         self._qd = (1.0, 0.0, 0.0, 0.0)
         self._thrust_n = 0.0
 
     # ----------------------------------------------------------------- setpoints
     def hold(self, body: QuadrotorBody) -> None:
-        """Brake to a stop, then hold the position where the vehicle stopped; hold altitude and yaw."""
+        """Brake to a stop, then hold the position where the vehicle stopped; hold altitude and yaw.
+
+        Calling it again while already holding changes nothing (a stream of "hold" must not
+        re-latch the position at every message).
+        """
+        if self._holding:
+            return
         self.set_target(body, (_NAN, _NAN, body.pz), (0.0, 0.0, _NAN), (_NAN,) * 3, _NAN, _NAN)
         speed = math.hypot(body.vx, body.vy)
         self._braking = speed > _BRAKE_LATCH_SPEED_M_S
         if not self._braking:
             self._pos_sp[0], self._pos_sp[1] = body.px, body.py
             self._vel_sp[0] = self._vel_sp[1] = _NAN
+        self._holding = True
 
     def set_target(
         self,
@@ -155,11 +165,13 @@ class CascadedController:
         """Take a setpoint: three 3-tuples [m, m/s, m/s^2 NED] and yaw [rad], yaw rate [rad/s]; NaN = absent."""
         p_now = (body.px, body.py, body.pz)
         self._braking = False
+        self._holding = False
         for i in range(3):
             p, v, a = pos[i], vel[i], acc[i]
             has_p, has_v, has_a = math.isfinite(p), math.isfinite(v), math.isfinite(a)
             self._acc_ff[i] = a if has_a else 0.0
             self._acc_ff_given[i] = has_a
+            held = False
             if has_p:
                 self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = p, _NAN, v if has_v else 0.0
             elif has_v:
@@ -167,8 +179,13 @@ class CascadedController:
             elif has_a:
                 self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = _NAN, _NAN, 0.0
             else:
-                # Nothing commanded on this axis: hold where it is (PX4 would reject; holding is safe).
-                self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = p_now[i], _NAN, 0.0
+                # Nothing commanded on this axis: hold where it was when that started (PX4 would
+                # reject such a setpoint; holding is the safe reading). Not re-latched per message.
+                held = True
+                if not self._axis_held[i]:
+                    self._pos_sp[i] = p_now[i]
+                self._vel_sp[i], self._vel_ff[i] = _NAN, 0.0
+            self._axis_held[i] = held
         # Without a yaw the previous yaw setpoint stays: re-latching the measured yaw at every
         # setpoint would let the heading random-walk at the setpoint rate.
         if math.isfinite(yaw_rad):
@@ -176,11 +193,12 @@ class CascadedController:
         self._yaw_integrates = not math.isfinite(yaw_rad) and math.isfinite(yaw_rate_rad_s)
         self._yaw_rate_ff = yaw_rate_rad_s if math.isfinite(yaw_rate_rad_s) else 0.0
         # Run the outer loop at once so a new setpoint acts at the next step.
-        self._since_outer = math.inf
+        self._outer_due = True
 
     def reset(self, body: QuadrotorBody) -> None:
         """Forget integrators and hold the current position and yaw (no braking phase)."""
         self._integ = [0.0, 0.0, 0.0]
+        self._axis_held = [False, False, False]
         self.set_target(body, (body.px, body.py, body.pz), (_NAN,) * 3, (_NAN,) * 3, body.yaw_rad(), _NAN)
         self._qd = (body.qw, body.qx, body.qy, body.qz)
         self._thrust_n = self.params.hover_thrust_n
@@ -361,9 +379,12 @@ class CascadedController:
             self._integ = [0.0, 0.0, 0.0]
             return f
         self._since_outer += h
-        if self._since_outer >= self._outer_period - 1e-9:
-            dt = self._since_outer if math.isfinite(self._since_outer) else self._outer_period
+        if self._outer_due or self._since_outer >= self._outer_period - 1e-9:
+            # The integrators see the time actually elapsed since the last outer run, also when
+            # a new setpoint triggers the run early.
+            dt = self._since_outer
             self._since_outer = 0.0
+            self._outer_due = False
             self._outer(body, dt)
         self._inner(body)
         return f

@@ -198,3 +198,48 @@ def test_mixer_produces_the_requested_thrust_and_torques_and_gives_up_yaw_first_
     assert min(f) >= -1e-12 and max(f) <= PX4.max_thrust_n / 4.0 + 1e-12
     assert np.allclose(got[:3], (14.0, 0.3, -0.2), atol=1e-12)
     assert 0.0 < got[3] < 5.0
+
+
+def test_a_stream_of_partial_setpoints_does_not_let_the_uncommanded_axis_drift():
+    # Horizontal velocity only, streamed at 50 Hz while climbing out of a disturbance: the
+    # altitude held is the one when the stream started, not re-latched per message.
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(velocity_ned_m_s=[0.0, 0.0, -1.0]))
+    sim.advance(0.5)  # now climbing at ~1 m/s
+    z_start = sim.truth().p_ned_m[2]
+    for k in range(1, 501):
+        sim.set_setpoint(LocalSetpoint(velocity_ned_m_s=[1.0, 0.0, math.nan]))
+        sim.advance(0.5 + 0.02 * k)
+    assert sim.truth().p_ned_m[2] == pytest.approx(z_start, abs=0.02)
+
+
+def test_a_stream_of_hold_requests_holds_one_point():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.set_setpoint(LocalSetpoint(velocity_ned_m_s=[0.2, 0.0, 0.0]))
+    sim.advance(3.0)
+    start = sim.truth().p_ned_m.copy()
+    for k in range(1, 501):
+        sim.set_setpoint(None)
+        sim.advance(3.0 + 0.02 * k)
+    assert np.linalg.norm(sim.truth().p_ned_m - start) < 0.1
+    assert np.linalg.norm(sim.truth().v_ned_m_s) < 0.01
+
+
+def test_setpoints_faster_than_the_outer_loop_do_not_speed_up_the_integrators():
+    # The same wind disturbance, setpoints every 2 ms vs every 50 ms: the same response.
+    def run(period_s):
+        sim = VehicleSim(PX4, wind_ned_m_s=[3.0, 0.0, 0.0])
+        sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+        xs = []
+        for k in range(1, int(round(4.0 / period_s)) + 1):
+            sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 0.0, -5.0]))
+            sim.advance(k * period_s)
+            if abs(k * period_s - round(k * period_s, 1)) < 1e-9:
+                xs.append(sim.truth().p_ned_m[0])
+        return np.array(xs)
+
+    fast, slow = run(0.002), run(0.05)
+    assert np.max(np.abs(fast[: len(slow)] - slow[: len(fast)])) < 0.01
+    assert np.max(np.abs(slow)) > 0.02  # the wind did push
