@@ -12,6 +12,9 @@ velocity, heading and yaw rate at "now + link latency", so the filter
   consecutive rejections or once the track is lost, so a real jump is not gated forever;
 - estimates the course and, for CTRV, the yaw rate from the track when the car does not send
   them (a second position without velocity initialises the velocity by finite difference);
+- switches its process noise between a quiet and a manoeuvre level by the innovations
+  (see ``CarFilter._fuse``), so it averages well on steady motion and still follows sharp
+  turns and bursts without gating them;
 - predicts to any query time without changing its state, and reports freshness by the age of
   the last accepted measurement.
 
@@ -19,7 +22,10 @@ Both models use filterpy's update step (``KalmanFilter`` for CV, ``ExtendedKalma
 with a wrapped angle residual for CTRV); the CTRV prediction is written out here because
 filterpy's EKF predicts linearly. CTRV state ``[x, y, course, speed, yaw_rate]``: its
 position step is ``p += speed*dt*sinc(w*dt/2)*(cos, sin)(course + w*dt/2)``, which is exact
-for a constant turn and smooth through ``w -> 0`` (no division by the yaw rate).
+for a constant turn and smooth through ``w -> 0`` (no division by the yaw rate). The speed
+is kept non-negative (a reversing car turns its course around), except with
+``fuse_heading_as_course``, where the angle is pinned to the body heading and the speed is
+signed.
 """
 
 from __future__ import annotations
@@ -264,7 +270,7 @@ class CarFilter:
             c, sn = math.cos(h), math.sin(h)
             v = np.array([s * c, s * sn])
             a = np.array([-w * s * sn, w * s * c])
-            speed, course, yaw_rate = abs(s), h, w
+            speed, course, yaw_rate = abs(s), (h if s >= 0.0 else wrap_angle(h + math.pi)), w
         else:
             v = x[2:4].copy()
             a = np.zeros(2)
@@ -369,7 +375,9 @@ class CarFilter:
         self._nis_avg = a * self._nis_avg + (1.0 - a) * d2 / len(z)
         if self._nis_avg > cfg.maneuver_nis_threshold:
             self._t_maneuver_s = obs.t_s
-        self._x, self._P = (_normalise_ctrv(x, P) if self._ctrv else (x, P))
+        if self._ctrv:
+            x, P = _normalise_ctrv(x, P, fold_speed=not cfg.fuse_heading_as_course)
+        self._x, self._P = x, P
         self._q_scale = cfg.maneuver_q_factor if obs.t_s - self._t_maneuver_s < cfg.maneuver_hold_s else 1.0
         self._accept(obs)
         return True
@@ -452,12 +460,15 @@ class CarFilter:
             self._P = np.diag([sigma * sigma, sigma * sigma, v_var, v_var])
             return
         speed = math.hypot(v[0], v[1])
+        # The best-known direction wins: the velocity's (when the speed stands out of its
+        # noise), a heading fused as course, or a body heading (off by the unknown slip).
+        candidates = [(math.pi**2, 0.0)]
         if speed > math.sqrt(v_var):
-            course, course_var = math.atan2(v[1], v[0]), v_var / (speed * speed)
-        elif not math.isnan(obs.heading_rad):
-            course, course_var = wrap_angle(obs.heading_rad), (math.pi / 2.0) ** 2
-        else:
-            course, course_var = 0.0, math.pi**2
+            candidates.append((v_var / (speed * speed), math.atan2(v[1], v[0])))
+        if not math.isnan(obs.heading_rad):
+            heading_var = cfg.heading_sigma_rad**2 if cfg.fuse_heading_as_course else (math.pi / 2.0) ** 2
+            candidates.append((heading_var, wrap_angle(obs.heading_rad)))
+        course_var, course = min(candidates)
         if math.isnan(obs.yaw_rate_rad_s):
             w, w_var = 0.0, cfg.init_yaw_rate_sigma_rad_s**2
         else:
@@ -513,10 +524,14 @@ def _cv_h(rows: list[str]) -> np.ndarray:
     return np.array([_CV_H[r] for r in rows])
 
 
-def _normalise_ctrv(x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Wrap the course and keep the speed non-negative: (course, -s) is (course + pi, s)."""
+def _normalise_ctrv(x: np.ndarray, P: np.ndarray, fold_speed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Wrap the angle; with ``fold_speed`` keep the speed non-negative ((h, -s) is (h + pi, s)).
+
+    A heading fused as course pins the angle to the body, so there the speed keeps its sign
+    (negative = reversing) instead of flipping the angle away from the measurement.
+    """
     x = x.copy()
-    if x[3] < 0.0:
+    if fold_speed and x[3] < 0.0:
         x[3] = -x[3]
         x[2] += math.pi
         P = P.copy()

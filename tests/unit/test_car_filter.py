@@ -283,6 +283,27 @@ def test_a_sent_body_heading_is_reported_and_turned_by_the_yaw_rate():
     assert wrap_angle(math.atan2(est.v_m_s[1], est.v_m_s[0]) - est.heading_rad) == pytest.approx(-slip, abs=0.03)
 
 
+def test_a_sent_yaw_rate_and_a_fused_heading_sharpen_the_ctrv_state_across_the_pi_seam():
+    t = np.arange(0.0, 15.0, 0.1)  # the course sweeps through +-pi at about 9.4 s
+    p, _, course, w = circle(t)
+    cfg = CarFilterConfig(pos_sigma_m=0.2, fuse_heading_as_course=True, heading_sigma_rad=0.01)
+    fused, plain = CarFilter(cfg), CarFilter(CarFilterConfig(pos_sigma_m=0.2))
+    rng = np.random.default_rng(15)
+    worst_fused = worst_plain = 0.0
+    for k, tk in enumerate(t):
+        z = p[k] + rng.normal(0.0, 0.2, 2)
+        heading = wrap_angle(course[k] + rng.normal(0.0, 0.01))
+        yaw_rate = w + rng.normal(0.0, 0.05)
+        fused.update(CarObservation(tk, z, heading_rad=heading, yaw_rate_rad_s=yaw_rate))
+        plain.update(CarObservation(tk, z))
+        if tk >= 2.0:
+            worst_fused = max(worst_fused, abs(wrap_angle(fused.estimate(tk).heading_rad - course[k])))
+            worst_plain = max(worst_plain, abs(wrap_angle(plain.estimate(tk).heading_rad - course[k])))
+    assert worst_fused < 0.03 < worst_plain
+    assert abs(fused.estimate(t[-1]).yaw_rate_rad_s - w) < 0.03
+    assert fused.counters.gated <= 1 and fused.counters.reinitialised == 0
+
+
 def test_a_heading_that_stops_arriving_gives_way_to_the_course():
     t = np.arange(0.0, 6.0, 0.1)
     p, _, course, _ = circle(t)
