@@ -57,13 +57,17 @@ def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarr
 class RecordedCarPath(CarTrajectory):
     """A car replaying recorded samples; the same ``state(t_s)`` interface as ``CarTrajectory``.
 
+    A subclass so a ``Scenario.car`` is always a ``CarTrajectory``; it replaces the unicycle
+    (there is no driver to integrate) and keeps ``sample``. ``duration_s`` is the recording's
+    length and ``speed_max_m_s`` its top speed (for the planner's V-bar).
+
     Parameters
     ----------
     t_s : (n,) strictly increasing sample times [s] (shifted so the first is 0).
     p_enu_m : (n, 2) positions [m ENU].
     """
 
-    def __init__(self, t_s, p_enu_m) -> None:  # noqa: D107 - no unicycle to set up
+    def __init__(self, t_s, p_enu_m) -> None:
         t = np.asarray(t_s, dtype=float).reshape(-1)
         p = np.asarray(p_enu_m, dtype=float)
         if p.shape != (len(t), 2):

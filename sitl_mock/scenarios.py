@@ -249,7 +249,8 @@ def _random(seed: int) -> Scenario:
     guard = _WallGuard(inner_half_m=half - 2.0, lookahead_s=1.0, turn_rate_rad_s=1.0)
     driver = RandomDriver(seed, speed_mean=1.0, speed_std=0.35, speed_lo=0.5, speed_hi=1.5, rate_std=0.5,
                           rate_max=1.0, tau_speed_s=3.0, tau_rate_s=2.0, guard=guard)
-    car = CarTrajectory(driver, limits, speed0_m_s=1.0, heading0_rad=float(np.random.default_rng(seed).uniform(-math.pi, math.pi)))
+    heading0 = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
+    car = CarTrajectory(driver, limits, speed0_m_s=1.0, heading0_rad=heading0)
     return Scenario("random", "random drive in an 8 m square, 0.5-1.5 m/s (paper sim. 2), 10 Hz mocap",
                     car, MOCAP_10HZ, 60.0, 1.5, np.zeros(2), half)
 
