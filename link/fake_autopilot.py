@@ -207,7 +207,8 @@ class FakeAutopilot:
             t_attitude_s=self.clock.now(), roll_rad=0.0, pitch_rad=0.0, yaw_enu_rad=math.pi / 2,
             tilt=paper_tilt_from_attitude(0.0, 0.0, 0.0), battery_voltage_v=16.0,
             battery_remaining_pct=self.battery_remaining_pct, home_enu_m=np.zeros(3),
-            link_latency_s=0.0,
+            link_latency_s=0.0, t_heartbeat_s=self.clock.now() if self.heard else math.nan,
+            t_position_sender_s=self.clock.now() if self.position_valid else math.nan,
         )
 
     def close(self) -> None:

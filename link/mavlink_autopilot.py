@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,6 +68,7 @@ MAV_RESULT_ACCEPTED = C("MAV_RESULT_ACCEPTED")
 MAV_RESULT_IN_PROGRESS = C("MAV_RESULT_IN_PROGRESS")
 MAV_RESULT_UNSUPPORTED = C("MAV_RESULT_UNSUPPORTED")
 MAV_RESULT_FAILED = C("MAV_RESULT_FAILED")
+_FAILSAFE_STATES = frozenset((C("MAV_STATE_CRITICAL"), C("MAV_STATE_EMERGENCY")))
 FORCE_DISARM_MAGIC = 21196.0
 # Heartbeats of these types are never the autopilot.
 _NOT_AUTOPILOT_TYPES = frozenset(
@@ -225,7 +227,7 @@ class MavlinkAutopilot:
         self._expected_mode: str | None = None
         self._keepalive: np.ndarray | None = None
         self._next_keepalive_s = -math.inf
-        self.status_texts: list[M.StatusText] = []
+        self.status_texts: deque[M.StatusText] = deque(maxlen=50)
 
     # ------------------------------------------------------------------ handler side
     def wants(self, sysid: int, compid: int, msg_type: str) -> bool:
@@ -249,7 +251,8 @@ class MavlinkAutopilot:
             self._prearm_ok = d.prearm_ok
         elif isinstance(d, M.CommandAck):
             if d.target_system in (0, self.conn.codec.sysid):
-                self._acks.append(d)
+                # ACKs of fire-and-forget requests nobody waits for must not pile up.
+                self._acks = self._acks[-31:] + [d]
         elif isinstance(d, M.HomePosition):
             self._home = d
             if not self._origin_from_ekf:
@@ -547,7 +550,10 @@ class MavlinkAutopilot:
         kw = {}
         if self._pos is not None:
             kw.update(t_position_s=self._pos.t_arrival_s, position_enu_m=self._pos.position_enu_m.copy(),
-                      velocity_enu_m_s=self._pos.velocity_enu_m_s.copy())
+                      velocity_enu_m_s=self._pos.velocity_enu_m_s.copy(),
+                      t_position_sender_s=self.timesync.to_local_s(self._pos.t_sender_s))
+        if self._hb is not None:
+            kw.update(t_heartbeat_s=self._hb.t_arrival_s, autopilot_failsafe=self._hb.system_status in _FAILSAFE_STATES)
         if self._att is not None:
             a = self._att
             kw.update(t_attitude_s=a.t_arrival_s, roll_rad=a.roll_rad, pitch_rad=a.pitch_rad, yaw_enu_rad=a.yaw_enu_rad,

@@ -359,6 +359,9 @@ class MavsdkAutopilot:
         if battery is not None:
             kw.update(battery_voltage_v=float(battery.voltage_v), battery_remaining_pct=float(battery.remaining_percent))
         landed = self._value("landed")
+        if self._latest:
+            # MAVSDK hides HEARTBEAT; the newest telemetry of any kind stands in for link liveness.
+            kw["t_heartbeat_s"] = max(t for t, _ in self._latest.values())
         return Telemetry(
             t_s=self.clock.now(), connected=self._system is not None, flavour=Flavour.PX4, armed=self.armed,
             mode=self.mode, landed_state=LandedState(int(landed)) if landed is not None else LandedState.UNDEFINED,

@@ -110,7 +110,11 @@ class Telemetry:
 
     ``tilt`` is the paper's ``(theta, dtheta, phi, dphi)`` (DESIGN.md §2) from ATTITUDE via
     `link.frames.paper_tilt_from_attitude`. NaN means "not received yet". ``t_*_s`` are
-    arrival times on the injected clock; ``home_enu_m`` is HOME_POSITION in the local frame.
+    arrival times on the injected clock; ``t_position_sender_s`` is when the autopilot says
+    the position was valid, mapped to our clock by TIMESYNC (NaN until synced);
+    ``t_heartbeat_s`` the last autopilot HEARTBEAT (link-loss detection);
+    ``autopilot_failsafe`` is HEARTBEAT.system_status CRITICAL/EMERGENCY;
+    ``home_enu_m`` is HOME_POSITION in the local frame.
     """
 
     t_s: float
@@ -136,6 +140,9 @@ class Telemetry:
     origin_lon_deg: float = math.nan
     origin_alt_m: float = math.nan
     link_latency_s: float = math.nan
+    t_heartbeat_s: float = math.nan
+    t_position_sender_s: float = math.nan
+    autopilot_failsafe: bool = False
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,8 @@ class ScriptedAutopilot:
             self.next_stream[msg_id] = t + interval_us * 1e-6
             if msg_id == common.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
                 x, y, z = (math.nan,) * 3 if self.nan_position else self.position_ned
-                self.send(self.mav.local_position_ned_encode(int(t * 1000), x, y, z, 0.0, 0.0, 0.0))
+                # the peer's clock runs 5 s ahead of ours (it booted earlier), as TIMESYNC says
+                self.send(self.mav.local_position_ned_encode(int((t + 5.0) * 1000), x, y, z, 0.0, 0.0, 0.0))
             elif msg_id == common.MAVLINK_MSG_ID_ATTITUDE:
                 self.send(self.mav.attitude_encode(int(t * 1000), 0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
             elif msg_id == common.MAVLINK_MSG_ID_HOME_POSITION:
@@ -359,5 +360,8 @@ def test_timesync_and_landed_state_reach_the_telemetry():
     assert tel.landed_state is LandedState.ON_GROUND
     assert 0.0 <= tel.link_latency_s < 0.01
     assert ap.timesync.offset_s == pytest.approx(5.0, abs=0.01)
+    # the autopilot's time_boot_ms mapped through TIMESYNC lands at (just before) the arrival time
+    assert tel.t_position_sender_s == pytest.approx(tel.t_position_s, abs=0.003)
+    assert clock.now() - tel.t_heartbeat_s <= 1.0 and not tel.autopilot_failsafe
     # nose North, roll right: thrust tilts East, the tilt that accelerates +x (DESIGN §2)
     assert tel.tilt[0] == pytest.approx(math.tan(0.1), rel=1e-6) and tel.tilt[2] == pytest.approx(0.0, abs=1e-12)

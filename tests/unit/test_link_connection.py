@@ -53,6 +53,12 @@ def test_opening_an_unregistered_pipe_is_a_link_error():
         open_transport("pipe:nobody-here")
 
 
+@pytest.mark.parametrize("text", ["/dev/does-not-exist-tty:57600", "tcp:127.0.0.1:1"])
+def test_opening_an_unreachable_port_is_a_link_error(text):
+    with pytest.raises(LinkError, match="cannot open"):
+        open_transport(text)
+
+
 def test_link_config_defaults_follow_the_issue():
     c = LinkConfig()
     assert (c.own_compid, c.target_sysid, c.target_compid) == (191, 2, 1)
