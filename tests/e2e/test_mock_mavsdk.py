@@ -1,0 +1,123 @@
+"""Acceptance: MAVSDK (mavsdk==4.1.0, native, no server) flies `chase mock` in the PX4 flavour.
+
+Connect, health all ok, arm, takeoff, offboard ``set_position_velocity_ned`` square, land
+(issue 3, "What MAVSDK needs"). MAVSDK runs as a companion (system 1, component 195), so the
+mock must not filter by system id alone. Every await has a timeout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+
+import pytest
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+pytestmark = pytest.mark.e2e
+
+ALT_M = 2.5  # PX4's MIS_TAKEOFF_ALT: MAVSDK's takeoff sends all-NaN parameters
+
+
+def _free_udp_port() -> int:
+    # MAVSDK binds the port itself: pick one the OS says is free right now.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _until(probe, timeout_s: float, what: str, period_s: float = 0.1):
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while loop.time() < end:
+        value = await probe()
+        if value:
+            return value
+        await asyncio.sleep(period_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+async def _fly(port: int) -> dict:
+    config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await mavsdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "no autopilot discovered"
+        action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+        await _until(telemetry.health_all_ok, 10.0, "health all ok")
+
+        async def armable():
+            # MAVSDK updates is_armable only when a HEARTBEAT arrives, after health_all_ok.
+            return (await telemetry.health()).is_armable
+
+        await _until(armable, 5.0, "armable")
+        health = await telemetry.health()
+        assert health.is_global_position_ok and health.is_home_position_ok and health.is_local_position_ok
+
+        await action.arm()
+        await _until(telemetry.armed, 5.0, "armed")
+        await action.takeoff()
+
+        async def at_altitude():
+            pv = await telemetry.position_velocity_ned()
+            return abs(pv.position.down_m + ALT_M) < 0.25 and abs(pv.velocity.down_m_s) < 0.2
+
+        await _until(at_altitude, 15.0, "takeoff altitude")
+        await _until(telemetry.in_air, 2.0, "in air")
+
+        start = (await telemetry.position_velocity_ned()).position
+        await offboard.set_position_velocity_ned(PositionNedYaw(start.north_m, start.east_m, -ALT_M, 0.0),
+                                                 VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await offboard.start()
+
+        async def mode_is(mode):
+            async def probe():
+                return (await telemetry.flight_mode()) == mode
+            return probe
+
+        await _until(await mode_is(FlightMode.OFFBOARD), 3.0, "OFFBOARD")
+        errors = []
+        prev = (start.north_m, start.east_m)
+        for dn, de in ((2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.0)):
+            corner = (start.north_m + dn, start.east_m + de)
+            # Move the setpoint along the edge at 1 m/s with the matching velocity feed-forward.
+            steps = 40
+            vn, ve = (corner[0] - prev[0]) / 2.0, (corner[1] - prev[1]) / 2.0
+            for k in range(1, steps + 1):
+                s = k / steps
+                await offboard.set_position_velocity_ned(
+                    PositionNedYaw(prev[0] + s * (corner[0] - prev[0]), prev[1] + s * (corner[1] - prev[1]),
+                                   -ALT_M, 0.0),
+                    VelocityNedYaw(vn if k < steps else 0.0, ve if k < steps else 0.0, 0.0, 0.0))
+                await asyncio.sleep(0.05)
+
+            async def near(corner=corner):
+                pv = await telemetry.position_velocity_ned()
+                d = math.dist((pv.position.north_m, pv.position.east_m, pv.position.down_m),
+                              (corner[0], corner[1], -ALT_M))
+                return d if d < 0.2 and math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.2 else None
+
+            errors.append(await _until(near, 6.0, f"corner {corner}", period_s=0.05))
+            prev = corner
+        await offboard.stop()
+        await _until(await mode_is(FlightMode.HOLD), 3.0, "HOLD after offboard stop")
+        await action.land()
+
+        async def disarmed():
+            return not await telemetry.armed()
+
+        await _until(disarmed, 20.0, "auto-disarm after landing")
+        in_air = await telemetry.in_air()
+        return {"errors": errors, "in_air": in_air}
+
+
+def test_mavsdk_connects_arms_takes_off_flies_an_offboard_square_and_lands(start_mock):
+    port = _free_udp_port()
+    start_mock(port, autopilot="px4")
+    result = asyncio.run(asyncio.wait_for(_fly(port), timeout=45.0))
+    assert max(result["errors"]) < 0.2
+    assert result["in_air"] is False
