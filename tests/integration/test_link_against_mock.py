@@ -17,7 +17,7 @@ from link.config import LinkConfig
 from link.connection import MavlinkConnection
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Flavour, LandedState
-from link.target_sources import MavlinkCarSource
+from link.target_sources import MavlinkCarSource, TlogTargetSource
 from sitl_mock.scenarios import make_scenario
 from sitl_mock.world import MockWorld
 
@@ -31,11 +31,12 @@ def _free_udp_port() -> int:
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
-def rig(request):
+def rig(request, tmp_path):
     port = _free_udp_port()
     clock = SimClock(tick_s=0.005)
     config = LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=0.5, command_retries=2)
-    conn = MavlinkConnection(config.connect, clock, sysid=1, compid=config.own_compid)
+    conn = MavlinkConnection(config.connect, clock, sysid=1, compid=config.own_compid,
+                             tlog_path=tmp_path / "flight.tlog", unix_time_s=1.7e9)
     world = MockWorld(autopilot=request.param, scenario=make_scenario("circle", seed=3), seed=3,
                       vehicle_endpoint=f"udpout:127.0.0.1:{port}")
     clock.add_ticker(world.step_to)
@@ -98,3 +99,17 @@ def test_mavlink_car_source_receives_the_mock_car_in_the_vehicle_frame(rig):
     assert np.linalg.norm(last.position_enu_m[:2] - np.asarray(truth.p_enu_m)[:2]) < 0.1
     assert all(b.t_arrival_s >= a.t_arrival_s for a, b in zip(obs, obs[1:]))
     assert car.latest() is last
+
+
+def test_the_recorded_tlog_replays_the_car_where_the_live_source_saw_it(rig, tmp_path):
+    flavour, clock, world, ap, car = rig
+    ap.wait_ready(timeout_s=15.0)
+    _run(clock, ap, 2.0)
+    live = car.drain()
+    ap.conn.close()
+    replay = TlogTargetSource(tmp_path / "flight.tlog", SimClock(tick_s=0.01), sysid=2, compid=1)
+    assert replay.origin is not None  # from the vehicle's HOME_POSITION / GPS_GLOBAL_ORIGIN in the log
+    replay.clock.sleep(5.0)
+    replayed = replay.drain()
+    assert len(replayed) == len(live)
+    assert max(np.linalg.norm(a.position_enu_m - b.position_enu_m) for a, b in zip(live, replayed)) < 1e-3
