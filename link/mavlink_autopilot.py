@@ -276,6 +276,9 @@ class MavlinkAutopilot:
             if hb.mav_type in _NOT_AUTOPILOT_TYPES or hb.autopilot == _codec.MAV_AUTOPILOT_INVALID:
                 return
             flavour = _codec.flavour_from_autopilot(hb.autopilot)
+            if self.flavour is not None and flavour is not None and flavour is not self.flavour:
+                _log.warning("configured autopilot %s but HEARTBEAT says %s: using the configured one",
+                             self.flavour.value, flavour.value)
             if self.flavour is None:
                 if flavour is None:
                     _log.warning("autopilot %d/%d is neither PX4 nor ArduPilot (MAV_AUTOPILOT %d); assuming PX4",
