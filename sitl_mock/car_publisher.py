@@ -1,8 +1,8 @@
 """The simulated car's MAVLink output: its own system id, a scenario's trajectory, seeded noise.
 
-Each sample is taken at ``k / rate_hz`` of simulated time (the message timestamps say so), gets
-Gaussian noise from the scenario's measurement model, and is released after the model's
-latency plus jitter, unless dropped with its loss probability. It is published as
+Each sample comes from ``sitl_mock.car_sensor.CarSensor`` (taken at ``k / rate_hz`` of simulated
+time, which the message timestamps carry; seeded noise, latency, jitter and loss from the
+scenario's measurement model) and is published, when it arrives, as
 FOLLOW_TARGET and GLOBAL_POSITION_INT around home (what a GPS car module sends), ODOMETRY in
 the vehicle's local NED frame (a mocap-style setup) and ATTITUDE (heading), plus a 1 Hz
 HEARTBEAT as MAV_TYPE_GROUND_ROVER. The car's trajectory is ENU in the vehicle's local frame
@@ -11,7 +11,7 @@ HEARTBEAT as MAV_TYPE_GROUND_ROVER. The car's trajectory is ENU in the vehicle's
 
 from __future__ import annotations
 
-import heapq
+import dataclasses
 import math
 from typing import Any, Iterable
 
@@ -19,6 +19,7 @@ import numpy as np
 
 from link.frames import enu_to_ned, yaw_enu_to_ned
 from sitl_mock import codec
+from sitl_mock.car_sensor import CarSensor
 from sitl_mock.codec import Outgoing
 from sitl_mock.telemetry import LocalTangent
 
@@ -42,52 +43,51 @@ def _quat_from_yaw(yaw_rad: float) -> list[float]:
 
 
 class CarPublisher:
-    """Publishes a scenario car's noisy state as MAVLink messages at a fixed rate.
+    """Publishes a scenario car's sensed state as MAVLink messages.
+
+    Noise, latency, jitter and loss come from ``sitl_mock.car_sensor.CarSensor`` with the
+    scenario's measurement model, so the MAVLink car and the in-process ``chase sim`` see the
+    same samples for the same seed.
 
     Parameters
     ----------
     scenario : Scenario
-        ``scenario.car.state(t_s) -> CarTruth`` and ``scenario.measurement`` (noise, latency,
-        jitter, loss, reports_yaw_rate).
+        ``scenario.car`` (trajectory) and ``scenario.measurement`` (the sensor model).
     tangent : LocalTangent
         Home's tangent plane, for lat/lon/alt.
     rate_hz : float or None
-        Publication rate; None uses the scenario's measurement rate (10 Hz if it has none).
+        Publication rate; None keeps the scenario's measurement rate.
     seed : int
-        Seed of the measurement noise and loss.
+        Seed of the sensor's noise and loss.
     messages : iterable of str
         Which of ``CAR_MESSAGES`` to send per sample.
+    heartbeat_hz : float
+        Rate of the car's own HEARTBEAT.
     """
 
     def __init__(self, scenario: Any, tangent: LocalTangent, *, rate_hz: float | None = None, seed: int = 0,
                  messages: Iterable[str] = CAR_MESSAGES, heartbeat_hz: float = 1.0) -> None:
-        meas = scenario.measurement
-        rate = float(rate_hz if rate_hz is not None else (getattr(meas, "rate_hz", None) or 10.0))
-        if not (math.isfinite(rate) and 0.1 <= rate <= 500.0):
-            raise CarPublisherError(f"car rate must be in [0.1, 500] Hz, got {rate}")
+        model = scenario.measurement
+        if rate_hz is not None:
+            if not (math.isfinite(rate_hz) and 0.1 <= rate_hz <= 500.0):
+                raise CarPublisherError(f"car rate must be in [0.1, 500] Hz, got {rate_hz}")
+            model = dataclasses.replace(model, rate_hz=float(rate_hz))
         self.messages = tuple(messages)
         unknown = [m for m in self.messages if m not in CAR_MESSAGES]
         if unknown:
             raise CarPublisherError(f"car cannot publish {unknown}; choose from {CAR_MESSAGES}")
+        if not (math.isfinite(heartbeat_hz) and heartbeat_hz > 0.0):
+            raise CarPublisherError(f"car heartbeat rate must be positive, got {heartbeat_hz}")
         self.scenario = scenario
-        self.meas = meas
+        self.model = model
         self.tangent = tangent
-        self.rate_hz = rate
+        self.rate_hz = float(model.rate_hz)
         self.heartbeat_interval_s = 1.0 / heartbeat_hz
-        self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xCA2]))
-        self._k = 0
+        self.sensor = CarSensor(model, scenario.car, seed=seed)
         self._next_hb = 0.0
-        self._queue: list[tuple[float, int, list[Outgoing]]] = []
-        self._seq = 0
-        self.samples = 0
-        self.dropped = 0
 
     def due(self, t_s: float) -> list[Outgoing]:
-        """Messages whose (sampled, delayed) release time is at or before ``t_s``."""
-        while self._k / self.rate_hz <= t_s + 1e-9:
-            t_meas = self._k / self.rate_hz
-            self._k += 1
-            self._sample(t_meas)
+        """Messages of every sample that arrived by ``t_s`` (plus the car's HEARTBEAT when due)."""
         out: list[Outgoing] = []
         if t_s + 1e-9 >= self._next_hb:
             self._next_hb += self.heartbeat_interval_s
@@ -95,49 +95,29 @@ class CarPublisher:
                                               "autopilot": codec.MAV_AUTOPILOT_INVALID, "base_mode": 0,
                                               "custom_mode": 0, "system_status": codec.MAV_STATE_ACTIVE,
                                               "mavlink_version": 3}))
-        while self._queue and self._queue[0][0] <= t_s + 1e-9:
-            out.extend(heapq.heappop(self._queue)[2])
+        for sample in self.sensor.poll(t_s):
+            out.extend(self._messages(sample.t_stamp_s, _enu3(sample.p_enu_m), _enu3(sample.v_enu_m_s),
+                                      sample.heading_rad, sample.yaw_rate_rad_s))
         return out
 
-    def _sample(self, t_meas: float) -> None:
-        m = self.meas
-        truth = self.scenario.car.state(t_meas)
-        # Draw every random number every sample: the noise of one field does not depend on
-        # whether another is configured.
-        n_pos = self._rng.standard_normal(3)
-        n_vel = self._rng.standard_normal(3)
-        n_head, n_jit, u_loss = self._rng.standard_normal(), self._rng.standard_normal(), self._rng.random()
-        self.samples += 1
-        if u_loss < float(m.loss):
-            self.dropped += 1
-            return
-        p_enu = _enu3(truth.p_enu_m) + float(m.pos_noise_m) * n_pos * np.array([1.0, 1.0, 0.5])
-        v_enu = _enu3(truth.v_enu_m_s) + float(m.vel_noise_m_s) * n_vel * np.array([1.0, 1.0, 0.0])
-        heading = float(truth.heading_rad) + float(m.heading_noise_rad) * n_head
-        yaw_rate = float(truth.yaw_rate_rad_s) if m.reports_yaw_rate else math.nan
-        delay = max(0.0, float(m.latency_s) + float(m.jitter_s) * n_jit)
-        msgs = self._messages(t_meas, p_enu, v_enu, _enu3(truth.a_enu_m_s2), heading, yaw_rate)
-        heapq.heappush(self._queue, (t_meas + delay, self._seq, msgs))
-        self._seq += 1
-
-    def _messages(self, t_s: float, p_enu, v_enu, a_enu, heading_enu: float, yaw_rate_enu: float) -> list[Outgoing]:
+    def _messages(self, t_s: float, p_enu, v_enu, heading_enu: float, yaw_rate_enu: float) -> list[Outgoing]:
         p_ned = enu_to_ned(p_enu)
         v_ned = enu_to_ned(v_enu)
-        a_ned = enu_to_ned(a_enu)
         yaw_ned = yaw_enu_to_ned(heading_enu)
         # ENU counter-clockwise yaw rate is NED clockwise rate with the opposite sign.
         r_ned = -yaw_rate_enu if math.isfinite(yaw_rate_enu) else 0.0
         lat, lon, alt = self.tangent.ned_to_geodetic(p_ned)
         t_ms = int(round(t_s * 1000.0))
-        pos_var = float(self.meas.pos_noise_m) ** 2
+        pos_var = float(self.model.pos_noise_m) ** 2
         out = []
         for name in self.messages:
             if name == "FOLLOW_TARGET":
-                caps = _CAP_POS | _CAP_VEL | _CAP_ACC | _CAP_ATT | (_CAP_RATES if math.isfinite(yaw_rate_enu) else 0)
+                # No acceleration estimate: a car's sensor measures position, velocity, heading.
+                caps = _CAP_POS | _CAP_VEL | _CAP_ATT | (_CAP_RATES if math.isfinite(yaw_rate_enu) else 0)
                 out.append(Outgoing(name, {
                     "timestamp": t_ms, "est_capabilities": caps, "lat": int(round(lat * 1e7)),
                     "lon": int(round(lon * 1e7)), "alt": float(alt), "vel": [float(x) for x in v_ned],
-                    "acc": [float(x) for x in a_ned], "attitude_q": _quat_from_yaw(yaw_ned),
+                    "acc": [0.0, 0.0, 0.0], "attitude_q": _quat_from_yaw(yaw_ned),
                     "rates": [0.0, 0.0, r_ned], "position_cov": [pos_var, pos_var, pos_var], "custom_state": 0}))
             elif name == "GLOBAL_POSITION_INT":
                 out.append(Outgoing(name, {

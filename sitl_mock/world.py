@@ -22,6 +22,7 @@ from sitl_mock.car_publisher import CarPublisher
 from sitl_mock.codec import Codec, CodecError, Outgoing
 from sitl_mock.params import QUAD_PRESETS
 from sitl_mock.telemetry import Identity, LocalTangent, StreamScheduler, TelemetryBuilder
+from sitl_mock.truth import TruthRecorder
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim
 
 _log = logging.getLogger("sitl_mock")
@@ -158,6 +159,11 @@ class MockWorld:
             self.autopilot = Autopilot(self.flavour, self.vehicle, _make_setpoint, self.streams,
                                        self.tangent.geodetic_to_ned, home_alt_m=self.tangent.alt_m,
                                        ready_after_s=ready_after_s, landed=not start_airborne)
+            # Ground truth for the metrics, one row per tick (sitl_mock.truth).
+            self.truth: TruthRecorder | None = TruthRecorder(self.vehicle, scenario.car)
+            self.truth.record(0.0)
+        else:
+            self.truth = None
         if car_endpoint is None or (not car_only and car_endpoint == vehicle_endpoint):
             self.car_endpoint = self.vehicle_endpoint
         else:
@@ -166,7 +172,6 @@ class MockWorld:
         self.car = CarPublisher(scenario, self.tangent, rate_hz=car_rate_hz, seed=s_car)
         self.car_sysid = int(car_sysid)
         self._ccodec = Codec(self.car_sysid, 1, "ardupilotmega")
-        self.truth_log: list[tuple[float, object, object]] = []
 
     def _open(self, spec: str):
         try:
@@ -226,6 +231,7 @@ class MockWorld:
             self.vehicle.advance(t_next)
         self._t = t_next
         if self.autopilot is not None:
+            self.truth.record(t_next)
             truth = self.vehicle.truth()
             state = self.autopilot.state()
             for name in self.streams.due(t_next):
