@@ -178,6 +178,7 @@ class Autopilot:
         self.battery_consumed_mah = 0.0
         self._battery_current_a = 0.0
         self._applied: Any = _STALE
+        self._hold_sp: Any = None
         self._descent_xy: np.ndarray | None = None
         self._home_xy = np.zeros(2)
         self._rtl_z = 0.0
@@ -473,6 +474,7 @@ class Autopilot:
         self.mode = spec
         self._mode_entered_t = self._t
         self._applied = _STALE
+        self._hold_sp: Any = None
         self._hold_xy = None
         self._rtl_phase = "climb"
         self._guided_stopped = False
@@ -550,8 +552,8 @@ class Autopilot:
         if self._is_px4:
             if b is Behaviour.OFFBOARD and gap > self.params["COM_OF_LOSS_T"]:
                 self._statustext(codec.MAV_SEVERITY_CRITICAL, "Failsafe: offboard signal lost, hold")
-                self.failsafe = True
                 self._enter_mode(self.flavour.spec(self.flavour.hold_mode))
+                self.failsafe = True
                 self._failsafe_hold_t = self._t
             elif (b is Behaviour.HOLD and self._failsafe_hold_t is not None and not self.landed
                   and self._t - self._failsafe_hold_t > self.params["MOCK_HOLD_LAND_T"]):
@@ -606,7 +608,8 @@ class Autopilot:
                 if self._is_px4:
                     self._enter_mode(self.flavour.spec(self.flavour.hold_mode))
                     # AUTO.LOITER after takeoff holds the takeoff point, not where braking ends.
-                    self._apply(self._make_sp(target, nan3, nan3, math.nan, math.nan))
+                    self._hold_sp = self._make_sp(target, nan3, nan3, math.nan, math.nan)
+                    self._apply(self._hold_sp)
                 else:
                     self._sp = self._make_sp(np.array([p0[0], p0[1], z_sp]), nan3, nan3, math.nan, math.nan)
                     self._sp_has_vel_or_acc = False
@@ -620,10 +623,9 @@ class Autopilot:
             self._apply_descent(truth, self._hold_point(truth))
         elif b is Behaviour.RTL:
             self._command_rtl(truth)
-        elif b is Behaviour.TAKEOFF:  # takeoff finished elsewhere: hold
-            self._apply(None)
         else:
-            self._apply(None)
+            # HOLD, BRAKE, MANUAL: None brakes to a stop and holds there (no RC in the mock).
+            self._apply(self._hold_sp)
 
     def _apply_descent(self, truth, xy: np.ndarray) -> None:
         speed = self.params["MPC_LAND_SPEED"] if self._is_px4 else self.params["LAND_SPEED"] / 100.0
