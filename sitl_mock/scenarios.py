@@ -161,30 +161,43 @@ class _WallGuard:
 
 
 class RandomDriver:
-    """Paper simulation 2: smooth random speed and turn rate (Ornstein-Uhlenbeck), walls avoided."""
+    """Paper simulation 2: smooth random speed and turn rate (Ornstein-Uhlenbeck) in a square field.
+
+    Beyond ``centre_from_m`` (Chebyshev distance from the centre) the turn rate is pulled
+    toward the centre's bearing with a gain growing linearly to ``centre_gain`` at the wall,
+    and the speed cap falls linearly to ``wall_speed_m_s``, so the car curves back from the
+    walls like a driver would; ``guard`` is the hard last resort (rarely used).
+    """
 
     def __init__(self, seed: int, speed_mean: float, speed_std: float, speed_lo: float, speed_hi: float,
                  rate_std: float, rate_max: float, tau_speed_s: float, tau_rate_s: float,
-                 guard: _WallGuard) -> None:
+                 guard: _WallGuard, half_m: float, centre_from_m: float, centre_gain: float,
+                 wall_speed_m_s: float) -> None:
         self._noise = _Noise(np.random.default_rng(seed))
         self._mean, self._sstd, self._lo, self._hi = speed_mean, speed_std, speed_lo, speed_hi
         self._rstd, self._rmax = rate_std, rate_max
         self._ts, self._tr = tau_speed_s, tau_rate_s
+        self._half, self._d0, self._kc, self._v_wall = half_m, centre_from_m, centre_gain, wall_speed_m_s
         self._ds = 0.0
         self._r = 0.0
         self._guard = guard
+        self.guard_steps = 0
 
     def command(self, state: CarState, dt_s: float) -> tuple[float, float]:
         n1, n2 = self._noise.normal(), self._noise.normal()
         self._ds += -self._ds * dt_s / self._ts + self._sstd * math.sqrt(2.0 * dt_s / self._ts) * n1
         self._r += -self._r * dt_s / self._tr + self._rstd * math.sqrt(2.0 * dt_s / self._tr) * n2
         speed = min(max(self._mean + self._ds, self._lo), self._hi)
+        d = max(abs(state.x_m), abs(state.y_m))
+        w = min(max((d - self._d0) / (self._half - self._d0), 0.0), 1.0)
+        speed = max(min(speed, self._hi - w * (self._hi - self._v_wall)), self._lo)
+        to_centre = wrap_angle(math.atan2(-state.y_m, -state.x_m) - state.heading_rad)
+        rate = self._r + self._kc * w * to_centre
         override = self._guard.rate_override(state)
         if override is not None:
-            # Restart the random turn from the guard's turn so the hand-back is smooth.
-            self._r = override
+            self.guard_steps += 1
             return speed, override
-        return speed, min(max(self._r, -self._rmax), self._rmax)
+        return speed, min(max(rate, -self._rmax), self._rmax)
 
 
 class RcDriver:
@@ -244,11 +257,12 @@ def _circle(seed: int) -> Scenario:
 
 def _random(seed: int) -> Scenario:
     half = 4.0
-    limits = CarLimits(speed_max_m_s=1.5, accel_max_m_s2=1.0, decel_max_m_s2=1.5, yaw_rate_max_rad_s=1.0,
-                       yaw_accel_max_rad_s2=2.0)
-    guard = _WallGuard(inner_half_m=half - 2.0, lookahead_s=1.0, turn_rate_rad_s=1.0)
-    driver = RandomDriver(seed, speed_mean=1.0, speed_std=0.35, speed_lo=0.5, speed_hi=1.5, rate_std=0.5,
-                          rate_max=1.0, tau_speed_s=3.0, tau_rate_s=2.0, guard=guard)
+    limits = CarLimits(speed_max_m_s=1.5, accel_max_m_s2=0.8, decel_max_m_s2=1.2, yaw_rate_max_rad_s=1.0,
+                       yaw_accel_max_rad_s2=1.5)
+    guard = _WallGuard(inner_half_m=half - 0.8, lookahead_s=0.8, turn_rate_rad_s=1.0)
+    driver = RandomDriver(seed, speed_mean=1.0, speed_std=0.35, speed_lo=0.5, speed_hi=1.5, rate_std=0.3,
+                          rate_max=1.0, tau_speed_s=4.0, tau_rate_s=3.0, guard=guard, half_m=half,
+                          centre_from_m=1.0, centre_gain=1.5, wall_speed_m_s=0.6)
     heading0 = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
     car = CarTrajectory(driver, limits, speed0_m_s=1.0, heading0_rad=heading0)
     return Scenario("random", "random drive in an 8 m square, 0.5-1.5 m/s (paper sim. 2), 10 Hz mocap",
@@ -279,11 +293,12 @@ def _outdoor(seed: int) -> Scenario:
     half = 150.0
     limits = CarLimits(speed_max_m_s=10.0, accel_max_m_s2=2.0, decel_max_m_s2=4.0, yaw_rate_max_rad_s=0.6,
                        yaw_accel_max_rad_s2=0.5, lateral_accel_max_m_s2=3.0)
-    guard = _WallGuard(inner_half_m=half - 60.0, lookahead_s=3.0, turn_rate_rad_s=0.6)
+    guard = _WallGuard(inner_half_m=half - 40.0, lookahead_s=3.0, turn_rate_rad_s=0.6)
     driver = RandomDriver(seed, speed_mean=7.5, speed_std=1.5, speed_lo=5.0, speed_hi=10.0, rate_std=0.2,
-                          rate_max=0.4, tau_speed_s=6.0, tau_rate_s=4.0, guard=guard)
-    car = CarTrajectory(driver, limits, speed0_m_s=5.0, step_s=0.01,
-                        heading0_rad=float(np.random.default_rng(seed).uniform(-math.pi, math.pi)))
+                          rate_max=0.4, tau_speed_s=6.0, tau_rate_s=4.0, guard=guard, half_m=half,
+                          centre_from_m=50.0, centre_gain=0.4, wall_speed_m_s=5.0)
+    heading0 = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
+    car = CarTrajectory(driver, limits, speed0_m_s=5.0, step_s=0.01, heading0_rad=heading0)
     return Scenario("outdoor", "road car at 5-10 m/s with turns in a 300 m square; GPS 5 Hz, 0.5 m, 100 ms",
                     car, GPS_5HZ, 120.0, 10.0, np.zeros(2), half)
 
