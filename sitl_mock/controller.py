@@ -203,6 +203,17 @@ class CascadedController:
         self._qd = (body.qw, body.qx, body.qy, body.qz)
         self._thrust_n = self.params.hover_thrust_n
 
+    def rearm(self, body: QuadrotorBody) -> None:
+        """Start the loops afresh at arming (integrators cleared) but keep the target.
+
+        A setpoint streamed before arming (PX4 offboard needs that) is flown at once.
+        """
+        self._integ = [0.0, 0.0, 0.0]
+        self._qd = (body.qw, body.qx, body.qy, body.qz)
+        self._thrust_n = self._m * self._acc_min if body.on_ground else self.params.hover_thrust_n
+        self._since_outer = 0.0
+        self._outer_due = True
+
     @property
     def collective_thrust_n(self) -> float:
         """The collective thrust the outer loop asks for [N]."""

@@ -173,10 +173,10 @@ class VehicleSim:
         self._ctrl.reset(self._body)
 
     def arm(self) -> None:
-        """Arm the motors; the vehicle holds where it is (on the ground: idles until asked to climb)."""
+        """Arm the motors and fly the current setpoint (after a reset: hold; on the ground: idle)."""
         if not self._armed:
             self._armed = True
-            self._ctrl.reset(self._body)
+            self._ctrl.rearm(self._body)
 
     def disarm(self) -> None:
         """Stop the motors (a vehicle in the air falls)."""

@@ -243,3 +243,16 @@ def test_setpoints_faster_than_the_outer_loop_do_not_speed_up_the_integrators():
     fast, slow = run(0.002), run(0.05)
     assert np.max(np.abs(fast[: len(slow)] - slow[: len(fast)])) < 0.01
     assert np.max(np.abs(slow)) > 0.02  # the wind did push
+
+
+def test_a_heavier_vehicle_than_the_controller_believes_still_holds_altitude():
+    import dataclasses
+
+    heavy = dataclasses.replace(PX4, mass_kg=1.8)
+    sim = VehicleSim(heavy, controller_params=PX4)
+    sim.reset(0.0, [0.0, 0.0, -5.0], airborne=True)
+    sim.advance(1.0)
+    sagged = sim.truth().p_ned_m[2] + 5.0
+    sim.advance(12.0)
+    assert sagged > 0.02  # the extra weight pulls it down at first
+    assert sim.truth().p_ned_m[2] == pytest.approx(-5.0, abs=0.01)

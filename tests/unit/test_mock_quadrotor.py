@@ -184,3 +184,14 @@ def test_bad_parameters_are_rejected_with_the_field_name():
     with pytest.raises(VehicleSimError, match="physics_dt_s"):
         VehicleSim(PX4, physics_dt_s=0.0)
     assert isinstance(PX4, QuadParams)
+
+
+def test_a_setpoint_streamed_before_arming_is_flown_once_armed():
+    sim = VehicleSim(PX4)
+    sim.reset(0.0, [0.0, 0.0, 0.0])
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 0.0, -1.5]))
+    sim.advance(1.0)
+    assert sim.on_ground and sim.truth().thrust_ratio == 0.0  # disarmed: nothing happens
+    sim.arm()
+    sim.advance(6.0)
+    assert sim.truth().p_ned_m[2] == pytest.approx(-1.5, abs=0.02)
