@@ -123,7 +123,6 @@ class CascadedController:
         self._vel_sp = [_NAN, _NAN, _NAN]
         self._vel_ff = [0.0, 0.0, 0.0]
         self._acc_ff = [0.0, 0.0, 0.0]
-        self._acc_ff_given = [False, False, False]
         self._yaw_sp = 0.0
         self._yaw_rate_ff = 0.0
         self._yaw_integrates = False
@@ -170,7 +169,6 @@ class CascadedController:
             p, v, a = pos[i], vel[i], acc[i]
             has_p, has_v, has_a = math.isfinite(p), math.isfinite(v), math.isfinite(a)
             self._acc_ff[i] = a if has_a else 0.0
-            self._acc_ff_given[i] = has_a
             held = False
             if has_p:
                 self._pos_sp[i], self._vel_sp[i], self._vel_ff[i] = p, _NAN, v if has_v else 0.0
@@ -253,11 +251,16 @@ class CascadedController:
             else:
                 vsp[i] = self._vel_sp[i]
         # Velocity limits (PX4 constrains the velocity setpoint, feed-forward included).
+        vm = self._vmax_xy
         if vsp[0] == vsp[0] and vsp[1] == vsp[1]:
             n = math.hypot(vsp[0], vsp[1])
-            if n > self._vmax_xy:
-                vsp[0] *= self._vmax_xy / n
-                vsp[1] *= self._vmax_xy / n
+            if n > vm:
+                vsp[0] *= vm / n
+                vsp[1] *= vm / n
+        else:
+            for i in range(2):
+                if vsp[i] == vsp[i]:
+                    vsp[i] = min(max(vsp[i], -vm), vm)
         if vsp[2] == vsp[2]:
             vsp[2] = min(max(vsp[2], -self._vmax_z), self._vmax_z)
 
