@@ -108,7 +108,7 @@ class CarTrajectory:
         heading0_rad: float = 0.0,
         speed0_m_s: float = 0.0,
         yaw_rate0_rad_s: float = 0.0,
-        step_s: float = 0.005,
+        step_s: float = 0.01,
     ) -> None:
         p0 = np.asarray(p0_enu_m, dtype=float).reshape(-1)
         if p0.shape != (2,) or not np.all(np.isfinite(p0)):

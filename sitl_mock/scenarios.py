@@ -298,7 +298,7 @@ def _outdoor(seed: int) -> Scenario:
                           rate_max=0.4, tau_speed_s=6.0, tau_rate_s=4.0, guard=guard, half_m=half,
                           centre_from_m=50.0, centre_gain=0.4, wall_speed_m_s=5.0)
     heading0 = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
-    car = CarTrajectory(driver, limits, speed0_m_s=5.0, step_s=0.01, heading0_rad=heading0)
+    car = CarTrajectory(driver, limits, speed0_m_s=5.0, heading0_rad=heading0)
     return Scenario("outdoor", "road car at 5-10 m/s with turns in a 300 m square; GPS 5 Hz, 0.5 m, 100 ms",
                     car, GPS_5HZ, 120.0, 10.0, np.zeros(2), half)
 
