@@ -1,9 +1,10 @@
 """Named, seeded car scenarios and their measurement models (DESIGN.md §4, issue 2).
 
 ``make_scenario(name, seed)`` gives the same car trajectory and sensor model for the same name
-and seed, so every figure is comparable. Fields are squares centred on the origin; the cars
-start at the origin (the quad's home), except ``circle`` which starts at the origin *on* its
-circle.
+and seed, so every figure is comparable. Fields are squares centred on the origin and every
+car starts at the origin (the quad's home); the ``circle`` is centred at (0, 2 m) so that its
+car starts there too. Random drivers draw from their own seeded generator, step by step in
+time order, so a trajectory depends on (name, seed) only.
 """
 
 from __future__ import annotations
