@@ -12,11 +12,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
+from estimation.config import CarFilterConfig
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude
 from planner.config import PlannerConfig
 from planner.planner import Planner
@@ -27,6 +28,7 @@ from sitl_mock.params import QUAD_PRESETS
 from sitl_mock.scenarios import Scenario
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
 
+from companion.car_track import CarTrack
 from companion.metrics import TrackingSummary, tracking_summary
 
 RUN_COLUMNS = (
@@ -68,6 +70,9 @@ class SimOptions:
     setpoint_rate_hz: float = 50.0
     quad: str = "px4"
     steady_after_s: float = 10.0
+    # None: the planner reads raw car measurements (issue 2's baseline); else the car Kalman
+    # filter runs in the loop and the planner gets its estimate at each cycle.
+    car_filter: CarFilterConfig | None = field(default_factory=CarFilterConfig)
 
 
 @dataclass
@@ -86,6 +91,20 @@ def scenario_planner_config(cfg: PlannerConfig, scenario: Scenario) -> PlannerCo
     """The planner's known car top speed (the paper's V-bar) from the scenario's."""
     bounds = dataclasses.replace(cfg.bounds, v_max_m_s=float(scenario.car_speed_max_m_s))
     return dataclasses.replace(cfg, bounds=bounds)
+
+
+def scenario_filter_config(cfg: CarFilterConfig, scenario: Scenario) -> CarFilterConfig:
+    """The car filter told the sensor's noise, as a user configures it for their sensor.
+
+    Zero-noise sensors get a small floor so the filter's covariance stays well conditioned.
+    """
+    m = scenario.measurement
+    return dataclasses.replace(
+        cfg,
+        pos_sigma_m=max(m.pos_noise_m, 1e-3),
+        vel_sigma_m_s=max(m.vel_noise_m_s, 1e-3),
+        heading_sigma_rad=max(m.heading_noise_rad, 1e-3),
+    )
 
 
 def quad_state_from_truth(truth: VehicleTruth) -> np.ndarray:
@@ -107,6 +126,35 @@ def car_measurement(sample) -> CarMeasurement:
     )
 
 
+class _CarInput:
+    """Car samples to the planner: raw (dropping reordered ones, as a filter would) or filtered."""
+
+    def __init__(self, planner: Planner, filter_cfg: CarFilterConfig | None) -> None:
+        self.planner = planner
+        self.track = CarTrack(filter_cfg) if filter_cfg is not None else None
+        self.last: CarMeasurement | None = None
+
+    def feed(self, samples) -> None:
+        for sample in samples:
+            if self.track is not None:
+                self.track.observe(sample.t_stamp_s, sample.p_enu_m, sample.v_enu_m_s, sample.heading_rad,
+                                   sample.yaw_rate_rad_s)
+                continue
+            if self.last is not None and sample.t_stamp_s <= self.last.t_s:
+                continue
+            self.last = car_measurement(sample)
+            self.planner.update_car(self.last)
+
+    def before_plan(self, t_s: float) -> bool:
+        """Give the planner the car at ``t_s``; False while nothing is known yet."""
+        if self.track is not None:
+            if not self.track.ready:
+                return False
+            self.last, _ = self.track.planner_input(t_s)
+            self.planner.update_car(self.last)
+        return self.last is not None
+
+
 def run_inproc(
     cfg: PlannerConfig,
     scenario: Scenario,
@@ -124,34 +172,34 @@ def run_inproc(
     planner = Planner(cfg)
     sensor = CarSensor(scenario.measurement, scenario.car, seed=opts.seed)
     vehicle = VehicleSim(QUAD_PRESETS[opts.quad], seed=opts.seed)
-    car0 = scenario.car.state(0.0)
-    start_enu = np.array([0.0, 0.0, cfg.follow_height_m])
+    # The quad starts hovering at follow height over where the car starts (the origin for the
+    # named scenarios; wherever a recorded path begins).
+    start = np.asarray(scenario.start_p_enu_m, dtype=float)
+    start_enu = np.array([start[0], start[1], cfg.follow_height_m])
     vehicle.reset(0.0, enu_to_ned(start_enu), yaw_rad=0.0, airborne=True)
     mass, g = cfg.model.mass_kg, cfg.model.g_m_s2
 
     rows: list[dict] = []
     tt, qxy, cxy = [], [], []
-    last_meas = None
+    filter_cfg = None if opts.car_filter is None else scenario_filter_config(opts.car_filter, scenario)
+    car_in = _CarInput(planner, filter_cfg)
     plan: PlanResult | None = None
     for cycle in range(n_cycles):
         t = cycle * dt
-        for sample in sensor.poll(t):
-            last_meas = car_measurement(sample)
-            planner.update_car(last_meas)
+        car_in.feed(sensor.poll(t))
         truth = vehicle.truth()
         x0 = quad_state_from_truth(truth)
-        if last_meas is None:
-            plan = planner.hold(t, x0)
-        else:
+        if car_in.before_plan(t):
             plan = planner.plan(t, x0)
+        else:
+            plan = planner.hold(t, x0)
+        last_meas = car_in.last
         car = scenario.car.state(t)
         first_sp = None
         for j in range(per_cycle):
             ts = t + j * sp_period
             if j > 0:
-                for sample in sensor.poll(ts):
-                    last_meas = car_measurement(sample)
-                    planner.update_car(last_meas)
+                car_in.feed(sensor.poll(ts))
             s = sample_plan(plan, ts, mass, g)
             if first_sp is None:
                 first_sp = s

@@ -53,8 +53,11 @@ class CarFilterConfig:
     heading_sigma_rad: float = 0.05
     yaw_rate_sigma_rad_s: float = 0.05
     # The CTRV state's angle is the course (direction of motion); a body heading differs from
-    # it by the slip angle, so it is fused only when the car is known not to slip.
-    fuse_heading_as_course: bool = False
+    # it by the slip angle. Fused by default: a ground vehicle at chase speeds barely slips, and
+    # the heading keeps the course (hence the yaw rate) defined when the car stops (closed loop,
+    # random scenario: p95 0.090 -> 0.081 m; rc-driver yaw-rate error p95 3.3 -> 1.2 rad/s).
+    # Turn off for a car that drifts.
+    fuse_heading_as_course: bool = True
     gate_probability: float = 0.999
     reinit_after_rejections: int = 5
     maneuver_q_factor: float = 1000.0  # manoeuvre / quiet process noise (1 disables switching)

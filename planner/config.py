@@ -94,7 +94,7 @@ class SolverConfig:
 @dataclass(frozen=True)
 class MpcConfig:
     horizon: int = 20  # N
-    dt_s: float = 0.1  # Delta-T
+    dt_s: float = 0.04  # Delta-T: N*dt = 0.8 s of horizon (docs/method.md explains the choice)
     terminal_polygon_sides: int = 16  # M-gon inscribed in B_f
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     cost: CostConfig = field(default_factory=CostConfig)

@@ -273,7 +273,7 @@ def test_a_sent_body_heading_is_reported_and_turned_by_the_yaw_rate():
     t = np.arange(0.0, 6.0, 0.1)
     p, _, course, w = circle(t)
     slip = 0.2  # body points 0.2 rad off the direction of motion
-    f = CarFilter(CarFilterConfig())
+    f = CarFilter(CarFilterConfig(fuse_heading_as_course=False))  # a slipping car: heading != course
     rng = np.random.default_rng(12)
     for k, tk in enumerate(t):
         f.update(CarObservation(tk, p[k] + rng.normal(0.0, MOCAP_SIGMA_M, 2), heading_rad=course[k] + slip))
@@ -307,7 +307,7 @@ def test_a_sent_yaw_rate_and_a_fused_heading_sharpen_the_ctrv_state_across_the_p
 def test_a_heading_that_stops_arriving_gives_way_to_the_course():
     t = np.arange(0.0, 6.0, 0.1)
     p, _, course, _ = circle(t)
-    f = CarFilter(CarFilterConfig(stale_after_s=0.5))
+    f = CarFilter(CarFilterConfig(stale_after_s=0.5, fuse_heading_as_course=False))
     rng = np.random.default_rng(13)
     for k, tk in enumerate(t):
         heading = course[k] + 0.3 if tk < 3.0 else math.nan  # the source drops its heading at 3 s

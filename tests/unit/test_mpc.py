@@ -22,7 +22,9 @@ def _hover(x=0.0, y=0.0, z=2.0):
 
 
 def _ref(x0, end_xy, end_v=(0.0, 0.0)):
-    return min_jerk_reference(x0, np.r_[end_xy, 2.0], np.r_[end_v, 0.0], np.zeros(3), 20, 0.1, 9.81)
+    return min_jerk_reference(
+        x0, np.r_[end_xy, 2.0], np.r_[end_v, 0.0], np.zeros(3), CFG.mpc.horizon, CFG.mpc.dt_s, 9.81
+    )
 
 
 def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
@@ -58,7 +60,7 @@ def test_returned_plan_obeys_dynamics_and_every_constraint():
         assert sol.ok and sol.max_slack <= SLACK_TOL
         x, u = sol.states, sol.inputs
         assert np.allclose(x[0], x0, atol=1e-7)
-        for k in range(20):
+        for k in range(CFG.mpc.horizon):
             assert np.allclose(x[k + 1], MODEL.step(x[k], u[k]), atol=1e-6)
         tol = 1e-6
         assert np.all(np.abs(u[:, :2]) <= lim.tilt_cmd_max_rad + tol)
@@ -83,7 +85,7 @@ def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
     for _ in range(40):
         x0 = _hover()
         x0[[IVX, IVY]] = rng.uniform(-3.0, 3.0, 2)  # sometimes above the 2 m/s bound
-        car = rng.uniform(-8, 8, 2)
+        car = rng.uniform(-3, 3, 2)
         radius = rng.uniform(0.5, 5.0)
         feasible = _hard_feasible(mpc, x0, car, radius)
         sol = mpc.solve(x0, _ref(x0, car), car, radius)

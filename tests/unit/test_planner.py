@@ -33,13 +33,14 @@ def _planner(**kw):
 
 def test_a_cycle_on_the_circle_is_optimal_and_aims_at_the_predicted_car():
     p = _planner()
+    n, dt = p.cfg.mpc.horizon, p.cfg.mpc.dt_s
     for k in range(11):
         p.update_car(_car(0.1 * k))
     res = p.plan(1.0, _x0(*_car(1.0).p_m))
     assert res.status is PlanStatus.OPTIMAL and res.hard_feasible
-    assert res.states.shape == (21, 10) and res.inputs.shape == (20, 3)
+    assert res.states.shape == (n + 1, 10) and res.inputs.shape == (n, 3)
     end = res.prediction.p_m[-1]
-    truth = _car(3.0).p_m  # ctrv, 2 s ahead
+    truth = _car(1.0 + n * dt).p_m  # ctrv, one horizon ahead
     assert np.hypot(*(end - truth)) < 0.05
     assert np.hypot(res.states[-1, IX] - end[0], res.states[-1, IY] - end[1]) < 0.2
 
@@ -68,8 +69,9 @@ def test_forced_solver_failure_after_a_good_plan_shifts_the_previous_plan():
     good = p.plan(0.0, _x0())
     assert good.status is PlanStatus.OPTIMAL
     _force_failure(p)
-    p.update_car(_car(0.1))
-    res = p.plan(0.1, good.states[1])
+    dt = p.cfg.mpc.dt_s
+    p.update_car(_car(dt))
+    res = p.plan(dt, good.states[1])
     assert res.status is PlanStatus.FALLBACK_SHIFTED
     assert np.allclose(res.states[:20], good.states[1:])
     assert np.all(np.isfinite(res.states))
@@ -116,9 +118,10 @@ def test_plan_samples_interpolate_between_knots_and_hit_them_exactly():
     p = _planner()
     p.update_car(_car(0.0))
     res = p.plan(0.0, _x0())
-    s = sample_plan(res, 0.3, p.cfg.model.mass_kg, p.cfg.model.g_m_s2)
+    dt = p.cfg.mpc.dt_s
+    s = sample_plan(res, 3 * dt, p.cfg.model.mass_kg, p.cfg.model.g_m_s2)
     assert np.allclose(s.p_m, res.states[3, [IX, IY, IZ]])
-    mid = sample_plan(res, 0.35, p.cfg.model.mass_kg, p.cfg.model.g_m_s2)
+    mid = sample_plan(res, 3.5 * dt, p.cfg.model.mass_kg, p.cfg.model.g_m_s2)
     lo, hi = res.states[3, [IX, IY]], res.states[4, [IX, IY]]
     assert np.all(mid.p_m[:2] >= np.minimum(lo, hi) - 1e-6) and np.all(mid.p_m[:2] <= np.maximum(lo, hi) + 1e-6)
     assert np.all(np.isfinite(mid.a_m_s2))
