@@ -12,6 +12,9 @@ import logging
 import sys
 
 from companion.errors import ChaseError
+from estimation.types import EstimationError
+from link.ports import LinkError
+from planner.errors import PlanningError
 
 # Subcommand modules, in the order `chase --help` lists them.
 COMMAND_MODULES = (
@@ -49,9 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args.func(args) or 0)
-    except ChaseError as exc:
+    except (ChaseError, LinkError) as exc:
         print(f"chase: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except (PlanningError, EstimationError) as exc:
+        # The pure packages reject bad configuration or input with these: a usage error.
+        print(f"chase: error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("chase: interrupted", file=sys.stderr)
         return 1
