@@ -28,8 +28,7 @@ planner:
   bounds:
     v_max_m_s: 8.0         # the car's top speed: sizes the terminal set B_f (V*N*dt)
   mpc:
-    horizon: 20            # N steps of dt_s
-    dt_s: 0.1
+    horizon: 20            # N steps of dt_s (the horizon N*dt_s also sizes B_f)
     limits:
       z_min_m: 3.0         # never lower than this above the car's ground
 
