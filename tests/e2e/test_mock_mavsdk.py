@@ -21,6 +21,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 pytestmark = pytest.mark.e2e
 
 ALT_M = 2.5  # PX4's MIS_TAKEOFF_ALT: MAVSDK's takeoff sends all-NaN parameters
+SPEEDUP = 3.0  # simulated seconds per wall second
 
 
 def _free_udp_port() -> int:
@@ -93,7 +94,7 @@ async def _fly(port: int) -> dict:
                     PositionNedYaw(prev[0] + s * (corner[0] - prev[0]), prev[1] + s * (corner[1] - prev[1]),
                                    -ALT_M, 0.0),
                     VelocityNedYaw(vn if k < steps else 0.0, ve if k < steps else 0.0, 0.0, 0.0))
-                await asyncio.sleep(0.05)
+                await asyncio.sleep(0.05 / SPEEDUP)  # 2 s of simulated time per edge
 
             async def near(corner=corner):
                 pv = await telemetry.position_velocity_ned()
@@ -117,7 +118,56 @@ async def _fly(port: int) -> dict:
 
 def test_mavsdk_connects_arms_takes_off_flies_an_offboard_square_and_lands(start_mock):
     port = _free_udp_port()
-    start_mock(port, autopilot="px4")
+    # Faster than real time keeps the suite short; MAVSDK's 20 Hz re-sends are still ~7 Hz simulated.
+    start_mock(port, "--speedup", str(SPEEDUP), autopilot="px4")
     result = asyncio.run(asyncio.wait_for(_fly(port), timeout=45.0))
     assert max(result["errors"]) < 0.2
     assert result["in_air"] is False
+
+
+async def _fly_ardupilot(port: int) -> dict:
+    config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await mavsdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "no autopilot discovered"
+        action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+
+        async def armable():
+            return (await telemetry.health()).is_armable
+
+        await _until(armable, 10.0, "armable")
+        await action.set_takeoff_altitude(2.0)
+        await action.arm()
+        await action.takeoff()  # MAVSDK switches ArduPilot to GUIDED, then NAV_TAKEOFF
+
+        async def at(n, e, d):
+            async def probe():
+                pv = await telemetry.position_velocity_ned()
+                return math.dist((pv.position.north_m, pv.position.east_m, pv.position.down_m), (n, e, d)) < 0.2
+            return probe
+
+        await _until(await at(0.0, 0.0, -2.0), 15.0, "takeoff to 2 m")
+        await offboard.set_position_velocity_ned(PositionNedYaw(1.5, 0.0, -2.0, 0.0), VelocityNedYaw(0, 0, 0, 0))
+        await offboard.start()
+        mode_offboard = await telemetry.flight_mode()
+        await _until(await at(1.5, 0.0, -2.0), 10.0, "offboard target")
+        await offboard.stop()  # MAVSDK switches ArduPilot to BRAKE
+        await asyncio.sleep(1.0 / SPEEDUP)
+        mode_stopped = await telemetry.flight_mode()
+        await action.land()
+
+        async def disarmed():
+            return not await telemetry.armed()
+
+        await _until(disarmed, 20.0, "disarm at touchdown")
+        return {"offboard": mode_offboard, "stopped": mode_stopped}
+
+
+def test_mavsdk_flies_the_ardupilot_flavour_through_guided_and_brake(start_mock):
+    port = _free_udp_port()
+    start_mock(port, "--speedup", str(SPEEDUP), autopilot="ardupilot")
+    result = asyncio.run(asyncio.wait_for(_fly_ardupilot(port), timeout=40.0))
+    # MAVSDK reports ArduPilot GUIDED as OFFBOARD and BRAKE as HOLD.
+    assert result["offboard"] == FlightMode.OFFBOARD
+    assert result["stopped"] == FlightMode.HOLD

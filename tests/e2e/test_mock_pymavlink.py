@@ -113,15 +113,16 @@ class MavClient:
         self.m.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, mask,
                                                       0.0, 0.0, 0.0, vx, vy, vz, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-    def fly_line(self, start, end, z: float, speed_m_s: float = 1.0, rate_hz: float = 20.0) -> None:
-        """Stream position+velocity setpoints moving from start to end at speed."""
+    def fly_line(self, start, end, z: float, speed_m_s: float = 1.0, rate_hz: float = 20.0,
+                 speedup: float = 1.0) -> None:
+        """Stream position+velocity setpoints moving from start to end at speed (simulated m/s)."""
         dx, dy = end[0] - start[0], end[1] - start[1]
         dist = math.hypot(dx, dy)
         duration = dist / speed_m_s
         ux, uy = (dx / dist, dy / dist) if dist > 0 else (0.0, 0.0)
         t0 = time.monotonic()
         while True:
-            s = min(time.monotonic() - t0, duration)
+            s = min((time.monotonic() - t0) * speedup, duration)
             moving = s < duration
             v = speed_m_s if moving else 0.0
             self.setpoint(start[0] + ux * s * speed_m_s, start[1] + uy * s * speed_m_s, z, ux * v, uy * v, 0.0)
@@ -155,6 +156,7 @@ PX4_LAND = (4 << 16) | (6 << 24)
 AP_GUIDED = 4
 HOME_ALT_M = 488.0
 ALT_M = 2.0
+SPEEDUP = 3.0  # simulated seconds per wall second for the long flights
 
 
 @pytest.fixture
@@ -172,7 +174,8 @@ def _connect(client, start_mock, autopilot, *extra):
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_pymavlink_script_arms_takes_off_flies_a_square_in_offboard_and_lands(client, start_mock, autopilot):
-    _connect(client, start_mock, autopilot)
+    # Faster than real time keeps the suite short; the 20 Hz stream is still ~7 Hz simulated.
+    _connect(client, start_mock, autopilot, "--speedup", str(SPEEDUP))
     hb = client.hb
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR
     assert hb.autopilot == (mavlink.MAV_AUTOPILOT_PX4 if autopilot == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
@@ -201,7 +204,7 @@ def test_pymavlink_script_arms_takes_off_flies_a_square_in_offboard_and_lands(cl
     prev = here
     errors = []
     for corner in corners:
-        client.fly_line(prev, corner, -ALT_M, speed_m_s=1.0)
+        client.fly_line(prev, corner, -ALT_M, speed_m_s=1.0, speedup=SPEEDUP)
         errors.append(client.hold_until_near(corner[0], corner[1], -ALT_M, 0.2, 6.0))
         prev = corner
     assert max(errors) < 0.2, errors
