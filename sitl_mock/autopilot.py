@@ -161,7 +161,6 @@ class Autopilot:
         self.landed = bool(landed)
         self.failsafe = False
         self._t = float(t0_s)
-        self._mode_entered_t = float(t0_s)
         self._ground_since: float | None = float(t0_s) if landed else None
         self._landed_since: float | None = float(t0_s) if landed else None
         self._sp: Any = None  # last external setpoint (vehicle type)
@@ -176,6 +175,7 @@ class Autopilot:
         self._events: list[Outgoing] = []
         self.battery_remaining = 1.0
         self.battery_consumed_mah = 0.0
+        self._battery_t = float(t0_s)
         self._battery_current_a = 0.0
         self._applied: Any = _STALE
         self._hold_sp: Any = None
@@ -254,10 +254,9 @@ class Autopilot:
         result = self._command(cmd, params, is_int)
         ack = Outgoing("COMMAND_ACK", {"command": cmd, "result": result, "progress": 0, "result_param2": 0,
                                        "target_system": msg.src_sysid, "target_component": msg.src_compid})
-        return [ack] + self._after_command
+        return [ack]
 
     def _command(self, cmd: int, p: list[float], is_int: bool) -> int:
-        self._after_command: list[Outgoing] = []
         if cmd == codec.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._cmd_arm(p[0] > 0.5, abs(p[1] - FORCE_ARM_MAGIC) < 0.5)
         if cmd == codec.MAV_CMD_NAV_TAKEOFF:
@@ -472,9 +471,8 @@ class Autopilot:
         if spec.name != self.mode.name:
             self._statustext(codec.MAV_SEVERITY_INFO, f"mode {spec.name}")
         self.mode = spec
-        self._mode_entered_t = self._t
         self._applied = _STALE
-        self._hold_sp: Any = None
+        self._hold_sp = None
         self._hold_xy = None
         self._rtl_phase = "climb"
         self._guided_stopped = False
@@ -510,7 +508,9 @@ class Autopilot:
 
     def update(self, t_s: float) -> list[Outgoing]:
         """Advance the mode logic to ``t_s``: failsafes, takeoff/land/RTL, landed detection."""
-        dt = max(0.0, float(t_s) - self._t)
+        # The battery keeps its own time: handle() also moves self._t forward.
+        dt = max(0.0, float(t_s) - self._battery_t)
+        self._battery_t = max(self._battery_t, float(t_s))
         self._t = max(self._t, float(t_s))
         truth = self.vehicle.truth()
         self._update_landed(truth)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 import os
 import re
+import subprocess
+import sys
 import time
 
 import pytest
@@ -285,3 +287,28 @@ def test_mock_counts_garbage_and_unknown_frames_and_keeps_answering(client, star
     malformed = int(re.search(r"\((\d+) malformed", summary).group(1))
     unknown = int(re.search(r"(\d+) unknown\)", summary).group(1))
     assert malformed >= 2 and unknown == 1, summary
+
+
+def test_car_only_mock_publishes_the_car_and_no_vehicle_and_exits_cleanly_on_sigterm(client, start_mock):
+    mock = start_mock(0, "--car-only", "--car", f"udpout:127.0.0.1:{client.port}")
+    client.wait(lambda: client.seen.get((2, "FOLLOW_TARGET"), 0) >= 5, 5.0, "car FOLLOW_TARGET")
+    assert client.seen.get((2, "GLOBAL_POSITION_INT"), 0) >= 4
+    assert not any(src == 1 for src, _ in client.seen)
+    assert "car" in mock.up_line
+    assert mock.stop() == 0
+
+
+@pytest.mark.parametrize("args, word", [
+    (["--faults", "awful"], "awful"),
+    (["--autopilot", "inav"], "inav"),
+    (["--home", "47.1,8.5"], "--home"),
+    (["--vehicle", "serial:/dev/null"], "scheme"),
+    (["--speedup", "0"], "--speedup"),
+])
+def test_bad_mock_options_exit_2_with_one_line(args, word):
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "mock", *args], capture_output=True, text=True,
+                          timeout=20)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and word in lines[0], proc.stderr
+    assert proc.stdout == ""

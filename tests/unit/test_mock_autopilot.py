@@ -364,3 +364,35 @@ def test_bad_identity_or_ready_time_raise_autopilot_error():
         make(sysid=0)
     with pytest.raises(AutopilotError):
         Autopilot(PX4, StandInVehicle(), sp_tuple, StandInStreams(), lambda *a: np.zeros(3), ready_after_s=-1.0)
+
+
+def test_rtl_climbs_to_the_return_altitude_flies_home_and_lands():
+    ap, vehicle, _ = make()
+    airborne(ap, vehicle)
+    ap.params["RTL_RETURN_ALT"] = 5.0
+    vehicle.p = np.array([10.0, 0.0, -2.0])
+    assert command(ap, 3.0, codec.MAV_CMD_NAV_RETURN_TO_LAUNCH)["result"] == ACCEPTED
+    run(ap, 3.0, 3.1)
+    assert list(vehicle.setpoints[-1][1]) == [10.0, 0.0, -5.0]
+    vehicle.p = np.array([10.0, 0.0, -5.0])
+    run(ap, 3.1, 3.3)
+    assert list(vehicle.setpoints[-1][1]) == [0.0, 0.0, -5.0]
+    vehicle.p = np.array([0.0, 0.0, -5.0])
+    run(ap, 3.3, 3.5)
+    assert ap.state().landed_state == codec.MAV_LANDED_STATE_LANDING
+    assert vehicle.setpoints[-1][2][2] > 0.0  # descending
+    vehicle.p, vehicle.on_ground = np.zeros(3), True
+    run(ap, 3.5, 6.0)
+    assert not vehicle.armed
+
+
+def test_battery_drains_while_armed_and_is_reported_in_the_state():
+    ap, vehicle, _ = make()
+    airborne(ap, vehicle)
+    before = ap.state().battery_remaining
+    run(ap, 2.0, 62.0, dt=0.1)
+    s = ap.state()
+    # 0.4 A + 30 A * 0.5 thrust for a minute is ~257 mAh of 5000 mAh.
+    assert s.battery_consumed_mah == pytest.approx(15.4 * 60.0 / 3.6, rel=0.02)
+    assert before - s.battery_remaining == pytest.approx(s.battery_consumed_mah / 5000.0, rel=0.05)
+    assert 14.0 < s.battery_voltage_v < 16.8
