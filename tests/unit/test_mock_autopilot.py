@@ -396,3 +396,24 @@ def test_battery_drains_while_armed_and_is_reported_in_the_state():
     assert s.battery_consumed_mah == pytest.approx(15.4 * 60.0 / 3.6, rel=0.02)
     assert before - s.battery_remaining == pytest.approx(s.battery_consumed_mah / 5000.0, rel=0.05)
     assert 14.0 < s.battery_voltage_v < 16.8
+
+
+def test_global_int_setpoints_are_converted_to_local_ned_around_home():
+    ap, vehicle, _ = make()
+    airborne(ap, vehicle)
+    mask = IGNORE_ACC_YAWRATE | codec.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    fields = dict(time_boot_ms=0, target_system=1, target_component=1, type_mask=mask, lat_int=10_000_000,
+                  lon_int=20_000_000, alt=5.0, vx=0.5, vy=0.0, vz=0.0, afx=0.0, afy=0.0, afz=0.0, yaw=0.0,
+                  yaw_rate=0.0)
+    ap.handle(msg("SET_POSITION_TARGET_GLOBAL_INT", coordinate_frame=codec.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                  **fields), 3.0)
+    command(ap, 3.0, codec.MAV_CMD_DO_SET_MODE, 129, 6, 0)
+    run(ap, 3.0, 3.05)
+    # The stand-in geodesy maps (lat, lon, alt AMSL) to (lat, lon, -alt); home is 100 m AMSL.
+    assert list(vehicle.setpoints[-1][1]) == [1.0, 2.0, -105.0]
+    assert vehicle.setpoints[-1][2][0] == 0.5
+    n = len(vehicle.setpoints)
+    ap.handle(msg("SET_POSITION_TARGET_GLOBAL_INT", coordinate_frame=codec.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+                  **fields), 3.1)
+    run(ap, 3.05, 3.1)
+    assert len(vehicle.setpoints) == n  # an unsupported frame changes nothing
