@@ -19,6 +19,7 @@ from planner.errors import PlanningError
 # Subcommand modules, in the order `chase --help` lists them.
 COMMAND_MODULES = (
     "companion.commands.sim",
+    "companion.commands.bench",
     "companion.commands.config_cmd",
     "companion.commands.mock",
 )

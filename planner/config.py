@@ -88,6 +88,9 @@ class SolverConfig:
     eps_duality_gap_abs: float = 1.0e-6
     eps_duality_gap_rel: float = 1.0e-7
     max_iter: int = 60
+    # PIQP's Ruiz equilibration passes. The QP is already well scaled (SI units, weights of
+    # similar size); equilibrating it costs ~4 extra interior-point iterations per solve.
+    preconditioner_iter: int = 0
     time_budget_s: float = 0.05  # a solve slower than this is "late": fall back
 
 

@@ -239,18 +239,16 @@ class TrackingMpc:
             xu_h[self._hix[k, IZ]] = lim.z_max_m
         self._c_hard = self._c[keep].copy()
         self._hu_hard = self._hu[self._term_rows].copy()
-        self.hard_solver = self._new_solver(kkt_solver)
-        self.hard_solver.setup(
+        self._hard_matrices = (
             self._p[keep][:, keep].tocsc(),
-            self._c_hard,
             self._a_eq[:, keep].tocsc(),
-            self._b_eq,
             self._g[self._term_rows][:, keep].tocsc(),
-            np.full(sides, -np.inf),
-            self._hu_hard,
             xl_h,
             xu_h,
         )
+        p_h, a_h, g_h, _, _ = self._hard_matrices
+        self.hard_solver = self._new_solver(kkt_solver)
+        self.hard_solver.setup(p_h, self._c_hard, a_h, self._b_eq, g_h, np.full(sides, -np.inf), self._hu_hard, xl_h, xu_h)
 
     def _new_solver(self, kkt_solver: str):
         solver = piqp.SparseSolver()
@@ -261,6 +259,7 @@ class TrackingMpc:
         s.eps_duality_gap_abs = cfg.eps_duality_gap_abs
         s.eps_duality_gap_rel = cfg.eps_duality_gap_rel
         s.max_iter = cfg.max_iter
+        s.preconditioner_iter = cfg.preconditioner_iter
         s.verbose = False
         s.compute_timings = False
         try:
@@ -327,6 +326,18 @@ class TrackingMpc:
         return states
 
     # -------------------------------------------------------------------------- accessors
+    def hard_qp(self) -> dict:
+        """The hard QP as last solved, ``min 1/2 z'Pz + c'z, A z = b, g z <= h_u, x_l <= z <= x_u``.
+
+        For benchmarks that hand the very same problem to another solver; ``iu0`` indexes the
+        first input in ``z``.
+        """
+        p_h, a_h, g_h, xl_h, xu_h = self._hard_matrices
+        return {
+            "P": p_h, "c": self._c_hard.copy(), "A": a_h, "b": self._b_eq.copy(), "G": g_h,
+            "h_u": self._hu_hard.copy(), "x_l": xl_h, "x_u": xu_h, "iu0": self._hiu[0].copy(),
+        }
+
     def terminal_polygon(self, car_p_m: np.ndarray, bf_radius_m: float) -> np.ndarray:
         """Vertices (M, 2) of the terminal M-gon around ``car_p_m`` (for tests and plots)."""
         sides = self.cfg.terminal_polygon_sides

@@ -20,6 +20,8 @@ ONE_MODULE = {
     "yaml": {"companion/config.py"},
     "pymap3d": {"link/geodetic.py"},
     "pymavlink": {"link/codec.py", "sitl_mock/codec.py"},
+    "osqp": {"companion/bench.py"},
+    "tqdm": {"companion/commands/sim.py"},
 }
 
 

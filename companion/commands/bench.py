@@ -1,0 +1,81 @@
+"""`chase bench`: the scenario table, planner timing vs horizon (PIQP beside OSQP), sim speed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from companion.errors import UsageError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: scenario table, planner timing vs horizon, simulation speed",
+        description="Print the figures docs/RESULTS.md records: tracking error per scenario and predictor, "
+        "the planning cycle at several horizons (PIQP beside warm-started OSQP on the same QPs), and "
+        "how much faster than real time a 60 s simulation runs. Needs the 'bench' extra for OSQP.",
+    )
+    p.add_argument("--part", choices=("all", "scenarios", "timing", "speed"), default="all")
+    p.add_argument("--horizons", default="10,20,40", help="comma-separated horizons for the timing part")
+    p.add_argument("--cycles", type=int, default=600, help="planning cycles per horizon (default 600)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds per scenario (default 60)")
+    p.add_argument("--out", default="runs/bench", metavar="DIR", help="where bench.json goes (default runs/bench)")
+    p.set_defaults(func=run)
+
+
+def _print_scenario(r: dict) -> None:
+    print(
+        f"  {r['scenario']:<10} {r['predictor']:<6} seed {r['seed']}: RMS {r['rms_m']:.3f}  p95 {r['p95_m']:.3f}  "
+        f"max {r['max_m']:.3f} m | infeasible {r['infeasible_pct']:.1f} % | fallback {r['fallback_pct']:.1f} %",
+        flush=True,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        horizons = [int(h) for h in args.horizons.split(",") if h.strip()]
+    except ValueError as exc:
+        raise UsageError(f"--horizons: expected comma-separated integers, got {args.horizons!r}") from exc
+    if not horizons or any(h <= 0 for h in horizons):
+        raise UsageError(f"--horizons must be positive, got {args.horizons!r}")
+    if args.cycles < 10 or args.duration <= 0:
+        raise UsageError("--cycles must be >= 10 and --duration positive")
+    from companion import bench
+
+    out: dict = {}
+    if args.part in ("all", "speed"):
+        s = bench.sim_speed(args.duration)
+        out["speed"] = s
+        print(f"simulation speed: {s['duration_s']:.0f} s circle in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
+              flush=True)
+    if args.part in ("all", "timing"):
+        if not bench.osqp_available():
+            raise UsageError("the timing part compares with OSQP: pip install -e '.[bench]'")
+        out["timing"] = []
+        print("planner cycle (prediction + reference + QP update + solve), random-scenario problems:", flush=True)
+        for h in horizons:
+            r = bench.planner_timing(h, cycles=args.cycles)
+            out["timing"].append(r)
+            print(
+                f"  N={h:<3} cycle median {r['cycle_median_ms']:.3f} ms  p99 {r['cycle_p99_ms']:.3f} ms | "
+                f"PIQP QP median {r['piqp_qp_median_ms']:.3f} ms p99 {r['piqp_qp_p99_ms']:.3f} ms "
+                f"({r['piqp_iterations_mean']:.1f} it, u0 err p99 {r['piqp_u0_err_p99_rad']:.1e} rad)",
+                flush=True,
+            )
+            for o in r["osqp"]:
+                print(
+                    f"        OSQP eps {o['eps']:.0e}: median {o['qp_median_ms']:.3f} ms p99 {o['qp_p99_ms']:.3f} ms "
+                    f"({o['iterations_mean']:.0f} it, u0 err p99 {o['u0_err_p99_rad']:.1e} rad)",
+                    flush=True,
+                )
+    if args.part in ("all", "scenarios"):
+        print(f"scenarios ({args.duration:.0f} s each, steady state from t = 10 s):", flush=True)
+        out["scenarios"] = bench.scenario_table(args.duration, progress=_print_scenario)
+    path = Path(args.out)
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "bench.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path / 'bench.json'}", file=sys.stderr)
+    return 0
