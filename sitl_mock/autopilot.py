@@ -251,12 +251,12 @@ class Autopilot:
             params += [float(f["x"]), float(f["y"]), float(f["z"])]
         else:
             params += [float(f["param5"]), float(f["param6"]), float(f["param7"])]
-        result = self._command(cmd, params, is_int)
+        result = self._command(cmd, params)
         ack = Outgoing("COMMAND_ACK", {"command": cmd, "result": result, "progress": 0, "result_param2": 0,
                                        "target_system": msg.src_sysid, "target_component": msg.src_compid})
         return [ack]
 
-    def _command(self, cmd: int, p: list[float], is_int: bool) -> int:
+    def _command(self, cmd: int, p: list[float]) -> int:
         if cmd == codec.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._cmd_arm(p[0] > 0.5, abs(p[1] - FORCE_ARM_MAGIC) < 0.5)
         if cmd == codec.MAV_CMD_NAV_TAKEOFF:
