@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl_mock import codec, link_faults, modes, transport
+from sitl_mock import link_faults, modes, transport
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.car_publisher import CarPublisher
 from sitl_mock.codec import Codec, CodecError, Outgoing
