@@ -73,10 +73,17 @@ class ServiceConfig:
 
     watchdog: bool = True  # send WATCHDOG=1 each healthy cycle when systemd asks for it
     on_sigterm: str = "land"  # land | hold | handback: what a stop request does in the air
+    # The operator commands' unix socket (companion.control); "" picks /run/chase/control.sock
+    # when /run/chase is writable, else $XDG_RUNTIME_DIR/chase/control.sock, else
+    # /tmp/chase-<uid>/control.sock. A fixed default keeps config files machine-independent.
+    control_socket: str = ""
 
     def validate(self) -> None:
         if self.on_sigterm not in SIGTERM_ACTIONS:
             raise ValueError(f"on_sigterm: expected one of {', '.join(SIGTERM_ACTIONS)}, got {self.on_sigterm!r}")
+        if "\0" in self.control_socket or len(self.control_socket.encode()) > 107:
+            # sun_path holds 108 bytes including the terminating NUL (unix(7)).
+            raise ValueError(f"control_socket: must be a path of at most 107 bytes, got {self.control_socket!r}")
 
 
 @dataclass(frozen=True)
