@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "companion.commands.bench",
     "companion.commands.config_cmd",
     "companion.commands.mock",
+    "companion.commands.operator_cmds",
 )
 
 _log = logging.getLogger("companion")

@@ -1,0 +1,302 @@
+"""What the operator commands do: `chase arm`, `disarm`, `takeoff --alt`, `land`, `hold`, `chase`, `status`.
+
+DESIGN.md §5 "CLI". Each command is one action and one line of output:
+
+1. the request is checked first (config, connection string, altitude): bad input is a usage
+   error (exit 2) before anything is opened or sent;
+2. when a `chase run` service answers on the control socket (`companion.control`), the request
+   goes to it, because the service owns the vehicle link and its mission state;
+3. otherwise the command connects to the vehicle itself with the configured `Autopilot`
+   (``--connect``, ``--autopilot``), waits a bounded time for its heartbeat, performs the
+   action (ACK and confirmation inside the adapter, typed `link.ports` errors out), and closes.
+   ``chase`` needs the service: alone it would start a chase nobody flies.
+
+Nothing here prints: `companion.commands.operator_cmds` prints the returned `OperatorResult`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from companion.control import ControlClient, ControlError, ServiceUnavailable
+from companion.errors import ChaseError, UsageError
+from link.ports import Autopilot, Clock, NotReady, Telemetry, TargetSource
+
+_log = logging.getLogger("companion")
+
+ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "chase", "status")
+TAKEOFF_ALT_RANGE_M = (0.5, 500.0)  # the adapters' own range; checked before connecting
+STATUS_LISTEN_S = 1.5  # direct `status`: how long to listen for telemetry and the car
+_POLL_S = 0.02
+
+
+class VehicleUnreachable(ChaseError):
+    """No autopilot heartbeat within the timeout (exit code 1)."""
+
+
+class ServiceRequired(ChaseError):
+    """The command needs a running `chase run` service and none answers (exit code 1)."""
+
+
+class ServiceRefused(ChaseError):
+    """The service answered the request with an error; carries the service's exit code."""
+
+    def __init__(self, message: str, exit_code: int = 1) -> None:
+        super().__init__(message)
+        self.exit_code = 2 if exit_code == 2 else 1
+
+
+@dataclass(frozen=True)
+class OperatorRequest:
+    """One operator action; ``alt_m`` (m above home) only for ``takeoff``."""
+
+    action: str
+    alt_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.action not in ACTIONS:
+            raise UsageError(f"unknown operator action {self.action!r} (known: {', '.join(ACTIONS)})")
+        lo, hi = TAKEOFF_ALT_RANGE_M
+        if self.action == "takeoff":
+            alt = self.alt_m
+            if isinstance(alt, bool) or not isinstance(alt, (int, float)) or not (math.isfinite(alt) and lo <= alt <= hi):
+                raise UsageError(f"--alt must be a number of metres in [{lo:g}, {hi:g}], got {alt!r}")
+        elif self.alt_m is not None:
+            raise UsageError(f"{self.action} takes no altitude")
+
+    def to_message(self) -> dict:
+        """The control-protocol request (`companion.control.COMMANDS`)."""
+        msg: dict[str, Any] = {"cmd": self.action}
+        if self.action == "takeoff":
+            msg["alt_m"] = float(self.alt_m)
+        return msg
+
+
+@dataclass(frozen=True)
+class OperatorResult:
+    """What a command did: ``via`` is ``service`` or ``vehicle``; ``line`` is its one line of output.
+
+    ``status`` holds the status object for ``status`` (see `direct_status` for the keys).
+    """
+
+    action: str
+    via: str
+    line: str
+    status: dict | None = field(default=None)
+
+
+# ------------------------------------------------------------------------------ through the service
+def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s: float) -> OperatorResult | None:
+    """Send ``request`` to the first service answering on ``socket_paths``; None when none runs.
+
+    Raises
+    ------
+    ServiceRefused
+        The service answered with an error (its exit code kept: 2 for a bad request).
+    ControlError
+        A service is there but did not answer in time or answered nonsense.
+    """
+    for path in socket_paths:
+        try:
+            answer = ControlClient(path).request(request.to_message(), timeout_s)
+        except ServiceUnavailable:
+            continue
+        if not answer["ok"]:
+            raise ServiceRefused(f"{request.action}: the service refused: {answer.get('error', 'no reason given')}",
+                                 int(answer.get("exit_code", 1)))
+        result = answer.get("result")
+        if request.action == "status":
+            status = dict(result) if isinstance(result, Mapping) else {"service": result}
+            status["source"] = "service"
+            return OperatorResult("status", "service", format_status(status), status)
+        return OperatorResult(request.action, "service", f"{request.action}: done by the chase service ({path})")
+    return None
+
+
+# ------------------------------------------------------------------------------ straight to the vehicle
+def wait_heard(autopilot: Autopilot, clock: Clock, timeout_s: float, where: str) -> Telemetry:
+    """Poll until the autopilot's heartbeat is heard; `VehicleUnreachable` after ``timeout_s``."""
+    deadline = clock.now() + timeout_s
+    while True:
+        autopilot.poll()
+        tel = autopilot.telemetry()
+        if tel.connected:
+            return tel
+        if clock.now() >= deadline:
+            raise VehicleUnreachable(
+                f"no vehicle heard on {where} within {timeout_s:g} s (is it running and sending to this port? check --connect)"
+            )
+        clock.sleep(_POLL_S)
+
+
+def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, timeout_s: float, where: str,
+                target: TargetSource | None = None, listen_s: float = STATUS_LISTEN_S) -> OperatorResult:
+    """Perform ``request`` on ``autopilot`` directly (no service).
+
+    Parameters
+    ----------
+    timeout_s : float
+        Bound on reaching the vehicle (heartbeat; for ``arm`` also a valid position) (s).
+    where : str
+        The connection string, for messages.
+    target : TargetSource, optional
+        The car, for ``status``'s target freshness.
+    listen_s : float
+        ``status``: how long to collect telemetry before reporting (s).
+    """
+    if request.action == "chase":
+        raise ServiceRequired("chase: needs a running `chase run` service (none answers on the control socket)")
+    wait_heard(autopilot, clock, timeout_s, where)
+    action = request.action
+    if action == "status":
+        end = clock.now() + listen_s
+        while clock.now() < end:
+            autopilot.poll()
+            if target is not None:
+                target.drain()
+            clock.sleep(_POLL_S)
+        status = direct_status(autopilot.telemetry(), target.latest() if target is not None else None, clock.now())
+        return OperatorResult("status", "vehicle", format_status(status), status)
+    if action == "arm":
+        autopilot.wait_ready(timeout_s)
+        autopilot.arm()
+        line = "armed"
+    elif action == "disarm":
+        autopilot.disarm()
+        line = "disarmed"
+    elif action == "takeoff":
+        autopilot.poll()
+        if not autopilot.telemetry().armed:
+            raise NotReady("takeoff needs an armed vehicle (run `chase arm` first)")
+        autopilot.takeoff(float(request.alt_m))
+        # The new mode arrives with the next HEARTBEAT: report the accepted command, not a stale mode.
+        return OperatorResult(action, "vehicle", f"takeoff to {request.alt_m:g} m accepted")
+    elif action == "land":
+        autopilot.land()
+        line = "landing"
+    else:
+        autopilot.hold()
+        line = "holding"
+    tel = autopilot.telemetry()
+    return OperatorResult(action, "vehicle", f"{line} (mode {tel.mode or '?'}, {'armed' if tel.armed else 'disarmed'})")
+
+
+def _vec(v: Any) -> list | None:
+    arr = np.asarray(v, dtype=float)
+    return None if not np.all(np.isfinite(arr)) else [round(float(x), 3) for x in arr]
+
+
+def direct_status(tel: Telemetry, car, now_s: float) -> dict:
+    """The status object when no service runs (the keys a service's status also uses).
+
+    Keys: ``source``, ``connected``, ``flavour``, ``mode``, ``armed``, ``landed_state``,
+    ``mission_state`` (None: no service), ``position_enu_m``, ``velocity_enu_m_s`` (None when
+    unknown), ``battery_remaining_pct``, ``target_age_s`` (None: no car heard),
+    ``target_position_enu_m``, ``plan_status`` (None: no service plans).
+    """
+    age = None if car is None else round(max(0.0, now_s - car.t_s), 3)
+    battery = tel.battery_remaining_pct
+    return {
+        "source": "vehicle",
+        "connected": bool(tel.connected),
+        "flavour": tel.flavour.value if tel.flavour is not None else None,
+        "mode": tel.mode,
+        "armed": bool(tel.armed),
+        "landed_state": tel.landed_state.name.lower(),
+        "mission_state": None,
+        "position_enu_m": _vec(tel.position_enu_m),
+        "velocity_enu_m_s": _vec(tel.velocity_enu_m_s),
+        "battery_remaining_pct": None if not math.isfinite(battery) else float(battery),
+        "target_age_s": age,
+        "target_position_enu_m": None if car is None else _vec(car.position_enu_m),
+        "plan_status": None,
+    }
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.2f}"
+    return str(value)
+
+
+def _fmt_xyz(v: Any) -> str:
+    if not isinstance(v, (list, tuple)) or len(v) != 3 or any(x is None for x in v):
+        return "unknown"
+    return f"x {v[0]:+.2f}  y {v[1]:+.2f}  z {v[2]:+.2f} m (ENU)"
+
+
+def format_status(status: Mapping[str, Any]) -> str:
+    """One screen of status from a status object (service's or `direct_status`'s keys)."""
+    age = status.get("target_age_s")
+    fresh = status.get("target_freshness")
+    if age is None:
+        target = "not heard"
+    else:
+        target = f"{fresh + ', ' if fresh else ''}{float(age):.2f} s old"
+        if status.get("target_position_enu_m") is not None:
+            target += f", at {_fmt_xyz(status.get('target_position_enu_m'))}"
+    plan = status.get("plan_status")
+    if plan is not None and status.get("solve_ms") is not None:
+        plan = f"{plan} ({float(status['solve_ms']):.1f} ms)"
+    rows = [
+        ("source", status.get("source")),
+        ("mission", status.get("mission_state") if status.get("mission_state") is not None else "- (no service)"),
+        ("mode", status.get("mode") or "?"),
+        ("armed", status.get("armed")),
+        ("landed", status.get("landed_state")),
+        ("position", _fmt_xyz(status.get("position_enu_m"))),
+        ("target", target),
+        ("last plan", plan if plan is not None else "- (no service)"),
+    ]
+    if status.get("battery_remaining_pct") is not None:
+        rows.append(("battery", f"{float(status['battery_remaining_pct']):.0f} %"))
+    return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)
+
+
+# ------------------------------------------------------------------------------ the whole command
+def run_request(
+    request: OperatorRequest,
+    socket_paths: Sequence[str],
+    connect_vehicle: Callable[[], tuple[Autopilot, TargetSource | None]],
+    clock: Clock,
+    timeout_s: float,
+    where: str,
+    service_timeout_s: float = 10.0,
+) -> OperatorResult:
+    """The service when one answers, else the vehicle (``connect_vehicle`` opens it, called only then).
+
+    ``service_timeout_s`` bounds the wait for the service's answer (an action it performs
+    waits for the vehicle's ACK there).
+    """
+    if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+        raise UsageError(f"--timeout must be a positive number of seconds, got {timeout_s}")
+    try:
+        result = via_service(request, socket_paths, service_timeout_s)
+    except ServiceRefused:
+        raise
+    except ControlError as exc:
+        raise ChaseError(f"{request.action}: {exc}") from exc
+    if result is not None:
+        return result
+    if request.action == "chase":
+        raise ServiceRequired(
+            f"chase: needs a running `chase run` service; none answers on {', '.join(socket_paths)} "
+            "(start it with `chase run`, or set service.control_socket)"
+        )
+    _log.info("no chase service on %s: talking to the vehicle on %s", ", ".join(socket_paths), where)
+    autopilot, target = connect_vehicle()
+    try:
+        return via_vehicle(request, autopilot, clock, timeout_s, where, target)
+    finally:
+        if target is not None:
+            target.close()
+        autopilot.close()
