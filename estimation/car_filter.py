@@ -365,7 +365,10 @@ class CarFilter:
             x, P, d2 = self._try_update(dt, z, np.diag(r_diag), rows, cfg.maneuver_q_factor)
             if d2 <= gate:
                 self._t_maneuver_s = obs.t_s
-        if d2 > gate:
+        # Only a position jump is an outlier: velocity and heading change legitimately and
+        # fast when the car manoeuvres (an RC car turns at 8 rad/s^2), and gating on the whole
+        # vector rejected valid fixes for most of a second (rc-driver max error 2.4 -> 0.9 m).
+        if d2 > gate and self._position_d2() > self._gate[2]:
             self._rejections += 1
             self._counts["gated"] += 1
             if self._rejections == 1:
@@ -394,6 +397,11 @@ class CarFilter:
         else:
             kf.update(z, R=R, H=_cv_h(rows))
         return kf.x, kf.P, float(kf.y @ kf.SI @ kf.y)
+
+    def _position_d2(self) -> float:
+        """Squared Mahalanobis distance of the last update's position innovation alone."""
+        y = self._kf.y[:2]
+        return float(y @ np.linalg.solve(self._kf.S[:2, :2], y))
 
     def _measurement(self, obs: CarObservation, sigma: float) -> tuple[np.ndarray, list[float], list[str]]:
         cfg = self._cfg

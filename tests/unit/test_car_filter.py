@@ -433,3 +433,35 @@ def test_estimation_imports_only_numpy_scipy_filterpy_and_itself():
             else:
                 continue
             assert roots <= allowed | stdlib, f"{path.name} imports {roots - allowed - stdlib}"
+
+
+def test_a_sharp_turn_is_followed_not_gated_when_only_velocity_and_heading_jump():
+    # An RC car: straight, a 2.5 rad/s turn for 1 s, then straight with a burst from 1 to 2 m/s
+    # (yaw rate changing at 8 rad/s^2, speed at 3 m/s^2). The position stays continuous while
+    # velocity and heading swing far outside the quiet model's prediction; gating the whole
+    # vector used to reject 10 of these real fixes.
+    cfg = CarFilterConfig(pos_sigma_m=0.005, vel_sigma_m_s=0.02, heading_sigma_rad=0.01)
+    f = CarFilter(cfg)
+    rng = np.random.default_rng(0)
+    p, psi, w, v, dt = np.zeros(2), 0.0, 0.0, 1.0, 0.01
+    for k in range(600):
+        t = k * dt
+        w += np.clip((2.5 if 1.0 <= t < 2.0 else 0.0) - w, -8.0 * dt, 8.0 * dt)
+        v += np.clip((2.0 if t >= 2.0 else 1.0) - v, -5.0 * dt, 3.0 * dt)
+        psi += w * dt
+        p = p + v * dt * np.array([np.cos(psi), np.sin(psi)])
+        if k % 10 == 0:
+            vel = v * np.array([np.cos(psi), np.sin(psi)]) + rng.normal(0.0, 0.02, 2)
+            f.update(CarObservation(t, p + rng.normal(0.0, 0.005, 2), vel, heading_rad=psi + rng.normal(0.0, 0.01)))
+    assert f.counters.gated == 0
+    assert np.hypot(*(f.estimate(t).p_m - p)) < 0.02
+
+
+def test_a_position_jump_is_still_gated_during_a_turn():
+    cfg = CarFilterConfig(pos_sigma_m=0.005, vel_sigma_m_s=0.02, heading_sigma_rad=0.01)
+    f = CarFilter(cfg)
+    for k in range(40):
+        t = 0.1 * (k + 1)
+        f.update(CarObservation(t, np.array([t, 0.0]), np.array([1.0, 0.0]), heading_rad=0.0))
+    assert not f.update(CarObservation(4.1, np.array([4.1, 5.0]), np.array([1.0, 0.0]), heading_rad=0.0))
+    assert f.counters.gated == 1
