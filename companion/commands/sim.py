@@ -9,8 +9,11 @@ import json
 import sys
 from pathlib import Path
 
+from companion.config import add_config_arguments, config_from_args
 from companion.errors import UsageError
 from planner.config import PREDICTORS, PlannerConfig
+
+TRANSPORTS = ("mavlink", "inproc")
 
 
 def register(sub) -> None:
@@ -29,11 +32,18 @@ def register(sub) -> None:
     p.add_argument("--quad", default="px4", help="simulated airframe: px4 | crazyflie (default px4)")
     p.add_argument("--out", default="runs/sim", metavar="DIR", help="output folder (default runs/sim)")
     p.add_argument("--no-plot", action="store_true", help="skip chase.png")
+    p.add_argument("--transport", choices=TRANSPORTS, default="mavlink",
+                   help="mavlink: the companion service through MAVLink over UDP loopback against sitl_mock, "
+                   "arming and taking off first; inproc: the planner against the physics in one process "
+                   "(default mavlink)")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                   help="mock autopilot flavour for --transport mavlink (default px4)")
+    add_config_arguments(p)
     p.set_defaults(func=run)
 
 
-def _planner_config(args) -> PlannerConfig:
-    cfg = PlannerConfig()
+def _planner_config(args, base: PlannerConfig | None = None) -> PlannerConfig:
+    cfg = PlannerConfig() if base is None else base
     if args.predictor is not None:
         if args.predictor not in PREDICTORS:
             raise UsageError(f"unknown predictor {args.predictor!r} (choose from {', '.join(PREDICTORS)})")
@@ -68,11 +78,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.quad not in QUAD_PRESETS:
         raise UsageError(f"unknown quad {args.quad!r} (choose from {', '.join(QUAD_PRESETS)})")
-    cfg = _planner_config(args)
+    chase_cfg = config_from_args(args)
+    cfg = _planner_config(args, chase_cfg.planner)
     try:
         scenario = make_scenario(args.scenario, seed=args.seed, car_path=args.car_path)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from exc
+    if args.transport == "mavlink":
+        return _run_mavlink(args, dataclasses.replace(chase_cfg, planner=cfg), scenario)
     cfg = scenario_planner_config(cfg, scenario)
     opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad)
 
@@ -115,4 +128,63 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out / 'run.csv'} and {png}")
     else:
         print(f"wrote {out / 'run.csv'}")
+    return 0
+
+
+def _run_mavlink(args: argparse.Namespace, cfg, scenario) -> int:
+    from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
+    from companion.sim import RUN_COLUMNS
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("cycles.csv", "flight.tlog"):  # a sim's outputs are regenerated, like run.csv
+        (out / stale).unlink(missing_ok=True)
+    opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
+    bar = None
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.duration, unit="sim s", desc=f"sim {scenario.name} (mavlink)", file=sys.stderr)
+
+        def progress(t: float) -> None:
+            bar.n = round(min(max(t, 0.0), args.duration), 2)
+            bar.refresh()
+
+    try:
+        result = run_mavlink(cfg, scenario, opts, out_dir=out, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    # run.csv as the in-process sim writes it: the quad's and the car's TRUE positions.
+    rows = [dict(r, quad_x=r.get("truth_quad_x"), quad_y=r.get("truth_quad_y")) for r in result.rows]
+    write_run_csv(out / "run.csv", rows, RUN_COLUMNS)
+    s = result.summary
+    summary = {
+        "scenario": scenario.name,
+        "transport": "mavlink",
+        "autopilot": args.autopilot,
+        "predictor": cfg.planner.predictor,
+        "horizon": cfg.planner.mpc.horizon,
+        "seed": args.seed,
+        "chase_start_s": result.chase_start_s,
+        "wall_s": result.wall_s,
+        "speedup": (result.chase_start_s + args.duration) / result.wall_s if result.wall_s > 0 else None,
+        "late_cycles": result.stats.late_cycles,
+        "setpoints_sent": result.stats.setpoints_sent,
+        "final_state": result.final_state,
+        **s.as_dict(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    sim_s = result.chase_start_s + args.duration
+    print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
+                     f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
+    if not args.no_plot:
+        from companion.plotting import plot_chase
+
+        png = plot_chase(out / "run.csv", out / "chase.png",
+                         title=f"chase sim: {scenario.name} over MAVLink ({args.autopilot}, {cfg.planner.predictor})")
+        print(f"wrote {out / 'run.csv'}, {out / 'cycles.csv'} and {png}")
+    else:
+        print(f"wrote {out / 'run.csv'} and {out / 'cycles.csv'}")
     return 0

@@ -1,0 +1,249 @@
+"""The App: one companion run wired together (DESIGN.md §5), and the operator's actions on it.
+
+`App` builds (or is handed) the `Autopilot`, the `TargetSource`, the `ChaseLoop` (filters,
+planner, mission), the `RunLog` and the `Notifier` from a `ChaseConfig` and a clock; `chase
+run`, `chase sim --transport mavlink` and the control socket's commands all go through its
+methods (``arm``, ``disarm``, ``takeoff``, ``land``, ``hold``, ``start_chase``, ``status``).
+
+Stopping (SIGTERM under systemd): `request_stop` only sets a flag (signal-handler safe); the
+loop notices it at the next cycle and `stop` does what ``service.on_sigterm`` says while in the
+air — ``land`` (LAND mode, then keep logging until on the ground, at most `STOP_WAIT_S`),
+``hold`` (the autopilot's hold mode) or ``handback`` (stop streaming, change nothing: the
+autopilot's own offboard-loss behaviour applies) — and flushes the logs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Callable
+
+from companion import mission as ms
+from companion.config import ChaseConfig
+from companion.errors import ChaseError
+from companion.loop import ChaseLoop, Truth
+from companion.mission import IN_AIR_STATES, Mission, MissionState
+from companion.notify import Notifier
+from companion.runlog import RunLog
+from link.ports import Autopilot, LinkError, TargetSource
+
+_log = logging.getLogger("companion")
+
+STOP_WAIT_S = 30.0  # after a stop request with on_sigterm=land: longest wait for touchdown
+AIRBORNE_MARGIN_M = 0.3  # "at take-off altitude" once within this of it
+
+
+class AppError(ChaseError):
+    """An operator action that does not apply now (e.g. chase while on the ground)."""
+
+
+class App:
+    """A companion run. Collaborators are passed in (tests, simulation) or built by `open`.
+
+    Parameters
+    ----------
+    cfg : ChaseConfig
+    clock : Clock
+    autopilot : Autopilot
+    target : TargetSource
+    runlog : RunLog, optional
+    notifier : Notifier, optional
+        Default: a `Notifier` reading ``NOTIFY_SOCKET`` (a no-op outside systemd).
+    truth : callable, optional
+        A simulator's ground truth for the log (`companion.loop.Truth`).
+    """
+
+    def __init__(self, cfg: ChaseConfig, clock, autopilot: Autopilot, target: TargetSource,
+                 runlog: RunLog | None = None, notifier: Notifier | None = None,
+                 truth: Callable[[float], Truth] | None = None) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.autopilot = autopilot
+        self.target = target
+        self.runlog = runlog
+        self.notifier = notifier if notifier is not None else Notifier()
+        self.mission = Mission(cfg.mission, clock.now())
+        self.loop = ChaseLoop(cfg, clock, autopilot, target, self.mission, runlog=runlog, truth=truth)
+        self.loop.on_cycle.append(self._after_cycle)
+        self.stop_requested = False
+        self.stopped = False
+        self.ready = False
+        self.chase_started_s = math.nan
+        self.control = None  # an object with poll(app), e.g. companion.control.ControlServer
+
+    @classmethod
+    def open(cls, cfg: ChaseConfig, clock, runlog: RunLog | None = None, notifier: Notifier | None = None,
+             truth: Callable[[float], Truth] | None = None, unix_time_s: float | None = None) -> "App":
+        """Open the MAVLink links named by ``cfg.link`` (the car on the vehicle's link unless
+        ``link.target`` names another); the raw traffic goes to the run's ``flight.tlog``."""
+        import dataclasses
+
+        from link.mavlink_autopilot import MavlinkAutopilot
+        from link.target_sources import open_mavlink_car
+
+        link = cfg.link
+        if runlog is not None and cfg.log.tlog and not link.tlog_path:
+            link = dataclasses.replace(link, tlog_path=str(runlog.tlog_path))
+        unix = time.time() if unix_time_s is None else unix_time_s
+        ap = MavlinkAutopilot(link, clock, unix_time_s=unix)
+        try:
+            car = open_mavlink_car(link, clock, origin_fn=lambda: ap.origin, autopilot_connection=ap.conn,
+                                   unix_time_s=unix)
+        except (LinkError, OSError):
+            ap.close()
+            raise
+        return cls(cfg, clock, ap, car, runlog=runlog, notifier=notifier, truth=truth)
+
+    # ------------------------------------------------------------------ life cycle
+    def connect(self, timeout_s: float) -> None:
+        """Wait for the vehicle (heartbeat, valid position, pre-arm ok); READY when it is there."""
+        self.autopilot.wait_ready(timeout_s)
+        self.loop.sync()
+        self.ready = True
+        tel = self.loop.telemetry
+        self.notifier.ready(status=f"{self.mission.state.value}: {tel.flavour.value if tel.flavour else '?'} "
+                                   f"autopilot, mode {tel.mode}")
+        _log.info("vehicle ready (%s, mode %s)", tel.flavour.value if tel.flavour else "?", tel.mode)
+
+    def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
+        """Run the loop until ``until()``, ``duration_s`` (s) or a stop request."""
+        self.loop.resync()
+        self.loop.run(until=lambda: self.stop_requested or (until is not None and until()), duration_s=duration_s)
+
+    def request_stop(self) -> None:
+        """Ask the loop to stop at its next cycle (safe from a signal handler)."""
+        self.stop_requested = True
+
+    def stop(self, action: str | None = None) -> None:
+        """End the run: ``land`` | ``hold`` | ``handback`` when in the air (default from config), flush logs."""
+        action = action or self.cfg.service.on_sigterm
+        if self.stopped:
+            return
+        self.notifier.stopping(status=f"stopping ({action}) in {self.mission.state.value}")
+        try:
+            self.loop.sync()
+            if self.mission.state in IN_AIR_STATES:
+                _log.info("stop in %s: %s", self.mission.state.value, action)
+                if action == "land":
+                    self.land()
+                    self.loop.resync()
+                    self.loop.run(until=lambda: self.mission.state not in IN_AIR_STATES, duration_s=STOP_WAIT_S)
+                elif action == "hold":
+                    self.hold()
+                else:
+                    self.autopilot.stop_offboard()
+        except LinkError as exc:
+            _log.error("stop (%s) failed: %s", action, exc)
+        finally:
+            self.stopped = True
+            if self.runlog is not None:
+                self.runlog.flush()
+
+    def close(self) -> None:
+        """Close the links and the log (after `stop`)."""
+        try:
+            self.target.close()
+            self.autopilot.close()
+        finally:
+            if self.runlog is not None:
+                self.runlog.close()
+            self.notifier.close()
+
+    def _after_cycle(self) -> None:
+        if self.control is not None:
+            self.control.poll(self)
+        if not self.ready:
+            return
+        self.notifier.status(f"{self.mission.state.value}")
+        if self.loop.healthy_cycle():
+            self.notifier.watchdog(self.clock.now())
+
+    # ------------------------------------------------------------------ operator actions
+    def _require(self, states, what: str) -> None:
+        self.loop.sync()
+        if self.mission.state not in states:
+            raise AppError(f"cannot {what} in state {self.mission.state.value}")
+
+    def arm(self) -> None:
+        """Arm on the ground (ArduPilot: GUIDED first)."""
+        self._require((MissionState.CONNECTED,), "arm")
+        self.autopilot.arm()
+        self.loop.sync()
+
+    def disarm(self, force: bool = False) -> None:
+        self._require(ms.ARMED_STATES | {MissionState.FAILSAFE}, "disarm")
+        self.autopilot.disarm(force=force)
+        self.loop.sync()
+
+    def takeoff(self, alt_m: float) -> None:
+        """Take off to ``alt_m`` (m above home); returns once the autopilot accepted it."""
+        self._require((MissionState.ARMED,), "take off")
+        self.autopilot.takeoff(alt_m)
+        self.loop.sync()
+
+    def wait_airborne(self, alt_m: float, timeout_s: float) -> None:
+        """Run the loop until airborne within `AIRBORNE_MARGIN_M` of ``alt_m`` above home."""
+        def up() -> bool:
+            tel = self.loop.telemetry
+            home_z = tel.home_enu_m[2] if math.isfinite(tel.home_enu_m[2]) else 0.0
+            return self.mission.state is MissionState.AIRBORNE and tel.position_enu_m[2] - home_z >= alt_m - AIRBORNE_MARGIN_M
+        self.run(until=up, duration_s=timeout_s)
+        if not up() and not self.stop_requested:
+            raise AppError(f"not airborne at {alt_m:g} m after {timeout_s:g} s (state {self.mission.state.value})")
+
+    def land(self) -> None:
+        self._require(IN_AIR_STATES, "land")
+        self.loop.handle(ms.LandRequested())
+
+    def hold(self) -> None:
+        """Pause the chase: the autopilot holds position (its hold mode)."""
+        self._require(IN_AIR_STATES, "hold")
+        self.loop.handle(ms.HoldRequested())
+        self.autopilot.hold()
+
+    def return_to_launch(self) -> None:
+        self._require(IN_AIR_STATES, "return")
+        self.loop.handle(ms.ReturnRequested())
+
+    def start_chase(self) -> None:
+        """Take control (PX4 offboard / ArduPilot GUIDED) and chase the car."""
+        self._require((MissionState.AIRBORNE, MissionState.LANDING, MissionState.RETURNING), "chase")
+        self.autopilot.start_offboard()
+        self.loop.resync()
+        self.loop.handle(ms.ChaseRequested())
+        self.chase_started_s = self.clock.now()
+
+    def auto(self, alt_m: float, timeout_s: float = 30.0) -> None:
+        """``run --auto``: arm, take off to ``alt_m``, chase."""
+        self.arm()
+        self.takeoff(alt_m)
+        self.wait_airborne(alt_m, timeout_s)
+        if not self.stop_requested:
+            self.start_chase()
+
+    def status(self) -> dict:
+        """One screen of state: mode, armed, position, target freshness, last plan, mission."""
+        tel = self.loop.telemetry
+        now = self.clock.now()
+        plan = self.loop.plan
+        age = self.loop.target_age_s(now)
+        stats = self.loop.stats
+        out = {
+            "t_s": now,
+            "mission": self.mission.state.value,
+            "connected": bool(tel is not None and tel.connected),
+            "autopilot": tel.flavour.value if tel is not None and tel.flavour else None,
+            "mode": tel.mode if tel is not None else "",
+            "armed": bool(tel is not None and tel.armed),
+            "in_control": bool(tel is not None and tel.in_control),
+            "position_enu_m": [float(v) for v in tel.position_enu_m] if tel is not None else None,
+            "target_age_s": age if math.isfinite(age) else None,
+            "target_freshness": self.loop.car.estimate(now).freshness.value if self.loop.car.ready else "none",
+            "plan_status": plan.status.value if plan is not None else None,
+            "plan_solve_ms": 1e3 * plan.solve_time_s if plan is not None else None,
+            "cycles": stats.cycles,
+            "late_cycles": stats.late_cycles,
+            "setpoints_sent": stats.setpoints_sent,
+        }
+        return out

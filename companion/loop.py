@@ -1,0 +1,405 @@
+"""The companion's fixed-rate loop (DESIGN.md §3 "Setpoints", §5 "Mission"; issue 5 "The loop").
+
+One `ChaseLoop.cycle` per setpoint period (``1 / link.setpoint_rate_hz``, rounded so a whole
+number of periods makes one planning step ``planner.mpc.dt_s``), on the injected clock:
+
+1. ``autopilot.poll()`` and read the telemetry; feed the vehicle filter (X0) with the newest
+   position + attitude, and the car filter (`CarTrack`) with everything the `TargetSource`
+   drained, each stamped on our clock (`CarClockMapper`);
+2. turn the telemetry into mission events (link up/lost, armed, airborne, landed, operator
+   took over, autopilot failsafe) plus a `Tick` with the target's age, and act on the states
+   entered (land, return, hold, stop commanding);
+3. every planning step, in the states that stream the MPC (``chase``, ``prediction``): give the
+   planner the car estimate at now and the vehicle estimate at now, and plan;
+4. stream one setpoint per cycle while `setpoint_kind` says so: the latest plan sampled at
+   ``now + link latency`` (position, velocity, ``g*tilt`` acceleration, held yaw), or the
+   latched hold / climb point;
+5. log every planning step to the `RunLog`.
+
+Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
+``time_budget_s`` (a late solve falls back to the shifted plan), so the stream never waits for
+more than one solve. A cycle that starts after its slot is counted in `LoopStats.late_cycles`
+and the schedule restarts from now: no burst of catch-up setpoints, no skipped send.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from companion import mission as ms
+from companion.car_track import CarTrack
+from companion.config import ChaseConfig
+from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
+from companion.runlog import RunLog
+from companion.sim import RUN_COLUMNS
+from estimation.types import EstimationError, VehicleObservation
+from estimation.vehicle_filter import VehicleFilter
+from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
+from link.ports import OperatorTookOver as OperatorTookOverError
+from planner.planner import Planner
+from planner.setpoint import PlanSample, sample_plan
+from planner.types import PlanResult
+
+_log = logging.getLogger("companion")
+
+LINK_TIMEOUT_S = 3.0  # no autopilot HEARTBEAT for this long: the link is lost (MAVLink habit: 3 missed at 1 Hz)
+BATTERY_LOW_PCT = 15.0  # below this the autopilot's own battery failsafe is about to act
+CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is sought
+
+CYCLE_COLUMNS = RUN_COLUMNS + (
+    "est_x",
+    "est_y",
+    "est_vx",
+    "est_vy",
+    "est_heading",
+    "est_yaw_rate",
+    "car_freshness",
+    "target_age_s",
+    "slack_used",
+    "x0_from_plan",
+    "mission",
+    "mode",
+    "latency_ms",
+    "late_cycles",
+    "truth_quad_x",
+    "truth_quad_y",
+)
+
+
+@dataclass(frozen=True)
+class LoopStats:
+    """What the loop did so far (a snapshot)."""
+
+    cycles: int
+    plans: int
+    late_cycles: int
+    max_lateness_s: float
+    setpoints_sent: int
+    setpoint_errors: int
+    command_errors: int
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at one instant, when a simulator knows it (local ENU, m and m/s)."""
+
+    quad_p_m: np.ndarray
+    car_p_m: np.ndarray
+    car_v_m_s: np.ndarray
+
+
+class CarClockMapper:
+    """Stamps car observations on our clock from the car's own timestamps.
+
+    The car's clock is not ours and it does not answer TIMESYNC, so the offset is estimated
+    the one-way way: ``arrival - sender`` is offset plus transit delay, and the smallest value
+    over the last ``window`` samples is the offset plus the smallest delay. Stamps then keep the
+    car's own sample spacing (no arrival jitter, no tick quantisation) and are never later than
+    the arrival. Without a sender time the arrival time is used.
+    """
+
+    def __init__(self, window: int = CAR_CLOCK_WINDOW) -> None:
+        self._offsets: deque[float] = deque(maxlen=window)
+
+    def stamp(self, obs: TargetObservation) -> float:
+        if not math.isfinite(obs.t_sender_s):
+            return float(obs.t_s)
+        self._offsets.append(obs.t_arrival_s - obs.t_sender_s)
+        return float(obs.t_sender_s + min(self._offsets))
+
+
+def _periods(cfg: ChaseConfig) -> tuple[float, int]:
+    """(setpoint period s, setpoint periods per planning step), the rate never below the configured one."""
+    dt = cfg.planner.mpc.dt_s
+    per_plan = max(1, int(math.ceil(dt * cfg.link.setpoint_rate_hz - 1e-9)))
+    return dt / per_plan, per_plan
+
+
+class ChaseLoop:
+    """The loop of one run. Collaborators are built by `companion.app.App` and passed in.
+
+    Parameters
+    ----------
+    cfg : ChaseConfig
+    clock : Clock
+        The run's one clock (real or simulated).
+    autopilot : Autopilot
+    target : TargetSource
+    mission : Mission
+    runlog : RunLog, optional
+        Gets one row per planning step (`CYCLE_COLUMNS`).
+    truth : callable, optional
+        ``truth(t_s) -> Truth``: a simulator's ground truth, logged beside the estimates.
+    planner : Planner, optional
+        Injected for tests; built from ``cfg.planner`` otherwise.
+    """
+
+    def __init__(self, cfg: ChaseConfig, clock, autopilot: Autopilot, target: TargetSource, mission: Mission,
+                 runlog: RunLog | None = None, truth: Callable[[float], Truth] | None = None,
+                 planner: Planner | None = None) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.autopilot = autopilot
+        self.target = target
+        self.mission = mission
+        self.runlog = runlog
+        self.truth = truth
+        self.planner = planner if planner is not None else Planner(cfg.planner)
+        self.vehicle = VehicleFilter(cfg.estimation.vehicle)
+        self.car = CarTrack(cfg.estimation.car)
+        self.car_clock = CarClockMapper()
+        self.period_s, self.per_plan = _periods(cfg)
+        self.plan: PlanResult | None = None
+        self.telemetry: Telemetry | None = None
+        self.last_sample: PlanSample | None = None
+        self.last_target: TargetObservation | None = None
+        self.hold_point_m: np.ndarray | None = None
+        self.hold_yaw_rad: float | None = None
+        self._k = 0
+        self._next_s: float | None = None
+        self._vehicle_t_s = math.nan
+        self._c = dict(cycles=0, plans=0, late_cycles=0, setpoints_sent=0, setpoint_errors=0, command_errors=0)
+        self._max_late_s = 0.0
+        self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
+        self.on_cycle: list[Callable[[], None]] = []
+
+    # ------------------------------------------------------------------ schedule
+    @property
+    def stats(self) -> LoopStats:
+        return LoopStats(max_lateness_s=self._max_late_s, **self._c)
+
+    def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
+        """Cycle at the fixed rate until ``until()`` is true or ``duration_s`` (s) have passed."""
+        end = math.inf if duration_s is None else self.clock.now() + duration_s
+        while not (until is not None and until()) and self.clock.now() < end - 1e-9:
+            self.cycle()
+            self.wait_next()
+
+    def wait_next(self) -> None:
+        """Sleep (through the clock) to the next slot; a missed slot is counted, not caught up."""
+        now = self.clock.now()
+        if self._next_s is None:
+            self._next_s = now
+        self._next_s += self.period_s
+        if now > self._next_s + 1e-9:
+            self._c["late_cycles"] += 1
+            self._max_late_s = max(self._max_late_s, now - self._next_s)
+            _log.debug("cycle late by %.1f ms", 1e3 * (now - self._next_s))
+            self._next_s = now
+            return
+        remaining = self._next_s - now
+        if remaining > 1e-9:
+            self.clock.sleep(remaining)
+
+    def resync(self) -> None:
+        """Restart the schedule from now (after a blocking command such as arming)."""
+        self._next_s = None
+
+    # ------------------------------------------------------------------ one cycle
+    def cycle(self) -> None:
+        """Read, estimate, decide, plan (every ``per_plan`` cycles), stream, log."""
+        now = self.clock.now()
+        self.sync(now)
+        planning = self._k % self.per_plan == 0
+        self._k += 1
+        kind = setpoint_kind(self.mission.state)
+        if planning and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION):
+            self._plan(now)
+        if setpoint_kind(self.mission.state) is not SetpointKind.NONE:
+            self._stream(now)
+        self.last_row = self.row(now) if planning else None
+        if self.last_row is not None and self.runlog is not None and not self.runlog.closed:
+            self.runlog.write_cycle(self.last_row)
+        self._c["cycles"] += 1
+        for hook in self.on_cycle:
+            hook()
+
+    def sync(self, now: float | None = None) -> None:
+        """Poll the link, update the filters and the mission from what arrived."""
+        now = self.clock.now() if now is None else now
+        try:
+            self.autopilot.poll()
+        except LinkError as exc:
+            _log.warning("autopilot poll failed: %s", exc)
+        tel = self.autopilot.telemetry()
+        self.telemetry = tel
+        self._feed_vehicle(tel)
+        for obs in self.target.drain():
+            self._feed_car(obs)
+        self._mission_events(tel, now)
+
+    def _feed_vehicle(self, tel: Telemetry) -> None:
+        t = tel.t_position_sender_s if math.isfinite(tel.t_position_sender_s) else tel.t_position_s
+        if not math.isfinite(t) or t == self._vehicle_t_s:
+            return
+        try:
+            obs = VehicleObservation(t_s=float(t), p_m=tel.position_enu_m, v_m_s=tel.velocity_enu_m_s,
+                                     theta_rad=tel.tilt[0], dtheta_rad_s=tel.tilt[1], phi_rad=tel.tilt[2],
+                                     dphi_rad_s=tel.tilt[3])
+        except EstimationError:
+            return
+        if self.vehicle.update(obs):
+            self._vehicle_t_s = t
+
+    def _feed_car(self, obs: TargetObservation) -> None:
+        self.last_target = obs
+        # The car filter is planar: the car's altitude is not the chase's business.
+        v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
+        self.car.observe(self.car_clock.stamp(obs), obs.position_enu_m[:2], v, obs.heading_rad)
+
+    def healthy_cycle(self) -> bool:
+        """The last cycle heard the autopilot within `LINK_TIMEOUT_S` (what WATCHDOG=1 vouches for)."""
+        tel = self.telemetry
+        return (tel is not None and tel.connected and math.isfinite(tel.t_heartbeat_s)
+                and self.clock.now() - tel.t_heartbeat_s <= LINK_TIMEOUT_S)
+
+    def target_age_s(self, now: float) -> float:
+        """Seconds since the last car measurement the filter accepted (inf before the first)."""
+        t = self.car.filter.last_measurement_t_s
+        return max(0.0, now - t) if math.isfinite(t) else math.inf
+
+    # ------------------------------------------------------------------ mission
+    def handle(self, event: ms.Event, now: float | None = None) -> MissionState:
+        """Apply one event and act on the state it leads to."""
+        now = self.clock.now() if now is None else now
+        old = self.mission.state
+        new = self.mission.handle(event, now)
+        if new is not old:
+            self._entered(old, new, now)
+        return new
+
+    def _mission_events(self, tel: Telemetry, now: float) -> None:
+        s = self.mission.state
+        heard = tel.connected and math.isfinite(tel.t_heartbeat_s) and now - tel.t_heartbeat_s <= LINK_TIMEOUT_S
+        if not heard:
+            if s is not MissionState.IDLE:
+                self.handle(ms.LinkLost(), now)
+            return
+        self.handle(ms.LinkUp(), now)
+        if tel.operator_took_over:
+            self.handle(ms.OperatorTookOver(), now)
+        low = math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT
+        if tel.autopilot_failsafe or low:
+            self.handle(ms.BatteryLow(), now)
+        if tel.armed:
+            self.handle(ms.Armed(), now)
+            if tel.landed_state is LandedState.IN_AIR:
+                self.handle(ms.Airborne(), now)
+            elif tel.landed_state is LandedState.ON_GROUND:
+                self.handle(ms.Landed(), now)
+        else:
+            self.handle(ms.Disarmed(), now)
+        self.handle(ms.Tick(self.target_age_s(now), self.mission.time_in_state_s(now)), now)
+
+    def _entered(self, old: MissionState, new: MissionState, now: float) -> None:
+        S = MissionState
+        if new in (S.HOLDING, S.CLIMBING) or (new is S.CHASING and old is S.AIRBORNE):
+            self._latch_hold(new)
+        if new is S.CHASING and old is S.AIRBORNE:
+            self.plan = None
+        if new is S.LANDING:
+            self._command("land", self.autopilot.land)
+        elif new is S.RETURNING:
+            self._command("return", self.autopilot.return_to_launch)
+        elif new is S.FAILSAFE:
+            self.plan = None
+            self.autopilot.stop_offboard()
+            _log.warning("failsafe (%s): the companion stops commanding; the autopilot is in charge", old.value)
+
+    def _latch_hold(self, state: MissionState) -> None:
+        tel = self.telemetry
+        p = tel.position_enu_m if tel is not None else np.full(3, math.nan)
+        if not np.all(np.isfinite(p)):
+            p = self.hold_point_m if self.hold_point_m is not None else np.zeros(3)
+        p = np.array(p, dtype=float)
+        if state is MissionState.CLIMBING:
+            home_z = tel.home_enu_m[2] if tel is not None and math.isfinite(tel.home_enu_m[2]) else 0.0
+            p[2] = max(p[2], home_z + self.cfg.mission.safe_altitude_m)  # never descends to it
+        self.hold_point_m = p
+        if tel is not None and math.isfinite(tel.yaw_enu_rad) and (self.hold_yaw_rad is None or state is MissionState.CHASING):
+            self.hold_yaw_rad = float(tel.yaw_enu_rad)
+
+    def _command(self, what: str, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except LinkError as exc:
+            self._c["command_errors"] += 1
+            _log.error("%s failed: %s", what, exc)
+
+    # ------------------------------------------------------------------ plan and stream
+    def _plan(self, now: float) -> None:
+        if not (self.car.ready and self.vehicle.ready):
+            return
+        car, _ = self.car.planner_input(now)
+        x0 = self.vehicle.estimate(now).x
+        self.planner.update_car(car)
+        self.plan = self.planner.plan(now, np.array(x0))
+        self._c["plans"] += 1
+
+    def latency_s(self) -> float:
+        """How far ahead the setpoint is sampled: the link's one-way latency (when compensating)."""
+        measured = self.telemetry.link_latency_s if self.telemetry is not None else math.nan
+        return self.cfg.estimation.query_time_s(0.0, measured)
+
+    def _stream(self, now: float) -> None:
+        kind = setpoint_kind(self.mission.state)
+        yaw = self.hold_yaw_rad
+        if kind in (SetpointKind.CHASE, SetpointKind.PREDICTION) and self.plan is not None:
+            s = sample_plan(self.plan, now + self.latency_s(), self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
+            self.last_sample = s
+            self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
+            return
+        if self.hold_point_m is None:
+            self._latch_hold(self.mission.state)
+        self.last_sample = PlanSample(now, self.hold_point_m.copy(), np.zeros(3), np.zeros(3))
+        self._send(self.hold_point_m, np.zeros(3), None, yaw)
+
+    def _send(self, p, v, a, yaw) -> None:
+        try:
+            self.autopilot.send_setpoint(position_enu_m=p, velocity_enu_m_s=v, accel_enu_m_s2=a, yaw_rad=yaw)
+            self._c["setpoints_sent"] += 1
+        except OperatorTookOverError:
+            self.handle(ms.OperatorTookOver())
+        except LinkError as exc:
+            self._c["setpoint_errors"] += 1
+            _log.warning("setpoint not sent: %s", exc)
+
+    # ------------------------------------------------------------------ log
+    def row(self, now: float) -> dict:
+        """The cycle's log row (`CYCLE_COLUMNS`)."""
+        nan = math.nan
+        r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self._c["late_cycles"],
+                   "latency_ms": 1e3 * self.latency_s(), "target_age_s": self.target_age_s(now)}
+        if self.telemetry is not None:
+            r["mode"] = self.telemetry.mode
+        if self.vehicle.ready:
+            x = self.vehicle.estimate(now).x
+            r.update(quad_x=x[0], quad_y=x[4], quad_z=x[8], quad_vx=x[1], quad_vy=x[5], quad_vz=x[9])
+        if self.car.ready:
+            est = self.car.estimate(now)
+            r.update(est_x=est.p_m[0], est_y=est.p_m[1], est_vx=est.v_m_s[0], est_vy=est.v_m_s[1],
+                     est_heading=est.heading_rad, est_yaw_rate=est.yaw_rate_rad_s, car_freshness=est.freshness.value,
+                     car_x=est.p_m[0], car_y=est.p_m[1], car_vx=est.v_m_s[0], car_vy=est.v_m_s[1])
+        if self.last_target is not None:
+            r.update(meas_x=self.last_target.position_enu_m[0], meas_y=self.last_target.position_enu_m[1])
+        if self.truth is not None:
+            tr = self.truth(now)
+            r.update(car_x=tr.car_p_m[0], car_y=tr.car_p_m[1], car_vx=tr.car_v_m_s[0], car_vy=tr.car_v_m_s[1],
+                     truth_quad_x=tr.quad_p_m[0], truth_quad_y=tr.quad_p_m[1])
+        plan = self.plan
+        if plan is not None and abs(plan.t0_s - now) < 1e-9:
+            pred = plan.prediction.p_m[-1] if plan.prediction is not None else (nan, nan)
+            r.update(pred_x=pred[0], pred_y=pred[1], status=plan.status.value, hard_feasible=plan.hard_feasible,
+                     slack_used=not plan.hard_feasible, solve_ms=1e3 * plan.solve_time_s, iterations=plan.iterations,
+                     x0_from_plan=plan.x0_from_plan)
+        s = self.last_sample
+        if s is not None and setpoint_kind(self.mission.state) is not SetpointKind.NONE:
+            r.update(sp_x=s.p_m[0], sp_y=s.p_m[1], sp_z=s.p_m[2], sp_vx=s.v_m_s[0], sp_vy=s.v_m_s[1],
+                     sp_vz=s.v_m_s[2], sp_ax=s.a_m_s2[0], sp_ay=s.a_m_s2[1], sp_az=s.a_m_s2[2])
+        return r
