@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "companion.commands.config_cmd",
     "companion.commands.mock",
     "companion.commands.operator_cmds",
+    "companion.commands.run",
 )
 
 _log = logging.getLogger("companion")
