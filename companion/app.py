@@ -7,7 +7,7 @@ methods (``arm``, ``disarm``, ``takeoff``, ``land``, ``hold``, ``start_chase``, 
 
 Stopping (SIGTERM under systemd): `request_stop` only sets a flag (signal-handler safe); the
 loop notices it at the next cycle and `stop` does what ``service.on_sigterm`` says while in the
-air — ``land`` (LAND mode, then keep logging until on the ground, at most `STOP_WAIT_S`),
+air — ``land`` (LAND mode, then keep logging until landed and disarmed, at most `STOP_WAIT_S`),
 ``hold`` (the autopilot's hold mode) or ``handback`` (stop streaming, change nothing: the
 autopilot's own offboard-loss behaviour applies) — and flushes the logs.
 """
@@ -128,7 +128,8 @@ class App:
                 if action == "land":
                     self.land()
                     self.loop.resync()
-                    self.loop.run(until=lambda: self.mission.state not in IN_AIR_STATES, duration_s=STOP_WAIT_S)
+                    # On the ground and disarmed (PX4 and ArduPilot disarm by themselves after touchdown).
+                    self.loop.run(until=lambda: self.mission.state not in ms.ARMED_STATES, duration_s=STOP_WAIT_S)
                 elif action == "hold":
                     self.hold()
                 else:

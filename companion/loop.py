@@ -191,8 +191,7 @@ class ChaseLoop:
             self._c["late_cycles"] += 1
             self._max_late_s = max(self._max_late_s, now - self._next_s)
             _log.debug("cycle late by %.1f ms", 1e3 * (now - self._next_s))
-            self._next_s = now
-            return
+            self._next_s = now + self.period_s  # one full period after the late send, no burst
         remaining = self._next_s - now
         if remaining > 1e-9:
             self.clock.sleep(remaining)

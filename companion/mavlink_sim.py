@@ -107,6 +107,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
         Called with the chase time (s) every planning step.
     before_chase, during_chase : callable, optional
         Test hooks: called before the chase starts / every cycle of it (True ends it early).
+        A hook may call ``app.request_stop()``: the chase then ends as ``service.on_sigterm`` says.
     """
     wall0 = time.perf_counter()
     port = _free_udp_port()
@@ -140,6 +141,8 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             t_chase = app.chase_started_s
             stop = (lambda: during_chase(app, world)) if during_chase is not None else None
             app.run(until=stop, duration_s=opts.duration_s)
+            if app.stop_requested:  # a SIGTERM-like stop: do what service.on_sigterm says
+                app.stop()
             stats = app.loop.stats
             final = app.mission.state.value
         finally:

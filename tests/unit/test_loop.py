@@ -1,0 +1,269 @@
+"""The companion loop and App against link.fake_autopilot.FakeAutopilot on a SimClock.
+
+No sockets, no wall clock: the fake vehicle integrates on the simulated clock, the car is a
+scripted circle that can go silent, and every assertion is on what the fake autopilot was told.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.app import App, AppError
+from companion.clock import SimClock
+from companion.config import ChaseConfig, ServiceConfig
+from companion.loop import CYCLE_COLUMNS, CarClockMapper
+from companion.mission import MissionConfig, MissionState
+from companion.notify import Notifier
+from companion.runlog import RunLog
+from companion.sim import RUN_COLUMNS
+from link.fake_autopilot import FakeAutopilot
+from link.ports import Flavour, TargetObservation
+
+S = MissionState
+
+
+class CircleCar:
+    """A car on a 2 m circle at 1 m/s, sampled at 10 Hz on its own clock (offset 100 s)."""
+
+    def __init__(self, clock, rate_hz=10.0, offset_s=100.0):
+        self.clock = clock
+        self.period = 1.0 / rate_hz
+        self.offset_s = offset_s
+        self.next_t = 0.0
+        self.silent_after_s = math.inf
+        self._latest = None
+
+    def _obs(self, t):
+        w = 0.5
+        p = np.array([2.0 * math.sin(w * t), 2.0 - 2.0 * math.cos(w * t), 0.0])
+        v = np.array([math.cos(w * t), math.sin(w * t), 0.0])
+        return TargetObservation(t_s=self.clock.now(), t_arrival_s=self.clock.now(), t_sender_s=t + self.offset_s,
+                                 position_enu_m=p, velocity_enu_m_s=v, heading_rad=w * t, source="test")
+
+    def drain(self):
+        out = []
+        while self.next_t <= self.clock.now() + 1e-9:
+            if self.next_t < self.silent_after_s:
+                out.append(self._obs(self.next_t))
+            self.next_t += self.period
+        if out:
+            self._latest = out[-1]
+        return out
+
+    def latest(self):
+        return self._latest
+
+    def close(self):
+        pass
+
+
+def make_app(tmp_path=None, flavour=Flavour.PX4, mission=None, service=None):
+    cfg = ChaseConfig()
+    if mission is not None:
+        cfg = dataclasses.replace(cfg, mission=mission)
+    if service is not None:
+        cfg = dataclasses.replace(cfg, service=service)
+    solver = dataclasses.replace(cfg.planner.mpc.solver, time_budget_s=0.0)
+    cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, mpc=dataclasses.replace(cfg.planner.mpc, solver=solver)))
+    clock = SimClock(tick_s=0.005)
+    ap = FakeAutopilot(clock, flavour=flavour)
+    car = CircleCar(clock)
+    runlog = RunLog(tmp_path / "run", CYCLE_COLUMNS, now_s=clock.now) if tmp_path is not None else None
+    app = App(cfg, clock, ap, car, runlog=runlog, notifier=Notifier(environ={}))
+    return app, clock, ap, car
+
+
+def fly_to_chase(app, alt=2.0):
+    app.connect(5.0)
+    app.arm()
+    app.takeoff(alt)
+    app.wait_airborne(alt, 10.0)
+    app.start_chase()
+
+
+def test_setpoints_stream_at_the_link_rate_while_chasing():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    t0 = clock.now()
+    app.run(duration_s=3.0)
+    times = np.array([t for t, _ in ap.setpoints if t >= t0])
+    assert len(times) >= 3.0 * 20
+    gaps = np.diff(times)
+    assert gaps.max() <= 1.0 / app.cfg.link.setpoint_rate_hz + 1e-6
+    assert app.loop.stats.late_cycles == 0
+    last = ap.setpoints[-1][1]
+    assert set(last) >= {"p", "v", "a", "yaw"}  # chase: position, velocity, acceleration feed-forward, held yaw
+
+
+def test_the_chase_follows_the_car_with_the_filters_in_the_loop():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=12.0)
+    est = app.loop.car.estimate(clock.now())
+    assert app.mission.state is S.CHASING
+    assert np.linalg.norm(est.p_m - car._obs(clock.now()).position_enu_m[:2]) < 0.05  # car clock mapped onto ours
+    assert math.hypot(*(ap.p[:2] - est.p_m)) < 0.3  # the kinematic fake lags, but it is over the car
+    assert abs(ap.p[2] - app.cfg.planner.follow_height_m) < 0.2
+
+
+class SlowPlanner:
+    """Wraps the planner: every ``every``-th solve takes ``slow_s`` of (simulated) time."""
+
+    def __init__(self, planner, clock, every, slow_s):
+        self.planner, self.clock, self.every, self.slow_s = planner, clock, every, slow_s
+        self.calls = 0
+        self.slow = 0
+
+    def update_car(self, car):
+        self.planner.update_car(car)
+
+    def plan(self, t, x):
+        self.calls += 1
+        if self.calls % self.every == 0:
+            self.clock.sleep(self.slow_s)
+            self.slow += 1
+        return self.planner.plan(t, x)
+
+
+def test_a_slow_solve_is_counted_late_and_the_stream_goes_on_without_a_burst():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    slow = SlowPlanner(app.loop.planner, clock, every=10, slow_s=0.06)
+    app.loop.planner = slow
+    t0 = clock.now()
+    late0 = app.loop.stats.late_cycles
+    app.run(duration_s=4.0)
+    assert slow.slow >= 3
+    assert app.loop.stats.late_cycles - late0 == slow.slow
+    gaps = np.diff([t for t, _ in ap.setpoints if t >= t0])
+    assert gaps.max() <= 0.06 + 0.02 + 1e-6  # one solve plus one period, never more
+    assert gaps.min() >= 0.02 - 1e-6  # no catch-up burst after a late cycle
+
+
+def test_target_loss_walks_coast_hold_climb_and_lands(tmp_path):
+    mission = MissionConfig(coast_s=1.0, hold_s=2.0, climb_s=3.0, land_s=4.0, safe_altitude_m=4.0)
+    app, clock, ap, car = make_app(tmp_path, mission=mission)
+    fly_to_chase(app)
+    app.run(duration_s=3.0)
+    car.silent_after_s = car.next_t  # the car goes quiet now
+    t_lost = clock.now()
+    seen = {}
+
+    def record():
+        seen.setdefault(app.mission.state, (clock.now() - t_lost, dict(ap.setpoints[-1][1]) if ap.setpoints else None))
+    app.loop.on_cycle.append(record)
+    app.run(until=lambda: app.mission.state is S.LANDING, duration_s=8.0)
+    assert [s for s in seen] == [S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.LANDING]
+    assert seen[S.COASTING][0] == pytest.approx(1.0, abs=0.15)
+    assert seen[S.HOLDING][0] == pytest.approx(2.0, abs=0.15)
+    assert seen[S.CLIMBING][0] == pytest.approx(3.0, abs=0.15)
+    assert seen[S.LANDING][0] == pytest.approx(4.0, abs=0.15)
+    hold_sp = [sp for t, sp in ap.setpoints if t_lost + 2.2 < t < t_lost + 2.9]
+    assert hold_sp and all(np.allclose(sp["p"], hold_sp[0]["p"]) and not np.any(sp["v"]) for sp in hold_sp)
+    assert "a" not in hold_sp[0]  # holding: position + zero velocity only
+    climb_sp = [sp for t, sp in ap.setpoints if t_lost + 3.2 < t < t_lost + 3.9]
+    assert climb_sp and climb_sp[-1]["p"][2] == pytest.approx(4.0)
+    assert np.allclose(climb_sp[-1]["p"][:2], hold_sp[0]["p"][:2])
+    assert ap.commands[-1][1] == "land"
+    n = len(ap.setpoints)
+    app.run(duration_s=1.0)
+    assert len(ap.setpoints) == n  # landing: the autopilot leads, nothing streamed
+    app.runlog.close()
+    import csv
+
+    with open(app.runlog.cycles_path) as fh:
+        rows = list(csv.DictReader(fh))
+    assert set(RUN_COLUMNS) <= set(rows[0])
+    assert {r["mission"] for r in rows} >= {"chasing", "coasting", "holding", "climbing", "landing"}
+    assert any(r["status"] == "optimal" and r["x0_from_plan"] in ("0", "1") and r["est_x"] for r in rows)
+
+
+def test_operator_takeover_stops_the_setpoints():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    ap.operator_set_mode("POSCTL")
+    t = clock.now()
+    app.run(duration_s=1.0)
+    assert app.mission.state is S.FAILSAFE
+    assert [sp for ts, sp in ap.setpoints if ts > t] == []
+    with pytest.raises(AppError):
+        app.start_chase()  # failsafe is sticky: the companion never grabs the vehicle back
+
+
+def test_a_hold_request_pauses_the_chase_in_the_autopilots_hold():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    app.hold()
+    t = clock.now()
+    app.run(duration_s=2.0)
+    assert app.mission.state is S.AIRBORNE and ap.mode == "AUTO.LOITER"
+    assert [sp for ts, sp in ap.setpoints if ts > t] == []
+    app.start_chase()
+    app.run(duration_s=0.5)
+    assert app.mission.state is S.CHASING and ap.setpoints[-1][0] > t + 2.0
+
+
+@pytest.mark.parametrize("action, mode", [("land", "AUTO.LAND"), ("hold", "AUTO.LOITER"), ("handback", "OFFBOARD")])
+def test_a_stop_request_mid_chase_does_what_on_sigterm_says(action, mode):
+    app, clock, ap, car = make_app(service=ServiceConfig(on_sigterm=action))
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    app.request_stop()
+    app.run(duration_s=5.0)
+    assert app.loop.stats.cycles > 0 and clock.now() < app.chase_started_s + 1.2  # the loop ended at the request
+    app.stop()
+    assert ap.mode == mode and not ap.in_control
+    if action == "land":
+        assert not ap.armed and ap.p[2] == 0.0  # waited for touchdown
+    n = len(ap.setpoints)
+    app.run(duration_s=0.5)
+    assert len(ap.setpoints) == n if action != "handback" else True
+
+
+def test_operator_actions_that_do_not_apply_are_refused_and_send_nothing():
+    app, clock, ap, car = make_app()
+    app.connect(5.0)
+    with pytest.raises(AppError, match="cannot chase in state connected"):
+        app.start_chase()
+    with pytest.raises(AppError):
+        app.takeoff(2.0)
+    with pytest.raises(AppError):
+        app.land()
+    assert ap.commands == [] and ap.setpoints == []
+
+
+def test_status_reports_mode_armed_position_target_and_plan():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    st = app.status()
+    assert st["mission"] == "chasing" and st["armed"] and st["mode"] == "OFFBOARD"
+    assert st["target_freshness"] == "fresh" and st["target_age_s"] < 0.2
+    assert st["plan_status"] in ("optimal", "soft") and len(st["position_enu_m"]) == 3
+
+
+def test_ardupilot_flavour_chases_in_guided():
+    app, clock, ap, car = make_app(flavour=Flavour.ARDUPILOT)
+    fly_to_chase(app)
+    app.run(duration_s=2.0)
+    assert ap.mode == "GUIDED" and app.mission.state is S.CHASING
+    assert len([t for t, _ in ap.setpoints if t > clock.now() - 1.0]) >= 20
+
+
+def test_car_stamps_map_the_cars_clock_by_the_smallest_transit_delay():
+    mapper = CarClockMapper()
+    stamps = []
+    for k, delay in enumerate([0.03, 0.01, 0.05, 0.02]):
+        t = 10.0 + 0.1 * k
+        obs = TargetObservation(t_s=t + delay, t_arrival_s=t + delay, t_sender_s=500.0 + 0.1 * k,
+                                position_enu_m=np.zeros(3), velocity_enu_m_s=np.zeros(3), heading_rad=0.0, source="x")
+        stamps.append(mapper.stamp(obs))
+    assert stamps[-1] == pytest.approx(10.3 + 0.01)  # smallest delay seen so far: 10 ms
+    assert all(s <= 10.0 + 0.1 * k + d + 1e-12 for k, (s, d) in enumerate(zip(stamps, [0.03, 0.01, 0.05, 0.02])))
+    no_sender = TargetObservation(t_s=7.0, t_arrival_s=7.0, t_sender_s=math.nan, position_enu_m=np.zeros(3),
+                                  velocity_enu_m_s=np.zeros(3), heading_rad=0.0, source="x")
+    assert mapper.stamp(no_sender) == 7.0
