@@ -140,7 +140,7 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
             hi = np.r_[qp["b"], qp["h_u"], np.where(np.isfinite(qp["x_u"]), qp["x_u"], big)]
             t1 = time.perf_counter()
             solver.update(q=qp["c"], l=lo, u=hi)
-            out = solver.solve()
+            out = solver.solve(raise_error=False)
             osqp_s[eps].append(time.perf_counter() - t1)
             osqp_iter[eps].append(out.info.iter)
             z = out.x

@@ -115,7 +115,7 @@ def test_piqp_first_input_matches_osqp_near_saturation():
     u = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hu), mpc._hu, big), np.where(np.isfinite(mpc._xu), mpc._xu, big)]
     prob = osqp.OSQP()
     prob.setup(mpc._p, mpc._c, a, l, u, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
-    z = prob.solve().x
+    z = prob.solve(raise_error=False).x
     assert np.max(np.abs(sol.inputs[0, :2] - z[mpc.iu[0, :2]])) < 1e-5  # rad
     assert abs(sol.inputs[0, 2] - z[mpc.iu[0, 2]]) < 1e-5 * MODEL.u_hover[2]  # relative thrust
 
