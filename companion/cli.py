@@ -23,6 +23,8 @@ COMMAND_MODULES = (
     "companion.commands.config_cmd",
     "companion.commands.mock",
     "companion.commands.operator_cmds",
+    "companion.commands.plot",
+    "companion.commands.replay",
     "companion.commands.run",
 )
 
