@@ -194,21 +194,22 @@ def _vec(v: Any) -> list | None:
 def direct_status(tel: Telemetry, car, now_s: float) -> dict:
     """The status object when no service runs (the keys a service's status also uses).
 
-    Keys: ``source``, ``connected``, ``flavour``, ``mode``, ``armed``, ``landed_state``,
-    ``mission_state`` (None: no service), ``position_enu_m``, ``velocity_enu_m_s`` (None when
-    unknown), ``battery_remaining_pct``, ``target_age_s`` (None: no car heard),
-    ``target_position_enu_m``, ``plan_status`` (None: no service plans).
+    Keys (those of `companion.app.App.status` where they overlap): ``source``, ``connected``,
+    ``autopilot`` (flavour), ``mode``, ``armed``, ``landed_state``, ``mission`` (None: no
+    service), ``position_enu_m``, ``velocity_enu_m_s`` (None when unknown),
+    ``battery_remaining_pct``, ``target_age_s`` (None: no car heard), ``target_position_enu_m``,
+    ``plan_status`` (None: no service plans).
     """
     age = None if car is None else round(max(0.0, now_s - car.t_s), 3)
     battery = tel.battery_remaining_pct
     return {
         "source": "vehicle",
         "connected": bool(tel.connected),
-        "flavour": tel.flavour.value if tel.flavour is not None else None,
+        "autopilot": tel.flavour.value if tel.flavour is not None else None,
         "mode": tel.mode,
         "armed": bool(tel.armed),
         "landed_state": tel.landed_state.name.lower(),
-        "mission_state": None,
+        "mission": None,
         "position_enu_m": _vec(tel.position_enu_m),
         "velocity_enu_m_s": _vec(tel.velocity_enu_m_s),
         "battery_remaining_pct": None if not math.isfinite(battery) else float(battery),
@@ -238,6 +239,7 @@ def format_status(status: Mapping[str, Any]) -> str:
     """One screen of status from a status object (service's or `direct_status`'s keys)."""
     age = status.get("target_age_s")
     fresh = status.get("target_freshness")
+    fresh = None if fresh == "none" else fresh
     if age is None:
         target = "not heard"
     else:
@@ -245,11 +247,11 @@ def format_status(status: Mapping[str, Any]) -> str:
         if status.get("target_position_enu_m") is not None:
             target += f", at {_fmt_xyz(status.get('target_position_enu_m'))}"
     plan = status.get("plan_status")
-    if plan is not None and status.get("solve_ms") is not None:
-        plan = f"{plan} ({float(status['solve_ms']):.1f} ms)"
+    if plan is not None and status.get("plan_solve_ms") is not None:
+        plan = f"{plan} ({float(status['plan_solve_ms']):.1f} ms)"
     rows = [
         ("source", status.get("source")),
-        ("mission", status.get("mission_state") if status.get("mission_state") is not None else "- (no service)"),
+        ("mission", status.get("mission") if status.get("mission") is not None else "- (no service)"),
         ("mode", status.get("mode") or "?"),
         ("armed", status.get("armed")),
         ("landed", status.get("landed_state")),

@@ -53,9 +53,10 @@ class FakeApp:
         raise NotReady("chase needs an airborne vehicle")
 
     def status(self):
-        return {"mission_state": "chasing", "mode": "OFFBOARD", "armed": True, "landed_state": "in_air",
+        # The keys of companion.app.App.status.
+        return {"mission": "chasing", "mode": "OFFBOARD", "armed": True, "autopilot": "px4",
                 "position_enu_m": [1.0, 2.0, 2.5], "target_age_s": 0.04, "target_freshness": "fresh",
-                "plan_status": "optimal", "solve_ms": 3.2}
+                "plan_status": "optimal", "plan_solve_ms": 3.2}
 
 
 class Target:
@@ -195,7 +196,7 @@ def test_direct_status_reports_mode_position_and_target_age():
     assert st["position_enu_m"] == [0.0, 0.0, 0.0]
     assert st["target_age_s"] == pytest.approx(0.25)
     assert st["target_position_enu_m"] == [3.0, -1.0, 0.0]
-    assert st["plan_status"] is None and st["mission_state"] is None
+    assert st["plan_status"] is None and st["mission"] is None
     assert "no service" in res.line and "0.25 s old" in res.line
     assert ap.commands == []
 
