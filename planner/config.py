@@ -112,8 +112,8 @@ class PlannerConfig:
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
     # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
-    # measurement by x0_blend and reset to the measurement beyond the reset thresholds;
-    # "measured" = the measured state every cycle.
+    # measurement by x0_blend; "measured" = measured position and velocity with the plan's tilt
+    # states. Both restart from the full measurement beyond the reset thresholds.
     x0_source: str = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
     x0_reset_m: float = 0.5  # planned position this far from the measured one: restart from the measurement

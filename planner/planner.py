@@ -21,6 +21,7 @@ from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
 _log = logging.getLogger("planner")
+_IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
 
 
 class Planner:
@@ -53,10 +54,19 @@ class Planner:
         self.last_car = car
 
     def initial_state(self, t_s: float, x_measured: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Where this solve starts: the previous plan at ``t_s`` or the measurement (see config)."""
+        """Where this solve starts (``planner.x0_source``); True when it came from the plan.
+
+        ``plan``: the previous plan's state at ``t_s`` (+ ``x0_blend`` of the difference to the
+        measurement). ``measured``: measured position and velocity, the plan's tilt and tilt
+        rate. Never the measured tilt while a plan exists: it carries the trim against drag and
+        wind, which the model reads as acceleration, and streaming it back as the acceleration
+        feed-forward closes a positive loop (measured: the chase diverges at dt = 0.04 s).
+        Beyond ``x0_reset_m`` / ``x0_reset_m_s`` from the plan, or without one, the solve starts
+        from the measurement.
+        """
         cfg = self.cfg
         prev = self.previous
-        if cfg.x0_source == "measured" or prev is None:
+        if prev is None:
             return x_measured, False
         tau = (t_s - prev.t0_s) / prev.dt_s
         n = prev.states.shape[0] - 1
@@ -70,6 +80,10 @@ class Planner:
             return x_measured, False
         if math.hypot(err[IVX], err[IVY]) > cfg.x0_reset_m_s or abs(err[IVZ]) > cfg.x0_reset_m_s:
             return x_measured, False
+        if cfg.x0_source == "measured":
+            x0 = x_plan.copy()
+            x0[_IPOS_VEL] = x_measured[_IPOS_VEL]
+            return x0, True
         return x_plan + cfg.x0_blend * err, True
 
     def plan(self, t_s: float, x_measured: np.ndarray) -> PlanResult:

@@ -132,3 +132,36 @@ def test_paper_reference_end_is_at_rest():
     p.update_car(_car(0.0))
     res = p.plan(0.0, _x0())
     assert np.allclose(res.reference[-1, [IVX, IVY]], 0.0)
+
+
+def test_each_solve_starts_from_the_previous_plan_and_resets_to_the_measurement_when_far():
+    p = _planner()
+    p.update_car(_car(0.0))
+    first = p.plan(0.0, _x0())
+    dt = p.cfg.mpc.dt_s
+    near = first.states[1].copy()
+    near[IX] += 0.1  # the vehicle is 10 cm off its plan: keep planning from the plan
+    x0, from_plan = p.initial_state(dt, near)
+    assert from_plan and np.allclose(x0, first.states[1])
+    far = first.states[1].copy()
+    far[IX] += 1.0  # beyond x0_reset_m: start again from the measurement
+    x0, from_plan = p.initial_state(dt, far)
+    assert not from_plan and np.allclose(x0, far)
+
+
+def test_measured_source_takes_position_and_velocity_but_never_the_measured_tilt():
+    from planner.types import IDTH, ITH, IVZ
+
+    p = _planner(x0_source="measured")
+    p.update_car(_car(0.0))
+    first = p.plan(0.0, _x0())
+    dt = p.cfg.mpc.dt_s
+    meas = first.states[1].copy()
+    meas[[IX, IVX, IVZ]] += [0.05, 0.1, 0.05]
+    meas[ITH] += 0.05  # trim against drag: not an acceleration the model should start with
+    x0, from_plan = p.initial_state(dt, meas)
+    assert from_plan
+    assert x0[IX] == meas[IX] and x0[IVX] == meas[IVX] and x0[IVZ] == meas[IVZ]
+    assert x0[ITH] == first.states[1][ITH] and x0[IDTH] == first.states[1][IDTH]
+    with pytest.raises(PlanningError):
+        _planner(x0_source="somewhere")
