@@ -1,0 +1,189 @@
+"""`chase run` as a process against `chase mock` as a process, as an operator or systemd runs them.
+
+Real time on loopback UDP: the service listens (udpin) before the mock starts sending to it.
+A fake ``NOTIFY_SOCKET`` (an AF_UNIX datagram socket) records what the service tells systemd.
+Every wait has a hard timeout; each test stays well under 40 s.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+HARD_TIMEOUT_S = 35.0
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Service:
+    """A running `chase run`; stdout lines are queued, stderr goes to a file."""
+
+    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+        self.stderr = tempfile.TemporaryFile(mode="w+")
+        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", *args], stdout=subprocess.PIPE,
+                                     stderr=self.stderr, text=True, env=env, start_new_session=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def wait_line(self, text: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            self.seen.append(line)
+            if text in line:
+                return line
+        raise AssertionError(f"no {text!r} from chase run; stdout {self.seen}; stderr {self.stderr_text()}")
+
+    def stderr_text(self) -> str:
+        self.stderr.seek(0)
+        return self.stderr.read()
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(timeout=5.0)
+
+
+@pytest.fixture
+def sockets_dir():
+    # AF_UNIX paths must stay under 108 bytes: pytest's tmp_path can be longer.
+    with tempfile.TemporaryDirectory(prefix="chase-e2e-") as d:
+        yield Path(d)
+
+
+class FakeSystemd:
+    """Reads sd_notify datagrams as they come, like systemd (a full queue would block the sender)."""
+
+    def __init__(self, path: Path) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.1)
+        self.messages: list[str] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop:
+            try:
+                self.messages.append(self.sock.recv(4096).decode())
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=1.0)
+        self.sock.close()
+
+
+@pytest.fixture
+def notify_socket(sockets_dir):
+    path = sockets_dir / "notify.sock"
+    fake = FakeSystemd(path)
+    yield path, fake
+    fake.close()
+
+
+def _service(port, runs, sockets_dir, notify_path, *extra) -> Service:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", NOTIFY_SOCKET=str(notify_path), WATCHDOG_USEC="2000000")
+    env.pop("WATCHDOG_PID", None)
+    return Service(["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "15",
+                    "--set", f"log.runs_dir={runs}", "--set", f"service.control_socket={sockets_dir / 'ctl.sock'}",
+                    *extra], env)
+
+
+@pytest.mark.parametrize("autopilot, action, stopped_in", [
+    ("px4", "land", "connected"),  # landed and disarmed by the autopilot
+    ("ardupilot", "hold", "airborne"),  # LOITER, still in the air
+])
+def test_run_auto_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, action, stopped_in, tmp_path,
+                                                                     sockets_dir, notify_socket, start_mock):
+    notify_path, notify = notify_socket
+    port = _free_udp_port()
+    runs = tmp_path / "runs"
+    t0 = time.monotonic()
+    svc = _service(port, runs, sockets_dir, notify_path, "--auto", "--set", f"service.on_sigterm={action}")
+    mock = None
+    try:
+        svc.wait_line("connecting", 10.0)
+        mock = start_mock(port, "--scenario", "circle", autopilot=autopilot)
+        svc.wait_line("ready", 15.0)
+        svc.wait_line("chasing", 20.0)
+        status = subprocess.run([sys.executable, "-m", "companion.cli", "status", "--json", "--socket",
+                                 str(sockets_dir / "ctl.sock")], capture_output=True, text=True, timeout=10.0)
+        time.sleep(1.0)  # chase a little longer in real time
+        svc.proc.send_signal(signal.SIGTERM)
+        rc = svc.proc.wait(timeout=max(1.0, HARD_TIMEOUT_S - (time.monotonic() - t0)))
+        line = svc.wait_line("stopped in", 2.0)
+    finally:
+        svc.kill()
+        if mock is not None:
+            mock.stop()
+    assert rc == 0, svc.stderr_text()
+    assert status.returncode == 0 and '"chasing"' in status.stdout, status.stderr  # through the control socket
+    assert f"stopped in {stopped_in}" in line
+    (run,) = list(runs.iterdir())
+    assert {p.name for p in run.iterdir()} >= {"cycles.csv", "config.yaml", "flight.tlog"}
+    rows = (run / "cycles.csv").read_text().splitlines()
+    assert len(rows) > 50 and rows[-1].count(",") == rows[0].count(",")  # complete, flushed
+    assert any(",chasing," in r for r in rows)
+    msgs = list(notify.messages)
+    assert any("READY=1" in m for m in msgs)
+    assert any("WATCHDOG=1" in m for m in msgs)
+    assert any("STATUS=chasing" in m for m in msgs)
+    assert any("STOPPING=1" in m for m in msgs)
+
+
+def _run_once(args: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "companion.cli", "run", *args], capture_output=True, text=True,
+                          timeout=timeout_s)
+
+
+def test_run_with_a_bad_connection_string_is_a_one_line_usage_error(tmp_path):
+    res = _run_once(["--connect", "udp:nowhere", "--set", f"log.runs_dir={tmp_path}"])
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1 and "udp:nowhere" in res.stderr
+    assert list(tmp_path.iterdir()) == []  # no run folder: nothing happened
+
+
+def test_run_with_a_bad_config_is_a_one_line_usage_error(tmp_path):
+    res = _run_once(["--set", "planner.mpc.horizon=twenty", "--set", f"log.runs_dir={tmp_path}"])
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [res.stderr.strip()] and "planner.mpc.horizon" in res.stderr
+
+
+def test_run_against_an_unreachable_vehicle_times_out_with_a_clear_message(tmp_path):
+    port = _free_udp_port()  # nobody sends there
+    t0 = time.monotonic()
+    res = _run_once(["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1.5", "--set", f"log.runs_dir={tmp_path}"])
+    assert res.returncode == 1
+    assert time.monotonic() - t0 < 15.0
+    assert len(res.stderr.strip().splitlines()) == 1 and "heartbeat" in res.stderr
