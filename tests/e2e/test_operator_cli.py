@@ -1,0 +1,245 @@
+"""Acceptance: an operator at a shell flies `chase mock` with the operator commands (issue 5).
+
+`chase mock` runs as a process; every `chase ...` command is its own process, as a user types
+it. Without a service the commands talk to the vehicle themselves; with `chase run` running
+they go through its control socket. Bad input is one line on stderr, the right exit code, and
+nothing sent to the vehicle. Every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import pytest
+
+CMD_TIMEOUT_S = 25.0
+COMMAND_LONG_ID = 76
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture
+def shell():
+    """``shell(*args)`` runs one `chase` command -> CompletedProcess; no service can be found by accident."""
+    folder = tempfile.mkdtemp(prefix="e2eop", dir="/tmp")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", XDG_RUNTIME_DIR=folder)
+
+    def run(*args: str, timeout_s: float = CMD_TIMEOUT_S) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,
+                              env=env, timeout=timeout_s)
+
+    run.folder = folder
+    run.env = env
+    yield run
+    subprocess.run(["rm", "-rf", folder], check=False)
+
+
+def _ok(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr}"
+    return proc.stdout
+
+
+def _status(shell, *args: str) -> dict:
+    out = _ok(shell("status", "--json", *args)).strip().splitlines()
+    assert len(out) == 1, out  # one JSON object, one line
+    return json.loads(out[0])
+
+
+def _wait_status(shell, args, cond, timeout_s: float, what: str) -> dict:
+    end = time.monotonic() + timeout_s
+    st: dict = {}
+    while time.monotonic() < end:
+        st = _status(shell, *args)
+        if cond(st):
+            return st
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; last status {st}")
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_mock, shell, flavour):
+    port = _free_udp_port()
+    start_mock(port, autopilot=flavour)
+    conn = ["--connect", f"udpin:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
+
+    st = _status(shell, *conn)
+    assert st["source"] == "vehicle" and st["connected"] and st["autopilot"] == flavour
+    assert st["armed"] is False and st["mission"] is None and st["plan_status"] is None
+    assert st["target_age_s"] is not None and st["target_age_s"] < 1.0  # the mock's car is on the same link
+
+    out = _ok(shell("arm", *conn))
+    assert out.startswith("armed") and len(out.splitlines()) == 1
+    assert "2 m accepted" in _ok(shell("takeoff", "--alt", "2", *conn))
+    st = _wait_status(shell, conn, lambda s: s["position_enu_m"] and s["position_enu_m"][2] > 1.7, 20.0, "2 m")
+    assert st["armed"] is True and st["landed_state"] in ("takeoff", "in_air")
+
+    screen = _ok(shell("status", *conn))
+    assert "armed      yes" in screen and "no service" in screen and len(screen.splitlines()) <= 12
+
+    assert _ok(shell("land", *conn)).startswith("landing")
+    st = _wait_status(shell, conn, lambda s: s["position_enu_m"][2] < 1.0, 20.0, "descent")
+    assert st["mode"] in ("AUTO.LAND", "LAND")
+
+
+def _vehicle_listener():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def _received_msgids(s: socket.socket) -> list[int]:
+    ids = []
+    while True:
+        try:
+            data = s.recv(65536)
+        except BlockingIOError:
+            return ids
+        if len(data) >= 10 and data[0] == 0xFD:  # MAVLink 2: msgid is bytes 7..9, little endian
+            ids.append(data[7] | data[8] << 8 | data[9] << 16)
+
+
+def test_bad_input_is_one_line_with_the_right_exit_code_and_nothing_reaches_the_vehicle(shell):
+    vehicle = _vehicle_listener()
+    port = vehicle.getsockname()[1]
+    out = ["--connect", f"udpout:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
+    cases = [
+        (["fly", *out], 2, "invalid choice"),
+        (["arm", "--connect", f"udpout:127.0.0.1:{port}:9", "--socket", out[3]], 2, "connection"),
+        (["arm", "--connect", "bogus"], 2, "connection"),
+        (["takeoff", "--alt", "-3", *out], 2, "--alt"),
+        (["takeoff", *out], 2, "--alt"),
+        (["arm", "--set", "planner.mpc.horizon=twenty", *out], 2, "planner.mpc.horizon"),
+        (["arm", "--config", os.path.join(shell.folder, "missing.yaml"), *out], 2, "cannot read config"),
+        (["chase", "--socket", out[3]], 1, "needs a running `chase run`"),
+    ]
+    for argv, code, words in cases:
+        p = shell(*argv)
+        assert p.returncode == code, (argv, p.returncode, p.stderr)
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("chase: error:") and words in lines[0], (argv, p.stderr)
+        assert p.stdout == ""
+    assert _received_msgids(vehicle) == []  # not even a heartbeat
+
+    # Unreachable: a heartbeat goes out (udpout peers learn us that way), but no command.
+    t0 = time.monotonic()
+    p = shell("arm", *out, "--timeout", "1.5")
+    assert p.returncode == 1, p.stderr
+    assert p.stderr.strip() == (f"chase: error: no vehicle heard on udpout:127.0.0.1:{port} within 1.5 s "
+                                "(is it running and sending to this port? check --connect)")
+    assert time.monotonic() - t0 < 15.0
+    assert COMMAND_LONG_ID not in _received_msgids(vehicle)
+    p = shell("status", "--connect", f"udpin:127.0.0.1:{_free_udp_port()}", "--timeout", "1", "--socket", out[3])
+    assert p.returncode == 1 and "no vehicle heard" in p.stderr and p.stderr.count("\n") == 1
+    vehicle.close()
+
+
+class ServiceProcess:
+    """`chase run` as a process; lines of stdout in a queue; SIGTERM then SIGKILL to stop."""
+
+    def __init__(self, args: list[str], env: dict) -> None:
+        self.stderr = tempfile.TemporaryFile(mode="w+")
+        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", *args], stdout=subprocess.PIPE,
+                                     stderr=self.stderr, text=True, env=env, start_new_session=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def wait_line(self, text: str, timeout_s: float) -> str:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            if text in line:
+                return line
+        self.stderr.seek(0)
+        raise AssertionError(f"chase run never printed {text!r} (exit {self.proc.poll()}): {self.stderr.read()[-2000:]}")
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15.0)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout=5.0)
+        return self.proc.returncode
+
+
+@pytest.fixture
+def service(shell):
+    procs: list[ServiceProcess] = []
+
+    def start(*args: str) -> ServiceProcess:
+        p = ServiceProcess(list(args), shell.env)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        p.stop()
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_operator_commands_go_through_a_running_chase_run_service(start_mock, shell, service, flavour):
+    port = _free_udp_port()
+    start_mock(port, autopilot=flavour)
+    sock = os.path.join(shell.folder, "chase.sock")
+    runs = os.path.join(shell.folder, "runs")
+    run = service("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "15", "--set", f"service.control_socket={sock}",
+                  "--set", f"log.runs_dir={runs}", "--set", "service.on_sigterm=land")
+    run.wait_line("chase run: ready", 20.0)
+    # --connect points nowhere: a command that bypassed the service would fail.
+    via = ["--socket", sock, "--connect", f"udpin:127.0.0.1:{_free_udp_port()}", "--timeout", "1"]
+
+    st = _wait_status(shell, via, lambda s: s.get("mission") == "connected", 10.0, "connected")
+    assert st["source"] == "service" and st["autopilot"] == flavour and st["armed"] is False
+
+    p = shell("takeoff", "--alt", "2", *via)  # refused by the service's mission: not armed yet
+    assert p.returncode == 1 and "refused" in p.stderr and p.stderr.count("\n") == 1
+    assert "chase service" in _ok(shell("arm", *via))
+    assert "chase service" in _ok(shell("takeoff", "--alt", "2", *via))
+    _wait_status(shell, via, lambda s: s["mission"] == "airborne" and s["position_enu_m"][2] > 1.7, 20.0, "airborne")
+
+    _ok(shell("chase", "--socket", sock))
+    st = _wait_status(shell, via, lambda s: s["mission"] == "chasing" and s["plan_status"] is not None, 10.0, "chasing")
+    assert st["plan_status"] in ("optimal", "soft") and st["target_freshness"] == "fresh"
+    screen = _ok(shell("status", *via))
+    assert "chasing" in screen and "last plan" in screen
+
+    assert "chase service" in _ok(shell("land", *via))
+    _wait_status(shell, via, lambda s: s["mission"] == "landing", 5.0, "landing")
+    assert run.stop() == 0
+    assert not os.path.exists(sock)  # the service removed its socket
+    folders = os.listdir(runs)
+    assert len(folders) == 1 and os.path.getsize(os.path.join(runs, folders[0], "cycles.csv")) > 1000
+    folder = os.path.join(runs, folders[0])
+
+    # The run folder feeds the analysis commands.
+    png = _ok(shell("plot", folder)).strip()
+    assert png == os.path.join(folder, "chase.png") and os.path.getsize(png) > 20_000
+    report = json.loads(_ok(shell("replay", folder, "--json")))
+    assert report["offset_source"] == "timesync" and report["replayed"] > 10
+    # Real time: a replayed plan may differ by a solve that ran late, not by the estimates.
+    assert report["x0_delta_max_m"] < 0.01, report
