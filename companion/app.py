@@ -26,11 +26,12 @@ from companion.loop import ChaseLoop, Truth
 from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
 from companion.runlog import RunLog
-from link.ports import Autopilot, LinkError, TargetSource
+from link.ports import Autopilot, LinkError, NotReady, TargetSource
 
 _log = logging.getLogger("companion")
 
 STOP_WAIT_S = 30.0  # after a stop request with on_sigterm=land: longest wait for touchdown
+CONNECT_SLICE_S = 0.5  # connect waits this long at a time, then looks at stop requests
 AIRBORNE_MARGIN_M = 0.3  # "at take-off altitude" once within this of it
 
 
@@ -96,15 +97,31 @@ class App:
         return cls(cfg, clock, ap, car, runlog=runlog, notifier=notifier, truth=truth)
 
     # ------------------------------------------------------------------ life cycle
-    def connect(self, timeout_s: float) -> None:
-        """Wait for the vehicle (heartbeat, valid position, pre-arm ok); READY when it is there."""
-        self.autopilot.wait_ready(timeout_s)
+    def connect(self, timeout_s: float) -> bool:
+        """Wait for the vehicle (heartbeat, valid position, pre-arm ok); READY when it is there.
+
+        Waits in slices of `CONNECT_SLICE_S` so a stop request (SIGTERM while the vehicle
+        boots) ends the wait: returns False then. Raises `link.ports.NotReady` (naming what is
+        missing) after ``timeout_s`` (s).
+        """
+        deadline = self.clock.now() + timeout_s
+        while True:
+            try:
+                self.autopilot.wait_ready(max(0.0, min(CONNECT_SLICE_S, deadline - self.clock.now())))
+                break
+            except NotReady as exc:
+                if self.stop_requested:
+                    return False
+                if self.clock.now() >= deadline - 1e-9:
+                    missing = str(exc).rpartition(" s: ")[2]  # "no autopilot heartbeat", ...
+                    raise NotReady(f"vehicle not ready after {timeout_s:g} s: {missing}") from None
         self.loop.sync()
         self.ready = True
         tel = self.loop.telemetry
         self.notifier.ready(status=f"{self.mission.state.value}: {tel.flavour.value if tel.flavour else '?'} "
                                    f"autopilot, mode {tel.mode}")
         _log.info("vehicle ready (%s, mode %s)", tel.flavour.value if tel.flavour else "?", tel.mode)
+        return True
 
     def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
         """Run the loop until ``until()``, ``duration_s`` (s) or a stop request."""

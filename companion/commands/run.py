@@ -89,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
         previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
             print(f"chase run: connecting to {cfg.link.connect} (logs in {runlog.path})", flush=True)
-            app.connect(args.timeout)
+            if not app.connect(args.timeout):
+                print("chase run: stopped before the vehicle was ready", flush=True)
+                return 0
             tel = app.loop.telemetry
             print(f"chase run: ready ({tel.flavour.value if tel.flavour else '?'}, mode {tel.mode})", flush=True)
             try:

@@ -267,3 +267,22 @@ def test_car_stamps_map_the_cars_clock_by_the_smallest_transit_delay():
     no_sender = TargetObservation(t_s=7.0, t_arrival_s=7.0, t_sender_s=math.nan, position_enu_m=np.zeros(3),
                                   velocity_enu_m_s=np.zeros(3), heading_rad=0.0, source="x")
     assert mapper.stamp(no_sender) == 7.0
+
+
+def test_connect_names_what_is_missing_after_the_whole_timeout_and_sends_nothing():
+    app, clock, ap, car = make_app()
+    ap.heard = False
+    from link.ports import NotReady
+
+    with pytest.raises(NotReady, match="not ready after 2 s"):
+        app.connect(2.0)
+    assert clock.now() == pytest.approx(2.0, abs=0.02)
+    assert ap.commands == [] and ap.setpoints == [] and not app.ready
+
+
+def test_a_stop_request_ends_the_wait_for_the_vehicle():
+    app, clock, ap, car = make_app()
+    ap.heard = False
+    clock.add_ticker(lambda t: app.request_stop() if t >= 1.0 else None)
+    assert app.connect(30.0) is False
+    assert clock.now() < 2.0 and not app.ready
