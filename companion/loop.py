@@ -281,7 +281,9 @@ class ChaseLoop:
                 self.handle(ms.LinkLost(), now)
             return
         self.handle(ms.LinkUp(), now)
-        if tel.operator_took_over:
+        # The link's flag stays up until we take control again; it only means something while we
+        # command (else a flight after an earlier takeover would start in failsafe).
+        if tel.operator_took_over and ms.streams_setpoints(s):
             self.handle(ms.OperatorTookOver(), now)
         low = math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT
         if tel.autopilot_failsafe or low:

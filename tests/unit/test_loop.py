@@ -286,3 +286,20 @@ def test_a_stop_request_ends_the_wait_for_the_vehicle():
     clock.add_ticker(lambda t: app.request_stop() if t >= 1.0 else None)
     assert app.connect(30.0) is False
     assert clock.now() < 2.0 and not app.ready
+
+
+def test_after_a_takeover_and_landing_the_next_flight_is_not_in_failsafe():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=0.5)
+    ap.operator_set_mode("POSCTL")
+    app.run(duration_s=0.2)
+    assert app.mission.state is S.FAILSAFE
+    ap.land()  # the pilot lands; the vehicle disarms at touchdown
+    app.run(until=lambda: not ap.armed, duration_s=10.0)
+    app.run(duration_s=0.1)
+    assert app.mission.state is S.CONNECTED
+    ap.operator_set_mode("AUTO.LOITER")  # the pilot leaves LAND on the ground
+    app.arm()
+    app.run(duration_s=0.2)
+    assert app.mission.state is S.ARMED
