@@ -44,7 +44,7 @@ from link.ports import Autopilot, LandedState, LinkError, TargetObservation, Tar
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.planner import Planner
 from planner.setpoint import PlanSample, sample_plan
-from planner.types import PlanResult
+from planner.types import PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
 
@@ -52,6 +52,9 @@ LINK_TIMEOUT_S = 3.0  # no autopilot HEARTBEAT for this long: the link is lost (
 BATTERY_LOW_PCT = 15.0  # below this the autopilot's own battery failsafe is about to act
 CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is sought
 
+# chase sim's run.csv columns first (same meaning; quad_* are the vehicle estimate, car_* the ground
+# truth when a simulator gives it, else the car estimate), then the estimate, freshness, slack,
+# mission and timing of each planning step; truth_quad_* only in simulation.
 CYCLE_COLUMNS = RUN_COLUMNS + (
     "est_x",
     "est_y",
@@ -300,10 +303,11 @@ class ChaseLoop:
 
     def _entered(self, old: MissionState, new: MissionState, now: float) -> None:
         S = MissionState
-        if new in (S.HOLDING, S.CLIMBING) or (new is S.CHASING and old is S.AIRBORNE):
+        chase_start = new is S.CHASING and old in (S.AIRBORNE, S.LANDING, S.RETURNING)
+        if new in (S.HOLDING, S.CLIMBING) or chase_start:
             self._latch_hold(new)
-        if new is S.CHASING and old is S.AIRBORNE:
-            self.plan = None
+        if chase_start:
+            self.plan = None  # never stream a plan from before the pause
         if new is S.LANDING:
             self._command("land", self.autopilot.land)
         elif new is S.RETURNING:
@@ -397,7 +401,7 @@ class ChaseLoop:
         if plan is not None and abs(plan.t0_s - now) < 1e-9:
             pred = plan.prediction.p_m[-1] if plan.prediction is not None else (nan, nan)
             r.update(pred_x=pred[0], pred_y=pred[1], status=plan.status.value, hard_feasible=plan.hard_feasible,
-                     slack_used=not plan.hard_feasible, solve_ms=1e3 * plan.solve_time_s, iterations=plan.iterations,
+                     slack_used=plan.status is PlanStatus.SOFT, solve_ms=1e3 * plan.solve_time_s, iterations=plan.iterations,
                      x0_from_plan=plan.x0_from_plan)
         s = self.last_sample
         if s is not None and setpoint_kind(self.mission.state) is not SetpointKind.NONE:
