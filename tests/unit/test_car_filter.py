@@ -9,7 +9,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from estimation.car_filter import CarFilter, ctrv_process_noise, ctrv_transition, wrap_angle
+from estimation.car_filter import CarFilter
+from estimation.car_models import ctrv_process_noise, ctrv_transition, wrap_angle
 from estimation.config import CarFilterConfig, EstimationConfig
 from estimation.types import CarObservation, EstimationError, Freshness
 
