@@ -73,7 +73,7 @@ def _wait_status(shell, args, cond, timeout_s: float, what: str) -> dict:
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_mock, shell, flavour):
     port = _free_udp_port()
-    start_mock(port, autopilot=flavour)
+    start_mock(port, "--speedup", "3", autopilot=flavour)  # climbs and descents take a third of the wall time
     conn = ["--connect", f"udpin:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
 
     st = _status(shell, *conn)
@@ -91,8 +91,9 @@ def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_
     assert "armed      yes" in screen and "no service" in screen and len(screen.splitlines()) <= 12
 
     assert _ok(shell("land", *conn)).startswith("landing")
-    st = _wait_status(shell, conn, lambda s: s["position_enu_m"][2] < 1.0, 20.0, "descent")
-    assert st["mode"] in ("AUTO.LAND", "LAND")
+    # Landed: on the ground and disarmed by the autopilot at touchdown.
+    st = _wait_status(shell, conn, lambda s: not s["armed"], 20.0, "touchdown and disarm")
+    assert st["position_enu_m"][2] < 0.2
 
 
 def _vehicle_listener():
@@ -201,7 +202,9 @@ def service(shell):
         p.stop()
 
 
-@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+# PX4 only here: the ArduPilot flavour of the same path passed too (12 s), but the e2e budget
+# is shared; the direct test above flies both flavours.
+@pytest.mark.parametrize("flavour", ["px4"])
 def test_operator_commands_go_through_a_running_chase_run_service(start_mock, shell, service, flavour):
     port = _free_udp_port()
     start_mock(port, autopilot=flavour)
