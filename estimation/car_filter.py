@@ -45,7 +45,8 @@ from estimation.car_models import (
     wrap_angle,
 )
 from estimation.config import CarFilterConfig
-from estimation.types import CarEstimate, CarObservation, EstimationError, FilterCounters, Freshness
+from estimation.stamped_filter import StampedFilter
+from estimation.types import CarEstimate, CarObservation, Freshness
 
 _log = logging.getLogger("estimation")
 
@@ -56,7 +57,7 @@ def _finite_or_nan(value: float) -> bool:
     return not math.isinf(value)
 
 
-class CarFilter:
+class CarFilter(StampedFilter):
     """Tracks one car from time-stamped observations (see the module docstring).
 
     Parameters
@@ -65,25 +66,24 @@ class CarFilter:
         Model, noise, gate and staleness thresholds.
     """
 
+    _config_type = CarFilterConfig
+    _observation_type = CarObservation
+    _subject = "car"
+
     def __init__(self, cfg: CarFilterConfig) -> None:
-        if not isinstance(cfg, CarFilterConfig):
-            raise EstimationError(f"CarFilter: expected a CarFilterConfig, got {type(cfg).__name__}")
-        self._cfg = cfg
+        super().__init__(cfg)
         self._ctrv = cfg.model == "ctrv"
         n = 5 if self._ctrv else 4
         self._kf = ExtendedKalmanFilter(dim_x=n, dim_z=2) if self._ctrv else KalmanFilter(dim_x=n, dim_z=2)
         # Index k holds the squared-distance gate for a k-dimensional measurement.
         self._gate = [math.inf] + [float(chdtri(k, 1.0 - cfg.gate_probability)) for k in range(1, _MAX_MEAS_DIM + 1)]
-        self._counts = {name: 0 for name in FilterCounters.__dataclass_fields__}
         self.reset()
 
     # -- public interface -------------------------------------------------------------------
 
     def reset(self) -> None:
         """Forget the track (the counters are kept); the next measurement initialises."""
-        self._x: np.ndarray | None = None
-        self._P: np.ndarray | None = None
-        self._t_last_s = math.nan
+        super().reset()
         self._rejections = 0
         self._nis_avg = 1.0  # fading-memory mean of d2 / dim(z); 1 when the model fits
         self._t_maneuver_s = -math.inf  # last manoeuvre detection
@@ -91,59 +91,34 @@ class CarFilter:
         self._first: tuple[float, np.ndarray, float] | None = None  # awaiting a 2nd position
         self._heading: tuple[float, float] | None = None  # last measured body heading (t, rad)
 
-    @property
-    def config(self) -> CarFilterConfig:
-        return self._cfg
-
-    @property
-    def ready(self) -> bool:
-        """True once a measurement was accepted, so `estimate` can answer."""
-        return self._x is not None
-
-    @property
-    def last_measurement_t_s(self) -> float:
-        """Stamp (s) of the last accepted measurement; NaN before the first."""
-        return self._t_last_s
-
-    @property
-    def counters(self) -> FilterCounters:
-        """A snapshot of what happened to the measurements so far."""
-        return FilterCounters(**self._counts)
-
     def update(self, obs: CarObservation) -> bool:
         """Fuse one observation; True when accepted.
 
         Rejections (invalid values, out-of-order or duplicate stamps, gated outliers) are
         counted and leave the state exactly as it was.
         """
-        if not isinstance(obs, CarObservation):
-            raise EstimationError(f"CarFilter.update: expected a CarObservation, got {type(obs).__name__}")
+        self._check_observation(obs)
         sigma = self._position_sigma(obs)
         if sigma is None:
             self._counts["invalid"] += 1
             return False
-        if self._x is not None:
-            if obs.t_s == self._t_last_s:
-                self._counts["duplicates"] += 1
-                return False
-            if obs.t_s < self._t_last_s:
-                self._counts["out_of_order"] += 1
-                return False
-            if obs.t_s - self._t_last_s > self._cfg.lost_after_s:
-                self._initialise(obs, sigma, "track lost")
-                return True
-            if self._rejections >= self._cfg.reinit_after_rejections:
-                self._initialise(obs, sigma, f"{self._rejections} consecutive rejections")
-                return True
-            if self._first is not None:
-                # The track has one position and no velocity yet: start it properly now.
-                if obs.v_m_s is None:
-                    self._initialise_two_point(obs, sigma)
-                else:
-                    self._initialise(obs, sigma, "")
-                return True
-        else:
+        if self._x is None:
             self._initialise(obs, sigma, "")
+            return True
+        if self._stamp_rejected(obs.t_s):
+            return False
+        if obs.t_s - self._t_last_s > self._cfg.lost_after_s:
+            self._initialise(obs, sigma, "track lost")
+            return True
+        if self._rejections >= self._cfg.reinit_after_rejections:
+            self._initialise(obs, sigma, f"{self._rejections} consecutive rejections")
+            return True
+        if self._first is not None:
+            # The track has one position and no velocity yet: start it properly now.
+            if obs.v_m_s is None:
+                self._initialise_two_point(obs, sigma)
+            else:
+                self._initialise(obs, sigma, "")
             return True
         return self._fuse(obs, sigma)
 
@@ -155,12 +130,7 @@ class CarFilter:
         EstimationError
             Before the first accepted measurement, or for a non-finite ``t_s``.
         """
-        if self._x is None:
-            raise EstimationError("CarFilter.estimate: no car measurement accepted yet")
-        t_s = float(t_s)
-        if not math.isfinite(t_s):
-            raise EstimationError(f"CarFilter.estimate: t_s must be finite, got {t_s}")
-        dt = t_s - self._t_last_s
+        t_s, dt = self._query_time(t_s)
         x, P = self._predict(self._x, self._P, dt, self._q_scale)
         if self._ctrv:
             h, s, w = x[2], x[3], x[4]

@@ -32,14 +32,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from estimation.config import VehicleFilterConfig
-from estimation.types import (
-    N_VEHICLE_STATES,
-    EstimationError,
-    FilterCounters,
-    Freshness,
-    VehicleEstimate,
-    VehicleObservation,
-)
+from estimation.stamped_filter import StampedFilter
+from estimation.types import N_VEHICLE_STATES, Freshness, VehicleEstimate, VehicleObservation
 
 _log = logging.getLogger("estimation")
 
@@ -99,7 +93,7 @@ def _noise_polynomial(cfg: VehicleFilterConfig) -> np.ndarray:
     return C
 
 
-class VehicleFilter:
+class VehicleFilter(StampedFilter):
     """Smooths the vehicle's reported state and predicts it to query times (module docstring).
 
     Parameters
@@ -108,59 +102,29 @@ class VehicleFilter:
         Noise levels, gravity (must match the planner's model) and staleness thresholds.
     """
 
+    _config_type = VehicleFilterConfig
+    _observation_type = VehicleObservation
+    _subject = "vehicle"
+
     def __init__(self, cfg: VehicleFilterConfig) -> None:
-        if not isinstance(cfg, VehicleFilterConfig):
-            raise EstimationError(f"VehicleFilter: expected a VehicleFilterConfig, got {type(cfg).__name__}")
-        self._cfg = cfg
+        super().__init__(cfg)
         n = N_VEHICLE_STATES
         sig = np.array([cfg.pos_sigma_m, cfg.vel_sigma_m_s, cfg.tilt_sigma_rad, cfg.tilt_rate_sigma_rad_s] * 2)
         self._r_diag = np.concatenate([sig, [cfg.pos_sigma_m, cfg.vel_sigma_m_s]]) ** 2
         self._kf = KalmanFilter(dim_x=n, dim_z=n)
         self._kf.H = np.eye(n)
         self._kf.R = np.diag(self._r_diag)
-        self._counts = {name: 0 for name in FilterCounters.__dataclass_fields__}
         self.reset()
-
-    def reset(self) -> None:
-        """Forget the state (the counters are kept); the next measurement initialises."""
-        self._x: np.ndarray | None = None
-        self._P: np.ndarray | None = None
-        self._t_last_s = math.nan
-
-    @property
-    def config(self) -> VehicleFilterConfig:
-        return self._cfg
-
-    @property
-    def ready(self) -> bool:
-        """True once a measurement was accepted, so `estimate` can answer."""
-        return self._x is not None
-
-    @property
-    def last_measurement_t_s(self) -> float:
-        """Stamp (s) of the last accepted measurement; NaN before the first."""
-        return self._t_last_s
-
-    @property
-    def counters(self) -> FilterCounters:
-        """A snapshot of what happened to the measurements so far (``gated`` stays 0)."""
-        return FilterCounters(**self._counts)
 
     def update(self, obs: VehicleObservation) -> bool:
         """Fuse one observation; True when accepted (rejections leave the state unchanged)."""
-        if not isinstance(obs, VehicleObservation):
-            raise EstimationError(f"VehicleFilter.update: expected a VehicleObservation, got {type(obs).__name__}")
+        self._check_observation(obs)
         z = obs.state_vector()
         if not (math.isfinite(obs.t_s) and np.isfinite(z).all()):
             self._counts["invalid"] += 1
             return False
-        if self._x is not None:
-            if obs.t_s == self._t_last_s:
-                self._counts["duplicates"] += 1
-                return False
-            if obs.t_s < self._t_last_s:
-                self._counts["out_of_order"] += 1
-                return False
+        if self._stamp_rejected(obs.t_s):
+            return False
         if self._x is None or obs.t_s - self._t_last_s > self._cfg.lost_after_s:
             if self._x is not None:
                 self._counts["reinitialised"] += 1
@@ -184,12 +148,7 @@ class VehicleFilter:
         EstimationError
             Before the first accepted measurement, or for a non-finite ``t_s``.
         """
-        if self._x is None:
-            raise EstimationError("VehicleFilter.estimate: no vehicle measurement accepted yet")
-        t_s = float(t_s)
-        if not math.isfinite(t_s):
-            raise EstimationError(f"VehicleFilter.estimate: t_s must be finite, got {t_s}")
-        dt = t_s - self._t_last_s
+        t_s, dt = self._query_time(t_s)
         x, P = self._predict(dt)
         x.setflags(write=False)
         P.setflags(write=False)
