@@ -14,6 +14,7 @@ autopilot's own offboard-loss behaviour applies) — and flushes the logs.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -26,7 +27,9 @@ from companion.loop import ChaseLoop, Truth
 from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
 from companion.runlog import RunLog
+from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LinkError, NotReady, TargetSource
+from link.target_sources import open_mavlink_car
 
 _log = logging.getLogger("companion")
 
@@ -37,6 +40,27 @@ AIRBORNE_MARGIN_M = 0.3  # "at take-off altitude" once within this of it
 
 class AppError(ChaseError):
     """An operator action that does not apply now (e.g. chase while on the ground)."""
+
+
+class KeepAliveClock:
+    """The run's clock as the link sees it: every sleep also calls ``ping(now_s)``.
+
+    A command that waits for its ACK and the new mode (entering offboard: the pre-stream plus
+    a heartbeat, ~3.5 s) blocks the loop longer than ``WatchdogSec=2``; the process is alive
+    and working, so the watchdog is fed from the waits too (the `Notifier` rate-limits it).
+    """
+
+    def __init__(self, clock, ping: Callable[[float], object] | None = None) -> None:
+        self.clock = clock
+        self.ping = ping
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def sleep(self, duration_s: float) -> None:
+        self.clock.sleep(duration_s)
+        if self.ping is not None:
+            self.ping(self.clock.now())
 
 
 class App:
@@ -78,23 +102,21 @@ class App:
              truth: Callable[[float], Truth] | None = None, unix_time_s: float | None = None) -> "App":
         """Open the MAVLink links named by ``cfg.link`` (the car on the vehicle's link unless
         ``link.target`` names another); the raw traffic goes to the run's ``flight.tlog``."""
-        import dataclasses
-
-        from link.mavlink_autopilot import MavlinkAutopilot
-        from link.target_sources import open_mavlink_car
-
         link = cfg.link
         if runlog is not None and cfg.log.tlog and not link.tlog_path:
             link = dataclasses.replace(link, tlog_path=str(runlog.tlog_path))
         unix = time.time() if unix_time_s is None else unix_time_s
-        ap = MavlinkAutopilot(link, clock, unix_time_s=unix)
+        link_clock = KeepAliveClock(clock)
+        ap = MavlinkAutopilot(link, link_clock, unix_time_s=unix)
         try:
-            car = open_mavlink_car(link, clock, origin_fn=lambda: ap.origin, autopilot_connection=ap.conn,
+            car = open_mavlink_car(link, link_clock, origin_fn=lambda: ap.origin, autopilot_connection=ap.conn,
                                    unix_time_s=unix)
         except (LinkError, OSError):
             ap.close()
             raise
-        return cls(cfg, clock, ap, car, runlog=runlog, notifier=notifier, truth=truth)
+        app = cls(cfg, clock, ap, car, runlog=runlog, notifier=notifier, truth=truth)
+        link_clock.ping = app._keep_alive
+        return app
 
     # ------------------------------------------------------------------ life cycle
     def connect(self, timeout_s: float) -> bool:
@@ -167,6 +189,10 @@ class App:
             if self.runlog is not None:
                 self.runlog.close()
             self.notifier.close()
+
+    def _keep_alive(self, now_s: float) -> None:
+        if self.ready and self.loop.healthy_cycle():
+            self.notifier.watchdog(now_s)
 
     def _after_cycle(self) -> None:
         if self.control is not None:

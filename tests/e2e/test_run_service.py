@@ -85,6 +85,7 @@ class FakeSystemd:
         self.sock.bind(str(path))
         self.sock.settimeout(0.1)
         self.messages: list[str] = []
+        self.arrivals: list[float] = []  # time.monotonic() of each message
         self._stop = False
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
@@ -93,6 +94,7 @@ class FakeSystemd:
         while not self._stop:
             try:
                 self.messages.append(self.sock.recv(4096).decode())
+                self.arrivals.append(time.monotonic())
             except socket.timeout:
                 continue
             except OSError:
@@ -134,7 +136,8 @@ def test_run_auto_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, 
     mock = None
     try:
         svc.wait_line("connecting", 10.0)
-        mock = start_mock(port, "--scenario", "circle", autopilot=autopilot)
+        # 1 Hz heartbeats like a real autopilot: mode and arming confirmations then take up to 1 s each
+        mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", autopilot=autopilot)
         svc.wait_line("ready", 15.0)
         svc.wait_line("chasing", 20.0)
         status = subprocess.run([sys.executable, "-m", "companion.cli", "status", "--json", "--socket",
@@ -160,6 +163,11 @@ def test_run_auto_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, 
     assert any("WATCHDOG=1" in m for m in msgs)
     assert any("STATUS=chasing" in m for m in msgs)
     assert any("STOPPING=1" in m for m in msgs)
+    # WatchdogSec=2: fed all the way from READY to STOPPING, through take-off and the offboard switch
+    ready = next(i for i, m in enumerate(msgs) if "READY=1" in m)
+    stopping = next(i for i, m in enumerate(msgs) if "STOPPING=1" in m)
+    pings = [notify.arrivals[i] for i in range(ready, stopping + 1) if "WATCHDOG=1" in msgs[i] or i in (ready, stopping)]
+    assert max(b - a for a, b in zip(pings, pings[1:])) < 1.5
 
 
 def _run_once(args: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProcess:

@@ -303,3 +303,15 @@ def test_after_a_takeover_and_landing_the_next_flight_is_not_in_failsafe():
     app.arm()
     app.run(duration_s=0.2)
     assert app.mission.state is S.ARMED
+
+
+def test_the_watchdog_is_fed_while_a_command_waits_through_the_link_clock(tmp_path):
+    from companion.app import KeepAliveClock
+
+    pings = []
+    clock = SimClock(tick_s=0.005)
+    wrapped = KeepAliveClock(clock, ping=pings.append)
+    for _ in range(10):
+        wrapped.sleep(0.5)  # what a command's ACK wait does
+    assert wrapped.now() == clock.now() == pytest.approx(5.0)
+    assert pings == pytest.approx([0.5 * (k + 1) for k in range(10)])
