@@ -23,6 +23,9 @@ from link.ports import (
     NotReady,
     OperatorTookOver,
     Telemetry,
+    check_scalar,
+    check_takeoff_alt_m,
+    check_vector3,
 )
 
 _MODES = {
@@ -135,12 +138,11 @@ class FakeAutopilot:
         self.in_control = False
 
     def takeoff(self, alt_m: float) -> None:
-        if isinstance(alt_m, bool) or not isinstance(alt_m, (int, float)) or not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
-            raise InvalidSetpoint(f"takeoff altitude must be in [0.5, 500] m, got {alt_m!r}")
+        alt_m = check_takeoff_alt_m(alt_m)
         if not self.armed:
             raise NotReady("takeoff needs an armed vehicle")
         self._cmd("takeoff")
-        self._takeoff_alt_m = float(alt_m)
+        self._takeoff_alt_m = alt_m
         self.mode = self._modes["takeoff"]
 
     def _set_mode(self, role: str) -> None:
@@ -172,19 +174,14 @@ class FakeAutopilot:
 
     def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
                       yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
-        fields = {}
-        for key, name, value in (("p", "position_enu_m", position_enu_m), ("v", "velocity_enu_m_s", velocity_enu_m_s),
-                                 ("a", "accel_enu_m_s2", accel_enu_m_s2)):
-            if value is not None:
-                arr = np.asarray(value, dtype=float)
-                if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-                    raise InvalidSetpoint(f"{name} must be 3 finite numbers (ENU), got {value!r}")
-                fields[key] = arr.copy()
-        for key, name, value in (("yaw", "yaw_rad", yaw_rad), ("yaw_rate", "yaw_rate_rad_s", yaw_rate_rad_s)):
-            if value is not None:
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise InvalidSetpoint(f"{name} must be a finite number, got {value!r}")
-                fields[key] = float(value)
+        checked = {
+            "p": check_vector3("position_enu_m", position_enu_m),
+            "v": check_vector3("velocity_enu_m_s", velocity_enu_m_s),
+            "a": check_vector3("accel_enu_m_s2", accel_enu_m_s2),
+            "yaw": check_scalar("yaw_rad", yaw_rad),
+            "yaw_rate": check_scalar("yaw_rate_rad_s", yaw_rate_rad_s),
+        }
+        fields = {key: value for key, value in checked.items() if value is not None}
         if not fields:
             raise InvalidSetpoint("a setpoint needs at least one field")
         if self.operator_took_over:

@@ -43,6 +43,9 @@ from link.ports import (
     NotReady,
     OperatorTookOver,
     Telemetry,
+    check_scalar,
+    check_takeoff_alt_m,
+    check_vector3,
 )
 from link.signing import load_signing_key
 from link.timesync import TimeSync
@@ -158,23 +161,6 @@ def setpoint_type_mask(position: bool, velocity: bool, accel: bool, yaw: bool, y
     if not yaw_rate:
         mask |= IGNORE_YAW_RATE
     return mask
-
-
-def _vec3(name: str, value) -> np.ndarray | None:
-    if value is None:
-        return None
-    v = np.asarray(value, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise InvalidSetpoint(f"{name} must be 3 finite numbers (ENU), got {value!r}")
-    return v
-
-
-def _scalar(name: str, value) -> float | None:
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):
-        raise InvalidSetpoint(f"{name} must be a finite number, got {value!r}")
-    return float(value)
 
 
 class MavlinkAutopilot:
@@ -463,8 +449,7 @@ class MavlinkAutopilot:
 
         PX4: NAV_TAKEOFF with param7 AMSL (home + alt). ArduPilot: in GUIDED, param7 relative.
         """
-        if isinstance(alt_m, bool) or not isinstance(alt_m, (int, float)) or not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
-            raise InvalidSetpoint(f"takeoff altitude must be in [0.5, 500] m, got {alt_m!r}")
+        alt_m = check_takeoff_alt_m(alt_m)
         self._require_autopilot()
         if not self.armed:
             raise NotReady("takeoff needs an armed vehicle")
@@ -476,7 +461,7 @@ class MavlinkAutopilot:
         else:
             if self.mode != self._modes.offboard:
                 self.set_mode(self._modes.offboard)
-            self.command(MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, nan, 0.0, 0.0, float(alt_m))
+            self.command(MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, nan, 0.0, 0.0, alt_m)
 
     def _leave_control(self, mode_role: str) -> None:
         self._require_autopilot()
@@ -522,11 +507,11 @@ class MavlinkAutopilot:
         Raises InvalidSetpoint (nothing sent) for no field / bad shape / non-finite values,
         OperatorTookOver once the mode was changed under us (until start_offboard again).
         """
-        p = _vec3("position_enu_m", position_enu_m)
-        v = _vec3("velocity_enu_m_s", velocity_enu_m_s)
-        a = _vec3("accel_enu_m_s2", accel_enu_m_s2)
-        yaw = _scalar("yaw_rad", yaw_rad)
-        yaw_rate = _scalar("yaw_rate_rad_s", yaw_rate_rad_s)
+        p = check_vector3("position_enu_m", position_enu_m)
+        v = check_vector3("velocity_enu_m_s", velocity_enu_m_s)
+        a = check_vector3("accel_enu_m_s2", accel_enu_m_s2)
+        yaw = check_scalar("yaw_rad", yaw_rad)
+        yaw_rate = check_scalar("yaw_rate_rad_s", yaw_rate_rad_s)
         if p is None and v is None and a is None and yaw is None and yaw_rate is None:
             raise InvalidSetpoint("a setpoint needs at least one field")
         if self.operator_took_over:

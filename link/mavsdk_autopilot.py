@@ -19,8 +19,6 @@ import logging
 import math
 import threading
 
-import numpy as np
-
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.offboard import (
@@ -50,6 +48,9 @@ from link.ports import (
     NotReady,
     OperatorTookOver,
     Telemetry,
+    check_scalar,
+    check_takeoff_alt_m,
+    check_vector3,
 )
 
 _log = logging.getLogger("link")
@@ -231,12 +232,11 @@ class MavsdkAutopilot:
         self._call(self._action.kill() if force else self._action.disarm(), self._timeout_s, "disarm")
 
     def takeoff(self, alt_m: float) -> None:
-        if isinstance(alt_m, bool) or not isinstance(alt_m, (int, float)) or not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
-            raise InvalidSetpoint(f"takeoff altitude must be in [0.5, 500] m, got {alt_m!r}")
+        alt_m = check_takeoff_alt_m(alt_m)
         self._require()
         if not self._value("armed"):
             raise NotReady("takeoff needs an armed vehicle")
-        self._call(self._action.set_takeoff_altitude(float(alt_m)), self._timeout_s, "set_takeoff_altitude")
+        self._call(self._action.set_takeoff_altitude(alt_m), self._timeout_s, "set_takeoff_altitude")
         self._call(self._action.takeoff(), self._timeout_s, "takeoff")
 
     def _leave(self, coro, what: str) -> None:
@@ -288,15 +288,12 @@ class MavsdkAutopilot:
         vecs = {}
         for name, value in (("position_enu_m", position_enu_m), ("velocity_enu_m_s", velocity_enu_m_s),
                             ("accel_enu_m_s2", accel_enu_m_s2)):
-            if value is not None:
-                v = np.asarray(value, dtype=float)
-                if v.shape != (3,) or not np.all(np.isfinite(v)):
-                    raise InvalidSetpoint(f"{name} must be 3 finite numbers (ENU), got {value!r}")
+            v = check_vector3(name, value)
+            if v is not None:
                 vecs[name] = enu_to_ned(v)
         if yaw_rate_rad_s is not None:
             raise InvalidSetpoint("MAVSDK NED offboard setpoints take an absolute yaw, not a yaw rate")
-        if yaw_rad is not None and (isinstance(yaw_rad, bool) or not isinstance(yaw_rad, (int, float)) or not math.isfinite(yaw_rad)):
-            raise InvalidSetpoint(f"yaw_rad must be a finite number, got {yaw_rad!r}")
+        yaw_rad = check_scalar("yaw_rad", yaw_rad)
         if not vecs:
             raise InvalidSetpoint("a MAVSDK setpoint needs a position, velocity or acceleration")
         if self.operator_took_over:

@@ -79,6 +79,34 @@ class OperatorTookOver(LinkError):
     """The mode was changed by RC/GCS while we were in control: we stop commanding."""
 
 
+# --------------------------------------------------------------------------------------- input checks
+# The port's rules for arguments, one copy for every adapter: a failed check sends nothing.
+def check_takeoff_alt_m(alt_m) -> float:
+    """``alt_m`` as a float, or `InvalidSetpoint` unless it is a number in [0.5, 500] m."""
+    if isinstance(alt_m, bool) or not isinstance(alt_m, (int, float)) or not (math.isfinite(alt_m) and 0.5 <= alt_m <= 500.0):
+        raise InvalidSetpoint(f"takeoff altitude must be in [0.5, 500] m, got {alt_m!r}")
+    return float(alt_m)
+
+
+def check_vector3(name: str, value) -> np.ndarray | None:
+    """A setpoint vector as a float (3,) copy (None stays None), or `InvalidSetpoint` naming it."""
+    if value is None:
+        return None
+    v = np.array(value, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise InvalidSetpoint(f"{name} must be 3 finite numbers (ENU), got {value!r}")
+    return v
+
+
+def check_scalar(name: str, value) -> float | None:
+    """A setpoint scalar as a float (None stays None), or `InvalidSetpoint` unless finite."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):
+        raise InvalidSetpoint(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
 # --------------------------------------------------------------------------------------- values
 class Flavour(str, enum.Enum):
     """Which autopilot dialect and mode table applies (from HEARTBEAT.autopilot)."""
