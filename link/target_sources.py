@@ -57,10 +57,7 @@ def observation_from_message(d, origin: GeodeticOrigin | None, source: str) -> T
                                  d.heading_enu_rad, source)
     if origin is None:
         return None
-    if isinstance(d, M.FollowTarget):
-        p = geodetic_to_enu(d.lat_deg, d.lon_deg, d.alt_msl_m, origin)
-        return TargetObservation(d.t_arrival_s, d.t_arrival_s, d.t_sender_s, p, d.velocity_enu_m_s, d.heading_enu_rad, source)
-    if isinstance(d, M.GlobalPosition):
+    if isinstance(d, (M.FollowTarget, M.GlobalPosition)):
         p = geodetic_to_enu(d.lat_deg, d.lon_deg, d.alt_msl_m, origin)
         return TargetObservation(d.t_arrival_s, d.t_arrival_s, d.t_sender_s, p, d.velocity_enu_m_s, d.heading_enu_rad, source)
     return None
