@@ -94,7 +94,6 @@ class Planner:
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
         x0, from_plan = self.initial_state(t_s, x_measured)
-        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
         prediction = self.predictor.predict(t_s)
         reference = self.reference(x0, prediction)
         car_now = prediction.p_m[0]
@@ -105,7 +104,7 @@ class Planner:
             hard = sol.max_slack <= SLACK_TOL
             result = PlanResult(
                 t0_s=t_s,
-                dt_s=dt,
+                dt_s=self.cfg.mpc.dt_s,
                 status=PlanStatus.OPTIMAL if hard else PlanStatus.SOFT,
                 hard_feasible=hard,
                 solve_time_s=sol.solve_time_s,
@@ -161,7 +160,6 @@ class Planner:
             reference=reference,
             prediction=prediction,
         )
-
 
     def hold(self, t_s: float, x0: np.ndarray) -> PlanResult:
         """A HOLD plan at ``x0`` (for the companion when it has nothing to chase)."""

@@ -60,7 +60,7 @@ class PlanStatus(str, enum.Enum):
 class PlanResult:
     """One planning cycle's outcome: never None, never NaN.
 
-    ``states_m`` (N+1, 10) and ``inputs`` (N, 3) are the plan at ``t0_s + k*dt_s``.
+    ``states`` (N+1, 10) and ``inputs`` (N, 3) are the plan at ``t0_s + k*dt_s``.
     """
 
     t0_s: float
