@@ -360,8 +360,6 @@ _DECODERS = {
     "STATUSTEXT": _statustext,
 }
 
-DECODED_TYPES = frozenset(_DECODERS)
-
 
 class Decoder:
     """Parsed message -> validated dataclass, counting what it drops.

@@ -7,13 +7,10 @@ packet is refused by the codec and counted (`link.codec.CodecStats.signature_rej
 from __future__ import annotations
 
 import hashlib
-import logging
 import string
 from pathlib import Path
 
 from link.ports import LinkConfigError
-
-_log = logging.getLogger("link")
 
 # Signing timestamps count 10 us units since 2015-01-01 00:00:00 UTC.
 SIGNING_EPOCH_UNIX_S = 1420070400.0

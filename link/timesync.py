@@ -10,14 +10,11 @@ latency is half the median RTT.
 
 from __future__ import annotations
 
-import logging
 import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
-
-_log = logging.getLogger("link")
 
 NS_PER_S = 1_000_000_000
 

@@ -337,10 +337,3 @@ class TrackingMpc:
             "P": p_h, "c": self._c_hard.copy(), "A": a_h, "b": self._b_eq.copy(), "G": g_h,
             "h_u": self._hu_hard.copy(), "x_l": xl_h, "x_u": xu_h, "iu0": self._hiu[0].copy(),
         }
-
-    def terminal_polygon(self, car_p_m: np.ndarray, bf_radius_m: float) -> np.ndarray:
-        """Vertices (M, 2) of the terminal M-gon around ``car_p_m`` (for tests and plots)."""
-        sides = self.cfg.terminal_polygon_sides
-        ang = 2.0 * np.pi * (np.arange(sides) + 0.5) / sides
-        rad = bf_radius_m  # vertices on the circle, edges at the apothem
-        return np.asarray(car_p_m) + rad * np.stack([np.cos(ang), np.sin(ang)], axis=1)

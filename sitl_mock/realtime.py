@@ -7,15 +7,12 @@ period passes, so commands are answered within a few milliseconds.
 
 from __future__ import annotations
 
-import logging
 import math
 import select
 import time
 from typing import Callable
 
 from sitl_mock.world import MockWorld
-
-_log = logging.getLogger("sitl_mock")
 
 POLL_PERIOD_S = 0.005
 

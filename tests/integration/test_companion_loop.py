@@ -14,7 +14,6 @@ from companion.config import ChaseConfig, ServiceConfig
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from companion.mission import MissionConfig, MissionState
 from link.mavlink_autopilot import MAV_CMD_DO_SET_MODE, MODE_TABLES
-from link.ports import Flavour
 from sitl_mock.scenarios import make_scenario
 
 S = MissionState
