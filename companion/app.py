@@ -267,27 +267,44 @@ class App:
             self.start_chase()
 
     def status(self) -> dict:
-        """One screen of state: mode, armed, position, target freshness, last plan, mission."""
+        """One screen of state: mode, armed, position, target freshness, last plan, mission.
+
+        The keys of `companion.operator.direct_status` (what ``chase status`` prints without a
+        service) plus the service's own: ``mission``, ``in_control``, ``target_freshness``,
+        ``plan_solve_ms`` and the loop's counters. Unknown vectors are None, never NaN.
+        """
         tel = self.loop.telemetry
         now = self.clock.now()
         plan = self.loop.plan
         age = self.loop.target_age_s(now)
         stats = self.loop.stats
-        out = {
+        car = self.loop.car.estimate(now) if self.loop.car.ready else None
+        battery = tel.battery_remaining_pct if tel is not None else math.nan
+        return {
+            "source": "service",
             "t_s": now,
             "mission": self.mission.state.value,
             "connected": bool(tel is not None and tel.connected),
             "autopilot": tel.flavour.value if tel is not None and tel.flavour else None,
             "mode": tel.mode if tel is not None else "",
             "armed": bool(tel is not None and tel.armed),
+            "landed_state": tel.landed_state.name.lower() if tel is not None else None,
             "in_control": bool(tel is not None and tel.in_control),
-            "position_enu_m": [float(v) for v in tel.position_enu_m] if tel is not None else None,
-            "target_age_s": age if math.isfinite(age) else None,
-            "target_freshness": self.loop.car.estimate(now).freshness.value if self.loop.car.ready else "none",
+            "position_enu_m": _vec(tel.position_enu_m) if tel is not None else None,
+            "velocity_enu_m_s": _vec(tel.velocity_enu_m_s) if tel is not None else None,
+            "battery_remaining_pct": float(battery) if math.isfinite(battery) else None,
+            "target_age_s": round(age, 3) if math.isfinite(age) else None,
+            "target_freshness": car.freshness.value if car is not None else "none",
+            "target_position_enu_m": _vec([car.p_m[0], car.p_m[1], 0.0]) if car is not None else None,
             "plan_status": plan.status.value if plan is not None else None,
             "plan_solve_ms": 1e3 * plan.solve_time_s if plan is not None else None,
             "cycles": stats.cycles,
             "late_cycles": stats.late_cycles,
             "setpoints_sent": stats.setpoints_sent,
         }
-        return out
+
+
+def _vec(v) -> list | None:
+    """A vector as a JSON-ready list (mm resolution), None when any component is unknown."""
+    values = [float(x) for x in v]
+    return [round(x, 3) for x in values] if all(math.isfinite(x) for x in values) else None

@@ -1,12 +1,15 @@
 """`chase run` as a process against `chase mock` as a process, as an operator or systemd runs them.
 
 Real time on loopback UDP: the service listens (udpin) before the mock starts sending to it.
+One flight starts with ``--auto``, the other with the operator commands (``chase arm``,
+``takeoff``, ``chase``, ``status --json``) through the service's control socket.
 A fake ``NOTIFY_SOCKET`` (an AF_UNIX datagram socket) records what the service tells systemd.
 Every wait has a hard timeout; each test stays well under 40 s.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import signal
@@ -122,27 +125,42 @@ def _service(port, runs, sockets_dir, notify_path, *extra) -> Service:
                     *extra], env)
 
 
-@pytest.mark.parametrize("autopilot, action, stopped_in", [
-    ("px4", "land", "connected"),  # landed and disarmed by the autopilot
-    ("ardupilot", "hold", "airborne"),  # LOITER, still in the air
+def _operator(sockets_dir, *args) -> subprocess.CompletedProcess:
+    """`chase ARGS --socket ...`: an operator command to the running service."""
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args, "--socket", str(sockets_dir / "ctl.sock")],
+                          capture_output=True, text=True, timeout=15.0)
+
+
+@pytest.mark.parametrize("autopilot, how, action, stopped_in", [
+    ("px4", "auto", "land", "connected"),  # run --auto; SIGTERM lands, the autopilot disarms
+    ("ardupilot", "commands", "hold", "airborne"),  # chase arm/takeoff/chase; SIGTERM holds (LOITER)
 ])
-def test_run_auto_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, action, stopped_in, tmp_path,
-                                                                     sockets_dir, notify_socket, start_mock):
+def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, action, stopped_in, tmp_path,
+                                                                sockets_dir, notify_socket, start_mock):
     notify_path, notify = notify_socket
     port = _free_udp_port()
     runs = tmp_path / "runs"
     t0 = time.monotonic()
-    svc = _service(port, runs, sockets_dir, notify_path, "--auto", "--set", f"service.on_sigterm={action}")
+    extra = ["--auto"] if how == "auto" else []
+    svc = _service(port, runs, sockets_dir, notify_path, *extra, "--set", f"service.on_sigterm={action}")
     mock = None
     try:
         svc.wait_line("connecting", 10.0)
         # 1 Hz heartbeats like a real autopilot: mode and arming confirmations then take up to 1 s each
         mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", autopilot=autopilot)
         svc.wait_line("ready", 15.0)
-        svc.wait_line("chasing", 20.0)
-        status = subprocess.run([sys.executable, "-m", "companion.cli", "status", "--json", "--socket",
-                                 str(sockets_dir / "ctl.sock")], capture_output=True, text=True, timeout=10.0)
-        time.sleep(1.0)  # chase a little longer in real time
+        if how == "auto":
+            svc.wait_line("chasing", 20.0)
+        else:
+            for cmd in (["arm"], ["takeoff", "--alt", "2"]):
+                res = _operator(sockets_dir, *cmd)
+                assert res.returncode == 0 and "done by the chase service" in res.stdout, res.stderr
+            deadline = time.monotonic() + 15.0
+            while (res := _operator(sockets_dir, "chase")).returncode != 0:  # refused until airborne
+                assert "cannot chase" in res.stderr and time.monotonic() < deadline, res.stderr
+                time.sleep(0.5)
+        time.sleep(1.0)  # chase a little in real time
+        status = _operator(sockets_dir, "status", "--json")
         svc.proc.send_signal(signal.SIGTERM)
         rc = svc.proc.wait(timeout=max(1.0, HARD_TIMEOUT_S - (time.monotonic() - t0)))
         line = svc.wait_line("stopped in", 2.0)
@@ -151,7 +169,9 @@ def test_run_auto_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, 
         if mock is not None:
             mock.stop()
     assert rc == 0, svc.stderr_text()
-    assert status.returncode == 0 and '"chasing"' in status.stdout, status.stderr  # through the control socket
+    assert status.returncode == 0, status.stderr
+    st = json.loads(status.stdout)
+    assert st["mission"] == "chasing" and st["armed"] and st["target_freshness"] == "fresh" and st["landed_state"] == "in_air"
     assert f"stopped in {stopped_in}" in line
     (run,) = list(runs.iterdir())
     assert {p.name for p in run.iterdir()} >= {"cycles.csv", "config.yaml", "flight.tlog"}

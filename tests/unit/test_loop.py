@@ -244,6 +244,10 @@ def test_status_reports_mode_armed_position_target_and_plan():
     assert st["mission"] == "chasing" and st["armed"] and st["mode"] == "OFFBOARD"
     assert st["target_freshness"] == "fresh" and st["target_age_s"] < 0.2
     assert st["plan_status"] in ("optimal", "soft") and len(st["position_enu_m"]) == 3
+    assert st["landed_state"] == "in_air" and st["source"] == "service" and len(st["target_position_enu_m"]) == 3
+    ap.position_valid = False
+    app.loop.sync()
+    assert app.status()["position_enu_m"] is None  # unknown, never NaN in JSON
 
 
 def test_ardupilot_flavour_chases_in_guided():
