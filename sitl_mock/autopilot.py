@@ -251,10 +251,7 @@ class Autopilot:
             params += [float(f["x"]), float(f["y"]), float(f["z"])]
         else:
             params += [float(f["param5"]), float(f["param6"]), float(f["param7"])]
-        result = self._command(cmd, params)
-        ack = Outgoing("COMMAND_ACK", {"command": cmd, "result": result, "progress": 0, "result_param2": 0,
-                                       "target_system": msg.src_sysid, "target_component": msg.src_compid})
-        return [ack]
+        return [_ack(msg, cmd, self._command(cmd, params))]
 
     def _command(self, cmd: int, p: list[float]) -> int:
         if cmd == codec.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -270,7 +267,7 @@ class Autopilot:
                 spec = self.flavour.from_do_set_mode(p[0], p[1], p[2])
             except ModeError as exc:
                 self._statustext(codec.MAV_SEVERITY_WARNING, f"mode change denied: {exc}"[:50])
-                return codec.MAV_RESULT_DENIED if self._is_px4 else codec.MAV_RESULT_FAILED
+                return self._denied()
             return self._set_mode(spec)
         if cmd == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not (math.isfinite(p[0]) and math.isfinite(p[1])):
@@ -288,7 +285,12 @@ class Autopilot:
         return codec.MAV_RESULT_UNSUPPORTED
 
     def _refused(self) -> int:
+        """A request that may succeed later (arm, mode switch, takeoff while not ready)."""
         return codec.MAV_RESULT_TEMPORARILY_REJECTED if self._is_px4 else codec.MAV_RESULT_FAILED
+
+    def _denied(self) -> int:
+        """A request that cannot succeed as sent (unknown mode, takeoff while disarmed)."""
+        return codec.MAV_RESULT_DENIED if self._is_px4 else codec.MAV_RESULT_FAILED
 
     def _cmd_arm(self, arm: bool, force: bool) -> int:
         if arm:
@@ -322,7 +324,7 @@ class Autopilot:
     def _cmd_takeoff(self, param7: float) -> int:
         if not self.armed:
             self._statustext(codec.MAV_SEVERITY_CRITICAL, "Takeoff denied: disarmed")
-            return codec.MAV_RESULT_DENIED if self._is_px4 else codec.MAV_RESULT_FAILED
+            return self._denied()
         if not self.ready():
             return self._refused()
         if self._is_px4:
@@ -368,11 +370,10 @@ class Autopilot:
             try:
                 result = self._set_mode(self.flavour.from_custom_mode(int(f["custom_mode"])))
             except ModeError:
-                result = codec.MAV_RESULT_DENIED if self._is_px4 else codec.MAV_RESULT_FAILED
+                result = self._denied()
         # PX4 turns SET_MODE into DO_SET_MODE and acks that; ArduPilot acks the message id (11).
         acked = codec.MAV_CMD_DO_SET_MODE if self._is_px4 else msg.msg_id
-        return [Outgoing("COMMAND_ACK", {"command": acked, "result": result, "progress": 0, "result_param2": 0,
-                                         "target_system": msg.src_sysid, "target_component": msg.src_compid})]
+        return [_ack(msg, acked, result)]
 
     # ------------------------------------------------------------------ setpoints
     def _on_local_setpoint(self, msg: Incoming) -> list[Outgoing]:
@@ -656,6 +657,12 @@ class Autopilot:
                 self._applied = _STALE
         else:
             self._apply_descent(truth, self._home_xy)
+
+
+def _ack(msg: Incoming, command: int, result: int) -> Outgoing:
+    """COMMAND_ACK of ``command`` with ``result``, addressed to the sender of ``msg``."""
+    return Outgoing("COMMAND_ACK", {"command": command, "result": result, "progress": 0, "result_param2": 0,
+                                    "target_system": msg.src_sysid, "target_component": msg.src_compid})
 
 
 def _masked_fields(f, mask: int):
