@@ -215,7 +215,10 @@ class CarTrajectory:
         )
 
     def sample(self, t_s) -> dict[str, np.ndarray]:
-        """States at many times (for plots and tests): arrays ``t_s, p_enu_m (n,2), v_enu_m_s, heading_rad``."""
+        """States at many times (for plots and tests).
+
+        Returns arrays ``t_s`` (n,), ``p_enu_m``, ``v_enu_m_s``, ``a_enu_m_s2`` (n, 2) and ``heading_rad`` (n,).
+        """
         ts = np.asarray(t_s, dtype=float).reshape(-1)
         states = [self.state(float(t)) for t in ts]
         return {
