@@ -15,7 +15,8 @@ from pymavlink.dialects.v20 import common
 from companion.clock import SimClock
 from link.config import LinkConfig
 from link.connection import MavlinkConnection, pipe_pair
-from link.mavlink_autopilot import MODE_TABLES, MavlinkAutopilot, px4_custom_mode, setpoint_type_mask
+from link.mavlink_autopilot import MavlinkAutopilot, setpoint_type_mask
+from link.modes import MODE_TABLES, px4_custom_mode
 from link.ports import (
     Autopilot,
     CommandDenied,
