@@ -13,7 +13,7 @@ from link.ports import LinkConfigError
 
 AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
 
-# What the companion needs, and at what rate (Hz). MAVLink message ids.
+# What the companion needs, and at what rate (Hz), by MAVLink message name.
 DEFAULT_STREAM_RATES_HZ = (
     ("LOCAL_POSITION_NED", 50.0),
     ("ATTITUDE", 50.0),
