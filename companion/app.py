@@ -204,6 +204,12 @@ class App:
             self.notifier.watchdog(self.clock.now())
 
     # ------------------------------------------------------------------ operator actions
+    def _after_command(self) -> None:
+        # A command waits for its ACK (seconds, through the clock): catch up on what arrived
+        # and restart the schedule, so the wait is not counted as late cycles.
+        self.loop.sync()
+        self.loop.resync()
+
     def _require(self, states, what: str) -> None:
         self.loop.sync()
         if self.mission.state not in states:
@@ -213,18 +219,18 @@ class App:
         """Arm on the ground (ArduPilot: GUIDED first)."""
         self._require((MissionState.CONNECTED,), "arm")
         self.autopilot.arm()
-        self.loop.sync()
+        self._after_command()
 
     def disarm(self, force: bool = False) -> None:
         self._require(ms.ARMED_STATES | {MissionState.FAILSAFE}, "disarm")
         self.autopilot.disarm(force=force)
-        self.loop.sync()
+        self._after_command()
 
     def takeoff(self, alt_m: float) -> None:
         """Take off to ``alt_m`` (m above home); returns once the autopilot accepted it."""
         self._require((MissionState.ARMED,), "take off")
         self.autopilot.takeoff(alt_m)
-        self.loop.sync()
+        self._after_command()
 
     def wait_airborne(self, alt_m: float, timeout_s: float) -> None:
         """Run the loop until airborne within `AIRBORNE_MARGIN_M` of ``alt_m`` above home."""
@@ -245,6 +251,7 @@ class App:
         self._require(IN_AIR_STATES, "hold")
         self.loop.handle(ms.HoldRequested())
         self.autopilot.hold()
+        self._after_command()
 
     def return_to_launch(self) -> None:
         self._require(IN_AIR_STATES, "return")

@@ -19,7 +19,9 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
 ``time_budget_s`` (a late solve falls back to the shifted plan), so the stream never waits for
 more than one solve. A cycle that starts after its slot is counted in `LoopStats.late_cycles`
-and the schedule restarts from now: no burst of catch-up setpoints, no skipped send.
+and the schedule restarts from now: no burst of catch-up setpoints, no skipped send. Commands
+that wait for an autopilot's confirmation (arming, mode changes) restart the schedule instead of
+counting as late: the stream is not running then (on the ground, or the autopilot leads).
 """
 
 from __future__ import annotations
@@ -336,6 +338,8 @@ class ChaseLoop:
         except LinkError as exc:
             self._c["command_errors"] += 1
             _log.error("%s failed: %s", what, exc)
+        finally:
+            self.resync()  # a mode change waits for its confirmation: not a late cycle
 
     # ------------------------------------------------------------------ plan and stream
     def _plan(self, now: float) -> None:
