@@ -12,8 +12,9 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
 3. every planning step, in the states that stream the MPC (``chase``, ``prediction``): give the
    planner the car estimate at now and the vehicle estimate at now, and plan;
 4. stream one setpoint per cycle while `setpoint_kind` says so: the latest plan sampled at
-   ``now + link latency`` (position, velocity, ``g*tilt`` acceleration, held yaw), or the
-   latched hold / climb point;
+   ``now + link latency + period/2`` (position, velocity, ``g*tilt`` acceleration, held yaw;
+   the half period centres the autopilot's hold of the setpoint), or the latched hold / climb
+   point;
 5. log every planning step to the `RunLog`.
 
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
@@ -360,7 +361,12 @@ class ChaseLoop:
         kind = setpoint_kind(self.mission.state)
         yaw = self.hold_yaw_rad
         if kind in (SetpointKind.CHASE, SetpointKind.PREDICTION) and self.plan is not None:
-            s = sample_plan(self.plan, now + self.latency_s(), self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
+            # The autopilot holds each setpoint for one period after it arrives: the plan's
+            # state in the middle of that interval is the zero-order hold with the least error
+            # (circle over MAVLink, both flavours: max 0.017 m whatever the cycle's phase against
+            # the autopilot's loop, against 0.015-0.027 m sampling at arrival).
+            t_s = now + self.latency_s() + 0.5 * self.period_s
+            s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
             self.last_sample = s
             self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
             return
