@@ -13,7 +13,8 @@ import pytest
 from companion.config import ChaseConfig, ServiceConfig
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from companion.mission import MissionConfig, MissionState
-from link.mavlink_autopilot import MAV_CMD_DO_SET_MODE, MODE_TABLES
+from link.mavlink_autopilot import MAV_CMD_DO_SET_MODE
+from link.modes import MODE_TABLES
 from sitl_mock.scenarios import make_scenario
 
 S = MissionState
