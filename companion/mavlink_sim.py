@@ -24,7 +24,7 @@ import numpy as np
 from companion.app import App
 from companion.clock import SimClock
 from companion.config import ChaseConfig
-from companion.loop import Truth
+from companion.loop import CYCLE_COLUMNS, Truth
 from companion.metrics import TrackingSummary, tracking_summary
 from companion.notify import Notifier
 from companion.runlog import RunLog
@@ -121,8 +121,6 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     rows: list[dict] = []
     try:
         if out_dir is not None:
-            from companion.loop import CYCLE_COLUMNS
-
             runlog = RunLog(out_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
             runlog.write_config(cfg)
         clock.add_ticker(world.step_to)
