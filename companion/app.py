@@ -23,7 +23,7 @@ from typing import Callable
 from companion import mission as ms
 from companion.config import ChaseConfig
 from companion.errors import ChaseError
-from companion.loop import ChaseLoop, Truth
+from companion.loop import ChaseLoop, Truth, heard
 from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
 from companion.runlog import RunLog
@@ -173,7 +173,7 @@ class App:
                     self.hold()
                 else:
                     self.autopilot.stop_offboard()
-        except LinkError as exc:
+        except (LinkError, ChaseError) as exc:
             _log.error("stop (%s) failed: %s", action, exc)
         finally:
             self.stopped = True
@@ -191,7 +191,8 @@ class App:
             self.notifier.close()
 
     def _keep_alive(self, now_s: float) -> None:
-        if self.ready and self.loop.healthy_cycle():
+        # Fresh telemetry, not the loop's last snapshot: the wait may be longer than the link timeout.
+        if self.ready and self.notifier.watchdog_enabled and heard(self.autopilot.telemetry(), now_s):
             self.notifier.watchdog(now_s)
 
     def _after_cycle(self) -> None:

@@ -120,6 +120,11 @@ class CarClockMapper:
         return float(obs.t_sender_s + min(self._offsets))
 
 
+def heard(tel: Telemetry, now_s: float) -> bool:
+    """The autopilot's HEARTBEAT arrived within `LINK_TIMEOUT_S` of ``now_s``."""
+    return tel.connected and math.isfinite(tel.t_heartbeat_s) and now_s - tel.t_heartbeat_s <= LINK_TIMEOUT_S
+
+
 def _periods(cfg: ChaseConfig) -> tuple[float, int]:
     """(setpoint period s, setpoint periods per planning step), the rate never below the configured one."""
     dt = cfg.planner.mpc.dt_s
@@ -260,9 +265,7 @@ class ChaseLoop:
 
     def healthy_cycle(self) -> bool:
         """The last cycle heard the autopilot within `LINK_TIMEOUT_S` (what WATCHDOG=1 vouches for)."""
-        tel = self.telemetry
-        return (tel is not None and tel.connected and math.isfinite(tel.t_heartbeat_s)
-                and self.clock.now() - tel.t_heartbeat_s <= LINK_TIMEOUT_S)
+        return self.telemetry is not None and heard(self.telemetry, self.clock.now())
 
     def target_age_s(self, now: float) -> float:
         """Seconds since the last car measurement the filter accepted (inf before the first)."""
@@ -281,8 +284,7 @@ class ChaseLoop:
 
     def _mission_events(self, tel: Telemetry, now: float) -> None:
         s = self.mission.state
-        heard = tel.connected and math.isfinite(tel.t_heartbeat_s) and now - tel.t_heartbeat_s <= LINK_TIMEOUT_S
-        if not heard:
+        if not heard(tel, now):
             if s is not MissionState.IDLE:
                 self.handle(ms.LinkLost(), now)
             return
