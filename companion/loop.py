@@ -57,7 +57,9 @@ CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is s
 
 # chase sim's run.csv columns first (same meaning; quad_* are the vehicle estimate, car_* the ground
 # truth when a simulator gives it, else the car estimate), then the estimate, freshness, slack,
-# mission and timing of each planning step; truth_quad_* only in simulation.
+# mission and timing of each planning step; truth_quad_* only in simulation. latency_ms is how
+# far ahead of t the setpoint was sampled (`ChaseLoop.setpoint_lead_s`: what a replay needs),
+# link_latency_ms the TIMESYNC one-way estimate.
 CYCLE_COLUMNS = RUN_COLUMNS + (
     "est_x",
     "est_y",
@@ -72,6 +74,7 @@ CYCLE_COLUMNS = RUN_COLUMNS + (
     "mission",
     "mode",
     "latency_ms",
+    "link_latency_ms",
     "late_cycles",
     "truth_quad_x",
     "truth_quad_y",
@@ -355,9 +358,13 @@ class ChaseLoop:
         self._c["plans"] += 1
 
     def latency_s(self) -> float:
-        """How far ahead the setpoint is sampled: the link's one-way latency (when compensating)."""
+        """The link's one-way latency the setpoints make up for (0 when not compensating), s."""
         measured = self.telemetry.link_latency_s if self.telemetry is not None else math.nan
         return self.cfg.estimation.query_time_s(0.0, measured)
+
+    def setpoint_lead_s(self) -> float:
+        """How far ahead of now the plan is sampled for a setpoint: latency + half a period, s."""
+        return self.latency_s() + 0.5 * self.period_s
 
     def _stream(self, now: float) -> None:
         kind = setpoint_kind(self.mission.state)
@@ -367,7 +374,7 @@ class ChaseLoop:
             # state in the middle of that interval is the zero-order hold with the least error
             # (circle over MAVLink, both flavours: max 0.017 m whatever the cycle's phase against
             # the autopilot's loop, against 0.015-0.027 m sampling at arrival).
-            t_s = now + self.latency_s() + 0.5 * self.period_s
+            t_s = now + self.setpoint_lead_s()
             s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
             self.last_sample = s
             self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
@@ -392,7 +399,9 @@ class ChaseLoop:
         """The cycle's log row (`CYCLE_COLUMNS`)."""
         nan = math.nan
         r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self._c["late_cycles"],
-                   "latency_ms": 1e3 * self.latency_s(), "target_age_s": self.target_age_s(now)}
+                   "latency_ms": 1e3 * self.setpoint_lead_s(), "target_age_s": self.target_age_s(now)}
+        if self.telemetry is not None and math.isfinite(self.telemetry.link_latency_s):
+            r["link_latency_ms"] = 1e3 * self.telemetry.link_latency_s
         if self.telemetry is not None:
             r["mode"] = self.telemetry.mode
         if self.vehicle.ready:
