@@ -9,7 +9,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+
+# One BLAS thread: the planner's matrices are tiny, and a thread pool spinning on them doubled the
+# CPU of a lock-step run at no gain in wall time (a companion board has cores to spare for nothing).
+# Must happen before numpy loads; an operator's own setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from companion.errors import ChaseError
 from estimation.types import EstimationError

@@ -111,7 +111,8 @@ class Notifier:
         try:
             if self._sock is None:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
-            self._sock.sendto(payload, self._address)
+            # Never block the loop: if nobody reads the socket, the message is dropped.
+            self._sock.sendto(payload, socket.MSG_DONTWAIT, self._address)
             return True
         except OSError as exc:
             if not self._warned:

@@ -28,16 +28,32 @@ def read_columns(csv_path: str | Path, names: tuple[str, ...]) -> dict[str, np.n
     return {n: np.asarray(v) for n, v in out.items()}
 
 
+def _header(csv_path: str | Path) -> list[str]:
+    with open(csv_path, newline="") as f:
+        return next(csv.reader(f), [])
+
+
 def plot_chase(csv_path: str | Path, png_path: str | Path, title: str = "", solve_hist: bool = False) -> Path:
     """Top view (car and quad paths, predicted end points) and distance vs time, to PNG."""
-    cols = read_columns(csv_path, ("t", "quad_x", "quad_y", "car_x", "car_y", "pred_x", "pred_y", "solve_ms"))
+    cols = read_columns(
+        csv_path,
+        ("t", "quad_x", "quad_y", "car_x", "car_y", "pred_x", "pred_y", "solve_ms", "truth_quad_x", "truth_quad_y"),
+    )
     t = cols["t"]
-    dist = np.hypot(cols["quad_x"] - cols["car_x"], cols["quad_y"] - cols["car_y"])
+    # A `chase run` log holds estimates; a MAVLink simulation adds the quad's truth (truth_quad_*)
+    # and puts the car's truth in car_*; an in-process `chase sim` run.csv is all truth.
+    has_truth_columns = bool(np.any(np.isfinite(cols["truth_quad_x"])))
+    is_run_log = "truth_quad_x" in _header(csv_path)
+    if has_truth_columns:
+        qx, qy, which = cols["truth_quad_x"], cols["truth_quad_y"], "truth"
+    else:
+        qx, qy, which = cols["quad_x"], cols["quad_y"], "estimate" if is_run_log else "truth"
+    dist = np.hypot(qx - cols["car_x"], qy - cols["car_y"])
     ncols = 3 if solve_hist else 2
     fig, axes = plt.subplots(1, ncols, figsize=(5.2 * ncols, 4.6))
     ax = axes[0]
-    ax.plot(cols["car_x"], cols["car_y"], "-", color="tab:orange", lw=2.0, label="car (truth)")
-    ax.plot(cols["quad_x"], cols["quad_y"], "-", color="tab:blue", lw=1.0, label="quad (truth)")
+    ax.plot(cols["car_x"], cols["car_y"], "-", color="tab:orange", lw=2.0, label=f"car ({which})")
+    ax.plot(qx, qy, "-", color="tab:blue", lw=1.0, label=f"quad ({which})")
     ax.plot(cols["pred_x"], cols["pred_y"], ".", color="tab:green", ms=1.5, alpha=0.5, label="predicted end point")
     ax.set_xlabel("x East [m]")
     ax.set_ylabel("y North [m]")

@@ -171,3 +171,27 @@ def test_the_service_unit_asks_for_the_notifications_this_module_sends():
     assert unit["ExecStart"] == ["chase run --config /etc/chase/chase.yaml"]
     # the notify socket is AF_UNIX: a hardening line that dropped it would silence READY
     assert "AF_UNIX" in unit["RestrictAddressFamilies"][0].split()
+
+
+def test_a_socket_nobody_reads_never_blocks_the_caller(systemd):
+    # The service's loop calls the notifier every cycle: when systemd (or a test's fake) stops
+    # reading, the kernel queue fills and a blocking send would freeze the loop. It must drop.
+    import signal
+
+    path, _ = systemd
+
+    class Blocked(BaseException):  # not an OSError: the notifier must not swallow it
+        pass
+
+    def hung(*_):
+        raise Blocked("notifier send blocked")
+
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(10)
+    try:
+        with Notifier({"NOTIFY_SOCKET": path}) as notifier:
+            results = [notifier.status(f"state {i}") for i in range(5000)]
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert results[0] is True and results[-1] is False  # the queue filled: later ones dropped
