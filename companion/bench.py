@@ -23,7 +23,7 @@ import scipy.sparse as sp
 
 from planner.config import PREDICTORS, PlannerConfig
 from planner.planner import Planner
-from planner.types import CarMeasurement
+from planner.types import CarMeasurement, PlanStatus
 from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 
 from companion.sim import SimOptions, run_inproc, scenario_planner_config
@@ -114,6 +114,7 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     x = np.zeros(10)
     x[0], x[4], x[8] = cars[0].p_m[0], cars[0].p_m[1], cfg.follow_height_m
     cycle_s, solve_s, iters, err_piqp = [], [], [], []
+    soft_cycles = 0
     osqp_solvers: dict[float, tuple] = {}
     osqp_s = {e: [] for e in osqp_eps}
     osqp_err = {e: [] for e in osqp_eps}
@@ -128,6 +129,12 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
         iters.append(res.iterations)
         reference.update_car(car)
         ref = reference.plan(t, x)
+        x_next = res.states[1]
+        if res.status is not PlanStatus.OPTIMAL or ref.status is not PlanStatus.OPTIMAL:
+            # The hard QP was infeasible: PIQP solved the soft one, which OSQP is not given here.
+            soft_cycles += 1
+            x = x_next
+            continue
         u_ref = ref.inputs[0]
         err_piqp.append(float(np.max(np.abs(res.inputs[0, :2] - u_ref[:2]))))
         qp = planner.mpc.hard_qp()
@@ -145,12 +152,13 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
             osqp_iter[eps].append(out.info.iter)
             z = out.x
             osqp_err[eps].append(float(np.max(np.abs(z[qp["iu0"][:2]] - u_ref[:2]))) if z is not None else math.inf)
-        x = res.states[1]
+        x = x_next
     ms = lambda a, q: 1e3 * float(np.percentile(a, q))  # noqa: E731
     row = {
         "horizon": horizon,
         "dt_s": cfg.mpc.dt_s,
         "cycles": cycles,
+        "soft_cycles": soft_cycles,  # hard QP infeasible: not in the PIQP/OSQP comparison
         "cycle_median_ms": ms(cycle_s, 50),
         "cycle_p99_ms": ms(cycle_s, 99),
         "piqp_qp_median_ms": ms(solve_s, 50),

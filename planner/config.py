@@ -82,11 +82,12 @@ class SolverConfig:
     """PIQP settings and the per-cycle time budget."""
 
     # PIQP's defaults leave ~1e-3 rad first-input errors near saturation; these keep the first
-    # input within ~3e-5 rad of a 1e-10 solve (tests/unit/test_mpc.py checks against OSQP).
+    # input within ~1e-6 rad of a 1e-10 solve at N = 20, 1e-4 at N = 10 (chase bench --part timing;
+    # tests/unit/test_mpc.py checks against OSQP).
     eps_abs: float = 1.0e-7
     eps_rel: float = 1.0e-8
-    eps_duality_gap_abs: float = 1.0e-6
-    eps_duality_gap_rel: float = 1.0e-7
+    eps_duality_gap_abs: float = 1.0e-8
+    eps_duality_gap_rel: float = 1.0e-9
     max_iter: int = 60
     # PIQP's Ruiz equilibration passes. The QP is already well scaled (SI units, weights of
     # similar size); equilibrating it costs ~4 extra interior-point iterations per solve.

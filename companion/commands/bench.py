@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
             print(
                 f"  N={h:<3} cycle median {r['cycle_median_ms']:.3f} ms  p99 {r['cycle_p99_ms']:.3f} ms | "
                 f"PIQP QP median {r['piqp_qp_median_ms']:.3f} ms p99 {r['piqp_qp_p99_ms']:.3f} ms "
-                f"({r['piqp_iterations_mean']:.1f} it, u0 err p99 {r['piqp_u0_err_p99_rad']:.1e} rad)",
+                f"({r['piqp_iterations_mean']:.1f} it, u0 err p99 {r['piqp_u0_err_p99_rad']:.1e} rad; "
+                f"{r['soft_cycles']} soft cycles left out of the comparison)",
                 flush=True,
             )
             for o in r["osqp"]:
