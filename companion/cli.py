@@ -24,14 +24,14 @@ from planner.errors import PlanningError
 
 # Subcommand modules, in the order `chase --help` lists them.
 COMMAND_MODULES = (
-    "companion.commands.sim",
-    "companion.commands.bench",
-    "companion.commands.config_cmd",
-    "companion.commands.mock",
+    "companion.commands.run",
     "companion.commands.operator_cmds",
+    "companion.commands.sim",
+    "companion.commands.mock",
     "companion.commands.plot",
     "companion.commands.replay",
-    "companion.commands.run",
+    "companion.commands.bench",
+    "companion.commands.config_cmd",
 )
 
 _log = logging.getLogger("companion")
