@@ -30,6 +30,7 @@ from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.sim import scenario_filter_config, scenario_planner_config
 from link.frames import ned_to_enu
+from sitl_mock.car import ParkedCar
 from sitl_mock.scenarios import Scenario
 from sitl_mock.world import MockWorld
 
@@ -114,6 +115,9 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     cfg = sim_config(cfg, scenario)
     cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, connect=f"udpin:127.0.0.1:{port}",
                                                             target="", autopilot=opts.autopilot))
+    # The car waits, parked, until the chase starts (as a real one waits for the drone to be up).
+    parked = ParkedCar(scenario.car)
+    scenario = dataclasses.replace(scenario, car=parked)
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s)
@@ -135,6 +139,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             app.wait_airborne(alt, TAKEOFF_TIMEOUT_S)
             if before_chase is not None:
                 before_chase(app, world)
+            parked.release(clock.now())
             app.start_chase()
             t_chase = app.chase_started_s
             stop = (lambda: during_chase(app, world)) if during_chase is not None else None

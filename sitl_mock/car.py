@@ -228,3 +228,34 @@ class CarTrajectory:
             "a_enu_m_s2": np.array([s.a_enu_m_s2 for s in states]).reshape(-1, 2),
             "heading_rad": np.array([s.heading_rad for s in states]),
         }
+
+
+class ParkedCar(CarTrajectory):
+    """A car parked where ``car`` starts until ``release(t_s)``, then driving ``car`` from there.
+
+    A real car waits for the drone to be in the air; a simulated one that drives off at t = 0
+    leaves a fast car (the outdoor scenario: 5-10 m/s) tens of metres away before the take-off
+    is over, and the chase measures the catch-up instead. The MAVLink simulation releases the
+    car when the chase starts. Same ``state``/``sample`` interface as ``CarTrajectory``.
+    """
+
+    def __init__(self, car: CarTrajectory) -> None:  # noqa: D107 - no unicycle of its own
+        self._car = car
+        self.release_s = math.inf
+
+    def release(self, t_s: float) -> None:
+        """Start driving at ``t_s`` (the first call counts)."""
+        if not (math.isfinite(t_s) and t_s >= 0.0):
+            raise ScenarioError(f"release time must be finite and >= 0, got {t_s!r}")
+        if math.isinf(self.release_s):
+            self.release_s = float(t_s)
+
+    def state(self, t_s: float) -> CarTruth:
+        if not (math.isfinite(t_s) and t_s >= 0.0):
+            raise ScenarioError(f"car state asked for t = {t_s!r} s; must be finite and >= 0")
+        if t_s < self.release_s:
+            start = self._car.state(0.0)
+            zero = np.zeros(2)
+            return CarTruth(t_s, start.p_enu_m, zero, zero, start.heading_rad, 0.0)
+        s = self._car.state(t_s - self.release_s)
+        return CarTruth(t_s, s.p_enu_m, s.v_enu_m_s, s.a_enu_m_s2, s.heading_rad, s.yaw_rate_rad_s)

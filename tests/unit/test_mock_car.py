@@ -102,3 +102,21 @@ def test_bad_inputs_are_clear_errors():
     with pytest.raises(ScenarioError, match="p0_enu_m"):
         CarTrajectory(Constant(1.0, 0.0), WIDE, p0_enu_m=(0.0, 0.0, 0.0))
     assert issubclass(ScenarioError, ValueError)
+
+
+def test_a_parked_car_waits_at_its_start_until_released_then_drives_its_path_from_there():
+    from sitl_mock.car import ParkedCar
+    from sitl_mock.scenarios import make_scenario
+
+    car = make_scenario("outdoor", seed=0).car
+    parked = ParkedCar(make_scenario("outdoor", seed=0).car)
+    start = car.state(0.0)
+    for t in (0.0, 3.0, 7.9):
+        s = parked.state(t)
+        assert np.allclose(s.p_enu_m, start.p_enu_m) and np.allclose(s.v_enu_m_s, 0.0) and s.t_s == t
+    parked.release(8.0)
+    parked.release(20.0)  # only the first release counts
+    for t in (8.0, 9.5, 30.0):
+        s, ref = parked.state(t), car.state(t - 8.0)
+        assert np.allclose(s.p_enu_m, ref.p_enu_m) and np.allclose(s.v_enu_m_s, ref.v_enu_m_s)
+        assert s.heading_rad == ref.heading_rad and s.t_s == t
