@@ -41,6 +41,7 @@ from planner.config import (
     PREDICTORS,
     REFERENCE_ENDS,
     X0_SOURCES,
+    YAW_MODES,
     BoundsConfig,
     CostConfig,
     LimitsConfig,
@@ -118,6 +119,10 @@ def _check_planner(cfg: PlannerConfig) -> None:
         raise ValueError(f"reference_end: expected one of {', '.join(REFERENCE_ENDS)}, got {cfg.reference_end!r}")
     if cfg.x0_source not in X0_SOURCES:
         raise ValueError(f"x0_source: expected one of {', '.join(X0_SOURCES)}, got {cfg.x0_source!r}")
+    if cfg.yaw_mode not in YAW_MODES:
+        raise ValueError(f"yaw_mode: expected one of {', '.join(YAW_MODES)}, got {cfg.yaw_mode!r}")
+    if not (math.isfinite(cfg.yaw_min_distance_m) and cfg.yaw_min_distance_m >= 0.0):
+        raise ValueError(f"yaw_min_distance_m: expected a finite number >= 0, got {cfg.yaw_min_distance_m!r}")
     if not 0.0 <= cfg.x0_blend <= 1.0:
         raise ValueError(f"x0_blend: must be in [0, 1], got {cfg.x0_blend}")
     _positive(cfg, "follow_height_m", "yaw_rate_smoothing_s", "x0_reset_m", "x0_reset_m_s")

@@ -46,7 +46,7 @@ from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.planner import Planner
-from planner.setpoint import PlanSample, sample_plan
+from planner.setpoint import PlanSample, sample_plan, yaw_toward
 from planner.types import PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
@@ -110,7 +110,13 @@ class CarClockMapper:
     the one-way way: ``arrival - sender`` is offset plus transit delay, and the smallest value
     over the last ``window`` samples is the offset plus the smallest delay. Stamps then keep the
     car's own sample spacing (no arrival jitter, no tick quantisation) and are never later than
-    the arrival. Without a sender time the arrival time is used.
+    the arrival (to the microsecond). Without a sender time the arrival time is used.
+
+    The offset is kept to whole microseconds, a .tlog's resolution: arrival times rebuilt from a
+    tlog (`chase replay`) differ from the live clock's in the last bits (0.005 + 0.195 is not
+    0.2), the minimum keeps the most negative of those errors for good, and stamps a few 1e-16 s
+    off flip ties such as the car filter's ``t - t_maneuver < maneuver_hold_s``. Rounded, the
+    live and the replayed offset are the same number and so are the stamps.
     """
 
     def __init__(self, window: int = CAR_CLOCK_WINDOW) -> None:
@@ -120,7 +126,7 @@ class CarClockMapper:
         if not math.isfinite(obs.t_sender_s):
             return float(obs.t_s)
         self._offsets.append(obs.t_arrival_s - obs.t_sender_s)
-        return float(obs.t_sender_s + min(self._offsets))
+        return float(obs.t_sender_s + round(min(self._offsets) * 1e6) / 1e6)
 
 
 def heard(tel: Telemetry, now_s: float) -> bool:
@@ -377,6 +383,9 @@ class ChaseLoop:
             t_s = now + self.setpoint_lead_s()
             s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
             self.last_sample = s
+            if self.cfg.planner.yaw_mode == "car" and self.plan.prediction is not None and yaw is not None:
+                yaw = yaw_toward(s.p_m, self.plan.prediction.p_m[0], yaw, self.cfg.planner.yaw_min_distance_m)
+                self.hold_yaw_rad = yaw
             self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
             return
         if self.hold_point_m is None:

@@ -115,6 +115,11 @@ class PlannerConfig:
     # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
     # measurement by x0_blend; "measured" = measured position and velocity with the plan's tilt
     # states. Both restart from the full measurement beyond the reset thresholds.
+    # Setpoint yaw (DESIGN.md §3): "hold" the heading the chase started with (the paper's fixed
+    # yaw) or point at the "car" (a camera on board), beyond yaw_min_distance_m; on top of the car
+    # the direction to it is noise, so the last yaw is kept there.
+    yaw_mode: str = "hold"
+    yaw_min_distance_m: float = 1.0
     x0_source: str = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
     x0_reset_m: float = 0.5  # planned position this far from the measured one: restart from the measurement
@@ -127,3 +132,4 @@ class PlannerConfig:
 PREDICTORS = ("paper", "cv", "ctrv")
 REFERENCE_ENDS = ("car", "paper")
 X0_SOURCES = ("plan", "measured")
+YAW_MODES = ("hold", "car")

@@ -8,6 +8,7 @@ zero-order hold makes it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,3 +53,16 @@ def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float) -> 
     a = (1.0 - s) * acc[k] + s * acc[k + 1]
     a[2] = acc[k, 2]
     return PlanSample(t_s=t_s, p_m=p, v_m_s=v, a_m_s2=a)
+
+
+def yaw_toward(quad_xy_m, car_xy_m, previous_yaw_rad: float, min_distance_m: float) -> float:
+    """Yaw (ENU, from +x counter-clockwise) pointing from the quad at the car.
+
+    Closer than ``min_distance_m`` the direction is dominated by noise (the quad is over the
+    car), so ``previous_yaw_rad`` is kept.
+    """
+    dx = float(car_xy_m[0]) - float(quad_xy_m[0])
+    dy = float(car_xy_m[1]) - float(quad_xy_m[1])
+    if dx * dx + dy * dy < min_distance_m * min_distance_m or not (math.isfinite(dx) and math.isfinite(dy)):
+        return previous_yaw_rad
+    return math.atan2(dy, dx)

@@ -319,3 +319,28 @@ def test_the_watchdog_is_fed_while_a_command_waits_through_the_link_clock(tmp_pa
         wrapped.sleep(0.5)  # what a command's ACK wait does
     assert wrapped.now() == clock.now() == pytest.approx(5.0)
     assert pings == pytest.approx([0.5 * (k + 1) for k in range(10)])
+
+
+def test_yaw_mode_car_points_the_vehicle_at_the_car_and_holds_it_when_over_the_car():
+    from planner.setpoint import yaw_toward
+
+    assert yaw_toward([0.0, 0.0], [0.0, 5.0], 1.0, 1.0) == pytest.approx(math.pi / 2)
+    assert yaw_toward([0.0, 0.0], [-3.0, 0.0], 0.0, 1.0) == pytest.approx(math.pi)
+    assert yaw_toward([0.0, 0.0], [0.2, 0.1], 0.7, 1.0) == 0.7  # over the car: keep the last yaw
+
+    def chase_with(min_distance_m):
+        app, clock, ap, car = make_app()
+        planner_cfg = dataclasses.replace(app.cfg.planner, yaw_mode="car", yaw_min_distance_m=min_distance_m)
+        app.cfg = dataclasses.replace(app.cfg, planner=planner_cfg)
+        app.loop.cfg = app.cfg
+        fly_to_chase(app)
+        app.run(duration_s=3.0)
+        return app, ap
+
+    app, ap = chase_with(0.0)  # always point: every chase setpoint looks from its position at the car
+    sp = ap.setpoints[-1][1]
+    car_p = app.loop.plan.prediction.p_m[0]
+    assert sp["yaw"] == pytest.approx(math.atan2(car_p[1] - sp["p"][1], car_p[0] - sp["p"][0]))
+    app, ap = chase_with(100.0)  # always "over the car": the yaw the chase started with is held
+    yaws = {round(s["yaw"], 12) for t, s in ap.setpoints[-100:]}
+    assert len(yaws) == 1
