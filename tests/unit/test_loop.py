@@ -273,6 +273,21 @@ def test_car_stamps_map_the_cars_clock_by_the_smallest_transit_delay():
     assert mapper.stamp(no_sender) == 7.0
 
 
+def test_car_stamps_are_the_same_number_whether_arrival_times_carry_last_bit_noise_or_not():
+    # A replay rebuilds arrival times as first + elapsed (0.005 + 0.195 != 0.2): its stamps must
+    # still equal the live run's bit for bit, or ties in the filter (t - t_maneuver < hold) flip.
+    live, replay = CarClockMapper(), CarClockMapper()
+    for k in range(30):
+        sender = 4.0 + 0.1 * k
+        exact = 0.2 + 0.1 * k
+        noisy = 0.005 + (exact - 0.005)  # the same time reached by another float path
+        noisy = np.nextafter(noisy, -np.inf) if k % 3 == 0 else noisy
+        obs = lambda arrival: TargetObservation(t_s=arrival, t_arrival_s=arrival, t_sender_s=sender,  # noqa: E731
+                                                position_enu_m=np.zeros(3), velocity_enu_m_s=np.zeros(3),
+                                                heading_rad=0.0, source="x")
+        assert live.stamp(obs(exact)) == replay.stamp(obs(noisy))
+
+
 def test_connect_names_what_is_missing_after_the_whole_timeout_and_sends_nothing():
     app, clock, ap, car = make_app()
     ap.heard = False
