@@ -139,9 +139,9 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             app.wait_airborne(alt, TAKEOFF_TIMEOUT_S)
             if before_chase is not None:
                 before_chase(app, world)
-            parked.release(clock.now())
-            app.start_chase()
+            app.start_chase()  # PX4: pre-streams setpoints, then OFFBOARD (~1-3 s of simulated time)
             t_chase = app.chase_started_s
+            parked.release(clock.now())  # the car sets off once the chase has begun
             stop = (lambda: during_chase(app, world)) if during_chase is not None else None
             app.run(until=stop, duration_s=opts.duration_s)
             if app.stop_requested:  # a SIGTERM-like stop: do what service.on_sigterm says
