@@ -7,65 +7,29 @@ to send there (``udpout``), like PX4 SITL and a companion on 14540. Every wait i
 from __future__ import annotations
 
 import os
-import queue
-import signal
-import subprocess
-import sys
-import tempfile
-import threading
-import time
 
 import pytest
+
+from support import ChaseProcess
 
 STARTUP_TIMEOUT_S = 15.0
 
 
-class MockProcess:
+class MockProcess(ChaseProcess):
     """A running `chase mock`; ``stop()`` sends SIGTERM, then SIGKILL after a grace period."""
 
     def __init__(self, args: list[str]) -> None:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        # stderr goes to a file: a full pipe would block the mock.
-        self.stderr = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "mock", *args],
-                                     stdout=subprocess.PIPE, stderr=self.stderr, text=True, env=env,
-                                     start_new_session=True)
-        self.lines: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=self._read_stdout, daemon=True).start()
+        super().__init__(["mock", *args], dict(os.environ, PYTHONUNBUFFERED="1"))
         self.up_line = self._wait_up()
 
-    def _read_stdout(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.put(line.rstrip("\n"))
-
     def _wait_up(self) -> str:
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    self.stderr.seek(0)
-                    raise RuntimeError(f"chase mock exited {self.proc.returncode}: {self.stderr.read()}")
-                continue
-            if "up:" in line:
-                return line
+        line = self.next_line_with("up:", STARTUP_TIMEOUT_S)
+        if line is not None:
+            return line
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"chase mock exited {self.proc.returncode}: {self.stderr_text()}")
         self.stop()
         raise RuntimeError("chase mock did not come up in time")
-
-    def stderr_text(self) -> str:
-        self.stderr.seek(0)
-        return self.stderr.read()
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(timeout=5.0)
-        return self.proc.returncode
 
 
 @pytest.fixture

@@ -1,7 +1,5 @@
 """The MAVSDK adapter against `chase mock` run as a process, in real time (UDP loopback)."""
 
-import socket
-
 import numpy as np
 import pytest
 
@@ -10,15 +8,9 @@ from link.config import LinkConfig
 from link.mavsdk_autopilot import MavsdkAutopilot, mavsdk_url
 from link.ports import LinkConfigError
 
+from support import free_udp_port
+
 pytestmark = pytest.mark.e2e
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def test_connection_strings_become_mavsdk_urls():
@@ -38,7 +30,7 @@ def _until(clock, predicate, timeout_s):
 
 
 def test_mavsdk_adapter_flies_the_mock_px4(start_mock):
-    port = _free_udp_port()
+    port = free_udp_port()
     mock = start_mock(port, "--duration", "90")
     clock = RealClock()
     ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1), clock)

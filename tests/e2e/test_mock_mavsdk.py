@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 
 import pytest
 
@@ -18,17 +17,12 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
+from support import free_udp_port
+
 pytestmark = pytest.mark.e2e
 
 ALT_M = 2.5  # PX4's MIS_TAKEOFF_ALT: MAVSDK's takeoff sends all-NaN parameters
 SPEEDUP = 3.0  # simulated seconds per wall second
-
-
-def _free_udp_port() -> int:
-    # MAVSDK binds the port itself: pick one the OS says is free right now.
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def _until(probe, timeout_s: float, what: str, period_s: float = 0.1):
@@ -117,7 +111,7 @@ async def _fly(port: int) -> dict:
 
 
 def test_mavsdk_connects_arms_takes_off_flies_an_offboard_square_and_lands(start_mock):
-    port = _free_udp_port()
+    port = free_udp_port()  # MAVSDK binds the port itself: one the OS says is free right now
     # Faster than real time keeps the suite short; MAVSDK's 20 Hz re-sends are still ~7 Hz simulated.
     start_mock(port, "--speedup", str(SPEEDUP), autopilot="px4")
     result = asyncio.run(asyncio.wait_for(_fly(port), timeout=45.0))
@@ -165,7 +159,7 @@ async def _fly_ardupilot(port: int) -> dict:
 
 
 def test_mavsdk_flies_the_ardupilot_flavour_through_guided_and_brake(start_mock):
-    port = _free_udp_port()
+    port = free_udp_port()  # MAVSDK binds the port itself: one the OS says is free right now
     start_mock(port, "--speedup", str(SPEEDUP), autopilot="ardupilot")
     result = asyncio.run(asyncio.wait_for(_fly_ardupilot(port), timeout=40.0))
     # MAVSDK reports ArduPilot GUIDED as OFFBOARD and BRAKE as HOLD.

@@ -10,27 +10,18 @@ from __future__ import annotations
 
 import json
 import os
-import queue
-import signal
 import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 import pytest
 
+from support import ChaseProcess, free_udp_port
+
 CMD_TIMEOUT_S = 25.0
 COMMAND_LONG_ID = 76
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.fixture
@@ -72,7 +63,7 @@ def _wait_status(shell, args, cond, timeout_s: float, what: str) -> dict:
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_mock, shell, flavour):
-    port = _free_udp_port()
+    port = free_udp_port()
     start_mock(port, "--speedup", "3", autopilot=flavour)  # climbs and descents take a third of the wall time
     conn = ["--connect", f"udpin:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
 
@@ -144,48 +135,21 @@ def test_bad_input_is_one_line_with_the_right_exit_code_and_nothing_reaches_the_
                                 "(is it running and sending to this port? check --connect)")
     assert time.monotonic() - t0 < 15.0
     assert COMMAND_LONG_ID not in _received_msgids(vehicle)
-    p = shell("status", "--connect", f"udpin:127.0.0.1:{_free_udp_port()}", "--timeout", "1", "--socket", out[3])
+    p = shell("status", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1", "--socket", out[3])
     assert p.returncode == 1 and "no vehicle heard" in p.stderr and p.stderr.count("\n") == 1
     vehicle.close()
 
 
-class ServiceProcess:
+class ServiceProcess(ChaseProcess):
     """`chase run` as a process; lines of stdout in a queue; SIGTERM then SIGKILL to stop."""
 
+    STOP_GRACE_S = 15.0
+
     def __init__(self, args: list[str], env: dict) -> None:
-        self.stderr = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", *args], stdout=subprocess.PIPE,
-                                     stderr=self.stderr, text=True, env=env, start_new_session=True)
-        self.lines: queue.Queue[str] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
+        super().__init__(["run", *args], env)
 
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.put(line.rstrip("\n"))
-
-    def wait_line(self, text: str, timeout_s: float) -> str:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            if text in line:
-                return line
-        self.stderr.seek(0)
-        raise AssertionError(f"chase run never printed {text!r} (exit {self.proc.poll()}): {self.stderr.read()[-2000:]}")
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(timeout=5.0)
-        return self.proc.returncode
+    def no_line_message(self, text: str) -> str:
+        return f"chase run never printed {text!r} (exit {self.proc.poll()}): {self.stderr_text()[-2000:]}"
 
 
 @pytest.fixture
@@ -206,7 +170,7 @@ def service(shell):
 # is shared; the direct test above flies both flavours.
 @pytest.mark.parametrize("flavour", ["px4"])
 def test_operator_commands_go_through_a_running_chase_run_service(start_mock, shell, service, flavour):
-    port = _free_udp_port()
+    port = free_udp_port()
     start_mock(port, autopilot=flavour)
     sock = os.path.join(shell.folder, "chase.sock")
     runs = os.path.join(shell.folder, "runs")
@@ -214,7 +178,7 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
                   "--set", f"log.runs_dir={runs}", "--set", "service.on_sigterm=land")
     run.wait_line("chase run: ready", 20.0)
     # --connect points nowhere: a command that bypassed the service would fail.
-    via = ["--socket", sock, "--connect", f"udpin:127.0.0.1:{_free_udp_port()}", "--timeout", "1"]
+    via = ["--socket", sock, "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1"]
 
     st = _wait_status(shell, via, lambda s: s.get("mission") == "connected", 10.0, "connected")
     assert st["source"] == "service" and st["autopilot"] == flavour and st["armed"] is False

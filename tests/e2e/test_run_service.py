@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import signal
 import socket
 import subprocess
@@ -23,54 +22,16 @@ from pathlib import Path
 
 import pytest
 
+from support import ChaseProcess, free_udp_port
+
 HARD_TIMEOUT_S = 35.0
 
 
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-class Service:
+class Service(ChaseProcess):
     """A running `chase run`; stdout lines are queued, stderr goes to a file."""
 
     def __init__(self, args: list[str], env: dict[str, str]) -> None:
-        self.stderr = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", *args], stdout=subprocess.PIPE,
-                                     stderr=self.stderr, text=True, env=env, start_new_session=True)
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            self.lines.put(line.rstrip("\n"))
-
-    def wait_line(self, text: str, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.proc.poll() is not None:
-                    break
-                continue
-            self.seen.append(line)
-            if text in line:
-                return line
-        raise AssertionError(f"no {text!r} from chase run; stdout {self.seen}; stderr {self.stderr_text()}")
-
-    def stderr_text(self) -> str:
-        self.stderr.seek(0)
-        return self.stderr.read()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait(timeout=5.0)
+        super().__init__(["run", *args], env)
 
 
 @pytest.fixture
@@ -138,7 +99,7 @@ def _operator(sockets_dir, *args) -> subprocess.CompletedProcess:
 def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, action, stopped_in, tmp_path,
                                                                 sockets_dir, notify_socket, start_mock):
     notify_path, notify = notify_socket
-    port = _free_udp_port()
+    port = free_udp_port()
     runs = tmp_path / "runs"
     t0 = time.monotonic()
     extra = ["--auto"] if how == "auto" else []
@@ -209,7 +170,7 @@ def test_run_with_a_bad_config_is_a_one_line_usage_error(tmp_path):
 
 
 def test_run_against_an_unreachable_vehicle_times_out_with_a_clear_message(tmp_path):
-    port = _free_udp_port()  # nobody sends there
+    port = free_udp_port()  # nobody sends there
     t0 = time.monotonic()
     res = _run_once(["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1.5", "--set", f"log.runs_dir={tmp_path}"])
     assert res.returncode == 1

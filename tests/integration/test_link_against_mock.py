@@ -7,7 +7,6 @@ receives the mock's car on the same link.
 """
 
 import math
-import socket
 
 import numpy as np
 import pytest
@@ -21,18 +20,12 @@ from link.target_sources import MavlinkCarSource, TlogTargetSource
 from sitl_mock.scenarios import make_scenario
 from sitl_mock.world import MockWorld
 
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from support import free_udp_port
 
 
 @pytest.fixture(params=["px4", "ardupilot"])
 def rig(request, tmp_path):
-    port = _free_udp_port()
+    port = free_udp_port()
     clock = SimClock(tick_s=0.005)
     config = LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=0.5, command_retries=2)
     conn = MavlinkConnection(config.connect, clock, sysid=1, compid=config.own_compid,
