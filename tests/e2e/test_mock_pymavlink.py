@@ -33,7 +33,8 @@ class MavClient:
         mavlink = mavutil.mavlink
         self.port = self.m.port.getsockname()[1]
         self.hb = None
-        self.hb_t = None
+        self.hb_boot_s = None  # the mock's own clock (time_boot_ms) when the latest HEARTBEAT came
+        self.boot_s = None  # the mock's clock, from the latest LOCAL_POSITION_NED
         self.pos = None
         self.sys_status = None
         self.acks: list = []
@@ -59,15 +60,16 @@ class MavClient:
             if src != 1:
                 continue
             if kind == "HEARTBEAT":
-                self.hb, self.hb_t = msg, time.monotonic()
+                self.hb, self.hb_boot_s = msg, self.boot_s
             elif kind == "LOCAL_POSITION_NED":
                 self.pos = msg
+                self.boot_s = msg.time_boot_ms / 1000.0
             elif kind == "SYS_STATUS":
                 self.sys_status = msg
             elif kind == "COMMAND_ACK":
                 self.acks.append(msg)
             elif kind == "STATUSTEXT":
-                self.texts.append((time.monotonic(), msg.text))
+                self.texts.append((self.boot_s, msg.text))
 
     def wait(self, cond, timeout_s: float, what: str):
         end = time.monotonic() + timeout_s
@@ -241,13 +243,14 @@ def test_px4_offboard_setpoint_loss_falls_back_to_hold_after_com_of_loss_t(clien
     _connect(client, start_mock, "px4", "--start-airborne")
     client.setpoint(0.0, 0.0, -2.0)  # one setpoint is enough to enter, as MAVSDK does
     assert client.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
-    t_stop = time.monotonic()
     client.setpoint(0.0, 0.0, -2.0)
+    client.pump(0.0)
+    t_stop = client.boot_s  # on the mock's own clock: a loaded machine slows both ends alike
     client.wait(lambda: client.custom_mode == PX4_OFFBOARD, 2.0, "OFFBOARD")
     client.wait(lambda: client.custom_mode == PX4_LOITER, 4.0, "failsafe to AUTO.LOITER")
-    elapsed = client.hb_t - t_stop
-    # COM_OF_LOSS_T = 1 s, seen through a 5 Hz heartbeat (0.2 s) plus scheduling slack.
-    assert 0.9 <= elapsed <= 1.6, elapsed
+    loss_to_hold_s = client.hb_boot_s - t_stop
+    # COM_OF_LOSS_T = 1 s, seen through a 5 Hz heartbeat (0.2 s) and the telemetry period.
+    assert 0.9 <= loss_to_hold_s <= 1.6, loss_to_hold_s
     assert any("offboard" in text.lower() for _, text in client.texts)
     assert client.armed
 
@@ -260,7 +263,7 @@ def test_ardupilot_guided_velocity_target_timeout_stops_the_vehicle_after_guid_t
     while time.monotonic() - t_last < 1.0:
         client.velocity_setpoint(1.0, 0.0, 0.0)
         client.pump(0.05)
-    t_last = time.monotonic()
+    t_last = client.boot_s  # on the mock's own clock, as the STATUSTEXT times below
     client.pump(2.0)
     assert client.pos.vx > 0.5  # still flying the last target inside GUID_TIMEOUT (3 s)
     t_text = client.wait(lambda: next((t for t, s in client.texts if "timeout" in s.lower()), None), 3.0,

@@ -128,12 +128,10 @@ def test_bad_input_is_one_line_with_the_right_exit_code_and_nothing_reaches_the_
     assert _received_msgids(vehicle) == []  # not even a heartbeat
 
     # Unreachable: a heartbeat goes out (udpout peers learn us that way), but no command.
-    t0 = time.monotonic()
-    p = shell("arm", *out, "--timeout", "1.5")
+    p = shell("arm", *out, "--timeout", "1.5")  # the shell's own time limit catches a hang
     assert p.returncode == 1, p.stderr
     assert p.stderr.strip() == (f"chase: error: no vehicle heard on udpout:127.0.0.1:{port} within 1.5 s "
                                 "(is it running and sending to this port? check --connect)")
-    assert time.monotonic() - t0 < 15.0
     assert COMMAND_LONG_ID not in _received_msgids(vehicle)
     p = shell("status", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1", "--socket", out[3])
     assert p.returncode == 1 and "no vehicle heard" in p.stderr and p.stderr.count("\n") == 1

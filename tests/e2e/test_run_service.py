@@ -144,11 +144,15 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     assert any("WATCHDOG=1" in m for m in msgs)
     assert any("STATUS=chasing" in m for m in msgs)
     assert any("STOPPING=1" in m for m in msgs)
-    # WatchdogSec=2: fed all the way from READY to STOPPING, through take-off and the offboard switch
+    # WatchdogSec=2: fed all the way from READY to STOPPING, through take-off and the offboard
+    # switch (counted, not timed: the pacing itself is tested on a simulated clock in
+    # tests/unit/test_loop.py and tests/unit/test_notify.py).
     ready = next(i for i, m in enumerate(msgs) if "READY=1" in m)
+    chasing = next(i for i, m in enumerate(msgs) if "STATUS=chasing" in m)
     stopping = next(i for i, m in enumerate(msgs) if "STOPPING=1" in m)
-    pings = [notify.arrivals[i] for i in range(ready, stopping + 1) if "WATCHDOG=1" in msgs[i] or i in (ready, stopping)]
-    assert max(b - a for a, b in zip(pings, pings[1:])) < 1.5
+    assert ready < chasing < stopping
+    assert sum("WATCHDOG=1" in m for m in msgs[ready:chasing]) >= 2  # take-off and offboard entry
+    assert sum("WATCHDOG=1" in m for m in msgs[chasing:stopping]) >= 2  # the chase itself
 
 
 def _run_once(args: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProcess:
@@ -171,8 +175,7 @@ def test_run_with_a_bad_config_is_a_one_line_usage_error(tmp_path):
 
 def test_run_against_an_unreachable_vehicle_times_out_with_a_clear_message(tmp_path):
     port = free_udp_port()  # nobody sends there
-    t0 = time.monotonic()
+    # --timeout 1.5 is honoured: _run_once's own 20 s limit would fail the test if it waited 60 s.
     res = _run_once(["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1.5", "--set", f"log.runs_dir={tmp_path}"])
     assert res.returncode == 1
-    assert time.monotonic() - t0 < 15.0
     assert len(res.stderr.strip().splitlines()) == 1 and "heartbeat" in res.stderr
