@@ -36,6 +36,7 @@ from link.ports import (
     CommandTimeout,
     CommandUnsupported,
     Flavour,
+    POLL_S,
     InvalidSetpoint,
     LandedState,
     ModeChangeFailed,
@@ -51,7 +52,6 @@ from link.timesync import TimeSync
 
 _log = logging.getLogger("link")
 
-POLL_S = 0.005  # how long each wait loop sleeps between polls
 POSITION_FRESH_S = 1.0  # a local position older than this is not "valid"
 TIMESYNC_PERIOD_S = 1.0
 STREAM_RECHECK_S = 3.0

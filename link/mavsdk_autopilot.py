@@ -41,6 +41,7 @@ from link.ports import (
     CommandTimeout,
     CommandUnsupported,
     Flavour,
+    POLL_S,
     InvalidSetpoint,
     LandedState,
     LinkConfigError,
@@ -55,7 +56,6 @@ from link.ports import (
 
 _log = logging.getLogger("link")
 
-POLL_S = 0.005
 
 # MAVSDK's FlightMode -> the PX4 mode names the pymavlink adapter reports.
 _MODE_NAMES = {

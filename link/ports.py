@@ -20,6 +20,9 @@ import numpy as np
 
 
 # --------------------------------------------------------------------------------------- errors
+
+POLL_S = 0.005  # how long an adapter's wait loop sleeps on the injected clock between polls
+
 class LinkError(Exception):
     """A MAVLink link failure the operator reads as one line (exit code 1)."""
 
