@@ -134,11 +134,39 @@ def heard(tel: Telemetry, now_s: float) -> bool:
     return tel.connected and math.isfinite(tel.t_heartbeat_s) and now_s - tel.t_heartbeat_s <= LINK_TIMEOUT_S
 
 
-def _periods(cfg: ChaseConfig) -> tuple[float, int]:
+def setpoint_periods(cfg: ChaseConfig) -> tuple[float, int]:
     """(setpoint period s, setpoint periods per planning step), the rate never below the configured one."""
     dt = cfg.planner.mpc.dt_s
     per_plan = max(1, int(math.ceil(dt * cfg.link.setpoint_rate_hz - 1e-9)))
     return dt / per_plan, per_plan
+
+
+def feed_vehicle(vehicle: VehicleFilter, t_s: float, p_m, v_m_s, tilt) -> bool:
+    """One position + velocity (ENU) with the tilt ``(theta, dtheta, phi, dphi)`` into the vehicle filter.
+
+    False when the observation is malformed or the filter does not take it.
+    """
+    try:
+        obs = VehicleObservation(t_s=float(t_s), p_m=p_m, v_m_s=v_m_s, theta_rad=tilt[0], dtheta_rad_s=tilt[1],
+                                 phi_rad=tilt[2], dphi_rad_s=tilt[3])
+    except EstimationError:
+        return False
+    return vehicle.update(obs)
+
+
+def feed_car(track: CarTrack, mapper: CarClockMapper, obs: TargetObservation) -> None:
+    """One car observation into the car filter, stamped on our clock by ``mapper``."""
+    # The car filter is planar: the car's altitude is not the chase's business.
+    v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
+    track.observe(mapper.stamp(obs), obs.position_enu_m[:2], v, obs.heading_rad)
+
+
+def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: float) -> tuple[PlanResult, np.ndarray]:
+    """One planning step: the car and vehicle estimates at ``t_s`` to the planner; (plan, X0)."""
+    car, _ = track.planner_input(t_s)
+    x0 = vehicle.estimate(t_s).x
+    planner.update_car(car)
+    return planner.plan(t_s, np.array(x0)), x0
 
 
 class ChaseLoop:
@@ -174,7 +202,7 @@ class ChaseLoop:
         self.vehicle = VehicleFilter(cfg.estimation.vehicle)
         self.car = CarTrack(cfg.estimation.car)
         self.car_clock = CarClockMapper()
-        self.period_s, self.per_plan = _periods(cfg)
+        self.period_s, self.per_plan = setpoint_periods(cfg)
         self.plan: PlanResult | None = None
         self.telemetry: Telemetry | None = None
         self.last_sample: PlanSample | None = None
@@ -257,20 +285,12 @@ class ChaseLoop:
         t = tel.t_position_sender_s if math.isfinite(tel.t_position_sender_s) else tel.t_position_s
         if not math.isfinite(t) or t == self._vehicle_t_s:
             return
-        try:
-            obs = VehicleObservation(t_s=float(t), p_m=tel.position_enu_m, v_m_s=tel.velocity_enu_m_s,
-                                     theta_rad=tel.tilt[0], dtheta_rad_s=tel.tilt[1], phi_rad=tel.tilt[2],
-                                     dphi_rad_s=tel.tilt[3])
-        except EstimationError:
-            return
-        if self.vehicle.update(obs):
+        if feed_vehicle(self.vehicle, t, tel.position_enu_m, tel.velocity_enu_m_s, tel.tilt):
             self._vehicle_t_s = t
 
     def _feed_car(self, obs: TargetObservation) -> None:
         self.last_target = obs
-        # The car filter is planar: the car's altitude is not the chase's business.
-        v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
-        self.car.observe(self.car_clock.stamp(obs), obs.position_enu_m[:2], v, obs.heading_rad)
+        feed_car(self.car, self.car_clock, obs)
 
     def healthy_cycle(self) -> bool:
         """The last cycle heard the autopilot within `LINK_TIMEOUT_S` (what WATCHDOG=1 vouches for)."""
@@ -357,10 +377,7 @@ class ChaseLoop:
     def _plan(self, now: float) -> None:
         if not (self.car.ready and self.vehicle.ready):
             return
-        car, _ = self.car.planner_input(now)
-        x0 = self.vehicle.estimate(now).x
-        self.planner.update_car(car)
-        self.plan = self.planner.plan(now, np.array(x0))
+        self.plan, _ = plan_step(self.planner, self.car, self.vehicle, now)
         self._c["plans"] += 1
 
     def latency_s(self) -> float:

@@ -33,9 +33,8 @@ import numpy as np
 from companion.car_track import CarTrack
 from companion.config import ChaseConfig, load_config
 from companion.errors import ChaseError, UsageError
-from companion.loop import CarClockMapper
+from companion.loop import CarClockMapper, feed_car, feed_vehicle, plan_step, setpoint_periods
 from companion.runlog import CONFIG_YAML, CYCLES_CSV, FLIGHT_TLOG, SUMMARY_JSON
-from estimation.types import EstimationError, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link import codec as _codec
 from link import messages as M
@@ -327,8 +326,7 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
 
     # The loop syncs once per setpoint period and feeds the newest position with the newest
     # attitude of that moment (companion.loop.ChaseLoop.sync): the replay does the same.
-    per_plan = max(1, int(math.ceil(cfg.planner.mpc.dt_s * cfg.link.setpoint_rate_hz - 1e-9)))
-    period = cfg.planner.mpc.dt_s / per_plan
+    period, _ = setpoint_periods(cfg)
     pos_t = _clock_times(vehicle.pos_stamp_s, offset)
     att_t = _clock_times(vehicle.att_stamp_s, offset)
     sync_t = _clock_times(vehicle.sync_stamp_s, offset)
@@ -368,22 +366,15 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
             if tp != fed_t:
                 j = int(np.searchsorted(att_t, ts + _EPS_S, side="right")) - 1
                 tilt = vehicle.tilt[j] if j >= 0 else np.full(4, math.nan)
-                try:
-                    if vf.update(VehicleObservation(tp, vehicle.p_m[i], vehicle.v_m_s[i], *map(float, tilt))):
-                        fed_t = tp
-                except EstimationError:
-                    pass  # the loop skips the same observation
+                if feed_vehicle(vf, tp, vehicle.p_m[i], vehicle.v_m_s[i], tilt):
+                    fed_t = tp
             for obs in cars.until(ts):
-                v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
-                track.observe(mapper.stamp(obs), obs.position_enu_m[:2], v, obs.heading_rad)
+                feed_car(track, mapper, obs)
         if progress is not None:
             progress(n + 1, len(planned))
         if not (vf.ready and track.ready):
             continue
-        car, _ = track.planner_input(t)
-        x0 = vf.estimate(t).x
-        planner.update_car(car)
-        plan = planner.plan(t, np.array(x0))
+        plan, x0 = plan_step(planner, track, vf, t)
         replayed += 1
         recorded = row.get("status", "")
         if plan.status.value != recorded:
