@@ -25,7 +25,7 @@ from companion.app import App
 from companion.clock import SimClock
 from companion.config import ChaseConfig
 from companion.loop import CYCLE_COLUMNS, Truth
-from companion.metrics import TrackingSummary, tracking_summary
+from companion.metrics import TrackingSummary, summary_from_rows
 from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.sim import scenario_filter_config, scenario_planner_config
@@ -155,13 +155,8 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     truth = world.truth.arrays()
     keep = truth.t_s >= t_chase
     chase_rows = [r for r in rows if r["t"] >= t_chase and r.get("iterations") is not None]
-    summary = tracking_summary(
-        truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep],
-        np.array([r["solve_ms"] for r in chase_rows]),
-        np.array([bool(r["hard_feasible"]) for r in chase_rows]),
-        np.array([r["status"].startswith("fallback") or r["status"] == "hold" for r in chase_rows]),
-        steady_after_s=opts.steady_after_s,
-    )
+    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
+                                opts.steady_after_s)
     return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
                          t_chase, time.perf_counter() - wall0, stats, final)
 

@@ -76,3 +76,26 @@ def tracking_summary(
         cycles=n,
         duration_s=float(t[-1] - t[0]) if t.size else 0.0,
     )
+
+
+def summary_from_rows(
+    t_s: np.ndarray,
+    quad_xy: np.ndarray,
+    car_xy: np.ndarray,
+    planned_rows: list[dict],
+    steady_after_s: float = 10.0,
+) -> TrackingSummary:
+    """`tracking_summary` with the solve data read from planning-cycle log rows.
+
+    Each row needs ``solve_ms``, ``hard_feasible`` and ``status`` (a ``fallback_*`` status or
+    ``hold`` counts as a fallback).
+    """
+    return tracking_summary(
+        t_s,
+        quad_xy,
+        car_xy,
+        np.array([r["solve_ms"] for r in planned_rows]),
+        np.array([bool(r["hard_feasible"]) for r in planned_rows]),
+        np.array([r["status"].startswith("fallback") or r["status"] == "hold" for r in planned_rows]),
+        steady_after_s=steady_after_s,
+    )

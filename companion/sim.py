@@ -29,7 +29,7 @@ from sitl_mock.scenarios import Scenario
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
 
 from companion.car_track import CarTrack
-from companion.metrics import TrackingSummary, tracking_summary
+from companion.metrics import TrackingSummary, summary_from_rows
 
 RUN_COLUMNS = (
     "t",
@@ -255,13 +255,5 @@ def run_inproc(
             progress(t + dt)
 
     planned = [r for r in rows if r["status"] != PlanStatus.HOLD.value or r["iterations"] > 0]
-    summary = tracking_summary(
-        np.asarray(tt),
-        np.asarray(qxy),
-        np.asarray(cxy),
-        np.array([r["solve_ms"] for r in planned]),
-        np.array([bool(r["hard_feasible"]) for r in planned]),
-        np.array([r["status"].startswith("fallback") or r["status"] == "hold" for r in planned]),
-        steady_after_s=opts.steady_after_s,
-    )
+    summary = summary_from_rows(np.asarray(tt), np.asarray(qxy), np.asarray(cxy), planned, opts.steady_after_s)
     return SimRun(rows, np.asarray(tt), np.asarray(qxy), np.asarray(cxy), summary, time.perf_counter() - wall0)
