@@ -26,13 +26,7 @@ from planner.planner import Planner
 from planner.types import CarMeasurement, PlanStatus
 from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 
-from companion.sim import SimOptions, run_inproc, scenario_planner_config
-
-
-def lockstep_config(cfg: PlannerConfig) -> PlannerConfig:
-    """No wall-clock budget: a seeded run must not depend on the machine's speed."""
-    solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=0.0)
-    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=solver))
+from companion.sim import SimOptions, lockstep_config, run_inproc, scenario_planner_config
 
 
 def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None) -> dict:

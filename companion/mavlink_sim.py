@@ -28,7 +28,7 @@ from companion.loop import CYCLE_COLUMNS, Truth
 from companion.metrics import TrackingSummary, summary_from_rows
 from companion.notify import Notifier
 from companion.runlog import RunLog
-from companion.sim import scenario_filter_config, scenario_planner_config
+from companion.sim import lockstep_config, scenario_filter_config, scenario_planner_config
 from link.frames import ned_to_enu
 from sitl_mock.car import ParkedCar
 from sitl_mock.scenarios import Scenario
@@ -68,9 +68,7 @@ class MavlinkSimRun:
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
     """The config a lock-step run uses: the scenario's car speed and sensor noise, no wall-clock budget."""
-    planner = scenario_planner_config(cfg.planner, scenario)
-    solver = dataclasses.replace(planner.mpc.solver, time_budget_s=0.0)  # lock-step must not depend on the CPU
-    planner = dataclasses.replace(planner, mpc=dataclasses.replace(planner.mpc, solver=solver))
+    planner = lockstep_config(scenario_planner_config(cfg.planner, scenario))
     estimation = dataclasses.replace(cfg.estimation, car=scenario_filter_config(cfg.estimation.car, scenario))
     return dataclasses.replace(cfg, planner=planner, estimation=estimation)
 

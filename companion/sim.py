@@ -93,6 +93,12 @@ def scenario_planner_config(cfg: PlannerConfig, scenario: Scenario) -> PlannerCo
     return dataclasses.replace(cfg, bounds=bounds)
 
 
+def lockstep_config(cfg: PlannerConfig) -> PlannerConfig:
+    """``cfg`` with no wall-clock solve budget: a lock-step run must not depend on the machine's speed."""
+    solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=0.0)
+    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=solver))
+
+
 def scenario_filter_config(cfg: CarFilterConfig, scenario: Scenario) -> CarFilterConfig:
     """The car filter told the sensor's noise, as a user configures it for their sensor.
 

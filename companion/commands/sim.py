@@ -52,9 +52,9 @@ def _planner_config(args, base: PlannerConfig | None = None) -> PlannerConfig:
         if args.horizon <= 0:
             raise UsageError(f"--horizon must be a positive number of steps, got {args.horizon}")
         cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, horizon=args.horizon))
-    # Lock-step runs must not depend on the machine's speed: no wall-clock budget here.
-    solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=0.0)
-    return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=solver))
+    from companion.sim import lockstep_config
+
+    return lockstep_config(cfg)
 
 
 def write_run_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
