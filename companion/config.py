@@ -564,14 +564,12 @@ def load_config(path: str | None, overrides: list[str] | tuple[str, ...] = ()) -
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     """``--config FILE`` and repeatable ``--set KEY=VALUE``, the same on every subcommand."""
     parser.add_argument("--config", metavar="FILE", default=None, help="YAML config file (default: built-in defaults)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one key, e.g. --set planner.mpc.horizon=30 (repeatable; VALUE is YAML)",
-    )
+    add_set_argument(parser, "override one key, e.g. --set planner.mpc.horizon=30 (repeatable; VALUE is YAML)")
+
+
+def add_set_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """Repeatable ``--set KEY=VALUE``, collected in ``args.overrides`` for `load_config`."""
+    parser.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[], help=help_text)
 
 
 def config_from_args(args: argparse.Namespace) -> ChaseConfig:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from companion.config import ChaseConfig, dump_yaml, load_config
+from companion.config import ChaseConfig, add_set_argument, dump_yaml, load_config
 from companion.errors import UsageError
 
 DEFAULTS_HEADER = (
@@ -30,14 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--print-defaults", action="store_true", help="print every key with its default (YAML)")
     what.add_argument("--check", metavar="FILE", help="load FILE as `chase run` would; exit 2 naming the bad key")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="with --check: override one key, e.g. --set planner.mpc.horizon=30 (repeatable)",
-    )
+    add_set_argument(parser, "with --check: override one key, e.g. --set planner.mpc.horizon=30 (repeatable)")
     parser.add_argument("--dump", action="store_true", help="with --check: print the resulting config (YAML)")
     parser.set_defaults(func=run)
 
