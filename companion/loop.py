@@ -40,7 +40,7 @@ from companion.car_track import CarTrack
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
-from companion.sim import RUN_COLUMNS
+from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
 from estimation.types import EstimationError, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
@@ -432,7 +432,7 @@ class ChaseLoop:
             r["mode"] = self.telemetry.mode
         if self.vehicle.ready:
             x = self.vehicle.estimate(now).x
-            r.update(quad_x=x[0], quad_y=x[4], quad_z=x[8], quad_vx=x[1], quad_vy=x[5], quad_vz=x[9])
+            r.update(quad_columns(x))
         if self.car.ready:
             est = self.car.estimate(now)
             r.update(est_x=est.p_m[0], est_y=est.p_m[1], est_vx=est.v_m_s[0], est_vy=est.v_m_s[1],
@@ -452,6 +452,5 @@ class ChaseLoop:
                      x0_from_plan=plan.x0_from_plan)
         s = self.last_sample
         if s is not None and setpoint_kind(self.mission.state) is not SetpointKind.NONE:
-            r.update(sp_x=s.p_m[0], sp_y=s.p_m[1], sp_z=s.p_m[2], sp_vx=s.v_m_s[0], sp_vy=s.v_m_s[1],
-                     sp_vz=s.v_m_s[2], sp_ax=s.a_m_s2[0], sp_ay=s.a_m_s2[1], sp_az=s.a_m_s2[2])
+            r.update(setpoint_columns(s))
         return r

@@ -21,7 +21,7 @@ from estimation.config import CarFilterConfig
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude
 from planner.config import PlannerConfig
 from planner.planner import Planner
-from planner.setpoint import sample_plan
+from planner.setpoint import PlanSample, sample_plan
 from planner.types import CarMeasurement, PlanResult, PlanStatus
 from sitl_mock.car_sensor import CarSensor
 from sitl_mock.params import QUAD_PRESETS
@@ -61,6 +61,17 @@ RUN_COLUMNS = (
     "sp_ay",
     "sp_az",
 )
+
+
+def quad_columns(x: np.ndarray) -> dict:
+    """The ``quad_*`` columns from the paper's 10-state X (DESIGN.md §2 order)."""
+    return {"quad_x": x[0], "quad_y": x[4], "quad_z": x[8], "quad_vx": x[1], "quad_vy": x[5], "quad_vz": x[9]}
+
+
+def setpoint_columns(s: PlanSample) -> dict:
+    """The ``sp_*`` columns: a setpoint's position, velocity and acceleration (ENU)."""
+    return {"sp_x": s.p_m[0], "sp_y": s.p_m[1], "sp_z": s.p_m[2], "sp_vx": s.v_m_s[0], "sp_vy": s.v_m_s[1],
+            "sp_vz": s.v_m_s[2], "sp_ax": s.a_m_s2[0], "sp_ay": s.a_m_s2[1], "sp_az": s.a_m_s2[2]}
 
 
 @dataclass(frozen=True)
@@ -228,12 +239,7 @@ def run_inproc(
         rows.append(
             {
                 "t": t,
-                "quad_x": x0[0],
-                "quad_y": x0[4],
-                "quad_z": x0[8],
-                "quad_vx": x0[1],
-                "quad_vy": x0[5],
-                "quad_vz": x0[9],
+                **quad_columns(x0),
                 "car_x": car.p_enu_m[0],
                 "car_y": car.p_enu_m[1],
                 "car_vx": car.v_enu_m_s[0],
@@ -246,15 +252,7 @@ def run_inproc(
                 "hard_feasible": int(plan.hard_feasible),
                 "solve_ms": 1e3 * plan.solve_time_s,
                 "iterations": plan.iterations,
-                "sp_x": first_sp.p_m[0],
-                "sp_y": first_sp.p_m[1],
-                "sp_z": first_sp.p_m[2],
-                "sp_vx": first_sp.v_m_s[0],
-                "sp_vy": first_sp.v_m_s[1],
-                "sp_vz": first_sp.v_m_s[2],
-                "sp_ax": first_sp.a_m_s2[0],
-                "sp_ay": first_sp.a_m_s2[1],
-                "sp_az": first_sp.a_m_s2[2],
+                **setpoint_columns(first_sp),
             }
         )
         if progress is not None:
