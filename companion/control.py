@@ -43,6 +43,7 @@ MAX_MESSAGE_BYTES = 64 * 1024  # a status answer is ~1 kB; anything near this is
 MAX_CONNECTIONS = 8  # pending operator connections served at once; more wait in the backlog
 SYSTEM_SOCKET = "/run/chase/control.sock"  # systemd RuntimeDirectory=chase
 _SUN_PATH_MAX = 107  # bytes, unix(7): sun_path is 108 including the terminating NUL
+TAKEOFF_ALT_RANGE_M = (0.5, 500.0)  # the adapters' own range; checked before anything reaches the vehicle
 
 
 class ControlError(ChaseError):
@@ -164,6 +165,12 @@ def jsonable(value: Any) -> Any:
     return str(value)
 
 
+def valid_takeoff_alt(alt: object) -> bool:
+    """``alt`` is a finite number of metres (not a bool) within `TAKEOFF_ALT_RANGE_M`."""
+    lo, hi = TAKEOFF_ALT_RANGE_M
+    return not isinstance(alt, bool) and isinstance(alt, (int, float)) and math.isfinite(alt) and lo <= alt <= hi
+
+
 def error_answer(message: str, exit_code: int = 1) -> dict:
     return {"ok": False, "error": message, "exit_code": int(exit_code)}
 
@@ -187,7 +194,7 @@ def handle_request(app: App, request: Mapping[str, Any]) -> dict:
             return {"ok": True, "result": jsonable(app.status())}
         if cmd == "takeoff":
             alt = request.get("alt_m")
-            if isinstance(alt, bool) or not isinstance(alt, (int, float)) or not (math.isfinite(alt) and 0.5 <= alt <= 500.0):
+            if not valid_takeoff_alt(alt):
                 return error_answer(f"takeoff: alt_m must be a number in [0.5, 500] m, got {alt!r}", 2)
             result = app.takeoff(float(alt))
         elif cmd == "chase":

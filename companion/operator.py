@@ -23,14 +23,13 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from companion.control import ControlClient, ControlError, ServiceUnavailable
+from companion.control import TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
 from companion.errors import ChaseError, UsageError
 from link.ports import Autopilot, Clock, NotReady, Telemetry, TargetSource
 
 _log = logging.getLogger("companion")
 
 ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "chase", "status")
-TAKEOFF_ALT_RANGE_M = (0.5, 500.0)  # the adapters' own range; checked before connecting
 STATUS_LISTEN_S = 1.5  # direct `status`: how long to listen for telemetry and the car
 _POLL_S = 0.02
 
@@ -61,11 +60,10 @@ class OperatorRequest:
     def __post_init__(self) -> None:
         if self.action not in ACTIONS:
             raise UsageError(f"unknown operator action {self.action!r} (known: {', '.join(ACTIONS)})")
-        lo, hi = TAKEOFF_ALT_RANGE_M
         if self.action == "takeoff":
-            alt = self.alt_m
-            if isinstance(alt, bool) or not isinstance(alt, (int, float)) or not (math.isfinite(alt) and lo <= alt <= hi):
-                raise UsageError(f"--alt must be a number of metres in [{lo:g}, {hi:g}], got {alt!r}")
+            if not valid_takeoff_alt(self.alt_m):
+                lo, hi = TAKEOFF_ALT_RANGE_M
+                raise UsageError(f"--alt must be a number of metres in [{lo:g}, {hi:g}], got {self.alt_m!r}")
         elif self.alt_m is not None:
             raise UsageError(f"{self.action} takes no altitude")
 

@@ -19,6 +19,7 @@ import logging
 import signal
 
 from companion.config import add_config_arguments, config_from_args
+from companion.control import valid_takeoff_alt
 from companion.errors import UsageError
 
 _log = logging.getLogger("companion")
@@ -65,7 +66,7 @@ def _config(args: argparse.Namespace):
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be positive, got {args.duration}")
     alt = cfg.planner.follow_height_m if args.alt is None else args.alt
-    if not 0.5 <= alt <= 500.0:
+    if not valid_takeoff_alt(alt):
         raise UsageError(f"--alt must be in [0.5, 500] m, got {alt}")
     return dataclasses.replace(cfg, link=link), alt
 
