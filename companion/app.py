@@ -26,6 +26,7 @@ from companion.errors import ChaseError
 from companion.loop import ChaseLoop, Truth, heard
 from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
+from companion.operator import status_vector
 from companion.runlog import RunLog
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LinkError, NotReady, TargetSource
@@ -298,21 +299,15 @@ class App:
             "armed": bool(tel is not None and tel.armed),
             "landed_state": tel.landed_state.name.lower() if tel is not None else None,
             "in_control": bool(tel is not None and tel.in_control),
-            "position_enu_m": _vec(tel.position_enu_m) if tel is not None else None,
-            "velocity_enu_m_s": _vec(tel.velocity_enu_m_s) if tel is not None else None,
+            "position_enu_m": status_vector(tel.position_enu_m) if tel is not None else None,
+            "velocity_enu_m_s": status_vector(tel.velocity_enu_m_s) if tel is not None else None,
             "battery_remaining_pct": float(battery) if math.isfinite(battery) else None,
             "target_age_s": round(age, 3) if math.isfinite(age) else None,
             "target_freshness": car.freshness.value if car is not None else "none",
-            "target_position_enu_m": _vec([car.p_m[0], car.p_m[1], 0.0]) if car is not None else None,
+            "target_position_enu_m": status_vector([car.p_m[0], car.p_m[1], 0.0]) if car is not None else None,
             "plan_status": plan.status.value if plan is not None else None,
             "plan_solve_ms": 1e3 * plan.solve_time_s if plan is not None else None,
             "cycles": stats.cycles,
             "late_cycles": stats.late_cycles,
             "setpoints_sent": stats.setpoints_sent,
         }
-
-
-def _vec(v) -> list | None:
-    """A vector as a JSON-ready list (mm resolution), None when any component is unknown."""
-    values = [float(x) for x in v]
-    return [round(x, 3) for x in values] if all(math.isfinite(x) for x in values) else None

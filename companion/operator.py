@@ -184,7 +184,8 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
     return OperatorResult(action, "vehicle", f"{line} (mode {tel.mode or '?'}, {'armed' if tel.armed else 'disarmed'})")
 
 
-def _vec(v: Any) -> list | None:
+def status_vector(v: Any) -> list | None:
+    """A vector as a JSON-ready list (mm resolution), None when any component is unknown."""
     arr = np.asarray(v, dtype=float)
     return None if not np.all(np.isfinite(arr)) else [round(float(x), 3) for x in arr]
 
@@ -208,11 +209,11 @@ def direct_status(tel: Telemetry, car, now_s: float) -> dict:
         "armed": bool(tel.armed),
         "landed_state": tel.landed_state.name.lower(),
         "mission": None,
-        "position_enu_m": _vec(tel.position_enu_m),
-        "velocity_enu_m_s": _vec(tel.velocity_enu_m_s),
+        "position_enu_m": status_vector(tel.position_enu_m),
+        "velocity_enu_m_s": status_vector(tel.velocity_enu_m_s),
         "battery_remaining_pct": None if not math.isfinite(battery) else float(battery),
         "target_age_s": age,
-        "target_position_enu_m": None if car is None else _vec(car.position_enu_m),
+        "target_position_enu_m": None if car is None else status_vector(car.position_enu_m),
         "plan_status": None,
     }
 
@@ -281,8 +282,6 @@ def run_request(
         raise UsageError(f"--timeout must be a positive number of seconds, got {timeout_s}")
     try:
         result = via_service(request, socket_paths, service_timeout_s)
-    except ServiceRefused:
-        raise
     except ControlError as exc:
         raise ChaseError(f"{request.action}: {exc}") from exc
     if result is not None:
