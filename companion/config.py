@@ -7,8 +7,9 @@ dataclasses themselves (each package owns its section: `planner.config.PlannerCo
 - ``from_dict(cls, data)`` builds a dataclass from plain data, field by field, recursively, and
   fails on the first unknown key or wrong type with the key's path
   (``planner.mpc.horizon: expected int, got 'twenty'``);
-- after construction every dataclass's optional ``validate()`` runs (plus the checks below for
-  sections whose owners do not define one), so range and enum errors name the key path too;
+- after construction every dataclass's optional ``validate()`` runs (plus
+  `companion.planner_checks` for the planner's sections, which define none), so range and enum
+  errors name the key path too;
 - ``load_config(path, overrides)`` reads the file, applies ``--set a.b.c=VALUE`` overrides
   *before* validation, and returns a `ChaseConfig`;
 - ``to_dict`` / ``dump_yaml`` write the config back (the run folder's ``config.yaml`` and
@@ -28,7 +29,7 @@ import re
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Literal, Union
+from typing import Any, Iterator, Literal, Union
 
 import yaml
 
@@ -37,18 +38,8 @@ from companion.mission import MissionConfig
 from estimation.config import EstimationConfig
 from link.config import LinkConfig
 from link.ports import LinkConfigError
-from planner.config import (
-    PREDICTORS,
-    REFERENCE_ENDS,
-    X0_SOURCES,
-    YAW_MODES,
-    BoundsConfig,
-    CostConfig,
-    LimitsConfig,
-    MpcConfig,
-    PlannerConfig,
-    SolverConfig,
-)
+from companion.planner_checks import EXTERNAL_CHECKS
+from planner.config import PlannerConfig
 
 SIGTERM_ACTIONS = ("land", "hold", "handback")
 
@@ -105,86 +96,6 @@ class ChaseConfig:
                 f"estimation.vehicle.g_m_s2: must equal planner.model.g_m_s2 ({self.planner.model.g_m_s2}), "
                 f"got {self.estimation.vehicle.g_m_s2}"
             )
-
-
-# ---------------------------------------------------------------------------------------------
-# Checks for sections whose package defines no validate() (planner/ may not import companion).
-# Each raises ValueError("<field>: <what is wrong>"); the loader prefixes the section's path.
-
-
-def _check_planner(cfg: PlannerConfig) -> None:
-    if cfg.predictor not in PREDICTORS:
-        raise ValueError(f"predictor: expected one of {', '.join(PREDICTORS)}, got {cfg.predictor!r}")
-    if cfg.reference_end not in REFERENCE_ENDS:
-        raise ValueError(f"reference_end: expected one of {', '.join(REFERENCE_ENDS)}, got {cfg.reference_end!r}")
-    if cfg.x0_source not in X0_SOURCES:
-        raise ValueError(f"x0_source: expected one of {', '.join(X0_SOURCES)}, got {cfg.x0_source!r}")
-    if cfg.yaw_mode not in YAW_MODES:
-        raise ValueError(f"yaw_mode: expected one of {', '.join(YAW_MODES)}, got {cfg.yaw_mode!r}")
-    if not (math.isfinite(cfg.yaw_min_distance_m) and cfg.yaw_min_distance_m >= 0.0):
-        raise ValueError(f"yaw_min_distance_m: expected a finite number >= 0, got {cfg.yaw_min_distance_m!r}")
-    if not 0.0 <= cfg.x0_blend <= 1.0:
-        raise ValueError(f"x0_blend: must be in [0, 1], got {cfg.x0_blend}")
-    _positive(cfg, "follow_height_m", "yaw_rate_smoothing_s", "x0_reset_m", "x0_reset_m_s")
-
-
-def _check_mpc(cfg: MpcConfig) -> None:
-    _positive(cfg, "horizon", "dt_s")
-    if cfg.terminal_polygon_sides < 3:
-        raise ValueError(f"terminal_polygon_sides: must be >= 3, got {cfg.terminal_polygon_sides}")
-
-
-def _check_bounds(cfg: BoundsConfig) -> None:
-    _positive(cfg, "window", "v_max_m_s")
-    for name in ("beta_v", "beta_lo", "beta_hi"):
-        value = getattr(cfg, name)
-        if not 0.0 <= value <= 1.0:
-            raise ValueError(f"{name}: must be in [0, 1], got {value}")
-    if cfg.theta_lo_rad > cfg.theta_hi_rad:
-        raise ValueError(f"theta_lo_rad: must be <= theta_hi_rad ({cfg.theta_hi_rad}), got {cfg.theta_lo_rad}")
-    if cfg.min_speed_m_s < 0.0:
-        raise ValueError(f"min_speed_m_s: must be >= 0, got {cfg.min_speed_m_s}")
-
-
-def _check_limits(cfg: LimitsConfig) -> None:
-    _positive(cfg, "v_xy_max_m_s", "v_z_max_m_s", "tilt_max_rad", "tilt_rate_max_rad_s", "tilt_cmd_max_rad")
-    if not 0.0 <= cfg.thrust_min_ratio < 1.0 < cfg.thrust_max_ratio:
-        raise ValueError(
-            "thrust_min_ratio: need 0 <= thrust_min_ratio < 1 < thrust_max_ratio so hover is admissible, "
-            f"got {cfg.thrust_min_ratio} and {cfg.thrust_max_ratio}"
-        )
-    if not 0.0 <= cfg.z_min_m < cfg.z_max_m:
-        raise ValueError(f"z_min_m: need 0 <= z_min_m < z_max_m, got {cfg.z_min_m} and {cfg.z_max_m}")
-
-
-def _check_cost(cfg: CostConfig) -> None:
-    for f in dataclasses.fields(cfg):
-        if getattr(cfg, f.name) < 0.0:
-            raise ValueError(f"{f.name}: must be >= 0, got {getattr(cfg, f.name)}")
-    _positive(cfg, "slack_l1")
-
-
-def _check_solver(cfg: SolverConfig) -> None:
-    _positive(cfg, *(f.name for f in dataclasses.fields(cfg) if f.name.startswith("eps_")), "max_iter")
-    if cfg.time_budget_s < 0.0:  # 0 means "no budget" (lock-step simulation)
-        raise ValueError(f"time_budget_s: must be >= 0, got {cfg.time_budget_s}")
-
-
-def _positive(cfg: object, *names: str) -> None:
-    for name in names:
-        value = getattr(cfg, name)
-        if not value > 0:
-            raise ValueError(f"{name}: must be > 0, got {value}")
-
-
-_EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {
-    PlannerConfig: _check_planner,
-    MpcConfig: _check_mpc,
-    BoundsConfig: _check_bounds,
-    LimitsConfig: _check_limits,
-    CostConfig: _check_cost,
-    SolverConfig: _check_solver,
-}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,8 +198,8 @@ def _validate(obj: Any, path: str, names: set[str]) -> None:
     checks = []
     if callable(getattr(obj, "validate", None)):
         checks.append(obj.validate)
-    if type(obj) in _EXTERNAL_CHECKS:
-        checks.append(lambda: _EXTERNAL_CHECKS[type(obj)](obj))
+    if type(obj) in EXTERNAL_CHECKS:
+        checks.append(lambda: EXTERNAL_CHECKS[type(obj)](obj))
     for check in checks:
         try:
             check()
