@@ -57,6 +57,21 @@ def _planner_config(args, base: PlannerConfig | None = None) -> PlannerConfig:
     return lockstep_config(cfg)
 
 
+def _progress_bar(duration_s: float, desc: str):
+    """(tqdm bar, progress(t_s) callback) in simulated seconds on a TTY stderr, else (None, None)."""
+    if not sys.stderr.isatty():
+        return None, None
+    from tqdm import tqdm
+
+    bar = tqdm(total=duration_s, unit="sim s", desc=desc, file=sys.stderr)
+
+    def progress(t: float) -> None:
+        bar.n = round(min(max(t, 0.0), duration_s), 2)
+        bar.refresh()
+
+    return bar, progress
+
+
 def write_run_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
@@ -89,20 +104,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = scenario_planner_config(cfg, scenario)
     opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad)
 
-    bar = None
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=args.duration, unit="sim s", desc=f"sim {scenario.name}", file=sys.stderr)
-
-        def progress(t: float) -> None:
-            bar.n = round(min(t, args.duration), 2)
-            bar.refresh()
-
-    result = run_inproc(cfg, scenario, opts, progress=progress)
-    if bar is not None:
-        bar.close()
+    bar, progress = _progress_bar(args.duration, f"sim {scenario.name}")
+    try:
+        result = run_inproc(cfg, scenario, opts, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -140,17 +147,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario) -> int:
     for stale in ("cycles.csv", "flight.tlog"):  # a sim's outputs are regenerated, like run.csv
         (out / stale).unlink(missing_ok=True)
     opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
-    bar = None
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-
-        bar = tqdm(total=args.duration, unit="sim s", desc=f"sim {scenario.name} (mavlink)", file=sys.stderr)
-
-        def progress(t: float) -> None:
-            bar.n = round(min(max(t, 0.0), args.duration), 2)
-            bar.refresh()
-
+    bar, progress = _progress_bar(args.duration, f"sim {scenario.name} (mavlink)")
     try:
         result = run_mavlink(cfg, scenario, opts, out_dir=out, progress=progress)
     finally:
