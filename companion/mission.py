@@ -19,9 +19,10 @@ companion streams in each state. Rules that are easy to get wrong, stated once:
   ``coasting``/``holding``/``climbing`` to ``chasing``; ``landing``/``returning`` are committed
   and need an explicit `ChaseRequested`.
 - **"Hold" by request is the autopilot's hold.** `HoldRequested` pauses the chase: state
-  ``airborne`` (the companion streams nothing, the loop puts the autopilot in its hold mode),
-  so a returning target does not restart a chase the operator paused. ``holding`` is the
-  ladder's rung, where the companion itself holds position waiting for the target.
+  ``airborne`` (the companion streams nothing; `companion.app.App.hold` puts the autopilot in
+  its hold mode), so a returning target does not restart a chase the operator paused.
+  ``holding`` is the ladder's rung, where the companion itself holds position waiting for the
+  target.
 """
 
 from __future__ import annotations
