@@ -182,7 +182,7 @@ def run_inproc(
     wall0 = time.perf_counter()
     dt = cfg.mpc.dt_s
     sp_period = 1.0 / opts.setpoint_rate_hz
-    per_cycle = max(1, int(round(dt / sp_period)))
+    per_cycle = max(1, math.ceil(dt / sp_period - 1e-9))  # never below the configured rate
     sp_period = dt / per_cycle
     n_cycles = int(math.floor(opts.duration_s / dt + 1e-9))
 

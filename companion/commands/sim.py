@@ -72,12 +72,21 @@ def _progress_bar(duration_s: float, desc: str):
     return bar, progress
 
 
+def _cell(v):
+    """One CSV cell: floats to 6 decimals, flags as 1/0 (both transports write the same)."""
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float):
+        return f"{v:.6f}"
+    return v
+
+
 def write_run_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> None:
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.6f}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: _cell(v) for k, v in r.items()})
 
 
 def run(args: argparse.Namespace) -> int:
