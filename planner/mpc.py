@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import piqp
@@ -39,19 +40,17 @@ NS = 5  # slacks per stage: |v_xy|, |v_z|, |tilt|, |tilt rate|, altitude
 SLACK_TOL = 1.0e-6  # a slack above this means the hard problem was infeasible
 
 
+@dataclass(frozen=True, slots=True)
 class QpSolution:
     """What one QP solve returns, before fallbacks are considered."""
 
-    __slots__ = ("ok", "status", "states", "inputs", "max_slack", "iterations", "solve_time_s")
-
-    def __init__(self, ok, status, states, inputs, max_slack, iterations, solve_time_s):
-        self.ok = ok
-        self.status = status
-        self.states = states
-        self.inputs = inputs
-        self.max_slack = max_slack
-        self.iterations = iterations
-        self.solve_time_s = solve_time_s
+    ok: bool
+    status: str
+    states: np.ndarray | None
+    inputs: np.ndarray | None
+    max_slack: float
+    iterations: int
+    solve_time_s: float
 
 
 class TrackingMpc:
