@@ -129,6 +129,8 @@ class App:
         """
         deadline = self.clock.now() + timeout_s
         while True:
+            if self.control is not None:
+                self.control.poll(self)  # `chase status` answers while the vehicle is awaited (issue 13)
             try:
                 self.autopilot.wait_ready(max(0.0, min(CONNECT_SLICE_S, deadline - self.clock.now())))
                 break

@@ -65,10 +65,14 @@ class ServiceConfig:
 
     watchdog: bool = True  # send WATCHDOG=1 each healthy cycle when systemd asks for it
     on_sigterm: str = "land"  # land | hold | handback: what a stop request does in the air
-    # The operator commands' unix socket (companion.control); "" picks /run/chase/control.sock
-    # when /run/chase is writable, else $XDG_RUNTIME_DIR/chase/control.sock, else
-    # /tmp/chase-<uid>/control.sock. A fixed default keeps config files machine-independent.
+    # The operator commands' unix socket (companion.control); "" picks $RUNTIME_DIRECTORY
+    # (systemd RuntimeDirectory=chase), else /run/chase when it is ours, else
+    # $XDG_RUNTIME_DIR/chase, else /tmp/chase-<uid> (companion.control_paths). A fixed default
+    # keeps config files machine-independent.
     control_socket: str = ""
+    # The account chase run runs as (docs/chase.service User=): operator commands talk only to a
+    # control socket owned by it, by root or by themselves.
+    user: str = "chase"
 
     def validate(self) -> None:
         if self.on_sigterm not in SIGTERM_ACTIONS:
@@ -76,6 +80,8 @@ class ServiceConfig:
         if "\0" in self.control_socket or len(self.control_socket.encode()) > 107:
             # sun_path holds 108 bytes including the terminating NUL (unix(7)).
             raise ValueError(f"control_socket: must be a path of at most 107 bytes, got {self.control_socket!r}")
+        if not re.fullmatch(r"[a-z_][a-z0-9_-]{0,31}\$?", self.user):
+            raise ValueError(f"user: expected a user name ([a-z_][a-z0-9_-]*, at most 32 characters), got {self.user!r}")
 
 
 @dataclass(frozen=True)

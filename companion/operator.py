@@ -1,14 +1,20 @@
 """What the operator commands do: `chase arm`, `disarm`, `takeoff --alt`, `land`, `hold`, `chase`, `status`.
 
-DESIGN.md §5 "CLI". Each command is one action and one line of output:
+DESIGN.md §5 "CLI". Each command is one action and one line of output, the same line whichever
+way it went (``disarm: disarmed (mode MANUAL, disarmed), via the chase service on PATH`` or
+``..., via the vehicle on CONN``):
 
 1. the request is checked first (config, connection string, altitude): bad input is a usage
    error (exit 2) before anything is opened or sent;
 2. when a `chase run` service answers on the control socket (`companion.control`), the request
-   goes to it, because the service owns the vehicle link and its mission state;
-3. otherwise the command connects to the vehicle itself with the configured `Autopilot`
-   (``--connect``, ``--autopilot``), waits a bounded time for its heartbeat, performs the
-   action (ACK and confirmation inside the adapter, typed `link.ports` errors out), and closes.
+   goes to it, because the service owns the vehicle link and its mission state. A socket that
+   an untrusted user owns is refused (`companion.control_paths`), never bypassed;
+3. otherwise, only if no service holds the vehicle's port (`service_holding_link`), the command
+   connects to the vehicle itself with the configured `Autopilot` (``--connect``,
+   ``--autopilot``), waits a bounded time for its heartbeat, performs the action (ACK and
+   confirmation inside the adapter, typed `link.ports` errors out), and closes. A service that
+   holds the port but cannot be reached (its socket hidden, e.g. by ``PrivateTmp``) makes the
+   command refuse, naming every socket it tried: a direct link would take the vehicle from it.
    ``chase`` needs the service: alone it would start a chase nobody flies.
 
 Nothing here prints: `companion.commands.operator_cmds` prints the returned `OperatorResult`.
@@ -18,12 +24,14 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
 from companion.control import TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
+from companion.control_paths import link_lock_name, lock_folders, lock_held, udp_port_in_use
 from companion.errors import ChaseError, UsageError
 from link.ports import Autopilot, Clock, NotReady, Telemetry, TargetSource
 
@@ -40,6 +48,10 @@ class VehicleUnreachable(ChaseError):
 
 class ServiceRequired(ChaseError):
     """The command needs a running `chase run` service and none answers (exit code 1)."""
+
+
+class ServiceHoldsLink(ChaseError):
+    """A service holds the vehicle's port but does not answer here: no direct link (exit code 1)."""
 
 
 class ServiceRefused(ChaseError):
@@ -88,20 +100,35 @@ class OperatorResult:
     status: dict | None = field(default=None)
 
 
+# ------------------------------------------------------------------------------ one line, both ways
+_DONE = {"arm": "armed", "disarm": "disarmed", "land": "landing", "hold": "holding", "chase": "chasing"}
+
+
+def action_line(request: "OperatorRequest", mode: Any, armed: Any, via: str, outcome: str | None = None) -> str:
+    """The one line an action prints, whether the service or the command itself did it."""
+    if outcome is None:
+        outcome = f"takeoff to {request.alt_m:g} m accepted" if request.action == "takeoff" else _DONE[request.action]
+    state = "armed" if armed is True else "disarmed" if armed is False else "armed ?"
+    return f"{request.action}: {outcome} (mode {mode or '?'}, {state}), via {via}"
+
+
 # ------------------------------------------------------------------------------ through the service
-def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s: float) -> OperatorResult | None:
+def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s: float,
+                trusted: Iterable[int] | None = None) -> OperatorResult | None:
     """Send ``request`` to the first service answering on ``socket_paths``; None when none runs.
 
     Raises
     ------
     ServiceRefused
         The service answered with an error (its exit code kept: 2 for a bad request).
+    UntrustedService
+        A socket (or its folder, or the process behind it) belongs to an untrusted user.
     ControlError
         A service is there but did not answer in time or answered nonsense.
     """
     for path in socket_paths:
         try:
-            answer = ControlClient(path).request(request.to_message(), timeout_s)
+            answer = ControlClient(path, trusted).request(request.to_message(), timeout_s)
         except ServiceUnavailable:
             continue
         if not answer["ok"]:
@@ -111,14 +138,48 @@ def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s
         if request.action == "status":
             status = dict(result) if isinstance(result, Mapping) else {"service": result}
             status["source"] = "service"
+            status["socket"] = path
             return OperatorResult("status", "service", format_status(status), status)
-        return OperatorResult(request.action, "service", f"{request.action}: done by the chase service ({path})")
+        vehicle = answer.get("vehicle") if isinstance(answer.get("vehicle"), Mapping) else {}
+        outcome = result if result == "already disarmed" else None
+        line = action_line(request, vehicle.get("mode"), vehicle.get("armed"), f"the chase service on {path}", outcome)
+        return OperatorResult(request.action, "service", line)
     return None
 
 
+def service_holding_link(where: str, socket_paths: Sequence[str]) -> str:
+    """Evidence that a `chase run` holds the vehicle link ``where`` ('' when none does).
+
+    Two checks, both independent of whether its socket is visible from here:
+
+    - its lock: every `chase run` holds ``link-<port key>.lock`` (flock) in its socket's folder
+      (`companion.control_paths`); the folders of ``socket_paths`` and of every default socket
+      location are looked at. Reliable across users and restarts (the kernel drops a dead
+      process's flock), but invisible when the service's folder is in another mount namespace;
+    - for ``udpin``: the UDP port itself. Binding it without SO_REUSEADDR fails while anyone
+      listens there, whatever their namespace (the link shares ports with SO_REUSEADDR, which is
+      how a second listener used to steal the autopilot's datagrams silently).
+    """
+    from link.connection import parse_connection_string
+
+    spec = parse_connection_string(where)
+    name = link_lock_name(spec.kind, spec.host, spec.port, spec.device)
+    if name is not None:
+        for folder in lock_folders(socket_paths):
+            path = os.path.join(folder, name)
+            if lock_held(path):
+                return f"its lock {path} is held"
+    if spec.kind == "udpin" and udp_port_in_use(spec.host, spec.port):
+        return f"UDP port {spec.port} is already bound by another process"
+    return ""
+
+
 # ------------------------------------------------------------------------------ straight to the vehicle
-def wait_heard(autopilot: Autopilot, clock: Clock, timeout_s: float, where: str) -> Telemetry:
-    """Poll until the autopilot's heartbeat is heard; `VehicleUnreachable` after ``timeout_s``."""
+def wait_heard(autopilot: Autopilot, clock: Clock, timeout_s: float, where: str, tried: Sequence[str] = ()) -> Telemetry:
+    """Poll until the autopilot's heartbeat is heard; `VehicleUnreachable` after ``timeout_s``.
+
+    ``tried``: the control sockets that did not answer, named in the message.
+    """
     deadline = clock.now() + timeout_s
     while True:
         autopilot.poll()
@@ -126,14 +187,17 @@ def wait_heard(autopilot: Autopilot, clock: Clock, timeout_s: float, where: str)
         if tel.connected:
             return tel
         if clock.now() >= deadline:
+            service = f"no chase service on {', '.join(tried)} and " if tried else ""
             raise VehicleUnreachable(
-                f"no vehicle heard on {where} within {timeout_s:g} s (is it running and sending to this port? check --connect)"
+                f"{service}no vehicle heard on {where} within {timeout_s:g} s "
+                "(is it running and sending to this port? check --connect" + (", --socket)" if tried else ")")
             )
         clock.sleep(_POLL_S)
 
 
 def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, timeout_s: float, where: str,
-                target: TargetSource | None = None, listen_s: float = STATUS_LISTEN_S) -> OperatorResult:
+                target: TargetSource | None = None, listen_s: float = STATUS_LISTEN_S,
+                tried: Sequence[str] = ()) -> OperatorResult:
     """Perform ``request`` on ``autopilot`` directly (no service).
 
     Parameters
@@ -146,11 +210,14 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
         The car, for ``status``'s target freshness.
     listen_s : float
         ``status``: how long to collect telemetry before reporting (s).
+    tried : sequence of str
+        The control sockets that did not answer (named when the vehicle does not either).
     """
     if request.action == "chase":
         raise ServiceRequired("chase: needs a running `chase run` service (none answers on the control socket)")
-    wait_heard(autopilot, clock, timeout_s, where)
+    tel = wait_heard(autopilot, clock, timeout_s, where, tried)
     action = request.action
+    via = f"the vehicle on {where}"
     if action == "status":
         end = clock.now() + listen_s
         while clock.now() < end:
@@ -159,29 +226,29 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
                 target.drain()
             clock.sleep(_POLL_S)
         status = direct_status(autopilot.telemetry(), target.latest() if target is not None else None, clock.now())
+        status["connection"] = where
         return OperatorResult("status", "vehicle", format_status(status), status)
+    outcome = None
     if action == "arm":
         autopilot.wait_ready(timeout_s)
         autopilot.arm()
-        line = "armed"
     elif action == "disarm":
-        autopilot.disarm()
-        line = "disarmed"
+        if tel.armed:
+            autopilot.disarm()
+        else:
+            outcome = "already disarmed"  # as the service answers: nothing sent
     elif action == "takeoff":
         autopilot.poll()
         if not autopilot.telemetry().armed:
             raise NotReady("takeoff needs an armed vehicle (run `chase arm` first)")
         autopilot.takeoff(float(request.alt_m))
-        # The new mode arrives with the next HEARTBEAT: report the accepted command, not a stale mode.
-        return OperatorResult(action, "vehicle", f"takeoff to {request.alt_m:g} m accepted")
     elif action == "land":
         autopilot.land()
-        line = "landing"
     else:
         autopilot.hold()
-        line = "holding"
+    # The new mode arrives with the next HEARTBEAT (as through the service): the line shows what is known now.
     tel = autopilot.telemetry()
-    return OperatorResult(action, "vehicle", f"{line} (mode {tel.mode or '?'}, {'armed' if tel.armed else 'disarmed'})")
+    return OperatorResult(action, "vehicle", action_line(request, tel.mode, tel.armed, via, outcome))
 
 
 def status_vector(v: Any) -> list | None:
@@ -248,8 +315,10 @@ def format_status(status: Mapping[str, Any]) -> str:
     plan = status.get("plan_status")
     if plan is not None and status.get("plan_solve_ms") is not None:
         plan = f"{plan} ({float(status['plan_solve_ms']):.1f} ms)"
+    at = status.get("socket") or status.get("connection")
+    source = f"{status.get('source')} ({at})" if at else status.get("source")
     rows = [
-        ("source", status.get("source")),
+        ("source", source),
         ("mission", status.get("mission") if status.get("mission") is not None else "- (no service)"),
         ("mode", status.get("mode") or "?"),
         ("armed", status.get("armed")),
@@ -272,29 +341,40 @@ def run_request(
     timeout_s: float,
     where: str,
     service_timeout_s: float = 10.0,
+    trusted: Iterable[int] | None = None,
+    holder: Callable[[str, Sequence[str]], str] = service_holding_link,
 ) -> OperatorResult:
-    """The service when one answers, else the vehicle (``connect_vehicle`` opens it, called only then).
+    """The service when one answers, else the vehicle (``connect_vehicle`` opens it, called only
+    then, and only when ``holder(where, socket_paths)`` finds no service holding that link).
 
     ``service_timeout_s`` bounds the wait for the service's answer (an action it performs
-    waits for the vehicle's ACK there).
+    waits for the vehicle's ACK there). ``trusted``: uids that may own a control socket
+    (default `companion.control_paths.trusted_uids`).
     """
     if not (math.isfinite(timeout_s) and timeout_s > 0.0):
         raise UsageError(f"--timeout must be a positive number of seconds, got {timeout_s}")
     try:
-        result = via_service(request, socket_paths, service_timeout_s)
+        result = via_service(request, socket_paths, service_timeout_s, trusted)
     except ControlError as exc:
         raise ChaseError(f"{request.action}: {exc}") from exc
     if result is not None:
         return result
+    tried = ", ".join(socket_paths)
     if request.action == "chase":
         raise ServiceRequired(
-            f"chase: needs a running `chase run` service; none answers on {', '.join(socket_paths)} "
+            f"chase: needs a running `chase run` service; none answers on {tried} "
             "(start it with `chase run`, or set service.control_socket)"
         )
-    _log.info("no chase service on %s: talking to the vehicle on %s", ", ".join(socket_paths), where)
+    evidence = holder(where, socket_paths)
+    if evidence:
+        raise ServiceHoldsLink(
+            f"{request.action}: a chase service holds {where} ({evidence}) but none answers on {tried}: "
+            "not taking the vehicle from it (use --socket with the service's control socket, docs/deploy.md)"
+        )
+    _log.info("no chase service on %s: talking to the vehicle on %s", tried, where)
     autopilot, target = connect_vehicle()
     try:
-        return via_vehicle(request, autopilot, clock, timeout_s, where, target)
+        return via_vehicle(request, autopilot, clock, timeout_s, where, target, tried=socket_paths)
     finally:
         if target is not None:
             target.close()

@@ -1,8 +1,10 @@
 """`chase arm | disarm | takeoff --alt M | land | hold | chase | status [--json]` (DESIGN.md §5 "CLI").
 
-One action each, one line out (``status``: one screen, or one JSON object with ``--json``).
-A running `chase run` service gets the request on its control socket; without one the command
-talks to the vehicle itself (``--connect``, ``--autopilot``). See `companion.operator`.
+One action each, one line out (``status``: one screen, or one JSON object with ``--json``), the
+same line whichever way the action went. A running `chase run` service gets the request on its
+control socket; without one the command talks to the vehicle itself (``--connect``,
+``--autopilot``), unless a service holds that port while its socket is not reachable from here
+(then it refuses, naming the sockets it tried). See `companion.operator`.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import json
 import time
 
 from companion.config import add_config_arguments, config_from_args
-from companion.control import client_paths, jsonable
+from companion.control import client_paths, jsonable, trusted_uids
 from companion.errors import UsageError
 from companion.operator import OperatorRequest, run_request
 
@@ -36,7 +38,8 @@ def register(sub) -> None:
             help=short,
             description=f"{long} When a `chase run` service answers on the control socket the request goes to it; "
             "otherwise the command connects to the vehicle itself"
-            + (" (chase cannot: it needs the service)." if name == "chase" else "."),
+            + (" (chase cannot: it needs the service)." if name == "chase" else
+               ", unless a service holds that port (then it refuses and names the sockets it tried)."),
         )
         if name == "takeoff":
             p.add_argument("--alt", type=float, required=True, metavar="M", help="altitude above home, metres (0.5..500)")
@@ -93,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
                                       unix_time_s=time.time())
         return autopilot, target
 
-    result = run_request(request, socket_paths, connect_vehicle, clock, timeout_s, link.connect)
+    result = run_request(request, socket_paths, connect_vehicle, clock, timeout_s, link.connect,
+                         trusted=trusted_uids(cfg.service.user))
     if args.action == "status" and args.json:
         print(json.dumps(jsonable(result.status), sort_keys=True))
     else:

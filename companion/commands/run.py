@@ -80,24 +80,27 @@ def run(args: argparse.Namespace) -> int:
 
     cfg, alt = _config(args)
     clock = RealClock()
-    runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
-    runlog.write_config(cfg)
+    # One service per control socket and per vehicle port: the socket and its locks are taken
+    # before anything else (a second instance exits 2 here, with no run folder, no link opened).
+    control = ControlServer(server_path(cfg.service.control_socket), links=[c for c in (cfg.link.connect, cfg.link.target) if c])
     app = None
-    control = None
+    runlog = None
     try:
+        runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
+        runlog.write_config(cfg)
         app = App.open(cfg, clock, runlog=runlog)
+        app.control = control  # answered from the first cycle, also while waiting for the vehicle
         stop = app.request_stop
         previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
-            print(f"chase run: connecting to {cfg.link.connect} (logs in {runlog.path})", flush=True)
+            print(f"chase run: connecting to {cfg.link.connect} (logs in {runlog.path}, control socket {control.path})",
+                  flush=True)
             if not app.connect(args.timeout):
                 print("chase run: stopped before the vehicle was ready", flush=True)
                 return 0
             tel = app.loop.telemetry
             print(f"chase run: ready ({tel.flavour.value if tel.flavour else '?'}, mode {tel.mode})", flush=True)
             try:
-                control = ControlServer(server_path(cfg.service.control_socket))
-                app.control = control
                 if args.auto:
                     app.auto(alt)
                     if not app.stop_requested:
@@ -111,10 +114,9 @@ def run(args: argparse.Namespace) -> int:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     finally:
-        if control is not None:
-            control.close()
         if app is not None:
             app.close()
-        else:
+        elif runlog is not None:
             runlog.close()
+        control.close()  # last: the port's lock is released only once the link is closed
     return 0

@@ -6,6 +6,7 @@ import json
 import math
 import os
 import shutil
+import socket
 import tempfile
 import threading
 
@@ -117,7 +118,7 @@ def test_a_running_service_gets_the_request_and_the_vehicle_is_not_contacted(soc
 def test_status_through_the_service_shows_mission_target_and_plan(sock_dir):
     path = os.path.join(sock_dir, "c.sock")
     res = _with_service(path, FakeApp(), lambda: run_request(OperatorRequest("status"), [path], _no_vehicle,
-                                                                SimClock(0.01), 1.0, "x"))
+                                                                SimClock(0.01), 1.0, "pipe:x"))
     assert res.status["source"] == "service" and res.status["plan_status"] == "optimal"
     assert "chasing" in res.line and "optimal (3.2 ms)" in res.line and "fresh, 0.04 s old" in res.line
     json.dumps(res.status)  # the --json output is plain JSON
@@ -128,7 +129,7 @@ def test_a_service_refusal_is_an_error_with_its_reason(sock_dir):
     app = FakeApp()
     with pytest.raises(ServiceRefused, match="airborne") as info:
         _with_service(path, app, lambda: run_request(OperatorRequest("chase"), [path], _no_vehicle,
-                                                     SimClock(0.01), 1.0, "x"))
+                                                     SimClock(0.01), 1.0, "pipe:x"))
     assert info.value.exit_code == 1
     assert app.calls == [("chase",)]
 
@@ -136,7 +137,7 @@ def test_a_service_refusal_is_an_error_with_its_reason(sock_dir):
 def test_chase_without_a_service_is_a_clear_error_and_contacts_nothing(sock_dir):
     missing = os.path.join(sock_dir, "none.sock")
     with pytest.raises(ServiceRequired, match="needs a running `chase run`"):
-        run_request(OperatorRequest("chase"), [missing], _no_vehicle, SimClock(0.01), 1.0, "x")
+        run_request(OperatorRequest("chase"), [missing], _no_vehicle, SimClock(0.01), 1.0, "pipe:x")
 
 
 @pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
@@ -146,14 +147,14 @@ def test_without_a_service_arm_takeoff_hold_land_fly_the_vehicle_directly(sock_d
     ap = FakeAutopilot(clock, flavour)
 
     def do(action, alt=None):
-        return run_request(OperatorRequest(action, alt), [missing], lambda: (ap, None), clock, 2.0, "fake")
+        return run_request(OperatorRequest(action, alt), [missing], lambda: (ap, None), clock, 2.0, "pipe:fake")
 
     assert do("arm").via == "vehicle" and ap.armed
-    assert "2 m accepted" in do("takeoff", 2.0).line
+    assert do("takeoff", 2.0).line.startswith("takeoff: takeoff to 2 m accepted")
     clock.sleep(3.0)
     assert ap.telemetry().position_enu_m[2] == pytest.approx(2.0, abs=0.05)
-    assert do("hold").line.startswith("holding")
-    assert do("land").line.startswith("landing")
+    assert do("hold").line.startswith("hold: holding (mode ")
+    assert do("land").line.startswith("land: landing (mode ")
     clock.sleep(5.0)
     assert not ap.telemetry().armed  # landed and disarmed on touchdown
     assert [c for _, c in ap.commands] == ["arm", "takeoff", "hold", "land"]
@@ -163,7 +164,7 @@ def test_takeoff_on_a_disarmed_vehicle_says_to_arm_first_and_sends_nothing():
     clock = SimClock(0.01)
     ap = FakeAutopilot(clock)
     with pytest.raises(NotReady, match="chase arm"):
-        via_vehicle(OperatorRequest("takeoff", 2.0), ap, clock, 1.0, "fake")
+        via_vehicle(OperatorRequest("takeoff", 2.0), ap, clock, 1.0, "pipe:fake")
     assert ap.commands == []
 
 
@@ -182,14 +183,14 @@ def test_a_refused_arm_is_the_adapters_typed_error():
     ap = FakeAutopilot(clock)
     ap.deny("arm")
     with pytest.raises(CommandDenied):
-        via_vehicle(OperatorRequest("arm"), ap, clock, 1.0, "fake")
+        via_vehicle(OperatorRequest("arm"), ap, clock, 1.0, "pipe:fake")
     assert not ap.armed
 
 
 def test_direct_status_reports_mode_position_and_target_age():
     clock = SimClock(0.01)
     ap = FakeAutopilot(clock)
-    res = via_vehicle(OperatorRequest("status"), ap, clock, 1.0, "fake", target=Target(clock, [3.0, -1.0, 0.0]),
+    res = via_vehicle(OperatorRequest("status"), ap, clock, 1.0, "pipe:fake", target=Target(clock, [3.0, -1.0, 0.0]),
                       listen_s=0.2)
     st = res.status
     assert st["source"] == "vehicle" and st["mode"] == "AUTO.LOITER" and st["armed"] is False
@@ -210,7 +211,7 @@ def test_bad_requests_are_usage_errors_before_anything_is_opened(action, alt):
 
 def test_a_non_positive_timeout_is_a_usage_error_and_contacts_nothing(sock_dir):
     with pytest.raises(UsageError, match="timeout"):
-        run_request(OperatorRequest("arm"), [os.path.join(sock_dir, "n.sock")], _no_vehicle, SimClock(0.01), 0.0, "x")
+        run_request(OperatorRequest("arm"), [os.path.join(sock_dir, "n.sock")], _no_vehicle, SimClock(0.01), 0.0, "pipe:x")
 
 
 def test_status_screen_handles_unknown_position_and_no_target():
@@ -226,6 +227,116 @@ def test_service_errors_other_than_no_service_are_reported_not_bypassed(sock_dir
     server = ControlServer(path)  # a service that never answers: must not fall back to the vehicle
     try:
         with pytest.raises(ChaseError, match="did not answer"):
-            run_request(OperatorRequest("land"), [path], _no_vehicle, SimClock(0.01), 1.0, "x", service_timeout_s=0.2)
+            run_request(OperatorRequest("land"), [path], _no_vehicle, SimClock(0.01), 1.0, "pipe:x", service_timeout_s=0.2)
     finally:
         server.close()
+
+
+# ------------------------------------------------------------------ one line both ways; no stealing the link
+class DisarmableApp(FakeApp):
+    """A service whose vehicle is armed in mode AUTO.LOITER until disarmed (as FakeAutopilot reports)."""
+
+    def __init__(self, armed: bool) -> None:
+        super().__init__()
+        self.armed = armed
+
+    def disarm(self):
+        self.calls.append(("disarm",))
+        self.armed = False
+
+    def status(self):
+        return {**super().status(), "mode": "AUTO.LOITER", "armed": self.armed}
+
+
+@pytest.mark.parametrize("armed", [True, False])
+def test_disarm_through_the_service_and_directly_prints_the_same_line_but_the_way(sock_dir, armed):
+    path = os.path.join(sock_dir, "c.sock")
+    app = DisarmableApp(armed)
+    via_svc = _with_service(path, app, lambda: run_request(OperatorRequest("disarm"), [path], _no_vehicle,
+                                                              SimClock(0.01), 1.0, "pipe:fake"))
+    clock = SimClock(0.01)
+    ap = FakeAutopilot(clock)
+    if armed:
+        ap.arm()
+    direct = run_request(OperatorRequest("disarm"), [os.path.join(sock_dir, "none.sock")], lambda: (ap, None), clock,
+                         1.0, "pipe:fake")
+    assert via_svc.line == direct.line.replace("the vehicle on pipe:fake", f"the chase service on {path}")
+    assert via_svc.line.startswith("disarm: disarmed (mode AUTO.LOITER, disarmed)" if armed else
+                                   "disarm: already disarmed (mode AUTO.LOITER, disarmed)")
+    # Already disarmed: neither way sends anything.
+    assert app.calls == ([("disarm",)] if armed else [])
+    assert [c for _, c in ap.commands] == (["arm", "disarm"] if armed else [])
+
+
+def test_status_names_the_socket_or_the_connection_it_came_from(sock_dir):
+    path = os.path.join(sock_dir, "c.sock")
+    res = _with_service(path, FakeApp(), lambda: run_request(OperatorRequest("status"), [path], _no_vehicle,
+                                                                SimClock(0.01), 1.0, "pipe:x"))
+    assert res.line.splitlines()[0] == f"source     service ({path})"
+    clock = SimClock(0.01)
+    direct = via_vehicle(OperatorRequest("status"), FakeAutopilot(clock), clock, 1.0, "pipe:fake", listen_s=0.1)
+    assert direct.line.splitlines()[0] == "source     vehicle (pipe:fake)"
+
+
+def test_no_service_and_no_vehicle_names_every_socket_tried_and_the_connection():
+    clock = SimClock(0.01)
+    ap = FakeAutopilot(clock)
+    ap.heard = False
+    tried = ["/run/chase/control.sock", "/tmp/chase-0/control.sock"]
+    with pytest.raises(VehicleUnreachable) as info:
+        run_request(OperatorRequest("status"), tried, lambda: (ap, None), clock, 1.0, "pipe:fake")
+    assert str(info.value) == ("no chase service on /run/chase/control.sock, /tmp/chase-0/control.sock and no vehicle "
+                               "heard on pipe:fake within 1 s (is it running and sending to this port? check --connect, "
+                               "--socket)")
+
+
+def test_a_service_holding_the_port_by_its_lock_blocks_the_direct_link_and_names_the_sockets(sock_dir):
+    from companion.control_paths import InstanceLock, link_lock_name
+
+    lock = InstanceLock(os.path.join(sock_dir, link_lock_name("udpin", port=14999)), "the link")
+    hidden = os.path.join(sock_dir, "hidden.sock")  # the service's socket is not where we look
+    try:
+        with pytest.raises(ChaseError) as info:
+            run_request(OperatorRequest("land"), [hidden], _no_vehicle, SimClock(0.01), 1.0, "udpin:127.0.0.1:14999")
+    finally:
+        lock.release()
+    msg = str(info.value)
+    assert type(info.value).__name__ == "ServiceHoldsLink"
+    assert "a chase service holds udpin:127.0.0.1:14999" in msg and "link-udp-14999.lock" in msg and hidden in msg
+    assert "\n" not in msg
+
+
+def test_a_bound_udp_port_blocks_the_direct_link(sock_dir):
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the link binds: sharing would be silent
+    other.bind(("0.0.0.0", 0))
+    port = other.getsockname()[1]
+    try:
+        with pytest.raises(ChaseError, match=rf"UDP port {port} is already bound"):
+            run_request(OperatorRequest("arm"), [os.path.join(sock_dir, "n.sock")], _no_vehicle, SimClock(0.01), 1.0,
+                        f"udpin:127.0.0.1:{port}")
+    finally:
+        other.close()
+
+
+def test_a_free_port_with_no_lock_lets_the_direct_link_through(sock_dir):
+    from companion.operator import service_holding_link
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    assert service_holding_link(f"udpin:127.0.0.1:{port}", [os.path.join(sock_dir, "n.sock")]) == ""
+    assert service_holding_link("pipe:x", [os.path.join(sock_dir, "n.sock")]) == ""
+
+
+def test_a_socket_owned_by_an_untrusted_user_is_refused_and_never_bypassed(sock_dir):
+    from companion.control_paths import UntrustedService
+
+    path = os.path.join(sock_dir, "c.sock")
+    app = FakeApp()
+    someone_else = {os.geteuid() + 4242}  # as if the socket and its folder were another user's
+    with pytest.raises(UntrustedService, match="belongs to uid") as info:
+        _with_service(path, app, lambda: run_request(OperatorRequest("land"), [path], _no_vehicle, SimClock(0.01),
+                                                     1.0, "pipe:x", trusted=someone_else))
+    assert info.value.exit_code == 2 and app.calls == []
