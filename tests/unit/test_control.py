@@ -548,3 +548,20 @@ def test_the_client_checks_the_servers_uid_with_so_peercred(sock_dir):
         server.poll(FakeApp())
         assert peer_uid(s) == (os.geteuid() if hasattr(socket, "SO_PEERCRED") else None)
         s.close()
+
+
+def test_the_service_unit_gives_the_socket_a_private_runtime_directory_operators_find():
+    from pathlib import Path
+
+    from companion.config import ServiceConfig
+
+    unit: dict[str, list[str]] = {}
+    for line in (Path(__file__).resolve().parents[2] / "docs" / "chase.service").read_text().splitlines():
+        key, sep, value = line.strip().partition("=")
+        if sep and not key.startswith("#"):
+            unit.setdefault(key, []).append(value)
+    assert unit["RuntimeDirectory"] == ["chase"] and unit["RuntimeDirectoryMode"] == ["0750"]
+    assert unit["User"] == [ServiceConfig().user] and unit["Group"] == ["chase"]
+    # systemd sets RUNTIME_DIRECTORY=/run/chase: the service binds where the commands look first.
+    served = server_path("", {"RUNTIME_DIRECTORY": "/run/chase"}, uid=999)
+    assert served == "/run/chase/control.sock" and served in candidate_paths({}, uid=1000)
