@@ -1,8 +1,8 @@
 """What the operator commands do: `chase arm`, `disarm`, `takeoff --alt`, `land`, `hold`, `chase`, `status`.
 
 DESIGN.md §5 "CLI". Each command is one action and one line of output, the same line whichever
-way it went (``disarm: disarmed (mode MANUAL, disarmed), via the chase service on PATH`` or
-``..., via the vehicle on CONN``):
+way it went (``disarm: disarmed (mode MANUAL, disarmed), done by the chase service on PATH`` or
+``..., done directly over CONN``):
 
 1. the request is checked first (config, connection string, altitude): bad input is a usage
    error (exit 2) before anything is opened or sent;
@@ -104,12 +104,12 @@ class OperatorResult:
 _DONE = {"arm": "armed", "disarm": "disarmed", "land": "landing", "hold": "holding", "chase": "chasing"}
 
 
-def action_line(request: "OperatorRequest", mode: Any, armed: Any, via: str, outcome: str | None = None) -> str:
-    """The one line an action prints, whether the service or the command itself did it."""
+def action_line(request: "OperatorRequest", mode: Any, armed: Any, done_by: str, outcome: str | None = None) -> str:
+    """The one line an action prints, whether the service or the command itself did it (``done_by``)."""
     if outcome is None:
         outcome = f"takeoff to {request.alt_m:g} m accepted" if request.action == "takeoff" else _DONE[request.action]
     state = "armed" if armed is True else "disarmed" if armed is False else "armed ?"
-    return f"{request.action}: {outcome} (mode {mode or '?'}, {state}), via {via}"
+    return f"{request.action}: {outcome} (mode {mode or '?'}, {state}), {done_by}"
 
 
 # ------------------------------------------------------------------------------ through the service
@@ -142,7 +142,7 @@ def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s
             return OperatorResult("status", "service", format_status(status), status)
         vehicle = answer.get("vehicle") if isinstance(answer.get("vehicle"), Mapping) else {}
         outcome = result if result == "already disarmed" else None
-        line = action_line(request, vehicle.get("mode"), vehicle.get("armed"), f"the chase service on {path}", outcome)
+        line = action_line(request, vehicle.get("mode"), vehicle.get("armed"), f"done by the chase service on {path}", outcome)
         return OperatorResult(request.action, "service", line)
     return None
 
@@ -217,7 +217,7 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
         raise ServiceRequired("chase: needs a running `chase run` service (none answers on the control socket)")
     tel = wait_heard(autopilot, clock, timeout_s, where, tried)
     action = request.action
-    via = f"the vehicle on {where}"
+    done_by = f"done directly over {where}"
     if action == "status":
         end = clock.now() + listen_s
         while clock.now() < end:
@@ -248,7 +248,7 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
         autopilot.hold()
     # The new mode arrives with the next HEARTBEAT (as through the service): the line shows what is known now.
     tel = autopilot.telemetry()
-    return OperatorResult(action, "vehicle", action_line(request, tel.mode, tel.armed, via, outcome))
+    return OperatorResult(action, "vehicle", action_line(request, tel.mode, tel.armed, done_by, outcome))
 
 
 def status_vector(v: Any) -> list | None:

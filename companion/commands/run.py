@@ -72,20 +72,22 @@ def _config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.app import App
-    from companion.clock import RealClock
     from companion.control import ControlServer, server_path
-    from companion.loop import CYCLE_COLUMNS
-    from companion.runlog import RunLog
 
     cfg, alt = _config(args)
-    clock = RealClock()
     # One service per control socket and per vehicle port: the socket and its locks are taken
-    # before anything else (a second instance exits 2 here, with no run folder, no link opened).
+    # before anything else, even the heavy imports (a second instance exits 2 here at once, with
+    # no run folder and no link opened).
     control = ControlServer(server_path(cfg.service.control_socket), links=[c for c in (cfg.link.connect, cfg.link.target) if c])
     app = None
     runlog = None
     try:
+        from companion.app import App
+        from companion.clock import RealClock
+        from companion.loop import CYCLE_COLUMNS
+        from companion.runlog import RunLog
+
+        clock = RealClock()
         runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
         runlog.write_config(cfg)
         app = App.open(cfg, clock, runlog=runlog)

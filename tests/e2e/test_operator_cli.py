@@ -73,7 +73,8 @@ def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_
     assert st["target_age_s"] is not None and st["target_age_s"] < 1.0  # the mock's car is on the same link
 
     out = _ok(shell("arm", *conn))
-    assert out.startswith("armed") and len(out.splitlines()) == 1
+    assert out.startswith("arm: armed (mode ") and len(out.splitlines()) == 1
+    assert out.strip().endswith(f"done directly over udpin:127.0.0.1:{port}")
     assert "2 m accepted" in _ok(shell("takeoff", "--alt", "2", *conn))
     st = _wait_status(shell, conn, lambda s: s["position_enu_m"] and s["position_enu_m"][2] > 1.7, 20.0, "2 m")
     assert st["armed"] is True and st["landed_state"] in ("takeoff", "in_air")
@@ -81,7 +82,7 @@ def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_
     screen = _ok(shell("status", *conn))
     assert "armed      yes" in screen and "no service" in screen and len(screen.splitlines()) <= 12
 
-    assert _ok(shell("land", *conn)).startswith("landing")
+    assert _ok(shell("land", *conn)).startswith("land: landing (mode ")
     # Landed: on the ground and disarmed by the autopilot at touchdown.
     st = _wait_status(shell, conn, lambda s: not s["armed"], 20.0, "touchdown and disarm")
     assert st["position_enu_m"][2] < 0.2
@@ -130,11 +131,13 @@ def test_bad_input_is_one_line_with_the_right_exit_code_and_nothing_reaches_the_
     # Unreachable: a heartbeat goes out (udpout peers learn us that way), but no command.
     p = shell("arm", *out, "--timeout", "1.5")  # the shell's own time limit catches a hang
     assert p.returncode == 1, p.stderr
-    assert p.stderr.strip() == (f"chase: error: no vehicle heard on udpout:127.0.0.1:{port} within 1.5 s "
-                                "(is it running and sending to this port? check --connect)")
+    assert p.stderr.strip() == (f"chase: error: no chase service on {out[3]} and no vehicle heard on "
+                                f"udpout:127.0.0.1:{port} within 1.5 s "
+                                "(is it running and sending to this port? check --connect, --socket)")
     assert COMMAND_LONG_ID not in _received_msgids(vehicle)
     p = shell("status", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1", "--socket", out[3])
     assert p.returncode == 1 and "no vehicle heard" in p.stderr and p.stderr.count("\n") == 1
+    assert f"no chase service on {out[3]}" in p.stderr  # issue 13: it names the socket it tried
     vehicle.close()
 
 
@@ -183,7 +186,7 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
 
     p = shell("takeoff", "--alt", "2", *via)  # refused by the service's mission: not armed yet
     assert p.returncode == 1 and "refused" in p.stderr and p.stderr.count("\n") == 1
-    assert "chase service" in _ok(shell("arm", *via))
+    assert _ok(shell("arm", *via)).strip().endswith(f"done by the chase service on {sock}")
     assert "chase service" in _ok(shell("takeoff", "--alt", "2", *via))
     _wait_status(shell, via, lambda s: s["mission"] == "airborne" and s["position_enu_m"][2] > 1.7, 20.0, "airborne")
 
@@ -208,3 +211,37 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
     assert report["offset_source"] == "timesync" and report["replayed"] > 10
     # Real time: a replayed plan may differ by a solve that ran late, not by the estimates.
     assert report["x0_delta_max_m"] < 0.01, report
+
+
+def test_a_starting_service_answers_status_owns_its_port_and_a_second_one_exits_2(shell, service):
+    """Issue 8 and 13: the socket is up before the vehicle is; one service per socket and port;
+    no direct link while a service holds the port, even when its socket is not where we look."""
+    port = free_udp_port()  # no vehicle there: the service keeps waiting for it
+    sock = os.path.join(shell.folder, "chase.sock")
+    runs = os.path.join(shell.folder, "runs")
+    args = ["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "60", "--set", f"log.runs_dir={runs}"]
+    run = service(*args, "--set", f"service.control_socket={sock}")
+    run.wait_line("chase run: connecting", 20.0)
+
+    st = _status(shell, "--socket", sock, "--timeout", "1")
+    assert st["source"] == "service" and st["mission"] == "idle" and st["connected"] is False
+    p = shell("status", "--socket", sock)
+    assert p.returncode == 0 and p.stdout.splitlines()[0] == f"source     service ({sock})"
+
+    # A second service on the same socket, or on the same port through another socket, exits 2 at once.
+    for other in (sock, os.path.join(shell.folder, "other.sock")):
+        second = subprocess.run([sys.executable, "-m", "companion.cli", "run", *args,
+                                 "--set", f"service.control_socket={other}"],
+                                capture_output=True, text=True, env=shell.env, timeout=CMD_TIMEOUT_S)
+        lines = second.stderr.strip().splitlines()
+        assert second.returncode == 2 and len(lines) == 1 and "already holds" in lines[0], second.stderr
+        assert second.stdout == ""
+    assert sorted(os.listdir(runs)) == sorted(os.listdir(runs))[:1]  # only the first service made a run folder
+
+    # The operator looks elsewhere (the socket hidden, as PrivateTmp did): no direct link on the service's port.
+    hidden = os.path.join(shell.folder, "elsewhere.sock")
+    p = shell("land", "--socket", hidden, "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1")
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 1 and len(lines) == 1, p.stderr
+    assert f"a chase service holds udpin:127.0.0.1:{port}" in lines[0] and hidden in lines[0]
+    assert run.stop() == 0

@@ -249,7 +249,7 @@ class DisarmableApp(FakeApp):
 
 
 @pytest.mark.parametrize("armed", [True, False])
-def test_disarm_through_the_service_and_directly_prints_the_same_line_but_the_way(sock_dir, armed):
+def test_disarm_through_the_service_and_directly_behaves_and_prints_the_same_but_for_who_did_it(sock_dir, armed):
     path = os.path.join(sock_dir, "c.sock")
     app = DisarmableApp(armed)
     via_svc = _with_service(path, app, lambda: run_request(OperatorRequest("disarm"), [path], _no_vehicle,
@@ -260,7 +260,7 @@ def test_disarm_through_the_service_and_directly_prints_the_same_line_but_the_wa
         ap.arm()
     direct = run_request(OperatorRequest("disarm"), [os.path.join(sock_dir, "none.sock")], lambda: (ap, None), clock,
                          1.0, "pipe:fake")
-    assert via_svc.line == direct.line.replace("the vehicle on pipe:fake", f"the chase service on {path}")
+    assert via_svc.line == direct.line.replace("done directly over pipe:fake", f"done by the chase service on {path}")
     assert via_svc.line.startswith("disarm: disarmed (mode AUTO.LOITER, disarmed)" if armed else
                                    "disarm: already disarmed (mode AUTO.LOITER, disarmed)")
     # Already disarmed: neither way sends anything.
