@@ -1,9 +1,10 @@
 """Control socket under load (issue 8): 200 concurrent operators, and `land` while idle clients fill the table.
 
-The real `ControlServer` on a unix socket, polled the way `chase run` polls it (once per loop
-cycle, ``--rate`` Hz, default 50), with a fake App whose actions return at once. Real
-`ControlClient`s in threads, real time (this is a measurement; the unit tests use a simulated
-clock and assert no timings).
+The real `ControlServer` on a unix socket, in its own process, polled the way `chase run` polls
+it (once per loop cycle, ``--rate`` Hz, default 50), with a fake App whose actions return at
+once. Real `ControlClient`s in threads of this process, real time (this is a measurement; the
+unit tests use a simulated clock and assert no timings). "poll CPU" is the CPU time one poll
+takes from the flight loop's cycle.
 
 1. ``--clients`` (200) clients send ``status`` at the same moment: how many get an answer,
    the slowest answer, and the longest single ``poll`` (time taken from the flight loop).
@@ -17,16 +18,16 @@ Run:  PYTHONPATH=$PWD .venv/bin/python benchmarks/control_load.py
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import shutil
 import socket
-import statistics
 import sys
 import tempfile
 import threading
 import time
 
-from companion.control import MAX_CONNECTIONS, ControlClient, ControlError, ControlServer
+from companion.control import ACCEPT_PER_POLL, MAX_CONNECTIONS, ControlClient, ControlError, ControlServer
 
 
 class App:
@@ -59,27 +60,45 @@ class App:
                 "target_age_s": 0.04, "plan_status": "optimal", "cycles": 12345}
 
 
-class Loop:
-    """Polls the server at ``rate_hz`` in a thread, like the service's loop; records each poll's duration."""
+def _serve(path: str, rate_hz: float, stop, ready, results) -> None:
+    """The service side, in its own process (the clients' threads do not share its GIL): poll at
+    ``rate_hz`` like the flight loop until ``stop``; then send the polls' durations and the counters."""
+    app = App()
+    period_s = 1.0 / rate_hz
+    wall: list[float] = []
+    cpu: list[float] = []
+    with ControlServer(path, request_timeout_s=10.0) as server:  # idle clients stay for a whole trial
+        ready.set()
+        next_s = time.perf_counter()
+        while not stop.is_set():
+            next_s += period_s
+            time.sleep(max(0.0, next_s - time.perf_counter()))
+            t0, c0 = time.perf_counter(), time.process_time()
+            server.poll(app)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        results.put({"wall": wall, "cpu": cpu, "rejections": dict(server.rejections), "served": server.served})
 
-    def __init__(self, server: ControlServer, app: App, rate_hz: float) -> None:
-        self.server, self.app, self.period_s = server, app, 1.0 / rate_hz
-        self.poll_s: list[float] = []  # wall time of each poll
-        self.poll_cpu_s: list[float] = []  # CPU time of each poll (the machine's load does not count)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
 
-    def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
-            t0, c0 = time.perf_counter(), time.thread_time()
-            self.server.poll(self.app)
-            self.poll_s.append(time.perf_counter() - t0)
-            self.poll_cpu_s.append(time.thread_time() - c0)
+class Service:
+    """`_serve` in a child process for the duration of a ``with`` block; ``stats`` afterwards."""
 
-    def close(self) -> None:
+    def __init__(self, path: str, rate_hz: float) -> None:
+        ctx = multiprocessing.get_context("fork")
+        self._stop, self._ready, self._results = ctx.Event(), ctx.Event(), ctx.Queue()
+        self._proc = ctx.Process(target=_serve, args=(path, rate_hz, self._stop, self._ready, self._results))
+        self.stats: dict = {}
+
+    def __enter__(self) -> "Service":
+        self._proc.start()
+        if not self._ready.wait(30.0):
+            raise RuntimeError("the server process did not start")
+        return self
+
+    def __exit__(self, *exc) -> None:
         self._stop.set()
-        self._thread.join()
+        self.stats = self._results.get(timeout=30.0)
+        self._proc.join(timeout=10.0)
 
 
 def concurrent_clients(path: str, n: int) -> tuple[int, list[float], list[str]]:
@@ -127,7 +146,7 @@ def land_with_full_table(path: str, trials: int) -> tuple[list[float], int]:
             s.connect(path)
             s.sendall(b'{"cmd"')
             idle.append(s)
-        time.sleep(0.05)  # let the loop accept them: the table is full before land arrives
+        time.sleep(0.2)  # let the loop accept them (10 polls): the table is full before land arrives
         t0 = time.perf_counter()
         try:
             ans = ControlClient(path).request({"cmd": "land" if i % 2 == 0 else "hold"}, 5.0)
@@ -156,29 +175,24 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     folder = tempfile.mkdtemp(prefix="cl", dir="/tmp")
     path = os.path.join(folder, "c.sock")
-    app = App()
     try:
-        with ControlServer(path, request_timeout_s=10.0) as server:  # idle clients stay for the whole trial
-            loop = Loop(server, app, args.rate)
-            try:
-                answered, lat, errors = concurrent_clients(path, args.clients)
-                print(f"{args.clients} concurrent clients: {answered} answered, {len(errors)} failed; "
-                      f"answer latency median {_ms(lat, 0.5):.0f} ms, max {_ms(lat, 1.0):.0f} ms; "
-                      f"longest poll {1e3 * max(loop.poll_s):.1f} ms wall, {1e3 * max(loop.poll_cpu_s):.1f} ms CPU "
-                      f"(server polled at {args.rate:g} Hz)")
-                for e in errors[:3]:
-                    print(f"  e.g. {e}")
-                loop.poll_s.clear()
-                loop.poll_cpu_s.clear()
-                evicted0 = server.rejections["evicted"]
-                lat2, failures = land_with_full_table(path, args.trials)
-                print(f"land/hold with {3 * MAX_CONNECTIONS} idle clients on a table of {MAX_CONNECTIONS}: "
-                      f"{len(lat2)}/{args.trials} answered, {failures} failed; latency median {_ms(lat2, 0.5):.1f} ms, "
-                      f"p95 {_ms(lat2, 0.95):.1f} ms, max {_ms(lat2, 1.0):.1f} ms; "
-                      f"{server.rejections['evicted'] - evicted0} idle clients evicted; "
-                      f"longest poll {1e3 * max(loop.poll_s):.1f} ms wall, {1e3 * max(loop.poll_cpu_s):.1f} ms CPU")
-            finally:
-                loop.close()
+        with Service(path, args.rate) as svc:
+            answered, lat, errors = concurrent_clients(path, args.clients)
+        st = svc.stats
+        print(f"{args.clients} concurrent clients: {answered} answered, {len(errors)} failed; "
+              f"answer latency median {_ms(lat, 0.5):.0f} ms, max {_ms(lat, 1.0):.0f} ms; "
+              f"poll CPU p99 {_ms(st['cpu'], 0.99):.1f} ms, max {_ms(st['cpu'], 1.0):.1f} ms "
+              f"(ACCEPT_PER_POLL {ACCEPT_PER_POLL}, polled at {args.rate:g} Hz)")
+        for e in errors[:3]:
+            print(f"  e.g. {e}")
+        with Service(path, args.rate) as svc:
+            lat2, failures = land_with_full_table(path, args.trials)
+        st = svc.stats
+        print(f"land/hold with {3 * MAX_CONNECTIONS} idle clients on a table of {MAX_CONNECTIONS}: "
+              f"{len(lat2)}/{args.trials} answered, {failures} failed; latency median {_ms(lat2, 0.5):.1f} ms, "
+              f"p95 {_ms(lat2, 0.95):.1f} ms, max {_ms(lat2, 1.0):.1f} ms; "
+              f"{st['rejections'].get('evicted', 0)} idle clients evicted; "
+              f"poll CPU p99 {_ms(st['cpu'], 0.99):.1f} ms, max {_ms(st['cpu'], 1.0):.1f} ms")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     return 0 if answered == args.clients and failures == 0 else 1

@@ -35,7 +35,7 @@ import math
 import os
 import socket
 import time
-from collections import Counter
+from collections import Counter, abc
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Protocol
 
@@ -68,7 +68,7 @@ MAX_REQUEST_BYTES = 4096  # the longest real request is ~40 bytes
 MAX_REQUEST_DEPTH = 4  # a request is a flat object; this leaves room, and stops the parser's recursion
 MAX_ANSWER_DEPTH = 16  # a status answer nests 3 deep
 MAX_CONNECTIONS = 64  # connections waiting for their request; the idlest is evicted past this
-ACCEPT_PER_POLL = 64  # new connections taken per poll: bounds the work one loop cycle does for clients
+ACCEPT_PER_POLL = 32  # new connections taken per poll: bounds the CPU one loop cycle gives to clients (~0.25 ms each)
 BACKLOG = 256  # kernel queue of connections not yet accepted (200 operators at once fit)
 _RECV_BYTES = 4096
 _DRAIN_RECVS = 4  # at most 256 kB of a client's surplus discarded before closing
@@ -215,17 +215,26 @@ def nesting_depth(text: str, limit: int = MAX_ANSWER_DEPTH) -> int:
 
 def jsonable(value: Any) -> Any:
     """Plain JSON data for a status dict: numpy values as lists/floats, NaN/inf as None, enums as values."""
+    kind = type(value)
+    if value is None or kind is str or kind is int or kind is bool:  # the common cases first: a status is hot
+        return value
+    if kind is float:
+        return value if math.isfinite(value) else None
+    if kind is dict:
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if kind is list or kind is tuple:
+        return [jsonable(v) for v in value]
     if isinstance(value, enum.Enum):
         return jsonable(value.value)
-    if isinstance(value, Mapping):
+    if isinstance(value, abc.Mapping):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [jsonable(v) for v in value]
     if hasattr(value, "tolist") and callable(value.tolist):
         return jsonable(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, (bool, int, float, str)):
+    if isinstance(value, float):
+        return jsonable(float(value))
+    if isinstance(value, (bool, int, str)):
         return value
     return str(value)
 
