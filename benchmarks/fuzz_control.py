@@ -12,7 +12,7 @@ an exception out of ``poll``, an ``internal_error`` answer (the fake app raises 
 errors, so an internal error is a bug in the server), a client left without an answer or a
 close (a hang), an answer that is not one protocol message, the server's counters disagreeing
 with the answers, or an app action with an argument the protocol should have refused.
-tests/unit/test_fuzz_control.py runs the same fuzzer, seeded, for a few thousand requests.
+tests/unit/test_fuzz_control.py runs the same fuzzer, seeded, for 1 200 requests.
 """
 
 from __future__ import annotations

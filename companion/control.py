@@ -52,6 +52,8 @@ from companion.control_paths import (  # noqa: F401 - re-exported: the socket's 
     client_paths,
     ensure_private_folder,
     link_lock_name,
+    lock_folders,
+    lock_held,
     peer_uid,
     server_path,
     trusted_uids,
@@ -343,10 +345,14 @@ class ControlServer:
         The uid that must own the folder and a stale socket (default: ours; tests pass another).
     max_connections : int
         Size of the table of connections waiting for their request.
+    other_lock_folders : iterable of str, optional
+        Where other services' link locks may be (default: every default socket folder,
+        `companion.control_paths.lock_folders`): a link locked there is `AlreadyRunning` too.
     """
 
     def __init__(self, path: str, request_timeout_s: float = 1.0, now_s: Callable[[], float] = time.monotonic,
-                 links: Iterable[str] = (), uid: int | None = None, max_connections: int = MAX_CONNECTIONS) -> None:
+                 links: Iterable[str] = (), uid: int | None = None, max_connections: int = MAX_CONNECTIONS,
+                 other_lock_folders: Iterable[str] | None = None) -> None:
         self.path = _check_path(path)
         if not (math.isfinite(request_timeout_s) and request_timeout_s > 0.0):
             raise UsageError(f"request_timeout_s must be > 0, got {request_timeout_s}")
@@ -365,10 +371,17 @@ class ControlServer:
         ensure_private_folder(folder, uid)
         try:
             self._locks.append(InstanceLock(self.path + ".lock", f"the control socket {self.path}"))
+            others = [f for f in (lock_folders([]) if other_lock_folders is None else other_lock_folders)
+                      if os.path.abspath(f) != folder]
             for conn in links:
                 name = _link_lock_name(conn)
-                if name is not None:
-                    self._locks.append(InstanceLock(os.path.join(folder, name), f"the link {conn}"))
+                if name is None:
+                    continue
+                self._locks.append(InstanceLock(os.path.join(folder, name), f"the link {conn}"))
+                for other in others:  # a service with its socket elsewhere (the system one, say)
+                    held = os.path.join(other, name)
+                    if lock_held(held):
+                        raise AlreadyRunning(f"another chase service holds the link {conn} (lock {held}): not starting")
             self._replace_stale(uid)
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         except BaseException:

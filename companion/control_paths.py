@@ -153,7 +153,8 @@ def ensure_private_folder(folder: str, uid: int | None = None) -> None:
     except FileExistsError:
         pass
     except OSError as exc:
-        raise UnsafeSocketPath(f"control socket folder {folder}: {exc.strerror or exc} (set service.control_socket)") from None
+        raise UnsafeSocketPath(
+            f"control socket folder {folder}: {exc.strerror or exc} (set service.control_socket)") from None
     try:
         st = os.lstat(folder)
     except OSError as exc:

@@ -142,7 +142,8 @@ def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s
             return OperatorResult("status", "service", format_status(status), status)
         vehicle = answer.get("vehicle") if isinstance(answer.get("vehicle"), Mapping) else {}
         outcome = result if result == "already disarmed" else None
-        line = action_line(request, vehicle.get("mode"), vehicle.get("armed"), f"done by the chase service on {path}", outcome)
+        line = action_line(request, vehicle.get("mode"), vehicle.get("armed"), f"done by the chase service on {path}",
+                           outcome)
         return OperatorResult(request.action, "service", line)
     return None
 
@@ -175,7 +176,8 @@ def service_holding_link(where: str, socket_paths: Sequence[str]) -> str:
 
 
 # ------------------------------------------------------------------------------ straight to the vehicle
-def wait_heard(autopilot: Autopilot, clock: Clock, timeout_s: float, where: str, tried: Sequence[str] = ()) -> Telemetry:
+def wait_heard(autopilot: Autopilot, clock: Clock, timeout_s: float, where: str,
+               tried: Sequence[str] = ()) -> Telemetry:
     """Poll until the autopilot's heartbeat is heard; `VehicleUnreachable` after ``timeout_s``.
 
     ``tried``: the control sockets that did not answer, named in the message.

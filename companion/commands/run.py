@@ -78,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     # One service per control socket and per vehicle port: the socket and its locks are taken
     # before anything else, even the heavy imports (a second instance exits 2 here at once, with
     # no run folder and no link opened).
-    control = ControlServer(server_path(cfg.service.control_socket), links=[c for c in (cfg.link.connect, cfg.link.target) if c])
+    links = [c for c in (cfg.link.connect, cfg.link.target) if c]
+    control = ControlServer(server_path(cfg.service.control_socket), links=links)
     app = None
     runlog = None
     try:

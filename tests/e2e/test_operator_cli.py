@@ -236,7 +236,7 @@ def test_a_starting_service_answers_status_owns_its_port_and_a_second_one_exits_
         lines = second.stderr.strip().splitlines()
         assert second.returncode == 2 and len(lines) == 1 and "already holds" in lines[0], second.stderr
         assert second.stdout == ""
-    assert sorted(os.listdir(runs)) == sorted(os.listdir(runs))[:1]  # only the first service made a run folder
+    assert len(os.listdir(runs)) == 1  # only the first service made a run folder
 
     # The operator looks elsewhere (the socket hidden, as PrivateTmp did): no direct link on the service's port.
     hidden = os.path.join(shell.folder, "elsewhere.sock")

@@ -514,14 +514,24 @@ def test_a_socket_that_is_not_ours_is_never_replaced(sock_dir):
 def test_one_service_per_socket_and_per_vehicle_port(sock_dir):
     a = os.path.join(sock_dir, "a.sock")
     b = os.path.join(sock_dir, "b.sock")
-    with ControlServer(a, links=["udpin:0.0.0.0:14540"]):
+    with ControlServer(a, links=["udpin:0.0.0.0:14540"], other_lock_folders=[]):
         with pytest.raises(AlreadyRunning, match=r"pid \d+\) already holds the link udpin:127.0.0.1:14540"):
-            ControlServer(b, links=["udpin:127.0.0.1:14540"])  # same port, other address: same datagrams
+            # Same port, other address: the same datagrams.
+            ControlServer(b, links=["udpin:127.0.0.1:14540"], other_lock_folders=[])
         assert not os.path.exists(b)  # the second one touched nothing
-        with ControlServer(b, links=["udpin:0.0.0.0:14541", "pipe:car"]):
+        with ControlServer(b, links=["udpin:0.0.0.0:14541", "pipe:car"], other_lock_folders=[]):
             pass
-    with ControlServer(b, links=["udpin:0.0.0.0:14540"]):  # released by close
+    with ControlServer(b, links=["udpin:0.0.0.0:14540"], other_lock_folders=[]):  # released by close
         pass
+
+
+def test_a_port_locked_by_a_service_in_another_folder_is_refused_too(sock_dir):
+    system = os.path.join(sock_dir, "system")  # as /run/chase of the systemd service
+    mine = os.path.join(sock_dir, "mine")
+    with ControlServer(os.path.join(system, "c.sock"), links=["udpin:0.0.0.0:14540"], other_lock_folders=[]):
+        with pytest.raises(AlreadyRunning, match=r"holds the link udpin:0.0.0.0:14540 \(lock .*system/link-udp-14540"):
+            ControlServer(os.path.join(mine, "c.sock"), links=["udpin:0.0.0.0:14540"], other_lock_folders=[system])
+        assert not os.path.exists(os.path.join(mine, "c.sock"))
 
 
 def test_the_client_refuses_a_socket_an_untrusted_user_owns_before_sending(sock_dir):
