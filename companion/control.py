@@ -436,7 +436,7 @@ class ControlServer:
                 answered += self._serve(conn, app, now)
             except Exception:  # noqa: BLE001 - same: drop this client, keep serving the others
                 _log.exception("control: a connection failed")
-                self.rejections["internal_error"] += 1
+                self._count("internal_error")
                 self._drop(conn)
         return answered
 
@@ -457,7 +457,7 @@ class ControlServer:
                 answered += self._serve(conn, app, now)  # most clients have sent their request already
             except Exception:  # noqa: BLE001
                 _log.exception("control: a new connection failed")
-                self.rejections["internal_error"] += 1
+                self._count("internal_error")
                 self._drop(conn)
             if conn.closed:
                 continue
@@ -511,7 +511,7 @@ class ControlServer:
             answer = error_answer(f"internal error: answer not encodable: {exc}", 1, "internal_error")
             conn.out = encode_message(answer)
         if not answer["ok"]:
-            self.rejections[answer.get("reason", "refused")] += 1
+            self._count(answer.get("reason", "refused"))
         conn.answered = True
         conn.buf = bytearray()
         conn.deadline_s = now + self.request_timeout_s
@@ -525,6 +525,8 @@ class ControlServer:
             return error_answer(f"bad request: {exc}", 2, exc.reason)
         try:
             answer = handle_request(app, request)
+            if request.get("cmd") == "status" and answer["ok"] and isinstance(answer["result"], dict):
+                answer["result"]["control"] = {"served": self.served, "rejections": dict(self.rejections)}
         except Exception as exc:  # noqa: BLE001 - an operator request must never stop the flight loop
             _log.exception("control: request %r failed", request.get("cmd"))
             return error_answer(f"{str(request.get('cmd'))[:40]}: internal error: {type(exc).__name__}: {exc}",
@@ -550,8 +552,13 @@ class ControlServer:
         idlest = min(waiting, key=lambda c: c.last_rx_s)
         self._reject_and_drop(idlest, "evicted", "too many connections: this one was the idlest")
 
-    def _reject_and_drop(self, conn: _Conn, reason: str, message: str = "") -> None:
+    def _count(self, reason: str) -> None:
         self.rejections[reason] += 1
+        if self.rejections[reason] == 1 and reason != "refused":  # a flood must not flood the journal
+            _log.warning("control: rejected a client (%s); further ones are only counted (chase status)", reason)
+
+    def _reject_and_drop(self, conn: _Conn, reason: str, message: str = "") -> None:
+        self._count(reason)
         if message and not conn.answered:
             try:  # best effort: the client learns why, when it still listens
                 conn.sock.send(encode_message(error_answer(f"dropped: {message}", 1, reason)))

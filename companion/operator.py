@@ -287,6 +287,10 @@ def direct_status(tel: Telemetry, car, now_s: float) -> dict:
     }
 
 
+def _int(value: Any) -> int:
+    return value if isinstance(value, int) and not isinstance(value, bool) else 0
+
+
 def _fmt(value: Any) -> str:
     if value is None:
         return "-"
@@ -331,6 +335,11 @@ def format_status(status: Mapping[str, Any]) -> str:
     ]
     if status.get("battery_remaining_pct") is not None:
         rows.append(("battery", f"{float(status['battery_remaining_pct']):.0f} %"))
+    control = status.get("control")
+    rejected = control.get("rejections") if isinstance(control, Mapping) else None
+    if isinstance(rejected, Mapping) and rejected:
+        by_reason = ", ".join(f"{k} {v}" for k, v in sorted(rejected.items(), key=lambda kv: -_int(kv[1]))[:4])
+        rows.append(("control", f"{sum(_int(v) for v in rejected.values())} requests rejected ({by_reason})"))
     return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)
 
 

@@ -139,9 +139,19 @@ def test_status_request_returns_the_apps_status_as_plain_json(sock_dir):
     with ControlServer(path) as server:
         answer = _request(path, server, app, {"cmd": "status"})
     assert answer["ok"] is True
+    assert answer["result"].pop("control") == {"served": 0, "rejections": {}}
     assert answer["result"] == {"mode": "OFFBOARD", "armed": True, "mission_state": "chasing",
                                 "position_enu_m": [1.0, 2.0, 3.0], "target_age_s": None}
     assert app.calls == []
+
+
+def test_status_shows_the_servers_rejections_by_reason(sock_dir):
+    path = os.path.join(sock_dir, "c.sock")
+    with ControlServer(path) as server:
+        _raw_exchange(path, server, FakeApp(), b"[[[[[[[[1]]]]]]]]\n")
+        _raw_exchange(path, server, FakeApp(), b'{"cmd": "fly"}\n')
+        answer = _request(path, server, FakeApp(), {"cmd": "status"})
+    assert answer["result"]["control"] == {"served": 2, "rejections": {"too_deep": 1, "unknown_cmd": 1}}
 
 
 @pytest.mark.parametrize("request_, call", [

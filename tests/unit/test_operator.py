@@ -340,3 +340,10 @@ def test_a_socket_owned_by_an_untrusted_user_is_refused_and_never_bypassed(sock_
         _with_service(path, app, lambda: run_request(OperatorRequest("land"), [path], _no_vehicle, SimClock(0.01),
                                                      1.0, "pipe:x", trusted=someone_else))
     assert info.value.exit_code == 2 and app.calls == []
+
+
+def test_the_status_screen_shows_the_control_sockets_rejections_when_there_are_any():
+    st = direct_status(FakeAutopilot(SimClock(0.01)).telemetry(), None, 0.0)
+    assert "control" not in format_status(st)
+    st["control"] = {"served": 9, "rejections": {"bad_json": 2, "too_deep": 5}}
+    assert format_status(st).splitlines()[-1] == "control    7 requests rejected (too_deep 5, bad_json 2)"
