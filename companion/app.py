@@ -27,7 +27,7 @@ from companion.loop import ChaseLoop, Truth, heard
 from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
 from companion.operator import status_vector
-from companion.runlog import RunLog
+from companion.runlog import RunLog, log_status
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
@@ -109,6 +109,9 @@ class App:
         unix = time.time() if unix_time_s is None else unix_time_s
         link_clock = KeepAliveClock(clock)
         ap = MavlinkAutopilot(link, link_clock, unix_time_s=unix)
+        tlog = getattr(ap.conn, "tlog", None)
+        if runlog is not None and tlog is not None and tlog.path == runlog.tlog_path:
+            runlog.adopt_tlog(tlog)  # counted in log.max_run_mb; its errors show in status()
         try:
             car = open_mavlink_car(link, link_clock, origin_fn=lambda: ap.origin, autopilot_connection=ap.conn,
                                    unix_time_s=unix)
@@ -280,7 +283,8 @@ class App:
 
         The keys of `companion.operator.direct_status` (what ``chase status`` prints without a
         service) plus the service's own: ``mission``, ``in_control``, ``target_freshness``,
-        ``plan_solve_ms`` and the loop's counters. Unknown vectors are None, never NaN.
+        ``plan_solve_ms``, the loop's counters and the run folder's (`companion.runlog.log_status`:
+        ``logging``, ``log_error``, ``log_bytes``). Unknown vectors are None, never NaN.
         """
         tel = self.loop.telemetry
         now = self.clock.now()
@@ -310,4 +314,5 @@ class App:
             "cycles": stats.cycles,
             "late_cycles": stats.late_cycles,
             "setpoints_sent": stats.setpoints_sent,
+            **log_status(self.runlog),
         }

@@ -51,12 +51,24 @@ class LogConfig:
     runs_dir: str = "runs"  # every run writes <runs_dir>/<UTC timestamp>/
     tlog: bool = True  # record the raw MAVLink stream to flight.tlog
     flush_interval_s: float = 0.5  # cycles.csv is flushed at least this often (a crash loses less)
+    # A run folder's size cap (MB = 1e6 bytes): flight.tlog stops at 90 % of it, cycles.csv at
+    # 100 % (companion.runlog), each said once; the flight goes on.
+    max_run_mb: float = 1000.0
+    keep_runs: int = 0  # at start, delete the oldest run folders beyond this many (0: keep all)
 
     def validate(self) -> None:
         if not self.runs_dir:
             raise ValueError("runs_dir: must not be empty")
         if not 0.0 < self.flush_interval_s <= 1.0:
             raise ValueError(f"flush_interval_s: must be in (0, 1] s, got {self.flush_interval_s}")
+        if not 0.1 <= self.max_run_mb <= 1e6:
+            raise ValueError(f"max_run_mb: must be in [0.1, 1e6] MB, got {self.max_run_mb}")
+        if not 0 <= self.keep_runs <= 100_000:
+            raise ValueError(f"keep_runs: must be in [0, 100000] (0 keeps every run), got {self.keep_runs}")
+
+    @property
+    def max_run_bytes(self) -> int:
+        return int(self.max_run_mb * 1e6)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ the first setpoint, and the initial state X0. On the same code and config the di
 the tlog's timing (arrival stamps to the microsecond, TIMESYNC-mapped vehicle times replaced
 by arrival times), so a large one points to a change in the code or to a problem in the run.
 
-Time: the tlog stamps are ``unix_time_s + clock.now()`` of the run (`link.connection.TlogWriter`).
+Time: the tlog stamps are ``unix_time_s + clock.now()`` of the run (`link.tlog.TlogWriter`).
 The offset ``unix_time_s`` comes from ``--tlog-offset``, from ``summary.json`` (``tlog_epoch_s``),
 from our own TIMESYNC requests in the tlog (each carries the run-clock time it was sent at), or,
 failing all, is estimated: the one that best lines up the tlog's vehicle positions with the

@@ -28,6 +28,7 @@ from link import codec as _codec
 from link.messages import Decoder
 from link.ports import Clock, ConnectionStringError, LinkError
 from link.signing import signing_timestamp
+from link.tlog import TlogWriter
 
 _log = logging.getLogger("link")
 
@@ -192,26 +193,6 @@ class Handler(Protocol):
     def handle(self, decoded, msg_type: str, sysid: int, compid: int) -> None: ...
 
 
-class TlogWriter:
-    """Raw traffic in pymavlink .tlog format: 8-byte big-endian usec, then the packet.
-
-    The stamp is ``epoch_s + clock.now()`` so a lock-step run writes simulated time.
-    """
-
-    def __init__(self, path: str | Path, clock: Clock, epoch_s: float = 0.0) -> None:
-        try:
-            self._f = open(path, "ab")
-        except OSError as exc:
-            raise LinkError(f"cannot open tlog {path}: {exc.strerror}") from exc
-        self._clock, self._epoch_s = clock, epoch_s
-
-    def write(self, packet: bytes) -> None:
-        self._f.write(_codec.tlog_record(int((self._epoch_s + self._clock.now()) * 1e6), packet))
-
-    def close(self) -> None:
-        self._f.close()
-
-
 class MavlinkConnection:
     """One MAVLink link: transport + codec + our heartbeat + dispatch to handlers.
 
@@ -252,6 +233,7 @@ class MavlinkConnection:
         if signing_key is not None:
             self.codec.enable_signing(signing_key, link_id=0, initial_timestamp=signing_timestamp(unix_time_s))
         self._tlog = TlogWriter(tlog_path, clock, epoch_s=unix_time_s) if tlog_path else None
+        self.tlog = self._tlog  # the recorder (link.tlog): the run folder caps it, status shows its errors
         self._handlers: list[Handler] = []
         self.ignored_sources: Counter = Counter()
         self._hb_period_s = 1.0 / heartbeat_rate_hz if heartbeat_rate_hz > 0 else math.inf
