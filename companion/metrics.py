@@ -26,15 +26,24 @@ class TrackingSummary:
     duration_s: float
 
     def one_line(self, name: str = "") -> str:
+        """One line for the terminal; a figure without data (e.g. a run shorter than
+        ``steady_after_s``: no steady-state window) reads "n/a", never "nan"."""
         head = f"{name}: " if name else ""
         return (
-            f"{head}steady-state (t>={self.steady_after_s:g}s) RMS {self.rms_m:.3f} m, p95 {self.p95_m:.3f} m, "
-            f"max {self.max_m:.3f} m | solve median {self.solve_median_ms:.2f} ms, p99 {self.solve_p99_ms:.2f} ms | "
-            f"infeasible w/o slack {100 * self.infeasible_fraction:.1f} % of {self.cycles} cycles"
+            f"{head}steady-state (t>={self.steady_after_s:g}s) RMS {_fmt(self.rms_m, 3, ' m')}, "
+            f"p95 {_fmt(self.p95_m, 3, ' m')}, max {_fmt(self.max_m, 3, ' m')} | "
+            f"solve median {_fmt(self.solve_median_ms, 2, ' ms')}, p99 {_fmt(self.solve_p99_ms, 2, ' ms')} | "
+            f"infeasible w/o slack {_fmt(100 * self.infeasible_fraction, 1, ' %')} of {self.cycles} cycles"
         )
 
     def as_dict(self) -> dict:
+        """The fields; undefined figures stay NaN here (JSON writers turn them into null:
+        `companion.runlog.write_summary_json`)."""
         return asdict(self)
+
+
+def _fmt(value: float, digits: int, unit: str) -> str:
+    return f"{value:.{digits}f}{unit}" if math.isfinite(value) else "n/a"
 
 
 def horizontal_error_m(quad_xy: np.ndarray, car_xy: np.ndarray) -> np.ndarray:

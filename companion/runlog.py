@@ -152,13 +152,8 @@ class RunLog:
         now_s: Callable[[], float] = time.monotonic,
         flush_interval_s: float = 0.5,
         max_bytes: int | None = None,
-        keep_runs: int = 0,
     ) -> "RunLog":
-        """A new run folder ``<runs_dir>/<UTC timestamp>[-n]/`` (unique even within a second).
-
-        ``keep_runs > 0``: then the oldest run folders beyond that many (this one included)
-        are deleted (`prune_runs`).
-        """
+        """A new run folder ``<runs_dir>/<UTC timestamp>[-n]/`` (unique even within a second)."""
         _check_args(tuple(columns), flush_interval_s, max_bytes)
         name = run_folder_name(utc_now or dt.datetime.now(dt.timezone.utc))
         root = Path(runs_dir)
@@ -179,8 +174,6 @@ class RunLog:
             except RunLogError:
                 _remove_run_folder(folder)
                 raise
-            if keep_runs > 0:
-                prune_runs(root, keep_runs, current=folder)
             return log
         raise RunLogError(f"{root}: 1000 runs already started at {name}")
 
@@ -383,6 +376,8 @@ def prune_runs(runs_dir: str | os.PathLike[str], keep: int, current: str | os.Pa
     Only real folders named as `RunLog.create` names them and holding nothing but a run's
     files (`RUN_FILES`) are run folders; anything else is never touched (nor counted), and
     ``current`` is never deleted. Errors are logged, never raised: pruning must not stop a run.
+    ``chase run`` prunes once the vehicle is ready, so failing starts (a restart loop) never
+    eat the old runs.
     """
     if keep < 1:
         raise RunLogError(f"keep must be >= 1, got {keep}")

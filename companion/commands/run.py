@@ -76,16 +76,21 @@ def run(args: argparse.Namespace) -> int:
     from companion.clock import RealClock
     from companion.control import ControlServer, server_path
     from companion.loop import CYCLE_COLUMNS
+    from companion.run_summary import SummaryWriter, app_providers, finish_runlog, runlog_on_ready
     from companion.runlog import RunLog
 
     cfg, alt = _config(args)
     clock = RealClock()
-    runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
+    runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s,
+                           max_bytes=cfg.log.max_run_bytes)
     runlog.write_config(cfg)
     app = None
     control = None
+    summary = None
     try:
         app = App.open(cfg, clock, runlog=runlog)
+        summary = SummaryWriter(runlog, app_providers(app), clock.now)  # every minute, and at exit
+        app.loop.on_cycle.append(summary.tick)
         stop = app.request_stop
         previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
@@ -93,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
             if not app.connect(args.timeout):
                 print("chase run: stopped before the vehicle was ready", flush=True)
                 return 0
+            runlog_on_ready(runlog, cfg.log.keep_runs)
             tel = app.loop.telemetry
             print(f"chase run: ready ({tel.flavour.value if tel.flavour else '?'}, mode {tel.mode})", flush=True)
             try:
@@ -117,4 +123,5 @@ def run(args: argparse.Namespace) -> int:
             app.close()
         else:
             runlog.close()
+        finish_runlog(runlog, summary, reached_vehicle=app is not None and app.ready)
     return 0

@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 from companion.config import add_config_arguments, config_from_args
 from companion.errors import UsageError
+from companion.runlog import write_summary_json
 from planner.config import PREDICTORS, PlannerConfig
 
 TRANSPORTS = ("mavlink", "inproc")
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         "speedup": args.duration / result.wall_s if result.wall_s > 0 else None,
         **s.as_dict(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     print(s.one_line(f"{scenario.name} [{cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
           + f" | {args.duration / result.wall_s:.0f}x real time")
     if not args.no_plot:
@@ -181,7 +181,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario) -> int:
         "final_state": result.final_state,
         **s.as_dict(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     sim_s = result.chase_start_s + args.duration
     print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
