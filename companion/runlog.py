@@ -73,6 +73,8 @@ class RunLogStats:
     tlog_stopped: str
     max_bytes: int | None
     log_error: str  # the first write error of any file of the folder, "" when none
+    cycles_error: str  # the first error of cycles.csv, config.yaml or summary.json
+    tlog_error: str
 
 
 def run_folder_name(utc: dt.datetime) -> str:
@@ -133,7 +135,8 @@ class RunLog:
         self.rows_dropped = 0
         self.cycles_bytes = 0
         self.cycles_stopped = ""
-        self.log_error = ""
+        self.log_error = ""  # this object's own files; `first_error` includes the tlog's
+        self._tlog_failed_first = False
         self._small_bytes: dict[str, int] = {}  # config.yaml, summary.json: their current sizes
         self._tlog = None  # a link.tlog.TlogWriter once adopted
         self.closed = False
@@ -214,19 +217,27 @@ class RunLog:
         return self.cycles_bytes + sum(self._small_bytes.values()) + self.tlog_bytes
 
     @property
+    def tlog_error(self) -> str:
+        return self._tlog.log_error if self._tlog is not None else ""
+
+    @property
     def first_error(self) -> str:
         """The first write error of the folder's files, the tlog's included ("" when none)."""
-        return self.log_error or (self._tlog.log_error if self._tlog is not None else "")
+        if self.tlog_error and (self._tlog_failed_first or not self.log_error):
+            return self.tlog_error
+        return self.log_error
 
     def stats(self) -> RunLogStats:
         tlog_stopped = self._tlog.stopped if self._tlog is not None else ""
         return RunLogStats(str(self.path), self.bytes_written, self.cycles_bytes, self.tlog_bytes, self.rows,
-                           self.rows_dropped, self.cycles_stopped, tlog_stopped, self.max_bytes, self.first_error)
+                           self.rows_dropped, self.cycles_stopped, tlog_stopped, self.max_bytes, self.first_error,
+                           self.log_error, self.tlog_error)
 
     def _fail(self, what: str, exc: OSError) -> None:
         text = f"{what}: {exc.strerror or exc}"
         if not self.log_error:
             self.log_error = text
+            self._tlog_failed_first = bool(self.tlog_error)
             _log.error("run log: %s (this file stops; the flight goes on)", text)
         else:
             _log.debug("run log: %s", text)
