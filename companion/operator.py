@@ -260,6 +260,8 @@ def format_status(status: Mapping[str, Any]) -> str:
     ]
     if status.get("battery_remaining_pct") is not None:
         rows.append(("battery", f"{float(status['battery_remaining_pct']):.0f} %"))
+    if status.get("logging") not in (None, "ok"):  # the service's run folder (companion.runlog.log_status)
+        rows.append(("logging", f"{status['logging']}" + (f" ({status['log_error']})" if status.get("log_error") else "")))
     return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)
 
 

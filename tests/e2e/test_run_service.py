@@ -135,7 +135,11 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     assert st["mission"] == "chasing" and st["armed"] and st["target_freshness"] == "fresh" and st["landed_state"] == "in_air"
     assert f"stopped in {stopped_in}" in line
     (run,) = list(runs.iterdir())
-    assert {p.name for p in run.iterdir()} >= {"cycles.csv", "config.yaml", "flight.tlog"}
+    assert {p.name for p in run.iterdir()} == {"cycles.csv", "config.yaml", "flight.tlog", "summary.json"}
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final"] is True and summary["run"]["mission"] == stopped_in and summary["logs"]["log_error"] == ""
+    assert summary["loop"]["setpoints_sent"] > 20 and "codec" in summary["link"]
+    assert st["logging"] == "ok" and st["log_error"] is None
     rows = (run / "cycles.csv").read_text().splitlines()
     assert len(rows) > 50 and rows[-1].count(",") == rows[0].count(",")  # complete, flushed
     assert any(",chasing," in r for r in rows)
@@ -179,3 +183,4 @@ def test_run_against_an_unreachable_vehicle_times_out_with_a_clear_message(tmp_p
     res = _run_once(["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1.5", "--set", f"log.runs_dir={tmp_path}"])
     assert res.returncode == 1
     assert len(res.stderr.strip().splitlines()) == 1 and "heartbeat" in res.stderr
+    assert list(tmp_path.iterdir()) == []  # a failed start leaves no run folder (issue 13)

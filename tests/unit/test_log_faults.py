@@ -405,14 +405,19 @@ def test_a_disk_that_fills_mid_chase_stops_the_log_not_the_chase_and_stop_still_
     from test_loop import fly_to_chase, make_app  # tests/unit is on sys.path (pytest prepend mode)
 
     app, clock, ap, car = make_app()
-    opener = _opener(fail_after=60_000)  # ~100 rows: full a few seconds into the chase
-    app.runlog = app.loop.runlog = RunLog(tmp_path / "run", CYCLE_COLUMNS, now_s=clock.now, opener=opener)
+    app.runlog = app.loop.runlog = RunLog(tmp_path / "run", CYCLE_COLUMNS, now_s=clock.now)
     writer = SummaryWriter(app.runlog, app_providers(app), clock.now, period_s=1.0)
     app.loop.on_cycle.append(writer.tick)
+    failed_at = []
+    app.loop.on_cycle.append(lambda: failed_at.append(clock.now()) if app.runlog.log_error and not failed_at else None)
     fly_to_chase(app)
     t_chase = clock.now()
-    app.run(duration_s=8.0)
-    assert app.runlog.log_error, "the disk should have filled during the test"
+    # The disk fills one second into the chase (the file object is the run log's own, swapped).
+    app.run(duration_s=1.0)
+    fh = app.runlog._fh
+    app.runlog._fh = FailingFile(fh, fail_after=3000)  # a few rows more, then ENOSPC
+    app.run(duration_s=3.0)
+    assert failed_at and t_chase + 1.0 < failed_at[0] < clock.now() - 1.0, "the disk should fill mid-chase"
     rows = app.runlog.rows
     assert app.mission.state is S.CHASING
     # The chase went on after the disk filled: setpoints kept streaming at the link rate.
@@ -425,3 +430,26 @@ def test_a_disk_that_fills_mid_chase_stops_the_log_not_the_chase_and_stop_still_
     assert app.mission.state in (S.CONNECTED, S.IDLE) and not ap.armed and ap.p[2] < 0.1
     assert app.runlog.rows == rows and app.runlog.rows_dropped > 0
     assert len(_errors(caplog)) == 1
+
+
+# ------------------------------------------------------------------------------ chase sim (issue 13)
+def test_a_run_without_a_steady_state_window_reads_n_a_and_writes_null(tmp_path):
+    from companion.metrics import tracking_summary
+
+    t = np.arange(0.0, 5.0, 0.05)  # shorter than steady_after_s = 10 s
+    xy = np.zeros((t.size, 2))
+    s = tracking_summary(t, xy, xy + 0.1, np.full(10, 1.5), np.ones(10, bool), np.zeros(10, bool))
+    line = s.one_line("circle")
+    assert "RMS n/a, p95 n/a, max n/a" in line and "nan" not in line.lower()
+    assert "solve median 1.50 ms" in line  # defined figures still print as numbers
+    data = _strict_json(write_summary_json(tmp_path / "summary.json", s.as_dict()).read_text())
+    assert data["rms_m"] is None and data["p95_m"] is None and data["max_m"] is None and data["cycles"] == 10
+
+
+def test_chase_sim_of_a_few_seconds_prints_n_a_and_its_summary_is_valid_json(tmp_path, capsys):
+    from companion import cli
+
+    assert cli.main(["sim", "--transport", "inproc", "--duration", "2", "--no-plot", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "RMS n/a" in out and " nan " not in out
+    assert _strict_json((tmp_path / "summary.json").read_text())["rms_m"] is None
