@@ -453,3 +453,14 @@ def test_chase_sim_of_a_few_seconds_prints_n_a_and_its_summary_is_valid_json(tmp
     out = capsys.readouterr().out
     assert "RMS n/a" in out and " nan " not in out
     assert _strict_json((tmp_path / "summary.json").read_text())["rms_m"] is None
+
+
+def test_chase_status_shows_a_logging_row_only_when_logging_stopped():
+    from companion.operator import format_status
+
+    base = {"source": "service", "mission": "chasing", "logging": "ok", "log_error": None}
+    assert "logging" not in format_status(base)
+    text = format_status({**base, "logging": "stopped: flight.tlog error",
+                          "log_error": "write runs/x/flight.tlog: No space left on device"})
+    assert "logging    stopped: flight.tlog error (write runs/x/flight.tlog: No space left on device)" in text
+    assert log_status(None) == {"logging": "off", "log_error": None, "log_bytes": 0}
