@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg, alt = _config(args)
     clock = RealClock()
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit fails the write (EFBIG), not the flight
     runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s,
                            max_bytes=cfg.log.max_run_bytes)
     runlog.write_config(cfg)

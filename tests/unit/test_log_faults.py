@@ -464,3 +464,42 @@ def test_chase_status_shows_a_logging_row_only_when_logging_stopped():
                           "log_error": "write runs/x/flight.tlog: No space left on device"})
     assert "logging    stopped: flight.tlog error (write runs/x/flight.tlog: No space left on device)" in text
     assert log_status(None) == {"logging": "off", "log_error": None, "log_bytes": 0}
+
+
+@pytest.mark.parametrize("override, message", [
+    ("log.max_run_mb=0", r"log\.max_run_mb: must be in \[0\.1, 1e6\] MB"),
+    ("log.max_run_mb=.inf", r"log\.max_run_mb: must be in"),
+    ("log.max_run_mb=.nan", r"log\.max_run_mb: expected float, got nan"),
+    ("log.keep_runs=-1", r"log\.keep_runs: must be in \[0, 100000\]"),
+    ("log.keep_runs=2.5", r"log\.keep_runs: expected int"),
+])
+def test_bad_log_limits_are_one_line_config_errors_naming_the_key(override, message):
+    from companion.config import load_config
+    from companion.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, [override])
+
+
+def test_the_log_limits_reach_the_run_log_in_bytes():
+    from companion.config import load_config
+
+    cfg = load_config(None, ["log.max_run_mb=2.5", "log.keep_runs=7"])
+    assert cfg.log.max_run_bytes == 2_500_000 and cfg.log.keep_runs == 7
+
+
+def test_keep_runs_prunes_once_the_vehicle_is_ready_and_keeps_the_new_run(tmp_path):
+    import datetime as dt
+
+    from companion.run_summary import runlog_on_ready
+
+    root = tmp_path / "runs"
+    for name in ("20261201T000000Z", "20261202T000000Z", "20261203T000000Z"):
+        _fake_run(root, name)
+    log = RunLog.create(root, COLUMNS, utc_now=dt.datetime(2026, 12, 4, tzinfo=dt.timezone.utc))
+    assert len(list(root.iterdir())) == 4  # creating the folder prunes nothing: the start may still fail
+    runlog_on_ready(log, keep_runs=2)
+    assert sorted(p.name for p in root.iterdir()) == ["20261203T000000Z", "20261204T000000Z"]
+    runlog_on_ready(log, keep_runs=0)  # 0 keeps everything
+    assert len(list(root.iterdir())) == 2
+    log.close()
