@@ -340,6 +340,9 @@ def format_status(status: Mapping[str, Any]) -> str:
     if isinstance(rejected, Mapping) and rejected:
         by_reason = ", ".join(f"{k} {v}" for k, v in sorted(rejected.items(), key=lambda kv: -_int(kv[1]))[:4])
         rows.append(("control", f"{sum(_int(v) for v in rejected.values())} requests rejected ({by_reason})"))
+
+    if status.get("logging") not in (None, "ok"):  # the service's run folder (companion.runlog.log_status)
+        rows.append(("logging", f"{status['logging']}" + (f" ({status['log_error']})" if status.get("log_error") else "")))
     return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)
 
 

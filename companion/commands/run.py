@@ -82,17 +82,23 @@ def run(args: argparse.Namespace) -> int:
     control = ControlServer(server_path(cfg.service.control_socket), links=links)
     app = None
     runlog = None
+    summary = None
     try:
         from companion.app import App
         from companion.clock import RealClock
         from companion.loop import CYCLE_COLUMNS
+        from companion.run_summary import SummaryWriter, app_providers, finish_runlog, runlog_on_ready
         from companion.runlog import RunLog
 
         clock = RealClock()
-        runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a file-size limit fails the write (EFBIG), not the flight
+        runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now,
+                               flush_interval_s=cfg.log.flush_interval_s, max_bytes=cfg.log.max_run_bytes)
         runlog.write_config(cfg)
         app = App.open(cfg, clock, runlog=runlog)
         app.control = control  # answered from the first cycle, also while waiting for the vehicle
+        summary = SummaryWriter(runlog, app_providers(app), clock.now)  # every minute, and at exit
+        app.loop.on_cycle.append(summary.tick)
         stop = app.request_stop
         previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
@@ -101,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
             if not app.connect(args.timeout):
                 print("chase run: stopped before the vehicle was ready", flush=True)
                 return 0
+            runlog_on_ready(runlog, cfg.log.keep_runs)
             tel = app.loop.telemetry
             print(f"chase run: ready ({tel.flavour.value if tel.flavour else '?'}, mode {tel.mode})", flush=True)
             try:
@@ -121,5 +128,7 @@ def run(args: argparse.Namespace) -> int:
             app.close()
         elif runlog is not None:
             runlog.close()
+        if runlog is not None:
+            finish_runlog(runlog, summary, reached_vehicle=app is not None and app.ready)
         control.close()  # last: the port's lock is released only once the link is closed
     return 0
