@@ -1,7 +1,9 @@
 """The `chase` command line: one entry point, one module per subcommand.
 
 Each module in `companion.commands` exposes ``register(subparsers)`` which adds its parser and
-sets ``func`` (``func(args) -> int``). Exit codes: 0 ok, 1 runtime failure, 2 usage or config.
+sets ``func`` (``func(args) -> int``). Exit codes: 0 ok, 1 runtime failure, 2 usage or config,
+130 interrupted (Ctrl-C). ``-v``/``-q`` go before or after the subcommand (``chase sim -v``);
+the conventions every subcommand shares are in `companion.commands.conventions`.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import sys
 # Must happen before numpy loads; an operator's own setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+from companion.commands.conventions import INTERRUPTED_EXIT_CODE, Interrupted
 from companion.errors import ChaseError
 from estimation.types import EstimationError
 from link.ports import LinkError
@@ -44,9 +47,39 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"chase: error: {message}\n")
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        v = version("chase")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        v = "unknown (not installed)"
+    return f"chase {v} (Python {sys.version.split()[0]})"
+
+
+def _add_verbosity(parser: argparse.ArgumentParser, dest_prefix: str, default) -> None:
+    parser.add_argument("-v", "--verbose", dest=f"{dest_prefix}verbose", action="count", default=default,
+                        help="more log output (-vv for debug)")
+    parser.add_argument("-q", "--quiet", dest=f"{dest_prefix}quiet", action="count", default=default,
+                        help="errors only: no progress, no info lines (results still print)")
+
+
+class _SubParsers(argparse._SubParsersAction):
+    """Every subcommand also takes ``-v``/``-q`` (after its name, as users type them)."""
+
+    def add_parser(self, name, **kwargs):
+        parser = super().add_parser(name, **kwargs)
+        _add_verbosity(parser, "sub_", argparse.SUPPRESS)
+        return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="chase", description="A multirotor that chases a ground vehicle (MAVLink companion).")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    parser = _Parser(prog="chase", description="A multirotor that chases a ground vehicle (MAVLink companion).",
+                     epilog="Exit codes: 0 ok, 1 runtime failure, 2 bad usage or config, 130 interrupted (Ctrl-C). "
+                     "`chase COMMAND --help` for each command.")
+    parser.add_argument("--version", action="version", version=_version())
+    _add_verbosity(parser, "", 0)
+    parser.register("action", "parsers", _SubParsers)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name in COMMAND_MODULES:
@@ -54,15 +87,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parsed arguments; ``verbose`` and ``quiet`` count the flags on both sides of the subcommand."""
+    args = build_parser().parse_args(argv)
+    args.verbose += getattr(args, "sub_verbose", 0)
+    args.quiet += getattr(args, "sub_quiet", 0)
+    if args.verbose and args.quiet:
+        _Parser(prog="chase").error("-v and -q contradict each other: give one")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.WARNING - 10 * min(args.verbose, 2),
-        format="%(asctime)s %(name)s %(levelname)s: %(message)s",
-    )
+    try:
+        args = parse_args(argv)
+    except SystemExit as exc:  # --help, --version (0) or a usage error (2, its line already printed)
+        return exc.code if isinstance(exc.code, int) else 2
+    level = logging.ERROR if args.quiet else logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:
         return int(args.func(args) or 0)
+    except Interrupted as exc:
+        print(f"chase: interrupted: {exc}", file=sys.stderr)
+        return INTERRUPTED_EXIT_CODE
     except (ChaseError, LinkError) as exc:
         print(f"chase: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -71,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"chase: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("chase: interrupted", file=sys.stderr)
-        return 1
+        print(f"chase: interrupted: {args.command} stopped before writing anything", file=sys.stderr)
+        return INTERRUPTED_EXIT_CODE
 
 
 if __name__ == "__main__":

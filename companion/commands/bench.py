@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
+from companion.commands.conventions import Interrupted, add_duration_argument, check_out_dir, positive_int
 from companion.errors import UsageError
+
+PARTS = ("all", "scenarios", "timing", "speed")
+DEFAULT_OUT = "runs/bench"
 
 
 def register(sub) -> None:
@@ -18,11 +21,17 @@ def register(sub) -> None:
         "the planning cycle at several horizons (PIQP beside warm-started OSQP on the same QPs), and "
         "how much faster than real time a 60 s simulation runs. Needs the 'bench' extra for OSQP.",
     )
-    p.add_argument("--part", choices=("all", "scenarios", "timing", "speed"), default="all")
-    p.add_argument("--horizons", default="10,20,40", help="comma-separated horizons for the timing part")
-    p.add_argument("--cycles", type=int, default=600, help="planning cycles per horizon (default 600)")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds per scenario (default 60)")
-    p.add_argument("--out", default="runs/bench", metavar="DIR", help="where bench.json goes (default runs/bench)")
+    p.add_argument("--part", choices=PARTS, default="all", metavar="PART",
+                   help="which figures: scenarios (tracking error per scenario and predictor, in process), "
+                   "timing (planner cycle vs horizon, PIQP beside OSQP), speed (simulated vs wall time), "
+                   "all (default)")
+    p.add_argument("--horizons", default="10,20,40", metavar="N,N,...",
+                   help="comma-separated horizons for the timing part (default 10,20,40)")
+    p.add_argument("--cycles", type=positive_int, default=600, metavar="N",
+                   help="planning cycles per horizon, >= 10 (default 600)")
+    add_duration_argument(p, "simulated seconds per scenario (default 60)", 60.0)
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                   help=f"where bench.json goes; its parent must exist (default {DEFAULT_OUT})")
     p.set_defaults(func=run)
 
 
@@ -41,8 +50,22 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--horizons: expected comma-separated integers, got {args.horizons!r}") from exc
     if not horizons or any(h <= 0 for h in horizons):
         raise UsageError(f"--horizons must be positive, got {args.horizons!r}")
-    if args.cycles < 10 or args.duration <= 0:
-        raise UsageError("--cycles must be >= 10 and --duration positive")
+    if args.cycles < 10:
+        raise UsageError(f"--cycles must be >= 10, got {args.cycles}")
+    path = check_out_dir(args.out, make_parents=args.out == DEFAULT_OUT)
+    try:
+        out = _measure(args, horizons)
+    except KeyboardInterrupt:
+        raise Interrupted(f"bench stopped; {path / 'bench.json'} not written (the lines above are all it "
+                          "measured)") from None
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "bench.json").write_text(json.dumps(out, indent=2) + "\n")
+    if not args.quiet:
+        print(f"wrote {path / 'bench.json'}", file=sys.stderr)
+    return 0
+
+
+def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
     from companion import bench
 
     out: dict = {}
@@ -75,8 +98,4 @@ def run(args: argparse.Namespace) -> int:
     if args.part in ("all", "scenarios"):
         print(f"scenarios ({args.duration:.0f} s each, steady state from t = 10 s):", flush=True)
         out["scenarios"] = bench.scenario_table(args.duration, progress=_print_scenario)
-    path = Path(args.out)
-    path.mkdir(parents=True, exist_ok=True)
-    (path / "bench.json").write_text(json.dumps(out, indent=2) + "\n")
-    print(f"wrote {path / 'bench.json'}", file=sys.stderr)
-    return 0
+    return out

@@ -1,7 +1,8 @@
 """`chase mock`: run sitl_mock as a process, a MAVLink vehicle and car on UDP (DESIGN.md §5, §6).
 
 Prints one line when the endpoints are up, runs in real time (optionally sped up) until
-SIGINT/SIGTERM or ``--duration``, and exits 0. Bad options exit 2 with one line.
+SIGTERM (exit 0), Ctrl-C (exit 130) or ``--duration`` (exit 0, with a progress bar on the way).
+Bad options exit 2 with one line.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ import argparse
 import signal
 import sys
 
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, nonnegative_seconds,
+                                            positive_number)
 from companion.errors import UsageError
 
 DEFAULT_VEHICLE = {"px4": "udpout:127.0.0.1:14540", "ardupilot": "udpout:127.0.0.1:14550"}
@@ -17,30 +20,44 @@ DEFAULT_CAR_ONLY = "udpout:127.0.0.1:14560"
 
 
 def register(sub) -> None:
+    from sitl_mock.link_faults import PROFILES
+    from sitl_mock.params import QUAD_PRESETS
+    from sitl_mock.scenarios import SCENARIO_NAMES
+
     p = sub.add_parser(
         "mock",
         help="run the simulated vehicle and car as a MAVLink process (for MAVSDK, MAVProxy, QGC)",
         description="Run sitl_mock in real time: a PX4- or ArduPilot-like copter and a car speaking MAVLink 2 "
         "over UDP. Defaults: px4 sends to udpout:127.0.0.1:14540 (where MAVSDK/the companion listens, like "
         "PX4 SITL's offboard link), ardupilot to udpout:127.0.0.1:14550 (the GCS port); the car shares the "
-        "vehicle's endpoint unless --car is given.",
+        "vehicle's endpoint unless --car is given. Writes no files. SIGTERM stops it (exit 0), Ctrl-C too "
+        "(exit 130).",
     )
-    p.add_argument("--autopilot", default="px4", help="px4 | ardupilot (default px4)")
+    p.add_argument("--autopilot", default="px4", choices=tuple(DEFAULT_VEHICLE), metavar="NAME",
+                   help="px4 | ardupilot (default px4)")
     p.add_argument("--vehicle", metavar="CONN", help="vehicle endpoint: udpout:HOST:PORT | udpin:HOST:PORT")
     p.add_argument("--car", metavar="CONN", help="car endpoint (default: the vehicle's; --car-only: "
                    f"{DEFAULT_CAR_ONLY})")
-    p.add_argument("--scenario", default="circle", help="car scenario: circle | random | rc-driver | ... (default circle)")
-    p.add_argument("--car-path", metavar="FILE.csv", help="replay a recorded car path instead of the scenario's driver")
-    p.add_argument("--car-rate", type=float, default=None, metavar="HZ", help="car publication rate (default: scenario's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of noise and faults (default 0)")
-    p.add_argument("--faults", default="clean", help="link fault profile: clean | rc-lab | lossy | outage (default clean)")
-    p.add_argument("--quad", default="px4", help="airframe: px4 | crazyflie (default px4)")
+    p.add_argument("--scenario", default="circle", choices=SCENARIO_NAMES, metavar="NAME",
+                   help=f"car scenario: {' | '.join(SCENARIO_NAMES)} (default circle)")
+    p.add_argument("--car-path", metavar="FILE.csv",
+                   help="replay a recorded car path (header t,x,y: seconds, metres ENU) with --scenario's sensor")
+    p.add_argument("--car-rate", type=positive_number, default=None, metavar="HZ",
+                   help="car publication rate (default: scenario's)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of noise and faults (default 0)")
+    p.add_argument("--faults", default="clean", choices=tuple(PROFILES), metavar="NAME",
+                   help=f"link fault profile: {' | '.join(PROFILES)} (default clean)")
+    p.add_argument("--quad", default="px4", choices=tuple(QUAD_PRESETS), metavar="NAME",
+                   help=f"airframe: {' | '.join(QUAD_PRESETS)} (default px4)")
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT", help="home in degrees and metres (default PX4 SITL's)")
     p.add_argument("--car-only", action="store_true", help="only the car (pair it with a real PX4/ArduPilot SITL)")
-    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds")
-    p.add_argument("--heartbeat-hz", type=float, default=1.0, help="vehicle HEARTBEAT rate (default 1; tests use more)")
-    p.add_argument("--ready-after", type=float, default=1.0, metavar="S", help="seconds until ready to arm (default 1)")
+    p.add_argument("--speedup", type=positive_number, default=1.0, metavar="X",
+                   help="simulated seconds per wall second, 0.01 to 100 (default 1)")
+    add_duration_argument(p, "stop after S simulated seconds (default: until stopped)", None)
+    p.add_argument("--heartbeat-hz", type=positive_number, default=1.0, metavar="HZ",
+                   help="vehicle HEARTBEAT rate (default 1; tests use more)")
+    p.add_argument("--ready-after", type=nonnegative_seconds, default=1.0, metavar="S",
+                   help="seconds until ready to arm (default 1)")
     p.add_argument("--start-airborne", action="store_true", help="start hovering armed at 2 m")
     p.set_defaults(func=run)
 
@@ -64,13 +81,9 @@ def run(args: argparse.Namespace) -> int:
     from sitl_mock.scenarios import ScenarioError, make_scenario
     from sitl_mock.world import MockWorld, WorldError
 
-    flavour = args.autopilot.lower()
-    if flavour not in DEFAULT_VEHICLE:
-        raise UsageError(f"--autopilot must be px4 or ardupilot, got {args.autopilot!r}")
+    flavour = args.autopilot
     if not (0.01 <= args.speedup <= 100.0):
         raise UsageError(f"--speedup must be in [0.01, 100], got {args.speedup}")
-    if args.duration is not None and not args.duration > 0.0:
-        raise UsageError(f"--duration must be positive, got {args.duration}")
     home = _parse_home(args.home)
     vehicle = args.vehicle or DEFAULT_VEHICLE[flavour]
     car = args.car or (DEFAULT_CAR_ONLY if args.car_only else None)
@@ -84,23 +97,33 @@ def run(args: argparse.Namespace) -> int:
     except (ScenarioError, WorldError, ValueError) as exc:
         raise UsageError(str(exc)) from None
 
-    stop = {"flag": False}
+    stop = {"flag": False, "signal": None}
 
     def _on_signal(signum, frame):  # noqa: ARG001 - signal API
         stop["flag"] = True
+        stop["signal"] = signum
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
     what = "car" if args.car_only else f"{flavour} vehicle on {vehicle}, car"
     print(f"chase mock: up: {what} sysid {world.car_sysid} on {car or vehicle}, scenario {scenario.name}, "
           f"faults {args.faults}", flush=True)
+    bar = Progress(args.duration or 0.0, "mock", enabled=args.duration is not None and not args.quiet)
+
+    def _should_stop() -> bool:
+        bar.update(world.t_s)
+        return stop["flag"]
+
     try:
-        t = run_realtime(world, speedup=args.speedup, duration_s=args.duration, should_stop=lambda: stop["flag"])
+        t = run_realtime(world, speedup=args.speedup, duration_s=args.duration, should_stop=_should_stop)
     except RealtimeError as exc:
         raise UsageError(str(exc)) from None
     finally:
+        bar.close()
         world.close()
     c = world.counters
     print(f"chase mock: stopped at t={t:.1f} s; in {c.messages_in} msgs ({c.malformed} malformed, "
           f"{c.unknown} unknown), out {c.messages_out}", file=sys.stderr)
+    if stop["signal"] == signal.SIGINT:
+        raise Interrupted(f"mock stopped at t = {t:.1f} s; it writes no files, nothing left behind")
     return 0

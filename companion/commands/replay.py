@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+from companion.commands.conventions import finite_seconds
 from companion.errors import UsageError
 
 
@@ -18,7 +19,7 @@ def register(sub) -> None:
         "Prints plan status mismatches and the prediction, setpoint and initial-state differences.",
     )
     p.add_argument("run", metavar="RUN", help="run folder (runs/<timestamp>)")
-    p.add_argument("--tlog-offset", type=float, default=None, metavar="S",
+    p.add_argument("--tlog-offset", type=finite_seconds, default=None, metavar="S",
                    help="tlog stamp minus run clock, seconds (default: summary.json's tlog_epoch_s, else estimated)")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--fail-on-mismatch", action="store_true", help="exit 1 when any plan status differs")

@@ -18,6 +18,7 @@ import dataclasses
 import logging
 import signal
 
+from companion.commands.conventions import positive_seconds
 from companion.config import add_config_arguments, config_from_args
 from companion.control import valid_takeoff_alt
 from companion.errors import UsageError
@@ -43,9 +44,9 @@ def register(sub) -> None:
     p.add_argument("--auto", action="store_true", help="arm, take off and chase at once")
     p.add_argument("--alt", type=float, default=None, metavar="M",
                    help="take-off altitude for --auto, metres above home (default planner.follow_height_m)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                    help="stop (as on SIGTERM) after S seconds of running (default: until stopped)")
-    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+    p.add_argument("--timeout", type=positive_seconds, default=60.0, metavar="S",
                    help="give up reaching a ready vehicle after S seconds (default 60)")
     p.set_defaults(func=run)
 

@@ -10,27 +10,45 @@ import sys
 from pathlib import Path
 
 from companion.config import add_config_arguments, config_from_args
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, check_out_dir,
+                                            left_behind, positive_int)
 from companion.errors import UsageError
 from planner.config import PREDICTORS, PlannerConfig
 
 TRANSPORTS = ("mavlink", "inproc")
+DEFAULT_OUT = "runs/sim"
+# What a sim writes in --out, per transport (the help names them; a test checks it against a run).
+FILES_INPROC = ("run.csv", "summary.json", "chase.png")
+FILES_MAVLINK = ("run.csv", "cycles.csv", "config.yaml", "flight.tlog", "summary.json", "chase.png")
 
 
 def register(sub) -> None:
+    from sitl_mock.params import QUAD_PRESETS
+    from sitl_mock.scenarios import SCENARIO_NAMES
+
     p = sub.add_parser(
         "sim",
         help="fly a named car scenario in simulation (faster than real time)",
-        description="Fly a named car scenario against the simulated quadrotor in lock-step simulated time, "
-        "print the tracking-error summary and write DIR/run.csv and DIR/chase.png.",
+        description="Fly a named car scenario against the simulated quadrotor in lock-step simulated time and "
+        "print the steady-state tracking-error summary. Files in DIR (regenerated on every run): "
+        "run.csv (one row per planning step: true quad and car, prediction, setpoint, solve time), "
+        "summary.json (the printed figures), chase.png (the figure, unless --no-plot); "
+        "with --transport mavlink also cycles.csv (the companion's own log, with mission state), "
+        "config.yaml (the config it ran with) and flight.tlog (every MAVLink message).",
     )
-    p.add_argument("--scenario", default="circle", help="circle | random | rc-driver | figure8 | outdoor (default circle)")
-    p.add_argument("--car-path", metavar="FILE.csv", help="replay a recorded car path (columns t,x,y in metres, ENU)")
-    p.add_argument("--predictor", default=None, help=f"{' | '.join(PREDICTORS)} (default from config: ctrv)")
-    p.add_argument("--horizon", type=int, default=None, help="MPC horizon N in steps (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scenario's randomness (default 0)")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
-    p.add_argument("--quad", default="px4", help="simulated airframe: px4 | crazyflie (default px4)")
-    p.add_argument("--out", default="runs/sim", metavar="DIR", help="output folder (default runs/sim)")
+    p.add_argument("--scenario", default="circle", choices=SCENARIO_NAMES, metavar="NAME",
+                   help=f"car scenario: {' | '.join(SCENARIO_NAMES)} (default circle)")
+    p.add_argument("--car-path", metavar="FILE.csv",
+                   help="replay a recorded car path (header t,x,y: seconds, metres ENU) with --scenario's sensor")
+    p.add_argument("--predictor", default=None, choices=PREDICTORS, metavar="NAME",
+                   help=f"car predictor: {' | '.join(PREDICTORS)} (default from config: ctrv)")
+    p.add_argument("--horizon", type=positive_int, default=None, metavar="N", help="MPC horizon in steps (default 20)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the scenario's randomness (default 0)")
+    add_duration_argument(p, "simulated seconds of chase (default 60)", 60.0)
+    p.add_argument("--quad", default="px4", choices=tuple(QUAD_PRESETS), metavar="NAME",
+                   help=f"simulated airframe: {' | '.join(QUAD_PRESETS)} (default px4)")
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                   help=f"output folder; its parent must exist (default {DEFAULT_OUT})")
     p.add_argument("--no-plot", action="store_true", help="skip chase.png")
     p.add_argument("--transport", choices=TRANSPORTS, default="mavlink",
                    help="mavlink: the companion service through MAVLink over UDP loopback against sitl_mock, "
@@ -57,21 +75,6 @@ def _planner_config(args, base: PlannerConfig | None = None) -> PlannerConfig:
     return lockstep_config(cfg)
 
 
-def _progress_bar(duration_s: float, desc: str):
-    """(tqdm bar, progress(t_s) callback) in simulated seconds on a TTY stderr, else (None, None)."""
-    if not sys.stderr.isatty():
-        return None, None
-    from tqdm import tqdm
-
-    bar = tqdm(total=duration_s, unit="sim s", desc=desc, file=sys.stderr)
-
-    def progress(t: float) -> None:
-        bar.n = round(min(max(t, 0.0), duration_s), 2)
-        bar.refresh()
-
-    return bar, progress
-
-
 def _cell(v):
     """One CSV cell: floats to 6 decimals, flags as 1/0 (both transports write the same)."""
     if isinstance(v, bool):
@@ -90,18 +93,11 @@ def write_run_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> Non
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl_mock.scenarios import SCENARIO_NAMES, ScenarioError, make_scenario
+    from sitl_mock.scenarios import ScenarioError, make_scenario
 
     from companion.sim import RUN_COLUMNS, SimOptions, run_inproc, scenario_planner_config
 
-    if args.duration <= 0:
-        raise UsageError(f"--duration must be positive, got {args.duration}")
-    if not args.car_path and args.scenario not in SCENARIO_NAMES:
-        raise UsageError(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIO_NAMES)})")
-    from sitl_mock.params import QUAD_PRESETS
-
-    if args.quad not in QUAD_PRESETS:
-        raise UsageError(f"unknown quad {args.quad!r} (choose from {', '.join(QUAD_PRESETS)})")
+    out = check_out_dir(args.out, make_parents=args.out == DEFAULT_OUT)
     chase_cfg = config_from_args(args)
     cfg = _planner_config(args, chase_cfg.planner)
     try:
@@ -109,19 +105,19 @@ def run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise UsageError(str(exc)) from exc
     if args.transport == "mavlink":
-        return _run_mavlink(args, dataclasses.replace(chase_cfg, planner=cfg), scenario)
+        return _run_mavlink(args, dataclasses.replace(chase_cfg, planner=cfg), scenario, out,
+                            budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s)
     cfg = scenario_planner_config(cfg, scenario)
     opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad)
 
-    bar, progress = _progress_bar(args.duration, f"sim {scenario.name}")
-    try:
-        result = run_inproc(cfg, scenario, opts, progress=progress)
-    finally:
-        if bar is not None:
-            bar.close()
+    with Progress(args.duration, f"sim {scenario.name}", enabled=not args.quiet) as bar:
+        try:
+            result = run_inproc(cfg, scenario, opts, progress=bar.update)
+        except KeyboardInterrupt:
+            raise Interrupted(f"sim {scenario.name} stopped at t = {bar.done:.1f} of {args.duration:g} s; "
+                              "nothing written") from None
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    _start_outputs(out, FILES_INPROC)
     write_run_csv(out / "run.csv", result.rows, RUN_COLUMNS)
     s = result.summary
     summary = {
@@ -137,31 +133,43 @@ def run(args: argparse.Namespace) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(s.one_line(f"{scenario.name} [{cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
           + f" | {args.duration / result.wall_s:.0f}x real time")
+    written = [out / "run.csv", out / "summary.json"]
     if not args.no_plot:
         from companion.plotting import plot_chase
 
-        png = plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor})")
-        print(f"wrote {out / 'run.csv'} and {png}")
-    else:
-        print(f"wrote {out / 'run.csv'}")
+        written.append(plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor})",
+                                  summary=s, budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s))
+    _print_written(args, written)
     return 0
 
 
-def _run_mavlink(args: argparse.Namespace, cfg, scenario) -> int:
+def _start_outputs(out: Path, names: tuple[str, ...]) -> None:
+    """Make ``out`` and remove the files an earlier sim left there, so no two runs mix."""
+    out.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        (out / name).unlink(missing_ok=True)
+
+
+def _print_written(args: argparse.Namespace, paths: list[Path]) -> None:
+    if not args.quiet:
+        print("wrote " + ", ".join(str(p) for p in paths))
+
+
+def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: float) -> int:
+    import time
+
     from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
     from companion.sim import RUN_COLUMNS
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for stale in ("cycles.csv", "flight.tlog"):  # a sim's outputs are regenerated, like run.csv
-        (out / stale).unlink(missing_ok=True)
+    t0 = time.time()
+    _start_outputs(out, FILES_MAVLINK)
     opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
-    bar, progress = _progress_bar(args.duration, f"sim {scenario.name} (mavlink)")
-    try:
-        result = run_mavlink(cfg, scenario, opts, out_dir=out, progress=progress)
-    finally:
-        if bar is not None:
-            bar.close()
+    with Progress(args.duration, f"sim {scenario.name} (mavlink)", enabled=not args.quiet) as bar:
+        try:
+            result = run_mavlink(cfg, scenario, opts, out_dir=out, progress=bar.update)
+        except KeyboardInterrupt:
+            raise Interrupted(f"sim {scenario.name} stopped at chase t = {bar.done:.1f} of {args.duration:g} s; "
+                              f"{left_behind(out, t0)}") from None
     # run.csv as the in-process sim writes it: the quad's and the car's TRUE positions.
     rows = [dict(r, quad_x=r.get("truth_quad_x"), quad_y=r.get("truth_quad_y")) for r in result.rows]
     write_run_csv(out / "run.csv", rows, RUN_COLUMNS)
@@ -185,12 +193,13 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario) -> int:
     sim_s = result.chase_start_s + args.duration
     print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
+    written = [out / n for n in FILES_MAVLINK if n != "chase.png"]
     if not args.no_plot:
         from companion.plotting import plot_chase
 
-        png = plot_chase(out / "run.csv", out / "chase.png",
-                         title=f"chase sim: {scenario.name} over MAVLink ({args.autopilot}, {cfg.planner.predictor})")
-        print(f"wrote {out / 'run.csv'}, {out / 'cycles.csv'} and {png}")
-    else:
-        print(f"wrote {out / 'run.csv'} and {out / 'cycles.csv'}")
+        # cycles.csv: the same true positions as run.csv plus the mission state (the phases).
+        written.append(plot_chase(out / "cycles.csv", out / "chase.png", summary=s, budget_ms=budget_ms,
+                                  title=f"chase sim: {scenario.name} over MAVLink ({args.autopilot}, "
+                                  f"{cfg.planner.predictor})"))
+    _print_written(args, written)
     return 0

@@ -21,7 +21,7 @@ ONE_MODULE = {
     "pymap3d": {"link/geodetic.py"},
     "pymavlink": {"link/codec.py", "sitl_mock/codec.py"},
     "osqp": {"companion/bench.py"},
-    "tqdm": {"companion/commands/sim.py"},
+    "tqdm": {"companion/commands/conventions.py"},
 }
 
 
