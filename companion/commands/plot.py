@@ -18,8 +18,10 @@ def register(sub) -> None:
         "plot",
         help="draw the paper's figures from a run folder (top view, tracking distance, solve times)",
         description="Draw the paper's figures to one PNG: the car's and the quad's paths from above with the "
-        "predicted end points, the horizontal quad-car distance against time, and the QP solve-time histogram. "
-        "RUN is a `chase run` folder (cycles.csv), a `chase sim` folder (run.csv) or the CSV itself.",
+        "predicted end points, the horizontal quad-car distance against seconds since the chase started (mission "
+        "phases shaded, steady-state window and its RMS/p95/max marked), and the QP solve-time histogram against "
+        "the solve budget (from RUN/config.yaml when there is one). RUN is a `chase run` folder (cycles.csv), a "
+        "`chase sim` folder (cycles.csv or run.csv) or the CSV itself.",
     )
     p.add_argument("run", metavar="RUN", help="run folder or CSV file")
     p.add_argument("--out", metavar="FILE.png", default=None, help="output PNG (default RUN/chase.png)")
@@ -56,6 +58,19 @@ def check_csv(path: Path) -> int:
     return rows
 
 
+def solve_budget_ms(folder: Path) -> float:
+    """The run's per-cycle solve budget [ms]: its config.yaml's, else the default config's.
+
+    A lock-step simulation runs with no wall-clock budget (0); its figure shows the default
+    budget a flight would have, which is what a reader compares the solve times with.
+    """
+    from companion.config import ChaseConfig, load_config
+
+    cfg_file = folder / "config.yaml"
+    budget_s = load_config(str(cfg_file), []).planner.mpc.solver.time_budget_s if cfg_file.is_file() else 0.0
+    return 1e3 * (budget_s or ChaseConfig().planner.mpc.solver.time_budget_s)
+
+
 def run(args: argparse.Namespace) -> int:
     from companion.plotting import plot_chase
 
@@ -66,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out must name a .png file, got {out}")
     title = args.title if args.title is not None else f"{csv_path.parent.name} ({rows} cycles)"
     try:
-        png = plot_chase(csv_path, out, title=title, solve_hist=True)
+        png = plot_chase(csv_path, out, title=title, solve_hist=True, budget_ms=solve_budget_ms(csv_path.parent))
     except OSError as exc:
         raise UsageError(f"{out}: cannot write: {exc.strerror or exc}") from exc
     print(png)
