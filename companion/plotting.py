@@ -100,7 +100,23 @@ def _figures_text(rms: float, p95: float, mx: float, which: str, steady_after_s:
 
 def plot_chase(csv_path: str | Path, png_path: str | Path, title: str = "", solve_hist: bool = True,
                summary=None, budget_ms: float | None = None, steady_after_s: float = STEADY_AFTER_S) -> Path:
-    """The three panels (module docstring) to PNG; returns the PNG's path.
+    """`chase_figure` to PNG (written whole or not at all); returns the PNG's path."""
+    fig = chase_figure(csv_path, title, solve_hist, summary, budget_ms, steady_after_s)
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = png_path.with_name(png_path.name + ".part")  # an interrupted save leaves no half PNG
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, png_path)
+    finally:
+        tmp.unlink(missing_ok=True)
+        plt.close(fig)
+    return png_path
+
+
+def chase_figure(csv_path: str | Path, title: str = "", solve_hist: bool = True, summary=None,
+                 budget_ms: float | None = None, steady_after_s: float = STEADY_AFTER_S):
+    """The three panels (module docstring) as a matplotlib figure (the caller closes it).
 
     Parameters
     ----------
@@ -139,16 +155,7 @@ def plot_chase(csv_path: str | Path, png_path: str | Path, title: str = "", solv
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    png_path = Path(png_path)
-    png_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = png_path.with_name(png_path.name + ".part")  # an interrupted save leaves no half PNG
-    try:
-        fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, png_path)
-    finally:
-        tmp.unlink(missing_ok=True)
-        plt.close(fig)
-    return png_path
+    return fig
 
 
 def _top_view(ax, cols, qx, qy, which: str) -> None:

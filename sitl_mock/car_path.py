@@ -6,6 +6,11 @@ shifted so the first row is t = 0. Position is a natural cubic spline through th
 axis; velocity and acceleration are its derivatives, heading the direction of the velocity
 (held while the car is slower than 5 cm/s, where the direction is undefined). After the last
 sample the car stands still at its last position.
+
+Paths of millions of rows (a long recording at a high rate) load in seconds: the file is
+parsed by numpy's C reader (`numpy.loadtxt`) and everything the car needs is computed with
+array operations; only a file the fast reader rejects is read again row by row, so the error
+names the line (issue 13: 200 000 rows took 76 s and 650 MB before, 2 000 000 did not finish).
 """
 
 from __future__ import annotations
@@ -25,32 +30,25 @@ _HEADING_MIN_SPEED_M_S = 0.05
 def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Second derivatives (n, k) at the knots of natural cubic splines through ``y`` (n, k).
 
-    Thomas algorithm on the tridiagonal system; numpy only (sitl_mock needs no scipy).
+    The tridiagonal system is solved by LAPACK's banded solver (scipy, a project dependency):
+    the Python Thomas loop it replaces took about 10 s at 2 million knots.
     """
+    from scipy.linalg import solve_banded
+
     n = len(t)
-    h = np.diff(t)
     m = np.zeros_like(y)
     if n < 3:
         return m
-    sub = h[:-1].copy()
-    diag = 2.0 * (h[:-1] + h[1:])
-    sup = h[1:].copy()
+    h = np.diff(t)
+    ab = np.empty((3, n - 2))
+    ab[0, 1:] = h[1:-1]  # super-diagonal
+    ab[1] = 2.0 * (h[:-1] + h[1:])
+    ab[2, :-1] = h[1:-1]  # sub-diagonal
+    ab[0, 0] = ab[2, -1] = 0.0
     slope = np.diff(y, axis=0) / h[:, None]
     rhs = 6.0 * (slope[1:] - slope[:-1])
-    k = n - 2
-    c = np.zeros(k)
-    d = np.zeros_like(rhs)
-    c[0] = sup[0] / diag[0]
-    d[0] = rhs[0] / diag[0]
-    for i in range(1, k):
-        denom = diag[i] - sub[i] * c[i - 1]
-        c[i] = sup[i] / denom
-        d[i] = (rhs[i] - sub[i] * d[i - 1]) / denom
-    m_inner = np.zeros_like(rhs)
-    m_inner[-1] = d[-1]
-    for i in range(k - 2, -1, -1):
-        m_inner[i] = d[i] - c[i] * m_inner[i + 1]
-    m[1:-1] = m_inner
+    del slope
+    m[1:-1] = solve_banded((1, 1), ab, rhs, overwrite_ab=True, overwrite_b=True, check_finite=False)
     return m
 
 
@@ -83,32 +81,44 @@ class RecordedCarPath(CarTrajectory):
                                 f"is not after sample {i} (t = {t[i]})")
         self._t = t - t[0]
         self._p = p
-        self._h = np.diff(self._t)
         self._m = _natural_spline_second_derivatives(self._t, p)
         self.duration_s = float(self._t[-1])
-        # Headings at the knots, held through slow stretches (first moving heading before it).
-        v_knots = np.array([self._eval(i, float(self._t[i]))[1] for i in range(len(t) - 1)]
-                           + [self._eval(len(t) - 2, float(self._t[-1]))[1]])
+        # Velocities at the knots (each from the segment it starts; the last from the one it ends).
+        h = np.diff(self._t)[:, None]
+        dy = np.diff(p, axis=0) / h
+        v_knots = np.empty_like(p)
+        v_knots[:-1] = dy - h * (2.0 * self._m[:-1] + self._m[1:]) / 6.0
+        v_knots[-1] = dy[-1] + h[-1] * (self._m[-2] + 2.0 * self._m[-1]) / 6.0
+        del h, dy
         speed = np.hypot(v_knots[:, 0], v_knots[:, 1])
         moving = speed >= _HEADING_MIN_SPEED_M_S
         heading = np.arctan2(v_knots[:, 1], v_knots[:, 0])
-        first = int(np.argmax(moving)) if np.any(moving) else 0
-        held = np.empty(len(t))
-        last = float(heading[first]) if np.any(moving) else 0.0
-        for i in range(len(t)):
-            if moving[i]:
-                last = float(heading[i])
-            held[i] = last
-        self._heading_knots = held
-        fine = np.linspace(0.0, self.duration_s, max(10 * len(t), 200))
-        self.speed_max_m_s = float(max(np.max(np.hypot(*self._velocity_many(fine).T)), np.max(speed)))
+        del v_knots
+        # Headings held through slow stretches (the first moving heading before it; 0 if none moves).
+        if np.any(moving):
+            last_moving = np.maximum.accumulate(np.where(moving, np.arange(len(t)), -1))
+            last_moving[last_moving < 0] = int(np.argmax(moving))
+            self._heading_knots = heading[last_moving]
+        else:
+            self._heading_knots = np.zeros(len(t))
+        self.speed_max_m_s = max(self._max_speed_between_knots(), float(np.max(speed)))
+
+    def _max_speed_between_knots(self) -> float:
+        """Top speed at the middle of every segment (with the knots': as dense as 2 samples a segment).
+
+        At the midpoint the spline's velocity is the chord slope minus (m1 - m0) h / 24.
+        """
+        h = np.diff(self._t)[:, None]
+        v_mid = np.diff(self._p, axis=0) / h - np.diff(self._m, axis=0) * h / 24.0
+        return float(np.max(np.hypot(v_mid[:, 0], v_mid[:, 1])))
 
     def _segment(self, t: float) -> int:
         return int(min(max(np.searchsorted(self._t, t, side="right") - 1, 0), len(self._t) - 2))
 
     def _eval(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t0, h = self._t[i], self._h[i]
-        a, b = (self._t[i + 1] - t), (t - t0)
+        t0, t1 = self._t[i], self._t[i + 1]
+        h = t1 - t0
+        a, b = (t1 - t), (t - t0)
         m0, m1 = self._m[i], self._m[i + 1]
         y0, y1 = self._p[i], self._p[i + 1]
         c0 = y0 / h - m0 * h / 6.0
@@ -117,9 +127,6 @@ class RecordedCarPath(CarTrajectory):
         v = -m0 * a**2 / (2.0 * h) + m1 * b**2 / (2.0 * h) - c0 + c1
         acc = (m0 * a + m1 * b) / h
         return p, v, acc
-
-    def _velocity_many(self, ts: np.ndarray) -> np.ndarray:
-        return np.array([self._eval(self._segment(float(t)), float(t))[1] for t in ts])
 
     def state(self, t_s: float) -> CarTruth:
         """The recorded car at ``t_s`` >= 0 [s] (interpolated; standing still after the end)."""
@@ -146,40 +153,93 @@ def load_car_path(path) -> RecordedCarPath:
     Raises
     ------
     ScenarioError
-        Missing/unreadable file, header without t, x and y, a non-numeric cell (with its row),
-        t not strictly increasing, or fewer than 3 rows.
+        Missing/unreadable file, header without t, x and y, a non-numeric or non-finite cell
+        (naming its line), t not strictly increasing (naming the line), or fewer than 3 rows.
     """
     file = Path(path)
+    header_line, cols = _read_header(file)
+    arr = _fast_values(file, header_line, cols)
+    if arr is None or not _values_ok(arr):
+        arr, lines = _slow_values(file, header_line, cols)  # the line numbers for the error
+        _check_values(file, arr, lines)
+    return RecordedCarPath(arr[:, 0], arr[:, 1:3])
+
+
+def _open(file: Path):
     try:
-        text = file.read_text(encoding="utf-8")
+        return open(file, newline="", encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(f"car path {file}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
-    rows = [r for r in csv.reader(text.splitlines()) if any(cell.strip() for cell in r)]
-    if not rows:
-        raise ScenarioError(f"car path {file}: empty file; expected a header row 't,x,y'")
-    header = [cell.strip().lower() for cell in rows[0]]
+
+
+def _read_header(file: Path) -> tuple[int, list[int]]:
+    """(line number of the header, indices of t, x, y in it)."""
+    with _open(file) as fh:
+        try:
+            for line_no, row in enumerate(csv.reader(fh), start=1):
+                if any(cell.strip() for cell in row):
+                    break
+            else:
+                raise ScenarioError(f"car path {file}: empty file; expected a header row 't,x,y'")
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    header = [cell.strip().lower() for cell in row]
     missing = [c for c in ("t", "x", "y") if c not in header]
     if missing:
-        raise ScenarioError(f"car path {file}: header {rows[0]!r} lacks column(s) {', '.join(missing)}; "
+        raise ScenarioError(f"car path {file}: header {row!r} lacks column(s) {', '.join(missing)}; "
                             "expected 't,x,y'")
-    cols = [header.index(c) for c in ("t", "x", "y")]
-    values = []
-    for line_no, row in enumerate(rows[1:], start=2):
+    return line_no, [header.index(c) for c in ("t", "x", "y")]
+
+
+def _fast_values(file: Path, header_line: int, cols: list[int]) -> np.ndarray | None:
+    """All (t, x, y) rows by numpy's C reader; None when it rejects the file (the slow reader explains)."""
+    try:
+        arr = np.loadtxt(file, delimiter=",", skiprows=header_line, usecols=cols, ndmin=2, comments=None,
+                         encoding="utf-8", dtype=float)
+    except (ValueError, IndexError, UnicodeDecodeError):
+        return None
+    except OSError as exc:
+        raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    return arr if arr.shape[1] == 3 else None
+
+
+def _values_ok(arr: np.ndarray) -> bool:
+    return len(arr) >= 3 and bool(np.all(np.isfinite(arr))) and bool(np.all(np.diff(arr[:, 0]) > 0.0))
+
+
+def _slow_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The rows one by one with their line numbers; the first bad cell is a `ScenarioError` naming its line."""
+    from array import array
+
+    values = array("d")
+    lines = array("q")
+    with _open(file) as fh:
         try:
-            values.append([float(row[c]) for c in cols])
-        except (ValueError, IndexError):
-            raise ScenarioError(f"car path {file}: line {line_no}: expected numbers in t, x, y, got {row!r}") from None
-    if len(values) < 3:
-        raise ScenarioError(f"car path {file}: needs at least 3 data rows, got {len(values)}")
-    arr = np.array(values)
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-        raise ScenarioError(f"car path {file}: line {bad + 2}: values must be finite, got {values[bad]!r}")
+            for line_no, row in enumerate(csv.reader(fh), start=1):
+                if line_no <= header_line or not any(cell.strip() for cell in row):
+                    continue
+                try:
+                    values.extend([float(row[c]) for c in cols])
+                except (ValueError, IndexError):
+                    raise ScenarioError(f"car path {file}: line {line_no}: expected numbers in t, x, y, "
+                                        f"got {row!r}") from None
+                lines.append(line_no)
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    return np.frombuffer(values, dtype=float).reshape(-1, 3), np.frombuffer(lines, dtype=np.int64)
+
+
+def _check_values(file: Path, arr: np.ndarray, lines: np.ndarray) -> None:
+    if len(arr) < 3:
+        raise ScenarioError(f"car path {file}: needs at least 3 data rows, got {len(arr)}")
+    finite = np.all(np.isfinite(arr), axis=1)
+    if not np.all(finite):
+        bad = int(np.argmax(~finite))
+        raise ScenarioError(f"car path {file}: line {lines[bad]}: values must be finite, got {arr[bad].tolist()!r}")
     dt = np.diff(arr[:, 0])
     if np.any(dt <= 0.0):
         i = int(np.argmax(dt <= 0.0))
-        raise ScenarioError(f"car path {file}: line {i + 3}: t = {arr[i + 1, 0]} is not after the previous "
-                            f"t = {arr[i, 0]}; t must increase strictly")
-    return RecordedCarPath(arr[:, 0], arr[:, 1:3])
+        raise ScenarioError(f"car path {file}: line {lines[i + 1]}: t = {arr[i + 1, 0]} is not after the previous "
+                            f"t = {arr[i, 0]} (line {lines[i]}); t must increase strictly")
