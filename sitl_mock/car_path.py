@@ -27,28 +27,45 @@ from sitl_mock.car import CarTrajectory, CarTruth, ScenarioError
 _HEADING_MIN_SPEED_M_S = 0.05
 
 
-def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Second derivatives (n, k) at the knots of natural cubic splines through ``y`` (n, k).
+_CHUNK = 262_144  # knots per array operation: bounds the temporaries of a long path to a few MB
+_LINES_PER_READ = 32_768  # lines handed to numpy's reader at a time (their text is the parse's memory)
 
-    The tridiagonal system is solved by LAPACK's banded solver (scipy, a project dependency):
-    the Python Thomas loop it replaces took about 10 s at 2 million knots.
+
+def _chunks(n: int):
+    for i0 in range(0, n, _CHUNK):
+        yield slice(i0, min(i0 + _CHUNK, n))
+
+
+def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Second derivatives (n, 2) at the knots of natural cubic splines through ``y`` (n, 2).
+
+    The tridiagonal system (symmetric, diagonally dominant) is solved in place by LAPACK's
+    ``dptsv`` (scipy, a project dependency; the Python Thomas loop it replaces took about 10 s
+    at 2 million knots), one axis at a time into the result: temporaries of 2 arrays of n floats.
     """
-    from scipy.linalg import solve_banded
+    from scipy.linalg import lapack
 
     n = len(t)
-    m = np.zeros_like(y)
+    m = np.zeros((n, 2), order="F")  # each axis contiguous: LAPACK solves into it in place
     if n < 3:
         return m
-    h = np.diff(t)
-    ab = np.empty((3, n - 2))
-    ab[0, 1:] = h[1:-1]  # super-diagonal
-    ab[1] = 2.0 * (h[:-1] + h[1:])
-    ab[2, :-1] = h[1:-1]  # sub-diagonal
-    ab[0, 0] = ab[2, -1] = 0.0
-    slope = np.diff(y, axis=0) / h[:, None]
-    rhs = 6.0 * (slope[1:] - slope[:-1])
-    del slope
-    m[1:-1] = solve_banded((1, 1), ab, rhs, overwrite_ab=True, overwrite_b=True, check_finite=False)
+    for k in range(2):
+        rhs = m[1:-1, k]
+        for sl in _chunks(n - 2):
+            a, b = sl.start, sl.stop
+            rhs[sl] = 6.0 * ((y[a + 2:b + 2, k] - y[a + 1:b + 1, k]) / (t[a + 2:b + 2] - t[a + 1:b + 1])
+                             - (y[a + 1:b + 1, k] - y[a:b, k]) / (t[a + 1:b + 1] - t[a:b]))
+        diag = 2.0 * (t[2:] - t[:-2])
+        if n == 3:  # one equation (LAPACK's wrapper wants an off-diagonal of length >= 1)
+            rhs[0] /= diag[0]
+            continue
+        off = t[2:-1] - t[1:-2]  # symmetric positive definite: dptsv needs one off-diagonal
+        _, _, x, info = lapack.dptsv(diag, off, rhs[:, None], overwrite_d=1, overwrite_e=1, overwrite_b=1)
+        del off, diag
+        if info != 0:  # only a singular system fails, and strictly increasing t cannot make one
+            raise ScenarioError(f"car path: the spline's system is singular (LAPACK info {info})")
+        if not np.shares_memory(x, rhs):  # the wrapper made a copy after all
+            rhs[:] = x[:, 0]
     return m
 
 
@@ -74,43 +91,60 @@ class RecordedCarPath(CarTrajectory):
             raise ScenarioError(f"car path: needs at least 3 samples, got {len(t)}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
             raise ScenarioError("car path: times and positions must be finite")
-        dt = np.diff(t)
-        if np.any(dt <= 0.0):
-            i = int(np.argmax(dt <= 0.0))
+        not_after = np.diff(t) <= 0.0
+        if np.any(not_after):
+            i = int(np.argmax(not_after))
             raise ScenarioError(f"car path: t must increase strictly; sample {i + 1} (t = {t[i + 1]}) "
                                 f"is not after sample {i} (t = {t[i]})")
-        self._t = t - t[0]
+        del not_after
+        self._t = t if t[0] == 0.0 else t - t[0]
         self._p = p
         self._m = _natural_spline_second_derivatives(self._t, p)
         self.duration_s = float(self._t[-1])
-        # Velocities at the knots (each from the segment it starts; the last from the one it ends).
-        h = np.diff(self._t)[:, None]
-        dy = np.diff(p, axis=0) / h
-        v_knots = np.empty_like(p)
-        v_knots[:-1] = dy - h * (2.0 * self._m[:-1] + self._m[1:]) / 6.0
-        v_knots[-1] = dy[-1] + h[-1] * (self._m[-2] + 2.0 * self._m[-1]) / 6.0
-        del h, dy
-        speed = np.hypot(v_knots[:, 0], v_knots[:, 1])
-        moving = speed >= _HEADING_MIN_SPEED_M_S
-        heading = np.arctan2(v_knots[:, 1], v_knots[:, 0])
-        del v_knots
-        # Headings held through slow stretches (the first moving heading before it; 0 if none moves).
+        # Headings at the knots, held through slow stretches (the first moving heading before it;
+        # 0 if nothing moves), and the top speed, at the knots and mid-segment.
+        n = len(t)
+        heading = np.empty(n)
+        moving = np.empty(n, dtype=bool)
+        self.speed_max_m_s = 0.0
+        for sl in _chunks(n):
+            v = self._knot_velocities(sl)
+            speed = np.hypot(v[:, 0], v[:, 1])
+            heading[sl] = np.arctan2(v[:, 1], v[:, 0])
+            moving[sl] = speed >= _HEADING_MIN_SPEED_M_S
+            self.speed_max_m_s = max(self.speed_max_m_s, float(np.max(speed)))
+        for sl in _chunks(n - 1):
+            self.speed_max_m_s = max(self.speed_max_m_s, self._max_mid_segment_speed(sl))
         if np.any(moving):
-            last_moving = np.maximum.accumulate(np.where(moving, np.arange(len(t)), -1))
+            last_moving = np.arange(n, dtype=np.int32)
+            last_moving[~moving] = -1
+            np.maximum.accumulate(last_moving, out=last_moving)
             last_moving[last_moving < 0] = int(np.argmax(moving))
-            self._heading_knots = heading[last_moving]
+            heading = heading[last_moving]
+            del last_moving
         else:
-            self._heading_knots = np.zeros(len(t))
-        self.speed_max_m_s = max(self._max_speed_between_knots(), float(np.max(speed)))
+            heading[:] = 0.0
+        self._heading_knots = heading
 
-    def _max_speed_between_knots(self) -> float:
-        """Top speed at the middle of every segment (with the knots': as dense as 2 samples a segment).
+    def _knot_velocities(self, sl: slice) -> np.ndarray:
+        """Spline velocity at knots ``sl``: from the segment each starts, the last knot from the one it ends."""
+        a, b = sl.start, min(sl.stop, len(self._t) - 1)
+        t, p, m = self._t, self._p, self._m
+        h = (t[a + 1:b + 1] - t[a:b])[:, None]
+        v = (p[a + 1:b + 1] - p[a:b]) / h - h * (2.0 * m[a:b] + m[a + 1:b + 1]) / 6.0
+        if sl.stop == len(t):  # the last knot, at the end of the last segment
+            h1 = t[-1] - t[-2]
+            v_end = (p[-1] - p[-2]) / h1 + h1 * (m[-2] + 2.0 * m[-1]) / 6.0
+            v = np.vstack([v, v_end[None, :]])
+        return v
 
-        At the midpoint the spline's velocity is the chord slope minus (m1 - m0) h / 24.
-        """
-        h = np.diff(self._t)[:, None]
-        v_mid = np.diff(self._p, axis=0) / h - np.diff(self._m, axis=0) * h / 24.0
-        return float(np.max(np.hypot(v_mid[:, 0], v_mid[:, 1])))
+    def _max_mid_segment_speed(self, sl: slice) -> float:
+        """Top speed at the middles of segments ``sl``: there the velocity is the chord minus (m1 - m0) h / 24."""
+        a, b = sl.start, sl.stop
+        t, p, m = self._t, self._p, self._m
+        h = (t[a + 1:b + 1] - t[a:b])[:, None]
+        v = (p[a + 1:b + 1] - p[a:b]) / h - (m[a + 1:b + 1] - m[a:b]) * h / 24.0
+        return float(np.max(np.hypot(v[:, 0], v[:, 1])))
 
     def _segment(self, t: float) -> int:
         return int(min(max(np.searchsorted(self._t, t, side="right") - 1, 0), len(self._t) - 2))
@@ -158,11 +192,15 @@ def load_car_path(path) -> RecordedCarPath:
     """
     file = Path(path)
     header_line, cols = _read_header(file)
-    arr = _fast_values(file, header_line, cols)
-    if arr is None or not _values_ok(arr):
+    values = _fast_values(file, header_line, cols)
+    if values is None or not _values_ok(*values):
         arr, lines = _slow_values(file, header_line, cols)  # the line numbers for the error
         _check_values(file, arr, lines)
-    return RecordedCarPath(arr[:, 0], arr[:, 1:3])
+        values = (arr[:, 0].copy(), np.ascontiguousarray(arr[:, 1:3]))
+        del arr
+    t, p = values
+    t -= t[0]
+    return RecordedCarPath(t, p)
 
 
 def _open(file: Path):
@@ -193,20 +231,36 @@ def _read_header(file: Path) -> tuple[int, list[int]]:
     return line_no, [header.index(c) for c in ("t", "x", "y")]
 
 
-def _fast_values(file: Path, header_line: int, cols: list[int]) -> np.ndarray | None:
-    """All (t, x, y) rows by numpy's C reader; None when it rejects the file (the slow reader explains)."""
+def _fast_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, positions) of every row by numpy's C reader, a block of lines at a time into arrays sized
+    from the line count (no second copy of the file's numbers); None when it rejects a line (the slow
+    reader then names it)."""
+    from itertools import islice
+
     try:
-        arr = np.loadtxt(file, delimiter=",", skiprows=header_line, usecols=cols, ndmin=2, comments=None,
-                         encoding="utf-8", dtype=float)
+        with open(file, "rb") as fh:
+            n_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b"")) + 1
+        t = np.empty(n_lines)
+        p = np.empty((n_lines, 2))
+        n = 0
+        with open(file, newline="", encoding="utf-8") as fh:
+            for _ in islice(fh, header_line):
+                pass
+            while block := list(islice(fh, _LINES_PER_READ)):
+                arr = np.loadtxt(block, delimiter=",", usecols=cols, ndmin=2, comments=None, dtype=float)
+                t[n:n + len(arr)] = arr[:, 0]
+                p[n:n + len(arr)] = arr[:, 1:3]
+                n += len(arr)
     except (ValueError, IndexError, UnicodeDecodeError):
         return None
     except OSError as exc:
         raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
-    return arr if arr.shape[1] == 3 else None
+    return t[:n], p[:n]
 
 
-def _values_ok(arr: np.ndarray) -> bool:
-    return len(arr) >= 3 and bool(np.all(np.isfinite(arr))) and bool(np.all(np.diff(arr[:, 0]) > 0.0))
+def _values_ok(t: np.ndarray, p: np.ndarray) -> bool:
+    return len(t) >= 3 and bool(np.all(np.isfinite(t))) and bool(np.all(np.isfinite(p))) and bool(
+        np.all(np.diff(t) > 0.0))
 
 
 def _slow_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,106 @@
+"""The recorded car path reader at scale (issue 13): the same spline and the same one-line errors
+as before, from numpy's C reader and array operations (timings: benchmarks/car_path_scale.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.interpolate import CubicSpline
+
+from sitl_mock.car import ScenarioError
+from sitl_mock.car_path import RecordedCarPath, load_car_path
+
+
+def _write_rows(path, rows, header="t,x,y"):
+    path.write_text(header + "\n" + "".join(f"{t!r},{x!r},{y!r}\n" for t, x, y in rows))
+    return path
+
+
+def _random_path(n=400, seed=3):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.01, 0.3, n))
+    xy = np.cumsum(rng.normal(0.0, 0.1, (n, 2)), axis=0)
+    return t, xy
+
+
+def test_spline_is_the_natural_cubic_spline_through_the_samples():
+    t, xy = _random_path()
+    path = RecordedCarPath(t, xy)
+    ref = CubicSpline(t - t[0], xy, bc_type="natural")
+    for tq in np.linspace(0.0, path.duration_s * 0.999, 257):
+        s = path.state(float(tq))
+        np.testing.assert_allclose(s.p_enu_m, ref(tq), atol=1e-9)
+        np.testing.assert_allclose(s.v_enu_m_s, ref(tq, 1), atol=1e-8)
+        np.testing.assert_allclose(s.a_enu_m_s2, ref(tq, 2), atol=1e-7)
+
+
+def test_top_speed_is_the_splines_to_within_a_percent():
+    t, xy = _random_path()
+    path = RecordedCarPath(t, xy)
+    ref = CubicSpline(t - t[0], xy, bc_type="natural")
+    v = ref(np.linspace(0.0, path.duration_s, 200_000), 1)
+    assert path.speed_max_m_s == pytest.approx(float(np.max(np.hypot(v[:, 0], v[:, 1]))), rel=0.01)
+
+
+def test_heading_is_held_through_a_stop_and_before_the_car_first_moves():
+    t = np.arange(8.0)
+    xy = np.array([[0, 0], [0, 0], [0, 0], [1, 1], [2, 2], [2, 2], [2, 2], [2, 2]], dtype=float)
+    path = RecordedCarPath(t, xy)
+    assert np.all(np.isfinite(path._heading_knots))
+    assert path._heading_knots[0] == path._heading_knots[int(np.argmax(np.hypot(*np.diff(xy, axis=0).T) > 0))]
+    assert path.state(7.0).heading_rad == path._heading_knots[-1]
+
+
+def test_fast_reader_and_row_by_row_reader_give_the_same_path(tmp_path):
+    t, xy = _random_path(200)
+    rows = list(zip(t.tolist(), xy[:, 0].tolist(), xy[:, 1].tolist()))
+    fast = load_car_path(_write_rows(tmp_path / "plain.csv", rows))
+    # Quoted cells and whitespace-only lines: numpy's reader refuses them, the csv module reads them.
+    text = "t,x,y\n" + "".join(f'"{a!r}",{b!r},{c!r}\n' + (" , ,\n" if i % 50 == 0 else "")
+                               for i, (a, b, c) in enumerate(rows))
+    (tmp_path / "quoted.csv").write_text(text)
+    slow = load_car_path(tmp_path / "quoted.csv")
+    for tq in np.linspace(0.0, fast.duration_s, 97):
+        np.testing.assert_array_equal(fast.state(float(tq)).p_enu_m, slow.state(float(tq)).p_enu_m)
+    assert fast.speed_max_m_s == slow.speed_max_m_s
+
+
+def test_a_long_path_is_read_whole_and_replayed_exactly(tmp_path):
+    n = 100_000  # several reader blocks and array chunks
+    t = np.arange(n) * 0.01
+    rows = np.column_stack([t, 2.0 * np.cos(0.5 * t), 2.0 * np.sin(0.5 * t)])
+    f = tmp_path / "long.csv"
+    np.savetxt(f, rows, delimiter=",", header="t,x,y", comments="", fmt="%.6f")
+    path = load_car_path(f)
+    assert path.duration_s == pytest.approx(t[-1])
+    assert path.speed_max_m_s == pytest.approx(1.0, abs=1e-3)
+    for tq in (0.5, 123.456, 987.654):
+        assert np.allclose(path.state(tq).p_enu_m, [2.0 * math.cos(0.5 * tq), 2.0 * math.sin(0.5 * tq)], atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "bad_row, match",
+    [
+        ("7.5,abc,1", r"line 20002: expected numbers in t, x, y, got \['7.5', 'abc', '1'\]"),
+        ("7.5,1", r"line 20002: expected numbers"),
+        ("7.5,nan,1", r"line 20002: values must be finite"),
+        ("0.1,1,1", r"line 20002: t = 0.1 is not after the previous t = .* \(line 20001\); t must increase strictly"),
+    ],
+)
+def test_a_bad_row_deep_in_a_big_file_is_one_line_naming_its_line(tmp_path, bad_row, match):
+    lines = ["t,x,y"] + [f"{i * 1e-3:.3f},0,0" for i in range(20_000)]
+    lines.insert(20_001, bad_row)  # line numbers count from 1 with the header: this is line 20002
+    f = tmp_path / "big.csv"
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ScenarioError, match=match) as err:
+        load_car_path(f)
+    assert "\n" not in str(err.value)
+
+
+def test_blank_lines_do_not_shift_the_line_an_error_names(tmp_path):
+    f = tmp_path / "gaps.csv"
+    f.write_text("\nt,x,y\n0,0,0\n\n1,1,1\n2,x,2\n")
+    with pytest.raises(ScenarioError, match="line 6: expected numbers"):
+        load_car_path(f)
