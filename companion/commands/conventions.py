@@ -22,6 +22,7 @@ from companion.errors import ChaseError, UsageError
 
 INTERRUPTED_EXIT_CODE = 130  # 128 + SIGINT, what a shell reports for a Ctrl-C'd program
 DEFAULT_BAR_WIDTH = 80  # columns when the terminal reports none (a bare pseudo-terminal, a CI log)
+DEFAULT_BAR_ROWS = 24
 
 
 class Interrupted(ChaseError):
@@ -158,14 +159,17 @@ class Progress:
         if self.enabled and _isatty(self.stream):
             from tqdm import tqdm
 
-            cols = shutil.get_terminal_size((0, 0)).columns
+            size = shutil.get_terminal_size((0, 0))
             try:
-                cols = os.get_terminal_size(self.stream.fileno()).columns or cols
+                size = os.get_terminal_size(self.stream.fileno())
             except (OSError, ValueError, AttributeError):
                 pass
+            # A terminal that reports 0 x 0 (a bare pty, some CI shells): tqdm would draw nothing
+            # (no columns, and a bar below row 0 counts as hidden), so give it a standard size.
             self._bar = tqdm(total=self.total, unit=unit, desc=desc, file=self.stream,
-                             ncols=cols if cols > 0 else DEFAULT_BAR_WIDTH,
-                             bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} " + unit + " [{elapsed}<{remaining}]")
+                             ncols=size.columns if size.columns > 0 else DEFAULT_BAR_WIDTH,
+                             nrows=size.lines if size.lines > 0 else DEFAULT_BAR_ROWS,
+                             bar_format="{l_bar}{bar}| {n:.1f}/{total:g} " + unit + " [{elapsed}<{remaining}]")
 
     def update(self, done: float) -> None:
         """The run is at ``done`` (same unit as ``total``), clamped to [0, total]."""
@@ -174,8 +178,7 @@ class Progress:
         if not self.enabled:
             return
         if self._bar is not None:
-            self._bar.n = round(done, 2)
-            self._bar.refresh()
+            self._bar.update(done - self._bar.n)  # redraws at most every 0.1 s (tqdm's mininterval)
             return
         tenth = min(10, int(10.0 * done / self.total + 1e-9))
         if tenth < self._next_tenth:
