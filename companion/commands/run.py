@@ -18,7 +18,7 @@ import dataclasses
 import logging
 import signal
 
-from companion.commands.conventions import positive_seconds
+from companion.commands.conventions import Interrupted, positive_seconds
 from companion.config import add_config_arguments, config_from_args
 from companion.control import valid_takeoff_alt
 from companion.errors import UsageError
@@ -88,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         app = App.open(cfg, clock, runlog=runlog)
         stop = app.request_stop
-        previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+        signals: list[int] = []  # Ctrl-C (SIGINT) ends with exit code 130, SIGTERM with 0
+        previous = {sig: signal.signal(sig, lambda signum, _f: (signals.append(signum), stop()))
+                    for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
             print(f"chase run: connecting to {cfg.link.connect} (logs in {runlog.path})", flush=True)
             if not app.connect(args.timeout):
@@ -118,4 +120,6 @@ def run(args: argparse.Namespace) -> int:
             app.close()
         else:
             runlog.close()
+    if signal.SIGINT in signals:
+        raise Interrupted(f"run stopped (Ctrl-C) as service.on_sigterm says; logs in {runlog.path}")
     return 0

@@ -81,3 +81,26 @@ def test_ctrl_c_stops_chase_mock_with_exit_130_and_one_line(tmp_path):
     assert rc == 130, err
     assert err[-1] == err[-1].strip() and err[-1].startswith("chase: interrupted: mock stopped at t = ")
     assert "nothing left behind" in err[-1]
+
+
+def test_ctrl_c_stops_chase_run_with_exit_130_naming_its_log_folder(tmp_path, start_mock):
+    import tempfile
+
+    port = free_udp_port()
+    runs = tmp_path / "runs"
+    with tempfile.TemporaryDirectory(prefix="chase-e2e-") as sockets:  # AF_UNIX paths stay short
+        svc = ChaseProcess(["run", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "15",
+                            "--set", f"log.runs_dir={runs}", "--set", f"service.control_socket={sockets}/ctl.sock"],
+                           dict(ENV, NOTIFY_SOCKET=""))
+        try:
+            start_mock(port)
+            svc.wait_line("ready", 20.0)
+            svc.proc.send_signal(signal.SIGINT)
+            rc = svc.proc.wait(timeout=20.0)
+        finally:
+            svc.stop()
+    last = svc.stderr_text().strip().splitlines()[-1]
+    assert rc == 130, last
+    (folder,) = runs.iterdir()
+    assert last == f"chase: interrupted: run stopped (Ctrl-C) as service.on_sigterm says; logs in {folder}"
+    assert (folder / "cycles.csv").is_file()
