@@ -6,6 +6,20 @@ STAMP := $(VENV)/.installed
 STAMP_TEST := $(VENV)/.installed-test
 STAMP_BENCH := $(VENV)/.installed-bench
 
+# A .venv whose python is missing, broken or another version than $(PY) (a clone moved between
+# machines, a Python upgrade) is recreated; the check runs before any target.
+PY_VERSION := $(shell $(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null)
+ifeq ($(PY_VERSION),)
+$(error $(PY) does not run: install Python 3.11+ or pass PY=/path/to/python3.11)
+endif
+ifneq ($(wildcard $(VENV)),)
+VENV_VERSION := $(shell $(BIN)/python -c 'import sys; print("%d.%d" % sys.version_info[:2])' 2>/dev/null)
+ifneq ($(VENV_VERSION),$(PY_VERSION))
+$(info $(VENV) is stale (its python: $(or $(VENV_VERSION),missing or broken); $(PY): $(PY_VERSION)): recreating it)
+$(shell rm -rf $(VENV))
+endif
+endif
+
 .PHONY: demo test bench clean
 
 $(BIN)/python:
