@@ -70,6 +70,8 @@ def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
 
     out: dict = {}
     if args.part in ("all", "speed"):
+        if not args.quiet:
+            print(f"simulation speed: running a {args.duration:g} s circle in process ...", file=sys.stderr, flush=True)
         s = bench.sim_speed(args.duration)
         out["speed"] = s
         print(f"simulation speed: {s['duration_s']:.0f} s circle in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",

@@ -33,8 +33,8 @@ def register(sub) -> None:
         "vehicle's endpoint unless --car is given. Writes no files. SIGTERM stops it (exit 0), Ctrl-C too "
         "(exit 130).",
     )
-    p.add_argument("--autopilot", default="px4", choices=tuple(DEFAULT_VEHICLE), metavar="NAME",
-                   help="px4 | ardupilot (default px4)")
+    p.add_argument("--autopilot", default="px4", choices=tuple(DEFAULT_VEHICLE),
+                   help="autopilot flavour (default px4)")
     p.add_argument("--vehicle", metavar="CONN", help="vehicle endpoint: udpout:HOST:PORT | udpin:HOST:PORT")
     p.add_argument("--car", metavar="CONN", help="car endpoint (default: the vehicle's; --car-only: "
                    f"{DEFAULT_CAR_ONLY})")

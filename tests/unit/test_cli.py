@@ -233,7 +233,7 @@ def test_ctrl_c_in_bench_exits_130_and_says_bench_json_was_not_written(tmp_path,
         raise KeyboardInterrupt
 
     monkeypatch.setattr(companion.bench, "sim_speed", interrupted)
-    assert cli.main(["bench", "--part", "speed", "--out", str(tmp_path / "b")]) == 130
+    assert cli.main(["bench", "-q", "--part", "speed", "--out", str(tmp_path / "b")]) == 130
     assert "bench.json not written" in _one_error_line(capsys)
     assert not (tmp_path / "b").exists()
 
