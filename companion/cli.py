@@ -57,6 +57,18 @@ def _version() -> str:
     return f"chase {v} (Python {sys.version.split()[0]})"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: looked up only when asked (importlib.metadata costs ~0.1 s at every start)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0,
+                         help=help or "print chase's version and Python's, then exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(_version())  # on stdout, as argparse's own version action does
+        parser.exit(0)
+
+
 def _add_verbosity(parser: argparse.ArgumentParser, dest_prefix: str, default) -> None:
     parser.add_argument("-v", "--verbose", dest=f"{dest_prefix}verbose", action="count", default=default,
                         help="more log output (-vv for debug)")
@@ -77,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="chase", description="A multirotor that chases a ground vehicle (MAVLink companion).",
                      epilog="Exit codes: 0 ok, 1 runtime failure, 2 bad usage or config, 130 interrupted (Ctrl-C). "
                      "`chase COMMAND --help` for each command.")
-    parser.add_argument("--version", action="version", version=_version())
+    parser.add_argument("--version", action=_VersionAction)
     _add_verbosity(parser, "", 0)
     parser.register("action", "parsers", _SubParsers)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
