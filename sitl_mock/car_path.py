@@ -10,7 +10,8 @@ sample the car stands still at its last position.
 Paths of millions of rows (a long recording at a high rate) load in seconds: the file is
 parsed by numpy's C reader (`numpy.loadtxt`) and everything the car needs is computed with
 array operations; only a file the fast reader rejects is read again row by row, so the error
-names the line (issue 13: 200 000 rows took 76 s and 650 MB before, 2 000 000 did not finish).
+names the line (issue 13: 200 000 rows took 76 s and 650 MB before, 2 000 000 did not finish; figures in
+docs/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarr
     """Second derivatives (n, 2) at the knots of natural cubic splines through ``y`` (n, 2).
 
     The tridiagonal system (symmetric, diagonally dominant) is solved in place by LAPACK's
-    ``dptsv`` (scipy, a project dependency; the Python Thomas loop it replaces took about 10 s
-    at 2 million knots), one axis at a time into the result: temporaries of 2 arrays of n floats.
+    ``dptsv`` (scipy, a project dependency; the Python Thomas loop it replaces took 3 s at
+    200 000 knots), one axis at a time into the result: temporaries of 2 arrays of n floats.
     """
     from scipy.linalg import lapack
 
