@@ -6,6 +6,12 @@ shifted so the first row is t = 0. Position is a natural cubic spline through th
 axis; velocity and acceleration are its derivatives, heading the direction of the velocity
 (held while the car is slower than 5 cm/s, where the direction is undefined). After the last
 sample the car stands still at its last position.
+
+Paths of millions of rows (a long recording at a high rate) load in seconds: the file is
+parsed by numpy's C reader (`numpy.loadtxt`) and everything the car needs is computed with
+array operations; only a file the fast reader rejects is read again row by row, so the error
+names the line (issue 13: 200 000 rows took 76 s and 650 MB before, 2 000 000 did not finish; figures in
+docs/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -22,35 +28,45 @@ from sitl_mock.car import CarTrajectory, CarTruth, ScenarioError
 _HEADING_MIN_SPEED_M_S = 0.05
 
 
-def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Second derivatives (n, k) at the knots of natural cubic splines through ``y`` (n, k).
+_CHUNK = 262_144  # knots per array operation: bounds the temporaries of a long path to a few MB
+_LINES_PER_READ = 32_768  # lines handed to numpy's reader at a time (their text is the parse's memory)
 
-    Thomas algorithm on the tridiagonal system; numpy only (sitl_mock needs no scipy).
+
+def _chunks(n: int):
+    for i0 in range(0, n, _CHUNK):
+        yield slice(i0, min(i0 + _CHUNK, n))
+
+
+def _natural_spline_second_derivatives(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Second derivatives (n, 2) at the knots of natural cubic splines through ``y`` (n, 2).
+
+    The tridiagonal system (symmetric, diagonally dominant) is solved in place by LAPACK's
+    ``dptsv`` (scipy, a project dependency; the Python Thomas loop it replaces took 3 s at
+    200 000 knots), one axis at a time into the result: temporaries of 2 arrays of n floats.
     """
+    from scipy.linalg import lapack
+
     n = len(t)
-    h = np.diff(t)
-    m = np.zeros_like(y)
+    m = np.zeros((n, 2), order="F")  # each axis contiguous: LAPACK solves into it in place
     if n < 3:
         return m
-    sub = h[:-1].copy()
-    diag = 2.0 * (h[:-1] + h[1:])
-    sup = h[1:].copy()
-    slope = np.diff(y, axis=0) / h[:, None]
-    rhs = 6.0 * (slope[1:] - slope[:-1])
-    k = n - 2
-    c = np.zeros(k)
-    d = np.zeros_like(rhs)
-    c[0] = sup[0] / diag[0]
-    d[0] = rhs[0] / diag[0]
-    for i in range(1, k):
-        denom = diag[i] - sub[i] * c[i - 1]
-        c[i] = sup[i] / denom
-        d[i] = (rhs[i] - sub[i] * d[i - 1]) / denom
-    m_inner = np.zeros_like(rhs)
-    m_inner[-1] = d[-1]
-    for i in range(k - 2, -1, -1):
-        m_inner[i] = d[i] - c[i] * m_inner[i + 1]
-    m[1:-1] = m_inner
+    for k in range(2):
+        rhs = m[1:-1, k]
+        for sl in _chunks(n - 2):
+            a, b = sl.start, sl.stop
+            rhs[sl] = 6.0 * ((y[a + 2:b + 2, k] - y[a + 1:b + 1, k]) / (t[a + 2:b + 2] - t[a + 1:b + 1])
+                             - (y[a + 1:b + 1, k] - y[a:b, k]) / (t[a + 1:b + 1] - t[a:b]))
+        diag = 2.0 * (t[2:] - t[:-2])
+        if n == 3:  # one equation (LAPACK's wrapper wants an off-diagonal of length >= 1)
+            rhs[0] /= diag[0]
+            continue
+        off = t[2:-1] - t[1:-2]  # symmetric positive definite: dptsv needs one off-diagonal
+        _, _, x, info = lapack.dptsv(diag, off, rhs[:, None], overwrite_d=1, overwrite_e=1, overwrite_b=1)
+        del off, diag
+        if info != 0:  # only a singular system fails, and strictly increasing t cannot make one
+            raise ScenarioError(f"car path: the spline's system is singular (LAPACK info {info})")
+        if not np.shares_memory(x, rhs):  # the wrapper made a copy after all
+            rhs[:] = x[:, 0]
     return m
 
 
@@ -76,39 +92,68 @@ class RecordedCarPath(CarTrajectory):
             raise ScenarioError(f"car path: needs at least 3 samples, got {len(t)}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
             raise ScenarioError("car path: times and positions must be finite")
-        dt = np.diff(t)
-        if np.any(dt <= 0.0):
-            i = int(np.argmax(dt <= 0.0))
+        not_after = np.diff(t) <= 0.0
+        if np.any(not_after):
+            i = int(np.argmax(not_after))
             raise ScenarioError(f"car path: t must increase strictly; sample {i + 1} (t = {t[i + 1]}) "
                                 f"is not after sample {i} (t = {t[i]})")
-        self._t = t - t[0]
+        del not_after
+        self._t = t if t[0] == 0.0 else t - t[0]
         self._p = p
-        self._h = np.diff(self._t)
         self._m = _natural_spline_second_derivatives(self._t, p)
         self.duration_s = float(self._t[-1])
-        # Headings at the knots, held through slow stretches (first moving heading before it).
-        v_knots = np.array([self._eval(i, float(self._t[i]))[1] for i in range(len(t) - 1)]
-                           + [self._eval(len(t) - 2, float(self._t[-1]))[1]])
-        speed = np.hypot(v_knots[:, 0], v_knots[:, 1])
-        moving = speed >= _HEADING_MIN_SPEED_M_S
-        heading = np.arctan2(v_knots[:, 1], v_knots[:, 0])
-        first = int(np.argmax(moving)) if np.any(moving) else 0
-        held = np.empty(len(t))
-        last = float(heading[first]) if np.any(moving) else 0.0
-        for i in range(len(t)):
-            if moving[i]:
-                last = float(heading[i])
-            held[i] = last
-        self._heading_knots = held
-        fine = np.linspace(0.0, self.duration_s, max(10 * len(t), 200))
-        self.speed_max_m_s = float(max(np.max(np.hypot(*self._velocity_many(fine).T)), np.max(speed)))
+        # Headings at the knots, held through slow stretches (the first moving heading before it;
+        # 0 if nothing moves), and the top speed, at the knots and mid-segment.
+        n = len(t)
+        heading = np.empty(n)
+        moving = np.empty(n, dtype=bool)
+        self.speed_max_m_s = 0.0
+        for sl in _chunks(n):
+            v = self._knot_velocities(sl)
+            speed = np.hypot(v[:, 0], v[:, 1])
+            heading[sl] = np.arctan2(v[:, 1], v[:, 0])
+            moving[sl] = speed >= _HEADING_MIN_SPEED_M_S
+            self.speed_max_m_s = max(self.speed_max_m_s, float(np.max(speed)))
+        for sl in _chunks(n - 1):
+            self.speed_max_m_s = max(self.speed_max_m_s, self._max_mid_segment_speed(sl))
+        if np.any(moving):
+            last_moving = np.arange(n, dtype=np.int32)
+            last_moving[~moving] = -1
+            np.maximum.accumulate(last_moving, out=last_moving)
+            last_moving[last_moving < 0] = int(np.argmax(moving))
+            heading = heading[last_moving]
+            del last_moving
+        else:
+            heading[:] = 0.0
+        self._heading_knots = heading
+
+    def _knot_velocities(self, sl: slice) -> np.ndarray:
+        """Spline velocity at knots ``sl``: from the segment each starts, the last knot from the one it ends."""
+        a, b = sl.start, min(sl.stop, len(self._t) - 1)
+        t, p, m = self._t, self._p, self._m
+        h = (t[a + 1:b + 1] - t[a:b])[:, None]
+        v = (p[a + 1:b + 1] - p[a:b]) / h - h * (2.0 * m[a:b] + m[a + 1:b + 1]) / 6.0
+        if sl.stop == len(t):  # the last knot, at the end of the last segment
+            h1 = t[-1] - t[-2]
+            v_end = (p[-1] - p[-2]) / h1 + h1 * (m[-2] + 2.0 * m[-1]) / 6.0
+            v = np.vstack([v, v_end[None, :]])
+        return v
+
+    def _max_mid_segment_speed(self, sl: slice) -> float:
+        """Top speed at the middles of segments ``sl``: there the velocity is the chord minus (m1 - m0) h / 24."""
+        a, b = sl.start, sl.stop
+        t, p, m = self._t, self._p, self._m
+        h = (t[a + 1:b + 1] - t[a:b])[:, None]
+        v = (p[a + 1:b + 1] - p[a:b]) / h - (m[a + 1:b + 1] - m[a:b]) * h / 24.0
+        return float(np.max(np.hypot(v[:, 0], v[:, 1])))
 
     def _segment(self, t: float) -> int:
         return int(min(max(np.searchsorted(self._t, t, side="right") - 1, 0), len(self._t) - 2))
 
     def _eval(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t0, h = self._t[i], self._h[i]
-        a, b = (self._t[i + 1] - t), (t - t0)
+        t0, t1 = self._t[i], self._t[i + 1]
+        h = t1 - t0
+        a, b = (t1 - t), (t - t0)
         m0, m1 = self._m[i], self._m[i + 1]
         y0, y1 = self._p[i], self._p[i + 1]
         c0 = y0 / h - m0 * h / 6.0
@@ -117,9 +162,6 @@ class RecordedCarPath(CarTrajectory):
         v = -m0 * a**2 / (2.0 * h) + m1 * b**2 / (2.0 * h) - c0 + c1
         acc = (m0 * a + m1 * b) / h
         return p, v, acc
-
-    def _velocity_many(self, ts: np.ndarray) -> np.ndarray:
-        return np.array([self._eval(self._segment(float(t)), float(t))[1] for t in ts])
 
     def state(self, t_s: float) -> CarTruth:
         """The recorded car at ``t_s`` >= 0 [s] (interpolated; standing still after the end)."""
@@ -146,40 +188,113 @@ def load_car_path(path) -> RecordedCarPath:
     Raises
     ------
     ScenarioError
-        Missing/unreadable file, header without t, x and y, a non-numeric cell (with its row),
-        t not strictly increasing, or fewer than 3 rows.
+        Missing/unreadable file, header without t, x and y, a non-numeric or non-finite cell
+        (naming its line), t not strictly increasing (naming the line), or fewer than 3 rows.
     """
     file = Path(path)
+    header_line, cols = _read_header(file)
+    values = _fast_values(file, header_line, cols)
+    if values is None or not _values_ok(*values):
+        arr, lines = _slow_values(file, header_line, cols)  # the line numbers for the error
+        _check_values(file, arr, lines)
+        values = (arr[:, 0].copy(), np.ascontiguousarray(arr[:, 1:3]))
+        del arr
+    t, p = values
+    t -= t[0]
+    return RecordedCarPath(t, p)
+
+
+def _open(file: Path):
     try:
-        text = file.read_text(encoding="utf-8")
+        return open(file, newline="", encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(f"car path {file}: file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
-    rows = [r for r in csv.reader(text.splitlines()) if any(cell.strip() for cell in r)]
-    if not rows:
-        raise ScenarioError(f"car path {file}: empty file; expected a header row 't,x,y'")
-    header = [cell.strip().lower() for cell in rows[0]]
+
+
+def _read_header(file: Path) -> tuple[int, list[int]]:
+    """(line number of the header, indices of t, x, y in it)."""
+    with _open(file) as fh:
+        try:
+            for line_no, row in enumerate(csv.reader(fh), start=1):
+                if any(cell.strip() for cell in row):
+                    break
+            else:
+                raise ScenarioError(f"car path {file}: empty file; expected a header row 't,x,y'")
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    header = [cell.strip().lower() for cell in row]
     missing = [c for c in ("t", "x", "y") if c not in header]
     if missing:
-        raise ScenarioError(f"car path {file}: header {rows[0]!r} lacks column(s) {', '.join(missing)}; "
+        raise ScenarioError(f"car path {file}: header {row!r} lacks column(s) {', '.join(missing)}; "
                             "expected 't,x,y'")
-    cols = [header.index(c) for c in ("t", "x", "y")]
-    values = []
-    for line_no, row in enumerate(rows[1:], start=2):
+    return line_no, [header.index(c) for c in ("t", "x", "y")]
+
+
+def _fast_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, positions) of every row by numpy's C reader, a block of lines at a time into arrays sized
+    from the line count (no second copy of the file's numbers); None when it rejects a line (the slow
+    reader then names it)."""
+    from itertools import islice
+
+    try:
+        with open(file, "rb") as fh:
+            n_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b"")) + 1
+        t = np.empty(n_lines)
+        p = np.empty((n_lines, 2))
+        n = 0
+        with open(file, newline="", encoding="utf-8") as fh:
+            for _ in islice(fh, header_line):
+                pass
+            while block := list(islice(fh, _LINES_PER_READ)):
+                arr = np.loadtxt(block, delimiter=",", usecols=cols, ndmin=2, comments=None, dtype=float)
+                t[n:n + len(arr)] = arr[:, 0]
+                p[n:n + len(arr)] = arr[:, 1:3]
+                n += len(arr)
+    except (ValueError, IndexError, UnicodeDecodeError):
+        return None
+    except OSError as exc:
+        raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    return t[:n], p[:n]
+
+
+def _values_ok(t: np.ndarray, p: np.ndarray) -> bool:
+    return len(t) >= 3 and bool(np.all(np.isfinite(t))) and bool(np.all(np.isfinite(p))) and bool(
+        np.all(np.diff(t) > 0.0))
+
+
+def _slow_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The rows one by one with their line numbers; the first bad cell is a `ScenarioError` naming its line."""
+    from array import array
+
+    values = array("d")
+    lines = array("q")
+    with _open(file) as fh:
         try:
-            values.append([float(row[c]) for c in cols])
-        except (ValueError, IndexError):
-            raise ScenarioError(f"car path {file}: line {line_no}: expected numbers in t, x, y, got {row!r}") from None
-    if len(values) < 3:
-        raise ScenarioError(f"car path {file}: needs at least 3 data rows, got {len(values)}")
-    arr = np.array(values)
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argmax(~np.all(np.isfinite(arr), axis=1)))
-        raise ScenarioError(f"car path {file}: line {bad + 2}: values must be finite, got {values[bad]!r}")
+            for line_no, row in enumerate(csv.reader(fh), start=1):
+                if line_no <= header_line or not any(cell.strip() for cell in row):
+                    continue
+                try:
+                    values.extend([float(row[c]) for c in cols])
+                except (ValueError, IndexError):
+                    raise ScenarioError(f"car path {file}: line {line_no}: expected numbers in t, x, y, "
+                                        f"got {row!r}") from None
+                lines.append(line_no)
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    return np.frombuffer(values, dtype=float).reshape(-1, 3), np.frombuffer(lines, dtype=np.int64)
+
+
+def _check_values(file: Path, arr: np.ndarray, lines: np.ndarray) -> None:
+    if len(arr) < 3:
+        raise ScenarioError(f"car path {file}: needs at least 3 data rows, got {len(arr)}")
+    finite = np.all(np.isfinite(arr), axis=1)
+    if not np.all(finite):
+        bad = int(np.argmax(~finite))
+        raise ScenarioError(f"car path {file}: line {lines[bad]}: values must be finite, got {arr[bad].tolist()!r}")
     dt = np.diff(arr[:, 0])
     if np.any(dt <= 0.0):
         i = int(np.argmax(dt <= 0.0))
-        raise ScenarioError(f"car path {file}: line {i + 3}: t = {arr[i + 1, 0]} is not after the previous "
-                            f"t = {arr[i, 0]}; t must increase strictly")
-    return RecordedCarPath(arr[:, 0], arr[:, 1:3])
+        raise ScenarioError(f"car path {file}: line {lines[i + 1]}: t = {arr[i + 1, 0]} is not after the previous "
+                            f"t = {arr[i, 0]} (line {lines[i]}); t must increase strictly")

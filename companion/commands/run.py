@@ -18,6 +18,7 @@ import dataclasses
 import logging
 import signal
 
+from companion.commands.conventions import Interrupted, positive_seconds
 from companion.config import add_config_arguments, config_from_args
 from companion.control import valid_takeoff_alt
 from companion.errors import UsageError
@@ -43,9 +44,9 @@ def register(sub) -> None:
     p.add_argument("--auto", action="store_true", help="arm, take off and chase at once")
     p.add_argument("--alt", type=float, default=None, metavar="M",
                    help="take-off altitude for --auto, metres above home (default planner.follow_height_m)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                    help="stop (as on SIGTERM) after S seconds of running (default: until stopped)")
-    p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+    p.add_argument("--timeout", type=positive_seconds, default=60.0, metavar="S",
                    help="give up reaching a ready vehicle after S seconds (default 60)")
     p.set_defaults(func=run)
 
@@ -83,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
     app = None
     runlog = None
     summary = None
+    signals: list[int] = []  # Ctrl-C (SIGINT) ends with exit code 130, SIGTERM with 0
     try:
         from companion.app import App
         from companion.clock import RealClock
@@ -100,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
         summary = SummaryWriter(runlog, app_providers(app), clock.now)  # every minute, and at exit
         app.loop.on_cycle.append(summary.tick)
         stop = app.request_stop
-        previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+        previous = {sig: signal.signal(sig, lambda signum, _f: (signals.append(signum), stop()))
+                    for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
             print(f"chase run: connecting to {cfg.link.connect} (logs in {runlog.path}, control socket {control.path})",
                   flush=True)
@@ -131,4 +134,6 @@ def run(args: argparse.Namespace) -> int:
         if runlog is not None:
             finish_runlog(runlog, summary, reached_vehicle=app is not None and app.ready)
         control.close()  # last: the port's lock is released only once the link is closed
+    if signal.SIGINT in signals:
+        raise Interrupted(f"run stopped (Ctrl-C) as service.on_sigterm says; logs in {runlog.path}")
     return 0
