@@ -2,21 +2,25 @@
 
 pymavlink is used for two things only: its generated MAVLink 2 dialect classes (``common``
 for PX4, ``ardupilotmega`` for ArduPilot, chosen from HEARTBEAT.autopilot) to encode and
-parse packets, and `mavutil`'s socket/serial classes as a byte transport (``read``/``write``).
+parse packets, and `mavutil`'s serial class as a byte transport (sockets: `link.transports`).
 Message handling, mode tables and state live in small modules of our own.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import struct
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as _apm
 from pymavlink.dialects.v20 import common as _common
 
+from link import framing as _framing
 from link.ports import Flavour, LinkError
 
 _log = logging.getLogger("link")
@@ -29,6 +33,8 @@ MAV_AUTOPILOT_PX4 = _common.MAV_AUTOPILOT_PX4
 MAV_AUTOPILOT_INVALID = _common.MAV_AUTOPILOT_INVALID
 
 _TLOG_STAMP = struct.Struct(">Q")
+# Each generated dialect defines its own MAVError class.
+_MAV_ERRORS = (_common.MAVError, _apm.MAVError)
 
 
 def const(name: str) -> int:
@@ -58,17 +64,34 @@ def flavour_from_autopilot(autopilot: int) -> Flavour | None:
 
 @dataclass
 class CodecStats:
-    """What the parser dropped (counted, never passed on)."""
+    """What the parser dropped (counted, never passed on).
+
+    ``rejected`` counts by reason: ``bad_prefix``, ``truncated``, ``bad_crc``, ``bad_flags``
+    (unknown incompatibility flags), ``bad_payload``, ``unknown_message``, ``unsigned``,
+    ``bad_signature``, ``replayed`` (signing timestamp not newer than the stream's last).
+    ``bad_data`` and ``signature_rejected`` are the framing and the signing totals.
+    """
 
     packets_in: int = 0
     packets_out: int = 0
     bad_data: int = 0
     unknown_messages: int = 0
     signature_rejected: int = 0
+    rejected: Counter = field(default_factory=Counter)
+
+
+_SIGNING_REASONS = frozenset(("unsigned", "bad_signature", "replayed"))
+# A new signed stream may start at most this far (signing units, 10 us) behind our timestamp.
+_SIGNING_NEW_STREAM_SLACK = 6_000_000
 
 
 class Codec:
     """Encode and parse MAVLink 2 packets with one dialect, optionally signed.
+
+    Parsing checks every candidate frame itself (`link.framing`): CRC and payload with
+    pymavlink's generated ``decode``, then the signature and its timestamp here. (pymavlink's
+    own check records a stream's timestamp before it verifies the signature, so one forged
+    frame with a far-future timestamp would make it refuse the real sender from then on.)
 
     Parameters
     ----------
@@ -82,6 +105,10 @@ class Codec:
         self.stats = CodecStats()
         self.flavour = flavour
         self._mav = self._new_mav(_DIALECTS[flavour], sysid, compid)
+        self._rx = self._new_mav(_DIALECTS[flavour], 0, 0)
+        self._key: bytes | None = None
+        self._allow_unsigned: Callable[[int], bool] = lambda _msg_id: False
+        self._stream_ts: dict[tuple[int, int, int], int] = {}
 
     @staticmethod
     def _new_mav(module, sysid: int, compid: int):
@@ -102,15 +129,15 @@ class Codec:
         self._mav.srcComponent = compid
 
     def set_flavour(self, flavour: Flavour | None) -> None:
-        """Switch dialect, keeping sequence number, signing state and any partial packet."""
+        """Switch dialect, keeping sequence number and signing state."""
         if flavour == self.flavour:
             return
         old = self._mav
         new = self._new_mav(_DIALECTS[flavour], old.srcSystem, old.srcComponent)
         new.seq = old.seq
         new.signing = old.signing
-        new.buf, new.buf_index, new.expected_length = old.buf, old.buf_index, old.expected_length
         self._mav = new
+        self._rx = self._new_mav(_DIALECTS[flavour], 0, 0)
         self.flavour = flavour
         _log.info("MAVLink dialect for %s: %s", flavour, _DIALECTS[flavour].__name__)
 
@@ -134,12 +161,12 @@ class Codec:
         signing.link_id = int(link_id) & 0xFF
         signing.timestamp = int(initial_timestamp)
         signing.sign_outgoing = True
-        policy = allow_unsigned or (lambda _msg_id: False)
-        signing.allow_unsigned_callback = lambda _mav, msg_id: bool(policy(msg_id))
+        self._key = bytes(secret_key)
+        self._allow_unsigned = allow_unsigned or (lambda _msg_id: False)
 
     @property
     def signing_enabled(self) -> bool:
-        return self._mav.signing.secret_key is not None
+        return self._key is not None
 
     # ------------------------------------------------------------------ encode / parse
     def encode(self, name: str, *args, **kwargs) -> bytes:
@@ -157,28 +184,67 @@ class Codec:
         return buf
 
     def parse(self, data: bytes) -> list:
-        """Every complete, valid message in ``data`` (pymavlink message objects, in order).
+        """Every valid message in one datagram (pymavlink message objects, in order).
 
-        Bad CRC, bad framing and rejected signatures are counted in ``stats`` and dropped.
+        A datagram holds whole frames: nothing is kept for the next call. Bad framing, CRC,
+        payload and signatures are counted in ``stats`` by reason and dropped.
         """
         if not data:
             return []
-        before_reject = self._mav.signing.reject_count
-        out = []
-        for msg in self._mav.parse_buffer(bytes(data)) or []:
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                if "signature" in str(getattr(msg, "reason", "")).lower():
-                    continue  # counted from pymavlink's own signing counters below
-                self.stats.bad_data += 1
-            elif kind.startswith("UNKNOWN_"):
-                self.stats.unknown_messages += 1
-            else:
-                self.stats.packets_in += 1
-                out.append(msg)
-        # pymavlink counts every refusal (unsigned, or badly signed and then refused) once.
-        self.stats.signature_rejected += self._mav.signing.reject_count - before_reject
-        return out
+        return self._collect(_framing.scan_datagram(data, self._decode_frame, self.stats.rejected))
+
+    def stream_parser(self) -> Callable[[bytes], list]:
+        """A parser for a byte stream (TCP, serial): ``feed(bytes) -> messages``, resynchronising."""
+        scanner = _framing.StreamScanner(self._decode_frame, self.stats.rejected)
+        return lambda data: self._collect(scanner.feed(bytes(data)))
+
+    def _collect(self, msgs: list) -> list:
+        self.stats.packets_in += len(msgs)
+        r = self.stats.rejected
+        self.stats.signature_rejected = sum(r[k] for k in _SIGNING_REASONS)
+        self.stats.unknown_messages = r["unknown_message"]
+        self.stats.bad_data = sum(r.values()) - self.stats.signature_rejected - self.stats.unknown_messages
+        return msgs
+
+    def _decode_frame(self, frame: bytes):
+        """One candidate frame -> (message, None) or (None, reason); never raises."""
+        v2 = frame[0] == _framing.MAGIC_V2
+        signed = v2 and bool(frame[2] & _framing.IFLAG_SIGNED)
+        if v2 and frame[2] & ~_framing.IFLAG_SIGNED:
+            return None, "bad_flags"
+        msg_id = (frame[7] | frame[8] << 8 | frame[9] << 16) if v2 else frame[5]
+        if msg_id not in _DIALECTS[self.flavour].mavlink_map:
+            return None, "unknown_message"
+        try:
+            msg = self._rx.decode(bytearray(frame))
+        except _MAV_ERRORS as exc:
+            return None, "bad_crc" if "CRC" in str(exc) else "bad_payload"
+        except (struct.error, ValueError, TypeError, IndexError, OverflowError, UnicodeDecodeError):
+            return None, "bad_payload"
+        if self._key is not None:
+            reason = self._check_signature(frame, signed, msg_id)
+            if reason is not None:
+                return None, reason
+        return msg, None
+
+    def _check_signature(self, frame: bytes, signed: bool, msg_id: int) -> str | None:
+        if not signed:
+            return None if self._allow_unsigned(msg_id) else "unsigned"
+        digest = hashlib.sha256(self._key + frame[:-6]).digest()[:6]
+        if not hmac.compare_digest(digest, frame[-6:]):
+            return "bad_signature"
+        # Only a verified signature may move a stream's timestamp (replay protection).
+        link_id, ts = frame[-13], int.from_bytes(frame[-12:-6], "little")
+        stream = (link_id, frame[5], frame[6])
+        last = self._stream_ts.get(stream)
+        signing = self._mav.signing
+        if last is not None and ts <= last:
+            return "replayed"
+        if last is None and ts + _SIGNING_NEW_STREAM_SLACK < signing.timestamp:
+            return "replayed"
+        self._stream_ts[stream] = ts
+        signing.timestamp = max(signing.timestamp, ts)
+        return None
 
 
 def raw_bytes(msg) -> bytes:
@@ -218,38 +284,26 @@ def tlog_record(t_us: int, packet: bytes) -> bytes:
     return _TLOG_STAMP.pack(max(0, int(t_us))) + packet
 
 
-class MavutilTransport:
-    """Bytes in and out through `mavutil`'s socket/serial classes, non-blocking.
+class SerialTransport:
+    """A serial port through `mavutil.mavserial` (pyserial), non-blocking: a byte stream."""
 
-    ``kind`` is ``udpin``, ``udpout``, ``tcp`` or ``serial``; ``address`` is ``host:port``
-    or a device path.
-    """
+    datagram = False
 
-    def __init__(self, kind: str, address: str, baud: int = 57600) -> None:
+    def __init__(self, device: str, baud: int = 57600) -> None:
         try:
-            if kind == "serial":
-                self._port = mavutil.mavserial(address, baud=baud)
-            elif kind == "udpin":
-                self._port = mavutil.mavudp(address, input=True)
-            elif kind == "udpout":
-                self._port = mavutil.mavudp(address, input=False)
-            elif kind == "tcp":
-                self._port = mavutil.mavtcp(address, retries=0)
-            else:
-                raise LinkError(f"unknown transport kind {kind!r}")
+            self._port = mavutil.mavserial(device, baud=baud)
         except ImportError as exc:
-            raise LinkError(f"cannot open {kind}:{address}: {exc} (pyserial is needed for serial ports)") from exc
+            raise LinkError(f"cannot open {device}: {exc} (pyserial is needed for serial ports)") from exc
         except OSError as exc:
-            raise LinkError(f"cannot open {kind}:{address}: {exc}") from exc
-        self.kind = kind
-        self._udp = kind in ("udpin", "udpout")
+            raise LinkError(f"cannot open {device}: {exc}") from exc
+        self.kind = "serial"
 
     def read(self) -> bytes:
-        """Whatever is available now (b"" when nothing); one datagram for UDP."""
+        """Whatever bytes are available now (b"" when nothing)."""
         try:
-            data = self._port.recv() if self._udp else self._port.recv(4096)
+            data = self._port.recv(4096)
         except OSError as exc:
-            raise LinkError(f"{self.kind} read failed: {exc}") from exc
+            raise LinkError(f"serial read failed: {exc}") from exc
         return bytes(data) if data else b""
 
     def write(self, data: bytes) -> None:

@@ -3,7 +3,8 @@
 Accepted strings, as MAVProxy and MAVSDK users type them:
 
 - ``udpin:HOST:PORT`` / ``udp:HOST:PORT`` / ``udp://HOST:PORT`` / ``udpin://HOST:PORT``: listen
-  (HOST may be empty: ``udp://:14540``), answer whoever talks to us;
+  (HOST may be empty: ``udp://:14540``); one process per port (a second one gets `PortInUse`,
+  exit 2); we answer only the autopilot's address once its HEARTBEAT is heard;
 - ``udpout:HOST:PORT`` / ``udpout://HOST:PORT``: send to a listener;
 - ``tcp:HOST:PORT`` / ``tcp://HOST:PORT``: connect to a TCP server;
 - ``/dev/ttyAMA0:921600``, ``/dev/ttyUSB0,57600``, ``serial:///dev/ttyUSB0:57600``: serial;
@@ -12,22 +13,35 @@ Accepted strings, as MAVProxy and MAVSDK users type them:
 `MavlinkConnection` owns one transport and one `link.codec.Codec`; it sends our HEARTBEAT,
 records a .tlog, and hands every decoded message to the handlers that claim its source.
 Packets nobody claims are ignored and counted per (sysid, compid), logged once per source.
+
+Hostile input (issue 8): a UDP datagram is parsed on its own (`link.framing`), so no sender's
+bytes can join another's frame; senders are tracked in a bounded table (`link.peers`); the
+autopilot adapter locks the link onto the autopilot's address (`lock_peer`): replies go only
+there, and frames claiming a locked system from another address are dropped (re-lock rules in
+`link.peers`). A HEARTBEAT with our own sysid/compid (another companion with our identity) is
+warned about once and counted. Everything is counted in `ConnectionStats` (``conn.stats``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import re
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
 from link import codec as _codec
 from link.messages import Decoder
+from link.peers import RELOCK_AFTER_S, PeerTable, SourcePins
 from link.ports import Clock, ConnectionStringError, LinkError
 from link.signing import signing_timestamp
+from link.transports import PortInUse, TcpTransport, UdpTransport
+
+__all__ = ["ConnectionSpec", "ConnectionStats", "MavlinkConnection", "PortInUse", "open_transport",
+           "parse_connection_string", "pipe_pair", "register_pipe", "unregister_pipe"]
 
 _log = logging.getLogger("link")
 
@@ -125,7 +139,12 @@ def parse_connection_string(text: str) -> ConnectionSpec:
 
 # ------------------------------------------------------------------------ transports
 class Transport(Protocol):
-    """Bytes in and out, never blocking."""
+    """Bytes in and out, never blocking.
+
+    ``read()`` returns one datagram (or b"") unless the transport says ``datagram = False``
+    (a byte stream: TCP, serial). Datagram transports that know senders also offer
+    ``read_datagram() -> (bytes, address) | None`` and a ``reply_to`` address (UDP).
+    """
 
     def read(self) -> bytes: ...
 
@@ -172,7 +191,10 @@ def unregister_pipe(name: str) -> None:
 
 
 def open_transport(spec: ConnectionSpec | str) -> Transport:
-    """Open the transport a connection string names (sockets via mavutil, pipes in process)."""
+    """Open the transport a connection string names (`link.transports`, serial, in-process pipes).
+
+    Raises `PortInUse` (exit 2) when another process listens on a ``udpin`` port.
+    """
     if isinstance(spec, str):
         spec = parse_connection_string(spec)
     if spec.kind == "pipe":
@@ -180,7 +202,11 @@ def open_transport(spec: ConnectionSpec | str) -> Transport:
             return _PIPES[spec.name]
         except KeyError:
             raise LinkError(f"no pipe named {spec.name!r} is registered") from None
-    return _codec.MavutilTransport(spec.kind, spec.address, baud=spec.baud or 57600)
+    if spec.kind in ("udpin", "udpout"):
+        return UdpTransport(spec.kind, spec.host, spec.port)
+    if spec.kind == "tcp":
+        return TcpTransport(spec.host, spec.port)
+    return _codec.SerialTransport(spec.device, baud=spec.baud or 57600)
 
 
 # ------------------------------------------------------------------------ the connection
@@ -212,6 +238,35 @@ class TlogWriter:
         self._f.close()
 
 
+@dataclass
+class ConnectionStats:
+    """What a connection let through and refused (frame-level rejections: ``codec.stats``).
+
+    Attributes
+    ----------
+    datagrams_in : int
+        Datagrams (or stream reads) received.
+    peers_seen, peers_evicted : int
+        Distinct sender addresses added to the bounded table, and how many were evicted.
+    foreign_source : Counter
+        Valid frames claiming a locked (sysid, compid) from another address, dropped.
+    relocks : int
+        Times a locked system moved to a new address after `RELOCK_AFTER_S` of silence.
+    identity_clashes : int
+        HEARTBEATs carrying our own sysid/compid (another companion with our identity).
+    locked_peer : str
+        ``host:port`` replies go to once locked ("" before, or on a stream/pipe link).
+    """
+
+    datagrams_in: int = 0
+    peers_seen: int = 0
+    peers_evicted: int = 0
+    foreign_source: Counter = field(default_factory=Counter)
+    relocks: int = 0
+    identity_clashes: int = 0
+    locked_peer: str = ""
+
+
 class MavlinkConnection:
     """One MAVLink link: transport + codec + our heartbeat + dispatch to handlers.
 
@@ -232,6 +287,8 @@ class MavlinkConnection:
     unix_time_s : float
         Wall-clock time now, for the signing timestamp and .tlog stamps (the caller reads the
         wall clock; tests pass a constant).
+    relock_after_s : float
+        Silence of a locked system's address after which it may move (`link.peers`).
     """
 
     def __init__(
@@ -244,6 +301,7 @@ class MavlinkConnection:
         tlog_path: str | Path | None = None,
         heartbeat_rate_hz: float = 1.0,
         unix_time_s: float = 0.0,
+        relock_after_s: float = RELOCK_AFTER_S,
     ) -> None:
         self.clock = clock
         self.transport = open_transport(transport) if isinstance(transport, str) else transport
@@ -257,6 +315,14 @@ class MavlinkConnection:
         self._hb_period_s = 1.0 / heartbeat_rate_hz if heartbeat_rate_hz > 0 else math.inf
         self._next_hb_s = -math.inf
         self.closed = False
+        self._datagrams = getattr(self.transport, "datagram", True)
+        self._read_from = getattr(self.transport, "read_datagram", None)
+        self._stream_feed = None if self._datagrams else self.codec.stream_parser()
+        self.peers = PeerTable()
+        self.pins = SourcePins(relock_after_s=relock_after_s)
+        self._locked_src: tuple[int, int] | None = None
+        self._current_addr = None
+        self._stats = ConnectionStats()
 
     # -- identity / dialect
     def set_sysid(self, sysid: int) -> None:
@@ -296,15 +362,74 @@ class MavlinkConnection:
             self.send_heartbeat()
         n = 0
         for _ in range(max_reads):
-            data = self.transport.read()
-            if not data:
-                break
-            t = self.clock.now()
-            for msg in self.codec.parse(data):
+            if self._read_from is not None:
+                got = self._read_from()
+                if got is None:
+                    break
+                data, addr = got
+            else:
+                data, addr = self.transport.read(), None
+                if not data:
+                    break
+            n += self._receive(data, addr)
+        return n
+
+    def _receive(self, data: bytes, addr) -> int:
+        """One datagram (or stream chunk) from ``addr`` (None: a pipe or a stream)."""
+        t = self.clock.now()
+        self._stats.datagrams_in += 1
+        msgs = self.codec.parse(data) if self._stream_feed is None else self._stream_feed(data)
+        peer = self.peers.touch(addr, t) if addr is not None else None
+        if peer is not None:
+            peer.frames += len(msgs)
+        n = 0
+        self._current_addr = addr
+        try:
+            for msg in msgs:
+                src = (msg.get_srcSystem(), msg.get_srcComponent())
+                if not self.pins.admit(src, addr, t):
+                    continue
+                if self._locked_src == src and addr is not None and addr != self.transport.reply_to:
+                    self._reply_to(addr)  # the locked system moved (re-lock rule in link.peers)
+                if self._locked_src is None and addr is not None:
+                    self._reply_to(addr)  # not locked yet: answer the last sender of a valid frame
+                if src == (self.codec.sysid, self.codec.compid) and msg.get_type() == "HEARTBEAT":
+                    self._identity_clash(addr)
                 if self._tlog is not None:
                     self._tlog.write(_codec.raw_bytes(msg))
                 n += self._dispatch(msg, t)
+        finally:
+            self._current_addr = None
         return n
+
+    def _reply_to(self, addr) -> None:
+        if hasattr(self.transport, "reply_to") and getattr(self.transport, "kind", "") == "udpin":
+            self.transport.reply_to = addr
+
+    def _identity_clash(self, addr) -> None:
+        if not self._stats.identity_clashes:
+            where = f" from {addr[0]}:{addr[1]}" if addr else ""
+            _log.warning("another HEARTBEAT as %d/%d (our own identity)%s: is a second companion on this link? "
+                         "(counted in the connection's stats)", self.codec.sysid, self.codec.compid, where)
+        self._stats.identity_clashes += 1
+
+    # -- locking onto the systems we talk to
+    def lock_peer(self, sysid: int, compid: int) -> None:
+        """The link belongs to this system (the autopilot): pin it to the address its frame
+        came from and reply only there. Called by a handler while it handles that frame."""
+        src = (sysid, compid)
+        self.pins.pin(src, self._current_addr, self.clock.now())
+        if self._locked_src is None:
+            self._locked_src = src
+            addr = self.pins.address(src)
+            if addr is not None:
+                self.peers.keep.add(addr)
+                self._reply_to(addr)
+                _log.info("link locked onto %d/%d at %s:%d", sysid, compid, *addr)
+
+    def pin_source(self, sysid: int, compid: int) -> None:
+        """Accept this system (e.g. the car) only from the address its current frame came from."""
+        self.pins.pin((sysid, compid), self._current_addr, self.clock.now())
 
     def _dispatch(self, msg, t_arrival_s: float) -> int:
         kind = msg.get_type()
@@ -321,6 +446,16 @@ class MavlinkConnection:
         for h in takers:
             h.handle(decoded, kind, src[0], src[1])
         return 1
+
+    @property
+    def stats(self) -> ConnectionStats:
+        """A snapshot of the counters (see `ConnectionStats`)."""
+        s = self._stats
+        s.peers_seen, s.peers_evicted = self.peers.seen, self.peers.evicted
+        s.foreign_source, s.relocks = Counter(self.pins.foreign), self.pins.relocks
+        addr = self.pins.address(self._locked_src) if self._locked_src is not None else None
+        s.locked_peer = f"{addr[0]}:{addr[1]}" if addr else ""
+        return dataclasses.replace(s)
 
     @property
     def ignored_count(self) -> int:

@@ -210,6 +210,7 @@ class MavlinkAutopilot:
                 self.flavour = flavour
             self._modes = MODE_TABLES[self.flavour]
             self.ap_id = (hb.sysid, hb.compid)
+            self.conn.lock_peer(hb.sysid, hb.compid)  # reply only to its address (issue 8)
             self.conn.set_flavour(self.flavour)
             if self.config.own_sysid == 0:
                 self.conn.set_sysid(hb.sysid)

@@ -93,6 +93,12 @@ class MavlinkCarSource:
         return (sysid, compid) == (self.sysid, self.compid)
 
     def handle(self, d, msg_type: str, sysid: int, compid: int) -> None:
+        # The car's address is the one it was first heard from (its own link: also where our
+        # heartbeat goes); a stranger claiming its sysid from elsewhere is dropped (link.peers).
+        if self._owns:
+            self.conn.lock_peer(sysid, compid)
+        else:
+            self.conn.pin_source(sysid, compid)
         if msg_type not in CAR_MESSAGE_TYPES:
             return
         self.received[msg_type] += 1
