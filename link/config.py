@@ -52,6 +52,10 @@ class LinkConfig:
     signing_key_file : str
         MAVLink 2 signing key (32 raw bytes, 64 hex characters, or a passphrase hashed with
         SHA-256 like MAVProxy's ``signing setup``); ``""`` means unsigned.
+    target_signing_key_file : str
+        Signing key of the car's own link (``target``); ``""`` means the same key as the
+        autopilot's. Every car frame must then be signed with it (unsigned ones are counted and
+        dropped). Must be empty when the car is on the autopilot's link (one link, one key).
     setpoint_rate_hz : float
         SET_POSITION_TARGET_LOCAL_NED rate, at least 20 Hz.
     tlog_path : str
@@ -73,6 +77,7 @@ class LinkConfig:
     command_timeout_s: float = 1.0
     command_retries: int = 3
     signing_key_file: str = ""
+    target_signing_key_file: str = ""
     setpoint_rate_hz: float = 50.0
     tlog_path: str = ""
     heartbeat_rate_hz: float = 1.0
@@ -102,6 +107,9 @@ class LinkConfig:
             raise LinkConfigError(f"link.heartbeat_rate_hz: expected > 0, got {self.heartbeat_rate_hz}")
         if not (math.isfinite(self.offboard_prestream_s) and self.offboard_prestream_s >= 0.0):
             raise LinkConfigError(f"link.offboard_prestream_s: expected >= 0, got {self.offboard_prestream_s}")
+        if self.target_signing_key_file and self.car_on_autopilot_link:
+            raise LinkConfigError("link.target_signing_key_file: the car is on the autopilot's link, which is "
+                                  "signed with link.signing_key_file (set link.target to give the car its own link)")
         for i, item in enumerate(self.stream_rates_hz):
             ok = (
                 isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
@@ -133,3 +141,8 @@ class LinkConfig:
     @property
     def car_on_autopilot_link(self) -> bool:
         return not self.target or self.target == self.connect
+
+    @property
+    def target_key_file(self) -> str:
+        """The car link's signing key file ("" when unsigned)."""
+        return self.target_signing_key_file or self.signing_key_file

@@ -34,7 +34,15 @@ MIN_ALT_M, MAX_ALT_M = -1000.0, 100_000.0
 
 
 class InvalidMessage(ValueError):
-    """Raised inside the decoder for a field that fails validation (never leaves `Decoder`)."""
+    """Raised inside the decoder for a field that fails validation (never leaves `Decoder`).
+
+    ``reason``: ``non_finite``, ``out_of_range``, ``unsupported_frame`` or ``missing_field``
+    (`Decoder.rejected` counts by message type and reason; ``bad_field`` for the rest).
+    """
+
+    def __init__(self, message: str, reason: str = "out_of_range") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -196,7 +204,7 @@ class StatusText:
 def _finite(name: str, *values: float) -> None:
     for v in values:
         if not math.isfinite(v):
-            raise InvalidMessage(f"{name} is not finite")
+            raise InvalidMessage(f"{name} is not finite", "non_finite")
 
 
 def _bounded(name: str, limit: float, *values: float) -> None:
@@ -282,7 +290,7 @@ def _global_position(m, t: float) -> GlobalPosition:
 def _follow_target(m, t: float) -> FollowTarget:
     caps = int(m.est_capabilities)
     if not caps & 0x01:
-        raise InvalidMessage("FOLLOW_TARGET without position")
+        raise InvalidMessage("FOLLOW_TARGET without position", "missing_field")
     lat, lon = _latlon_e7(m.lat, m.lon)
     nan3 = np.full(3, math.nan)
     v = _vec_enu("velocity", MAX_SPEED_M_S, *m.vel) if caps & 0x02 else nan3
@@ -293,7 +301,7 @@ def _follow_target(m, t: float) -> FollowTarget:
 
 def _odometry(m, t: float) -> Odometry:
     if m.frame_id not in (_FRAME_LOCAL_NED, _FRAME_LOCAL_FRD):
-        raise InvalidMessage(f"ODOMETRY frame_id {m.frame_id} not a local NED/FRD frame")
+        raise InvalidMessage(f"ODOMETRY frame_id {m.frame_id} not a local NED/FRD frame", "unsupported_frame")
     p = _vec_enu("position", MAX_LOCAL_M, m.x, m.y, m.z)
     heading = _yaw_enu_from_quaternion(m.q)
     v_ned = np.array([m.vx, m.vy, m.vz], dtype=float)
@@ -301,7 +309,7 @@ def _odometry(m, t: float) -> Odometry:
     if m.child_frame_id == _FRAME_BODY_FRD:
         v_ned = _rotation_from_quaternion(m.q) @ v_ned
     elif m.child_frame_id not in (_FRAME_LOCAL_NED, _FRAME_LOCAL_FRD):
-        raise InvalidMessage(f"ODOMETRY child_frame_id {m.child_frame_id} not understood")
+        raise InvalidMessage(f"ODOMETRY child_frame_id {m.child_frame_id} not understood", "unsupported_frame")
     return Odometry(t, m.time_usec * 1e-6, p, ned_to_enu(v_ned), heading)
 
 
@@ -364,14 +372,23 @@ _DECODERS = {
 class Decoder:
     """Parsed message -> validated dataclass, counting what it drops.
 
-    ``dropped[type]`` counts messages refused by validation; ``ignored[type]`` those of a type
-    we do not decode.
+    ``dropped[type]`` counts messages refused by validation, ``rejected[(type, reason)]`` the
+    same by reason (`InvalidMessage.reason`); ``ignored[type]`` those of a type we do not decode.
     """
 
     def __init__(self) -> None:
         self.dropped: Counter = Counter()
+        self.rejected: Counter = Counter()
         self.ignored: Counter = Counter()
         self._warned: set[str] = set()
+
+    @property
+    def rejected_by_reason(self) -> Counter:
+        """Validation rejections by reason, over all message types."""
+        out: Counter = Counter()
+        for (_kind, reason), n in self.rejected.items():
+            out[reason] += n
+        return out
 
     def decode(self, msg, t_arrival_s: float):
         """The dataclass for ``msg`` or None (ignored type, or dropped as invalid)."""
@@ -382,8 +399,9 @@ class Decoder:
             return None
         try:
             return fn(msg, float(t_arrival_s))
-        except (InvalidMessage, TypeError, ValueError, OverflowError) as exc:
+        except (InvalidMessage, TypeError, ValueError, OverflowError, IndexError, AttributeError) as exc:
             self.dropped[kind] += 1
+            self.rejected[(kind, getattr(exc, "reason", "bad_field"))] += 1
             if kind not in self._warned:
                 self._warned.add(kind)
                 _log.warning("dropping invalid %s from %d/%d: %s (further drops counted, not logged)",

@@ -1,7 +1,10 @@
 """MAVLink 2 signing: the key file and the timestamp base (DESIGN.md §5, MAVLink signing spec).
 
 When a key is configured every packet we send is signed and every unsigned or badly signed
-packet is refused by the codec and counted (`link.codec.CodecStats.signature_rejected`).
+packet is refused by the codec and counted (`link.codec.CodecStats.signature_rejected`, by
+reason in ``rejected``: ``unsigned``, ``bad_signature``, ``replayed``). The autopilot's link
+uses ``link.signing_key_file``; the car's own link ``link.target_signing_key_file`` or, when
+that is empty, the same key.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ def key_from_passphrase(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 
-def load_signing_key(path: str | Path) -> bytes:
+def load_signing_key(path: str | Path, key: str = "link.signing_key_file") -> bytes:
     """Read a signing key file: 32 raw bytes, 64 hex characters, or a one-line passphrase.
 
     Raises
@@ -36,17 +39,17 @@ def load_signing_key(path: str | Path) -> bytes:
     try:
         raw = p.read_bytes()
     except OSError as exc:
-        raise LinkConfigError(f"link.signing_key_file: cannot read {p}: {exc.strerror}") from exc
+        raise LinkConfigError(f"{key}: cannot read {p}: {exc.strerror}") from exc
     if len(raw) == 32 and not all(chr(b) in string.printable for b in raw):
         return raw
     try:
         text = raw.decode("utf-8").strip()
     except UnicodeDecodeError:
         raise LinkConfigError(
-            f"link.signing_key_file: {p} is neither 32 raw bytes, 64 hex characters nor a text passphrase"
+            f"{key}: {p} is neither 32 raw bytes, 64 hex characters nor a text passphrase"
         ) from None
     if not text:
-        raise LinkConfigError(f"link.signing_key_file: {p} is empty")
+        raise LinkConfigError(f"{key}: {p} is empty")
     if len(text) == 64 and all(c in string.hexdigits for c in text):
         return bytes.fromhex(text)
     return key_from_passphrase(text)

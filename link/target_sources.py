@@ -133,11 +133,13 @@ def open_mavlink_car(config: LinkConfig, clock: Clock, origin_fn: Callable[[], G
                      unix_time_s: float = 0.0) -> MavlinkCarSource:
     """The MAVLink car as configured: on the autopilot's connection when ``config.target`` is
     empty (or equal to ``connect``) and one is given, else on its own connection (same identity
-    and signing key as the autopilot link; it sends our heartbeat so udpout peers learn us).
+    as the autopilot link; signed with ``target_signing_key_file``, else the autopilot's key, so
+    with keys set no unsigned car frame is taken; it sends our heartbeat so udpout peers learn us).
     """
     if config.car_on_autopilot_link and autopilot_connection is not None:
         return MavlinkCarSource(autopilot_connection, config.target_sysid, config.target_compid, origin_fn)
-    key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
+    key_name = "link.target_signing_key_file" if config.target_signing_key_file else "link.signing_key_file"
+    key = load_signing_key(config.target_key_file, key=key_name) if config.target_key_file else None
     conn = MavlinkConnection(config.target_connect, clock, sysid=config.own_sysid or 1, compid=config.own_compid,
                              signing_key=key, heartbeat_rate_hz=config.heartbeat_rate_hz, unix_time_s=unix_time_s)
     return MavlinkCarSource(conn, config.target_sysid, config.target_compid, origin_fn, owns_connection=True)
