@@ -1,0 +1,185 @@
+"""The UDP link against strangers on real loopback sockets (issue 8, blocker 2 and "second instance").
+
+No sleeps: loopback delivery is waited for with select() on the receiving socket, and the
+companion's clock is simulated.
+"""
+
+import math
+import select
+import socket
+
+import pytest
+from pymavlink.dialects.v20 import common
+
+from companion.clock import SimClock
+from link.config import LinkConfig
+from link.connection import MavlinkConnection, PortInUse, open_transport
+from link.mavlink_autopilot import MavlinkAutopilot
+from link.peers import MAX_PEERS, RELOCK_AFTER_S
+
+from support import free_udp_port
+
+
+class Peer:
+    """A UDP socket speaking MAVLink as ``sysid/compid``."""
+
+    def __init__(self, port, sysid=1, compid=1):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.dest = ("127.0.0.1", port)
+        self.mav = common.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+    def send(self, msg_or_bytes):
+        data = msg_or_bytes if isinstance(msg_or_bytes, bytes) else bytes(msg_or_bytes.pack(self.mav))
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.sock.sendto(data, self.dest)
+
+    def heartbeat(self, mav_type=2, autopilot=common.MAV_AUTOPILOT_PX4):
+        self.send(self.mav.heartbeat_encode(mav_type, autopilot, 0, 0, 4))
+
+    def received(self, wait_s=0.0):
+        if wait_s:
+            select.select([self.sock], [], [], wait_s)
+        out = []
+        while True:
+            try:
+                out.append(self.sock.recv(65535))
+            except BlockingIOError:
+                return out
+
+    def close(self):
+        self.sock.close()
+
+
+def _drain(conn, expect_datagrams, tries=200):
+    """Poll until the connection has read ``expect_datagrams`` in total (loopback is near-instant)."""
+    sock = conn.transport
+    for _ in range(tries):
+        conn.poll()
+        if conn.stats.datagrams_in >= expect_datagrams:
+            return
+        select.select([sock], [], [], 0.01)
+    raise AssertionError(f"only {conn.stats.datagrams_in} of {expect_datagrams} datagrams arrived")
+
+
+@pytest.fixture
+def link():
+    port = free_udp_port()
+    clock = SimClock()
+    conn = MavlinkConnection(f"udpin:127.0.0.1:{port}", clock, sysid=1, compid=191, heartbeat_rate_hz=0)
+    ap = MavlinkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}"), clock, connection=conn)
+    peers = []
+
+    def peer(sysid=1, compid=1):
+        p = Peer(port, sysid, compid)
+        peers.append(p)
+        return p
+
+    yield clock, conn, ap, peer
+    conn.close()
+    for p in peers:
+        p.close()
+
+
+def test_a_second_listener_on_the_same_udpin_port_fails_with_port_in_use_naming_the_port():
+    port = free_udp_port()
+    first = open_transport(f"udpin:127.0.0.1:{port}")
+    try:
+        with pytest.raises(PortInUse, match=f"127.0.0.1:{port}") as err:
+            open_transport(f"udpin:127.0.0.1:{port}")
+        assert err.value.exit_code == 2 and "\n" not in str(err.value)
+    finally:
+        first.close()
+
+
+def test_udpin_fails_even_when_the_first_listener_set_so_reuseaddr():
+    # mavutil (and chase before issue 8) bind udpin with SO_REUSEADDR: we must still refuse to share.
+    port = free_udp_port()
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    other.bind(("0.0.0.0", port))
+    try:
+        with pytest.raises(PortInUse):
+            open_transport(f"udpin:0.0.0.0:{port}")
+    finally:
+        other.close()
+
+
+def test_udpin_locks_onto_the_autopilot_and_answers_nobody_else(link):
+    clock, conn, ap, peer = link
+    autopilot = peer()
+    autopilot.heartbeat()
+    strangers = [peer(sysid=50 + i) for i in range(20)]
+    for s in strangers:
+        s.heartbeat()
+        s.send(b"\xfd")
+    _drain(conn, 1 + 2 * len(strangers))
+    assert ap.ap_id == (1, 1)
+    assert conn.stats.locked_peer == "127.0.0.1:%d" % autopilot.sock.getsockname()[1]
+    conn.send_heartbeat()
+    got = autopilot.received(wait_s=1.0)
+    assert got and all(not s.received() for s in strangers)
+    # the stream requests sent on the lock went to the autopilot too
+    assert any(d[7] == common.MAVLINK_MSG_ID_COMMAND_LONG for d in got)
+
+
+def test_frames_claiming_the_locked_autopilot_from_another_address_are_dropped_and_counted(link):
+    clock, conn, ap, peer = link
+    autopilot, spoofer = peer(), peer(sysid=1, compid=1)
+    autopilot.heartbeat()
+    _drain(conn, 1)
+    spoofer.send(spoofer.mav.local_position_ned_encode(1000, 500.0, 500.0, -50.0, 0.0, 0.0, 0.0))
+    spoofer.heartbeat()
+    _drain(conn, 3)
+    assert math.isnan(ap.telemetry().t_position_s)  # the spoofed position never reached the adapter
+    assert conn.stats.foreign_source[(1, 1)] == 2 and conn.stats.relocks == 0
+
+
+def test_the_autopilot_moving_to_a_new_address_after_silence_relocks_the_link(link):
+    clock, conn, ap, peer = link
+    old = peer()
+    old.heartbeat()
+    _drain(conn, 1)
+    clock.sleep(RELOCK_AFTER_S / 2)
+    rebooted = peer()  # same system, new source port (a reboot)
+    rebooted.heartbeat()
+    _drain(conn, 2)
+    assert conn.stats.foreign_source[(1, 1)] == 1  # too early: still the old address
+    clock.sleep(RELOCK_AFTER_S)
+    rebooted.heartbeat()
+    _drain(conn, 3)
+    assert conn.stats.relocks == 1
+    old.received()
+    conn.send_heartbeat()
+    assert rebooted.received(wait_s=1.0) and not old.received()
+
+
+def test_the_sender_table_is_bounded_and_a_port_flood_is_only_counted(link):
+    clock, conn, ap, peer = link
+    autopilot = peer()
+    autopilot.heartbeat()
+    _drain(conn, 1)
+    n = 200
+    for i in range(n):
+        s = Peer(conn.transport.local_address[1], sysid=100, compid=i)
+        s.heartbeat()
+        s.close()
+    _drain(conn, 1 + n)
+    st = conn.stats
+    assert len(conn.peers) == MAX_PEERS and st.peers_seen == 1 + n and st.peers_evicted == 1 + n - MAX_PEERS
+    assert conn.peers.get(autopilot.sock.getsockname()) is not None  # the locked peer is never evicted
+    conn.send_heartbeat()
+    assert len(autopilot.received(wait_s=1.0)) >= 1
+
+
+def test_another_heartbeat_with_our_identity_is_warned_about_once_and_counted(link, caplog):
+    clock, conn, ap, peer = link
+    peer().heartbeat()
+    twin = peer(sysid=1, compid=191)
+    for _ in range(3):
+        twin.heartbeat(mav_type=common.MAV_TYPE_ONBOARD_CONTROLLER, autopilot=common.MAV_AUTOPILOT_INVALID)
+    with caplog.at_level("WARNING", logger="link"):
+        _drain(conn, 4)
+    assert conn.stats.identity_clashes == 3
+    assert sum("our own identity" in r.getMessage() for r in caplog.records) == 1
