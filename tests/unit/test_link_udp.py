@@ -183,3 +183,22 @@ def test_another_heartbeat_with_our_identity_is_warned_about_once_and_counted(li
         _drain(conn, 4)
     assert conn.stats.identity_clashes == 3
     assert sum("our own identity" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_chase_run_on_a_port_another_process_holds_exits_2_before_sending_anything(tmp_path, capsys):
+    from companion.cli import main
+
+    port = free_udp_port()
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    holder.bind(("127.0.0.1", port))
+    holder.setblocking(False)
+    try:
+        code = main(["run", "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1",
+                     "--set", f"log.runs_dir={tmp_path}"])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and f"127.0.0.1:{port}" in err and "in use" in err and len(err.splitlines()) == 1
+        with pytest.raises(BlockingIOError):
+            holder.recv(65535)  # and nothing reached whoever holds the port
+    finally:
+        holder.close()
