@@ -25,6 +25,7 @@ from link.ports import LinkError
 _log = logging.getLogger("link")
 
 MAX_DATAGRAM = 65535
+RECV_BUFFER_BYTES = 1 << 20
 Address = tuple[str, int]
 
 # Send errors a lossy link shrugs off (ICMP port unreachable, full buffers, no route yet).
@@ -49,8 +50,12 @@ class UdpTransport:
         self.kind = kind
         self.send_errors = 0
         self.dropped_no_peer = 0
+        self.datagrams_out = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            # Room for bursts (a flood must not push the autopilot's datagrams out of the queue
+            # between two polls); the kernel caps it at net.core.rmem_max.
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
             if kind == "udpin":
                 self._bind(host, port)
                 self.reply_to: Address | None = None
@@ -105,6 +110,7 @@ class UdpTransport:
             return
         try:
             self._sock.sendto(data, self.reply_to)
+            self.datagrams_out += 1
         except OSError as exc:
             self.send_errors += 1
             if exc.errno not in _TRANSIENT_SEND:

@@ -106,3 +106,124 @@ def test_the_recorded_tlog_replays_the_car_where_the_live_source_saw_it(rig, tmp
     replayed = replay.drain()
     assert len(replayed) == len(live)
     assert max(np.linalg.norm(a.position_enu_m - b.position_enu_m) for a, b in zip(live, replayed)) < 1e-3
+
+
+# --------------------------------------------------------------------------- hostile senders (issue 8)
+class _Attacker:
+    """Strangers on loopback: 0xFD-only and truncated MAVLink 2 datagrams, and a port flood."""
+
+    def __init__(self, port):
+        import socket
+
+        from pymavlink.dialects.v20 import common
+
+        self._socket = socket
+        self.dest = ("127.0.0.1", port)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        spoof = common.MAVLink(None, srcSystem=1, srcComponent=1)  # claims to be the autopilot
+        self.frame = bytes(spoof.local_position_ned_encode(0, 50.0, 50.0, -10.0, 0.0, 0.0, 0.0).pack(spoof))
+        flood = common.MAVLink(None, srcSystem=77, srcComponent=1)
+        self.heartbeat = bytes(flood.heartbeat_encode(6, 8, 0, 0, 4).pack(flood))
+        self.sent = 0
+        self.flood_ports = 0
+
+    def garbage(self, k):
+        """0xFD alone, then every truncation length of a valid frame, in turn."""
+        for _ in range(k):
+            n = self.sent % len(self.frame)
+            self.sock.sendto(b"\xfd" if n == 0 else self.frame[:n], self.dest)
+            self.sent += 1
+
+    def flood(self, k):
+        """k HEARTBEATs, each from a new source port."""
+        for _ in range(k):
+            s = self._socket.socket(self._socket.AF_INET, self._socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.sendto(self.heartbeat, self.dest)
+            s.close()
+            self.flood_ports += 1
+
+    def close(self):
+        self.sock.close()
+
+
+def _px4_rig(port):
+    clock = SimClock(tick_s=0.005)
+    config = LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=0.5, command_retries=2)
+    conn = MavlinkConnection(config.connect, clock, sysid=1, compid=config.own_compid, unix_time_s=1.7e9)
+    world = MockWorld(autopilot="px4", scenario=make_scenario("circle", seed=3), seed=3,
+                      vehicle_endpoint=f"udpout:127.0.0.1:{port}", start_airborne=True)
+    setpoints = []
+    handle = world.autopilot.handle
+
+    def counting(msg, t):  # what the mock's autopilot receives, counted at the autopilot
+        if msg.name == "SET_POSITION_TARGET_LOCAL_NED":
+            setpoints.append(t)
+        return handle(msg, t)
+
+    world.autopilot.handle = counting
+    return clock, conn, world, MavlinkAutopilot(config, clock, connection=conn), setpoints
+
+
+def _fly_offboard(clock, ap, seconds):
+    ap.wait_ready(timeout_s=15.0)  # the mock starts hovering, armed, in its hold mode
+    ap.start_offboard()
+    target = np.array([1.0, 1.0, 2.5])
+    _run(clock, ap, seconds, step=lambda: ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3)))
+
+
+def test_stray_markers_and_truncated_frames_at_a_high_rate_lose_no_autopilot_frame():
+    port = free_udp_port()
+    clock, conn, world, ap, _ = _px4_rig(port)
+    attacker = _Attacker(port)
+    clock.add_ticker(lambda t: (attacker.garbage(2), world.step_to(t)))  # 2 per 5 ms tick: 400 Hz
+    try:
+        _fly_offboard(clock, ap, 2.0)
+        for _ in range(5):
+            ap.poll()
+        tel = ap.telemetry()
+        assert tel.in_control and not tel.operator_took_over and clock.now() - tel.t_heartbeat_s < 1.5
+        # every frame the mock sent arrived and parsed: none eaten by the strangers' bytes
+        assert conn.codec.stats.packets_in == world.counters.messages_out
+        assert attacker.sent > 800 and conn.codec.stats.rejected["truncated"] == attacker.sent
+        assert world.counters.malformed == 0 and conn.stats.foreign_source.total() == 0
+    finally:
+        attacker.close()
+        ap.close()
+        world.close()
+
+
+def test_a_ten_thousand_port_flood_changes_neither_the_setpoints_nor_whom_we_send_to():
+    port = free_udp_port()
+    clock, conn, world, ap, setpoints = _px4_rig(port)
+    attacker = _Attacker(port)
+    clock.add_ticker(world.step_to)
+    sent = []
+    try:
+        ap.wait_ready(timeout_s=15.0)
+        ap.start_offboard()
+        n0 = len(setpoints)
+        target = np.array([1.0, 1.0, 2.5])
+
+        def step():  # 10 000 sender ports over 2 s of offboard flight: 100 per 20 ms setpoint period
+            attacker.flood(100)
+            ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+            sent.append(clock.now())
+
+        _run(clock, ap, 2.0, step=step)
+        for _ in range(3):
+            ap.poll()
+        assert attacker.flood_ports == 10_000
+        assert len(setpoints) - n0 == len(sent) == 100  # every setpoint reached the autopilot
+        # each packet we sent went to exactly one address, the autopilot's: none to the 10 000
+        # (the first heartbeat went before anyone had spoken: nowhere)
+        assert conn.transport.datagrams_out + conn.transport.dropped_no_peer == conn.codec.stats.packets_out
+        assert conn.transport.dropped_no_peer == 1
+        assert conn.stats.locked_peer == f"127.0.0.1:{world.vehicle_endpoint.local_address[1]}"
+        assert conn.stats.peers_seen >= 9_000 and len(conn.peers) <= 8  # bounded table, all counted
+        assert ap.telemetry().in_control
+    finally:
+        attacker.close()
+        ap.close()
+        world.close()

@@ -202,3 +202,54 @@ def test_chase_run_on_a_port_another_process_holds_exits_2_before_sending_anythi
             holder.recv(65535)  # and nothing reached whoever holds the port
     finally:
         holder.close()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_interleaved_stray_bytes_truncations_and_forgeries_lose_none_of_the_autopilots_frames(signed):
+    from link.signing import key_from_passphrase, signing_timestamp
+
+    port = free_udp_port()
+    clock = SimClock()
+    key = key_from_passphrase("chase") if signed else None
+    conn = MavlinkConnection(f"udpin:127.0.0.1:{port}", clock, heartbeat_rate_hz=0, signing_key=key,
+                             unix_time_s=1.8e9)
+    got = []
+
+    class Taker:
+        def wants(self, sysid, compid, msg_type):
+            return (sysid, compid) == (1, 1)
+
+        def handle(self, d, msg_type, sysid, compid):
+            if msg_type == "HEARTBEAT":
+                conn.lock_peer(sysid, compid)
+            else:
+                got.append(d.t_sender_s)
+
+    conn.add_handler(Taker())
+    autopilot, stranger = Peer(port), Peer(port)
+    forger = Peer(port)
+    for p, k in ((autopilot, key), (forger, key_from_passphrase("wrong") if signed else None)):
+        if k is not None:
+            p.mav.signing.secret_key, p.mav.signing.sign_outgoing = k, True
+            p.mav.signing.timestamp = signing_timestamp(1.8e9) + (2**40 if p is forger else 100)
+    try:
+        autopilot.heartbeat()
+        n = 300
+        for i in range(n):
+            frame = bytes(autopilot.mav.local_position_ned_encode(i, 1.0, 2.0, -3.0, 0.0, 0.0, 0.0).pack(autopilot.mav))
+            autopilot.mav.seq = (autopilot.mav.seq + 1) % 256
+            stranger.send(b"\xfd")
+            stranger.send(frame[: 1 + i % (len(frame) - 1)])
+            forger.send(forger.mav.local_position_ned_encode(i, 99.0, 99.0, 0.0, 0.0, 0.0, 0.0))
+            autopilot.send(frame)
+            if i % 50 == 0:
+                _drain(conn, 1 + 4 * (i + 1))
+        _drain(conn, 1 + 4 * n)
+        assert got == [i * 1e-3 for i in range(n)]  # all of them, in order
+        rejected = conn.codec.stats.rejected
+        assert rejected["truncated"] == 2 * n
+        assert (rejected["bad_signature"] if signed else conn.stats.foreign_source[(1, 1)]) == n
+    finally:
+        conn.close()
+        for p in (autopilot, stranger, forger):
+            p.close()
