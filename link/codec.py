@@ -177,7 +177,7 @@ class Codec:
             raise LinkError(f"cannot encode unknown message {name!r}") from None
         try:
             buf = bytes(factory(*args, **kwargs).pack(self._mav))
-        except (struct.error, TypeError, ValueError) as exc:
+        except (struct.error, TypeError, ValueError, OverflowError) as exc:
             raise LinkError(f"cannot encode {name}: {exc}") from exc
         self._mav.seq = (self._mav.seq + 1) % 256
         self.stats.packets_out += 1
@@ -245,6 +245,18 @@ class Codec:
         self._stream_ts[stream] = ts
         signing.timestamp = max(signing.timestamp, ts)
         return None
+
+
+def message_fields(name: str) -> tuple[tuple[str, str, int], ...]:
+    """``(field, C type, array length or 0)`` of a message in `Codec.encode` argument order.
+
+    For generating frames (fuzzing, tests) without importing pymavlink elsewhere.
+    """
+    cls = getattr(_apm, f"MAVLink_{name.lower()}_message", None)
+    if cls is None:
+        raise LinkError(f"unknown MAVLink message {name!r}")
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+    return tuple((f, t, lengths[f]) for f, t in zip(cls.fieldnames, cls.fieldtypes))
 
 
 def raw_bytes(msg) -> bytes:

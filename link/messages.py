@@ -368,6 +368,9 @@ _DECODERS = {
     "STATUSTEXT": _statustext,
 }
 
+# The message types the companion reads (and validates), by MAVLink name.
+DECODED_TYPES = tuple(_DECODERS)
+
 
 class Decoder:
     """Parsed message -> validated dataclass, counting what it drops.
