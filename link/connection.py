@@ -390,7 +390,8 @@ class MavlinkConnection:
                 if not self.pins.admit(src, addr, t):
                     continue
                 if self._locked_src == src and addr is not None and addr != self.transport.reply_to:
-                    self._reply_to(addr)  # the locked system moved (re-lock rule in link.peers)
+                    self.peers.keep = {addr}  # the locked system moved (re-lock rule in link.peers)
+                    self._reply_to(addr)
                 if self._locked_src is None and addr is not None:
                     self._reply_to(addr)  # not locked yet: answer the last sender of a valid frame
                 if src == (self.codec.sysid, self.codec.compid) and msg.get_type() == "HEARTBEAT":

@@ -137,6 +137,9 @@ class TcpTransport:
         self._where = f"tcp:{host}:{port}"
         self.peer_closed = False
 
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
     def read(self) -> bytes:
         try:
             data = self._sock.recv(4096)

@@ -253,3 +253,54 @@ def test_interleaved_stray_bytes_truncations_and_forgeries_lose_none_of_the_auto
         conn.close()
         for p in (autopilot, stranger, forger):
             p.close()
+
+
+def test_udpout_sends_to_its_peer_and_parses_the_replies():
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    conn = MavlinkConnection(f"udpout:127.0.0.1:{port}", SimClock(), heartbeat_rate_hz=0)
+    try:
+        got = []
+        conn.add_handler(type("T", (), {"wants": lambda self, *a: True,
+                                        "handle": lambda self, d, k, s, c: got.append(k)})())
+        conn.send_heartbeat()
+        select.select([server], [], [], 1.0)
+        data, addr = server.recvfrom(65535)
+        assert data[0] == 0xFD
+        mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+        server.sendto(b"\xfd", addr)
+        server.sendto(bytes(mav.heartbeat_encode(2, 12, 0, 0, 3).pack(mav)), addr)
+        _drain(conn, 2)
+        assert got == ["HEARTBEAT"] and conn.codec.stats.rejected["truncated"] == 1
+    finally:
+        conn.close()
+        server.close()
+
+
+def test_tcp_link_resynchronises_after_stray_bytes_in_the_stream():
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    port = listener.getsockname()[1]
+    conn = MavlinkConnection(f"tcp:127.0.0.1:{port}", SimClock(), heartbeat_rate_hz=0)
+    peer, _ = listener.accept()
+    try:
+        got = []
+        conn.add_handler(type("T", (), {"wants": lambda self, *a: True,
+                                        "handle": lambda self, d, k, s, c: got.append(d.t_sender_s)})())
+        mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+        stream = b""
+        for i in range(20):
+            stream += b"\xfd" * (i % 3) + bytes(mav.local_position_ned_encode(i, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav))
+        peer.sendall(stream)
+        for _ in range(100):
+            conn.poll()
+            if len(got) == 20:
+                break
+            select.select([conn.transport], [], [], 0.05)
+        assert got == [i * 1e-3 for i in range(20)]
+    finally:
+        conn.close()
+        peer.close()
+        listener.close()
