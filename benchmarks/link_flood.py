@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.append(str(Path(__file__).resolve().parents[1]))  # PYTHONPATH wins: measure any checkout
 
 
 def _free_port() -> int:
@@ -56,7 +56,7 @@ def _mock(port: int, duration_s: float, out: mp.Queue) -> None:
         out.put(arrivals)
 
 
-def _flood(port: int, ports: int, flood_hz: float, start_at: float, stop_at: float) -> None:
+def _flood(port: int, ports: int, flood_hz: float, start_at: float, stop_at: float, count) -> None:
     from pymavlink.dialects.v20 import common
 
     mav = common.MAVLink(None, srcSystem=77, srcComponent=1)
@@ -71,6 +71,7 @@ def _flood(port: int, ports: int, flood_hz: float, start_at: float, stop_at: flo
         s.sendto(hb, ("127.0.0.1", port))
         s.close()
         sent += 1
+        count.value = sent
         if sent >= ports:  # the first `ports` as fast as possible, then at flood_hz
             ahead = (sent - ports) / flood_hz - (time.monotonic() - t0)
             if ahead > 0:
@@ -91,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     from companion.clock import RealClock
     from link.config import LinkConfig
     from link.mavlink_autopilot import MavlinkAutopilot
+    from link.ports import LinkError
 
     port = _free_port()
     settle_s = 8.0
@@ -105,19 +107,27 @@ def main(argv: list[str] | None = None) -> int:
     t_phase1 = time.monotonic() + 1.0
     t_phase2 = t_phase1 + args.phase_s
     t_end = t_phase2 + args.phase_s
-    flood = mp.Process(target=_flood, args=(port, args.ports, args.flood_hz, t_phase2, t_end), daemon=True)
+    flooded = mp.Value("l", 0)
+    flood = mp.Process(target=_flood, args=(port, args.ports, args.flood_hz, t_phase2, t_end, flooded), daemon=True)
     flood.start()
     target = np.array([0.0, 0.0, 2.0])
     period = 1.0 / args.rate
     next_t = time.monotonic()
     sent = 0
+    lost = ""
     while time.monotonic() < t_end:
         ap.poll()
-        ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+        try:
+            ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+        except LinkError as exc:  # the autopilot left offboard: setpoints came too slowly
+            if not lost:
+                lost = f"; offboard lost {time.monotonic() - t_phase2:+.1f} s after the flood began ({exc})"
         sent += 1
         next_t += period
         time.sleep(max(0.0, next_t - time.monotonic()))
     flood.join(timeout=5.0)
+    stats = getattr(ap.conn, "stats", None)  # absent before issue 8
+    seen = f", {stats.peers_seen} sender addresses counted" if stats is not None else ""
     ap.close()
     arrivals = results.get(timeout=total_s + 30.0)
     mock.join(timeout=5.0)
@@ -126,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     r2 = np.count_nonzero((a >= t_phase2) & (a < t_end)) / args.phase_s
     print(f"link_flood: setpoints sent at {args.rate:g} Hz; received by the autopilot: "
           f"{r1:.1f} Hz without flood, {r2:.1f} Hz while {args.ports} source ports flood udpin "
-          f"(then {args.flood_hz:g} datagrams/s from fresh ports)")
+          f"(then {args.flood_hz:g} datagrams/s from fresh ports; {flooded.value} flood datagrams sent{seen}){lost}")
     return 0
 
 
