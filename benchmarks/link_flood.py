@@ -113,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     target = np.array([0.0, 0.0, 2.0])
     period = 1.0 / args.rate
     next_t = time.monotonic()
-    sent = 0
+    sent = [0, 0]
+    cpu = [time.process_time(), 0.0, 0.0]
     lost = ""
     while time.monotonic() < t_end:
         ap.poll()
@@ -122,9 +123,13 @@ def main(argv: list[str] | None = None) -> int:
         except LinkError as exc:  # the autopilot left offboard: setpoints came too slowly
             if not lost:
                 lost = f"; offboard lost {time.monotonic() - t_phase2:+.1f} s after the flood began ({exc})"
-        sent += 1
+        phase = time.monotonic() >= t_phase2
+        if phase and not cpu[1]:
+            cpu[1] = time.process_time()
+        sent[phase] += 1
         next_t += period
         time.sleep(max(0.0, next_t - time.monotonic()))
+    cpu[2] = time.process_time()
     flood.join(timeout=5.0)
     stats = getattr(ap.conn, "stats", None)  # absent before issue 8
     seen = f", {stats.peers_seen} sender addresses counted" if stats is not None else ""
@@ -134,9 +139,11 @@ def main(argv: list[str] | None = None) -> int:
     a = np.asarray(arrivals)
     r1 = np.count_nonzero((a >= t_phase1) & (a < t_phase2)) / args.phase_s
     r2 = np.count_nonzero((a >= t_phase2) & (a < t_end)) / args.phase_s
-    print(f"link_flood: setpoints sent at {args.rate:g} Hz; received by the autopilot: "
+    print(f"link_flood: setpoints sent at {sent[0] / (args.phase_s + 1.0):.1f} Hz, then {sent[1] / args.phase_s:.1f} Hz "
+          f"(target {args.rate:g}); received by the autopilot: "
           f"{r1:.1f} Hz without flood, {r2:.1f} Hz while {args.ports} source ports flood udpin "
-          f"(then {args.flood_hz:g} datagrams/s from fresh ports; {flooded.value} flood datagrams sent{seen}){lost}")
+          f"(then {args.flood_hz:g} datagrams/s from fresh ports; {flooded.value} flood datagrams sent{seen}){lost}; companion CPU {(cpu[1] - cpu[0]) / (args.phase_s + 1.0):.0%} "
+          f"then {(cpu[2] - cpu[1]) / args.phase_s:.0%} of a core")
     return 0
 
 

@@ -74,10 +74,19 @@ class CodecStats:
 
     packets_in: int = 0
     packets_out: int = 0
-    bad_data: int = 0
-    unknown_messages: int = 0
-    signature_rejected: int = 0
     rejected: Counter = field(default_factory=Counter)
+
+    @property
+    def signature_rejected(self) -> int:
+        return sum(self.rejected[k] for k in _SIGNING_REASONS)
+
+    @property
+    def unknown_messages(self) -> int:
+        return self.rejected["unknown_message"]
+
+    @property
+    def bad_data(self) -> int:
+        return self.rejected.total() - self.signature_rejected - self.unknown_messages
 
 
 _SIGNING_REASONS = frozenset(("unsigned", "bad_signature", "replayed"))
@@ -183,15 +192,22 @@ class Codec:
         self.stats.packets_out += 1
         return buf
 
-    def parse(self, data: bytes) -> list:
+    def parse(self, data: bytes, wanted: Callable[[int, int, str], bool] | None = None) -> list:
         """Every valid message in one datagram (pymavlink message objects, in order).
 
         A datagram holds whole frames: nothing is kept for the next call. Bad framing, CRC,
-        payload and signatures are counted in ``stats`` by reason and dropped.
+        payload and signatures are counted in ``stats`` by reason and dropped. ``wanted(sysid,
+        compid, msg_type)``, when given, is asked from the header first: a frame it refuses is
+        skipped without CRC or signature checks (the caller counts it).
         """
         if not data:
             return []
-        return self._collect(_framing.scan_datagram(data, self._decode_frame, self.stats.rejected))
+        if wanted is None:
+            decode = self._decode_frame
+        else:
+            def decode(frame):
+                return self._decode_frame(frame, wanted)
+        return self._collect(_framing.scan_datagram(data, decode, self.stats.rejected))
 
     def stream_parser(self) -> Callable[[bytes], list]:
         """A parser for a byte stream (TCP, serial): ``feed(bytes) -> messages``, resynchronising."""
@@ -200,21 +216,22 @@ class Codec:
 
     def _collect(self, msgs: list) -> list:
         self.stats.packets_in += len(msgs)
-        r = self.stats.rejected
-        self.stats.signature_rejected = sum(r[k] for k in _SIGNING_REASONS)
-        self.stats.unknown_messages = r["unknown_message"]
-        self.stats.bad_data = sum(r.values()) - self.stats.signature_rejected - self.stats.unknown_messages
         return msgs
 
-    def _decode_frame(self, frame: bytes):
+    def _decode_frame(self, frame: bytes, wanted: Callable[[int, int, str], bool] | None = None):
         """One candidate frame -> (message, None) or (None, reason); never raises."""
         v2 = frame[0] == _framing.MAGIC_V2
         signed = v2 and bool(frame[2] & _framing.IFLAG_SIGNED)
         if v2 and frame[2] & ~_framing.IFLAG_SIGNED:
             return None, "bad_flags"
         msg_id = (frame[7] | frame[8] << 8 | frame[9] << 16) if v2 else frame[5]
-        if msg_id not in _DIALECTS[self.flavour].mavlink_map:
+        known = _DIALECTS[self.flavour].mavlink_map
+        if msg_id not in known:
             return None, "unknown_message"
+        if wanted is not None:
+            sysid, compid = (frame[5], frame[6]) if v2 else (frame[3], frame[4])
+            if not wanted(sysid, compid, known[msg_id].msgname):
+                return None, _framing.UNWANTED
         try:
             msg = self._rx.decode(bytearray(frame))
         except _MAV_ERRORS as exc:

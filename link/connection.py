@@ -378,7 +378,7 @@ class MavlinkConnection:
         """One datagram (or stream chunk) from ``addr`` (None: a pipe or a stream)."""
         t = self.clock.now()
         self._stats.datagrams_in += 1
-        msgs = self.codec.parse(data) if self._stream_feed is None else self._stream_feed(data)
+        msgs = self.codec.parse(data, self._wanted) if self._stream_feed is None else self._stream_feed(data)
         peer = self.peers.touch(addr, t) if addr is not None else None
         if peer is not None:
             peer.frames += len(msgs)
@@ -402,6 +402,19 @@ class MavlinkConnection:
         finally:
             self._current_addr = None
         return n
+
+    def _wanted(self, sysid: int, compid: int, msg_type: str) -> bool:
+        """From a frame's header: does anyone take it? (No: counted here, never decoded.)"""
+        src = (sysid, compid)
+        if src == (self.codec.sysid, self.codec.compid) or any(h.wants(sysid, compid, msg_type) for h in self._handlers):
+            return True
+        self._ignore(src)
+        return False
+
+    def _ignore(self, src: tuple[int, int]) -> None:
+        if src not in self.ignored_sources:
+            _log.info("ignoring MAVLink from unconfigured system %d/%d (counted)", *src)
+        self.ignored_sources[src] += 1
 
     def _reply_to(self, addr) -> None:
         if hasattr(self.transport, "reply_to") and getattr(self.transport, "kind", "") == "udpin":
@@ -437,9 +450,7 @@ class MavlinkConnection:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         takers = [h for h in self._handlers if h.wants(src[0], src[1], kind)]
         if not takers:
-            if src not in self.ignored_sources:
-                _log.info("ignoring MAVLink from unconfigured system %d/%d (counted)", *src)
-            self.ignored_sources[src] += 1
+            self._ignore(src)
             return 0
         decoded = self.decoder.decode(msg, t_arrival_s)
         if decoded is None:

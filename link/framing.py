@@ -17,7 +17,9 @@ This module knows only the frame layout; checking and decoding a candidate is th
 ``decode(frame) -> (message, None) | (None, reason)`` callable `link.codec` passes in.
 Rejections are counted once per run of bytes that did not form a valid frame, under the
 reason of the first failure in the run (``bad_prefix``: bytes that are no frame start;
-``truncated``: a datagram ended inside a frame; the codec's reasons otherwise).
+``truncated``: a datagram ended inside a frame; the codec's reasons otherwise). In a
+datagram, a frame whose header names a source nobody listens to may be skipped unchecked
+(`UNWANTED`): a flood of strangers' frames then costs a header read each, not a decode.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ IFLAG_SIGNED = 0x01
 MAX_FRAME = HEADER_V2 + 255 + CRC_LEN + SIGNATURE_LEN  # 280 bytes
 
 Decode = Callable[[bytes], tuple[object, str | None]]
+UNWANTED = "unwanted"  # decode's answer for a frame whose source nobody wants (datagrams only)
 
 _MARKERS = (MAGIC_V1, MAGIC_V2)
 
@@ -97,6 +100,11 @@ def _scan(buf: bytes, decode: Decode, runs: _Runs, final: bool, skip_unknown: bo
         msg, reason = decode(buf[i:i + size])
         if reason is None:
             out.append(msg)
+            runs.good()
+            i += size
+        elif reason == UNWANTED:
+            # A well-formed frame from a source nobody listens to: skipped by its length, not
+            # checked further (cheap under a flood); the caller counted it.
             runs.good()
             i += size
         elif reason == "unknown_message" and skip_unknown:
