@@ -45,6 +45,9 @@ __all__ = ["ConnectionSpec", "ConnectionStats", "MavlinkConnection", "PortInUse"
 
 _log = logging.getLogger("link")
 
+# Once the link is locked: datagrams from addresses no system is pinned to, parsed per poll.
+STRANGER_BUDGET = 32
+
 MAV_TYPE_ONBOARD_CONTROLLER = _codec.const("MAV_TYPE_ONBOARD_CONTROLLER")
 MAV_AUTOPILOT_INVALID = _codec.const("MAV_AUTOPILOT_INVALID")
 MAV_STATE_ACTIVE = _codec.const("MAV_STATE_ACTIVE")
@@ -254,6 +257,8 @@ class ConnectionStats:
         Times a locked system moved to a new address after `RELOCK_AFTER_S` of silence.
     identity_clashes : int
         HEARTBEATs carrying our own sysid/compid (another companion with our identity).
+    strangers_dropped : int
+        Datagrams from unknown addresses beyond `STRANGER_BUDGET` per poll, dropped unread.
     locked_peer : str
         ``host:port`` replies go to once locked ("" before, or on a stream/pipe link).
     """
@@ -264,6 +269,7 @@ class ConnectionStats:
     foreign_source: Counter = field(default_factory=Counter)
     relocks: int = 0
     identity_clashes: int = 0
+    strangers_dropped: int = 0
     locked_peer: str = ""
 
 
@@ -361,12 +367,20 @@ class MavlinkConnection:
             self._next_hb_s = now + self._hb_period_s
             self.send_heartbeat()
         n = 0
+        strangers = STRANGER_BUDGET
         for _ in range(max_reads):
             if self._read_from is not None:
                 got = self._read_from()
                 if got is None:
                     break
                 data, addr = got
+                if self._locked_src is not None and addr not in self.pins.addresses:
+                    # Once locked, senders we do not know get a small share of each poll: a
+                    # flood then costs a recvfrom per datagram, not a parse (counted).
+                    if strangers <= 0:
+                        self._stats.strangers_dropped += 1
+                        continue
+                    strangers -= 1
             else:
                 data, addr = self.transport.read(), None
                 if not data:

@@ -88,9 +88,21 @@ class SourcePins:
     foreign: Counter = field(default_factory=Counter)
     relocks: int = 0
 
+    @property
+    def addresses(self) -> set:
+        """Every address a system is pinned to."""
+        return self._addresses
+
+    def __post_init__(self) -> None:
+        self._addresses: set = set()
+
+    def _refresh(self) -> None:
+        self._addresses = {p.addr for p in self.pins.values()}
+
     def pin(self, src: tuple[int, int], addr: Address | None, t_s: float) -> None:
         if addr is not None and src not in self.pins:
             self.pins[src] = Pin(addr, t_s)
+            self._refresh()
 
     def admit(self, src: tuple[int, int], addr: Address | None, t_s: float) -> bool:
         """Whether a valid frame of ``src`` from ``addr`` is let through (moves a stale pin)."""
@@ -105,6 +117,7 @@ class SourcePins:
                          *src, *pin.addr, *addr, t_s - pin.last_valid_s)
             self.pins[src] = Pin(addr, t_s)
             self.relocks += 1
+            self._refresh()
             return True
         if not self.foreign[src]:
             _log.warning("frames claiming MAVLink system %d/%d from %s:%d, not its address %s:%d: dropped "

@@ -185,7 +185,9 @@ def test_stray_markers_and_truncated_frames_at_a_high_rate_lose_no_autopilot_fra
         tel = ap.telemetry()
         assert tel.in_control and not tel.operator_took_over and clock.now() - tel.t_heartbeat_s < 1.5
         # every frame the mock sent arrived and parsed: none eaten by the strangers' bytes
-        assert conn.codec.stats.packets_in == world.counters.messages_out
+        # (the car's frames, which nobody here listens to, are counted as ignored from the header)
+        assert conn.codec.stats.packets_in + conn.ignored_count == world.counters.messages_out
+        assert conn.stats.strangers_dropped == 0
         assert attacker.sent > 800 and conn.codec.stats.rejected["truncated"] == attacker.sent
         assert world.counters.malformed == 0 and conn.stats.foreign_source.total() == 0
     finally:
@@ -221,7 +223,8 @@ def test_a_ten_thousand_port_flood_changes_neither_the_setpoints_nor_whom_we_sen
         assert conn.transport.datagrams_out + conn.transport.dropped_no_peer == conn.codec.stats.packets_out
         assert conn.transport.dropped_no_peer == 1
         assert conn.stats.locked_peer == f"127.0.0.1:{world.vehicle_endpoint.local_address[1]}"
-        assert conn.stats.peers_seen >= 9_000 and len(conn.peers) <= 8  # bounded table, all counted
+        st = conn.stats  # bounded table; every flood datagram parsed within the budget or dropped unread
+        assert len(conn.peers) <= 8 and st.peers_seen + st.strangers_dropped >= 9_900
         assert ap.telemetry().in_control
     finally:
         attacker.close()

@@ -57,7 +57,8 @@ def _drain(conn, expect_datagrams, tries=200):
     sock = conn.transport
     for _ in range(tries):
         conn.poll()
-        if conn.stats.datagrams_in >= expect_datagrams:
+        st = conn.stats
+        if st.datagrams_in + st.strangers_dropped >= expect_datagrams:
             return
         select.select([sock], [], [], 0.01)
     raise AssertionError(f"only {conn.stats.datagrams_in} of {expect_datagrams} datagrams arrived")
@@ -156,6 +157,8 @@ def test_the_autopilot_moving_to_a_new_address_after_silence_relocks_the_link(li
 
 
 def test_the_sender_table_is_bounded_and_a_port_flood_is_only_counted(link):
+    from link.connection import STRANGER_BUDGET
+
     clock, conn, ap, peer = link
     autopilot = peer()
     autopilot.heartbeat()
@@ -165,10 +168,13 @@ def test_the_sender_table_is_bounded_and_a_port_flood_is_only_counted(link):
         s = Peer(conn.transport.local_address[1], sysid=100, compid=i)
         s.heartbeat()
         s.close()
-    _drain(conn, 1 + n)
+    autopilot.heartbeat()  # behind the whole flood in the socket queue
+    _drain(conn, 2 + n)
     st = conn.stats
-    assert len(conn.peers) == MAX_PEERS and st.peers_seen == 1 + n and st.peers_evicted == 1 + n - MAX_PEERS
-    assert conn.peers.get(autopilot.sock.getsockname()) is not None  # the locked peer is never evicted
+    # once locked, unknown senders get STRANGER_BUDGET parses per poll; the rest are dropped unread
+    assert st.strangers_dropped == n - STRANGER_BUDGET and st.peers_seen == 1 + STRANGER_BUDGET
+    assert len(conn.peers) == MAX_PEERS and st.peers_evicted == 1 + STRANGER_BUDGET - MAX_PEERS
+    assert conn.peers.get(autopilot.sock.getsockname()).datagrams == 2  # locked: never evicted, never budgeted
     conn.send_heartbeat()
     assert len(autopilot.received(wait_s=1.0)) >= 1
 
@@ -242,7 +248,7 @@ def test_interleaved_stray_bytes_truncations_and_forgeries_lose_none_of_the_auto
             stranger.send(frame[: 1 + i % (len(frame) - 1)])
             forger.send(forger.mav.local_position_ned_encode(i, 99.0, 99.0, 0.0, 0.0, 0.0, 0.0))
             autopilot.send(frame)
-            if i % 50 == 0:
+            if i % 10 == 9:  # 30 strangers' datagrams per poll: all within STRANGER_BUDGET, all parsed
                 _drain(conn, 1 + 4 * (i + 1))
         _drain(conn, 1 + 4 * n)
         assert got == [i * 1e-3 for i in range(n)]  # all of them, in order
