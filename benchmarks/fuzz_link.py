@@ -264,7 +264,8 @@ class Rig:
         """Poll until every datagram sent so far was read (loopback: no loss below the buffer size)."""
         for _ in range(1000):
             self.ap.poll()
-            if self.conn.stats.datagrams_in >= self.sent:
+            st = self.conn.stats
+            if st.datagrams_in + st.strangers_dropped >= self.sent:
                 break
             select.select([self.conn.transport], [], [], 0.05)
         else:
@@ -327,7 +328,8 @@ def run(frames: int, seed: int = 0, signed: bool = False, max_crash_samples: int
         st = rig.conn.stats
         report.routing = Counter({"unconfigured_system": rig.conn.ignored_count,
                                   "foreign_address": st.foreign_source.total(),
-                                  "identity_clash": st.identity_clashes})
+                                  "identity_clash": st.identity_clashes,
+                                  "stranger_over_budget": st.strangers_dropped})
         report.car_dropped_no_origin = rig.car.dropped_no_origin
     finally:
         rig.close()

@@ -18,7 +18,9 @@ Hostile input (issue 8): a UDP datagram is parsed on its own (`link.framing`), s
 bytes can join another's frame; senders are tracked in a bounded table (`link.peers`); the
 autopilot adapter locks the link onto the autopilot's address (`lock_peer`): replies go only
 there, and frames claiming a locked system from another address are dropped (re-lock rules in
-`link.peers`). A HEARTBEAT with our own sysid/compid (another companion with our identity) is
+`link.peers`); once locked, datagrams from unknown addresses get `STRANGER_BUDGET` parses per
+poll, the rest are dropped unread; frames from sources no handler wants are skipped from their
+header, undecoded. A HEARTBEAT with our own sysid/compid (another companion with our identity) is
 warned about once and counted. Everything is counted in `ConnectionStats` (``conn.stats``).
 """
 
