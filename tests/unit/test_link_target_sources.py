@@ -135,3 +135,46 @@ def test_open_mavlink_car_shares_the_autopilot_link_or_opens_its_own():
         own.close()
     finally:
         unregister_pipe("car-link")
+
+
+def _signed(mav, key, ts):
+    mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = key, True, ts
+    return mav
+
+
+def test_the_cars_own_link_is_signed_with_its_key_and_drops_unsigned_car_frames(tmp_path):
+    from link.config import LinkConfig
+    from link.connection import register_pipe, unregister_pipe
+    from link.signing import key_from_passphrase, signing_timestamp
+    from link.target_sources import open_mavlink_car
+
+    (tmp_path / "ap.key").write_text("autopilot key\n")
+    (tmp_path / "car.key").write_text("car key\n")
+    car_end, peer = pipe_pair()
+    register_pipe("signed-car", car_end)
+    try:
+        cfg = LinkConfig(connect="pipe:ap", target="pipe:signed-car", signing_key_file=str(tmp_path / "ap.key"),
+                         target_signing_key_file=str(tmp_path / "car.key"))
+        car = open_mavlink_car(cfg, SimClock(), lambda: ORIGIN, unix_time_s=1.8e9)
+        ts = signing_timestamp(1.8e9) + 100
+        unsigned = common.MAVLink(None, 2, 1)
+        with_ap_key = _signed(common.MAVLink(None, 2, 1), key_from_passphrase("autopilot key"), ts)
+        with_car_key = _signed(common.MAVLink(None, 2, 1), key_from_passphrase("car key"), ts)
+        for mav, east in ((unsigned, 1.0), (with_ap_key, 2.0), (with_car_key, 3.0)):
+            peer.write(_packet(mav, _global_position(mav, [east, 0.0, 0.0])))
+        (obs,) = car.drain()  # only the frame signed with the car's key
+        assert obs.position_enu_m[0] == pytest.approx(3.0, abs=0.02)
+        rejected = car.conn.codec.stats.rejected
+        assert rejected["unsigned"] == 1 and rejected["bad_signature"] == 1
+        assert peer.read()[2] & 0x01  # and what we send on the car link is signed
+        car.close()
+    finally:
+        unregister_pipe("signed-car")
+
+
+def test_a_car_key_without_a_car_link_is_a_config_error_naming_the_key():
+    from link.config import LinkConfig
+
+    with pytest.raises(LinkConfigError, match="link.target_signing_key_file"):
+        LinkConfig(target_signing_key_file="/etc/chase/car.key")
+    assert LinkConfig(target="udpin:0.0.0.0:14541", signing_key_file="/k").target_key_file == "/k"

@@ -310,3 +310,27 @@ def test_tcp_link_resynchronises_after_stray_bytes_in_the_stream():
         conn.close()
         peer.close()
         listener.close()
+
+
+def test_the_cars_own_udpin_port_locks_onto_the_car_and_drops_a_spoofed_car():
+    from link.target_sources import MavlinkCarSource
+
+    port = free_udp_port()
+    clock = SimClock()
+    conn = MavlinkConnection(f"udpin:127.0.0.1:{port}", clock, heartbeat_rate_hz=0)
+    car = MavlinkCarSource(conn, 2, 1, origin_fn=lambda: None, owns_connection=True)
+    real, spoof = Peer(port, 2, 1), Peer(port, 2, 1)
+    nan21 = [math.nan] * 21
+    try:
+        for p, x in ((real, 1.0), (spoof, 50.0), (real, 2.0)):
+            p.send(p.mav.odometry_encode(1_000_000, 1, 1, x, 0.0, 0.0, [1, 0, 0, 0], 0.0, 0.0, 0.0,
+                                         0, 0, 0, nan21, nan21))
+        _drain(conn, 3)
+        assert [o.position_enu_m[1] for o in car.drain()] == [1.0, 2.0]  # NED x -> ENU y; never 50
+        assert conn.stats.foreign_source[(2, 1)] == 1
+        conn.send_heartbeat()
+        assert real.received(wait_s=1.0) and not spoof.received()
+    finally:
+        car.close()
+        real.close()
+        spoof.close()
