@@ -91,11 +91,14 @@ def _scan(buf: bytes, decode: Decode, runs: _Runs, final: bool, skip_unknown: bo
                 runs.bad("truncated")
                 i += 1
                 continue
-            k = _later_valid_frame(buf, i + 1, decode)
-            if k is None:
+            later = _later_valid_frame(buf, i + 1, decode)
+            if later is None:
                 break  # wait for the rest of this frame
             runs.bad("truncated")
-            i = k
+            k, k_size, msg = later
+            out.append(msg)  # decoded once: a second decode would look like a replay when signed
+            runs.good()
+            i = k + k_size
             continue
         msg, reason = decode(buf[i:i + size])
         if reason is None:
@@ -117,13 +120,15 @@ def _scan(buf: bytes, decode: Decode, runs: _Runs, final: bool, skip_unknown: bo
     return out, i
 
 
-def _later_valid_frame(buf, start: int, decode: Decode) -> int | None:
-    """Offset of the first marker after ``start`` that begins a complete frame that decodes."""
+def _later_valid_frame(buf, start: int, decode: Decode) -> tuple[int, int, object] | None:
+    """(offset, size, message) of the first complete frame after ``start`` that decodes."""
     k = start
     while (k := _next_marker(buf, k)) < len(buf):
         size = frame_size(buf, k)
-        if size is not None and len(buf) - k >= size and decode(bytes(buf[k:k + size]))[1] is None:
-            return k
+        if size is not None and len(buf) - k >= size:
+            msg, reason = decode(bytes(buf[k:k + size]))
+            if reason is None:
+                return k, size, msg
         k += 1
     return None
 

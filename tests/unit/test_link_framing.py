@@ -171,3 +171,13 @@ def test_every_truncation_of_a_valid_frame_is_rejected_and_the_next_frame_still_
     for cut in range(len(frame)):
         assert codec.parse(frame[:cut]) == []
     assert [m.time_boot_ms for m in codec.parse(frame)] == [5]
+
+
+def test_a_signed_frame_found_behind_a_stray_marker_is_taken_once_not_refused_as_a_replay():
+    codec = _signed_codec()
+    feed = codec.stream_parser()
+    mav = _peer(key=KEY)
+    assert feed(b"\xfd\xf0\x01") == []  # claims a long signed frame
+    first, second = _position(mav, 1), _position(mav, 2)
+    got = feed(first) + feed(second)
+    assert [m.time_boot_ms for m in got] == [1, 2] and codec.stats.rejected["replayed"] == 0
