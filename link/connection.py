@@ -394,13 +394,13 @@ class MavlinkConnection:
         """One datagram (or stream chunk) from ``addr`` (None: a pipe or a stream)."""
         t = self.clock.now()
         self._stats.datagrams_in += 1
-        msgs = self.codec.parse(data, self._wanted) if self._stream_feed is None else self._stream_feed(data)
-        peer = self.peers.touch(addr, t) if addr is not None else None
-        if peer is not None:
-            peer.frames += len(msgs)
-        n = 0
         self._current_addr = addr
         try:
+            msgs = self.codec.parse(data, self._wanted) if self._stream_feed is None else self._stream_feed(data)
+            peer = self.peers.touch(addr, t) if addr is not None else None
+            if peer is not None:
+                peer.frames += len(msgs)
+            n = 0
             for msg in msgs:
                 src = (msg.get_srcSystem(), msg.get_srcComponent())
                 if not self.pins.admit(src, addr, t):
@@ -424,6 +424,8 @@ class MavlinkConnection:
         src = (sysid, compid)
         if src == (self.codec.sysid, self.codec.compid) or any(h.wants(sysid, compid, msg_type) for h in self._handlers):
             return True
+        if self._tlog is not None and (self._current_addr is None or self._current_addr in self.pins.addresses):
+            return True  # the vehicle's own link is recorded whole (checked, then ignored and counted)
         self._ignore(src)
         return False
 

@@ -334,3 +334,29 @@ def test_the_cars_own_udpin_port_locks_onto_the_car_and_drops_a_spoofed_car():
         car.close()
         real.close()
         spoof.close()
+
+
+def test_the_tlog_records_the_vehicles_whole_link_but_not_strangers(tmp_path):
+    from link.codec import iter_tlog
+
+    port = free_udp_port()
+    clock = SimClock()
+    path = tmp_path / "flight.tlog"
+    conn = MavlinkConnection(f"udpin:127.0.0.1:{port}", clock, heartbeat_rate_hz=0, tlog_path=path)
+    MavlinkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}"), clock, connection=conn)
+    router, stranger = Peer(port), Peer(port, sysid=66)
+    gimbal = common.MAVLink(None, srcSystem=1, srcComponent=154)  # behind the same router address
+    try:
+        router.heartbeat()
+        _drain(conn, 1)
+        router.send(bytes(gimbal.heartbeat_encode(26, 8, 0, 0, 4).pack(gimbal)))
+        stranger.heartbeat()
+        _drain(conn, 3)
+    finally:
+        conn.close()
+        router.close()
+        stranger.close()
+    sources = [(m.get_srcSystem(), m.get_srcComponent()) for _, m in iter_tlog(path.read_bytes())
+               if m.get_type() == "HEARTBEAT"]
+    assert (1, 1) in sources and (1, 154) in sources and (66, 1) not in sources
+    assert conn.ignored_sources[(1, 154)] == 1 and conn.ignored_sources[(66, 1)] == 1
