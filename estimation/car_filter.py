@@ -8,8 +8,11 @@ velocity, heading and yaw rate at "now + link latency", so the filter
   drops out-of-order and duplicate stamps, and drops non-finite values without touching the
   state (all counted);
 - gates outliers by the squared Mahalanobis distance of the innovation against a chi-square
-  quantile, but re-initialises on the next measurement after ``reinit_after_rejections``
-  consecutive rejections or once the track is lost, so a real jump is not gated forever;
+  quantile, but re-initialises once the track is lost, or onto a measurement that agrees with
+  a run of ``reinit_after_rejections`` consecutive rejections that agree with each other and
+  span ``reinit_min_span_s``, so a real jump is not gated forever while a flood of scattered
+  spoofed fixes, or one interleaved with the real car's stream (every accepted fix breaks the
+  run), never takes the track (issue 8);
 - estimates the course and, for CTRV, the yaw rate from the track when the car does not send
   them (a second position without velocity initialises the velocity by finite difference);
 - switches its process noise between a quiet and a manoeuvre level by the innovations
@@ -85,6 +88,7 @@ class CarFilter(StampedFilter):
         """Forget the track (the counters are kept); the next measurement initialises."""
         super().reset()
         self._rejections = 0
+        self._run: list[tuple[float, np.ndarray]] = []  # the consecutive rejections (t, p) that agree
         self._nis_avg = 1.0  # fading-memory mean of d2 / dim(z); 1 when the model fits
         self._t_maneuver_s = -math.inf  # last manoeuvre detection
         self._q_scale = 1.0  # process-noise level in effect after the last update
@@ -110,8 +114,9 @@ class CarFilter(StampedFilter):
         if obs.t_s - self._t_last_s > self._cfg.lost_after_s:
             self._initialise(obs, sigma, "track lost")
             return True
-        if self._rejections >= self._cfg.reinit_after_rejections:
-            self._initialise(obs, sigma, f"{self._rejections} consecutive rejections")
+        if self._jump_confirmed(obs):
+            self._counts["jump_reinits"] += 1
+            self._initialise(obs, sigma, f"{len(self._run)} consecutive agreeing rejections")
             return True
         if self._first is not None:
             # The track has one position and no velocity yet: start it properly now.
@@ -238,6 +243,9 @@ class CarFilter(StampedFilter):
         if d2 > gate and self._position_d2() > self._gate[2]:
             self._rejections += 1
             self._counts["gated"] += 1
+            if self._run and not self._agrees(obs):
+                self._run = []  # scattered: a new run starts here
+            self._run.append((obs.t_s, obs.p_m.copy()))
             if self._rejections == 1:
                 _log.debug("car measurement at t=%.3f s gated (d2=%.1f)", obs.t_s, d2)
             return False
@@ -264,6 +272,20 @@ class CarFilter(StampedFilter):
         else:
             kf.update(z, R=R, H=cv_h(rows))
         return kf.x, kf.P, float(kf.y @ kf.SI @ kf.y)
+
+    def _agrees(self, obs: CarObservation) -> bool:
+        """``obs`` is within reach of the last rejection of the run (``reinit_agree_m`` plus top speed)."""
+        t_prev, p_prev = self._run[-1]
+        dt = obs.t_s - t_prev
+        reach = self._cfg.reinit_agree_m + self._cfg.reinit_max_speed_m_s * max(dt, 0.0)
+        return dt > 0.0 and float(np.linalg.norm(obs.p_m - p_prev)) <= reach
+
+    def _jump_confirmed(self, obs: CarObservation) -> bool:
+        """A run of agreeing rejections long and old enough, and ``obs`` agrees with it."""
+        cfg = self._cfg
+        run = self._run
+        return (len(run) >= cfg.reinit_after_rejections and obs.t_s - run[0][0] >= cfg.reinit_min_span_s - 1e-9
+                and self._agrees(obs))
 
     def _position_d2(self) -> float:
         """Squared Mahalanobis distance of the last update's position innovation alone."""
@@ -293,6 +315,7 @@ class CarFilter(StampedFilter):
     def _accept(self, obs: CarObservation) -> None:
         self._t_last_s = obs.t_s
         self._rejections = 0
+        self._run = []
         self._counts["accepted"] += 1
         if not math.isnan(obs.heading_rad):
             self._heading = (obs.t_s, wrap_angle(obs.heading_rad))

@@ -21,6 +21,12 @@ def _check_positive(obj: object, *names: str) -> None:
             raise EstimationError(f"{type(obj).__name__}.{name}: expected a finite number > 0, got {value!r}")
 
 
+def _check_count(obj: object, name: str) -> None:
+    n = getattr(obj, name)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise EstimationError(f"{type(obj).__name__}.{name}: expected an int >= 1, got {n!r}")
+
+
 def _check_thresholds(obj: object) -> None:
     _check_positive(obj, "stale_after_s", "lost_after_s")
     if obj.lost_after_s <= obj.stale_after_s:  # type: ignore[attr-defined]
@@ -39,8 +45,11 @@ class CarFilterConfig:
     (CTRV). The default sigmas apply when an observation does not bring its own. The gate
     rejects a measurement whose squared Mahalanobis distance exceeds the chi-square quantile
     ``gate_probability`` for its dimension (1.0 disables gating); after
-    ``reinit_after_rejections`` consecutive rejections, or once the track is lost, the next
-    measurement re-initialises the filter so a real jump is not gated forever.
+    ``reinit_after_rejections`` consecutive rejections that agree with each other (each within
+    ``reinit_agree_m`` of the previous one moved at up to ``reinit_max_speed_m_s``) and span at
+    least ``reinit_min_span_s``, or once the track is lost, a measurement that agrees with them
+    re-initialises the filter: a real jump is not gated forever, a flood of scattered or
+    interleaved fixes never takes the track.
     """
 
     model: str = "ctrv"  # "ctrv" | "cv"
@@ -60,6 +69,9 @@ class CarFilterConfig:
     fuse_heading_as_course: bool = True
     gate_probability: float = 0.999
     reinit_after_rejections: int = 5
+    reinit_min_span_s: float = 0.5
+    reinit_agree_m: float = 1.0
+    reinit_max_speed_m_s: float = 15.0
     maneuver_q_factor: float = 1000.0  # manoeuvre / quiet process noise (1 disables switching)
     maneuver_nis_threshold: float = 3.0  # fading-memory NIS per dimension that means "manoeuvre"
     maneuver_hold_s: float = 1.0
@@ -86,6 +98,9 @@ class CarFilterConfig:
             "init_yaw_rate_sigma_rad_s",
             "maneuver_nis_threshold",
             "maneuver_hold_s",
+            "reinit_min_span_s",
+            "reinit_agree_m",
+            "reinit_max_speed_m_s",
         )
         f = self.maneuver_q_factor
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f < 1.0:
@@ -114,6 +129,12 @@ class VehicleFilterConfig:
     axis, ``vert_accel_psd_m2_s3`` on the vertical acceleration; the sigmas are the noise the
     filter assumes on what the autopilot reports. ``g_m_s2`` must equal the planner's model
     gravity (the tilt -> acceleration gain of DESIGN.md §2).
+
+    Gates (issue 8, `estimation.vehicle_filter`): a stamp more than ``max_stamp_lead_s`` ahead
+    of its arrival (or advancing that much faster than the arrivals) is a time jump; a position
+    or velocity innovation beyond ``gate_position_m`` / ``gate_velocity_m_s`` (plus three
+    predicted sigmas) is gated. ``reinit_after_rejections`` gated measurements in a row that
+    agree with each other over at least ``reinit_min_span_s`` re-initialise the filter.
     """
 
     g_m_s2: float = 9.81
@@ -126,10 +147,17 @@ class VehicleFilterConfig:
     vert_accel_psd_m2_s3: float = 4.0
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0
+    gate_position_m: float = 1.0
+    gate_velocity_m_s: float = 2.0
+    max_stamp_lead_s: float = 0.5
+    reinit_after_rejections: int = 10
+    reinit_min_span_s: float = 0.5
 
     def __post_init__(self) -> None:
-        _check_positive(self, *(f.name for f in fields(self) if f.name not in ("stale_after_s", "lost_after_s")))
+        _check_positive(self, *(f.name for f in fields(self)
+                                if f.name not in ("stale_after_s", "lost_after_s", "reinit_after_rejections")))
         _check_thresholds(self)
+        _check_count(self, "reinit_after_rejections")
 
 
 @dataclass(frozen=True)

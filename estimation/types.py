@@ -149,6 +149,9 @@ class VehicleObservation:
         The tilt that accelerates +x (``ddx = g*theta``) and its rate (DESIGN.md §2).
     phi_rad, dphi_rad_s : float
         The tilt with ``ddy = -g*phi`` and its rate.
+    t_arrival_s : float
+        When it arrived, on the same clock (s); NaN when unknown. A stamp ahead of its arrival
+        (or advancing faster than the arrivals) is a time jump the filter rejects.
     """
 
     t_s: float
@@ -158,9 +161,11 @@ class VehicleObservation:
     dtheta_rad_s: float
     phi_rad: float
     dphi_rad_s: float
+    t_arrival_s: float = math.nan
 
     def __post_init__(self) -> None:
         _float_field(self, "t_s", self.t_s)
+        _float_field(self, "t_arrival_s", self.t_arrival_s)
         _frozen_vector(self, "p_m", self.p_m, 3)
         _frozen_vector(self, "v_m_s", self.v_m_s, 3)
         for name in ("theta_rad", "dtheta_rad_s", "phi_rad", "dphi_rad_s"):
@@ -195,7 +200,9 @@ class FilterCounters:
 
     ``accepted`` includes re-initialisations; ``gated`` are Mahalanobis rejections;
     ``out_of_order`` are stamps older than the last accepted one, ``duplicates`` equal to it;
-    ``invalid`` are non-finite or out-of-range values. The vehicle filter does not gate.
+    ``invalid`` are non-finite or out-of-range values; ``time_jumps`` stamps ahead of their
+    arrival (vehicle filter); ``jump_reinits`` the re-initialisations onto a consistent run of
+    gated measurements (a real jump), also counted in ``reinitialised``.
     """
 
     accepted: int = 0
@@ -204,3 +211,5 @@ class FilterCounters:
     duplicates: int = 0
     invalid: int = 0
     reinitialised: int = 0
+    time_jumps: int = 0
+    jump_reinits: int = 0

@@ -16,10 +16,24 @@ is deliberately a *light* filter:
 - latency compensation is the same model run forward to the query time, so the prediction
   uses the tilt -> acceleration relation of DESIGN.md §2 (``p + v*t + g*theta*t^2/2 +
   g*dtheta*t^3/6``);
-- no gating (the autopilot's estimate is not an outlier source we can out-guess), but the
-  same validation and staleness rules as the car filter: non-finite values, out-of-order and
-  duplicate stamps are dropped and counted, and a track lost for ``lost_after_s`` is
-  re-initialised from the next measurement.
+- the same validation and staleness rules as the car filter: non-finite values, out-of-order
+  and duplicate stamps are dropped and counted, and a track lost for ``lost_after_s`` is
+  re-initialised from the next measurement;
+- gates against what the autopilot's estimate cannot do, because a stranger on the link can
+  send LOCAL_POSITION_NED with the autopilot's own ids (issue 8): a **time jump** (a stamp more
+  than ``max_stamp_lead_s`` ahead of its arrival, or advancing that much faster than the
+  arrivals did) is dropped and counted (``time_jumps``) without touching the state or the
+  stamp order, so a flood stamped far ahead can neither move the estimate nor make the real
+  stream "out of order"; an **implausible innovation** (position or velocity farther from the
+  prediction than ``gate_position_m`` / ``gate_velocity_m_s`` plus three predicted sigmas: the
+  autopilot's EKF is smooth) is gated (``gated``);
+- **recovery from a real jump** (an EKF reset): ``reinit_after_rejections`` gated
+  measurements in a row that agree with each other (each within the same gates of the previous
+  one moved by its velocity) over at least ``reinit_min_span_s`` re-initialise the filter onto
+  the new track (``jump_reinits``). Any accepted measurement breaks the run, so a flood
+  interleaved with the real stream never takes the estimate; a consistent spoof that does is
+  the companion's business: it goes to ``safe_hold`` on every ``jump_reinits`` and the setpoint
+  gate bounds what is sent (`companion.setpoint_gate`).
 """
 
 from __future__ import annotations
@@ -116,12 +130,24 @@ class VehicleFilter(StampedFilter):
         self._kf.R = np.diag(self._r_diag)
         self.reset()
 
+    def reset(self) -> None:
+        """Forget the state (the counters are kept); the next measurement initialises."""
+        super().reset()
+        self._t_arrival_last_s = math.nan
+        self._run: list[tuple[float, np.ndarray]] = []  # consecutive gated measurements (t, z)
+
     def update(self, obs: VehicleObservation) -> bool:
         """Fuse one observation; True when accepted (rejections leave the state unchanged)."""
         self._check_observation(obs)
         z = obs.state_vector()
         if not (math.isfinite(obs.t_s) and np.isfinite(z).all()):
             self._counts["invalid"] += 1
+            return False
+        if self._time_jump(obs):
+            self._counts["time_jumps"] += 1
+            if self._counts["time_jumps"] == 1:
+                _log.warning("vehicle filter: dropped a position stamped %.3f s ahead of its arrival (time jump; "
+                             "counted, logged once)", obs.t_s - obs.t_arrival_s)
             return False
         if self._stamp_rejected(obs.t_s):
             return False
@@ -130,15 +156,78 @@ class VehicleFilter(StampedFilter):
                 self._counts["reinitialised"] += 1
                 gap = obs.t_s - self._t_last_s
                 _log.info("vehicle filter re-initialised at t=%.3f s: no data for %.2f s", obs.t_s, gap)
-            self._x, self._P = z, np.diag(self._r_diag)
-        else:
-            kf = self._kf
-            kf.x, kf.P = self._predict(obs.t_s - self._t_last_s)
-            kf.update(z)
-            self._x, self._P = kf.x, kf.P
-        self._t_last_s = obs.t_s
-        self._counts["accepted"] += 1
+            self._init(obs, z)
+            return True
+        x, P = self._predict(obs.t_s - self._t_last_s)
+        if self._implausible(z, x, P):
+            return self._gated(obs, z)
+        kf = self._kf
+        kf.x, kf.P = x, P
+        kf.update(z)
+        self._x, self._P = kf.x, kf.P
+        self._accept(obs)
         return True
+
+    def _init(self, obs: VehicleObservation, z: np.ndarray) -> None:
+        self._x, self._P = z, np.diag(self._r_diag)
+        self._accept(obs)
+
+    def _accept(self, obs: VehicleObservation) -> None:
+        self._t_last_s = obs.t_s
+        self._t_arrival_last_s = obs.t_arrival_s
+        self._run = []
+        self._counts["accepted"] += 1
+
+    def _time_jump(self, obs: VehicleObservation) -> bool:
+        """A stamp ahead of its arrival, or advancing faster than the arrivals did (both beyond the lead)."""
+        lead = self._cfg.max_stamp_lead_s
+        if not math.isfinite(obs.t_arrival_s):
+            return False
+        if obs.t_s - obs.t_arrival_s > lead:
+            return True
+        if self._x is None or not math.isfinite(self._t_arrival_last_s):
+            return False
+        return (obs.t_s - self._t_last_s) - (obs.t_arrival_s - self._t_arrival_last_s) > lead
+
+    @staticmethod
+    def _pv(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return z[[0, 4, 8]], z[[1, 5, 9]]
+
+    def _implausible(self, z: np.ndarray, x: np.ndarray, P: np.ndarray | None) -> bool:
+        """Position or velocity of ``z`` beyond the gates around ``x`` (``P``: the prediction's spread)."""
+        cfg = self._cfg
+        zp, zv = self._pv(z)
+        xp, xv = self._pv(x)
+        sig_p = sig_v = 0.0
+        if P is not None:
+            d = np.diag(P)
+            sig_p, sig_v = 3.0 * math.sqrt(max(d[[0, 4, 8]])), 3.0 * math.sqrt(max(d[[1, 5, 9]]))
+        return bool(np.linalg.norm(zp - xp) > cfg.gate_position_m + sig_p
+                    or np.linalg.norm(zv - xv) > cfg.gate_velocity_m_s + sig_v)
+
+    def _gated(self, obs: VehicleObservation, z: np.ndarray) -> bool:
+        """Count a gated measurement; re-initialise on a long enough run of agreeing ones."""
+        cfg = self._cfg
+        self._counts["gated"] += 1
+        if self._counts["gated"] == 1:
+            _log.warning("vehicle filter: gated an implausible position/velocity at t=%.3f s (counted, logged once)",
+                         obs.t_s)
+        if self._run:
+            t_prev, z_prev = self._run[-1]
+            moved = z_prev.copy()
+            moved[[0, 4, 8]] += (obs.t_s - t_prev) * z_prev[[1, 5, 9]]
+            if obs.t_s <= t_prev or self._implausible(z, moved, None):
+                self._run = []  # disagrees with the run: a new run starts here
+        self._run.append((obs.t_s, z))
+        if len(self._run) >= cfg.reinit_after_rejections and obs.t_s - self._run[0][0] >= cfg.reinit_min_span_s - 1e-9:
+            n = len(self._run)
+            self._counts["reinitialised"] += 1
+            self._counts["jump_reinits"] += 1
+            _log.warning("vehicle filter re-initialised at t=%.3f s onto %d agreeing gated measurements (a jump of %.1f m)",
+                         obs.t_s, n, float(np.linalg.norm(self._pv(z)[0] - self._pv(self._x)[0])))
+            self._init(obs, z)
+            return True
+        return False
 
     def estimate(self, t_s: float) -> VehicleEstimate:
         """X0 predicted to ``t_s`` (s) with the tilt -> acceleration model; state unchanged.

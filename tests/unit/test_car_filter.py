@@ -109,7 +109,7 @@ def test_gating_rejects_5_m_outliers_without_pulling_the_estimate():
 
 def test_a_real_jump_is_accepted_after_consecutive_rejections():
     # Without noise-level switching, which could otherwise take a persisting jump as a manoeuvre.
-    cfg = CarFilterConfig(model="cv", reinit_after_rejections=3, maneuver_q_factor=1.0)
+    cfg = CarFilterConfig(model="cv", reinit_after_rejections=3, reinit_min_span_s=0.3, maneuver_q_factor=1.0)
     f = CarFilter(cfg)
     t = np.arange(0.0, 6.0, 0.1)
     p = np.stack([1.0 * t, np.zeros_like(t)], axis=-1)
@@ -118,10 +118,56 @@ def test_a_real_jump_is_accepted_after_consecutive_rejections():
     jump = int(np.argmax(t >= 3.0))
     assert results[jump : jump + 3] == [False, False, False]
     assert results[jump + 3] is True
-    assert f.counters.reinitialised == 1
+    assert f.counters.reinitialised == 1 and f.counters.jump_reinits == 1
     final = f.estimate(t[-1])
     assert np.linalg.norm(final.p_m - p[-1]) < 0.03
     assert np.linalg.norm(final.v_m_s - [1.0, 0.0]) < 0.1
+
+
+def test_a_jump_is_not_taken_before_reinit_min_span_s_even_after_many_rejections():
+    cfg = CarFilterConfig(model="cv", reinit_after_rejections=3, reinit_min_span_s=1.0, maneuver_q_factor=1.0)
+    f = CarFilter(cfg)
+    t = np.arange(0.0, 6.0, 0.04)
+    p = np.stack([1.0 * t, np.zeros_like(t)], axis=-1)
+    p[t >= 3.0] += [0.0, 50.0]
+    results = [f.update(CarObservation(tk, pk, pos_sigma_m=0.01)) for tk, pk in zip(t, p)]
+    first = int(np.argmax(t >= 3.0))
+    taken = first + results[first:].index(True)
+    assert t[taken] - t[first] == pytest.approx(1.0, abs=0.041)
+    assert f.counters.jump_reinits == 1
+
+
+@pytest.mark.parametrize("model", ["cv", "ctrv"])
+def test_a_scattered_spoof_flood_never_takes_the_track(model):
+    # 300 spoofed fixes, each 20-60 m from the car in a random direction: they do not agree with
+    # each other, so no run ever grows long enough to re-initialise.
+    f = CarFilter(CarFilterConfig(model=model))
+    rng = np.random.default_rng(4)
+    t = np.arange(0.0, 2.0, 0.04)
+    for tk in t:
+        assert f.update(CarObservation(tk, [1.0 * tk, 0.0], pos_sigma_m=0.05))
+    t_flood = t[-1] + 0.001 * np.arange(1, 301)
+    for tk in t_flood:
+        angle, r = rng.uniform(-math.pi, math.pi), rng.uniform(20.0, 60.0)
+        f.update(CarObservation(tk, [tk + r * math.cos(angle), r * math.sin(angle)], pos_sigma_m=0.05))
+    assert f.counters.reinitialised == 0 and f.counters.gated == 300
+    assert np.linalg.norm(f.estimate(t_flood[-1]).p_m - [t_flood[-1], 0.0]) < 0.1
+
+
+@pytest.mark.parametrize("model", ["cv", "ctrv"])
+def test_a_consistent_spoof_interleaved_with_the_real_car_never_takes_the_track(model):
+    # The spoofer sends a steady fake car 30 m away, 4 fixes per real one, for 10 s: every real
+    # fix is accepted and breaks the run of rejections.
+    f = CarFilter(CarFilterConfig(model=model))
+    t = np.arange(0.0, 12.0, 0.04)
+    for k, tk in enumerate(t):
+        real = np.array([1.0 * tk, 0.0])
+        if tk >= 2.0:
+            for j in range(1, 5):
+                ts = tk - 0.04 + 0.008 * j
+                f.update(CarObservation(ts, [1.0 * ts, 30.0], pos_sigma_m=0.05))
+        assert f.update(CarObservation(tk, real, pos_sigma_m=0.05))
+    assert f.counters.reinitialised == 0 and f.counters.gated == 4 * int(np.sum(t >= 2.0))
 
 
 def test_a_2_s_gap_makes_the_track_stale_then_lost_at_the_configured_times():

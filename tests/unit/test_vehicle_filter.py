@@ -201,3 +201,99 @@ def test_process_noise_is_the_exact_integral_of_the_tilt_jerk_and_acceleration_n
             g = F[:, col]
             Q += q * np.outer(g, g) * dt / n
     assert np.allclose(vehicle_process_noise(dt, cfg), Q, rtol=1e-5, atol=1e-14)
+
+
+# --- hostile input (issue 8): time jumps, implausible innovations, and how a real jump recovers
+
+
+def _at(t_s: float, s: np.ndarray, arrival_s: float | None = None, dp=(0.0, 0.0, 0.0)) -> VehicleObservation:
+    o = observation(t_s, s)
+    p = np.array(o.p_m) + dp
+    return VehicleObservation(t_s, p, o.v_m_s, o.theta_rad, o.dtheta_rad_s, o.phi_rad, o.dphi_rad_s,
+                              t_arrival_s=t_s if arrival_s is None else arrival_s)
+
+
+def _tracked(t_end: float = 2.0) -> tuple[VehicleFilter, np.ndarray]:
+    f = VehicleFilter(VehicleFilterConfig())
+    t = np.arange(0.0, t_end, 0.02)
+    for tk, s in zip(t, manoeuvre(t)):
+        assert f.update(_at(tk, s))
+    return f, t
+
+
+def test_a_flood_stamped_far_ahead_of_its_arrival_is_dropped_and_the_real_stream_goes_on():
+    f, t = _tracked()
+    t_end = t[-1]
+    # 300 finite frames stamped 1000 s ahead (time_boot_ms far ahead), at a wild position
+    for k in range(300):
+        arrival = t_end + 0.001 * (k + 1)
+        assert not f.update(_at(arrival + 1000.0, np.full(10, 1e6), arrival_s=arrival))
+    assert f.counters.time_jumps == 300 and f.last_measurement_t_s == t_end
+    # the real stream is neither out of order nor disturbed
+    t_more = t_end + 0.02 * np.arange(1, 50)
+    truth = manoeuvre(t_more)
+    assert all(f.update(_at(tk, s)) for tk, s in zip(t_more, truth))
+    assert np.linalg.norm(f.estimate(t_more[-1]).x[[IX, IY, IZ]] - truth[-1][[IX, IY, IZ]]) < 0.01
+
+
+def test_a_stamp_advancing_faster_than_its_arrivals_is_a_time_jump():
+    f, t = _tracked()
+    # stamped 2 s after the last one, but it arrived 0.02 s after it (no TIMESYNC check needed)
+    assert not f.update(_at(t[-1] + 2.0, manoeuvre(np.array([t[-1] + 2.0]))[0], arrival_s=t[-1] + 0.02))
+    assert f.counters.time_jumps == 1
+
+
+@pytest.mark.parametrize("dp", [(12.0, 0.0, 0.0), (0.0, -3.0, 0.0), (0.0, 0.0, 2.0)])
+def test_a_position_spoof_at_the_current_time_is_gated(dp):
+    f, t = _tracked()
+    t_next = t[-1] + 0.02
+    s = manoeuvre(np.array([t_next]))[0]
+    assert not f.update(_at(t_next, s, dp=dp))
+    assert f.counters.gated == 1
+    assert np.linalg.norm(f.estimate(t_next).x[[IX, IY, IZ]] - s[[IX, IY, IZ]]) < 0.01
+
+
+def test_a_spoof_flood_interleaved_with_the_real_stream_never_takes_the_estimate():
+    f, t = _tracked()
+    t_more = t[-1] + 0.02 * np.arange(1, 250)
+    truth = manoeuvre(t_more)
+    for tk, s in zip(t_more, truth):
+        for j in range(1, 4):  # three spoofs 12 m off between two real frames
+            ts = tk - 0.02 + 0.005 * j
+            f.update(_at(ts, manoeuvre(np.array([ts]))[0], dp=(12.0, 0.0, 0.0)))
+        assert f.update(_at(tk, s))
+    assert f.counters.gated == 3 * len(t_more) and f.counters.reinitialised == 0
+    assert np.linalg.norm(f.estimate(t_more[-1]).x[[IX, IY, IZ]] - truth[-1][[IX, IY, IZ]]) < 0.01
+
+
+def test_a_real_jump_is_taken_after_a_consistent_run_of_rejections():
+    # An EKF reset moves the reported track by 5 m for good: after reinit_after_rejections agreeing
+    # frames over reinit_min_span_s the filter follows it, and says so in its counters.
+    cfg = VehicleFilterConfig()
+    f, t = _tracked()
+    t_more = t[-1] + 0.02 * np.arange(1, 100)
+    results = [f.update(_at(tk, s, dp=(5.0, 0.0, 0.0))) for tk, s in zip(t_more, manoeuvre(t_more))]
+    first = results.index(True)
+    assert first >= cfg.reinit_after_rejections - 1
+    assert t_more[first] - t_more[0] == pytest.approx(cfg.reinit_min_span_s, abs=0.021)
+    assert all(results[first:])
+    assert f.counters.jump_reinits == 1 and f.counters.reinitialised == 1
+
+
+def test_a_scattered_flood_at_the_current_time_never_re_initialises():
+    f, t = _tracked()
+    rng = np.random.default_rng(1)
+    t0 = t[-1]
+    for k in range(300):
+        tk = t0 + 0.002 * (k + 1)
+        f.update(_at(tk, manoeuvre(np.array([tk]))[0], dp=rng.uniform(-50.0, 50.0, 3)))
+    assert f.counters.reinitialised == 0 and f.counters.gated >= 295  # a draw within the gate may pass
+    assert np.linalg.norm(f.estimate(t0 + 0.6).x[[IX, IY, IZ]] - manoeuvre(np.array([t0 + 0.6]))[0][[IX, IY, IZ]]) < 0.1  # 0.6 s of prediction
+
+
+@pytest.mark.parametrize("field", ["gate_position_m", "gate_velocity_m_s", "max_stamp_lead_s", "reinit_min_span_s"])
+def test_vehicle_gate_settings_must_be_positive(field):
+    with pytest.raises(EstimationError, match=field):
+        VehicleFilterConfig(**{field: 0.0})
+    with pytest.raises(EstimationError, match="reinit_after_rejections"):
+        VehicleFilterConfig(reinit_after_rejections=0)
