@@ -280,7 +280,9 @@ class App:
 
         The keys of `companion.operator.direct_status` (what ``chase status`` prints without a
         service) plus the service's own: ``mission``, ``in_control``, ``target_freshness``,
-        ``plan_solve_ms`` and the loop's counters. Unknown vectors are None, never NaN.
+        ``plan_solve_ms`` and the loop's counters, the failsafe's cause, and the setpoint gate's and
+        the filters' rejection counters (`companion.loop.ChaseLoop.safety_status`). Unknown vectors
+        are None, never NaN.
         """
         tel = self.loop.telemetry
         now = self.clock.now()
@@ -310,4 +312,6 @@ class App:
             "cycles": stats.cycles,
             "late_cycles": stats.late_cycles,
             "setpoints_sent": stats.setpoints_sent,
+            "failsafe_cause": self.mission.failsafe_cause,
+            **self.loop.safety_status(),
         }

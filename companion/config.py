@@ -39,6 +39,7 @@ from estimation.config import EstimationConfig
 from link.config import LinkConfig
 from link.ports import LinkConfigError
 from companion.planner_checks import EXTERNAL_CHECKS
+from companion.setpoint_gate import SafetyConfig
 from planner.config import PlannerConfig
 
 SIGTERM_ACTIONS = ("land", "hold", "handback")
@@ -88,8 +89,17 @@ class ChaseConfig:
     mission: MissionConfig = field(default_factory=MissionConfig)
     log: LogConfig = field(default_factory=LogConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def validate(self) -> None:
+        # The setpoint gate's altitude band must hold the chase's and the climb's heights.
+        s = self.safety
+        if not s.alt_min_m < self.planner.follow_height_m <= s.alt_max_m:
+            raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
+                             f"planner.follow_height_m ({self.planner.follow_height_m})")
+        if self.mission.safe_altitude_m > s.alt_max_m:
+            raise ValueError(f"safety.alt_max_m: must be >= mission.safe_altitude_m ({self.mission.safe_altitude_m}), "
+                             f"got {s.alt_max_m}")
         # The filter turns tilt into acceleration with its own g: it must be the planner's.
         if self.estimation.vehicle.g_m_s2 != self.planner.model.g_m_s2:
             raise ValueError(

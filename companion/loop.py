@@ -40,8 +40,9 @@ from companion.car_track import CarTrack
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
+from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate
 from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
-from estimation.types import EstimationError, VehicleObservation
+from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
@@ -92,6 +93,9 @@ class LoopStats:
     setpoints_sent: int
     setpoint_errors: int
     command_errors: int
+    gate_rejections: int = 0  # setpoints the gate refused (a safe hold went instead)
+    gate_clamped: int = 0  # setpoints sent with v or a clamped to the planner's limits
+    holds_not_sent: int = 0  # a rejected setpoint with no finite hold to send instead
 
 
 @dataclass(frozen=True)
@@ -141,14 +145,15 @@ def setpoint_periods(cfg: ChaseConfig) -> tuple[float, int]:
     return dt / per_plan, per_plan
 
 
-def feed_vehicle(vehicle: VehicleFilter, t_s: float, p_m, v_m_s, tilt) -> bool:
+def feed_vehicle(vehicle: VehicleFilter, t_s: float, p_m, v_m_s, tilt, t_arrival_s: float = math.nan) -> bool:
     """One position + velocity (ENU) with the tilt ``(theta, dtheta, phi, dphi)`` into the vehicle filter.
 
+    ``t_arrival_s`` (when it arrived, same clock) lets the filter reject stamps from the future.
     False when the observation is malformed or the filter does not take it.
     """
     try:
         obs = VehicleObservation(t_s=float(t_s), p_m=p_m, v_m_s=v_m_s, theta_rad=tilt[0], dtheta_rad_s=tilt[1],
-                                 phi_rad=tilt[2], dphi_rad_s=tilt[3])
+                                 phi_rad=tilt[2], dphi_rad_s=tilt[3], t_arrival_s=float(t_arrival_s))
     except EstimationError:
         return False
     return vehicle.update(obs)
@@ -159,6 +164,12 @@ def feed_car(track: CarTrack, mapper: CarClockMapper, obs: TargetObservation) ->
     # The car filter is planar: the car's altitude is not the chase's business.
     v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
     track.observe(mapper.stamp(obs), obs.position_enu_m[:2], v, obs.heading_rad)
+
+
+def takeover_event(tel: Telemetry) -> ms.Event:
+    """The mission event for a takeover the link reported, named by its cause (``takeover_cause``)."""
+    cause = tel.takeover_cause or "operator"
+    return ms.OperatorTookOver() if cause == "operator" else ms.AutopilotFailsafe(cause)
 
 
 def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: float) -> tuple[PlanResult, np.ndarray]:
@@ -200,7 +211,12 @@ class ChaseLoop:
         self.truth = truth
         self.planner = planner if planner is not None else Planner(cfg.planner)
         self.vehicle = VehicleFilter(cfg.estimation.vehicle)
-        self.car = CarTrack(cfg.estimation.car)
+        sf = cfg.safety
+        self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m)
+        self.gate = SetpointGate(GateLimits.from_config(sf, cfg.planner.mpc.limits, cfg.planner.model.mass_kg,
+                                                        cfg.planner.model.g_m_s2))
+        self._vehicle_jumps = 0
+        self._vehicle_stale = False
         self.car_clock = CarClockMapper()
         self.period_s, self.per_plan = setpoint_periods(cfg)
         self.plan: PlanResult | None = None
@@ -212,7 +228,8 @@ class ChaseLoop:
         self._k = 0
         self._next_s: float | None = None
         self._vehicle_t_s = math.nan
-        self._c = dict(cycles=0, plans=0, late_cycles=0, setpoints_sent=0, setpoint_errors=0, command_errors=0)
+        self._c = dict(cycles=0, plans=0, late_cycles=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
+                       holds_not_sent=0)
         self._max_late_s = 0.0
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
@@ -220,7 +237,8 @@ class ChaseLoop:
     # ------------------------------------------------------------------ schedule
     @property
     def stats(self) -> LoopStats:
-        return LoopStats(max_lateness_s=self._max_late_s, **self._c)
+        return LoopStats(max_lateness_s=self._max_late_s, gate_rejections=self.gate.rejections,
+                         gate_clamped=sum(self.gate.clamped.values()), **self._c)
 
     def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
         """Cycle at the fixed rate until ``until()`` is true or ``duration_s`` (s) have passed."""
@@ -285,12 +303,24 @@ class ChaseLoop:
         t = tel.t_position_sender_s if math.isfinite(tel.t_position_sender_s) else tel.t_position_s
         if not math.isfinite(t) or t == self._vehicle_t_s:
             return
-        if feed_vehicle(self.vehicle, t, tel.position_enu_m, tel.velocity_enu_m_s, tel.tilt):
-            self._vehicle_t_s = t
+        # Whatever the filter decides, this stamp has been judged: not again next cycle.
+        self._vehicle_t_s = t
+        feed_vehicle(self.vehicle, t, tel.position_enu_m, tel.velocity_enu_m_s, tel.tilt, tel.t_position_s)
 
     def _feed_car(self, obs: TargetObservation) -> None:
         self.last_target = obs
         feed_car(self.car, self.car_clock, obs)
+
+    def _jump_events(self, now: float) -> None:
+        """A vehicle estimate or a car track that restarted far away: hold before chasing on (issue 8)."""
+        jumps = self.vehicle.counters.jump_reinits
+        vehicle_jumped = jumps > self._vehicle_jumps
+        self._vehicle_jumps = jumps
+        car_jumped = self.car.reacquired
+        self.car.reacquired = False
+        if (vehicle_jumped or car_jumped) and self.mission.state in ms.LADDER_STATES:
+            _log.warning("%s jumped: safe hold", "the vehicle estimate" if vehicle_jumped else "the car track")
+            self.handle(ms.TargetReacquired(), now)
 
     def healthy_cycle(self) -> bool:
         """The last cycle heard the autopilot within `LINK_TIMEOUT_S` (what WATCHDOG=1 vouches for)."""
@@ -321,9 +351,10 @@ class ChaseLoop:
         # The link's flag stays up until we take control again; it only means something while we
         # command (else a flight after an earlier takeover would start in failsafe).
         if tel.operator_took_over and ms.streams_setpoints(s):
-            self.handle(ms.OperatorTookOver(), now)
-        low = math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT
-        if tel.autopilot_failsafe or low:
+            self.handle(takeover_event(tel), now)
+        if tel.autopilot_failsafe:
+            self.handle(ms.AutopilotFailsafe("autopilot_failsafe"), now)
+        if math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT:
             self.handle(ms.BatteryLow(), now)
         if tel.armed:
             self.handle(ms.Armed(), now)
@@ -333,15 +364,31 @@ class ChaseLoop:
                 self.handle(ms.Landed(), now)
         else:
             self.handle(ms.Disarmed(), now)
+        self._jump_events(now)
         self.handle(ms.Tick(self.target_age_s(now), self.mission.time_in_state_s(now)), now)
+        if self.mission.state is MissionState.SAFE_HOLD and self._may_resume(now):
+            self.handle(ms.ResumeChase(), now)
+
+    def _may_resume(self, now: float) -> bool:
+        """``safe_hold`` may end: held ``safety.safe_hold_s``, target fresh, vehicle estimate fresh."""
+        return (self.mission.time_in_state_s(now) >= self.cfg.safety.safe_hold_s - 1e-9
+                and self.target_age_s(now) <= self.cfg.mission.coast_s and self._vehicle_fresh(now))
+
+    def _vehicle_fresh(self, now: float) -> bool:
+        return self.vehicle.ready and self.vehicle.estimate(now).freshness is Freshness.FRESH
 
     def _entered(self, old: MissionState, new: MissionState, now: float) -> None:
         S = MissionState
-        chase_start = new is S.CHASING and old in (S.AIRBORNE, S.LANDING, S.RETURNING)
+        chase_start = new is S.CHASING and old in (S.AIRBORNE, S.LANDING, S.RETURNING, S.SAFE_HOLD)
         if new in (S.HOLDING, S.CLIMBING) or chase_start:
             self._latch_hold(new)
+        if new is S.SAFE_HOLD:
+            self._latch_safe_hold(now)
         if chase_start:
             self.plan = None  # never stream a plan from before the pause
+        if new is S.CHASING and old is S.SAFE_HOLD and self.car.ready:
+            # After a safe hold the car is approached at bounded speed, never sprinted to.
+            self.car.start_approach(now, self.hold_point_m)
         if new is S.LANDING:
             self._command("land", self.autopilot.land)
         elif new is S.RETURNING:
@@ -349,15 +396,39 @@ class ChaseLoop:
         elif new is S.FAILSAFE:
             self.plan = None
             self.autopilot.stop_offboard()
-            _log.warning("failsafe (%s): the companion stops commanding; the autopilot is in charge", old.value)
+            _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
+                         old.value, self.mission.failsafe_cause or "?")
+
+    def _latch_safe_hold(self, now: float) -> None:
+        """``safe_hold``'s point: the gate's last good setpoint, clamped into the fence."""
+        home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
+        fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
+        hold = self.gate.safe_hold(now, fallback, home, self.hold_yaw_rad)
+        if hold is not None:
+            self.hold_point_m = hold.p_m
+        self.plan = None
+
+    def _vehicle_position(self, now: float) -> np.ndarray:
+        """The gated vehicle estimate's position when fresh, else the last setpoint sent, else the
+        raw telemetry's (ENU, m)."""
+        if self._vehicle_fresh(now):
+            x = self.vehicle.estimate(now).x
+            return np.array([x[0], x[4], x[8]])
+        if self.gate.last_sent is not None:
+            return self.gate.last_sent.p_m.copy()
+        tel = self.telemetry
+        return np.array(tel.position_enu_m, dtype=float) if tel is not None else np.full(3, math.nan)
 
     def _latch_hold(self, state: MissionState) -> None:
         tel = self.telemetry
-        p = tel.position_enu_m if tel is not None else np.full(3, math.nan)
+        # The filter's estimate, not the raw telemetry: a spoofed LOCAL_POSITION_NED is gated there.
+        p = self._vehicle_position(self.clock.now())
         if not np.all(np.isfinite(p)):
             p = self.hold_point_m if self.hold_point_m is not None else np.zeros(3)
         p = np.array(p, dtype=float)
         if state is MissionState.CLIMBING:
+            if self.hold_point_m is not None and np.all(np.isfinite(self.hold_point_m)):
+                p[:2] = self.hold_point_m[:2]  # straight up from where the hold was
             home_z = tel.home_enu_m[2] if tel is not None and math.isfinite(tel.home_enu_m[2]) else 0.0
             p[2] = max(p[2], home_z + self.cfg.mission.safe_altitude_m)  # never descends to it
         self.hold_point_m = p
@@ -377,6 +448,15 @@ class ChaseLoop:
     def _plan(self, now: float) -> None:
         if not (self.car.ready and self.vehicle.ready):
             return
+        if not self._vehicle_fresh(now):
+            # No plan from a stale X0 (telemetry gone, or every frame gated): hold the last good setpoint.
+            if not self._vehicle_stale:
+                self._vehicle_stale = True
+                _log.warning("vehicle estimate not fresh at t=%.2f s: holding the last good setpoint", now)
+                self._latch_safe_hold(now)
+            self.plan = None
+            return
+        self._vehicle_stale = False
         self.plan, _ = plan_step(self.planner, self.car, self.vehicle, now)
         self._c["plans"] += 1
 
@@ -407,18 +487,63 @@ class ChaseLoop:
             return
         if self.hold_point_m is None:
             self._latch_hold(self.mission.state)
-        self.last_sample = PlanSample(now, self.hold_point_m.copy(), np.zeros(3), np.zeros(3))
-        self._send(self.hold_point_m, np.zeros(3), None, yaw)
+        p, v = self.hold_point_m.copy(), np.zeros(3)
+        last = self.gate.last_sent
+        if kind is SetpointKind.CLIMB and last is not None:
+            # The climb is a ramp at the planner's vertical speed limit, not a jump the gate refuses.
+            vz = self.cfg.planner.mpc.limits.v_z_max_m_s
+            dz = p[2] - last.p_m[2]
+            step = vz * max(now - last.t_s, 0.0)
+            if abs(dz) > step:
+                p[2] = last.p_m[2] + math.copysign(step, dz)
+                v[2] = math.copysign(vz, dz)
+        self.last_sample = PlanSample(now, p.copy(), v.copy(), np.zeros(3))
+        self._send(p, v, None, yaw)
 
     def _send(self, p, v, a, yaw) -> None:
+        """Gate the setpoint (`companion.setpoint_gate`) and send it, or the gate's safe hold instead."""
+        now = self.clock.now()
+        home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
+        verdict = self.gate.check(Setpoint(now, p, v, a, yaw), home)
+        sp = verdict.setpoint
+        if sp is None:
+            sp = self.gate.safe_hold(now, self.hold_point_m if self.hold_point_m is not None else p, home, yaw)
+            if sp is None:
+                self._c["holds_not_sent"] += 1
+                return
+            self.last_sample = PlanSample(now, sp.p_m.copy(), np.zeros(3), np.zeros(3))
+        self._send_checked(sp, accepted=verdict.ok)
+        if not verdict.ok and self.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
+            if self.mission.state in ms.LADDER_STATES:
+                self.handle(ms.SetpointsRejected(), now)
+
+    def _send_checked(self, sp: Setpoint, accepted: bool) -> None:
         try:
-            self.autopilot.send_setpoint(position_enu_m=p, velocity_enu_m_s=v, accel_enu_m_s2=a, yaw_rad=yaw)
+            self.autopilot.send_setpoint(position_enu_m=sp.p_m, velocity_enu_m_s=sp.v_m_s, accel_enu_m_s2=sp.a_m_s2,
+                                         yaw_rad=sp.yaw_rad)
             self._c["setpoints_sent"] += 1
+            self.gate.sent(sp, accepted)
         except OperatorTookOverError:
-            self.handle(ms.OperatorTookOver())
+            tel = self.autopilot.telemetry()
+            self.handle(takeover_event(tel))
         except LinkError as exc:
             self._c["setpoint_errors"] += 1
             _log.warning("setpoint not sent: %s", exc)
+
+    def safety_status(self) -> dict:
+        """The gate's and the filters' rejection counters, for ``chase status`` (`companion.app.App.status`)."""
+        vc, cc = self.vehicle.counters, self.car.filter.counters
+        out = self.gate.status()
+        out.update(
+            safe_hold=self.mission.state is MissionState.SAFE_HOLD,
+            approach=self.car.approach is not None,
+            car_reacquisitions=self.car.reacquisitions,
+            vehicle_rejected={"time_jumps": vc.time_jumps, "gated": vc.gated, "out_of_order": vc.out_of_order,
+                              "invalid": vc.invalid, "jump_reinits": vc.jump_reinits},
+            car_rejected={"gated": cc.gated, "out_of_order": cc.out_of_order, "invalid": cc.invalid,
+                          "jump_reinits": cc.jump_reinits},
+        )
+        return out
 
     # ------------------------------------------------------------------ log
     def row(self, now: float) -> dict:

@@ -23,6 +23,16 @@ companion streams in each state. Rules that are easy to get wrong, stated once:
   its hold mode), so a returning target does not restart a chase the operator paused.
   ``holding`` is the ladder's rung, where the companion itself holds position waiting for the
   target.
+- **``safe_hold`` is the safety net's hold** (issue 8). `SetpointsRejected` (the setpoint gate
+  refused the stream for ``safety.reject_hold_s``) and `TargetReacquired` (the car track
+  restarted far from its last estimate) move a ladder state there; the companion holds the last
+  good setpoint. Only the loop's `ResumeChase` (after ``safety.safe_hold_s``, with a fresh
+  target) returns to ``chasing``, and then through a speed-bounded approach
+  (`companion.car_track`), never a sprint; a target lost for ``hold_s`` meanwhile joins the
+  ladder at ``holding``, and ``land_s`` in ``safe_hold`` ends in the last step.
+- **A failsafe names its cause** (`failsafe_cause`, kept in `Mission.failsafe_cause`):
+  ``operator`` (a mode change by RC/GCS), ``offboard_loss`` (the autopilot's own offboard-loss
+  failsafe), ``autopilot_failsafe`` (another failsafe it reported), ``battery_low``, ``link_lost``.
 """
 
 from __future__ import annotations
@@ -47,6 +57,7 @@ class MissionState(str, enum.Enum):
     COASTING = "coasting"  # target stale: follow the prediction
     HOLDING = "holding"  # prediction too old: hold position
     CLIMBING = "climbing"  # held too long: climb to the safe altitude
+    SAFE_HOLD = "safe_hold"  # the setpoint gate refused the chase, or the target re-appeared far away: hold
     LANDING = "landing"  # last step "land": the autopilot lands
     RETURNING = "returning"  # last step "return": the autopilot returns to launch
     FAILSAFE = "failsafe"  # operator, link or battery: command nothing
@@ -144,8 +155,35 @@ class OperatorTookOver:
 
 
 @dataclass(frozen=True)
+class AutopilotFailsafe:
+    """The autopilot's own failsafe took the vehicle: ``cause`` names why.
+
+    ``offboard_loss``: it left offboard/GUIDED because our setpoints stopped reaching it (PX4
+    COM_OF_LOSS_T); ``autopilot_failsafe``: any other failsafe it reported (HEARTBEAT
+    system_status CRITICAL/EMERGENCY, a "failsafe" STATUSTEXT).
+    """
+
+    cause: str = "autopilot_failsafe"
+
+
+@dataclass(frozen=True)
 class BatteryLow:
     """The autopilot reports a low battery (its own failsafe will act)."""
+
+
+@dataclass(frozen=True)
+class SetpointsRejected:
+    """The setpoint gate refused every setpoint for ``safety.reject_hold_s``: hold, stop chasing."""
+
+
+@dataclass(frozen=True)
+class TargetReacquired:
+    """The car track restarted far from its last estimate (a jump): hold before approaching."""
+
+
+@dataclass(frozen=True)
+class ResumeChase:
+    """``safe_hold`` is over (held ``safety.safe_hold_s``, target fresh, gate clear): chase again."""
 
 
 @dataclass(frozen=True)
@@ -168,13 +206,17 @@ class Tick:
 
 Event = Union[
     LinkUp, LinkLost, Armed, Disarmed, Airborne, Landed, ChaseRequested, HoldRequested,
-    LandRequested, ReturnRequested, OperatorTookOver, BatteryLow, Tick,
+    LandRequested, ReturnRequested, OperatorTookOver, AutopilotFailsafe, BatteryLow, SetpointsRejected,
+    TargetReacquired, ResumeChase, Tick,
 ]
+
+# The name a failsafe is reported under (mission log line, ``chase status``'s failsafe_cause).
+FAILSAFE_CAUSES = ("operator", "offboard_loss", "autopilot_failsafe", "battery_low", "link_lost")
 
 S = MissionState
 # Armed, so the operator, the link and the battery can send us to failsafe.
 ARMED_STATES = frozenset(
-    {S.ARMED, S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.LANDING, S.RETURNING}
+    {S.ARMED, S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.LANDING, S.RETURNING}
 )
 IN_AIR_STATES = ARMED_STATES - {S.ARMED}
 LADDER_STATES = (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING)
@@ -184,6 +226,7 @@ _SETPOINTS = {
     S.COASTING: SetpointKind.PREDICTION,
     S.HOLDING: SetpointKind.HOLD,
     S.CLIMBING: SetpointKind.CLIMB,
+    S.SAFE_HOLD: SetpointKind.HOLD,
 }
 
 
@@ -212,6 +255,24 @@ def _ladder(state: MissionState, tick: Tick, cfg: MissionConfig) -> MissionState
     return state
 
 
+def tick_lost(tick: Tick, after_s: float) -> bool:
+    """The tick's target is older than ``after_s`` (s)."""
+    return tick.target_age_s > after_s
+
+
+def failsafe_cause(event: Event) -> str | None:
+    """The `FAILSAFE_CAUSES` name of an event that sends an armed mission to failsafe, else None."""
+    if isinstance(event, OperatorTookOver):
+        return "operator"
+    if isinstance(event, AutopilotFailsafe):
+        return event.cause
+    if isinstance(event, BatteryLow):
+        return "battery_low"
+    if isinstance(event, LinkLost):
+        return "link_lost"
+    return None
+
+
 def transition(state: MissionState, event: Event, cfg: MissionConfig) -> MissionState:
     """The mission's next state: pure, total (an event that does not apply changes nothing).
 
@@ -228,7 +289,7 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
         The new state; ``state`` itself when ``event`` means nothing there.
     """
     state = MissionState(state)
-    if isinstance(event, (OperatorTookOver, BatteryLow)):
+    if isinstance(event, (OperatorTookOver, AutopilotFailsafe, BatteryLow)):
         return S.FAILSAFE if state in ARMED_STATES else state
     if isinstance(event, LinkLost):
         if state is S.CONNECTED:
@@ -256,7 +317,18 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
         return S.LANDING
     if isinstance(event, ReturnRequested):
         return S.RETURNING
+    if isinstance(event, (SetpointsRejected, TargetReacquired)):
+        return S.SAFE_HOLD if state in LADDER_STATES else state
+    if isinstance(event, ResumeChase):
+        return S.CHASING if state is S.SAFE_HOLD else state
     if isinstance(event, Tick):
+        if state is S.SAFE_HOLD:
+            # Not resumed: a target gone for hold_s joins the loss ladder; land_s in it ends it.
+            if tick_lost(event, cfg.hold_s):
+                return S.HOLDING
+            if event.time_in_state_s >= cfg.land_s - 1e-9:
+                return S.LANDING if cfg.last_step == "land" else S.RETURNING
+            return state
         return _ladder(state, event, cfg) if state in LADDER_STATES else state
     raise TypeError(f"not a mission event: {event!r}")
 
@@ -271,6 +343,7 @@ class Mission:
         self.cfg = cfg
         self.state = MissionState(state)
         self.entered_s = t_s
+        self.failsafe_cause: str | None = None  # why the mission is in failsafe (FAILSAFE_CAUSES)
 
     def time_in_state_s(self, t_s: float) -> float:
         return max(0.0, t_s - self.entered_s)
@@ -279,7 +352,11 @@ class Mission:
         """Apply ``event`` at time ``t_s``; returns the (possibly unchanged) state."""
         new = transition(self.state, event, self.cfg)
         if new is not self.state:
-            _log.info("mission: %s -> %s on %s", self.state.value, new.value, type(event).__name__)
+            cause = failsafe_cause(event) if new is S.FAILSAFE else None
+            self.failsafe_cause = cause
+            why = f" ({cause})" if cause else ""
+            log = _log.warning if new in (S.FAILSAFE, S.SAFE_HOLD) else _log.info
+            log("mission: %s -> %s on %s%s", self.state.value, new.value, type(event).__name__, why)
             self.state = new
             self.entered_s = t_s
         return new

@@ -47,3 +47,8 @@ log:
 service:
   watchdog: true           # WATCHDOG=1 each healthy cycle (the unit sets WatchdogSec=2)
   on_sigterm: land         # land | hold | handback when the service is stopped in the air
+
+safety:                    # the last gate before every setpoint (docs/config.md "safety")
+  fence_radius_m: 300.0    # the field's radius around home
+  alt_min_m: 2.0           # below z_min_m's chase height, above the ground
+  alt_max_m: 60.0          # the site's ceiling

@@ -71,6 +71,12 @@ MAV_RESULT_UNSUPPORTED = C("MAV_RESULT_UNSUPPORTED")
 MAV_RESULT_FAILED = C("MAV_RESULT_FAILED")
 _FAILSAFE_STATES = frozenset((C("MAV_STATE_CRITICAL"), C("MAV_STATE_EMERGENCY")))
 FORCE_DISARM_MAGIC = 21196.0
+# Takeover cause (Telemetry.takeover_cause): a mode change under us is the autopilot's failsafe
+# when its HEARTBEAT says CRITICAL/EMERGENCY or a STATUSTEXT about a failsafe came within
+# FAILSAFE_TEXT_WINDOW_S of it; "offboard_loss" when that text names offboard (PX4 "offboard
+# signal lost"), or our last setpoint went out more than OFFBOARD_QUIET_S before it.
+FAILSAFE_TEXT_WINDOW_S = 2.0
+OFFBOARD_QUIET_S = 0.5
 # Heartbeats of these types are never the autopilot.
 _NOT_AUTOPILOT_TYPES = frozenset(
     C(n) for n in ("MAV_TYPE_GCS", "MAV_TYPE_ONBOARD_CONTROLLER", "MAV_TYPE_GIMBAL", "MAV_TYPE_ADSB", "MAV_TYPE_CAMERA")
@@ -147,6 +153,10 @@ class MavlinkAutopilot:
         self._next_timesync_s = -math.inf
         self.in_control = False
         self.operator_took_over = False
+        self.takeover_cause = ""  # "", operator, offboard_loss, autopilot_failsafe
+        self._t_takeover_s = -math.inf
+        self._t_setpoint_s = -math.inf
+        self._failsafe_text: tuple[float, str] | None = None  # (arrival, lowercase text)
         self._expected_mode: str | None = None
         self._keepalive: np.ndarray | None = None
         self._next_keepalive_s = -math.inf
@@ -193,6 +203,12 @@ class MavlinkAutopilot:
         elif isinstance(d, M.StatusText):
             self.status_texts.append(d)
             _log.info("autopilot: %s", d.text)
+            if "failsafe" in d.text.lower():
+                self._failsafe_text = (t, d.text.lower())
+                # The text may follow the mode change's heartbeat: correct the cause then.
+                if self.takeover_cause == "operator" and t - self._t_takeover_s <= FAILSAFE_TEXT_WINDOW_S:
+                    self.takeover_cause = self._failsafe_cause(t, from_text=True)
+                    _log.warning("the takeover was the autopilot's failsafe (%s)", self.takeover_cause)
 
     def _on_heartbeat(self, hb: M.Heartbeat) -> None:
         if self.ap_id is None:
@@ -223,7 +239,23 @@ class MavlinkAutopilot:
             self.in_control = False
             self.operator_took_over = True
             self._keepalive = None
-            _log.warning("mode changed to %s by someone else while we were in control: stopping", mode)
+            t = self.clock.now()
+            self._t_takeover_s = t
+            text = self._failsafe_text
+            recent_text = text is not None and t - text[0] <= FAILSAFE_TEXT_WINDOW_S
+            if hb.system_status in _FAILSAFE_STATES or recent_text:
+                self.takeover_cause = self._failsafe_cause(t, from_text=recent_text)
+                _log.warning("autopilot failsafe (%s): mode %s while we were in control: stopping",
+                             self.takeover_cause, mode)
+            else:
+                self.takeover_cause = "operator"
+                _log.warning("mode changed to %s by the operator (RC/GCS) while we were in control: stopping", mode)
+
+    def _failsafe_cause(self, now_s: float, from_text: bool) -> str:
+        text = self._failsafe_text[1] if from_text and self._failsafe_text is not None else ""
+        if "offboard" in text or now_s - self._t_setpoint_s > OFFBOARD_QUIET_S:
+            return "offboard_loss"
+        return "autopilot_failsafe"
 
     # ------------------------------------------------------------------ periodic traffic
     def poll(self) -> None:
@@ -421,6 +453,7 @@ class MavlinkAutopilot:
         if not self._position_fresh():
             raise NotReady("offboard needs a valid local position")
         self.operator_took_over = False
+        self.takeover_cause = ""
         if self.flavour is Flavour.PX4:
             self._keepalive = self._pos.position_enu_m.copy()
             end = self.clock.now() + self.config.offboard_prestream_s
@@ -455,6 +488,7 @@ class MavlinkAutopilot:
             raise OperatorTookOver(f"mode is {self.mode}: the operator took over, not sending setpoints")
         self._require_autopilot()
         self._send_setpoint_raw(p, v, a, yaw, yaw_rate)
+        self._t_setpoint_s = self.clock.now()
 
     def _send_setpoint_raw(self, p, v, a, yaw, yaw_rate) -> None:
         mask = setpoint_type_mask(p is not None, v is not None, a is not None, yaw is not None, yaw_rate is not None)
@@ -491,7 +525,7 @@ class MavlinkAutopilot:
         return Telemetry(
             t_s=now, connected=self.ap_id is not None, flavour=self.flavour, armed=self.armed, mode=self.mode,
             landed_state=self._landed, in_control=self.in_control, operator_took_over=self.operator_took_over,
-            battery_voltage_v=self._battery[0], battery_remaining_pct=self._battery[1],
+            takeover_cause=self.takeover_cause, battery_voltage_v=self._battery[0], battery_remaining_pct=self._battery[1],
             link_latency_s=self.timesync.latency_s, **kw,
         )
 

@@ -144,7 +144,10 @@ class Telemetry:
     arrival times on the injected clock; ``t_position_sender_s`` is when the autopilot says
     the position was valid, mapped to our clock by TIMESYNC (NaN until synced);
     ``t_heartbeat_s`` the last autopilot HEARTBEAT (link-loss detection);
-    ``autopilot_failsafe`` is HEARTBEAT.system_status CRITICAL/EMERGENCY;
+    ``autopilot_failsafe`` is HEARTBEAT.system_status CRITICAL/EMERGENCY; ``takeover_cause``
+    says why ``operator_took_over`` is set: ``operator`` (RC/GCS mode change),
+    ``offboard_loss`` (the autopilot's offboard-loss failsafe), ``autopilot_failsafe`` (another
+    failsafe it reported), "" when the adapter cannot tell (read as ``operator``);
     ``home_enu_m`` is HOME_POSITION in the local frame.
     """
 
@@ -174,6 +177,7 @@ class Telemetry:
     t_heartbeat_s: float = math.nan
     t_position_sender_s: float = math.nan
     autopilot_failsafe: bool = False
+    takeover_cause: str = ""
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,11 @@ import pytest
 from companion.mission import (
     Airborne,
     Armed,
+    AutopilotFailsafe,
     BatteryLow,
+    ResumeChase,
+    SetpointsRejected,
+    TargetReacquired,
     ChaseRequested,
     Disarmed,
     HoldRequested,
@@ -53,6 +57,10 @@ EVENTS = {
     "return_requested": ReturnRequested(),
     "operator_took_over": OperatorTookOver(),
     "battery_low": BatteryLow(),
+    "offboard_loss": AutopilotFailsafe("offboard_loss"),
+    "setpoints_rejected": SetpointsRejected(),
+    "target_reacquired": TargetReacquired(),
+    "resume_chase": ResumeChase(),
     "tick_fresh": FRESH,
     "tick_stale": STALE,
     "tick_old": OLD,
@@ -60,7 +68,7 @@ EVENTS = {
     "tick_gone": GONE,
 }
 
-IN_AIR = (S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.LANDING, S.RETURNING)
+IN_AIR = (S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.LANDING, S.RETURNING)
 ARMED_ALL = (S.ARMED,) + IN_AIR
 
 # Every transition that changes the state. Any (state, event) pair not listed must leave the
@@ -94,12 +102,24 @@ CHANGES: dict[tuple[MissionState, str], MissionState] = {
     (S.RETURNING, "chase_requested"): S.CHASING,
     (S.LANDING, "return_requested"): S.RETURNING,
     (S.RETURNING, "land_requested"): S.LANDING,
+    # safe_hold (issue 8): the gate or a far re-acquisition sends the ladder there; only the
+    # loop's ResumeChase returns to the chase; a target gone for hold_s joins the ladder, and
+    # land_s in it (these ticks say 100 s) ends in the last step
+    (S.SAFE_HOLD, "resume_chase"): S.CHASING,
+    (S.SAFE_HOLD, "tick_old"): S.HOLDING,
+    (S.SAFE_HOLD, "tick_very_old"): S.HOLDING,
+    (S.SAFE_HOLD, "tick_gone"): S.HOLDING,
+    (S.SAFE_HOLD, "tick_fresh"): S.LANDING,
+    (S.SAFE_HOLD, "tick_stale"): S.LANDING,
 }
+for _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING):
+    CHANGES[(_s, "setpoints_rejected")] = S.SAFE_HOLD
+    CHANGES[(_s, "target_reacquired")] = S.SAFE_HOLD
 for _s in IN_AIR:
     CHANGES[(_s, "landed")] = S.ARMED
     if _s is not S.AIRBORNE:
         CHANGES[(_s, "hold_requested")] = S.AIRBORNE
-    if _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING):
+    if _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD):
         CHANGES[(_s, "land_requested")] = S.LANDING
         CHANGES[(_s, "return_requested")] = S.RETURNING
 for _s in ARMED_ALL:
@@ -107,6 +127,7 @@ for _s in ARMED_ALL:
     # the operator always wins; link and battery hand over to the autopilot's failsafe
     CHANGES[(_s, "operator_took_over")] = S.FAILSAFE
     CHANGES[(_s, "battery_low")] = S.FAILSAFE
+    CHANGES[(_s, "offboard_loss")] = S.FAILSAFE
     CHANGES[(_s, "link_lost")] = S.FAILSAFE
 
 PAIRS = [(state, name) for state in MissionState for name in EVENTS]
@@ -271,3 +292,28 @@ def test_mission_config_validation_rejects_an_unordered_or_unknown_ladder(kwargs
 def test_the_default_mission_config_is_valid_and_has_the_design_thresholds():
     CFG.validate()
     assert (CFG.coast_s, CFG.hold_s, CFG.climb_s, CFG.land_s) == (1.0, 3.0, 10.0, 30.0)
+
+
+def test_safe_hold_resumes_only_on_the_loops_request_and_streams_a_hold():
+    assert setpoint_kind(S.SAFE_HOLD) is SetpointKind.HOLD and streams_setpoints(S.SAFE_HOLD)
+    held = Tick(target_age_s=0.1, time_in_state_s=5.0)  # fresh target, 5 s in safe_hold
+    assert transition(S.SAFE_HOLD, held, CFG) is S.SAFE_HOLD  # a fresh target alone does not end it
+    assert transition(S.SAFE_HOLD, ResumeChase(), CFG) is S.CHASING
+    assert transition(S.CHASING, ResumeChase(), CFG) is S.CHASING
+
+
+@pytest.mark.parametrize("event, cause", [
+    (OperatorTookOver(), "operator"),
+    (AutopilotFailsafe("offboard_loss"), "offboard_loss"),
+    (AutopilotFailsafe(), "autopilot_failsafe"),
+    (BatteryLow(), "battery_low"),
+    (LinkLost(), "link_lost"),
+])
+def test_a_failsafe_names_its_cause_and_the_log_line_says_it(event, cause, caplog):
+    m = Mission(CFG, 0.0, S.CHASING)
+    with caplog.at_level("INFO", logger="companion"):
+        m.handle(event, 1.0)
+    assert m.state is S.FAILSAFE and m.failsafe_cause == cause
+    assert f"chasing -> failsafe on {type(event).__name__} ({cause})" in caplog.text
+    m.handle(Disarmed(), 2.0)
+    assert m.failsafe_cause is None

@@ -1,0 +1,264 @@
+"""The last gate before every setpoint goes to the autopilot (DESIGN.md §4 "Safety"; issue 8).
+
+Every setpoint the loop streams (MPC samples, the hold and climb points) passes `check_setpoint`
+right before `link.ports.Autopilot.send_setpoint`. The gate knows nothing of how the setpoint
+was made; it only knows the vehicle's physical envelope and the geofence:
+
+- **finite**: every field a number;
+- **fence**: horizontally within ``safety.fence_radius_m`` of home, and between
+  ``safety.alt_min_m`` and ``safety.alt_max_m`` above home (a cylinder; home is
+  HOME_POSITION, the local origin until it is known);
+- **limits**: velocity and acceleration within the planner's own boxes
+  (``planner.mpc.limits``: ``|vx|, |vy| <= v_xy_max_m_s``, ``|vz| <= v_z_max_m_s``,
+  ``|ax|, |ay| <= g*tilt_max_rad``, ``az`` inside the thrust range);
+- **step**: per axis, the position moved at most ``v_max * (1 + limit_tolerance) * dt +
+  step_margin_m`` from the previous setpoint sent ``dt`` seconds earlier, so a fast chase at
+  the planner's top speed always passes and a jump of the estimate or the target never does.
+
+**Clamped vs rejected.** A velocity or acceleration above its limit by at most
+``limit_tolerance`` (a fraction) is the MPC's soft constraints and the plan's interpolation at
+work, not a fault: it is *clamped* to the limit, sent, and counted (``clamped``). Anything else
+that fails (non-finite, outside the fence, a limit exceeded by more than the tolerance, a step
+too large) is *rejected*: never sent. The loop then sends the gate's `safe_hold` instead (the
+last good setpoint's position clamped into the fence, zero velocity) and counts the reason;
+each reason is logged once (and the count in ``chase status``). A rejection streak of
+``reject_hold_s`` sends the mission to ``safe_hold`` (`companion.mission`).
+
+`check_setpoint` is pure; `SetpointGate` holds the previous setpoint and the counters.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_log = logging.getLogger("companion")
+
+REASONS = ("non_finite", "fence", "altitude", "velocity", "acceleration", "step")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The geofence and the step bound of the setpoint gate (section ``safety``).
+
+    The velocity and acceleration limits are the planner's (``planner.mpc.limits``): one source.
+    """
+
+    fence_radius_m: float = 500.0  # horizontal distance from home
+    alt_min_m: float = 1.0  # lowest setpoint above home
+    alt_max_m: float = 120.0  # highest setpoint above home
+    limit_tolerance: float = 0.2  # above a v/a limit by at most this fraction: clamped; beyond: rejected
+    step_margin_m: float = 1.0  # allowed step beyond top speed x time since the previous setpoint
+    reject_hold_s: float = 0.5  # a rejection streak this long: mission safe_hold
+    safe_hold_s: float = 2.0  # least time in safe_hold before the chase may resume
+    reacquire_distance_m: float = 5.0  # a car track restarting this far from its old estimate: re-acquisition
+    approach_speed_m_s: float = 3.0  # after a re-acquisition: closing speed on top of the car's velocity
+    approach_done_m: float = 0.5  # the approach ends this close to the car
+
+    def validate(self) -> None:
+        for name in ("fence_radius_m", "alt_max_m", "step_margin_m", "reject_hold_s", "safe_hold_s",
+                     "reacquire_distance_m", "approach_speed_m_s", "approach_done_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
+        if not (math.isfinite(self.alt_min_m) and 0.0 <= self.alt_min_m < self.alt_max_m):
+            raise ValueError(f"alt_min_m: must be >= 0 and below alt_max_m ({self.alt_max_m}), got {self.alt_min_m!r}")
+        if not (math.isfinite(self.limit_tolerance) and 0.0 <= self.limit_tolerance <= 1.0):
+            raise ValueError(f"limit_tolerance: must be in [0, 1], got {self.limit_tolerance!r}")
+        if self.approach_done_m >= self.reacquire_distance_m:
+            raise ValueError(f"approach_done_m: must be below reacquire_distance_m ({self.reacquire_distance_m}), "
+                             f"got {self.approach_done_m}")
+
+
+@dataclass(frozen=True)
+class GateLimits:
+    """Everything `check_setpoint` compares against (local ENU, SI)."""
+
+    fence_radius_m: float
+    alt_min_m: float
+    alt_max_m: float
+    v_xy_max_m_s: float
+    v_z_max_m_s: float
+    a_xy_max_m_s2: float
+    a_z_min_m_s2: float
+    a_z_max_m_s2: float
+    tolerance: float
+    step_margin_m: float
+
+    @classmethod
+    def from_config(cls, safety: SafetyConfig, limits, mass_kg: float, g_m_s2: float) -> "GateLimits":
+        """From ``safety`` and the planner's `planner.config.LimitsConfig` (``limits``)."""
+        del mass_kg  # the thrust bounds are ratios of m*g: the acceleration range needs only g
+        return cls(
+            fence_radius_m=safety.fence_radius_m, alt_min_m=safety.alt_min_m, alt_max_m=safety.alt_max_m,
+            v_xy_max_m_s=limits.v_xy_max_m_s, v_z_max_m_s=limits.v_z_max_m_s,
+            a_xy_max_m_s2=g_m_s2 * max(limits.tilt_max_rad, limits.tilt_cmd_max_rad),
+            a_z_min_m_s2=(limits.thrust_min_ratio - 1.0) * g_m_s2,
+            a_z_max_m_s2=(limits.thrust_max_ratio - 1.0) * g_m_s2,
+            tolerance=safety.limit_tolerance, step_margin_m=safety.step_margin_m,
+        )
+
+    def max_step_m(self, dt_s: float) -> np.ndarray:
+        """Per-axis largest position step (m) over ``dt_s`` (s) since the previous setpoint."""
+        k = (1.0 + self.tolerance) * max(dt_s, 0.0)
+        xy = self.v_xy_max_m_s * k + self.step_margin_m
+        return np.array([xy, xy, self.v_z_max_m_s * k + self.step_margin_m])
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One setpoint as the autopilot port takes it (local ENU; ``a``/``yaw`` None: not controlled)."""
+
+    t_s: float
+    p_m: np.ndarray
+    v_m_s: np.ndarray
+    a_m_s2: np.ndarray | None = None
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the gate decided: ``setpoint`` to send (clamped) or None with the ``reason``."""
+
+    setpoint: Setpoint | None
+    reason: str = ""
+    clamped: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.setpoint is not None
+
+
+def _clamp_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float) -> tuple[np.ndarray, bool, bool]:
+    """(x clamped into [lo, hi], clamped?, beyond the tolerance band?)."""
+    span = tol * np.maximum(np.abs(lo), np.abs(hi))
+    beyond = bool(np.any(x < lo - span) or np.any(x > hi + span))
+    y = np.clip(x, lo, hi)
+    return y, bool(np.any(y != x)), beyond
+
+
+def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, home_enu_m) -> Verdict:
+    """The gate (module docstring): the setpoint to send, clamped, or a rejection with its reason.
+
+    Parameters
+    ----------
+    sp : Setpoint
+        The candidate.
+    previous : Setpoint or None
+        The last setpoint actually sent (None: no step check).
+    limits : GateLimits
+    home_enu_m : (3,) array
+        Home in the local frame; non-finite components count as 0 (the local origin).
+    """
+    p = np.asarray(sp.p_m, dtype=float)
+    v = np.asarray(sp.v_m_s, dtype=float)
+    a = None if sp.a_m_s2 is None else np.asarray(sp.a_m_s2, dtype=float)
+    fields = [p, v] + ([a] if a is not None else [])
+    if (any(f.shape != (3,) or not np.all(np.isfinite(f)) for f in fields) or not math.isfinite(sp.t_s)
+            or (sp.yaw_rad is not None and not math.isfinite(sp.yaw_rad))):
+        return Verdict(None, "non_finite")
+    home = np.where(np.isfinite(home_enu_m), home_enu_m, 0.0)
+    if math.hypot(p[0] - home[0], p[1] - home[1]) > limits.fence_radius_m:
+        return Verdict(None, "fence")
+    if not limits.alt_min_m <= p[2] - home[2] <= limits.alt_max_m:
+        return Verdict(None, "altitude")
+    clamped = []
+    v_hi = np.array([limits.v_xy_max_m_s, limits.v_xy_max_m_s, limits.v_z_max_m_s])
+    v, was, beyond = _clamp_box(v, -v_hi, v_hi, limits.tolerance)
+    if beyond:
+        return Verdict(None, "velocity")
+    if was:
+        clamped.append("velocity")
+    if a is not None:
+        a_lo = np.array([-limits.a_xy_max_m_s2, -limits.a_xy_max_m_s2, limits.a_z_min_m_s2])
+        a_hi = np.array([limits.a_xy_max_m_s2, limits.a_xy_max_m_s2, limits.a_z_max_m_s2])
+        a, was, beyond = _clamp_box(a, a_lo, a_hi, limits.tolerance)
+        if beyond:
+            return Verdict(None, "acceleration")
+        if was:
+            clamped.append("acceleration")
+    if previous is not None and np.any(np.abs(p - previous.p_m) > limits.max_step_m(sp.t_s - previous.t_s)):
+        return Verdict(None, "step")
+    return Verdict(Setpoint(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
+
+
+def clamp_into_fence(p_m, limits: GateLimits, home_enu_m) -> np.ndarray:
+    """``p_m`` moved (radially, then in altitude) onto the nearest point inside the fence."""
+    home = np.where(np.isfinite(home_enu_m), home_enu_m, 0.0)
+    p = np.array(p_m, dtype=float)
+    d = p[:2] - home[:2]
+    r = math.hypot(d[0], d[1])
+    if r > limits.fence_radius_m:
+        p[:2] = home[:2] + d * (limits.fence_radius_m / r)
+    p[2] = min(max(p[2], home[2] + limits.alt_min_m), home[2] + limits.alt_max_m)
+    return p
+
+
+class SetpointGate:
+    """`check_setpoint` with memory: the last setpoint sent, counters by reason, the current streak."""
+
+    def __init__(self, limits: GateLimits) -> None:
+        self.limits = limits
+        self.last_sent: Setpoint | None = None
+        self.rejected = {r: 0 for r in REASONS}
+        self.clamped = {r: 0 for r in ("velocity", "acceleration")}
+        self.last_reason = ""
+        self.streak_start_s = math.nan  # first rejection of the current streak; NaN when none
+        self.max_step_m = 0.0  # largest position step between two setpoints sent (m, any axis)
+        self._logged: set[str] = set()
+
+    @property
+    def rejections(self) -> int:
+        return sum(self.rejected.values())
+
+    def check(self, sp: Setpoint, home_enu_m) -> Verdict:
+        """Gate ``sp`` against the last setpoint sent; count and log (once per reason) what failed."""
+        verdict = check_setpoint(sp, self.last_sent, self.limits, home_enu_m)
+        if verdict.ok:
+            for name in verdict.clamped:
+                self.clamped[name] += 1
+            return verdict
+        self.rejected[verdict.reason] += 1
+        self.last_reason = verdict.reason
+        if math.isnan(self.streak_start_s):
+            self.streak_start_s = sp.t_s
+        if verdict.reason not in self._logged:
+            self._logged.add(verdict.reason)
+            _log.error("setpoint gate: rejected a setpoint (%s): p=%s v=%s; holding instead (logged once per reason)",
+                       verdict.reason, np.array2string(np.asarray(sp.p_m, dtype=float), precision=2),
+                       np.array2string(np.asarray(sp.v_m_s, dtype=float), precision=2))
+        return verdict
+
+    def sent(self, sp: Setpoint, accepted: bool = True) -> None:
+        """Record ``sp`` as sent; ``accepted`` (a setpoint that passed, not a hold) ends a streak."""
+        if self.last_sent is not None:
+            self.max_step_m = max(self.max_step_m, float(np.max(np.abs(sp.p_m - self.last_sent.p_m))))
+        self.last_sent = sp
+        if accepted:
+            self.streak_start_s = math.nan
+
+    def streak_s(self, now_s: float) -> float:
+        """How long the current rejection streak has lasted (s); 0 when none."""
+        return 0.0 if math.isnan(self.streak_start_s) else max(0.0, now_s - self.streak_start_s)
+
+    def safe_hold(self, t_s: float, fallback_p_m, home_enu_m, yaw_rad: float | None) -> Setpoint | None:
+        """The hold sent instead of a rejected setpoint: the last good position, clamped into the
+        fence, zero velocity; ``fallback_p_m`` before any setpoint was sent. None if nothing finite."""
+        p = self.last_sent.p_m if self.last_sent is not None else np.asarray(fallback_p_m, dtype=float)
+        if p is None or not np.all(np.isfinite(p)):
+            return None
+        yaw = yaw_rad if yaw_rad is not None and math.isfinite(yaw_rad) else None
+        return Setpoint(t_s, clamp_into_fence(p, self.limits, home_enu_m), np.zeros(3), None, yaw)
+
+    def status(self) -> dict:
+        """The counters for ``chase status`` (`companion.app.App.status`)."""
+        return {
+            "gate_rejections": self.rejections,
+            "gate_rejected_by_reason": {k: v for k, v in self.rejected.items() if v},
+            "gate_clamped": sum(self.clamped.values()),
+            "gate_last_reason": self.last_reason or None,
+            "gate_max_step_m": round(self.max_step_m, 4),
+        }

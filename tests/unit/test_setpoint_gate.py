@@ -1,0 +1,145 @@
+"""The setpoint gate (companion.setpoint_gate): what passes, what is clamped, what is never sent."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import ChaseConfig, ConfigError, load_config
+from companion.setpoint_gate import (
+    GateLimits,
+    SafetyConfig,
+    Setpoint,
+    SetpointGate,
+    check_setpoint,
+    clamp_into_fence,
+)
+from planner.config import LimitsConfig
+
+G = 9.81
+LIMITS = GateLimits.from_config(SafetyConfig(), LimitsConfig(), 1.5, G)
+HOME = np.array([0.0, 0.0, 0.0])
+PERIOD = 0.02
+
+
+def sp(t=1.0, p=(0.0, 0.0, 2.0), v=(0.0, 0.0, 0.0), a=None, yaw=None) -> Setpoint:
+    return Setpoint(t, np.array(p, dtype=float), np.array(v, dtype=float), None if a is None else np.array(a, float), yaw)
+
+
+def test_the_limits_are_the_planners_own():
+    lim = LimitsConfig()
+    assert LIMITS.v_xy_max_m_s == lim.v_xy_max_m_s and LIMITS.v_z_max_m_s == lim.v_z_max_m_s
+    assert LIMITS.a_xy_max_m_s2 == pytest.approx(G * lim.tilt_max_rad)
+    assert (LIMITS.a_z_min_m_s2, LIMITS.a_z_max_m_s2) == pytest.approx(((lim.thrust_min_ratio - 1) * G,
+                                                                       (lim.thrust_max_ratio - 1) * G))
+
+
+def test_a_chase_at_top_speed_passes_every_period():
+    # 12 m/s diagonal-free along x, one setpoint per 20 ms, with the planner's largest tilt.
+    prev = None
+    for k in range(200):
+        t = k * PERIOD
+        cand = sp(t, (12.0 * t, 0.0, 2.0), (12.0, 0.0, 0.0), (G * 0.35, 0.0, 0.0))
+        verdict = check_setpoint(cand, prev, LIMITS, HOME)
+        assert verdict.ok and not verdict.clamped, verdict
+        prev = verdict.setpoint
+
+
+@pytest.mark.parametrize("cand, reason", [
+    (sp(p=(math.nan, 0.0, 2.0)), "non_finite"),
+    (sp(v=(0.0, math.inf, 0.0)), "non_finite"),
+    (sp(a=(0.0, 0.0, math.nan)), "non_finite"),
+    (sp(yaw=math.nan), "non_finite"),
+    (sp(p=(1e12, 0.0, 2.0)), "fence"),
+    (sp(p=(400.0, 400.0, 2.0)), "fence"),  # 566 m from home
+    (sp(p=(0.0, 0.0, 0.5)), "altitude"),
+    (sp(p=(0.0, 0.0, 121.0)), "altitude"),
+    (sp(v=(3e7, 0.0, 0.0)), "velocity"),
+    (sp(v=(0.0, 0.0, -3.0 * 1.21)), "velocity"),
+    (sp(a=(0.0, 5.0, 0.0)), "acceleration"),
+    (sp(a=(0.0, 0.0, -9.0)), "acceleration"),
+])
+def test_a_bad_setpoint_is_rejected_with_its_reason(cand, reason):
+    verdict = check_setpoint(cand, None, LIMITS, HOME)
+    assert not verdict.ok and verdict.reason == reason
+
+
+def test_the_fence_is_around_home_not_the_origin():
+    home = np.array([450.0, 0.0, 10.0])
+    assert check_setpoint(sp(p=(900.0, 0.0, 12.0)), None, LIMITS, home).ok
+    assert check_setpoint(sp(p=(0.0, 0.0, 12.0)), None, LIMITS, home).ok
+    assert check_setpoint(sp(p=(-60.0, 0.0, 12.0)), None, LIMITS, home).reason == "fence"
+    assert check_setpoint(sp(p=(450.0, 0.0, 10.5)), None, LIMITS, home).reason == "altitude"
+    # unknown home (NaN): the local origin
+    assert check_setpoint(sp(p=(0.0, 0.0, 2.0)), None, LIMITS, np.full(3, math.nan)).ok
+
+
+def test_a_velocity_or_acceleration_within_the_tolerance_is_clamped_to_the_limit():
+    verdict = check_setpoint(sp(v=(13.0, -12.5, 0.0), a=(3.6, 0.0, 0.0)), None, LIMITS, HOME)
+    assert verdict.ok and set(verdict.clamped) == {"velocity", "acceleration"}
+    assert np.allclose(verdict.setpoint.v_m_s, [12.0, -12.0, 0.0])
+    assert verdict.setpoint.a_m_s2[0] == pytest.approx(G * 0.35)
+
+
+def test_a_step_beyond_top_speed_times_the_time_plus_the_margin_is_rejected():
+    prev = sp(t=1.0, p=(0.0, 0.0, 2.0))
+    bound = 12.0 * 1.2 * PERIOD + 1.0
+    assert check_setpoint(sp(t=1.0 + PERIOD, p=(bound - 0.01, 0.0, 2.0)), prev, LIMITS, HOME).ok
+    assert check_setpoint(sp(t=1.0 + PERIOD, p=(bound + 0.01, 0.0, 2.0)), prev, LIMITS, HOME).reason == "step"
+    # the 12 m spoof of issue 8, and a 14 m setpoint step
+    assert check_setpoint(sp(t=1.0 + PERIOD, p=(0.0, 12.0, 2.0)), prev, LIMITS, HOME).reason == "step"
+    # vertical steps are bounded by the vertical speed
+    assert check_setpoint(sp(t=1.0 + PERIOD, p=(0.0, 0.0, 3.2)), prev, LIMITS, HOME).reason == "step"
+    # after a long pause (autopilot in charge) the bound grows with the time
+    assert check_setpoint(sp(t=11.0, p=(100.0, 0.0, 2.0)), prev, LIMITS, HOME).ok
+
+
+def test_the_gate_counts_logs_once_per_reason_and_holds_the_last_good_setpoint(caplog):
+    gate = SetpointGate(LIMITS)
+    good = sp(t=0.0, p=(10.0, 5.0, 2.0), v=(1.0, 0.0, 0.0))
+    gate.sent(gate.check(good, HOME).setpoint)
+    with caplog.at_level("ERROR", logger="companion"):
+        for k in range(1, 6):
+            assert not gate.check(sp(t=k * PERIOD, p=(1e12, 0.0, 2.0)), HOME).ok
+        assert not gate.check(sp(t=6 * PERIOD, v=(3e7, 0.0, 0.0), p=(10.0, 5.0, 2.0)), HOME).ok
+    assert gate.rejected["fence"] == 5 and gate.rejected["velocity"] == 1 and gate.rejections == 6
+    assert caplog.text.count("setpoint gate: rejected") == 2  # once per reason
+    assert gate.streak_s(6 * PERIOD) == pytest.approx(5 * PERIOD)
+    hold = gate.safe_hold(6 * PERIOD, None, HOME, 0.3)
+    assert np.array_equal(hold.p_m, good.p_m) and not np.any(hold.v_m_s) and hold.a_m_s2 is None
+    assert hold.yaw_rad == 0.3
+    gate.sent(hold, accepted=False)
+    assert gate.streak_s(7 * PERIOD) > 0.0  # a hold does not end the streak ...
+    gate.sent(gate.check(sp(t=8 * PERIOD, p=(10.0, 5.0, 2.0)), HOME).setpoint)
+    assert gate.streak_s(8 * PERIOD) == 0.0  # ... a setpoint that passed does
+    status = gate.status()
+    assert status["gate_rejections"] == 6 and status["gate_last_reason"] == "velocity"
+    assert status["gate_rejected_by_reason"] == {"fence": 5, "velocity": 1}
+
+
+def test_the_safe_hold_is_clamped_into_the_fence():
+    assert np.allclose(clamp_into_fence([600.0, 0.0, 0.2], LIMITS, HOME), [500.0, 0.0, 1.0])
+    assert np.allclose(clamp_into_fence([3.0, 4.0, 200.0], LIMITS, HOME), [3.0, 4.0, 120.0])
+    gate = SetpointGate(LIMITS)
+    assert np.allclose(gate.safe_hold(0.0, [0.0, 900.0, 2.0], HOME, None).p_m, [0.0, 500.0, 2.0])
+    assert gate.safe_hold(0.0, [math.nan, 0.0, 2.0], HOME, None) is None
+
+
+@pytest.mark.parametrize("key, value", [
+    ("fence_radius_m", 0.0), ("alt_max_m", -1.0), ("alt_min_m", 200.0), ("limit_tolerance", 2.0),
+    ("step_margin_m", math.inf), ("reject_hold_s", 0.0), ("approach_done_m", 6.0),
+])
+def test_bad_safety_values_are_rejected_naming_the_key(key, value, tmp_path):
+    with pytest.raises(ConfigError, match=f"safety.{key}"):
+        load_config(None, [f"safety.{key}={value}"])
+
+
+def test_the_altitude_band_must_hold_the_follow_height_and_the_safe_altitude():
+    with pytest.raises(ConfigError, match="safety.alt_min_m"):
+        load_config(None, ["safety.alt_min_m=3.0"])  # follow height 2 m
+    with pytest.raises(ConfigError, match="safety.alt_max_m"):
+        load_config(None, ["safety.alt_max_m=8.0"])  # safe altitude 10 m
+    assert dataclasses.replace(ChaseConfig().safety, alt_max_m=10.0).alt_max_m == 10.0
