@@ -148,7 +148,7 @@ class VehicleFilterConfig:
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0
     gate_position_m: float = 1.0
-    gate_velocity_m_s: float = 2.0
+    gate_velocity_m_s: float = 5.0
     max_stamp_lead_s: float = 0.5
     reinit_after_rejections: int = 10
     reinit_min_span_s: float = 0.5
