@@ -212,7 +212,8 @@ class ChaseLoop:
         self.planner = planner if planner is not None else Planner(cfg.planner)
         self.vehicle = VehicleFilter(cfg.estimation.vehicle)
         sf = cfg.safety
-        self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m)
+        self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m,
+                            sf.approach_accel_m_s2, cfg.planner.mpc.horizon * cfg.planner.mpc.dt_s)
         self.gate = SetpointGate(GateLimits.from_config(sf, cfg.planner.mpc.limits, cfg.planner.model.mass_kg,
                                                         cfg.planner.model.g_m_s2))
         self._vehicle_jumps = 0

@@ -57,10 +57,11 @@ class SafetyConfig:
     reacquire_distance_m: float = 5.0  # a car track restarting this far from its old estimate: re-acquisition
     approach_speed_m_s: float = 3.0  # after a re-acquisition: closing speed on top of the car's velocity
     approach_done_m: float = 0.5  # the approach ends this close to the car
+    approach_accel_m_s2: float = 1.5  # ... and its point's velocity changes by at most this
 
     def validate(self) -> None:
         for name in ("fence_radius_m", "alt_max_m", "step_margin_m", "reject_hold_s", "safe_hold_s",
-                     "reacquire_distance_m", "approach_speed_m_s", "approach_done_m"):
+                     "reacquire_distance_m", "approach_speed_m_s", "approach_done_m", "approach_accel_m_s2"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")

@@ -8,7 +8,8 @@ velocity, heading and yaw rate at "now + link latency", so the filter
   drops out-of-order and duplicate stamps, and drops non-finite values without touching the
   state (all counted);
 - gates outliers by the squared Mahalanobis distance of the innovation against a chi-square
-  quantile, but re-initialises once the track is lost, or onto a measurement that agrees with
+  quantile, and any fix farther than ``max_innovation_m`` (plus ``reinit_max_speed_m_s`` times
+  the time since the last fix) from the prediction whatever the noise level, but re-initialises once the track is lost, or onto a measurement that agrees with
   a run of ``reinit_after_rejections`` consecutive rejections that agree with each other and
   span ``reinit_min_span_s``, so a real jump is not gated forever while a flood of scattered
   spoofed fixes, or one interleaved with the real car's stream (every accepted fix breaks the
@@ -228,6 +229,13 @@ class CarFilter(StampedFilter):
         """
         cfg = self._cfg
         dt = obs.t_s - self._t_last_s
+        # A fix farther from the prediction than any car can get is not a manoeuvre, whatever
+        # the noise level (the manoeuvre level alone took a 50 m jump within 0.2 s; issue 8).
+        # The car's own unpredicted motion grows with the time since the last fix, up to the time
+        # a jump takes to be confirmed (reinit_min_span_s): rejections do not widen it further.
+        miss = float(np.linalg.norm(obs.p_m - self._predict(self._x, self._P, dt)[0][:2]))
+        if miss > cfg.max_innovation_m + cfg.reinit_max_speed_m_s * min(dt, cfg.reinit_min_span_s):
+            return self._reject(obs, math.inf)
         z, r_diag, rows = self._measurement(obs, sigma)
         gate = self._gate[len(z)]
         maneuvering = obs.t_s - self._t_maneuver_s < cfg.maneuver_hold_s
@@ -241,14 +249,7 @@ class CarFilter(StampedFilter):
         # fast when the car manoeuvres (an RC car turns at 8 rad/s^2), and gating on the whole
         # vector rejected valid fixes for most of a second (rc-driver max error 2.4 -> 0.9 m).
         if d2 > gate and self._position_d2() > self._gate[2]:
-            self._rejections += 1
-            self._counts["gated"] += 1
-            if self._run and not self._agrees(obs):
-                self._run = []  # scattered: a new run starts here
-            self._run.append((obs.t_s, obs.p_m.copy()))
-            if self._rejections == 1:
-                _log.debug("car measurement at t=%.3f s gated (d2=%.1f)", obs.t_s, d2)
-            return False
+            return self._reject(obs, d2)
         a = cfg.nis_memory
         self._nis_avg = a * self._nis_avg + (1.0 - a) * d2 / len(z)
         if self._nis_avg > cfg.maneuver_nis_threshold:
@@ -272,6 +273,19 @@ class CarFilter(StampedFilter):
         else:
             kf.update(z, R=R, H=cv_h(rows))
         return kf.x, kf.P, float(kf.y @ kf.SI @ kf.y)
+
+    def _reject(self, obs: CarObservation, d2: float) -> bool:
+        """Count a gated fix and add it to the run of rejections (a new run if it disagrees)."""
+        self._rejections += 1
+        self._counts["gated"] += 1
+        if self._run and obs.t_s <= self._run[-1][0]:
+            return False  # not newer than the run (a second message of the same sample): neither joins nor breaks it
+        if self._run and not self._agrees(obs):
+            self._run = []  # scattered: a new run starts here
+        self._run.append((obs.t_s, obs.p_m.copy()))
+        if self._rejections == 1:
+            _log.debug("car measurement at t=%.3f s gated (d2=%.1f)", obs.t_s, d2)
+        return False
 
     def _agrees(self, obs: CarObservation) -> bool:
         """``obs`` is within reach of the last rejection of the run (``reinit_agree_m`` plus top speed)."""

@@ -44,8 +44,9 @@ class CarFilterConfig:
     axis for CV, along the track for CTRV), ``yaw_accel_psd_rad2_s5`` on the yaw acceleration
     (CTRV). The default sigmas apply when an observation does not bring its own. The gate
     rejects a measurement whose squared Mahalanobis distance exceeds the chi-square quantile
-    ``gate_probability`` for its dimension (1.0 disables gating); after
-    ``reinit_after_rejections`` consecutive rejections that agree with each other (each within
+    ``gate_probability`` for its dimension (1.0 disables gating), and one farther than
+    ``max_innovation_m`` plus ``reinit_max_speed_m_s`` times its time step from the prediction
+    at any noise level (a jump, not a manoeuvre); after ``reinit_after_rejections`` consecutive rejections that agree with each other (each within
     ``reinit_agree_m`` of the previous one moved at up to ``reinit_max_speed_m_s``) and span at
     least ``reinit_min_span_s``, or once the track is lost, a measurement that agrees with them
     re-initialises the filter: a real jump is not gated forever, a flood of scattered or
@@ -70,6 +71,7 @@ class CarFilterConfig:
     gate_probability: float = 0.999
     reinit_after_rejections: int = 5
     reinit_min_span_s: float = 0.5
+    max_innovation_m: float = 3.0  # a fix this far (+ top speed x dt) from the prediction: never a manoeuvre
     reinit_agree_m: float = 1.0
     reinit_max_speed_m_s: float = 15.0
     maneuver_q_factor: float = 1000.0  # manoeuvre / quiet process noise (1 disables switching)
@@ -99,6 +101,7 @@ class CarFilterConfig:
             "maneuver_nis_threshold",
             "maneuver_hold_s",
             "reinit_min_span_s",
+            "max_innovation_m",
             "reinit_agree_m",
             "reinit_max_speed_m_s",
         )

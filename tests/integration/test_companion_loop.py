@@ -31,12 +31,14 @@ def test_the_circle_is_chased_within_5_cm_over_mavlink(autopilot, tmp_path):
     assert (tmp_path / "run" / "cycles.csv").stat().st_size > 0 and (tmp_path / "run" / "flight.tlog").stat().st_size > 0
     # >= 20 Hz setpoints for the whole chase
     assert run.stats.setpoints_sent >= 20 * 25.0
+    assert run.stats.gate_rejections == 0  # the setpoint gate never fires on a normal chase
 
 
 def test_the_random_car_is_chased_within_the_planner_figures_over_mavlink():
     run = run_mavlink(ChaseConfig(), make_scenario("random", seed=0), MavlinkSimOptions(duration_s=40.0))
     s = run.summary
     assert s.p95_m <= 0.10 and s.max_m <= 0.20, s.one_line("random")
+    assert run.stats.gate_rejections == 0 and run.stats.gate_clamped == 0
 
 
 def _gcs_set_mode(app, mode):
