@@ -56,6 +56,7 @@ class ScriptedAutopilot:
         self.next_stream = {}
         self.landed_state = 1
         self.prearm_ok = True
+        self.system_status = 4  # MAV_STATE_ACTIVE; 5 = CRITICAL (PX4 in failsafe)
         clock.add_ticker(self.tick)
 
     def send(self, msg):
@@ -73,7 +74,7 @@ class ScriptedAutopilot:
         if t >= self.next_hb:
             self.next_hb = t + 1.0
             base = 1 | (128 if self.armed else 0)
-            self.send(self.mav.heartbeat_encode(2, self.autopilot, base, self.custom_mode, 4))
+            self.send(self.mav.heartbeat_encode(2, self.autopilot, base, self.custom_mode, self.system_status))
         for msg_id, interval_us in self.intervals.items():
             if interval_us <= 0 or t < self.next_stream.get(msg_id, 0.0):
                 continue
@@ -290,11 +291,45 @@ def test_operator_mode_change_is_detected_and_setpoints_stop():
     ap.poll()
     tel = ap.telemetry()
     assert tel.operator_took_over and not tel.in_control and tel.mode == "POSCTL"
+    assert tel.takeover_cause == "operator"
     n = len(peer.setpoints)
     with pytest.raises(OperatorTookOver):
         ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.0])
     clock.sleep(0.01)
     assert len(peer.setpoints) == n
+
+
+def test_an_offboard_loss_failsafe_is_named_as_such_not_as_the_operator():
+    # PX4 after COM_OF_LOSS_T without setpoints: AUTO.LOITER, HEARTBEAT system_status CRITICAL.
+    clock, peer, ap = _setup()
+    ap.wait_ready(5.0)
+    ap.arm()
+    ap.start_offboard()
+    ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.0])
+    clock.sleep(1.5)  # our stream stopped (a stalled loop, a lost link one way)
+    peer.custom_mode, peer.system_status, peer.next_hb = PX4_MODES["AUTO.LOITER"], 5, 0.0
+    clock.sleep(0.01)
+    ap.poll()
+    tel = ap.telemetry()
+    assert tel.operator_took_over and tel.takeover_cause == "offboard_loss"
+
+
+def test_a_failsafe_statustext_after_the_mode_change_corrects_the_cause():
+    clock, peer, ap = _setup()
+    ap.wait_ready(5.0)
+    ap.arm()
+    ap.start_offboard()
+    ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.0])
+    peer.custom_mode, peer.next_hb = PX4_MODES["AUTO.RTL"], 0.0  # heartbeat still says ACTIVE
+    clock.sleep(0.01)
+    ap.poll()
+    assert ap.telemetry().takeover_cause == "operator"
+    peer.send(peer.mav.statustext_encode(2, b"Failsafe activated: battery"))
+    clock.sleep(0.01)
+    ap.poll()
+    assert ap.telemetry().takeover_cause == "autopilot_failsafe"
+    ap.start_offboard()  # taking control again clears it
+    assert ap.telemetry().takeover_cause == ""
 
 
 def test_our_own_land_command_is_not_mistaken_for_a_takeover():

@@ -359,3 +359,73 @@ def test_yaw_mode_car_points_the_vehicle_at_the_car_and_holds_it_when_over_the_c
     app, ap = chase_with(100.0)  # always "over the car": the yaw the chase started with is held
     yaws = {round(s["yaw"], 12) for t, s in ap.setpoints[-100:]}
     assert len(yaws) == 1
+
+
+class MadPlanner:
+    """Wraps the planner: from ``after`` calls on, every plan is moved by ``offset_m`` (a diverged X0)."""
+
+    def __init__(self, planner, after, offset_m, velocity_scale=1.0):
+        self.planner, self.after, self.offset, self.velocity_scale = planner, after, np.asarray(offset_m), velocity_scale
+        self.calls = 0
+
+    def update_car(self, car):
+        self.planner.update_car(car)
+
+    def plan(self, t, x):
+        self.calls += 1
+        result = self.planner.plan(t, x)
+        if self.calls < self.after:
+            return result
+        states = np.array(result.states)
+        states[:, [0, 4, 8]] += self.offset
+        states[:, [1, 5, 9]] *= self.velocity_scale
+        return dataclasses.replace(result, states=states)
+
+
+@pytest.mark.parametrize("offset, scale, reason", [
+    ((1e12, 0.0, 0.0), 1.0, {"fence"}),  # the diverged filter of issue 8: setpoints of ~1e12 m ...
+    ((0.0, 0.0, 0.0), 3e7, {"fence", "velocity"}),  # ... and ~3e7 m/s (which also throws the position out)
+    ((0.0, 12.0, 0.0), 1.0, {"step"}),  # a 12 m spoof taken by the estimate: a 14 m step
+])
+def test_a_setpoint_the_gate_refuses_is_never_sent_a_hold_goes_instead_then_safe_hold(offset, scale, reason, caplog):
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=2.0)
+    app.loop.planner = MadPlanner(app.loop.planner, 1, offset, scale)
+    n0 = len(ap.setpoints)
+    last_good = ap.setpoints[-1][1]["p"].copy()
+    with caplog.at_level("ERROR", logger="companion"):
+        app.run(duration_s=1.0)
+    sent = [sp for _, sp in ap.setpoints[n0:]]
+    assert sent, "the stream went on"
+    for sp in sent:  # only holds went out: the last good position, zero velocity
+        assert np.linalg.norm(sp["p"] - last_good) < 1e-9 and not np.any(sp["v"]) and "a" not in sp
+    status = app.status()
+    assert status["gate_rejections"] >= 1 and status["gate_last_reason"] in reason
+    by_reason = status["gate_rejected_by_reason"]
+    assert set(by_reason) <= reason and sum(by_reason.values()) == status["gate_rejections"]
+    assert caplog.text.count("setpoint gate: rejected") == len(by_reason)  # logged once per reason
+    # a rejection streak of safety.reject_hold_s: the mission holds (not a silent loop)
+    assert app.mission.state is S.SAFE_HOLD and status["safe_hold"]
+    assert status["mission"] == "safe_hold"
+
+
+def test_the_operators_takeover_and_the_autopilots_failsafe_are_told_apart():
+    from companion.loop import takeover_event
+    from companion import mission as ms
+    from link.ports import LandedState, Telemetry
+
+    def tel(cause):
+        return Telemetry(t_s=0.0, connected=True, flavour=Flavour.PX4, armed=True, mode="AUTO.LOITER",
+                         landed_state=LandedState.IN_AIR, in_control=False, operator_took_over=True,
+                         takeover_cause=cause)
+
+    assert takeover_event(tel("operator")) == ms.OperatorTookOver()
+    assert takeover_event(tel("")) == ms.OperatorTookOver()  # an adapter that cannot tell
+    assert takeover_event(tel("offboard_loss")) == ms.AutopilotFailsafe("offboard_loss")
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=0.5)
+    ap.battery_remaining_pct = 5.0
+    app.run(duration_s=0.1)
+    assert app.mission.state is S.FAILSAFE and app.status()["failsafe_cause"] == "battery_low"
