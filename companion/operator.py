@@ -260,6 +260,10 @@ def format_status(status: Mapping[str, Any]) -> str:
     ]
     if status.get("battery_remaining_pct") is not None:
         rows.append(("battery", f"{float(status['battery_remaining_pct']):.0f} %"))
+    if status.get("failsafe_cause"):
+        rows.append(("failsafe", status["failsafe_cause"]))
+    if status.get("gate_rejections"):  # the setpoint gate (companion.setpoint_gate)
+        rows.append(("gate", f"{status['gate_rejections']} setpoints rejected, last: {status.get('gate_last_reason')}"))
     return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)
 
 

@@ -143,3 +143,12 @@ def test_the_altitude_band_must_hold_the_follow_height_and_the_safe_altitude():
     with pytest.raises(ConfigError, match="safety.alt_max_m"):
         load_config(None, ["safety.alt_max_m=8.0"])  # safe altitude 10 m
     assert dataclasses.replace(ChaseConfig().safety, alt_max_m=10.0).alt_max_m == 10.0
+
+
+def test_chase_status_shows_the_gates_rejections_and_the_failsafe_cause():
+    from companion.operator import format_status
+
+    screen = format_status({"source": "service", "mission": "failsafe", "gate_rejections": 3,
+                            "gate_last_reason": "step", "failsafe_cause": "offboard_loss"})
+    assert "3 setpoints rejected, last: step" in screen and "offboard_loss" in screen
+    assert "gate" not in format_status({"source": "service", "gate_rejections": 0})
