@@ -202,3 +202,25 @@ def test_a_far_car_jump_goes_through_safe_hold_and_a_speed_bounded_approach(jump
     assert seen["status"]["car_reacquisitions"] == 1
     assert seen["status"]["car_rejected"]["jump_reinits"] == 1
     seen["rx"].check_inside_the_gate(cfg, np.zeros(3))
+
+
+def test_an_offboard_loss_failsafe_is_reported_as_such_not_as_an_operator_takeover(caplog):
+    # The companion's stream stalls (nothing reaches the autopilot): the mock PX4 leaves OFFBOARD
+    # after COM_OF_LOSS_T (1 s) with "Failsafe: offboard signal lost" and system_status CRITICAL.
+    seen: dict = {}
+
+    def during(app, world):
+        t = app.clock.now() - app.chase_started_s
+        if t >= 2.0 and "stalled" not in seen:
+            seen["stalled"] = True
+            app.autopilot.send_setpoint = lambda **kw: None
+        seen["status"] = app.status()
+        return app.mission.state.value == "failsafe"
+
+    with caplog.at_level("INFO", logger="companion"):
+        run = run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=6.0),
+                          during_chase=during)
+    assert run.final_state == "failsafe"
+    assert seen["status"]["failsafe_cause"] == "offboard_loss"
+    assert "failsafe on AutopilotFailsafe (offboard_loss)" in caplog.text
+    assert "OperatorTookOver" not in caplog.text
