@@ -14,7 +14,10 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
 4. stream one setpoint per cycle while `setpoint_kind` says so: the latest plan sampled at
    ``now + link latency + period/2`` (position, velocity, ``g*tilt`` acceleration, held yaw;
    the half period centres the autopilot's hold of the setpoint), or the latched hold / climb
-   point;
+   point, each through the setpoint gate (`companion.setpoint_gate`: a setpoint it rejects is
+   never sent, the last good one's position is held instead; a streak of rejections, a vehicle
+   estimate that jumped or a car re-acquired far away go to ``safe_hold``, and the chase resumes
+   through a speed-bounded approach, `companion.car_track`);
 5. log every planning step to the `RunLog`.
 
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
@@ -214,8 +217,7 @@ class ChaseLoop:
         sf = cfg.safety
         self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m,
                             sf.approach_accel_m_s2, cfg.planner.mpc.horizon * cfg.planner.mpc.dt_s)
-        self.gate = SetpointGate(GateLimits.from_config(sf, cfg.planner.mpc.limits, cfg.planner.model.mass_kg,
-                                                        cfg.planner.model.g_m_s2))
+        self.gate = SetpointGate(GateLimits.from_config(sf, cfg.planner.mpc.limits, cfg.planner.model.g_m_s2))
         self._vehicle_jumps = 0
         self._vehicle_stale = False
         self.car_clock = CarClockMapper()
@@ -508,7 +510,9 @@ class ChaseLoop:
         verdict = self.gate.check(Setpoint(now, p, v, a, yaw), home)
         sp = verdict.setpoint
         if sp is None:
-            sp = self.gate.safe_hold(now, self.hold_point_m if self.hold_point_m is not None else p, home, yaw)
+            # Before any setpoint was sent: the latched hold point, else where the vehicle is (never the rejected p).
+            fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
+            sp = self.gate.safe_hold(now, fallback, home, yaw)
             if sp is None:
                 self._c["holds_not_sent"] += 1
                 return

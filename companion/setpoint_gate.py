@@ -90,9 +90,9 @@ class GateLimits:
     step_margin_m: float
 
     @classmethod
-    def from_config(cls, safety: SafetyConfig, limits, mass_kg: float, g_m_s2: float) -> "GateLimits":
-        """From ``safety`` and the planner's `planner.config.LimitsConfig` (``limits``)."""
-        del mass_kg  # the thrust bounds are ratios of m*g: the acceleration range needs only g
+    def from_config(cls, safety: SafetyConfig, limits, g_m_s2: float) -> "GateLimits":
+        """From ``safety`` and the planner's `planner.config.LimitsConfig` (``limits``); the thrust
+        bounds are ratios of m*g, so the vertical acceleration range needs only ``g_m_s2``."""
         return cls(
             fence_radius_m=safety.fence_radius_m, alt_min_m=safety.alt_min_m, alt_max_m=safety.alt_max_m,
             v_xy_max_m_s=limits.v_xy_max_m_s, v_z_max_m_s=limits.v_z_max_m_s,

@@ -44,8 +44,7 @@ class ReceivedSetpoints:
 
     def check_inside_the_gate(self, cfg: ChaseConfig, home_enu_m) -> float:
         """Assert every received setpoint is inside the gate's bounds; returns the largest step (m)."""
-        lim = GateLimits.from_config(cfg.safety, cfg.planner.mpc.limits, cfg.planner.model.mass_kg,
-                                     cfg.planner.model.g_m_s2)
+        lim = GateLimits.from_config(cfg.safety, cfg.planner.mpc.limits, cfg.planner.model.g_m_s2)
         t, p, v = np.array(self.t_s), np.array(self.p), np.array(self.v)
         assert len(t) > 100 and np.all(np.isfinite(p))
         home = np.nan_to_num(np.asarray(home_enu_m, dtype=float))

@@ -429,3 +429,14 @@ def test_the_operators_takeover_and_the_autopilots_failsafe_are_told_apart():
     ap.battery_remaining_pct = 5.0
     app.run(duration_s=0.1)
     assert app.mission.state is S.FAILSAFE and app.status()["failsafe_cause"] == "battery_low"
+
+
+def test_a_rejected_first_setpoint_holds_where_the_vehicle_is_not_where_the_rejected_one_was():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    loop = app.loop
+    loop.gate.last_sent, loop.hold_point_m = None, None  # nothing sent yet, nothing latched
+    n0 = len(ap.setpoints)
+    loop._send(np.array([1e12, 0.0, 2.0]), np.zeros(3), None, None)
+    p = ap.setpoints[n0][1]["p"]
+    assert np.linalg.norm(p - ap.p) < 0.1 and app.status()["gate_last_reason"] == "fence"

@@ -20,7 +20,7 @@ from companion.setpoint_gate import (
 from planner.config import LimitsConfig
 
 G = 9.81
-LIMITS = GateLimits.from_config(SafetyConfig(), LimitsConfig(), 1.5, G)
+LIMITS = GateLimits.from_config(SafetyConfig(), LimitsConfig(), G)
 HOME = np.array([0.0, 0.0, 0.0])
 PERIOD = 0.02
 
