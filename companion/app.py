@@ -285,8 +285,10 @@ class App:
 
         The keys of `companion.operator.direct_status` (what ``chase status`` prints without a
         service) plus the service's own: ``mission``, ``in_control``, ``target_freshness``,
-        ``plan_solve_ms``, the loop's counters and the run folder's (`companion.runlog.log_status`:
-        ``logging``, ``log_error``, ``log_bytes``). Unknown vectors are None, never NaN.
+        ``plan_solve_ms``, the loop's counters, the failsafe's cause, the setpoint gate's and the
+        filters' rejection counters (`companion.loop.ChaseLoop.safety_status`) and the run folder's
+        (`companion.runlog.log_status`: ``logging``, ``log_error``, ``log_bytes``). Unknown vectors
+        are None, never NaN.
         """
         tel = self.loop.telemetry
         now = self.clock.now()
@@ -317,4 +319,6 @@ class App:
             "late_cycles": stats.late_cycles,
             "setpoints_sent": stats.setpoints_sent,
             **log_status(self.runlog),
+            "failsafe_cause": self.mission.failsafe_cause,
+            **self.loop.safety_status(),
         }

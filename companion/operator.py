@@ -343,6 +343,11 @@ def format_status(status: Mapping[str, Any]) -> str:
 
     if status.get("logging") not in (None, "ok"):  # the service's run folder (companion.runlog.log_status)
         rows.append(("logging", f"{status['logging']}" + (f" ({status['log_error']})" if status.get("log_error") else "")))
+
+    if status.get("failsafe_cause"):
+        rows.append(("failsafe", status["failsafe_cause"]))
+    if status.get("gate_rejections"):  # the setpoint gate (companion.setpoint_gate)
+        rows.append(("gate", f"{status['gate_rejections']} setpoints rejected, last: {status.get('gate_last_reason')}"))
     return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)
 
 
