@@ -96,9 +96,8 @@ def app_providers(app: Any) -> dict[str, Provider]:
         providers["link"] = lambda: connection_stats(conn)
     if car_conn is not None and car_conn is not conn:
         providers["target_link"] = lambda: connection_stats(car_conn)
-    gate = getattr(loop, "gate", None)  # the setpoint gate (issue 8), when the loop has one
-    if gate is not None:
-        providers["setpoint_gate"] = lambda: stats_of(gate)
+    # The setpoint gate's and the filters' rejections, and what ended a flight in failsafe (issue 8).
+    providers["safety"] = lambda: {**loop.safety_status(), "failsafe_cause": app.mission.failsafe_cause}
     return providers
 
 

@@ -139,6 +139,9 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final"] is True and summary["run"]["mission"] == stopped_in and summary["logs"]["log_error"] == ""
     assert summary["loop"]["setpoints_sent"] > 20 and "codec" in summary["link"]
+    # The link's own counters (peer lock) and the gate's: a clean chase rejected nothing.
+    assert summary["link"]["connection"]["locked_peer"].startswith("127.0.0.1:")
+    assert summary["safety"]["gate_rejections"] == 0 and summary["safety"]["failsafe_cause"] in ("", None)
     assert st["logging"] == "ok" and st["log_error"] is None
     rows = (run / "cycles.csv").read_text().splitlines()
     assert len(rows) > 50 and rows[-1].count(",") == rows[0].count(",")  # complete, flushed
