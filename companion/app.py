@@ -5,19 +5,35 @@ planner, mission), the `RunLog` and the `Notifier` from a `ChaseConfig` and a cl
 run`, `chase sim --transport mavlink` and the control socket's commands all go through its
 methods (``arm``, ``disarm``, ``takeoff``, ``land``, ``hold``, ``start_chase``, ``status``).
 
-Stopping (SIGTERM under systemd): `request_stop` only sets a flag (signal-handler safe); the
-loop notices it at the next cycle and `stop` does what ``service.on_sigterm`` says while in the
-air — ``land`` (LAND mode, then keep logging until landed and disarmed, at most `STOP_WAIT_S`),
-``hold`` (the autopilot's hold mode) or ``handback`` (stop streaming, change nothing: the
-autopilot's own offboard-loss behaviour applies) — and flushes the logs.
+Stopping (SIGTERM/SIGINT, `chase run --duration`, an exception): `request_stop` only counts
+the request (signal-handler safe); the loop and every wait notice it at the next cycle, and
+`stop` looks the phase up in `STOP_TABLE` (the one table; docs/deploy.md prints it):
+
+- nothing commanded (``idle``, ``connected``): nothing to do;
+- armed on the ground: disarm (refused: as in the air);
+- taking off or in the air (``taking_off``, ``airborne``, the chase ladder): what
+  ``service.on_sigterm`` says: ``land`` (LAND, then keep the loop and the logs running until
+  touchdown and disarm, at most `land_wait_s`), ``hold`` (the autopilot's hold mode) or
+  ``handback`` (stop streaming, change nothing);
+- ``landing``: keep landing, wait for touchdown as above; ``returning``: the autopilot's RTL
+  flies home and lands, no wait; ``failsafe``: the autopilot is in charge, command nothing.
+
+A second request during a stop is the faster stop: whatever was commanded stays commanded (a
+land that was not yet sent is sent), and no wait runs any longer: the process exits and the
+autopilot finishes the landing by itself. No request ever cancels a stop.
+
+``with App.open(...) as app:`` (crazyflie's MotionCommander habit) stops and closes on the way
+out whatever happened inside, exceptions included.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import logging
 import math
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 from companion import mission as ms
@@ -28,15 +44,73 @@ from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
 from companion.operator import status_vector
 from companion.runlog import RunLog
+from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s
+from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
-from link.ports import Autopilot, LinkError, NotReady, TargetSource
+from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
 
 _log = logging.getLogger("companion")
 
-STOP_WAIT_S = 30.0  # after a stop request with on_sigterm=land: longest wait for touchdown
 CONNECT_SLICE_S = 0.5  # connect waits this long at a time, then looks at stop requests
-AIRBORNE_MARGIN_M = 0.3  # "at take-off altitude" once within this of it
+# Waiting for touchdown after a stop: a base (descent start, touchdown detection, the autopilot's
+# disarm ~2 s later) plus the height at the slowest descent we expect (PX4 MPC_LAND_SPEED 0.7,
+# ArduCopter LAND_SPEED 0.5 m/s), never beyond what TimeoutStopSec=180 leaves for flushing logs.
+LAND_WAIT_BASE_S = 15.0
+LAND_MIN_DESCENT_M_S = 0.4
+LAND_WAIT_MAX_S = 170.0
+
+
+def land_wait_s(height_m: float) -> float:
+    """Longest wait (s) for touchdown and disarm from ``height_m`` above home (nan: the maximum)."""
+    if not math.isfinite(height_m):
+        return LAND_WAIT_MAX_S
+    return min(LAND_WAIT_MAX_S, LAND_WAIT_BASE_S + max(0.0, height_m) / LAND_MIN_DESCENT_M_S)
+
+
+class StopAction(str, enum.Enum):
+    """What `App.stop` does in a phase (`STOP_TABLE`)."""
+
+    NOTHING = "nothing"  # the companion does not have the vehicle: nothing to command
+    DISARM = "disarm"  # armed on the ground (refused: ON_SIGTERM)
+    ON_SIGTERM = "on_sigterm"  # in the air: service.on_sigterm (land | hold | handback)
+    KEEP_LANDING = "keep_landing"  # already landing: wait for touchdown (bounded)
+    KEEP_RETURNING = "keep_returning"  # the autopilot's RTL flies home and lands: no wait
+    AUTOPILOT = "autopilot"  # failsafe: the autopilot's own failsafe acts, command nothing
+
+
+TAKING_OFF = "taking_off"  # a stop phase, not a mission state: armed, take-off under way, not yet airborne
+
+# The one stop table: phase (a mission state's value, or TAKING_OFF) -> what a stop does.
+STOP_TABLE: dict[str, StopAction] = {
+    MissionState.IDLE.value: StopAction.NOTHING,
+    MissionState.CONNECTED.value: StopAction.NOTHING,
+    MissionState.ARMED.value: StopAction.DISARM,
+    TAKING_OFF: StopAction.ON_SIGTERM,
+    MissionState.AIRBORNE.value: StopAction.ON_SIGTERM,
+    MissionState.CHASING.value: StopAction.ON_SIGTERM,
+    MissionState.COASTING.value: StopAction.ON_SIGTERM,
+    MissionState.HOLDING.value: StopAction.ON_SIGTERM,
+    MissionState.CLIMBING.value: StopAction.ON_SIGTERM,
+    MissionState.LANDING.value: StopAction.KEEP_LANDING,
+    MissionState.RETURNING.value: StopAction.KEEP_RETURNING,
+    MissionState.FAILSAFE.value: StopAction.AUTOPILOT,
+}
+
+
+@dataclass(frozen=True)
+class StopOutcome:
+    """What `App.stop` did: the ``phase`` it found, the table's ``action``, what was commanded
+    (``done``: "nothing", "disarm", "land", "hold", "handback", ...; "land+waited" once
+    touchdown was seen), ``fast`` (a second request cut the waits), ``errors`` (one line each)
+    and the mission ``final_state``."""
+
+    phase: str
+    action: StopAction
+    done: str
+    fast: bool
+    final_state: str
+    errors: tuple[str, ...] = ()
 
 
 class AppError(ChaseError):
@@ -92,10 +166,12 @@ class App:
         self.mission = Mission(cfg.mission, clock.now())
         self.loop = ChaseLoop(cfg, clock, autopilot, target, self.mission, runlog=runlog, truth=truth)
         self.loop.on_cycle.append(self._after_cycle)
-        self.stop_requested = False
+        self.stop_requests = 0  # SIGTERM/SIGINT/--duration count: 1 stops, 2+ is the faster stop
         self.stopped = False
+        self.stop_outcome: StopOutcome | None = None
         self.ready = False
         self.chase_started_s = math.nan
+        self._takeoff_spell_s = math.nan  # mission.entered_s of the ARMED spell a take-off was commanded in
         self.control = None  # an object with poll(app), e.g. companion.control.ControlServer
 
     @classmethod
@@ -151,35 +227,145 @@ class App:
         self.loop.resync()
         self.loop.run(until=lambda: self.stop_requested or (until is not None and until()), duration_s=duration_s)
 
-    def request_stop(self) -> None:
-        """Ask the loop to stop at its next cycle (safe from a signal handler)."""
-        self.stop_requested = True
+    @property
+    def stop_requested(self) -> bool:
+        return self.stop_requests > 0
 
-    def stop(self, action: str | None = None) -> None:
-        """End the run: ``land`` | ``hold`` | ``handback`` when in the air (default from config), flush logs."""
-        action = action or self.cfg.service.on_sigterm
-        if self.stopped:
-            return
-        self.notifier.stopping(status=f"stopping ({action}) in {self.mission.state.value}")
+    @property
+    def fast_stop(self) -> bool:
+        """A second request came: stop without waiting (module docstring)."""
+        return self.stop_requests > 1
+
+    def request_stop(self) -> None:
+        """Ask the loop to stop at its next cycle; a second call asks for the faster stop.
+
+        Safe from a signal handler: it only counts.
+        """
+        self.stop_requests += 1
+
+    def stop_phase(self) -> str:
+        """The `STOP_TABLE` row that applies now (after a `loop.sync`)."""
+        state = self.mission.state
+        if not self.ready:
+            return MissionState.IDLE.value  # never had the vehicle: a stop commands nothing
+        if state is MissionState.ARMED:
+            tel = self.loop.telemetry
+            leaving = tel is not None and tel.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR)
+            if leaving or self.mission.entered_s == self._takeoff_spell_s:
+                return TAKING_OFF
+        return state.value
+
+    def stop(self, action: str | None = None) -> StopOutcome:
+        """End the run as `STOP_TABLE` says for the phase now; flush the logs. Idempotent.
+
+        ``action`` overrides ``service.on_sigterm`` (``land`` | ``hold`` | ``handback``) for the
+        in-air rows. Never raises for a link or command failure: each is logged and listed in
+        the outcome, and the next safer thing is tried (a refused disarm -> as in the air, a
+        failed land -> hold).
+        """
+        if self.stop_outcome is not None:
+            return self.stop_outcome
+        in_air = action or self.cfg.service.on_sigterm
+        errors: list[str] = []
+        phase = MissionState.IDLE.value
+        row = StopAction.NOTHING
+        done = "nothing"
         try:
-            self.loop.sync()
-            if self.mission.state in IN_AIR_STATES:
-                _log.info("stop in %s: %s", self.mission.state.value, action)
-                if action == "land":
-                    self.land()
-                    self.loop.resync()
-                    # On the ground and disarmed (PX4 and ArduPilot disarm by themselves after touchdown).
-                    self.loop.run(until=lambda: self.mission.state not in ms.ARMED_STATES, duration_s=STOP_WAIT_S)
-                elif action == "hold":
-                    self.hold()
-                else:
-                    self.autopilot.stop_offboard()
-        except (LinkError, ChaseError) as exc:
-            _log.error("stop (%s) failed: %s", action, exc)
+            try:
+                self.loop.sync()
+            except (LinkError, ChaseError, OSError) as exc:
+                errors.append(f"sync: {exc}")
+            phase = self.stop_phase()
+            row = STOP_TABLE[phase]
+            self.notifier.stopping(status=f"stopping in {phase}: {row.value}"
+                                          + (f" ({in_air})" if row is StopAction.ON_SIGTERM else ""))
+            _log.info("stop in %s: %s%s", phase, row.value, f" ({in_air})" if row is StopAction.ON_SIGTERM else "")
+            done = self._do_stop(row, in_air, errors)
         finally:
             self.stopped = True
             if self.runlog is not None:
-                self.runlog.flush()
+                try:
+                    self.runlog.flush()
+                except OSError as exc:
+                    errors.append(f"log flush: {exc}")
+        for e in errors:
+            _log.error("stop: %s", e)
+        self.stop_outcome = StopOutcome(phase, row, done, self.fast_stop, self.mission.state.value, tuple(errors))
+        return self.stop_outcome
+
+    def _do_stop(self, row: StopAction, in_air: str, errors: list[str]) -> str:
+        if row is StopAction.NOTHING:
+            return "nothing"
+        if row is StopAction.AUTOPILOT:
+            self.autopilot.stop_offboard()
+            return "nothing (the autopilot is in charge)"
+        if row is StopAction.KEEP_RETURNING:
+            self.autopilot.stop_offboard()
+            return "nothing (returning to launch)"
+        if row is StopAction.KEEP_LANDING:
+            return "landing" + self._wait_touchdown()
+        if row is StopAction.DISARM:
+            try:
+                self.autopilot.disarm()
+                self._after_command()
+                return "disarm"
+            except (LinkError, ChaseError) as exc:
+                errors.append(f"disarm refused ({exc}): stopping as in the air")
+        if in_air == "land":
+            try:
+                self._command_land()
+                return "land" + self._wait_touchdown()
+            except (LinkError, ChaseError) as exc:
+                errors.append(f"land failed ({exc}): holding instead")
+                in_air = "hold"
+        if in_air == "hold":
+            try:
+                if self.mission.state in IN_AIR_STATES:
+                    self.loop.handle(ms.HoldRequested())
+                self.autopilot.hold()
+                self._after_command()
+                return "hold"
+            except (LinkError, ChaseError) as exc:
+                errors.append(f"hold failed ({exc}): handing back")
+        self.autopilot.stop_offboard()
+        return "handback"
+
+    def _command_land(self) -> None:
+        if self.mission.state in IN_AIR_STATES:
+            failed = self.loop.stats.command_errors
+            self.loop.handle(ms.LandRequested())  # LANDING: the loop commands LAND, stops streaming
+            if self.loop.stats.command_errors > failed:
+                raise AppError("the autopilot did not take LAND")
+        else:  # taking off (or a refused disarm): the mission still says "armed"
+            self.autopilot.land()
+            self._after_command()
+
+    def _wait_touchdown(self) -> str:
+        """Keep the loop (and the log) running until disarmed, bounded; "" or why it ended early."""
+        if self.fast_stop:
+            return " (second stop request: not waiting; the autopilot lands by itself)"
+        tel = self.loop.telemetry
+        height = tel.position_enu_m[2] - (tel.home_enu_m[2] if math.isfinite(tel.home_enu_m[2]) else 0.0) \
+            if tel is not None else math.nan
+        wait_s = land_wait_s(height)
+        self.loop.resync()
+        self.loop.run(until=lambda: self.mission.state not in ms.ARMED_STATES or self.fast_stop, duration_s=wait_s)
+        if self.mission.state not in ms.ARMED_STATES:
+            return "+waited"
+        if self.fast_stop:
+            return " (second stop request: stopped waiting; the autopilot lands by itself)"
+        _log.error("still %s %.0f s after the stop: exiting, the autopilot keeps landing", self.mission.state.value,
+                   wait_s)
+        return f" (not down after {wait_s:.0f} s; the autopilot keeps landing)"
+
+    def __enter__(self) -> "App":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.stop()
+        finally:
+            self.close()
 
     def close(self) -> None:
         """Close the links and the log (after `stop`)."""
@@ -229,29 +415,73 @@ class App:
         self._after_command()
 
     def takeoff(self, alt_m: float) -> None:
-        """Take off to ``alt_m`` (m above home); returns once the autopilot accepted it."""
+        """Command a take-off to ``alt_m`` (m above home); returns once the autopilot accepted it.
+
+        The loop keeps running (the control socket stays answerable during the climb): callers
+        that need "airborne" wait for it, `wait_airborne` in process, `chase takeoff` through
+        the service's ``status`` (`companion.takeoff_wait`).
+        """
         self._require((MissionState.ARMED,), "take off")
+        self._takeoff_spell_s = self.mission.entered_s
         self.autopilot.takeoff(alt_m)
         self._after_command()
 
-    def wait_airborne(self, alt_m: float, timeout_s: float) -> None:
-        """Run the loop until airborne within `AIRBORNE_MARGIN_M` of ``alt_m`` above home."""
-        def up() -> bool:
-            tel = self.loop.telemetry
-            home_z = tel.home_enu_m[2] if math.isfinite(tel.home_enu_m[2]) else 0.0
-            return self.mission.state is MissionState.AIRBORNE and tel.position_enu_m[2] - home_z >= alt_m - AIRBORNE_MARGIN_M
-        self.run(until=up, duration_s=timeout_s)
-        if not up() and not self.stop_requested:
-            raise AppError(f"not airborne at {alt_m:g} m after {timeout_s:g} s (state {self.mission.state.value})")
+    def takeoff_progress(self) -> TakeoffProgress:
+        """How the climb is going, for `companion.takeoff_wait.wait_airborne`."""
+        return mission_progress(self.mission.state.value, self._height_m())
+
+    def wait_airborne(self, alt_m: float, timeout_s: float | None = None) -> None:
+        """Run the loop until airborne within `AIRBORNE_MARGIN_M` of ``alt_m`` above home.
+
+        ``timeout_s`` defaults to `takeoff_wait_s`. Returns early on a stop request.
+
+        Raises
+        ------
+        TakeoffFailed
+            Not airborne in time, or the mission left ``armed``/``airborne`` (landing, failsafe).
+        """
+        timeout_s = takeoff_wait_s(alt_m) if timeout_s is None else timeout_s
+
+        def sleep(_dt: float) -> None:  # one loop cycle: the loop's schedule paces it
+            self.loop.cycle()
+            self.loop.wait_next()
+
+        def progress() -> TakeoffProgress:
+            if self.stop_requested:  # stop: report "done" so the caller can look at stop_requested
+                return TakeoffProgress(True, math.nan, self.mission.state.value)
+            return self.takeoff_progress()
+
+        self.loop.resync()
+        _wait_airborne(progress, sleep, self.clock.now, alt_m, timeout_s)
+
+    def _height_m(self) -> float:
+        tel = self.loop.telemetry
+        if tel is None:
+            return math.nan
+        home_z = tel.home_enu_m[2] if math.isfinite(tel.home_enu_m[2]) else 0.0
+        return float(tel.position_enu_m[2] - home_z)
+
+    def _require_in_air(self, what: str) -> bool:
+        """In the air (True) or taking off (False: the mission still says ``armed``); else `AppError`."""
+        self.loop.sync()
+        if self.mission.state in IN_AIR_STATES:
+            return True
+        if self.ready and self.stop_phase() == TAKING_OFF:
+            return False
+        raise AppError(f"cannot {what} in state {self.mission.state.value}")
 
     def land(self) -> None:
-        self._require(IN_AIR_STATES, "land")
-        self.loop.handle(ms.LandRequested())
+        """Land now (the autopilot's land mode); during the take-off climb too."""
+        if self._require_in_air("land"):
+            self.loop.handle(ms.LandRequested())
+        else:
+            self.autopilot.land()
+            self._after_command()
 
     def hold(self) -> None:
-        """Pause the chase: the autopilot holds position (its hold mode)."""
-        self._require(IN_AIR_STATES, "hold")
-        self.loop.handle(ms.HoldRequested())
+        """Pause the chase: the autopilot holds position (its hold mode); during the take-off climb too."""
+        if self._require_in_air("hold"):
+            self.loop.handle(ms.HoldRequested())
         self.autopilot.hold()
         self._after_command()
 
@@ -267,13 +497,13 @@ class App:
         self.loop.handle(ms.ChaseRequested())
         self.chase_started_s = self.clock.now()
 
-    def auto(self, alt_m: float, timeout_s: float = 30.0) -> None:
-        """``run --auto``: arm, take off to ``alt_m``, chase."""
-        self.arm()
-        self.takeoff(alt_m)
-        self.wait_airborne(alt_m, timeout_s)
-        if not self.stop_requested:
-            self.start_chase()
+    def auto(self, alt_m: float, timeout_s: float | None = None) -> None:
+        """``run --auto``: arm, take off to ``alt_m``, chase; each step only if no stop was requested."""
+        for step in (self.arm, lambda: self.takeoff(alt_m), lambda: self.wait_airborne(alt_m, timeout_s),
+                     self.start_chase):
+            if self.stop_requested:
+                return
+            step()
 
     def status(self) -> dict:
         """One screen of state: mode, armed, position, target freshness, last plan, mission.
@@ -300,6 +530,7 @@ class App:
             "landed_state": tel.landed_state.name.lower() if tel is not None else None,
             "in_control": bool(tel is not None and tel.in_control),
             "position_enu_m": status_vector(tel.position_enu_m) if tel is not None else None,
+            "height_above_home_m": round(h, 3) if math.isfinite(h := self._height_m()) else None,
             "velocity_enu_m_s": status_vector(tel.velocity_enu_m_s) if tel is not None else None,
             "battery_remaining_pct": float(battery) if math.isfinite(battery) else None,
             "target_age_s": round(age, 3) if math.isfinite(age) else None,

@@ -25,7 +25,8 @@ import numpy as np
 
 from companion.control import TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
 from companion.errors import ChaseError, UsageError
-from link.ports import Autopilot, Clock, NotReady, Telemetry, TargetSource
+from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s, wait_airborne
+from link.ports import Autopilot, Clock, LandedState, NotReady, Telemetry, TargetSource
 
 _log = logging.getLogger("companion")
 
@@ -89,8 +90,13 @@ class OperatorResult:
 
 
 # ------------------------------------------------------------------------------ through the service
-def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s: float) -> OperatorResult | None:
+def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s: float,
+                clock: Clock | None = None) -> OperatorResult | None:
     """Send ``request`` to the first service answering on ``socket_paths``; None when none runs.
+
+    ``takeoff`` returns once the service's ``status`` says airborne at the altitude
+    (`companion.takeoff_wait`, bounded by `takeoff_wait_s`; needs ``clock``), so a ``chase``
+    right after it is accepted.
 
     Raises
     ------
@@ -112,8 +118,42 @@ def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s
             status = dict(result) if isinstance(result, Mapping) else {"service": result}
             status["source"] = "service"
             return OperatorResult("status", "service", format_status(status), status)
+        if request.action == "takeoff" and clock is not None:
+            p = _wait_airborne_via_service(ControlClient(path), clock, float(request.alt_m), timeout_s)
+            return OperatorResult("takeoff", "service", f"takeoff: airborne at {_height(p)} (chase service, {path})")
         return OperatorResult(request.action, "service", f"{request.action}: done by the chase service ({path})")
     return None
+
+
+def _height(p: TakeoffProgress) -> str:
+    return f"{p.height_m:.1f} m" if math.isfinite(p.height_m) else "unknown height"
+
+
+def _wait_airborne_via_service(client: ControlClient, clock: Clock, alt_m: float, timeout_s: float) -> TakeoffProgress:
+    def progress() -> TakeoffProgress:
+        answer = client.request({"cmd": "status"}, timeout_s)
+        st = answer.get("result") if answer.get("ok") else None
+        if not isinstance(st, Mapping):
+            return TakeoffProgress(False, math.nan, "?", gave_up=f"status refused: {answer.get('error')}")
+        mission = str(st.get("mission"))
+        h = st.get("height_above_home_m")
+        height = float(h) if isinstance(h, (int, float)) and not isinstance(h, bool) else math.nan
+        return mission_progress(mission, height)
+
+    return wait_airborne(progress, clock.sleep, clock.now, alt_m, takeoff_wait_s(alt_m))
+
+
+def _wait_airborne_direct(autopilot: Autopilot, clock: Clock, alt_m: float) -> TakeoffProgress:
+    def progress() -> TakeoffProgress:
+        autopilot.poll()
+        tel = autopilot.telemetry()
+        home_z = tel.home_enu_m[2] if math.isfinite(tel.home_enu_m[2]) else 0.0
+        state = tel.landed_state.name.lower()
+        return TakeoffProgress(tel.armed and tel.landed_state is LandedState.IN_AIR,
+                               float(tel.position_enu_m[2] - home_z), state,
+                               "" if tel.armed else "the vehicle disarmed")
+
+    return wait_airborne(progress, clock.sleep, clock.now, alt_m, takeoff_wait_s(alt_m))
 
 
 # ------------------------------------------------------------------------------ straight to the vehicle
@@ -172,8 +212,8 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
         if not autopilot.telemetry().armed:
             raise NotReady("takeoff needs an armed vehicle (run `chase arm` first)")
         autopilot.takeoff(float(request.alt_m))
-        # The new mode arrives with the next HEARTBEAT: report the accepted command, not a stale mode.
-        return OperatorResult(action, "vehicle", f"takeoff to {request.alt_m:g} m accepted")
+        p = _wait_airborne_direct(autopilot, clock, float(request.alt_m))
+        return OperatorResult(action, "vehicle", f"takeoff: airborne at {_height(p)}")
     elif action == "land":
         autopilot.land()
         line = "landing"
@@ -275,13 +315,14 @@ def run_request(
 ) -> OperatorResult:
     """The service when one answers, else the vehicle (``connect_vehicle`` opens it, called only then).
 
-    ``service_timeout_s`` bounds the wait for the service's answer (an action it performs
-    waits for the vehicle's ACK there).
+    ``service_timeout_s`` bounds the wait for each of the service's answers (an action it
+    performs waits for the vehicle's ACK there); ``takeoff`` then waits for airborne
+    (`takeoff_wait_s`).
     """
     if not (math.isfinite(timeout_s) and timeout_s > 0.0):
         raise UsageError(f"--timeout must be a positive number of seconds, got {timeout_s}")
     try:
-        result = via_service(request, socket_paths, service_timeout_s)
+        result = via_service(request, socket_paths, service_timeout_s, clock)
     except ControlError as exc:
         raise ChaseError(f"{request.action}: {exc}") from exc
     if result is not None:

@@ -1,7 +1,7 @@
 """An in-process `Autopilot` for unit tests of the companion (no MAVLink, no sockets).
 
 A kinematic vehicle: in offboard it moves toward the setpoint (velocity feed-forward plus a
-proportional position term, speed-limited); takeoff climbs, land descends and disarms on
+proportional position term, speed-limited); takeoff climbs (landed state TAKEOFF until the altitude), land descends and disarms on
 touchdown, hold stops. Tests can script refusals (`deny`), an operator's mode change
 (`operator_set_mode`) or a lost position (`position_valid = False`), and read back every
 command and setpoint it received. Time comes only from the injected clock.
@@ -194,6 +194,8 @@ class FakeAutopilot:
         self.poll()
         airborne = self.armed and self.p[2] > 0.05
         landed = LandedState.IN_AIR if airborne else LandedState.ON_GROUND
+        if self.armed and self._takeoff_alt_m > 0.0:
+            landed = LandedState.TAKEOFF  # as PX4, ArduCopter and sitl_mock report the climb
         nan3 = np.full(3, math.nan)
         return Telemetry(
             t_s=self.clock.now(), connected=self.heard, flavour=self.flavour, armed=self.armed, mode=self.mode,

@@ -4,7 +4,13 @@ Connects to the vehicle (and the car), waits until it is ready (READY to systemd
 flies at once (``--auto``: arm, take off to ``--alt``, chase) or waits for the operator's
 commands on the control socket (`companion.control`), running the fixed-rate loop the whole
 time (WATCHDOG each healthy cycle, STATUS with the mission state). SIGTERM/SIGINT stop it as
-``service.on_sigterm`` says; the run folder is complete when it exits.
+`companion.app.STOP_TABLE` says for the state it is in (docs/deploy.md "Stopping"); the run
+folder is complete when it exits.
+
+The signal handlers are the first thing `run` installs, before the slow imports (~2 s) and
+before anything is created or opened: a signal that arrives earlier (interpreter start and
+argument parsing, ~0.7 s) finds nothing to clean up. One signal is the stop, a second one the
+faster stop (no more waiting for touchdown), and no number of signals skips the stop.
 
 Everything that can be checked before opening a link is checked first, so a bad config (exit
 2), a bad connection string (exit 2) or an unreachable vehicle (exit 1, after ``--timeout``)
@@ -16,7 +22,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import signal
+from typing import Callable
 
 from companion.config import add_config_arguments, config_from_args
 from companion.control import valid_takeoff_alt
@@ -44,7 +52,8 @@ def register(sub) -> None:
     p.add_argument("--alt", type=float, default=None, metavar="M",
                    help="take-off altitude for --auto, metres above home (default planner.follow_height_m)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop (as on SIGTERM) after S seconds of running (default: until stopped)")
+                   help="stop (as on SIGTERM) S seconds after the chase starts (--auto, or `chase chase`); the wait "
+                   "for the vehicle and the take-off do not count (default: until stopped)")
     p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                    help="give up reaching a ready vehicle after S seconds (default 60)")
     p.set_defaults(func=run)
@@ -71,50 +80,96 @@ def _config(args: argparse.Namespace):
     return dataclasses.replace(cfg, link=link), alt
 
 
+class StopSignals:
+    """SIGTERM/SIGINT counted from the first instant of `run`, handed to the App once it exists.
+
+    The handler only counts (async-signal safe): before the App exists the count waits in
+    ``pending``; `attach` replays it into ``request_stop`` and forwards every later signal.
+    `restore` puts the previous handlers back.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.pending = 0
+        self._forward: Callable[[], None] | None = None
+        self._previous = {sig: signal.signal(sig, self._on_signal) for sig in self.SIGNALS}
+
+    def _on_signal(self, signum, frame) -> None:  # noqa: ARG002 - signal API
+        if self._forward is not None:
+            self._forward()
+        else:
+            self.pending += 1
+
+    @property
+    def requested(self) -> bool:
+        return self.pending > 0
+
+    def attach(self, request_stop: Callable[[], None]) -> None:
+        for _ in range(self.pending):
+            request_stop()
+        self._forward = request_stop
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 def run(args: argparse.Namespace) -> int:
+    signals = StopSignals()  # first: a stop is defined from here on
+    try:
+        return _run(args, signals)
+    finally:
+        signals.restore()
+
+
+def _run(args: argparse.Namespace, signals: StopSignals) -> int:
+    cfg, alt = _config(args)
     from companion.app import App
     from companion.clock import RealClock
     from companion.control import ControlServer, server_path
     from companion.loop import CYCLE_COLUMNS
     from companion.runlog import RunLog
 
-    cfg, alt = _config(args)
+    if signals.requested:  # during the imports: nothing was created or opened yet
+        print("chase run: stopped before connecting", flush=True)
+        return 0
     clock = RealClock()
     runlog = RunLog.create(cfg.log.runs_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
     runlog.write_config(cfg)
-    app = None
     control = None
     try:
         app = App.open(cfg, clock, runlog=runlog)
-        stop = app.request_stop
-        previous = {sig: signal.signal(sig, lambda *_: stop()) for sig in (signal.SIGTERM, signal.SIGINT)}
+    except BaseException:
+        runlog.close()
+        raise
+    signals.attach(app.request_stop)
+    with app:  # stops (STOP_TABLE) and closes on the way out, whatever happened
         try:
             print(f"chase run: connecting to {cfg.link.connect} (logs in {runlog.path})", flush=True)
-            if not app.connect(args.timeout):
+            if app.stop_requested or not app.connect(args.timeout):
                 print("chase run: stopped before the vehicle was ready", flush=True)
                 return 0
             tel = app.loop.telemetry
             print(f"chase run: ready ({tel.flavour.value if tel.flavour else '?'}, mode {tel.mode})", flush=True)
-            try:
-                control = ControlServer(server_path(cfg.service.control_socket))
-                app.control = control
-                if args.auto:
-                    app.auto(alt)
-                    if not app.stop_requested:
-                        print("chase run: chasing", flush=True)
-                app.run(duration_s=None if args.duration is None else max(0.0, args.duration - clock.now()))
-            finally:
-                app.stop()  # whatever ended the run, the vehicle is left as on_sigterm says
-            print(f"chase run: stopped in {app.mission.state.value} "
-                  f"({app.loop.stats.cycles} cycles, {app.loop.stats.late_cycles} late)", flush=True)
+            control = ControlServer(server_path(cfg.service.control_socket))
+            app.control = control
+            if args.auto:
+                app.auto(alt)
+                if not app.stop_requested:
+                    print("chase run: chasing", flush=True)
+            app.run(until=_chase_lasted(app, args.duration))
+            outcome = app.stop()
+            print(f"chase run: stopped in {outcome.final_state} (found {outcome.phase}: {outcome.done}; "
+                  f"{app.loop.stats.cycles} cycles, {app.loop.stats.late_cycles} late)", flush=True)
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-    finally:
-        if control is not None:
-            control.close()
-        if app is not None:
-            app.close()
-        else:
-            runlog.close()
+            if control is not None:
+                control.close()
     return 0
+
+
+def _chase_lasted(app, duration_s: float | None) -> Callable[[], bool] | None:
+    """``--duration`` counts from the chase start (`App.chase_started_s`), not from the process start."""
+    if duration_s is None:
+        return None
+    return lambda: math.isfinite(app.chase_started_s) and app.clock.now() - app.chase_started_s >= duration_s

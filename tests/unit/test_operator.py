@@ -149,8 +149,7 @@ def test_without_a_service_arm_takeoff_hold_land_fly_the_vehicle_directly(sock_d
         return run_request(OperatorRequest(action, alt), [missing], lambda: (ap, None), clock, 2.0, "fake")
 
     assert do("arm").via == "vehicle" and ap.armed
-    assert "2 m accepted" in do("takeoff", 2.0).line
-    clock.sleep(3.0)
+    assert "airborne at 2.0 m" in do("takeoff", 2.0).line  # returns once airborne (issue 9)
     assert ap.telemetry().position_enu_m[2] == pytest.approx(2.0, abs=0.05)
     assert do("hold").line.startswith("holding")
     assert do("land").line.startswith("landing")
