@@ -254,8 +254,8 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         raise ConfigKeyError(path, f"expected int, got {_describe(value)}")
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            if math.isnan(value):
-                raise ConfigKeyError(path, "expected float, got nan")
+            if not math.isfinite(value):  # no key means "unlimited" by inf: every number has a range
+                raise ConfigKeyError(path, f"expected a finite float, got {value}")
             return float(value)
         raise ConfigKeyError(path, f"expected float, got {_describe(value)}")
     if tp is str:

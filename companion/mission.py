@@ -74,13 +74,17 @@ class MissionConfig:
     last_step: str = "land"  # land | return
 
     def validate(self) -> None:
-        if not 0.0 < self.coast_s < self.hold_s < self.climb_s < self.land_s:
-            raise ValueError(
-                "need 0 < coast_s < hold_s < climb_s < land_s, got "
-                f"{self.coast_s}, {self.hold_s}, {self.climb_s}, {self.land_s}"
-            )
-        if not self.safe_altitude_m > 0.0:
-            raise ValueError(f"safe_altitude_m: must be > 0, got {self.safe_altitude_m}")
+        # Each threshold after the previous one (the first one that is not names itself), the
+        # whole ladder within an hour; the safe altitude inside the take-off range (<= 500 m).
+        previous = ("0", 0.0)
+        for name in ("coast_s", "hold_s", "climb_s", "land_s"):
+            value = getattr(self, name)
+            if not previous[1] < value <= 3600.0:
+                raise ValueError(
+                    f"{name}: need 0 < coast_s < hold_s < climb_s < land_s <= 3600 s, got {value} after {previous[0]}")
+            previous = (f"{name}={value:g}", value)
+        if not 0.0 < self.safe_altitude_m <= 500.0:
+            raise ValueError(f"safe_altitude_m: must be in (0, 500] m, got {self.safe_altitude_m}")
         if self.last_step not in LAST_STEPS:
             raise ValueError(f"last_step: expected one of {', '.join(LAST_STEPS)}, got {self.last_step!r}")
 

@@ -3,6 +3,10 @@
 `planner/` may not import `companion`, so its config dataclasses define no ``validate()``;
 `companion.config`'s loader runs these instead (`EXTERNAL_CHECKS`, by section type). Each
 raises ``ValueError("<field>: <what is wrong>")``; the loader prefixes the section's key path.
+
+Every number has a physical range (`RANGES`, issue 8): beyond it no multirotor flies, and a
+value there would make the QP huge (horizon), the loop spin (dt) or a solve never end
+(max_iter), so it is refused before anything starts.
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ from typing import Any, Callable
 
 from planner.config import (
     PREDICTORS,
+    AxisLoop,
+    QuadModelConfig,
     REFERENCE_ENDS,
     X0_SOURCES,
     YAW_MODES,
@@ -23,6 +29,62 @@ from planner.config import (
     PlannerConfig,
     SolverConfig,
 )
+
+
+# (low, high, low excluded) per numeric field, by section type.
+RANGES: dict[type, dict[str, tuple[float, float, bool]]] = {
+    PlannerConfig: {
+        "follow_height_m": (0.0, 500.0, True),
+        "yaw_rate_smoothing_s": (0.0, 60.0, True),
+        "yaw_min_distance_m": (0.0, 1000.0, False),
+        "x0_reset_m": (0.0, 1000.0, True),
+        "x0_reset_m_s": (0.0, 100.0, True),
+    },
+    AxisLoop: {"a": (0.0, 1e4, True), "b0": (0.0, 1e4, True), "b1": (0.0, 1e3, True)},
+    QuadModelConfig: {"mass_kg": (0.0, 100.0, True), "g_m_s2": (1.0, 30.0, False)},
+    BoundsConfig: {
+        "window": (1, 10_000, False),
+        "v_max_m_s": (0.0, 100.0, True),
+        "theta_lo_rad": (-math.pi, math.pi, False),
+        "theta_hi_rad": (-math.pi, math.pi, False),
+        "min_speed_m_s": (0.0, 10.0, False),
+    },
+    MpcConfig: {"horizon": (1, 200, False), "dt_s": (0.005, 1.0, False), "terminal_polygon_sides": (3, 64, False)},
+    LimitsConfig: {
+        "v_xy_max_m_s": (0.0, 50.0, True),
+        "v_z_max_m_s": (0.0, 20.0, True),
+        "tilt_max_rad": (0.0, 1.2, True),
+        "tilt_rate_max_rad_s": (0.0, 20.0, True),
+        "tilt_cmd_max_rad": (0.0, 1.2, True),
+        "thrust_max_ratio": (1.0, 10.0, True),
+        "z_max_m": (0.0, 500.0, True),
+    },
+    CostConfig: {**{f.name: (0.0, 1e9, False) for f in dataclasses.fields(CostConfig)},
+                 "slack_l1": (0.0, 1e10, True), "slack_l2": (0.0, 1e10, False)},
+    SolverConfig: {
+        **{f.name: (0.0, 1.0, True) for f in dataclasses.fields(SolverConfig) if f.name.startswith("eps_")},
+        "max_iter": (1, 10_000, False),
+        "preconditioner_iter": (0, 100, False),
+        "time_budget_s": (0.0, 1.0, False),
+    },
+}
+
+
+def check_ranges(cfg: object, ranges: dict[str, tuple[float, float, bool]]) -> None:
+    """``ValueError("<field>: must be in [lo, hi], got v")`` for the first field outside its range."""
+    for name, (lo, hi, lo_open) in ranges.items():
+        value = getattr(cfg, name)
+        ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+        if not ok:
+            raise ValueError(f"{name}: must be in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {value}")
+
+
+def _ranged(check: Callable[[Any], None] | None, ranges: dict) -> Callable[[Any], None]:
+    def run(cfg: Any) -> None:
+        if check is not None:
+            check(cfg)
+        check_ranges(cfg, ranges)
+    return run
 
 
 def _check_planner(cfg: PlannerConfig) -> None:
@@ -90,11 +152,14 @@ def _positive(cfg: object, *names: str) -> None:
             raise ValueError(f"{name}: must be > 0, got {value}")
 
 
-EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {
+_CHECKS: dict[type, Callable[[Any], None] | None] = {
     PlannerConfig: _check_planner,
+    AxisLoop: None,
+    QuadModelConfig: None,
     MpcConfig: _check_mpc,
     BoundsConfig: _check_bounds,
     LimitsConfig: _check_limits,
     CostConfig: _check_cost,
     SolverConfig: _check_solver,
 }
+EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {t: _ranged(check, RANGES.get(t, {})) for t, check in _CHECKS.items()}

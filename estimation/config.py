@@ -21,8 +21,23 @@ def _check_positive(obj: object, *names: str) -> None:
             raise EstimationError(f"{type(obj).__name__}.{name}: expected a finite number > 0, got {value!r}")
 
 
+def _check_at_most(obj: object, limits: dict[str, float]) -> None:
+    # Physical ranges (issue 8): a sigma of 1e12 m or a 1e12 s timeout is a typo, not a tuning.
+    for name, hi in limits.items():
+        value = getattr(obj, name)
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and value > hi:
+            raise EstimationError(f"{type(obj).__name__}.{name}: expected at most {hi:g}, got {value!r}")
+
+
+SIGMA_MAX = 1e3  # m, m/s, rad, rad/s: no sensor is this bad
+PSD_MAX = 1e6  # process noise spectral densities
+STALE_MAX_S = 60.0
+LOST_MAX_S = 600.0
+
+
 def _check_thresholds(obj: object) -> None:
     _check_positive(obj, "stale_after_s", "lost_after_s")
+    _check_at_most(obj, {"stale_after_s": STALE_MAX_S, "lost_after_s": LOST_MAX_S})
     if obj.lost_after_s <= obj.stale_after_s:  # type: ignore[attr-defined]
         raise EstimationError(
             f"{type(obj).__name__}.lost_after_s: must exceed stale_after_s "
@@ -87,6 +102,13 @@ class CarFilterConfig:
             "maneuver_nis_threshold",
             "maneuver_hold_s",
         )
+        _check_at_most(self, {
+            "accel_psd_m2_s3": PSD_MAX, "lateral_accel_psd_m2_s3": PSD_MAX, "yaw_accel_psd_rad2_s5": PSD_MAX,
+            "yaw_noise_ref_speed_m_s": 100.0, "pos_sigma_m": SIGMA_MAX, "vel_sigma_m_s": SIGMA_MAX,
+            "heading_sigma_rad": SIGMA_MAX, "yaw_rate_sigma_rad_s": SIGMA_MAX, "init_speed_sigma_m_s": SIGMA_MAX,
+            "init_yaw_rate_sigma_rad_s": SIGMA_MAX, "maneuver_nis_threshold": 1e3, "maneuver_hold_s": STALE_MAX_S,
+            "maneuver_q_factor": 1e6, "reinit_after_rejections": 1000,
+        })
         f = self.maneuver_q_factor
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f < 1.0:
             raise EstimationError(f"CarFilterConfig.maneuver_q_factor: expected a finite number >= 1, got {f!r}")
@@ -129,6 +151,10 @@ class VehicleFilterConfig:
 
     def __post_init__(self) -> None:
         _check_positive(self, *(f.name for f in fields(self) if f.name not in ("stale_after_s", "lost_after_s")))
+        _check_at_most(self, {"g_m_s2": 30.0, "pos_sigma_m": SIGMA_MAX, "vel_sigma_m_s": SIGMA_MAX,
+                              "tilt_sigma_rad": SIGMA_MAX, "tilt_rate_sigma_rad_s": SIGMA_MAX,
+                              "tilt_jerk_psd_rad2_s5": PSD_MAX, "accel_psd_m2_s3": PSD_MAX,
+                              "vert_accel_psd_m2_s3": PSD_MAX})
         _check_thresholds(self)
 
 
@@ -154,8 +180,8 @@ class EstimationConfig:
                 f"EstimationConfig.compensate_latency: expected a bool, got {self.compensate_latency!r}"
             )
         lat = self.latency_s
-        if isinstance(lat, bool) or not isinstance(lat, (int, float)) or not math.isfinite(lat) or lat < 0:
-            raise EstimationError(f"EstimationConfig.latency_s: expected a finite number >= 0, got {lat!r}")
+        if isinstance(lat, bool) or not isinstance(lat, (int, float)) or not math.isfinite(lat) or not 0 <= lat <= 2.0:
+            raise EstimationError(f"EstimationConfig.latency_s: expected a number in [0, 2] s, got {lat!r}")
 
     def query_time_s(self, now_s: float, measured_latency_s: float = 0.0) -> float:
         """The time (s) to ask the filters for: now plus the link latency when compensating.

@@ -12,6 +12,19 @@ from dataclasses import dataclass, fields
 from link.ports import LinkConfigError
 
 AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
+MAX_SETPOINT_RATE_HZ = 200.0  # PX4 and ArduCopter run their position loops at <= 400 Hz; more is noise
+MAX_STREAM_RATE_HZ = 500.0  # a telemetry rate no autopilot sustains on a companion link
+
+
+def _check_connection(name: str, text: str) -> None:
+    # Imported here: the parser lives with the transports, which load pymavlink's codec.
+    from link.connection import parse_connection_string
+    from link.ports import ConnectionStringError
+
+    try:
+        parse_connection_string(text)
+    except ConnectionStringError as exc:
+        raise LinkConfigError(f"link.{name}: {exc}") from None
 
 # What the companion needs, and at what rate (Hz), by MAVLink message name.
 DEFAULT_STREAM_RATES_HZ = (
@@ -86,30 +99,37 @@ class LinkConfig:
                 raise LinkConfigError(f"link.{f.name}: expected {f.type}, got {value!r}")
         if not self.connect:
             raise LinkConfigError("link.connect: must not be empty")
+        for name in ("connect", "target"):
+            if getattr(self, name):
+                _check_connection(name, getattr(self, name))
         if self.autopilot not in AUTOPILOT_CHOICES:
             raise LinkConfigError(f"link.autopilot: expected one of {AUTOPILOT_CHOICES}, got {self.autopilot!r}")
         for name, lo in (("own_sysid", 0), ("own_compid", 1), ("target_sysid", 1), ("target_compid", 0)):
             value = getattr(self, name)
             if not lo <= value <= 255:
                 raise LinkConfigError(f"link.{name}: expected {lo}..255, got {value}")
-        if not (math.isfinite(self.command_timeout_s) and self.command_timeout_s > 0.0):
-            raise LinkConfigError(f"link.command_timeout_s: expected > 0, got {self.command_timeout_s}")
+        # Physical ranges (issue 8): beyond them the loop would spin (a rate of 1e9 Hz), a command
+        # wait would hang for hours, or the autopilot would be flooded.
+        if not (math.isfinite(self.command_timeout_s) and 0.05 <= self.command_timeout_s <= 30.0):
+            raise LinkConfigError(f"link.command_timeout_s: expected 0.05..30 s, got {self.command_timeout_s}")
         if not 0 <= self.command_retries <= 20:
             raise LinkConfigError(f"link.command_retries: expected 0..20, got {self.command_retries}")
-        if not (math.isfinite(self.setpoint_rate_hz) and self.setpoint_rate_hz >= 20.0):
-            raise LinkConfigError(f"link.setpoint_rate_hz: expected >= 20 Hz, got {self.setpoint_rate_hz}")
-        if not (math.isfinite(self.heartbeat_rate_hz) and self.heartbeat_rate_hz > 0.0):
-            raise LinkConfigError(f"link.heartbeat_rate_hz: expected > 0, got {self.heartbeat_rate_hz}")
-        if not (math.isfinite(self.offboard_prestream_s) and self.offboard_prestream_s >= 0.0):
-            raise LinkConfigError(f"link.offboard_prestream_s: expected >= 0, got {self.offboard_prestream_s}")
+        if not (math.isfinite(self.setpoint_rate_hz) and 20.0 <= self.setpoint_rate_hz <= MAX_SETPOINT_RATE_HZ):
+            raise LinkConfigError(
+                f"link.setpoint_rate_hz: expected 20..{MAX_SETPOINT_RATE_HZ:g} Hz, got {self.setpoint_rate_hz}")
+        if not (math.isfinite(self.heartbeat_rate_hz) and 0.2 <= self.heartbeat_rate_hz <= 50.0):
+            raise LinkConfigError(f"link.heartbeat_rate_hz: expected 0.2..50 Hz, got {self.heartbeat_rate_hz}")
+        if not (math.isfinite(self.offboard_prestream_s) and 0.0 <= self.offboard_prestream_s <= 10.0):
+            raise LinkConfigError(f"link.offboard_prestream_s: expected 0..10 s, got {self.offboard_prestream_s}")
         for i, item in enumerate(self.stream_rates_hz):
             ok = (
                 isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
                 and isinstance(item[1], (int, float)) and not isinstance(item[1], bool)
-                and math.isfinite(item[1]) and item[1] >= 0.0
+                and math.isfinite(item[1]) and 0.0 <= item[1] <= MAX_STREAM_RATE_HZ
             )
             if not ok:
-                raise LinkConfigError(f"link.stream_rates_hz[{i}]: expected (message name, Hz >= 0), got {item!r}")
+                raise LinkConfigError(
+                    f"link.stream_rates_hz[{i}]: expected (message name, 0..{MAX_STREAM_RATE_HZ:g} Hz), got {item!r}")
 
     @classmethod
     def from_dict(cls, data: dict, path: str = "link") -> "LinkConfig":

@@ -113,13 +113,12 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
         if how == "auto":
             svc.wait_line("chasing", 20.0)
         else:
-            for cmd in (["arm"], ["takeoff", "--alt", "2"]):
-                res = _operator(sockets_dir, *cmd)
-                assert res.returncode == 0 and "done by the chase service" in res.stdout, res.stderr
-            deadline = time.monotonic() + 15.0
-            while (res := _operator(sockets_dir, "chase")).returncode != 0:  # refused until airborne
-                assert "cannot chase" in res.stderr and time.monotonic() < deadline, res.stderr
-                time.sleep(0.5)
+            res = _operator(sockets_dir, "arm")
+            assert res.returncode == 0 and "done by the chase service" in res.stdout, res.stderr
+            res = _operator(sockets_dir, "takeoff", "--alt", "2")  # returns once airborne (issue 9) ...
+            assert res.returncode == 0 and "takeoff: airborne at" in res.stdout, res.stderr
+            res = _operator(sockets_dir, "chase")  # ... so docs/sitl.md's `&& chase chase` is accepted at once
+            assert res.returncode == 0, res.stderr
         time.sleep(1.0)  # chase a little in real time
         status = _operator(sockets_dir, "status", "--json")
         svc.proc.send_signal(signal.SIGTERM)
@@ -153,6 +152,89 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     assert ready < chasing < stopping
     assert sum("WATCHDOG=1" in m for m in msgs[ready:chasing]) >= 2  # take-off and offboard entry
     assert sum("WATCHDOG=1" in m for m in msgs[chasing:stopping]) >= 2  # the chase itself
+
+
+def _vehicle_status(port: int, sockets_dir: Path) -> dict:
+    """`chase status --json` straight to the mock (no service answers any more): its end state."""
+    res = subprocess.run([sys.executable, "-m", "companion.cli", "status", "--json", "--connect",
+                          f"udpin:127.0.0.1:{port}", "--socket", str(sockets_dir / "none.sock"), "--timeout", "5"],
+                         capture_output=True, text=True, timeout=15.0)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)
+
+
+def _service_status(sockets_dir: Path) -> dict | None:
+    from companion.control import ControlClient, ControlError
+
+    try:
+        answer = ControlClient(str(sockets_dir / "ctl.sock")).request({"cmd": "status"}, 2.0)
+    except ControlError:
+        return None
+    return answer.get("result") if answer.get("ok") else None
+
+
+@pytest.mark.parametrize("autopilot, action, alt", [("px4", "land", "5"), ("ardupilot", "hold", "6")])
+def test_sigterm_during_the_take_off_climb_lands_or_holds_the_mock(autopilot, action, alt, tmp_path, sockets_dir,
+                                                                   notify_socket, start_mock):
+    """Issue 8: this used to exit 0 within 1 s and leave the vehicle armed and climbing."""
+    notify_path, _ = notify_socket
+    port = free_udp_port()
+    svc = _service(port, tmp_path / "runs", sockets_dir, notify_path, "--auto", "--alt", alt,
+                   "--set", f"service.on_sigterm={action}")
+    try:
+        svc.wait_line("connecting", 10.0)
+        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", autopilot=autopilot)
+        svc.wait_line("ready", 15.0)
+        deadline = time.monotonic() + 15.0
+        while True:  # climbing: armed (the land detector says TAKEOFF), already off the ground
+            st = _service_status(sockets_dir)
+            if st and st["mission"] == "armed" and (st.get("height_above_home_m") or 0.0) > 0.5:
+                break
+            assert time.monotonic() < deadline and (st is None or st["mission"] in ("connected", "armed")), st
+            time.sleep(0.05)
+        svc.proc.send_signal(signal.SIGTERM)
+        rc = svc.proc.wait(timeout=HARD_TIMEOUT_S)
+        line = svc.wait_line("stopped in", 2.0)
+        end = _vehicle_status(port, sockets_dir)
+    finally:
+        svc.kill()
+    assert rc == 0, svc.stderr_text()
+    if action == "land":
+        assert "found taking_off: land+waited" in line, line
+        assert not end["armed"] and end["landed_state"] == "on_ground", end
+    else:
+        assert "found taking_off: hold" in line, line
+        assert end["armed"] and end["mode"] == "LOITER" and end["landed_state"] == "in_air", end
+        assert abs(end["velocity_enu_m_s"][2]) < 0.3  # holding, not climbing on to 6 m
+
+
+def test_sigterm_during_start_up_exits_cleanly_and_leaves_the_mock_untouched(tmp_path, sockets_dir, notify_socket,
+                                                                            start_mock):
+    """Issue 8: a signal in the first seconds of start-up used to kill the process without cleanup."""
+    notify_path, _ = notify_socket
+    port = free_udp_port()
+    runs = tmp_path / "runs"
+    early = _service(port, runs / "early", sockets_dir, notify_path, "--auto")
+    time.sleep(1.0)  # interpreter up, imports under way
+    early.proc.send_signal(signal.SIGTERM)
+    rc_early = early.proc.wait(timeout=15.0)
+    early.kill()
+    # Before the handlers (~0.7 s) nothing exists to clean up; after them the stop is clean.
+    assert rc_early == 0 or (rc_early == -signal.SIGTERM and not (runs / "early").exists()), early.stderr_text()
+    svc = _service(port, runs / "late", sockets_dir, notify_path, "--auto")
+    try:
+        svc.wait_line("connecting", 10.0)  # the link is open, the vehicle not yet heard
+        svc.proc.send_signal(signal.SIGTERM)
+        rc = svc.proc.wait(timeout=10.0)
+        line = svc.wait_line("stopped before", 2.0)
+        start_mock(port, "--scenario", "circle", autopilot="px4")
+        end = _vehicle_status(port, sockets_dir)
+    finally:
+        svc.kill()
+    assert rc == 0 and "the vehicle was ready" in line, svc.stderr_text()
+    assert not end["armed"]  # --auto never got to arm it
+    (run,) = list((runs / "late").iterdir())
+    assert (run / "config.yaml").exists() and (run / "cycles.csv").exists()
 
 
 def _run_once(args: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProcess:

@@ -105,7 +105,7 @@ def test_every_supported_field_type_is_converted():
         ({"inner": {"steps": 20.0}}, "inner.steps: expected int, got 20.0"),
         ({"inner": {"steps": True}}, "inner.steps: expected int, got True"),
         ({"inner": {"gain": True}}, "inner.gain: expected float, got True"),
-        ({"inner": {"gain": float("nan")}}, "inner.gain: expected float, got nan"),
+        ({"inner": {"gain": float("nan")}}, "inner.gain: expected a finite float, got nan"),
         ({"on": "yes please"}, "on: expected bool, got 'yes please'"),
         ({"name": False}, r"name: expected str, got False \(quote it"),
         ({"inner": 3}, "inner: expected a mapping, got 3"),
@@ -171,7 +171,7 @@ def test_a_misspelt_key_suggests_the_right_one(tmp_path):
         ("planner:\n  mpc:\n    terminal_polygon_sides: 2\n", "planner.mpc.terminal_polygon_sides: must be >= 3"),
         ("planner:\n  bounds:\n    beta_v: 1.5\n", r"planner.bounds.beta_v: must be in \[0, 1\]"),
         ("planner:\n  mpc:\n    limits:\n      thrust_max_ratio: 0.9\n", "planner.mpc.limits.thrust_min_ratio: need"),
-        ("mission:\n  hold_s: 0.5\n", "mission: need 0 < coast_s < hold_s < climb_s < land_s"),
+        ("mission:\n  hold_s: 0.5\n", "mission.hold_s: need 0 < coast_s < hold_s < climb_s < land_s"),
         ("mission:\n  last_step: crash\n", "mission.last_step: expected one of land, return"),
         ("service:\n  on_sigterm: explode\n", "service.on_sigterm: expected one of land, hold, handback"),
         ("log:\n  flush_interval_s: 2\n", r"log.flush_interval_s: must be in \(0, 1\] s"),
@@ -222,7 +222,7 @@ def test_override_values_are_yaml_scalars():
         ("planner.predictor.name=x", "--set planner.predictor: expected str, got a mapping"),
         ("planner.mpc={horizon: 3}", "--set planner.mpc: a value must be a scalar or a list"),
         ("planner.mpc.horizon=[1", "--set planner.mpc.horizon: invalid YAML"),
-        ("mission.coast_s=5", "--set mission: need 0 < coast_s"),
+        ("mission.coast_s=5", "--set mission.coast_s=5: mission.hold_s: need 0 < coast_s"),
     ],
 )
 def test_a_bad_override_is_an_error_naming_it(override, message):
@@ -373,5 +373,99 @@ def test_stream_rates_read_as_a_list_of_pairs_or_a_mapping(tmp_path):
     as_map = _write(tmp_path, "link:\n  stream_rates_hz:\n    ATTITUDE: 100\n    HOME_POSITION: 0.5\n")
     assert load_config(as_map, []).link.stream_rates_hz == rates
     bad = _write(tmp_path, "link:\n  stream_rates_hz: [[ATTITUDE, -1]]\n")
-    with pytest.raises(ConfigError, match=r"link.stream_rates_hz\[0\]: expected \(message name, Hz >= 0\)"):
+    with pytest.raises(ConfigError, match=r"link.stream_rates_hz\[0\]: expected \(message name, 0..500 Hz\)"):
         load_config(bad, [])
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 8: every number has a physical range; bad values are one line naming the key, exit 2,
+# through the same parser path an operator uses (`chase config --check`, `chase run --config`).
+
+ISSUE_8_BAD_VALUES = [
+    ("link:\n  setpoint_rate_hz: 1e9\n", "link.setpoint_rate_hz"),
+    ("planner:\n  mpc:\n    dt_s: 1e-9\n", "planner.mpc.dt_s"),
+    ("planner:\n  mpc:\n    horizon: 100000\n", "planner.mpc.horizon"),
+    ("link:\n  connect: \"bogus::\"\n", "link.connect"),
+    ("link:\n  target: \"udp:nowhere\"\n", "link.target"),
+    ("link:\n  command_timeout_s: 1e9\n", "link.command_timeout_s"),
+    ("link:\n  heartbeat_rate_hz: 1e-9\n", "link.heartbeat_rate_hz"),
+    ("link:\n  stream_rates_hz: {ATTITUDE: 1e9}\n", "link.stream_rates_hz[0]"),
+    ("planner:\n  mpc:\n    solver:\n      max_iter: 1000000000\n", "planner.mpc.solver.max_iter"),
+    ("planner:\n  mpc:\n    solver:\n      time_budget_s: 1e6\n", "planner.mpc.solver.time_budget_s"),
+    ("planner:\n  bounds:\n    window: 100000000\n", "planner.bounds.window"),
+    ("planner:\n  model:\n    mass_kg: -1\n", "planner.model.mass_kg"),
+    ("planner:\n  model:\n    pitch:\n      a: 0\n", "planner.model.pitch.a"),
+    ("planner:\n  mpc:\n    limits:\n      v_xy_max_m_s: .inf\n", "planner.mpc.limits.v_xy_max_m_s"),
+    ("mission:\n  land_s: 1e12\n", "mission.land_s"),
+    ("estimation:\n  car:\n    lost_after_s: 1e9\n", "estimation.car.lost_after_s"),
+    ("estimation:\n  latency_s: 100\n", "estimation.latency_s"),
+]
+
+
+def _cli(argv, capsys):
+    from companion import cli
+
+    code = cli.main(argv)
+    return code, capsys.readouterr()
+
+
+@pytest.mark.parametrize(("text", "key"), ISSUE_8_BAD_VALUES)
+def test_chase_config_check_refuses_an_absurd_value_in_one_line_naming_the_key_with_exit_2(tmp_path, capsys, text, key):
+    path = _write(tmp_path, text)
+    code, out = _cli(["config", "--check", path], capsys)
+    assert code == 2 and out.out == ""
+    lines = out.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"chase: error: {path}: {key}: ")
+
+
+@pytest.mark.parametrize(("text", "key"), ISSUE_8_BAD_VALUES[:5])
+def test_chase_run_refuses_the_same_config_before_creating_or_opening_anything(tmp_path, capsys, text, key):
+    runs = tmp_path / "runs"
+    path = _write(tmp_path, f"log:\n  runs_dir: {runs}\n" + text)
+    code, out = _cli(["run", "--config", path, "--timeout", "1"], capsys)
+    assert code == 2
+    lines = out.err.strip().splitlines()
+    assert len(lines) == 1 and f"{key}: " in lines[0]
+    assert not runs.exists()  # no run folder: nothing happened
+
+
+def test_an_empty_file_is_the_defaults_through_the_cli_and_a_file_that_is_not_a_mapping_is_exit_2(tmp_path, capsys):
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("")
+    assert _cli(["config", "--check", str(empty)], capsys)[0] == 0
+    assert load_config(str(empty), []) == ChaseConfig()
+    for text in ("[]\n", "42\n", "just words\n"):
+        path = tmp_path / "x.yaml"
+        path.write_text(text)
+        code, out = _cli(["config", "--check", str(path)], capsys)
+        assert code == 2 and "expected a mapping of sections at the top level" in out.err
+        assert len(out.err.strip().splitlines()) == 1
+
+
+# Sections whose numbers this file vouches for; `safety`, `log` and `service` carry their own.
+RANGED_SECTIONS = ("link", "estimation", "planner", "mission")
+
+
+def _numeric_keys():
+    from companion.config import iter_keys
+
+    for key, value in iter_keys(ChaseConfig()):
+        if key.split(".")[0] in RANGED_SECTIONS and isinstance(value, (int, float)) and not isinstance(value, bool):
+            yield key, value
+
+
+def test_every_numeric_key_has_a_range_absurd_values_either_way_are_refused_naming_the_key():
+    keys = list(_numeric_keys())
+    assert len(keys) > 80  # the walk found the sections
+    for key, default in keys:
+        for absurd in (10**12, -(10**12)):
+            value = absurd if isinstance(default, int) else float(absurd)
+            with pytest.raises(ConfigError) as info:
+                load_config(None, [f"{key}={value}"])
+            # The key itself, or (an ordered ladder such as mission.*_s) its section and the key's name.
+            message = str(info.value)
+            assert key in message or (key.rpartition(".")[0] in message and key.rpartition(".")[2] in message), message
+            assert len(message.splitlines()) == 1
+        if isinstance(default, float):
+            with pytest.raises(ConfigError, match=f"{re.escape(key)}: expected a finite float, got inf"):
+                load_config(None, [f"{key}=.inf"])
