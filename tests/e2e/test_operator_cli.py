@@ -74,7 +74,7 @@ def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_
 
     out = _ok(shell("arm", *conn))
     assert out.startswith("armed") and len(out.splitlines()) == 1
-    assert "2 m accepted" in _ok(shell("takeoff", "--alt", "2", *conn))
+    assert "takeoff: airborne at" in _ok(shell("takeoff", "--alt", "2", *conn))  # returns once up (issue 9)
     st = _wait_status(shell, conn, lambda s: s["position_enu_m"] and s["position_enu_m"][2] > 1.7, 20.0, "2 m")
     assert st["armed"] is True and st["landed_state"] in ("takeoff", "in_air")
 

@@ -25,6 +25,7 @@ import pytest
 from support import ChaseProcess, free_udp_port
 
 HARD_TIMEOUT_S = 35.0
+STARTUP_S = 30.0  # to "connecting": python, numpy, scipy, piqp, pymavlink on a busy 2-core board
 
 
 class Service(ChaseProcess):
@@ -101,12 +102,11 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     notify_path, notify = notify_socket
     port = free_udp_port()
     runs = tmp_path / "runs"
-    t0 = time.monotonic()
     extra = ["--auto"] if how == "auto" else []
     svc = _service(port, runs, sockets_dir, notify_path, *extra, "--set", f"service.on_sigterm={action}")
     mock = None
     try:
-        svc.wait_line("connecting", 10.0)
+        svc.wait_line("connecting", STARTUP_S)
         # 1 Hz heartbeats like a real autopilot: mode and arming confirmations then take up to 1 s each
         mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", autopilot=autopilot)
         svc.wait_line("ready", 15.0)
@@ -122,7 +122,7 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
         time.sleep(1.0)  # chase a little in real time
         status = _operator(sockets_dir, "status", "--json")
         svc.proc.send_signal(signal.SIGTERM)
-        rc = svc.proc.wait(timeout=max(1.0, HARD_TIMEOUT_S - (time.monotonic() - t0)))
+        rc = svc.proc.wait(timeout=HARD_TIMEOUT_S)  # a landing from 2 m, touchdown and disarm included
         line = svc.wait_line("stopped in", 2.0)
     finally:
         svc.kill()
@@ -182,7 +182,7 @@ def test_sigterm_during_the_take_off_climb_lands_or_holds_the_mock(autopilot, ac
     svc = _service(port, tmp_path / "runs", sockets_dir, notify_path, "--auto", "--alt", alt,
                    "--set", f"service.on_sigterm={action}")
     try:
-        svc.wait_line("connecting", 10.0)
+        svc.wait_line("connecting", STARTUP_S)
         start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", autopilot=autopilot)
         svc.wait_line("ready", 15.0)
         deadline = time.monotonic() + 15.0
@@ -223,7 +223,7 @@ def test_sigterm_during_start_up_exits_cleanly_and_leaves_the_mock_untouched(tmp
     assert rc_early == 0 or (rc_early == -signal.SIGTERM and not (runs / "early").exists()), early.stderr_text()
     svc = _service(port, runs / "late", sockets_dir, notify_path, "--auto")
     try:
-        svc.wait_line("connecting", 10.0)  # the link is open, the vehicle not yet heard
+        svc.wait_line("connecting", STARTUP_S)  # the link is open, the vehicle not yet heard
         svc.proc.send_signal(signal.SIGTERM)
         rc = svc.proc.wait(timeout=10.0)
         line = svc.wait_line("stopped before", 2.0)
