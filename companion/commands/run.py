@@ -160,7 +160,9 @@ def _run(args: argparse.Namespace, signals: StopSignals) -> int:
                     print("chase run: chasing", flush=True)
             app.run(until=_chase_lasted(app, args.duration))
             outcome = app.stop()
-            print(f"chase run: stopped in {outcome.final_state} (found {outcome.phase}: {outcome.done}; "
+            tel = app.loop.telemetry
+            vehicle = f"vehicle {'armed' if tel.armed else 'disarmed'}, mode {tel.mode}" if tel is not None else "no vehicle"
+            print(f"chase run: stopped in {outcome.final_state} (found {outcome.phase}: {outcome.done}; {vehicle}; "
                   f"{app.loop.stats.cycles} cycles, {app.loop.stats.late_cycles} late)", flush=True)
         finally:
             if control is not None:
