@@ -168,6 +168,7 @@ class App:
         self.loop.on_cycle.append(self._after_cycle)
         self.stop_requests = 0  # SIGTERM/SIGINT/--duration count: 1 stops, 2+ is the faster stop
         self.stopped = False
+        self.stopping = False
         self.stop_outcome: StopOutcome | None = None
         self.ready = False
         self.chase_started_s = math.nan
@@ -277,10 +278,15 @@ class App:
                 errors.append(f"sync: {exc}")
             phase = self.stop_phase()
             row = STOP_TABLE[phase]
+            self.stopping = True  # from here operator requests other than status and land are refused
             self.notifier.stopping(status=f"stopping in {phase}: {row.value}"
                                           + (f" ({in_air})" if row is StopAction.ON_SIGTERM else ""))
             _log.info("stop in %s: %s%s", phase, row.value, f" ({in_air})" if row is StopAction.ON_SIGTERM else "")
-            done = self._do_stop(row, in_air, errors)
+            try:
+                done = self._do_stop(row, in_air, errors)
+            except (LinkError, ChaseError, OSError) as exc:  # the last resort failed too: say so, never raise
+                errors.append(f"{row.value}: {exc}")
+                done = f"failed ({row.value})"
         finally:
             self.stopped = True
             if self.runlog is not None:
@@ -398,7 +404,14 @@ class App:
         self.loop.sync()
         self.loop.resync()
 
+    def _refuse_while_stopping(self, what: str) -> None:
+        # The stop's own landing wait runs the loop, which serves the control socket: a `chase
+        # chase` or `takeoff` then must not undo the stop (a `land` may only repeat it).
+        if self.stopping and what != "land":
+            raise AppError(f"cannot {what}: the service is stopping")
+
     def _require(self, states, what: str) -> None:
+        self._refuse_while_stopping(what)
         self.loop.sync()
         if self.mission.state not in states:
             raise AppError(f"cannot {what} in state {self.mission.state.value}")
@@ -463,6 +476,7 @@ class App:
 
     def _require_in_air(self, what: str) -> bool:
         """In the air (True) or taking off (False: the mission still says ``armed``); else `AppError`."""
+        self._refuse_while_stopping(what)
         self.loop.sync()
         if self.mission.state in IN_AIR_STATES:
             return True

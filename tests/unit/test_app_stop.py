@@ -345,3 +345,47 @@ def test_stop_is_idempotent():
     app.arm()
     first = stop_now(app)
     assert app.stop() is first and commands(ap) == ["arm", "disarm"]
+
+
+class OperatorDuringStop:
+    """A control socket stand-in: once the stop has begun, an operator asks for actions."""
+
+    def __init__(self, *actions):
+        self.actions = list(actions)
+        self.answers = []
+
+    def poll(self, app):
+        if app.stopping and self.actions:
+            name = self.actions.pop(0)
+            try:
+                getattr(app, name)()
+                self.answers.append((name, "done"))
+            except Exception as exc:  # noqa: BLE001 - recorded for the assertion
+                self.answers.append((name, str(exc)))
+
+
+def test_operator_actions_during_the_stops_landing_wait_are_refused_so_the_stop_is_not_undone():
+    app, clock, ap, car = make_app()
+    chasing(app)
+    app.control = OperatorDuringStop("start_chase", "hold", "land")
+    out = stop_now(app)
+    assert app.control.answers[:2] == [("start_chase", "cannot chase: the service is stopping"),
+                                       ("hold", "cannot hold: the service is stopping")]
+    assert app.control.answers[2][0] == "land"  # repeating the stop's own action is harmless
+    assert out.done == "land+waited" and commands(ap).count("start_offboard") == 1  # the chase start only
+    assert_landed(ap)
+
+
+def test_a_stop_whose_last_resort_fails_too_reports_it_and_does_not_raise():
+    from link.ports import LinkError
+
+    app, clock, ap, car = make_app()
+    chasing(app)
+    ap.operator_set_mode("POSCTL")
+    app.run(duration_s=0.2)
+
+    def broken():
+        raise LinkError("link gone")
+    ap.stop_offboard = broken
+    out = stop_now(app)
+    assert out.phase == "failsafe" and out.done == "failed (autopilot)" and "link gone" in out.errors[0]
