@@ -9,7 +9,8 @@ Stopping (SIGTERM/SIGINT, `chase run --duration`, an exception): `request_stop` 
 the request (signal-handler safe); the loop and every wait notice it at the next cycle, and
 `stop` looks the phase up in `STOP_TABLE` (the one table; docs/deploy.md prints it):
 
-- nothing commanded (``idle``, ``connected``): nothing to do;
+- nothing to command (``idle``, ``connected``; ``not_in_command``: armed, but this run never
+  commanded the vehicle, e.g. a service restarted mid-air): nothing to do;
 - armed on the ground: disarm (refused: as in the air);
 - taking off or in the air (``taking_off``, ``airborne``, the chase ladder): what
   ``service.on_sigterm`` says: ``land`` (LAND, then keep the loop and the logs running until
@@ -80,12 +81,16 @@ class StopAction(str, enum.Enum):
 
 
 TAKING_OFF = "taking_off"  # a stop phase, not a mission state: armed, take-off under way, not yet airborne
+# A stop phase: the vehicle is armed (flying, perhaps) but this run never commanded it (a service
+# restarted mid-air, or a second instance): a stop must not land what another flies.
+NOT_IN_COMMAND = "not_in_command"
 
 # The one stop table: phase (a mission state's value, or TAKING_OFF) -> what a stop does.
 STOP_TABLE: dict[str, StopAction] = {
     MissionState.IDLE.value: StopAction.NOTHING,
     MissionState.CONNECTED.value: StopAction.NOTHING,
     MissionState.ARMED.value: StopAction.DISARM,
+    NOT_IN_COMMAND: StopAction.NOTHING,
     TAKING_OFF: StopAction.ON_SIGTERM,
     MissionState.AIRBORNE.value: StopAction.ON_SIGTERM,
     MissionState.CHASING.value: StopAction.ON_SIGTERM,
@@ -169,6 +174,7 @@ class App:
         self.stop_requests = 0  # SIGTERM/SIGINT/--duration count: 1 stops, 2+ is the faster stop
         self.stopped = False
         self.stopping = False
+        self.commanded = False  # this run sent the vehicle an action (arm, take-off, chase, ...)
         self.stop_outcome: StopOutcome | None = None
         self.ready = False
         self.chase_started_s = math.nan
@@ -249,6 +255,8 @@ class App:
         state = self.mission.state
         if not self.ready:
             return MissionState.IDLE.value  # never had the vehicle: a stop commands nothing
+        if not self.commanded and state not in (MissionState.IDLE, MissionState.CONNECTED):
+            return NOT_IN_COMMAND
         if state is MissionState.ARMED:
             tel = self.loop.telemetry
             leaving = tel is not None and tel.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR)
@@ -415,6 +423,7 @@ class App:
         self.loop.sync()
         if self.mission.state not in states:
             raise AppError(f"cannot {what} in state {self.mission.state.value}")
+        self.commanded = True
 
     def arm(self) -> None:
         """Arm on the ground (ArduPilot: GUIDED first)."""
@@ -478,11 +487,12 @@ class App:
         """In the air (True) or taking off (False: the mission still says ``armed``); else `AppError`."""
         self._refuse_while_stopping(what)
         self.loop.sync()
-        if self.mission.state in IN_AIR_STATES:
-            return True
-        if self.ready and self.stop_phase() == TAKING_OFF:
-            return False
-        raise AppError(f"cannot {what} in state {self.mission.state.value}")
+        in_air = self.mission.state in IN_AIR_STATES
+        if not in_air and not (self.ready and self.mission.state is MissionState.ARMED
+                               and self.stop_phase() == TAKING_OFF):
+            raise AppError(f"cannot {what} in state {self.mission.state.value}")
+        self.commanded = True
+        return in_air
 
     def land(self) -> None:
         """Land now (the autopilot's land mode); during the take-off climb too."""

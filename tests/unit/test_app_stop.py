@@ -15,6 +15,7 @@ import pytest
 
 from companion.app import (
     LAND_WAIT_MAX_S,
+    NOT_IN_COMMAND,
     STOP_TABLE,
     TAKING_OFF,
     App,
@@ -114,7 +115,7 @@ def assert_landed(ap):
 
 # ---------------------------------------------------------------------------------- the table
 def test_the_stop_table_has_one_row_for_every_mission_state_and_the_take_off_climb():
-    assert set(STOP_TABLE) == {s.value for s in MissionState} | {TAKING_OFF}
+    assert set(STOP_TABLE) == {s.value for s in MissionState} | {TAKING_OFF, NOT_IN_COMMAND}
     assert STOP_TABLE["armed"] is StopAction.DISARM and STOP_TABLE["landing"] is StopAction.KEEP_LANDING
     assert STOP_TABLE["failsafe"] is StopAction.AUTOPILOT
     assert all(STOP_TABLE[s] is StopAction.ON_SIGTERM
@@ -143,6 +144,17 @@ def test_stop_before_the_vehicle_was_ever_ready_commands_nothing():
     out = app.stop()
     assert (out.phase, out.action, out.done) == ("idle", StopAction.NOTHING, "nothing")
     assert ap.commands == [] and ap.setpoints == []
+
+
+def test_stop_of_a_run_that_never_commanded_the_flying_vehicle_leaves_it_alone():
+    app, clock, ap, car = make_app(on_sigterm="land")
+    ap.armed, ap.p, ap.mode = True, np.array([0.0, 0.0, 5.0]), "AUTO.LOITER"  # restarted mid-air
+    app.connect(5.0)
+    app.run(duration_s=0.2)
+    assert app.mission.state is S.AIRBORNE
+    out = stop_now(app)
+    assert out.phase == NOT_IN_COMMAND and out.done == "nothing" and ap.commands == [] and ap.setpoints == []
+    assert ap.armed and ap.mode == "AUTO.LOITER"
 
 
 def test_stop_when_connected_and_disarmed_commands_nothing():
