@@ -10,20 +10,20 @@ from companion.clock import SimClock
 from companion.commands import run as run_cmd
 from companion.operator import _wait_airborne_via_service
 from companion.takeoff_wait import TakeoffFailed, TakeoffProgress, takeoff_wait_s, wait_airborne
+from link.fake_autopilot import FakeAutopilot
 from link.ports import Flavour
 from test_app_stop import make_app
 
-from link.fake_autopilot import FakeAutopilot
 
-
-def _scripted(progress, clock):
+def _scripted(progress):
+    """Each call the next scripted `TakeoffProgress`; the last one repeats."""
     it = iter(progress)
     last = [None]
 
     def next_progress():
         last[0] = next(it, last[0])
         return last[0]
-    return lambda: next_progress()
+    return next_progress
 
 
 def test_the_take_off_wait_grows_with_altitude():
@@ -34,11 +34,11 @@ def test_the_take_off_wait_grows_with_altitude():
 def test_wait_airborne_returns_at_altitude_and_names_state_and_height_when_it_times_out():
     clock = SimClock(0.1)
     climb = [TakeoffProgress(False, 0.5 * k, "armed") for k in range(4)] + [TakeoffProgress(True, 1.9, "airborne")]
-    p = wait_airborne(_scripted(climb, clock), clock.sleep, clock.now, 2.0, 5.0)
+    p = wait_airborne(_scripted(climb), clock.sleep, clock.now, 2.0, 5.0)
     assert p.airborne and p.height_m == 1.9
     stuck = [TakeoffProgress(False, 0.2, "armed")]
     with pytest.raises(TakeoffFailed, match=r"not airborne after 5 s \(state armed, 0.2 m\)"):
-        wait_airborne(_scripted(stuck, clock), clock.sleep, clock.now, 2.0, 5.0)
+        wait_airborne(_scripted(stuck), clock.sleep, clock.now, 2.0, 5.0)
 
 
 def test_wait_airborne_gives_up_at_once_when_the_mission_leaves_the_climb():
@@ -46,13 +46,13 @@ def test_wait_airborne_gives_up_at_once_when_the_mission_leaves_the_climb():
     climb = [TakeoffProgress(False, 0.5, "armed"), TakeoffProgress(False, 0.4, "failsafe", "the mission went to failsafe")]
     t = clock.now()
     with pytest.raises(TakeoffFailed, match="failsafe"):
-        wait_airborne(_scripted(climb, clock), clock.sleep, clock.now, 2.0, 14.0)
+        wait_airborne(_scripted(climb), clock.sleep, clock.now, 2.0, 14.0)
     assert clock.now() - t < 0.5
 
 
 def test_an_airborne_vehicle_short_of_the_asked_altitude_is_accepted_at_the_deadline():
     clock = SimClock(0.1)
-    p = wait_airborne(_scripted([TakeoffProgress(True, 1.2, "airborne")], clock), clock.sleep, clock.now, 2.0, 3.0)
+    p = wait_airborne(_scripted([TakeoffProgress(True, 1.2, "airborne")]), clock.sleep, clock.now, 2.0, 3.0)
     assert p.height_m == 1.2 and clock.now() == pytest.approx(3.0, abs=0.11)
 
 
