@@ -393,12 +393,16 @@ def test_a_setpoint_the_gate_refuses_is_never_sent_a_hold_goes_instead_then_safe
     app.run(duration_s=2.0)
     app.loop.planner = MadPlanner(app.loop.planner, 1, offset, scale)
     n0 = len(ap.setpoints)
-    last_good = ap.setpoints[-1][1]["p"].copy()
     with caplog.at_level("ERROR", logger="companion"):
         app.run(duration_s=1.0)
-    sent = [sp for _, sp in ap.setpoints[n0:]]
-    assert sent, "the stream went on"
-    for sp in sent:  # only holds went out: the last good position, zero velocity
+    sent = [sp for _, sp in ap.setpoints[n0 - 1:]]  # from the last one before the mad planner
+    assert len(sent) > 10, "the stream went on"
+    # The setpoints of the plan already made may still go out (one planning step holds
+    # per_plan of them); from the first mad plan on, only holds: the last good position, zero velocity.
+    first_hold = next(i for i, sp in enumerate(sent) if not np.any(sp["v"]))
+    assert 1 <= first_hold <= app.loop.per_plan
+    last_good = sent[first_hold - 1]["p"]
+    for sp in sent[first_hold:]:
         assert np.linalg.norm(sp["p"] - last_good) < 1e-9 and not np.any(sp["v"]) and "a" not in sp
     status = app.status()
     assert status["gate_rejections"] >= 1 and status["gate_last_reason"] in reason

@@ -150,8 +150,7 @@ def test_without_a_service_arm_takeoff_hold_land_fly_the_vehicle_directly(sock_d
         return run_request(OperatorRequest(action, alt), [missing], lambda: (ap, None), clock, 2.0, "pipe:fake")
 
     assert do("arm").via == "vehicle" and ap.armed
-    assert do("takeoff", 2.0).line.startswith("takeoff: takeoff to 2 m accepted")
-    clock.sleep(3.0)
+    assert do("takeoff", 2.0).line.startswith("takeoff: airborne at 2.0 m")  # returns once airborne (issue 9)
     assert ap.telemetry().position_enu_m[2] == pytest.approx(2.0, abs=0.05)
     assert do("hold").line.startswith("hold: holding (mode ")
     assert do("land").line.startswith("land: landing (mode ")
