@@ -43,7 +43,7 @@ from companion.car_track import CarTrack
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
-from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate
+from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
 from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
@@ -421,6 +421,16 @@ class ChaseLoop:
             return self.gate.last_sent.p_m.copy()
         tel = self.telemetry
         return np.array(tel.position_enu_m, dtype=float) if tel is not None else np.full(3, math.nan)
+
+    def offboard_hold_point(self, now: float | None = None) -> np.ndarray | None:
+        """What the autopilot holds while control is taken (PX4's pre-stream): the vehicle's gated
+        estimate (or the last setpoint sent) clamped into the fence; None when nothing finite."""
+        now = self.clock.now() if now is None else now
+        home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
+        p = self._vehicle_position(now)
+        if not np.all(np.isfinite(p)):
+            return None
+        return clamp_into_fence(p, self.gate.limits, home)
 
     def _latch_hold(self, state: MissionState) -> None:
         tel = self.telemetry

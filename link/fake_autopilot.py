@@ -45,6 +45,7 @@ class FakeAutopilot:
         self.mode = self._modes["hold"] if flavour is Flavour.PX4 else "STABILIZE"
         self.armed = False
         self.in_control = False
+        self.offboard_hold_enu_m: np.ndarray | None = None  # what start_offboard was asked to hold
         self.operator_took_over = False
         self.position_valid = True
         self.heard = True
@@ -160,9 +161,10 @@ class FakeAutopilot:
     def return_to_launch(self) -> None:
         self._set_mode("rtl")
 
-    def start_offboard(self) -> None:
+    def start_offboard(self, hold_position_enu_m=None) -> None:
         if not self.position_valid:
             raise NotReady("offboard needs a valid local position")
+        self.offboard_hold_enu_m = check_vector3("hold_position_enu_m", hold_position_enu_m)
         self._cmd("start_offboard")
         self._takeoff_alt_m = 0.0
         self.operator_took_over = False

@@ -448,15 +448,17 @@ class MavlinkAutopilot:
     def return_to_launch(self) -> None:
         self._leave_control("rtl")
 
-    def start_offboard(self) -> None:
-        """Take control: PX4 pre-streams setpoints (hold here), then OFFBOARD; ArduPilot GUIDED."""
+    def start_offboard(self, hold_position_enu_m=None) -> None:
+        """Take control: PX4 pre-streams setpoints (``hold_position_enu_m``, the companion's gated
+        hold point, else the last reported position), then OFFBOARD; ArduPilot GUIDED."""
         self._require_autopilot()
         if not self._position_fresh():
             raise NotReady("offboard needs a valid local position")
+        hold = check_vector3("hold_position_enu_m", hold_position_enu_m)
         self.operator_took_over = False
         self.takeover_cause = ""
         if self.flavour is Flavour.PX4:
-            self._keepalive = self._pos.position_enu_m.copy()
+            self._keepalive = hold.copy() if hold is not None else self._pos.position_enu_m.copy()
             end = self.clock.now() + self.config.offboard_prestream_s
             while self.clock.now() < end:
                 self._sleep_poll()

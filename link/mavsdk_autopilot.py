@@ -255,14 +255,20 @@ class MavsdkAutopilot:
         self._require()
         self._leave(self._action.return_to_launch(), "return_to_launch")
 
-    def start_offboard(self) -> None:
-        """Set a first setpoint (hold here, current heading), then ``offboard.start()``."""
+    def start_offboard(self, hold_position_enu_m=None) -> None:
+        """Set a first setpoint (``hold_position_enu_m``, the companion's gated hold point, else
+        here; current heading), then ``offboard.start()``."""
         self._require()
         pv = self._value("pv")
         if pv is None:
             raise NotReady("offboard needs a valid local position")
+        hold = check_vector3("hold_position_enu_m", hold_position_enu_m)
         self.operator_took_over = False
-        here = PositionNedYaw(pv.position.north_m, pv.position.east_m, pv.position.down_m, self._yaw_ned_deg())
+        if hold is not None:
+            n, e, d = enu_to_ned(hold)
+            here = PositionNedYaw(float(n), float(e), float(d), self._yaw_ned_deg())
+        else:
+            here = PositionNedYaw(pv.position.north_m, pv.position.east_m, pv.position.down_m, self._yaw_ned_deg())
         self._call(self._offboard.set_position_ned(here), self._timeout_s, "offboard setpoint")
         self._call(self._offboard.start(), self._timeout_s, "offboard start")
         self.in_control = True

@@ -231,8 +231,12 @@ class Autopilot(Protocol):
 
     def return_to_launch(self) -> None: ...
 
-    def start_offboard(self) -> None:
-        """PX4: pre-stream setpoints, then OFFBOARD; ArduPilot: GUIDED."""
+    def start_offboard(self, hold_position_enu_m=None) -> None:
+        """PX4: pre-stream setpoints, then OFFBOARD; ArduPilot: GUIDED.
+
+        ``hold_position_enu_m`` is what the pre-stream (or MAVSDK's first setpoint) holds: the
+        companion's gated hold point (`companion.loop.ChaseLoop.offboard_hold_point`); None
+        holds the last reported position."""
 
     def stop_offboard(self) -> None:
         """Stop commanding (we no longer claim control; no mode change)."""

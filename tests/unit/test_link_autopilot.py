@@ -255,6 +255,18 @@ def test_px4_offboard_prestreams_setpoints_then_switches_and_setpoints_arrive_in
     assert sp.yaw == pytest.approx(math.pi / 2)  # facing East
 
 
+def test_px4_prestream_holds_the_point_the_companion_gives_not_the_raw_position():
+    clock, peer, ap = _setup()
+    ap.wait_ready(5.0)
+    ap.arm()
+    ap.start_offboard(hold_position_enu_m=[1.0, 2.0, 3.0])  # the gated hold point (issue 8)
+    first_mode_cmd = next(t for t, m in peer.commands if m.command == common.MAV_CMD_DO_SET_MODE)
+    before = [sp for t, sp in peer.setpoints if t < first_mode_cmd]
+    assert before and all((sp.x, sp.y, sp.z) == (2.0, 1.0, -3.0) for sp in before)
+    with pytest.raises(InvalidSetpoint):
+        ap.start_offboard(hold_position_enu_m=[math.nan, 0.0, 2.0])
+
+
 def test_ardupilot_switches_to_guided_before_arming_and_takes_off_with_relative_altitude():
     clock, peer, ap = _setup("ardupilot")
     ap.wait_ready(5.0)

@@ -83,6 +83,14 @@ def fly_to_chase(app, alt=2.0):
     app.start_chase()
 
 
+def test_taking_control_holds_the_gated_vehicle_estimate_not_raw_telemetry():
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    hold = ap.offboard_hold_enu_m  # what the PX4 pre-stream held while OFFBOARD was entered
+    x = app.loop.vehicle.estimate(clock.now()).x
+    assert hold is not None and np.linalg.norm(hold - np.array([x[0], x[4], x[8]])) < 0.2
+
+
 def test_setpoints_stream_at_the_link_rate_while_chasing():
     app, clock, ap, car = make_app()
     fly_to_chase(app)
