@@ -8,6 +8,7 @@ Bad options exit 2 with one line.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 
@@ -59,7 +60,25 @@ def register(sub) -> None:
     p.add_argument("--ready-after", type=nonnegative_seconds, default=1.0, metavar="S",
                    help="seconds until ready to arm (default 1)")
     p.add_argument("--start-airborne", action="store_true", help="start hovering armed at 2 m")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set an autopilot parameter the mock knows (as PARAM_SET would, e.g. COM_DISARM_PRFLT=30); "
+                   "repeatable")
     p.set_defaults(func=run)
+
+
+def _parse_params(items: list[str]) -> dict[str, float]:
+    """``NAME=VALUE`` pairs, each a finite number (the names are checked against the flavour's table)."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not name.strip() or not math.isfinite(value):
+            raise UsageError(f"--param must be NAME=VALUE with a finite number, got {item!r}")
+        out[name.strip().upper()] = value
+    return out
 
 
 def _parse_home(text: str | None):
@@ -85,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
     if not (0.01 <= args.speedup <= 100.0):
         raise UsageError(f"--speedup must be in [0.01, 100], got {args.speedup}")
     home = _parse_home(args.home)
+    params = _parse_params(args.param)
     vehicle = args.vehicle or DEFAULT_VEHICLE[flavour]
     car = args.car or (DEFAULT_CAR_ONLY if args.car_only else None)
     try:
@@ -96,6 +116,13 @@ def run(args: argparse.Namespace) -> int:
                           start_airborne=args.start_airborne)
     except (ScenarioError, WorldError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    if params:
+        known = world.autopilot.params if world.autopilot is not None else {}
+        unknown = sorted(set(params) - set(known))
+        if unknown:
+            raise UsageError(f"--param {unknown[0]}: not a parameter of the {flavour} mock "
+                             f"(known: {', '.join(sorted(known))})")
+        known.update(params)
 
     stop = {"flag": False, "signal": None}
 

@@ -64,7 +64,10 @@ def _wait_status(shell, args, cond, timeout_s: float, what: str) -> dict:
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_mock, shell, flavour):
     port = free_udp_port()
-    start_mock(port, "--speedup", "3", autopilot=flavour)  # climbs and descents take a third of the wall time
+    # Climbs and descents take a third of the wall time; each operator command is a new process
+    # (seconds to start on a loaded machine): the pre-flight auto-disarm must not beat them.
+    disarm_param = "COM_DISARM_PRFLT" if flavour == "px4" else "DISARM_DELAY"
+    start_mock(port, "--speedup", "3", "--param", f"{disarm_param}=60", autopilot=flavour)
     conn = ["--connect", f"udpin:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
 
     st = _status(shell, *conn)

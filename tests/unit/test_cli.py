@@ -117,6 +117,17 @@ def test_unknown_scenario_is_one_line_naming_the_choices(capsys):
     assert "nope" in line and all(n in line for n in SCENARIO_NAMES)
 
 
+@pytest.mark.parametrize("args, text", [
+    (["--param", "COM_DISARM_PRFLT"], "NAME=VALUE"),
+    (["--param", "COM_DISARM_PRFLT=nan"], "finite"),
+    (["--param", "NO_SUCH_PARAM=1"], "NO_SUCH_PARAM"),
+    (["--autopilot", "ardupilot", "--param", "COM_DISARM_PRFLT=30"], "COM_DISARM_PRFLT"),  # a PX4 name
+])
+def test_mock_param_is_a_known_parameter_with_a_finite_value_or_one_line_exit_2(capsys, args, text):
+    assert cli.main(["mock", "--duration", "1", *args]) == 2
+    assert text in _one_error_line(capsys)
+
+
 def test_bench_part_help_names_each_part():
     text = _option(_subparsers()["bench"], "--part").help
     assert all(p in text for p in ("scenarios", "timing", "speed", "all"))
