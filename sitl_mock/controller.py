@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import math
 
-from sitl_mock.params import GRAVITY_M_S2, QuadParams
+from sitl_mock.guided import GuidedXY
+from sitl_mock.params import GRAVITY_M_S2, GuidedParams, QuadParams
 from sitl_mock.quadrotor import QuadrotorBody
 
 _NAN = math.nan
@@ -91,10 +92,15 @@ class CascadedController:
     Parameters
     ----------
     params : the nominal vehicle the controller is tuned for (mass, inertia, limits, gains).
+    guided : ArduCopter GUIDED's horizontal controller parameters; given, North/East are flown
+        by ``sitl_mock.guided.GuidedXY`` (shaped path, PID, lean-angle shaping) instead of the
+        PX4-like position/velocity loops, and z by the cascade.
     """
 
-    def __init__(self, params: QuadParams) -> None:
+    def __init__(self, params: QuadParams, guided: GuidedParams | None = None) -> None:
         self.params = params
+        self._guided = GuidedXY(guided) if guided is not None else None
+        self._cap_far = params.gains.cap_far_speed
         g = params.gains
         self._kp = (g.pos_p_xy_1_s, g.pos_p_xy_1_s, g.pos_p_z_1_s)
         self._kv = (g.vel_p_xy_1_s, g.vel_p_xy_1_s, g.vel_p_z_1_s)
@@ -145,6 +151,11 @@ class CascadedController:
         if self._holding:
             return
         self.set_target(body, (_NAN, _NAN, body.pz), (0.0, 0.0, _NAN), (_NAN,) * 3, _NAN, _NAN)
+        if self._guided is not None:
+            # GUIDED timeout or a hold mode: velocity target zero, braked along the shaped path.
+            self._guided.set_velocity(0.0, 0.0, 0.0, 0.0)
+            self._holding = True
+            return
         speed = math.hypot(body.vx, body.vy)
         self._braking = speed > _BRAKE_LATCH_SPEED_M_S
         if not self._braking:
@@ -165,7 +176,11 @@ class CascadedController:
         p_now = (body.px, body.py, body.pz)
         self._braking = False
         self._holding = False
-        for i in range(3):
+        axes = range(3)
+        if self._guided is not None:
+            axes = range(2, 3)
+            self._guided_target(pos, vel, acc)
+        for i in axes:
             p, v, a = pos[i], vel[i], acc[i]
             has_p, has_v, has_a = math.isfinite(p), math.isfinite(v), math.isfinite(a)
             self._acc_ff[i] = a if has_a else 0.0
@@ -193,8 +208,26 @@ class CascadedController:
         # Run the outer loop at once so a new setpoint acts at the next step.
         self._outer_due = True
 
+    def _guided_target(self, pos: tuple, vel: tuple, acc: tuple) -> None:
+        """North/East of a setpoint to GUIDED: position (+vel, acc) / velocity (+acc) / hold."""
+        gd = self._guided
+        has = [all(math.isfinite(x[i]) for i in range(2)) for x in (pos, vel, acc)]
+        v = vel[:2] if has[1] else (0.0, 0.0)
+        a = acc[:2] if has[2] else (0.0, 0.0)
+        if has[0]:
+            gd.set_position(pos[0], pos[1], v[0], v[1], a[0], a[1])
+        elif has[1]:
+            gd.set_velocity(v[0], v[1], a[0], a[1])
+        elif has[2]:
+            gd.set_velocity(gd.vel_d[0], gd.vel_d[1], a[0], a[1])
+        elif not self._axis_held[0]:
+            gd.set_velocity(0.0, 0.0, 0.0, 0.0)
+        self._axis_held[0] = self._axis_held[1] = not any(has)
+
     def reset(self, body: QuadrotorBody) -> None:
         """Forget integrators and hold the current position and yaw (no braking phase)."""
+        if self._guided is not None:
+            self._guided.reset(body.px, body.py, 0.0, 0.0)
         self._integ = [0.0, 0.0, 0.0]
         self._axis_held = [False, False, False]
         self.set_target(body, (body.px, body.py, body.pz), (_NAN,) * 3, (_NAN,) * 3, body.yaw_rad(), _NAN)
@@ -207,6 +240,8 @@ class CascadedController:
         A setpoint streamed before arming (PX4 offboard needs that) is flown at once.
         """
         self._integ = [0.0, 0.0, 0.0]
+        if self._guided is not None:
+            self._guided.reset_desired(body.px, body.py, body.vx, body.vy)
         self._qd = (body.qw, body.qx, body.qy, body.qz)
         self._thrust_n = self._m * self._acc_min if body.on_ground else self.params.hover_thrust_n
         self._since_outer = 0.0
@@ -238,7 +273,7 @@ class CascadedController:
         e_xy = math.hypot(pv[0], pv[1]) / self._kp[0]
         v_xy = math.hypot(pv[0], pv[1])
         v_cap = math.sqrt(2.0 * self._brake_xy * e_xy)
-        if v_xy > v_cap:
+        if self._cap_far and v_xy > v_cap:
             pv[0] *= v_cap / v_xy
             pv[1] *= v_cap / v_xy
         v_cap_z = math.sqrt(2.0 * _BRAKE_Z_M_S2 * abs(pv[2]) / self._kp[2])
@@ -270,6 +305,8 @@ class CascadedController:
         if body.on_ground:
             integ[0] = integ[1] = integ[2] = 0.0
             climbing = vsp[2] < -_TAKEOFF_SPEED_M_S if vsp[2] == vsp[2] else self._acc_ff[2] < 0.0
+            if self._guided is not None:
+                self._guided.reset_desired(body.px, body.py, 0.0, 0.0)
             if not climbing:
                 # PX4's land detector: landed and not asked to climb -> idle thrust, level.
                 self._qd = attitude_from_thrust_and_yaw(0.0, 0.0, -1.0, self._yaw_sp)
@@ -284,6 +321,9 @@ class CascadedController:
             else:
                 acc[i] = self._acc_ff[i]
 
+        if self._guided is not None and not body.on_ground:
+            acc[0], acc[1] = self._guided.update(dt, p[0], p[1], v[0], v[1])
+            vsp[0] = vsp[1] = _NAN  # no PX4 xy integrator
         # Thrust vector per unit mass, NED; thrust acts upward so its z is negative.
         fx, fy = acc[0], acc[1]
         fu_raw = GRAVITY_M_S2 - acc[2]

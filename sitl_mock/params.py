@@ -45,6 +45,83 @@ class ControllerGains:
     # Period of the position/velocity loop: PX4 runs it at the estimator rate (~100 Hz); the
     # attitude and rate loops run at every physics step.
     outer_period_s: float = 0.01
+    # Cap the position loop's velocity at sqrt(2 a e) far from the setpoint (the stiff preset's
+    # stand-in for a trajectory generator). PX4 offboard has none: ``stock`` turns it off.
+    cap_far_speed: bool = True
+
+
+PX4_STOCK_GAINS = ControllerGains(
+    # PX4 v1.14-1.15 mc_pos_control / mc_att_control defaults (docs/sitl_mock.md cites them):
+    # MPC_XY_P 0.95, MPC_Z_P 1.0, MPC_XY_VEL_P_ACC 1.8, MPC_XY_VEL_I_ACC 0.4, MPC_XY_VEL_D_ACC 0.2,
+    # MPC_Z_VEL_P_ACC 4.0, MPC_Z_VEL_I_ACC 2.0, MPC_Z_VEL_D_ACC 0.0, MC_ROLL_P/MC_PITCH_P 6.5,
+    # MC_YAW_P 2.8. The body-rate loop is the mock's own (PX4's MC_*RATE_* are normalised torques).
+    pos_p_xy_1_s=0.95,
+    pos_p_z_1_s=1.0,
+    vel_p_xy_1_s=1.8,
+    vel_i_xy_1_s2=0.4,
+    vel_d_xy=0.2,
+    vel_p_z_1_s=4.0,
+    vel_i_z_1_s2=2.0,
+    vel_d_z=0.0,
+    att_p_rp_1_s=6.5,
+    att_p_yaw_1_s=2.8,
+    cap_far_speed=False,
+)
+"""PX4 offboard at stock tuning: setpoints go straight to PositionControl (no trajectory smoothing)."""
+
+
+@dataclass(frozen=True)
+class GuidedParams:
+    """ArduCopter GUIDED's horizontal position controller at its stock parameters (SI units).
+
+    Defaults are the values read back from ArduCopter SITL V4.7.0-dev (``reference/arducopter``):
+    WPNAV_SPEED 1000 cm/s, WPNAV_ACCEL 250 cm/s^2, PSC_JERK_XY 5 m/s^3, PSC_POSXY_P 1.0,
+    PSC_VELXY_P/I/D 2.0/1.0/0.25, PSC_VELXY_IMAX 1000 cm/s^2, PSC_VELXY_FLTE/FLTD 5/5 Hz,
+    ANGLE_MAX 3000 cdeg, ATC_INPUT_TC 0.15 s, ATC_ACCEL_R/P_MAX 110000 cdeg/s^2.
+    """
+
+    wpnav_speed_m_s: float = 10.0
+    wpnav_accel_m_s2: float = 2.5
+    jerk_xy_m_s3: float = 5.0
+    pos_p_1_s: float = 1.0
+    vel_p_1_s: float = 2.0
+    vel_i_1_s2: float = 1.0
+    vel_d: float = 0.25
+    vel_imax_m_s2: float = 10.0
+    vel_err_filter_hz: float = 5.0
+    vel_d_filter_hz: float = 5.0
+    angle_max_rad: float = math.radians(30.0)
+    input_tc_s: float = 0.15
+    ang_accel_max_rad_s2: float = math.radians(1100.0)
+    # Delay of the estimate the controller flies on (the reference's EKF lags the physics by
+    # 0.04-0.06 s); 0: the loops see the truth, as LOCAL_POSITION_NED reports it (issue 11 adds the EKF).
+
+    estimate_delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("wpnav_speed_m_s", "wpnav_accel_m_s2", "jerk_xy_m_s3", "pos_p_1_s", "vel_p_1_s",
+                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise QuadParamsError(f"GuidedParams.{name} must be a positive number, got {value!r}")
+        for name in ("vel_i_1_s2", "vel_d", "vel_imax_m_s2", "estimate_delay_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise QuadParamsError(f"GuidedParams.{name} must be >= 0, got {value!r}")
+        if not (0.0 < self.angle_max_rad < math.pi / 2.0):
+            raise QuadParamsError(f"GuidedParams.angle_max_rad must be in (0, pi/2), got {self.angle_max_rad!r}")
+
+
+ARDUCOPTER_GUIDED = GuidedParams()
+"""ArduCopter 4.7 GUIDED at the stock copter parameters."""
+
+# The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0.
+ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0, att_p_rp_1_s=20.0, rate_p_rp_1_s=60.0)
+
+TUNINGS = ("stock", "stiff")
+"""``stock``: each flavour's position controller at its upstream defaults (PX4 offboard's
+PositionControl; ArduCopter GUIDED's shaped controller). ``stiff``: the mock's original stiff
+PX4-like cascade for both flavours (centimetre tracking of any feed-forward)."""
 
 
 @dataclass(frozen=True)

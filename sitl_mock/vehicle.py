@@ -16,8 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import dataclasses
+
 from sitl_mock.controller import CascadedController
-from sitl_mock.params import QuadParams
+from sitl_mock.params import (ARDUCOPTER_GUIDED, ARDUCOPTER_STOCK_GAINS, PX4_STOCK_GAINS, TUNINGS, GuidedParams,
+                              QuadParams)
 from sitl_mock.quadrotor import QuadrotorBody
 
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -114,6 +117,11 @@ class VehicleSim:
     gust_tau_s : correlation time of the gusts [s].
     controller_params : parameters the controller believes in (default: ``params``), to model a
         vehicle that differs from its tuning (e.g. a heavier payload).
+    flavour : ``"px4"`` or ``"ardupilot"``: whose position controller flies the setpoints.
+    tuning : ``"stock"`` (each flavour's controller at its upstream defaults: PX4 offboard's
+        PositionControl at the MPC_* defaults, ArduCopter GUIDED's shaped controller) or
+        ``"stiff"`` (the original stiff PX4-like cascade, for both flavours).
+    guided : ArduCopter GUIDED parameters for ``ardupilot``/``stock`` (default: the stock ones).
     """
 
     def __init__(
@@ -125,6 +133,9 @@ class VehicleSim:
         gust_std_m_s: float = 0.0,
         gust_tau_s: float = 2.0,
         controller_params: QuadParams | None = None,
+        flavour: str = "px4",
+        tuning: str = "stiff",
+        guided: GuidedParams | None = None,
     ) -> None:
         if not (math.isfinite(physics_dt_s) and 0.0 < physics_dt_s <= 0.02):
             raise VehicleSimError(f"physics_dt_s must be in (0, 0.02] s, got {physics_dt_s!r}")
@@ -135,7 +146,13 @@ class VehicleSim:
         wind = np.zeros(3) if wind_ned_m_s is None else np.asarray(wind_ned_m_s, dtype=float).reshape(-1)
         if wind.shape != (3,) or not np.all(np.isfinite(wind)):
             raise VehicleSimError(f"wind_ned_m_s must be 3 finite numbers, got {wind_ned_m_s!r}")
+        if flavour not in ("px4", "ardupilot"):
+            raise VehicleSimError(f"flavour must be px4 or ardupilot, got {flavour!r}")
+        if tuning not in TUNINGS:
+            raise VehicleSimError(f"tuning must be one of {', '.join(TUNINGS)}, got {tuning!r}")
         self.params = params
+        self.flavour = flavour
+        self.tuning = tuning
         self._dt = float(physics_dt_s)
         self._wind = tuple(float(w) for w in wind)
         self._gust_std = float(gust_std_m_s)
@@ -145,7 +162,14 @@ class VehicleSim:
         self._noise_i = 0
         self._gust = [0.0, 0.0, 0.0]
         self._body = QuadrotorBody(params)
-        self._ctrl = CascadedController(controller_params or params)
+        ctrl_params = controller_params or params
+        guided_params = None
+        if tuning == "stock" and flavour == "px4":
+            ctrl_params = dataclasses.replace(ctrl_params, gains=PX4_STOCK_GAINS)
+        elif tuning == "stock":
+            ctrl_params = dataclasses.replace(ctrl_params, gains=ARDUCOPTER_STOCK_GAINS)
+            guided_params = guided or ARDUCOPTER_GUIDED
+        self._ctrl = CascadedController(ctrl_params, guided=guided_params)
         self._armed = False
         self._t = 0.0
         self._ctrl.reset(self._body)

@@ -104,13 +104,17 @@ class MockWorld:
         Simulated time after which the vehicle is ready to arm.
     tick_s : float
         Autopilot/telemetry tick; physics integrates finer inside.
+    tuning : str
+        ``"stock"`` (the flavour's own position controller at its upstream defaults) or
+        ``"stiff"`` (the original stiff PX4-like cascade); ``sitl_mock.params.TUNINGS``.
     """
 
     def __init__(self, *, autopilot: str = "px4", scenario, seed: int = 0, vehicle_endpoint: str | None = None,
                  car_endpoint: str | None = None, faults: str = "clean", quad: str = "px4",
                  home: tuple[float, float, float] = DEFAULT_HOME, car_sysid: int = 2,
                  start_airborne: bool = False, heartbeat_hz: float = 1.0, car_only: bool = False,
-                 car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005) -> None:
+                 car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005,
+                 tuning: str = "stiff") -> None:
         try:
             self.flavour = modes.flavour(autopilot)
             fault = link_faults.profile(faults)
@@ -150,7 +154,12 @@ class MockWorld:
             self._uplink = link_faults.FaultyChannel(fault, s_up)
             self._downlink = link_faults.FaultyChannel(fault, s_down)
             self._vcodec = Codec(1, 1, self.flavour.dialect)
-            self.vehicle = VehicleSim(QUAD_PRESETS[quad], seed=s_vehicle)
+            try:
+                self.vehicle = VehicleSim(QUAD_PRESETS[quad], seed=s_vehicle, flavour=self.flavour.name,
+                                          tuning=tuning)
+            except ValueError as exc:
+                self.close()
+                raise WorldError(str(exc)) from None
             # The quad starts at home, the local origin (the scenario's start is the car's).
             start = np.array([0.0, 0.0, -2.0 if start_airborne else 0.0])
             self.vehicle.reset(0.0, start, airborne=bool(start_airborne))

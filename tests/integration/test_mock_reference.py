@@ -1,0 +1,80 @@
+"""sitl_mock's ArduPilot flavour (stock tuning) against ArduCopter SITL's recorded GUIDED responses.
+
+Every case of tests/data/arducopter_sitl is replayed into the mock exactly as recorded (the same
+SET_POSITION_TARGET_LOCAL_NED messages at the same 20 ms ticks, 10 Hz and gaps included; see
+tests/mock_reference.py) and the figures defined in docs/sitl_mock.md ("Reference tests") are
+compared with the reference's: within 20 % (with an absolute floor at the reference's own
+measurement noise), except the entries of KNOWN_GAPS, which docs/sitl_mock.md lists with both
+figures and which are held to their looser bound so that they cannot get worse unnoticed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import mock_reference as mr
+
+REL = 0.20
+# Absolute floors: the reference's truth wanders +-2-3 cm around the EKF (README), and its
+# settling times are where that wander leaves a 2 % band.
+FLOOR = {"rise_s": 0.1, "overshoot": 0.03, "settle_s": 0.5, "lag_m": 0.05, "peak_speed_m_s": 0.1}
+# Figures the mock does not yet reproduce within 20 % (measured; docs/sitl_mock.md): metric ->
+# allowed |mock - reference| instead. ArduCopter overshoots its shaped path by more than the
+# mock's vehicle does on position steps, and returns from it more slowly.
+KNOWN_GAPS = {
+    ("01_pos_step_1m", "overshoot"): 0.06,
+    ("08_posvelacc_circle_r2_1mps", "lag_m"): 0.1,
+    ("01_pos_step_1m", "settle_s"): 4.0,
+    ("02_pos_step_4m", "overshoot"): 0.2,
+    ("02_pos_step_4m", "settle_s"): 4.0,
+    ("03_pos_step_10m", "overshoot"): 0.4,
+    ("03_pos_step_10m", "settle_s"): 4.0,
+    ("04_posvel_jump_2m_east", "settle_s"): 2.0,
+    ("09_vel_step_0_to_2mps_east", "rise_s"): 0.4,
+    ("09_vel_step_0_to_2mps_east", "settle_s"): 2.5,
+    ("10_vel_step_2_to_0mps_east", "rise_s"): 0.4,
+    ("10_vel_step_2_to_0mps_east", "settle_s"): 2.5,
+    ("16_gap_4s_posvelacc_1mps", "lag_m"): 0.4,
+}
+
+
+@pytest.fixture(scope="module")
+def figures():
+    out = {}
+    for case in mr.CASES:
+        truth = mr.metrics(case, mr.reference_response(case))
+        ekf = mr.metrics(case, mr.reference_response(case, frame="ekf"))
+        mock = mr.metrics(case, mr.replay(case))
+        out[case] = (truth, ekf, mock)
+    return out
+
+
+def test_every_recorded_case_is_in_the_reference_set():
+    assert len(mr.CASES) == 16
+
+
+@pytest.mark.parametrize("case", mr.CASES)
+def test_the_mock_responds_to_the_recorded_setpoints_as_arducopter_did(figures, case):
+    truth, ekf, mock = figures[case]
+    compared = 0
+    for name in ("rise_s", "overshoot", "settle_s", "lag_m", "peak_speed_m_s"):
+        # The lag is what the controller sees: against the EKF (the mock flies on its truth).
+        want = getattr(ekf if name == "lag_m" else truth, name)
+        got = getattr(mock, name)
+        if math.isnan(want):
+            continue
+        compared += 1
+        assert not math.isnan(got), f"{case} {name}: the mock never settles (reference {want:.3f})"
+        tol = KNOWN_GAPS.get((case, name), max(REL * abs(want), FLOOR[name]))
+        assert abs(got - want) <= tol, f"{case} {name}: mock {got:.3f}, reference {want:.3f} (tolerance {tol:.3f})"
+    assert compared >= 2
+
+
+def test_a_gap_longer_than_guid_timeout_brakes_and_a_shorter_one_does_not(figures):
+    # 15: 1 s gap, the target keeps moving (lag unchanged); 16: 4 s gap, braked, behind on resume.
+    _, ekf15, mock15 = figures["15_gap_1s_posvelacc_1mps"]
+    _, ekf16, mock16 = figures["16_gap_4s_posvelacc_1mps"]
+    assert abs(mock15.lag_m) < 0.05
+    assert mock16.lag_m > 0.2 and ekf16.lag_m > 0.2
