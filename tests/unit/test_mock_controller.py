@@ -256,3 +256,73 @@ def test_a_heavier_vehicle_than_the_controller_believes_still_holds_altitude():
     sim.advance(12.0)
     assert sagged > 0.02  # the extra weight pulls it down at first
     assert sim.truth().p_ned_m[2] == pytest.approx(-5.0, abs=0.01)
+
+
+# ---------------------------------------------------------------- PX4 offboard at stock gains
+def _px4_stock_step(step_m: float, duration_s: float = 8.0, dt: float = 0.02):
+    sim = VehicleSim(PX4, flavour="px4", tuning="stock")
+    sim.reset(0.0, [0.0, 0.0, ALT_NED_M], airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[step_m, 0.0, ALT_NED_M]))
+    t, x, tilt = [], [], []
+    for k in range(int(duration_s / dt)):
+        sim.advance((k + 1) * dt)
+        tr = sim.truth()
+        t.append(tr.t_s)
+        x.append(tr.p_ned_m[0])
+        tilt.append(math.hypot(tr.roll_rad, tr.pitch_rad))
+    return np.array(t), np.array(x), np.array(tilt)
+
+
+def _linear_px4_step(step_m: float, duration_s: float = 8.0, dt: float = 0.001):
+    """PX4 PositionControl's documented cascade at the stock MPC_* gains with an ideal attitude:
+    v_sp = MPC_XY_P e, a = MPC_XY_VEL_P_ACC (v_sp - v) + I - MPC_XY_VEL_D_ACC dv/dt."""
+    from sitl_mock.params import PX4_STOCK_GAINS as g
+
+    x = v = a = integ = 0.0
+    t, xs = [], []
+    for k in range(int(duration_s / dt)):
+        ev = g.pos_p_xy_1_s * (step_m - x) - v
+        integ += g.vel_i_xy_1_s2 * ev * dt
+        a = (g.vel_p_xy_1_s * ev + integ) / (1.0 + g.vel_d_xy)  # D on the measured acceleration
+        v += a * dt
+        x += v * dt
+        t.append((k + 1) * dt)
+        xs.append(x)
+    return np.array(t), np.array(xs)
+
+
+def _rise_overshoot(t, x, step):
+    rise = t[np.argmax(x >= 0.9 * step)] - t[np.argmax(x >= 0.1 * step)]
+    return rise, max(0.0, float(x.max() - step))
+
+
+def test_px4_stock_small_step_rises_and_overshoots_as_its_documented_cascade_predicts():
+    t, x, _ = _px4_stock_step(1.0)
+    tl, xl = _linear_px4_step(1.0)
+    rise, over = _rise_overshoot(t, x, 1.0)
+    rise_l, over_l = _rise_overshoot(tl, xl, 1.0)
+    assert abs(rise - rise_l) <= 0.2 * rise_l
+    assert abs(over - over_l) <= max(0.2 * over_l, 0.02)
+
+
+def test_px4_stock_position_only_moving_point_trails_by_speed_over_mpc_xy_p():
+    from sitl_mock.params import PX4_STOCK_GAINS as g
+
+    sim = VehicleSim(PX4, flavour="px4", tuning="stock")
+    sim.reset(0.0, [0.0, 0.0, ALT_NED_M], airborne=True)
+    lags = []
+    for k in range(750):
+        t = 0.02 * k
+        sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 1.0 * t, ALT_NED_M]))
+        sim.advance(t + 0.02)
+        if t > 10.0:
+            lags.append(1.0 * (t + 0.02) - sim.truth().p_ned_m[1])
+    assert abs(np.mean(lags) - 1.0 / g.pos_p_xy_1_s) <= 0.2 / g.pos_p_xy_1_s
+
+
+def test_px4_stock_far_step_is_not_shaped_and_stays_inside_mpc_tiltmax_air():
+    # Offboard setpoints reach PositionControl unsmoothed: a 20 m step tilts to the limit.
+    _, x, tilt = _px4_stock_step(20.0, duration_s=10.0)
+    assert math.degrees(tilt.max()) > 30.0
+    assert math.degrees(tilt.max()) <= 45.0 + 2.0
+    assert x.max() < 20.0 + 3.0
