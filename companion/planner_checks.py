@@ -16,6 +16,8 @@ from planner.config import (
     REFERENCE_ENDS,
     X0_SOURCES,
     YAW_MODES,
+    ApproachConfig,
+    AutopilotLimitsConfig,
     BoundsConfig,
     CostConfig,
     LimitsConfig,
@@ -70,6 +72,18 @@ def _check_limits(cfg: LimitsConfig) -> None:
         raise ValueError(f"z_min_m: need 0 <= z_min_m < z_max_m, got {cfg.z_min_m} and {cfg.z_max_m}")
 
 
+def _check_autopilot(cfg: AutopilotLimitsConfig) -> None:
+    _positive(cfg, "speed_max_m_s", "accel_max_m_s2", "jerk_max_m_s3", "tilt_max_rad")
+    if not (math.isfinite(cfg.tilt_max_rad) and cfg.tilt_max_rad < math.pi / 2.0):
+        raise ValueError(f"tilt_max_rad: must be below pi/2, got {cfg.tilt_max_rad}")
+
+
+def _check_approach(cfg: ApproachConfig) -> None:
+    _positive(cfg, "distance_m", "speed_m_s")
+    if not 0.0 < cfg.accel_fraction <= 1.0:
+        raise ValueError(f"accel_fraction: must be in (0, 1], got {cfg.accel_fraction}")
+
+
 def _check_cost(cfg: CostConfig) -> None:
     for f in dataclasses.fields(cfg):
         if getattr(cfg, f.name) < 0.0:
@@ -95,6 +109,8 @@ EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {
     MpcConfig: _check_mpc,
     BoundsConfig: _check_bounds,
     LimitsConfig: _check_limits,
+    AutopilotLimitsConfig: _check_autopilot,
+    ApproachConfig: _check_approach,
     CostConfig: _check_cost,
     SolverConfig: _check_solver,
 }

@@ -106,6 +106,33 @@ class MpcConfig:
 
 
 @dataclass(frozen=True)
+class AutopilotLimitsConfig:
+    """The autopilot's own horizontal limits: every plan stays inside them (issue 9).
+
+    Defaults are the stock values, the lower of ArduCopter's and PX4's where they differ, so a
+    default plan is never above either: WPNAV_SPEED 1000 cm/s (PX4 MPC_XY_VEL_MAX 12 m/s),
+    WPNAV_ACCEL 250 cm/s^2 (MPC_ACC_HOR 3 m/s^2), PSC_JERK_XY 5 m/s^3 (MPC_JERK_MAX 8 m/s^3),
+    ANGLE_MAX 3000 cdeg (MPC_TILTMAX_AIR 45 deg). Set them to a vehicle's own parameters.
+    """
+
+    speed_max_m_s: float = 10.0
+    accel_max_m_s2: float = 2.5
+    jerk_max_m_s3: float = 5.0
+    tilt_max_rad: float = 0.5236  # 30 deg
+
+
+@dataclass(frozen=True)
+class ApproachConfig:
+    """The approach phase (planner/approach.py): beyond ``distance_m`` from the car the
+    horizontal reference closes in at bounded relative speed, braking at ``accel_fraction`` of
+    the autopilot's acceleration limit."""
+
+    distance_m: float = 1.0
+    speed_m_s: float = 5.0
+    accel_fraction: float = 0.5
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     predictor: str = "ctrv"  # paper | cv | ctrv
     reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
@@ -122,11 +149,17 @@ class PlannerConfig:
     yaw_min_distance_m: float = 1.0
     x0_source: str = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
-    x0_reset_m: float = 0.5  # planned position this far from the measured one: restart from the measurement
-    x0_reset_m_s: float = 1.0  # same for velocity
+    # Planned position / velocity this far from the measured one: restart from the measurement.
+    # Far beyond an autopilot's tracking lag of a plan inside its limits (ArduCopter GUIDED lags
+    # a 2.5 m/s^2 approach by up to ~1 m): a reset inside that lag closes a loop through it, and
+    # the chase diverges (issue 9; docs/method.md).
+    x0_reset_m: float = 3.0
+    x0_reset_m_s: float = 3.0
     model: QuadModelConfig = field(default_factory=QuadModelConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)
+    autopilot: AutopilotLimitsConfig = field(default_factory=AutopilotLimitsConfig)
+    approach: ApproachConfig = field(default_factory=ApproachConfig)
 
 
 PREDICTORS = ("paper", "cv", "ctrv")

@@ -6,11 +6,13 @@ its own solve time, which it reports and (when ``solver.time_budget_s > 0``) hol
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
 import numpy as np
 
+from planner.approach import approach_xy, far_from_car
 from planner.config import REFERENCE_ENDS, X0_SOURCES, PlannerConfig
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
@@ -22,6 +24,25 @@ from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, C
 
 _log = logging.getLogger("planner")
 _IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
+
+
+def autopilot_bounded(cfg: PlannerConfig):
+    """The MPC config with its boxes inside the autopilot's limits (``planner.autopilot``).
+
+    Horizontal speed <= speed_max; tilt and tilt command <= atan(accel_max / g) and the tilt
+    limit; tilt rate <= jerk_max / g. A plan the autopilot cannot fly is tracked with a lag
+    that grows with the plan: never ask for more than its own shaper allows.
+    """
+    ap, lim, g = cfg.autopilot, cfg.mpc.limits, cfg.model.g_m_s2
+    tilt = min(lim.tilt_max_rad, ap.tilt_max_rad, math.atan(ap.accel_max_m_s2 / g))
+    bounded = dataclasses.replace(
+        lim,
+        v_xy_max_m_s=min(lim.v_xy_max_m_s, ap.speed_max_m_s),
+        tilt_max_rad=tilt,
+        tilt_cmd_max_rad=min(lim.tilt_cmd_max_rad, tilt),
+        tilt_rate_max_rad_s=min(lim.tilt_rate_max_rad_s, ap.jerk_max_m_s3 / g),
+    )
+    return dataclasses.replace(cfg.mpc, limits=bounded)
 
 
 class Planner:
@@ -42,7 +63,7 @@ class Planner:
             raise PlanningError(f"planner.mpc.dt_s must be positive, got {cfg.mpc.dt_s}")
         self.cfg = cfg
         self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
-        self.mpc = TrackingMpc(self.model, cfg.mpc, kkt_solver=kkt_solver)
+        self.mpc = TrackingMpc(self.model, autopilot_bounded(cfg), kkt_solver=kkt_solver)
         self.predictor = make_predictor(cfg)
         self._min_jerk = MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s)
         self.previous: PlanResult | None = None
@@ -97,7 +118,13 @@ class Planner:
         prediction = self.predictor.predict(t_s)
         reference = self.reference(x0, prediction)
         car_now = prediction.p_m[0]
-        sol = self.mpc.solve(x0, reference, car_now, prediction.bf_radius_m)
+        radius = prediction.bf_radius_m
+        if far_from_car(self.cfg, x0, prediction):
+            # Approaching: the terminal set is the disk B_f widened to hold the approach's end
+            # point (the car cannot be reached in N*dt within the autopilot's limits).
+            end = reference[-1, [IX, IY]]
+            radius = max(radius, float(np.hypot(*(end - car_now))) + radius)
+        sol = self.mpc.solve(x0, reference, car_now, radius)
         budget = self.cfg.mpc.solver.time_budget_s
         late = budget > 0.0 and sol.solve_time_s > budget
         if sol.ok and not late and all_finite(sol.states, sol.inputs):
@@ -132,6 +159,8 @@ class Planner:
             end[1, :2] = prediction.v_m_s[-1]
             end[2, :2] = prediction.a_m_s2[-1]
         p, v, a, j = self._min_jerk.sample(quad_boundary_state(x0, g), end)
+        if far_from_car(self.cfg, x0, prediction):
+            p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
 
     def _fallback(self, t_s, x0, car_now, reference, prediction, solve_time_s, iterations) -> PlanResult:

@@ -1,0 +1,36 @@
+"""Issue 9: the chase converges from any start on the stock mock, both flavours (lock-step, in process).
+
+`benchmarks/far_start.py` flies the companion's own planning step (`companion.loop.plan_step`,
+car and vehicle filters, planner) against the mock's vehicle under each flavour's stock position
+controller (ArduCopter GUIDED's shaped controller, PX4 offboard's PositionControl). Starts 2, 5,
+10 and 20 m behind-left of a car at 1 m/s (the 2 m circle) and 8 m/s (a gentle bend): the quad
+reaches the car (within 0.2 m), never gets more than 1 m away again (overshoot), the error does
+not grow, and in steady state (5 s after reaching the car) at most 5 % of plans use slack and
+none falls back. The full sweep (more speeds, 40 s) is the benchmark; its table is in
+docs/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+
+_SPEC = importlib.util.spec_from_file_location(
+    "far_start", Path(__file__).resolve().parents[2] / "benchmarks" / "far_start.py")
+far_start = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(far_start)
+
+CASES = [(fl, s, v) for fl in ("ardupilot", "px4") for s, v in ((2.0, 1.0), (5.0, 8.0), (10.0, 1.0), (20.0, 8.0))]
+
+
+@pytest.mark.parametrize("flavour,start_m,speed_m_s", CASES)
+def test_a_far_start_converges_without_overshoot_and_then_chases(flavour, start_m, speed_m_s):
+    r = far_start.run_far_start(flavour, start_m, speed_m_s, tuning="stock", duration_s=25.0)
+    assert math.isfinite(r.capture_s), f"never within 0.2 m of the car: {r}"
+    assert r.overshoot_m <= 1.0, r
+    assert r.growth <= 1.5, r
+    assert r.rms_m <= 0.3, r
+    assert r.soft <= 0.05 and r.fallback == 0.0, r
