@@ -14,6 +14,7 @@ import numpy as np
 
 from planner.approach import approach_xy, far_from_car
 from planner.config import REFERENCE_ENDS, X0_SOURCES, PlannerConfig
+from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
@@ -68,6 +69,7 @@ class Planner:
         self._min_jerk = MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s)
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
+        self.monitor = ConvergenceMonitor()
 
     def update_car(self, car: CarMeasurement) -> None:
         """Feed one car measurement (or filtered estimate) to the predictor."""
@@ -114,6 +116,10 @@ class Planner:
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
+        if self.monitor.holding(t_s):
+            # Not converging (planner.convergence): hold where the vehicle is, then retry.
+            self.previous = self.hold(t_s, x_measured)
+            return self.previous
         x0, from_plan = self.initial_state(t_s, x_measured)
         prediction = self.predictor.predict(t_s)
         reference = self.reference(x0, prediction)
@@ -146,6 +152,12 @@ class Planner:
             why = "late" if late else f"solver status {sol.status}"
             _log.warning("QP %s at t=%.3f: falling back", why, t_s)
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
+        distance = math.hypot(x_measured[IX] - car_now[0], x_measured[IY] - car_now[1])
+        if self.monitor.update(t_s, distance, result.status is not PlanStatus.OPTIMAL):
+            _log.warning("chase not converging at t=%.2f s (%.1f m from the car, most plans soft or "
+                         "fallbacks for %.0f s): holding for %.0f s", t_s, distance,
+                         self.monitor.cfg.window_s, self.monitor.cfg.hold_s)
+            result = self.hold(t_s, x_measured)
         self.previous = result
         return result
 

@@ -169,3 +169,43 @@ def test_measured_source_takes_position_and_velocity_but_never_the_measured_tilt
     assert x0[ITH] == first.states[1][ITH] and x0[IDTH] == first.states[1][IDTH]
     with pytest.raises(PlanningError):
         _planner(x0_source="somewhere")
+
+
+def test_a_chase_that_keeps_needing_slack_while_the_car_gets_away_is_held_then_retried():
+    from planner.convergence import ConvergenceConfig, ConvergenceMonitor
+
+    m = ConvergenceMonitor(ConvergenceConfig(window_s=5.0, hold_s=5.0))
+    flagged = [m.update(0.04 * k, 2.0 + 0.1 * k, bad=True) for k in range(200)]
+    first = flagged.index(True)
+    assert 0.04 * first >= 0.9 * 5.0  # needs a full window of evidence
+    t = 0.04 * first
+    assert m.holding(t + 4.9) and not m.holding(t + 5.1)
+
+
+def test_a_slow_but_clean_approach_is_not_flagged():
+    from planner.convergence import ConvergenceMonitor
+
+    m = ConvergenceMonitor()
+    # A fast car pulls away from a quad still accelerating: distance grows, no slack used.
+    assert not any(m.update(0.04 * k, 2.0 + 0.2 * k, bad=False) for k in range(300))
+
+
+def test_a_far_plan_stays_inside_the_autopilots_limits_and_approaches_at_bounded_speed():
+    from planner.types import IPHI, ITH
+
+    p = _planner()
+    ap, g = p.cfg.autopilot, p.cfg.model.g_m_s2
+    for k in range(11):
+        p.update_car(_car(0.1 * k))
+    res = p.plan(1.0, _x0(22.0, 0.0))  # 20 m from the car
+    assert res.status is PlanStatus.OPTIMAL
+    # The QP's boxes are per axis (docs/method.md): each axis within the autopilot's limit.
+    assert np.abs(res.states[:, [ITH, IPHI]]).max() <= math.atan(ap.accel_max_m_s2 / g) + 1e-6
+    assert np.abs(res.states[:, [IVX, IVY]]).max() <= ap.speed_max_m_s + 1e-6
+    # The approach reference closes at most at approach.speed_m_s relative to the car.
+    rel = np.hypot(res.reference[:, IVX] - res.prediction.v_m_s[:, 0], res.reference[:, IVY] - res.prediction.v_m_s[:, 1])
+    assert rel.max() <= p.cfg.approach.speed_m_s + 1e-6
+    # ...and by the horizon's end it is closing in on the car (from rest it first drifts back).
+    r = res.reference[-1, [IX, IY]] - res.prediction.p_m[-1]
+    w = res.reference[-1, [IVX, IVY]] - res.prediction.v_m_s[-1]
+    assert float(r @ w) < 0.0
