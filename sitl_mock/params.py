@@ -8,6 +8,7 @@ each preset's docstring says where its numbers come from.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -241,4 +242,14 @@ CRAZYFLIE_QUAD = QuadParams(
 )
 """A ~30 g Crazyflie-class quadrotor."""
 
-QUAD_PRESETS: dict[str, QuadParams] = {"px4": PX4_QUAD, "crazyflie": CRAZYFLIE_QUAD}
+ARDUCOPTER_SITL_QUAD = dataclasses.replace(
+    PX4_QUAD,
+    # ArduCopter SITL's default copter flies with more drag than the Iris preset: its cruise tilt in
+    # the reference (reference/arducopter, cases 06, 09, 07) is 1.5 deg at 1 m/s, 3.5 deg at 2 m/s,
+    # 6.0 deg at 3 m/s, i.e. 0.26-0.34 m/s^2 per m/s; 0.3 per m/s at 1.5 kg.
+    drag_coeff_n_s_m=0.45,
+)
+"""The Iris-like quad with ArduCopter SITL's drag (the reference tests fly it)."""
+
+QUAD_PRESETS: dict[str, QuadParams] = {"px4": PX4_QUAD, "crazyflie": CRAZYFLIE_QUAD,
+                                       "arducopter-sitl": ARDUCOPTER_SITL_QUAD}

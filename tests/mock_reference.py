@@ -65,7 +65,7 @@ def replay(case: str, flavour: str = "ardupilot", tuning: str = "stock", guided=
     """The mock's response to the case's setpoint stream: t_s, n, e, vn, ve (truth, 50 Hz rows)."""
     ref = load(case)
     t_rows = ref["t_s"]
-    vehicle = VehicleSim(QUAD_PRESETS["px4"], flavour=flavour, tuning=tuning, guided=guided,
+    vehicle = VehicleSim(QUAD_PRESETS["arducopter-sitl"], flavour=flavour, tuning=tuning, guided=guided,
                          physics_dt_s=PHYSICS_DT_S)
     p0 = np.array([ref["sp_n"][0], ref["sp_e"][0], -5.0])
     if math.isnan(p0[0]):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import sys
 from pathlib import Path
 
 import pytest
@@ -21,6 +22,7 @@ import pytest
 _SPEC = importlib.util.spec_from_file_location(
     "far_start", Path(__file__).resolve().parents[2] / "benchmarks" / "far_start.py")
 far_start = importlib.util.module_from_spec(_SPEC)
+sys.modules["far_start"] = far_start  # its dataclasses look their module up
 _SPEC.loader.exec_module(far_start)
 
 CASES = [(fl, s, v) for fl in ("ardupilot", "px4") for s, v in ((2.0, 1.0), (5.0, 8.0), (10.0, 1.0), (20.0, 8.0))]
@@ -28,7 +30,9 @@ CASES = [(fl, s, v) for fl in ("ardupilot", "px4") for s, v in ((2.0, 1.0), (5.0
 
 @pytest.mark.parametrize("flavour,start_m,speed_m_s", CASES)
 def test_a_far_start_converges_without_overshoot_and_then_chases(flavour, start_m, speed_m_s):
-    r = far_start.run_far_start(flavour, start_m, speed_m_s, tuning="stock", duration_s=25.0)
+    # Long enough for the capture plus >= 5 s of steady state (a car at 8 m/s is caught after 12-17 s).
+    duration_s = 16.0 if speed_m_s <= 1.0 else 26.0
+    r = far_start.run_far_start(flavour, start_m, speed_m_s, tuning="stock", duration_s=duration_s)
     assert math.isfinite(r.capture_s), f"never within 0.2 m of the car: {r}"
     assert r.overshoot_m <= 1.0, r
     assert r.growth <= 1.5, r

@@ -21,21 +21,16 @@ REL = 0.20
 # settling times are where that wander leaves a 2 % band.
 FLOOR = {"rise_s": 0.1, "overshoot": 0.03, "settle_s": 0.5, "lag_m": 0.05, "peak_speed_m_s": 0.1}
 # Figures the mock does not yet reproduce within 20 % (measured; docs/sitl_mock.md): metric ->
-# allowed |mock - reference| instead. ArduCopter overshoots its shaped path by more than the
-# mock's vehicle does on position steps, and returns from it more slowly.
+# allowed |mock - reference| instead. ArduCopter overshoots position steps by more than the mock
+# (0.22 / 0.42 m at 4 / 10 m against 0.12 / 0.26 m) and a 1 m step settles later (its 2 % band is
+# inside the reference's EKF wander); velocity steps settle ~0.8 s later in the mock.
 KNOWN_GAPS = {
     ("01_pos_step_1m", "overshoot"): 0.06,
-    ("08_posvelacc_circle_r2_1mps", "lag_m"): 0.1,
     ("01_pos_step_1m", "settle_s"): 4.0,
-    ("02_pos_step_4m", "overshoot"): 0.2,
-    ("02_pos_step_4m", "settle_s"): 4.0,
-    ("03_pos_step_10m", "overshoot"): 0.4,
-    ("03_pos_step_10m", "settle_s"): 4.0,
-    ("04_posvel_jump_2m_east", "settle_s"): 2.0,
-    ("09_vel_step_0_to_2mps_east", "rise_s"): 0.4,
-    ("09_vel_step_0_to_2mps_east", "settle_s"): 2.5,
-    ("10_vel_step_2_to_0mps_east", "rise_s"): 0.4,
-    ("10_vel_step_2_to_0mps_east", "settle_s"): 2.5,
+    ("02_pos_step_4m", "overshoot"): 0.15,
+    ("03_pos_step_10m", "overshoot"): 0.25,
+    ("09_vel_step_0_to_2mps_east", "settle_s"): 1.2,
+    ("10_vel_step_2_to_0mps_east", "settle_s"): 1.2,
     ("16_gap_4s_posvelacc_1mps", "lag_m"): 0.4,
 }
 
