@@ -10,7 +10,8 @@ quad starts at rest at follow height, ``start_m`` behind-left of the car.
 
 Figures per run (docs/RESULTS.md, "Far start"): ``capture_s`` = first time the horizontal
 distance to the car is below 0.2 m; ``overshoot_m`` = the largest distance after that;
-``rms_m`` = RMS distance from ``capture + 5 s`` to the end (steady state); ``growth`` = RMS of the last 5 s over the RMS of the
+``rms_m`` = RMS distance from ``capture + 5 s`` to the end (steady state); ``rms_last10_m`` =
+RMS distance over the last 10 s (also when the car was never reached); ``growth`` = RMS of the last 5 s over the RMS of the
 5 s before (> 1.5 with a non-trivial error: growing); ``soft`` / ``fallback`` = fractions of
 plans from ``capture + 5 s`` on.
 
@@ -53,6 +54,7 @@ class FarStartResult:
     capture_s: float
     overshoot_m: float
     rms_m: float
+    rms_last10_m: float
     max_m: float
     growth: float
     soft: float
@@ -131,8 +133,9 @@ def _figures(flavour, tuning, start_m, speed, t, d, plan_t, statuses) -> FarStar
     st = [s for s, k in zip(statuses, steady) if k]
     soft = sum(s is PlanStatus.SOFT for s in st) / len(st) if st else nan
     fb = sum(s in (PlanStatus.FALLBACK_SHIFTED, PlanStatus.FALLBACK_TERMINAL, PlanStatus.HOLD) for s in st) / len(st) if st else nan
-    return FarStartResult(flavour, tuning, start_m, speed, capture, over, rms, float(d.max()), growth, soft, fb,
-                          len(statuses))
+    rms10 = float(np.sqrt(np.mean(d[t > end - 10.0] ** 2)))
+    return FarStartResult(flavour, tuning, start_m, speed, capture, over, rms, rms10, float(d.max()), growth, soft,
+                          fb, len(statuses))
 
 
 def main(argv=None) -> int:
@@ -143,13 +146,13 @@ def main(argv=None) -> int:
     ap.add_argument("--speeds", default="1,5,10")
     ap.add_argument("--flavours", default="ardupilot,px4")
     args = ap.parse_args(argv)
-    print("| flavour | start (m) | car (m/s) | capture (s) | overshoot (m) | steady RMS (m) | max (m) | growth | soft | fallback |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| flavour | start (m) | car (m/s) | capture (s) | overshoot (m) | steady RMS (m) | RMS last 10 s (m) | max (m) | growth | soft | fallback |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for fl in args.flavours.split(","):
         for s in (float(x) for x in args.starts.split(",")):
             for v in (float(x) for x in args.speeds.split(",")):
                 r = run_far_start(fl, s, v, tuning=args.tuning, duration_s=args.duration)
-                print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} | {r.max_m:.1f} | "
+                print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} | {r.rms_last10_m:.2f} | {r.max_m:.1f} | "
                       f"{r.growth:.2f} | {100 * r.soft:.0f} % | {100 * r.fallback:.0f} % |", flush=True)
     return 0
 

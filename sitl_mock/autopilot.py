@@ -23,6 +23,7 @@ import numpy as np
 from sitl_mock import codec
 from sitl_mock.codec import Incoming, Outgoing
 from sitl_mock.modes import Behaviour, Flavour, ModeError, ModeSpec
+from sitl_mock.params import ARDUCOPTER_GUIDED
 
 _log = logging.getLogger("sitl_mock")
 
@@ -44,6 +45,9 @@ PX4_PARAMS = {
     "MPC_TKO_SPEED": 1.5,  # m/s
     "MPC_LAND_SPEED": 0.7,  # m/s
     "MPC_XY_VEL_MAX": 12.0,  # m/s
+    "MPC_ACC_HOR": 3.0,  # m/s^2 (stock; shapes Auto/Manual, not offboard)
+    "MPC_JERK_MAX": 8.0,  # m/s^3
+    "MPC_TILTMAX_AIR": 45.0,  # deg
     "MPC_Z_VEL_MAX_UP": 3.0,  # m/s
     "MPC_Z_VEL_MAX_DN": 1.5,  # m/s
     "RTL_RETURN_ALT": 30.0,  # m above home
@@ -55,7 +59,11 @@ ARDUPILOT_PARAMS = {
     "GUID_TIMEOUT": 3.0,  # s, GUIDED velocity/accel target timeout
     "DISARM_DELAY": 10.0,  # s, auto-disarm when landed and idle
     "PILOT_TKOFF_ALT": 0.0,  # cm (unused by GUIDED takeoff, listed for GCS)
-    "WPNAV_SPEED": 500.0,  # cm/s
+    # GUIDED's limits as the stock-tuned controller flies them (sitl_mock.params.GuidedParams).
+    "WPNAV_SPEED": 100.0 * ARDUCOPTER_GUIDED.wpnav_speed_m_s,  # cm/s
+    "WPNAV_ACCEL": 100.0 * ARDUCOPTER_GUIDED.wpnav_accel_m_s2,  # cm/s^2
+    "PSC_JERK_XY": ARDUCOPTER_GUIDED.jerk_xy_m_s3,  # m/s^3
+    "ANGLE_MAX": round(100.0 * math.degrees(ARDUCOPTER_GUIDED.angle_max_rad), 3),  # cdeg
     "WPNAV_SPEED_UP": 250.0,  # cm/s
     "WPNAV_SPEED_DN": 150.0,  # cm/s
     "LAND_SPEED": 50.0,  # cm/s

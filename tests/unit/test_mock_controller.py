@@ -38,7 +38,9 @@ def _circle_errors(params, setpoint_period_s: float, duration_s: float = 30.0, s
     return np.array(errors)
 
 
-@pytest.mark.parametrize("name", sorted(QUAD_PRESETS))
+# The stiff cascade's centimetre claim is for the Iris and Crazyflie presets; arducopter-sitl
+# (three times the drag, for the ArduCopter reference replay) is flown by the stock GUIDED model.
+@pytest.mark.parametrize("name", ["crazyflie", "px4"])
 def test_circle_given_as_position_velocity_acceleration_is_tracked_within_a_centimetre(name):
     errors = _circle_errors(QUAD_PRESETS[name], setpoint_period_s=0.01)
     assert errors.max() < 0.01
