@@ -6,7 +6,9 @@ companion's own planning step (``companion.loop.plan_step``: car filter, vehicle
 produces, at the configured setpoint rate, sampled ``latency + half a period`` ahead as the loop
 does. The car drives a circle of radius ``v / yaw_rate`` from the origin heading East (1 m/s:
 the circle scenario, r = 2 m; faster: a 0.05 rad/s bend), measured at 10 Hz without noise; the
-quad starts at rest at follow height, ``start_m`` behind-left of the car.
+quad starts at rest at follow height, ``start_m`` behind-left of the car. The planner's
+``planner.autopilot`` limits are the flavour's: PX4's defaults, ArduCopter's stock GUIDED limits
+(``planner.config.ARDUCOPTER_STOCK_LIMITS``) for ``ardupilot``, unless a config sets them.
 
 Figures per run (docs/RESULTS.md, "Far start"): ``capture_s`` = first time the horizontal
 distance to the car is below 0.2 m; ``overshoot_m`` = the largest distance after that;
@@ -21,6 +23,7 @@ plans from ``capture + 5 s`` on.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass
@@ -33,6 +36,7 @@ from companion.loop import feed_vehicle, plan_step, setpoint_periods
 from companion.mavlink_sim import sim_config
 from estimation.vehicle_filter import VehicleFilter
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude
+from planner.config import ARDUCOPTER_STOCK_LIMITS, AutopilotLimitsConfig
 from planner.planner import Planner
 from planner.setpoint import sample_plan
 from planner.types import PlanStatus
@@ -75,7 +79,11 @@ def run_far_start(flavour: str, start_m: float, car_speed_m_s: float, tuning: st
     car = car_for(car_speed_m_s)
     # As every lock-step run: the scenario's car top speed (V-bar) and sensor, no wall-clock budget.
     scenario = Scenario("far-start", f"{car_speed_m_s} m/s", car, MOCAP_10HZ, duration_s, car_speed_m_s, np.zeros(2))
-    cfg = sim_config(cfg or ChaseConfig(), scenario)
+    cfg = cfg or ChaseConfig()
+    if flavour == "ardupilot" and cfg.planner.autopilot == AutopilotLimitsConfig():
+        # Configured for the vehicle flown, as docs/config.md says: ArduCopter's GUIDED limits.
+        cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, autopilot=ARDUCOPTER_STOCK_LIMITS))
+    cfg = sim_config(cfg, scenario)
     planner = Planner(cfg.planner)
     vf = VehicleFilter(cfg.estimation.vehicle)
     track = CarTrack(cfg.estimation.car)

@@ -109,16 +109,24 @@ class MpcConfig:
 class AutopilotLimitsConfig:
     """The autopilot's own horizontal limits: every plan stays inside them (issue 9).
 
-    Defaults are the stock values, the lower of ArduCopter's and PX4's where they differ, so a
-    default plan is never above either: WPNAV_SPEED 1000 cm/s (PX4 MPC_XY_VEL_MAX 12 m/s),
-    WPNAV_ACCEL 250 cm/s^2 (MPC_ACC_HOR 3 m/s^2), PSC_JERK_XY 5 m/s^3 (MPC_JERK_MAX 8 m/s^3),
-    ANGLE_MAX 3000 cdeg (MPC_TILTMAX_AIR 45 deg). Set them to a vehicle's own parameters.
+    Defaults: PX4 offboard at stock parameters, which is also what the planner's own boxes
+    already allowed: MPC_XY_VEL_MAX 12 m/s; no acceleration or jerk limit below the tilt
+    (MPC_ACC_HOR and MPC_JERK_* shape only Auto/Manual, not offboard), so 3.58 m/s^2 =
+    g tan(0.35 rad) (the planner's tilt box) and 29.43 m/s^3 = 3 rad/s g (its tilt-rate box);
+    MPC_TILTMAX_AIR 45 deg. For ArduCopter set its parameters (stock: WPNAV_SPEED 1000 cm/s ->
+    10.0, WPNAV_ACCEL 250 cm/s^2 -> 2.5, PSC_JERK_XY 5.0, ANGLE_MAX 3000 cdeg -> 0.5236):
+    GUIDED shapes every setpoint to those, and a plan above them is flown with a lag.
     """
 
-    speed_max_m_s: float = 10.0
-    accel_max_m_s2: float = 2.5
-    jerk_max_m_s3: float = 5.0
-    tilt_max_rad: float = 0.5236  # 30 deg
+    speed_max_m_s: float = 12.0
+    accel_max_m_s2: float = 3.58
+    jerk_max_m_s3: float = 29.43
+    tilt_max_rad: float = 0.7854  # 45 deg
+
+
+ARDUCOPTER_STOCK_LIMITS = AutopilotLimitsConfig(speed_max_m_s=10.0, accel_max_m_s2=2.5, jerk_max_m_s3=5.0,
+                                                tilt_max_rad=0.5236)
+"""ArduCopter 4.7's stock GUIDED limits (WPNAV_SPEED, WPNAV_ACCEL, PSC_JERK_XY, ANGLE_MAX)."""
 
 
 @dataclass(frozen=True)

@@ -36,11 +36,7 @@ def test_a_cycle_on_the_circle_is_optimal_and_aims_at_the_predicted_car():
     n, dt = p.cfg.mpc.horizon, p.cfg.mpc.dt_s
     for k in range(11):
         p.update_car(_car(0.1 * k))
-    # Moving with the car: from rest, the autopilot's jerk limit (planner.autopilot) keeps the
-    # plan's end ~0.3 m short of the car after 0.8 s.
-    x0 = _x0(*_car(1.0).p_m)
-    x0[[IVX, IVY]] = _car(1.0).v_m_s
-    res = p.plan(1.0, x0)
+    res = p.plan(1.0, _x0(*_car(1.0).p_m))
     assert res.status is PlanStatus.OPTIMAL and res.hard_feasible
     assert res.states.shape == (n + 1, 10) and res.inputs.shape == (n, 3)
     end = res.prediction.p_m[-1]
