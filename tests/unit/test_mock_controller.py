@@ -328,3 +328,40 @@ def test_px4_stock_far_step_is_not_shaped_and_stays_inside_mpc_tiltmax_air():
     assert math.degrees(tilt.max()) > 30.0
     assert math.degrees(tilt.max()) <= 45.0 + 2.0
     assert x.max() < 20.0 + 3.0
+
+
+# ---------------------------------------------------------------- ArduCopter GUIDED (sitl_mock.guided)
+def test_guided_shapes_a_far_step_inside_wpnav_speed_accel_and_psc_jerk_xy():
+    from sitl_mock.guided import GuidedXY
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    g, dt = GuidedXY(G), 0.01
+    g.set_position(50.0, 20.0, 0.0, 0.0, 0.0, 0.0)
+    acc_prev = np.zeros(2)
+    speeds, accs, jerks = [], [], []
+    for _ in range(3000):
+        g.update(dt, g.pos_d[0], g.pos_d[1], g.vel_d[0], g.vel_d[1])  # a vehicle on the shaped path
+        acc = np.array(g.acc_d)
+        speeds.append(np.hypot(*g.vel_d))
+        accs.append(np.hypot(*acc))
+        jerks.append(np.hypot(*(acc - acc_prev)) / dt)
+        acc_prev = acc
+    assert max(speeds) <= G.wpnav_speed_m_s + 1e-6 and max(speeds) > 0.8 * G.wpnav_speed_m_s
+    assert max(accs) <= G.wpnav_accel_m_s2 + 1e-6
+    assert max(jerks) <= G.jerk_xy_m_s3 + 1e-6
+    assert np.hypot(g.pos_d[0] - 50.0, g.pos_d[1] - 20.0) < 0.05
+
+
+def test_guided_carries_a_moving_target_on_between_messages_and_stop_freezes_it():
+    from sitl_mock.guided import GuidedXY
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    g = GuidedXY(G)
+    g.set_position(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    for _ in range(100):  # 1 s without a message
+        g.update(0.01, 0.0, 0.0, 0.0, 0.0)
+    assert g.pos_t[1] == pytest.approx(1.0, abs=1e-9)
+    g.stop()
+    for _ in range(100):
+        g.update(0.01, 0.0, 0.0, 0.0, 0.0)
+    assert g.pos_t[1] == pytest.approx(1.0, abs=1e-9)
