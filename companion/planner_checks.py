@@ -22,6 +22,8 @@ from planner.config import (
     REFERENCE_ENDS,
     X0_SOURCES,
     YAW_MODES,
+    ApproachConfig,
+    AutopilotLimitsConfig,
     BoundsConfig,
     CostConfig,
     LimitsConfig,
@@ -61,6 +63,14 @@ RANGES: dict[type, dict[str, tuple[float, float, bool]]] = {
     },
     CostConfig: {**{f.name: (0.0, 1e9, False) for f in dataclasses.fields(CostConfig)},
                  "slack_l1": (0.0, 1e10, True), "slack_l2": (0.0, 1e10, False)},
+    AutopilotLimitsConfig: {
+        "speed_max_m_s": (0.0, 50.0, True),
+        "accel_max_m_s2": (0.0, 30.0, True),
+        "jerk_max_m_s3": (0.0, 1000.0, True),
+        "tilt_max_rad": (0.0, 1.2, True),
+    },
+    ApproachConfig: {"distance_m": (0.0, 1000.0, True), "speed_m_s": (0.0, 50.0, True),
+                     "accel_fraction": (0.0, 1.0, True)},
     SolverConfig: {
         **{f.name: (0.0, 1.0, True) for f in dataclasses.fields(SolverConfig) if f.name.startswith("eps_")},
         "max_iter": (1, 10_000, False),
@@ -132,6 +142,18 @@ def _check_limits(cfg: LimitsConfig) -> None:
         raise ValueError(f"z_min_m: need 0 <= z_min_m < z_max_m, got {cfg.z_min_m} and {cfg.z_max_m}")
 
 
+def _check_autopilot(cfg: AutopilotLimitsConfig) -> None:
+    _positive(cfg, "speed_max_m_s", "accel_max_m_s2", "jerk_max_m_s3", "tilt_max_rad")
+    if not (math.isfinite(cfg.tilt_max_rad) and cfg.tilt_max_rad < math.pi / 2.0):
+        raise ValueError(f"tilt_max_rad: must be below pi/2, got {cfg.tilt_max_rad}")
+
+
+def _check_approach(cfg: ApproachConfig) -> None:
+    _positive(cfg, "distance_m", "speed_m_s")
+    if not 0.0 < cfg.accel_fraction <= 1.0:
+        raise ValueError(f"accel_fraction: must be in (0, 1], got {cfg.accel_fraction}")
+
+
 def _check_cost(cfg: CostConfig) -> None:
     for f in dataclasses.fields(cfg):
         if getattr(cfg, f.name) < 0.0:
@@ -159,6 +181,8 @@ _CHECKS: dict[type, Callable[[Any], None] | None] = {
     MpcConfig: _check_mpc,
     BoundsConfig: _check_bounds,
     LimitsConfig: _check_limits,
+    AutopilotLimitsConfig: _check_autopilot,
+    ApproachConfig: _check_approach,
     CostConfig: _check_cost,
     SolverConfig: _check_solver,
 }

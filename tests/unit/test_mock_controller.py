@@ -38,7 +38,9 @@ def _circle_errors(params, setpoint_period_s: float, duration_s: float = 30.0, s
     return np.array(errors)
 
 
-@pytest.mark.parametrize("name", sorted(QUAD_PRESETS))
+# The stiff cascade's centimetre claim is for the Iris and Crazyflie presets; arducopter-sitl
+# (three times the drag, for the ArduCopter reference replay) is flown by the stock GUIDED model.
+@pytest.mark.parametrize("name", ["crazyflie", "px4"])
 def test_circle_given_as_position_velocity_acceleration_is_tracked_within_a_centimetre(name):
     errors = _circle_errors(QUAD_PRESETS[name], setpoint_period_s=0.01)
     assert errors.max() < 0.01
@@ -256,3 +258,110 @@ def test_a_heavier_vehicle_than_the_controller_believes_still_holds_altitude():
     sim.advance(12.0)
     assert sagged > 0.02  # the extra weight pulls it down at first
     assert sim.truth().p_ned_m[2] == pytest.approx(-5.0, abs=0.01)
+
+
+# ---------------------------------------------------------------- PX4 offboard at stock gains
+def _px4_stock_step(step_m: float, duration_s: float = 8.0, dt: float = 0.02):
+    sim = VehicleSim(PX4, flavour="px4", tuning="stock")
+    sim.reset(0.0, [0.0, 0.0, ALT_NED_M], airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[step_m, 0.0, ALT_NED_M]))
+    t, x, tilt = [], [], []
+    for k in range(int(duration_s / dt)):
+        sim.advance((k + 1) * dt)
+        tr = sim.truth()
+        t.append(tr.t_s)
+        x.append(tr.p_ned_m[0])
+        tilt.append(math.hypot(tr.roll_rad, tr.pitch_rad))
+    return np.array(t), np.array(x), np.array(tilt)
+
+
+def _linear_px4_step(step_m: float, duration_s: float = 8.0, dt: float = 0.001):
+    """PX4 PositionControl's documented cascade at the stock MPC_* gains with an ideal attitude:
+    v_sp = MPC_XY_P e, a = MPC_XY_VEL_P_ACC (v_sp - v) + I - MPC_XY_VEL_D_ACC dv/dt."""
+    from sitl_mock.params import PX4_STOCK_GAINS as g
+
+    x = v = a = integ = 0.0
+    t, xs = [], []
+    for k in range(int(duration_s / dt)):
+        ev = g.pos_p_xy_1_s * (step_m - x) - v
+        integ += g.vel_i_xy_1_s2 * ev * dt
+        a = (g.vel_p_xy_1_s * ev + integ) / (1.0 + g.vel_d_xy)  # D on the measured acceleration
+        v += a * dt
+        x += v * dt
+        t.append((k + 1) * dt)
+        xs.append(x)
+    return np.array(t), np.array(xs)
+
+
+def _rise_overshoot(t, x, step):
+    rise = t[np.argmax(x >= 0.9 * step)] - t[np.argmax(x >= 0.1 * step)]
+    return rise, max(0.0, float(x.max() - step))
+
+
+def test_px4_stock_small_step_rises_and_overshoots_as_its_documented_cascade_predicts():
+    t, x, _ = _px4_stock_step(1.0)
+    tl, xl = _linear_px4_step(1.0)
+    rise, over = _rise_overshoot(t, x, 1.0)
+    rise_l, over_l = _rise_overshoot(tl, xl, 1.0)
+    assert abs(rise - rise_l) <= 0.2 * rise_l
+    assert abs(over - over_l) <= max(0.2 * over_l, 0.02)
+
+
+def test_px4_stock_position_only_moving_point_trails_by_speed_over_mpc_xy_p():
+    from sitl_mock.params import PX4_STOCK_GAINS as g
+
+    sim = VehicleSim(PX4, flavour="px4", tuning="stock")
+    sim.reset(0.0, [0.0, 0.0, ALT_NED_M], airborne=True)
+    lags = []
+    for k in range(750):
+        t = 0.02 * k
+        sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 1.0 * t, ALT_NED_M]))
+        sim.advance(t + 0.02)
+        if t > 10.0:
+            lags.append(1.0 * (t + 0.02) - sim.truth().p_ned_m[1])
+    assert abs(np.mean(lags) - 1.0 / g.pos_p_xy_1_s) <= 0.2 / g.pos_p_xy_1_s
+
+
+def test_px4_stock_far_step_is_not_shaped_and_stays_inside_mpc_tiltmax_air():
+    # Offboard setpoints reach PositionControl unsmoothed: a 20 m step tilts to the limit.
+    _, x, tilt = _px4_stock_step(20.0, duration_s=10.0)
+    assert math.degrees(tilt.max()) > 30.0
+    assert math.degrees(tilt.max()) <= 45.0 + 2.0
+    assert x.max() < 20.0 + 3.0
+
+
+# ---------------------------------------------------------------- ArduCopter GUIDED (sitl_mock.guided)
+def test_guided_shapes_a_far_step_inside_wpnav_speed_accel_and_psc_jerk_xy():
+    from sitl_mock.guided import GuidedXY
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    g, dt = GuidedXY(G), 0.01
+    g.set_position(50.0, 20.0, 0.0, 0.0, 0.0, 0.0)
+    acc_prev = np.zeros(2)
+    speeds, accs, jerks = [], [], []
+    for _ in range(3000):
+        g.update(dt, g.pos_d[0], g.pos_d[1], g.vel_d[0], g.vel_d[1])  # a vehicle on the shaped path
+        acc = np.array(g.acc_d)
+        speeds.append(np.hypot(*g.vel_d))
+        accs.append(np.hypot(*acc))
+        jerks.append(np.hypot(*(acc - acc_prev)) / dt)
+        acc_prev = acc
+    assert max(speeds) <= G.wpnav_speed_m_s + 1e-6 and max(speeds) > 0.8 * G.wpnav_speed_m_s
+    assert max(accs) <= G.wpnav_accel_m_s2 + 1e-6
+    assert max(jerks) <= G.jerk_xy_m_s3 + 1e-6
+    assert np.hypot(g.pos_d[0] - 50.0, g.pos_d[1] - 20.0) < 0.05
+
+
+def test_guided_carries_a_moving_target_on_between_messages_and_stop_freezes_it():
+    from sitl_mock.guided import GuidedXY
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    g = GuidedXY(G)
+    g.set_position(0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    for _ in range(100):  # 1 s without a message
+        g.update(0.01, 0.0, 0.0, 0.0, 0.0)
+    assert g.pos_t[1] == pytest.approx(1.0, abs=1e-9)
+    g.stop()
+    for _ in range(100):
+        g.update(0.01, 0.0, 0.0, 0.0, 0.0)
+    assert g.pos_t[1] == pytest.approx(1.0, abs=1e-9)
