@@ -102,5 +102,5 @@ def test_ctrl_c_stops_chase_run_with_exit_130_naming_its_log_folder(tmp_path, st
     last = svc.stderr_text().strip().splitlines()[-1]
     assert rc == 130, last
     (folder,) = runs.iterdir()
-    assert last == f"chase: interrupted: run stopped (Ctrl-C) as service.on_sigterm says; logs in {folder}"
+    assert last == f'chase: interrupted: run stopped (Ctrl-C) as docs/deploy.md "Stopping" says; logs in {folder}'
     assert (folder / "cycles.csv").is_file()

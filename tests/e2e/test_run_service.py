@@ -240,8 +240,8 @@ def test_sigterm_during_start_up_exits_cleanly_and_leaves_the_mock_untouched(tmp
         svc.kill()
     assert rc == 0 and "the vehicle was ready" in line, svc.stderr_text()
     assert not end["armed"]  # --auto never got to arm it
-    (run,) = list((runs / "late").iterdir())
-    assert (run / "config.yaml").exists() and (run / "cycles.csv").exists()
+    # A start that never reached a ready vehicle leaves no run folder behind (issue 13).
+    assert not (runs / "late").exists() or not list((runs / "late").iterdir())
 
 
 def _run_once(args: list[str], timeout_s: float = 20.0) -> subprocess.CompletedProcess:
