@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "companion.commands.plot",
     "companion.commands.replay",
     "companion.commands.bench",
+    "companion.commands.soak",
     "companion.commands.config_cmd",
 )
 

@@ -33,6 +33,7 @@ OFFBOARD_ENTRY_WINDOW_S = 0.5
 # Ground contact must last this long before the vehicle counts as landed (land detector).
 TOUCHDOWN_CONFIRM_S = 0.3
 TAKEOFF_DONE_TOLERANCE_M = 0.15
+BATTERY_CAPACITY_MAH = 5000.0
 # Marks "the vehicle's setpoint must be re-sent" (None is a real setpoint: hold/brake).
 _STALE = object()
 
@@ -161,6 +162,7 @@ class Autopilot:
         self.landed = bool(landed)
         self.failsafe = False
         self._t = float(t0_s)
+        self.boot_s = float(t0_s)  # when it (re)booted: readiness and TIMESYNC count from here
         self._ground_since: float | None = float(t0_s) if landed else None
         self._landed_since: float | None = float(t0_s) if landed else None
         self._sp: Any = None  # last external setpoint (vehicle type)
@@ -194,7 +196,7 @@ class Autopilot:
     def ready(self, t_s: float | None = None) -> bool:
         """Estimator and GPS good enough to arm and fly position modes."""
         t = self._t if t_s is None else t_s
-        return self.gps_ok and t >= self.ready_after_s
+        return self.gps_ok and t - self.boot_s >= self.ready_after_s
 
     def landed_state(self) -> int:
         if self.landed:
@@ -461,7 +463,41 @@ class Autopilot:
     def _on_timesync(self, msg: Incoming) -> list[Outgoing]:
         if int(msg["tc1"]) != 0:
             return []  # an answer to someone else's request
-        return [Outgoing("TIMESYNC", {"tc1": int(self._t * 1e9), "ts1": int(msg["ts1"])})]
+        return [Outgoing("TIMESYNC", {"tc1": int((self._t - self.boot_s) * 1e9), "ts1": int(msg["ts1"])})]
+
+    # ------------------------------------------------------------------ fault hooks (sitl_mock.faults)
+    def reboot(self, t_s: float, telemetry: TelemetryLike | None = None) -> None:
+        """Power-cycle at ``t_s``: disarmed (a vehicle in the air falls), the initial mode, no
+        setpoint, readiness and TIMESYNC counted from ``t_s``; parameters persist (flash).
+        ``telemetry`` replaces the stream scheduler (a rebooted autopilot forgets the intervals)."""
+        self._t = max(self._t, float(t_s))
+        if self.armed:
+            self._do_disarm("reboot")
+        self.boot_s = self._t
+        self._battery_t = self._t
+        if telemetry is not None:
+            self._telemetry = telemetry
+        self.mode = self.flavour.spec(self.flavour.initial_mode)
+        self.failsafe = False
+        self._failsafe_hold_t = None
+        self._sp, self._sp_t = None, -math.inf
+        self._takeoff_target_z = None
+        self._applied = _STALE
+        self._hold_sp = None
+        self._hold_xy = None
+        self._events = []
+
+    def operator_mode(self, name: str) -> None:
+        """The operator's RC mode switch: always wins, no pre-checks (a ``ModeError`` for an unknown name)."""
+        spec = self.flavour.spec(name)
+        self._statustext(codec.MAV_SEVERITY_INFO, f"RC mode switch: {spec.name}")
+        self._enter_mode(spec)
+
+    def set_battery(self, remaining: float) -> None:
+        """The battery suddenly at ``remaining`` (0..1) of its charge (a failing cell, a cold pack)."""
+        remaining = min(max(float(remaining), 0.0), 1.0)
+        self.battery_consumed_mah = (1.0 - remaining) * BATTERY_CAPACITY_MAH
+        self.battery_remaining = remaining
 
     # ------------------------------------------------------------------ mode logic
     def _statustext(self, severity: int, text: str) -> None:
@@ -545,7 +581,7 @@ class Autopilot:
         drain = self.params.get("SIM_BAT_DRAIN", 1.0)
         used_mah = self._battery_current_a * dt / 3.6 * drain
         self.battery_consumed_mah += used_mah
-        self.battery_remaining = max(0.0, 1.0 - self.battery_consumed_mah / 5000.0)
+        self.battery_remaining = max(0.0, 1.0 - self.battery_consumed_mah / BATTERY_CAPACITY_MAH)
 
     def _update_failsafes(self) -> None:
         b = self.mode.behaviour

@@ -91,6 +91,11 @@ def profile(name: str) -> FaultProfile:
         raise FaultProfileError(f"unknown fault profile {name!r}; known: {', '.join(PROFILES)}") from None
 
 
+def worse(a: FaultProfile, b: FaultProfile) -> FaultProfile:
+    """The field-by-field worse of two profiles (larger delay, probability, rate, duration)."""
+    return FaultProfile(**{k: max(getattr(a, k), getattr(b, k)) for k in FaultProfile.__dataclass_fields__})
+
+
 @dataclass(frozen=True)
 class ChannelCounters:
     """What a channel did so far."""
@@ -122,6 +127,7 @@ class FaultyChannel:
         self._seq = 0
         self._next_outage_t: float | None = None
         self._outage_end_t = -math.inf
+        self.extra: FaultProfile | None = None  # a scheduled fault window's profile (sitl_mock.faults)
         self._c = dict(submitted=0, delivered=0, lost=0, outage_lost=0, duplicated=0, corrupted=0, reordered=0)
 
     def counters(self) -> ChannelCounters:
@@ -139,9 +145,18 @@ class FaultyChannel:
             self._next_outage_t = self._outage_end_t + float(self._rng.exponential(1.0 / f.outage_rate_hz))
         return t_s < self._outage_end_t
 
+    def set_extra(self, extra: FaultProfile | None) -> None:
+        """Apply ``extra`` on top of the channel's own profile until it is cleared (None).
+
+        The two combine field by field, the worse value of each winning (`worse`), so a fault
+        window on a lossy link is at least as bad as either. The window's random draws come
+        from the channel's own generator: the same schedule and seed give the same bytes.
+        """
+        self.extra = None if extra is None else worse(self.fault, extra)
+
     def submit(self, t_s: float, datagram: bytes) -> None:
         """Queue a datagram sent at ``t_s`` (it may be dropped, delayed, duplicated, corrupted)."""
-        f = self.fault
+        f = self.fault if self.extra is None else self.extra
         self._c["submitted"] += 1
         if f.is_clean:
             self._push(t_s, bytes(datagram))

@@ -11,6 +11,7 @@ channels. Nothing reads a clock, so the same seed gives the same bytes; the real
 from __future__ import annotations
 
 import logging
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -20,7 +21,9 @@ from sitl_mock import link_faults, modes, transport
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.car_publisher import CarPublisher
 from sitl_mock.codec import Codec, CodecError, Outgoing
+from sitl_mock.faults import LINK_KINDS, Fault, FaultError, FaultInjector, ShiftedCar
 from sitl_mock.params import QUAD_PRESETS
+from sitl_mock.setpoint_audit import AuditLimits, SetpointAudit
 from sitl_mock.telemetry import Identity, LocalTangent, StreamScheduler, TelemetryBuilder
 from sitl_mock.truth import TruthRecorder
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim
@@ -104,13 +107,21 @@ class MockWorld:
         Simulated time after which the vehicle is ready to arm.
     tick_s : float
         Autopilot/telemetry tick; physics integrates finer inside.
+    audit : AuditLimits or None
+        Audit every SET_POSITION_TARGET_LOCAL_NED as it arrives at the endpoint, before the
+        uplink's faults (`sitl_mock.setpoint_audit`; ``world.audit``).
+    record_truth : bool
+        Keep the ground truth of every tick (``world.truth``); off for long soaks (memory).
+
+    Faults scheduled with `schedule` (`sitl_mock.faults`) apply on top of the ``faults`` profile.
     """
 
     def __init__(self, *, autopilot: str = "px4", scenario, seed: int = 0, vehicle_endpoint: str | None = None,
                  car_endpoint: str | None = None, faults: str = "clean", quad: str = "px4",
                  home: tuple[float, float, float] = DEFAULT_HOME, car_sysid: int = 2,
                  start_airborne: bool = False, heartbeat_hz: float = 1.0, car_only: bool = False,
-                 car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005) -> None:
+                 car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005,
+                 audit: AuditLimits | None = None, record_truth: bool = True) -> None:
         try:
             self.flavour = modes.flavour(autopilot)
             fault = link_faults.profile(faults)
@@ -132,7 +143,15 @@ class MockWorld:
             self.tangent = LocalTangent(*home)
         except (TypeError, ValueError) as exc:
             raise WorldError(f"bad home {home!r}: {exc}") from None
+        # The car as the scheduled jumps move it: truth and messages both see the moved car.
+        self.car_shift = ShiftedCar(scenario.car)
+        scenario = dataclasses.replace(scenario, car=self.car_shift)
         self.scenario = scenario
+        self.injector = FaultInjector()
+        self.audit = SetpointAudit(audit) if audit is not None else None
+        self._boot_s = 0.0
+        self._silent_until = -math.inf
+        self._heartbeat_hz = float(heartbeat_hz)
         self.seed = int(seed)
         self.tick_s = float(tick_s)
         self.car_only = bool(car_only)
@@ -150,6 +169,7 @@ class MockWorld:
             self._uplink = link_faults.FaultyChannel(fault, s_up)
             self._downlink = link_faults.FaultyChannel(fault, s_down)
             self._vcodec = Codec(1, 1, self.flavour.dialect)
+            self._tap = Codec(1, 1, self.flavour.dialect)  # the audit's own parser (its own state)
             self.vehicle = VehicleSim(QUAD_PRESETS[quad], seed=s_vehicle)
             # The quad starts at home, the local origin (the scenario's start is the car's).
             start = np.array([0.0, 0.0, -2.0 if start_airborne else 0.0])
@@ -160,8 +180,9 @@ class MockWorld:
                                        self.tangent.geodetic_to_ned, home_alt_m=self.tangent.alt_m,
                                        ready_after_s=ready_after_s, landed=not start_airborne)
             # Ground truth for the metrics, one row per tick (sitl_mock.truth).
-            self.truth: TruthRecorder | None = TruthRecorder(self.vehicle, scenario.car)
-            self.truth.record(0.0)
+            self.truth: TruthRecorder | None = TruthRecorder(self.vehicle, scenario.car) if record_truth else None
+            if self.truth is not None:
+                self.truth.record(0.0)
         else:
             self.truth = None
         if car_endpoint is None or (not car_only and car_endpoint == vehicle_endpoint):
@@ -200,6 +221,26 @@ class MockWorld:
             ep.close()
         self._endpoints = []
 
+    def schedule(self, fault: Fault) -> None:
+        """Add a fault to the schedule (`sitl_mock.faults`); it must not start in the past."""
+        if not isinstance(fault, Fault):
+            raise WorldError(f"schedule() takes a sitl_mock.faults.Fault, got {fault!r}")
+        if fault.start_s < self._t - 1e-9:
+            raise WorldError(f"fault {fault.describe()} starts before now ({self._t:.3f} s)")
+        needs_vehicle = fault.kind not in ("target_silent", "target_jump") and not (
+            fault.kind in LINK_KINDS and fault.direction == "car")
+        if self.car_only and needs_vehicle:
+            raise WorldError(f"fault {fault.kind} needs the vehicle (this world is car-only)")
+        try:
+            self.injector.add(fault)
+        except FaultError as exc:
+            raise WorldError(str(exc)) from None
+
+    @property
+    def silent(self) -> bool:
+        """The autopilot is rebooting: it neither listens nor talks."""
+        return self._t < self._silent_until
+
     def step_to(self, t_s: float) -> None:
         """Advance the whole world to simulated time ``t_s`` (see the module docstring)."""
         if not math.isfinite(t_s) or t_s < self._t - 1e-9:
@@ -217,29 +258,81 @@ class MockWorld:
             return
         for d in self.vehicle_endpoint.receive():
             self._c["datagrams_in"] += 1
+            if self.audit is not None:
+                self._audit(d)
             self._uplink.submit(self._t, d)
         if self.car_endpoint is not self.vehicle_endpoint and self.car_endpoint is not None:
             self._c["datagrams_in"] += len(self.car_endpoint.receive())
 
+    def _audit(self, data: bytes) -> None:
+        res = self._tap.decode(data)
+        for msg in res.messages:
+            if msg.name == "SET_POSITION_TARGET_LOCAL_NED" and (msg.src_sysid, msg.src_compid) != (1, 1):
+                self.audit.observe(self._t, msg.fields, self.vehicle.truth().p_ned_m)
+
+    def _apply_faults(self, t: float) -> None:
+        started, ended = self.injector.advance(t)
+        for f in started:
+            self._start_fault(f, t)
+        for f in ended:
+            if f.kind == "reboot" and self.autopilot is not None:
+                self._boot(t)
+        extra = self.injector.link_profiles(t)
+        if self.autopilot is not None:
+            self._uplink.set_extra(extra["up"])
+            self._downlink.set_extra(extra["down"])
+        self._carlink.set_extra(extra["car"])
+
+    def _start_fault(self, f: Fault, t: float) -> None:
+        _log.info("fault: %s", f.describe())
+        if f.kind == "target_jump":
+            self.car_shift.add_jump(f.start_s, f.end_s if f.duration_s > 0.0 else math.inf, (f.value, 0.0))
+        elif self.autopilot is None:
+            return
+        elif f.kind == "reboot":
+            self.autopilot.reboot(t)
+            self._silent_until = f.end_s
+        elif f.kind == "mode_switch":
+            self.autopilot.operator_mode(f.mode)
+        elif f.kind == "battery":
+            self.autopilot.set_battery(f.value)
+
+    def _boot(self, t: float) -> None:
+        """The autopilot is back from a reboot: time from zero, default streams, initial state."""
+        self._boot_s = t
+        self.streams = StreamScheduler(self._heartbeat_hz, buildable=self.builder.names, t0_s=t)
+        self.autopilot.reboot(t, telemetry=self.streams)
+
     def _tick(self, t_next: float) -> None:
         t = self._t
+        self._apply_faults(t)
         out: list[Outgoing] = []
         if self.autopilot is not None:
+            silent = self.silent
             for d in self._uplink.deliver(t):
-                out.extend(self._handle_datagram(d, t))
-            out.extend(self.autopilot.update(t))
+                if not silent:
+                    out.extend(self._handle_datagram(d, t))
+            if not silent:
+                out.extend(self.autopilot.update(t))
             self.vehicle.advance(t_next)
         self._t = t_next
         if self.autopilot is not None:
-            self.truth.record(t_next)
-            truth = self.vehicle.truth()
-            state = self.autopilot.state()
-            for name in self.streams.due(t_next):
-                m = self.builder.build(name, t_next, truth, state)
-                if m is not None:
-                    out.append(m)
+            if self.truth is not None:
+                self.truth.record(t_next)
+            if not self.silent:
+                truth = self.vehicle.truth()
+                state = self.autopilot.state()
+                t_boot = t_next - self._boot_s  # what time_boot_ms counts
+                for name in self.streams.due(t_next):
+                    m = self.builder.build(name, t_boot, truth, state)
+                    if m is not None:
+                        out.append(m)
+                out = self.injector.alter_telemetry(t_next, out)
+            for g in self.injector.garbage(t_next):
+                self._downlink.submit(t_next, g)
             self._send(out, self._vcodec, self._downlink, self.vehicle_endpoint, t_next)
-        self._send(self.car.due(t_next), self._ccodec, self._carlink, self.car_endpoint, t_next)
+        self._send(self.injector.filter_car(t_next, self.car.due(t_next)), self._ccodec, self._carlink,
+                   self.car_endpoint, t_next)
 
     def _handle_datagram(self, data: bytes, t: float) -> list[Outgoing]:
         res = self._vcodec.decode(data)
