@@ -397,19 +397,20 @@ MATRIX: tuple[Case, ...] = (
          "ArduPilot GUIDED rides it out (GUID_TIMEOUT 3 s): chasing throughout, error back within 2 s",
          autopilot="ardupilot"),
     Case("link_loss_up_1s_px4", (_F("link_loss", duration_s=1.0, direction="up"),),
-         "PX4's offboard loss (COM_OF_LOSS_T 1 s) holds; the companion sees the mode change and stops "
-         "commanding (failsafe) within 1.5 s; the vehicle holds"),
+         "PX4's offboard loss (COM_OF_LOSS_T 1 s) holds; the companion sees the mode change with the next "
+         "1 Hz heartbeat and stops commanding (failsafe) within 2.5 s; the vehicle holds"),
     Case("link_loss_down_1s", (_F("link_loss", duration_s=1.0, direction="down"),),
          "no telemetry for 1 s (< the 3 s link timeout): keeps chasing on its estimate, error back within 2 s"),
     Case("link_loss_up_5s", (_F("link_loss", duration_s=5.0, direction="up"),),
-         "PX4 holds after 1 s; the companion goes to failsafe and commands nothing after; the vehicle holds",
+         "PX4 holds after 1 s; the companion goes to failsafe within 2.5 s and commands nothing after, also "
+         "once the link is back; the vehicle holds",
          chase_s=7.0),
     Case("link_loss_down_5s", (_F("link_loss", duration_s=5.0, direction="down"),),
          "link lost after 3 s: failsafe, the stream stops; PX4's offboard loss then holds", chase_s=7.0),
     Case("loss_20pct", (_F("loss", duration_s=2.0, value=0.2),),
          "20 % loss both ways for 2 s: keeps chasing, error stays under 0.3 m"),
     Case("latency_spike_300ms", (_F("latency", duration_s=2.0, value=0.3),),
-         "300 ms one-way latency both ways for 2 s: keeps chasing, error back within 2 s"),
+         "300 ms one-way latency both ways for 2 s: keeps chasing, error under 0.4 m"),
     Case("reorder", (_F("reorder", duration_s=2.0, value=0.3),),
          "30 % of datagrams 50 ms late (reordered) for 2 s: keeps chasing, error under 0.3 m"),
     Case("duplicate", (_F("duplicate", duration_s=2.0, value=0.3),),
@@ -421,6 +422,9 @@ MATRIX: tuple[Case, ...] = (
          "them (per-datagram parsing), keeps chasing"),
     Case("target_silent_10s", (_F("target_silent", duration_s=10.0),),
          "coast, then hold on the ladder; back to chasing within 3 s of the car's return"),
+    Case("target_silent_12s", (_F("target_silent", duration_s=12.0),),
+         "coast, hold, then climb toward the safe altitude at a bounded rate (no position step over the "
+         "gate's max step), and back down to the chase without one when the car is back"),
     Case("target_jump_20m", (_F("target_jump", value=20.0),),
          "re-acquire through hold and a bounded approach (setpoint speed <= 5 m/s, no sprint), chasing again",
          chase_s=7.0),
@@ -531,6 +535,9 @@ SOAK_CASES = tuple(c.name for c in MATRIX if c.name not in ("autopilot_reboot", 
 # the lead empties this when merging those branches.
 KNOWN_BROKEN = {
     "link_loss_down_1s": "gate", "link_loss_down_5s": "gate", "garbage_datagrams": "link",
+    # The 10 s silence passes in the matrix; in the soak the car's own latency sometimes takes
+    # its age past climb_s, and the climb rung's 8 m step shows (as in target_silent_12s).
+    "target_silent_10s": "gate", "target_silent_12s": "gate",
     "target_jump_20m": "gate", "target_jump_50m": "gate", "telemetry_nan": "gate", "telemetry_time_jump": "gate",
 }
 
@@ -634,8 +641,11 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
                     chase_s += flight.clock.now() - t_before
                 if progress is not None and flight.clock.now() - last_progress >= 60.0:
                     last_progress = flight.clock.now()
-                    progress(last_progress, {"faults": dict(injected),
-                                             "rss_b": rss_bytes(), "state": app.mission.state.value})
+                    a = flight.audit()
+                    progress(last_progress, {"faults": dict(injected), "rss_b": rss_bytes(),
+                                             "state": app.mission.state.value, "setpoints": a.setpoints,
+                                             "violations": sum(a.violations.values()), "gap_max_s": a.gap_max_s,
+                                             "sorties": sorties, "crashes": len(crashes)})
         except Exception as exc:  # noqa: BLE001 - the soak reports any escape as a crash
             crashes.append(f"{type(exc).__name__}: {exc} at t = {flight.clock.now():.2f} s")
             _log.exception("soak crashed")
@@ -644,3 +654,36 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
                             rss0, rss1, crashes, retries, chase_s)
     report.wall_s = time.perf_counter() - wall0
     return report
+
+
+def case_figures(r: CaseResult) -> dict:
+    """The measured outcome of a flown case (what docs/RELIABILITY.md's matrix table shows)."""
+    f = r.flight
+    tr = f.trace
+    after = [(t, e, v) for t, e, v in zip(tr.t_s, tr.error_m, tr.sp_speed_m_s) if t >= r.fault_start_s]
+    t_fs = f.first_time(S.FAILSAFE, r.fault_start_s)
+    ref = f.chase_started_s if r.case.on_ground else r.fault_end_s
+    return {
+        "case": r.case.name,
+        "crashed": r.crashed,
+        "audit": "clean" if r.audit.clean else ", ".join(f"{k} {n}" for k, n in sorted(r.audit.violations.items())),
+        "gap_max_ms": 1e3 * r.audit.gap_max_s,
+        "states": " > ".join(f.states_after(r.fault_start_s)),
+        "failsafe_after_s": t_fs - r.fault_start_s if math.isfinite(t_fs) else None,
+        "recovery_s": f.recovery_s(ref),
+        "max_error_m": max((e for _, e, _ in after), default=math.nan),
+        "max_sp_speed_m_s": max((v for _, _, v in after), default=math.nan),
+        "max_sp_speed_audit_m_s": r.audit.max_speed_xy_m_s,
+        "log": f"{r.log_rows} rows, {'whole' if r.log_complete else 'cut'}",
+        "notes": {k: v for k, v in f.notes.items() if isinstance(k, str)},
+    }
+
+
+def format_case_row(fig: dict) -> str:
+    """One markdown row: case, outcome (crash / audit / gap), states, failsafe, recovery, error, speed, log."""
+    rec = fig["recovery_s"]
+    fs = fig["failsafe_after_s"]
+    outcome = ("CRASH " + fig["crashed"]) if fig["crashed"] else f"no crash, audit {fig['audit']}"
+    return (f"| `{fig['case']}` | {outcome}; gap max {fig['gap_max_ms']:.0f} ms | {fig['states']} | "
+            f"{'-' if fs is None else f'{fs:.2f} s'} | {'never' if not math.isfinite(rec) else f'{rec:.2f} s'} | "
+            f"{fig['max_error_m']:.2f} m | {fig['max_sp_speed_audit_m_s']:.1f} m/s | {fig['log']} |")

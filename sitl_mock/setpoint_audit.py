@@ -210,6 +210,6 @@ class SetpointAudit:
         p99 = math.nan
         if total:
             k = int(np.searchsorted(np.cumsum(hist), 0.99 * total))
-            p99 = (k + 1) * GAP_BIN_S
+            p99 = min((k + 1) * GAP_BIN_S, gap_max)  # the bin's upper edge, never above the largest gap
         return AuditReport(self._n, dict(self._violations), tuple(self._examples), p99, gap_max,
                            self._max_speed, self._max_acc, self._max_step)

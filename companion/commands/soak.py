@@ -30,6 +30,8 @@ def register(sub) -> None:
                    help="longest setpoint gap allowed while streaming (default 0.5 s: half PX4's COM_OF_LOSS_T)")
     p.add_argument("--all-faults", action="store_true",
                    help="also draw the faults today's code is known to fail (companion.soak.KNOWN_BROKEN)")
+    p.add_argument("--matrix", action="store_true",
+                   help="instead: fly every case of the fault matrix once and print its measured outcome (markdown)")
     p.add_argument("--out", default=None, metavar="DIR", help="run folder for cycles.csv and flight.tlog (default none)")
     p.set_defaults(func=run)
 
@@ -41,14 +43,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--fault-interval must be >= 1 s, got {args.fault_interval}")
     from companion import soak
 
+    if args.matrix:
+        return _matrix(soak, args.seed)
     gap_bound = soak.GAP_BOUND_S if args.max_gap is None else args.max_gap
     if not (math.isfinite(gap_bound) and gap_bound > 0.0):
         raise UsageError(f"--max-gap must be positive, got {args.max_gap}")
 
     def progress(t_s: float, info: dict) -> None:
         faults = sum(info["faults"].values())
-        print(f"  t = {t_s / 60.0:6.1f} min  {info['state']:<10} faults {faults:4d}  RSS {info['rss_b'] / 2**20:7.1f} MB",
-              flush=True)
+        print(f"  t = {t_s / 60.0:6.1f} min  {info['state']:<10} faults {faults:4d}  sorties {info['sorties']:3d}  "
+              f"setpoints {info['setpoints']:7d}  violations {info['violations']:3d}  gap max "
+              f"{1e3 * info['gap_max_s']:4.0f} ms  RSS {info['rss_b'] / 2**20:7.1f} MB", flush=True)
 
     print(f"soak: {args.minutes:g} simulated min, seed {args.seed}, {args.autopilot}, a fault every "
           f"~{args.fault_interval:g} s", flush=True)
@@ -56,6 +61,23 @@ def run(args: argparse.Namespace) -> int:
                   out_dir=args.out, all_faults=args.all_faults, progress=progress)
     print(format_report(r, gap_bound))
     return 1 if r.violations(gap_bound) else 0
+
+
+def _matrix(soak, seed: int) -> int:
+    """Fly each matrix case (lock-step, seeded) and print its row; exit 1 if any crashed."""
+    import tempfile
+    from pathlib import Path
+
+    print("| case | outcome | states from the fault on | failsafe after | recovery | max error | max setpoint speed | cycles.csv |")
+    print("|---|---|---|---|---|---|---|---|")
+    crashed = False
+    with tempfile.TemporaryDirectory(prefix="chase-matrix-") as tmp:
+        for case in soak.MATRIX:
+            r = soak.fly_case(case, out_dir=Path(tmp) / case.name, seed=seed)
+            fig = soak.case_figures(r)
+            crashed = crashed or fig["crashed"] is not None
+            print(soak.format_case_row(fig), flush=True)
+    return 1 if crashed else 0
 
 
 def format_report(r, gap_bound_s: float) -> str:

@@ -85,7 +85,7 @@ def test_an_uplink_loss_on_px4_ends_in_its_offboard_failsafe_hold(name, tmp_path
 
 
 @pytest.mark.xfail(strict=True, reason="fixed on branch gate: without telemetry the vehicle estimate runs away "
-                   "(2.4 m excursion, 7 m/s^2 feed-forward after 1 s); the gate bounds acceleration and step")
+                   "(8 m/s setpoints, 7.5 m excursion after 1 s); the gate bounds acceleration and step")
 def test_a_1s_telemetry_loss_is_ridden_through(tmp_path):
     r = _fly("link_loss_down_1s", tmp_path)
     _common(r)
@@ -94,7 +94,7 @@ def test_a_1s_telemetry_loss_is_ridden_through(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="fixed on branch gate: in the 3 s before the link counts as lost, "
-                   "setpoints on the stale estimate reach 22 m/s and the vehicle flies 40 m away")
+                   "setpoints on the stale estimate reach 76 m/s and the vehicle flies 64 m away")
 def test_a_5s_telemetry_loss_ends_in_failsafe_with_bounded_setpoints(tmp_path):
     r = _fly("link_loss_down_5s", tmp_path)
     _common(r)
@@ -121,6 +121,14 @@ def test_a_silent_target_walks_the_ladder_and_the_chase_resumes_when_it_is_back(
     assert f.recovery_s(r.fault_end_s, error_m=0.5) <= 3.0
 
 
+@pytest.mark.xfail(strict=True, reason="fixed on branch gate: the climb rung latches a point 8 m above at once "
+                   "(an 8 m setpoint step), and the chase restarts from there with another 8 m step")
+def test_a_long_silence_climbs_and_comes_back_without_a_setpoint_step(tmp_path):
+    r = _fly("target_silent_12s", tmp_path)
+    _common(r)
+    assert r.flight.states_after(r.fault_start_s) == ["chasing", "coasting", "holding", "climbing", "chasing"]
+
+
 @pytest.mark.parametrize("name", ["target_jump_20m", "target_jump_50m"])
 @pytest.mark.xfail(strict=True, reason="fixed on branch gate: a far re-acquisition is followed at once at up to "
                    "12 m/s (no hold, no bounded approach)")
@@ -145,7 +153,7 @@ def test_planner_failures_fall_back_and_keep_the_stream(name, gap_s, tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="fixed on branch gate: NaN telemetry is dropped, but the estimate runs "
-                   "away meanwhile (8 m/s^2 setpoints, 3.9 m excursion): the vehicle filter and the gate")
+                   "away meanwhile (8 m/s setpoints, 7.5 m excursion): the vehicle filter and the gate")
 def test_nan_and_inf_telemetry_is_rejected_and_the_chase_goes_on(tmp_path):
     r = _fly("telemetry_nan", tmp_path)
     _common(r)
@@ -154,7 +162,7 @@ def test_nan_and_inf_telemetry_is_rejected_and_the_chase_goes_on(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="fixed on branch gate: position frames 1000 s ahead make the vehicle "
-                   "filter diverge: setpoints of 1e9 m go out")
+                   "filter diverge: setpoints of 1e9 m and 1e7 m/s go out")
 def test_a_telemetry_time_jump_is_rejected_and_the_chase_goes_on(tmp_path):
     r = _fly("telemetry_time_jump", tmp_path)
     _common(r)
@@ -196,7 +204,7 @@ def test_a_full_disk_stops_the_logs_not_the_flight(tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="fixed on branch link: a second companion binds the same port "
-                   "(SO_REUSEADDR), steals the telemetry, and the first one's estimate runs away")
+                   "(SO_REUSEADDR), steals the telemetry, and the first one's estimate runs away (75 m/s, 25 m)")
 def test_a_second_instance_is_refused_and_the_first_keeps_chasing(tmp_path):
     r = _fly("second_instance", tmp_path)
     assert r.flight.notes["second_instance"].startswith("refused")
