@@ -20,7 +20,6 @@ lands and swaps the battery as a pilot would (`chase soak`).
 from __future__ import annotations
 
 import dataclasses
-import errno
 import logging
 import math
 import os
@@ -85,11 +84,15 @@ class FaultyMpc:
         self._cfg = planner.cfg
         self.failed = 0
         self.late = 0
+        self._budget_now = planner.cfg.mpc.solver.time_budget_s
 
     def __getattr__(self, name):
         return getattr(self._mpc, name)
 
     def _budget(self, budget_s: float) -> None:
+        if budget_s == self._budget_now:
+            return
+        self._budget_now = budget_s
         c = self._cfg
         solver = dataclasses.replace(c.mpc.solver, time_budget_s=budget_s)
         self._planner.cfg = dataclasses.replace(c, mpc=dataclasses.replace(c.mpc, solver=solver))
@@ -173,6 +176,7 @@ class FaultFlight:
         self.stream_changes: list[tuple[float, bool]] = [(0.0, False)]
         self.chase_started_s = math.nan
         self._second = []
+        self._disk_filled: list[Fault] = []
         try:
             if self.out_dir is not None:
                 self.runlog = RunLog(self.out_dir, CYCLE_COLUMNS, now_s=self.clock.now,
@@ -225,13 +229,13 @@ class FaultFlight:
         return [f for f in self.host_faults if f.active(t_s)]
 
     def _host_tick(self, t_s: float) -> None:
+        # planner_* act inside FaultyMpc; second_instance is opened by the flight's driver (fly_case).
         for f in self.host_faults:
-            if f.kind in ("disk_full", "second_instance") and t_s + 1e-9 >= f.start_s and id(f) not in self.notes:
-                self.notes[id(f)] = True
-                if f.kind == "disk_full":
-                    self.notes["disk_full_files"] = fill_disk(self.out_dir)
-        # Pruned so a soak's list stays short.
-        self.host_faults = [f for f in self.host_faults if f.end_s + 1.0 > t_s or f.kind == "second_instance"]
+            if f.kind == "disk_full" and t_s + 1e-9 >= f.start_s and f not in self._disk_filled:
+                self._disk_filled.append(f)
+                self.notes["disk_full_files"] = fill_disk(self.out_dir)
+        if self.host_faults and self.host_faults[0].end_s + 1.0 < t_s:  # pruned: a soak's list stays short
+            self.host_faults = [f for f in self.host_faults if f.end_s + 1.0 >= t_s]
 
     def open_second_instance(self) -> str:
         """A second companion on the same link and log folder: what happened ("opened" or the error)."""
@@ -353,10 +357,6 @@ def fill_disk(folder: Path | None) -> list[str]:
     finally:
         os.close(full)
     return sorted(done)
-
-
-def is_enospc(exc: BaseException) -> bool:
-    return isinstance(exc, OSError) and exc.errno == errno.ENOSPC
 
 
 def _close_quietly(app: App) -> None:
