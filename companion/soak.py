@@ -602,11 +602,11 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
     sorties = 0
     chase_s = 0.0
     rss0 = 0
-    land_mode = "AUTO.LAND" if autopilot == "px4" else "LAND"
     with FaultFlight(cfg, opts, out_dir) as flight:
         world, app = flight.world, flight.app
+        land_mode = world.autopilot.flavour.land_mode
         next_fault = float(rng.exponential(mean_interval_s)) + 10.0
-        landing_asked = False
+        land_again_s = 0.0
         last_progress = -math.inf
         try:
             flight.connect()
@@ -621,7 +621,6 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
                 st = app.mission.state
                 try:
                     if st is S.CONNECTED:
-                        landing_asked = False
                         if world.autopilot.battery_remaining < 0.3:
                             world.autopilot.set_battery(1.0)  # the pilot swaps the battery
                         sorties += 1
@@ -629,9 +628,11 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
                         flight.chase()
                     elif st is S.AIRBORNE:
                         flight.chase()
-                    elif st is S.FAILSAFE and world.autopilot.armed and not landing_asked:
+                    elif (st is S.FAILSAFE and world.autopilot.armed and world.autopilot.mode.name != land_mode
+                          and now >= land_again_s):
+                        # Land it (again if a later fault, e.g. an RC switch, took it out of LAND).
                         world.autopilot.operator_mode(land_mode)
-                        landing_asked = True
+                        land_again_s = now + 5.0
                 except (AppError, LinkError) as exc:
                     retries += 1
                     _log.info("operator: %s (retry in 1 s)", exc)
