@@ -12,8 +12,11 @@ was made; it only knows the vehicle's physical envelope and the geofence:
   (``planner.mpc.limits``: ``|vx|, |vy| <= v_xy_max_m_s``, ``|vz| <= v_z_max_m_s``,
   ``|ax|, |ay| <= g*tilt_max_rad``, ``az`` inside the thrust range);
 - **step**: per axis, the position moved at most ``v_max * (1 + limit_tolerance) * dt +
-  step_margin_m`` from the previous setpoint sent ``dt`` seconds earlier, so a fast chase at
-  the planner's top speed always passes and a jump of the estimate or the target never does.
+  margin`` from the previous setpoint sent ``dt`` seconds earlier, so a fast chase at the
+  planner's top speed always passes and a jump of the estimate or the target never does. The
+  margin is a bucket of ``step_margin_m`` that each step beyond top speed drains and that
+  refills in `MARGIN_REFILL_S`: one small jump passes (a new plan's first sample), a setpoint
+  creeping faster than top speed cycle after cycle (a slowly diverging estimate) does not.
 
 **Clamped vs rejected.** A velocity or acceleration above its limit by at most
 ``limit_tolerance`` (a fraction) is the MPC's soft constraints and the plan's interpolation at
@@ -38,6 +41,7 @@ import numpy as np
 _log = logging.getLogger("companion")
 
 REASONS = ("non_finite", "fence", "altitude", "velocity", "acceleration", "step")
+MARGIN_REFILL_S = 1.0  # the step margin, once spent, is back in full after this long
 
 
 @dataclass(frozen=True)
@@ -102,11 +106,15 @@ class GateLimits:
             tolerance=safety.limit_tolerance, step_margin_m=safety.step_margin_m,
         )
 
-    def max_step_m(self, dt_s: float) -> np.ndarray:
-        """Per-axis largest position step (m) over ``dt_s`` (s) since the previous setpoint."""
+    def top_speed_step_m(self, dt_s: float) -> np.ndarray:
+        """Per-axis position step (m) at top speed (with the tolerance) over ``dt_s`` (s)."""
         k = (1.0 + self.tolerance) * max(dt_s, 0.0)
-        xy = self.v_xy_max_m_s * k + self.step_margin_m
-        return np.array([xy, xy, self.v_z_max_m_s * k + self.step_margin_m])
+        return np.array([self.v_xy_max_m_s * k, self.v_xy_max_m_s * k, self.v_z_max_m_s * k])
+
+    def max_step_m(self, dt_s: float, margin_m: float | None = None) -> np.ndarray:
+        """Per-axis largest position step (m) over ``dt_s`` (s) since the previous setpoint, with
+        ``margin_m`` (default the whole ``step_margin_m``) on top of top speed."""
+        return self.top_speed_step_m(dt_s) + (self.step_margin_m if margin_m is None else margin_m)
 
 
 @dataclass(frozen=True)
@@ -141,7 +149,8 @@ def _clamp_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float) -> tup
     return y, bool(np.any(y != x)), beyond
 
 
-def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, home_enu_m) -> Verdict:
+def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, home_enu_m,
+                   margin_m: float | None = None) -> Verdict:
     """The gate (module docstring): the setpoint to send, clamped, or a rejection with its reason.
 
     Parameters
@@ -153,6 +162,8 @@ def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, 
     limits : GateLimits
     home_enu_m : (3,) array
         Home in the local frame; non-finite components count as 0 (the local origin).
+    margin_m : float, optional
+        The step margin left in the bucket (default: all of ``limits.step_margin_m``).
     """
     p = np.asarray(sp.p_m, dtype=float)
     v = np.asarray(sp.v_m_s, dtype=float)
@@ -181,7 +192,7 @@ def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, 
             return Verdict(None, "acceleration")
         if was:
             clamped.append("acceleration")
-    if previous is not None and np.any(np.abs(p - previous.p_m) > limits.max_step_m(sp.t_s - previous.t_s)):
+    if previous is not None and np.any(np.abs(p - previous.p_m) > limits.max_step_m(sp.t_s - previous.t_s, margin_m)):
         return Verdict(None, "step")
     return Verdict(Setpoint(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
 
@@ -209,6 +220,7 @@ class SetpointGate:
         self.last_reason = ""
         self.streak_start_s = math.nan  # first rejection of the current streak; NaN when none
         self.max_step_m = 0.0  # largest position step between two setpoints sent (m, any axis)
+        self.margin_m = limits.step_margin_m  # the step margin left (module docstring: a bucket)
         self._logged: set[str] = set()
 
     @property
@@ -217,7 +229,7 @@ class SetpointGate:
 
     def check(self, sp: Setpoint, home_enu_m) -> Verdict:
         """Gate ``sp`` against the last setpoint sent; count and log (once per reason) what failed."""
-        verdict = check_setpoint(sp, self.last_sent, self.limits, home_enu_m)
+        verdict = check_setpoint(sp, self.last_sent, self.limits, home_enu_m, self.margin_m)
         if verdict.ok:
             for name in verdict.clamped:
                 self.clamped[name] += 1
@@ -236,7 +248,12 @@ class SetpointGate:
     def sent(self, sp: Setpoint, accepted: bool = True) -> None:
         """Record ``sp`` as sent; ``accepted`` (a setpoint that passed, not a hold) ends a streak."""
         if self.last_sent is not None:
-            self.max_step_m = max(self.max_step_m, float(np.max(np.abs(sp.p_m - self.last_sent.p_m))))
+            step = np.abs(sp.p_m - self.last_sent.p_m)
+            self.max_step_m = max(self.max_step_m, float(np.max(step)))
+            dt = max(sp.t_s - self.last_sent.t_s, 0.0)
+            excess = float(np.max(np.maximum(step - self.limits.top_speed_step_m(dt), 0.0)))
+            full = self.limits.step_margin_m
+            self.margin_m = min(full, max(0.0, self.margin_m - excess) + full * dt / MARGIN_REFILL_S)
         self.last_sent = sp
         if accepted:
             self.streak_start_s = math.nan

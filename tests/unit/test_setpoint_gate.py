@@ -10,6 +10,7 @@ import pytest
 
 from companion.config import ChaseConfig, ConfigError, load_config
 from companion.setpoint_gate import (
+    MARGIN_REFILL_S,
     GateLimits,
     SafetyConfig,
     Setpoint,
@@ -95,6 +96,32 @@ def test_a_step_beyond_top_speed_times_the_time_plus_the_margin_is_rejected():
     assert check_setpoint(sp(t=1.0 + PERIOD, p=(0.0, 0.0, 3.2)), prev, LIMITS, HOME).reason == "step"
     # after a long pause (autopilot in charge) the bound grows with the time
     assert check_setpoint(sp(t=11.0, p=(100.0, 0.0, 2.0)), prev, LIMITS, HOME).ok
+
+
+def test_the_step_margin_is_a_bucket_one_jump_passes_a_creep_faster_than_top_speed_does_not():
+    top = 12.0 * 1.2 * PERIOD  # per setpoint at top speed (with the tolerance)
+    gate = SetpointGate(LIMITS)
+    gate.sent(sp(t=1.0, p=(0.0, 0.0, 2.0)))
+    # A setpoint walking 0.4 m per cycle beyond top speed (a slowly diverging estimate: 32 m/s
+    # over the planner's 12) passes the per-step bound every time but drains the margin.
+    t, x, sent = 1.0, 0.0, 0
+    for _ in range(10):
+        t, x = t + PERIOD, x + top + 0.4
+        verdict = gate.check(sp(t=t, p=(x, 0.0, 2.0)), HOME)
+        if not verdict.ok:
+            break
+        gate.sent(verdict.setpoint)
+        sent += 1
+    assert 1 <= sent <= 3 and verdict.reason == "step"
+    # At top speed the bucket refills (MARGIN_REFILL_S): one legitimate jump passes again later.
+    x = gate.last_sent.p_m[0]
+    for _ in range(int(MARGIN_REFILL_S / PERIOD) + 1):
+        t, x = t + PERIOD, x + 0.9 * top
+        verdict = gate.check(sp(t=t, p=(x, 0.0, 2.0)), HOME)
+        assert verdict.ok
+        gate.sent(verdict.setpoint)
+    assert gate.margin_m == pytest.approx(LIMITS.step_margin_m)
+    assert gate.check(sp(t=t + PERIOD, p=(x + top + 0.9, 0.0, 2.0)), HOME).ok
 
 
 def test_the_gate_counts_logs_once_per_reason_and_holds_the_last_good_setpoint(caplog):
