@@ -523,7 +523,9 @@ class App:
         """Take control (PX4 offboard / ArduPilot GUIDED) and chase the car."""
         self._require((MissionState.AIRBORNE, MissionState.LANDING, MissionState.RETURNING), "chase")
         # The pre-stream before OFFBOARD holds the gated point, not raw telemetry (issue 8).
-        self.autopilot.start_offboard(hold_position_enu_m=self.loop.offboard_hold_point())
+        hold = self.loop.offboard_hold_point()
+        self.autopilot.start_offboard(hold_position_enu_m=hold)
+        self.loop.took_control(hold)
         self.loop.resync()
         self.loop.handle(ms.ChaseRequested())
         self.chase_started_s = self.clock.now()

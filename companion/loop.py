@@ -180,6 +180,8 @@ def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: fl
     car, _ = track.planner_input(t_s)
     x0 = vehicle.estimate(t_s).x
     planner.update_car(car)
+    if track.approach is not None:  # the target is the re-acquisition's bounded approach point
+        return planner.plan(t_s, np.array(x0), approach=False), x0
     return planner.plan(t_s, np.array(x0)), x0
 
 
@@ -388,7 +390,7 @@ class ChaseLoop:
         if new is S.SAFE_HOLD:
             self._latch_safe_hold(now)
         if chase_start:
-            self.plan = None  # never stream a plan from before the pause
+            self._drop_plan()  # never stream a plan from before the pause
         if new is S.CHASING and old is S.SAFE_HOLD and self.car.ready:
             # After a safe hold the car is approached at bounded speed, never sprinted to.
             self.car.start_approach(now, self.hold_point_m)
@@ -397,10 +399,17 @@ class ChaseLoop:
         elif new is S.RETURNING:
             self._command("return", self.autopilot.return_to_launch)
         elif new is S.FAILSAFE:
-            self.plan = None
+            self._drop_plan()
             self.autopilot.stop_offboard()
             _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
                          old.value, self.mission.failsafe_cause or "?")
+
+    def _drop_plan(self) -> None:
+        """No plan streams, and the next one starts from the measured state (`Planner.restart`)."""
+        self.plan = None
+        restart = getattr(self.planner, "restart", None)  # a planner injected by a test may lack it
+        if restart is not None:
+            restart()
 
     def _latch_safe_hold(self, now: float) -> None:
         """``safe_hold``'s point: the gate's last good setpoint, clamped into the fence."""
@@ -431,6 +440,12 @@ class ChaseLoop:
         if not np.all(np.isfinite(p)):
             return None
         return clamp_into_fence(p, self.gate.limits, home)
+
+    def took_control(self, hold_p_m) -> None:
+        """Control was taken holding ``hold_p_m`` (PX4's pre-stream): the gate's previous setpoint,
+        so the first streamed setpoint is stepped from what the autopilot really holds."""
+        if hold_p_m is not None:
+            self.gate.sent(Setpoint(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
 
     def _latch_hold(self, state: MissionState) -> None:
         tel = self.telemetry

@@ -533,13 +533,7 @@ SOAK_CASES = tuple(c.name for c in MATRIX if c.name not in ("autopilot_reboot", 
 # Cases today's code fails (strict xfails in tests/integration/test_fault_matrix.py), and the
 # branch that fixes each: left out of the soak unless asked for (``chase soak --all-faults``);
 # the lead empties this when merging those branches.
-KNOWN_BROKEN = {
-    "link_loss_down_1s": "gate", "link_loss_down_5s": "gate", "garbage_datagrams": "link",
-    # The 10 s silence passes in the matrix; in the soak the car's own latency sometimes takes
-    # its age past climb_s, and the climb rung's 8 m step shows (as in target_silent_12s).
-    "target_silent_10s": "gate", "target_silent_12s": "gate",
-    "target_jump_20m": "gate", "target_jump_50m": "gate", "telemetry_nan": "gate", "telemetry_time_jump": "gate",
-}
+KNOWN_BROKEN: dict[str, str] = {}  # case -> what fails it; empty since the reliability branches merged (issue 8)
 
 
 def soak_cases(all_faults: bool = False) -> tuple[str, ...]:

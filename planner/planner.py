@@ -71,6 +71,15 @@ class Planner:
         self.last_car: CarMeasurement | None = None
         self.monitor = ConvergenceMonitor()
 
+    def restart(self) -> None:
+        """Forget the previous plan: the next solve starts from the measured state.
+
+        For a chase that (re)starts after a pause (hold, safe hold, failsafe, take-off): the old
+        plan may still be inside its horizon but up to ``x0_reset_m`` away from the vehicle, and
+        starting from it would step the setpoint by that much.
+        """
+        self.previous = None
+
     def update_car(self, car: CarMeasurement) -> None:
         """Feed one car measurement (or filtered estimate) to the predictor."""
         self.predictor.update(car)
@@ -109,8 +118,13 @@ class Planner:
             return x0, True
         return x_plan + cfg.x0_blend * err, True
 
-    def plan(self, t_s: float, x_measured: np.ndarray) -> PlanResult:
-        """Plan at time ``t_s`` given the measured quad state (paper order, ENU)."""
+    def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:
+        """Plan at time ``t_s`` given the measured quad state (paper order, ENU).
+
+        ``approach=False`` never uses the bounded approach reference (`planner.approach`), for a
+        target that is itself a speed-bounded approach point (the companion's re-acquisition):
+        two closing speeds would add up.
+        """
         x_measured = np.asarray(x_measured, dtype=float)
         if x_measured.shape != (N_STATES,) or not np.all(np.isfinite(x_measured)):
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
@@ -122,10 +136,11 @@ class Planner:
             return self.previous
         x0, from_plan = self.initial_state(t_s, x_measured)
         prediction = self.predictor.predict(t_s)
-        reference = self.reference(x0, prediction)
+        far = approach and far_from_car(self.cfg, x0, prediction)
+        reference = self.reference(x0, prediction, far)
         car_now = prediction.p_m[0]
         radius = prediction.bf_radius_m
-        if far_from_car(self.cfg, x0, prediction):
+        if far:
             # Approaching: the terminal set is the disk B_f widened to hold the approach's end
             # point (the car cannot be reached in N*dt within the autopilot's limits).
             end = reference[-1, [IX, IY]]
@@ -161,7 +176,7 @@ class Planner:
         self.previous = result
         return result
 
-    def reference(self, x0: np.ndarray, prediction: CarPrediction) -> np.ndarray:
+    def reference(self, x0: np.ndarray, prediction: CarPrediction, far: bool | None = None) -> np.ndarray:
         """The 10-state reference to ``follow_height`` above the predicted end point."""
         g = self.cfg.model.g_m_s2
         end = np.zeros((3, 3))
@@ -171,7 +186,7 @@ class Planner:
             end[1, :2] = prediction.v_m_s[-1]
             end[2, :2] = prediction.a_m_s2[-1]
         p, v, a, j = self._min_jerk.sample(quad_boundary_state(x0, g), end)
-        if far_from_car(self.cfg, x0, prediction):
+        if far_from_car(self.cfg, x0, prediction) if far is None else far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
 

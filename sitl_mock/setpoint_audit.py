@@ -42,8 +42,10 @@ class AuditError(ValueError):
 class AuditLimits:
     """What a setpoint may be (NED local frame around home; units in the names).
 
-    Defaults: the planner's limits (``planner.mpc.limits``: 12 m/s horizontal, 3 m/s vertical,
-    0.35 rad tilt = 3.4 m/s^2, rounded up to 5) and a 100 m fence from 0.5 to 30 m above home.
+    Defaults: the planner's default limits (``planner.mpc.limits``: 12 m/s horizontal, 3 m/s
+    vertical; acceleration boxes of g * 0.35 rad per horizontal axis, so up to 4.8 m/s^2 on a
+    diagonal, 5.8 with the companion gate's 20 % clamp band, rounded up to 6; thrust up to 1.6 g,
+    so 5.9 m/s^2 up, 7.1 with the band) and a 100 m fence from 0.5 to 30 m above home.
     """
 
     fence_radius_m: float = 100.0
@@ -51,7 +53,8 @@ class AuditLimits:
     alt_max_m: float = 30.0
     max_speed_xy_m_s: float = 12.0
     max_speed_z_m_s: float = 3.0
-    max_accel_m_s2: float = 5.0
+    max_accel_m_s2: float = 6.0  # horizontal magnitude of the acceleration feed-forward
+    max_accel_z_m_s2: float = 7.1  # vertical
     max_step_m: float = 1.0
     step_window_s: float = 0.5
     max_lead_m: float = 10.0  # first setpoint after a gap: at most this far from the vehicle
@@ -172,10 +175,12 @@ class SetpointAudit:
         if math.isfinite(v[2]) and abs(v[2]) > lim.max_speed_z_m_s:
             self._flag(t_s, "speed_z", f"{v[2]:.2f} m/s")
         if np.all(np.isfinite(a)):
-            acc = float(np.linalg.norm(a))
+            acc = math.hypot(a[0], a[1])
             self._max_acc = max(self._max_acc, acc)
             if acc > lim.max_accel_m_s2:
                 self._flag(t_s, "accel", f"{acc:.2f} m/s^2")
+            if abs(a[2]) > lim.max_accel_z_m_s2:
+                self._flag(t_s, "accel_z", f"{a[2]:.2f} m/s^2")
         self._prev_t = t_s
 
     def _gap(self, end_s: float, gap_s: float) -> None:

@@ -84,8 +84,6 @@ def test_an_uplink_loss_on_px4_ends_in_its_offboard_failsafe_hold(name, tmp_path
     assert w.armed and w.mode.name == "AUTO.LOITER" and w.failsafe
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch gate: without telemetry the vehicle estimate runs away "
-                   "(8 m/s setpoints, 7.5 m excursion after 1 s); the gate bounds acceleration and step")
 def test_a_1s_telemetry_loss_is_ridden_through(tmp_path):
     r = _fly("link_loss_down_1s", tmp_path)
     _common(r)
@@ -93,8 +91,6 @@ def test_a_1s_telemetry_loss_is_ridden_through(tmp_path):
     assert r.flight.recovery_s(r.fault_end_s) <= 2.0
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch gate: in the 3 s before the link counts as lost, "
-                   "setpoints on the stale estimate reach 76 m/s and the vehicle flies 64 m away")
 def test_a_5s_telemetry_loss_ends_in_failsafe_with_bounded_setpoints(tmp_path):
     r = _fly("link_loss_down_5s", tmp_path)
     _common(r)
@@ -102,8 +98,6 @@ def test_a_5s_telemetry_loss_ends_in_failsafe_with_bounded_setpoints(tmp_path):
     assert _max_error_after(r, r.fault_start_s) <= 5.0
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch link: a lone 0xFD datagram eats the autopilot's next "
-                   "frames (stream parser, not per datagram): link lost, failsafe")
 def test_garbage_datagrams_do_not_break_the_vehicle_link(tmp_path):
     r = _fly("garbage_datagrams", tmp_path)
     _common(r)
@@ -121,8 +115,6 @@ def test_a_silent_target_walks_the_ladder_and_the_chase_resumes_when_it_is_back(
     assert f.recovery_s(r.fault_end_s, error_m=0.5) <= 3.0
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch gate: the climb rung latches a point 8 m above at once "
-                   "(an 8 m setpoint step), and the chase restarts from there with another 8 m step")
 def test_a_long_silence_climbs_and_comes_back_without_a_setpoint_step(tmp_path):
     r = _fly("target_silent_12s", tmp_path)
     _common(r)
@@ -130,13 +122,11 @@ def test_a_long_silence_climbs_and_comes_back_without_a_setpoint_step(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["target_jump_20m", "target_jump_50m"])
-@pytest.mark.xfail(strict=True, reason="fixed on branch gate: a far re-acquisition is followed at once at up to "
-                   "12 m/s (no hold, no bounded approach)")
 def test_a_jumping_target_is_reacquired_through_hold_and_a_bounded_approach(name, tmp_path):
     r = _fly(name, tmp_path)
     _common(r)
     f = r.flight
-    assert "holding" in f.states_after(r.fault_start_s)
+    assert "safe_hold" in f.states_after(r.fault_start_s)  # held, then a bounded approach
     speeds = [v for t, v in zip(f.trace.t_s, f.trace.sp_speed_m_s) if t >= r.fault_start_s]
     assert max(speeds) <= APPROACH_SPEED_M_S
 
@@ -152,8 +142,6 @@ def test_planner_failures_fall_back_and_keep_the_stream(name, gap_s, tmp_path):
     assert r.flight.recovery_s(r.fault_end_s) <= 2.0
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch gate: NaN telemetry is dropped, but the estimate runs "
-                   "away meanwhile (8 m/s setpoints, 7.5 m excursion): the vehicle filter and the gate")
 def test_nan_and_inf_telemetry_is_rejected_and_the_chase_goes_on(tmp_path):
     r = _fly("telemetry_nan", tmp_path)
     _common(r)
@@ -161,8 +149,6 @@ def test_nan_and_inf_telemetry_is_rejected_and_the_chase_goes_on(tmp_path):
     assert r.flight.recovery_s(r.fault_end_s) <= 2.0
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch gate: position frames 1000 s ahead make the vehicle "
-                   "filter diverge: setpoints of 1e9 m and 1e7 m/s go out")
 def test_a_telemetry_time_jump_is_rejected_and_the_chase_goes_on(tmp_path):
     r = _fly("telemetry_time_jump", tmp_path)
     _common(r)
@@ -194,8 +180,6 @@ def test_a_low_battery_hands_the_vehicle_to_the_autopilot(tmp_path):
     assert r.flight.world.autopilot.armed
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch logs: ENOSPC from the tlog writer escapes send_setpoint "
-                   "and ends the run; stop() crashes too")
 def test_a_full_disk_stops_the_logs_not_the_flight(tmp_path):
     r = _fly("disk_full", tmp_path)
     assert r.flight.notes["disk_full_files"] == ["cycles.csv", "flight.tlog"]
@@ -203,8 +187,6 @@ def test_a_full_disk_stops_the_logs_not_the_flight(tmp_path):
     _chasing_throughout(r)
 
 
-@pytest.mark.xfail(strict=True, reason="fixed on branch link: a second companion binds the same port "
-                   "(SO_REUSEADDR), steals the telemetry, and the first one's estimate runs away (75 m/s, 25 m)")
 def test_a_second_instance_is_refused_and_the_first_keeps_chasing(tmp_path):
     r = _fly("second_instance", tmp_path)
     assert r.flight.notes["second_instance"].startswith("refused")

@@ -116,11 +116,12 @@ def test_the_audit_passes_a_clean_stream_and_names_each_bad_setpoint():
     a.observe(1.00, _sp(x=math.nan))
     a.observe(1.02, _sp(x=11.0))
     a.observe(1.04, _sp(x=11.0, z=-6.0))
-    a.observe(1.06, _sp(x=1.0, vx=13.0, ax=6.0))
+    a.observe(1.06, _sp(x=1.0, vx=13.0, ax=6.5))
     a.observe(1.08, _sp(x=1.0, vz=4.0))
+    a.observe(1.10, _sp(x=1.0, az=-7.5))
     v = a.report().violations
     assert v == {"not_finite": 1, "outside_fence": 2, "outside_altitude_band": 1, "step": 3, "speed_xy": 1,
-                 "accel": 1, "speed_z": 1}
+                 "accel": 1, "speed_z": 1, "accel_z": 1}
     a2 = SetpointAudit()
     a2.observe(0.0, _sp(x=math.nan, mask=mav.POSITION_TARGET_TYPEMASK_X_IGNORE))  # ignored: not checked
     assert a2.report().clean

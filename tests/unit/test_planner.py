@@ -205,3 +205,16 @@ def test_a_far_plan_stays_inside_the_autopilots_limits_and_approaches_at_bounded
     r = res.reference[-1, [IX, IY]] - res.prediction.p_m[-1]
     w = res.reference[-1, [IVX, IVY]] - res.prediction.v_m_s[-1]
     assert float(r @ w) < 0.0
+
+
+def test_without_the_approach_the_reference_is_the_min_jerk_path_to_the_car():
+    # The companion's re-acquisition chases a bounded approach point: no second closing speed.
+    a, b = _planner(), _planner()
+    for k in range(11):
+        a.update_car(_car(0.1 * k))
+        b.update_car(_car(0.1 * k))
+    far, plain = a.plan(1.0, _x0(22.0, 0.0)), b.plan(1.0, _x0(22.0, 0.0), approach=False)
+    end = plain.reference[-1, [IX, IY]]
+    assert np.allclose(end, plain.prediction.p_m[-1], atol=1e-9)  # the min-jerk end point: the car
+    assert not np.allclose(far.reference[-1, [IX, IY]], end, atol=1.0)  # the approach stops short of it
+
