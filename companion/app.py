@@ -192,12 +192,20 @@ class App:
             link = dataclasses.replace(link, tlog_path=str(runlog.tlog_path))
         unix = time.time() if unix_time_s is None else unix_time_s
         link_clock = KeepAliveClock(clock)
-        ap = MavlinkAutopilot(link, link_clock, unix_time_s=unix)
-        tlog = getattr(ap.conn, "tlog", None)
+        if link.api == "mavsdk":
+            # MAVSDK owns the vehicle's connection (LinkConfig made sure the car has its own link);
+            # imported here so a pymavlink run never loads mavsdk.
+            from link.mavsdk_autopilot import MavsdkAutopilot
+
+            ap = MavsdkAutopilot(link, link_clock)
+        else:
+            ap = MavlinkAutopilot(link, link_clock, unix_time_s=unix)
+        conn = getattr(ap, "conn", None)
+        tlog = getattr(conn, "tlog", None)
         if runlog is not None and tlog is not None and tlog.path == runlog.tlog_path:
             runlog.adopt_tlog(tlog)  # counted in log.max_run_mb; its errors show in status()
         try:
-            car = open_mavlink_car(link, link_clock, origin_fn=lambda: ap.origin, autopilot_connection=ap.conn,
+            car = open_mavlink_car(link, link_clock, origin_fn=lambda: ap.origin, autopilot_connection=conn,
                                    unix_time_s=unix)
         except (LinkError, OSError):
             ap.close()

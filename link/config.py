@@ -12,6 +12,7 @@ from dataclasses import dataclass, fields
 from link.ports import LinkConfigError
 
 AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
+API_CHOICES = ("pymavlink", "mavsdk")  # the Autopilot adapter: link.mavlink_autopilot, link.mavsdk_autopilot
 MAX_SETPOINT_RATE_HZ = 200.0  # PX4 and ArduCopter run their position loops at <= 400 Hz; more is noise
 MAX_STREAM_RATE_HZ = 500.0  # a telemetry rate no autopilot sustains on a companion link
 
@@ -50,6 +51,9 @@ class LinkConfig:
         Car connection string; ``""`` means the same link as the autopilot.
     autopilot : str
         ``auto`` (from HEARTBEAT.autopilot), ``px4`` or ``ardupilot``.
+    api : str
+        The `Autopilot` adapter: ``pymavlink`` (PX4 and ArduPilot) or ``mavsdk`` (PX4 only;
+        MAVSDK owns the autopilot's connection, so ``target`` must name the car's own link).
     own_sysid : int
         Our system id; 0 means "the vehicle's" (learned from its heartbeat).
     own_compid : int
@@ -82,6 +86,7 @@ class LinkConfig:
     connect: str = "udpin:0.0.0.0:14540"
     target: str = ""
     autopilot: str = "auto"
+    api: str = "pymavlink"
     own_sysid: int = 0
     own_compid: int = 191
     target_sysid: int = 2
@@ -109,6 +114,13 @@ class LinkConfig:
                 _check_connection(name, getattr(self, name))
         if self.autopilot not in AUTOPILOT_CHOICES:
             raise LinkConfigError(f"link.autopilot: expected one of {AUTOPILOT_CHOICES}, got {self.autopilot!r}")
+        if self.api not in API_CHOICES:
+            raise LinkConfigError(f"link.api: expected one of {API_CHOICES}, got {self.api!r}")
+        if self.api == "mavsdk" and self.autopilot == "ardupilot":
+            raise LinkConfigError("link.api: mavsdk drives PX4 only; use link.api: pymavlink for ArduPilot")
+        if self.api == "mavsdk" and self.car_on_autopilot_link:
+            raise LinkConfigError("link.api: mavsdk owns the autopilot's connection; set link.target to the car's "
+                                  "own link (different from link.connect)")
         for name, lo in (("own_sysid", 0), ("own_compid", 1), ("target_sysid", 1), ("target_compid", 0)):
             value = getattr(self, name)
             if not lo <= value <= 255:

@@ -10,6 +10,14 @@ not possible: `stop_offboard` calls ``offboard.stop()``, which puts PX4 in Hold.
 setpoints carry an absolute yaw (degrees) and no yaw rate: without ``yaw_rad`` the current
 heading is held, and ``yaw_rate_rad_s`` raises `InvalidSetpoint`. PX4 only: MAVSDK's
 actions do not cover ArduPilot's GUIDED flow (use the pymavlink adapter there).
+
+MAVSDK owns its connection (it binds the UDP port), so the car needs a link of its own
+(``link.target``, checked by `LinkConfig`). The local frame's geodetic ``origin`` (which the car's
+FOLLOW_TARGET needs) is PX4's GPS_GLOBAL_ORIGIN, asked for with ``get_gps_global_origin`` until
+it answers; ``home_enu_m`` is MAVSDK's home converted with it. ``takeover_cause`` follows the
+pymavlink adapter's rule: a mode change under us within `FAILSAFE_TEXT_WINDOW_S` of a STATUSTEXT
+about a failsafe is the autopilot's failsafe (``offboard_loss`` when the text names offboard or
+our setpoints had stopped), otherwise the ``operator``.
 """
 
 from __future__ import annotations
@@ -29,10 +37,11 @@ from mavsdk.asyncio.plugins.offboard import (
     PositionNedYaw,
     VelocityNedYaw,
 )
-from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, TelemetryError
 
 from link.config import LinkConfig
 from link.connection import parse_connection_string
+from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
 from link.ports import (
     Clock,
@@ -55,6 +64,11 @@ from link.ports import (
 )
 
 _log = logging.getLogger("link")
+
+# The same takeover rule as the pymavlink adapter (link.mavlink_autopilot's constants).
+FAILSAFE_TEXT_WINDOW_S = 2.0
+OFFBOARD_QUIET_S = 0.5
+ORIGIN_RETRY_S = 2.0  # GPS_GLOBAL_ORIGIN asked for again this often until PX4 answers
 
 
 # MAVSDK's FlightMode -> the PX4 mode names the pymavlink adapter reports.
@@ -132,6 +146,12 @@ class MavsdkAutopilot:
         self.operator_took_over = False
         self._pending = None
         self._closed = False
+        self._origin: GeodeticOrigin | None = None
+        self.takeover_cause = ""  # "", operator, offboard_loss, autopilot_failsafe
+        self._offboard_seen = False  # OFFBOARD reported since start_offboard (the mode stream lags)
+        self._failsafe_text: tuple[float, str] | None = None
+        self._t_takeover_s = -math.inf
+        self._t_setpoint_s = -math.inf
 
     # ------------------------------------------------------------------ loop plumbing
     def _submit(self, coro):
@@ -178,21 +198,75 @@ class MavsdkAutopilot:
         for name, gen in (("pv", t.subscribe_position_velocity_ned()), ("att", t.subscribe_attitude_euler()),
                           ("rates", t.subscribe_attitude_angular_velocity_body()), ("armed", t.subscribe_armed()),
                           ("mode", t.subscribe_flight_mode()), ("landed", t.subscribe_landed_state()),
-                          ("battery", t.subscribe_battery()), ("health", t.subscribe_health())):
+                          ("battery", t.subscribe_battery()), ("health", t.subscribe_health()),
+                          ("home", t.subscribe_home()), ("text", t.subscribe_status_text())):
             self._tasks.append(asyncio.ensure_future(self._pump(name, gen)))
+        self._tasks.append(asyncio.ensure_future(self._ask_origin()))
         return True
+
+    async def _ask_origin(self) -> None:
+        while self._origin is None:
+            try:
+                o = await self._telemetry.get_gps_global_origin()
+                origin = GeodeticOrigin(float(o.latitude_deg), float(o.longitude_deg), float(o.altitude_m))
+            except (TelemetryError, GeodeticError, TypeError, ValueError) as exc:
+                _log.debug("GPS_GLOBAL_ORIGIN not yet: %s", exc)
+                await asyncio.sleep(ORIGIN_RETRY_S)
+                continue
+            self._origin = origin
+            _log.info("local origin %.7f, %.7f, %.1f m (GPS_GLOBAL_ORIGIN)", origin.lat_deg, origin.lon_deg,
+                      origin.alt_m)
 
     async def _pump(self, name: str, gen) -> None:
         async for value in gen:
-            self._latest[name] = (self.clock.now(), value)
+            t = self.clock.now()
+            self._latest[name] = (t, value)
             if name == "mode":
-                self._on_mode(value)
+                self._on_mode(value, t)
+            elif name == "text":
+                self._on_text(str(value.text), t)
 
-    def _on_mode(self, mode) -> None:
-        if self.in_control and mode != FlightMode.OFFBOARD:
-            self.in_control = False
-            self.operator_took_over = True
-            _log.warning("mode changed to %s while we were in control: stopping", _MODE_NAMES.get(mode, mode))
+    def _on_mode(self, mode, t: float) -> None:
+        if not self.in_control:
+            return
+        if mode == FlightMode.OFFBOARD:
+            self._offboard_seen = True
+            return
+        if not self._offboard_seen:
+            return  # the mode stream has not caught up with offboard.start() yet
+        self.in_control = False
+        self.operator_took_over = True
+        self._t_takeover_s = t
+        text = self._failsafe_text
+        if text is not None and t - text[0] <= FAILSAFE_TEXT_WINDOW_S:
+            self.takeover_cause = self._failsafe_cause(t)
+            _log.warning("autopilot failsafe (%s): mode %s while we were in control: stopping", self.takeover_cause,
+                         _MODE_NAMES.get(mode, mode))
+        else:
+            self.takeover_cause = "operator"
+            _log.warning("mode changed to %s by the operator (RC/GCS) while we were in control: stopping",
+                         _MODE_NAMES.get(mode, mode))
+
+    def _on_text(self, text: str, t: float) -> None:
+        _log.info("autopilot: %s", text)
+        if "failsafe" not in text.lower():
+            return
+        self._failsafe_text = (t, text.lower())
+        # The text may follow the mode change: correct the cause then.
+        if self.takeover_cause == "operator" and t - self._t_takeover_s <= FAILSAFE_TEXT_WINDOW_S:
+            self.takeover_cause = self._failsafe_cause(t)
+            _log.warning("the takeover was the autopilot's failsafe (%s)", self.takeover_cause)
+
+    def _failsafe_cause(self, now_s: float) -> str:
+        text = self._failsafe_text[1] if self._failsafe_text is not None else ""
+        if "offboard" in text or now_s - self._t_setpoint_s > OFFBOARD_QUIET_S:
+            return "offboard_loss"
+        return "autopilot_failsafe"
+
+    @property
+    def origin(self) -> GeodeticOrigin | None:
+        """The local frame's geodetic origin (PX4's GPS_GLOBAL_ORIGIN), None until known."""
+        return self._origin
 
     def _value(self, name: str):
         item = self._latest.get(name)
@@ -264,6 +338,8 @@ class MavsdkAutopilot:
             raise NotReady("offboard needs a valid local position")
         hold = check_vector3("hold_position_enu_m", hold_position_enu_m)
         self.operator_took_over = False
+        self.takeover_cause = ""
+        self._offboard_seen = self._value("mode") == FlightMode.OFFBOARD
         if hold is not None:
             n, e, d = enu_to_ned(hold)
             here = PositionNedYaw(float(n), float(e), float(d), self._yaw_ned_deg())
@@ -330,6 +406,7 @@ class MavsdkAutopilot:
             raise InvalidSetpoint("MAVSDK has no setter for this field combination (position+acceleration, "
                                   "velocity+acceleration)")
         self._pending = self._submit(coro)
+        self._t_setpoint_s = self.clock.now()
 
     # ------------------------------------------------------------------ state
     @property
@@ -362,13 +439,24 @@ class MavsdkAutopilot:
         if battery is not None:
             kw.update(battery_voltage_v=float(battery.voltage_v), battery_remaining_pct=float(battery.remaining_percent))
         landed = self._value("landed")
+        origin = self._origin
+        if origin is not None:
+            kw.update(origin_lat_deg=origin.lat_deg, origin_lon_deg=origin.lon_deg, origin_alt_m=origin.alt_m)
+            home = self._value("home")
+            if home is not None:
+                try:
+                    kw["home_enu_m"] = geodetic_to_enu(float(home.latitude_deg), float(home.longitude_deg),
+                                                       float(home.absolute_altitude_m), origin)
+                except GeodeticError:
+                    pass  # no home yet (NaN): the local origin stands in, as with the pymavlink adapter
         if self._latest:
             # MAVSDK hides HEARTBEAT; the newest telemetry of any kind stands in for link liveness.
             kw["t_heartbeat_s"] = max(t for t, _ in self._latest.values())
         return Telemetry(
             t_s=self.clock.now(), connected=self._system is not None, flavour=Flavour.PX4, armed=self.armed,
             mode=self.mode, landed_state=LandedState(int(landed)) if landed is not None else LandedState.UNDEFINED,
-            in_control=self.in_control, operator_took_over=self.operator_took_over, **kw,
+            in_control=self.in_control, operator_took_over=self.operator_took_over,
+            takeover_cause=self.takeover_cause, **kw,
         )
 
     def close(self) -> None:

@@ -216,6 +216,7 @@ class TelemetryBuilder:
             "ODOMETRY": self._odometry,
             "GPS_RAW_INT": self._gps_raw,
             "HOME_POSITION": self._home_position,
+            "GPS_GLOBAL_ORIGIN": self._gps_global_origin,  # on request only, as PX4 answers MAVSDK
             "BATTERY_STATUS": self._battery_status,
             "SYSTEM_TIME": self._system_time,
             "VFR_HUD": self._vfr_hud,
@@ -326,6 +327,11 @@ class TelemetryBuilder:
                 "altitude": int(round(t.alt_m * 1000.0)), "x": 0.0, "y": 0.0, "z": 0.0,
                 "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0, "approach_z": 0.0,
                 "time_usec": int(t_s * 1e6)}
+
+    def _gps_global_origin(self, t_s, truth, ap):
+        t = self.tangent  # the local frame's origin (home is at its (0, 0, 0))
+        return {"latitude": int(round(t.lat_deg * 1e7)), "longitude": int(round(t.lon_deg * 1e7)),
+                "altitude": int(round(t.alt_m * 1000.0)), "time_usec": int(t_s * 1e6)}
 
     def _battery_status(self, t_s, truth, ap):
         cell_mv = _clamp_i(ap.battery_voltage_v / 4.0 * 1000.0, 0, 65534)

@@ -49,6 +49,9 @@ def register(sub) -> None:
     p.add_argument("--target", metavar="CONN", default=None, help="car connection (default: the vehicle's link)")
     p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default=None,
                    help="autopilot dialect (default link.autopilot: auto, from HEARTBEAT)")
+    p.add_argument("--api", choices=("pymavlink", "mavsdk"), default=None,
+                   help="autopilot adapter (default link.api: pymavlink); mavsdk is PX4 only and needs --target "
+                   "(MAVSDK owns the vehicle's connection)")
     p.add_argument("--auto", action="store_true", help="arm, take off and chase at once")
     p.add_argument("--alt", type=float, default=None, metavar="M",
                    help="take-off altitude for --auto, metres above home (default planner.follow_height_m)")
@@ -65,7 +68,8 @@ def _config(args: argparse.Namespace):
     from link.connection import parse_connection_string
 
     cfg = config_from_args(args)
-    changes = {k: v for k, v in (("connect", args.connect), ("target", args.target), ("autopilot", args.autopilot))
+    changes = {k: v for k, v in (("connect", args.connect), ("target", args.target), ("autopilot", args.autopilot),
+                                                      ("api", args.api))
                if v is not None}
     link: LinkConfig = dataclasses.replace(cfg.link, **changes) if changes else cfg.link
     parse_connection_string(link.connect)  # ConnectionStringError (exit 2) before anything opens
