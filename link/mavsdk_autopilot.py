@@ -296,14 +296,26 @@ class MavsdkAutopilot:
             raise NotReady("no autopilot yet (call wait_ready first)")
 
     # ------------------------------------------------------------------ actions
+    def _wait_armed(self, armed: bool, what: str) -> None:
+        """Until the armed telemetry says ``armed`` (MAVSDK's action returns on the ACK, before
+        the next HEARTBEAT): like the pymavlink adapter, an action returns once it shows."""
+        deadline = self.clock.now() + self._timeout_s
+        while bool(self._value("armed")) is not armed:
+            if self.clock.now() >= deadline:
+                raise NotReady(f"{what}: accepted, but the vehicle still reports {'dis' if armed else ''}armed "
+                               f"after {self._timeout_s:g} s")
+            self.clock.sleep(POLL_S)
+
     def arm(self) -> None:
         self._require()
         self._call(self._action.arm(), self._timeout_s, "arm")
+        self._wait_armed(True, "arm")
 
     def disarm(self, force: bool = False) -> None:
         self._require()
         self.in_control = False
         self._call(self._action.kill() if force else self._action.disarm(), self._timeout_s, "disarm")
+        self._wait_armed(False, "disarm")
 
     def takeoff(self, alt_m: float) -> None:
         alt_m = check_takeoff_alt_m(alt_m)

@@ -269,3 +269,52 @@ def test_run_against_an_unreachable_vehicle_times_out_with_a_clear_message(tmp_p
     assert res.returncode == 1
     assert len(res.stderr.strip().splitlines()) == 1 and "heartbeat" in res.stderr
     assert list(tmp_path.iterdir()) == []  # a failed start leaves no run folder (issue 13)
+
+
+def test_run_with_the_mavsdk_adapter_chases_the_mock_px4_and_sigterm_lands(tmp_path, sockets_dir, notify_socket,
+                                                                           start_mock):
+    """Issue 9: ``chase run --api mavsdk`` (MAVSDK owns the vehicle's port, the car has its own)."""
+    notify_path, _ = notify_socket
+    port, car_port = free_udp_port(), free_udp_port()
+    runs = tmp_path / "runs"
+    svc = _service(port, runs, sockets_dir, notify_path, "--api", "mavsdk", "--autopilot", "px4",
+                   "--target", f"udpin:127.0.0.1:{car_port}", "--auto", "--set", "service.on_sigterm=land")
+    try:
+        svc.wait_line("connecting", STARTUP_S)
+        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", "--car", f"udpout:127.0.0.1:{car_port}")
+        svc.wait_line("ready", 20.0)
+        svc.wait_line("chasing", 25.0)
+        deadline = time.monotonic() + 10.0
+        while True:  # the car's FOLLOW_TARGET needs the origin (GPS_GLOBAL_ORIGIN through MAVSDK)
+            status = _operator(sockets_dir, "status", "--json")
+            st = json.loads(status.stdout) if status.returncode == 0 else {}
+            if st.get("target_freshness") == "fresh" or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        time.sleep(1.0)  # chase a little in real time
+        status = _operator(sockets_dir, "status", "--json")
+        svc.proc.send_signal(signal.SIGTERM)
+        rc = svc.proc.wait(timeout=HARD_TIMEOUT_S)
+        line = svc.wait_line("stopped in", 2.0)
+        end = _vehicle_status(port, sockets_dir)
+    finally:
+        svc.kill()
+    assert rc == 0, svc.stderr_text()
+    assert status.returncode == 0, status.stderr
+    st = json.loads(status.stdout)
+    assert st["mission"] == "chasing" and st["in_control"] and st["mode"] == "OFFBOARD", st
+    assert st["target_freshness"] == "fresh" and st["landed_state"] == "in_air", st
+    assert st["position_enu_m"][2] > 1.0 and st["setpoints_sent"] > 20
+    assert "land+waited" in line and "stopped in connected" in line, line
+    assert not end["armed"] and end["landed_state"] == "on_ground", end
+    (run,) = list(runs.iterdir())
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final"] is True and summary["safety"]["gate_rejections"] == 0
+
+
+def test_run_with_the_mavsdk_adapter_and_no_car_link_is_a_one_line_config_error(tmp_path):
+    for extra in ([], ["--autopilot", "ardupilot", "--target", "udpin:127.0.0.1:14541"]):
+        res = _run_once(["--api", "mavsdk", *extra, "--set", f"log.runs_dir={tmp_path}"])
+        assert res.returncode == 2, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "link." in res.stderr
+    assert list(tmp_path.iterdir()) == []
