@@ -226,6 +226,7 @@ class App:
         while True:
             if self.control is not None:
                 self.control.poll(self)  # `chase status` answers while the vehicle is awaited (issue 13)
+            self.loop.drain_target()  # the car's link read while waiting: no seconds-old backlog at ready (issue 9)
             try:
                 self.autopilot.wait_ready(max(0.0, min(CONNECT_SLICE_S, deadline - self.clock.now())))
                 break

@@ -124,16 +124,31 @@ class CarClockMapper:
     0.2), the minimum keeps the most negative of those errors for good, and stamps a few 1e-16 s
     off flip ties such as the car filter's ``t - t_maneuver < maneuver_hold_s``. Rounded, the
     live and the replayed offset are the same number and so are the stamps.
+
+    A batch (what one drain returned) is learnt whole before any of it is stamped: a backlog
+    read at once (the link buffered while the loop was not reading: the start-up wait, a long
+    command) shares one arrival time, so only its newest sample's offset is near the truth.
+    Stamped one by one, the first sample of a backlog (no window yet) got "now" and its
+    position seconds old, the track started there and the live samples after it were rejected
+    until the filter re-initialised (issue 9: a burst of ``car filter re-initialised ... 5
+    consecutive rejections`` at connect).
     """
 
     def __init__(self, window: int = CAR_CLOCK_WINDOW) -> None:
         self._offsets: deque[float] = deque(maxlen=window)
 
     def stamp(self, obs: TargetObservation) -> float:
-        if not math.isfinite(obs.t_sender_s):
-            return float(obs.t_s)
-        self._offsets.append(obs.t_arrival_s - obs.t_sender_s)
-        return float(obs.t_sender_s + round(min(self._offsets) * 1e6) / 1e6)
+        return self.stamp_all([obs])[0]
+
+    def stamp_all(self, batch) -> list[float]:
+        """Stamps of ``batch`` (observations in arrival order), on our clock."""
+        for obs in batch:
+            if math.isfinite(obs.t_sender_s):
+                self._offsets.append(obs.t_arrival_s - obs.t_sender_s)
+        if not self._offsets:
+            return [float(obs.t_s) for obs in batch]
+        offset = round(min(self._offsets) * 1e6) / 1e6
+        return [float(obs.t_sender_s + offset) if math.isfinite(obs.t_sender_s) else float(obs.t_s) for obs in batch]
 
 
 def heard(tel: Telemetry, now_s: float) -> bool:
@@ -164,9 +179,16 @@ def feed_vehicle(vehicle: VehicleFilter, t_s: float, p_m, v_m_s, tilt, t_arrival
 
 def feed_car(track: CarTrack, mapper: CarClockMapper, obs: TargetObservation) -> None:
     """One car observation into the car filter, stamped on our clock by ``mapper``."""
-    # The car filter is planar: the car's altitude is not the chase's business.
-    v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
-    track.observe(mapper.stamp(obs), obs.position_enu_m[:2], v, obs.heading_rad)
+    feed_cars(track, mapper, [obs])
+
+
+def feed_cars(track: CarTrack, mapper: CarClockMapper, batch) -> None:
+    """What one drain returned into the car filter, stamped together by ``mapper`` (`CarClockMapper`)."""
+    batch = list(batch)
+    for obs, t_s in zip(batch, mapper.stamp_all(batch)):
+        # The car filter is planar: the car's altitude is not the chase's business.
+        v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
+        track.observe(t_s, obs.position_enu_m[:2], v, obs.heading_rad)
 
 
 def takeover_event(tel: Telemetry) -> ms.Event:
@@ -298,9 +320,15 @@ class ChaseLoop:
         tel = self.autopilot.telemetry()
         self.telemetry = tel
         self._feed_vehicle(tel)
-        for obs in self.target.drain():
-            self._feed_car(obs)
+        self.drain_target()
         self._mission_events(tel, now)
+
+    def drain_target(self) -> None:
+        """Read the car's link into the car filter (also while the vehicle is awaited: no backlog)."""
+        batch = self.target.drain()
+        if batch:
+            self.last_target = batch[-1]
+            feed_cars(self.car, self.car_clock, batch)
 
     def _feed_vehicle(self, tel: Telemetry) -> None:
         t = tel.t_position_sender_s if math.isfinite(tel.t_position_sender_s) else tel.t_position_s
@@ -309,10 +337,6 @@ class ChaseLoop:
         # Whatever the filter decides, this stamp has been judged: not again next cycle.
         self._vehicle_t_s = t
         feed_vehicle(self.vehicle, t, tel.position_enu_m, tel.velocity_enu_m_s, tel.tilt, tel.t_position_s)
-
-    def _feed_car(self, obs: TargetObservation) -> None:
-        self.last_target = obs
-        feed_car(self.car, self.car_clock, obs)
 
     def _jump_events(self, now: float) -> None:
         """A vehicle estimate or a car track that restarted far away: hold before chasing on (issue 8)."""

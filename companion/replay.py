@@ -33,7 +33,7 @@ import numpy as np
 from companion.car_track import CarTrack
 from companion.config import ChaseConfig, load_config
 from companion.errors import ChaseError, UsageError
-from companion.loop import CarClockMapper, feed_car, feed_vehicle, plan_step, setpoint_periods
+from companion.loop import CarClockMapper, feed_cars, feed_vehicle, plan_step, setpoint_periods
 from companion.runlog import CONFIG_YAML, CYCLES_CSV, FLIGHT_TLOG, SUMMARY_JSON
 from estimation.vehicle_filter import VehicleFilter
 from link import codec as _codec
@@ -368,8 +368,7 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
                 tilt = vehicle.tilt[j] if j >= 0 else np.full(4, math.nan)
                 if feed_vehicle(vf, tp, vehicle.p_m[i], vehicle.v_m_s[i], tilt):
                     fed_t = tp
-            for obs in cars.until(ts):
-                feed_car(track, mapper, obs)
+            feed_cars(track, mapper, cars.until(ts))  # one drain, stamped together as the loop does
         if progress is not None:
             progress(n + 1, len(planned))
         if not (vf.ready and track.ready):

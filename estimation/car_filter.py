@@ -55,6 +55,9 @@ from estimation.types import CarEstimate, CarObservation, Freshness
 _log = logging.getLogger("estimation")
 
 _MAX_MEAS_DIM = 6
+# "car filter re-initialised" is logged at most once per this many seconds of measurement time;
+# the line says how many were not logged since the previous one (all are in the counters).
+REINIT_LOG_INTERVAL_S = 5.0
 
 
 def _finite_or_nan(value: float) -> bool:
@@ -81,6 +84,8 @@ class CarFilter(StampedFilter):
         self._kf = ExtendedKalmanFilter(dim_x=n, dim_z=2) if self._ctrv else KalmanFilter(dim_x=n, dim_z=2)
         # Index k holds the squared-distance gate for a k-dimensional measurement.
         self._gate = [math.inf] + [float(chdtri(k, 1.0 - cfg.gate_probability)) for k in range(1, _MAX_MEAS_DIM + 1)]
+        self._reinit_logged_t_s = -math.inf  # measurement time of the last re-initialisation line
+        self._reinit_unlogged = 0  # re-initialisations since, not logged
         self.reset()
 
     # -- public interface -------------------------------------------------------------------
@@ -339,7 +344,7 @@ class CarFilter(StampedFilter):
         cfg = self._cfg
         if reason:
             self._counts["reinitialised"] += 1
-            _log.info("car filter re-initialised at t=%.3f s: %s", obs.t_s, reason)
+            self._log_reinit(obs.t_s, reason)
         self._heading = None
         self._rejections = 0
         self._nis_avg = 1.0
@@ -353,6 +358,18 @@ class CarFilter(StampedFilter):
             v, v_var = np.zeros(2), cfg.init_speed_sigma_m_s**2
         self._set_state(obs, sigma, v, v_var)
         self._accept(obs)
+
+    def _log_reinit(self, t_s: float, reason: str) -> None:
+        """One line per `REINIT_LOG_INTERVAL_S` at most, with the count of those not logged."""
+        since = t_s - self._reinit_logged_t_s
+        if 0.0 <= since < REINIT_LOG_INTERVAL_S:
+            self._reinit_unlogged += 1
+            return
+        more = (f"; {self._reinit_unlogged} more since t={self._reinit_logged_t_s:.3f} s not logged"
+                if self._reinit_unlogged else "")
+        _log.info("car filter re-initialised at t=%.3f s: %s%s", t_s, reason, more)
+        self._reinit_logged_t_s = t_s
+        self._reinit_unlogged = 0
 
     def _initialise_two_point(self, obs: CarObservation, sigma: float) -> None:
         """Second position of a new track: velocity by finite difference over the two stamps."""

@@ -68,9 +68,9 @@ def _config(args: argparse.Namespace):
     from link.connection import parse_connection_string
 
     cfg = config_from_args(args)
-    changes = {k: v for k, v in (("connect", args.connect), ("target", args.target), ("autopilot", args.autopilot),
-                                                      ("api", args.api))
-               if v is not None}
+    given = (("connect", args.connect), ("target", args.target), ("autopilot", args.autopilot),
+             ("api", getattr(args, "api", None)))
+    changes = {k: v for k, v in given if v is not None}
     link: LinkConfig = dataclasses.replace(cfg.link, **changes) if changes else cfg.link
     parse_connection_string(link.connect)  # ConnectionStringError (exit 2) before anything opens
     if link.target:

@@ -512,3 +512,24 @@ def test_a_position_jump_is_still_gated_during_a_turn():
         f.update(CarObservation(t, np.array([t, 0.0]), np.array([1.0, 0.0]), heading_rad=0.0))
     assert not f.update(CarObservation(4.1, np.array([4.1, 5.0]), np.array([1.0, 0.0]), heading_rad=0.0))
     assert f.counters.gated == 1
+
+
+def test_reinitialisation_lines_are_rate_limited_with_a_count(caplog):
+    """Issue 9: a burst of re-initialisations is one line per REINIT_LOG_INTERVAL_S, with a count."""
+    from estimation.car_filter import REINIT_LOG_INTERVAL_S
+
+    cfg = CarFilterConfig(model="cv", reinit_after_rejections=3, reinit_min_span_s=0.3, maneuver_q_factor=1.0)
+    f = CarFilter(cfg)
+    t = np.arange(0.0, 12.0, 0.1)
+    p = np.stack([1.0 * t, np.zeros_like(t)], axis=-1)
+    p[:, 1] += 5.0 * (np.floor(t) % 2)  # the source jumps 5 m every second: a re-init each second
+    with caplog.at_level("INFO", logger="estimation"):
+        for tk, pk in zip(t, p):
+            f.update(CarObservation(tk, pk, pos_sigma_m=0.01))
+    lines = [r.getMessage() for r in caplog.records if "re-initialised" in r.getMessage()]
+    n = f.counters.reinitialised
+    assert n >= 10
+    assert len(lines) <= math.ceil(t[-1] / REINIT_LOG_INTERVAL_S) + 1 < n
+    assert "not logged" in lines[-1]
+    counted = len(lines) + sum(int(line.split("; ")[1].split()[0]) for line in lines[1:] if "not logged" in line)
+    assert counted <= n and counted >= n - math.ceil(REINIT_LOG_INTERVAL_S)  # the tail after the last line waits

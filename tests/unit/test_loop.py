@@ -296,6 +296,65 @@ def test_car_stamps_are_the_same_number_whether_arrival_times_carry_last_bit_noi
         assert live.stamp(obs(exact)) == replay.stamp(obs(noisy))
 
 
+def _backlog_then_live(speed_m_s=3.0, backlog_s=10.0, rate_hz=20.0, now_s=50.0):
+    """A car driving +x, its link unread for ``backlog_s`` (one drain at ``now_s``), then read live."""
+    def obs(sender, arrival):
+        return TargetObservation(t_s=arrival, t_arrival_s=arrival, t_sender_s=sender,
+                                 position_enu_m=np.array([speed_m_s * sender, 0.0, 0.0]),
+                                 velocity_enu_m_s=np.full(3, math.nan), heading_rad=math.nan, source="x")
+
+    n = int(backlog_s * rate_hz)
+    senders = [now_s - backlog_s + k / rate_hz for k in range(n)]
+    backlog = [obs(s, now_s + 0.005) for s in senders]  # all read at once: one arrival time
+    live = [[obs(now_s + k / rate_hz, now_s + k / rate_hz + 0.005)] for k in range(1, 3 * int(rate_hz))]
+    return backlog, live
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_a_backlog_read_at_connect_is_stamped_as_sent_and_restarts_no_track(batched):
+    """Issue 9: the car's link buffered while the vehicle was awaited; read at once, the first
+    stamps all became "now" with positions seconds old, and the car filter re-initialised."""
+    from companion.car_track import CarTrack
+    from companion.loop import feed_car, feed_cars
+    from estimation.config import CarFilterConfig
+
+    backlog, live = _backlog_then_live()
+    track, mapper = CarTrack(CarFilterConfig()), CarClockMapper()
+    if batched:  # what ChaseLoop.sync does with one drain
+        feed_cars(track, mapper, backlog)
+    else:  # the old way: stamped one by one as they were read
+        for o in backlog:
+            feed_car(track, mapper, o)
+    for batch in live:
+        feed_cars(track, mapper, batch)
+    reinit = track.filter.counters.reinitialised
+    if batched:
+        assert reinit == 0
+        est = track.filter.estimate(live[-1][0].t_s)
+        assert abs(est.p_m[0] - live[-1][0].position_enu_m[0]) < 0.1 and abs(est.v_m_s[0] - 3.0) < 0.2
+    else:
+        assert reinit >= 1  # the bug this guards against: the test sees it when the batch is split
+
+
+def test_the_loop_reads_the_cars_link_while_the_vehicle_is_awaited():
+    app, clock, ap, car = make_app()
+    t0 = clock.now()
+    ap.position_valid = False  # the EKF takes 5 s; the car drives meanwhile
+    reads = []
+    drain = car.drain
+
+    def read():
+        reads.append(clock.now())
+        ap.position_valid = clock.now() - t0 >= 5.0
+        return drain()
+
+    car.drain = read
+    assert app.connect(timeout_s=30.0)
+    assert clock.now() - t0 >= 5.0 and len(reads) >= 9  # every CONNECT_SLICE_S, not once at the end
+    assert max(np.diff(reads)) <= 0.5 + 0.05
+    assert app.loop.car.ready and app.loop.car.filter.counters.reinitialised == 0
+
+
 def test_connect_names_what_is_missing_after_the_whole_timeout_and_sends_nothing():
     app, clock, ap, car = make_app()
     ap.heard = False
