@@ -586,5 +586,20 @@ class App:
             "setpoints_sent": stats.setpoints_sent,
             **log_status(self.runlog),
             "failsafe_cause": self.mission.failsafe_cause,
+            **self._convergence_status(now),
             **self.loop.safety_status(),
         }
+
+    def _convergence_status(self, now: float) -> dict:
+        """``converging`` (None before any plan, False while the planner's convergence watch
+        holds, `planner.convergence`) and ``converging_reason`` (why not, else None)."""
+        monitor = getattr(self.loop.planner, "monitor", None)
+        if monitor is None or self.loop.plan is None:
+            return {"converging": None, "converging_reason": None}
+        if not monitor.holding(now) or monitor.last_episode is None:
+            return {"converging": True, "converging_reason": None}
+        t, distance, bad = monitor.last_episode
+        reason = (f"{bad:.0%} of plans soft or fallbacks over {monitor.cfg.window_s:g} s while the distance to the "
+                  f"car grew to {distance:.1f} m: holding, chasing again in {monitor.hold_until_s - now:.1f} s "
+                  f"(episode {monitor.episodes})")
+        return {"converging": False, "converging_reason": reason}

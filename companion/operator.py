@@ -386,6 +386,8 @@ def format_status(status: Mapping[str, Any]) -> str:
     if status.get("logging") not in (None, "ok"):  # the service's run folder (companion.runlog.log_status)
         rows.append(("logging", f"{status['logging']}" + (f" ({status['log_error']})" if status.get("log_error") else "")))
 
+    if status.get("converging") is not None:  # the planner's convergence watch (planner.convergence)
+        rows.append(("converging", "yes" if status["converging"] else f"no: {status.get('converging_reason')}"))
     if status.get("failsafe_cause"):
         rows.append(("failsafe", status["failsafe_cause"]))
     if status.get("gate_rejections"):  # the setpoint gate (companion.setpoint_gate)

@@ -32,6 +32,7 @@ class ConvergenceMonitor:
         self._hist: deque = deque()
         self.hold_until_s = -float("inf")
         self.episodes = 0
+        self.last_episode: tuple[float, float, float] | None = None  # (t_s, distance_m, bad fraction)
 
     def holding(self, t_s: float) -> bool:
         return t_s < self.hold_until_s
@@ -50,6 +51,7 @@ class ConvergenceMonitor:
         if frac > c.bad_fraction and d1 > c.min_distance_m and d1 > c.growth * d0:
             self.hold_until_s = t_s + c.hold_s
             self.episodes += 1
+            self.last_episode = (t_s, d1, frac)
             h.clear()
             return True
         return False

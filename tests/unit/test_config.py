@@ -469,3 +469,17 @@ def test_every_numeric_key_has_a_range_absurd_values_either_way_are_refused_nami
         if isinstance(default, float):
             with pytest.raises(ConfigError, match=f"{re.escape(key)}: expected a finite float, got inf"):
                 load_config(None, [f"{key}=.inf"])
+
+
+def test_docs_sitl_arducopter_snippet_loads_as_arducopter_stock_limits(tmp_path):
+    """docs/sitl.md's ready-to-copy YAML is valid config and the stock numbers (issue 9)."""
+    import re
+
+    from companion.config import load_config
+    from planner.config import ARDUCOPTER_STOCK_LIMITS
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "sitl.md").read_text()
+    (snippet,) = re.findall(r"```yaml\n(.*?)```", text, flags=re.S)
+    path = tmp_path / "arducopter.yaml"
+    path.write_text(snippet)
+    assert load_config(str(path)).planner.autopilot == ARDUCOPTER_STOCK_LIMITS

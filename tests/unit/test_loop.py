@@ -258,6 +258,28 @@ def test_status_reports_mode_armed_position_target_and_plan():
     assert app.status()["position_enu_m"] is None  # unknown, never NaN in JSON
 
 
+def test_status_says_when_the_chase_is_not_converging_and_why():
+    """Issue 9: the planner's convergence watch (planner.convergence) in `chase status`."""
+    from companion.operator import format_status
+    from planner.convergence import ConvergenceConfig, ConvergenceMonitor
+
+    app, clock, ap, car = make_app()
+    assert app.status()["converging"] is None  # no plan yet
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    st = app.status()
+    assert st["converging"] is True and st["converging_reason"] is None
+    assert "converging yes" in format_status(st)
+    # A watch that calls every chase diverging: the planner's own detection holds, the status says so.
+    app.loop.planner.monitor = ConvergenceMonitor(ConvergenceConfig(window_s=0.5, bad_fraction=-1.0, growth=0.0,
+                                                                    min_distance_m=0.0, hold_s=2.0))
+    app.run(duration_s=1.0)
+    st = app.status()
+    assert st["converging"] is False and st["plan_status"] == "hold"
+    assert "of plans soft or fallbacks" in st["converging_reason"] and "episode 1" in st["converging_reason"]
+    assert "converging no: " in format_status(st)
+
+
 def test_ardupilot_flavour_chases_in_guided():
     app, clock, ap, car = make_app(flavour=Flavour.ARDUPILOT)
     fly_to_chase(app)
