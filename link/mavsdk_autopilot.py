@@ -42,6 +42,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, Telemet
 from link.config import LinkConfig
 from link.connection import parse_connection_string
 from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu
+from link.mavlink_autopilot import FAILSAFE_TEXT_WINDOW_S, OFFBOARD_QUIET_S  # the same takeover rule
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
 from link.ports import (
     Clock,
@@ -65,10 +66,10 @@ from link.ports import (
 
 _log = logging.getLogger("link")
 
-# The same takeover rule as the pymavlink adapter (link.mavlink_autopilot's constants).
-FAILSAFE_TEXT_WINDOW_S = 2.0
-OFFBOARD_QUIET_S = 0.5
 ORIGIN_RETRY_S = 2.0  # GPS_GLOBAL_ORIGIN asked for again this often until PX4 answers
+# After offboard.start() the mode stream may still report the previous mode for a heartbeat or
+# two; a mode other than OFFBOARD counts as a takeover once OFFBOARD was seen, or after this long.
+MODE_STREAM_LAG_S = 2.0
 
 
 # MAVSDK's FlightMode -> the PX4 mode names the pymavlink adapter reports.
@@ -149,6 +150,7 @@ class MavsdkAutopilot:
         self._origin: GeodeticOrigin | None = None
         self.takeover_cause = ""  # "", operator, offboard_loss, autopilot_failsafe
         self._offboard_seen = False  # OFFBOARD reported since start_offboard (the mode stream lags)
+        self._t_offboard_start_s = -math.inf
         self._failsafe_text: tuple[float, str] | None = None
         self._t_takeover_s = -math.inf
         self._t_setpoint_s = -math.inf
@@ -232,7 +234,7 @@ class MavsdkAutopilot:
         if mode == FlightMode.OFFBOARD:
             self._offboard_seen = True
             return
-        if not self._offboard_seen:
+        if not self._offboard_seen and t - self._t_offboard_start_s < MODE_STREAM_LAG_S:
             return  # the mode stream has not caught up with offboard.start() yet
         self.in_control = False
         self.operator_took_over = True
@@ -352,6 +354,7 @@ class MavsdkAutopilot:
         self.operator_took_over = False
         self.takeover_cause = ""
         self._offboard_seen = self._value("mode") == FlightMode.OFFBOARD
+        self._t_offboard_start_s = self.clock.now()
         if hold is not None:
             n, e, d = enu_to_ned(hold)
             here = PositionNedYaw(float(n), float(e), float(d), self._yaw_ned_deg())

@@ -75,6 +75,7 @@ def _in_control(ap, clock):
     from mavsdk.asyncio.plugins.telemetry import FlightMode
 
     ap.in_control, ap.operator_took_over, ap.takeover_cause, ap._offboard_seen = True, False, "", False
+    ap._t_offboard_start_s = clock.now()
     return FlightMode
 
 
@@ -90,6 +91,11 @@ def test_mavsdk_mode_lag_after_offboard_start_is_no_takeover_and_a_change_later_
         ap._on_mode(FlightMode.POSCTL, clock.now())  # RC switch: the operator
         tel = ap.telemetry()
         assert not tel.in_control and tel.operator_took_over and tel.takeover_cause == "operator"
+        # OFFBOARD never reported: a mode change MODE_STREAM_LAG_S after the start is a takeover too.
+        _in_control(ap, clock)
+        clock.sleep(2.5)
+        ap._on_mode(FlightMode.HOLD, clock.now())
+        assert ap.telemetry().operator_took_over
     finally:
         ap.close()
 
