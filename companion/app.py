@@ -192,12 +192,20 @@ class App:
             link = dataclasses.replace(link, tlog_path=str(runlog.tlog_path))
         unix = time.time() if unix_time_s is None else unix_time_s
         link_clock = KeepAliveClock(clock)
-        ap = MavlinkAutopilot(link, link_clock, unix_time_s=unix)
-        tlog = getattr(ap.conn, "tlog", None)
+        if link.api == "mavsdk":
+            # MAVSDK owns the vehicle's connection (LinkConfig made sure the car has its own link);
+            # imported here so a pymavlink run never loads mavsdk.
+            from link.mavsdk_autopilot import MavsdkAutopilot
+
+            ap = MavsdkAutopilot(link, link_clock)
+        else:
+            ap = MavlinkAutopilot(link, link_clock, unix_time_s=unix)
+        conn = getattr(ap, "conn", None)
+        tlog = getattr(conn, "tlog", None)
         if runlog is not None and tlog is not None and tlog.path == runlog.tlog_path:
             runlog.adopt_tlog(tlog)  # counted in log.max_run_mb; its errors show in status()
         try:
-            car = open_mavlink_car(link, link_clock, origin_fn=lambda: ap.origin, autopilot_connection=ap.conn,
+            car = open_mavlink_car(link, link_clock, origin_fn=lambda: ap.origin, autopilot_connection=conn,
                                    unix_time_s=unix)
         except (LinkError, OSError):
             ap.close()
@@ -218,6 +226,7 @@ class App:
         while True:
             if self.control is not None:
                 self.control.poll(self)  # `chase status` answers while the vehicle is awaited (issue 13)
+            self.loop.drain_target()  # the car's link read while waiting: no seconds-old backlog at ready (issue 9)
             try:
                 self.autopilot.wait_ready(max(0.0, min(CONNECT_SLICE_S, deadline - self.clock.now())))
                 break
@@ -579,5 +588,20 @@ class App:
             "setpoints_sent": stats.setpoints_sent,
             **log_status(self.runlog),
             "failsafe_cause": self.mission.failsafe_cause,
+            **self._convergence_status(now),
             **self.loop.safety_status(),
         }
+
+    def _convergence_status(self, now: float) -> dict:
+        """``converging`` (None before any plan, False while the planner's convergence watch
+        holds, `planner.convergence`) and ``converging_reason`` (why not, else None)."""
+        monitor = getattr(self.loop.planner, "monitor", None)
+        if monitor is None or self.loop.plan is None:
+            return {"converging": None, "converging_reason": None}
+        if not monitor.holding(now) or monitor.last_episode is None:
+            return {"converging": True, "converging_reason": None}
+        t, distance, bad = monitor.last_episode
+        reason = (f"{bad:.0%} of plans soft or fallbacks over {monitor.cfg.window_s:g} s while the distance to the "
+                  f"car grew to {distance:.1f} m: holding, chasing again in {monitor.hold_until_s - now:.1f} s "
+                  f"(episode {monitor.episodes})")
+        return {"converging": False, "converging_reason": reason}
