@@ -291,6 +291,9 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
                progress: Callable[[int, int], None] | None = None) -> ReplayReport:
     """Replay one `chase run` folder (module docstring) and compare with its cycles.csv.
 
+    ``progress(done, total)``, when given, is called once per planning row of cycles.csv
+    (``done`` of ``total``), so a caller can show how far the replay got.
+
     Raises
     ------
     UsageError
@@ -343,6 +346,8 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     for n, row in enumerate(planned):
         t = _num(row, "t")
         if not math.isfinite(t) or t <= last_t:
+            if progress is not None:
+                progress(n + 1, len(planned))
             continue
         # Every loop cycle since the previous planning row (before the first: a warm-up).
         start = last_t if math.isfinite(last_t) else max(float(pos_t[0]), t - _WARMUP_S)
