@@ -7,11 +7,12 @@ axis; velocity and acceleration are its derivatives, heading the direction of th
 (held while the car is slower than 5 cm/s, where the direction is undefined). After the last
 sample the car stands still at its last position.
 
-Paths of millions of rows (a long recording at a high rate) load in seconds: the file is
-parsed by numpy's C reader (`numpy.loadtxt`) and everything the car needs is computed with
-array operations; only a file the fast reader rejects is read again row by row, so the error
-names the line (issue 13: 200 000 rows took 76 s and 650 MB before, 2 000 000 did not finish; figures in
-docs/RESULTS.md).
+Paths of millions of rows (a long recording at a high rate) load in seconds: plain decimal
+cells (``-12.345``, what a logger's ``%.Nf`` writes) are parsed by array operations on the file's
+bytes a block at a time (`_decimal_values`), anything else by numpy's C reader
+(`numpy.loadtxt`), and everything the car needs is computed with array operations; only a file
+both readers reject is read again row by row, so the error names the line (issue 13: 200 000
+rows took 76 s and 650 MB before, 2 000 000 did not finish; figures in docs/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ _HEADING_MIN_SPEED_M_S = 0.05
 
 _CHUNK = 262_144  # knots per array operation: bounds the temporaries of a long path to a few MB
 _LINES_PER_READ = 32_768  # lines handed to numpy's reader at a time (their text is the parse's memory)
+_BLOCK_BYTES = 1 << 20  # bytes of the file the decimal parser takes at a time (its temporaries: ~15x)
+_ODD_CELLS_MAX = 4096  # cells per block the decimal parser hands to float() (exponents, 16+ digits)
 
 
 def _chunks(n: int):
@@ -192,8 +195,10 @@ def load_car_path(path) -> RecordedCarPath:
         (naming its line), t not strictly increasing (naming the line), or fewer than 3 rows.
     """
     file = Path(path)
-    header_line, cols = _read_header(file)
-    values = _fast_values(file, header_line, cols)
+    header_line, cols, n_cols = _read_header(file)
+    values = _decimal_values(file, header_line, cols, n_cols)
+    if values is None:
+        values = _fast_values(file, header_line, cols)
     if values is None or not _values_ok(*values):
         arr, lines = _slow_values(file, header_line, cols)  # the line numbers for the error
         _check_values(file, arr, lines)
@@ -213,8 +218,8 @@ def _open(file: Path):
         raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
 
 
-def _read_header(file: Path) -> tuple[int, list[int]]:
-    """(line number of the header, indices of t, x, y in it)."""
+def _read_header(file: Path) -> tuple[int, list[int], int]:
+    """(line number of the header, indices of t, x, y in it, number of columns)."""
     with _open(file) as fh:
         try:
             for line_no, row in enumerate(csv.reader(fh), start=1):
@@ -229,7 +234,175 @@ def _read_header(file: Path) -> tuple[int, list[int]]:
     if missing:
         raise ScenarioError(f"car path {file}: header {row!r} lacks column(s) {', '.join(missing)}; "
                             "expected 't,x,y'")
-    return line_no, [header.index(c) for c in ("t", "x", "y")]
+    return line_no, [header.index(c) for c in ("t", "x", "y")], len(header)
+
+
+# ---------------------------------------------------------------- decimal cells by array operations
+# Eight ASCII digits at once in a uint64 (little-endian, so the first character is the low byte):
+# pairs, then quadruples, then the eight combined by multiplications (the "SWAR" digit trick).
+_ZEROS = np.uint64(0x3030303030303030)  # b"00000000"
+_KEEP_LAST = np.array([0] + [((1 << 64) - 1) ^ ((1 << (8 * (8 - k))) - 1) for k in range(1, 9)], dtype=np.uint64)
+_LOW_BYTES = np.uint64(0x000000FF000000FF)
+_PAIRS_TO_QUADS = np.uint64(100 + (1_000_000 << 32))
+_QUADS_TO_EIGHT = np.uint64(1 + (10_000 << 32))
+_POW10 = 10.0 ** np.arange(23)  # exact doubles
+_POW10_INT = np.array([10**k for k in range(9)], dtype=np.uint64)
+_NOT_DECIMAL = np.ones(256, dtype=bool)  # bytes a plain decimal cell (or a separator) never holds
+_NOT_DECIMAL[list(b"0123456789.+-,\n")] = False
+
+
+def _digits(words: np.ndarray, end: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """The integers the ``n`` (0..8) ASCII digits before byte positions ``end`` spell.
+
+    ``words[i]`` is the uint64 of bytes ``i .. i + 7``; the bytes before the digits are
+    replaced by "0" (so the subtraction borrows nothing) and the eight combined as integers.
+    """
+    keep = _KEEP_LAST[n]
+    x = (words[end - 8] & keep) | (_ZEROS & ~keep)
+    x -= _ZEROS
+    x = x * np.uint64(10) + (x >> np.uint64(8))
+    return ((x & _LOW_BYTES) * _PAIRS_TO_QUADS + ((x >> np.uint64(16)) & _LOW_BYTES) * _QUADS_TO_EIGHT) >> np.uint64(32)
+
+
+def _mark(odd: np.ndarray, start: np.ndarray, end: np.ndarray, pos: np.ndarray) -> None:
+    """Flag in ``odd`` the cells (``start`` .. ``end``, sorted) that hold any byte position of ``pos``."""
+    if len(pos):
+        i = np.searchsorted(start, pos, side="right") - 1
+        keep = i >= 0
+        i, pos = i[keep], pos[keep]
+        odd[i[pos < end[i]]] = True
+
+
+def _fixed_dots(block: bytes, b: np.ndarray, start: np.ndarray, end: np.ndarray, n_used: int) -> np.ndarray | None:
+    """Each cell's dot when every cell of a column has exactly one, the same number of places from
+    its end (a logger's ``%.Nf``), else None (the cells are searched for their dots instead)."""
+    if block.count(b".") != len(start):
+        return None
+    end2 = end.reshape(-1, n_used)
+    dot = np.empty_like(end2)
+    for c in range(n_used):
+        first = block[start[c] - 8:end[c] - 8]
+        if first.count(b".") != 1:
+            return None
+        dot[:, c] = end2[:, c] - (len(first) - first.index(b"."))
+    dot = dot.ravel()
+    return dot if bool(np.all(dot >= start)) and bool(np.all(b[dot] == 46)) else None
+
+
+def _decimal_block(block: bytes, n_cols: int, cols: list[int]) -> np.ndarray | None:
+    """The cells ``cols`` of the complete lines in ``block`` as floats (rows, len(cols)), or None.
+
+    A cell ``[+-]digits[.digits]`` with at most 8 digits each side and 15 in all is the integer of
+    its digits over a power of ten: both exact doubles, so the one division rounds correctly and
+    gives what ``float()`` gives (Clinger's fast path). A few other cells (an exponent, more
+    digits) go through ``float()`` itself; a line with another number of cells, an empty cell or
+    a cell ``float()`` rejects makes the block None (the general readers then take the file).
+    """
+    order = sorted(cols)  # the cells in file order (the searches below need them sorted)
+    padded = b"00000000" + block  # every cell has 8 bytes before its end
+    b = np.frombuffer(padded, dtype=np.uint8)
+    seps = np.flatnonzero((b == 44) | (b == 10))
+    if len(seps) == 0 or len(seps) % n_cols:
+        return None
+    rows = len(seps) // n_cols
+    seps = seps.reshape(rows, n_cols)
+    kinds = b[seps]
+    if not (bool(np.all(kinds[:, -1] == 10)) and bool(np.all(kinds[:, :-1] == 44))):
+        return None  # a line with more or fewer cells than the header
+    del kinds
+    end = seps[:, order].ravel()
+    start = np.empty_like(seps)
+    start[:, 1:] = seps[:, :-1] + 1
+    start[1:, 0] = seps[:-1, -1] + 1
+    start[0, 0] = 8
+    start = start[:, order].ravel()
+    del seps
+    odd = np.zeros(len(start), dtype=bool)  # cells float() parses instead
+    first = b[start]
+    negative = first == 45
+    signed = negative | (first == 43)
+    if block.translate(None, b"0123456789.+-,\n"):  # some byte no plain decimal has: find its cells
+        _mark(odd, start, end, np.flatnonzero(_NOT_DECIMAL[b]))
+    if block.count(b"-") + block.count(b"+") != int(np.count_nonzero(signed)):  # a sign inside a cell
+        signs = np.flatnonzero((b == 45) | (b == 43))
+        _mark(odd, start, end, signs[np.isin(signs, start[signed], assume_unique=True, invert=True)])
+    dot = _fixed_dots(block, b, start, end, len(cols))
+    if dot is not None:
+        n_frac = end - dot - 1
+    else:
+        dots = np.flatnonzero(b == 46)
+        k = np.searchsorted(dots, start)
+        dots = np.append(dots, [len(b), len(b)])
+        has_dot = dots[k] < end
+        odd |= dots[k + 1] < end  # two dots
+        dot = np.where(has_dot, dots[k], end)
+        n_frac = np.where(has_dot, end - dot - 1, 0)
+    n_int = dot - start - signed
+    odd |= (n_int > 8) | (n_frac > 8) | (n_int + n_frac < 1) | (n_int + n_frac > 15)
+    np.minimum(n_int, 8, out=n_int)
+    np.minimum(n_frac, 8, out=n_frac)
+    words = np.ndarray(shape=(len(padded) - 7,), dtype="<u8", buffer=padded, strides=(1,))
+    mantissa = _digits(words, dot, n_int) * _POW10_INT[n_frac] + _digits(words, end, n_frac)
+    values = mantissa.astype(np.float64) / _POW10[n_frac]
+    np.negative(values, out=values, where=negative)
+    odd_cells = np.flatnonzero(odd)
+    if len(odd_cells) > _ODD_CELLS_MAX:
+        return None
+    for i in odd_cells.tolist():
+        try:
+            values[i] = float(padded[start[i]:end[i]])
+        except ValueError:
+            return None
+    return values.reshape(rows, len(cols))[:, [order.index(c) for c in cols]]
+
+
+def _decimal_values(file: Path, header_line: int, cols: list[int], n_cols: int
+                    ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, positions) of every row by `_decimal_block`, a block of whole lines at a time into
+    arrays sized from the line count; None when a block is not plain decimal cells."""
+    try:
+        with open(file, "rb") as fh:
+            n_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b"")) + 1
+        t = np.empty(n_lines)
+        p = np.empty((n_lines, 2))
+        n = 0
+        with open(file, "rb") as fh:
+            for _ in range(header_line):
+                fh.readline()
+            rest = b""
+            while True:
+                chunk = fh.read(_BLOCK_BYTES)
+                data = rest + chunk if rest else chunk
+                if not chunk:  # the end: what is left, its last line perhaps without a newline
+                    if not data:
+                        break
+                    block, rest = (data if data.endswith(b"\n") else data + b"\n"), b""
+                else:
+                    cut = data.rfind(b"\n") + 1
+                    if cut == 0:  # a line longer than a block
+                        rest = data
+                        continue
+                    block, rest = data[:cut], data[cut:]
+                if not block.isascii():  # what the row-by-row reader would refuse to decode
+                    try:
+                        block.decode("utf-8")
+                    except UnicodeDecodeError:
+                        return None
+                if b"\r" in block:  # Windows line ends; a lone CR is a line end to the csv reader
+                    if block.count(b"\r") != block.count(b"\r\n"):
+                        return None
+                    block = block.replace(b"\r\n", b"\n")
+                values = _decimal_block(block, n_cols, cols)
+                if values is None:
+                    return None
+                t[n:n + len(values)] = values[:, 0]
+                p[n:n + len(values)] = values[:, 1:3]
+                n += len(values)
+                if not chunk:
+                    break
+    except OSError as exc:
+        raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
+    return t[:n], p[:n]
 
 
 def _fast_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray] | None:

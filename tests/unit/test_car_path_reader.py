@@ -104,3 +104,109 @@ def test_blank_lines_do_not_shift_the_line_an_error_names(tmp_path):
     f.write_text("\nt,x,y\n0,0,0\n\n1,1,1\n2,x,2\n")
     with pytest.raises(ScenarioError, match="line 6: expected numbers"):
         load_car_path(f)
+
+
+# ------------------------------------------------------------------ the decimal parser (issue 13: 2 M rows in < 5 s)
+def _cells(rng, n):
+    """Cells as loggers and people write them: %.Nf at many magnitudes, signs, and the odd ones."""
+    out = []
+    for _ in range(n):
+        k = int(rng.integers(0, 9))
+        v = float(rng.normal(0.0, 10.0 ** rng.integers(-3, 9)))
+        out.append(f"{v:.{k}f}")
+    out += ["0", "-0", "+7", "1.", ".5", "-.5", "+.25", "-0.000", "007.50", "12345678.1234567",
+            "99999999.9999999", "123456789.5", "0.1234567890123456789", "1e-05", "-2.5E+3", "1_000",
+            "3.141592653589793", "-123456789012345678", " 4.5", "6.25 "]
+    return out
+
+
+def test_decimal_cells_are_exactly_what_float_reads(tmp_path):
+    from sitl_mock.car_path import _decimal_block
+
+    cells = _cells(np.random.default_rng(11), 6000)
+    cells += [""] * (-len(cells) % 3)
+    cells = [c or "0" for c in cells]
+    block = "".join(f"{a},{b},{c}\n" for a, b, c in zip(cells[0::3], cells[1::3], cells[2::3])).encode()
+    got = _decimal_block(block, 3, [0, 1, 2])
+    want = np.array([float(c) for c in cells]).reshape(-1, 3)
+    np.testing.assert_array_equal(got, want)
+    assert np.array_equal(np.signbit(got), np.signbit(want))  # -0 stays -0.0
+
+
+@pytest.mark.parametrize("cell", ["1.2.3", "12-3", "--1", "-", ".", "", "1,5", '"1.5"', "0x10", "1\r2", "abc"])
+def test_a_cell_float_would_refuse_or_a_misshapen_line_is_left_to_the_general_readers(cell):
+    from sitl_mock.car_path import _decimal_block
+
+    block = f"0.1,2.000,3.5\n0.2,{cell},4.25\n".encode()
+    assert _decimal_block(block, 3, [0, 1, 2]) is None
+
+
+def _slow_load(path, monkeypatch):
+    import sitl_mock.car_path as cp
+
+    with monkeypatch.context() as m:
+        m.setattr(cp, "_decimal_values", lambda *a: None)
+        m.setattr(cp, "_fast_values", lambda *a: None)
+        return cp.load_car_path(path)
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a._t, b._t)
+    np.testing.assert_array_equal(a._p, b._p)
+
+
+@pytest.mark.parametrize("block_bytes", [40, 1 << 20])  # 40: some lines longer than a block
+def test_the_decimal_reader_reads_what_the_row_by_row_reader_reads_across_block_edges(tmp_path, monkeypatch,
+                                                                                      block_bytes):
+    import sitl_mock.car_path as cp
+
+    rng = np.random.default_rng(5)
+    t = np.cumsum(rng.uniform(0.001, 0.2, 800))
+    xy = rng.normal(0.0, 50.0, (800, 2))
+    text = "\n\nspeed,t,note,y,x\n" + "".join(
+        f"{i % 7},{a:.3f},{'fix' if i % 2 else 'rtk'},{c:.{i % 9}f},{b!r}\n" for i, (a, b, c) in
+        enumerate(zip(t.tolist(), xy[:, 0].tolist(), xy[:, 1].tolist())))
+    text = text.rstrip("\n")  # the last line without its newline
+    files = {"lf": text, "crlf": text.replace("\n", "\r\n")}
+    seen = []
+    real = cp._decimal_block
+    monkeypatch.setattr(cp, "_BLOCK_BYTES", block_bytes)
+    monkeypatch.setattr(cp, "_decimal_block", lambda *a: seen.append(1) or real(*a))
+    for name, body in files.items():
+        f = tmp_path / f"{name}.csv"
+        f.write_bytes(body.encode())
+        seen.clear()
+        monkeypatch.setattr(cp, "_fast_values", lambda *a: pytest.fail("the decimal reader gave up"))
+        fast = cp.load_car_path(f)
+        assert seen and len(fast._t) == 800
+        slow = _slow_load(f, monkeypatch)
+        _same(fast, slow)
+
+
+def test_a_file_the_decimal_reader_declines_still_loads_the_same(tmp_path, monkeypatch):
+    import sitl_mock.car_path as cp
+
+    t, xy = _random_path(300)
+    f = tmp_path / "sci.csv"
+    # Every cell in scientific notation: more odd cells than the decimal reader takes per block.
+    f.write_text("t,x,y\n" + "".join(f"{a:e},{b:e},{c:e}\n" for a, b, c in zip(t, xy[:, 0], xy[:, 1])))
+    monkeypatch.setattr(cp, "_ODD_CELLS_MAX", 10)
+    declined = []
+    real = cp._decimal_values
+    monkeypatch.setattr(cp, "_decimal_values", lambda *a: declined.append(real(*a)) or declined[-1])
+    path = cp.load_car_path(f)
+    assert declined == [None]
+    _same(path, _slow_load(f, monkeypatch))
+
+
+def test_a_lone_carriage_return_or_bad_utf8_goes_to_the_row_by_row_reader(tmp_path):
+    from sitl_mock.car_path import _decimal_values
+
+    f = tmp_path / "cr.csv"
+    f.write_bytes(b"t,x,y\n0,0,0\n1,1,1\r2,2,2\n")
+    assert _decimal_values(f, 1, [0, 1, 2], 3) is None
+    g = tmp_path / "latin1.csv"
+    g.write_bytes("t,x,y,who\n0,0,0,Jos\xe9\n1,1,1,a\n2,2,2,b\n".encode("latin-1"))
+    assert _decimal_values(g, 1, [0, 1, 2], 4) is None
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_car_path(g)
