@@ -4,6 +4,9 @@ Writes a recorded path of N rows (a 1 m/s circle sampled at 1 kHz, so N rows = N
 runs, each in a fresh process so the peak memory (max RSS) is the run's own:
 
 - ``load``: ``sitl_mock.car_path.load_car_path`` alone (the start-up cost the issue measured);
+- ``load, numpy reader``: the same with the decimal parser switched off, so every cell goes
+  through numpy's C reader (``numpy.loadtxt`` in blocks of lines): the reader before the decimal
+  parser, measured side by side at the same machine load;
 - ``sim``: ``chase sim --transport inproc --car-path FILE --duration 12 --no-plot`` (the issue's
   12 s simulation), wall time and max RSS of the whole process.
 
@@ -25,6 +28,10 @@ LOAD = ("import sys, resource, time; t0 = time.perf_counter(); from sitl_mock.ca
         "p = load_car_path(sys.argv[1]); print(f'{time.perf_counter() - t0:.2f} '"
         "f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} {p.duration_s:.1f} {p.speed_max_m_s:.3f}')")
 
+
+LOAD_NUMPY_READER = LOAD.replace("from sitl_mock.car_path import load_car_path; ",
+                                 "import sitl_mock.car_path as cp; cp._decimal_values = lambda *a: None; "
+                                 "load_car_path = cp.load_car_path; ")
 
 SIM = ("import sys, resource, time; from companion.cli import main; t0 = time.perf_counter(); rc = main(sys.argv[1:]); "
        "print(f'{time.perf_counter() - t0:.2f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}'); "
@@ -52,17 +59,26 @@ def _child(argv: list[str]) -> list[str]:
     return res.stdout.strip().splitlines()[-1].split()
 
 
+def _load_average() -> str:
+    return "/".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def main(rows_list: list[int]) -> int:
+    print(f"load average (1/5/15 min) at start: {_load_average()}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for rows in sorted(rows_list):
             csv_path = Path(tmp) / f"path_{rows}.csv"
             write_path(csv_path, rows)
             size_mb = csv_path.stat().st_size / 1e6
             load_s, load_rss, duration, vmax = _child([sys.executable, "-c", LOAD, str(csv_path)])
+            old_s, old_rss, old_duration, old_vmax = _child([sys.executable, "-c", LOAD_NUMPY_READER, str(csv_path)])
+            if (old_duration, old_vmax) != (duration, vmax):
+                raise SystemExit(f"the two readers disagree: {old_duration} s / {old_vmax} m/s vs {duration} / {vmax}")
             wall, rss = _child([sys.executable, "-c", SIM, "-q", "sim", "--transport", "inproc", "--car-path",
                                 str(csv_path), "--duration", "12", "--no-plot", "--out", str(Path(tmp) / "sim")])
             print(f"{rows:>9} rows ({size_mb:.0f} MB, {float(duration):.0f} s of path, top speed {vmax} m/s): "
-                  f"load {load_s} s, max RSS {load_rss} MB | 12 s chase sim: {wall} s wall, max RSS {rss} MB",
+                  f"load {load_s} s, max RSS {load_rss} MB (numpy reader: {old_s} s, {old_rss} MB) | "
+                  f"12 s chase sim: {wall} s wall, max RSS {rss} MB | load average {_load_average()}",
                   flush=True)
     return 0
 
