@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import pty
 import re
-import select
+import threading
 
 import pytest
 
@@ -78,21 +78,30 @@ def test_replay_draws_a_bar_on_a_pseudo_terminal_that_reports_no_width(recorded_
     master, slave = pty.openpty()
     assert os.get_terminal_size(slave).columns == 0  # the premise: a terminal that reports no width
     tty = os.fdopen(slave, "w", encoding="utf-8")
+    drawn = bytearray()
+
+    def drain() -> None:  # read the terminal while the replay draws on it (a full pty would block it)
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # the other side closed
+                return
+            if not chunk:
+                return
+            drawn.extend(chunk)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
     try:
         monkeypatch.setattr("sys.stderr", tty)
         assert cli.main(["replay", str(recorded_run)]) == 0
         tty.flush()
-        drawn = b""
-        while True:
-            ready, _, _ = select.select([master], [], [], 0.0)
-            if not ready:
-                break
-            drawn += os.read(master, 65536)
     finally:
         tty.close()
+        reader.join(timeout=5.0)
         os.close(master)
     n = _planning_cycles(recorded_run)
-    frames = [f for f in drawn.decode("utf-8", "replace").replace("\r\n", "\n").split("\r")
+    frames = [f for f in bytes(drawn).decode("utf-8", "replace").replace("\r\n", "\n").split("\r")
               if f"replay {recorded_run.name}" in f]
     assert frames, drawn
     last = frames[-1].splitlines()[0]
