@@ -4,6 +4,7 @@ with one line saying so, and the license is the SPDX string setuptools >= 77 tak
 from __future__ import annotations
 
 import shutil
+import os
 import subprocess
 import sys
 import tomllib
@@ -32,8 +33,11 @@ def _project(tmp_path: Path, venv_python: str | None) -> Path:
 
 
 def _make_dry_run(folder: Path) -> subprocess.CompletedProcess:
+    # As a user runs it: not as a sub-make of the `make test` that runs this suite (its
+    # MAKEFLAGS/MAKELEVEL would add "Entering directory" lines and pass its flags down).
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")}
     return subprocess.run(["make", "-n", "demo", f"PY={sys.executable}"], cwd=folder, capture_output=True,
-                          text=True, timeout=60)
+                          text=True, timeout=60, env=env)
 
 
 @pytest.mark.parametrize("venv_python, says", [
