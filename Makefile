@@ -39,12 +39,14 @@ $(STAMP_BENCH): pyproject.toml | $(BIN)/python
 	touch $@
 
 demo: $(STAMP)
+	mkdir -p runs
 	$(BIN)/chase sim --scenario circle --out runs/demo
 
 test: $(STAMP_TEST)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP_BENCH)
+	mkdir -p runs
 	$(BIN)/chase bench --out runs/bench
 
 clean:

@@ -63,6 +63,21 @@ def test_make_keeps_a_working_venv_of_the_same_python(tmp_path):
     assert "stale" not in res.stdout and (folder / ".venv" / "bin" / "python").exists()
 
 
+@pytest.mark.parametrize("target", ["demo", "bench"])
+def test_make_creates_the_parent_of_every_out_folder_it_names(tmp_path, target):
+    # `chase sim/bench --out` refuses a missing parent (issue 13); the Makefile must create it.
+    folder = _project(tmp_path, "symlink")
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MAKELEVEL", "MFLAGS", "MAKEOVERRIDES")}
+    res = subprocess.run(["make", "-n", target, f"PY={sys.executable}"], cwd=folder, capture_output=True, text=True,
+                         timeout=60, env=env)
+    lines = res.stdout.splitlines()
+    runs = [i for i, ln in enumerate(lines) if "--out " in ln]
+    assert runs, res.stdout + res.stderr
+    for i in runs:
+        parent = os.path.dirname(lines[i].split("--out ", 1)[1].split()[0])
+        assert any(ln.strip() == f"mkdir -p {parent}" for ln in lines[:i]), res.stdout
+
+
 def test_pyproject_license_is_an_spdx_string_with_the_setuptools_that_reads_it():
     data = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert data["project"]["license"] == "MIT"
