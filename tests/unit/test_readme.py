@@ -10,7 +10,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_make_demo_flies_the_readme_circle_row_over_mavlink():
     makefile = (ROOT / "Makefile").read_text()
-    demo = re.search(r"^demo:.*\n\t(.*)$", makefile, re.M).group(1)
+    recipe = re.search(r"^demo:.*\n((?:\t.*\n)+)", makefile, re.M).group(1)
+    (demo,) = [line for line in recipe.splitlines() if "chase " in line]
     assert "chase sim --scenario circle" in demo and "--transport" not in demo  # the default: mavlink
 
 
