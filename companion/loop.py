@@ -202,9 +202,8 @@ def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: fl
     car, _ = track.planner_input(t_s)
     x0 = vehicle.estimate(t_s).x
     planner.update_car(car)
-    if track.approach is not None:  # the target is the re-acquisition's bounded approach point
-        return planner.plan(t_s, np.array(x0), approach=False), x0
-    return planner.plan(t_s, np.array(x0)), x0
+    # While the target is the re-acquisition's bounded approach point, no second approach on top.
+    return planner.plan(t_s, np.array(x0), approach=track.approach is None), x0
 
 
 class ChaseLoop:
@@ -431,9 +430,7 @@ class ChaseLoop:
     def _drop_plan(self) -> None:
         """No plan streams, and the next one starts from the measured state (`Planner.restart`)."""
         self.plan = None
-        restart = getattr(self.planner, "restart", None)  # a planner injected by a test may lack it
-        if restart is not None:
-            restart()
+        self.planner.restart()
 
     def _latch_safe_hold(self, now: float) -> None:
         """``safe_hold``'s point: the gate's last good setpoint, clamped into the fence."""

@@ -127,12 +127,15 @@ class SlowPlanner:
     def update_car(self, car):
         self.planner.update_car(car)
 
-    def plan(self, t, x):
+    def restart(self):
+        self.planner.restart()
+
+    def plan(self, t, x, approach=True):
         self.calls += 1
         if self.calls % self.every == 0:
             self.clock.sleep(self.slow_s)
             self.slow += 1
-        return self.planner.plan(t, x)
+        return self.planner.plan(t, x, approach)
 
 
 def test_a_slow_solve_is_counted_late_and_the_stream_goes_on_without_a_burst():
@@ -460,9 +463,12 @@ class MadPlanner:
     def update_car(self, car):
         self.planner.update_car(car)
 
-    def plan(self, t, x):
+    def restart(self):
+        self.planner.restart()
+
+    def plan(self, t, x, approach=True):
         self.calls += 1
-        result = self.planner.plan(t, x)
+        result = self.planner.plan(t, x, approach)
         if self.calls < self.after:
             return result
         states = np.array(result.states)
