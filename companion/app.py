@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from companion import mission as ms
+from companion.autopilot_limits import AutopilotLimits, read_autopilot_limits
 from companion.config import ChaseConfig
 from companion.errors import ChaseError
 from companion.loop import ChaseLoop, Truth, heard
@@ -50,6 +51,7 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
+from planner.planner import Planner
 
 _log = logging.getLogger("companion")
 
@@ -181,6 +183,7 @@ class App:
         self.chase_started_s = math.nan
         self._takeoff_spell_s = math.nan  # mission.entered_s of the ARMED spell a take-off was commanded in
         self.control = None  # an object with poll(app), e.g. companion.control.ControlServer
+        self.autopilot_limits: AutopilotLimits | None = None  # read at connect (companion.autopilot_limits)
 
     @classmethod
     def open(cls, cfg: ChaseConfig, clock, runlog: RunLog | None = None, notifier: Notifier | None = None,
@@ -237,6 +240,10 @@ class App:
                     missing = str(exc).rpartition(" s: ")[2]  # "no autopilot heartbeat", ...
                     raise NotReady(f"vehicle not ready after {timeout_s:g} s: {missing}") from None
         self.loop.sync()
+        # The planner's limits: min(planner.autopilot, the autopilot's parameters) (issue 9).
+        self.autopilot_limits = read_autopilot_limits(self.autopilot, self.cfg.planner.autopilot, self.loop.telemetry.flavour)
+        if self.autopilot_limits.limits != self.cfg.planner.autopilot:
+            self.loop.planner = Planner(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits))
         self.ready = True
         tel = self.loop.telemetry
         self.notifier.ready(status=f"{self.mission.state.value}: {tel.flavour.value if tel.flavour else '?'} "
@@ -589,6 +596,7 @@ class App:
             **log_status(self.runlog),
             "failsafe_cause": self.mission.failsafe_cause,
             **self._convergence_status(now),
+            "autopilot_limits": self.autopilot_limits.as_dict() if self.autopilot_limits is not None else None,
             **self.loop.safety_status(),
         }
 

@@ -30,6 +30,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from companion.autopilot_limits import format_limits
 from companion.control import TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
 from companion.control_paths import link_lock_name, lock_folders, lock_held, udp_port_in_use
 from companion.errors import ChaseError, UsageError
@@ -388,6 +389,8 @@ def format_status(status: Mapping[str, Any]) -> str:
 
     if status.get("converging") is not None:  # the planner's convergence watch (planner.convergence)
         rows.append(("converging", "yes" if status["converging"] else f"no: {status.get('converging_reason')}"))
+    if isinstance(status.get("autopilot_limits"), Mapping):  # companion.autopilot_limits (issue 9)
+        rows.append(("limits", format_limits(status["autopilot_limits"])))
     if status.get("failsafe_cause"):
         rows.append(("failsafe", status["failsafe_cause"]))
     if status.get("gate_rejections"):  # the setpoint gate (companion.setpoint_gate)

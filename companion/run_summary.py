@@ -97,6 +97,7 @@ def app_providers(app: Any) -> dict[str, Provider]:
     if car_conn is not None and car_conn is not conn:
         providers["target_link"] = lambda: connection_stats(car_conn)
     # The setpoint gate's and the filters' rejections, and what ended a flight in failsafe (issue 8).
+    providers["autopilot_limits"] = lambda: app.autopilot_limits.as_dict() if app.autopilot_limits is not None else None
     providers["safety"] = lambda: {**loop.safety_status(), "failsafe_cause": app.mission.failsafe_cause}
     return providers
 

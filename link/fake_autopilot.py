@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from link.frames import paper_tilt_from_attitude
+from link.params import ParamReadResult
 from link.ports import (
     Clock,
     CommandDenied,
@@ -61,6 +62,15 @@ class FakeAutopilot:
         self.commands: list[tuple[float, str]] = []
         self.setpoints: list[tuple[float, dict]] = []
         self.battery_remaining_pct = 100.0
+        self.params: dict[str, float] = {}  # what read_params answers (decoded values); none by default
+        self.param_reads: list[tuple[str, ...]] = []  # the names of each read_params call
+
+    def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
+        """The values of ``params`` among ``names``; the others are missing (no time passes)."""
+        names = tuple(names)
+        self.param_reads.append(names)
+        return ParamReadResult(values={n: float(self.params[n]) for n in names if n in self.params},
+                               missing=tuple(n for n in names if n not in self.params), requests=len(names))
 
     # -- scripting
     def deny(self, command: str, error: Exception | None = None) -> None:

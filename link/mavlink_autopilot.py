@@ -29,6 +29,7 @@ from link.connection import MavlinkConnection
 from link.frames import enu_to_ned, paper_tilt_from_attitude, yaw_enu_to_ned
 from link.geodetic import GeodeticOrigin, GeodeticError, origin_from_home
 from link.modes import MODE_TABLES, ModeTable
+from link.params import ParamReader, ParamReadResult, ParamValue
 from link.ports import (
     Clock,
     CommandDenied,
@@ -161,6 +162,7 @@ class MavlinkAutopilot:
         self._keepalive: np.ndarray | None = None
         self._next_keepalive_s = -math.inf
         self.status_texts: deque[M.StatusText] = deque(maxlen=50)
+        self._param_reader: ParamReader | None = None
 
     # ------------------------------------------------------------------ handler side
     def wants(self, sysid: int, compid: int, msg_type: str) -> bool:
@@ -200,6 +202,9 @@ class MavlinkAutopilot:
             reply = self.timesync.handle(d.tc1_ns, d.ts1_ns, t)
             if reply is not None:
                 self.conn.send("TIMESYNC", *reply)
+        elif isinstance(d, ParamValue):
+            if self._param_reader is not None:
+                self._param_reader.handle(d)
         elif isinstance(d, M.StatusText):
             self.status_texts.append(d)
             _log.info("autopilot: %s", d.text)
@@ -506,6 +511,23 @@ class MavlinkAutopilot:
         t_ms = int(self.clock.now() * 1000.0) & 0xFFFFFFFF
         self.conn.send("SET_POSITION_TARGET_LOCAL_NED", t_ms, sysid, compid, MAV_FRAME_LOCAL_NED, mask,
                        *map(float, p_ned), *map(float, v_ned), *map(float, a_ned), float(yaw_ned), float(yaw_rate_ned))
+
+    def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
+        """Read parameters by name (PARAM_REQUEST_READ, re-sent every 0.5 s, at most
+        ``timeout_s``); `link.params`. PX4 packs integers bytewise, ArduPilot C-casts them."""
+        self._require_autopilot()
+        reader = ParamReader(names, bytewise=self.flavour is Flavour.PX4, timeout_s=timeout_s)
+        self._param_reader = reader
+        sysid, compid = self.ap_id
+        try:
+            reader.start(self.clock.now())
+            while not reader.finished(self.clock.now()):
+                for name in reader.due(self.clock.now()):
+                    self.conn.send("PARAM_REQUEST_READ", sysid, compid, name.encode("ascii"), -1)
+                self._sleep_poll()
+        finally:
+            self._param_reader = None
+        return reader.finish()
 
     def telemetry(self) -> Telemetry:
         now = self.clock.now()

@@ -37,12 +37,14 @@ from mavsdk.asyncio.plugins.offboard import (
     PositionNedYaw,
     VelocityNedYaw,
 )
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, TelemetryError
 
 from link.config import LinkConfig
 from link.connection import parse_connection_string
 from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu
 from link.mavlink_autopilot import FAILSAFE_TEXT_WINDOW_S, OFFBOARD_QUIET_S  # the same takeover rule
+from link.params import ParamReadResult, check_param_id
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
 from link.ports import (
     Clock,
@@ -141,6 +143,7 @@ class MavsdkAutopilot:
         self._mavsdk = None
         self._system = None
         self._action = self._offboard = self._telemetry = None
+        self._param = None
         self._tasks: list = []
         self._latest: dict = {}
         self.in_control = False
@@ -196,6 +199,7 @@ class MavsdkAutopilot:
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
         self._telemetry = TelemetryAsync(system)
+        self._param = ParamAsync(system)
         t = self._telemetry
         for name, gen in (("pv", t.subscribe_position_velocity_ned()), ("att", t.subscribe_attitude_euler()),
                           ("rates", t.subscribe_attitude_angular_velocity_body()), ("armed", t.subscribe_armed()),
@@ -432,6 +436,33 @@ class MavsdkAutopilot:
     @property
     def armed(self) -> bool:
         return bool(self._value("armed"))
+
+    async def _read_params(self, names: tuple[str, ...], out: ParamReadResult) -> None:
+        for name in names:
+            out.requests += 1
+            try:
+                out.values[name] = float(await self._param.get_param_float(name))
+                continue
+            except ParamError as exc:
+                if exc.result not in (ParamResult.WRONG_TYPE, ParamResult.TYPE_MISMATCH):
+                    continue  # not found, timeout, ...: missing
+            try:
+                out.values[name] = float(await self._param.get_param_int(name))
+            except ParamError:
+                continue
+
+    def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
+        """Read parameters through MAVSDK's param plugin (float, else int), at most ``timeout_s``
+        for all of them; the names not read are ``missing``."""
+        self._require()
+        names = tuple(check_param_id(n) for n in names)
+        out = ParamReadResult()
+        try:
+            self._call(self._read_params(names, out), timeout_s, "read parameters")
+        except CommandTimeout:
+            _log.info("MAVSDK parameter read: %d of %d answered within %g s", len(out.values), len(names), timeout_s)
+        out.missing = tuple(n for n in names if n not in out.values)
+        return out
 
     def telemetry(self) -> Telemetry:
         kw = {}

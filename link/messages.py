@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from link.frames import ned_to_enu, rotation_ned_from_body, wrap_angle, yaw_ned_to_enu
+from link.params import param_value_from_message
 
 _log = logging.getLogger("link")
 
@@ -366,6 +367,7 @@ _DECODERS = {
     "GPS_GLOBAL_ORIGIN": _gps_global_origin,
     "TIMESYNC": _timesync,
     "STATUSTEXT": _statustext,
+    "PARAM_VALUE": param_value_from_message,  # link.params (issue 9)
 }
 
 # The message types the companion reads (and validates), by MAVLink name.

@@ -23,6 +23,7 @@ import numpy as np
 from sitl_mock import codec
 from sitl_mock.codec import Incoming, Outgoing
 from sitl_mock.modes import Behaviour, Flavour, ModeError, ModeSpec
+from sitl_mock.param_server import ParamServer, controller_limits
 from sitl_mock.params import ARDUCOPTER_GUIDED
 
 _log = logging.getLogger("sitl_mock")
@@ -48,6 +49,7 @@ PX4_PARAMS = {
     "MPC_XY_VEL_MAX": 12.0,  # m/s
     "MPC_ACC_HOR": 3.0,  # m/s^2 (stock; shapes Auto/Manual, not offboard)
     "MPC_JERK_MAX": 8.0,  # m/s^3
+    "MPC_JERK_AUTO": 4.0,  # m/s^3 (Auto modes' trajectory generator)
     "MPC_TILTMAX_AIR": 45.0,  # deg
     "MPC_Z_VEL_MAX_UP": 3.0,  # m/s
     "MPC_Z_VEL_MAX_DN": 1.5,  # m/s
@@ -163,8 +165,13 @@ class Autopilot:
         self.sysid = int(sysid)
         self.compid = int(compid)
         self.ready_after_s = float(ready_after_s)
-        self.params: dict[str, float] = dict(PX4_PARAMS if flavour.name == "px4" else ARDUPILOT_PARAMS)
         self._is_px4 = flavour.name == "px4"
+        # Served over MAVLink (sitl_mock.param_server); the controller flies the limits among them.
+        self.param_server = ParamServer.stock(flavour.name, PX4_PARAMS if self._is_px4 else ARDUPILOT_PARAMS,
+                                              getattr(vehicle, "params", None), on_change=self._param_changed)
+        self.params: dict[str, float] = self.param_server.values
+        if getattr(vehicle, "set_limits", None) is not None:
+            vehicle.set_limits(**controller_limits(flavour.name, self.params))
         self.mode: ModeSpec = flavour.spec(flavour.hold_mode if not landed else flavour.initial_mode)
         self.armed = False
         self.landed = bool(landed)
@@ -431,42 +438,18 @@ class Autopilot:
         self._sp_has_vel_or_acc = bool(np.isfinite(vel).any() or np.isfinite(acc).any())
         self._guided_stopped = False
 
-    # ------------------------------------------------------------------ params, timesync
-    def _param_value(self, name: str) -> Outgoing:
-        names = sorted(self.params)
-        return Outgoing("PARAM_VALUE", {"param_id": name, "param_value": float(self.params[name]),
-                                        "param_type": codec.MAV_PARAM_TYPE_REAL32,
-                                        "param_count": len(names), "param_index": names.index(name)})
-
-    def _on_param_list(self, msg: Incoming) -> list[Outgoing]:
+    # ------------------------------------------------------------------ params (sitl_mock.param_server), timesync
+    def _on_param(self, msg: Incoming) -> list[Outgoing]:
         if not self._for_me(msg["target_system"]):
             return []
-        return [self._param_value(n) for n in sorted(self.params)]
+        return self.param_server.on_message(msg)
 
-    def _on_param_read(self, msg: Incoming) -> list[Outgoing]:
-        if not self._for_me(msg["target_system"]):
-            return []
-        name = str(msg["param_id"]).rstrip("\x00")
-        idx = int(msg["param_index"])
-        names = sorted(self.params)
-        if idx >= 0:
-            if idx >= len(names):
-                return []
-            name = names[idx]
-        return [self._param_value(name)] if name in self.params else []
-
-    def _on_param_set(self, msg: Incoming) -> list[Outgoing]:
-        if not self._for_me(msg["target_system"]):
-            return []
-        name = str(msg["param_id"]).rstrip("\x00")
-        value = float(msg["param_value"])
-        if name not in self.params or not math.isfinite(value):
-            return []
-        if name.endswith("_T") or name in ("GUID_TIMEOUT", "DISARM_DELAY"):
-            if value < 0.0:
-                return [self._param_value(name)]  # out of range: unchanged, echo the old value
-        self.params[name] = value
-        return [self._param_value(name)]
+    def _param_changed(self, name: str, value: float) -> None:
+        """A limit parameter changed: the vehicle's controller flies with it from now on."""
+        limits = controller_limits(self.flavour.name, {name: value})
+        set_limits = getattr(self.vehicle, "set_limits", None)
+        if limits and set_limits is not None:
+            set_limits(**limits)
 
     def _on_timesync(self, msg: Incoming) -> list[Outgoing]:
         if int(msg["tc1"]) != 0:
@@ -742,8 +725,8 @@ _HANDLERS: dict[str, Callable[[Autopilot, Incoming], list[Outgoing]]] = {
     "SET_MODE": Autopilot._on_set_mode,
     "SET_POSITION_TARGET_LOCAL_NED": Autopilot._on_local_setpoint,
     "SET_POSITION_TARGET_GLOBAL_INT": Autopilot._on_global_setpoint,
-    "PARAM_REQUEST_LIST": Autopilot._on_param_list,
-    "PARAM_REQUEST_READ": Autopilot._on_param_read,
-    "PARAM_SET": Autopilot._on_param_set,
+    "PARAM_REQUEST_LIST": Autopilot._on_param,
+    "PARAM_REQUEST_READ": Autopilot._on_param,
+    "PARAM_SET": Autopilot._on_param,
     "TIMESYNC": Autopilot._on_timesync,
 }

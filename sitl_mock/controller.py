@@ -224,6 +224,18 @@ class CascadedController:
             gd.set_velocity(0.0, 0.0, 0.0, 0.0)
         self._axis_held[0] = self._axis_held[1] = not any(has)
 
+    def set_limits(self, speed_xy_m_s: float | None = None, tilt_rad: float | None = None,
+                   accel_xy_m_s2: float | None = None, jerk_xy_m_s3: float | None = None) -> None:
+        """The autopilot's horizontal limits changed (a PARAM_SET, `sitl_mock.param_server`):
+        speed and tilt for every controller, acceleration and jerk for GUIDED's shaper (None keeps one)."""
+        if speed_xy_m_s is not None:
+            self._vmax_xy = float(speed_xy_m_s)
+        if tilt_rad is not None:
+            self._tan_tilt = math.tan(float(tilt_rad))
+            self._brake_xy = 0.5 * GRAVITY_M_S2 * self._tan_tilt
+        if self._guided is not None:
+            self._guided.set_limits(speed_xy_m_s, accel_xy_m_s2, jerk_xy_m_s3, tilt_rad)
+
     def reset(self, body: QuadrotorBody) -> None:
         """Forget integrators and hold the current position and yaw (no braking phase)."""
         if self._guided is not None:

@@ -32,6 +32,7 @@ All state lives in plain floats; time is the ``dt`` argument.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 
@@ -106,6 +107,21 @@ class GuidedXY:
         self._lean_acc_max = GRAVITY_M_S2 * math.tan(params.angle_max_rad)
         self.mode = "pos"  # "pos" (position [+velocity, acceleration]) or "vel" (velocity [+acceleration])
         self.reset(0.0, 0.0, 0.0, 0.0)
+
+    def set_limits(self, speed_m_s: float | None = None, accel_m_s2: float | None = None,
+                   jerk_m_s3: float | None = None, angle_max_rad: float | None = None) -> None:
+        """New WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY / ANGLE_MAX (SI; None keeps one): a
+        PARAM_SET takes effect at once, as in ArduCopter (`sitl_mock.param_server`)."""
+        p = self.params
+        p = dataclasses.replace(
+            p, wpnav_speed_m_s=p.wpnav_speed_m_s if speed_m_s is None else float(speed_m_s),
+            wpnav_accel_m_s2=p.wpnav_accel_m_s2 if accel_m_s2 is None else float(accel_m_s2),
+            jerk_xy_m_s3=p.jerk_xy_m_s3 if jerk_m_s3 is None else float(jerk_m_s3),
+            angle_max_rad=p.angle_max_rad if angle_max_rad is None else float(angle_max_rad))
+        self.params = p
+        self._kpv = 0.5 * p.jerk_xy_m_s3 / p.wpnav_accel_m_s2
+        self._kpa = p.jerk_xy_m_s3 / p.wpnav_accel_m_s2
+        self._lean_acc_max = GRAVITY_M_S2 * math.tan(p.angle_max_rad)
 
     # ------------------------------------------------------------------ targets
     def reset(self, pn: float, pe: float, vn: float, ve: float) -> None:

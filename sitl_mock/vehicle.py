@@ -196,6 +196,11 @@ class VehicleSim:
         self._t = float(t_s)
         self._ctrl.reset(self._body)
 
+    def set_limits(self, **limits: float) -> None:
+        """The autopilot's horizontal limits (SI: ``speed_xy_m_s``, ``tilt_rad``, ``accel_xy_m_s2``,
+        ``jerk_xy_m_s3``) for its controller (`sitl_mock.controller.CascadedController.set_limits`)."""
+        self._ctrl.set_limits(**limits)
+
     def arm(self) -> None:
         """Arm the motors and fly the current setpoint (after a reset: hold; on the ground: idle)."""
         if not self._armed:
