@@ -35,6 +35,9 @@ from planner.config import AutopilotLimitsConfig
 
 _log = logging.getLogger("companion")
 
+# A parameter this close to the config (relative) is the config's value: 45 deg is 0.785398 rad,
+# the config says 0.7854; no planner is rebuilt for a rounding.
+SAME_REL = 1e-4
 PARAM_READ_TIMEOUT_S = 3.0  # the whole read, all names together (each re-sent every 0.5 s)
 
 
@@ -174,11 +177,11 @@ def resolve_limits(config: AutopilotLimitsConfig, flavour: Flavour | None, value
         if not lp.applies:
             notes.append(f"{name} not applied: {flavour.value} offboard does not shape setpoints with it")
             in_force, source = cfg_value, "config"
+        elif si < cfg_value * (1.0 - SAME_REL):
+            in_force, source = si, "autopilot"
         else:
-            in_force = min(cfg_value, si)
-            source = "autopilot" if si < cfg_value else "config"
-            if si >= cfg_value:
-                notes.append("config is at or below the autopilot's")
+            in_force, source = cfg_value, "config"
+            notes.append("config is at or below the autopilot's")
         note = "; ".join(notes)
         detail.append(LimitInForce(lp.limit, cfg_value, si, in_force, source, name, raw, note))
         out[lp.limit] = in_force

@@ -122,7 +122,9 @@ def run(args: argparse.Namespace) -> int:
         if unknown:
             raise UsageError(f"--param {unknown[0]}: not a parameter of the {flavour} mock "
                              f"(known: {', '.join(sorted(known))})")
-        known.update(params)
+        for name, value in params.items():  # through the param server: the controller flies them (issue 9)
+            if not world.autopilot.param_server.set(name, value):
+                raise UsageError(f"--param {name}={value:g}: out of the parameter's range")
 
     stop = {"flag": False, "signal": None}
 
