@@ -51,7 +51,7 @@ from link.ports import Autopilot, LandedState, LinkError, TargetObservation, Tar
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.planner import Planner
 from planner.setpoint import PlanSample, sample_plan, yaw_toward
-from planner.types import PlanResult, PlanStatus
+from planner.types import IX, IY, IZ, N_STATES, PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
 
@@ -505,9 +505,25 @@ class ChaseLoop:
                 self._latch_safe_hold(now)
             self.plan = None
             return
+        if self._vehicle_stale:
+            self._resume_from_hold(now)
         self._vehicle_stale = False
         self.plan, _ = plan_step(self.planner, self.car, self.vehicle, now)
         self._c["plans"] += 1
+
+    def _resume_from_hold(self, now: float) -> None:
+        """After a stale-estimate hold the plan (and a running approach) starts at the held setpoint,
+        at rest: the old plan moved on along its horizon and the approach point by its velocity
+        times the hold, and resuming from either stepped the setpoint by up to ~1 m (the 1 h soak's
+        audit violation, docs/RELIABILITY.md; tests/unit/test_resume_after_stale_hold.py)."""
+        p = self.hold_point_m
+        if p is None or not np.all(np.isfinite(p)):
+            return
+        x = np.zeros(N_STATES)
+        x[[IX, IY, IZ]] = p
+        self.planner.previous = self.planner.hold(now, x)  # the next solve starts from it (x0_source plan)
+        if self.car.approach is not None:
+            self.car.start_approach(now, p)
 
     def latency_s(self) -> float:
         """The link's one-way latency the setpoints make up for (0 when not compensating), s."""
