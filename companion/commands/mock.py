@@ -81,6 +81,19 @@ def _parse_params(items: list[str]) -> dict[str, float]:
     return out
 
 
+def car_overrides(scenario) -> list[str]:
+    """``--set`` options that tell ``chase run`` the scenario's car as ``chase sim`` tells it
+    (`companion.sim.scenario_filter_config`, `scenario_planner_config`): sensor noise, top speed."""
+    from companion.config import ChaseConfig
+    from companion.sim import scenario_filter_config, scenario_planner_config
+
+    cfg = ChaseConfig()
+    car = scenario_filter_config(cfg.estimation.car, scenario)
+    v_max = scenario_planner_config(cfg.planner, scenario).bounds.v_max_m_s
+    return [f"--set estimation.car.pos_sigma_m={car.pos_sigma_m:g}", f"--set estimation.car.vel_sigma_m_s={car.vel_sigma_m_s:g}",
+            f"--set estimation.car.heading_sigma_rad={car.heading_sigma_rad:g}", f"--set planner.bounds.v_max_m_s={v_max:g}"]
+
+
 def _parse_home(text: str | None):
     from sitl_mock.world import DEFAULT_HOME
 
@@ -137,6 +150,10 @@ def run(args: argparse.Namespace) -> int:
     what = "car" if args.car_only else f"{flavour} vehicle on {vehicle}, car"
     print(f"chase mock: up: {what} sysid {world.car_sysid} on {car or vehicle}, scenario {scenario.name}, "
           f"faults {args.faults}", flush=True)
+    if not args.car_only:
+        # What chase sim tells its companion and chase run cannot know (issue 9: a real-time chase
+        # of the random car without it measured p95 0.148 m, 0.079 m with it; docs/RESULTS.md).
+        print(f"chase mock: the car's sensor, for the companion: {' '.join(car_overrides(scenario))}", flush=True)
     bar = Progress(args.duration or 0.0, "mock", enabled=args.duration is not None and not args.quiet)
 
     def _should_stop() -> bool:
