@@ -75,6 +75,8 @@ LIMIT_PARAMS: dict[Flavour, tuple[LimitParam, ...]] = {
 
 def param_names(flavour: Flavour | None) -> tuple[str, ...]:
     """Every parameter name to read for ``flavour`` (empty when unknown)."""
+    if flavour is None:
+        return ()
     return tuple(n for lp in LIMIT_PARAMS.get(flavour, ()) for n in lp.names)
 
 

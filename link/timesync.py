@@ -5,7 +5,10 @@ time in ns; the answer echoes ``ts1`` and fills ``tc1`` with the responder's tim
 send time ``t0``, the responder's ``tc1`` and our receive time ``t1``, the round trip is
 ``t1 - t0`` and the offset (peer minus ours) ``tc1 - (t0 + t1)/2`` under a symmetric link.
 The offset estimate uses the lowest-RTT sample of a recent window (the least queued one);
-latency is half the median RTT.
+latency is half the median RTT. A sample whose offset differs from the window's by more than
+`CLOCK_JUMP_S` (plus its own round trip) means the peer's clock jumped (an autopilot reboot
+restarts ``time_boot``): the window is cleared and starts again from that sample, instead of
+mapping the new clock with the old offset for a whole window (``resets`` counts them).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 NS_PER_S = 1_000_000_000
+CLOCK_JUMP_S = 0.1  # far beyond any drift between two TIMESYNC answers, far below a reboot
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,7 @@ class TimeSync:
         self._pending: dict[int, float] = {}
         self.max_rtt_s = max_rtt_s
         self.rejected = 0
+        self.resets = 0
 
     @staticmethod
     def _ns(t_s: float) -> int:
@@ -70,6 +75,9 @@ class TimeSync:
             self.rejected += 1
             return None
         offset = tc1_ns / NS_PER_S - 0.5 * (t0 + now_s)
+        if self._samples and abs(offset - self.offset_s) > CLOCK_JUMP_S + rtt:
+            self._samples.clear()  # the peer's clock jumped (a reboot): the old samples describe another clock
+            self.resets += 1
         self._samples.append(TimesyncSample(now_s, rtt, offset))
         return None
 

@@ -55,3 +55,19 @@ def test_mavsdk_adapter_flies_the_mock_px4(start_mock):
     finally:
         ap.close()
         assert mock.proc.poll() is None, mock.stderr_text()
+
+
+def test_mavsdk_adapter_reads_the_mocks_parameters(start_mock):
+    # `chase mock --param` sets what the param server serves; MAVSDK's param plugin reads it (issue 9).
+    port = free_udp_port()
+    mock = start_mock(port, "--duration", "60", "--param", "MPC_XY_VEL_MAX=5")
+    clock = RealClock()
+    ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1), clock)
+    try:
+        ap.wait_ready(timeout_s=20.0)
+        res = ap.read_params(["MPC_XY_VEL_MAX", "MPC_TILTMAX_AIR", "NO_SUCH_PARAM"], timeout_s=15.0)
+        assert res.values["MPC_XY_VEL_MAX"] == 5.0 and res.values["MPC_TILTMAX_AIR"] == 45.0
+        assert res.missing == ("NO_SUCH_PARAM",)
+    finally:
+        ap.close()
+        assert mock.proc.poll() is None, mock.stderr_text()

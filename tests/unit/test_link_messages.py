@@ -113,3 +113,23 @@ def test_timesync_answers_peer_requests_and_ignores_foreign_answers():
     ts = TimeSync()
     assert ts.handle(0, 777, 2.0) == (2_000_000_001, 777)
     assert ts.handle(5_000, 999, 2.0) is None and ts.rejected == 1 and math.isnan(ts.offset_s)
+
+
+def test_timesync_starts_over_when_the_peers_clock_jumps_as_at_a_reboot():
+    ts = TimeSync()
+
+    def exchange(t0, peer_clock_s, rtt=0.02):
+        _, ts1 = ts.make_request(t0)
+        ts.handle(int((peer_clock_s + 0.5 * rtt) * 1e9), ts1, t0 + rtt)
+
+    for i in range(5):  # the autopilot booted 100 s before our clock's zero; fast answers
+        exchange(10.0 + i, 110.0 + i, rtt=0.005)
+    assert ts.offset_s == pytest.approx(100.0, abs=0.003)
+    # It reboots at our t = 20 s: its clock restarts at 0. Slower answers than the old ones.
+    for i in range(3):
+        exchange(21.0 + i, 1.0 + i, rtt=0.02)
+    assert ts.resets == 1
+    assert ts.offset_s == pytest.approx(-20.0, abs=0.011)  # the new clock, not the old window's best sample
+    # Ordinary jitter never resets it.
+    exchange(25.0, 5.0 + 0.004, rtt=0.03)
+    assert ts.resets == 1
