@@ -168,7 +168,8 @@ class Autopilot:
         self._is_px4 = flavour.name == "px4"
         # Served over MAVLink (sitl_mock.param_server); the controller flies the limits among them.
         self.param_server = ParamServer.stock(flavour.name, PX4_PARAMS if self._is_px4 else ARDUPILOT_PARAMS,
-                                              getattr(vehicle, "params", None), on_change=self._param_changed)
+                                              getattr(vehicle, "params", None), on_change=self._param_changed,
+                                              tuning=getattr(vehicle, "tuning", "stock"))
         self.params: dict[str, float] = self.param_server.values
         if getattr(vehicle, "set_limits", None) is not None:
             vehicle.set_limits(**controller_limits(flavour.name, self.params))

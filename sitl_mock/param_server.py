@@ -109,13 +109,26 @@ class ParamServer:
 
     @classmethod
     def stock(cls, flavour: str, table: Mapping[str, float], quad=None,
-              on_change: Callable[[str, float], None] | None = None) -> "ParamServer":
-        """The flavour's stock ``table`` (copied). PX4's MPC_XY_VEL_MAX / MPC_TILTMAX_AIR come from
-        the airframe (``quad``: `sitl_mock.params.QuadParams`), as a PX4 airframe file sets them."""
+              on_change: Callable[[str, float], None] | None = None, tuning: str = "stock") -> "ParamServer":
+        """The flavour's stock ``table`` (copied), with what the vehicle really flies where it differs.
+
+        PX4's MPC_XY_VEL_MAX / MPC_TILTMAX_AIR come from the airframe (``quad``:
+        `sitl_mock.params.QuadParams`), as a PX4 airframe file sets them. ArduPilot at ``stiff``
+        tuning is not GUIDED's shaper but the stiff cascade: it serves that cascade's limits
+        (the airframe's speed and tilt, the acceleration its tilt allows, the jerk its body-rate
+        limit allows), not ArduCopter's stock ones, which it would not fly.
+        """
         values = dict(table)
-        if flavour == "px4" and quad is not None and hasattr(quad, "max_vel_xy_m_s"):
-            values["MPC_XY_VEL_MAX"] = float(quad.max_vel_xy_m_s)
-            values["MPC_TILTMAX_AIR"] = round(math.degrees(quad.max_tilt_rad), 6)
+        if quad is not None and hasattr(quad, "max_vel_xy_m_s"):
+            if flavour == "px4":
+                values["MPC_XY_VEL_MAX"] = float(quad.max_vel_xy_m_s)
+                values["MPC_TILTMAX_AIR"] = round(math.degrees(quad.max_tilt_rad), 6)
+            elif tuning != "stock":
+                g = 9.80665
+                values["WPNAV_SPEED"] = round(100.0 * quad.max_vel_xy_m_s, 3)
+                values["ANGLE_MAX"] = float(round(100.0 * math.degrees(quad.max_tilt_rad)))
+                values["WPNAV_ACCEL"] = round(100.0 * g * math.tan(quad.max_tilt_rad), 3)
+                values["PSC_JERK_XY"] = round(g * quad.max_rate_rp_rad_s, 3)
         types = {"ANGLE_MAX": MAV_PARAM_TYPE_INT16} if flavour == "ardupilot" else {}
         return cls(flavour, values, types, on_change)
 

@@ -102,3 +102,14 @@ def test_the_controller_flies_the_speed_limit_it_serves(flavour, name, value):
     ap.handle(msg("PARAM_SET", param_id=name, param_value=value, param_type=9), 0.0)
     top = _top_speed(vehicle)
     assert 4.5 < top < 5.5, top  # 5 m/s, within the velocity loop's overshoot (PX4: ~6 %)
+
+
+def test_ardupilot_at_stiff_tuning_serves_the_cascades_limits_not_guideds():
+    ap, _ = _autopilot(ARDUPILOT, tuning="stiff")
+    quad = QUAD_PRESETS["px4"]
+    assert ap.params["WPNAV_SPEED"] == pytest.approx(100.0 * quad.max_vel_xy_m_s)
+    assert ap.params["ANGLE_MAX"] == pytest.approx(100.0 * math.degrees(quad.max_tilt_rad))
+    assert ap.params["WPNAV_ACCEL"] > 500.0 and ap.params["PSC_JERK_XY"] > 20.0  # no shaper: beyond GUIDED's stock
+    stock, _ = _autopilot(ARDUPILOT, tuning="stock")
+    assert (stock.params["WPNAV_SPEED"], stock.params["WPNAV_ACCEL"], stock.params["PSC_JERK_XY"],
+            stock.params["ANGLE_MAX"]) == (1000.0, 250.0, 5.0, 3000.0)
