@@ -252,6 +252,10 @@ class Autopilot(Protocol):
 
     def telemetry(self) -> Telemetry: ...
 
+    def read_params(self, names, timeout_s: float = 3.0):
+        """The autopilot's parameters by name, decoded (`link.params.ParamReadResult`: values,
+        missing, refused), waiting at most ``timeout_s`` for all of them (issue 9)."""
+
     def close(self) -> None: ...
 
 
