@@ -7,9 +7,10 @@ dataclasses themselves (each package owns its section: `planner.config.PlannerCo
 - ``from_dict(cls, data)`` builds a dataclass from plain data, field by field, recursively, and
   fails on the first unknown key or wrong type with the key's path
   (``planner.mpc.horizon: expected int, got 'twenty'``);
-- after construction every dataclass's optional ``validate()`` runs (plus
-  `companion.planner_checks` for the planner's sections, which define none), so range and enum
-  errors name the key path too;
+- after construction every section is checked one way (`check_section`, issue 10): the
+  interval its ``RANGES`` gives each number, its ``Literal`` choice fields, then its optional
+  ``validate()`` for relations between fields, so range and choice errors name the key path
+  too; code that builds or changes a config itself calls `check` (the CLI's ``--connect``);
 - ``load_config(path, overrides)`` reads the file, applies ``--set a.b.c=VALUE`` overrides
   *before* validation, and returns a `ChaseConfig`;
 - ``to_dict`` / ``dump_yaml`` write the config back (the run folder's ``config.yaml`` and
@@ -24,12 +25,13 @@ import argparse
 import dataclasses
 import difflib
 import enum
+import functools
 import math
 import re
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Literal, Union
+from typing import Any, Callable, ClassVar, Iterator, Literal, Union
 
 import yaml
 
@@ -37,12 +39,11 @@ from companion.errors import ConfigError
 from companion.mission import MissionConfig
 from estimation.config import EstimationConfig
 from link.config import LinkConfig
-from link.ports import LinkConfigError
-from companion.planner_checks import EXTERNAL_CHECKS
 from companion.setpoint_gate import SafetyConfig
 from planner.config import PlannerConfig
 
-SIGTERM_ACTIONS = ("land", "hold", "handback")
+SigtermAction = Literal["land", "hold", "handback"]
+SIGTERM_ACTIONS: tuple[str, ...] = typing.get_args(SigtermAction)
 
 
 @dataclass(frozen=True)
@@ -57,15 +58,12 @@ class LogConfig:
     max_run_mb: float = 1000.0
     keep_runs: int = 0  # at start, delete the oldest run folders beyond this many (0: keep all)
 
+    RANGES: ClassVar[dict[str, str]] = {"flush_interval_s": "(0, 1]", "max_run_mb": "[0.1, 1e6]",
+                                        "keep_runs": "[0, 100000]"}
+
     def validate(self) -> None:
         if not self.runs_dir:
             raise ValueError("runs_dir: must not be empty")
-        if not 0.0 < self.flush_interval_s <= 1.0:
-            raise ValueError(f"flush_interval_s: must be in (0, 1] s, got {self.flush_interval_s}")
-        if not 0.1 <= self.max_run_mb <= 1e6:
-            raise ValueError(f"max_run_mb: must be in [0.1, 1e6] MB, got {self.max_run_mb}")
-        if not 0 <= self.keep_runs <= 100_000:
-            raise ValueError(f"keep_runs: must be in [0, 100000] (0 keeps every run), got {self.keep_runs}")
 
     @property
     def max_run_bytes(self) -> int:
@@ -77,7 +75,7 @@ class ServiceConfig:
     """How `chase run` behaves under systemd (DESIGN.md §5 "systemd")."""
 
     watchdog: bool = True  # send WATCHDOG=1 each healthy cycle when systemd asks for it
-    on_sigterm: str = "land"  # land | hold | handback: what a stop request does in the air
+    on_sigterm: SigtermAction = "land"  # what a stop request does in the air
     # The operator commands' unix socket (companion.control); "" picks $RUNTIME_DIRECTORY
     # (systemd RuntimeDirectory=chase), else /run/chase when it is ours, else
     # $XDG_RUNTIME_DIR/chase, else /tmp/chase-<uid> (companion.control_paths). A fixed default
@@ -88,8 +86,6 @@ class ServiceConfig:
     user: str = "chase"
 
     def validate(self) -> None:
-        if self.on_sigterm not in SIGTERM_ACTIONS:
-            raise ValueError(f"on_sigterm: expected one of {', '.join(SIGTERM_ACTIONS)}, got {self.on_sigterm!r}")
         if "\0" in self.control_socket or len(self.control_socket.encode()) > 107:
             # sun_path holds 108 bytes including the terminating NUL (unix(7)).
             raise ValueError(f"control_socket: must be a path of at most 107 bytes, got {self.control_socket!r}")
@@ -130,8 +126,8 @@ class ChaseConfig:
 # The generic loader.
 
 
-# What a section's own checks (__post_init__ or validate()) raise for a bad value.
-_CONSTRUCTION_ERRORS: tuple[type[Exception], ...] = (TypeError, ValueError, LinkConfigError)
+# What a section's ``validate()`` raises for a bad value.
+_CONSTRUCTION_ERRORS: tuple[type[Exception], ...] = (ValueError,)
 
 
 class ConfigKeyError(ConfigError):
@@ -200,11 +196,8 @@ def from_dict(cls: type, data: Any, path: str = "") -> Any:
             kwargs[name] = _convert(hints[name], data[name], _join(path, name))
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigKeyError(_join(path, name), "missing required key")
-    try:
-        obj = cls(**kwargs)
-    except _CONSTRUCTION_ERRORS as exc:  # a section that checks itself in __post_init__
-        raise _field_error(cls, path, set(fields), str(exc)) from exc
-    _validate(obj, path, set(fields))
+    obj = cls(**kwargs)
+    check_section(obj, path)
     return obj
 
 
@@ -222,17 +215,64 @@ def _field_error(cls: type, path: str, names: set[str], message: str) -> ConfigK
     return ConfigKeyError(path, message)
 
 
-def _validate(obj: Any, path: str, names: set[str]) -> None:
-    checks = []
-    if callable(getattr(obj, "validate", None)):
-        checks.append(obj.validate)
-    if type(obj) in EXTERNAL_CHECKS:
-        checks.append(lambda: EXTERNAL_CHECKS[type(obj)](obj))
-    for check in checks:
+def check_section(obj: Any, path: str = "") -> None:
+    """The one validation of a config section (issue 10): ranges, choices, then ``validate()``.
+
+    Every config dataclass declares, on itself and importing nothing:
+
+    - ``RANGES: ClassVar[dict[str, str]]``: an interval per numeric field, ``"(0, 500]"``
+      (parenthesis: bound excluded); every ``int``/``float`` field has one (tested), so every
+      number has a physical range (issue 8);
+    - choice fields typed ``Literal[...]`` (the loader refuses anything else);
+    - optionally ``validate()``: the relations between fields, raising
+      ``ValueError("<field>: <what is wrong>")``.
+
+    The loader runs this on every section it builds; code that builds a config itself runs
+    `check` on the result. Raises `ConfigKeyError` naming the key path.
+    """
+    cls = type(obj)
+    names = {f.name for f in dataclasses.fields(obj)}
+    hints = typing.get_type_hints(cls)
+    for name, spec in getattr(cls, "RANGES", {}).items():
+        lo, hi, lo_open, hi_open = parse_interval(spec)
+        value = getattr(obj, name)
+        number = int if hints[name] is int else (int, float)
+        ok = (isinstance(value, number) and not isinstance(value, bool) and math.isfinite(value)
+              and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi))
+        if not ok:
+            raise ConfigKeyError(_join(path, name), f"must be in {spec}, got {value!r}")
+    for name in names:
+        if typing.get_origin(hints[name]) is Literal and getattr(obj, name) not in typing.get_args(hints[name]):
+            choices = ", ".join(map(str, typing.get_args(hints[name])))
+            raise ConfigKeyError(_join(path, name), f"expected one of {choices}, got {getattr(obj, name)!r}")
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
         try:
-            check()
+            validate()
         except _CONSTRUCTION_ERRORS as exc:
-            raise _field_error(type(obj), path, names, str(exc)) from exc
+            raise _field_error(cls, path, names, str(exc)) from exc
+
+
+def check(cfg: Any, path: str = "") -> Any:
+    """`check_section` on ``cfg`` and every section below it (children first); returns ``cfg``."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            check(value, _join(path, f.name))
+    check_section(cfg, path)
+    return cfg
+
+
+@functools.lru_cache(maxsize=None)
+def parse_interval(spec: str) -> tuple[float, float, bool, bool]:
+    """``"(0, 500]"`` -> (0.0, 500.0, low excluded, high excluded)."""
+    m = _INTERVAL.fullmatch(spec)
+    if m is None:
+        raise TypeError(f"bad range {spec!r}: expected e.g. '[0, 1]' or '(0, 500]'")
+    return float(m["lo"]), float(m["hi"]), m["open"] == "(", m["close"] == ")"
+
+
+_INTERVAL = re.compile(r"(?P<open>[\[(])\s*(?P<lo>[-+0-9.e]+)\s*,\s*(?P<hi>[-+0-9.e]+)\s*(?P<close>[\])])")
 
 
 def _describe(value: Any) -> str:
@@ -244,75 +284,108 @@ def _describe(value: Any) -> str:
 
 
 def _convert(tp: Any, value: Any, path: str) -> Any:
-    origin = typing.get_origin(tp)
+    """``value`` (plain YAML data) as the field type ``tp``, or `ConfigKeyError`."""
     if tp is Any:
         return value
+    origin = typing.get_origin(tp)
     if origin is Union or origin is types.UnionType:
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        options = [a for a in args if a is not type(None)]
-        for option in options:
-            try:
-                return _convert(option, value, path)
-            except ConfigKeyError:
-                if len(options) == 1:
-                    raise
-        raise ConfigKeyError(path, f"expected {' or '.join(_type_name(a) for a in args)}, got {_describe(value)}")
+        return _convert_union(tp, value, path)
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value, path)
     if origin is Literal:
-        choices = typing.get_args(tp)
-        if value in choices and type(value) in {type(c) for c in choices}:
-            return value
-        raise ConfigKeyError(path, f"expected one of {', '.join(map(str, choices))}, got {_describe(value)}")
+        return _convert_choice(typing.get_args(tp), value, path)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        try:
-            return tp(value)
-        except ValueError:
-            choices = ", ".join(str(m.value) for m in tp)
-            raise ConfigKeyError(path, f"expected one of {choices}, got {_describe(value)}") from None
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigKeyError(path, f"expected bool, got {_describe(value)}")
-    if tp is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        raise ConfigKeyError(path, f"expected int, got {_describe(value)}")
-    if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            if not math.isfinite(value):  # no key means "unlimited" by inf: every number has a range
-                raise ConfigKeyError(path, f"expected a finite float, got {value}")
-            return float(value)
-        raise ConfigKeyError(path, f"expected float, got {_describe(value)}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        hint = " (quote it: YAML reads yes/no/on/off as booleans)" if isinstance(value, bool) else ""
-        raise ConfigKeyError(path, f"expected str, got {_describe(value)}{hint}")
+        return _convert_enum(tp, value, path)
+    if tp in _SCALARS:
+        return _SCALARS[tp](value, path)
     if tp in (tuple, list):
-        # An unparametrised sequence (e.g. of (name, rate) pairs): nested lists become tuples so
-        # the frozen dataclass stays hashable; the section's own checks judge the items. A
-        # mapping is read as its (key, value) pairs: `stream_rates_hz: {ATTITUDE: 50}`.
-        if isinstance(value, dict) and tp is tuple:
-            return tuple((k, _freeze(v)) for k, v in value.items())
-        if not isinstance(value, (list, tuple)):
-            raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
-        return _freeze(value) if tp is tuple else list(value)
+        return _convert_bare_sequence(tp, value, path)
     if origin in (tuple, list):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
-        args = typing.get_args(tp)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise ConfigKeyError(path, f"expected a list of {len(args)} items, got {len(value)}")
-            item_types = list(args)
-        else:
-            item_types = [args[0] if args else Any] * len(value)
-        items = [_convert(t, v, f"{path}[{i}]") for i, (t, v) in enumerate(zip(item_types, value))]
-        return tuple(items) if origin is tuple else items
+        return _convert_sequence(tp, origin, value, path)
     raise TypeError(f"{path}: unsupported config field type {tp!r}")
+
+
+def _convert_union(tp: Any, value: Any, path: str) -> Any:
+    args = typing.get_args(tp)
+    if value is None and type(None) in args:
+        return None
+    options = [a for a in args if a is not type(None)]
+    for option in options:
+        try:
+            return _convert(option, value, path)
+        except ConfigKeyError:
+            if len(options) == 1:
+                raise
+    raise ConfigKeyError(path, f"expected {' or '.join(_type_name(a) for a in args)}, got {_describe(value)}")
+
+
+def _convert_choice(choices: tuple, value: Any, path: str) -> Any:
+    if value in choices and type(value) in {type(c) for c in choices}:
+        return value
+    raise ConfigKeyError(path, f"expected one of {', '.join(map(str, choices))}, got {_describe(value)}")
+
+
+def _convert_enum(tp: type[enum.Enum], value: Any, path: str) -> Any:
+    try:
+        return tp(value)
+    except ValueError:
+        choices = ", ".join(str(m.value) for m in tp)
+        raise ConfigKeyError(path, f"expected one of {choices}, got {_describe(value)}") from None
+
+
+def _to_bool(value: Any, path: str) -> bool:
+    if isinstance(value, bool):
+        return value
+    raise ConfigKeyError(path, f"expected bool, got {_describe(value)}")
+
+
+def _to_int(value: Any, path: str) -> int:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    raise ConfigKeyError(path, f"expected int, got {_describe(value)}")
+
+
+def _to_float(value: Any, path: str) -> float:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(value):  # no key means "unlimited" by inf: every number has a range
+            raise ConfigKeyError(path, f"expected a finite float, got {value}")
+        return float(value)
+    raise ConfigKeyError(path, f"expected float, got {_describe(value)}")
+
+
+def _to_str(value: Any, path: str) -> str:
+    if isinstance(value, str):
+        return value
+    hint = " (quote it: YAML reads yes/no/on/off as booleans)" if isinstance(value, bool) else ""
+    raise ConfigKeyError(path, f"expected str, got {_describe(value)}{hint}")
+
+
+_SCALARS: dict[type, Callable[[Any, str], Any]] = {bool: _to_bool, int: _to_int, float: _to_float, str: _to_str}
+
+
+def _convert_bare_sequence(tp: type, value: Any, path: str) -> Any:
+    # An unparametrised sequence (e.g. of (name, rate) pairs): nested lists become tuples so
+    # the frozen dataclass stays hashable; the section's own checks judge the items. A
+    # mapping is read as its (key, value) pairs: `stream_rates_hz: {ATTITUDE: 50}`.
+    if isinstance(value, dict) and tp is tuple:
+        return tuple((k, _freeze(v)) for k, v in value.items())
+    if not isinstance(value, (list, tuple)):
+        raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
+    return _freeze(value) if tp is tuple else list(value)
+
+
+def _convert_sequence(tp: Any, origin: type, value: Any, path: str) -> Any:
+    if not isinstance(value, (list, tuple)):
+        raise ConfigKeyError(path, f"expected a list, got {_describe(value)}")
+    args = typing.get_args(tp)
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(value) != len(args):
+            raise ConfigKeyError(path, f"expected a list of {len(args)} items, got {len(value)}")
+        item_types = list(args)
+    else:
+        item_types = [args[0] if args else Any] * len(value)
+    items = [_convert(t, v, f"{path}[{i}]") for i, (t, v) in enumerate(zip(item_types, value))]
+    return tuple(items) if origin is tuple else items
 
 
 def _freeze(value: Any) -> Any:

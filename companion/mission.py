@@ -41,11 +41,13 @@ import enum
 import logging
 import math
 from dataclasses import dataclass
-from typing import Union
+import typing
+from typing import ClassVar, Literal, Union
 
 _log = logging.getLogger("companion")
 
-LAST_STEPS = ("land", "return")
+LastStep = Literal["land", "return"]
+LAST_STEPS: tuple[str, ...] = typing.get_args(LastStep)
 
 
 class MissionState(str, enum.Enum):
@@ -82,7 +84,11 @@ class MissionConfig:
     climb_s: float = 10.0  # holding -> climbing (to safe_altitude_m)
     land_s: float = 30.0  # climbing -> the last step
     safe_altitude_m: float = 10.0  # climbing's target height above home (never descends to it)
-    last_step: str = "land"  # land | return
+    last_step: LastStep = "land"
+
+    # coast_s .. land_s: each after the previous one (validate), the whole ladder within an hour.
+    RANGES: ClassVar[dict[str, str]] = {"coast_s": "(0, 3600]", "hold_s": "(0, 3600]", "climb_s": "(0, 3600]",
+                                        "land_s": "(0, 3600]", "safe_altitude_m": "(0, 500]"}
 
     def validate(self) -> None:
         # Each threshold after the previous one (the first one that is not names itself), the
@@ -94,10 +100,6 @@ class MissionConfig:
                 raise ValueError(
                     f"{name}: need 0 < coast_s < hold_s < climb_s < land_s <= 3600 s, got {value} after {previous[0]}")
             previous = (f"{name}={value:g}", value)
-        if not 0.0 < self.safe_altitude_m <= 500.0:
-            raise ValueError(f"safe_altitude_m: must be in (0, 500] m, got {self.safe_altitude_m}")
-        if self.last_step not in LAST_STEPS:
-            raise ValueError(f"last_step: expected one of {', '.join(LAST_STEPS)}, got {self.last_step!r}")
 
 
 # --- Events: frozen dataclasses, so the ones that carry data look like the ones that do not.

@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -63,16 +64,16 @@ class SafetyConfig:
     approach_done_m: float = 0.5  # the approach ends this close to the car
     approach_accel_m_s2: float = 1.5  # ... and its point's velocity changes by at most this
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "fence_radius_m": "(0, 100000]", "alt_min_m": "[0, 10000]", "alt_max_m": "(0, 10000]",
+        "limit_tolerance": "[0, 1]", "step_margin_m": "(0, 100]", "reject_hold_s": "(0, 60]",
+        "safe_hold_s": "(0, 600]", "reacquire_distance_m": "(0, 10000]", "approach_speed_m_s": "(0, 50]",
+        "approach_done_m": "(0, 1000]", "approach_accel_m_s2": "(0, 30]",
+    }
+
     def validate(self) -> None:
-        for name in ("fence_radius_m", "alt_max_m", "step_margin_m", "reject_hold_s", "safe_hold_s",
-                     "reacquire_distance_m", "approach_speed_m_s", "approach_done_m", "approach_accel_m_s2"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
-        if not (math.isfinite(self.alt_min_m) and 0.0 <= self.alt_min_m < self.alt_max_m):
-            raise ValueError(f"alt_min_m: must be >= 0 and below alt_max_m ({self.alt_max_m}), got {self.alt_min_m!r}")
-        if not (math.isfinite(self.limit_tolerance) and 0.0 <= self.limit_tolerance <= 1.0):
-            raise ValueError(f"limit_tolerance: must be in [0, 1], got {self.limit_tolerance!r}")
+        if self.alt_min_m >= self.alt_max_m:
+            raise ValueError(f"alt_min_m: must be below alt_max_m ({self.alt_max_m}), got {self.alt_min_m!r}")
         if self.approach_done_m >= self.reacquire_distance_m:
             raise ValueError(f"approach_done_m: must be below reacquire_distance_m ({self.reacquire_distance_m}), "
                              f"got {self.approach_done_m}")

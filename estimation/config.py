@@ -1,54 +1,36 @@
 """Filter configuration: frozen dataclasses, defaults with units in one place.
 
-`companion.config` loads YAML into these; nothing here reads files. Every value is checked
-when the object is built, so a bad setting fails at start-up with the field's name.
+`companion.config` loads YAML into these and checks them the one way every section is checked
+(`companion.config.check_section`: ``RANGES``, ``Literal`` choices, ``validate()``), so a bad
+setting fails at start-up with its key path. Nothing here reads files.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
-
-from estimation.types import EstimationError
-
-CAR_MODELS = ("ctrv", "cv")
+import typing
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
 
 
-def _check_positive(obj: object, *names: str) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            raise EstimationError(f"{type(obj).__name__}.{name}: expected a finite number > 0, got {value!r}")
+CarModel = Literal["ctrv", "cv"]
+CAR_MODELS: tuple[str, ...] = typing.get_args(CarModel)
 
 
-def _check_count(obj: object, name: str) -> None:
-    n = getattr(obj, name)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise EstimationError(f"{type(obj).__name__}.{name}: expected an int >= 1, got {n!r}")
-
-
-def _check_at_most(obj: object, limits: dict[str, float]) -> None:
-    # Physical ranges (issue 8): a sigma of 1e12 m or a 1e12 s timeout is a typo, not a tuning.
-    for name, hi in limits.items():
-        value = getattr(obj, name)
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and value > hi:
-            raise EstimationError(f"{type(obj).__name__}.{name}: expected at most {hi:g}, got {value!r}")
-
-
+# Upper ends of the physical ranges (issue 8): a sigma of 1e12 m or a 1e12 s timeout is a typo.
 SIGMA_MAX = 1e3  # m, m/s, rad, rad/s: no sensor is this bad
 PSD_MAX = 1e6  # process noise spectral densities
 STALE_MAX_S = 60.0
 LOST_MAX_S = 600.0
+_SIGMA = f"(0, {SIGMA_MAX:g}]"
+_PSD = f"(0, {PSD_MAX:g}]"
+_STALE = f"(0, {STALE_MAX_S:g}]"
+_THRESHOLDS = {"stale_after_s": _STALE, "lost_after_s": f"(0, {LOST_MAX_S:g}]"}
 
 
-def _check_thresholds(obj: object) -> None:
-    _check_positive(obj, "stale_after_s", "lost_after_s")
-    _check_at_most(obj, {"stale_after_s": STALE_MAX_S, "lost_after_s": LOST_MAX_S})
-    if obj.lost_after_s <= obj.stale_after_s:  # type: ignore[attr-defined]
-        raise EstimationError(
-            f"{type(obj).__name__}.lost_after_s: must exceed stale_after_s "
-            f"({obj.stale_after_s}), got {obj.lost_after_s}"  # type: ignore[attr-defined]
-        )
+def _check_thresholds(cfg: CarFilterConfig | VehicleFilterConfig) -> None:
+    if cfg.lost_after_s <= cfg.stale_after_s:
+        raise ValueError(f"lost_after_s: must exceed stale_after_s ({cfg.stale_after_s}), got {cfg.lost_after_s}")
 
 
 @dataclass(frozen=True)
@@ -68,7 +50,7 @@ class CarFilterConfig:
     interleaved fixes never takes the track.
     """
 
-    model: str = "ctrv"  # "ctrv" | "cv"
+    model: CarModel = "ctrv"
     accel_psd_m2_s3: float = 0.2
     lateral_accel_psd_m2_s3: float = 0.02  # CTRV: across-track, outside the turn model
     yaw_accel_psd_rad2_s5: float = 0.002
@@ -98,52 +80,17 @@ class CarFilterConfig:
     init_speed_sigma_m_s: float = 10.0  # before the track gives a velocity
     init_yaw_rate_sigma_rad_s: float = 1.0
 
-    def __post_init__(self) -> None:
-        if self.model not in CAR_MODELS:
-            raise EstimationError(f"CarFilterConfig.model: expected one of {CAR_MODELS}, got {self.model!r}")
-        _check_positive(
-            self,
-            "accel_psd_m2_s3",
-            "lateral_accel_psd_m2_s3",
-            "yaw_accel_psd_rad2_s5",
-            "yaw_noise_ref_speed_m_s",
-            "pos_sigma_m",
-            "vel_sigma_m_s",
-            "heading_sigma_rad",
-            "yaw_rate_sigma_rad_s",
-            "init_speed_sigma_m_s",
-            "init_yaw_rate_sigma_rad_s",
-            "maneuver_nis_threshold",
-            "maneuver_hold_s",
-            "reinit_min_span_s",
-            "max_innovation_m",
-            "reinit_agree_m",
-            "reinit_max_speed_m_s",
-        )
-        _check_at_most(self, {
-            "accel_psd_m2_s3": PSD_MAX, "lateral_accel_psd_m2_s3": PSD_MAX, "yaw_accel_psd_rad2_s5": PSD_MAX,
-            "yaw_noise_ref_speed_m_s": 100.0, "pos_sigma_m": SIGMA_MAX, "vel_sigma_m_s": SIGMA_MAX,
-            "heading_sigma_rad": SIGMA_MAX, "yaw_rate_sigma_rad_s": SIGMA_MAX, "init_speed_sigma_m_s": SIGMA_MAX,
-            "init_yaw_rate_sigma_rad_s": SIGMA_MAX, "maneuver_nis_threshold": 1e3, "maneuver_hold_s": STALE_MAX_S,
-            "maneuver_q_factor": 1e6, "reinit_after_rejections": 1000, "reinit_min_span_s": STALE_MAX_S,
-            "max_innovation_m": SIGMA_MAX, "reinit_agree_m": SIGMA_MAX, "reinit_max_speed_m_s": SIGMA_MAX,
-        })
-        f = self.maneuver_q_factor
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not math.isfinite(f) or f < 1.0:
-            raise EstimationError(f"CarFilterConfig.maneuver_q_factor: expected a finite number >= 1, got {f!r}")
-        a = self.nis_memory
-        if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 <= a < 1.0:
-            raise EstimationError(f"CarFilterConfig.nis_memory: expected 0 <= a < 1, got {a!r}")
-        p = self.gate_probability
-        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 < p <= 1.0:
-            raise EstimationError(f"CarFilterConfig.gate_probability: expected 0 < p <= 1, got {p!r}")
-        n = self.reinit_after_rejections
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise EstimationError(f"CarFilterConfig.reinit_after_rejections: expected an int >= 1, got {n!r}")
-        if not isinstance(self.fuse_heading_as_course, bool):
-            raise EstimationError(
-                f"CarFilterConfig.fuse_heading_as_course: expected a bool, got {self.fuse_heading_as_course!r}"
-            )
+    RANGES: ClassVar[dict[str, str]] = {
+        "accel_psd_m2_s3": _PSD, "lateral_accel_psd_m2_s3": _PSD, "yaw_accel_psd_rad2_s5": _PSD,
+        "yaw_noise_ref_speed_m_s": "(0, 100]", "pos_sigma_m": _SIGMA, "vel_sigma_m_s": _SIGMA,
+        "heading_sigma_rad": _SIGMA, "yaw_rate_sigma_rad_s": _SIGMA, "gate_probability": "(0, 1]",
+        "reinit_after_rejections": "[1, 1000]", "reinit_min_span_s": _STALE, "max_innovation_m": _SIGMA,
+        "reinit_agree_m": _SIGMA, "reinit_max_speed_m_s": _SIGMA, "maneuver_q_factor": "[1, 1e6]",
+        "maneuver_nis_threshold": "(0, 1e3]", "maneuver_hold_s": _STALE, "nis_memory": "[0, 1)",
+        "init_speed_sigma_m_s": _SIGMA, "init_yaw_rate_sigma_rad_s": _SIGMA, **_THRESHOLDS,
+    }
+
+    def validate(self) -> None:
         _check_thresholds(self)
 
 
@@ -179,17 +126,16 @@ class VehicleFilterConfig:
     reinit_after_rejections: int = 10
     reinit_min_span_s: float = 0.5
 
-    def __post_init__(self) -> None:
-        _check_positive(self, *(f.name for f in fields(self)
-                                if f.name not in ("stale_after_s", "lost_after_s", "reinit_after_rejections")))
-        _check_at_most(self, {"g_m_s2": 30.0, "pos_sigma_m": SIGMA_MAX, "vel_sigma_m_s": SIGMA_MAX,
-                              "tilt_sigma_rad": SIGMA_MAX, "tilt_rate_sigma_rad_s": SIGMA_MAX,
-                              "tilt_jerk_psd_rad2_s5": PSD_MAX, "accel_psd_m2_s3": PSD_MAX,
-                              "vert_accel_psd_m2_s3": PSD_MAX, "gate_position_m": SIGMA_MAX,
-                              "gate_velocity_m_s": SIGMA_MAX, "max_stamp_lead_s": STALE_MAX_S,
-                              "reinit_after_rejections": 1000, "reinit_min_span_s": STALE_MAX_S})
+    RANGES: ClassVar[dict[str, str]] = {
+        "g_m_s2": "(0, 30]", "pos_sigma_m": _SIGMA, "vel_sigma_m_s": _SIGMA, "tilt_sigma_rad": _SIGMA,
+        "tilt_rate_sigma_rad_s": _SIGMA, "tilt_jerk_psd_rad2_s5": _PSD, "accel_psd_m2_s3": _PSD,
+        "vert_accel_psd_m2_s3": _PSD, "gate_position_m": _SIGMA, "gate_velocity_m_s": _SIGMA,
+        "max_stamp_lead_s": _STALE, "reinit_after_rejections": "[1, 1000]", "reinit_min_span_s": _STALE,
+        **_THRESHOLDS,
+    }
+
+    def validate(self) -> None:
         _check_thresholds(self)
-        _check_count(self, "reinit_after_rejections")
 
 
 @dataclass(frozen=True)
@@ -206,16 +152,7 @@ class EstimationConfig:
     compensate_latency: bool = True
     latency_s: float = 0.0  # fixed one-way latency added to the TIMESYNC estimate (s)
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.car, CarFilterConfig) or not isinstance(self.vehicle, VehicleFilterConfig):
-            raise EstimationError("EstimationConfig.car / .vehicle: expected CarFilterConfig / VehicleFilterConfig")
-        if not isinstance(self.compensate_latency, bool):
-            raise EstimationError(
-                f"EstimationConfig.compensate_latency: expected a bool, got {self.compensate_latency!r}"
-            )
-        lat = self.latency_s
-        if isinstance(lat, bool) or not isinstance(lat, (int, float)) or not math.isfinite(lat) or not 0 <= lat <= 2.0:
-            raise EstimationError(f"EstimationConfig.latency_s: expected a number in [0, 2] s, got {lat!r}")
+    RANGES: ClassVar[dict[str, str]] = {"latency_s": "[0, 1]"}
 
     def query_time_s(self, now_s: float, measured_latency_s: float = 0.0) -> float:
         """The time (s) to ask the filters for: now plus the link latency when compensating.

@@ -1,18 +1,21 @@
 """`LinkConfig`: how to reach the autopilot and the car, and how to talk to them (DESIGN.md §5).
 
-Defaults live here and nowhere else. Validation happens on construction, so a bad value fails
-with the key's name before anything opens a socket.
+Defaults live here and nowhere else. `companion.config` checks it the one way every section is
+checked (``RANGES``, ``Literal`` choices, ``validate()``), so a bad value fails with the key's
+name before anything opens a socket.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+import typing
+from dataclasses import dataclass
+from typing import ClassVar, Literal
 
-from link.ports import LinkConfigError
-
-AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
-API_CHOICES = ("pymavlink", "mavsdk")  # the Autopilot adapter: link.mavlink_autopilot, link.mavsdk_autopilot
+AutopilotChoice = Literal["auto", "px4", "ardupilot"]
+Api = Literal["pymavlink", "mavsdk"]  # the Autopilot adapter: link.mavlink_autopilot, link.mavsdk_autopilot
+AUTOPILOT_CHOICES: tuple[str, ...] = typing.get_args(AutopilotChoice)
+API_CHOICES: tuple[str, ...] = typing.get_args(Api)
 MAX_SETPOINT_RATE_HZ = 200.0  # PX4 and ArduCopter run their position loops at <= 400 Hz; more is noise
 MAX_STREAM_RATE_HZ = 500.0  # a telemetry rate no autopilot sustains on a companion link
 
@@ -25,7 +28,7 @@ def _check_connection(name: str, text: str) -> None:
     try:
         parse_connection_string(text)
     except ConnectionStringError as exc:
-        raise LinkConfigError(f"link.{name}: {exc}") from None
+        raise ValueError(f"{name}: {exc}") from None
 
 # What the companion needs, and at what rate (Hz), by MAVLink message name.
 DEFAULT_STREAM_RATES_HZ = (
@@ -85,8 +88,8 @@ class LinkConfig:
 
     connect: str = "udpin:0.0.0.0:14540"
     target: str = ""
-    autopilot: str = "auto"
-    api: str = "pymavlink"
+    autopilot: AutopilotChoice = "auto"
+    api: Api = "pymavlink"
     own_sysid: int = 0
     own_compid: int = 191
     target_sysid: int = 2
@@ -101,46 +104,29 @@ class LinkConfig:
     heartbeat_rate_hz: float = 1.0
     offboard_prestream_s: float = 1.0
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            want = {"str": str, "int": int, "float": (int, float), "tuple": tuple}[f.type]
-            if isinstance(value, bool) or not isinstance(value, want):
-                raise LinkConfigError(f"link.{f.name}: expected {f.type}, got {value!r}")
+    # Physical ranges (issue 8): beyond them the loop would spin (a rate of 1e9 Hz), a command
+    # wait would hang for hours, or the autopilot would be flooded.
+    RANGES: ClassVar[dict[str, str]] = {
+        "own_sysid": "[0, 255]", "own_compid": "[1, 255]", "target_sysid": "[1, 255]", "target_compid": "[0, 255]",
+        "command_timeout_s": "[0.05, 30]", "command_retries": "[0, 20]",
+        "setpoint_rate_hz": f"[20, {MAX_SETPOINT_RATE_HZ:g}]", "heartbeat_rate_hz": "[0.2, 50]",
+        "offboard_prestream_s": "[0, 10]",
+    }
+
+    def validate(self) -> None:
         if not self.connect:
-            raise LinkConfigError("link.connect: must not be empty")
+            raise ValueError("connect: must not be empty")
         for name in ("connect", "target"):
             if getattr(self, name):
                 _check_connection(name, getattr(self, name))
-        if self.autopilot not in AUTOPILOT_CHOICES:
-            raise LinkConfigError(f"link.autopilot: expected one of {AUTOPILOT_CHOICES}, got {self.autopilot!r}")
-        if self.api not in API_CHOICES:
-            raise LinkConfigError(f"link.api: expected one of {API_CHOICES}, got {self.api!r}")
         if self.api == "mavsdk" and self.autopilot == "ardupilot":
-            raise LinkConfigError("link.api: mavsdk drives PX4 only; use link.api: pymavlink for ArduPilot")
+            raise ValueError("api: mavsdk drives PX4 only; use link.api: pymavlink for ArduPilot")
         if self.api == "mavsdk" and self.car_on_autopilot_link:
-            raise LinkConfigError("link.api: mavsdk owns the autopilot's connection; set link.target to the car's "
-                                  "own link (different from link.connect)")
-        for name, lo in (("own_sysid", 0), ("own_compid", 1), ("target_sysid", 1), ("target_compid", 0)):
-            value = getattr(self, name)
-            if not lo <= value <= 255:
-                raise LinkConfigError(f"link.{name}: expected {lo}..255, got {value}")
-        # Physical ranges (issue 8): beyond them the loop would spin (a rate of 1e9 Hz), a command
-        # wait would hang for hours, or the autopilot would be flooded.
-        if not (math.isfinite(self.command_timeout_s) and 0.05 <= self.command_timeout_s <= 30.0):
-            raise LinkConfigError(f"link.command_timeout_s: expected 0.05..30 s, got {self.command_timeout_s}")
-        if not 0 <= self.command_retries <= 20:
-            raise LinkConfigError(f"link.command_retries: expected 0..20, got {self.command_retries}")
-        if not (math.isfinite(self.setpoint_rate_hz) and 20.0 <= self.setpoint_rate_hz <= MAX_SETPOINT_RATE_HZ):
-            raise LinkConfigError(
-                f"link.setpoint_rate_hz: expected 20..{MAX_SETPOINT_RATE_HZ:g} Hz, got {self.setpoint_rate_hz}")
-        if not (math.isfinite(self.heartbeat_rate_hz) and 0.2 <= self.heartbeat_rate_hz <= 50.0):
-            raise LinkConfigError(f"link.heartbeat_rate_hz: expected 0.2..50 Hz, got {self.heartbeat_rate_hz}")
-        if not (math.isfinite(self.offboard_prestream_s) and 0.0 <= self.offboard_prestream_s <= 10.0):
-            raise LinkConfigError(f"link.offboard_prestream_s: expected 0..10 s, got {self.offboard_prestream_s}")
+            raise ValueError("api: mavsdk owns the autopilot's connection; set link.target to the car's "
+                             "own link (different from link.connect)")
         if self.target_signing_key_file and self.car_on_autopilot_link:
-            raise LinkConfigError("link.target_signing_key_file: the car is on the autopilot's link, which is "
-                                  "signed with link.signing_key_file (set link.target to give the car its own link)")
+            raise ValueError("target_signing_key_file: the car is on the autopilot's link, which is "
+                             "signed with link.signing_key_file (set link.target to give the car its own link)")
         for i, item in enumerate(self.stream_rates_hz):
             ok = (
                 isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
@@ -148,22 +134,8 @@ class LinkConfig:
                 and math.isfinite(item[1]) and 0.0 <= item[1] <= MAX_STREAM_RATE_HZ
             )
             if not ok:
-                raise LinkConfigError(
-                    f"link.stream_rates_hz[{i}]: expected (message name, 0..{MAX_STREAM_RATE_HZ:g} Hz), got {item!r}")
-
-    @classmethod
-    def from_dict(cls, data: dict, path: str = "link") -> "LinkConfig":
-        """Build from a parsed YAML mapping; unknown keys are errors naming the key path."""
-        if not isinstance(data, dict):
-            raise LinkConfigError(f"{path}: expected a mapping, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise LinkConfigError(f"{path}.{unknown[0]}: unknown key")
-        values = dict(data)
-        if "stream_rates_hz" in values and isinstance(values["stream_rates_hz"], dict):
-            values["stream_rates_hz"] = tuple((str(k), v) for k, v in values["stream_rates_hz"].items())
-        return cls(**values)
+                raise ValueError(
+                    f"stream_rates_hz[{i}]: expected (message name, 0..{MAX_STREAM_RATE_HZ:g} Hz), got {item!r}")
 
     @property
     def target_connect(self) -> str:

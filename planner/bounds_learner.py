@@ -77,28 +77,6 @@ def check_car_measurement(car: CarMeasurement) -> tuple[np.ndarray, np.ndarray]:
     return arrays[0], arrays[1]
 
 
-def check_bounds_config(cfg: BoundsConfig) -> None:
-    """Raise `PlanningError` unless ``cfg`` describes usable bounds (see `BoundsLearner`)."""
-    if isinstance(cfg.window, bool) or not isinstance(cfg.window, int) or cfg.window < 1:
-        raise PlanningError(f"bounds.window must be an int >= 1, got {cfg.window!r}")
-    for name in ("beta_v", "beta_lo", "beta_hi"):
-        beta = getattr(cfg, name)
-        if not (math.isfinite(beta) and 0.0 <= beta <= 1.0):
-            raise PlanningError(f"bounds.{name} must be in [0, 1], got {beta!r}")
-    if not (math.isfinite(cfg.v_max_m_s) and cfg.v_max_m_s > 0.0):
-        raise PlanningError(f"bounds.v_max_m_s must be > 0, got {cfg.v_max_m_s!r}")
-    if not (math.isfinite(cfg.min_speed_m_s) and cfg.min_speed_m_s >= 0.0):
-        raise PlanningError(f"bounds.min_speed_m_s must be >= 0, got {cfg.min_speed_m_s!r}")
-    lo, hi = cfg.theta_lo_rad, cfg.theta_hi_rad
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise PlanningError(f"bounds.theta_lo_rad/theta_hi_rad must be finite, got {lo!r}, {hi!r}")
-    if lo > hi:
-        raise PlanningError(f"bounds.theta_lo_rad ({lo}) must be <= bounds.theta_hi_rad ({hi})")
-    # The predicted set spans hi - lo counter-clockwise: more than a full turn means nothing.
-    if hi - lo > 2.0 * math.pi:
-        raise PlanningError(f"bounds.theta_hi_rad - theta_lo_rad must be <= 2*pi, got {hi - lo}")
-
-
 @dataclass(frozen=True)
 class CarBounds:
     """The learned bounds B_v: speed bound and slip interval.
@@ -124,14 +102,10 @@ class BoundsLearner:
         ``v_max_m_s > 0`` (V-bar) and ``theta_lo_rad <= theta_hi_rad`` (Theta), and
         ``min_speed_m_s``: slower samples have no direction and are skipped.
 
-    Raises
-    ------
-    PlanningError
-        On an invalid configuration.
+    ``cfg`` is a checked config (`companion.config.check`).
     """
 
     def __init__(self, cfg: BoundsConfig) -> None:
-        check_bounds_config(cfg)
         self._cfg = cfg
         self._speeds_m_s: deque[float] = deque(maxlen=cfg.window)
         self._slips_rad: deque[float] = deque(maxlen=cfg.window)

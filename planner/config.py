@@ -1,12 +1,27 @@
 """Planner configuration: frozen dataclasses, defaults with units in one place.
 
-`companion.config` loads YAML into these; nothing here reads files.
+`companion.config` loads YAML into these and validates them the one way every section is
+validated (`companion.config.check_section`): each class's ``RANGES`` (an interval per numeric
+field), ``Literal`` choice fields, and ``validate()`` for relations between fields. Nothing
+here reads files.
 """
 
 from __future__ import annotations
 
 import math
+import typing
 from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+
+Predictor = Literal["paper", "cv", "ctrv"]
+ReferenceEnd = Literal["car", "paper"]
+X0Source = Literal["plan", "measured"]
+YawMode = Literal["hold", "car"]
+PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
+REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
+X0_SOURCES: tuple[str, ...] = typing.get_args(X0Source)
+YAW_MODES: tuple[str, ...] = typing.get_args(YawMode)
 
 
 @dataclass(frozen=True)
@@ -20,6 +35,8 @@ class AxisLoop:
     b0: float = 64.0
     b1: float = 11.2
 
+    RANGES: ClassVar[dict[str, str]] = {"a": "(0, 1e4]", "b0": "(0, 1e4]", "b1": "(0, 1e3]"}
+
 
 @dataclass(frozen=True)
 class QuadModelConfig:
@@ -29,6 +46,8 @@ class QuadModelConfig:
     roll: AxisLoop = field(default_factory=AxisLoop)  # phi: ddy = -g*phi
     mass_kg: float = 1.5
     g_m_s2: float = 9.81
+
+    RANGES: ClassVar[dict[str, str]] = {"mass_kg": "(0, 100]", "g_m_s2": "[1, 30]"}
 
 
 @dataclass(frozen=True)
@@ -44,6 +63,20 @@ class BoundsConfig:
     theta_hi_rad: float = math.pi / 6  # Theta-hi: prior upper slip bound
     min_speed_m_s: float = 0.05  # slower samples have no defined direction: skipped
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "window": "[1, 10000]", "beta_v": "[0, 1]", "beta_lo": "[0, 1]", "beta_hi": "[0, 1]",
+        "v_max_m_s": "(0, 100]", "theta_lo_rad": "[-3.14159266, 3.14159266]",
+        "theta_hi_rad": "[-3.14159266, 3.14159266]", "min_speed_m_s": "[0, 10]",
+    }
+
+    def validate(self) -> None:
+        if self.theta_lo_rad > self.theta_hi_rad:
+            raise ValueError(f"theta_lo_rad: must be <= theta_hi_rad ({self.theta_hi_rad}), got {self.theta_lo_rad}")
+        # The predicted set spans hi - lo counter-clockwise: more than a full turn means nothing.
+        if self.theta_hi_rad - self.theta_lo_rad > 2.0 * math.pi:
+            raise ValueError(f"theta_hi_rad: theta_hi_rad - theta_lo_rad must be <= 2 pi, "
+                             f"got {self.theta_hi_rad - self.theta_lo_rad}")
+
 
 @dataclass(frozen=True)
 class LimitsConfig:
@@ -58,6 +91,16 @@ class LimitsConfig:
     thrust_max_ratio: float = 1.6
     z_min_m: float = 0.5  # lowest allowed altitude above the car's ground
     z_max_m: float = 30.0  # H: the terminal set's top (the "captured" height)
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "v_xy_max_m_s": "(0, 50]", "v_z_max_m_s": "(0, 20]", "tilt_max_rad": "(0, 1.2]",
+        "tilt_rate_max_rad_s": "(0, 20]", "tilt_cmd_max_rad": "(0, 1.2]", "thrust_min_ratio": "[0, 1)",
+        "thrust_max_ratio": "(1, 10]", "z_min_m": "[0, 500)", "z_max_m": "(0, 500]",
+    }
+
+    def validate(self) -> None:
+        if self.z_min_m >= self.z_max_m:
+            raise ValueError(f"z_min_m: need z_min_m < z_max_m, got {self.z_min_m} and {self.z_max_m}")
 
 
 @dataclass(frozen=True)
@@ -76,6 +119,12 @@ class CostConfig:
     slack_l1: float = 1.0e5  # exact penalty: must exceed the constraints' multipliers
     slack_l2: float = 1.0e2  # small L2 keeps the QP strictly convex in the slacks
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "q_pos": "[0, 1e9]", "q_vel": "[0, 1e9]", "q_tilt": "[0, 1e9]", "q_tilt_rate": "[0, 1e9]",
+        "q_z": "[0, 1e9]", "q_vz": "[0, 1e9]", "r_tilt_cmd": "[0, 1e9]", "r_thrust": "[0, 1e9]",
+        "terminal_factor": "[0, 1e9]", "slack_l1": "(0, 1e10]", "slack_l2": "[0, 1e10]",
+    }
+
 
 @dataclass(frozen=True)
 class SolverConfig:
@@ -92,7 +141,12 @@ class SolverConfig:
     # PIQP's Ruiz equilibration passes. The QP is already well scaled (SI units, weights of
     # similar size); equilibrating it costs ~4 extra interior-point iterations per solve.
     preconditioner_iter: int = 0
-    time_budget_s: float = 0.05  # a solve slower than this is "late": fall back
+    time_budget_s: float = 0.05  # a solve slower than this is "late": fall back (0: no budget)
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "eps_abs": "(0, 1]", "eps_rel": "(0, 1]", "eps_duality_gap_abs": "(0, 1]", "eps_duality_gap_rel": "(0, 1]",
+        "max_iter": "[1, 10000]", "preconditioner_iter": "[0, 100]", "time_budget_s": "[0, 1]",
+    }
 
 
 @dataclass(frozen=True)
@@ -103,6 +157,9 @@ class MpcConfig:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     cost: CostConfig = field(default_factory=CostConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+
+    RANGES: ClassVar[dict[str, str]] = {"horizon": "[1, 200]", "dt_s": "[0.005, 1]",
+                                        "terminal_polygon_sides": "[3, 64]"}
 
 
 @dataclass(frozen=True)
@@ -123,6 +180,9 @@ class AutopilotLimitsConfig:
     jerk_max_m_s3: float = 29.43
     tilt_max_rad: float = 0.7854  # 45 deg
 
+    RANGES: ClassVar[dict[str, str]] = {"speed_max_m_s": "(0, 50]", "accel_max_m_s2": "(0, 30]",
+                                        "jerk_max_m_s3": "(0, 1000]", "tilt_max_rad": "(0, 1.2]"}
+
 
 ARDUCOPTER_STOCK_LIMITS = AutopilotLimitsConfig(speed_max_m_s=10.0, accel_max_m_s2=2.5, jerk_max_m_s3=5.0,
                                                 tilt_max_rad=0.5236)
@@ -139,11 +199,13 @@ class ApproachConfig:
     speed_m_s: float = 5.0
     accel_fraction: float = 0.5
 
+    RANGES: ClassVar[dict[str, str]] = {"distance_m": "(0, 1000]", "speed_m_s": "(0, 50]", "accel_fraction": "(0, 1]"}
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    predictor: str = "ctrv"  # paper | cv | ctrv
-    reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
+    predictor: Predictor = "ctrv"
+    reference_end: ReferenceEnd = "car"  # car: end at the car's predicted v and a; paper: zero v and a
     follow_height_m: float = 2.0
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
@@ -153,9 +215,9 @@ class PlannerConfig:
     # Setpoint yaw (DESIGN.md §3): "hold" the heading the chase started with (the paper's fixed
     # yaw) or point at the "car" (a camera on board), beyond yaw_min_distance_m; on top of the car
     # the direction to it is noise, so the last yaw is kept there.
-    yaw_mode: str = "hold"
+    yaw_mode: YawMode = "hold"
     yaw_min_distance_m: float = 1.0
-    x0_source: str = "plan"
+    x0_source: X0Source = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
     # Planned position / velocity this far from the measured one: restart from the measurement.
     # Far beyond an autopilot's tracking lag of a plan inside its limits (ArduCopter GUIDED lags
@@ -169,8 +231,7 @@ class PlannerConfig:
     autopilot: AutopilotLimitsConfig = field(default_factory=AutopilotLimitsConfig)
     approach: ApproachConfig = field(default_factory=ApproachConfig)
 
-
-PREDICTORS = ("paper", "cv", "ctrv")
-REFERENCE_ENDS = ("car", "paper")
-X0_SOURCES = ("plan", "measured")
-YAW_MODES = ("hold", "car")
+    RANGES: ClassVar[dict[str, str]] = {
+        "follow_height_m": "(0, 500]", "yaw_rate_smoothing_s": "(0, 60]", "yaw_min_distance_m": "[0, 1000]",
+        "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
+    }

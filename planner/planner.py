@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from planner.approach import approach_xy, far_from_car
-from planner.config import REFERENCE_ENDS, X0_SOURCES, PlannerConfig
+from planner.config import PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
@@ -50,18 +50,7 @@ class Planner:
     """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
 
     def __init__(self, cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
-        if cfg.reference_end not in REFERENCE_ENDS:
-            raise PlanningError(
-                f"planner.reference_end: unknown {cfg.reference_end!r} (choose from {', '.join(REFERENCE_ENDS)})"
-            )
-        if cfg.x0_source not in X0_SOURCES:
-            raise PlanningError(f"planner.x0_source: unknown {cfg.x0_source!r} (choose from {', '.join(X0_SOURCES)})")
-        if not 0.0 <= cfg.x0_blend <= 1.0:
-            raise PlanningError(f"planner.x0_blend must be in [0, 1], got {cfg.x0_blend}")
-        if cfg.mpc.horizon < 1:
-            raise PlanningError(f"planner.mpc.horizon must be positive, got {cfg.mpc.horizon}")
-        if not cfg.mpc.dt_s > 0.0:
-            raise PlanningError(f"planner.mpc.dt_s must be positive, got {cfg.mpc.dt_s}")
+        # cfg is a checked config (companion.config.check): ranges and choices hold.
         self.cfg = cfg
         self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
         self.mpc = TrackingMpc(self.model, autopilot_bounded(cfg), kkt_solver=kkt_solver)

@@ -15,7 +15,6 @@ import numpy as np
 
 from planner.bounds_learner import (
     BoundsLearner,
-    check_bounds_config,
     check_car_measurement,
     wrap_angle,
 )
@@ -51,11 +50,6 @@ class _LatestMeasurement:
 
     def __init__(self, cfg: PlannerConfig) -> None:
         n = cfg.mpc.horizon
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise PlanningError(f"mpc.horizon must be an int >= 1, got {n!r}")
-        if not (math.isfinite(cfg.mpc.dt_s) and cfg.mpc.dt_s > 0.0):
-            raise PlanningError(f"mpc.dt_s must be > 0, got {cfg.mpc.dt_s!r}")
-        check_bounds_config(cfg.bounds)
         self._cfg = cfg
         self._n = n
         self._dt_s = float(cfg.mpc.dt_s)

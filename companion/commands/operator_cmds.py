@@ -14,7 +14,7 @@ import dataclasses
 import json
 import time
 
-from companion.config import add_config_arguments, config_from_args
+from companion.config import add_config_arguments, check, config_from_args
 from companion.control import client_paths, jsonable, trusted_uids
 from companion.errors import UsageError
 from companion.operator import OperatorRequest, run_request
@@ -65,7 +65,7 @@ def _link_config(args: argparse.Namespace, cfg):
         changes["connect"] = args.connect
     if getattr(args, "autopilot", None) is not None:
         changes["autopilot"] = args.autopilot
-    return dataclasses.replace(cfg.link, **changes)
+    return check(dataclasses.replace(cfg.link, **changes), "link")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -27,7 +27,7 @@ import signal
 from typing import Callable
 
 from companion.commands.conventions import Interrupted, positive_seconds
-from companion.config import add_config_arguments, config_from_args
+from companion.config import add_config_arguments, check, config_from_args
 from companion.control import valid_takeoff_alt
 from companion.errors import UsageError
 
@@ -71,7 +71,7 @@ def _config(args: argparse.Namespace):
     given = (("connect", args.connect), ("target", args.target), ("autopilot", args.autopilot),
              ("api", getattr(args, "api", None)))
     changes = {k: v for k, v in given if v is not None}
-    link: LinkConfig = dataclasses.replace(cfg.link, **changes) if changes else cfg.link
+    link: LinkConfig = check(dataclasses.replace(cfg.link, **changes), "link") if changes else cfg.link
     parse_connection_string(link.connect)  # ConnectionStringError (exit 2) before anything opens
     if link.target:
         parse_connection_string(link.target)

@@ -8,7 +8,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from companion.config import add_config_arguments, config_from_args
+from companion.config import add_config_arguments, check, config_from_args
 from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, check_out_dir,
                                             left_behind, positive_int)
 from companion.errors import UsageError
@@ -72,7 +72,7 @@ def _planner_config(args, base: PlannerConfig | None = None) -> PlannerConfig:
         cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, horizon=args.horizon))
     from companion.sim import lockstep_config
 
-    return lockstep_config(cfg)
+    return lockstep_config(check(cfg, "planner"))
 
 
 def _cell(v):

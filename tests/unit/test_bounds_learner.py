@@ -9,6 +9,7 @@ from planner.bounds_learner import BoundsLearner, CarBounds, wrap_angle
 from planner.config import BoundsConfig
 from planner.errors import PlanningError
 from planner.types import CarMeasurement
+from companion.config import ConfigKeyError, check
 
 # V = 4, Theta = [-0.4, 0.4], unequal weights so a swapped weight would show.
 CFG = BoundsConfig(
@@ -151,8 +152,8 @@ def test_non_finite_measurement_is_rejected_and_changes_nothing(bad):
     ],
 )
 def test_invalid_config_is_rejected_naming_the_key(changes):
-    with pytest.raises(PlanningError, match=next(iter(changes))):
-        BoundsLearner(BoundsConfig(**changes))
+    with pytest.raises(ConfigKeyError, match=f"^bounds.{next(iter(changes))}"):
+        check(BoundsConfig(**changes), "bounds")
 
 
 def test_wrap_angle_maps_to_minus_pi_exclusive_plus_pi_inclusive():

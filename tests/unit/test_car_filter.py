@@ -13,6 +13,7 @@ from estimation.car_filter import CarFilter
 from estimation.car_models import ctrv_process_noise, ctrv_transition, wrap_angle
 from estimation.config import CarFilterConfig, EstimationConfig
 from estimation.types import CarObservation, EstimationError, Freshness
+from companion.config import ConfigKeyError, check
 
 MOCAP_SIGMA_M = 0.005
 
@@ -454,8 +455,8 @@ def test_estimate_before_any_measurement_is_an_error_and_bad_types_are_refused()
     ],
 )
 def test_car_config_rejects_bad_values_naming_the_field(field, value):
-    with pytest.raises(EstimationError, match=field):
-        CarFilterConfig(**{field: value})
+    with pytest.raises(ConfigKeyError, match=f"^car.{field}: "):
+        check(CarFilterConfig(**{field: value}), "car")
 
 
 def test_query_time_adds_the_link_latency_only_when_compensating():
@@ -463,8 +464,8 @@ def test_query_time_adds_the_link_latency_only_when_compensating():
     assert cfg.query_time_s(10.0, 0.05) == pytest.approx(10.07)
     assert cfg.query_time_s(10.0, math.nan) == pytest.approx(10.02)
     assert EstimationConfig(compensate_latency=False, latency_s=0.02).query_time_s(10.0, 0.05) == 10.0
-    with pytest.raises(EstimationError, match="latency_s"):
-        EstimationConfig(latency_s=-0.01)
+    with pytest.raises(ConfigKeyError, match="latency_s"):
+        check(EstimationConfig(latency_s=-0.01))
 
 
 def test_estimation_imports_only_numpy_scipy_filterpy_and_itself():

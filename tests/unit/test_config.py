@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import enum
 import re
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
@@ -13,6 +15,8 @@ import pytest
 
 from companion.commands import config_cmd
 from companion.config import (
+    check,
+    parse_interval,
     ChaseConfig,
     ConfigKeyError,
     add_config_arguments,
@@ -164,17 +168,17 @@ def test_a_misspelt_key_suggests_the_right_one(tmp_path):
         ("planner:\n  x0_source: guess\n", "planner.x0_source: expected one of plan, measured"),
         ("planner:\n  x0_blend: 1.5\n", r"planner.x0_blend: must be in \[0, 1\]"),
         ("link:\n  autopilot: inav\n", "link.autopilot: expected one of"),
-        ("link:\n  own_sysid: 300\n", "link.own_sysid: expected 0..255, got 300"),
+        ("link:\n  own_sysid: 300\n", r"link.own_sysid: must be in \[0, 255\], got 300"),
         ("estimation:\n  car:\n    model: ukf\n", "estimation.car.model: expected one of"),
         ("estimation:\n  vehicle:\n    g_m_s2: 9.8\n", "estimation.vehicle.g_m_s2: must equal planner.model.g_m_s2"),
-        ("planner:\n  mpc:\n    horizon: 0\n", "planner.mpc.horizon: must be > 0, got 0"),
-        ("planner:\n  mpc:\n    terminal_polygon_sides: 2\n", "planner.mpc.terminal_polygon_sides: must be >= 3"),
+        ("planner:\n  mpc:\n    horizon: 0\n", r"planner.mpc.horizon: must be in \[1, 200\], got 0"),
+        ("planner:\n  mpc:\n    terminal_polygon_sides: 2\n", r"planner.mpc.terminal_polygon_sides: must be in \[3, 64\]"),
         ("planner:\n  bounds:\n    beta_v: 1.5\n", r"planner.bounds.beta_v: must be in \[0, 1\]"),
-        ("planner:\n  mpc:\n    limits:\n      thrust_max_ratio: 0.9\n", "planner.mpc.limits.thrust_min_ratio: need"),
+        ("planner:\n  mpc:\n    limits:\n      thrust_max_ratio: 0.9\n", r"planner.mpc.limits.thrust_max_ratio: must be in \(1, 10\]"),
         ("mission:\n  hold_s: 0.5\n", "mission.hold_s: need 0 < coast_s < hold_s < climb_s < land_s"),
         ("mission:\n  last_step: crash\n", "mission.last_step: expected one of land, return"),
         ("service:\n  on_sigterm: explode\n", "service.on_sigterm: expected one of land, hold, handback"),
-        ("log:\n  flush_interval_s: 2\n", r"log.flush_interval_s: must be in \(0, 1\] s"),
+        ("log:\n  flush_interval_s: 2\n", r"log.flush_interval_s: must be in \(0, 1\], got 2"),
     ],
 )
 def test_values_out_of_range_or_outside_their_choices_are_refused_with_the_key_path(tmp_path, text, message):
@@ -219,7 +223,7 @@ def test_override_values_are_yaml_scalars():
         ("planner.mpc.horizon", "--set planner.mpc.horizon: expected KEY=VALUE"),
         ("planner..horizon=3", "--set planner..horizon=3: expected KEY=VALUE"),
         ("=3", "--set =3: expected KEY=VALUE"),
-        ("planner.predictor.name=x", "--set planner.predictor: expected str, got a mapping"),
+        ("planner.predictor.name=x", "--set planner.predictor: expected one of paper, cv, ctrv, got a mapping"),
         ("planner.mpc={horizon: 3}", "--set planner.mpc: a value must be a scalar or a list"),
         ("planner.mpc.horizon=[1", "--set planner.mpc.horizon: invalid YAML"),
         ("mission.coast_s=5", "--set mission.coast_s=5: mission.hold_s: need 0 < coast_s"),
@@ -483,3 +487,51 @@ def test_docs_sitl_arducopter_snippet_loads_as_arducopter_stock_limits(tmp_path)
     path = tmp_path / "arducopter.yaml"
     path.write_text(snippet)
     assert load_config(str(path)).planner.autopilot == ARDUCOPTER_STOCK_LIMITS
+
+
+# --- One way to validate (issue 10): RANGES, Literal choices, validate(); nothing else.
+
+
+def _sections(cls=ChaseConfig, path=""):
+    yield path, cls
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from _sections(hints[f.name], f"{path}.{f.name}" if path else f.name)
+
+
+def _numeric_fields():
+    for path, cls in _sections():
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if hints[f.name] in (int, float):
+                yield f"{path}.{f.name}" if path else f.name, cls, f.name
+
+
+def test_every_config_section_validates_one_way():
+    for path, cls in _sections():
+        assert "__post_init__" not in vars(cls), f"{path or 'root'}: checks itself in __post_init__"
+        ranges = getattr(cls, "RANGES", {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        assert set(ranges) <= names, f"{path}: RANGES names no field {set(ranges) - names}"
+        for spec in ranges.values():
+            parse_interval(spec)  # well formed
+        for f in dataclasses.fields(cls):  # a choice is a Literal, never a bare str checked by hand
+            assert not (f.name in ("model", "api", "autopilot", "predictor", "yaw_mode", "last_step", "on_sigterm",
+                                   "reference_end", "x0_source") and typing.get_type_hints(cls)[f.name] is str), \
+                f"{path}.{f.name}: a choice must be typed Literal"
+    assert check(ChaseConfig()) == ChaseConfig()
+
+
+@pytest.mark.parametrize("key, cls, name", list(_numeric_fields()), ids=lambda v: v if isinstance(v, str) else "")
+def test_every_number_has_a_range_and_a_value_past_it_is_refused_naming_the_key(key, cls, name):
+    spec = getattr(cls, "RANGES", {}).get(name)
+    assert spec is not None, f"{key}: no range (add it to {cls.__name__}.RANGES)"
+    lo, hi, lo_open, _ = parse_interval(spec)
+    is_int = typing.get_type_hints(cls)[name] is int
+    below = lo if lo_open else lo - 1
+    above = hi + 1 if is_int else hi * 2 + 1
+    for bad in (below, above):
+        value = int(bad) if is_int else float(bad)
+        with pytest.raises(ConfigError, match=f"^--set {re.escape(key)}: must be in"):
+            load_config(None, [f"{key}={value!r}"])

@@ -11,6 +11,7 @@ from link.config import LinkConfig
 from link.connection import MavlinkConnection, open_transport, parse_connection_string, pipe_pair, register_pipe, unregister_pipe
 from link.ports import ConnectionStringError, Flavour, LinkConfigError, LinkError
 from link.signing import key_from_passphrase, load_signing_key, signing_timestamp
+from companion.config import ConfigKeyError, check, from_dict
 
 
 @pytest.mark.parametrize("text,kind,address", [
@@ -75,14 +76,14 @@ def test_link_config_defaults_follow_the_issue():
     ({"target_sysid": 300}, "target_sysid"),
 ])
 def test_bad_link_config_names_the_key(kwargs, key):
-    with pytest.raises(LinkConfigError, match=key):
-        LinkConfig(**kwargs)
+    with pytest.raises(ConfigKeyError, match=f"^link.{key}"):
+        check(LinkConfig(**kwargs), "link")
 
 
 def test_link_config_from_dict_rejects_unknown_keys_with_their_path():
-    with pytest.raises(LinkConfigError, match="link.conect"):
-        LinkConfig.from_dict({"conect": "udpin:0.0.0.0:14540"})
-    c = LinkConfig.from_dict({"stream_rates_hz": {"ATTITUDE": 100.0}, "target": "udpin:0.0.0.0:14560"})
+    with pytest.raises(ConfigKeyError, match="link.conect: unknown key"):
+        from_dict(LinkConfig, {"conect": "udpin:0.0.0.0:14540"}, "link")
+    c = from_dict(LinkConfig, {"stream_rates_hz": {"ATTITUDE": 100.0}, "target": "udpin:0.0.0.0:14560"}, "link")
     assert c.stream_rates_hz == (("ATTITUDE", 100.0),) and not c.car_on_autopilot_link
 
 

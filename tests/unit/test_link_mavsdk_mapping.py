@@ -7,6 +7,7 @@ from mavsdk.asyncio.plugins.action import ActionError, ActionResult
 from mavsdk.asyncio.plugins.offboard import OffboardError, OffboardResult
 
 from companion.clock import SimClock
+from companion.config import ConfigKeyError, check
 from link.config import LinkConfig
 from link.mavsdk_autopilot import MavsdkAutopilot, _map_error
 from link.ports import (
@@ -59,14 +60,14 @@ def test_mavsdk_adapter_refuses_ardupilot_and_pipes():
 
 def test_link_api_is_a_choice_and_mavsdk_needs_px4_and_the_car_on_its_own_link():
     assert LinkConfig().api == "pymavlink"
-    with pytest.raises(LinkConfigError, match="link.api: expected one of"):
-        LinkConfig(api="dronekit")
-    with pytest.raises(LinkConfigError, match="PX4 only"):
-        LinkConfig(api="mavsdk", autopilot="ardupilot", target="udpin:127.0.0.1:14541")
+    with pytest.raises(ConfigKeyError, match="link.api: expected one of"):
+        check(LinkConfig(api="dronekit"), "link")  # type: ignore[arg-type]
+    with pytest.raises(ConfigKeyError, match="PX4 only"):
+        check(LinkConfig(api="mavsdk", autopilot="ardupilot", target="udpin:127.0.0.1:14541"), "link")
     for target in ("", "udpin:0.0.0.0:14540"):  # no car link, or the autopilot's own
-        with pytest.raises(LinkConfigError, match="link.target"):
-            LinkConfig(api="mavsdk", connect="udpin:0.0.0.0:14540", target=target)
-    cfg = LinkConfig(api="mavsdk", autopilot="px4", target="udpin:0.0.0.0:14541")
+        with pytest.raises(ConfigKeyError, match="link.target"):
+            check(LinkConfig(api="mavsdk", connect="udpin:0.0.0.0:14540", target=target), "link")
+    cfg = check(LinkConfig(api="mavsdk", autopilot="px4", target="udpin:0.0.0.0:14541"), "link")
     assert not cfg.car_on_autopilot_link
 
 

@@ -175,6 +175,8 @@ def test_the_cars_own_link_is_signed_with_its_key_and_drops_unsigned_car_frames(
 def test_a_car_key_without_a_car_link_is_a_config_error_naming_the_key():
     from link.config import LinkConfig
 
-    with pytest.raises(LinkConfigError, match="link.target_signing_key_file"):
-        LinkConfig(target_signing_key_file="/etc/chase/car.key")
+    from companion.config import ConfigKeyError, check
+
+    with pytest.raises(ConfigKeyError, match="link.target_signing_key_file"):
+        check(LinkConfig(target_signing_key_file="/etc/chase/car.key"), "link")
     assert LinkConfig(target="udpin:0.0.0.0:14541", signing_key_file="/k").target_key_file == "/k"

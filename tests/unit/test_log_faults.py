@@ -467,7 +467,7 @@ def test_chase_status_shows_a_logging_row_only_when_logging_stopped():
 
 
 @pytest.mark.parametrize("override, message", [
-    ("log.max_run_mb=0", r"log\.max_run_mb: must be in \[0\.1, 1e6\] MB"),
+    ("log.max_run_mb=0", r"log\.max_run_mb: must be in \[0\.1, 1e6\], got 0"),
     ("log.max_run_mb=.inf", r"log\.max_run_mb: expected a finite float, got inf"),
     ("log.max_run_mb=.nan", r"log\.max_run_mb: expected a finite float, got nan"),
     ("log.keep_runs=-1", r"log\.keep_runs: must be in \[0, 100000\]"),

@@ -285,8 +285,10 @@ def test_a_tick_with_a_negative_or_undefined_time_is_rejected(age, in_state):
     ],
 )
 def test_mission_config_validation_rejects_an_unordered_or_unknown_ladder(kwargs):
-    with pytest.raises(ValueError):
-        MissionConfig(**kwargs).validate()
+    from companion.config import ConfigKeyError, check
+
+    with pytest.raises(ConfigKeyError, match=r"^mission\.\w+: "):
+        check(MissionConfig(**kwargs), "mission")
 
 
 def test_the_default_mission_config_is_valid_and_has_the_design_thresholds():

@@ -13,6 +13,7 @@ from planner.fallback import terminal_controller_input
 from planner.planner import Planner
 from planner.setpoint import sample_plan
 from planner.types import IVX, IVY, IX, IY, IZ, CarMeasurement, PlanStatus
+from companion.config import ConfigKeyError, check
 
 
 def _car(t, r=2.0, w=0.5):
@@ -102,10 +103,10 @@ def test_terminal_controller_uses_the_largest_admissible_tilt_toward_a_far_car()
 
 
 def test_bad_configuration_and_input_are_rejected():
-    with pytest.raises(PlanningError):
-        _planner(predictor="kalman")
-    with pytest.raises(PlanningError):
-        _planner(reference_end="somewhere")
+    with pytest.raises(ConfigKeyError, match="predictor: expected one of"):
+        check(dataclasses.replace(PlannerConfig(), predictor="kalman"))
+    with pytest.raises(ConfigKeyError, match="reference_end: expected one of"):
+        check(dataclasses.replace(PlannerConfig(), reference_end="somewhere"))
     p = _planner()
     with pytest.raises(PlanningError):
         p.plan(0.0, _x0())  # no car yet
@@ -163,8 +164,8 @@ def test_measured_source_takes_position_and_velocity_but_never_the_measured_tilt
     assert from_plan
     assert x0[IX] == meas[IX] and x0[IVX] == meas[IVX] and x0[IVZ] == meas[IVZ]
     assert x0[ITH] == first.states[1][ITH] and x0[IDTH] == first.states[1][IDTH]
-    with pytest.raises(PlanningError):
-        _planner(x0_source="somewhere")
+    with pytest.raises(ConfigKeyError, match="x0_source"):
+        check(dataclasses.replace(PlannerConfig(), x0_source="somewhere"))
 
 
 def test_a_chase_that_keeps_needing_slack_while_the_car_gets_away_is_held_then_retried():

@@ -16,6 +16,7 @@ from planner.predictors import (
     make_predictor,
 )
 from planner.types import CarMeasurement
+from companion.config import ConfigKeyError, check
 
 N, DT = 20, 0.1
 CENTRE, RADIUS = np.array([1.0, -2.0]), 2.0
@@ -295,5 +296,5 @@ def test_make_predictor_picks_the_strategy_by_name():
     ],
 )
 def test_invalid_configuration_is_rejected(cfg):
-    with pytest.raises(PlanningError):
-        make_predictor(cfg)
+    with pytest.raises(ConfigKeyError):
+        check(cfg)

@@ -24,6 +24,7 @@ from estimation.types import (
     VehicleObservation,
 )
 from estimation.vehicle_filter import VehicleFilter, vehicle_process_noise, vehicle_transition
+from companion.config import ConfigKeyError, check
 
 G = 9.81
 SIGMAS = np.array([0.02, 0.05, 0.01, 0.05, 0.02, 0.05, 0.01, 0.05, 0.02, 0.05])  # the defaults
@@ -184,8 +185,8 @@ def test_estimate_before_any_measurement_and_bad_inputs_are_errors():
 
 @pytest.mark.parametrize("field", ["pos_sigma_m", "tilt_jerk_psd_rad2_s5", "g_m_s2", "stale_after_s"])
 def test_vehicle_config_rejects_non_positive_values_naming_the_field(field):
-    with pytest.raises(EstimationError, match=field):
-        VehicleFilterConfig(**{field: 0.0})
+    with pytest.raises(ConfigKeyError, match=f"^vehicle.{field}: must be in"):
+        check(VehicleFilterConfig(**{field: 0.0}), "vehicle")
 
 
 def test_process_noise_is_the_exact_integral_of_the_tilt_jerk_and_acceleration_noise():
@@ -293,7 +294,7 @@ def test_a_scattered_flood_at_the_current_time_never_re_initialises():
 
 @pytest.mark.parametrize("field", ["gate_position_m", "gate_velocity_m_s", "max_stamp_lead_s", "reinit_min_span_s"])
 def test_vehicle_gate_settings_must_be_positive(field):
-    with pytest.raises(EstimationError, match=field):
-        VehicleFilterConfig(**{field: 0.0})
-    with pytest.raises(EstimationError, match="reinit_after_rejections"):
-        VehicleFilterConfig(reinit_after_rejections=0)
+    with pytest.raises(ConfigKeyError, match=field):
+        check(VehicleFilterConfig(**{field: 0.0}))
+    with pytest.raises(ConfigKeyError, match="reinit_after_rejections"):
+        check(VehicleFilterConfig(reinit_after_rejections=0))
