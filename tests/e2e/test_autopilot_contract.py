@@ -1,0 +1,163 @@
+"""One contract every `Autopilot` adapter keeps (issue 10): the companion may swap them blindly.
+
+The same checks run on each adapter: the in-process fake, the pymavlink adapter against
+sitl_mock over UDP loopback in lock-step (PX4 and ArduPilot flavours) and the MAVSDK adapter
+against a `chase mock` process in real time (PX4 only; marked e2e). The flight: input checks
+before anything, ready, arm, take-off to the asked height, take control holding a given point,
+fly a setpoint, refuse a bad one without moving, land.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+
+from companion.clock import RealClock, SimClock
+from link.config import LinkConfig
+from link.ports import Autopilot, Flavour, InvalidSetpoint
+
+from support import free_udp_port
+
+
+@dataclass
+class Rig:
+    """An adapter, its clock, and how long the vehicle may take (simulated or real seconds)."""
+
+    name: str
+    ap: Any
+    clock: Any
+    flavour: Flavour
+    step_s: float = 0.02
+
+    def until(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        end = self.clock.now() + timeout_s
+        while not predicate():
+            assert self.clock.now() < end, f"{self.name}: {what} not reached in {timeout_s} s"
+            self.clock.sleep(self.step_s)
+            self.ap.poll()
+
+    def stream(self, seconds: float, **setpoint: Any) -> None:
+        end = self.clock.now() + seconds
+        while self.clock.now() < end:
+            self.ap.send_setpoint(**setpoint)
+            self.clock.sleep(self.step_s)
+            self.ap.poll()
+
+
+def _fake_rig() -> tuple[Rig, Callable[[], None]]:
+    from link.fake_autopilot import FakeAutopilot
+
+    clock = SimClock(tick_s=0.01)
+    ap = FakeAutopilot(clock)
+    return Rig("fake", ap, clock, Flavour.PX4), ap.close
+
+
+def _mavlink_rig(flavour: str) -> tuple[Rig, Callable[[], None]]:
+    from link.connection import MavlinkConnection
+    from link.mavlink_autopilot import MavlinkAutopilot
+    from sitl_mock.scenarios import make_scenario
+    from sitl_mock.world import MockWorld
+
+    port = free_udp_port()
+    clock = SimClock(tick_s=0.005)
+    cfg = LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=0.5, command_retries=2)
+    conn = MavlinkConnection(cfg.connect, clock, sysid=1, compid=cfg.own_compid, unix_time_s=1.7e9)
+    world = MockWorld(autopilot=flavour, scenario=make_scenario("circle", seed=1), seed=1,
+                      vehicle_endpoint=f"udpout:127.0.0.1:{port}")
+    clock.add_ticker(world.step_to)
+    ap = MavlinkAutopilot(cfg, clock, connection=conn)
+
+    def close() -> None:
+        ap.close()
+        world.close()
+
+    return Rig(f"pymavlink-{flavour}", ap, clock, Flavour(flavour)), close
+
+
+def _mavsdk_rig(start_mock) -> tuple[Rig, Callable[[], None]]:
+    from link.mavsdk_autopilot import MavsdkAutopilot
+
+    port = free_udp_port()
+    mock = start_mock(port, "--duration", "90")
+    clock = RealClock()
+    ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1),
+                         clock)
+
+    def close() -> None:
+        ap.close()
+        assert mock.proc.poll() is None, mock.stderr_text()
+
+    return Rig("mavsdk-px4", ap, clock, Flavour.PX4, step_s=0.05), close
+
+
+ADAPTERS = [
+    "fake",
+    "pymavlink-px4",
+    "pymavlink-ardupilot",
+    "mavsdk-px4",
+]
+
+
+@pytest.fixture(params=ADAPTERS)
+def rig(request):
+    if request.param == "fake":
+        made = _fake_rig()
+    elif request.param.startswith("pymavlink-"):
+        made = _mavlink_rig(request.param.removeprefix("pymavlink-"))
+    else:
+        made = _mavsdk_rig(request.getfixturevalue("start_mock"))
+    r, close = made
+    try:
+        yield r
+    finally:
+        close()
+
+
+BAD_SETPOINTS = [
+    {"position_enu_m": [math.nan, 0.0, 2.0]},
+    {"velocity_enu_m_s": [0.0, math.inf, 0.0]},
+    {"position_enu_m": [0.0, 0.0]},  # not 3 numbers
+    {},  # no field at all
+]
+
+
+def test_every_adapter_flies_the_same_contract(rig):
+    ap, clock = rig.ap, rig.clock
+    assert isinstance(ap, Autopilot)
+    for bad in BAD_SETPOINTS:  # input checks come before any state: refused even unconnected
+        with pytest.raises(InvalidSetpoint):
+            ap.send_setpoint(**bad)
+    with pytest.raises(InvalidSetpoint):
+        ap.takeoff(math.nan)
+
+    ap.wait_ready(timeout_s=20.0)
+    assert ap.telemetry().flavour is rig.flavour
+    tel = ap.telemetry()
+    assert np.all(np.isfinite(tel.position_enu_m)) and abs(tel.position_enu_m[2]) < 0.3  # on the ground, ENU
+
+    ap.arm()
+    rig.until(lambda: ap.armed, 5.0, "armed")
+    ap.takeoff(2.0)
+    rig.until(lambda: ap.telemetry().position_enu_m[2] > 1.7, 20.0, "take-off height (ENU z up)")
+
+    here = ap.telemetry().position_enu_m.copy()
+    ap.start_offboard(hold_position_enu_m=here)
+    assert ap.telemetry().in_control
+    target = here + np.array([1.0, -0.5, 0.5])
+    rig.stream(6.0, position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+    tel = ap.telemetry()
+    assert np.linalg.norm(tel.position_enu_m - target) < 0.4, f"{rig.name} flew to {tel.position_enu_m}"
+    assert not tel.operator_took_over
+
+    for bad in BAD_SETPOINTS:  # in control too: refused, and the vehicle keeps holding the target
+        with pytest.raises(InvalidSetpoint):
+            ap.send_setpoint(**bad)
+    rig.stream(1.0, position_enu_m=target)
+    assert np.linalg.norm(ap.telemetry().position_enu_m - target) < 0.4
+
+    ap.land()
+    rig.until(lambda: ap.telemetry().position_enu_m[2] < 0.3, 30.0, "landed")
