@@ -126,7 +126,7 @@ BAD_SETPOINTS = [
 
 
 def test_every_adapter_flies_the_same_contract(rig):
-    ap, clock = rig.ap, rig.clock
+    ap = rig.ap
     assert isinstance(ap, Autopilot)
     for bad in BAD_SETPOINTS:  # input checks come before any state: refused even unconnected
         with pytest.raises(InvalidSetpoint):
