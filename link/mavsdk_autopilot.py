@@ -42,7 +42,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, Telemet
 from link.config import LinkConfig
 from link.connection import parse_connection_string
 from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu
-from link.mavlink_autopilot import FAILSAFE_TEXT_WINDOW_S, OFFBOARD_QUIET_S  # the same takeover rule
+from link.offboard_session import FAILSAFE_TEXT_WINDOW_S, OFFBOARD_QUIET_S  # the same takeover rule
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
 from link.ports import (
     Clock,
