@@ -40,11 +40,11 @@ import numpy as np
 
 from companion import mission as ms
 from companion.car_track import CarTrack
+from companion.cycle_record import CYCLE_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (CYCLE_COLUMNS re-exported)
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
 from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
-from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
@@ -58,32 +58,6 @@ _log = logging.getLogger("companion")
 LINK_TIMEOUT_S = 3.0  # no autopilot HEARTBEAT for this long: the link is lost (MAVLink habit: 3 missed at 1 Hz)
 BATTERY_LOW_PCT = 15.0  # below this the autopilot's own battery failsafe is about to act
 CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is sought
-
-# chase sim's run.csv columns first (same meaning; quad_* are the vehicle estimate, car_* the ground
-# truth when a simulator gives it, else the car estimate), then the estimate, freshness, slack,
-# mission and timing of each planning step; truth_quad_* only in simulation. latency_ms is how
-# far ahead of t the setpoint was sampled (`ChaseLoop.setpoint_lead_s`: what a replay needs),
-# link_latency_ms the TIMESYNC one-way estimate.
-CYCLE_COLUMNS = RUN_COLUMNS + (
-    "est_x",
-    "est_y",
-    "est_vx",
-    "est_vy",
-    "est_heading",
-    "est_yaw_rate",
-    "car_freshness",
-    "target_age_s",
-    "slack_used",
-    "x0_from_plan",
-    "mission",
-    "mode",
-    "latency_ms",
-    "link_latency_ms",
-    "late_cycles",
-    "truth_quad_x",
-    "truth_quad_y",
-)
-
 
 @dataclass(frozen=True)
 class LoopStats:

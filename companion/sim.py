@@ -29,50 +29,8 @@ from sitl_mock.scenarios import Scenario
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
 
 from companion.car_track import CarTrack
+from companion.cycle_record import RUN_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (RUN_COLUMNS re-exported)
 from companion.metrics import TrackingSummary, summary_from_rows
-
-RUN_COLUMNS = (
-    "t",
-    "quad_x",
-    "quad_y",
-    "quad_z",
-    "quad_vx",
-    "quad_vy",
-    "quad_vz",
-    "car_x",
-    "car_y",
-    "car_vx",
-    "car_vy",
-    "meas_x",
-    "meas_y",
-    "pred_x",
-    "pred_y",
-    "status",
-    "hard_feasible",
-    "solve_ms",
-    "iterations",
-    "sp_x",
-    "sp_y",
-    "sp_z",
-    "sp_vx",
-    "sp_vy",
-    "sp_vz",
-    "sp_ax",
-    "sp_ay",
-    "sp_az",
-)
-
-
-def quad_columns(x: np.ndarray) -> dict:
-    """The ``quad_*`` columns from the paper's 10-state X (DESIGN.md §2 order)."""
-    return {"quad_x": x[0], "quad_y": x[4], "quad_z": x[8], "quad_vx": x[1], "quad_vy": x[5], "quad_vz": x[9]}
-
-
-def setpoint_columns(s: PlanSample) -> dict:
-    """The ``sp_*`` columns: a setpoint's position, velocity and acceleration (ENU)."""
-    return {"sp_x": s.p_m[0], "sp_y": s.p_m[1], "sp_z": s.p_m[2], "sp_vx": s.v_m_s[0], "sp_vy": s.v_m_s[1],
-            "sp_vz": s.v_m_s[2], "sp_ax": s.a_m_s2[0], "sp_ay": s.a_m_s2[1], "sp_az": s.a_m_s2[2]}
-
 
 @dataclass(frozen=True)
 class SimOptions:

@@ -159,7 +159,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
     import time
 
     from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
-    from companion.sim import RUN_COLUMNS
+    from companion.cycle_record import RUN_COLUMNS
 
     t0 = time.time()
     _start_outputs(out, FILES_MAVLINK)

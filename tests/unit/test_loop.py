@@ -17,7 +17,7 @@ from companion.loop import CYCLE_COLUMNS, CarClockMapper
 from companion.mission import MissionConfig, MissionState
 from companion.notify import Notifier
 from companion.runlog import RunLog
-from companion.sim import RUN_COLUMNS
+from companion.cycle_record import RUN_COLUMNS
 from link.fake_autopilot import FakeAutopilot
 from link.ports import Flavour, TargetObservation
 

@@ -187,7 +187,7 @@ def test_a_non_positive_flush_interval_is_refused(tmp_path):
 
 def test_chase_sims_columns_are_a_valid_cycles_csv_that_the_plot_reader_reads_back(tmp_path):
     from companion.plotting import read_columns
-    from companion.sim import RUN_COLUMNS
+    from companion.cycle_record import RUN_COLUMNS
 
     with RunLog(tmp_path / "r", RUN_COLUMNS) as log:
         for i in range(3):
