@@ -7,7 +7,7 @@ Three parts, each a function returning plain rows (lists of dicts):
 * ``planner_timing``: the planning cycle (prediction + reference + QP update + solve) at several
   horizons on the problems a chase produces, with PIQP's QP time beside warm-started OSQP on the
   very same QPs, both against a 1e-10 reference solve for accuracy;
-* ``sim_speed``: wall time of a 60 s circle simulation.
+* ``sim_speed``: wall time of a 60 s circle simulation (take-off and chase, in process).
 
 OSQP comes from the ``bench`` extra and is imported here only.
 """
@@ -26,13 +26,13 @@ from planner.planner import Planner
 from planner.types import CarMeasurement, PlanStatus
 from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 
-from companion.sim import SimOptions, lockstep_config, run_inproc, scenario_planner_config
+from companion.sim import SimOptions, lockstep_config, run_inproc
 
 
 def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None) -> dict:
     cfg = lockstep_config(dataclasses.replace(cfg or PlannerConfig(), predictor=predictor))
     scenario = make_scenario(name, seed=seed)
-    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s, seed=seed))
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, seed=seed))
     s = run.summary
     return {
         "scenario": name,
@@ -176,5 +176,7 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
 def sim_speed(duration_s: float = 60.0) -> dict:
     cfg = lockstep_config(PlannerConfig())
     scenario = make_scenario("circle", seed=0)
-    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s))
-    return {"scenario": "circle", "duration_s": duration_s, "wall_s": run.wall_s, "speedup": duration_s / run.wall_s}
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s))
+    # The whole flight is simulated (take-off and chase), so the speed-up is over all of it.
+    return {"scenario": "circle", "duration_s": duration_s, "simulated_s": run.simulated_s, "wall_s": run.wall_s,
+            "speedup": run.simulated_s / run.wall_s}

@@ -12,30 +12,23 @@ figures come from the mock's ground truth (`companion.metrics`, steady state fro
 from __future__ import annotations
 
 import dataclasses
-import math
 import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
 from companion.app import App
 from companion.clock import SimClock
 from companion.config import ChaseConfig
-from companion.loop import CYCLE_COLUMNS, Truth
-from companion.metrics import TrackingSummary, summary_from_rows
+from companion.cycle_record import CYCLE_COLUMNS
 from companion.notify import Notifier
 from companion.runlog import RunLog
-from companion.sim import lockstep_config, scenario_filter_config, scenario_planner_config
-from link.frames import ned_to_enu
-from sitl_mock.car import ParkedCar
+from companion.sim import CONNECT_TIMEOUT_S, TAKEOFF_TIMEOUT_S, SimRun, fly_chase, finished_run, parked, sim_config, truth_fn  # noqa: F401
 from sitl_mock.scenarios import Scenario
 from sitl_mock.world import MockWorld
 
-CONNECT_TIMEOUT_S = 20.0  # simulated seconds
-TAKEOFF_TIMEOUT_S = 30.0
+MavlinkSimRun = SimRun  # one result type for both transports
 
 
 @dataclass(frozen=True)
@@ -51,28 +44,6 @@ class MavlinkSimOptions:
     tick_s: float = 0.005
 
 
-@dataclass
-class MavlinkSimRun:
-    """A finished flight: the loop's rows, the mock's truth from the chase start, the summary."""
-
-    rows: list[dict]
-    truth_t_s: np.ndarray
-    truth_quad_xy: np.ndarray
-    truth_car_xy: np.ndarray
-    summary: TrackingSummary
-    chase_start_s: float
-    wall_s: float
-    stats: object
-    final_state: str
-
-
-def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
-    """The config a lock-step run uses: the scenario's car speed and sensor noise, no wall-clock budget."""
-    planner = lockstep_config(scenario_planner_config(cfg.planner, scenario))
-    estimation = dataclasses.replace(cfg.estimation, car=scenario_filter_config(cfg.estimation.car, scenario))
-    return dataclasses.replace(cfg, planner=planner, estimation=estimation)
-
-
 def _free_udp_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -80,14 +51,6 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
     finally:
         s.close()
-
-
-def _truth_fn(world: MockWorld) -> Callable[[float], Truth]:
-    def truth(t_s: float) -> Truth:
-        car = world.scenario.car.state(t_s)
-        return Truth(quad_p_m=ned_to_enu(world.vehicle.truth().p_ned_m), car_p_m=np.asarray(car.p_enu_m, dtype=float),
-                     car_v_m_s=np.asarray(car.v_enu_m_s, dtype=float))
-    return truth
 
 
 def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = MavlinkSimOptions(),
@@ -113,9 +76,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     cfg = sim_config(cfg, scenario)
     cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, connect=f"udpin:127.0.0.1:{port}",
                                                             target="", autopilot=opts.autopilot))
-    # The car waits, parked, until the chase starts (as a real one waits for the drone to be up).
-    parked = ParkedCar(scenario.car)
-    scenario = dataclasses.replace(scenario, car=parked)
+    scenario, car = parked(scenario)
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s)
@@ -126,43 +87,14 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             runlog = RunLog(out_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
             runlog.write_config(cfg)
         clock.add_ticker(world.step_to)
-        app = App.open(cfg, clock, runlog=runlog, notifier=Notifier(environ={}), truth=_truth_fn(world),
+        app = App.open(cfg, clock, runlog=runlog, notifier=Notifier(environ={}), truth=truth_fn(world),
                        unix_time_s=1.7e9)
         try:
-            app.loop.on_cycle.append(lambda: _keep_row(app, rows, progress))
-            app.connect(CONNECT_TIMEOUT_S)
-            alt = cfg.planner.follow_height_m
-            app.arm()
-            app.takeoff(alt)
-            app.wait_airborne(alt, TAKEOFF_TIMEOUT_S)
-            if before_chase is not None:
-                before_chase(app, world)
-            app.start_chase()  # PX4: pre-streams setpoints, then OFFBOARD (~1-3 s of simulated time)
-            t_chase = app.chase_started_s
-            parked.release(clock.now())  # the car sets off once the chase has begun
-            stop = (lambda: during_chase(app, world)) if during_chase is not None else None
-            app.run(until=stop, duration_s=opts.duration_s)
-            if app.stop_requested:  # a SIGTERM-like stop: do what service.on_sigterm says
-                app.stop()
-            stats = app.loop.stats
-            final = app.mission.state.value
+            flight = fly_chase(app, car, opts.duration_s, rows, progress,
+                               before_chase=None if before_chase is None else (lambda a: before_chase(a, world)),
+                               during_chase=None if during_chase is None else (lambda a: during_chase(a, world)))
         finally:
             app.close()
     finally:
         world.close()
-    truth = world.truth.arrays()
-    keep = truth.t_s >= t_chase
-    chase_rows = [r for r in rows if r["t"] >= t_chase and r.get("iterations") is not None]
-    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
-                                opts.steady_after_s)
-    return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
-                         t_chase, time.perf_counter() - wall0, stats, final)
-
-
-def _keep_row(app: App, rows: list[dict], progress) -> None:
-    row = app.loop.last_row
-    if row is None:
-        return
-    rows.append(row)
-    if progress is not None and math.isfinite(app.chase_started_s):
-        progress(row["t"] - app.chase_started_s)
+    return finished_run(world, rows, flight, opts.steady_after_s, time.perf_counter() - wall0)

@@ -1,10 +1,18 @@
-"""`chase sim` in process: the planner against sitl_mock's physics in lock-step simulated time.
+"""`chase sim`: the companion (`App` and its one `ChaseLoop`) against sitl_mock in lock-step simulated time.
 
-Each planning cycle (every ``dt``) the planner gets the quad's true state and the car
-measurements that have arrived (noise, delay and loss as the scenario says) and plans; between
-cycles the latest plan is sampled into position/velocity/acceleration setpoints at
-``setpoint_rate_hz`` (>= 20 Hz) for sitl_mock's PX4-like controller. Nothing reads a wall clock
-except to time the solver.
+Both transports fly the same procedure, `fly_chase`: wait for the vehicle, arm, take off to the
+follow height, take control, release the parked car and chase for ``duration_s``; the figures
+come from the simulator's ground truth (`companion.metrics`, steady state from
+``steady_after_s`` after the chase started). Only the ports differ:
+
+* ``--transport inproc`` (`run_inproc`): `companion.sim_ports.SimAutopilot` drives the vehicle of
+  a `sitl_mock.world.MockWorld` directly and `SensorTargetSource` delivers the world's car sensor,
+  both on one `SimClock` (no MAVLink, no bytes);
+* ``--transport mavlink`` (`companion.mavlink_sim.run_mavlink`): the pymavlink adapter and the
+  MAVLink car source over UDP loopback against the whole `MockWorld`.
+
+So the in-process figures describe the code that flies: the vehicle filter, the car filter,
+the mission and the setpoint gate are in the loop (issue 10: "one loop").
 """
 
 from __future__ import annotations
@@ -12,48 +20,62 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from estimation.config import CarFilterConfig
-from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude
-from planner.config import PlannerConfig
-from planner.planner import Planner
-from planner.setpoint import PlanSample, sample_plan
-from planner.types import CarMeasurement, PlanResult, PlanStatus
-from sitl_mock.car_sensor import CarSensor
-from sitl_mock.params import QUAD_PRESETS
-from sitl_mock.scenarios import Scenario
-from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
-
-from companion.car_track import CarTrack
-from companion.cycle_record import RUN_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (RUN_COLUMNS re-exported)
+from companion.app import App
+from companion.clock import SimClock
+from companion.config import ChaseConfig
+from companion.cycle_record import RUN_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (re-exported)
+from companion.loop import LoopStats, Truth
 from companion.metrics import TrackingSummary, summary_from_rows
+from companion.notify import Notifier
+from companion.sim_ports import SensorTargetSource, SimAutopilot
+from estimation.config import CarFilterConfig
+from link.frames import ned_to_enu
+from link.ports import Flavour
+from planner.config import PlannerConfig
+from sitl_mock import transport
+from sitl_mock.car import ParkedCar
+from sitl_mock.scenarios import Scenario
+from sitl_mock.world import MockWorld
+
+CONNECT_TIMEOUT_S = 20.0  # simulated seconds
+TAKEOFF_TIMEOUT_S = 30.0
+
 
 @dataclass(frozen=True)
 class SimOptions:
+    """One lock-step in-process flight: ``duration_s`` of chase (simulated s) after take-off."""
+
     duration_s: float = 60.0
     seed: int = 0
-    setpoint_rate_hz: float = 50.0
     quad: str = "px4"
     steady_after_s: float = 10.0
-    # None: the planner reads raw car measurements (issue 2's baseline); else the car Kalman
-    # filter runs in the loop and the planner gets its estimate at each cycle.
-    car_filter: CarFilterConfig | None = field(default_factory=CarFilterConfig)
+    autopilot: str = "px4"
+    tick_s: float = 0.005
 
 
 @dataclass
 class SimRun:
-    """A finished simulation: one row per planning cycle, truth at the setpoint rate, summary."""
+    """A finished flight: the loop's rows (every planning step), the truth from the chase start, the summary."""
 
     rows: list[dict]
     truth_t_s: np.ndarray
     truth_quad_xy: np.ndarray
     truth_car_xy: np.ndarray
     summary: TrackingSummary
+    chase_start_s: float
     wall_s: float
+    stats: LoopStats | None
+    final_state: str
+
+    @property
+    def simulated_s(self) -> float:
+        """Simulated seconds of the whole flight (take-off and chase)."""
+        return float(self.truth_t_s[-1]) if len(self.truth_t_s) else 0.0
 
 
 def scenario_planner_config(cfg: PlannerConfig, scenario: Scenario) -> PlannerConfig:
@@ -82,140 +104,116 @@ def scenario_filter_config(cfg: CarFilterConfig, scenario: Scenario) -> CarFilte
     )
 
 
-def quad_state_from_truth(truth: VehicleTruth) -> np.ndarray:
-    """The paper's 10-state X from the simulator's (NED) truth, via link.frames."""
-    p = ned_to_enu(truth.p_ned_m)
-    v = ned_to_enu(truth.v_ned_m_s)
-    rates = truth.rates_body_rad_s
-    th, dth, ph, dph = paper_tilt_from_attitude(truth.roll_rad, truth.pitch_rad, truth.yaw_rad, rates[0], rates[1], rates[2])
-    return np.array([p[0], v[0], th, dth, p[1], v[1], ph, dph, p[2], v[2]])
+def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
+    """The config a lock-step run uses: the scenario's car speed and sensor noise, no wall-clock budget."""
+    planner = lockstep_config(scenario_planner_config(cfg.planner, scenario))
+    estimation = dataclasses.replace(cfg.estimation, car=scenario_filter_config(cfg.estimation.car, scenario))
+    return dataclasses.replace(cfg, planner=planner, estimation=estimation)
 
 
-def car_measurement(sample) -> CarMeasurement:
-    return CarMeasurement(
-        t_s=float(sample.t_stamp_s),
-        p_m=np.asarray(sample.p_enu_m, dtype=float),
-        v_m_s=np.asarray(sample.v_enu_m_s, dtype=float),
-        heading_rad=float(sample.heading_rad),
-        yaw_rate_rad_s=float(sample.yaw_rate_rad_s),
-    )
+def truth_fn(world: MockWorld) -> Callable[[float], Truth]:
+    """The world's ground truth for the loop's log (``truth_quad_*``, ``car_*``)."""
+    def truth(t_s: float) -> Truth:
+        car = world.scenario.car.state(t_s)
+        return Truth(quad_p_m=ned_to_enu(world.vehicle.truth().p_ned_m), car_p_m=np.asarray(car.p_enu_m, dtype=float),
+                     car_v_m_s=np.asarray(car.v_enu_m_s, dtype=float))
+    return truth
 
 
-class _CarInput:
-    """Car samples to the planner: raw (dropping reordered ones, as a filter would) or filtered."""
-
-    def __init__(self, planner: Planner, filter_cfg: CarFilterConfig | None) -> None:
-        self.planner = planner
-        self.track = CarTrack(filter_cfg) if filter_cfg is not None else None
-        self.last: CarMeasurement | None = None
-
-    def feed(self, samples) -> None:
-        for sample in samples:
-            if self.track is not None:
-                self.track.observe(sample.t_stamp_s, sample.p_enu_m, sample.v_enu_m_s, sample.heading_rad,
-                                   sample.yaw_rate_rad_s)
-                continue
-            if self.last is not None and sample.t_stamp_s <= self.last.t_s:
-                continue
-            self.last = car_measurement(sample)
-            self.planner.update_car(self.last)
-
-    def before_plan(self, t_s: float) -> bool:
-        """Give the planner the car at ``t_s``; False while nothing is known yet."""
-        if self.track is not None:
-            if not self.track.ready:
-                return False
-            self.last, _ = self.track.planner_input(t_s)
-            self.planner.update_car(self.last)
-        return self.last is not None
+def parked(scenario: Scenario) -> tuple[Scenario, ParkedCar]:
+    """The scenario with its car waiting, parked, until the chase starts (as a real one waits for the drone)."""
+    car = ParkedCar(scenario.car)
+    return dataclasses.replace(scenario, car=car), car
 
 
-def run_inproc(
-    cfg: PlannerConfig,
-    scenario: Scenario,
-    opts: SimOptions = SimOptions(),
-    progress: Callable[[float], None] | None = None,
-) -> SimRun:
-    """Fly ``scenario`` for ``opts.duration_s`` with the planner in the loop."""
+@dataclass(frozen=True)
+class Flight:
+    """What `fly_chase` returns: when the chase began, the loop's counters, the last mission state."""
+
+    chase_start_s: float
+    stats: LoopStats
+    final_state: str
+
+
+def fly_chase(app: App, car: ParkedCar, duration_s: float, rows: list[dict],
+              progress: Callable[[float], None] | None = None,
+              before_chase: Callable[[App], None] | None = None,
+              during_chase: Callable[[App], bool] | None = None) -> Flight:
+    """The operator's flight, whatever the ports: connect, arm, take off, chase ``duration_s`` (s).
+
+    Every planning row of the loop goes into ``rows``; ``progress`` gets the chase time (s).
+    ``before_chase`` / ``during_chase`` are test hooks (the latter returning True ends the chase).
+    A hook may call ``app.request_stop()``: the chase then ends as ``service.on_sigterm`` says.
+    """
+    app.loop.on_cycle.append(lambda: _keep_row(app, rows, progress))
+    app.connect(CONNECT_TIMEOUT_S)
+    alt = app.cfg.planner.follow_height_m
+    app.arm()
+    app.takeoff(alt)
+    app.wait_airborne(alt, TAKEOFF_TIMEOUT_S)
+    if before_chase is not None:
+        before_chase(app)
+    app.start_chase()  # PX4: pre-streams setpoints, then OFFBOARD
+    car.release(app.clock.now())  # the car sets off once the chase has begun
+    stop = (lambda: during_chase(app)) if during_chase is not None else None
+    app.run(until=stop, duration_s=duration_s)
+    if app.stop_requested:  # a SIGTERM-like stop: do what service.on_sigterm says
+        app.stop()
+    return Flight(app.chase_started_s, app.loop.stats, app.mission.state.value)
+
+
+def _keep_row(app: App, rows: list[dict], progress) -> None:
+    row = app.loop.last_row
+    if row is None:
+        return
+    rows.append(row)
+    if progress is not None and math.isfinite(app.chase_started_s):
+        progress(row["t"] - app.chase_started_s)
+
+
+def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_after_s: float, wall_s: float) -> SimRun:
+    """The flight's figures from the world's truth after the chase start (`companion.metrics`)."""
+    truth = world.truth.arrays()
+    keep = truth.t_s >= flight.chase_start_s
+    chase_rows = [r for r in rows if r["t"] >= flight.chase_start_s and r.get("iterations") is not None]
+    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
+                                steady_after_s)
+    return SimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
+                  flight.chase_start_s, wall_s, flight.stats, flight.final_state)
+
+
+_worlds = 0
+
+
+def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOptions = SimOptions(),
+               progress: Callable[[float], None] | None = None, runlog=None) -> SimRun:
+    """Fly ``scenario`` in process (module docstring): `App` + `SimAutopilot` + `SensorTargetSource` on a `SimClock`.
+
+    ``cfg`` is used as given except `sim_config`'s changes; a `PlannerConfig` alone runs with the
+    defaults of everything else.
+    """
+    global _worlds
     wall0 = time.perf_counter()
-    dt = cfg.mpc.dt_s
-    sp_period = 1.0 / opts.setpoint_rate_hz
-    per_cycle = max(1, math.ceil(dt / sp_period - 1e-9))  # never below the configured rate
-    sp_period = dt / per_cycle
-    n_cycles = int(math.floor(opts.duration_s / dt + 1e-9))
-
-    planner = Planner(cfg)
-    sensor = CarSensor(scenario.measurement, scenario.car, seed=opts.seed)
-    vehicle = VehicleSim(QUAD_PRESETS[opts.quad], seed=opts.seed)
-    # The quad starts hovering at follow height over where the car starts (the origin for the
-    # named scenarios; wherever a recorded path begins).
-    start = np.asarray(scenario.start_p_enu_m, dtype=float)
-    start_enu = np.array([start[0], start[1], cfg.follow_height_m])
-    vehicle.reset(0.0, enu_to_ned(start_enu), yaw_rad=0.0, airborne=True)
-    mass, g = cfg.model.mass_kg, cfg.model.g_m_s2
-
+    if isinstance(cfg, PlannerConfig):
+        cfg = dataclasses.replace(ChaseConfig(), planner=cfg)
+    cfg = sim_config(cfg, scenario)
+    scenario, car = parked(scenario)
+    clock = SimClock(tick_s=opts.tick_s)
+    _worlds += 1
+    pipe = f"chase-inproc-{_worlds}"  # the world's MAVLink side is built but never runs
+    world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
+                      vehicle_endpoint=f"pipe:{pipe}", tick_s=opts.tick_s)
     rows: list[dict] = []
-    tt, qxy, cxy = [], [], []
-    filter_cfg = None if opts.car_filter is None else scenario_filter_config(opts.car_filter, scenario)
-    car_in = _CarInput(planner, filter_cfg)
-    plan: PlanResult | None = None
-    for cycle in range(n_cycles):
-        t = cycle * dt
-        car_in.feed(sensor.poll(t))
-        truth = vehicle.truth()
-        x0 = quad_state_from_truth(truth)
-        if car_in.before_plan(t):
-            plan = planner.plan(t, x0)
-        else:
-            plan = planner.hold(t, x0)
-        last_meas = car_in.last
-        car = scenario.car.state(t)
-        first_sp = None
-        for j in range(per_cycle):
-            ts = t + j * sp_period
-            if j > 0:
-                car_in.feed(sensor.poll(ts))
-            s = sample_plan(plan, ts, mass, g)
-            if first_sp is None:
-                first_sp = s
-            vehicle.set_setpoint(
-                LocalSetpoint(
-                    position_ned_m=enu_to_ned(s.p_m),
-                    velocity_ned_m_s=enu_to_ned(s.v_m_s),
-                    accel_ned_m_s2=enu_to_ned(s.a_m_s2),
-                    yaw_rad=0.0,
-                )
-            )
-            vehicle.advance(ts + sp_period)
-            tr = vehicle.truth()
-            cs = scenario.car.state(ts + sp_period)
-            p = ned_to_enu(tr.p_ned_m)
-            tt.append(ts + sp_period)
-            qxy.append((p[0], p[1]))
-            cxy.append((cs.p_enu_m[0], cs.p_enu_m[1]))
-        pred_end = plan.prediction.p_m[-1] if plan.prediction is not None else (math.nan, math.nan)
-        rows.append(
-            {
-                "t": t,
-                **quad_columns(x0),
-                "car_x": car.p_enu_m[0],
-                "car_y": car.p_enu_m[1],
-                "car_vx": car.v_enu_m_s[0],
-                "car_vy": car.v_enu_m_s[1],
-                "meas_x": last_meas.p_m[0] if last_meas else math.nan,
-                "meas_y": last_meas.p_m[1] if last_meas else math.nan,
-                "pred_x": pred_end[0],
-                "pred_y": pred_end[1],
-                "status": plan.status.value,
-                "hard_feasible": int(plan.hard_feasible),
-                "solve_ms": 1e3 * plan.solve_time_s,
-                "iterations": plan.iterations,
-                **setpoint_columns(first_sp),
-            }
-        )
-        if progress is not None:
-            progress(t + dt)
-
-    planned = [r for r in rows if r["status"] != PlanStatus.HOLD.value or r["iterations"] > 0]
-    summary = summary_from_rows(np.asarray(tt), np.asarray(qxy), np.asarray(cxy), planned, opts.steady_after_s)
-    return SimRun(rows, np.asarray(tt), np.asarray(qxy), np.asarray(cxy), summary, time.perf_counter() - wall0)
+    try:
+        autopilot = SimAutopilot(clock, world, Flavour(opts.autopilot))
+        clock.add_ticker(autopilot.step_to)
+        target = SensorTargetSource(world.car.sensor, clock)
+        app = App(cfg, clock, autopilot, target, runlog=runlog, notifier=Notifier(environ={}), truth=truth_fn(world))
+        try:
+            flight = fly_chase(app, car, opts.duration_s, rows, progress)
+        finally:
+            app.close()
+    finally:
+        world.close()
+        transport.close_pipe(pipe)
+    return finished_run(world, rows, flight, opts.steady_after_s, time.perf_counter() - wall0)

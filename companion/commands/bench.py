@@ -74,7 +74,8 @@ def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
             print(f"simulation speed: running a {args.duration:g} s circle in process ...", file=sys.stderr, flush=True)
         s = bench.sim_speed(args.duration)
         out["speed"] = s
-        print(f"simulation speed: {s['duration_s']:.0f} s circle in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
+        print(f"simulation speed: {s['duration_s']:.0f} s circle ({s['simulated_s']:.1f} s with the take-off) in "
+              f"{s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
               flush=True)
     if args.part in ("all", "timing"):
         if not bench.osqp_available():

@@ -52,10 +52,10 @@ def register(sub) -> None:
     p.add_argument("--no-plot", action="store_true", help="skip chase.png")
     p.add_argument("--transport", choices=TRANSPORTS, default="mavlink",
                    help="mavlink: the companion service through MAVLink over UDP loopback against sitl_mock, "
-                   "arming and taking off first; inproc: the planner against the physics in one process "
-                   "(default mavlink)")
+                   "arming and taking off first; inproc: the same companion loop against the simulated vehicle in one "
+                   "process, no MAVLink (default mavlink)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
-                   help="mock autopilot flavour for --transport mavlink (default px4)")
+                   help="autopilot flavour (mode names, climb and descent; over MAVLink the mock's whole dialect) (default px4)")
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -95,7 +95,7 @@ def write_run_csv(path: Path, rows: list[dict], columns: tuple[str, ...]) -> Non
 def run(args: argparse.Namespace) -> int:
     from sitl_mock.scenarios import ScenarioError, make_scenario
 
-    from companion.sim import RUN_COLUMNS, SimOptions, run_inproc, scenario_planner_config
+    from companion.sim import SimOptions, run_inproc
 
     out = check_out_dir(args.out, make_parents=args.out == DEFAULT_OUT)
     chase_cfg = config_from_args(args)
@@ -107,32 +107,35 @@ def run(args: argparse.Namespace) -> int:
     if args.transport == "mavlink":
         return _run_mavlink(args, dataclasses.replace(chase_cfg, planner=cfg), scenario, out,
                             budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s)
-    cfg = scenario_planner_config(cfg, scenario)
-    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad)
-
+    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad, autopilot=args.autopilot)
     with Progress(args.duration, f"sim {scenario.name}", enabled=not args.quiet) as bar:
         try:
-            result = run_inproc(cfg, scenario, opts, progress=bar.update)
+            result = run_inproc(dataclasses.replace(chase_cfg, planner=cfg), scenario, opts, progress=bar.update)
         except KeyboardInterrupt:
             raise Interrupted(f"sim {scenario.name} stopped at t = {bar.done:.1f} of {args.duration:g} s; "
                               "nothing written") from None
 
     _start_outputs(out, FILES_INPROC)
-    write_run_csv(out / "run.csv", result.rows, RUN_COLUMNS)
+    _write_truth_run_csv(out / "run.csv", result.rows)
     s = result.summary
     summary = {
         "scenario": scenario.name,
+        "transport": "inproc",
         "predictor": cfg.predictor,
         "horizon": cfg.mpc.horizon,
         "seed": args.seed,
         "duration_s": args.duration,
+        "chase_start_s": result.chase_start_s,
         "wall_s": result.wall_s,
-        "speedup": args.duration / result.wall_s if result.wall_s > 0 else None,
+        "speedup": result.simulated_s / result.wall_s if result.wall_s > 0 else None,
+        "late_cycles": result.stats.late_cycles,
+        "setpoints_sent": result.stats.setpoints_sent,
+        "final_state": result.final_state,
         **s.as_dict(),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     print(s.one_line(f"{scenario.name} [{cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
-          + f" | {args.duration / result.wall_s:.0f}x real time")
+          + f" | {result.simulated_s / result.wall_s:.0f}x real time")
     written = [out / "run.csv", out / "summary.json"]
     if not args.no_plot:
         from companion.plotting import plot_chase
@@ -141,6 +144,13 @@ def run(args: argparse.Namespace) -> int:
                                   summary=s, budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s))
     _print_written(args, written)
     return 0
+
+
+def _write_truth_run_csv(path: Path, rows: list[dict]) -> None:
+    """run.csv: the loop's planning rows with the quad's and the car's TRUE positions (both transports)."""
+    from companion.cycle_record import RUN_COLUMNS
+
+    write_run_csv(path, [dict(r, quad_x=r.get("truth_quad_x"), quad_y=r.get("truth_quad_y")) for r in rows], RUN_COLUMNS)
 
 
 def _start_outputs(out: Path, names: tuple[str, ...]) -> None:
@@ -159,8 +169,6 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
     import time
 
     from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
-    from companion.cycle_record import RUN_COLUMNS
-
     t0 = time.time()
     _start_outputs(out, FILES_MAVLINK)
     opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
@@ -170,9 +178,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
         except KeyboardInterrupt:
             raise Interrupted(f"sim {scenario.name} stopped at chase t = {bar.done:.1f} of {args.duration:g} s; "
                               f"{left_behind(out, t0)}") from None
-    # run.csv as the in-process sim writes it: the quad's and the car's TRUE positions.
-    rows = [dict(r, quad_x=r.get("truth_quad_x"), quad_y=r.get("truth_quad_y")) for r in result.rows]
-    write_run_csv(out / "run.csv", rows, RUN_COLUMNS)
+    _write_truth_run_csv(out / "run.csv", result.rows)
     s = result.summary
     summary = {
         "scenario": scenario.name,
@@ -183,14 +189,14 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
         "seed": args.seed,
         "chase_start_s": result.chase_start_s,
         "wall_s": result.wall_s,
-        "speedup": (result.chase_start_s + args.duration) / result.wall_s if result.wall_s > 0 else None,
+        "speedup": result.simulated_s / result.wall_s if result.wall_s > 0 else None,
         "late_cycles": result.stats.late_cycles,
         "setpoints_sent": result.stats.setpoints_sent,
         "final_state": result.final_state,
         **s.as_dict(),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
-    sim_s = result.chase_start_s + args.duration
+    sim_s = result.simulated_s
     print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
     written = [out / n for n in FILES_MAVLINK if n != "chase.png"]
