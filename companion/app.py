@@ -33,10 +33,10 @@ import dataclasses
 import enum
 import logging
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable
 
+from companion.clock import unix_time_s as wall_unix_s
 from companion import mission as ms
 from companion.config import ChaseConfig
 from companion.errors import ChaseError
@@ -190,7 +190,7 @@ class App:
         link = cfg.link
         if runlog is not None and cfg.log.tlog and not link.tlog_path:
             link = dataclasses.replace(link, tlog_path=str(runlog.tlog_path))
-        unix = time.time() if unix_time_s is None else unix_time_s
+        unix = wall_unix_s() if unix_time_s is None else unix_time_s
         link_clock = KeepAliveClock(clock)
         if link.api == "mavsdk":
             # MAVSDK owns the vehicle's connection (LinkConfig made sure the car has its own link);

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -26,6 +25,7 @@ from planner.planner import Planner
 from planner.types import CarMeasurement, PlanStatus
 from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 
+from companion.clock import wall_timer_s
 from companion.sim import SimOptions, lockstep_config, run_inproc
 
 
@@ -115,10 +115,10 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     osqp_iter = {e: [] for e in osqp_eps}
     for k, car in enumerate(cars):
         t = k * cfg.mpc.dt_s
-        t0 = time.perf_counter()
+        t0 = wall_timer_s()
         planner.update_car(car)
         res = planner.plan(t, x)
-        cycle_s.append(time.perf_counter() - t0)
+        cycle_s.append(wall_timer_s() - t0)
         solve_s.append(res.solve_time_s)
         iters.append(res.iterations)
         reference.update_car(car)
@@ -139,10 +139,10 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
             big = 1e30
             lo = np.r_[qp["b"], np.full(n_g, -big), np.where(np.isfinite(qp["x_l"]), qp["x_l"], -big)]
             hi = np.r_[qp["b"], qp["h_u"], np.where(np.isfinite(qp["x_u"]), qp["x_u"], big)]
-            t1 = time.perf_counter()
+            t1 = wall_timer_s()
             solver.update(q=qp["c"], l=lo, u=hi)
             out = solver.solve(raise_error=False)
-            osqp_s[eps].append(time.perf_counter() - t1)
+            osqp_s[eps].append(wall_timer_s() - t1)
             osqp_iter[eps].append(out.info.iter)
             z = out.x
             osqp_err[eps].append(float(np.max(np.abs(z[qp["iu0"][:2]] - u_ref[:2]))) if z is not None else math.inf)

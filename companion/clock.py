@@ -53,3 +53,21 @@ class SimClock:
             t = self.now()
             for ticker in self._tickers:
                 ticker(t)
+
+
+# The machine's own clocks, read here and nowhere else in companion/ (tests/unit/test_architecture.py):
+# wall-clock facts that are not the run's time (a tlog's Unix epoch, a progress bar, a benchmark's
+# wall time, a socket's deadline). The run's time is always the injected `RealClock` / `SimClock`.
+def unix_time_s() -> float:
+    """Seconds since the Unix epoch (UTC), as a log stamp needs."""
+    return time.time()
+
+
+def monotonic_s() -> float:
+    """A monotonic wall clock (s), for deadlines and pacing outside the run's clock."""
+    return time.monotonic()
+
+
+def wall_timer_s() -> float:
+    """A high-resolution wall clock (s), to time a benchmark or a simulation."""
+    return time.perf_counter()

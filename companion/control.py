@@ -34,11 +34,11 @@ import logging
 import math
 import os
 import socket
-import time
 from collections import Counter, abc
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Protocol
 
+from companion.clock import monotonic_s
 from companion.control_paths import (  # noqa: F401 - re-exported: the socket's paths belong to the protocol
     SOCKET_MODE,
     SYSTEM_SOCKET,
@@ -350,7 +350,7 @@ class ControlServer:
         `companion.control_paths.lock_folders`): a link locked there is `AlreadyRunning` too.
     """
 
-    def __init__(self, path: str, request_timeout_s: float = 1.0, now_s: Callable[[], float] = time.monotonic,
+    def __init__(self, path: str, request_timeout_s: float = 1.0, now_s: Callable[[], float] = monotonic_s,
                  links: Iterable[str] = (), uid: int | None = None, max_connections: int = MAX_CONNECTIONS,
                  other_lock_folders: Iterable[str] | None = None) -> None:
         self.path = _check_path(path)
@@ -659,7 +659,7 @@ class ControlClient:
         except PermissionError as exc:
             raise ControlError(f"no permission to use {self.path} (join the chase group: docs/deploy.md)") from exc
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        deadline = time.monotonic() + timeout_s
+        deadline = monotonic_s() + timeout_s
         try:
             sock.settimeout(timeout_s)
             try:
@@ -681,7 +681,7 @@ class ControlClient:
             sock.sendall(data)
             buf = bytearray()
             while b"\n" not in buf:
-                remaining = deadline - time.monotonic()
+                remaining = deadline - monotonic_s()
                 if remaining <= 0.0:
                     raise ControlTimeout(f"chase service on {self.path} did not answer within {timeout_s:g} s")
                 sock.settimeout(remaining)

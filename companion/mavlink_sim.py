@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 import socket
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 from companion.app import App
-from companion.clock import SimClock
+from companion.clock import SimClock, wall_timer_s
 from companion.config import ChaseConfig
 from companion.cycle_record import CYCLE_COLUMNS
 from companion.notify import Notifier
@@ -71,7 +70,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
         Test hooks: called before the chase starts / every cycle of it (True ends it early).
         A hook may call ``app.request_stop()``: the chase then ends as ``service.on_sigterm`` says.
     """
-    wall0 = time.perf_counter()
+    wall0 = wall_timer_s()
     port = _free_udp_port()
     cfg = sim_config(cfg, scenario)
     cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, connect=f"udpin:127.0.0.1:{port}",
@@ -97,4 +96,4 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             app.close()
     finally:
         world.close()
-    return finished_run(world, rows, flight, opts.steady_after_s, time.perf_counter() - wall0)
+    return finished_run(world, rows, flight, opts.steady_after_s, wall_timer_s() - wall0)

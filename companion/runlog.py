@@ -35,10 +35,10 @@ import logging
 import math
 import os
 import re
-import time
 from pathlib import Path
 from typing import IO, Any, Callable, Mapping, Sequence
 
+from companion.clock import monotonic_s
 from companion.config import dump_yaml
 from companion.errors import ChaseError
 
@@ -110,7 +110,7 @@ class RunLog:
         folder: str | os.PathLike[str],
         columns: Sequence[str],
         *,
-        now_s: Callable[[], float] = time.monotonic,
+        now_s: Callable[[], float] = monotonic_s,
         flush_interval_s: float = 0.5,
         max_bytes: int | None = None,
         opener: Callable[..., IO[str]] = open,
@@ -152,7 +152,7 @@ class RunLog:
         columns: Sequence[str],
         *,
         utc_now: dt.datetime | None = None,
-        now_s: Callable[[], float] = time.monotonic,
+        now_s: Callable[[], float] = monotonic_s,
         flush_interval_s: float = 0.5,
         max_bytes: int | None = None,
     ) -> "RunLog":

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from companion.app import App
-from companion.clock import SimClock
+from companion.clock import SimClock, wall_timer_s
 from companion.config import ChaseConfig
 from companion.cycle_record import RUN_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (re-exported)
 from companion.loop import LoopStats, Truth
@@ -193,7 +192,7 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
     defaults of everything else.
     """
     global _worlds
-    wall0 = time.perf_counter()
+    wall0 = wall_timer_s()
     if isinstance(cfg, PlannerConfig):
         cfg = dataclasses.replace(ChaseConfig(), planner=cfg)
     cfg = sim_config(cfg, scenario)
@@ -216,4 +215,4 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
     finally:
         world.close()
         transport.close_pipe(pipe)
-    return finished_run(world, rows, flight, opts.steady_after_s, time.perf_counter() - wall0)
+    return finished_run(world, rows, flight, opts.steady_after_s, wall_timer_s() - wall0)

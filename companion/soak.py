@@ -23,7 +23,6 @@ import dataclasses
 import logging
 import math
 import os
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from companion.clock import wall_timer_s
 from companion.app import App, AppError
 from companion.clock import SimClock
 from companion.config import ChaseConfig
@@ -586,7 +586,7 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
     """
     cfg = cfg or ChaseConfig()
     cases = soak_cases(all_faults)
-    wall0 = time.perf_counter()
+    wall0 = wall_timer_s()
     rng = np.random.default_rng(seed)
     opts = FlightOptions(autopilot=autopilot, seed=seed, record_truth=False, lap_car=True, keep_trace=False)
     end_s = 60.0 * minutes
@@ -647,7 +647,7 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
         rss1 = rss_bytes()
         report = SoakReport(minutes, seed, 0.0, dict(injected), sorties, flight.audit(),
                             rss0, rss1, crashes, retries, chase_s)
-    report.wall_s = time.perf_counter() - wall0
+    report.wall_s = wall_timer_s() - wall0
     return report
 
 

@@ -15,9 +15,9 @@ import math
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
+from companion.clock import monotonic_s
 from companion.errors import ChaseError, UsageError
 
 INTERRUPTED_EXIT_CODE = 130  # 128 + SIGINT, what a shell reports for a Ctrl-C'd program
@@ -145,7 +145,7 @@ class Progress:
     """
 
     def __init__(self, total: float, desc: str, unit: str = "sim s", enabled: bool = True, stream=None,
-                 quiet_for_s: float = 2.0, wall_clock=time.monotonic) -> None:
+                 quiet_for_s: float = 2.0, wall_clock=monotonic_s) -> None:
         self.total = float(total)
         self.desc = desc
         self.unit = unit

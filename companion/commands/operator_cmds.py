@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import time
 
 from companion.config import add_config_arguments, config_from_args
 from companion.control import client_paths, jsonable, trusted_uids
@@ -86,14 +85,15 @@ def run(args: argparse.Namespace) -> int:
     clock = RealClock()
 
     def connect_vehicle():
+        from companion.clock import unix_time_s as wall_unix_s
         from link.mavlink_autopilot import MavlinkAutopilot
         from link.target_sources import open_mavlink_car
 
-        autopilot = MavlinkAutopilot(link, clock, unix_time_s=time.time())
+        autopilot = MavlinkAutopilot(link, clock, unix_time_s=wall_unix_s())
         target = None
         if args.action == "status":
             target = open_mavlink_car(link, clock, lambda: autopilot.origin, autopilot_connection=autopilot.conn,
-                                      unix_time_s=time.time())
+                                      unix_time_s=wall_unix_s())
         return autopilot, target
 
     result = run_request(request, socket_paths, connect_vehicle, clock, timeout_s, link.connect,

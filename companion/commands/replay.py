@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import time
 from pathlib import Path
 
+from companion.clock import monotonic_s
 from companion.commands.conventions import Interrupted, Progress, finite_seconds
 from companion.errors import UsageError
 
 QUIET_FOR_S = 2.0  # wall time from the command's start before off-terminal progress lines appear
-wall_clock = time.monotonic  # the progress's clock (tests give a simulated one)
+wall_clock = monotonic_s  # the progress's clock (tests give a simulated one)
 
 
 def register(sub) -> None:

@@ -166,10 +166,10 @@ def _print_written(args: argparse.Namespace, paths: list[Path]) -> None:
 
 
 def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: float) -> int:
-    import time
-
+    from companion.clock import unix_time_s
     from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
-    t0 = time.time()
+
+    t0 = unix_time_s()
     _start_outputs(out, FILES_MAVLINK)
     opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
     with Progress(args.duration, f"sim {scenario.name} (mavlink)", enabled=not args.quiet) as bar:

@@ -1,17 +1,60 @@
-"""The architecture of DESIGN.md §1, checked by walking every import (ast)."""
+"""The architecture of DESIGN.md §1, checked by walking every import (ast): one allowlist per package.
+
+Every ``import``, ``from ... import`` (relative ones resolved against the module's package) and
+``importlib.import_module`` / ``__import__`` call with a literal name counts; a call with a
+computed name is allowed only where `DYNAMIC_IMPORTS` names the module and what it may load.
+"""
 
 import ast
 import sys
 from collections import defaultdict
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("companion", "link", "estimation", "planner", "sitl_mock")
-PURE_ALLOWED = {"numpy", "scipy", "piqp", "filterpy"}
-# Standard-library modules that would give a pure package I/O, a clock of its own or threads.
-PURE_FORBIDDEN_STDLIB = {"socket", "subprocess", "asyncio", "threading", "urllib", "http", "select", "os", "io", "pathlib"}
+
+_PURE_STDLIB = {"__future__", "collections", "dataclasses", "enum", "functools", "logging", "math", "typing"}
+
+# Per package: the standard-library modules, third-party libraries and first-party modules it may
+# import (a first-party entry allows that module and everything under it).
+ALLOW: dict[str, dict[str, set[str]]] = {
+    "planner": {
+        # removed by the planner branch: planner/mpc.py still reads time.perf_counter for the solve budget
+        "stdlib": _PURE_STDLIB | {"time"},
+        "third": {"numpy", "scipy", "piqp"},
+        "first": {"planner"},
+    },
+    "estimation": {
+        "stdlib": _PURE_STDLIB,
+        "third": {"numpy", "scipy", "filterpy"},
+        "first": {"estimation"},
+    },
+    "link": {
+        "stdlib": _PURE_STDLIB | {"asyncio", "csv", "errno", "hashlib", "hmac", "pathlib", "re", "socket", "string",
+                                  "struct", "threading"},
+        "third": {"numpy", "pymavlink", "mavsdk", "pymap3d"},
+        "first": {"link"},
+    },
+    "sitl_mock": {
+        "stdlib": _PURE_STDLIB | {"array", "csv", "errno", "heapq", "itertools", "pathlib", "select", "socket", "struct",
+                                  "threading", "time", "types"},
+        "third": {"numpy", "scipy", "pymavlink"},
+        "first": {"sitl_mock", "link.frames"},  # the one frame convention, nothing else of link/
+    },
+    "companion": {
+        "stdlib": _PURE_STDLIB | {"argparse", "csv", "datetime", "difflib", "errno", "fcntl", "importlib", "io", "json",
+                                  "os", "pathlib", "pwd", "re", "shutil", "signal", "socket", "stat", "struct", "sys",
+                                  "tempfile", "time", "types"},
+        "third": {"numpy", "scipy", "matplotlib", "yaml", "osqp", "tqdm"},
+        "first": {"companion", "link", "planner", "estimation", "sitl_mock"},
+    },
+}
+# `time` reads the machine's clock: only the clock modules may import it (the run's time is injected).
+CLOCK_MODULES = {"companion/clock.py", "sitl_mock/realtime.py", "planner/mpc.py", "planner/planner.py"}
+# The simulator is loaded only by the simulator's entry points, never by the flight service.
+SITL_MOCK_USERS = {"companion/sim.py", "companion/sim_ports.py", "companion/mavlink_sim.py", "companion/bench.py",
+                   "companion/soak.py", "companion/commands/sim.py", "companion/commands/mock.py",
+                   "companion/commands/soak.py"}
 # Each third-party library is imported in one module (per package where two packages need it).
 ONE_MODULE = {
     "piqp": {"planner/mpc.py"},
@@ -23,58 +66,83 @@ ONE_MODULE = {
     "osqp": {"companion/bench.py"},
     "tqdm": {"companion/commands/conventions.py"},
 }
+# Modules that import by a computed name, and the prefix every such name must have.
+DYNAMIC_IMPORTS = {"companion/cli.py": "companion.commands."}
 
 
-def _imports(path: Path) -> set[str]:
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _resolve(path: Path, module: str | None, level: int) -> str:
+    """The absolute module of ``from <level dots><module> import ...`` in ``path``."""
+    if level == 0:
+        return module or ""
+    package = _module_name(path).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    base = package[: len(package) - (level - 1)]
+    return ".".join(base + ([module] if module else []))
+
+
+def _imports(path: Path) -> list[tuple[str, int]]:
+    """(absolute module name, line) of every import in ``path``; a computed importlib name is "<dynamic>"."""
     tree = ast.parse(path.read_text(), filename=str(path))
-    names = set()
+    out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names.update(a.name.split(".")[0] for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.add(node.module.split(".")[0])
-    return names
+            out.extend((a.name, node.lineno) for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = _resolve(path, node.module, node.level)
+            if node.level and not node.module:  # from . import x: each x is a module of the package
+                out.extend((f"{base}.{a.name}", node.lineno) for a in node.names)
+            else:
+                out.append((base, node.lineno))
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else f.id if isinstance(f, ast.Name) else ""
+            if name in ("import_module", "__import__") and node.args:
+                arg = node.args[0]
+                literal = isinstance(arg, ast.Constant) and isinstance(arg.value, str)
+                out.append((arg.value if literal else "<dynamic>", node.lineno))
+    return out
 
 
-def _modules(package: str):
-    return sorted((ROOT / package).rglob("*.py"))
+def _violations(rel: str, package: str, module: str) -> list[str]:
+    allow = ALLOW[package]
+    top = module.split(".")[0]
+    if module == "<dynamic>":
+        return [] if rel in DYNAMIC_IMPORTS else ["a computed importlib name"]
+    if top in PACKAGES:
+        ok = any(module == f or module.startswith(f + ".") for f in allow["first"])
+        if top == "sitl_mock" and package == "companion" and rel not in SITL_MOCK_USERS:
+            ok = False
+        return [] if ok else [module]
+    if top in sys.stdlib_module_names:
+        if top == "time" and rel not in CLOCK_MODULES:
+            return ["time (only the clock modules read the machine's clock)"]
+        return [] if top in allow["stdlib"] else [module]
+    errors = [] if top in allow["third"] else [f"third-party {module}"]
+    if top in ONE_MODULE and rel not in ONE_MODULE[top]:
+        errors.append(f"{top} outside {sorted(ONE_MODULE[top])}")
+    return errors
 
 
-def _imports_of(package: str) -> dict[Path, set[str]]:
-    return {p: _imports(p) for p in _modules(package)}
-
-
-@pytest.mark.parametrize("package", ["planner", "estimation"])
-def test_pure_packages_import_only_numerics_and_themselves(package):
-    other_pure = {"planner", "estimation"} - {package}
-    for path, names in _imports_of(package).items():
-        for name in names:
-            if name == package or name in PURE_ALLOWED:
-                continue
-            assert name not in PACKAGES and name not in other_pure, f"{path.relative_to(ROOT)} imports {name}"
-            assert name in sys.stdlib_module_names, f"{path.relative_to(ROOT)} imports third-party {name}"
-            assert name not in PURE_FORBIDDEN_STDLIB, f"{path.relative_to(ROOT)} imports {name} (I/O or clock)"
-
-
-def test_sitl_mock_never_imports_the_controller_side():
-    for path, names in _imports_of("sitl_mock").items():
-        assert not names & {"planner", "estimation", "companion"}, f"{path.relative_to(ROOT)} imports {names}"
-
-
-def test_link_does_not_import_the_planner_the_filters_or_the_companion():
-    for path, names in _imports_of("link").items():
-        assert not names & {"planner", "estimation", "companion", "sitl_mock"}, f"{path.relative_to(ROOT)}: {names}"
-
-
-def test_each_third_party_library_is_imported_in_one_module():
-    where = defaultdict(set)
+def test_every_package_imports_only_what_its_allowlist_names():
+    found = defaultdict(list)
+    seen = 0
     for package in PACKAGES:
-        for path, names in _imports_of(package).items():
-            for name in names & set(ONE_MODULE):
-                where[name].add(str(path.relative_to(ROOT)))
-    for name, allowed in ONE_MODULE.items():
-        assert where[name] <= allowed, f"{name} imported in {sorted(where[name] - allowed)}"
-
-
-def test_the_walk_sees_the_packages():
-    assert len(_modules("planner")) >= 5 and "piqp" in _imports(ROOT / "planner" / "mpc.py")
+        for path in sorted((ROOT / package).rglob("*.py")):
+            rel = str(path.relative_to(ROOT))
+            for module, line in _imports(path):
+                seen += 1
+                for v in _violations(rel, package, module):
+                    found[rel].append(f"line {line}: {v}")
+    # The walk sees the code it guards (an empty walk would pass everything).
+    assert seen > 500
+    assert any(m == "piqp" for m, _ in _imports(ROOT / "planner" / "mpc.py"))
+    assert any(m == "link.frames" for m, _ in _imports(ROOT / "sitl_mock" / "car_publisher.py"))
+    assert not found, "imports outside the allowlist:\n" + "\n".join(f"{k}: {v}" for k, vs in found.items() for v in vs)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import ast
 import math
-import pathlib
 
 import numpy as np
 import pytest
@@ -465,21 +463,6 @@ def test_query_time_adds_the_link_latency_only_when_compensating():
     assert EstimationConfig(compensate_latency=False, latency_s=0.02).query_time_s(10.0, 0.05) == 10.0
     with pytest.raises(EstimationError, match="latency_s"):
         EstimationConfig(latency_s=-0.01)
-
-
-def test_estimation_imports_only_numpy_scipy_filterpy_and_itself():
-    allowed = {"numpy", "scipy", "filterpy", "estimation", "__future__"}
-    package = pathlib.Path(__file__).resolve().parents[2] / "estimation"
-    stdlib = {"math", "enum", "dataclasses", "logging", "functools", "typing"}
-    for path in package.glob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                roots = {a.name.split(".")[0] for a in node.names}
-            elif isinstance(node, ast.ImportFrom):
-                roots = {(node.module or "").split(".")[0]}
-            else:
-                continue
-            assert roots <= allowed | stdlib, f"{path.name} imports {roots - allowed - stdlib}"
 
 
 def test_a_sharp_turn_is_followed_not_gated_when_only_velocity_and_heading_jump():
