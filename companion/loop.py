@@ -44,6 +44,7 @@ from companion.cycle_record import CYCLE_COLUMNS, quad_columns, setpoint_columns
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
+from companion.schedule import CycleSchedule
 from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
@@ -197,11 +198,14 @@ class ChaseLoop:
         ``truth(t_s) -> Truth``: a simulator's ground truth, logged beside the estimates.
     planner : Planner, optional
         Injected for tests; built from ``cfg.planner`` otherwise.
+    schedule : optional
+        When cycles run and which plan (`companion.schedule`); the flight's `CycleSchedule`
+        at the link's setpoint rate unless given (a replay's `RecordedSchedule`).
     """
 
     def __init__(self, cfg: ChaseConfig, clock, autopilot: Autopilot, target: TargetSource, mission: Mission,
                  runlog: RunLog | None = None, truth: Callable[[float], Truth] | None = None,
-                 planner: Planner | None = None) -> None:
+                 planner: Planner | None = None, schedule=None) -> None:
         self.cfg = cfg
         self.clock = clock
         self.autopilot = autopilot
@@ -219,25 +223,24 @@ class ChaseLoop:
         self._vehicle_stale = False
         self.car_clock = CarClockMapper()
         self.period_s, self.per_plan = setpoint_periods(cfg)
+        self.schedule = schedule if schedule is not None else CycleSchedule(clock, self.period_s, self.per_plan)
         self.plan: PlanResult | None = None
         self.telemetry: Telemetry | None = None
         self.last_sample: PlanSample | None = None
         self.last_target: TargetObservation | None = None
         self.hold_point_m: np.ndarray | None = None
         self.hold_yaw_rad: float | None = None
-        self._k = 0
-        self._next_s: float | None = None
         self._vehicle_t_s = math.nan
-        self._c = dict(cycles=0, plans=0, late_cycles=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
+        self._c = dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
                        holds_not_sent=0)
-        self._max_late_s = 0.0
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
 
     # ------------------------------------------------------------------ schedule
     @property
     def stats(self) -> LoopStats:
-        return LoopStats(max_lateness_s=self._max_late_s, gate_rejections=self.gate.rejections,
+        return LoopStats(late_cycles=self.schedule.late_cycles, max_lateness_s=self.schedule.max_late_s,
+                         gate_rejections=self.gate.rejections,
                          gate_clamped=sum(self.gate.clamped.values()), **self._c)
 
     def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
@@ -248,31 +251,19 @@ class ChaseLoop:
             self.wait_next()
 
     def wait_next(self) -> None:
-        """Sleep (through the clock) to the next slot; a missed slot is counted, not caught up."""
-        now = self.clock.now()
-        if self._next_s is None:
-            self._next_s = now
-        self._next_s += self.period_s
-        if now > self._next_s + 1e-9:
-            self._c["late_cycles"] += 1
-            self._max_late_s = max(self._max_late_s, now - self._next_s)
-            _log.debug("cycle late by %.1f ms", 1e3 * (now - self._next_s))
-            self._next_s = now + self.period_s  # one full period after the late send, no burst
-        remaining = self._next_s - now
-        if remaining > 1e-9:
-            self.clock.sleep(remaining)
+        """Sleep (through the clock) to the next slot (`companion.schedule.CycleSchedule.wait_next`)."""
+        self.schedule.wait_next()
 
     def resync(self) -> None:
         """Restart the schedule from now (after a blocking command such as arming)."""
-        self._next_s = None
+        self.schedule.resync()
 
     # ------------------------------------------------------------------ one cycle
     def cycle(self) -> None:
         """Read, estimate, decide, plan (every ``per_plan`` cycles), stream, log."""
         now = self.clock.now()
         self.sync(now)
-        planning = self._k % self.per_plan == 0
-        self._k += 1
+        planning = self.schedule.begin_cycle(now)
         kind = setpoint_kind(self.mission.state)
         if planning and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION):
             self._plan(now)
@@ -574,7 +565,7 @@ class ChaseLoop:
     def row(self, now: float) -> dict:
         """The cycle's log row (`CYCLE_COLUMNS`)."""
         nan = math.nan
-        r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self._c["late_cycles"],
+        r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self.schedule.late_cycles,
                    "latency_ms": 1e3 * self.setpoint_lead_s(), "target_age_s": self.target_age_s(now)}
         if self.telemetry is not None and math.isfinite(self.telemetry.link_latency_s):
             r["link_latency_ms"] = 1e3 * self.telemetry.link_latency_s

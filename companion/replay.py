@@ -1,21 +1,23 @@
-"""`chase replay RUN`: a recorded flight pushed through estimation + planner again (DESIGN.md §5 "CLI").
+"""`chase replay RUN`: a recorded flight flown again through the companion's one loop (DESIGN.md §5 "CLI").
 
 A `chase run` folder holds the raw MAVLink traffic (``flight.tlog``), the loop's log
-(``cycles.csv``) and the config it ran with (``config.yaml``). Replaying feeds the tlog's
-vehicle telemetry (LOCAL_POSITION_NED with the latest ATTITUDE's tilt, as `companion.loop`
-does) into a fresh `VehicleFilter` and its car messages (through `link.target_sources.
-TlogTargetSource` and the loop's `CarClockMapper`) into a fresh `CarTrack`, and plans at every
-recorded planning step (rows with a ``status``) with the same `PlannerConfig`. It reports how
-far the replay is from what was recorded: plan status mismatches, the prediction's end point,
-the first setpoint, and the initial state X0. On the same code and config the differences are
-the tlog's timing (arrival stamps to the microsecond, TIMESYNC-mapped vehicle times replaced
-by arrival times), so a large one points to a change in the code or to a problem in the run.
+(``cycles.csv``) and the config it ran with (``config.yaml``). Replaying runs `ChaseLoop` (fresh
+filters, planner, mission and setpoint gate, the same `ChaseConfig`) on tlog-backed ports: the
+vehicle is `link.tlog.TlogAutopilot` (the recorded positions, attitudes and TIMESYNC, as the
+live adapter reported them), the car `link.target_sources.TlogTargetSource`; the clock is set to
+every loop cycle between the recorded planning steps (rows with a ``status``), which plan
+exactly there (`companion.schedule.RecordedSchedule`), and the chase is requested where the
+recorded mission first chased. Each replayed planning row is compared with the recorded one:
+plan status mismatches, the prediction's end point, the setpoint and the vehicle estimate (X0).
+On the same code and config the differences are the tlog's timing (arrival stamps to the
+microsecond), so a large one points to a change in the code or to a problem in the run.
 
 Time: the tlog stamps are ``unix_time_s + clock.now()`` of the run (`link.tlog.TlogWriter`).
 The offset ``unix_time_s`` comes from ``--tlog-offset``, from ``summary.json`` (``tlog_epoch_s``),
 from our own TIMESYNC requests in the tlog (each carries the run-clock time it was sent at), or,
 failing all, is estimated: the one that best lines up the tlog's vehicle positions with the
-recorded ``quad_x/y/z`` (the residual is reported).
+recorded ``quad_x/y/z`` (the residual is reported). Every MAVLink detail (message types,
+source ids, TIMESYNC) is read in `link.tlog`.
 """
 
 from __future__ import annotations
@@ -30,20 +32,17 @@ from typing import Callable
 
 import numpy as np
 
-from companion.car_track import CarTrack
+from companion import mission as ms
 from companion.config import ChaseConfig, load_config
 from companion.errors import ChaseError, UsageError
-from companion.loop import CarClockMapper, feed_cars, feed_vehicle, plan_step, setpoint_periods
+from companion.loop import ChaseLoop, setpoint_periods
+from companion.mission import Mission
 from companion.runlog import CONFIG_YAML, CYCLES_CSV, FLIGHT_TLOG, SUMMARY_JSON
-from estimation.vehicle_filter import VehicleFilter
-from link import codec as _codec
-from link import messages as M
-from link.frames import paper_tilt_from_attitude
+from companion.schedule import RecordedSchedule
 from link.ports import LinkError
-from link.target_sources import CAR_MESSAGE_TYPES, TlogTargetSource
-from link.timesync import TimeSync
+from link.target_sources import TlogTargetSource
+from link.tlog import EPS_S, TlogAutopilot, TlogReadError, VehicleTrack, clock_times, first_car_stamp_s, read_vehicle_track
 from planner.planner import Planner
-from planner.setpoint import sample_plan
 from planner.types import PlanStatus
 
 _log = logging.getLogger("companion")
@@ -52,32 +51,11 @@ MAX_LISTED = 10  # status mismatches listed by time in the report
 _PLAN_STATUSES = frozenset(s.value for s in PlanStatus)
 _OFFSET_ROWS = 400  # rows used to line up the tlog with cycles.csv
 _OFFSET_MARGIN_S = 0.5
-# tlog stamps are whole microseconds; a record stamped within this of a cycle arrived before it.
-_EPS_S = 5e-7
 _WARMUP_S = 3.0  # vehicle telemetry fed before the first planning row (the filter's memory is shorter)
 
 
 class ReplayError(ChaseError):
     """The run folder cannot be replayed (missing data, nothing in common) (exit code 1)."""
-
-
-@dataclass(frozen=True)
-class VehicleTrack:
-    """The autopilot's telemetry from the tlog: positions (ENU) and attitudes as the paper's tilt.
-
-    ``pos_stamp_s`` / ``att_stamp_s`` are tlog stamps (s, unix + run clock), sorted.
-    """
-
-    pos_stamp_s: np.ndarray
-    pos_sender_s: np.ndarray  # LOCAL_POSITION_NED.time_boot_ms on the autopilot's clock (s)
-    p_m: np.ndarray  # (n, 3)
-    v_m_s: np.ndarray  # (n, 3)
-    att_stamp_s: np.ndarray
-    tilt: np.ndarray  # (m, 4): theta, dtheta, phi, dphi
-    sync_stamp_s: np.ndarray  # the autopilot's TIMESYNC answers: tlog stamp (s), tc1 and ts1 (ns)
-    sync_tc1_ns: np.ndarray
-    sync_ts1_ns: np.ndarray
-    request_offsets_s: np.ndarray  # our TIMESYNC requests: tlog stamp minus the send time in ts1 (s)
 
 
 @dataclass(frozen=True)
@@ -142,50 +120,6 @@ def _num(row: dict, key: str) -> float:
         return float(row.get(key) or "nan")
     except ValueError:
         return math.nan
-
-
-def read_vehicle(tlog: Path, car_id: tuple[int, int]) -> VehicleTrack:
-    """The autopilot's LOCAL_POSITION_NED, ATTITUDE and TIMESYNC answers (the first source sending positions)."""
-    try:
-        data = tlog.read_bytes()
-    except OSError as exc:
-        raise UsageError(f"{tlog}: cannot read: {exc.strerror or exc}") from exc
-    decoder = M.Decoder()
-    pos: list[tuple[float, float, np.ndarray, np.ndarray]] = []
-    att: list[tuple[float, tuple]] = []
-    syncs: list[tuple[float, tuple[int, int], int, int]] = []
-    source: tuple[int, int] | None = None
-    for t_us, msg in _codec.iter_tlog(data):
-        kind = msg.get_type()
-        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE", "TIMESYNC"):
-            continue
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if kind == "TIMESYNC":
-            d = decoder.decode(msg, t_us * 1e-6)
-            if isinstance(d, M.Timesync):
-                syncs.append((t_us * 1e-6, src, d.tc1_ns, d.ts1_ns))
-            continue
-        if src == car_id or (source is not None and src != source):
-            continue
-        source = src
-        d = decoder.decode(msg, t_us * 1e-6)
-        if isinstance(d, M.Attitude):
-            att.append((t_us * 1e-6, paper_tilt_from_attitude(d.roll_rad, d.pitch_rad, d.yaw_ned_rad, d.rollspeed_rad_s,
-                                                              d.pitchspeed_rad_s, d.yawspeed_rad_s)))
-        elif isinstance(d, M.LocalPosition):
-            pos.append((t_us * 1e-6, d.t_sender_s, d.position_enu_m, d.velocity_enu_m_s))
-    # The autopilot's answers to our requests (tc1 != 0 from it), and our own requests (tc1 = 0
-    # from neither it nor the car): a request carries its send time on the run's clock.
-    requests = [x for x in syncs if x[2] == 0 and x[1] not in (source, car_id)]
-    syncs = [x for x in syncs if x[1] == source and x[2] != 0]
-    return VehicleTrack(
-        pos_stamp_s=np.array([r[0] for r in pos]), pos_sender_s=np.array([r[1] for r in pos]),
-        p_m=np.array([r[2] for r in pos]).reshape(-1, 3), v_m_s=np.array([r[3] for r in pos]).reshape(-1, 3),
-        att_stamp_s=np.array([r[0] for r in att]), tilt=np.array([r[1] for r in att], dtype=float).reshape(-1, 4),
-        sync_stamp_s=np.array([x[0] for x in syncs]), sync_tc1_ns=np.array([x[2] for x in syncs], dtype=np.int64),
-        sync_ts1_ns=np.array([x[3] for x in syncs], dtype=np.int64),
-        request_offsets_s=np.array([x[0] - (x[3] - 1) / 1e9 for x in requests]),
-    )
 
 
 def estimate_tlog_offset(stamp_s: np.ndarray, p_m: np.ndarray, t_s: np.ndarray, q_m: np.ndarray,
@@ -257,15 +191,6 @@ def _offset(folder: Path, given: float | None, vehicle: VehicleTrack, rows: list
     return c, "estimated", res
 
 
-def _clock_times(stamp_s: np.ndarray, offset_s: float) -> np.ndarray:
-    """Run-clock times of tlog stamps, rounded back to the tlog's microseconds.
-
-    The stamps are ~1.7e9 s, where a float64 step is 0.24 us: without rounding, records that
-    arrived exactly at a cycle (lock-step runs) would land on either side of it.
-    """
-    return np.round((np.asarray(stamp_s, dtype=float) - offset_s) * 1e6) / 1e6
-
-
 class _SetClock:
     """The replay's clock: set, never slept on (`TlogTargetSource` reads it)."""
 
@@ -311,89 +236,68 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     if not planned:
         raise ReplayError(f"{folder}: cycles.csv has no planning cycles (the run never chased)")
     car_id = (cfg.link.target_sysid, cfg.link.target_compid)
-    vehicle = read_vehicle(folder / FLIGHT_TLOG, car_id)
+    tlog = folder / FLIGHT_TLOG
+    try:
+        vehicle = read_vehicle_track(tlog, car_id)
+    except TlogReadError as exc:
+        raise UsageError(str(exc)) from exc
     if len(vehicle.pos_stamp_s) == 0:
-        raise ReplayError(f"{folder / FLIGHT_TLOG}: no vehicle LOCAL_POSITION_NED in the tlog")
+        raise ReplayError(f"{tlog}: no vehicle LOCAL_POSITION_NED in the tlog")
     offset, source, residual = _offset(folder, tlog_offset_s, vehicle, rows)
     _log.info("tlog offset %.6f s (%s, residual %.3f m)", offset, source, residual)
 
+    times = [t for t in (_num(r, "t") for r in planned) if math.isfinite(t)]
+    period, per_plan = setpoint_periods(cfg)
+    clock = _SetClock(max(float(clock_times(vehicle.pos_stamp_s[:1], offset)[0]), times[0] - _WARMUP_S))
     try:
-        cars = _CarReplay(folder / FLIGHT_TLOG, car_id, offset)
-    except LinkError as exc:
+        cars = _CarReplay(tlog, car_id, offset, clock)
+    except (LinkError, TlogReadError) as exc:
         raise ReplayError(str(exc)) from exc
-    vf = VehicleFilter(cfg.estimation.vehicle)
-    track = CarTrack(cfg.estimation.car)
-    mapper = CarClockMapper()
-    planner = Planner(cfg.planner)
-    mass, g = cfg.planner.model.mass_kg, cfg.planner.model.g_m_s2
+    autopilot = TlogAutopilot(vehicle, clock, offset)
+    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=Planner(cfg.planner),
+                     schedule=RecordedSchedule(times, period, per_plan))
+    chase_t = next((_num(r, "t") for r in rows if ms.streams_setpoints(_state(r.get("mission", "")))), times[0])
 
-    # The loop syncs once per setpoint period and feeds the newest position with the newest
-    # attitude of that moment (companion.loop.ChaseLoop.sync): the replay does the same.
-    period, _ = setpoint_periods(cfg)
-    pos_t = _clock_times(vehicle.pos_stamp_s, offset)
-    att_t = _clock_times(vehicle.att_stamp_s, offset)
-    sync_t = _clock_times(vehicle.sync_stamp_s, offset)
-    timesync = TimeSync()
-    n_sync = 0
-    fed_t = math.nan
-    last_t = -math.inf
     pred_d: list[float] = []
     sp_d: list[float] = []
     x0_d: list[float] = []
     mismatches: list[StatusMismatch] = []
     n_mismatch = 0
     replayed = 0
+    last_t = -math.inf
     for n, row in enumerate(planned):
         t = _num(row, "t")
         if not math.isfinite(t) or t <= last_t:
             if progress is not None:
                 progress(n + 1, len(planned))
             continue
-        # Every loop cycle since the previous planning row (before the first: a warm-up).
-        start = last_t if math.isfinite(last_t) else max(float(pos_t[0]), t - _WARMUP_S)
+        # Every loop cycle since the previous planning row (before the first: the warm-up).
+        start = last_t if math.isfinite(last_t) else clock.t
         k = max(1, int(round((t - start) / period)))
-        syncs = [t - j * period for j in range(k - 1, -1, -1)]
         last_t = t
-        for ts in syncs:
-            while n_sync < len(sync_t) and sync_t[n_sync] <= ts + _EPS_S:
-                # Our request's send time is in its ts1 (our clock, ns + 1: link.timesync).
-                ts1 = int(vehicle.sync_ts1_ns[n_sync])
-                timesync.make_request((ts1 - 1) / 1e9)
-                timesync.handle(int(vehicle.sync_tc1_ns[n_sync]), ts1, float(sync_t[n_sync]))
-                n_sync += 1
-            i = int(np.searchsorted(pos_t, ts + _EPS_S, side="right")) - 1
-            if i < 0:
-                continue
-            # As the loop: the TIMESYNC-mapped sender time when synced, else the arrival time;
-            # a position is fed again only when that time changed.
-            mapped = timesync.to_local_s(float(vehicle.pos_sender_s[i]))
-            tp = mapped if math.isfinite(mapped) else float(pos_t[i])
-            if tp != fed_t:
-                j = int(np.searchsorted(att_t, ts + _EPS_S, side="right")) - 1
-                tilt = vehicle.tilt[j] if j >= 0 else np.full(4, math.nan)
-                if feed_vehicle(vf, tp, vehicle.p_m[i], vehicle.v_m_s[i], tilt):
-                    fed_t = tp
-            feed_cars(track, mapper, cars.until(ts))  # one drain, stamped together as the loop does
+        for ts in [t - j * period for j in range(k - 1, -1, -1)]:
+            clock.t = ts
+            if ts >= chase_t - 1e-9 and not ms.streams_setpoints(loop.mission.state):
+                _request_chase(loop, ts)
+            loop.cycle()
         if progress is not None:
             progress(n + 1, len(planned))
-        if not (vf.ready and track.ready):
-            continue
-        plan, x0 = plan_step(planner, track, vf, t)
+        got = loop.last_row or {}
+        if got.get("status") is None:
+            continue  # no estimate yet in the replay
         replayed += 1
         recorded = row.get("status", "")
-        if plan.status.value != recorded:
+        if got["status"] != recorded:
             n_mismatch += 1
             if len(mismatches) < MAX_LISTED:
-                mismatches.append(StatusMismatch(t, recorded, plan.status.value))
-        if plan.prediction is not None:
-            end = plan.prediction.p_m[-1]
-            pred_d.append(math.hypot(end[0] - _num(row, "pred_x"), end[1] - _num(row, "pred_y")))
-        x0_d.append(math.dist((x0[0], x0[4], x0[8]), (_num(row, "quad_x"), _num(row, "quad_y"), _num(row, "quad_z"))))
-        latency = _num(row, "latency_ms") * 1e-3
-        s = sample_plan(plan, t + (latency if math.isfinite(latency) else 0.0), mass, g)
+                mismatches.append(StatusMismatch(t, recorded, got["status"]))
+        if math.isfinite(got.get("pred_x", math.nan)):
+            pred_d.append(math.hypot(got["pred_x"] - _num(row, "pred_x"), got["pred_y"] - _num(row, "pred_y")))
+        x0_d.append(math.dist((got["quad_x"], got["quad_y"], got["quad_z"]),
+                              (_num(row, "quad_x"), _num(row, "quad_y"), _num(row, "quad_z"))))
         sp = (_num(row, "sp_x"), _num(row, "sp_y"), _num(row, "sp_z"))
-        if all(math.isfinite(v) for v in sp):
-            sp_d.append(math.dist(tuple(s.p_m), sp))
+        if "sp_x" in got and all(math.isfinite(v) for v in sp):
+            sp_d.append(math.dist((got["sp_x"], got["sp_y"], got["sp_z"]), sp))
     pred = _stats(pred_d)
     spd = _stats(sp_d)
     x0s = _stats(x0_d)
@@ -406,30 +310,45 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     )
 
 
-class _CarReplay:
-    """The tlog's car messages on the run's clock, via `TlogTargetSource` (same decoding as live)."""
+def _state(value: str) -> ms.MissionState:
+    try:
+        return ms.MissionState(value)
+    except ValueError:
+        return ms.MissionState.IDLE
 
-    def __init__(self, tlog: Path, car_id: tuple[int, int], offset_s: float) -> None:
-        first = _first_car_stamp(tlog, car_id)
+
+def _request_chase(loop: ChaseLoop, now: float) -> None:
+    """What `companion.app.App.start_chase` did where the recorded mission began to chase."""
+    loop.sync(now)
+    if loop.mission.state in (ms.MissionState.AIRBORNE, ms.MissionState.LANDING, ms.MissionState.RETURNING):
+        loop.took_control(loop.offboard_hold_point(now))
+        loop.handle(ms.ChaseRequested(), now)
+
+
+class _CarReplay:
+    """The tlog's car messages on the run's clock: a `TargetSource` via `TlogTargetSource` (same decoding as live)."""
+
+    def __init__(self, tlog: Path, car_id: tuple[int, int], offset_s: float, clock: _SetClock) -> None:
+        first = first_car_stamp_s(tlog, car_id)
         if first is None:
             raise ReplayError(f"{tlog}: no car messages from {car_id[0]}/{car_id[1]}")
         # The source plays its first record at the clock time it is created: the record's own time.
-        self.clock = _SetClock(float(_clock_times(np.array([first]), offset_s)[0]))
-        self.source = TlogTargetSource(tlog, self.clock, car_id[0], car_id[1])
+        self.clock = clock
+        self.car_clock = _SetClock(float(clock_times(np.array([first]), offset_s)[0]))
+        self.source = TlogTargetSource(tlog, self.car_clock, car_id[0], car_id[1])
         self.count = 0
 
-    def until(self, t_s: float) -> list:
-        self.clock.t = max(self.clock.t, t_s + _EPS_S)
+    def drain(self) -> list:
+        self.car_clock.t = max(self.car_clock.t, self.clock.now() + EPS_S)
         obs = self.source.drain()
         self.count += len(obs)
         return obs
 
+    def latest(self):
+        return self.source.latest()
 
-def _first_car_stamp(tlog: Path, car_id: tuple[int, int]) -> float | None:
-    for t_us, msg in _codec.iter_tlog(tlog.read_bytes()):
-        if (msg.get_srcSystem(), msg.get_srcComponent()) == car_id and msg.get_type() in CAR_MESSAGE_TYPES:
-            return t_us * 1e-6
-    return None
+    def close(self) -> None:
+        self.source.close()
 
 
 def format_report(r: ReplayReport) -> str:

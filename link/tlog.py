@@ -1,4 +1,10 @@
-"""The .tlog recorder: raw MAVLink traffic in pymavlink format, never a reason to stop flying.
+"""The .tlog: recording raw MAVLink traffic (`TlogWriter`) and reading it back for a replay.
+
+Reading (`read_vehicle_track`, `first_car_stamp_s`, `TlogAutopilot`) is the only place a
+recorded flight's MAVLink is parsed: message types, source ids and TIMESYNC are link/'s
+business, so `companion.replay` gets arrays and an `Autopilot` port, never a message.
+
+Writing: raw MAVLink traffic in pymavlink format, never a reason to stop flying.
 
 Each record is 8-byte big-endian microseconds then the packet (`link.codec.tlog_record`; the
 reading side is `link.codec.iter_tlog`). The stamp is ``epoch_s + clock.now()``, so a
@@ -20,8 +26,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Callable
 
+import numpy as np
+
 from link import codec as _codec
-from link.ports import Clock
+from link import messages as _messages
+from link.frames import paper_tilt_from_attitude
+from link.ports import Clock, LandedState, LinkError, Telemetry
+from link.timesync import NS_PER_S, TimeSync
 
 _log = logging.getLogger("link")
 
@@ -151,3 +162,183 @@ class TlogWriter:
                 _log.error("tlog: %s (the end of the recording is lost)", self.log_error)
             if self.stopped == "closed":
                 self.stopped = "error"
+
+
+# ------------------------------------------------------------------------------------ reading
+# tlog stamps are whole microseconds; a record stamped within this of a cycle arrived before it.
+EPS_S = 5e-7
+
+
+class TlogReadError(LinkError):
+    """A tlog that cannot be read (exit code 1)."""
+
+
+@dataclass(frozen=True)
+class VehicleTrack:
+    """The autopilot's telemetry from a tlog: positions (ENU) and attitudes as the paper's tilt.
+
+    ``*_stamp_s`` are tlog stamps (s, unix + run clock), sorted.
+    """
+
+    pos_stamp_s: np.ndarray
+    pos_sender_s: np.ndarray  # LOCAL_POSITION_NED.time_boot_ms on the autopilot's clock (s)
+    p_m: np.ndarray  # (n, 3)
+    v_m_s: np.ndarray  # (n, 3)
+    att_stamp_s: np.ndarray
+    tilt: np.ndarray  # (m, 4): theta, dtheta, phi, dphi
+    sync_stamp_s: np.ndarray  # the autopilot's TIMESYNC answers: tlog stamp (s), tc1 and ts1 (ns)
+    sync_tc1_ns: np.ndarray
+    sync_ts1_ns: np.ndarray
+    request_offsets_s: np.ndarray  # our TIMESYNC requests: tlog stamp minus the send time they carry (s)
+
+
+def _tlog_bytes(path: Path) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise TlogReadError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+
+
+def read_vehicle_track(path: str | Path, car_id: tuple[int, int]) -> VehicleTrack:
+    """The autopilot's LOCAL_POSITION_NED, ATTITUDE and TIMESYNC answers (the first source sending positions).
+
+    Our own TIMESYNC requests (``tc1 = 0`` from neither the autopilot nor the car) carry the
+    run-clock time they were sent at (`link.timesync`): ``request_offsets_s`` is each one's tlog
+    stamp minus that time, i.e. the tlog's offset to the run clock as it was recorded.
+    """
+    decoder = _messages.Decoder()
+    pos: list[tuple[float, float, np.ndarray, np.ndarray]] = []
+    att: list[tuple[float, tuple]] = []
+    syncs: list[tuple[float, tuple[int, int], int, int]] = []
+    source: tuple[int, int] | None = None
+    for t_us, msg in _codec.iter_tlog(_tlog_bytes(Path(path))):
+        kind = msg.get_type()
+        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE", "TIMESYNC"):
+            continue
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "TIMESYNC":
+            d = decoder.decode(msg, t_us * 1e-6)
+            if isinstance(d, _messages.Timesync):
+                syncs.append((t_us * 1e-6, src, d.tc1_ns, d.ts1_ns))
+            continue
+        if src == car_id or (source is not None and src != source):
+            continue
+        source = src
+        d = decoder.decode(msg, t_us * 1e-6)
+        if isinstance(d, _messages.Attitude):
+            att.append((t_us * 1e-6, paper_tilt_from_attitude(d.roll_rad, d.pitch_rad, d.yaw_ned_rad, d.rollspeed_rad_s,
+                                                              d.pitchspeed_rad_s, d.yawspeed_rad_s)))
+        elif isinstance(d, _messages.LocalPosition):
+            pos.append((t_us * 1e-6, d.t_sender_s, d.position_enu_m, d.velocity_enu_m_s))
+    requests = [x for x in syncs if x[2] == 0 and x[1] not in (source, car_id)]
+    syncs = [x for x in syncs if x[1] == source and x[2] != 0]
+    return VehicleTrack(
+        pos_stamp_s=np.array([r[0] for r in pos]), pos_sender_s=np.array([r[1] for r in pos]),
+        p_m=np.array([r[2] for r in pos]).reshape(-1, 3), v_m_s=np.array([r[3] for r in pos]).reshape(-1, 3),
+        att_stamp_s=np.array([r[0] for r in att]), tilt=np.array([r[1] for r in att], dtype=float).reshape(-1, 4),
+        sync_stamp_s=np.array([x[0] for x in syncs]), sync_tc1_ns=np.array([x[2] for x in syncs], dtype=np.int64),
+        sync_ts1_ns=np.array([x[3] for x in syncs], dtype=np.int64),
+        request_offsets_s=np.array([x[0] - (x[3] - 1) / NS_PER_S for x in requests]),
+    )
+
+
+def first_car_stamp_s(path: str | Path, car_id: tuple[int, int]) -> float | None:
+    """The tlog stamp (s) of the car's first state message, None when the car never spoke."""
+    from link.target_sources import CAR_MESSAGE_TYPES  # here: target_sources -> connection -> this module
+
+    for t_us, msg in _codec.iter_tlog(_tlog_bytes(Path(path))):
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == car_id and msg.get_type() in CAR_MESSAGE_TYPES:
+            return t_us * 1e-6
+    return None
+
+
+def clock_times(stamp_s, offset_s: float) -> np.ndarray:
+    """Run-clock times of tlog stamps, rounded back to the tlog's microseconds.
+
+    The stamps are ~1.7e9 s, where a float64 step is 0.24 us: without rounding, records that
+    arrived exactly at a cycle (lock-step runs) would land on either side of it.
+    """
+    return np.round((np.asarray(stamp_s, dtype=float) - offset_s) * 1e6) / 1e6
+
+
+class TlogAutopilot:
+    """`link.ports.Autopilot` replaying a recorded vehicle on the replay's clock (nothing is sent).
+
+    `telemetry` is what the live adapter reported at ``clock.now()``: the newest position and
+    attitude that had arrived, the position's autopilot time mapped to our clock by a `TimeSync`
+    fed the recorded requests and answers (NaN until the first answer, as live), the TIMESYNC
+    latency, and an armed vehicle in the air under our control with a fresh heartbeat (a replay
+    repeats the chase, not the take-off). Commands are accepted and forgotten; setpoints counted.
+    """
+
+    def __init__(self, track: VehicleTrack, clock: Clock, offset_s: float) -> None:
+        self.track = track
+        self.clock = clock
+        self._pos_t = clock_times(track.pos_stamp_s, offset_s)
+        self._att_t = clock_times(track.att_stamp_s, offset_s)
+        self._sync_t = clock_times(track.sync_stamp_s, offset_s)
+        self._n_sync = 0
+        self.timesync = TimeSync()
+        self.setpoints = 0
+
+    def poll(self) -> None:
+        now = self.clock.now()
+        while self._n_sync < len(self._sync_t) and self._sync_t[self._n_sync] <= now + EPS_S:
+            ts1 = int(self.track.sync_ts1_ns[self._n_sync])
+            self.timesync.make_request((ts1 - 1) / NS_PER_S)  # the request's send time (link.timesync: ns + 1)
+            self.timesync.handle(int(self.track.sync_tc1_ns[self._n_sync]), ts1, float(self._sync_t[self._n_sync]))
+            self._n_sync += 1
+
+    def telemetry(self) -> Telemetry:
+        now = self.clock.now()
+        i = int(np.searchsorted(self._pos_t, now + EPS_S, side="right")) - 1
+        j = int(np.searchsorted(self._att_t, now + EPS_S, side="right")) - 1
+        nan3 = np.full(3, math.nan)
+        kw = {}
+        if i >= 0:
+            kw = dict(t_position_s=float(self._pos_t[i]), position_enu_m=self.track.p_m[i].copy(),
+                      velocity_enu_m_s=self.track.v_m_s[i].copy(),
+                      t_position_sender_s=self.timesync.to_local_s(float(self.track.pos_sender_s[i])))
+        tilt = tuple(float(x) for x in self.track.tilt[j]) if j >= 0 else (math.nan,) * 4
+        return Telemetry(t_s=now, connected=True, flavour=None, armed=True, mode="replay",
+                         landed_state=LandedState.IN_AIR, in_control=True, operator_took_over=False,
+                         t_attitude_s=float(self._att_t[j]) if j >= 0 else math.nan, tilt=tilt, home_enu_m=nan3,
+                         link_latency_s=self.timesync.latency_s, t_heartbeat_s=now, **kw)
+
+    @property
+    def finished(self) -> bool:
+        return len(self._pos_t) == 0 or self.clock.now() > float(self._pos_t[-1])
+
+    def wait_ready(self, timeout_s: float) -> None:
+        return None
+
+    def arm(self) -> None:
+        return None
+
+    def disarm(self, force: bool = False) -> None:
+        return None
+
+    def takeoff(self, alt_m: float) -> None:
+        return None
+
+    def land(self) -> None:
+        return None
+
+    def hold(self) -> None:
+        return None
+
+    def return_to_launch(self) -> None:
+        return None
+
+    def start_offboard(self, hold_position_enu_m=None) -> None:
+        return None
+
+    def stop_offboard(self) -> None:
+        return None
+
+    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
+                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
+        self.setpoints += 1
+
+    def close(self) -> None:
+        return None
