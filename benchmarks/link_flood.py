@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     from companion.clock import RealClock
     from link.config import LinkConfig
     from link.mavlink_autopilot import MavlinkAutopilot
-    from link.ports import LinkError
+    from link.ports import LinkError, SetpointEnu
 
     port = _free_port()
     settle_s = 8.0
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     while time.monotonic() < t_end:
         ap.poll()
         try:
-            ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+            ap.send_setpoint(SetpointEnu(0.0, position_m=target, velocity_m_s=np.zeros(3)))
         except LinkError as exc:  # the autopilot left offboard: setpoints came too slowly
             if not lost:
                 lost = f"; offboard lost {time.monotonic() - t_phase2:+.1f} s after the flood began ({exc})"

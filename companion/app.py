@@ -350,8 +350,9 @@ class App:
         if in_air == "hold":
             try:
                 if self.mission.state in IN_AIR_STATES:
-                    self.loop.handle(ms.HoldRequested())
-                self.autopilot.hold()
+                    self.loop.handle(ms.HoldRequested())  # the entry table commands the autopilot's hold
+                else:
+                    self.autopilot.hold()
                 self._after_command()
                 return "hold"
             except (LinkError, ChaseError) as exc:
@@ -520,8 +521,9 @@ class App:
     def hold(self) -> None:
         """Pause the chase: the autopilot holds position (its hold mode); during the take-off climb too."""
         if self._require_in_air("hold"):
-            self.loop.handle(ms.HoldRequested())
-        self.autopilot.hold()
+            self.loop.handle(ms.HoldRequested())  # the entry table commands the autopilot's hold
+        else:
+            self.autopilot.hold()
         self._after_command()
 
     def return_to_launch(self) -> None:

@@ -30,6 +30,7 @@ counting as late: the stream is not running then (on the ground, or the autopilo
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -43,21 +44,22 @@ from companion.car_track import CarTrack
 from companion.cycle_record import CYCLE_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (CYCLE_COLUMNS re-exported)
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
+from companion.mission_events import BATTERY_LOW_PCT, LINK_TIMEOUT_S, heard, takeover_event, telemetry_events  # noqa: F401
 from companion.runlog import RunLog
 from companion.schedule import CycleSchedule
-from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
+from companion.setpoint_gate import GateLimits, SetpointGate, clamp_into_fence
+from companion.setpoint_policy import choose_setpoint
+from companion.state_effects import Effect, effects
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
-from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
+from link.ports import Autopilot, LinkError, SetpointEnu, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.planner import Planner
-from planner.setpoint import PlanSample, sample_plan, yaw_toward
+from planner.setpoint import PlanSample
 from planner.types import PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
 
-LINK_TIMEOUT_S = 3.0  # no autopilot HEARTBEAT for this long: the link is lost (MAVLink habit: 3 missed at 1 Hz)
-BATTERY_LOW_PCT = 15.0  # below this the autopilot's own battery failsafe is about to act
 CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is sought
 
 @dataclass(frozen=True)
@@ -126,11 +128,6 @@ class CarClockMapper:
         return [float(obs.t_sender_s + offset) if math.isfinite(obs.t_sender_s) else float(obs.t_s) for obs in batch]
 
 
-def heard(tel: Telemetry, now_s: float) -> bool:
-    """The autopilot's HEARTBEAT arrived within `LINK_TIMEOUT_S` of ``now_s``."""
-    return tel.connected and math.isfinite(tel.t_heartbeat_s) and now_s - tel.t_heartbeat_s <= LINK_TIMEOUT_S
-
-
 def setpoint_periods(cfg: ChaseConfig) -> tuple[float, int]:
     """(setpoint period s, setpoint periods per planning step), the rate never below the configured one."""
     dt = cfg.planner.mpc.dt_s
@@ -164,12 +161,6 @@ def feed_cars(track: CarTrack, mapper: CarClockMapper, batch) -> None:
         # The car filter is planar: the car's altitude is not the chase's business.
         v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
         track.observe(t_s, obs.position_enu_m[:2], v, obs.heading_rad)
-
-
-def takeover_event(tel: Telemetry) -> ms.Event:
-    """The mission event for a takeover the link reported, named by its cause (``takeover_cause``)."""
-    cause = tel.takeover_cause or "operator"
-    return ms.OperatorTookOver() if cause == "operator" else ms.AutopilotFailsafe(cause)
 
 
 def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: float) -> tuple[PlanResult, np.ndarray]:
@@ -326,37 +317,19 @@ class ChaseLoop:
 
     # ------------------------------------------------------------------ mission
     def handle(self, event: ms.Event, now: float | None = None) -> MissionState:
-        """Apply one event and act on the state it leads to."""
+        """Apply one event and do what the state it leads to says (`companion.state_effects.ENTRY_TABLE`)."""
         now = self.clock.now() if now is None else now
         old = self.mission.state
         new = self.mission.handle(event, now)
-        if new is not old:
-            self._entered(old, new, now)
+        for effect in effects(old, new, event):
+            self._apply(effect, old, now)
         return new
 
     def _mission_events(self, tel: Telemetry, now: float) -> None:
-        s = self.mission.state
+        for event in telemetry_events(tel, now, self.mission.state):
+            self.handle(event, now)
         if not heard(tel, now):
-            if s is not MissionState.IDLE:
-                self.handle(ms.LinkLost(), now)
             return
-        self.handle(ms.LinkUp(), now)
-        # The link's flag stays up until we take control again; it only means something while we
-        # command (else a flight after an earlier takeover would start in failsafe).
-        if tel.operator_took_over and ms.streams_setpoints(s):
-            self.handle(takeover_event(tel), now)
-        if tel.autopilot_failsafe:
-            self.handle(ms.AutopilotFailsafe("autopilot_failsafe"), now)
-        if math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT:
-            self.handle(ms.BatteryLow(), now)
-        if tel.armed:
-            self.handle(ms.Armed(), now)
-            if tel.landed_state is LandedState.IN_AIR:
-                self.handle(ms.Airborne(), now)
-            elif tel.landed_state is LandedState.ON_GROUND:
-                self.handle(ms.Landed(), now)
-        else:
-            self.handle(ms.Disarmed(), now)
         self._jump_events(now)
         self.handle(ms.Tick(self.target_age_s(now), self.mission.time_in_state_s(now)), now)
         if self.mission.state is MissionState.SAFE_HOLD and self._may_resume(now):
@@ -370,24 +343,28 @@ class ChaseLoop:
     def _vehicle_fresh(self, now: float) -> bool:
         return self.vehicle.ready and self.vehicle.estimate(now).freshness is Freshness.FRESH
 
-    def _entered(self, old: MissionState, new: MissionState, now: float) -> None:
-        S = MissionState
-        chase_start = new is S.CHASING and old in (S.AIRBORNE, S.LANDING, S.RETURNING, S.SAFE_HOLD)
-        if new in (S.HOLDING, S.CLIMBING) or chase_start:
+    def _apply(self, effect: Effect, old: MissionState, now: float) -> None:
+        """One side effect of entering a state (`companion.state_effects`)."""
+        new = self.mission.state
+        if effect is Effect.LATCH_HOLD:
             self._latch_hold(new)
-        if new is S.SAFE_HOLD:
+        elif effect is Effect.LATCH_SAFE_HOLD:
             self._latch_safe_hold(now)
-        if chase_start:
+        elif effect is Effect.DROP_PLAN:
             self._drop_plan()  # never stream a plan from before the pause
-        if new is S.CHASING and old is S.SAFE_HOLD and self.car.ready:
-            # After a safe hold the car is approached at bounded speed, never sprinted to.
-            self.car.start_approach(now, self.hold_point_m)
-        if new is S.LANDING:
+        elif effect is Effect.START_APPROACH:
+            if self.car.ready:
+                self.car.start_approach(now, self.hold_point_m)
+        elif effect is Effect.COMMAND_LAND:
             self._command("land", self.autopilot.land)
-        elif new is S.RETURNING:
+        elif effect is Effect.COMMAND_RETURN:
             self._command("return", self.autopilot.return_to_launch)
-        elif new is S.FAILSAFE:
-            self._drop_plan()
+        elif effect is Effect.COMMAND_HOLD:
+            try:
+                self.autopilot.hold()  # raised to the operator (`App.hold`, `App.stop`): not counted here
+            finally:
+                self.resync()
+        elif effect is Effect.STOP_COMMANDING:
             self.autopilot.stop_offboard()
             _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
                          old.value, self.mission.failsafe_cause or "?")
@@ -403,7 +380,7 @@ class ChaseLoop:
         fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
         hold = self.gate.safe_hold(now, fallback, home, self.hold_yaw_rad)
         if hold is not None:
-            self.hold_point_m = hold.p_m
+            self.hold_point_m = hold.position_m
         self.plan = None
 
     def _vehicle_position(self, now: float) -> np.ndarray:
@@ -413,7 +390,7 @@ class ChaseLoop:
             x = self.vehicle.estimate(now).x
             return np.array([x[0], x[4], x[8]])
         if self.gate.last_sent is not None:
-            return self.gate.last_sent.p_m.copy()
+            return self.gate.last_sent.position_m.copy()
         tel = self.telemetry
         return np.array(tel.position_enu_m, dtype=float) if tel is not None else np.full(3, math.nan)
 
@@ -431,7 +408,7 @@ class ChaseLoop:
         """Control was taken holding ``hold_p_m`` (PX4's pre-stream): the gate's previous setpoint,
         so the first streamed setpoint is stepped from what the autopilot really holds."""
         if hold_p_m is not None:
-            self.gate.sent(Setpoint(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
+            self.gate.sent(SetpointEnu(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
 
     def _latch_hold(self, state: MissionState) -> None:
         tel = self.telemetry
@@ -485,58 +462,37 @@ class ChaseLoop:
 
     def _stream(self, now: float) -> None:
         kind = setpoint_kind(self.mission.state)
-        yaw = self.hold_yaw_rad
-        if kind in (SetpointKind.CHASE, SetpointKind.PREDICTION) and self.plan is not None:
-            # The autopilot holds each setpoint for one period after it arrives: the plan's
-            # state in the middle of that interval is the zero-order hold with the least error
-            # (circle over MAVLink, both flavours: max 0.017 m whatever the cycle's phase against
-            # the autopilot's loop, against 0.015-0.027 m sampling at arrival).
-            t_s = now + self.setpoint_lead_s()
-            s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
-            self.last_sample = s
-            if self.cfg.planner.yaw_mode == "car" and self.plan.prediction is not None and yaw is not None:
-                yaw = yaw_toward(s.p_m, self.plan.prediction.p_m[0], yaw, self.cfg.planner.yaw_min_distance_m)
-                self.hold_yaw_rad = yaw
-            self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
-            return
-        if self.hold_point_m is None:
+        if self.hold_point_m is None and not (kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
+                                              and self.plan is not None):
             self._latch_hold(self.mission.state)
-        p, v = self.hold_point_m.copy(), np.zeros(3)
-        last = self.gate.last_sent
-        if kind is SetpointKind.CLIMB and last is not None:
-            # The climb is a ramp at the planner's vertical speed limit, not a jump the gate refuses.
-            vz = self.cfg.planner.mpc.limits.v_z_max_m_s
-            dz = p[2] - last.p_m[2]
-            step = vz * max(now - last.t_s, 0.0)
-            if abs(dz) > step:
-                p[2] = last.p_m[2] + math.copysign(step, dz)
-                v[2] = math.copysign(vz, dz)
-        self.last_sample = PlanSample(now, p.copy(), v.copy(), np.zeros(3))
-        self._send(p, v, None, yaw)
+        choice = choose_setpoint(self.cfg, kind, now, self.plan, self.setpoint_lead_s(), self.hold_point_m,
+                                 self.hold_yaw_rad, self.gate.last_sent)
+        self.last_sample = choice.sample
+        self.hold_yaw_rad = choice.hold_yaw_rad
+        self._send(choice.setpoint)
 
-    def _send(self, p, v, a, yaw) -> None:
+    def _send(self, candidate: SetpointEnu) -> None:
         """Gate the setpoint (`companion.setpoint_gate`) and send it, or the gate's safe hold instead."""
         now = self.clock.now()
         home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
-        verdict = self.gate.check(Setpoint(now, p, v, a, yaw), home)
+        verdict = self.gate.check(dataclasses.replace(candidate, t_s=now), home)
         sp = verdict.setpoint
         if sp is None:
             # Before any setpoint was sent: the latched hold point, else where the vehicle is (never the rejected p).
             fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
-            sp = self.gate.safe_hold(now, fallback, home, yaw)
+            sp = self.gate.safe_hold(now, fallback, home, candidate.yaw_rad)
             if sp is None:
                 self._c["holds_not_sent"] += 1
                 return
-            self.last_sample = PlanSample(now, sp.p_m.copy(), np.zeros(3), np.zeros(3))
+            self.last_sample = PlanSample(now, sp.position_m.copy(), np.zeros(3), np.zeros(3))
         self._send_checked(sp, accepted=verdict.ok)
         if not verdict.ok and self.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
             if self.mission.state in ms.LADDER_STATES:
                 self.handle(ms.SetpointsRejected(), now)
 
-    def _send_checked(self, sp: Setpoint, accepted: bool) -> None:
+    def _send_checked(self, sp: SetpointEnu, accepted: bool) -> None:
         try:
-            self.autopilot.send_setpoint(position_enu_m=sp.p_m, velocity_enu_m_s=sp.v_m_s, accel_enu_m_s2=sp.a_m_s2,
-                                         yaw_rad=sp.yaw_rad)
+            self.autopilot.send_setpoint(sp)
             self._c["setpoints_sent"] += 1
             self.gate.sent(sp, accepted)
         except OperatorTookOverError:

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from link.ports import SetpointEnu
+
 _log = logging.getLogger("companion")
 
 REASONS = ("non_finite", "fence", "altitude", "velocity", "acceleration", "step")
@@ -118,21 +120,10 @@ class GateLimits:
 
 
 @dataclass(frozen=True)
-class Setpoint:
-    """One setpoint as the autopilot port takes it (local ENU; ``a``/``yaw`` None: not controlled)."""
-
-    t_s: float
-    p_m: np.ndarray
-    v_m_s: np.ndarray
-    a_m_s2: np.ndarray | None = None
-    yaw_rad: float | None = None
-
-
-@dataclass(frozen=True)
 class Verdict:
     """What the gate decided: ``setpoint`` to send (clamped) or None with the ``reason``."""
 
-    setpoint: Setpoint | None
+    setpoint: SetpointEnu | None
     reason: str = ""
     clamped: tuple[str, ...] = ()
 
@@ -149,15 +140,15 @@ def _clamp_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float) -> tup
     return y, bool(np.any(y != x)), beyond
 
 
-def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, home_enu_m,
+def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLimits, home_enu_m,
                    margin_m: float | None = None) -> Verdict:
     """The gate (module docstring): the setpoint to send, clamped, or a rejection with its reason.
 
     Parameters
     ----------
-    sp : Setpoint
+    sp : SetpointEnu
         The candidate.
-    previous : Setpoint or None
+    previous : SetpointEnu or None
         The last setpoint actually sent (None: no step check).
     limits : GateLimits
     home_enu_m : (3,) array
@@ -165,9 +156,9 @@ def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, 
     margin_m : float, optional
         The step margin left in the bucket (default: all of ``limits.step_margin_m``).
     """
-    p = np.asarray(sp.p_m, dtype=float)
-    v = np.asarray(sp.v_m_s, dtype=float)
-    a = None if sp.a_m_s2 is None else np.asarray(sp.a_m_s2, dtype=float)
+    p = np.asarray(sp.position_m if sp.position_m is not None else np.full(3, math.nan), dtype=float)
+    v = np.asarray(sp.velocity_m_s if sp.velocity_m_s is not None else np.full(3, math.nan), dtype=float)
+    a = None if sp.accel_m_s2 is None else np.asarray(sp.accel_m_s2, dtype=float)
     fields = [p, v] + ([a] if a is not None else [])
     if (any(f.shape != (3,) or not np.all(np.isfinite(f)) for f in fields) or not math.isfinite(sp.t_s)
             or (sp.yaw_rad is not None and not math.isfinite(sp.yaw_rad))):
@@ -192,9 +183,9 @@ def check_setpoint(sp: Setpoint, previous: Setpoint | None, limits: GateLimits, 
             return Verdict(None, "acceleration")
         if was:
             clamped.append("acceleration")
-    if previous is not None and np.any(np.abs(p - previous.p_m) > limits.max_step_m(sp.t_s - previous.t_s, margin_m)):
+    if previous is not None and np.any(np.abs(p - previous.position_m) > limits.max_step_m(sp.t_s - previous.t_s, margin_m)):
         return Verdict(None, "step")
-    return Verdict(Setpoint(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
+    return Verdict(SetpointEnu(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
 
 
 def clamp_into_fence(p_m, limits: GateLimits, home_enu_m) -> np.ndarray:
@@ -214,7 +205,7 @@ class SetpointGate:
 
     def __init__(self, limits: GateLimits) -> None:
         self.limits = limits
-        self.last_sent: Setpoint | None = None
+        self.last_sent: SetpointEnu | None = None
         self.rejected = {r: 0 for r in REASONS}
         self.clamped = {r: 0 for r in ("velocity", "acceleration")}
         self.last_reason = ""
@@ -227,7 +218,7 @@ class SetpointGate:
     def rejections(self) -> int:
         return sum(self.rejected.values())
 
-    def check(self, sp: Setpoint, home_enu_m) -> Verdict:
+    def check(self, sp: SetpointEnu, home_enu_m) -> Verdict:
         """Gate ``sp`` against the last setpoint sent; count and log (once per reason) what failed."""
         verdict = check_setpoint(sp, self.last_sent, self.limits, home_enu_m, self.margin_m)
         if verdict.ok:
@@ -241,14 +232,14 @@ class SetpointGate:
         if verdict.reason not in self._logged:
             self._logged.add(verdict.reason)
             _log.error("setpoint gate: rejected a setpoint (%s): p=%s v=%s; holding instead (logged once per reason)",
-                       verdict.reason, np.array2string(np.asarray(sp.p_m, dtype=float), precision=2),
-                       np.array2string(np.asarray(sp.v_m_s, dtype=float), precision=2))
+                       verdict.reason, np.array2string(np.asarray(sp.position_m, dtype=float), precision=2),
+                       np.array2string(np.asarray(sp.velocity_m_s, dtype=float), precision=2))
         return verdict
 
-    def sent(self, sp: Setpoint, accepted: bool = True) -> None:
+    def sent(self, sp: SetpointEnu, accepted: bool = True) -> None:
         """Record ``sp`` as sent; ``accepted`` (a setpoint that passed, not a hold) ends a streak."""
         if self.last_sent is not None:
-            step = np.abs(sp.p_m - self.last_sent.p_m)
+            step = np.abs(sp.position_m - self.last_sent.position_m)
             self.max_step_m = max(self.max_step_m, float(np.max(step)))
             dt = max(sp.t_s - self.last_sent.t_s, 0.0)
             excess = float(np.max(np.maximum(step - self.limits.top_speed_step_m(dt), 0.0)))
@@ -262,14 +253,14 @@ class SetpointGate:
         """How long the current rejection streak has lasted (s); 0 when none."""
         return 0.0 if math.isnan(self.streak_start_s) else max(0.0, now_s - self.streak_start_s)
 
-    def safe_hold(self, t_s: float, fallback_p_m, home_enu_m, yaw_rad: float | None) -> Setpoint | None:
+    def safe_hold(self, t_s: float, fallback_p_m, home_enu_m, yaw_rad: float | None) -> SetpointEnu | None:
         """The hold sent instead of a rejected setpoint: the last good position, clamped into the
         fence, zero velocity; ``fallback_p_m`` before any setpoint was sent. None if nothing finite."""
-        p = self.last_sent.p_m if self.last_sent is not None else np.asarray(fallback_p_m, dtype=float)
+        p = self.last_sent.position_m if self.last_sent is not None else np.asarray(fallback_p_m, dtype=float)
         if p is None or not np.all(np.isfinite(p)):
             return None
         yaw = yaw_rad if yaw_rad is not None and math.isfinite(yaw_rad) else None
-        return Setpoint(t_s, clamp_into_fence(p, self.limits, home_enu_m), np.zeros(3), None, yaw)
+        return SetpointEnu(t_s, clamp_into_fence(p, self.limits, home_enu_m), np.zeros(3), None, yaw)
 
     def status(self) -> dict:
         """The counters for ``chase status`` (`companion.app.App.status`)."""

@@ -24,12 +24,11 @@ from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_en
 from link.ports import (
     Clock,
     Flavour,
-    InvalidSetpoint,
     LandedState,
     NotReady,
+    SetpointEnu,
     Telemetry,
     TargetObservation,
-    check_scalar,
     check_takeoff_alt_m,
     check_vector3,
 )
@@ -206,15 +205,9 @@ class SimAutopilot:
     def stop_offboard(self) -> None:
         self.in_control = False
 
-    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
-                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
-        p = check_vector3("position_enu_m", position_enu_m)
-        v = check_vector3("velocity_enu_m_s", velocity_enu_m_s)
-        a = check_vector3("accel_enu_m_s2", accel_enu_m_s2)
-        yaw = check_scalar("yaw_rad", yaw_rad)
-        rate = check_scalar("yaw_rate_rad_s", yaw_rate_rad_s)
-        if p is None and v is None and a is None and yaw is None and rate is None:
-            raise InvalidSetpoint("a setpoint needs at least one field")
+    def send_setpoint(self, setpoint: SetpointEnu) -> None:
+        sp = setpoint.checked()
+        p, v, a, yaw, rate = sp.position_m, sp.velocity_m_s, sp.accel_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s
         self.setpoints += 1
         if self.mode != self._modes["offboard"] or not self.armed:
             return  # not in offboard: the autopilot ignores it, as PX4 and ArduPilot do

@@ -18,12 +18,11 @@ from link.ports import (
     Clock,
     CommandDenied,
     Flavour,
-    InvalidSetpoint,
     LandedState,
     NotReady,
     OperatorTookOver,
+    SetpointEnu,
     Telemetry,
-    check_scalar,
     check_takeoff_alt_m,
     check_vector3,
 )
@@ -55,11 +54,11 @@ class FakeAutopilot:
         self.climb_rate_m_s = climb_rate_m_s
         self.k = position_gain_1_s
         self._takeoff_alt_m = 0.0
-        self._sp: dict = {}
+        self._sp: SetpointEnu | None = None
         self._t = clock.now()
         self._denials: dict[str, Exception] = {}
         self.commands: list[tuple[float, str]] = []
-        self.setpoints: list[tuple[float, dict]] = []
+        self.setpoints: list[tuple[float, SetpointEnu]] = []
         self.battery_remaining_pct = 100.0
 
     # -- scripting
@@ -96,10 +95,11 @@ class FakeAutopilot:
             self.v = np.zeros(3)
             return
         v = np.zeros(3)
-        if self.mode == self._modes["offboard"] and self._sp and (self.in_control or self.flavour is Flavour.ARDUPILOT):
-            v = self._sp.get("v", np.zeros(3)).copy()
-            if "p" in self._sp:
-                v += self.k * (self._sp["p"] - self.p)
+        if self.mode == self._modes["offboard"] and self._sp is not None and (self.in_control or self.flavour is Flavour.ARDUPILOT):
+            sp = self._sp
+            v = sp.velocity_m_s.copy() if sp.velocity_m_s is not None else np.zeros(3)
+            if sp.position_m is not None:
+                v += self.k * (sp.position_m - self.p)
         if self._takeoff_alt_m > 0.0 and not self.in_control:
             v = np.array([0.0, 0.0, min(self.climb_rate_m_s, (self._takeoff_alt_m - self.p[2]) / dt)])
             if self.p[2] >= self._takeoff_alt_m - 1e-6:
@@ -174,23 +174,13 @@ class FakeAutopilot:
     def stop_offboard(self) -> None:
         self.in_control = False
 
-    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
-                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
-        checked = {
-            "p": check_vector3("position_enu_m", position_enu_m),
-            "v": check_vector3("velocity_enu_m_s", velocity_enu_m_s),
-            "a": check_vector3("accel_enu_m_s2", accel_enu_m_s2),
-            "yaw": check_scalar("yaw_rad", yaw_rad),
-            "yaw_rate": check_scalar("yaw_rate_rad_s", yaw_rate_rad_s),
-        }
-        fields = {key: value for key, value in checked.items() if value is not None}
-        if not fields:
-            raise InvalidSetpoint("a setpoint needs at least one field")
+    def send_setpoint(self, setpoint: SetpointEnu) -> None:
+        sp = setpoint.checked()
         if self.operator_took_over:
             raise OperatorTookOver(f"mode is {self.mode}: the operator took over")
         self.poll()
-        self._sp = fields
-        self.setpoints.append((self.clock.now(), fields))
+        self._sp = sp
+        self.setpoints.append((self.clock.now(), sp))
 
     def telemetry(self) -> Telemetry:
         self.poll()

@@ -37,13 +37,12 @@ from link.ports import (
     CommandUnsupported,
     Flavour,
     POLL_S,
-    InvalidSetpoint,
     LandedState,
     ModeChangeFailed,
     NotReady,
     OperatorTookOver,
     Telemetry,
-    check_scalar,
+    SetpointEnu,
     check_takeoff_alt_m,
     check_vector3,
 )
@@ -473,20 +472,14 @@ class MavlinkAutopilot:
         self.in_control = False
         self._keepalive = None
 
-    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
-                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
+    def send_setpoint(self, setpoint: SetpointEnu) -> None:
         """SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED) with the fields given (ENU in).
 
         Raises InvalidSetpoint (nothing sent) for no field / bad shape / non-finite values,
         OperatorTookOver once the mode was changed under us (until start_offboard again).
         """
-        p = check_vector3("position_enu_m", position_enu_m)
-        v = check_vector3("velocity_enu_m_s", velocity_enu_m_s)
-        a = check_vector3("accel_enu_m_s2", accel_enu_m_s2)
-        yaw = check_scalar("yaw_rad", yaw_rad)
-        yaw_rate = check_scalar("yaw_rate_rad_s", yaw_rate_rad_s)
-        if p is None and v is None and a is None and yaw is None and yaw_rate is None:
-            raise InvalidSetpoint("a setpoint needs at least one field")
+        sp = setpoint.checked()
+        p, v, a, yaw, yaw_rate = sp.position_m, sp.velocity_m_s, sp.accel_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s
         if self.operator_took_over:
             raise OperatorTookOver(f"mode is {self.mode}: the operator took over, not sending setpoints")
         self._require_autopilot()

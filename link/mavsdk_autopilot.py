@@ -59,7 +59,7 @@ from link.ports import (
     NotReady,
     OperatorTookOver,
     Telemetry,
-    check_scalar,
+    SetpointEnu,
     check_takeoff_alt_m,
     check_vector3,
 )
@@ -376,21 +376,18 @@ class MavsdkAutopilot:
         att = self._value("att")
         return float(att.yaw_deg) if att is not None and math.isfinite(att.yaw_deg) else 0.0
 
-    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
-                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
+    def send_setpoint(self, setpoint: SetpointEnu) -> None:
         """Offboard setpoint through MAVSDK's NED setters (submitted without waiting).
 
         An error of the previous submission is raised on the next call.
         """
-        vecs = {}
-        for name, value in (("position_enu_m", position_enu_m), ("velocity_enu_m_s", velocity_enu_m_s),
-                            ("accel_enu_m_s2", accel_enu_m_s2)):
-            v = check_vector3(name, value)
-            if v is not None:
-                vecs[name] = enu_to_ned(v)
-        if yaw_rate_rad_s is not None:
+        sp = setpoint.checked()
+        vecs = {name: enu_to_ned(v) for name, v in (("position_enu_m", sp.position_m),
+                                                     ("velocity_enu_m_s", sp.velocity_m_s),
+                                                     ("accel_enu_m_s2", sp.accel_m_s2)) if v is not None}
+        if sp.yaw_rate_rad_s is not None:
             raise InvalidSetpoint("MAVSDK NED offboard setpoints take an absolute yaw, not a yaw rate")
-        yaw_rad = check_scalar("yaw_rad", yaw_rad)
+        yaw_rad = sp.yaw_rad
         if not vecs:
             raise InvalidSetpoint("a MAVSDK setpoint needs a position, velocity or acceleration")
         if self.operator_took_over:

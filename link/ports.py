@@ -199,6 +199,33 @@ class TargetObservation:
     source: str
 
 
+@dataclass(frozen=True)
+class SetpointEnu:
+    """One setpoint for the autopilot, local ENU (m, m/s, m/s^2, rad; MAVSDK's ``PositionNedYaw`` habit:
+    the frame in the type's name, the unit in each field). None: not controlled.
+
+    The value the loop builds, the setpoint gate checks and every `Autopilot` adapter sends
+    (`Autopilot.send_setpoint`); ``t_s`` is when it was made (the run's clock).
+    """
+
+    t_s: float
+    position_m: np.ndarray | None = None
+    velocity_m_s: np.ndarray | None = None
+    accel_m_s2: np.ndarray | None = None
+    yaw_rad: float | None = None
+    yaw_rate_rad_s: float | None = None
+
+    def checked(self) -> "SetpointEnu":
+        """A copy with float (3,) vectors and float scalars, or `InvalidSetpoint` naming the field
+        (no field at all, a wrong shape, a non-finite value): the port's one rule, for every adapter."""
+        sp = SetpointEnu(self.t_s, check_vector3("position_m", self.position_m),
+                         check_vector3("velocity_m_s", self.velocity_m_s), check_vector3("accel_m_s2", self.accel_m_s2),
+                         check_scalar("yaw_rad", self.yaw_rad), check_scalar("yaw_rate_rad_s", self.yaw_rate_rad_s))
+        if all(x is None for x in (sp.position_m, sp.velocity_m_s, sp.accel_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s)):
+            raise InvalidSetpoint("a setpoint needs at least one field")
+        return sp
+
+
 # --------------------------------------------------------------------------------------- ports
 @runtime_checkable
 class Clock(Protocol):
@@ -241,14 +268,9 @@ class Autopilot(Protocol):
     def stop_offboard(self) -> None:
         """Stop commanding (we no longer claim control; no mode change)."""
 
-    def send_setpoint(
-        self,
-        position_enu_m=None,
-        velocity_enu_m_s=None,
-        accel_enu_m_s2=None,
-        yaw_rad: float | None = None,
-        yaw_rate_rad_s: float | None = None,
-    ) -> None: ...
+    def send_setpoint(self, setpoint: SetpointEnu) -> None:
+        """Stream one setpoint (`SetpointEnu.checked` first: `InvalidSetpoint` sends nothing);
+        `OperatorTookOver` once the mode was changed under us."""
 
     def telemetry(self) -> Telemetry: ...
 

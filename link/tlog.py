@@ -31,7 +31,7 @@ import numpy as np
 from link import codec as _codec
 from link import messages as _messages
 from link.frames import paper_tilt_from_attitude
-from link.ports import Clock, LandedState, LinkError, Telemetry
+from link.ports import Clock, LandedState, LinkError, SetpointEnu, Telemetry
 from link.timesync import NS_PER_S, TimeSync
 
 _log = logging.getLogger("link")
@@ -336,8 +336,8 @@ class TlogAutopilot:
     def stop_offboard(self) -> None:
         return None
 
-    def send_setpoint(self, position_enu_m=None, velocity_enu_m_s=None, accel_enu_m_s2=None,
-                      yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> None:
+    def send_setpoint(self, setpoint: SetpointEnu) -> None:
+        setpoint.checked()
         self.setpoints += 1
 
     def close(self) -> None:

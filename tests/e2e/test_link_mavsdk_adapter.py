@@ -6,7 +6,7 @@ import pytest
 from companion.clock import RealClock
 from link.config import LinkConfig
 from link.mavsdk_autopilot import MavsdkAutopilot, mavsdk_url
-from link.ports import LinkConfigError
+from link.ports import LinkConfigError, SetpointEnu
 
 from support import free_udp_port
 
@@ -45,7 +45,7 @@ def test_mavsdk_adapter_flies_the_mock_px4(start_mock):
         target = np.array([1.0, 0.5, 2.5])
         end = clock.now() + 5.0
         while clock.now() < end:
-            ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+            ap.send_setpoint(SetpointEnu(0.0, position_m=target, velocity_m_s=np.zeros(3)))
             clock.sleep(0.05)
         tel = ap.telemetry()
         assert tel.mode == "OFFBOARD" and not tel.operator_took_over

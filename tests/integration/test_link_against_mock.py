@@ -15,7 +15,7 @@ from companion.clock import SimClock
 from link.config import LinkConfig
 from link.connection import MavlinkConnection
 from link.mavlink_autopilot import MavlinkAutopilot
-from link.ports import Flavour, LandedState
+from link.ports import Flavour, LandedState, SetpointEnu
 from link.target_sources import MavlinkCarSource, TlogTargetSource
 from sitl_mock.scenarios import make_scenario
 from sitl_mock.world import MockWorld
@@ -68,7 +68,7 @@ def test_full_flight_against_the_mock_in_lock_step(rig):
     ap.start_offboard()
     assert ap.telemetry().in_control
     target = np.array([1.5, -1.0, 2.5])
-    _run(clock, ap, 6.0, step=lambda: ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3)))
+    _run(clock, ap, 6.0, step=lambda: ap.send_setpoint(SetpointEnu(0.0, position_m=target, velocity_m_s=np.zeros(3))))
     tel = ap.telemetry()
     assert np.linalg.norm(tel.position_enu_m - target) < 0.3  # the mock flew where we told it, in ENU
     assert tel.landed_state is LandedState.IN_AIR and not tel.operator_took_over
@@ -170,9 +170,7 @@ def _fly_offboard(clock, ap, seconds):
     ap.wait_ready(timeout_s=15.0)  # the mock starts hovering, armed, in its hold mode
     ap.start_offboard()
     target = np.array([1.0, 1.0, 2.5])
-    _run(clock, ap, seconds, step=lambda: ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3)))
-
-
+    _run(clock, ap, seconds, step=lambda: ap.send_setpoint(SetpointEnu(0.0, position_m=target, velocity_m_s=np.zeros(3))))
 def test_stray_markers_and_truncated_frames_at_a_high_rate_lose_no_autopilot_frame():
     port = free_udp_port()
     clock, conn, world, ap, _ = _px4_rig(port)
@@ -210,7 +208,7 @@ def test_a_ten_thousand_port_flood_changes_neither_the_setpoints_nor_whom_we_sen
 
         def step():  # 10 000 sender ports over 2 s of offboard flight: 100 per 20 ms setpoint period
             attacker.flood(100)
-            ap.send_setpoint(position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+            ap.send_setpoint(SetpointEnu(0.0, position_m=target, velocity_m_s=np.zeros(3)))
             sent.append(clock.now())
 
         _run(clock, ap, 2.0, step=step)

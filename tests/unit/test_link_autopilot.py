@@ -8,6 +8,7 @@ set, ACK timeout and retry, mode maps both flavours, sysid filtering, NaN reject
 import math
 
 import numpy as np
+
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common
@@ -16,6 +17,7 @@ from companion.clock import SimClock
 from link.config import LinkConfig
 from link.connection import MavlinkConnection, pipe_pair
 from link.mavlink_autopilot import MavlinkAutopilot, setpoint_type_mask
+from link.ports import SetpointEnu
 from link.modes import MODE_TABLES, px4_custom_mode
 from link.ports import (
     Autopilot,
@@ -247,7 +249,7 @@ def test_px4_offboard_prestreams_setpoints_then_switches_and_setpoints_arrive_in
     assert len(before) >= 10 and before[-1] - before[0] >= 0.25  # >= 0.3 s of pre-stream at 50 Hz
     assert ap.mode == "OFFBOARD" and ap.telemetry().in_control
     n = len(peer.setpoints)
-    ap.send_setpoint(position_enu_m=[3.0, 4.0, 5.0], velocity_enu_m_s=[1.0, 0.0, -0.5], yaw_rad=0.0)
+    ap.send_setpoint(SetpointEnu(0.0, position_m=[3.0, 4.0, 5.0], velocity_m_s=[1.0, 0.0, -0.5], yaw_rad=0.0))
     clock.sleep(0.002)
     sp = peer.setpoints[-1][1]
     assert sp.coordinate_frame == common.MAV_FRAME_LOCAL_NED and sp.type_mask == 2496
@@ -277,7 +279,7 @@ def test_ardupilot_switches_to_guided_before_arming_and_takes_off_with_relative_
     (takeoff,) = peer.commands_of(common.MAV_CMD_NAV_TAKEOFF)
     assert takeoff.param7 == pytest.approx(2.5)
     ap.start_offboard()
-    ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.5], velocity_enu_m_s=[0.0, 0.0, 0.0])
+    ap.send_setpoint(SetpointEnu(0.0, position_m=[0.0, 0.0, 2.5], velocity_m_s=[0.0, 0.0, 0.0]))
     clock.sleep(0.002)
     assert peer.setpoints[-1][1].type_mask == 3520
 
@@ -306,7 +308,7 @@ def test_operator_mode_change_is_detected_and_setpoints_stop():
     assert tel.takeover_cause == "operator"
     n = len(peer.setpoints)
     with pytest.raises(OperatorTookOver):
-        ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.0])
+        ap.send_setpoint(SetpointEnu(0.0, position_m=[0.0, 0.0, 2.0]))
     clock.sleep(0.01)
     assert len(peer.setpoints) == n
 
@@ -317,7 +319,7 @@ def test_an_offboard_loss_failsafe_is_named_as_such_not_as_the_operator():
     ap.wait_ready(5.0)
     ap.arm()
     ap.start_offboard()
-    ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.0])
+    ap.send_setpoint(SetpointEnu(0.0, position_m=[0.0, 0.0, 2.0]))
     clock.sleep(1.5)  # our stream stopped (a stalled loop, a lost link one way)
     peer.custom_mode, peer.system_status, peer.next_hb = PX4_MODES["AUTO.LOITER"], 5, 0.0
     clock.sleep(0.01)
@@ -331,7 +333,7 @@ def test_a_failsafe_statustext_after_the_mode_change_corrects_the_cause():
     ap.wait_ready(5.0)
     ap.arm()
     ap.start_offboard()
-    ap.send_setpoint(position_enu_m=[0.0, 0.0, 2.0])
+    ap.send_setpoint(SetpointEnu(0.0, position_m=[0.0, 0.0, 2.0]))
     peer.custom_mode, peer.next_hb = PX4_MODES["AUTO.RTL"], 0.0  # heartbeat still says ACTIVE
     clock.sleep(0.01)
     ap.poll()
@@ -357,10 +359,10 @@ def test_bad_setpoints_raise_and_send_nothing():
     clock, peer, ap = _setup()
     ap.wait_ready(5.0)
     n = len(peer.setpoints)
-    for kwargs in ({}, {"position_enu_m": [1.0, 2.0]}, {"velocity_enu_m_s": [0.0, math.nan, 0.0]},
-                   {"yaw_rad": math.inf}, {"position_enu_m": [0, 0, 1], "yaw_rate_rad_s": "fast"}):
+    for kwargs in ({}, {"position_m": [1.0, 2.0]}, {"velocity_m_s": [0.0, math.nan, 0.0]},
+                   {"yaw_rad": math.inf}, {"position_m": [0, 0, 1], "yaw_rate_rad_s": "fast"}):
         with pytest.raises(InvalidSetpoint):
-            ap.send_setpoint(**kwargs)
+            ap.send_setpoint(SetpointEnu(0.0, **kwargs))
     clock.sleep(0.01)
     assert len(peer.setpoints) == n
 

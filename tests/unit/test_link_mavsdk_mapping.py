@@ -3,11 +3,13 @@
 import math
 
 import pytest
+
 from mavsdk.asyncio.plugins.action import ActionError, ActionResult
 from mavsdk.asyncio.plugins.offboard import OffboardError, OffboardResult
 
 from companion.clock import SimClock
 from link.config import LinkConfig
+from link.ports import SetpointEnu
 from link.mavsdk_autopilot import MavsdkAutopilot, _map_error
 from link.ports import (
     CommandDenied,
@@ -38,9 +40,9 @@ def test_mavsdk_adapter_checks_input_before_touching_the_vehicle():
     ap = MavsdkAutopilot(LinkConfig(connect="udpin:127.0.0.1:14999"), SimClock())
     try:
         with pytest.raises(InvalidSetpoint):
-            ap.send_setpoint(position_enu_m=[0.0, math.nan, 1.0])
+            ap.send_setpoint(SetpointEnu(0.0, position_m=[0.0, math.nan, 1.0]))
         with pytest.raises(InvalidSetpoint, match="yaw rate"):
-            ap.send_setpoint(velocity_enu_m_s=[0.0, 0.0, 0.0], yaw_rate_rad_s=0.1)
+            ap.send_setpoint(SetpointEnu(0.0, velocity_m_s=[0.0, 0.0, 0.0], yaw_rate_rad_s=0.1))
         with pytest.raises(InvalidSetpoint):
             ap.takeoff(math.inf)
         with pytest.raises(NotReady):

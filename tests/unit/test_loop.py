@@ -19,7 +19,7 @@ from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.cycle_record import RUN_COLUMNS
 from link.fake_autopilot import FakeAutopilot
-from link.ports import Flavour, TargetObservation
+from link.ports import Flavour, SetpointEnu, TargetObservation
 
 S = MissionState
 
@@ -102,7 +102,8 @@ def test_setpoints_stream_at_the_link_rate_while_chasing():
     assert gaps.max() <= 1.0 / app.cfg.link.setpoint_rate_hz + 1e-6
     assert app.loop.stats.late_cycles == 0
     last = ap.setpoints[-1][1]
-    assert set(last) >= {"p", "v", "a", "yaw"}  # chase: position, velocity, acceleration feed-forward, held yaw
+    # chase: position, velocity, acceleration feed-forward, held yaw
+    assert all(x is not None for x in (last.position_m, last.velocity_m_s, last.accel_m_s2, last.yaw_rad))
 
 
 def test_the_chase_follows_the_car_with_the_filters_in_the_loop():
@@ -163,7 +164,7 @@ def test_target_loss_walks_coast_hold_climb_and_lands(tmp_path):
     seen = {}
 
     def record():
-        seen.setdefault(app.mission.state, (clock.now() - t_lost, dict(ap.setpoints[-1][1]) if ap.setpoints else None))
+        seen.setdefault(app.mission.state, (clock.now() - t_lost, ap.setpoints[-1][1] if ap.setpoints else None))
     app.loop.on_cycle.append(record)
     app.run(until=lambda: app.mission.state is S.LANDING, duration_s=8.0)
     assert [s for s in seen] == [S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.LANDING]
@@ -172,11 +173,11 @@ def test_target_loss_walks_coast_hold_climb_and_lands(tmp_path):
     assert seen[S.CLIMBING][0] == pytest.approx(3.0, abs=0.15)
     assert seen[S.LANDING][0] == pytest.approx(4.0, abs=0.15)
     hold_sp = [sp for t, sp in ap.setpoints if t_lost + 2.2 < t < t_lost + 2.9]
-    assert hold_sp and all(np.allclose(sp["p"], hold_sp[0]["p"]) and not np.any(sp["v"]) for sp in hold_sp)
-    assert "a" not in hold_sp[0]  # holding: position + zero velocity only
+    assert hold_sp and all(np.allclose(sp.position_m, hold_sp[0].position_m) and not np.any(sp.velocity_m_s) for sp in hold_sp)
+    assert hold_sp[0].accel_m_s2 is None  # holding: position + zero velocity only
     climb_sp = [sp for t, sp in ap.setpoints if t_lost + 3.2 < t < t_lost + 3.9]
-    assert climb_sp and climb_sp[-1]["p"][2] == pytest.approx(4.0)
-    assert np.allclose(climb_sp[-1]["p"][:2], hold_sp[0]["p"][:2])
+    assert climb_sp and climb_sp[-1].position_m[2] == pytest.approx(4.0)
+    assert np.allclose(climb_sp[-1].position_m[:2], hold_sp[0].position_m[:2])
     assert ap.commands[-1][1] == "land"
     n = len(ap.setpoints)
     app.run(duration_s=1.0)
@@ -447,9 +448,9 @@ def test_yaw_mode_car_points_the_vehicle_at_the_car_and_holds_it_when_over_the_c
     app, ap = chase_with(0.0)  # always point: every chase setpoint looks from its position at the car
     sp = ap.setpoints[-1][1]
     car_p = app.loop.plan.prediction.p_m[0]
-    assert sp["yaw"] == pytest.approx(math.atan2(car_p[1] - sp["p"][1], car_p[0] - sp["p"][0]))
+    assert sp.yaw_rad == pytest.approx(math.atan2(car_p[1] - sp.position_m[1], car_p[0] - sp.position_m[0]))
     app, ap = chase_with(100.0)  # always "over the car": the yaw the chase started with is held
-    yaws = {round(s["yaw"], 12) for t, s in ap.setpoints[-100:]}
+    yaws = {round(s.yaw_rad, 12) for t, s in ap.setpoints[-100:]}
     assert len(yaws) == 1
 
 
@@ -494,11 +495,11 @@ def test_a_setpoint_the_gate_refuses_is_never_sent_a_hold_goes_instead_then_safe
     assert len(sent) > 10, "the stream went on"
     # The setpoints of the plan already made may still go out (one planning step holds
     # per_plan of them); from the first mad plan on, only holds: the last good position, zero velocity.
-    first_hold = next(i for i, sp in enumerate(sent) if not np.any(sp["v"]))
+    first_hold = next(i for i, sp in enumerate(sent) if not np.any(sp.velocity_m_s))
     assert 1 <= first_hold <= app.loop.per_plan
-    last_good = sent[first_hold - 1]["p"]
+    last_good = sent[first_hold - 1].position_m
     for sp in sent[first_hold:]:
-        assert np.linalg.norm(sp["p"] - last_good) < 1e-9 and not np.any(sp["v"]) and "a" not in sp
+        assert np.linalg.norm(sp.position_m - last_good) < 1e-9 and not np.any(sp.velocity_m_s) and sp.accel_m_s2 is None
     status = app.status()
     assert status["gate_rejections"] >= 1 and status["gate_last_reason"] in reason
     by_reason = status["gate_rejected_by_reason"]
@@ -536,6 +537,6 @@ def test_a_rejected_first_setpoint_holds_where_the_vehicle_is_not_where_the_reje
     loop = app.loop
     loop.gate.last_sent, loop.hold_point_m = None, None  # nothing sent yet, nothing latched
     n0 = len(ap.setpoints)
-    loop._send(np.array([1e12, 0.0, 2.0]), np.zeros(3), None, None)
-    p = ap.setpoints[n0][1]["p"]
+    loop._send(SetpointEnu(clock.now(), np.array([1e12, 0.0, 2.0]), np.zeros(3)))
+    p = ap.setpoints[n0][1].position_m
     assert np.linalg.norm(p - ap.p) < 0.1 and app.status()["gate_last_reason"] == "fence"

@@ -13,11 +13,11 @@ from companion.setpoint_gate import (
     MARGIN_REFILL_S,
     GateLimits,
     SafetyConfig,
-    Setpoint,
     SetpointGate,
     check_setpoint,
     clamp_into_fence,
 )
+from link.ports import SetpointEnu
 from planner.config import LimitsConfig
 
 G = 9.81
@@ -26,8 +26,8 @@ HOME = np.array([0.0, 0.0, 0.0])
 PERIOD = 0.02
 
 
-def sp(t=1.0, p=(0.0, 0.0, 2.0), v=(0.0, 0.0, 0.0), a=None, yaw=None) -> Setpoint:
-    return Setpoint(t, np.array(p, dtype=float), np.array(v, dtype=float), None if a is None else np.array(a, float), yaw)
+def sp(t=1.0, p=(0.0, 0.0, 2.0), v=(0.0, 0.0, 0.0), a=None, yaw=None) -> SetpointEnu:
+    return SetpointEnu(t, np.array(p, dtype=float), np.array(v, dtype=float), None if a is None else np.array(a, float), yaw)
 
 
 def test_the_limits_are_the_planners_own():
@@ -81,8 +81,8 @@ def test_the_fence_is_around_home_not_the_origin():
 def test_a_velocity_or_acceleration_within_the_tolerance_is_clamped_to_the_limit():
     verdict = check_setpoint(sp(v=(13.0, -12.5, 0.0), a=(3.6, 0.0, 0.0)), None, LIMITS, HOME)
     assert verdict.ok and set(verdict.clamped) == {"velocity", "acceleration"}
-    assert np.allclose(verdict.setpoint.v_m_s, [12.0, -12.0, 0.0])
-    assert verdict.setpoint.a_m_s2[0] == pytest.approx(G * 0.35)
+    assert np.allclose(verdict.setpoint.velocity_m_s, [12.0, -12.0, 0.0])
+    assert verdict.setpoint.accel_m_s2[0] == pytest.approx(G * 0.35)
 
 
 def test_a_step_beyond_top_speed_times_the_time_plus_the_margin_is_rejected():
@@ -114,7 +114,7 @@ def test_the_step_margin_is_a_bucket_one_jump_passes_a_creep_faster_than_top_spe
         sent += 1
     assert 1 <= sent <= 3 and verdict.reason == "step"
     # At top speed the bucket refills (MARGIN_REFILL_S): one legitimate jump passes again later.
-    x = gate.last_sent.p_m[0]
+    x = gate.last_sent.position_m[0]
     for _ in range(int(MARGIN_REFILL_S / PERIOD) + 1):
         t, x = t + PERIOD, x + 0.9 * top
         verdict = gate.check(sp(t=t, p=(x, 0.0, 2.0)), HOME)
@@ -136,7 +136,7 @@ def test_the_gate_counts_logs_once_per_reason_and_holds_the_last_good_setpoint(c
     assert caplog.text.count("setpoint gate: rejected") == 2  # once per reason
     assert gate.streak_s(6 * PERIOD) == pytest.approx(5 * PERIOD)
     hold = gate.safe_hold(6 * PERIOD, None, HOME, 0.3)
-    assert np.array_equal(hold.p_m, good.p_m) and not np.any(hold.v_m_s) and hold.a_m_s2 is None
+    assert np.array_equal(hold.position_m, good.position_m) and not np.any(hold.velocity_m_s) and hold.accel_m_s2 is None
     assert hold.yaw_rad == 0.3
     gate.sent(hold, accepted=False)
     assert gate.streak_s(7 * PERIOD) > 0.0  # a hold does not end the streak ...
@@ -151,7 +151,7 @@ def test_the_safe_hold_is_clamped_into_the_fence():
     assert np.allclose(clamp_into_fence([600.0, 0.0, 0.2], LIMITS, HOME), [500.0, 0.0, 1.0])
     assert np.allclose(clamp_into_fence([3.0, 4.0, 200.0], LIMITS, HOME), [3.0, 4.0, 120.0])
     gate = SetpointGate(LIMITS)
-    assert np.allclose(gate.safe_hold(0.0, [0.0, 900.0, 2.0], HOME, None).p_m, [0.0, 500.0, 2.0])
+    assert np.allclose(gate.safe_hold(0.0, [0.0, 900.0, 2.0], HOME, None).position_m, [0.0, 500.0, 2.0])
     assert gate.safe_hold(0.0, [math.nan, 0.0, 2.0], HOME, None) is None
 
 
