@@ -6,19 +6,25 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
 1. ``autopilot.poll()`` and read the telemetry; feed the vehicle filter (X0) with the newest
    position + attitude, and the car filter (`CarTrack`) with everything the `TargetSource`
    drained, each stamped on our clock (`CarClockMapper`);
-2. turn the telemetry into mission events (link up/lost, armed, airborne, landed, operator
-   took over, autopilot failsafe) plus a `Tick` with the target's age, and act on the states
-   entered (land, return, hold, stop commanding);
+2. turn the telemetry into mission events (`companion.mission_events.telemetry_events`: link
+   up/lost, armed, airborne, landed, operator took over, autopilot failsafe) plus a `Tick` with
+   the target's age, and do what each state entered says (`companion.state_effects.ENTRY_TABLE`:
+   land, return, hold, latch a hold point, stop commanding);
 3. every planning step, in the states that stream the MPC (``chase``, ``prediction``): give the
    planner the car estimate at now and the vehicle estimate at now, and plan;
-4. stream one setpoint per cycle while `setpoint_kind` says so: the latest plan sampled at
+4. stream one setpoint per cycle while `setpoint_kind` says so (`companion.setpoint_policy`,
+   a typed `link.ports.SetpointEnu` from there to the autopilot): the latest plan sampled at
    ``now + link latency + period/2`` (position, velocity, ``g*tilt`` acceleration, held yaw;
    the half period centres the autopilot's hold of the setpoint), or the latched hold / climb
    point, each through the setpoint gate (`companion.setpoint_gate`: a setpoint it rejects is
    never sent, the last good one's position is held instead; a streak of rejections, a vehicle
    estimate that jumped or a car re-acquired far away go to ``safe_hold``, and the chase resumes
    through a speed-bounded approach, `companion.car_track`);
-5. log every planning step to the `RunLog`.
+5. log every planning step to the `RunLog` (`companion.cycle_record`).
+
+When cycles run and which of them plan is the injected schedule's (`companion.schedule`): the
+flight's fixed rate, or a replay's recorded planning steps. The same loop flies a vehicle, the
+in-process and the MAVLink simulation and the replay; only the ports differ (issue 10).
 
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
 ``time_budget_s`` (a late solve falls back to the shifted plan), so the stream never waits for

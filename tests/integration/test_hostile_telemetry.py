@@ -212,7 +212,7 @@ def test_an_offboard_loss_failsafe_is_reported_as_such_not_as_an_operator_takeov
         t = app.clock.now() - app.chase_started_s
         if t >= 2.0 and "stalled" not in seen:
             seen["stalled"] = True
-            app.autopilot.send_setpoint = lambda **kw: None
+            app.autopilot.send_setpoint = lambda setpoint: None
         seen["status"] = app.status()
         return app.mission.state.value == "failsafe"
 
