@@ -61,9 +61,13 @@ class SimAutopilot:
         truth recorder are used, its MAVLink side never runs.
     flavour : Flavour
         Mode names and climb / descent speeds.
+    truth_period_s : float
+        How often the world's truth recorder samples (s; 0: every tick). The metrics need the
+        setpoint rate, not the 5 ms tick: recording every tick was a sixth of the run's time.
     """
 
-    def __init__(self, clock: Clock, world: MockWorld, flavour: Flavour = Flavour.PX4) -> None:
+    def __init__(self, clock: Clock, world: MockWorld, flavour: Flavour = Flavour.PX4,
+                 truth_period_s: float = 0.02) -> None:
         if world.vehicle is None:
             raise NotReady("the simulated world has no vehicle (car-only)")
         self.clock = clock
@@ -79,6 +83,8 @@ class SimAutopilot:
         self._home_ned = np.asarray(self.vehicle.truth().p_ned_m, dtype=float).copy()
         self._rtl_phase = ""
         self._t = clock.now()
+        self._truth_period_s = float(truth_period_s)
+        self._next_truth_s = self._t
         self.setpoints = 0
 
     # ------------------------------------------------------------------ simulated time
@@ -87,18 +93,21 @@ class SimAutopilot:
         self._update(self._t)
         self.vehicle.advance(t_s)
         self._t = t_s
-        if self.world.truth is not None:
+        if self.world.truth is not None and t_s >= self._next_truth_s - 1e-9:
             self.world.truth.record(t_s)
+            self._next_truth_s += self._truth_period_s
+            if self._next_truth_s <= t_s:
+                self._next_truth_s = t_s + self._truth_period_s
 
     def _update(self, t: float) -> None:
-        truth = self.vehicle.truth()
-        if not truth.on_ground:
+        if not self.vehicle.on_ground:
             self._ground_s = math.inf
         elif not math.isfinite(self._ground_s):
             self._ground_s = t
         if not self.armed:
             return
         if self._takeoff is not None:
+            truth = self.vehicle.truth()
             t0, p0, z_target = self._takeoff
             speed = TAKEOFF_SPEED_M_S[self.flavour]
             z_sp = max(z_target, p0[2] - speed * (t - t0))
@@ -111,12 +120,12 @@ class SimAutopilot:
                 self._set(np.array([p0[0], p0[1], z_target]))
             return
         if self.mode == self._modes["rtl"]:
-            self._rtl(truth)
+            self._rtl(self.vehicle.truth())
         if self.mode == self._modes["land"] and self._landed(t):
             self._disarm()
 
     def _landed(self, t: float) -> bool:
-        return self.vehicle.truth().on_ground and t - self._ground_s >= TOUCHDOWN_S
+        return self.vehicle.on_ground and t - self._ground_s >= TOUCHDOWN_S
 
     def _rtl(self, truth) -> None:
         p = truth.p_ned_m

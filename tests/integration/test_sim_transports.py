@@ -7,7 +7,7 @@ pymavlink over UDP loopback). The take-off takes longer over MAVLink (the mock i
 from the chase start on the two flights must agree.
 
 Tolerance (measured on the circle, seed 0, 20 s, PX4 flavour): the steady-state figures differ by
-0.0002 m RMS, 0.0010 m p95 and 0.0003 m max; the tracking error at the same chase time by at most
+0.0002 m RMS, 0.0009 m p95 and 0.0003 m max; the tracking error at the same chase time by at most
 0.011 m in steady state. Asserted: 0.005 m on each figure, 0.03 m on the error trace.
 """
 
