@@ -25,7 +25,7 @@ from planner.planner import Planner
 from planner.types import CarMeasurement, PlanStatus
 from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 
-from companion.clock import wall_timer_s
+from companion.clock import cpu_time_s, wall_timer_s
 from companion.sim import SimOptions, lockstep_config, run_inproc
 
 
@@ -176,7 +176,9 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
 def sim_speed(duration_s: float = 60.0) -> dict:
     cfg = lockstep_config(PlannerConfig())
     scenario = make_scenario("circle", seed=0)
+    cpu0 = cpu_time_s()
     run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s))
+    cpu_s = cpu_time_s() - cpu0
     # The whole flight is simulated (take-off and chase), so the speed-up is over all of it.
     return {"scenario": "circle", "duration_s": duration_s, "simulated_s": run.simulated_s, "wall_s": run.wall_s,
-            "speedup": run.simulated_s / run.wall_s}
+            "speedup": run.simulated_s / run.wall_s, "cpu_s": cpu_s, "cpu_speedup": run.simulated_s / cpu_s}

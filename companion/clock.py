@@ -71,3 +71,8 @@ def monotonic_s() -> float:
 def wall_timer_s() -> float:
     """A high-resolution wall clock (s), to time a benchmark or a simulation."""
     return time.perf_counter()
+
+
+def cpu_time_s() -> float:
+    """This process's CPU time (s): a benchmark's cost that a loaded machine does not inflate."""
+    return time.process_time()

@@ -156,6 +156,8 @@ def fly_chase(app: App, car: ParkedCar, duration_s: float, rows: list[dict],
     car.release(app.clock.now())  # the car sets off once the chase has begun
     stop = (lambda: during_chase(app)) if during_chase is not None else None
     app.run(until=stop, duration_s=duration_s)
+    if progress is not None:  # the last planning step started before the end: the chase ran to here
+        progress(min(duration_s, app.clock.now() - app.chase_started_s))
     if app.stop_requested:  # a SIGTERM-like stop: do what service.on_sigterm says
         app.stop()
     return Flight(app.chase_started_s, app.loop.stats, app.mission.state.value)

@@ -75,7 +75,8 @@ def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
         s = bench.sim_speed(args.duration)
         out["speed"] = s
         print(f"simulation speed: {s['duration_s']:.0f} s circle ({s['simulated_s']:.1f} s with the take-off) in "
-              f"{s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
+              f"{s['wall_s']:.2f} s = {s['speedup']:.0f}x real time ({s['cpu_s']:.2f} s CPU = "
+              f"{s['cpu_speedup']:.0f}x)",
               flush=True)
     if args.part in ("all", "timing"):
         if not bench.osqp_available():
