@@ -16,7 +16,8 @@ PACKAGES = ("companion", "link", "estimation", "planner", "sitl_mock")
 _PURE_STDLIB = {"__future__", "collections", "dataclasses", "enum", "functools", "logging", "math", "typing"}
 
 # Per package: the standard-library modules, third-party libraries and first-party modules it may
-# import (a first-party entry allows that module and everything under it).
+# import (a first-party entry allows that module and everything under it), and first-party
+# modules it may not import although their package is allowed ("deny").
 ALLOW: dict[str, dict[str, set[str]]] = {
     "planner": {
         # removed by the planner branch: planner/mpc.py still reads time.perf_counter for the solve budget
@@ -47,6 +48,8 @@ ALLOW: dict[str, dict[str, set[str]]] = {
                                   "tempfile", "time", "types"},
         "third": {"numpy", "scipy", "matplotlib", "yaml", "osqp", "tqdm"},
         "first": {"companion", "link", "planner", "estimation", "sitl_mock"},
+        # MAVLink's bytes, messages and TIMESYNC are link's: the companion gets ports and values.
+        "deny": {"link.codec", "link.messages", "link.framing", "link.timesync"},
     },
 }
 # `time` reads the machine's clock: only the clock modules may import it (the run's time is injected).
@@ -97,10 +100,8 @@ def _imports(path: Path) -> list[tuple[str, int]]:
             out.extend((a.name, node.lineno) for a in node.names)
         elif isinstance(node, ast.ImportFrom):
             base = _resolve(path, node.module, node.level)
-            if node.level and not node.module:  # from . import x: each x is a module of the package
-                out.extend((f"{base}.{a.name}", node.lineno) for a in node.names)
-            else:
-                out.append((base, node.lineno))
+            # Each imported name may be a module (``from link import codec``): judged as base.name.
+            out.extend((f"{base}.{a.name}" if base else a.name, node.lineno) for a in node.names)
         elif isinstance(node, ast.Call):
             f = node.func
             name = f.attr if isinstance(f, ast.Attribute) else f.id if isinstance(f, ast.Name) else ""
@@ -118,6 +119,7 @@ def _violations(rel: str, package: str, module: str) -> list[str]:
         return [] if rel in DYNAMIC_IMPORTS else ["a computed importlib name"]
     if top in PACKAGES:
         ok = any(module == f or module.startswith(f + ".") for f in allow["first"])
+        ok = ok and not any(module == f or module.startswith(f + ".") for f in allow.get("deny", ()))
         if top == "sitl_mock" and package == "companion" and rel not in SITL_MOCK_USERS:
             ok = False
         return [] if ok else [module]
@@ -143,6 +145,6 @@ def test_every_package_imports_only_what_its_allowlist_names():
                     found[rel].append(f"line {line}: {v}")
     # The walk sees the code it guards (an empty walk would pass everything).
     assert seen > 500
-    assert any(m == "piqp" for m, _ in _imports(ROOT / "planner" / "mpc.py"))
-    assert any(m == "link.frames" for m, _ in _imports(ROOT / "sitl_mock" / "car_publisher.py"))
+    assert any(m.split(".")[0] == "piqp" for m, _ in _imports(ROOT / "planner" / "mpc.py"))
+    assert any(m.startswith("link.frames.") for m, _ in _imports(ROOT / "sitl_mock" / "car_publisher.py"))
     assert not found, "imports outside the allowlist:\n" + "\n".join(f"{k}: {v}" for k, vs in found.items() for v in vs)
