@@ -6,19 +6,25 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
 1. ``autopilot.poll()`` and read the telemetry; feed the vehicle filter (X0) with the newest
    position + attitude, and the car filter (`CarTrack`) with everything the `TargetSource`
    drained, each stamped on our clock (`CarClockMapper`);
-2. turn the telemetry into mission events (link up/lost, armed, airborne, landed, operator
-   took over, autopilot failsafe) plus a `Tick` with the target's age, and act on the states
-   entered (land, return, hold, stop commanding);
+2. turn the telemetry into mission events (`companion.mission_events.telemetry_events`: link
+   up/lost, armed, airborne, landed, operator took over, autopilot failsafe) plus a `Tick` with
+   the target's age, and do what each state entered says (`companion.state_effects.ENTRY_TABLE`:
+   land, return, hold, latch a hold point, stop commanding);
 3. every planning step, in the states that stream the MPC (``chase``, ``prediction``): give the
    planner the car estimate at now and the vehicle estimate at now, and plan;
-4. stream one setpoint per cycle while `setpoint_kind` says so: the latest plan sampled at
+4. stream one setpoint per cycle while `setpoint_kind` says so (`companion.setpoint_policy`,
+   a typed `link.ports.SetpointEnu` from there to the autopilot): the latest plan sampled at
    ``now + link latency + period/2`` (position, velocity, ``g*tilt`` acceleration, held yaw;
    the half period centres the autopilot's hold of the setpoint), or the latched hold / climb
    point, each through the setpoint gate (`companion.setpoint_gate`: a setpoint it rejects is
    never sent, the last good one's position is held instead; a streak of rejections, a vehicle
    estimate that jumped or a car re-acquired far away go to ``safe_hold``, and the chase resumes
    through a speed-bounded approach, `companion.car_track`);
-5. log every planning step to the `RunLog`.
+5. log every planning step to the `RunLog` (`companion.cycle_record`).
+
+When cycles run and which of them plan is the injected schedule's (`companion.schedule`): the
+flight's fixed rate, or a replay's recorded planning steps. The same loop flies a vehicle, the
+in-process and the MAVLink simulation and the replay; only the ports differ (issue 10).
 
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
 ``time_budget_s`` (a late solve falls back to the shifted plan), so the stream never waits for
@@ -30,6 +36,7 @@ counting as late: the stream is not running then (on the ground, or the autopilo
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -40,50 +47,26 @@ import numpy as np
 
 from companion import mission as ms
 from companion.car_track import CarTrack
+from companion.cycle_record import CYCLE_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (CYCLE_COLUMNS re-exported)
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
+from companion.mission_events import BATTERY_LOW_PCT, LINK_TIMEOUT_S, heard, takeover_event, telemetry_events  # noqa: F401
 from companion.runlog import RunLog
-from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
-from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
+from companion.schedule import CycleSchedule
+from companion.setpoint_gate import GateLimits, SetpointGate, clamp_into_fence
+from companion.setpoint_policy import choose_setpoint
+from companion.state_effects import Effect, effects
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
-from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
+from link.ports import Autopilot, LinkError, SetpointEnu, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.planner import Planner
-from planner.setpoint import PlanSample, sample_plan, yaw_toward
+from planner.setpoint import PlanSample
 from planner.types import PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
 
-LINK_TIMEOUT_S = 3.0  # no autopilot HEARTBEAT for this long: the link is lost (MAVLink habit: 3 missed at 1 Hz)
-BATTERY_LOW_PCT = 15.0  # below this the autopilot's own battery failsafe is about to act
 CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is sought
-
-# chase sim's run.csv columns first (same meaning; quad_* are the vehicle estimate, car_* the ground
-# truth when a simulator gives it, else the car estimate), then the estimate, freshness, slack,
-# mission and timing of each planning step; truth_quad_* only in simulation. latency_ms is how
-# far ahead of t the setpoint was sampled (`ChaseLoop.setpoint_lead_s`: what a replay needs),
-# link_latency_ms the TIMESYNC one-way estimate.
-CYCLE_COLUMNS = RUN_COLUMNS + (
-    "est_x",
-    "est_y",
-    "est_vx",
-    "est_vy",
-    "est_heading",
-    "est_yaw_rate",
-    "car_freshness",
-    "target_age_s",
-    "slack_used",
-    "x0_from_plan",
-    "mission",
-    "mode",
-    "latency_ms",
-    "link_latency_ms",
-    "late_cycles",
-    "truth_quad_x",
-    "truth_quad_y",
-)
-
 
 @dataclass(frozen=True)
 class LoopStats:
@@ -151,11 +134,6 @@ class CarClockMapper:
         return [float(obs.t_sender_s + offset) if math.isfinite(obs.t_sender_s) else float(obs.t_s) for obs in batch]
 
 
-def heard(tel: Telemetry, now_s: float) -> bool:
-    """The autopilot's HEARTBEAT arrived within `LINK_TIMEOUT_S` of ``now_s``."""
-    return tel.connected and math.isfinite(tel.t_heartbeat_s) and now_s - tel.t_heartbeat_s <= LINK_TIMEOUT_S
-
-
 def setpoint_periods(cfg: ChaseConfig) -> tuple[float, int]:
     """(setpoint period s, setpoint periods per planning step), the rate never below the configured one."""
     dt = cfg.planner.mpc.dt_s
@@ -191,12 +169,6 @@ def feed_cars(track: CarTrack, mapper: CarClockMapper, batch) -> None:
         track.observe(t_s, obs.position_enu_m[:2], v, obs.heading_rad)
 
 
-def takeover_event(tel: Telemetry) -> ms.Event:
-    """The mission event for a takeover the link reported, named by its cause (``takeover_cause``)."""
-    cause = tel.takeover_cause or "operator"
-    return ms.OperatorTookOver() if cause == "operator" else ms.AutopilotFailsafe(cause)
-
-
 def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: float) -> tuple[PlanResult, np.ndarray]:
     """One planning step: the car and vehicle estimates at ``t_s`` to the planner; (plan, X0)."""
     car, _ = track.planner_input(t_s)
@@ -223,11 +195,14 @@ class ChaseLoop:
         ``truth(t_s) -> Truth``: a simulator's ground truth, logged beside the estimates.
     planner : Planner, optional
         Injected for tests; built from ``cfg.planner`` otherwise.
+    schedule : optional
+        When cycles run and which plan (`companion.schedule`); the flight's `CycleSchedule`
+        at the link's setpoint rate unless given (a replay's `RecordedSchedule`).
     """
 
     def __init__(self, cfg: ChaseConfig, clock, autopilot: Autopilot, target: TargetSource, mission: Mission,
                  runlog: RunLog | None = None, truth: Callable[[float], Truth] | None = None,
-                 planner: Planner | None = None) -> None:
+                 planner: Planner | None = None, schedule=None) -> None:
         self.cfg = cfg
         self.clock = clock
         self.autopilot = autopilot
@@ -245,25 +220,24 @@ class ChaseLoop:
         self._vehicle_stale = False
         self.car_clock = CarClockMapper()
         self.period_s, self.per_plan = setpoint_periods(cfg)
+        self.schedule = schedule if schedule is not None else CycleSchedule(clock, self.period_s, self.per_plan)
         self.plan: PlanResult | None = None
         self.telemetry: Telemetry | None = None
         self.last_sample: PlanSample | None = None
         self.last_target: TargetObservation | None = None
         self.hold_point_m: np.ndarray | None = None
         self.hold_yaw_rad: float | None = None
-        self._k = 0
-        self._next_s: float | None = None
         self._vehicle_t_s = math.nan
-        self._c = dict(cycles=0, plans=0, late_cycles=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
+        self._c = dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
                        holds_not_sent=0)
-        self._max_late_s = 0.0
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
 
     # ------------------------------------------------------------------ schedule
     @property
     def stats(self) -> LoopStats:
-        return LoopStats(max_lateness_s=self._max_late_s, gate_rejections=self.gate.rejections,
+        return LoopStats(late_cycles=self.schedule.late_cycles, max_lateness_s=self.schedule.max_late_s,
+                         gate_rejections=self.gate.rejections,
                          gate_clamped=sum(self.gate.clamped.values()), **self._c)
 
     def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
@@ -274,31 +248,19 @@ class ChaseLoop:
             self.wait_next()
 
     def wait_next(self) -> None:
-        """Sleep (through the clock) to the next slot; a missed slot is counted, not caught up."""
-        now = self.clock.now()
-        if self._next_s is None:
-            self._next_s = now
-        self._next_s += self.period_s
-        if now > self._next_s + 1e-9:
-            self._c["late_cycles"] += 1
-            self._max_late_s = max(self._max_late_s, now - self._next_s)
-            _log.debug("cycle late by %.1f ms", 1e3 * (now - self._next_s))
-            self._next_s = now + self.period_s  # one full period after the late send, no burst
-        remaining = self._next_s - now
-        if remaining > 1e-9:
-            self.clock.sleep(remaining)
+        """Sleep (through the clock) to the next slot (`companion.schedule.CycleSchedule.wait_next`)."""
+        self.schedule.wait_next()
 
     def resync(self) -> None:
         """Restart the schedule from now (after a blocking command such as arming)."""
-        self._next_s = None
+        self.schedule.resync()
 
     # ------------------------------------------------------------------ one cycle
     def cycle(self) -> None:
         """Read, estimate, decide, plan (every ``per_plan`` cycles), stream, log."""
         now = self.clock.now()
         self.sync(now)
-        planning = self._k % self.per_plan == 0
-        self._k += 1
+        planning = self.schedule.begin_cycle(now)
         kind = setpoint_kind(self.mission.state)
         if planning and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION):
             self._plan(now)
@@ -361,37 +323,19 @@ class ChaseLoop:
 
     # ------------------------------------------------------------------ mission
     def handle(self, event: ms.Event, now: float | None = None) -> MissionState:
-        """Apply one event and act on the state it leads to."""
+        """Apply one event and do what the state it leads to says (`companion.state_effects.ENTRY_TABLE`)."""
         now = self.clock.now() if now is None else now
         old = self.mission.state
         new = self.mission.handle(event, now)
-        if new is not old:
-            self._entered(old, new, now)
+        for effect in effects(old, new, event):
+            self._apply(effect, old, now)
         return new
 
     def _mission_events(self, tel: Telemetry, now: float) -> None:
-        s = self.mission.state
+        for event in telemetry_events(tel, now, self.mission.state):
+            self.handle(event, now)
         if not heard(tel, now):
-            if s is not MissionState.IDLE:
-                self.handle(ms.LinkLost(), now)
             return
-        self.handle(ms.LinkUp(), now)
-        # The link's flag stays up until we take control again; it only means something while we
-        # command (else a flight after an earlier takeover would start in failsafe).
-        if tel.operator_took_over and ms.streams_setpoints(s):
-            self.handle(takeover_event(tel), now)
-        if tel.autopilot_failsafe:
-            self.handle(ms.AutopilotFailsafe("autopilot_failsafe"), now)
-        if math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT:
-            self.handle(ms.BatteryLow(), now)
-        if tel.armed:
-            self.handle(ms.Armed(), now)
-            if tel.landed_state is LandedState.IN_AIR:
-                self.handle(ms.Airborne(), now)
-            elif tel.landed_state is LandedState.ON_GROUND:
-                self.handle(ms.Landed(), now)
-        else:
-            self.handle(ms.Disarmed(), now)
         self._jump_events(now)
         self.handle(ms.Tick(self.target_age_s(now), self.mission.time_in_state_s(now)), now)
         if self.mission.state is MissionState.SAFE_HOLD and self._may_resume(now):
@@ -405,24 +349,28 @@ class ChaseLoop:
     def _vehicle_fresh(self, now: float) -> bool:
         return self.vehicle.ready and self.vehicle.estimate(now).freshness is Freshness.FRESH
 
-    def _entered(self, old: MissionState, new: MissionState, now: float) -> None:
-        S = MissionState
-        chase_start = new is S.CHASING and old in (S.AIRBORNE, S.LANDING, S.RETURNING, S.SAFE_HOLD)
-        if new in (S.HOLDING, S.CLIMBING) or chase_start:
+    def _apply(self, effect: Effect, old: MissionState, now: float) -> None:
+        """One side effect of entering a state (`companion.state_effects`)."""
+        new = self.mission.state
+        if effect is Effect.LATCH_HOLD:
             self._latch_hold(new)
-        if new is S.SAFE_HOLD:
+        elif effect is Effect.LATCH_SAFE_HOLD:
             self._latch_safe_hold(now)
-        if chase_start:
+        elif effect is Effect.DROP_PLAN:
             self._drop_plan()  # never stream a plan from before the pause
-        if new is S.CHASING and old is S.SAFE_HOLD and self.car.ready:
-            # After a safe hold the car is approached at bounded speed, never sprinted to.
-            self.car.start_approach(now, self.hold_point_m)
-        if new is S.LANDING:
+        elif effect is Effect.START_APPROACH:
+            if self.car.ready:
+                self.car.start_approach(now, self.hold_point_m)
+        elif effect is Effect.COMMAND_LAND:
             self._command("land", self.autopilot.land)
-        elif new is S.RETURNING:
+        elif effect is Effect.COMMAND_RETURN:
             self._command("return", self.autopilot.return_to_launch)
-        elif new is S.FAILSAFE:
-            self._drop_plan()
+        elif effect is Effect.COMMAND_HOLD:
+            try:
+                self.autopilot.hold()  # raised to the operator (`App.hold`, `App.stop`): not counted here
+            finally:
+                self.resync()
+        elif effect is Effect.STOP_COMMANDING:
             self.autopilot.stop_offboard()
             _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
                          old.value, self.mission.failsafe_cause or "?")
@@ -438,7 +386,7 @@ class ChaseLoop:
         fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
         hold = self.gate.safe_hold(now, fallback, home, self.hold_yaw_rad)
         if hold is not None:
-            self.hold_point_m = hold.p_m
+            self.hold_point_m = hold.position_m
         self.plan = None
 
     def _vehicle_position(self, now: float) -> np.ndarray:
@@ -448,7 +396,7 @@ class ChaseLoop:
             x = self.vehicle.estimate(now).x
             return np.array([x[0], x[4], x[8]])
         if self.gate.last_sent is not None:
-            return self.gate.last_sent.p_m.copy()
+            return self.gate.last_sent.position_m.copy()
         tel = self.telemetry
         return np.array(tel.position_enu_m, dtype=float) if tel is not None else np.full(3, math.nan)
 
@@ -466,7 +414,7 @@ class ChaseLoop:
         """Control was taken holding ``hold_p_m`` (PX4's pre-stream): the gate's previous setpoint,
         so the first streamed setpoint is stepped from what the autopilot really holds."""
         if hold_p_m is not None:
-            self.gate.sent(Setpoint(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
+            self.gate.sent(SetpointEnu(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
 
     def _latch_hold(self, state: MissionState) -> None:
         tel = self.telemetry
@@ -520,58 +468,37 @@ class ChaseLoop:
 
     def _stream(self, now: float) -> None:
         kind = setpoint_kind(self.mission.state)
-        yaw = self.hold_yaw_rad
-        if kind in (SetpointKind.CHASE, SetpointKind.PREDICTION) and self.plan is not None:
-            # The autopilot holds each setpoint for one period after it arrives: the plan's
-            # state in the middle of that interval is the zero-order hold with the least error
-            # (circle over MAVLink, both flavours: max 0.017 m whatever the cycle's phase against
-            # the autopilot's loop, against 0.015-0.027 m sampling at arrival).
-            t_s = now + self.setpoint_lead_s()
-            s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
-            self.last_sample = s
-            if self.cfg.planner.yaw_mode == "car" and self.plan.prediction is not None and yaw is not None:
-                yaw = yaw_toward(s.p_m, self.plan.prediction.p_m[0], yaw, self.cfg.planner.yaw_min_distance_m)
-                self.hold_yaw_rad = yaw
-            self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
-            return
-        if self.hold_point_m is None:
+        if self.hold_point_m is None and not (kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
+                                              and self.plan is not None):
             self._latch_hold(self.mission.state)
-        p, v = self.hold_point_m.copy(), np.zeros(3)
-        last = self.gate.last_sent
-        if kind is SetpointKind.CLIMB and last is not None:
-            # The climb is a ramp at the planner's vertical speed limit, not a jump the gate refuses.
-            vz = self.cfg.planner.mpc.limits.v_z_max_m_s
-            dz = p[2] - last.p_m[2]
-            step = vz * max(now - last.t_s, 0.0)
-            if abs(dz) > step:
-                p[2] = last.p_m[2] + math.copysign(step, dz)
-                v[2] = math.copysign(vz, dz)
-        self.last_sample = PlanSample(now, p.copy(), v.copy(), np.zeros(3))
-        self._send(p, v, None, yaw)
+        choice = choose_setpoint(self.cfg, kind, now, self.plan, self.setpoint_lead_s(), self.hold_point_m,
+                                 self.hold_yaw_rad, self.gate.last_sent)
+        self.last_sample = choice.sample
+        self.hold_yaw_rad = choice.hold_yaw_rad
+        self._send(choice.setpoint)
 
-    def _send(self, p, v, a, yaw) -> None:
+    def _send(self, candidate: SetpointEnu) -> None:
         """Gate the setpoint (`companion.setpoint_gate`) and send it, or the gate's safe hold instead."""
         now = self.clock.now()
         home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
-        verdict = self.gate.check(Setpoint(now, p, v, a, yaw), home)
+        verdict = self.gate.check(dataclasses.replace(candidate, t_s=now), home)
         sp = verdict.setpoint
         if sp is None:
             # Before any setpoint was sent: the latched hold point, else where the vehicle is (never the rejected p).
             fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
-            sp = self.gate.safe_hold(now, fallback, home, yaw)
+            sp = self.gate.safe_hold(now, fallback, home, candidate.yaw_rad)
             if sp is None:
                 self._c["holds_not_sent"] += 1
                 return
-            self.last_sample = PlanSample(now, sp.p_m.copy(), np.zeros(3), np.zeros(3))
+            self.last_sample = PlanSample(now, sp.position_m.copy(), np.zeros(3), np.zeros(3))
         self._send_checked(sp, accepted=verdict.ok)
         if not verdict.ok and self.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
             if self.mission.state in ms.LADDER_STATES:
                 self.handle(ms.SetpointsRejected(), now)
 
-    def _send_checked(self, sp: Setpoint, accepted: bool) -> None:
+    def _send_checked(self, sp: SetpointEnu, accepted: bool) -> None:
         try:
-            self.autopilot.send_setpoint(position_enu_m=sp.p_m, velocity_enu_m_s=sp.v_m_s, accel_enu_m_s2=sp.a_m_s2,
-                                         yaw_rad=sp.yaw_rad)
+            self.autopilot.send_setpoint(sp)
             self._c["setpoints_sent"] += 1
             self.gate.sent(sp, accepted)
         except OperatorTookOverError:
@@ -600,7 +527,7 @@ class ChaseLoop:
     def row(self, now: float) -> dict:
         """The cycle's log row (`CYCLE_COLUMNS`)."""
         nan = math.nan
-        r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self._c["late_cycles"],
+        r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self.schedule.late_cycles,
                    "latency_ms": 1e3 * self.setpoint_lead_s(), "target_age_s": self.target_age_s(now)}
         if self.telemetry is not None and math.isfinite(self.telemetry.link_latency_s):
             r["link_latency_ms"] = 1e3 * self.telemetry.link_latency_s

@@ -18,7 +18,7 @@ import pytest
 
 from companion.clock import RealClock, SimClock
 from link.config import LinkConfig
-from link.ports import Autopilot, Flavour, InvalidSetpoint
+from link.ports import Autopilot, Flavour, InvalidSetpoint, SetpointEnu
 
 from support import free_udp_port
 
@@ -40,10 +40,10 @@ class Rig:
             self.clock.sleep(self.step_s)
             self.ap.poll()
 
-    def stream(self, seconds: float, **setpoint: Any) -> None:
+    def stream(self, seconds: float, **fields: Any) -> None:
         end = self.clock.now() + seconds
         while self.clock.now() < end:
-            self.ap.send_setpoint(**setpoint)
+            self.ap.send_setpoint(SetpointEnu(self.clock.now(), **fields))
             self.clock.sleep(self.step_s)
             self.ap.poll()
 
@@ -118,10 +118,10 @@ def rig(request):
 
 
 BAD_SETPOINTS = [
-    {"position_enu_m": [math.nan, 0.0, 2.0]},
-    {"velocity_enu_m_s": [0.0, math.inf, 0.0]},
-    {"position_enu_m": [0.0, 0.0]},  # not 3 numbers
-    {},  # no field at all
+    SetpointEnu(0.0, position_m=np.array([math.nan, 0.0, 2.0])),
+    SetpointEnu(0.0, velocity_m_s=np.array([0.0, math.inf, 0.0])),
+    SetpointEnu(0.0, position_m=np.array([0.0, 0.0])),  # not 3 numbers
+    SetpointEnu(0.0),  # no field at all
 ]
 
 
@@ -130,7 +130,7 @@ def test_every_adapter_flies_the_same_contract(rig):
     assert isinstance(ap, Autopilot)
     for bad in BAD_SETPOINTS:  # input checks come before any state: refused even unconnected
         with pytest.raises(InvalidSetpoint):
-            ap.send_setpoint(**bad)
+            ap.send_setpoint(bad)
     with pytest.raises(InvalidSetpoint):
         ap.takeoff(math.nan)
 
@@ -148,15 +148,15 @@ def test_every_adapter_flies_the_same_contract(rig):
     ap.start_offboard(hold_position_enu_m=here)
     assert ap.telemetry().in_control
     target = here + np.array([1.0, -0.5, 0.5])
-    rig.stream(6.0, position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+    rig.stream(6.0, position_m=target, velocity_m_s=np.zeros(3))
     tel = ap.telemetry()
     assert np.linalg.norm(tel.position_enu_m - target) < 0.4, f"{rig.name} flew to {tel.position_enu_m}"
     assert not tel.operator_took_over
 
     for bad in BAD_SETPOINTS:  # in control too: refused, and the vehicle keeps holding the target
         with pytest.raises(InvalidSetpoint):
-            ap.send_setpoint(**bad)
-    rig.stream(1.0, position_enu_m=target)
+            ap.send_setpoint(bad)
+    rig.stream(1.0, position_m=target)
     assert np.linalg.norm(ap.telemetry().position_enu_m - target) < 0.4
 
     ap.land()
