@@ -1,6 +1,7 @@
 """One contract every `Autopilot` adapter keeps (issue 10): the companion may swap them blindly.
 
-The same checks run on each adapter: the in-process fake, the pymavlink adapter against
+The same checks run on each adapter: the in-process fake, the simulator's in-process adapter
+(`companion.sim_ports.SimAutopilot`, both flavours), the pymavlink adapter against
 sitl_mock over UDP loopback in lock-step (PX4 and ArduPilot flavours) and the MAVSDK adapter
 against a `chase mock` process in real time (PX4 only; marked e2e). The flight: input checks
 before anything, ready, arm, take-off to the asked height, take control holding a given point,
@@ -78,6 +79,19 @@ def _mavlink_rig(flavour: str) -> tuple[Rig, Callable[[], None]]:
     return Rig(f"pymavlink-{flavour}", ap, clock, Flavour(flavour)), close
 
 
+def _sim_rig(flavour: str) -> tuple[Rig, Callable[[], None]]:
+    from companion.sim_ports import SimAutopilot
+    from sitl_mock.scenarios import make_scenario
+    from sitl_mock.world import MockWorld
+
+    clock = SimClock(tick_s=0.005)
+    world = MockWorld(autopilot=flavour, scenario=make_scenario("circle", seed=1), seed=1,
+                      vehicle_endpoint=f"pipe:contract-{flavour}")  # its MAVLink side never runs
+    ap = SimAutopilot(clock, world, Flavour(flavour))
+    clock.add_ticker(ap.step_to)
+    return Rig(f"sim-{flavour}", ap, clock, Flavour(flavour)), world.close
+
+
 def _mavsdk_rig(start_mock) -> tuple[Rig, Callable[[], None]]:
     from link.mavsdk_autopilot import MavsdkAutopilot
 
@@ -98,6 +112,8 @@ ADAPTERS = [
     "fake",
     "pymavlink-px4",
     "pymavlink-ardupilot",
+    "sim-px4",
+    "sim-ardupilot",
     "mavsdk-px4",
 ]
 
@@ -108,6 +124,8 @@ def rig(request):
         made = _fake_rig()
     elif request.param.startswith("pymavlink-"):
         made = _mavlink_rig(request.param.removeprefix("pymavlink-"))
+    elif request.param.startswith("sim-"):
+        made = _sim_rig(request.param.removeprefix("sim-"))
     else:
         made = _mavsdk_rig(request.getfixturevalue("start_mock"))
     r, close = made
