@@ -21,7 +21,8 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
 5. log every planning step to the `RunLog`.
 
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
-``time_budget_s`` (a late solve falls back to the shifted plan), so the stream never waits for
+``time_budget_s``, measured here on the run's clock (a late step flies the shifted plan,
+`companion.plan_budget`; the planner itself reads no clock), so the stream never waits for
 more than one solve. A cycle that starts after its slot is counted in `LoopStats.late_cycles`
 and the schedule restarts from now: no burst of catch-up setpoints, no skipped send. Commands
 that wait for an autopilot's confirmation (arming, mode changes) restart the schedule instead of
@@ -42,6 +43,7 @@ from companion import mission as ms
 from companion.car_track import CarTrack
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
+from companion.plan_budget import PlanBudget
 from companion.runlog import RunLog
 from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
 from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
@@ -49,6 +51,7 @@ from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
+from planner.errors import PlanningError
 from planner.planner import Planner
 from planner.setpoint import PlanSample, sample_plan, yaw_toward
 from planner.types import PlanResult, PlanStatus
@@ -99,6 +102,8 @@ class LoopStats:
     gate_rejections: int = 0  # setpoints the gate refused (a safe hold went instead)
     gate_clamped: int = 0  # setpoints sent with v or a clamped to the planner's limits
     holds_not_sent: int = 0  # a rejected setpoint with no finite hold to send instead
+    late_plans: int = 0  # planning steps over the budget: the previous plan flown instead (companion.plan_budget)
+    planning_errors: int = 0  # PlanningError while planning: the previous plan or a hold flown instead
 
 
 @dataclass(frozen=True)
@@ -245,6 +250,7 @@ class ChaseLoop:
         self._vehicle_stale = False
         self.car_clock = CarClockMapper()
         self.period_s, self.per_plan = setpoint_periods(cfg)
+        self.budget = PlanBudget.from_config(cfg.planner)
         self.plan: PlanResult | None = None
         self.telemetry: Telemetry | None = None
         self.last_sample: PlanSample | None = None
@@ -264,7 +270,7 @@ class ChaseLoop:
     @property
     def stats(self) -> LoopStats:
         return LoopStats(max_lateness_s=self._max_late_s, gate_rejections=self.gate.rejections,
-                         gate_clamped=sum(self.gate.clamped.values()), **self._c)
+                         gate_clamped=sum(self.gate.clamped.values()), **self.budget.status(), **self._c)
 
     def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
         """Cycle at the fixed rate until ``until()`` is true or ``duration_s`` (s) have passed."""
@@ -506,7 +512,13 @@ class ChaseLoop:
             self.plan = None
             return
         self._vehicle_stale = False
-        self.plan, _ = plan_step(self.planner, self.car, self.vehicle, now)
+        # The planner reads no clock: the budget is held here, on the run's clock (companion.plan_budget).
+        x_now, started_s = self.vehicle.estimate(now).x, self.clock.now()
+        try:
+            plan, _ = plan_step(self.planner, self.car, self.vehicle, now)
+            self.plan = self.budget.check(plan, self.clock.now() - started_s, self.plan, x_now)
+        except PlanningError as exc:  # a counted fallback, never the end of the service
+            self.plan = self.budget.failed(exc, now, self.plan, x_now)
         self._c["plans"] += 1
 
     def latency_s(self) -> float:
@@ -588,6 +600,7 @@ class ChaseLoop:
         out.update(
             safe_hold=self.mission.state is MissionState.SAFE_HOLD,
             approach=self.car.approach is not None,
+            planning=self.budget.status(),
             car_reacquisitions=self.car.reacquisitions,
             vehicle_rejected={"time_jumps": vc.time_jumps, "gated": vc.gated, "out_of_order": vc.out_of_order,
                               "invalid": vc.invalid, "jump_reinits": vc.jump_reinits},

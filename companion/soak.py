@@ -72,11 +72,12 @@ class FaultyMpc:
 
     ``planner_fail`` returns a failed solve; ``planner_late`` sleeps the run's clock for the
     fault's ``value`` (the stream stalls as behind a slow solve) and reports that solve time
-    against the stock budget, so the planner's own late-solve fallback decides. Outside the
+    against the stock budget, so the loop's budget (`companion.plan_budget`) decides. Outside the
     windows the budget stays what the config says (0 in lock-step: no wall-clock dependence).
     """
 
-    def __init__(self, planner, clock, faults: Callable[[float], list[Fault]]) -> None:
+    def __init__(self, planner, clock, faults: Callable[[float], list[Fault]], budget=None) -> None:
+        self._loop_budget = budget  # the loop's PlanBudget: the companion holds the budget (companion.plan_budget)
         self._mpc = planner.mpc
         self._planner = planner
         self._clock = clock
@@ -96,6 +97,8 @@ class FaultyMpc:
         c = self._cfg
         solver = dataclasses.replace(c.mpc.solver, time_budget_s=budget_s)
         self._planner.cfg = dataclasses.replace(c, mpc=dataclasses.replace(c.mpc, solver=solver))
+        if self._loop_budget is not None:
+            self._loop_budget.budget_s = budget_s
 
     def solve(self, *args, **kwargs) -> QpSolution:
         active = self._faults(self._clock.now())
@@ -190,7 +193,7 @@ class FaultFlight:
             self.close()
             raise
         planner = self.app.loop.planner
-        self.mpc = FaultyMpc(planner, self.clock, self.active_host)
+        self.mpc = FaultyMpc(planner, self.clock, self.active_host, budget=self.app.loop.budget)
         planner.mpc = self.mpc
         self.app.loop.on_cycle.append(self._on_cycle)
 

@@ -79,7 +79,7 @@ class CostConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """PIQP settings and the per-cycle time budget."""
+    """PIQP settings and the per-cycle time budget (held by the companion, not the planner)."""
 
     # PIQP's defaults leave ~1e-3 rad first-input errors near saturation; these keep the first
     # input within ~1e-6 rad of a 1e-10 solve at N = 20, 1e-4 at N = 10 (chase bench --part timing;
@@ -92,7 +92,9 @@ class SolverConfig:
     # PIQP's Ruiz equilibration passes. The QP is already well scaled (SI units, weights of
     # similar size); equilibrating it costs ~4 extra interior-point iterations per solve.
     preconditioner_iter: int = 0
-    time_budget_s: float = 0.05  # a solve slower than this is "late": fall back
+    # A planning step slower than this on the run's clock is "late": the companion flies the
+    # previous plan shifted instead (companion/plan_budget.py). 0 = no budget.
+    time_budget_s: float = 0.05
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,6 @@ and nowhere else.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -260,7 +259,7 @@ class TrackingMpc:
         s.max_iter = cfg.max_iter
         s.preconditioner_iter = cfg.preconditioner_iter
         s.verbose = False
-        s.compute_timings = False
+        s.compute_timings = True  # the solve time reported is PIQP's own: the planner reads no clock
         try:
             s.kkt_solver = getattr(piqp.KKTSolver, kkt_solver)
         except AttributeError as exc:
@@ -291,26 +290,25 @@ class TrackingMpc:
         self._b_eq[:NX] = self.model.a @ x0 + self.model.c
         self._hu[self._term_rows] = self._normals @ car_p_m + bf_radius_m * self._apothem_factor
 
-        t_start = time.perf_counter()
         self._c_hard[self._hix_flat] = c[self._ix_flat]
         self._hu_hard[:] = self._hu[self._term_rows]
         self.hard_solver.update(c=self._c_hard, b=self._b_eq, h_u=self._hu_hard)
         status = self.hard_solver.solve()
         res = self.hard_solver.result
         iterations = int(res.info.iter)
+        solve_time = float(res.info.run_time)  # PIQP's update + solve time, s
         z = np.asarray(res.x)
         if status == piqp.PIQP_SOLVED and np.all(np.isfinite(z)):
             return QpSolution(
-                True, "solved", self._states(x0, z, self._hix), z[self._hiu], 0.0, iterations,
-                time.perf_counter() - t_start,
+                True, "solved", self._states(x0, z, self._hix), z[self._hiu], 0.0, iterations, solve_time
             )
         # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
         self.solver.update(c=c, b=self._b_eq, h_u=self._hu)
         status = self.solver.solve()
         res = self.solver.result
         iterations += int(res.info.iter)
+        solve_time += float(res.info.run_time)
         z = np.asarray(res.x)
-        solve_time = time.perf_counter() - t_start
         if not (status == piqp.PIQP_SOLVED and np.all(np.isfinite(z))):
             return QpSolution(False, str(status), None, None, math.inf, iterations, solve_time)
         slacks = np.concatenate([z[self.isl[1:].ravel()], [z[self.isf]]])

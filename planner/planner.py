@@ -1,7 +1,9 @@
 """One planning cycle: prediction -> minimum-jerk reference -> MPC -> fallbacks (paper III).
 
-Pure: every call takes the time ``t_s``; the planner never reads a clock except to measure
-its own solve time, which it reports and (when ``solver.time_budget_s > 0``) holds to.
+Pure and deterministic: every call takes the time ``t_s`` and the planner reads no clock, so the
+same inputs give the same plan whatever the machine's load. The solve time it reports is the QP
+solver's own measurement (PIQP's ``info.run_time``), for logs; whether a plan came too late is the
+companion's decision, on the run's clock (`companion.plan_budget`).
 """
 
 from __future__ import annotations
@@ -146,9 +148,7 @@ class Planner:
             end = reference[-1, [IX, IY]]
             radius = max(radius, float(np.hypot(*(end - car_now))) + radius)
         sol = self.mpc.solve(x0, reference, car_now, radius)
-        budget = self.cfg.mpc.solver.time_budget_s
-        late = budget > 0.0 and sol.solve_time_s > budget
-        if sol.ok and not late and all_finite(sol.states, sol.inputs):
+        if sol.ok and all_finite(sol.states, sol.inputs):
             hard = sol.max_slack <= SLACK_TOL
             result = PlanResult(
                 t0_s=t_s,
@@ -164,8 +164,7 @@ class Planner:
                 x0_from_plan=from_plan,
             )
         else:
-            why = "late" if late else f"solver status {sol.status}"
-            _log.warning("QP %s at t=%.3f: falling back", why, t_s)
+            _log.warning("QP solver status %s at t=%.3f: falling back", sol.status, t_s)
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
         distance = math.hypot(x_measured[IX] - car_now[0], x_measured[IY] - car_now[1])
         if self.monitor.update(t_s, distance, result.status is not PlanStatus.OPTIMAL):

@@ -77,12 +77,17 @@ def test_forced_solver_failure_after_a_good_plan_shifts_the_previous_plan():
     assert np.all(np.isfinite(res.states))
 
 
-def test_a_late_solve_falls_back_when_a_budget_is_set():
+def test_a_budget_in_the_config_does_not_change_the_plan_the_companion_holds_it():
     cfg = PlannerConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
-    p = Planner(cfg)
-    p.update_car(_car(0.0))
-    assert p.plan(0.0, _x0()).status is PlanStatus.FALLBACK_TERMINAL
+    tight = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
+    plans = []
+    for c in (cfg, tight):
+        p = Planner(c)
+        p.update_car(_car(0.0))
+        plans.append(p.plan(0.0, _x0()))
+    assert plans[1].status is PlanStatus.OPTIMAL
+    assert np.array_equal(plans[0].states, plans[1].states) and np.array_equal(plans[0].inputs, plans[1].inputs)
+    assert plans[1].solve_time_s > 0.0  # PIQP's own measurement, reported
 
 
 def test_hold_is_the_last_resort_when_every_other_plan_is_not_finite(monkeypatch):
