@@ -9,6 +9,7 @@ from planner.config import LimitsConfig, MpcConfig, PlannerConfig
 from planner.min_jerk import min_jerk_reference
 from planner.model import discrete_model
 from planner.mpc import SLACK_TOL, TrackingMpc
+from planner.tracking_qp import qp_instance
 from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ
 
 CFG = PlannerConfig()
@@ -29,22 +30,18 @@ def _ref(x0, end_xy, end_v=(0.0, 0.0)):
 
 def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
     """Feasibility of the hard problem (all slacks forced to zero) by an LP."""
-    keep = np.ones(mpc.nz, dtype=bool)
-    keep[mpc.isl[1:].ravel()] = False
-    keep[mpc.isf] = False
-    a_eq = mpc._a_eq.tocsc()[:, keep]
-    b_eq = mpc._b_eq.copy()
-    b_eq[:10] = mpc.model.a @ x0 + mpc.model.c
-    g = mpc._g.tocsc()[:, keep]
-    hu = mpc._hu.copy()
-    hu[mpc._term_rows] = mpc._normals @ car_p + radius * mpc._apothem_factor
-    hl = mpc._hl
-    up = np.isfinite(hu)
-    lo = np.isfinite(hl)
+    q = qp_instance(mpc.qp, mpc.model, x0, np.zeros((mpc.n + 1, 10)), car_p, radius)
+    keep = np.ones(q.layout.nz, dtype=bool)
+    keep[q.layout.slacks] = False
+    a_eq = q.a[:, keep]
+    g = q.g[:, keep]
+    up = np.isfinite(q.h_u)
+    lo = np.isfinite(q.h_l)
     a_ub = sp.vstack([g[up], -g[lo]])
-    b_ub = np.r_[hu[up], -hl[lo]]
-    bounds = list(zip(np.where(np.isfinite(mpc._xl[keep]), mpc._xl[keep], None), np.where(np.isfinite(mpc._xu[keep]), mpc._xu[keep], None)))
-    res = linprog(np.zeros(keep.sum()), A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
+    b_ub = np.r_[q.h_u[up], -q.h_l[lo]]
+    xl, xu = q.x_l[keep], q.x_u[keep]
+    bounds = list(zip(np.where(np.isfinite(xl), xl, None), np.where(np.isfinite(xu), xu, None)))
+    res = linprog(np.zeros(keep.sum()), A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=q.b, bounds=bounds, method="highs")
     return res.status == 0
 
 
@@ -73,7 +70,7 @@ def test_returned_plan_obeys_dynamics_and_every_constraint():
         assert np.all(x[1:, IZ] >= lim.z_min_m - tol)
         # Terminal position inside the inscribed 16-gon, hence inside B_f.
         d = x[-1, [IX, IY]] - car
-        assert np.all(mpc._normals @ d <= 5.0 * mpc._apothem_factor + tol)
+        assert np.all(mpc.qp.normals @ d <= 5.0 * mpc.qp.apothem_factor + tol)
 
 
 def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
@@ -109,15 +106,17 @@ def test_piqp_first_input_matches_osqp_near_saturation():
     assert sol.ok and sol.max_slack <= SLACK_TOL  # hard-feasible: no L1 term active
     assert abs(sol.inputs[0, 0]) > 0.9 * CFG.mpc.limits.tilt_cmd_max_rad
     # The same QP in OSQP's form l <= A z <= u.
+    q = qp_instance(mpc.qp, MODEL, x0, ref, car, 5.0)
     big = 1e20
-    a = sp.vstack([mpc._a_eq, mpc._g, sp.eye(mpc.nz)]).tocsc()
-    l = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hl), mpc._hl, -big), np.where(np.isfinite(mpc._xl), mpc._xl, -big)]
-    u = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hu), mpc._hu, big), np.where(np.isfinite(mpc._xu), mpc._xu, big)]
+    a = sp.vstack([q.a, q.g, sp.eye(q.layout.nz)]).tocsc()
+    l = np.r_[q.b, np.where(np.isfinite(q.h_l), q.h_l, -big), np.where(np.isfinite(q.x_l), q.x_l, -big)]
+    u = np.r_[q.b, np.where(np.isfinite(q.h_u), q.h_u, big), np.where(np.isfinite(q.x_u), q.x_u, big)]
     prob = osqp.OSQP()
-    prob.setup(mpc._p, mpc._c, a, l, u, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+    prob.setup(q.p, q.c, a, l, u, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
     z = prob.solve(raise_error=False).x
-    assert np.max(np.abs(sol.inputs[0, :2] - z[mpc.iu[0, :2]])) < 1e-5  # rad
-    assert abs(sol.inputs[0, 2] - z[mpc.iu[0, 2]]) < 1e-5 * MODEL.u_hover[2]  # relative thrust
+    iu0 = q.layout.iu[0]
+    assert np.max(np.abs(sol.inputs[0, :2] - z[iu0[:2]])) < 1e-5  # rad
+    assert abs(sol.inputs[0, 2] - z[iu0[2]]) < 1e-5 * MODEL.u_hover[2]  # relative thrust
 
 
 def test_updates_reuse_the_solver_without_rebuilding_it():

@@ -1,0 +1,126 @@
+"""The QP builders (planner/tracking_qp.py) build the very QP the old one-piece builder did.
+
+``tests/data/mpc_qp_reference.npz`` holds, for the five seeded problems below, the soft and hard
+QPs and the solutions of ``TrackingMpc`` as it was before the builders (commit 3670643, its
+private ``_p, _c, _a_eq, _b_eq, _g, _hl, _hu, _xl, _xu`` and ``hard_qp()`` after one solve).
+Same matrices (values and sparsity pattern), same vectors, same solution.
+"""
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from planner.config import PlannerConfig
+from planner.errors import PlanningError
+from planner.min_jerk import min_jerk_reference
+from planner.model import discrete_model
+from planner.mpc import TrackingMpc
+from planner.planner import autopilot_bounded
+from planner.tracking_qp import NS, Slack, build_qp, qp_instance, qp_layout, soft_rows
+from planner.types import IVX, IVY, IZ
+
+REFERENCE = pathlib.Path(__file__).resolve().parents[1] / "data" / "mpc_qp_reference.npz"
+VARIANTS = [(20, 16), (20, 16), (10, 8), (12, 12), (5, 3)]  # (horizon, polygon sides)
+
+
+def problem(i):
+    """Seeded problem i: limits, state, reference, car and terminal radius."""
+    rng = np.random.default_rng(i)
+    n, sides = VARIANTS[i]
+    base = PlannerConfig()
+    lim = dataclasses.replace(base.mpc.limits, v_xy_max_m_s=float(rng.uniform(2, 12)),
+                              tilt_max_rad=float(rng.uniform(0.2, 0.4)))
+    cfg = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=n, terminal_polygon_sides=sides,
+                                                            limits=lim))
+    x0 = np.zeros(10)
+    x0[[0, 4]] = rng.uniform(-3, 3, 2)
+    x0[8] = rng.uniform(1, 3)
+    x0[[1, 5]] = rng.uniform(-3, 3, 2)
+    x0[[2, 6]] = rng.uniform(-0.2, 0.2, 2)
+    car = rng.uniform(-3, 3, 2)
+    ref = min_jerk_reference(x0, np.r_[car + rng.uniform(-1, 1, 2), 2.0], np.r_[rng.uniform(-2, 2, 2), 0.0],
+                             np.zeros(3), n, cfg.mpc.dt_s, 9.81)
+    return cfg, x0, ref, car, float(rng.uniform(0.5, 5.0))
+
+
+@pytest.fixture(scope="module")
+def saved():
+    return np.load(REFERENCE)
+
+
+def _matrix(saved, i, name):
+    ij = saved[f"p{i}_{name}_ij"]
+    return sp.csc_matrix((saved[f"p{i}_{name}_v"], (ij[0], ij[1])), shape=tuple(saved[f"p{i}_{name}_shape"]))
+
+
+def _same_matrix(old, new):
+    a, b = old.tocoo(), sp.csc_matrix(new).tocoo()
+    assert a.shape == b.shape
+    assert np.array_equal(a.row, b.row) and np.array_equal(a.col, b.col)  # the same pattern: same KKT ordering
+    assert np.array_equal(a.data, b.data)
+
+
+@pytest.mark.parametrize("i", range(len(VARIANTS)))
+def test_the_builders_make_the_saved_qp_and_its_solution(saved, i):
+    cfg, x0, ref, car, radius = problem(i)
+    model = discrete_model(cfg.model, cfg.mpc.dt_s)
+    mpc = TrackingMpc(model, autopilot_bounded(cfg))
+    q = qp_instance(mpc.qp, model, x0, ref, car, radius)
+    for name, m in (("P", q.p), ("A", q.a), ("G", q.g), ("hP", q.hard.p), ("hA", q.hard.a), ("hG", q.hard.g)):
+        _same_matrix(_matrix(saved, i, name), m)
+    vectors = {"c": q.c, "b": q.b, "hl": q.h_l, "hu": q.h_u, "xl": q.x_l, "xu": q.x_u, "hc": q.hard.c,
+               "hh_u": q.hard.h_u, "hx_l": q.hard.x_l, "hx_u": q.hard.x_u}
+    for key, v in vectors.items():
+        assert np.array_equal(saved[f"p{i}_{key}"], v), key
+    sol = mpc.solve(x0, ref, car, radius)
+    assert np.allclose(sol.states, saved[f"p{i}_states"], rtol=0.0, atol=1e-12)
+    assert np.allclose(sol.inputs, saved[f"p{i}_inputs"], rtol=0.0, atol=1e-12)
+    assert sol.max_slack == pytest.approx(float(saved[f"p{i}_max_slack"]), abs=1e-12)
+    hard = mpc.hard_qp()  # what benchmarks hand to OSQP: this cycle's hard QP
+    assert np.array_equal(hard["c"], q.hard.c) and np.array_equal(hard["h_u"], q.hard.h_u)
+
+
+def test_both_kinds_of_problem_are_in_the_saved_set(saved):
+    slack = [float(saved[f"p{i}_max_slack"]) for i in range(len(VARIANTS))]
+    assert min(slack) == 0.0 and max(slack) > 1e-3  # hard-feasible and soft solves both compared
+
+
+def test_the_layout_names_every_column_once():
+    lay = qp_layout(7)
+    cols = np.r_[lay.iu.ravel(), lay.states, lay.slacks]
+    assert np.array_equal(np.sort(cols), np.arange(lay.nz))
+    assert lay.slack(Slack.Z).shape == (7,) and np.all(lay.isl[1:, Slack.Z] == lay.slack(Slack.Z))
+    assert len(lay.slacks) == 7 * NS + 1
+
+
+def test_each_soft_row_softens_its_box_with_its_named_slack():
+    cfg = PlannerConfig().mpc
+    qp = build_qp(discrete_model(PlannerConfig().model, cfg.dt_s), cfg)
+    lay, spec = qp.layout, soft_rows(cfg.limits)
+    g = qp.g[qp.box_rows].toarray()
+    for k in range(1, lay.horizon + 1):
+        for j, row in enumerate(spec):
+            r = g[(k - 1) * len(spec) + j]
+            assert r[lay.ix[k, row.state]] == 1.0 and r[lay.isl[k, row.slack]] == row.sign
+            assert np.count_nonzero(r) == 2
+    by_state = {(r.state, r.slack) for r in spec}
+    assert {(IVX, Slack.V_XY), (IVY, Slack.V_XY), (IZ, Slack.Z)} <= by_state
+    # The hard QP bounds the same states by the same numbers.
+    hard_v = qp.hard.x_u[qp.hard.ix[1:, IVX]]
+    assert np.all(hard_v == cfg.limits.v_xy_max_m_s)
+    assert np.all(qp.hard.x_l[qp.hard.ix[1:, IZ]] == cfg.limits.z_min_m)
+
+
+def test_builders_name_the_argument_with_a_wrong_shape():
+    cfg = PlannerConfig().mpc
+    model = discrete_model(PlannerConfig().model, cfg.dt_s)
+    qp = build_qp(model, cfg)
+    with pytest.raises(PlanningError, match="reference must have shape"):
+        qp_instance(qp, model, np.zeros(10), np.zeros((5, 10)), np.zeros(2), 1.0)
+    with pytest.raises(PlanningError, match=r"model\.b must have shape"):
+        build_qp(dataclasses.replace(model, b=np.zeros((10, 2))), cfg)
+    with pytest.raises(PlanningError, match="horizon"):
+        build_qp(model, dataclasses.replace(cfg, horizon=0))
