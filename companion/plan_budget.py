@@ -108,6 +108,6 @@ class PlanBudget:
                          "further errors of this kind are counted, not logged", t_s, exc)
         return fallback_plan(previous, t_s, x_vehicle, self.u_hover, self.horizon, self.dt_s)
 
-    def status(self) -> dict:
+    def status(self) -> dict[str, int]:
         """Counters for ``chase status`` and `companion.loop.LoopStats`."""
         return {"late_plans": self.late, "planning_errors": self.errors}

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from planner.approach import approach_xy, far_from_car
-from planner.config import REFERENCE_ENDS, X0_SOURCES, PlannerConfig
+from planner.config import REFERENCE_ENDS, X0_SOURCES, MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
@@ -29,7 +29,7 @@ _log = logging.getLogger("planner")
 _IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
 
 
-def autopilot_bounded(cfg: PlannerConfig):
+def autopilot_bounded(cfg: PlannerConfig) -> MpcConfig:
     """The MPC config with its boxes inside the autopilot's limits (``planner.autopilot``).
 
     Horizontal speed <= speed_max; tilt and tilt command <= atan(accel_max / g) and the tilt
@@ -148,7 +148,7 @@ class Planner:
             end = reference[-1, [IX, IY]]
             radius = max(radius, float(np.hypot(*(end - car_now))) + radius)
         sol = self.mpc.solve(x0, reference, car_now, radius)
-        if sol.ok and all_finite(sol.states, sol.inputs):
+        if sol.ok and sol.states is not None and sol.inputs is not None and all_finite(sol.states, sol.inputs):
             hard = sol.max_slack <= SLACK_TOL
             result = PlanResult(
                 t0_s=t_s,
@@ -189,7 +189,8 @@ class Planner:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
 
-    def _fallback(self, t_s, x0, car_now, reference, prediction, solve_time_s, iterations) -> PlanResult:
+    def _fallback(self, t_s: float, x0: np.ndarray, car_now: np.ndarray, reference: np.ndarray,
+                  prediction: CarPrediction, solve_time_s: float, iterations: int) -> PlanResult:
         n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
         plan = None
         status = PlanStatus.HOLD

@@ -89,7 +89,8 @@ class QpLayout:
     @property
     def slacks(self) -> IntArray:
         """Columns of every slack: s_1..s_N then s_f."""
-        return np.r_[self.isl[1:].ravel(), self.isf]
+        cols: IntArray = np.append(self.isl[1:].ravel(), self.isf)
+        return cols
 
     def slack(self, kind: Slack) -> IntArray:
         """Columns of one kind of stage slack, k = 1..N."""
