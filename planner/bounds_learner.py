@@ -67,7 +67,7 @@ def check_car_measurement(car: CarMeasurement) -> tuple[np.ndarray, np.ndarray]:
         arr = np.array(getattr(car, name), dtype=float)
         if arr.shape != (2,):
             raise PlanningError(f"car measurement {name} must have shape (2,), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise PlanningError(f"car measurement {name} must be finite, got {arr.tolist()}")
         arrays.append(arr)
     for name in ("heading_rad", "yaw_rate_rad_s"):

@@ -35,7 +35,7 @@ class PredictedSet:
 
     def __post_init__(self) -> None:
         apex = np.array(self.apex_m, dtype=float)
-        if apex.shape != (2,) or not np.all(np.isfinite(apex)):
+        if apex.shape != (2,) or not np.isfinite(apex).all():
             raise PlanningError(f"apex_m must be a finite (2,) array, got {apex.tolist()}")
         lo, hi, r = float(self.angle_lo_rad), float(self.angle_hi_rad), float(self.radius_m)
         # An ulp of slack: lo + 2*pi - lo can round above 2*pi.
@@ -165,7 +165,7 @@ def contains(s: PredictedSet, p, tol: float = 1e-9) -> bool:
     half-plane beyond the chord.
     """
     q = np.array(p, dtype=float)
-    if q.shape != (2,) or not np.all(np.isfinite(q)):
+    if q.shape != (2,) or not np.isfinite(q).all():
         raise PlanningError(f"p must be a finite (2,) array, got {q.tolist()}")
     d = q - s.apex_m
     if math.hypot(d[0], d[1]) > s.radius_m + tol:

@@ -105,5 +105,5 @@ def hold_plan(model: DiscreteModel, x0: np.ndarray, horizon: int) -> tuple[np.nd
 
 
 def all_finite(*arrays: np.ndarray) -> bool:
-    return all(a is not None and np.all(np.isfinite(a)) for a in arrays)
+    return all(a is not None and np.isfinite(a).all() for a in arrays)
 

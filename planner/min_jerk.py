@@ -91,7 +91,7 @@ def reference_from_samples(p, v, a, j, g_m_s2: float) -> np.ndarray:
 def quad_boundary_state(x0: np.ndarray, g_m_s2: float) -> np.ndarray:
     """(3, 3) stack of the quad's position, velocity and acceleration (read from its tilt)."""
     x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (N_STATES,) or not np.all(np.isfinite(x0)):
+    if x0.shape != (N_STATES,) or not np.isfinite(x0).all():
         raise PlanningError(f"x0 must be 10 finite values, got shape {x0.shape}")
     return np.array(
         [

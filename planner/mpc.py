@@ -28,7 +28,7 @@ from planner.model import DiscreteModel
 from planner.tracking_qp import NX, FloatArray, IntArray, QpData, build_qp, dynamics_rhs, linear_cost, terminal_bounds
 
 SLACK_TOL = 1.0e-6  # a slack above this means the hard problem was infeasible
-DEFAULT_KKT_SOLVER = "sparse_multistage"
+DEFAULT_KKT_SOLVER = "sparse_ldlt"  # the fastest measured at N = 20, 40, 80 (benchmarks/planner_timing.py)
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,7 +100,7 @@ class TrackingMpc:
                 f"mpc.solve: expected x0 (10,), reference ({n + 1}, 10), car (2,); "
                 f"got {x0.shape}, {reference.shape}, {car_p_m.shape}"
             )
-        if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(reference)) and np.all(np.isfinite(car_p_m))):
+        if not (np.isfinite(x0).all() and np.isfinite(reference).all() and np.isfinite(car_p_m).all()):
             raise PlanningError("mpc.solve: non-finite input")
         if not bf_radius_m > 0.0:
             raise PlanningError(f"mpc.solve: terminal radius must be positive, got {bf_radius_m}")
@@ -116,7 +116,7 @@ class TrackingMpc:
         iterations = int(res.info.iter)
         solve_time = float(res.info.run_time)  # PIQP's update + solve time, s
         z = np.asarray(res.x)
-        if status == piqp.PIQP_SOLVED and np.all(np.isfinite(z)):
+        if status == piqp.PIQP_SOLVED and np.isfinite(z).all():
             return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
         # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
         h_u = q.h_u.copy()
@@ -127,7 +127,7 @@ class TrackingMpc:
         iterations += int(res.info.iter)
         solve_time += float(res.info.run_time)
         z = np.asarray(res.x)
-        if not (status == piqp.PIQP_SOLVED and np.all(np.isfinite(z))):
+        if not (status == piqp.PIQP_SOLVED and np.isfinite(z).all()):
             return QpSolution(False, str(status), None, None, math.inf, iterations, solve_time)
         lay = q.layout
         return QpSolution(

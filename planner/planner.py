@@ -21,7 +21,7 @@ from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
-from planner.mpc import SLACK_TOL, TrackingMpc
+from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
 from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
@@ -51,7 +51,7 @@ def autopilot_bounded(cfg: PlannerConfig) -> MpcConfig:
 class Planner:
     """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
 
-    def __init__(self, cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
+    def __init__(self, cfg: PlannerConfig, kkt_solver: str = DEFAULT_KKT_SOLVER) -> None:
         if cfg.reference_end not in REFERENCE_ENDS:
             raise PlanningError(
                 f"planner.reference_end: unknown {cfg.reference_end!r} (choose from {', '.join(REFERENCE_ENDS)})"
@@ -128,7 +128,7 @@ class Planner:
         two closing speeds would add up.
         """
         x_measured = np.asarray(x_measured, dtype=float)
-        if x_measured.shape != (N_STATES,) or not np.all(np.isfinite(x_measured)):
+        if x_measured.shape != (N_STATES,) or not np.isfinite(x_measured).all():
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")

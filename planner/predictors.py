@@ -201,15 +201,25 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
         x = omega * tau
         small = np.abs(x) < _SMALL_TURN_RAD
         safe_omega = omega if omega != 0.0 else 1.0  # only read where not small, so omega != 0
-        s = np.where(small, tau * (1.0 - x * x / 6.0), np.sin(x) / safe_omega)
-        c = np.where(
-            small, tau * (0.5 * x - x**3 / 24.0), 2.0 * np.sin(0.5 * x) ** 2 / safe_omega
-        )
-        vx, vy = self._v_m_s
-        p = self._p_m + np.column_stack([s * vx - c * vy, c * vx + s * vy])
         cos_x, sin_x = np.cos(x), np.sin(x)
-        v = np.column_stack([cos_x * vx - sin_x * vy, sin_x * vx + cos_x * vy])
-        a = omega * np.column_stack([-v[:, 1], v[:, 0]])
+        s = sin_x / safe_omega
+        c = 2.0 * np.sin(0.5 * x) ** 2 / safe_omega
+        if small.any():
+            ts, xs = tau[small], x[small]
+            s[small] = ts * (1.0 - xs * xs / 6.0)
+            c[small] = ts * (0.5 * xs - xs**3 / 24.0)
+        vx, vy = self._v_m_s
+        # Columns written in place (np.column_stack costs more than the arithmetic at N = 20).
+        p = np.empty((tau.shape[0], 2))
+        p[:, 0] = s * vx - c * vy
+        p[:, 1] = c * vx + s * vy
+        p += self._p_m
+        v = np.empty_like(p)
+        v[:, 0] = cos_x * vx - sin_x * vy
+        v[:, 1] = sin_x * vx + cos_x * vy
+        a = np.empty_like(p)
+        a[:, 0] = omega * -v[:, 1]
+        a[:, 1] = omega * v[:, 0]
         return self._result(t_s, p, v, a)
 
 

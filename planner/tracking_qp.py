@@ -60,7 +60,7 @@ def checked(x: ArrayLike, shape: tuple[int, ...], name: str, finite: bool = True
     a = np.asarray(x, dtype=float)
     if a.shape != shape:
         raise PlanningError(f"{name} must have shape {shape}, got {a.shape}")
-    if finite and not np.all(np.isfinite(a)):
+    if finite and not np.isfinite(a).all():
         raise PlanningError(f"{name} must be finite")
     return a
 

@@ -67,7 +67,7 @@ def _same_matrix(old, new):
 def test_the_builders_make_the_saved_qp_and_its_solution(saved, i):
     cfg, x0, ref, car, radius = problem(i)
     model = discrete_model(cfg.model, cfg.mpc.dt_s)
-    mpc = TrackingMpc(model, autopilot_bounded(cfg))
+    mpc = TrackingMpc(model, autopilot_bounded(cfg), kkt_solver="sparse_multistage")  # the backend of the saved run
     q = qp_instance(mpc.qp, model, x0, ref, car, radius)
     for name, m in (("P", q.p), ("A", q.a), ("G", q.g), ("hP", q.hard.p), ("hA", q.hard.a), ("hG", q.hard.g)):
         _same_matrix(_matrix(saved, i, name), m)
@@ -81,6 +81,10 @@ def test_the_builders_make_the_saved_qp_and_its_solution(saved, i):
     assert sol.max_slack == pytest.approx(float(saved[f"p{i}_max_slack"]), abs=1e-12)
     hard = mpc.hard_qp()  # what benchmarks hand to OSQP: this cycle's hard QP
     assert np.array_equal(hard["c"], q.hard.c) and np.array_equal(hard["h_u"], q.hard.h_u)
+    # The default backend (sparse_ldlt) solves the same QP to the same answer within its tolerance.
+    ldlt = TrackingMpc(model, autopilot_bounded(cfg)).solve(x0, ref, car, radius)
+    assert np.max(np.abs(ldlt.inputs[:, :2] - saved[f"p{i}_inputs"][:, :2])) < 1e-6  # rad
+    assert np.max(np.abs(ldlt.states - saved[f"p{i}_states"])) < 1e-6
 
 
 def test_both_kinds_of_problem_are_in_the_saved_set(saved):
