@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -146,6 +147,11 @@ class ApproachConfig:
 class PlannerConfig:
     predictor: str = "ctrv"  # paper | cv | ctrv
     reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
+    # The reference's path over the horizon (issue 11 "reference the predicted car trajectory at
+    # every stage"): "min_jerk" = one quintic from the quad to the predicted end state (cuts the
+    # chord of a turning car); "car_relative" = the predicted car state at every stage plus a
+    # quintic offset from the quad's offset to zero at N (the follower's path once converged).
+    reference_path: Literal["min_jerk", "car_relative"] = "min_jerk"
     follow_height_m: float = 2.0
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
@@ -174,5 +180,6 @@ class PlannerConfig:
 
 PREDICTORS = ("paper", "cv", "ctrv")
 REFERENCE_ENDS = ("car", "paper")
+REFERENCE_PATHS = ("min_jerk", "car_relative")
 X0_SOURCES = ("plan", "measured")
 YAW_MODES = ("hold", "car")

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from planner.approach import approach_xy, far_from_car
-from planner.config import REFERENCE_ENDS, X0_SOURCES, MpcConfig, PlannerConfig
+from planner.config import REFERENCE_ENDS, REFERENCE_PATHS, X0_SOURCES, MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
@@ -56,6 +56,9 @@ class Planner:
             raise PlanningError(
                 f"planner.reference_end: unknown {cfg.reference_end!r} (choose from {', '.join(REFERENCE_ENDS)})"
             )
+        if cfg.reference_path not in REFERENCE_PATHS:
+            raise PlanningError(f"planner.reference_path: unknown {cfg.reference_path!r} "
+                                f"(choose from {', '.join(REFERENCE_PATHS)})")
         if cfg.x0_source not in X0_SOURCES:
             raise PlanningError(f"planner.x0_source: unknown {cfg.x0_source!r} (choose from {', '.join(X0_SOURCES)})")
         if not 0.0 <= cfg.x0_blend <= 1.0:
@@ -184,10 +187,36 @@ class Planner:
         if self.cfg.reference_end == "car":
             end[1, :2] = prediction.v_m_s[-1]
             end[2, :2] = prediction.a_m_s2[-1]
-        p, v, a, j = self._min_jerk.sample(quad_boundary_state(x0, g), end)
+        start = quad_boundary_state(x0, g)
+        if self.cfg.reference_path == "car_relative" and self.cfg.reference_end == "car":
+            p, v, a, j = self._car_relative(start, prediction)
+        else:
+            p, v, a, j = self._min_jerk.sample(start, end)
         if far_from_car(self.cfg, x0, prediction) if far is None else far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
+
+    def _car_relative(self, start: np.ndarray, prediction: CarPrediction
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The predicted car (at follow height) at every stage plus a minimum-jerk offset.
+
+        The offset starts at the quad's (position, velocity, acceleration) minus the car's at k = 0
+        and ends at zero at k = N: once the quad is on the car the reference is the car's own
+        predicted path, stage by stage, and the plan a feed-forward follower would fly costs
+        nothing; away from it the offset closes as smoothly as the plain minimum-jerk reference.
+        """
+        n1 = prediction.p_m.shape[0]
+        car = [np.zeros((n1, 3)) for _ in range(4)]  # p, v, a, j of the car, ENU, follow height
+        car[0][:, :2] = prediction.p_m
+        car[0][:, 2] = self.cfg.follow_height_m
+        car[1][:, :2] = prediction.v_m_s
+        car[2][:, :2] = prediction.a_m_s2
+        if n1 > 1:
+            car[3][:, :2] = np.gradient(prediction.a_m_s2, prediction.dt_s, axis=0)
+        car0 = np.stack([car[0][0], car[1][0], car[2][0]])
+        offset = self._min_jerk.sample(start - car0, np.zeros((3, 3)))
+        p, v, a, j = (c + o for c, o in zip(car, offset))
+        return p, v, a, j
 
     def _fallback(self, t_s: float, x0: np.ndarray, car_now: np.ndarray, reference: np.ndarray,
                   prediction: CarPrediction, solve_time_s: float, iterations: int) -> PlanResult:
