@@ -53,8 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant", action="append", default=[],
                     help="NAME=KEY:VALUE[,KEY:VALUE]: planner overrides (YAML values); default: "
                          + ", ".join(VARIANTS))
+    ap.add_argument("--only-given", action="store_true", help="fly only the --variant ones")
     args = ap.parse_args(argv)
-    variants = dict(VARIANTS)
+    variants = {} if args.only_given else dict(VARIANTS)
     for v in args.variant:
         name, _, body = v.partition("=")
         variants[name] = {k: yaml.safe_load(val) for k, val in (kv.split(":", 1) for kv in body.split(","))}

@@ -539,7 +539,8 @@ class ChaseLoop:
             # (circle over MAVLink, both flavours: max 0.017 m whatever the cycle's phase against
             # the autopilot's loop, against 0.015-0.027 m sampling at arrival).
             t_s = now + self.setpoint_lead_s()
-            s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
+            s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2,
+                            self.cfg.planner.setpoint_accel_lead_s)
             self.last_sample = s
             if self.cfg.planner.yaw_mode == "car" and self.plan.prediction is not None and yaw is not None:
                 yaw = yaw_toward(s.p_m, self.plan.prediction.p_m[0], yaw, self.cfg.planner.yaw_min_distance_m)

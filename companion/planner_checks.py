@@ -41,6 +41,7 @@ RANGES: dict[type, dict[str, tuple[float, float, bool]]] = {
         "yaw_min_distance_m": (0.0, 1000.0, False),
         "x0_reset_m": (0.0, 1000.0, True),
         "x0_reset_m_s": (0.0, 100.0, True),
+        "setpoint_accel_lead_s": (0.0, 1.0, False),
     },
     AxisLoop: {"a": (0.0, 1e4, True), "b0": (0.0, 1e4, True), "b1": (0.0, 1e3, True)},
     QuadModelConfig: {"mass_kg": (0.0, 100.0, True), "g_m_s2": (1.0, 30.0, False)},

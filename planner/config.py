@@ -152,6 +152,9 @@ class PlannerConfig:
     # chord of a turning car); "car_relative" = the predicted car state at every stage plus a
     # quintic offset from the quad's offset to zero at N (the follower's path once converged).
     reference_path: Literal["min_jerk", "car_relative"] = "min_jerk"
+    # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
+    # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
+    setpoint_accel_lead_s: float = 0.0
     follow_height_m: float = 2.0
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)

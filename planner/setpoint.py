@@ -32,14 +32,25 @@ def _hermite(y0, m0, y1, m1, h, s):
     return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * m1
 
 
-def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float) -> PlanSample:
-    """The planned position, velocity and acceleration at ``t_s`` (clamped to the plan's span)."""
+def _knot(plan: PlanResult, t_s: float) -> tuple[int, float]:
+    """The step ``k`` holding ``t_s`` and the fraction ``s`` of it (clamped to the plan's span)."""
+    n, h = plan.inputs.shape[0], plan.dt_s
+    tau = min(max(t_s - plan.t0_s, 0.0), n * h)
+    k = min(int(tau // h), n - 1)
+    return k, (tau - k * h) / h
+
+
+def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float, accel_lead_s: float = 0.0) -> PlanSample:
+    """The planned position, velocity and acceleration at ``t_s`` (clamped to the plan's span).
+
+    ``accel_lead_s`` (``planner.setpoint_accel_lead_s``) samples the acceleration feed-forward
+    that much later in the plan, for an autopilot whose acceleration responds to its setpoint
+    that much late (its attitude loop); position and velocity stay at ``t_s``.
+    """
     x = plan.states
     n = plan.inputs.shape[0]
     h = plan.dt_s
-    tau = min(max(t_s - plan.t0_s, 0.0), n * h)
-    k = min(int(tau // h), n - 1)
-    s = (tau - k * h) / h
+    k, s = _knot(plan, t_s)
     acc = np.empty((n + 1, 3))
     acc[:, 0] = g_m_s2 * x[:, ITH]
     acc[:, 1] = -g_m_s2 * x[:, IPHI]
@@ -50,6 +61,8 @@ def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float) -> 
     v0, v1 = x[k, [IVX, IVY, IVZ]], x[k + 1, [IVX, IVY, IVZ]]
     p = _hermite(p0, v0, p1, v1, h, s)
     v = _hermite(v0, acc[k], v1, acc[k + 1], h, s)
+    if accel_lead_s != 0.0:
+        k, s = _knot(plan, t_s + accel_lead_s)
     a = (1.0 - s) * acc[k] + s * acc[k + 1]
     a[2] = acc[k, 2]
     return PlanSample(t_s=t_s, p_m=p, v_m_s=v, a_m_s2=a)

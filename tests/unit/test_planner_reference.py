@@ -78,3 +78,19 @@ def test_the_config_file_takes_the_key_and_refuses_a_bad_value(tmp_path):
     f.write_text("planner:\n  reference_path: zigzag\n")
     with pytest.raises(ConfigError, match="planner.reference_path: expected one of min_jerk, car_relative"):
         load_config(str(f), [])
+
+
+def test_the_acceleration_lead_samples_only_the_feed_forward_later_in_the_plan():
+    from planner.setpoint import sample_plan
+
+    p = _planner()
+    _circle(p)
+    pred = p.predictor.predict(1.0)
+    res = p.plan(1.0, _on_the_car(pred, 2.0))
+    m, g = p.cfg.model.mass_kg, p.cfg.model.g_m_s2
+    now = sample_plan(res, 1.05, m, g)
+    led = sample_plan(res, 1.05, m, g, accel_lead_s=0.12)
+    later = sample_plan(res, 1.17, m, g)
+    assert np.array_equal(led.p_m, now.p_m) and np.array_equal(led.v_m_s, now.v_m_s)
+    assert np.allclose(led.a_m_s2[:2], later.a_m_s2[:2]) and not np.allclose(led.a_m_s2[:2], now.a_m_s2[:2])
+    assert np.array_equal(sample_plan(res, 1.05, m, g, accel_lead_s=0.0).a_m_s2, now.a_m_s2)
