@@ -18,7 +18,7 @@ import functools
 import numpy as np
 import yaml
 
-import companion.mavlink_sim as mavlink_sim
+from companion import mavlink_sim
 from companion.config import ChaseConfig
 from sitl_mock.scenarios import make_scenario
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from planner.config import PlannerConfig
-from planner.errors import PlanningError
 from planner.planner import Planner
 from planner.types import IPHI, ITH, IVX, IVY, IX, IY, IZ, CarMeasurement
 
@@ -17,7 +16,7 @@ def _planner(**kw):
 
 
 def _circle(p, r=2.0, w=0.8, until=1.0):
-    for k in range(int(round(until / 0.1)) + 1):
+    for k in range(round(until / 0.1) + 1):
         t = 0.1 * k
         p.update_car(CarMeasurement(t, np.array([r * math.cos(w * t), r * math.sin(w * t)]),
                                     np.array([-r * w * math.sin(w * t), r * w * math.cos(w * t)]),
@@ -63,9 +62,13 @@ def test_away_from_the_car_the_offset_closes_to_the_car_at_the_horizon():
     assert p.plan(1.0, x).status.value in ("optimal", "soft")
 
 
-def test_an_unknown_reference_path_is_refused():
-    with pytest.raises(PlanningError, match="reference_path"):
-        _planner(reference_path="zigzag")
+def test_an_unknown_reference_path_or_a_negative_lead_is_refused_naming_the_key():
+    from companion.config import ConfigKeyError, check
+
+    with pytest.raises(ConfigKeyError, match="reference_path: expected one of min_jerk, car_relative"):
+        check(dataclasses.replace(PlannerConfig(), reference_path="zigzag"))
+    with pytest.raises(ConfigKeyError, match="setpoint_accel_lead_s"):
+        check(dataclasses.replace(PlannerConfig(), setpoint_accel_lead_s=-0.1))
 
 
 def test_the_config_file_takes_the_key_and_refuses_a_bad_value(tmp_path):
