@@ -41,7 +41,8 @@ def choose_setpoint(cfg: ChaseConfig, kind: SetpointKind, now_s: float, plan: Pl
         # the middle of that interval is the zero-order hold with the least error (circle over
         # MAVLink, both flavours: max 0.017 m whatever the cycle's phase against the autopilot's
         # loop, against 0.015-0.027 m sampling at arrival).
-        s = sample_plan(plan, now_s + lead_s, cfg.planner.model.mass_kg, cfg.planner.model.g_m_s2)
+        s = sample_plan(plan, now_s + lead_s, cfg.planner.model.mass_kg, cfg.planner.model.g_m_s2,
+                        cfg.planner.setpoint_accel_lead_s)
         if cfg.planner.yaw_mode == "car" and plan.prediction is not None and yaw is not None:
             yaw = yaw_toward(s.p_m, plan.prediction.p_m[0], yaw, cfg.planner.yaw_min_distance_m)
         return SetpointChoice(SetpointEnu(now_s, s.p_m, s.v_m_s, s.a_m_s2, yaw), s, yaw)
