@@ -21,9 +21,9 @@ DEFAULT_CAR_ONLY = "udpout:127.0.0.1:14560"
 
 
 def register(sub) -> None:
-    from sitl_mock.link_faults import PROFILES
-    from sitl_mock.params import QUAD_PRESETS
-    from sitl_mock.scenarios import SCENARIO_NAMES
+    from companion.sim_catalog import FAULT_PROFILE_NAMES as PROFILES
+    from companion.sim_catalog import QUAD_PRESET_NAMES as QUAD_PRESETS
+    from companion.sim_catalog import SCENARIO_NAMES
 
     p = sub.add_parser(
         "mock",

@@ -23,8 +23,8 @@ FILES_MAVLINK = ("run.csv", "cycles.csv", "config.yaml", "flight.tlog", "summary
 
 
 def register(sub) -> None:
-    from sitl_mock.params import QUAD_PRESETS
-    from sitl_mock.scenarios import SCENARIO_NAMES
+    from companion.sim_catalog import QUAD_PRESET_NAMES as QUAD_PRESETS
+    from companion.sim_catalog import SCENARIO_NAMES
 
     p = sub.add_parser(
         "sim",
