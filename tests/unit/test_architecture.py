@@ -20,8 +20,7 @@ _PURE_STDLIB = {"__future__", "collections", "dataclasses", "enum", "functools",
 # modules it may not import although their package is allowed ("deny").
 ALLOW: dict[str, dict[str, set[str]]] = {
     "planner": {
-        # removed by the planner branch: planner/mpc.py still reads time.perf_counter for the solve budget
-        "stdlib": _PURE_STDLIB | {"time"},
+        "stdlib": _PURE_STDLIB,  # no clock: the companion owns the solve budget (companion.plan_budget)
         "third": {"numpy", "scipy", "piqp"},
         "first": {"planner"},
     },
@@ -53,7 +52,7 @@ ALLOW: dict[str, dict[str, set[str]]] = {
     },
 }
 # `time` reads the machine's clock: only the clock modules may import it (the run's time is injected).
-CLOCK_MODULES = {"companion/clock.py", "sitl_mock/realtime.py", "planner/mpc.py", "planner/planner.py"}
+CLOCK_MODULES = {"companion/clock.py", "sitl_mock/realtime.py"}
 # The simulator is loaded only by the simulator's entry points, never by the flight service.
 SITL_MOCK_USERS = {"companion/sim.py", "companion/sim_ports.py", "companion/mavlink_sim.py", "companion/bench.py",
                    "companion/soak.py", "companion/commands/sim.py", "companion/commands/mock.py",
