@@ -33,10 +33,10 @@ import dataclasses
 import enum
 import logging
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable
 
+from companion.clock import unix_time_s as wall_unix_s
 from companion import mission as ms
 from companion.autopilot_limits import AutopilotLimits, read_autopilot_limits
 from companion.config import ChaseConfig
@@ -193,7 +193,7 @@ class App:
         link = cfg.link
         if runlog is not None and cfg.log.tlog and not link.tlog_path:
             link = dataclasses.replace(link, tlog_path=str(runlog.tlog_path))
-        unix = time.time() if unix_time_s is None else unix_time_s
+        unix = wall_unix_s() if unix_time_s is None else unix_time_s
         link_clock = KeepAliveClock(clock)
         if link.api == "mavsdk":
             # MAVSDK owns the vehicle's connection (LinkConfig made sure the car has its own link);
@@ -357,8 +357,9 @@ class App:
         if in_air == "hold":
             try:
                 if self.mission.state in IN_AIR_STATES:
-                    self.loop.handle(ms.HoldRequested())
-                self.autopilot.hold()
+                    self.loop.handle(ms.HoldRequested())  # the entry table commands the autopilot's hold
+                else:
+                    self.autopilot.hold()
                 self._after_command()
                 return "hold"
             except (LinkError, ChaseError) as exc:
@@ -527,8 +528,9 @@ class App:
     def hold(self) -> None:
         """Pause the chase: the autopilot holds position (its hold mode); during the take-off climb too."""
         if self._require_in_air("hold"):
-            self.loop.handle(ms.HoldRequested())
-        self.autopilot.hold()
+            self.loop.handle(ms.HoldRequested())  # the entry table commands the autopilot's hold
+        else:
+            self.autopilot.hold()
         self._after_command()
 
     def return_to_launch(self) -> None:

@@ -8,7 +8,6 @@ and the approach point jumped by its velocity times the hold. The resumed plan m
 the held point instead.
 """
 
-import math
 
 import numpy as np
 
@@ -34,7 +33,7 @@ class JumpingCar(CircleCar):
 
 
 def _steps(setpoints, t_from, t_to):
-    pts = [(t, sp["p"]) for t, sp in setpoints if t_from <= t <= t_to and "p" in sp]
+    pts = [(t, sp.position_m) for t, sp in setpoints if t_from <= t <= t_to and sp.position_m is not None]
     return [(pts[i][0], float(np.linalg.norm(pts[i][1][:2] - pts[i - 1][1][:2]))) for i in range(1, len(pts))]
 
 
