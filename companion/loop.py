@@ -49,6 +49,7 @@ from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
+from planner.controllers import make_controller
 from planner.planner import Planner
 from planner.setpoint import PlanSample, sample_plan, yaw_toward
 from planner.types import PlanResult, PlanStatus
@@ -235,7 +236,7 @@ class ChaseLoop:
         self.mission = mission
         self.runlog = runlog
         self.truth = truth
-        self.planner = planner if planner is not None else Planner(cfg.planner)
+        self.planner = planner if planner is not None else make_controller(cfg.planner)
         self.vehicle = VehicleFilter(cfg.estimation.vehicle)
         sf = cfg.safety
         self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m,

@@ -16,6 +16,8 @@ import math
 from typing import Any, Callable
 
 from planner.config import (
+    BENCH_ONLY_CONTROLLERS,
+    CONTROLLERS,
     PREDICTORS,
     AxisLoop,
     QuadModelConfig,
@@ -98,6 +100,11 @@ def _ranged(check: Callable[[Any], None] | None, ranges: dict) -> Callable[[Any]
 
 
 def _check_planner(cfg: PlannerConfig) -> None:
+    if cfg.controller in BENCH_ONLY_CONTROLLERS:
+        raise ValueError(f"controller: {cfg.controller!r} is a simulation-only baseline (chase bench --part "
+                         f"baselines), not a flight controller; expected one of {', '.join(CONTROLLERS)}")
+    if cfg.controller not in CONTROLLERS:
+        raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {cfg.controller!r}")
     if cfg.predictor not in PREDICTORS:
         raise ValueError(f"predictor: expected one of {', '.join(PREDICTORS)}, got {cfg.predictor!r}")
     if cfg.reference_end not in REFERENCE_ENDS:

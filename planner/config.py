@@ -142,6 +142,11 @@ class ApproachConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
+    # Who turns the car estimate into setpoints (planner/controllers.py): "mpc", the paper's
+    # planner; "follow", the feed-forward follower (planner/follow.py), same filters, latency
+    # lead, limits and setpoint gate. The bench's baselines (px4-like, ardupilot-like, oracle)
+    # are not config values: they exist only in simulation (chase bench --part baselines).
+    controller: str = "mpc"  # mpc | follow
     predictor: str = "ctrv"  # paper | cv | ctrv
     reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
     follow_height_m: float = 2.0
@@ -170,6 +175,8 @@ class PlannerConfig:
     approach: ApproachConfig = field(default_factory=ApproachConfig)
 
 
+CONTROLLERS = ("mpc", "follow")
+BENCH_ONLY_CONTROLLERS = ("px4-like", "ardupilot-like", "oracle")
 PREDICTORS = ("paper", "cv", "ctrv")
 REFERENCE_ENDS = ("car", "paper")
 X0_SOURCES = ("plan", "measured")

@@ -1,0 +1,155 @@
+"""``planner.controller: follow``: the feed-forward follower (issue 11, "Baselines").
+
+The setpoint is the filtered car estimate's position (+ ``follow_height_m``), velocity and
+acceleration: the "plan" is the predictor's car trajectory over the horizon (``k = 0..N`` at
+``t + k*dt``), so the loop's usual sampling at ``now + latency lead`` streams the car estimate
+at that instant, through the same setpoint gate as the MPC. No optimisation: the autopilot's
+own position controller does the tracking. Far from the car (``approach.distance_m``) the
+horizontal plan is the bounded approach of `planner.approach` (never a sprint at a point metres
+away). Velocity and acceleration are kept inside ``planner.autopilot`` and the planner's boxes
+(`planner.planner.autopilot_bounded`); altitude goes to ``follow_height_m`` along a
+minimum-jerk path from the vehicle's own (paper III-D, the MPC's vertical reference).
+
+Same interface as `planner.planner.Planner` (``update_car``, ``plan``, ``restart``, ``hold``),
+so the loop builds either with `planner.controllers.make_controller`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from planner.approach import approach_xy, far_from_car
+from planner.errors import PlanningError
+from planner.fallback import hold_plan
+from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
+from planner.model import discrete_model
+from planner.planner import autopilot_bounded
+from planner.predictors import make_predictor
+from planner.types import IVX, IVY, IX, IY, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
+
+
+def _clip_rows(v: np.ndarray, m: float) -> np.ndarray:
+    """Each row of ``v`` (k, 2) scaled down to norm <= ``m``."""
+    n = np.hypot(v[:, 0], v[:, 1])
+    scale = np.where(n > m, m / np.maximum(n, 1e-12), 1.0)
+    return v * scale[:, None]
+
+
+class SetpointPlanner:
+    """Shared by the non-MPC controllers: a horizontal trajectory in, a `PlanResult` out.
+
+    Subclasses implement ``horizontal(t_s, x0, prediction, far)`` returning ``(p, v, a)``, each
+    (N+1, 2) at ``t_s + k*dt``. This class adds the vertical path, the limits and the
+    `PlanResult` the loop samples (tilt = acceleration / g with DESIGN.md §2 signs, so
+    ``sample_plan`` streams the acceleration as its feed-forward).
+    """
+
+    name = "setpoint"
+
+    def __init__(self, cfg) -> None:
+        if cfg.mpc.horizon < 1 or not cfg.mpc.dt_s > 0.0:
+            raise PlanningError(f"planner.mpc: horizon >= 1 and dt_s > 0 needed, got {cfg.mpc.horizon}, "
+                                f"{cfg.mpc.dt_s}")
+        self.cfg = cfg
+        self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
+        self.predictor = make_predictor(cfg)
+        self._min_jerk = MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s)
+        lim = autopilot_bounded(cfg).limits
+        self.speed_max_m_s = lim.v_xy_max_m_s
+        self.accel_max_m_s2 = min(cfg.autopilot.accel_max_m_s2, cfg.model.g_m_s2 * math.tan(lim.tilt_max_rad))
+        self.previous: PlanResult | None = None
+        self.last_car: CarMeasurement | None = None
+        self.monitor = None  # no convergence watch: nothing here can fail to converge
+
+    def restart(self) -> None:
+        """Forget the previous plan (the loop calls it when a chase (re)starts)."""
+        self.previous = None
+
+    def update_car(self, car: CarMeasurement) -> None:
+        """Feed one car estimate to the predictor (the same filters as the MPC)."""
+        self.predictor.update(car)
+        self.last_car = car
+
+    def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool):
+        raise NotImplementedError
+
+    def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:
+        """The setpoint trajectory at ``t_s`` from the measured quad state (paper order, ENU)."""
+        t0 = time.perf_counter()
+        x = np.asarray(x_measured, dtype=float)
+        if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
+            raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
+        if self.last_car is None:
+            raise PlanningError("plan() before any car measurement")
+        prediction = self.predictor.predict(t_s)
+        far = approach and far_from_car(self.cfg, x, prediction)
+        p_xy, v_xy, a_xy = self.horizontal(t_s, x, prediction, far)
+        v_xy = _clip_rows(np.asarray(v_xy, dtype=float), self.speed_max_m_s)
+        a_xy = _clip_rows(np.asarray(a_xy, dtype=float), self.accel_max_m_s2)
+        g = self.cfg.model.g_m_s2
+        end = np.zeros((3, 3))
+        end[0, :2] = p_xy[-1]
+        end[0, 2] = self.cfg.follow_height_m
+        p, v, a, j = self._min_jerk.sample(quad_boundary_state(x, g), end)
+        p[:, :2], v[:, :2], a[:, :2] = p_xy, v_xy, a_xy
+        dt = self.cfg.mpc.dt_s
+        j[:, :2] = np.vstack([np.diff(a_xy, axis=0) / dt, np.zeros((1, 2))])
+        states = reference_from_samples(p, v, a, j, g)
+        n = self.cfg.mpc.horizon
+        inputs = np.empty((n, 3))
+        inputs[:, 0] = states[:n, 2]  # theta_cmd = theta: the attitude loop's steady state
+        inputs[:, 1] = states[:n, 6]
+        inputs[:, 2] = self.cfg.model.mass_kg * (g + a[:n, 2])
+        result = PlanResult(t0_s=t_s, dt_s=dt, status=PlanStatus.OPTIMAL, hard_feasible=True,
+                            solve_time_s=time.perf_counter() - t0, iterations=0, states=states, inputs=inputs,
+                            reference=states.copy(), prediction=prediction)
+        self.previous = result
+        return result
+
+    def hold(self, t_s: float, x0: np.ndarray) -> PlanResult:
+        """A HOLD plan at ``x0`` (for the companion when it has nothing to chase)."""
+        n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
+        states, inputs = hold_plan(self.model, np.asarray(x0, dtype=float), n)
+        return PlanResult(t_s, dt, PlanStatus.HOLD, False, 0.0, 0, states, inputs, states.copy(), None)
+
+
+class FollowController(SetpointPlanner):
+    """The feed-forward follower: the car estimate's trajectory, or the bounded approach when far.
+
+    The approach starts from the previous plan's state at ``t_s`` while the vehicle is within
+    ``x0_reset_m`` / ``x0_reset_m_s`` of it (as the MPC's ``x0_source: plan``): restarted from the
+    measurement every cycle, the approach's position setpoint would sit on the vehicle and only
+    its velocity would pull, a loop through the autopilot's lag.
+    """
+
+    name = "follow"
+
+    def horizontal(self, t_s, x0, prediction, far):
+        if far:
+            p, v, a, _ = approach_xy(self.cfg, self._approach_start(t_s, x0), prediction)
+            return p, v, a
+        return (np.array(prediction.p_m, dtype=float), np.array(prediction.v_m_s, dtype=float),
+                np.array(prediction.a_m_s2, dtype=float))
+
+    def _approach_start(self, t_s: float, x_measured: np.ndarray) -> np.ndarray:
+        prev = self.previous
+        if prev is None or prev.status is PlanStatus.HOLD:
+            return x_measured
+        tau = (t_s - prev.t0_s) / prev.dt_s
+        n = prev.states.shape[0] - 1
+        if not 0.0 <= tau <= n:
+            return x_measured
+        k = min(int(tau), n - 1)
+        s = tau - k
+        x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
+        err = x_measured - x_plan
+        if (math.hypot(err[IX], err[IY]) > self.cfg.x0_reset_m
+                or math.hypot(err[IVX], err[IVY]) > self.cfg.x0_reset_m_s):
+            return x_measured
+        x0 = x_measured.copy()
+        x0[[IX, IVX, IY, IVY]] = x_plan[[IX, IVX, IY, IVY]]
+        x0[[2, 3, 6, 7]] = x_plan[[2, 3, 6, 7]]
+        return x0
