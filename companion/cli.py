@@ -34,6 +34,7 @@ COMMAND_MODULES = (
     "companion.commands.plot",
     "companion.commands.replay",
     "companion.commands.bench",
+    "companion.commands.identify",
     "companion.commands.soak",
     "companion.commands.config_cmd",
 )
