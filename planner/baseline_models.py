@@ -85,8 +85,11 @@ class Px4FollowMeModel(SetpointPlanner):
         span = max(t_s - self._t_s, 0.0)
         steps = max(1, int(math.ceil(span / PX4_FILTER_SUBSTEP_S - 1e-9)))
         h = span / steps
-        for _ in range(steps):
-            acc = w * w * (p_m - self._p) + 2.0 * z * w * (v_m_s - self._v)
+        for i in range(steps):
+            # The target where it was at this substep (moving at its velocity), not where it is
+            # at t_s: held at the end value the filter would lead a ramp by half the span.
+            u = p_m - v_m_s * (span - i * h)
+            acc = w * w * (u - self._p) + 2.0 * z * w * (v_m_s - self._v)
             self._v = self._v + h * acc  # semi-implicit Euler: stable at these rates
             self._p = self._p + h * self._v
         self._t_s = t_s
