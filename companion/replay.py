@@ -42,7 +42,7 @@ from link.frames import paper_tilt_from_attitude
 from link.ports import LinkError
 from link.target_sources import CAR_MESSAGE_TYPES, TlogTargetSource
 from link.timesync import TimeSync
-from planner.planner import Planner
+from planner.controllers import make_controller
 from planner.setpoint import sample_plan
 from planner.types import PlanStatus
 
@@ -324,7 +324,7 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     vf = VehicleFilter(cfg.estimation.vehicle)
     track = CarTrack(cfg.estimation.car)
     mapper = CarClockMapper()
-    planner = Planner(cfg.planner)
+    planner = make_controller(cfg.planner)
     mass, g = cfg.planner.model.mass_kg, cfg.planner.model.g_m_s2
 
     # The loop syncs once per setpoint period and feeds the newest position with the newest

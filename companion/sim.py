@@ -20,6 +20,7 @@ import numpy as np
 from estimation.config import CarFilterConfig
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude
 from planner.config import PlannerConfig
+from planner.controllers import make_controller
 from planner.planner import Planner
 from planner.setpoint import PlanSample, sample_plan
 from planner.types import CarMeasurement, PlanResult, PlanStatus
@@ -186,7 +187,7 @@ def run_inproc(
     sp_period = dt / per_cycle
     n_cycles = int(math.floor(opts.duration_s / dt + 1e-9))
 
-    planner = Planner(cfg)
+    planner = make_controller(cfg)
     sensor = CarSensor(scenario.measurement, scenario.car, seed=opts.seed)
     vehicle = VehicleSim(QUAD_PRESETS[opts.quad], seed=opts.seed)
     # The quad starts hovering at follow height over where the car starts (the origin for the
