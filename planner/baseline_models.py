@@ -9,8 +9,9 @@ same car, filters, link and vehicle. They are *approximations*, not ports:
   flatters them a little;
 * the follow offset is zero (directly above the car, as the chase is measured): PX4's
   ``FLW_TGT_DST`` is >= 1 m and ArduPilot's zero ``FOLL_OFS_*`` means "keep the entry offset";
-* far from the car they use the same bounded approach as the follower (`planner.approach`);
-  neither mode has one, and the setpoint gate would refuse their jump to a car metres away.
+* beyond `APPROACH_BEYOND_M` (5 m) from the car they use the follower's bounded approach
+  (`planner.approach`); neither mode has one, and the setpoint gate would refuse their jump to
+  a car that far. Within it they fly their own law.
   The bench measures steady state (from 10 s after the chase starts), after the approach.
 
 Not selectable in a flight config (`planner.config.BENCH_ONLY_CONTROLLERS`).
@@ -35,7 +36,6 @@ import math
 
 import numpy as np
 
-from planner.approach import approach_xy
 from planner.follow import SetpointPlanner
 from planner.types import IX, IY
 
@@ -44,6 +44,9 @@ PX4_POSE_FILTER_DAMPING = 0.7071  # TARGET_POSE_FILTER_DAMPING_RATIO
 PX4_FILTER_SUBSTEP_S = 0.01  # the flight task's rate (~100 Hz): the filter is integrated at it
 ARDUPILOT_FOLL_POS_P = 0.1  # FOLL_POS_P default (AP_FOLLOW_POS_P_DEFAULT)
 ARDUPILOT_PSC_POSXY_P = 1.0  # PSC_POSXY_P default: the square-root controller's gain
+# The modes fly their own law within this distance of the car (m): their lag on a sharp car is
+# metres, and the follower's 1 m approach threshold would fly that lag as the follower does.
+APPROACH_BEYOND_M = 5.0
 
 
 def _constant_velocity(n: int, dt: float, p0: np.ndarray, v0: np.ndarray):
@@ -65,6 +68,7 @@ class Px4FollowMeModel(SetpointPlanner):
     """PX4 Follow-Me (approximation, module docstring): second-order filtered target, velocity ff."""
 
     name = "px4-like"
+    approach_beyond_m = APPROACH_BEYOND_M
 
     def __init__(self, cfg) -> None:
         super().__init__(cfg)
@@ -97,8 +101,7 @@ class Px4FollowMeModel(SetpointPlanner):
     def horizontal(self, t_s, x0, prediction, far):
         self.filter_step(t_s, np.asarray(prediction.p_m[0], dtype=float), np.asarray(prediction.v_m_s[0], dtype=float))
         if far:
-            p, v, a, _ = approach_xy(self.cfg, x0, prediction)
-            return p, v, a
+            return self.approach(t_s, x0, prediction)
         return _constant_velocity(self.cfg.mpc.horizon, self.cfg.mpc.dt_s, self._p, self._v)
 
 
@@ -106,6 +109,7 @@ class ArduPilotFollowModel(SetpointPlanner):
     """ArduPilot Follow (approximation, module docstring): ``v_target + FOLL_POS_P * distance``."""
 
     name = "ardupilot-like"
+    approach_beyond_m = APPROACH_BEYOND_M
 
     def __init__(self, cfg, pos_p: float = ARDUPILOT_FOLL_POS_P) -> None:
         super().__init__(cfg)
@@ -136,8 +140,7 @@ class ArduPilotFollowModel(SetpointPlanner):
         quad = np.array([x0[IX], x0[IY]])
         if far:
             self._t_s = math.nan
-            p, v, a, _ = approach_xy(self.cfg, x0, prediction)
-            return p, v, a
+            return self.approach(t_s, x0, prediction)
         if not math.isfinite(self._t_s):
             self._target = quad.copy()  # GUIDED's position target starts where the vehicle is
         else:

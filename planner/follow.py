@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from planner.approach import approach_xy, far_from_car
+from planner.approach import approach_xy
 from planner.errors import PlanningError
 from planner.fallback import hold_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
@@ -48,6 +48,8 @@ class SetpointPlanner:
     """
 
     name = "setpoint"
+    # Beyond this distance from the car (m; None: planner.approach.distance_m) the bounded approach.
+    approach_beyond_m: float | None = None
 
     def __init__(self, cfg) -> None:
         if cfg.mpc.horizon < 1 or not cfg.mpc.dt_s > 0.0:
@@ -60,6 +62,7 @@ class SetpointPlanner:
         lim = autopilot_bounded(cfg).limits
         self.speed_max_m_s = lim.v_xy_max_m_s
         self.accel_max_m_s2 = min(cfg.autopilot.accel_max_m_s2, cfg.model.g_m_s2 * math.tan(lim.tilt_max_rad))
+        self.approach_distance_m = max(cfg.approach.distance_m, self.approach_beyond_m or 0.0)
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
         self.monitor = None  # no convergence watch: nothing here can fail to converge
@@ -76,6 +79,38 @@ class SetpointPlanner:
     def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool):
         raise NotImplementedError
 
+    def approach(self, t_s: float, x_measured: np.ndarray, prediction: CarPrediction):
+        """The bounded approach's horizontal (p, v, a) (`planner.approach`), from `_approach_start`."""
+        p, v, a, _ = approach_xy(self.cfg, self._approach_start(t_s, x_measured), prediction)
+        return p, v, a
+
+    def _approach_start(self, t_s: float, x_measured: np.ndarray) -> np.ndarray:
+        """The previous plan's state at ``t_s`` while the vehicle is within ``x0_reset_m`` /
+        ``x0_reset_m_s`` of it (as the MPC's ``x0_source: plan``), else the measurement.
+
+        Restarted from the measurement every cycle, the approach's setpoint sits on the vehicle
+        with the vehicle's own velocity: nothing brakes it, and a vehicle flying away from the car
+        keeps flying away (measured: the ArduPilot model left an rc-driver car at 12 m/s).
+        """
+        prev = self.previous
+        if prev is None or prev.status is PlanStatus.HOLD:
+            return x_measured
+        tau = (t_s - prev.t0_s) / prev.dt_s
+        n = prev.states.shape[0] - 1
+        if not 0.0 <= tau <= n:
+            return x_measured
+        k = min(int(tau), n - 1)
+        s = tau - k
+        x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
+        err = x_measured - x_plan
+        if (math.hypot(err[IX], err[IY]) > self.cfg.x0_reset_m
+                or math.hypot(err[IVX], err[IVY]) > self.cfg.x0_reset_m_s):
+            return x_measured
+        x0 = x_measured.copy()
+        x0[[IX, IVX, IY, IVY]] = x_plan[[IX, IVX, IY, IVY]]
+        x0[[2, 3, 6, 7]] = x_plan[[2, 3, 6, 7]]
+        return x0
+
     def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:
         """The setpoint trajectory at ``t_s`` from the measured quad state (paper order, ENU)."""
         t0 = time.perf_counter()
@@ -85,7 +120,8 @@ class SetpointPlanner:
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
         prediction = self.predictor.predict(t_s)
-        far = approach and far_from_car(self.cfg, x, prediction)
+        c = prediction.p_m[0]
+        far = approach and math.hypot(x[IX] - c[0], x[IY] - c[1]) > self.approach_distance_m
         p_xy, v_xy, a_xy = self.horizontal(t_s, x, prediction, far)
         v_xy = _clip_rows(np.asarray(v_xy, dtype=float), self.speed_max_m_s)
         a_xy = _clip_rows(np.asarray(a_xy, dtype=float), self.accel_max_m_s2)
@@ -117,39 +153,12 @@ class SetpointPlanner:
 
 
 class FollowController(SetpointPlanner):
-    """The feed-forward follower: the car estimate's trajectory, or the bounded approach when far.
-
-    The approach starts from the previous plan's state at ``t_s`` while the vehicle is within
-    ``x0_reset_m`` / ``x0_reset_m_s`` of it (as the MPC's ``x0_source: plan``): restarted from the
-    measurement every cycle, the approach's position setpoint would sit on the vehicle and only
-    its velocity would pull, a loop through the autopilot's lag.
-    """
+    """The feed-forward follower: the car estimate's trajectory, or the bounded approach when far."""
 
     name = "follow"
 
     def horizontal(self, t_s, x0, prediction, far):
         if far:
-            p, v, a, _ = approach_xy(self.cfg, self._approach_start(t_s, x0), prediction)
-            return p, v, a
+            return self.approach(t_s, x0, prediction)
         return (np.array(prediction.p_m, dtype=float), np.array(prediction.v_m_s, dtype=float),
                 np.array(prediction.a_m_s2, dtype=float))
-
-    def _approach_start(self, t_s: float, x_measured: np.ndarray) -> np.ndarray:
-        prev = self.previous
-        if prev is None or prev.status is PlanStatus.HOLD:
-            return x_measured
-        tau = (t_s - prev.t0_s) / prev.dt_s
-        n = prev.states.shape[0] - 1
-        if not 0.0 <= tau <= n:
-            return x_measured
-        k = min(int(tau), n - 1)
-        s = tau - k
-        x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
-        err = x_measured - x_plan
-        if (math.hypot(err[IX], err[IY]) > self.cfg.x0_reset_m
-                or math.hypot(err[IVX], err[IVY]) > self.cfg.x0_reset_m_s):
-            return x_measured
-        x0 = x_measured.copy()
-        x0[[IX, IVX, IY, IVY]] = x_plan[[IX, IVX, IY, IVY]]
-        x0[[2, 3, 6, 7]] = x_plan[[2, 3, 6, 7]]
-        return x0

@@ -164,3 +164,20 @@ def test_the_oracle_predicts_with_the_truth_it_is_given():
     assert res.prediction.p_m[:, 0] == pytest.approx(1.0 + dt * np.arange(n + 1))
     with pytest.raises(PlanningError, match="true future"):
         make_baseline("oracle", CFG)
+
+
+@pytest.mark.parametrize("name", ["follow", "px4-like", "ardupilot-like"])
+def test_the_approach_continues_from_the_previous_plan_not_from_the_lagging_vehicle(name):
+    c = make_baseline(name, CFG)
+    c.update_car(_car(0.0, p=(20.0, 0.0), v=(0.0, 0.0)))
+    first = c.plan(0.0, _quad())
+    c.update_car(_car(0.2, p=(20.0, 0.0), v=(0.0, 0.0)))
+    # The vehicle lags the plan by 0.3 m and flies 1 m/s slower: the approach goes on from the plan
+    # (restarted from the vehicle each cycle, nothing would brake a vehicle flying the wrong way).
+    k = 5
+    lagging = first.states[k].copy()
+    lagging[IX] -= 0.3
+    lagging[1] -= 1.0
+    second = c.plan(0.2, lagging)
+    assert second.states[0, IX] == pytest.approx(first.states[k, IX], abs=1e-9)
+    assert second.states[0, 1] == pytest.approx(first.states[k, 1], abs=1e-9)
