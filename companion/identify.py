@@ -16,8 +16,9 @@ a command and the vehicle's response (the tilt the MPC's model predicts, DESIGN.
 
 The horizontal fits are printed as ``planner.model`` YAML: the attitude loop
 ``dd_angle = -b0 angle - b1 d_angle + a cmd`` with ``a = b0 = wn^2``, ``b1 = 2 zeta wn`` (pitch
-from x, roll from y); a first-order fit maps to the critically damped loop with the same mean
-lag (``zeta = 1``, ``wn = 2 / T``). The delay has no planner key yet and is printed as a comment.
+from x, roll from y), with the fit's whole mean lag, delay included (`AxisFit.loop`: the
+planner's model has no delay; a first-order fit maps to the critically damped loop). The delay
+is also printed on its own, as a comment.
 """
 
 from __future__ import annotations
@@ -60,10 +61,19 @@ class AxisFit:
 
     @property
     def loop(self) -> tuple[float, float]:
-        """(wn rad/s, zeta) of the planner's attitude loop for this axis (module docstring)."""
+        """(wn rad/s, zeta) of the planner's attitude loop for this axis, delay folded in.
+
+        The planner's model has no delay, so the loop gets the fit's whole mean lag (delay plus
+        the lag's own, ``2 zeta / wn`` or ``T``) at the fit's damping (1 for a first-order fit):
+        ``wn = 2 zeta / mean lag``.
+        """
         if self.order == 2:
-            return self.wn_rad_s, self.zeta
-        return 2.0 / max(self.time_constant_s, 1e-3), 1.0
+            zeta = self.zeta
+            lag = 2.0 * zeta / self.wn_rad_s + self.delay2_s
+        else:
+            zeta = 1.0
+            lag = self.time_constant_s + self.delay1_s
+        return 2.0 * zeta / max(lag, 1e-3), zeta
 
 
 def _delayed(t: np.ndarray, u: np.ndarray, tau: float) -> np.ndarray:
@@ -213,8 +223,9 @@ def config_yaml(fits: list[AxisFit], source: str) -> str:
                      f"delay {f.delay2_s:.3f} s (RMS {f.rms2:.3f}) | command std {f.excitation:.2f}")
     by = {f.axis: f for f in fits}
     delays = ", ".join(f"{f.axis} {f.delay_s:.3f} s" for f in fits)
-    lines += ["# planner.model's attitude loops from the horizontal fits: a = b0 = wn^2, b1 = 2 zeta wn",
-              "# (pitch accelerates +x East, roll +y North; a first-order fit as zeta 1, wn 2/T).",
+    lines += ["# planner.model's attitude loops from the horizontal fits: a = b0 = wn^2, b1 = 2 zeta wn, with the",
+              "# fit's mean lag delay included (wn = 2 zeta / (delay + 2 zeta / wn_fit), or 2 / (delay + T) for a first",
+              "# order fit, zeta 1); pitch accelerates +x East, roll +y North.",
               f"# command -> response delay: {delays} (no planner key for it yet)",
               "planner:", "  model:"]
     for key, axis in (("pitch", "x"), ("roll", "y")):

@@ -64,8 +64,11 @@ def test_a_run_folder_fits_to_planner_model_yaml_that_the_config_loader_accepts(
     text = config_yaml(fits, str(tmp_path))
     (tmp_path / "id.yaml").write_text(text)
     cfg = load_config(str(tmp_path / "id.yaml"))
-    wn = 2.0 / fits[0].time_constant_s if fits[0].order == 1 else fits[0].wn_rad_s
+    wn, zeta = fits[0].loop
     assert cfg.planner.model.pitch.b0 == pytest.approx(wn * wn, rel=1e-3)
+    assert cfg.planner.model.pitch.b1 == pytest.approx(2.0 * zeta * wn, rel=1e-2)
+    if fits[0].order == 1:  # the mean lag, delay included: 0.06 + 0.1 s
+        assert 2.0 / wn == pytest.approx(0.16, abs=0.015)
 
 
 def test_a_log_without_chasing_rows_is_a_usage_error(tmp_path):
