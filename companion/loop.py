@@ -63,6 +63,7 @@ from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LinkError, SetpointEnu, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.errors import PlanningError
+from planner.controllers import make_controller
 from planner.planner import Planner
 from planner.setpoint import PlanSample
 from planner.types import PlanResult, PlanStatus
@@ -215,7 +216,7 @@ class ChaseLoop:
         self.mission = mission
         self.runlog = runlog
         self.truth = truth
-        self.planner = planner if planner is not None else Planner(cfg.planner)
+        self.planner = planner if planner is not None else make_controller(cfg.planner)
         self.vehicle = VehicleFilter(cfg.estimation.vehicle)
         sf = cfg.safety
         self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m,

@@ -14,6 +14,11 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 
+Controller = Literal["mpc", "follow"]
+CONTROLLERS: tuple[str, ...] = typing.get_args(Controller)
+# Simulation-only baselines (chase bench --part baselines, planner.controllers.make_baseline):
+# never a config value, so never flown.
+BENCH_ONLY_CONTROLLERS = ("px4-like", "ardupilot-like", "oracle")
 Predictor = Literal["paper", "cv", "ctrv"]
 ReferenceEnd = Literal["car", "paper"]
 ReferencePath = Literal["min_jerk", "car_relative"]
@@ -208,6 +213,11 @@ class ApproachConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
+    # Who turns the car estimate into setpoints (planner/controllers.py): "mpc", the paper's
+    # planner; "follow", the feed-forward follower (planner/follow.py), same filters, latency
+    # lead, limits and setpoint gate. The bench's baselines (px4-like, ardupilot-like, oracle)
+    # are not config values: they exist only in simulation (chase bench --part baselines).
+    controller: Controller = "mpc"
     predictor: Predictor = "ctrv"
     reference_end: ReferenceEnd = "car"  # car: end at the car's predicted v and a; paper: zero v and a
     # The reference's path over the horizon (issue 11 "reference the predicted car trajectory at
