@@ -17,7 +17,6 @@ so the loop builds either with `planner.controllers.make_controller`.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -113,7 +112,6 @@ class SetpointPlanner:
 
     def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:
         """The setpoint trajectory at ``t_s`` from the measured quad state (paper order, ENU)."""
-        t0 = time.perf_counter()
         x = np.asarray(x_measured, dtype=float)
         if x.shape != (N_STATES,) or not np.all(np.isfinite(x)):
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
@@ -140,7 +138,7 @@ class SetpointPlanner:
         inputs[:, 1] = states[:n, 6]
         inputs[:, 2] = self.cfg.model.mass_kg * (g + a[:n, 2])
         result = PlanResult(t0_s=t_s, dt_s=dt, status=PlanStatus.OPTIMAL, hard_feasible=True,
-                            solve_time_s=time.perf_counter() - t0, iterations=0, states=states, inputs=inputs,
+                            solve_time_s=0.0, iterations=0, states=states, inputs=inputs,
                             reference=states.copy(), prediction=prediction)
         self.previous = result
         return result

@@ -55,6 +55,7 @@ ALLOW: dict[str, dict[str, set[str]]] = {
 CLOCK_MODULES = {"companion/clock.py", "sitl_mock/realtime.py"}
 # The simulator is loaded only by the simulator's entry points, never by the flight service.
 SITL_MOCK_USERS = {"companion/sim.py", "companion/sim_ports.py", "companion/mavlink_sim.py", "companion/bench.py",
+                   "companion/baselines_bench.py",
                    "companion/soak.py", "companion/commands/sim.py", "companion/commands/mock.py",
                    "companion/commands/soak.py"}
 # Each third-party library is imported in one module (per package where two packages need it).
