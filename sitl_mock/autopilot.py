@@ -501,6 +501,12 @@ class Autopilot:
         self._statustext(codec.MAV_SEVERITY_INFO, f"RC mode switch: {spec.name}")
         self._enter_mode(spec)
 
+    def crash(self, text: str) -> None:
+        """The vehicle hit something (`sitl_mock.docking`): say so, and the motors stop."""
+        self._statustext(codec.MAV_SEVERITY_CRITICAL, f"Crash: {text}")
+        if self.armed:
+            self._do_disarm("crash")
+
     def set_battery(self, remaining: float) -> None:
         """The battery suddenly at ``remaining`` (0..1) of its charge (a failing cell, a cold pack)."""
         remaining = min(max(float(remaining), 0.0), 1.0)

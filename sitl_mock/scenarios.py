@@ -23,7 +23,9 @@ __all__ = [
     "MeasurementModel",
     "Scenario",
     "ScenarioError",
+    "circle_scenario",
     "make_scenario",
+    "straight_scenario",
 ]
 
 
@@ -254,6 +256,28 @@ def _circle(seed: int) -> Scenario:
                         speed0_m_s=speed, yaw_rate0_rad_s=speed / radius)
     return Scenario("circle", "circle r = 2 m at 1 m/s, 10 Hz mocap (5 mm), no latency", car, MOCAP_10HZ,
                     60.0, speed, np.zeros(2), 2.0 * radius)
+
+
+def circle_scenario(speed_m_s: float, radius_m: float = 2.0) -> Scenario:
+    """The ``circle`` at another speed or radius (the docking benchmark's circle tracks, issue 12)."""
+    if not (math.isfinite(speed_m_s) and speed_m_s > 0.0 and math.isfinite(radius_m) and radius_m > 0.0):
+        raise ScenarioError(f"circle needs speed and radius > 0, got {speed_m_s!r} m/s, {radius_m!r} m")
+    rate = speed_m_s / radius_m
+    car = CarTrajectory(ConstantDriver(speed_m_s, rate),
+                        CarLimits(speed_m_s, 2.0, 2.0, max(1.0, 1.5 * rate), 2.0), p0_enu_m=(0.0, 0.0),
+                        heading0_rad=0.0, speed0_m_s=speed_m_s, yaw_rate0_rad_s=rate)
+    return Scenario(f"circle-{speed_m_s:g}", f"circle r = {radius_m:g} m at {speed_m_s:g} m/s, 10 Hz mocap (5 mm)",
+                    car, MOCAP_10HZ, 60.0, speed_m_s, np.zeros(2), 2.0 * radius_m)
+
+
+def straight_scenario(speed_m_s: float, heading_rad: float = 0.0) -> Scenario:
+    """A car on a straight road at a constant speed from the origin (issue 12's straight track)."""
+    if not (math.isfinite(speed_m_s) and speed_m_s > 0.0 and math.isfinite(heading_rad)):
+        raise ScenarioError(f"straight needs a speed > 0 and a finite heading, got {speed_m_s!r}, {heading_rad!r}")
+    car = CarTrajectory(ConstantDriver(speed_m_s, 0.0), CarLimits(speed_m_s, 2.0, 2.0, 1.0, 2.0),
+                        p0_enu_m=(0.0, 0.0), heading0_rad=float(heading_rad), speed0_m_s=speed_m_s)
+    return Scenario(f"straight-{speed_m_s:g}", f"straight road at {speed_m_s:g} m/s, 10 Hz mocap (5 mm)", car,
+                    MOCAP_10HZ, 60.0, speed_m_s, np.zeros(2), math.inf)
 
 
 def _random(seed: int) -> Scenario:

@@ -173,6 +173,9 @@ class VehicleSim:
         self._armed = False
         self._t = 0.0
         self._ctrl.reset(self._body)
+        # A contact model (sitl_mock.docking.RoofContact) stepped after every physics step; its
+        # ``attached`` counts as on the ground for the land detector.
+        self.contact = None
 
     # ----------------------------------------------------------------- state changes
     def reset(self, t_s: float, p_ned_m, yaw_rad: float = 0.0, airborne: bool = False) -> None:
@@ -257,6 +260,8 @@ class VehicleSim:
                 f_cmd = ctrl.update(body, h, armed)
                 body.step(h, f_cmd, wn, we, wd)
             t += h
+            if self.contact is not None:
+                self.contact.step(t, body)
         self._t = max(t_s, self._t)
 
     def _gust_step(self, h: float) -> list[float]:
@@ -291,7 +296,7 @@ class VehicleSim:
             pitch_rad=pitch,
             yaw_rad=yaw,
             rates_body_rad_s=np.array([b.wx, b.wy, b.wz]),
-            on_ground=b.on_ground,
+            on_ground=b.on_ground or (self.contact is not None and self.contact.attached),
             armed=self._armed,
             thrust_ratio=b.thrust_n() / self.params.max_thrust_n,
         )

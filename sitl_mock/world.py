@@ -21,6 +21,7 @@ from sitl_mock import link_faults, modes, transport
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.car_publisher import CarPublisher
 from sitl_mock.codec import Codec, CodecError, Outgoing
+from sitl_mock.docking import RoofContact, RoofPlatform
 from sitl_mock.faults import LINK_KINDS, Fault, FaultError, FaultInjector, ShiftedCar
 from sitl_mock.params import QUAD_PRESETS
 from sitl_mock.setpoint_audit import AuditLimits, SetpointAudit
@@ -115,6 +116,9 @@ class MockWorld:
         uplink's faults (`sitl_mock.setpoint_audit`; ``world.audit``).
     record_truth : bool
         Keep the ground truth of every tick (``world.truth``); off for long soaks (memory).
+    platform : RoofPlatform or None
+        A landing platform on the car's roof with its contact model (`sitl_mock.docking`;
+        ``world.docking``, its events and crashes); None: the car has no roof to land on.
 
     Faults scheduled with `schedule` (`sitl_mock.faults`) apply on top of the ``faults`` profile.
     """
@@ -124,7 +128,8 @@ class MockWorld:
                  home: tuple[float, float, float] = DEFAULT_HOME, car_sysid: int = 2,
                  start_airborne: bool = False, heartbeat_hz: float = 1.0, car_only: bool = False,
                  car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005,
-                 tuning: str = "stiff", audit: AuditLimits | None = None, record_truth: bool = True) -> None:
+                 tuning: str = "stiff", audit: AuditLimits | None = None, record_truth: bool = True,
+                 platform: RoofPlatform | None = None) -> None:
         try:
             self.flavour = modes.flavour(autopilot)
             fault = link_faults.profile(faults)
@@ -187,12 +192,18 @@ class MockWorld:
             self.autopilot = Autopilot(self.flavour, self.vehicle, _make_setpoint, self.streams,
                                        self.tangent.geodetic_to_ned, home_alt_m=self.tangent.alt_m,
                                        ready_after_s=ready_after_s, landed=not start_airborne)
+            # The car's roof platform and the contact model (issue 12): world.docking, None without one.
+            self.docking = None if platform is None else RoofContact(
+                platform, scenario.car, QUAD_PRESETS[quad].mass_kg,
+                on_crash=lambda e: self.autopilot.crash(f"{e.kind[6:]} {e.offset_m:.2f} m {e.vz_m_s:.1f} m/s"))
+            self.vehicle.contact = self.docking
             # Ground truth for the metrics, one row per tick (sitl_mock.truth).
             self.truth: TruthRecorder | None = TruthRecorder(self.vehicle, scenario.car) if record_truth else None
             if self.truth is not None:
                 self.truth.record(0.0)
         else:
             self.truth = None
+            self.docking = None
         if car_endpoint is None or (not car_only and car_endpoint == vehicle_endpoint):
             self.car_endpoint = self.vehicle_endpoint
         else:
