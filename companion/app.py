@@ -98,6 +98,7 @@ STOP_TABLE: dict[str, StopAction] = {
     MissionState.HOLDING.value: StopAction.ON_SIGTERM,
     MissionState.SAFE_HOLD.value: StopAction.ON_SIGTERM,
     MissionState.CLIMBING.value: StopAction.ON_SIGTERM,
+    MissionState.DOCKING.value: StopAction.ON_SIGTERM,  # descending onto the car: as in the chase
     MissionState.LANDING.value: StopAction.KEEP_LANDING,
     MissionState.RETURNING.value: StopAction.KEEP_RETURNING,
     MissionState.FAILSAFE.value: StopAction.AUTOPILOT,
@@ -539,13 +540,28 @@ class App:
         self.loop.handle(ms.ChaseRequested())
         self.chase_started_s = self.clock.now()
 
+    def land_on_car(self) -> None:
+        """Land on the moving car (issue 12): chase (taking control first when only airborne), then
+        descend inside the cone, touch down on the roof and disarm (`companion.docking`)."""
+        S = MissionState
+        self._require((S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.SAFE_HOLD, S.DOCKING), "land on the car")
+        if self.mission.state is S.AIRBORNE:
+            self.start_chase()
+        if self.mission.state is not S.DOCKING:
+            self.loop.docking.request(self.clock.now())  # the loop starts the descent when chasing
+
     def auto(self, alt_m: float, timeout_s: float | None = None) -> None:
-        """``run --auto``: arm, take off to ``alt_m``, chase; each step only if no stop was requested."""
+        """``run --auto``: arm, take off to ``alt_m``, chase; each step only if no stop was requested.
+
+        With ``mission.end: land-on-car`` the chase lands on the car after ``mission.end_after_s``.
+        """
         for step in (self.arm, lambda: self.takeoff(alt_m), lambda: self.wait_airborne(alt_m, timeout_s),
                      self.start_chase):
             if self.stop_requested:
                 return
             step()
+        if self.cfg.mission.end == "land-on-car":
+            self.loop.docking.request(self.clock.now() + self.cfg.mission.end_after_s)
 
     def status(self) -> dict:
         """One screen of state: mode, armed, position, target freshness, last plan, mission.
@@ -590,6 +606,7 @@ class App:
             "failsafe_cause": self.mission.failsafe_cause,
             **self._convergence_status(now),
             **self.loop.safety_status(),
+            "docking": self.loop.docking.status(),
         }
 
     def _convergence_status(self, now: float) -> dict:

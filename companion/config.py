@@ -33,6 +33,7 @@ from typing import Any, Iterator, Literal, Union
 
 import yaml
 
+from companion.docking import DockingConfig
 from companion.errors import ConfigError
 from companion.mission import MissionConfig
 from estimation.config import EstimationConfig
@@ -108,6 +109,7 @@ class ChaseConfig:
     log: LogConfig = field(default_factory=LogConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    docking: DockingConfig = field(default_factory=DockingConfig)
 
     def validate(self) -> None:
         # The setpoint gate's altitude band must hold the chase's and the climb's heights.
@@ -115,6 +117,14 @@ class ChaseConfig:
         if not s.alt_min_m < self.planner.follow_height_m <= s.alt_max_m:
             raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
                              f"planner.follow_height_m ({self.planner.follow_height_m})")
+        # Landing on the car: the chase above the roof, the pressed-in reference above the gate's floor.
+        d = self.docking
+        if not d.roof_height_m < self.planner.follow_height_m:
+            raise ValueError(f"docking.roof_height_m: must be below planner.follow_height_m "
+                             f"({self.planner.follow_height_m}), got {d.roof_height_m}")
+        if d.roof_height_m - d.push_m < s.alt_min_m:
+            raise ValueError(f"docking.push_m: roof_height_m - push_m ({d.roof_height_m - d.push_m:g} m) must not be "
+                             f"below safety.alt_min_m ({s.alt_min_m}): the gate would refuse the final setpoints")
         if self.mission.safe_altitude_m > s.alt_max_m:
             raise ValueError(f"safety.alt_max_m: must be >= mission.safe_altitude_m ({self.mission.safe_altitude_m}), "
                              f"got {s.alt_max_m}")

@@ -64,7 +64,7 @@ from link.ports import LinkError
 _log = logging.getLogger("companion")
 
 # What the service answers. "status" reads; the others act on the vehicle.
-COMMANDS = ("ping", "status", "arm", "disarm", "takeoff", "land", "hold", "chase")
+COMMANDS = ("ping", "status", "arm", "disarm", "takeoff", "land", "hold", "chase", "land-on-car")
 MAX_MESSAGE_BYTES = 64 * 1024  # an answer (a status is ~1 kB); anything near this is not ours
 MAX_REQUEST_BYTES = 4096  # the longest real request is ~40 bytes
 MAX_REQUEST_DEPTH = 4  # a request is a flat object; this leaves room, and stops the parser's recursion
@@ -294,6 +294,8 @@ def handle_request(app: App, request: Mapping[str, Any]) -> dict:
             result = app.takeoff(float(alt))
         elif cmd == "chase":
             result = app.start_chase()
+        elif cmd == "land-on-car":
+            result = app.land_on_car()
         elif cmd == "disarm" and (_vehicle(app) or {}).get("armed") is False:
             result = "already disarmed"
         else:

@@ -40,6 +40,7 @@ import numpy as np
 
 from companion import mission as ms
 from companion.car_track import CarTrack
+from companion.docking import DockingSession, touched_down
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
@@ -257,6 +258,7 @@ class ChaseLoop:
         self._c = dict(cycles=0, plans=0, late_cycles=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
                        holds_not_sent=0)
         self._max_late_s = 0.0
+        self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
 
@@ -299,6 +301,8 @@ class ChaseLoop:
         self.sync(now)
         planning = self._k % self.per_plan == 0
         self._k += 1
+        if planning:
+            self._docking(now)
         kind = setpoint_kind(self.mission.state)
         if planning and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION):
             self._plan(now)
@@ -417,6 +421,8 @@ class ChaseLoop:
         if new is S.CHASING and old is S.SAFE_HOLD and self.car.ready:
             # After a safe hold the car is approached at bounded speed, never sprinted to.
             self.car.start_approach(now, self.hold_point_m)
+        if old is S.DOCKING or new is S.DOCKING:
+            self._docking_entered(old, new, now)
         if new is S.LANDING:
             self._command("land", self.autopilot.land)
         elif new is S.RETURNING:
@@ -426,6 +432,51 @@ class ChaseLoop:
             self.autopilot.stop_offboard()
             _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
                          old.value, self.mission.failsafe_cause or "?")
+
+    # ------------------------------------------------------------------ landing on the car (issue 12)
+    def _docking(self, now: float) -> None:
+        """Each planning step: start a requested descent in ``chasing``; in ``docking`` lower the
+        planner's height above the car as `companion.docking.Descent` says, or abort."""
+        S, d = MissionState, self.docking
+        if d.should_start(now, self.mission.state is S.CHASING):
+            self.handle(ms.DockRequested(), now)
+        if self.mission.state is not S.DOCKING or not (self.vehicle.ready and self.car.ready):
+            return
+        x = self.vehicle.estimate(now).x
+        car = self.car.estimate(now).p_m
+        step = d.step(now, x[8] - self.cfg.docking.roof_height_m, math.hypot(x[0] - car[0], x[4] - car[1]),
+                      self.target_age_s(now))
+        if step is not None and step.abort is not None:
+            _log.warning("docking aborted (%s) at %.2f m above the roof: chasing again", step.abort,
+                         x[8] - self.cfg.docking.roof_height_m)
+            d.abort(now, step.abort)
+            self.handle(ms.DockAborted(step.abort), now)
+        elif step is not None:
+            self.planner.height_above_car_m = self.cfg.docking.roof_height_m + step.height_ref_m
+
+    def _docking_entered(self, old: MissionState, new: MissionState, now: float) -> None:
+        S, d = MissionState, self.docking
+        if new is S.DOCKING:
+            z = self.vehicle.estimate(now).x[8] if self.vehicle.ready else self.cfg.planner.follow_height_m
+            d.start(now, z - self.cfg.docking.roof_height_m)
+            return
+        self.planner.height_above_car_m = self.cfg.planner.follow_height_m  # the chase's height again
+        if new is S.ARMED:
+            tel = self.telemetry
+            x = self.vehicle.estimate(now).x if self.vehicle.ready else [math.nan] * 10
+            landed = tel is not None and tel.landed_state is LandedState.ON_GROUND
+            if touched_down(self.cfg.docking, landed, x[8] - self.cfg.docking.roof_height_m, x[9]):
+                d.landed(now)
+                _log.info("touchdown on the car at t=%.2f s: disarming", now)
+                self._command("disarm", self.autopilot.disarm)
+            else:
+                _log.warning("landed while docking but not on the roof (%.2f m above it): not disarming",
+                             x[8] - self.cfg.docking.roof_height_m)
+            d.cancel()
+        elif new in (S.COASTING, S.SAFE_HOLD):
+            d.abort(now, "target_lost" if new is S.COASTING else "safe_hold")  # tried again once chasing
+        elif new is not S.CHASING:
+            d.cancel()  # the operator (hold, land, return) or a failsafe decided otherwise
 
     def _drop_plan(self) -> None:
         """No plan streams, and the next one starts from the measured state (`Planner.restart`)."""

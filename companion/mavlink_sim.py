@@ -31,6 +31,7 @@ from companion.runlog import RunLog
 from companion.sim import lockstep_config, scenario_filter_config, scenario_planner_config
 from link.frames import ned_to_enu
 from sitl_mock.car import ParkedCar
+from sitl_mock.docking import RoofPlatform
 from sitl_mock.scenarios import Scenario
 from sitl_mock.world import MockWorld
 
@@ -49,6 +50,7 @@ class MavlinkSimOptions:
     steady_after_s: float = 10.0
     faults: str = "clean"
     tick_s: float = 0.005
+    platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
 
 
 @dataclass
@@ -64,6 +66,7 @@ class MavlinkSimRun:
     wall_s: float
     stats: object
     final_state: str
+    docking_events: tuple = ()  # the mock's roof contacts (sitl_mock.docking.ContactEvent), with a platform
 
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
@@ -118,7 +121,8 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     scenario = dataclasses.replace(scenario, car=parked)
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
-                      faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s)
+                      faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
+                      platform=opts.platform)
     runlog = None
     rows: list[dict] = []
     try:
@@ -156,7 +160,8 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
                                 opts.steady_after_s)
     return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
-                         t_chase, time.perf_counter() - wall0, stats, final)
+                         t_chase, time.perf_counter() - wall0, stats, final,
+                         tuple(world.docking.events) if world.docking is not None else ())
 
 
 def _keep_row(app: App, rows: list[dict], progress) -> None:

@@ -30,6 +30,10 @@ companion streams in each state. Rules that are easy to get wrong, stated once:
   target) returns to ``chasing``, and then through a speed-bounded approach
   (`companion.car_track`), never a sprint; a target lost for ``hold_s`` meanwhile joins the
   ladder at ``holding``, and ``land_s`` in ``safe_hold`` ends in the last step.
+- **``docking`` is the chase, descending** (issue 12): `DockRequested` enters it from
+  ``chasing`` only; `DockAborted` (the cone or the target's age, `companion.docking`) returns to
+  ``chasing``; `Landed` (touchdown on the roof) ends it in ``armed``, where the loop disarms. A
+  stale target, the safety net and the operator act on it as on ``chasing``.
 - **A failsafe names its cause** (`failsafe_cause`, kept in `Mission.failsafe_cause`):
   ``operator`` (a mode change by RC/GCS), ``offboard_loss`` (the autopilot's own offboard-loss
   failsafe), ``autopilot_failsafe`` (another failsafe it reported), ``battery_low``, ``link_lost``.
@@ -46,6 +50,7 @@ from typing import Union
 _log = logging.getLogger("companion")
 
 LAST_STEPS = ("land", "return")
+MISSION_ENDS = ("chase", "land-on-car")  # what `run --auto` does after end_after_s of chase
 
 
 class MissionState(str, enum.Enum):
@@ -58,6 +63,7 @@ class MissionState(str, enum.Enum):
     HOLDING = "holding"  # prediction too old: hold position
     CLIMBING = "climbing"  # held too long: climb to the safe altitude
     SAFE_HOLD = "safe_hold"  # the setpoint gate refused the chase, or the target re-appeared far away: hold
+    DOCKING = "docking"  # landing on the moving car: the chase, descending inside the cone (companion.docking)
     LANDING = "landing"  # last step "land": the autopilot lands
     RETURNING = "returning"  # last step "return": the autopilot returns to launch
     FAILSAFE = "failsafe"  # operator, link or battery: command nothing
@@ -83,6 +89,8 @@ class MissionConfig:
     land_s: float = 30.0  # climbing -> the last step
     safe_altitude_m: float = 10.0  # climbing's target height above home (never descends to it)
     last_step: str = "land"  # land | return
+    end: str = "chase"  # run --auto: chase until stopped, or land-on-car after end_after_s of chase
+    end_after_s: float = 30.0
 
     def validate(self) -> None:
         # Each threshold after the previous one (the first one that is not names itself), the
@@ -96,6 +104,10 @@ class MissionConfig:
             previous = (f"{name}={value:g}", value)
         if not 0.0 < self.safe_altitude_m <= 500.0:
             raise ValueError(f"safe_altitude_m: must be in (0, 500] m, got {self.safe_altitude_m}")
+        if self.end not in MISSION_ENDS:
+            raise ValueError(f"end: expected one of {', '.join(MISSION_ENDS)}, got {self.end!r}")
+        if not (math.isfinite(self.end_after_s) and self.end_after_s >= 0.0):
+            raise ValueError(f"end_after_s: expected a finite number >= 0, got {self.end_after_s!r}")
         if self.last_step not in LAST_STEPS:
             raise ValueError(f"last_step: expected one of {', '.join(LAST_STEPS)}, got {self.last_step!r}")
 
@@ -146,6 +158,18 @@ class HoldRequested:
 @dataclass(frozen=True)
 class LandRequested:
     """The operator asked to land (``chase land``, SIGTERM with on_sigterm=land)."""
+
+
+@dataclass(frozen=True)
+class DockRequested:
+    """Start a descent onto the car (``chase land-on-car``, ``mission.end: land-on-car``)."""
+
+
+@dataclass(frozen=True)
+class DockAborted:
+    """The descent left its cone too long or lost the target (`companion.docking`): chase again."""
+
+    reason: str = "cone"
 
 
 @dataclass(frozen=True)
@@ -209,7 +233,7 @@ class Tick:
 
 
 Event = Union[
-    LinkUp, LinkLost, Armed, Disarmed, Airborne, Landed, ChaseRequested, HoldRequested,
+    LinkUp, LinkLost, Armed, Disarmed, Airborne, Landed, ChaseRequested, HoldRequested, DockRequested, DockAborted,
     LandRequested, ReturnRequested, OperatorTookOver, AutopilotFailsafe, BatteryLow, SetpointsRejected,
     TargetReacquired, ResumeChase, Tick,
 ]
@@ -220,7 +244,8 @@ FAILSAFE_CAUSES = ("operator", "offboard_loss", "autopilot_failsafe", "battery_l
 S = MissionState
 # Armed, so the operator, the link and the battery can send us to failsafe.
 ARMED_STATES = frozenset(
-    {S.ARMED, S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.LANDING, S.RETURNING}
+    {S.ARMED, S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.LANDING, S.RETURNING,
+     S.DOCKING}
 )
 IN_AIR_STATES = ARMED_STATES - {S.ARMED}
 LADDER_STATES = (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING)
@@ -231,6 +256,7 @@ _SETPOINTS = {
     S.HOLDING: SetpointKind.HOLD,
     S.CLIMBING: SetpointKind.CLIMB,
     S.SAFE_HOLD: SetpointKind.HOLD,
+    S.DOCKING: SetpointKind.CHASE,
 }
 
 
@@ -321,8 +347,12 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
         return S.LANDING
     if isinstance(event, ReturnRequested):
         return S.RETURNING
+    if isinstance(event, DockRequested):
+        return S.DOCKING if state is S.CHASING else state
+    if isinstance(event, DockAborted):
+        return S.CHASING if state is S.DOCKING else state
     if isinstance(event, (SetpointsRejected, TargetReacquired)):
-        return S.SAFE_HOLD if state in LADDER_STATES else state
+        return S.SAFE_HOLD if state in LADDER_STATES or state is S.DOCKING else state
     if isinstance(event, ResumeChase):
         return S.CHASING if state is S.SAFE_HOLD else state
     if isinstance(event, Tick):
@@ -333,6 +363,10 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
             if event.time_in_state_s >= cfg.land_s - 1e-9:
                 return S.LANDING if cfg.last_step == "land" else S.RETURNING
             return state
+        if state is S.DOCKING:
+            # Docking is the chase's rung: a stale target joins the ladder (the descent's own
+            # target_age abort is meant to come first, companion.docking).
+            return S.COASTING if tick_lost(event, cfg.coast_s) else state
         return _ladder(state, event, cfg) if state in LADDER_STATES else state
     raise TypeError(f"not a mission event: {event!r}")
 

@@ -38,7 +38,7 @@ from link.ports import Autopilot, Clock, LandedState, NotReady, Telemetry, Targe
 
 _log = logging.getLogger("companion")
 
-ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "chase", "status")
+ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "chase", "land-on-car", "status")
 STATUS_LISTEN_S = 1.5  # direct `status`: how long to listen for telemetry and the car
 _POLL_S = 0.02
 
@@ -102,7 +102,8 @@ class OperatorResult:
 
 
 # ------------------------------------------------------------------------------ one line, both ways
-_DONE = {"arm": "armed", "disarm": "disarmed", "land": "landing", "hold": "holding", "chase": "chasing"}
+_DONE = {"arm": "armed", "disarm": "disarmed", "land": "landing", "hold": "holding", "chase": "chasing",
+         "land-on-car": "landing on the car"}
 
 
 def action_line(request: "OperatorRequest", mode: Any, armed: Any, done_by: str, outcome: str | None = None) -> str:
@@ -255,8 +256,9 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
     tried : sequence of str
         The control sockets that did not answer (named when the vehicle does not either).
     """
-    if request.action == "chase":
-        raise ServiceRequired("chase: needs a running `chase run` service (none answers on the control socket)")
+    if request.action in ("chase", "land-on-car"):
+        raise ServiceRequired(f"{request.action}: needs a running `chase run` service (none answers on the control "
+                              "socket)")
     tel = wait_heard(autopilot, clock, timeout_s, where, tried)
     action = request.action
     done_by = f"done directly over {where}"

@@ -70,6 +70,9 @@ class Planner:
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
         self.monitor = ConvergenceMonitor()
+        # The reference's height above the car (m); the companion lowers it while landing on the
+        # car (companion.docking) and puts it back to follow_height_m after.
+        self.height_above_car_m = cfg.follow_height_m
 
     def restart(self) -> None:
         """Forget the previous plan: the next solve starts from the measured state.
@@ -177,11 +180,11 @@ class Planner:
         return result
 
     def reference(self, x0: np.ndarray, prediction: CarPrediction, far: bool | None = None) -> np.ndarray:
-        """The 10-state reference to ``follow_height`` above the predicted end point."""
+        """The 10-state reference to ``height_above_car_m`` above the predicted end point."""
         g = self.cfg.model.g_m_s2
         end = np.zeros((3, 3))
         end[0, :2] = prediction.p_m[-1]
-        end[0, 2] = self.cfg.follow_height_m
+        end[0, 2] = self.height_above_car_m
         if self.cfg.reference_end == "car":
             end[1, :2] = prediction.v_m_s[-1]
             end[2, :2] = prediction.a_m_s2[-1]

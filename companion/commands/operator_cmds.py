@@ -26,26 +26,30 @@ _HELP = {
     "land": ("land now", "Switch the autopilot to its land mode; the companion stops commanding."),
     "hold": ("hold position", "Switch the autopilot to its hold mode (PX4 AUTO.LOITER, ArduPilot LOITER); a chase pauses."),
     "chase": ("start chasing now (needs `chase run`)", "Tell the running `chase run` service to start chasing the car now."),
+    "land-on-car": ("land on the moving car (needs `chase run`)",
+                    "Tell the running `chase run` service to land on the car's roof: chase, descend inside a cone "
+                    "that narrows with height (aborting back to the chase height when the error or the target's "
+                    "age grows), touch down and disarm (docking section of the config)."),
     "status": ("one screen of vehicle and chase status", "Mode, armed, position, target freshness and the last plan status."),
 }
 
 
 def register(sub) -> None:
-    for name in ("arm", "disarm", "takeoff", "land", "hold", "chase", "status"):
+    for name in ("arm", "disarm", "takeoff", "land", "hold", "chase", "land-on-car", "status"):
         short, long = _HELP[name]
         p = sub.add_parser(
             name,
             help=short,
             description=f"{long} When a `chase run` service answers on the control socket the request goes to it; "
             "otherwise the command connects to the vehicle itself"
-            + (" (chase cannot: it needs the service)." if name == "chase" else
+            + (f" ({name} cannot: it needs the service)." if name in ("chase", "land-on-car") else
                ", unless a service holds that port (then it refuses and names the sockets it tried)."),
         )
         if name == "takeoff":
             p.add_argument("--alt", type=float, required=True, metavar="M", help="altitude above home, metres (0.5..500)")
         if name == "status":
             p.add_argument("--json", action="store_true", help="print one JSON object instead of the screen")
-        if name != "chase":
+        if name not in ("chase", "land-on-car"):
             p.add_argument("--connect", metavar="CONN", default=None,
                            help="vehicle connection when no service runs (default link.connect: udpin:0.0.0.0:14540)")
             p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default=None,

@@ -99,7 +99,7 @@ def test_a_quad_that_lands_on_the_roof_moves_with_the_car_and_stays_when_disarme
 
 
 def test_a_quad_that_comes_down_beside_the_roof_edge_crashes_and_its_motors_stop():
-    v, contact = _descend_onto(StraightCar(1.0), (0.0, 0.45, 2.5), 0.4, 6.0)
+    _, contact = _descend_onto(StraightCar(1.0), (0.0, 0.45, 2.5), 0.4, 6.0)
     assert contact.touchdown.kind == "crash_edge"
     assert contact.crashed and not contact.attached
 

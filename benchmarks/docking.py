@@ -1,0 +1,91 @@
+"""Landing on the moving car over MAVLink lock-step (issue 12): the table over seeds.
+
+Each landing is `companion.docking_sim.fly_land_on_car`: the real `App`, loop, planner and
+setpoint gate against sitl_mock with a roof platform on the car (1.5 m high, 1.2 x 1.0 m), take
+off, chase 1.5 m above the roof, ``chase land-on-car`` after 6 s of chase, run until disarmed on
+the roof (+2 s: still attached) or 40 s. Tracks: ``straight`` (constant speed from the origin)
+and ``circle`` (r = 2 m at 1 and 2 m/s, r = 4.5 m at 3 m/s: the car's lateral acceleration
+stays <= 2 m/s^2), car speeds 1, 2 and 3 m/s; link ``clean`` and ``rc-lab`` (50 ms latency,
+10 ms jitter, 5 % loss on every direction, sitl_mock.link_faults).
+
+Per cell: landings that succeeded (first contact attached inside the bounds, disarmed, still
+on the roof), the worst contact's distance from the roof centre, vertical and horizontal
+relative speed (max over seeds), the median time from request to touchdown, aborted descents
+by reason, and the failures by outcome.
+
+    PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--faults clean,rc-lab]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import Counter
+
+import numpy as np
+
+from companion.config import ChaseConfig
+from companion.docking_sim import TOUCHDOWN_BOUNDS, fly_land_on_car, landing_config
+from sitl_mock.docking import RoofPlatform
+from sitl_mock.scenarios import circle_scenario, straight_scenario
+
+
+def track(name: str, speed_m_s: float):
+    if name == "straight":
+        return straight_scenario(speed_m_s)
+    return circle_scenario(speed_m_s, 2.0 if speed_m_s <= 2.0 else 4.5)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
+    ap.add_argument("--faults", default="clean,rc-lab")
+    ap.add_argument("--tracks", default="straight,circle")
+    ap.add_argument("--speeds", default="1,2,3")
+    args = ap.parse_args(argv)
+    platform = RoofPlatform()
+    cfg = landing_config(ChaseConfig(), platform)
+    b = TOUCHDOWN_BOUNDS
+    print(f"land-on-car, {args.autopilot}, {args.seeds} seeds per cell; bounds: <= {b['offset_m']} m from the roof "
+          f"centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
+    print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
+          "| aborts | failures |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    wall0 = time.perf_counter()
+    total, ok = 0, 0
+    for faults in args.faults.split(","):
+        for name in args.tracks.split(","):
+            for speed in (float(s) for s in args.speeds.split(",")):
+                results = [fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
+                                           faults=faults, platform=platform) for seed in range(args.seeds)]
+                landed = [r for r in results if r.success]
+                contacts = [r for r in results if math.isfinite(r.offset_m)]
+                aborts: Counter = Counter()
+                for r in results:
+                    aborts.update(r.aborts)
+                failures = Counter(r.outcome for r in results if not r.success)
+                total += len(results)
+                ok += len(landed)
+
+                def worst(key: str) -> str:
+                    vals = [getattr(r, key) for r in contacts]
+                    return f"{max(vals):.3f}" if vals else "-"
+
+                times = [r.request_to_touchdown_s for r in landed]
+                median = f"{float(np.median(times)):.1f} s" if times else "-"
+                print(f"| {name} | {speed:g} m/s | {faults} | {len(landed)}/{len(results)} | {worst('offset_m')} m "
+                      f"| {worst('vz_m_s')} m/s | {worst('vxy_rel_m_s')} m/s | {median} "
+                      f"| {', '.join(f'{k} {v}' for k, v in sorted(aborts.items())) or '0'} "
+                      f"| {', '.join(f'{k} {v}' for k, v in sorted(failures.items())) or '-'} |", flush=True)
+                for r in results:
+                    for t_s, reason in r.abort_log:
+                        print(f"    abort: {name} {speed:g} m/s {faults}: {reason} at t={t_s:.1f} s", file=sys.stderr)
+    print(f"\n{ok}/{total} landings ({100.0 * ok / max(total, 1):.1f} %), {time.perf_counter() - wall0:.0f} s wall")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
