@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from companion import mission as ms
-from companion.config import ChaseConfig
+from companion.config import ChaseConfig, docking_problem
 from companion.errors import ChaseError
 from companion.loop import ChaseLoop, Truth, heard
 from companion.mission import IN_AIR_STATES, Mission, MissionState
@@ -544,6 +544,9 @@ class App:
         """Land on the moving car (issue 12): chase (taking control first when only airborne), then
         descend inside the cone, touch down on the roof and disarm (`companion.docking`)."""
         S = MissionState
+        problem = docking_problem(self.cfg)
+        if problem is not None:
+            raise AppError(f"cannot land on the car: {problem}")
         self._require((S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.SAFE_HOLD, S.DOCKING), "land on the car")
         if self.mission.state is S.AIRBORNE:
             self.start_chase()

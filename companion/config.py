@@ -117,14 +117,11 @@ class ChaseConfig:
         if not s.alt_min_m < self.planner.follow_height_m <= s.alt_max_m:
             raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
                              f"planner.follow_height_m ({self.planner.follow_height_m})")
-        # Landing on the car: the chase above the roof, the pressed-in reference above the gate's floor.
-        d = self.docking
-        if not d.roof_height_m < self.planner.follow_height_m:
-            raise ValueError(f"docking.roof_height_m: must be below planner.follow_height_m "
-                             f"({self.planner.follow_height_m}), got {d.roof_height_m}")
-        if d.roof_height_m - d.push_m < s.alt_min_m:
-            raise ValueError(f"docking.push_m: roof_height_m - push_m ({d.roof_height_m - d.push_m:g} m) must not be "
-                             f"below safety.alt_min_m ({s.alt_min_m}): the gate would refuse the final setpoints")
+        # A run that ends on the car must be able to land on it (`chase land-on-car` checks the same).
+        if self.mission.end == "land-on-car":
+            problem = docking_problem(self)
+            if problem is not None:
+                raise ValueError(problem)
         if self.mission.safe_altitude_m > s.alt_max_m:
             raise ValueError(f"safety.alt_max_m: must be >= mission.safe_altitude_m ({self.mission.safe_altitude_m}), "
                              f"got {s.alt_max_m}")
@@ -134,6 +131,19 @@ class ChaseConfig:
                 f"estimation.vehicle.g_m_s2: must equal planner.model.g_m_s2 ({self.planner.model.g_m_s2}), "
                 f"got {self.estimation.vehicle.g_m_s2}"
             )
+
+
+def docking_problem(cfg: ChaseConfig) -> str | None:
+    """Why ``cfg`` cannot land on the car (the chase above the roof, the pressed-in reference
+    above the setpoint gate's floor), naming the key; None when it can."""
+    d, s = cfg.docking, cfg.safety
+    if not d.roof_height_m < cfg.planner.follow_height_m:
+        return (f"docking.roof_height_m: must be below planner.follow_height_m ({cfg.planner.follow_height_m}), "
+                f"got {d.roof_height_m}")
+    if d.roof_height_m - d.push_m < s.alt_min_m:
+        return (f"docking.push_m: roof_height_m - push_m ({d.roof_height_m - d.push_m:g} m) must not be below "
+                f"safety.alt_min_m ({s.alt_min_m}): the setpoint gate would refuse the final setpoints")
+    return None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -57,19 +57,21 @@ class DockingConfig:
     max_attempts: int = 3  # descents tried per request
 
     def validate(self) -> None:
-        for name in ("roof_height_m", "cone_r0_m", "descent_speed_m_s", "final_speed_m_s", "final_height_m",
-                     "push_m", "outside_abort_s", "target_age_abort_s", "touchdown_height_m", "touchdown_speed_m_s",
-                     "retry_after_s"):
+        # (name, upper bound): a roof is no building, a descent no fall, a wait not an hour.
+        for name, hi in (("roof_height_m", 10.0), ("cone_r0_m", 2.0), ("descent_speed_m_s", 3.0),
+                         ("final_speed_m_s", 3.0), ("final_height_m", 10.0), ("push_m", 2.0), ("outside_abort_s", 60.0),
+                         ("target_age_abort_s", 10.0), ("touchdown_height_m", 1.0), ("touchdown_speed_m_s", 2.0),
+                         ("retry_after_s", 600.0)):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
-        if not (math.isfinite(self.cone_k) and self.cone_k >= 0.0):
-            raise ValueError(f"cone_k: expected a finite number >= 0, got {self.cone_k!r}")
+            if not (math.isfinite(value) and 0.0 < value <= hi):
+                raise ValueError(f"{name}: expected a number in (0, {hi:g}], got {value!r}")
+        if not (math.isfinite(self.cone_k) and 0.0 <= self.cone_k <= 5.0):
+            raise ValueError(f"cone_k: expected a number in [0, 5], got {self.cone_k!r}")
         if self.final_speed_m_s > self.descent_speed_m_s:
             raise ValueError(f"final_speed_m_s: must not exceed descent_speed_m_s ({self.descent_speed_m_s}), "
                              f"got {self.final_speed_m_s}")
-        if isinstance(self.max_attempts, bool) or not isinstance(self.max_attempts, int) or self.max_attempts < 1:
-            raise ValueError(f"max_attempts: expected an integer >= 1, got {self.max_attempts!r}")
+        if isinstance(self.max_attempts, bool) or not isinstance(self.max_attempts, int) or not 1 <= self.max_attempts <= 20:
+            raise ValueError(f"max_attempts: expected an integer in [1, 20], got {self.max_attempts!r}")
 
 
 def cone_radius_m(cfg: DockingConfig, height_m: float) -> float:

@@ -106,8 +106,8 @@ class MissionConfig:
             raise ValueError(f"safe_altitude_m: must be in (0, 500] m, got {self.safe_altitude_m}")
         if self.end not in MISSION_ENDS:
             raise ValueError(f"end: expected one of {', '.join(MISSION_ENDS)}, got {self.end!r}")
-        if not (math.isfinite(self.end_after_s) and self.end_after_s >= 0.0):
-            raise ValueError(f"end_after_s: expected a finite number >= 0, got {self.end_after_s!r}")
+        if not (math.isfinite(self.end_after_s) and 0.0 <= self.end_after_s <= 86400.0):
+            raise ValueError(f"end_after_s: expected a number of seconds in [0, 86400], got {self.end_after_s!r}")
         if self.last_step not in LAST_STEPS:
             raise ValueError(f"last_step: expected one of {', '.join(LAST_STEPS)}, got {self.last_step!r}")
 

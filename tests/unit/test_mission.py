@@ -16,6 +16,8 @@ from companion.mission import (
     TargetReacquired,
     ChaseRequested,
     Disarmed,
+    DockAborted,
+    DockRequested,
     HoldRequested,
     Landed,
     LandRequested,
@@ -61,6 +63,8 @@ EVENTS = {
     "setpoints_rejected": SetpointsRejected(),
     "target_reacquired": TargetReacquired(),
     "resume_chase": ResumeChase(),
+    "dock_requested": DockRequested(),
+    "dock_aborted": DockAborted("cone"),
     "tick_fresh": FRESH,
     "tick_stale": STALE,
     "tick_old": OLD,
@@ -68,7 +72,7 @@ EVENTS = {
     "tick_gone": GONE,
 }
 
-IN_AIR = (S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.LANDING, S.RETURNING)
+IN_AIR = (S.AIRBORNE, S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.LANDING, S.RETURNING, S.DOCKING)
 ARMED_ALL = (S.ARMED,) + IN_AIR
 
 # Every transition that changes the state. Any (state, event) pair not listed must leave the
@@ -111,15 +115,23 @@ CHANGES: dict[tuple[MissionState, str], MissionState] = {
     (S.SAFE_HOLD, "tick_gone"): S.HOLDING,
     (S.SAFE_HOLD, "tick_fresh"): S.LANDING,
     (S.SAFE_HOLD, "tick_stale"): S.LANDING,
+    # docking (issue 12): from the chase only, back to it on an abort; a stale target joins the
+    # ladder at coasting (the descent's own target_age abort comes first in the loop)
+    (S.CHASING, "dock_requested"): S.DOCKING,
+    (S.DOCKING, "dock_aborted"): S.CHASING,
+    (S.DOCKING, "tick_stale"): S.COASTING,
+    (S.DOCKING, "tick_old"): S.COASTING,
+    (S.DOCKING, "tick_very_old"): S.COASTING,
+    (S.DOCKING, "tick_gone"): S.COASTING,
 }
-for _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING):
+for _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.DOCKING):
     CHANGES[(_s, "setpoints_rejected")] = S.SAFE_HOLD
     CHANGES[(_s, "target_reacquired")] = S.SAFE_HOLD
 for _s in IN_AIR:
     CHANGES[(_s, "landed")] = S.ARMED
     if _s is not S.AIRBORNE:
         CHANGES[(_s, "hold_requested")] = S.AIRBORNE
-    if _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD):
+    if _s in (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING, S.SAFE_HOLD, S.DOCKING):
         CHANGES[(_s, "land_requested")] = S.LANDING
         CHANGES[(_s, "return_requested")] = S.RETURNING
 for _s in ARMED_ALL:
