@@ -426,9 +426,9 @@ def run_request(
     if result is not None:
         return result
     tried = ", ".join(socket_paths)
-    if request.action == "chase":
+    if request.action in ("chase", "land-on-car"):
         raise ServiceRequired(
-            f"chase: needs a running `chase run` service; none answers on {tried} "
+            f"{request.action}: needs a running `chase run` service; none answers on {tried} "
             "(start it with `chase run`, or set service.control_socket)"
         )
     evidence = holder(where, socket_paths)

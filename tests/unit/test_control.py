@@ -64,6 +64,9 @@ class FakeApp:
     def start_chase(self):
         self._do("chase")
 
+    def land_on_car(self):
+        self._do("land-on-car")
+
     def status(self):
         return {"mode": "OFFBOARD", "armed": True, "mission_state": MissionState.CHASING,
                 "position_enu_m": np.array([1.0, 2.0, 3.0]), "target_age_s": math.nan}
@@ -161,6 +164,7 @@ def test_status_shows_the_servers_rejections_by_reason(sock_dir):
     ({"cmd": "land"}, ("land",)),
     ({"cmd": "hold"}, ("hold",)),
     ({"cmd": "chase"}, ("chase",)),
+    ({"cmd": "land-on-car"}, ("land-on-car",)),
 ])
 def test_each_action_request_calls_the_matching_app_method_once(sock_dir, request_, call):
     path = os.path.join(sock_dir, "c.sock")

@@ -134,10 +134,11 @@ def test_a_service_refusal_is_an_error_with_its_reason(sock_dir):
     assert app.calls == [("chase",)]
 
 
-def test_chase_without_a_service_is_a_clear_error_and_contacts_nothing(sock_dir):
+@pytest.mark.parametrize("action", ["chase", "land-on-car"])
+def test_chase_without_a_service_is_a_clear_error_and_contacts_nothing(sock_dir, action):
     missing = os.path.join(sock_dir, "none.sock")
-    with pytest.raises(ServiceRequired, match="needs a running `chase run`"):
-        run_request(OperatorRequest("chase"), [missing], _no_vehicle, SimClock(0.01), 1.0, "pipe:x")
+    with pytest.raises(ServiceRequired, match=f"{action}: needs a running `chase run`"):
+        run_request(OperatorRequest(action), [missing], _no_vehicle, SimClock(0.01), 1.0, "pipe:x")
 
 
 @pytest.mark.parametrize("flavour", [Flavour.PX4, Flavour.ARDUPILOT])
