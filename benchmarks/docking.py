@@ -38,6 +38,32 @@ def track(name: str, speed_m_s: float):
     return circle_scenario(speed_m_s, 2.0 if speed_m_s <= 2.0 else 4.5)
 
 
+def plot_one(cfg, platform: RoofPlatform, args) -> int:
+    from companion.docking import cone_radius_m
+    from companion.plotting import plot_landing
+
+    name, speed, faults = args.tracks.split(",")[0], float(args.speeds.split(",")[0]), args.faults.split(",")[0]
+    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, faults=faults, platform=platform)
+    # The mock's truth at every tick (the rows' truth columns mix the row's time with the world's
+    # "now" while a command waits for its ACK); the mission state from the nearest earlier row.
+    run = r.run
+    t = run.truth_t_s - run.chase_start_s
+    height = run.truth_quad_z - platform.height_m
+    error = np.hypot(*(run.truth_quad_xy - run.truth_car_xy).T)
+    cone = np.array([cone_radius_m(cfg.docking, h) for h in height])
+    row_t = np.array([row["t"] for row in run.rows])
+    idx = np.clip(np.searchsorted(row_t, run.truth_t_s, side="right") - 1, 0, len(row_t) - 1)
+    states = [run.rows[i]["mission"] for i in idx]
+    first = next((e for e in r.run.docking_events if e.kind != "detach"), None)
+    contact = first.t_s - r.run.chase_start_s if first is not None else math.nan
+    title = (f"land-on-car, {name} {speed:g} m/s, {faults}, {args.autopilot}: {r.outcome}, {r.offset_m:.3f} m from "
+             f"the roof centre, {r.vz_m_s:.2f} m/s down, {r.vxy_rel_m_s:.2f} m/s across")
+    plot_landing(t, height, error, cone, states, contact, args.plot, title)
+    print(title)
+    print(f"wrote {args.plot}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -45,9 +71,13 @@ def main(argv=None) -> int:
     ap.add_argument("--faults", default="clean,rc-lab")
     ap.add_argument("--tracks", default="straight,circle")
     ap.add_argument("--speeds", default="1,2,3")
+    ap.add_argument("--plot", metavar="PNG", help="fly one landing (--tracks/--speeds/--faults: the first of each, "
+                    "seed 0) and draw its height and error against time instead of the table")
     args = ap.parse_args(argv)
     platform = RoofPlatform()
     cfg = landing_config(ChaseConfig(), platform)
+    if args.plot:
+        return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
     print(f"land-on-car, {args.autopilot}, {args.seeds} seeds per cell; bounds: <= {b['offset_m']} m from the roof "
           f"centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")

@@ -67,6 +67,7 @@ class MavlinkSimRun:
     stats: object
     final_state: str
     docking_events: tuple = ()  # the mock's roof contacts (sitl_mock.docking.ContactEvent), with a platform
+    truth_quad_z: np.ndarray | None = None  # the true quad's height above home, per truth sample (m)
 
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
@@ -161,7 +162,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
                                 opts.steady_after_s)
     return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
                          t_chase, time.perf_counter() - wall0, stats, final,
-                         tuple(world.docking.events) if world.docking is not None else ())
+                         tuple(world.docking.events) if world.docking is not None else (), truth.quad_p_enu_m[keep, 2])
 
 
 def _keep_row(app: App, rows: list[dict], progress) -> None:

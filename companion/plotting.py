@@ -27,7 +27,7 @@ CHASE_STATES = ("chasing", "coasting")
 PHASE_COLOURS = {
     "idle": "#dddddd", "connected": "#d9d9d9", "armed": "#fde0c5", "airborne": "#c6dbef", "chasing": "#ffffff",
     "coasting": "#e5f5e0", "holding": "#fff3b0", "climbing": "#fdd0a2", "landing": "#d4b9da",
-    "returning": "#d4b9da", "failsafe": "#fcbba1",
+    "returning": "#d4b9da", "failsafe": "#fcbba1", "docking": "#e0ecf4",
 }
 
 
@@ -215,3 +215,35 @@ def _solve_times(ax, solve_ms, budget_ms: float | None) -> None:
     ax.set_xlabel("QP solve time [ms]")
     ax.set_ylabel("cycles")
     ax.set_title("QP solve time")
+
+
+def plot_landing(t_s, height_m, error_m, cone_m, states: list[str], contact_t_s: float, png_path: str | Path,
+                 title: str = "") -> None:
+    """A landing on the car (issue 12): height above the roof and horizontal error against time.
+
+    ``t_s`` (s since the chase started), ``height_m`` (quad above the roof), ``error_m`` (true
+    horizontal quad-car distance), ``cone_m`` (the cone's radius at that height) and the mission
+    ``states`` per sample; ``contact_t_s`` marks the roof contact (nan: none).
+    """
+    t = np.asarray(t_s, dtype=float)
+    fig, (ax_h, ax_e) = plt.subplots(2, 1, figsize=(8.0, 5.6), sharex=True, constrained_layout=True)
+    for ax in (ax_h, ax_e):
+        for state, t0, t1 in phase_spans(t, states):
+            ax.axvspan(t0, t1, color=PHASE_COLOURS.get(state, "#eeeeee"), lw=0)
+        if math.isfinite(contact_t_s):
+            ax.axvline(contact_t_s, color="k", ls=":", lw=1.0)
+    ax_h.plot(t, height_m, color="C0", lw=1.5, label="quad above the roof")
+    ax_h.axhline(0.0, color="k", lw=0.8)
+    ax_h.set_ylabel("height above roof [m]")
+    ax_h.legend(loc="upper right", fontsize=8)
+    ax_e.plot(t, 100.0 * np.asarray(error_m), color="C3", lw=1.2, label="horizontal error (truth)")
+    ax_e.plot(t, 100.0 * np.asarray(cone_m), color="C2", lw=1.0, ls="--", label="cone radius at that height")
+    ax_e.set_ylim(0.0, 120.0 * max(0.05, float(np.nanmax(cone_m))))  # the cone in view; a far start clipped
+    ax_e.set_ylabel("error [cm]")
+    ax_e.set_xlabel("time since the chase started [s] (shaded: docking blue, armed orange, disarmed grey; "
+                    "dotted: roof contact)")
+    ax_e.legend(loc="upper right", fontsize=8)
+    if title:
+        ax_h.set_title(title, fontsize=10)
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
