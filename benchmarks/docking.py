@@ -8,12 +8,17 @@ and ``circle`` (r = 2 m at 1 and 2 m/s, r = 4.5 m at 3 m/s: the car's lateral ac
 stays <= 2 m/s^2), car speeds 1, 2 and 3 m/s; link ``clean`` and ``rc-lab`` (50 ms latency,
 10 ms jitter, 5 % loss on every direction, sitl_mock.link_faults).
 
+Extra rows (``--silence S``, default 0.8): the circle and the straight road at 1 m/s with the
+car silent for S s 2 s into the first descent (sitl_mock's ``target_silent`` fault): the
+``target_age`` abort, the climb back, the retry after ``docking.retry_after_s``.
+
 Per cell: landings that succeeded (first contact attached inside the bounds, disarmed, still
 on the roof), the worst contact's distance from the roof centre, vertical and horizontal
 relative speed (max over seeds), the median time from request to touchdown, aborted descents
 by reason, and the failures by outcome.
 
     PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--faults clean,rc-lab]
+    PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle --speeds 2 --faults rc-lab
 """
 
 from __future__ import annotations
@@ -68,9 +73,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
-    ap.add_argument("--faults", default="clean,rc-lab")
+    ap.add_argument("--faults", default="clean,rc-lab", help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
     ap.add_argument("--speeds", default="1,2,3")
+    ap.add_argument("--silence", type=float, default=0.8, metavar="S",
+                    help="extra rows: the car silent S s in the middle of the first descent (0: none)")
     ap.add_argument("--plot", metavar="PNG", help="fly one landing (--tracks/--speeds/--faults: the first of each, "
                     "seed 0) and draw its height and error against time instead of the table")
     args = ap.parse_args(argv)
@@ -86,7 +93,7 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|")
     wall0 = time.perf_counter()
     total, ok = 0, 0
-    for faults in args.faults.split(","):
+    for faults in args.faults.split(",") if args.faults else ():
         for name in args.tracks.split(","):
             for speed in (float(s) for s in args.speeds.split(",")):
                 results = [fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
@@ -113,6 +120,23 @@ def main(argv=None) -> int:
                 for r in results:
                     for t_s, reason in r.abort_log:
                         print(f"    abort: {name} {speed:g} m/s {faults}: {reason} at t={t_s:.1f} s", file=sys.stderr)
+    if args.silence > 0.0:
+        # The abort and the retry, on purpose: the car falls silent 2 s into the first descent.
+        for name in args.tracks.split(","):
+            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, platform=platform,
+                                       silence_s=args.silence) for seed in range(args.seeds)]
+            aborts: Counter = Counter()
+            for r in results:
+                aborts.update(r.aborts)
+            landed = sum(r.success for r in results)
+            total += len(results)
+            ok += landed
+            times = [r.request_to_touchdown_s for r in results if r.success]
+            print(f"| {name}, car silent {args.silence:g} s mid-descent | 1 m/s | clean | {landed}/{len(results)} "
+                  f"| {max(r.offset_m for r in results):.3f} m | {max(r.vz_m_s for r in results):.3f} m/s "
+                  f"| {max(r.vxy_rel_m_s for r in results):.3f} m/s "
+                  f"| {float(np.median(times)):.1f} s | {', '.join(f'{k} {v}' for k, v in sorted(aborts.items()))} "
+                  f"| {', '.join(sorted(r.outcome for r in results if not r.success)) or '-'} |", flush=True)
     print(f"\n{ok}/{total} landings ({100.0 * ok / max(total, 1):.1f} %), {time.perf_counter() - wall0:.0f} s wall")
     return 0
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from companion.config import ChaseConfig
 from companion.mavlink_sim import MavlinkSimOptions, MavlinkSimRun, run_mavlink
 from sitl_mock.docking import RoofPlatform
+from sitl_mock.faults import Fault
 from sitl_mock.scenarios import Scenario
 
 # The issue's targets at contact: distance from the roof centre, vertical and horizontal relative speed.
@@ -54,10 +55,12 @@ def landing_config(cfg: ChaseConfig, platform: RoofPlatform, follow_above_roof_m
 
 def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopilot: str = "px4",
                     faults: str = "clean", platform: RoofPlatform = RoofPlatform(), request_after_s: float = 6.0,
-                    timeout_s: float = 40.0, after_disarm_s: float = 2.0) -> LandingResult:
+                    timeout_s: float = 40.0, after_disarm_s: float = 2.0, silence_s: float = 0.0) -> LandingResult:
     """Chase, land on the car after ``request_after_s`` of chase; verdict as in the module docstring.
 
     ``cfg`` is used as given (see `landing_config` for the roof height and follow height).
+    ``silence_s`` > 0: the car falls silent that long (`sitl_mock.faults` ``target_silent``) 2 s
+    into the first descent, to exercise the ``target_age`` abort and the retry.
     """
     seen: dict = {}
 
@@ -68,6 +71,11 @@ def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopil
             seen["asked_s"] = app.clock.now()
         seen["app"] = app
         state = app.mission.state.value
+        if state == "docking" and "docking_s" not in seen:
+            seen["docking_s"] = app.clock.now()
+        if silence_s > 0.0 and "silenced" not in seen and app.clock.now() - seen.get("docking_s", math.inf) >= 2.0:
+            world.schedule(Fault("target_silent", world.t_s, silence_s))
+            seen["silenced"] = True
         if state == "connected" and "disarmed_s" not in seen:
             seen["disarmed_s"] = app.clock.now()
         if "disarmed_s" in seen:
@@ -75,7 +83,7 @@ def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopil
         return t >= timeout_s or state in ("failsafe", "landing", "returning")
 
     run = run_mavlink(cfg, scenario, MavlinkSimOptions(duration_s=timeout_s + after_disarm_s + 5.0, seed=seed,
-                                                       autopilot=autopilot, quad=autopilot, faults=faults,
+                                                       autopilot=autopilot, faults=faults,
                                                        platform=platform), during_chase=during)
     session = seen["app"].loop.docking
     first = next((e for e in run.docking_events if e.kind != "detach"), None)
