@@ -32,7 +32,7 @@ from collections import Counter
 import numpy as np
 
 from companion.config import ChaseConfig
-from companion.docking_sim import TOUCHDOWN_BOUNDS, fly_land_on_car, landing_config
+from companion.docking_sim import TOUCHDOWN_BOUNDS, RunNotFlown, fly_land_on_car, landing_config
 from sitl_mock.docking import RoofPlatform
 from sitl_mock.scenarios import circle_scenario, straight_scenario
 
@@ -48,7 +48,7 @@ def plot_one(cfg, platform: RoofPlatform, args) -> int:
     from companion.plotting import plot_landing
 
     name, speed, faults = args.tracks.split(",")[0], float(args.speeds.split(",")[0]), args.faults.split(",")[0]
-    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, faults=faults, platform=platform)
+    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, tuning=args.tuning, faults=faults, platform=platform)
     # The mock's truth at every tick (the rows' truth columns mix the row's time with the world's
     # "now" while a command waits for its ACK); the mission state from the nearest earlier row.
     run = r.run
@@ -73,6 +73,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
+    ap.add_argument("--tuning", default="stiff", choices=("stiff", "stock"),
+                    help="the mock's position controller (stock: the flavour's upstream defaults)")
     ap.add_argument("--faults", default="clean,rc-lab", help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
     ap.add_argument("--speeds", default="1,2,3")
@@ -86,7 +88,7 @@ def main(argv=None) -> int:
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
-    print(f"land-on-car, {args.autopilot}, {args.seeds} seeds per cell; bounds: <= {b['offset_m']} m from the roof "
+    print(f"land-on-car, {args.autopilot} ({args.tuning} tuning), {args.seeds} seeds per cell; bounds: <= {b['offset_m']} m from the roof "
           f"centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
     print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
           "| aborts | failures |")
@@ -96,14 +98,23 @@ def main(argv=None) -> int:
     for faults in args.faults.split(",") if args.faults else ():
         for name in args.tracks.split(","):
             for speed in (float(s) for s in args.speeds.split(",")):
-                results = [fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
-                                           faults=faults, platform=platform) for seed in range(args.seeds)]
+                results, not_flown = [], []
+                for seed in range(args.seeds):
+                    try:
+                        results.append(fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
+                                                       tuning=args.tuning, faults=faults, platform=platform))
+                    except RunNotFlown as exc:
+                        not_flown.append(f"seed {seed}: {exc}")
+                        print(f"    not flown: {name} {speed:g} m/s {faults} seed {seed}: {exc}", file=sys.stderr)
                 landed = [r for r in results if r.success]
                 contacts = [r for r in results if math.isfinite(r.offset_m)]
                 aborts: Counter = Counter()
                 for r in results:
                     aborts.update(r.aborts)
                 failures = Counter(r.outcome for r in results if not r.success)
+                if not_flown:
+                    failures["not flown (arming refused)"] += len(not_flown)
+                failsafes = sum(r.autopilot_failsafe for r in results)
                 total += len(results)
                 ok += len(landed)
 
@@ -113,17 +124,19 @@ def main(argv=None) -> int:
 
                 times = [r.request_to_touchdown_s for r in landed]
                 median = f"{float(np.median(times)):.1f} s" if times else "-"
-                print(f"| {name} | {speed:g} m/s | {faults} | {len(landed)}/{len(results)} | {worst('offset_m')} m "
+                print(f"| {name} | {speed:g} m/s | {faults} | {len(landed)}/{len(results)}"
+                      f"{f' (+{len(not_flown)} not flown)' if not_flown else ''} | {worst('offset_m')} m "
                       f"| {worst('vz_m_s')} m/s | {worst('vxy_rel_m_s')} m/s | {median} "
                       f"| {', '.join(f'{k} {v}' for k, v in sorted(aborts.items())) or '0'} "
-                      f"| {', '.join(f'{k} {v}' for k, v in sorted(failures.items())) or '-'} |", flush=True)
+                      f"| {', '.join(f'{k} {v}' for k, v in sorted(failures.items())) or '-'}"
+                      f"{f' (autopilot failsafe seen: {failsafes})' if failsafes else ''} |", flush=True)
                 for r in results:
                     for t_s, reason in r.abort_log:
                         print(f"    abort: {name} {speed:g} m/s {faults}: {reason} at t={t_s:.1f} s", file=sys.stderr)
     if args.silence > 0.0:
         # The abort and the retry, on purpose: the car falls silent 2 s into the first descent.
         for name in args.tracks.split(","):
-            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, platform=platform,
+            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, tuning=args.tuning, platform=platform,
                                        silence_s=args.silence) for seed in range(args.seeds)]
             aborts: Counter = Counter()
             for r in results:

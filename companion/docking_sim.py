@@ -10,6 +10,9 @@ from the mock's truth (its contact events), the counts from the companion (its d
   on the roof and disarmed at the end, and the contact was within the issue's bounds
   (`TOUCHDOWN_BOUNDS`: <= 0.15 m from the roof centre, <= 0.5 m/s down, <= 0.3 m/s across);
 - ``aborts``: the companion's aborted descents by reason (`companion.docking.ABORT_REASONS`).
+
+A flight that cannot start (the mock refuses to arm: `RunNotFlown`) is no landing; the
+benchmark counts it apart.
 """
 
 from __future__ import annotations
@@ -19,8 +22,10 @@ import math
 from dataclasses import dataclass
 
 from companion.config import ChaseConfig
+from companion.errors import ChaseError
 from companion.mavlink_sim import MavlinkSimOptions, MavlinkSimRun, run_mavlink
 from sitl_mock.docking import RoofPlatform
+from link.ports import LinkError
 from sitl_mock.faults import Fault
 from sitl_mock.scenarios import Scenario
 
@@ -44,6 +49,13 @@ class LandingResult:
     final_state: str
     wall_s: float
     run: MavlinkSimRun
+    # The mock's autopilot went through a failsafe (PX4 offboard loss: with the link's loss, the
+    # disarm's ACK can take longer than COM_OF_LOSS_T after the stream stopped at touchdown).
+    autopilot_failsafe: bool = False
+
+
+class RunNotFlown(Exception):
+    """The flight never reached the chase (arming or take-off refused): no landing to judge."""
 
 
 def landing_config(cfg: ChaseConfig, platform: RoofPlatform, follow_above_roof_m: float = 1.5) -> ChaseConfig:
@@ -55,7 +67,8 @@ def landing_config(cfg: ChaseConfig, platform: RoofPlatform, follow_above_roof_m
 
 def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopilot: str = "px4",
                     faults: str = "clean", platform: RoofPlatform = RoofPlatform(), request_after_s: float = 6.0,
-                    timeout_s: float = 40.0, after_disarm_s: float = 2.0, silence_s: float = 0.0) -> LandingResult:
+                    timeout_s: float = 40.0, after_disarm_s: float = 2.0, silence_s: float = 0.0,
+                    tuning: str = "stiff") -> LandingResult:
     """Chase, land on the car after ``request_after_s`` of chase; verdict as in the module docstring.
 
     ``cfg`` is used as given (see `landing_config` for the roof height and follow height).
@@ -71,6 +84,7 @@ def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopil
             seen["asked_s"] = app.clock.now()
         seen["app"] = app
         state = app.mission.state.value
+        seen["world"] = world
         if state == "docking" and "docking_s" not in seen:
             seen["docking_s"] = app.clock.now()
         if silence_s > 0.0 and "silenced" not in seen and app.clock.now() - seen.get("docking_s", math.inf) >= 2.0:
@@ -80,11 +94,18 @@ def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopil
             seen["disarmed_s"] = app.clock.now()
         if "disarmed_s" in seen:
             return app.clock.now() - seen["disarmed_s"] >= after_disarm_s  # still on the roof after?
+        if math.isfinite(app.loop.docking.touchdown_s):
+            return app.clock.now() - app.loop.docking.touchdown_s >= 10.0  # the disarm never came
         return t >= timeout_s or state in ("failsafe", "landing", "returning")
 
-    run = run_mavlink(cfg, scenario, MavlinkSimOptions(duration_s=timeout_s + after_disarm_s + 5.0, seed=seed,
+    try:
+        run = run_mavlink(cfg, scenario, MavlinkSimOptions(duration_s=timeout_s + after_disarm_s + 5.0, seed=seed,
                                                        autopilot=autopilot, faults=faults,
-                                                       platform=platform), during_chase=during)
+                                                       platform=platform, tuning=tuning), during_chase=during)
+    except (LinkError, ChaseError) as exc:
+        if "app" in seen:
+            raise
+        raise RunNotFlown(f"{type(exc).__name__}: {exc}") from exc
     session = seen["app"].loop.docking
     first = next((e for e in run.docking_events if e.kind != "detach"), None)
     last_kind = run.docking_events[-1].kind if run.docking_events else ""
@@ -116,4 +137,5 @@ def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopil
         final_state=run.final_state,
         wall_s=run.wall_s,
         run=run,
+        autopilot_failsafe=bool(seen["world"].autopilot.failsafe),
     )

@@ -51,6 +51,7 @@ class MavlinkSimOptions:
     faults: str = "clean"
     tick_s: float = 0.005
     platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
+    tuning: str = "stiff"  # the mock's position controller (sitl_mock.params.TUNINGS)
 
 
 @dataclass
@@ -123,7 +124,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
-                      platform=opts.platform)
+                      platform=opts.platform, tuning=opts.tuning)
     runlog = None
     rows: list[dict] = []
     try:
