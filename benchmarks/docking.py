@@ -18,7 +18,8 @@ relative speed (max over seeds), the median time from request to touchdown, abor
 by reason, and the failures by outcome.
 
     PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--faults clean,rc-lab]
-    PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle --speeds 2 --faults rc-lab
+    PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle \
+        --speeds 2 --faults rc-lab
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ def plot_one(cfg, platform: RoofPlatform, args) -> int:
     from companion.plotting import plot_landing
 
     name, speed, faults = args.tracks.split(",")[0], float(args.speeds.split(",")[0]), args.faults.split(",")[0]
-    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, tuning=args.tuning, faults=faults, platform=platform)
+    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, tuning=args.tuning, faults=faults,
+                        platform=platform)
     # The mock's truth at every tick (the rows' truth columns mix the row's time with the world's
     # "now" while a command waits for its ACK); the mission state from the nearest earlier row.
     run = r.run
@@ -75,7 +77,8 @@ def main(argv=None) -> int:
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
     ap.add_argument("--tuning", default="stiff", choices=("stiff", "stock"),
                     help="the mock's position controller (stock: the flavour's upstream defaults)")
-    ap.add_argument("--faults", default="clean,rc-lab", help="link presets of the grid ('': no grid, the extra rows only)")
+    ap.add_argument("--faults", default="clean,rc-lab",
+                    help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
     ap.add_argument("--speeds", default="1,2,3")
     ap.add_argument("--silence", type=float, default=0.8, metavar="S",
@@ -88,8 +91,8 @@ def main(argv=None) -> int:
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
-    print(f"land-on-car, {args.autopilot} ({args.tuning} tuning), {args.seeds} seeds per cell; bounds: <= {b['offset_m']} m from the roof "
-          f"centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
+    print(f"land-on-car, {args.autopilot} ({args.tuning} tuning), {args.seeds} seeds per cell; bounds: "
+          f"<= {b['offset_m']} m from the roof centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
     print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
           "| aborts | failures |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -136,8 +139,8 @@ def main(argv=None) -> int:
     if args.silence > 0.0:
         # The abort and the retry, on purpose: the car falls silent 2 s into the first descent.
         for name in args.tracks.split(","):
-            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, tuning=args.tuning, platform=platform,
-                                       silence_s=args.silence) for seed in range(args.seeds)]
+            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, tuning=args.tuning,
+                                       platform=platform, silence_s=args.silence) for seed in range(args.seeds)]
             aborts: Counter = Counter()
             for r in results:
                 aborts.update(r.aborts)

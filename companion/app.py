@@ -411,6 +411,7 @@ class App:
         # Fresh telemetry, not the loop's last snapshot: the wait may be longer than the link timeout.
         if self.ready and self.notifier.watchdog_enabled and heard(self.autopilot.telemetry(), now_s):
             self.notifier.watchdog(now_s)
+        self.loop.stream_during_wait(now_s)  # only while disarming on the car's roof (issue 12)
 
     def _after_cycle(self) -> None:
         if self.control is not None:

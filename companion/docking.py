@@ -19,6 +19,9 @@ MPC, the setpoint gate) is the same as in ``chasing``.
   target older than ``target_age_abort_s`` (``target_age``: the car's position is a guess).
   The loop counts aborts by reason and tries again after ``retry_after_s`` of chasing, at most
   ``max_attempts`` times.
+- **On the roof** (`on_roof`: the vehicle estimate ~0 m above it, ~0 m/s): the setpoint becomes
+  `press_setpoint` (where the quad is, at the car's velocity, pressed down) until the disarm, so
+  the autopilot's integrators do not wind up against the roof that carries the quad.
 - **Touchdown** (`touched_down`): the autopilot says landed (EXTENDED_SYS_STATE
   ``MAV_LANDED_STATE_ON_GROUND``: PX4's land detector, ArduCopter's ``land_complete``), the
   height above the roof is ~0 and the vertical speed ~0. Then the loop disarms: PX4 accepts
@@ -70,7 +73,8 @@ class DockingConfig:
         if self.final_speed_m_s > self.descent_speed_m_s:
             raise ValueError(f"final_speed_m_s: must not exceed descent_speed_m_s ({self.descent_speed_m_s}), "
                              f"got {self.final_speed_m_s}")
-        if isinstance(self.max_attempts, bool) or not isinstance(self.max_attempts, int) or not 1 <= self.max_attempts <= 20:
+        n = self.max_attempts
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 20:
             raise ValueError(f"max_attempts: expected an integer in [1, 20], got {self.max_attempts!r}")
 
 
@@ -84,10 +88,29 @@ def descent_rate_m_s(cfg: DockingConfig, height_m: float) -> float:
     return cfg.final_speed_m_s if height_m <= cfg.final_height_m else cfg.descent_speed_m_s
 
 
+def on_roof(cfg: DockingConfig, height_m: float, vz_m_s: float) -> bool:
+    """The vehicle estimate says it sits on the roof: ~0 m above it and ~0 m/s vertically."""
+    return (math.isfinite(height_m) and math.isfinite(vz_m_s) and abs(height_m) <= cfg.touchdown_height_m
+            and abs(vz_m_s) <= cfg.touchdown_speed_m_s)
+
+
 def touched_down(cfg: DockingConfig, landed: bool, height_m: float, vz_m_s: float) -> bool:
     """On the roof: the autopilot reports landed, ~0 m above the roof and ~0 m/s vertically."""
-    return (bool(landed) and math.isfinite(height_m) and math.isfinite(vz_m_s)
-            and abs(height_m) <= cfg.touchdown_height_m and abs(vz_m_s) <= cfg.touchdown_speed_m_s)
+    return bool(landed) and on_roof(cfg, height_m, vz_m_s)
+
+
+def press_setpoint(cfg: DockingConfig, vehicle_p_m, car_v_m_s, lead_s: float) -> tuple[list[float], list[float]]:
+    """The setpoint (ENU position, velocity) that holds a quad on the roof until the disarm.
+
+    Horizontally where the quad is (``vehicle_p_m`` moved by the car's velocity over ``lead_s``)
+    at the car's velocity: no position error for the autopilot's integrators to wind up while the
+    roof carries the quad (a setpoint at the car's centre, a few cm away, grows a horizontal
+    demand until its thrust lifts the quad off). Vertically ``push_m`` inside the roof,
+    descending at ``final_speed_m_s``: the thrust stays below the weight.
+    """
+    vx, vy = float(car_v_m_s[0]), float(car_v_m_s[1])
+    p = [float(vehicle_p_m[0]) + vx * lead_s, float(vehicle_p_m[1]) + vy * lead_s, cfg.roof_height_m - cfg.push_m]
+    return p, [vx, vy, -cfg.final_speed_m_s]
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ import numpy as np
 
 from companion import mission as ms
 from companion.car_track import CarTrack
-from companion.docking import DockingSession, touched_down
+from companion.docking import DockingSession, on_roof, press_setpoint, touched_down
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
@@ -259,6 +259,8 @@ class ChaseLoop:
                        holds_not_sent=0)
         self._max_late_s = 0.0
         self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
+        self._disarming_on_car = False
+        self._wait_next_s = -math.inf
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
 
@@ -468,7 +470,11 @@ class ChaseLoop:
             if touched_down(self.cfg.docking, landed, x[8] - self.cfg.docking.roof_height_m, x[9]):
                 d.landed(now)
                 _log.info("touchdown on the car at t=%.2f s: disarming", now)
-                self._command("disarm", self.autopilot.disarm)
+                self._disarming_on_car = True
+                try:
+                    self._command("disarm", self.autopilot.disarm)
+                finally:
+                    self._disarming_on_car = False
             else:
                 _log.warning("landed while docking but not on the roof (%.2f m above it): not disarming",
                              x[8] - self.cfg.docking.roof_height_m)
@@ -477,6 +483,30 @@ class ChaseLoop:
             d.abort(now, "target_lost" if new is S.COASTING else "safe_hold")  # tried again once chasing
         elif new is not S.CHASING:
             d.cancel()  # the operator (hold, land, return) or a failsafe decided otherwise
+
+    def stream_during_wait(self, now: float) -> None:
+        """From inside a blocking command wait (the link clock's sleeps, `companion.app.KeepAliveClock`):
+        while the disarm on the car's roof waits for its ACK, keep streaming the last plan (it moves
+        with the car, pressed into the roof). A lost COMMAND_LONG or ACK costs a retry of
+        ``link.command_timeout_s``; without setpoints PX4 declares offboard loss after
+        COM_OF_LOSS_T (1 s) and holds a point the car drives away from, pulling the quad off."""
+        if not self._disarming_on_car or now < self._wait_next_s - 1e-9:
+            return
+        self._wait_next_s = now + self.period_s
+        self._press(now, force=True)
+
+    def _press(self, now: float, force: bool = False) -> bool:
+        """In ``docking`` with the quad on the roof (or ``force``: disarming there), send the press
+        setpoint (`companion.docking.press_setpoint`) instead of the plan; True when sent."""
+        if not (force or self.mission.state is MissionState.DOCKING) or not (self.vehicle.ready and self.car.ready):
+            return False
+        x = self.vehicle.estimate(now).x
+        if not force and not on_roof(self.cfg.docking, x[8] - self.cfg.docking.roof_height_m, x[9]):
+            return False
+        p, v = press_setpoint(self.cfg.docking, (x[0], x[4]), self.car.estimate(now).v_m_s, self.setpoint_lead_s())
+        self.last_sample = PlanSample(now, np.array(p), np.array(v), np.zeros(3))
+        self._send(np.array(p), np.array(v), None, self.hold_yaw_rad)
+        return True
 
     def _drop_plan(self) -> None:
         """No plan streams, and the next one starts from the measured state (`Planner.restart`)."""
@@ -570,6 +600,8 @@ class ChaseLoop:
         return self.latency_s() + 0.5 * self.period_s
 
     def _stream(self, now: float) -> None:
+        if self._press(now):
+            return
         kind = setpoint_kind(self.mission.state)
         yaw = self.hold_yaw_rad
         if kind in (SetpointKind.CHASE, SetpointKind.PREDICTION) and self.plan is not None:

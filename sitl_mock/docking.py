@@ -9,8 +9,9 @@ plane, from above, over the car (`classify_contact`, pure):
   foot on the roof), slower than ``crash_vz_m_s`` downwards and ``crash_vxy_m_s`` horizontally
   relative to the car: **attached**. From then on the quad moves with the car (position = car +
   the contact point in the car's frame, velocity = the car's, level, heading turning with the
-  car) while its thrust does not lift its weight; it is "on the ground" for the autopilot's land
-  detector, so EXTENDED_SYS_STATE says ON_GROUND as it would on a real roof.
+  car) while its thrust does not lift its weight (`LIFT_OFF_M_S`); it is "on the ground" for the
+  autopilot's land detector and its controller (which idles the motors there, as PX4's does once
+  landed), so EXTENDED_SYS_STATE says ON_GROUND as it would on a real roof.
 - over the roof but not inside the footprint (a foot over the edge, or the body beside the roof
   but over the car): **edge** crash;
 - inside the footprint, too fast: **hard** crash (vertical or horizontal, named);
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 from sitl_mock.params import GRAVITY_M_S2
 
 CONTACT_KINDS = ("attach", "detach", "crash_edge", "crash_vertical", "crash_horizontal", "crash_ground")
+LIFT_OFF_M_S = 0.05  # the thrust's excess over the weight, integrated, that lifts an attached quad off
 
 
 class PlatformError(ValueError):
@@ -150,6 +152,8 @@ class RoofContact:
     crashed: bool = False
     events: list[ContactEvent] = field(default_factory=list)
     _prev_height_m: float = 0.0  # the contact point's height at the previous physics step
+    _t_prev_s: float = 0.0
+    _lift_m_s: float = 0.0  # upward speed the thrust beyond the weight has built since it exceeded it
     _v_prev: tuple[float, float, float] = (0.0, 0.0, 0.0)
     _attach_xy: tuple[float, float] = (0.0, 0.0)  # the contact point in the car's frame
     _attach_yaw: float = 0.0  # the quad's yaw plus the car's heading (NED yaw turns against ENU heading)
@@ -161,13 +165,21 @@ class RoofContact:
 
     def step(self, t_s: float, body) -> None:
         roof = self.platform.height_m
+        dt = max(0.0, t_s - self._t_prev_s)
+        self._t_prev_s = t_s
         if self.attached:
-            if body.thrust_n() <= self.mass_kg * GRAVITY_M_S2:
+            # Lifts off once the thrust beyond the weight would have given it LIFT_OFF_M_S upwards
+            # (a go-around after an abort, a take-off from the roof); not on a thrust that only
+            # touches the weight for a few ms while the motors spin down at touchdown.
+            excess = body.thrust_n() / self.mass_kg - GRAVITY_M_S2
+            self._lift_m_s = self._lift_m_s + excess * dt if excess > 0.0 else 0.0
+            if self._lift_m_s <= LIFT_OFF_M_S:
                 self._hold(t_s, body)
                 return
-            self.attached = False  # lifts off (a go-around, or a take-off from the roof)
+            self.attached = False
+            body.on_ground = False
             self.events.append(ContactEvent(t_s, "detach"))
-            self._prev_height_m = roof
+            self._prev_height_m = roof + 1e-9
         if body.on_ground:
             if self._prev_height_m > 0.0:  # it just touched down
                 vn, ve, vd = self._v_prev
@@ -195,6 +207,7 @@ class RoofContact:
             return
         self.events.append(event)
         self.attached = True
+        self._lift_m_s = 0.0
         self._attach_xy = (along, across)
         self._attach_yaw = body.yaw_rad() + float(car.heading_rad)
         self._hold(t_s, body)
@@ -217,6 +230,10 @@ class RoofContact:
         body.qw, body.qx, body.qy, body.qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
         body.wx = body.wy = 0.0
         body.wz = -rate
+        # Resting on a surface, as on the ground: the controller's land logic idles the motors
+        # (PX4: landed -> idle thrust unless asked to climb); quadrotor.step then rests it on the
+        # ground plane, and the next step() puts it back on the roof.
+        body.on_ground = True
 
     def _crash(self, event: ContactEvent) -> None:
         self.events.append(event)
