@@ -138,3 +138,12 @@ def test_docking_joins_the_loss_ladder_the_safety_net_and_yields_to_the_operator
 def test_mission_end_must_be_known():
     with pytest.raises(ValueError, match="end: expected one of chase, land-on-car"):
         MissionConfig(end="dock").validate()
+
+
+def test_on_the_roof_the_press_setpoint_is_where_the_quad_is_at_the_car_velocity_pressed_down():
+    from companion.docking import on_roof, press_setpoint
+
+    assert on_roof(CFG, 0.02, 0.05) and not on_roof(CFG, 0.3, 0.0) and not on_roof(CFG, 0.02, 0.4)
+    p, v = press_setpoint(CFG, (10.0, 5.0), (2.0, -1.0), 0.1)
+    assert p == pytest.approx([10.2, 4.9, CFG.roof_height_m - CFG.push_m])
+    assert v == pytest.approx([2.0, -1.0, -CFG.final_speed_m_s])
