@@ -7,7 +7,7 @@ Three parts, each a function returning plain rows (lists of dicts):
 * ``planner_timing``: the planning cycle (prediction + reference + QP update + solve) at several
   horizons on the problems a chase produces, with PIQP's QP time beside warm-started OSQP on the
   very same QPs, both against a 1e-10 reference solve for accuracy;
-* ``sim_speed``: wall time of a 60 s circle simulation.
+* ``sim_speed``: wall time of a 60 s circle simulation (take-off and chase, in process).
 
 OSQP comes from the ``bench`` extra and is imported here only.
 """
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -26,13 +25,14 @@ from planner.planner import Planner
 from planner.types import CarMeasurement, PlanStatus
 from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 
-from companion.sim import SimOptions, lockstep_config, run_inproc, scenario_planner_config
+from companion.clock import cpu_time_s, wall_timer_s
+from companion.sim import SimOptions, lockstep_config, run_inproc
 
 
 def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None) -> dict:
     cfg = lockstep_config(dataclasses.replace(cfg or PlannerConfig(), predictor=predictor))
     scenario = make_scenario(name, seed=seed)
-    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s, seed=seed))
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, seed=seed))
     s = run.summary
     return {
         "scenario": name,
@@ -115,10 +115,10 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     osqp_iter = {e: [] for e in osqp_eps}
     for k, car in enumerate(cars):
         t = k * cfg.mpc.dt_s
-        t0 = time.perf_counter()
+        t0 = wall_timer_s()
         planner.update_car(car)
         res = planner.plan(t, x)
-        cycle_s.append(time.perf_counter() - t0)
+        cycle_s.append(wall_timer_s() - t0)
         solve_s.append(res.solve_time_s)
         iters.append(res.iterations)
         reference.update_car(car)
@@ -139,10 +139,10 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
             big = 1e30
             lo = np.r_[qp["b"], np.full(n_g, -big), np.where(np.isfinite(qp["x_l"]), qp["x_l"], -big)]
             hi = np.r_[qp["b"], qp["h_u"], np.where(np.isfinite(qp["x_u"]), qp["x_u"], big)]
-            t1 = time.perf_counter()
+            t1 = wall_timer_s()
             solver.update(q=qp["c"], l=lo, u=hi)
             out = solver.solve(raise_error=False)
-            osqp_s[eps].append(time.perf_counter() - t1)
+            osqp_s[eps].append(wall_timer_s() - t1)
             osqp_iter[eps].append(out.info.iter)
             z = out.x
             osqp_err[eps].append(float(np.max(np.abs(z[qp["iu0"][:2]] - u_ref[:2]))) if z is not None else math.inf)
@@ -176,5 +176,9 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
 def sim_speed(duration_s: float = 60.0) -> dict:
     cfg = lockstep_config(PlannerConfig())
     scenario = make_scenario("circle", seed=0)
-    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s))
-    return {"scenario": "circle", "duration_s": duration_s, "wall_s": run.wall_s, "speedup": duration_s / run.wall_s}
+    cpu0 = cpu_time_s()
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s))
+    cpu_s = cpu_time_s() - cpu0
+    # The whole flight is simulated (take-off and chase), so the speed-up is over all of it.
+    return {"scenario": "circle", "duration_s": duration_s, "simulated_s": run.simulated_s, "wall_s": run.wall_s,
+            "speedup": run.simulated_s / run.wall_s, "cpu_s": cpu_s, "cpu_speedup": run.simulated_s / cpu_s}

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import ClassVar
 
 # Why a descent ended without touchdown: its own rules (cone, target_age) and the mission's
 # (target_lost: the ladder's coasting, safe_hold: the safety net).
@@ -59,23 +60,18 @@ class DockingConfig:
     retry_after_s: float = 4.0  # after an abort, chase this long before trying again
     max_attempts: int = 3  # descents tried per request
 
+    # One interval per number (the config loader checks them, naming the key); validate() the relation.
+    RANGES: ClassVar[dict[str, str]] = {
+        "roof_height_m": "(0, 10]", "cone_r0_m": "(0, 2]", "cone_k": "[0, 5]", "descent_speed_m_s": "(0, 3]",
+        "final_speed_m_s": "(0, 3]", "final_height_m": "(0, 10]", "push_m": "(0, 2]", "outside_abort_s": "(0, 60]",
+        "target_age_abort_s": "(0, 10]", "touchdown_height_m": "(0, 1]", "touchdown_speed_m_s": "(0, 2]",
+        "retry_after_s": "(0, 600]", "max_attempts": "[1, 20]",
+    }
+
     def validate(self) -> None:
-        # (name, upper bound): a roof is no building, a descent no fall, a wait not an hour.
-        for name, hi in (("roof_height_m", 10.0), ("cone_r0_m", 2.0), ("descent_speed_m_s", 3.0),
-                         ("final_speed_m_s", 3.0), ("final_height_m", 10.0), ("push_m", 2.0), ("outside_abort_s", 60.0),
-                         ("target_age_abort_s", 10.0), ("touchdown_height_m", 1.0), ("touchdown_speed_m_s", 2.0),
-                         ("retry_after_s", 600.0)):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and 0.0 < value <= hi):
-                raise ValueError(f"{name}: expected a number in (0, {hi:g}], got {value!r}")
-        if not (math.isfinite(self.cone_k) and 0.0 <= self.cone_k <= 5.0):
-            raise ValueError(f"cone_k: expected a number in [0, 5], got {self.cone_k!r}")
         if self.final_speed_m_s > self.descent_speed_m_s:
             raise ValueError(f"final_speed_m_s: must not exceed descent_speed_m_s ({self.descent_speed_m_s}), "
                              f"got {self.final_speed_m_s}")
-        n = self.max_attempts
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 20:
-            raise ValueError(f"max_attempts: expected an integer in [1, 20], got {self.max_attempts!r}")
 
 
 def cone_radius_m(cfg: DockingConfig, height_m: float) -> float:

@@ -100,10 +100,13 @@ def test_the_session_retries_after_an_abort_and_gives_up_after_max_attempts():
 
 
 def test_bad_docking_config_names_the_key():
+    from companion.config import load_config
+    from companion.errors import ConfigError
+
     with pytest.raises(ValueError, match="final_speed_m_s"):
         DockingConfig(final_speed_m_s=1.0, descent_speed_m_s=0.5).validate()
-    with pytest.raises(ValueError, match="max_attempts: expected an integer in"):
-        DockingConfig(max_attempts=0).validate()
+    with pytest.raises(ConfigError, match="docking.max_attempts"):
+        load_config(None, ["docking.max_attempts=0"])
 
 
 # --- the mission state
@@ -136,8 +139,12 @@ def test_docking_joins_the_loss_ladder_the_safety_net_and_yields_to_the_operator
 
 
 def test_mission_end_must_be_known():
-    with pytest.raises(ValueError, match="end: expected one of chase, land-on-car"):
-        MissionConfig(end="dock").validate()
+    from companion.config import load_config
+    from companion.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="mission.end"):
+        load_config(None, ["mission.end=dock"])
+    assert load_config(None, ["mission.end=land-on-car"]).mission.end == "land-on-car"
 
 
 def test_on_the_roof_the_press_setpoint_is_where_the_quad_is_at_the_car_velocity_pressed_down():

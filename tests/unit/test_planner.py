@@ -13,6 +13,7 @@ from planner.fallback import terminal_controller_input
 from planner.planner import Planner
 from planner.setpoint import sample_plan
 from planner.types import IVX, IVY, IX, IY, IZ, CarMeasurement, PlanStatus
+from companion.config import ConfigKeyError, check
 
 
 def _car(t, r=2.0, w=0.5):
@@ -77,12 +78,17 @@ def test_forced_solver_failure_after_a_good_plan_shifts_the_previous_plan():
     assert np.all(np.isfinite(res.states))
 
 
-def test_a_late_solve_falls_back_when_a_budget_is_set():
+def test_a_budget_in_the_config_does_not_change_the_plan_the_companion_holds_it():
     cfg = PlannerConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
-    p = Planner(cfg)
-    p.update_car(_car(0.0))
-    assert p.plan(0.0, _x0()).status is PlanStatus.FALLBACK_TERMINAL
+    tight = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
+    plans = []
+    for c in (cfg, tight):
+        p = Planner(c)
+        p.update_car(_car(0.0))
+        plans.append(p.plan(0.0, _x0()))
+    assert plans[1].status is PlanStatus.OPTIMAL
+    assert np.array_equal(plans[0].states, plans[1].states) and np.array_equal(plans[0].inputs, plans[1].inputs)
+    assert plans[1].solve_time_s > 0.0  # PIQP's own measurement, reported
 
 
 def test_hold_is_the_last_resort_when_every_other_plan_is_not_finite(monkeypatch):
@@ -102,10 +108,10 @@ def test_terminal_controller_uses_the_largest_admissible_tilt_toward_a_far_car()
 
 
 def test_bad_configuration_and_input_are_rejected():
-    with pytest.raises(PlanningError):
-        _planner(predictor="kalman")
-    with pytest.raises(PlanningError):
-        _planner(reference_end="somewhere")
+    with pytest.raises(ConfigKeyError, match="predictor: expected one of"):
+        check(dataclasses.replace(PlannerConfig(), predictor="kalman"))
+    with pytest.raises(ConfigKeyError, match="reference_end: expected one of"):
+        check(dataclasses.replace(PlannerConfig(), reference_end="somewhere"))
     p = _planner()
     with pytest.raises(PlanningError):
         p.plan(0.0, _x0())  # no car yet
@@ -163,8 +169,8 @@ def test_measured_source_takes_position_and_velocity_but_never_the_measured_tilt
     assert from_plan
     assert x0[IX] == meas[IX] and x0[IVX] == meas[IVX] and x0[IVZ] == meas[IVZ]
     assert x0[ITH] == first.states[1][ITH] and x0[IDTH] == first.states[1][IDTH]
-    with pytest.raises(PlanningError):
-        _planner(x0_source="somewhere")
+    with pytest.raises(ConfigKeyError, match="x0_source"):
+        check(dataclasses.replace(PlannerConfig(), x0_source="somewhere"))
 
 
 def test_a_chase_that_keeps_needing_slack_while_the_car_gets_away_is_held_then_retried():
