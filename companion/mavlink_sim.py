@@ -24,6 +24,7 @@ from companion.cycle_record import CYCLE_COLUMNS
 from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.sim import CONNECT_TIMEOUT_S, TAKEOFF_TIMEOUT_S, SimRun, fly_chase, finished_run, parked, sim_config, truth_fn  # noqa: F401
+from sitl_mock.docking import RoofPlatform
 from sitl_mock.scenarios import Scenario
 from sitl_mock.world import MockWorld
 
@@ -41,7 +42,8 @@ class MavlinkSimOptions:
     steady_after_s: float = 10.0
     faults: str = "clean"
     tick_s: float = 0.005
-    tuning: str = "stiff"  # sitl_mock.world.MockWorld's tuning: "stock" or "stiff"
+    platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
+    tuning: str = "stiff"  # the mock's position controller (sitl_mock.params.TUNINGS)
 
 
 def _free_udp_port() -> int:
@@ -80,7 +82,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
-                      tuning=opts.tuning)
+                      platform=opts.platform, tuning=opts.tuning)
     runlog = None
     rows: list[dict] = []
     try:

@@ -70,6 +70,8 @@ class SimRun:
     wall_s: float
     stats: LoopStats | None
     final_state: str
+    docking_events: tuple = ()  # the mock's roof contacts (sitl_mock.docking.ContactEvent), with a platform
+    truth_quad_z: np.ndarray | None = None  # the true quad's height above home, per truth sample (m)
 
     @property
     def simulated_s(self) -> float:
@@ -179,8 +181,10 @@ def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_afte
     chase_rows = [r for r in rows if r["t"] >= flight.chase_start_s and r.get("iterations") is not None]
     summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
                                 steady_after_s)
+    docking = getattr(world, "docking", None)
     return SimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
-                  flight.chase_start_s, wall_s, flight.stats, flight.final_state)
+                  flight.chase_start_s, wall_s, flight.stats, flight.final_state,
+                  tuple(docking.events) if docking is not None else (), truth.quad_p_enu_m[keep, 2])
 
 
 _worlds = 0

@@ -57,7 +57,7 @@ CLOCK_MODULES = {"companion/clock.py", "sitl_mock/realtime.py"}
 SITL_MOCK_USERS = {"companion/sim.py", "companion/sim_ports.py", "companion/mavlink_sim.py", "companion/bench.py",
                    "companion/baselines_bench.py",
                    "companion/soak.py", "companion/commands/sim.py", "companion/commands/mock.py",
-                   "companion/commands/soak.py"}
+                   "companion/commands/soak.py", "companion/docking_sim.py"}
 # Each third-party library is imported in one module (per package where two packages need it).
 ONE_MODULE = {
     "piqp": {"planner/mpc.py"},
