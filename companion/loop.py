@@ -321,7 +321,7 @@ class ChaseLoop:
         self._vehicle_jumps = jumps
         car_jumped = self.car.reacquired
         self.car.reacquired = False
-        if (vehicle_jumped or car_jumped) and self.mission.state in ms.LADDER_STATES:
+        if (vehicle_jumped or car_jumped) and self.mission.state in ms.SAFE_HOLD_FROM:
             _log.warning("%s jumped: safe hold", "the vehicle estimate" if vehicle_jumped else "the car track")
             self.handle(ms.TargetReacquired(), now)
 
@@ -589,7 +589,7 @@ class ChaseLoop:
             self.last_sample = PlanSample(now, sp.position_m.copy(), np.zeros(3), np.zeros(3))
         self._send_checked(sp, accepted=verdict.ok)
         if not verdict.ok and self.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
-            if self.mission.state in ms.LADDER_STATES:
+            if self.mission.state in ms.SAFE_HOLD_FROM:
                 self.handle(ms.SetpointsRejected(), now)
 
     def _send_checked(self, sp: SetpointEnu, accepted: bool) -> None:

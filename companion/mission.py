@@ -249,6 +249,8 @@ ARMED_STATES = frozenset(
 )
 IN_AIR_STATES = ARMED_STATES - {S.ARMED}
 LADDER_STATES = (S.CHASING, S.COASTING, S.HOLDING, S.CLIMBING)
+# Where refused setpoints or a jumped estimate / car track send the mission to safe_hold.
+SAFE_HOLD_FROM = LADDER_STATES + (S.DOCKING,)
 
 _SETPOINTS = {
     S.CHASING: SetpointKind.CHASE,
@@ -352,7 +354,7 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
     if isinstance(event, DockAborted):
         return S.CHASING if state is S.DOCKING else state
     if isinstance(event, (SetpointsRejected, TargetReacquired)):
-        return S.SAFE_HOLD if state in LADDER_STATES or state is S.DOCKING else state
+        return S.SAFE_HOLD if state in SAFE_HOLD_FROM else state
     if isinstance(event, ResumeChase):
         return S.CHASING if state is S.SAFE_HOLD else state
     if isinstance(event, Tick):

@@ -510,6 +510,19 @@ def test_a_setpoint_the_gate_refuses_is_never_sent_a_hold_goes_instead_then_safe
     assert status["mission"] == "safe_hold"
 
 
+def test_refused_setpoints_while_docking_go_to_safe_hold_too():
+    # Docking is the chase descending: the gate's safety net holds there as in the chase.
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=2.0)
+    app.land_on_car()
+    app.run(duration_s=0.5)
+    assert app.mission.state is S.DOCKING
+    app.loop.planner = MadPlanner(app.loop.planner, 1, (1e12, 0.0, 0.0))
+    app.run(duration_s=1.0)
+    assert app.mission.state is S.SAFE_HOLD and app.status()["gate_rejections"] >= 1
+
+
 def test_the_operators_takeover_and_the_autopilots_failsafe_are_told_apart():
     from companion.loop import takeover_event
     from companion import mission as ms
