@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from link.params import ParamReadResult
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
 from link.ports import (
     Clock,
@@ -224,6 +225,11 @@ class SimAutopilot:
             position_ned_m=None if p is None else enu_to_ned(p), velocity_ned_m_s=None if v is None else enu_to_ned(v),
             accel_ned_m_s2=None if a is None else enu_to_ned(a), yaw_rad=None if yaw is None else yaw_enu_to_ned(yaw),
             yaw_rate_rad_s=None if rate is None else -rate))
+
+    def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
+        """No parameter protocol in process: every name is missing (the config's limits stay)."""
+        names = tuple(names)
+        return ParamReadResult(missing=names)
 
     def telemetry(self) -> Telemetry:
         now = self.clock.now()
