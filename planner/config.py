@@ -217,7 +217,9 @@ class PlannerConfig:
     reference_path: ReferencePath = "min_jerk"
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
-    setpoint_accel_lead_s: float = 0.0
+    # 0.04 s (one planning step): random seeds 0-4 over MAVLink, PX4 flavour, RMS/p95/max 9/10/7 %
+    # lower on the stock tuning and 8/10/9 % on the stiff one; 0.12 s was worse (docs/RESULTS.md).
+    setpoint_accel_lead_s: float = 0.04
     follow_height_m: float = 2.0
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
