@@ -24,6 +24,7 @@ from sitl_mock import codec
 from sitl_mock.codec import Incoming, Outgoing
 from sitl_mock.modes import Behaviour, Flavour, ModeError, ModeSpec
 from sitl_mock.params import ARDUCOPTER_GUIDED
+from sitl_mock.vehicle import GUIDED_STOP
 
 _log = logging.getLogger("sitl_mock")
 
@@ -660,8 +661,10 @@ class Autopilot:
                     self._sp_has_vel_or_acc = False
             return
         if b is Behaviour.OFFBOARD:
-            if self._sp is None or self._guided_stopped:
+            if self._sp is None:
                 self._apply(None)
+            elif self._guided_stopped:
+                self._apply(GUIDED_STOP)
             else:
                 self._apply(self._sp)
         elif b is Behaviour.LAND:

@@ -163,6 +163,21 @@ class CascadedController:
             self._vel_sp[0] = self._vel_sp[1] = _NAN
         self._holding = True
 
+    def stop_target(self, body: QuadrotorBody) -> None:
+        """ArduCopter's GUID_TIMEOUT: zero the velocity and acceleration targets, keep the position target.
+
+        GUIDED stays in its sub-mode (ModeGuided::posvelaccel_control_run / velaccel_control_run):
+        a position target that had been carried forward is flown back to; a velocity target
+        becomes "stop". Without the GUIDED controller (the stiff cascade) this is :meth:`hold`.
+        """
+        if self._guided is None:
+            self.hold(body)
+            return
+        self._guided.stop()
+        self._vel_ff[2] = self._acc_ff[2] = 0.0
+        if self._vel_sp[2] == self._vel_sp[2]:
+            self._vel_sp[2] = 0.0
+
     def set_target(
         self,
         body: QuadrotorBody,

@@ -141,6 +141,8 @@ class QuadParams:
     max_tilt_rad : tilt limit of the thrust vector (PX4 MPC_TILTMAX_AIR).
     motor_tau_s : first-order time constant of each rotor's thrust.
     drag_coeff_n_s_m : linear drag force per m/s of air-relative velocity (all axes).
+    drag_quad_n_s2_m2 : quadratic drag force per (m/s)^2 of air-relative speed, along the
+        air-relative velocity (0: linear drag only).
     max_vel_xy_m_s, max_vel_z_m_s : velocity-setpoint limits of the controller.
     max_rate_rp_rad_s, max_rate_yaw_rad_s : body-rate setpoint limits.
     gains : the cascaded controller's gains.
@@ -156,6 +158,7 @@ class QuadParams:
     max_vel_xy_m_s: float
     max_vel_z_m_s: float
     min_thrust_ratio: float = 0.08
+    drag_quad_n_s2_m2: float = 0.0
     yaw_moment_m: float = 0.016
     max_rate_rp_rad_s: float = math.radians(220.0)
     max_rate_yaw_rad_s: float = math.radians(200.0)
@@ -187,6 +190,8 @@ class QuadParams:
             raise QuadParamsError(f"QuadParams.max_tilt_rad must be in (0, pi/2), got {self.max_tilt_rad!r}")
         if not (math.isfinite(self.drag_coeff_n_s_m) and self.drag_coeff_n_s_m >= 0.0):
             raise QuadParamsError(f"QuadParams.drag_coeff_n_s_m must be >= 0, got {self.drag_coeff_n_s_m!r}")
+        if not (math.isfinite(self.drag_quad_n_s2_m2) and self.drag_quad_n_s2_m2 >= 0.0):
+            raise QuadParamsError(f"QuadParams.drag_quad_n_s2_m2 must be >= 0, got {self.drag_quad_n_s2_m2!r}")
 
     @property
     def hover_thrust_n(self) -> float:
@@ -246,8 +251,11 @@ ARDUCOPTER_SITL_QUAD = dataclasses.replace(
     PX4_QUAD,
     # ArduCopter SITL's default copter flies with more drag than the Iris preset: its cruise tilt in
     # the reference (reference/arducopter, cases 06, 09, 07) is 1.5 deg at 1 m/s, 3.5 deg at 2 m/s,
-    # 6.0 deg at 3 m/s, i.e. 0.26-0.34 m/s^2 per m/s; 0.3 per m/s at 1.5 kg.
-    drag_coeff_n_s_m=0.45,
+    # 6.0 deg at 3 m/s, i.e. a drag deceleration of 0.26 / 0.60 / 1.03 m/s^2, which a linear
+    # plus quadratic law fits exactly: 0.214 v + 0.043 v^2 [m/s^2] (at 1.5 kg: 0.32 N s/m and
+    # 0.065 N s^2/m^2). The quadratic part matters for the 10 m step (3.8 m/s peak).
+    drag_coeff_n_s_m=0.32,
+    drag_quad_n_s2_m2=0.065,
 )
 """The Iris-like quad with ArduCopter SITL's drag (the reference tests fly it)."""
 

@@ -43,6 +43,7 @@ class QuadrotorBody:
         self._km = params.yaw_moment_m
         self._f_max = params.max_thrust_n / 4.0
         self._drag_per_kg = params.drag_coeff_n_s_m / params.mass_kg
+        self._drag_quad_per_kg = params.drag_quad_n_s2_m2 / params.mass_kg
         self._tau = params.motor_tau_s
         self._lag_h = -1.0
         self._lag_alpha = 0.0
@@ -113,6 +114,9 @@ class QuadrotorBody:
         bzz = 1.0 - 2.0 * (qx * qx + qy * qy)
         t_m = thrust / self._m
         k = self._drag_per_kg
+        if self._drag_quad_per_kg > 0.0:
+            k += self._drag_quad_per_kg * math.sqrt((self.vx - wind_n) ** 2 + (self.vy - wind_e) ** 2
+                                                    + (self.vz - wind_d) ** 2)
         ax = -t_m * bzx - k * (self.vx - wind_n)
         ay = -t_m * bzy - k * (self.vy - wind_e)
         az = GRAVITY_M_S2 - t_m * bzz - k * (self.vz - wind_d)

@@ -26,6 +26,11 @@ from sitl_mock.quadrotor import QuadrotorBody
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
+GUIDED_STOP = "guided-stop"
+"""Setpoint marker for :meth:`VehicleSim.set_setpoint`: ArduCopter's GUID_TIMEOUT (velocity and
+acceleration targets zeroed, the position target kept; the stiff cascade brakes and holds)."""
+
+
 class VehicleSimError(ValueError):
     """Bad input to the simulated vehicle (time going backwards, malformed setpoint, ...)."""
 
@@ -207,10 +212,14 @@ class VehicleSim:
         self._armed = False
 
     def set_setpoint(self, sp: LocalSetpoint | None) -> None:
-        """Track ``sp`` from now on; ``None`` brakes to a stop and holds that position."""
+        """Track ``sp`` from now on; ``None`` brakes to a stop and holds that position; ``GUIDED_STOP``
+        zeroes the velocity and acceleration targets (GUID_TIMEOUT)."""
         body = self._body
         if sp is None:
             self._ctrl.hold(body)
+            return
+        if sp is GUIDED_STOP:
+            self._ctrl.stop_target(body)
             return
         if not isinstance(sp, LocalSetpoint):
             raise VehicleSimError(f"set_setpoint takes a LocalSetpoint or None, got {type(sp).__name__}")
