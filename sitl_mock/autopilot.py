@@ -397,7 +397,7 @@ class Autopilot:
             return []
         pos, vel, acc, yaw, yaw_rate = _masked_fields(f, int(f["type_mask"]))
         if frame == codec.MAV_FRAME_LOCAL_OFFSET_NED:
-            pos = pos + np.asarray(self.vehicle.truth().p_ned_m, dtype=float)
+            pos = pos + np.asarray(self._believed().p_ned_m, dtype=float)
         self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
         return []
 
@@ -546,8 +546,14 @@ class Autopilot:
         if self._is_px4 and self.mode.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
             self._enter_mode(self.flavour.spec(self.flavour.hold_mode))
 
+    def _believed(self) -> Any:
+        """The vehicle's state as the autopilot knows it: its estimate (``reported``) if the
+        vehicle has one, else the truth (sitl_mock.estimate)."""
+        reported = getattr(self.vehicle, "reported", None)
+        return reported() if reported is not None else self.vehicle.truth()
+
     def _start_takeoff(self, alt_m: float) -> None:
-        truth = self.vehicle.truth()
+        truth = self._believed()
         self._takeoff_target_z = -float(alt_m)
         self._takeoff_start = (self._t, np.asarray(truth.p_ned_m, dtype=float).copy())
         self._statustext(codec.MAV_SEVERITY_INFO, f"Takeoff to {alt_m:.1f} m")
@@ -558,7 +564,7 @@ class Autopilot:
         dt = max(0.0, float(t_s) - self._battery_t)
         self._battery_t = max(self._battery_t, float(t_s))
         self._t = max(self._t, float(t_s))
-        truth = self.vehicle.truth()
+        truth = self._believed()
         self._update_landed(truth)
         self._update_battery(truth, dt)
         if self.armed:

@@ -100,6 +100,8 @@ class CascadedController:
     def __init__(self, params: QuadParams, guided: GuidedParams | None = None) -> None:
         self.params = params
         self._guided = GuidedXY(guided) if guided is not None else None
+        # sitl_mock.estimate.StateEstimator the outer loops read, or None (the truth).
+        self.estimator = None
         self._cap_far = params.gains.cap_far_speed
         g = params.gains
         self._kp = (g.pos_p_xy_1_s, g.pos_p_xy_1_s, g.pos_p_z_1_s)
@@ -141,6 +143,12 @@ class CascadedController:
         self._qd = (1.0, 0.0, 0.0, 0.0)
         self._thrust_n = 0.0
 
+    def _here(self, body: QuadrotorBody) -> tuple:
+        """(pn, pe, pd, vn, ve, vd) as the autopilot knows them: the estimate, or the truth."""
+        if self.estimator is None:
+            return body.px, body.py, body.pz, body.vx, body.vy, body.vz
+        return self.estimator.p_v
+
     # ----------------------------------------------------------------- setpoints
     def hold(self, body: QuadrotorBody) -> None:
         """Brake to a stop, then hold the position where the vehicle stopped; hold altitude and yaw.
@@ -150,16 +158,17 @@ class CascadedController:
         """
         if self._holding:
             return
-        self.set_target(body, (_NAN, _NAN, body.pz), (0.0, 0.0, _NAN), (_NAN,) * 3, _NAN, _NAN)
+        h = self._here(body)
+        self.set_target(body, (_NAN, _NAN, h[2]), (0.0, 0.0, _NAN), (_NAN,) * 3, _NAN, _NAN)
         if self._guided is not None:
             # GUIDED timeout or a hold mode: velocity target zero, braked along the shaped path.
             self._guided.set_velocity(0.0, 0.0, 0.0, 0.0)
             self._holding = True
             return
-        speed = math.hypot(body.vx, body.vy)
+        speed = math.hypot(h[3], h[4])
         self._braking = speed > _BRAKE_LATCH_SPEED_M_S
         if not self._braking:
-            self._pos_sp[0], self._pos_sp[1] = body.px, body.py
+            self._pos_sp[0], self._pos_sp[1] = h[0], h[1]
             self._vel_sp[0] = self._vel_sp[1] = _NAN
         self._holding = True
 
@@ -188,7 +197,7 @@ class CascadedController:
         yaw_rate_rad_s: float,
     ) -> None:
         """Take a setpoint: three 3-tuples [m, m/s, m/s^2 NED] and yaw [rad], yaw rate [rad/s]; NaN = absent."""
-        p_now = (body.px, body.py, body.pz)
+        p_now = self._here(body)[:3]
         self._braking = False
         self._holding = False
         axes = range(3)
@@ -241,11 +250,12 @@ class CascadedController:
 
     def reset(self, body: QuadrotorBody) -> None:
         """Forget integrators and hold the current position and yaw (no braking phase)."""
+        h = self._here(body)
         if self._guided is not None:
-            self._guided.reset(body.px, body.py, 0.0, 0.0)
+            self._guided.reset(h[0], h[1], 0.0, 0.0)
         self._integ = [0.0, 0.0, 0.0]
         self._axis_held = [False, False, False]
-        self.set_target(body, (body.px, body.py, body.pz), (_NAN,) * 3, (_NAN,) * 3, body.yaw_rad(), _NAN)
+        self.set_target(body, h[:3], (_NAN,) * 3, (_NAN,) * 3, body.yaw_rad(), _NAN)
         self._qd = (body.qw, body.qx, body.qy, body.qz)
         self._thrust_n = self.params.hover_thrust_n
 
@@ -256,7 +266,8 @@ class CascadedController:
         """
         self._integ = [0.0, 0.0, 0.0]
         if self._guided is not None:
-            self._guided.reset_desired(body.px, body.py, body.vx, body.vy)
+            h = self._here(body)
+            self._guided.reset_desired(h[0], h[1], h[3], h[4])
         self._qd = (body.qw, body.qx, body.qy, body.qz)
         self._thrust_n = self._m * self._acc_min if body.on_ground else self.params.hover_thrust_n
         self._since_outer = 0.0
@@ -269,12 +280,17 @@ class CascadedController:
 
     # ----------------------------------------------------------------- loops
     def _outer(self, body: QuadrotorBody, dt: float) -> None:
-        p = (body.px, body.py, body.pz)
-        v = (body.vx, body.vy, body.vz)
+        if self.estimator is None:
+            p = (body.px, body.py, body.pz)
+            v = (body.vx, body.vy, body.vz)
+        else:
+            # The loops fly on the autopilot's estimate (sitl_mock.estimate), not the truth.
+            est = self.estimator.p_v
+            p, v = est[:3], est[3:]
         a = (body.ax, body.ay, body.az)
-        if self._braking and math.hypot(body.vx, body.vy) < _BRAKE_LATCH_SPEED_M_S:
+        if self._braking and math.hypot(v[0], v[1]) < _BRAKE_LATCH_SPEED_M_S:
             self._braking = False
-            self._pos_sp[0], self._pos_sp[1] = body.px, body.py
+            self._pos_sp[0], self._pos_sp[1] = p[0], p[1]
             self._vel_sp[0] = self._vel_sp[1] = _NAN
         vsp = [_NAN, _NAN, _NAN]
         pv = [0.0, 0.0, 0.0]
@@ -321,7 +337,7 @@ class CascadedController:
             integ[0] = integ[1] = integ[2] = 0.0
             climbing = vsp[2] < -_TAKEOFF_SPEED_M_S if vsp[2] == vsp[2] else self._acc_ff[2] < 0.0
             if self._guided is not None:
-                self._guided.reset_desired(body.px, body.py, 0.0, 0.0)
+                self._guided.reset_desired(p[0], p[1], 0.0, 0.0)
             if not climbing:
                 # PX4's land detector: landed and not asked to climb -> idle thrust, level.
                 self._qd = attitude_from_thrust_and_yaw(0.0, 0.0, -1.0, self._yaw_sp)

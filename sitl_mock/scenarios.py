@@ -72,6 +72,7 @@ class Scenario:
     car_speed_max_m_s : the car's true top speed in this scenario (for the planner's V-bar).
     start_p_enu_m : (2,) where the car is at t = 0 [m ENU]; the quad's home is the origin.
     field_half_m : half side of the square the car stays in [m] (inf if unbounded).
+    environment : ``"indoor"`` or ``"outdoor"`` (the world's estimate and wind follow it).
     """
 
     name: str
@@ -82,6 +83,9 @@ class Scenario:
     car_speed_max_m_s: float
     start_p_enu_m: np.ndarray
     field_half_m: float = math.inf
+    # "indoor" (mocap, still air) or "outdoor" (GNSS, wind): picks the world's estimate and wind
+    # (sitl_mock.worlds).
+    environment: str = "indoor"
 
 
 # ----------------------------------------------------------------------------- drivers
@@ -301,7 +305,7 @@ def _outdoor(seed: int) -> Scenario:
     heading0 = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
     car = CarTrajectory(driver, limits, speed0_m_s=5.0, heading0_rad=heading0)
     return Scenario("outdoor", "road car at 5-10 m/s with turns in a 300 m square; GPS 5 Hz, 0.5 m, 100 ms",
-                    car, GPS_5HZ, 120.0, 10.0, np.zeros(2), half)
+                    car, GPS_5HZ, 120.0, 10.0, np.zeros(2), half, environment="outdoor")
 
 
 _BUILDERS = {
@@ -344,4 +348,5 @@ def make_scenario(name: str, seed: int = 0, car_path=None) -> Scenario:
         car_speed_max_m_s=path.speed_max_m_s,
         start_p_enu_m=path.state(0.0).p_enu_m,
         field_half_m=math.inf,
+        environment=scenario.environment,
     )

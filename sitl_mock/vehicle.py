@@ -19,6 +19,7 @@ import numpy as np
 import dataclasses
 
 from sitl_mock.controller import CascadedController
+from sitl_mock.estimate import EstimateError, EstimatePreset, StateEstimator, estimate_preset
 from sitl_mock.params import (ARDUCOPTER_GUIDED, ARDUCOPTER_STOCK_GAINS, PX4_STOCK_GAINS, TUNINGS, GuidedParams,
                               QuadParams)
 from sitl_mock.quadrotor import QuadrotorBody
@@ -127,6 +128,9 @@ class VehicleSim:
         PositionControl at the MPC_* defaults, ArduCopter GUIDED's shaped controller) or
         ``"stiff"`` (the original stiff PX4-like cascade, for both flavours).
     guided : ArduCopter GUIDED parameters for ``ardupilot``/``stock`` (default: the stock ones).
+    estimate : what the controller flies on and :meth:`reported` gives: ``"truth"`` or an
+        EKF-like estimate (``sitl_mock.estimate.ESTIMATE_PRESETS`` name, or an ``EstimatePreset``).
+    gust_std_z_m_s : vertical gust standard deviation [m/s] (None: ``gust_std_m_s``).
     """
 
     def __init__(
@@ -141,6 +145,8 @@ class VehicleSim:
         flavour: str = "px4",
         tuning: str = "stiff",
         guided: GuidedParams | None = None,
+        estimate: str | EstimatePreset = "truth",
+        gust_std_z_m_s: float | None = None,
     ) -> None:
         if not (math.isfinite(physics_dt_s) and 0.0 < physics_dt_s <= 0.02):
             raise VehicleSimError(f"physics_dt_s must be in (0, 0.02] s, got {physics_dt_s!r}")
@@ -151,6 +157,12 @@ class VehicleSim:
         wind = np.zeros(3) if wind_ned_m_s is None else np.asarray(wind_ned_m_s, dtype=float).reshape(-1)
         if wind.shape != (3,) or not np.all(np.isfinite(wind)):
             raise VehicleSimError(f"wind_ned_m_s must be 3 finite numbers, got {wind_ned_m_s!r}")
+        if gust_std_z_m_s is not None and not (math.isfinite(gust_std_z_m_s) and gust_std_z_m_s >= 0.0):
+            raise VehicleSimError(f"gust_std_z_m_s must be >= 0, got {gust_std_z_m_s!r}")
+        try:
+            est = estimate if isinstance(estimate, EstimatePreset) else estimate_preset(estimate)
+        except EstimateError as exc:
+            raise VehicleSimError(str(exc)) from None
         if flavour not in ("px4", "ardupilot"):
             raise VehicleSimError(f"flavour must be px4 or ardupilot, got {flavour!r}")
         if tuning not in TUNINGS:
@@ -161,6 +173,8 @@ class VehicleSim:
         self._dt = float(physics_dt_s)
         self._wind = tuple(float(w) for w in wind)
         self._gust_std = float(gust_std_m_s)
+        g_z = self._gust_std if gust_std_z_m_s is None else float(gust_std_z_m_s)
+        self._gust_sigma = (self._gust_std, self._gust_std, g_z)
         self._gust_tau = float(gust_tau_s)
         self._rng = np.random.default_rng(seed)
         self._noise = np.empty((0, 3))
@@ -175,6 +189,10 @@ class VehicleSim:
             ctrl_params = dataclasses.replace(ctrl_params, gains=ARDUCOPTER_STOCK_GAINS)
             guided_params = guided or ARDUCOPTER_GUIDED
         self._ctrl = CascadedController(ctrl_params, guided=guided_params)
+        self.estimate = est
+        # Its own stream: the estimate's noise does not move the gusts' (and vice versa).
+        self._est = None if est.is_truth else StateEstimator(est, seed=int(np.random.SeedSequence([seed, 11]).generate_state(1)[0]))
+        self._ctrl.estimator = self._est
         self._armed = False
         self._t = 0.0
         self._ctrl.reset(self._body)
@@ -199,6 +217,8 @@ class VehicleSim:
         self._armed = bool(airborne)
         self._gust = [0.0, 0.0, 0.0]
         self._t = float(t_s)
+        if self._est is not None:
+            self._est.reset(self._t, p, (0.0, 0.0, 0.0))
         self._ctrl.reset(self._body)
 
     def arm(self) -> None:
@@ -251,7 +271,8 @@ class VehicleSim:
         dt = self._dt
         body, ctrl, armed = self._body, self._ctrl, self._armed
         wn, we, wd = self._wind
-        gusts = self._gust_std > 0.0
+        gusts = self._gust_std > 0.0 or self._gust_sigma[2] > 0.0
+        est = self._est
         t = self._t
         while True:
             rem = t_s - t
@@ -265,6 +286,8 @@ class VehicleSim:
             else:
                 f_cmd = ctrl.update(body, h, armed)
                 body.step(h, f_cmd, wn, we, wd)
+            if est is not None:
+                est.update(h, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
             t += h
         self._t = max(t_s, self._t)
 
@@ -276,13 +299,21 @@ class VehicleSim:
         n = self._noise[self._noise_i]
         self._noise_i += 1
         a = h / self._gust_tau
-        s = self._gust_std * math.sqrt(2.0 * a)
-        g = self._gust
+        k = math.sqrt(2.0 * a)
+        g, sig = self._gust, self._gust_sigma
         for i in range(3):
-            g[i] += -a * g[i] + s * float(n[i])
+            g[i] += -a * g[i] + sig[i] * k * float(n[i])
         return g
 
     # ----------------------------------------------------------------- output
+    def reported(self) -> VehicleTruth:
+        """What the autopilot believes and reports: :meth:`truth` with the estimate's position
+        and velocity (the same object as ``truth()`` when the estimate is the truth)."""
+        tr = self.truth()
+        if self._est is None:
+            return tr
+        return dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
+
     def truth(self) -> VehicleTruth:
         """The true state now."""
         b = self._body

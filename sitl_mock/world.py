@@ -27,6 +27,7 @@ from sitl_mock.setpoint_audit import AuditLimits, SetpointAudit
 from sitl_mock.telemetry import Identity, LocalTangent, StreamScheduler, TelemetryBuilder
 from sitl_mock.truth import TruthRecorder
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim
+from sitl_mock.worlds import DEFAULT_WORLD, WorldPresetError, resolve
 
 _log = logging.getLogger("sitl_mock")
 
@@ -107,9 +108,13 @@ class MockWorld:
         Simulated time after which the vehicle is ready to arm.
     tick_s : float
         Autopilot/telemetry tick; physics integrates finer inside.
-    tuning : str
-        ``"stock"`` (the flavour's own position controller at its upstream defaults) or
-        ``"stiff"`` (the original stiff PX4-like cascade); ``sitl_mock.params.TUNINGS``.
+    world : str
+        ``"stock"`` (default: upstream tuning, EKF-like estimate, link latency, outdoor wind) or
+        ``"stiff"`` (stiff cascade, truth, ideal link, still air); ``sitl_mock.worlds``. The
+        resolved setup is ``world.setup`` (``world.setup.describe()`` names it).
+    tuning : str or None
+        Override the world's position-controller tuning (``"stock"`` / ``"stiff"``,
+        ``sitl_mock.params.TUNINGS``); None: the world's.
     audit : AuditLimits or None
         Audit every SET_POSITION_TARGET_LOCAL_NED as it arrives at the endpoint, before the
         uplink's faults (`sitl_mock.setpoint_audit`; ``world.audit``).
@@ -124,12 +129,19 @@ class MockWorld:
                  home: tuple[float, float, float] = DEFAULT_HOME, car_sysid: int = 2,
                  start_airborne: bool = False, heartbeat_hz: float = 1.0, car_only: bool = False,
                  car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005,
-                 tuning: str = "stiff", audit: AuditLimits | None = None, record_truth: bool = True) -> None:
+                 world: str = DEFAULT_WORLD, tuning: str | None = None, audit: AuditLimits | None = None,
+                 record_truth: bool = True) -> None:
         try:
             self.flavour = modes.flavour(autopilot)
             fault = link_faults.profile(faults)
         except (modes.ModeError, link_faults.FaultProfileError) as exc:
             raise WorldError(str(exc)) from None
+        try:
+            self.setup = resolve(world, getattr(scenario, "environment", "indoor"), seed=int(seed))
+        except WorldPresetError as exc:
+            raise WorldError(str(exc)) from None
+        if tuning is not None:
+            self.setup = dataclasses.replace(self.setup, tuning=tuning)
         if quad not in QUAD_PRESETS:
             raise WorldError(f"unknown quad {quad!r}; known: {', '.join(QUAD_PRESETS)}")
         if not (1 <= int(car_sysid) <= 255) or int(car_sysid) == 1:
@@ -169,13 +181,18 @@ class MockWorld:
         self.autopilot: Autopilot | None = None
         if not car_only:
             self.vehicle_endpoint = self._open(vehicle_endpoint)
-            self._uplink = link_faults.FaultyChannel(fault, s_up)
-            self._downlink = link_faults.FaultyChannel(fault, s_down)
+            # The world's own link latency/jitter under any fault profile (the worse field wins).
+            vlink = link_faults.worse(fault, self.setup.link)
+            self._uplink = link_faults.FaultyChannel(vlink, s_up)
+            self._downlink = link_faults.FaultyChannel(vlink, s_down)
             self._vcodec = Codec(1, 1, self.flavour.dialect)
             self._tap = Codec(1, 1, self.flavour.dialect)  # the audit's own parser (its own state)
             try:
+                su = self.setup
                 self.vehicle = VehicleSim(QUAD_PRESETS[quad], seed=s_vehicle, flavour=self.flavour.name,
-                                          tuning=tuning)
+                                          tuning=su.tuning, estimate=su.estimate, wind_ned_m_s=su.wind_ned_m_s,
+                                          gust_std_m_s=su.gust_xy_m_s, gust_std_z_m_s=su.gust_z_m_s,
+                                          gust_tau_s=su.gust_tau_s)
             except ValueError as exc:
                 self.close()
                 raise WorldError(str(exc)) from None
@@ -328,7 +345,8 @@ class MockWorld:
             if self.truth is not None:
                 self.truth.record(t_next)
             if not self.silent:
-                truth = self.vehicle.truth()
+                # Telemetry reports what the autopilot believes: its estimate (sitl_mock.estimate).
+                truth = self.vehicle.reported()
                 state = self.autopilot.state()
                 t_boot = t_next - self._boot_s  # what time_boot_ms counts
                 for name in self.streams.due(t_next):
