@@ -29,13 +29,16 @@ from sitl_mock.scenarios import SCENARIO_NAMES, make_scenario
 from companion.sim import SimOptions, lockstep_config, run_inproc, scenario_planner_config
 
 
-def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None) -> dict:
+def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None,
+                 world: str = "stock") -> dict:
     cfg = lockstep_config(dataclasses.replace(cfg or PlannerConfig(), predictor=predictor))
     scenario = make_scenario(name, seed=seed)
-    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s, seed=seed))
+    run = run_inproc(scenario_planner_config(cfg, scenario), scenario,
+                     SimOptions(duration_s=duration_s, seed=seed, world=world))
     s = run.summary
     return {
         "scenario": name,
+        "world": world,
         "predictor": predictor,
         "seed": seed,
         "rms_m": s.rms_m,
@@ -48,12 +51,12 @@ def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: P
     }
 
 
-def scenario_table(duration_s: float = 60.0, seeds_random: int = 5, progress=None) -> list[dict]:
+def scenario_table(duration_s: float = 60.0, seeds_random: int = 5, progress=None, world: str = "stock") -> list[dict]:
     rows = []
     jobs = [(n, p, 0) for n in SCENARIO_NAMES for p in PREDICTORS]
     jobs += [("random", "ctrv", s) for s in range(1, seeds_random)]
     for name, predictor, seed in jobs:
-        rows.append(scenario_row(name, predictor, seed, duration_s))
+        rows.append(scenario_row(name, predictor, seed, duration_s, world=world))
         if progress is not None:
             progress(rows[-1])
     return rows
@@ -173,8 +176,8 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     return row
 
 
-def sim_speed(duration_s: float = 60.0) -> dict:
+def sim_speed(duration_s: float = 60.0, world: str = "stock") -> dict:
     cfg = lockstep_config(PlannerConfig())
     scenario = make_scenario("circle", seed=0)
-    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s))
-    return {"scenario": "circle", "duration_s": duration_s, "wall_s": run.wall_s, "speedup": duration_s / run.wall_s}
+    run = run_inproc(scenario_planner_config(cfg, scenario), scenario, SimOptions(duration_s=duration_s, world=world))
+    return {"scenario": "circle", "world": world, "duration_s": duration_s, "wall_s": run.wall_s, "speedup": duration_s / run.wall_s}

@@ -49,6 +49,7 @@ class MavlinkSimOptions:
     steady_after_s: float = 10.0
     faults: str = "clean"
     tick_s: float = 0.005
+    world: str = "stock"  # sitl_mock.worlds: stock | stiff
 
 
 @dataclass
@@ -118,7 +119,8 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     scenario = dataclasses.replace(scenario, car=parked)
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
-                      faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s)
+                      faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
+                      world=opts.world)
     runlog = None
     rows: list[dict] = []
     try:

@@ -26,7 +26,8 @@ from planner.types import CarMeasurement, PlanResult, PlanStatus
 from sitl_mock.car_sensor import CarSensor
 from sitl_mock.params import QUAD_PRESETS
 from sitl_mock.scenarios import Scenario
-from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
+from sitl_mock.vehicle import LocalSetpoint, VehicleTruth
+from sitl_mock.worlds import make_vehicle, resolve
 
 from companion.car_track import CarTrack
 from companion.metrics import TrackingSummary, summary_from_rows
@@ -81,6 +82,8 @@ class SimOptions:
     setpoint_rate_hz: float = 50.0
     quad: str = "px4"
     steady_after_s: float = 10.0
+    # The simulated world (sitl_mock.worlds: stock | stiff); its estimate is what x0 is built from.
+    world: str = "stock"
     # None: the planner reads raw car measurements (issue 2's baseline); else the car Kalman
     # filter runs in the loop and the planner gets its estimate at each cycle.
     car_filter: CarFilterConfig | None = field(default_factory=CarFilterConfig)
@@ -188,7 +191,8 @@ def run_inproc(
 
     planner = Planner(cfg)
     sensor = CarSensor(scenario.measurement, scenario.car, seed=opts.seed)
-    vehicle = VehicleSim(QUAD_PRESETS[opts.quad], seed=opts.seed)
+    vehicle = make_vehicle(resolve(opts.world, scenario.environment, seed=opts.seed), QUAD_PRESETS[opts.quad],
+                           seed=opts.seed)
     # The quad starts hovering at follow height over where the car starts (the origin for the
     # named scenarios; wherever a recorded path begins).
     start = np.asarray(scenario.start_p_enu_m, dtype=float)
@@ -204,7 +208,7 @@ def run_inproc(
     for cycle in range(n_cycles):
         t = cycle * dt
         car_in.feed(sensor.poll(t))
-        truth = vehicle.truth()
+        truth = vehicle.reported()  # the autopilot's estimate (the truth in the stiff world)
         x0 = quad_state_from_truth(truth)
         if car_in.before_plan(t):
             plan = planner.plan(t, x0)

@@ -26,8 +26,8 @@ from sitl_mock.params import QUAD_PRESETS
 from sitl_mock.setpoint_audit import AuditLimits, SetpointAudit
 from sitl_mock.telemetry import Identity, LocalTangent, StreamScheduler, TelemetryBuilder
 from sitl_mock.truth import TruthRecorder
-from sitl_mock.vehicle import LocalSetpoint, VehicleSim
-from sitl_mock.worlds import DEFAULT_WORLD, WorldPresetError, resolve
+from sitl_mock.vehicle import LocalSetpoint
+from sitl_mock.worlds import DEFAULT_WORLD, WorldPresetError, make_vehicle, resolve
 
 _log = logging.getLogger("sitl_mock")
 
@@ -188,11 +188,7 @@ class MockWorld:
             self._vcodec = Codec(1, 1, self.flavour.dialect)
             self._tap = Codec(1, 1, self.flavour.dialect)  # the audit's own parser (its own state)
             try:
-                su = self.setup
-                self.vehicle = VehicleSim(QUAD_PRESETS[quad], seed=s_vehicle, flavour=self.flavour.name,
-                                          tuning=su.tuning, estimate=su.estimate, wind_ned_m_s=su.wind_ned_m_s,
-                                          gust_std_m_s=su.gust_xy_m_s, gust_std_z_m_s=su.gust_z_m_s,
-                                          gust_tau_s=su.gust_tau_s)
+                self.vehicle = make_vehicle(self.setup, QUAD_PRESETS[quad], seed=s_vehicle, flavour=self.flavour.name)
             except ValueError as exc:
                 self.close()
                 raise WorldError(str(exc)) from None

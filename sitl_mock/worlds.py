@@ -139,3 +139,12 @@ def resolve(world: str, environment: str = "indoor", seed: int = 0) -> WorldSetu
         return WorldSetup(w.name, environment, w.tuning, estimate, w.link, np.zeros(3), 0.0, 0.0, 2.0)
     return WorldSetup(w.name, environment, w.tuning, estimate, w.link, wind.mean_ned_m_s(seed),
                       wind.gust_xy_m_s, wind.gust_z_m_s, wind.gust_tau_s)
+
+
+def make_vehicle(setup: WorldSetup, params, seed: int = 0, flavour: str = "px4", physics_dt_s: float = 0.002):
+    """A `sitl_mock.vehicle.VehicleSim` for ``params`` (a ``QuadParams``) in ``setup``'s world."""
+    from sitl_mock.vehicle import VehicleSim
+
+    return VehicleSim(params, seed=seed, flavour=flavour, tuning=setup.tuning, estimate=setup.estimate,
+                      wind_ned_m_s=setup.wind_ned_m_s, gust_std_m_s=setup.gust_xy_m_s,
+                      gust_std_z_m_s=setup.gust_z_m_s, gust_tau_s=setup.gust_tau_s, physics_dt_s=physics_dt_s)

@@ -6,7 +6,8 @@ import argparse
 import json
 import sys
 
-from companion.commands.conventions import Interrupted, add_duration_argument, check_out_dir, positive_int
+from companion.commands.conventions import (Interrupted, add_duration_argument, add_world_argument, check_out_dir,
+                                            positive_int)
 from companion.errors import UsageError
 
 PARTS = ("all", "scenarios", "timing", "speed")
@@ -30,6 +31,7 @@ def register(sub) -> None:
     p.add_argument("--cycles", type=positive_int, default=600, metavar="N",
                    help="planning cycles per horizon, >= 10 (default 600)")
     add_duration_argument(p, "simulated seconds per scenario (default 60)", 60.0)
+    add_world_argument(p)
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"where bench.json goes; its parent must exist (default {DEFAULT_OUT})")
     p.set_defaults(func=run)
@@ -37,7 +39,7 @@ def register(sub) -> None:
 
 def _print_scenario(r: dict) -> None:
     print(
-        f"  {r['scenario']:<10} {r['predictor']:<6} seed {r['seed']}: RMS {r['rms_m']:.3f}  p95 {r['p95_m']:.3f}  "
+        f"  {r['scenario']:<10} {r['predictor']:<6} seed {r['seed']} world {r.get('world', '?')}: RMS {r['rms_m']:.3f}  p95 {r['p95_m']:.3f}  "
         f"max {r['max_m']:.3f} m | infeasible {r['infeasible_pct']:.1f} % | fallback {r['fallback_pct']:.1f} %",
         flush=True,
     )
@@ -68,13 +70,13 @@ def run(args: argparse.Namespace) -> int:
 def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
     from companion import bench
 
-    out: dict = {}
+    out: dict = {"world": args.world}
     if args.part in ("all", "speed"):
         if not args.quiet:
             print(f"simulation speed: running a {args.duration:g} s circle in process ...", file=sys.stderr, flush=True)
-        s = bench.sim_speed(args.duration)
+        s = bench.sim_speed(args.duration, world=args.world)
         out["speed"] = s
-        print(f"simulation speed: {s['duration_s']:.0f} s circle in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
+        print(f"simulation speed (world {args.world}): {s['duration_s']:.0f} s circle in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
               flush=True)
     if args.part in ("all", "timing"):
         if not bench.osqp_available():
@@ -98,6 +100,6 @@ def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
                     flush=True,
                 )
     if args.part in ("all", "scenarios"):
-        print(f"scenarios ({args.duration:.0f} s each, steady state from t = 10 s):", flush=True)
-        out["scenarios"] = bench.scenario_table(args.duration, progress=_print_scenario)
+        print(f"scenarios (world {args.world}, {args.duration:.0f} s each, steady state from t = 10 s):", flush=True)
+        out["scenarios"] = bench.scenario_table(args.duration, progress=_print_scenario, world=args.world)
     return out

@@ -12,8 +12,8 @@ import math
 import signal
 import sys
 
-from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, nonnegative_seconds,
-                                            positive_number)
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, add_world_argument,
+                                            nonnegative_seconds, positive_number)
 from companion.errors import UsageError
 
 DEFAULT_VEHICLE = {"px4": "udpout:127.0.0.1:14540", "ardupilot": "udpout:127.0.0.1:14550"}
@@ -50,6 +50,7 @@ def register(sub) -> None:
                    help=f"link fault profile: {' | '.join(PROFILES)} (default clean)")
     p.add_argument("--quad", default="px4", choices=tuple(QUAD_PRESETS), metavar="NAME",
                    help=f"airframe: {' | '.join(QUAD_PRESETS)} (default px4)")
+    add_world_argument(p)
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT", help="home in degrees and metres (default PX4 SITL's)")
     p.add_argument("--car-only", action="store_true", help="only the car (pair it with a real PX4/ArduPilot SITL)")
     p.add_argument("--speedup", type=positive_number, default=1.0, metavar="X",
@@ -113,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
                           vehicle_endpoint=None if args.car_only else vehicle, car_endpoint=car,
                           faults=args.faults, quad=args.quad, home=home, heartbeat_hz=args.heartbeat_hz,
                           car_only=args.car_only, car_rate_hz=args.car_rate, ready_after_s=args.ready_after,
-                          start_airborne=args.start_airborne)
+                          start_airborne=args.start_airborne, world=args.world)
     except (ScenarioError, WorldError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     if params:
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     what = "car" if args.car_only else f"{flavour} vehicle on {vehicle}, car"
     print(f"chase mock: up: {what} sysid {world.car_sysid} on {car or vehicle}, scenario {scenario.name}, "
-          f"faults {args.faults}", flush=True)
+          f"faults {args.faults}; {world.setup.describe()}", flush=True)
     bar = Progress(args.duration or 0.0, "mock", enabled=args.duration is not None and not args.quiet)
 
     def _should_stop() -> bool:

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from companion.config import add_config_arguments, config_from_args
-from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, check_out_dir,
-                                            left_behind, positive_int)
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, add_world_argument,
+                                            check_out_dir, left_behind, positive_int)
 from companion.errors import UsageError
 from companion.runlog import write_summary_json
 from planner.config import PREDICTORS, PlannerConfig
@@ -56,6 +56,7 @@ def register(sub) -> None:
                    "(default mavlink)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                    help="mock autopilot flavour for --transport mavlink (default px4)")
+    add_world_argument(p)
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_mavlink(args, dataclasses.replace(chase_cfg, planner=cfg), scenario, out,
                             budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s)
     cfg = scenario_planner_config(cfg, scenario)
-    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad)
+    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad, world=args.world)
 
     with Progress(args.duration, f"sim {scenario.name}", enabled=not args.quiet) as bar:
         try:
@@ -122,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
     s = result.summary
     summary = {
         "scenario": scenario.name,
+        "world": args.world,
         "predictor": cfg.predictor,
         "horizon": cfg.mpc.horizon,
         "seed": args.seed,
@@ -131,13 +133,13 @@ def run(args: argparse.Namespace) -> int:
         **s.as_dict(),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
-    print(s.one_line(f"{scenario.name} [{cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
+    print(s.one_line(f"{scenario.name} [world {args.world}, {cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
           + f" | {args.duration / result.wall_s:.0f}x real time")
     written = [out / "run.csv", out / "summary.json"]
     if not args.no_plot:
         from companion.plotting import plot_chase
 
-        written.append(plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor})",
+        written.append(plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor}, world {args.world})",
                                   summary=s, budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s))
     _print_written(args, written)
     return 0
@@ -163,7 +165,8 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
 
     t0 = time.time()
     _start_outputs(out, FILES_MAVLINK)
-    opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
+    opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad,
+                             world=args.world)
     with Progress(args.duration, f"sim {scenario.name} (mavlink)", enabled=not args.quiet) as bar:
         try:
             result = run_mavlink(cfg, scenario, opts, out_dir=out, progress=bar.update)
@@ -177,6 +180,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
     summary = {
         "scenario": scenario.name,
         "transport": "mavlink",
+        "world": args.world,
         "autopilot": args.autopilot,
         "predictor": cfg.planner.predictor,
         "horizon": cfg.planner.mpc.horizon,
@@ -191,7 +195,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     sim_s = result.chase_start_s + args.duration
-    print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
+    print(s.one_line(f"{scenario.name} over MAVLink [world {args.world}, {args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
     written = [out / n for n in FILES_MAVLINK if n != "chase.png"]
     if not args.no_plot:
@@ -200,6 +204,6 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
         # cycles.csv: the same true positions as run.csv plus the mission state (the phases).
         written.append(plot_chase(out / "cycles.csv", out / "chase.png", summary=s, budget_ms=budget_ms,
                                   title=f"chase sim: {scenario.name} over MAVLink ({args.autopilot}, "
-                                  f"{cfg.planner.predictor})"))
+                                  f"{cfg.planner.predictor}, world {args.world})"))
     _print_written(args, written)
     return 0
