@@ -13,6 +13,7 @@ from sitl_mock import codec
 from sitl_mock.autopilot import Autopilot, AutopilotError
 from sitl_mock.codec import Incoming
 from sitl_mock.modes import ARDUPILOT, PX4
+from sitl_mock.vehicle import GUIDED_STOP
 
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
     codec.MAV_RESULT_ACCEPTED, codec.MAV_RESULT_TEMPORARILY_REJECTED, codec.MAV_RESULT_DENIED,
@@ -219,7 +220,8 @@ def test_ardupilot_guided_velocity_target_stops_after_guid_timeout_and_stays_gui
     run(ap, 2.2, 5.15)
     assert vehicle.setpoints[-1] is not None and vehicle.setpoints[-1][2][0] == 1.0
     texts = run(ap, 5.15, 5.25)
-    assert vehicle.setpoints[-1] is None  # None = brake and hold
+    # GUIDED_STOP: velocity and acceleration targets zeroed, the position target kept (ModeGuided).
+    assert vehicle.setpoints[-1] is GUIDED_STOP
     assert ap.mode.name == "GUIDED" and any("timeout" in s.lower() for s in texts)
 
 
