@@ -127,6 +127,7 @@ class FlightOptions:
     lap_car: bool = False  # drive the circle over and over (t mod one lap): flat memory for soaks
     keep_trace: bool = True  # per-cycle trace in memory (cases); off for soaks
     start_airborne: bool = False  # the vehicle already hovers (armed, hold mode): no take-off to fly
+    world: str = "stock"  # the simulated world (sitl_mock.worlds: stock | stiff)
 
 
 @dataclass
@@ -163,7 +164,7 @@ class FaultFlight:
         self.world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad="px4",
                                vehicle_endpoint=f"udpout:127.0.0.1:{self.port}", tick_s=opts.tick_s,
                                audit=opts.audit, record_truth=opts.record_truth,
-                               start_airborne=opts.start_airborne)
+                               start_airborne=opts.start_airborne, world=opts.world)
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.runlog = None
         self.app: App | None = None
@@ -467,14 +468,15 @@ class CaseResult:
 
 
 def fly_case(case: Case, cfg: ChaseConfig | None = None, out_dir: str | Path | None = None, seed: int = 0,
-             tick_s: float = 0.005) -> CaseResult:
+             tick_s: float = 0.005, world: str = "stock") -> CaseResult:
     """Fly one matrix case; exceptions out of the companion are caught and reported as a crash.
 
     A case in the air starts with the vehicle hovering (armed, hold mode) and the chase
     requested at once; a case ``on_ground`` connects, suffers its faults, then arms and takes off.
     """
     cfg = cfg or ChaseConfig()
-    opts = FlightOptions(autopilot=case.autopilot, seed=seed, tick_s=tick_s, start_airborne=not case.on_ground)
+    opts = FlightOptions(autopilot=case.autopilot, seed=seed, tick_s=tick_s, start_airborne=not case.on_ground,
+                         world=world)
     flight = FaultFlight(cfg, opts, out_dir)
     crashed = None
     t0 = math.nan

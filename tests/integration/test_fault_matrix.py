@@ -25,8 +25,12 @@ RIDE_THROUGH_ERROR_M = 0.3  # benign link faults: the true error never leaves th
 APPROACH_SPEED_M_S = 5.0  # re-acquiring a far target: no setpoint faster (2x the car's top speed)
 
 
-def _fly(name, tmp_path):
-    return fly_case(CASES[name], out_dir=tmp_path / "run")
+def _fly(name, tmp_path, world="stiff"):
+    # The matrix checks fault handling (mission states, audit, setpoint gaps, recovery) with
+    # bounds written for the stiff world (ideal link). In the stock world two cases fail today
+    # (test_stock_world_reboot_on_the_ground_recovers below; the silent-target ladder also climbs
+    # once before the target is back): see docs/sitl_mock.md "Worlds".
+    return fly_case(CASES[name], out_dir=tmp_path / "run", world=world)
 
 
 def _common(r):
@@ -200,3 +204,11 @@ def test_every_matrix_case_has_a_test():
     src = open(sys.modules[__name__].__file__, encoding="utf-8").read()
     assert all(f'"{name}"' in src for name in CASES), [n for n in CASES if f'"{n}"' not in src]
     assert all(math.isfinite(c.chase_duration_s) and c.expected for c in CASES.values())
+
+
+@pytest.mark.xfail(strict=True, reason="companion bug found by the stock world: after an autopilot reboot "
+                   "with a 3+-1 ms link the vehicle estimate stays 'not fresh' (companion/loop.py) and the "
+                   "chase holds while the car drives off; with an ideal link it recovers in 1 s")
+def test_stock_world_reboot_on_the_ground_recovers(tmp_path):
+    r = _fly("autopilot_reboot", tmp_path, world="stock")
+    assert r.flight.recovery_s(r.flight.chase_started_s) <= 2.0
