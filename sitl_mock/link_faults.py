@@ -46,6 +46,9 @@ class FaultProfile:
         Probability a datagram is delivered twice.
     corrupt : float
         Probability a datagram gets one byte flipped (fails the MAVLink CRC).
+    in_order : bool
+        Jitter never reorders: a datagram is not delivered before the one sent before it (a
+        serial or USB link); the ``reorder`` fault still holds datagrams back.
     """
 
     latency_s: float = 0.0
@@ -57,6 +60,7 @@ class FaultProfile:
     reorder_delay_s: float = 0.02
     duplicate: float = 0.0
     corrupt: float = 0.0
+    in_order: bool = False
 
     def __post_init__(self) -> None:
         for name in ("latency_s", "jitter_s", "outage_rate_hz", "outage_duration_s", "reorder_delay_s"):
@@ -92,7 +96,8 @@ def profile(name: str) -> FaultProfile:
 
 
 def worse(a: FaultProfile, b: FaultProfile) -> FaultProfile:
-    """The field-by-field worse of two profiles (larger delay, probability, rate, duration)."""
+    """The field-by-field worse of two profiles (larger delay, probability, rate, duration;
+    in order if either link is)."""
     return FaultProfile(**{k: max(getattr(a, k), getattr(b, k)) for k in FaultProfile.__dataclass_fields__})
 
 
@@ -126,6 +131,7 @@ class FaultyChannel:
         self._heap: list[tuple[float, int, bytes]] = []
         self._seq = 0
         self._next_outage_t: float | None = None
+        self._last_due = -math.inf  # in_order: the latest base delivery time so far
         self._outage_end_t = -math.inf
         self.extra: FaultProfile | None = None  # a scheduled fault window's profile (sitl_mock.faults)
         self._c = dict(submitted=0, delivered=0, lost=0, outage_lost=0, duplicated=0, corrupted=0, reordered=0)
@@ -181,6 +187,9 @@ class FaultyChannel:
             data[i] ^= 0xA5
             self._c["corrupted"] += 1
         delay = max(0.0, f.latency_s + jitter)
+        if f.in_order:
+            delay = max(delay, self._last_due - t_s)
+            self._last_due = t_s + delay
         if u_reorder < f.reorder:
             delay += f.reorder_delay_s
             self._c["reordered"] += 1

@@ -87,7 +87,7 @@ WORLDS: Mapping[str, WorldPreset] = MappingProxyType({
     # A companion on the vehicle talks to the autopilot over a UART (921600 baud) or USB: a
     # 280-byte MAVLink frame takes ~3 ms on the wire, and the autopilot's serial task adds ~1 ms.
     "stock": WorldPreset("stock", tuning="stock", estimate_indoor="mocap", estimate_outdoor="rtk",
-                         link=FaultProfile(latency_s=0.003, jitter_s=0.001), wind_outdoor=WindModel()),
+                         link=FaultProfile(latency_s=0.003, jitter_s=0.001, in_order=True), wind_outdoor=WindModel()),
     "stiff": WorldPreset("stiff", tuning="stiff", estimate_indoor="truth", estimate_outdoor="truth",
                          link=FaultProfile(), wind_outdoor=None),
 })

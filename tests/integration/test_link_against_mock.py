@@ -30,10 +30,8 @@ def rig(request, tmp_path):
     config = LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=0.5, command_retries=2)
     conn = MavlinkConnection(config.connect, clock, sysid=1, compid=config.own_compid,
                              tlog_path=tmp_path / "flight.tlog", unix_time_s=1.7e9)
-    # The link tests count frames and check message order and timing exactly: the stiff world's
-    # ideal link. (With the stock world's 3+-1 ms latency LOCAL_POSITION_NED can arrive before the
-    # first SYS_STATUS, and wait_ready() then returns before the pre-arm state is known: arm is
-    # refused at t = 0.02 s. A link follow-up, see docs/sitl_mock.md "Worlds".)
+    # The link tests count frames sent against frames received at a given instant: the stiff
+    # world's ideal link (with the stock world's 3 ms latency a few frames are still in flight).
     world = MockWorld(autopilot=request.param, scenario=make_scenario("circle", seed=3), seed=3,
                       vehicle_endpoint=f"udpout:127.0.0.1:{port}", world="stiff")
     clock.add_ticker(world.step_to)
