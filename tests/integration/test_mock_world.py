@@ -280,3 +280,30 @@ def test_bad_configuration_and_time_going_backwards_raise_world_error(world_fact
     with pytest.raises(WorldError):
         w.step_to(0.5)
     assert w.t_s == 1.0
+
+
+def test_the_default_world_is_stock_and_local_position_reports_the_estimate_not_the_truth(world_factory):
+    w, c = world_factory(start_airborne=True, seed=5)
+    assert w.setup.world == "stock" and w.setup.estimate == "mocap" and w.setup.tuning == "stock"
+    _script(w, c, 2.0, {})
+    lp = c.of("LOCAL_POSITION_NED")[-1]
+    truth = w.vehicle.truth()
+    est = w.vehicle.reported()
+    reported = np.array([lp.x, lp.y, lp.z])
+    # What went out is the estimate of its time (float32), not the truth; mocap: millimetres apart.
+    off = float(np.linalg.norm(reported - truth.p_ned_m))
+    assert 1e-4 < off < 0.05
+    assert np.allclose(reported, est.p_ned_m, atol=0.01)
+
+
+def test_the_stiff_world_reports_the_truth_over_an_ideal_link(world_factory):
+    w, c = world_factory(start_airborne=True, world="stiff")
+    assert w.setup.describe() == "world stiff: stiff tuning, truth estimate, ideal link, still air"
+    _script(w, c, 1.0, {})
+    lp = c.of("LOCAL_POSITION_NED")[-1]
+    assert np.allclose([lp.x, lp.y, lp.z], w.vehicle.truth().p_ned_m, atol=1e-5)
+
+
+def test_an_unknown_world_is_a_world_error(world_factory):
+    with pytest.raises(WorldError, match="unknown world"):
+        world_factory(world="realistic")
