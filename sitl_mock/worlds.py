@@ -17,9 +17,9 @@ concrete `WorldSetup`. Gusts and estimate noise are seeded from the run's seed.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 

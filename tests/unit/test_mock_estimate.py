@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from sitl_mock.estimate import ESTIMATE_PRESETS, EstimateError, EstimatePreset, StateEstimator, estimate_preset
+from sitl_mock.estimate import (
+    ESTIMATE_PRESETS,
+    EstimateError,
+    EstimatePreset,
+    StateEstimator,
+    estimate_preset,
+)
 from sitl_mock.link_faults import FaultProfile, FaultyChannel
 from sitl_mock.params import QUAD_PRESETS
 from sitl_mock.vehicle import VehicleSim
