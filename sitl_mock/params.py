@@ -94,8 +94,8 @@ class GuidedParams:
     angle_max_rad: float = math.radians(30.0)
     input_tc_s: float = 0.15
     ang_accel_max_rad_s2: float = math.radians(1100.0)
-    # Delay of the estimate the controller flies on (the reference's EKF lags the physics by
-    # 0.04-0.06 s); 0: the loops see the truth, as LOCAL_POSITION_NED reports it (issue 11 adds the EKF).
+    # An extra delay on top of the vehicle's estimate (sitl_mock.estimate, the world's); 0 by
+    # default: the GUIDED loops see exactly what LOCAL_POSITION_NED reports.
 
     estimate_delay_s: float = 0.0
 
