@@ -23,7 +23,6 @@ import dataclasses
 import logging
 import math
 import os
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from companion.clock import wall_timer_s
 from companion.app import App, AppError
 from companion.clock import SimClock
 from companion.config import ChaseConfig
@@ -72,11 +72,12 @@ class FaultyMpc:
 
     ``planner_fail`` returns a failed solve; ``planner_late`` sleeps the run's clock for the
     fault's ``value`` (the stream stalls as behind a slow solve) and reports that solve time
-    against the stock budget, so the planner's own late-solve fallback decides. Outside the
+    against the stock budget, so the loop's budget (`companion.plan_budget`) decides. Outside the
     windows the budget stays what the config says (0 in lock-step: no wall-clock dependence).
     """
 
-    def __init__(self, planner, clock, faults: Callable[[float], list[Fault]]) -> None:
+    def __init__(self, planner, clock, faults: Callable[[float], list[Fault]], budget=None) -> None:
+        self._loop_budget = budget  # the loop's PlanBudget: the companion holds the budget (companion.plan_budget)
         self._mpc = planner.mpc
         self._planner = planner
         self._clock = clock
@@ -96,6 +97,8 @@ class FaultyMpc:
         c = self._cfg
         solver = dataclasses.replace(c.mpc.solver, time_budget_s=budget_s)
         self._planner.cfg = dataclasses.replace(c, mpc=dataclasses.replace(c.mpc, solver=solver))
+        if self._loop_budget is not None:
+            self._loop_budget.budget_s = budget_s
 
     def solve(self, *args, **kwargs) -> QpSolution:
         active = self._faults(self._clock.now())
@@ -191,7 +194,7 @@ class FaultFlight:
             self.close()
             raise
         planner = self.app.loop.planner
-        self.mpc = FaultyMpc(planner, self.clock, self.active_host)
+        self.mpc = FaultyMpc(planner, self.clock, self.active_host, budget=self.app.loop.budget)
         planner.mpc = self.mpc
         self.app.loop.on_cycle.append(self._on_cycle)
 
@@ -588,7 +591,7 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
     """
     cfg = cfg or ChaseConfig()
     cases = soak_cases(all_faults)
-    wall0 = time.perf_counter()
+    wall0 = wall_timer_s()
     rng = np.random.default_rng(seed)
     opts = FlightOptions(autopilot=autopilot, seed=seed, record_truth=False, lap_car=True, keep_trace=False)
     end_s = 60.0 * minutes
@@ -649,7 +652,7 @@ def soak(minutes: float, seed: int = 0, cfg: ChaseConfig | None = None, autopilo
         rss1 = rss_bytes()
         report = SoakReport(minutes, seed, 0.0, dict(injected), sorties, flight.audit(),
                             rss0, rss1, crashes, retries, chase_s)
-    report.wall_s = time.perf_counter() - wall0
+    report.wall_s = wall_timer_s() - wall0
     return report
 
 

@@ -76,7 +76,9 @@ def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
             print(f"simulation speed: running a {args.duration:g} s circle in process ...", file=sys.stderr, flush=True)
         s = bench.sim_speed(args.duration, world=args.world)
         out["speed"] = s
-        print(f"simulation speed (world {args.world}): {s['duration_s']:.0f} s circle in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time",
+        print(f"simulation speed (world {args.world}): {s['duration_s']:.0f} s circle ({s['simulated_s']:.1f} s with "
+              f"the take-off) in {s['wall_s']:.2f} s = {s['speedup']:.0f}x real time ({s['cpu_s']:.2f} s CPU = "
+              f"{s['cpu_speedup']:.0f}x)",
               flush=True)
     if args.part in ("all", "timing"):
         if not bench.osqp_available():
