@@ -83,16 +83,6 @@ def positive_int(text: str) -> int:
     return v
 
 
-def add_world_argument(parser: argparse.ArgumentParser) -> None:
-    """``--world stock|stiff``: the simulated world (sitl_mock.worlds; docs/sitl_mock.md "Worlds")."""
-    from sitl_mock.worlds import DEFAULT_WORLD, WORLD_NAMES
-
-    parser.add_argument("--world", default=DEFAULT_WORLD, choices=WORLD_NAMES, metavar="NAME",
-                        help="simulated world: stock (upstream autopilot tuning, EKF-like estimate, link latency, "
-                        "outdoor wind) | stiff (stiff controller, perfect estimate, ideal link, still air) "
-                        f"(default {DEFAULT_WORLD})")
-
-
 def add_duration_argument(parser: argparse.ArgumentParser, help_text: str, default: float | None) -> None:
     """``--duration S`` the same way on every subcommand."""
     parser.add_argument("--duration", type=positive_seconds, default=default, metavar="S", help=help_text)

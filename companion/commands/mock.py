@@ -12,8 +12,9 @@ import math
 import signal
 import sys
 
-from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, add_world_argument,
-                                            nonnegative_seconds, positive_number)
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, nonnegative_seconds,
+                                            positive_number)
+from companion.commands.sim import add_world_argument
 from companion.errors import UsageError
 
 DEFAULT_VEHICLE = {"px4": "udpout:127.0.0.1:14540", "ardupilot": "udpout:127.0.0.1:14550"}
