@@ -49,7 +49,7 @@ def plot_one(cfg, platform: RoofPlatform, args) -> int:
     from companion.plotting import plot_landing
 
     name, speed, faults = args.tracks.split(",")[0], float(args.speeds.split(",")[0]), args.faults.split(",")[0]
-    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, tuning=args.tuning, faults=faults,
+    r = fly_land_on_car(cfg, track(name, speed), seed=0, autopilot=args.autopilot, world=args.world, faults=faults,
                         platform=platform)
     # The mock's truth at every tick (the rows' truth columns mix the row's time with the world's
     # "now" while a command waits for its ACK); the mission state from the nearest earlier row.
@@ -75,8 +75,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
-    ap.add_argument("--tuning", default="stiff", choices=("stiff", "stock"),
-                    help="the mock's position controller (stock: the flavour's upstream defaults)")
+    ap.add_argument("--world", default="stiff", choices=("stiff", "stock"),
+                    help="sitl_mock world (stiff: the controller these landings were measured on; stock: upstream tuning, estimate noise)")
     ap.add_argument("--faults", default="clean,rc-lab",
                     help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
-    print(f"land-on-car, {args.autopilot} ({args.tuning} tuning), {args.seeds} seeds per cell; bounds: "
+    print(f"land-on-car, {args.autopilot} ({args.world} world), {args.seeds} seeds per cell; bounds: "
           f"<= {b['offset_m']} m from the roof centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
     print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
           "| aborts | failures |")
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
                 for seed in range(args.seeds):
                     try:
                         results.append(fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
-                                                       tuning=args.tuning, faults=faults, platform=platform))
+                                                       world=args.world, faults=faults, platform=platform))
                     except RunNotFlown as exc:
                         not_flown.append(f"seed {seed}: {exc}")
                         print(f"    not flown: {name} {speed:g} m/s {faults} seed {seed}: {exc}", file=sys.stderr)
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
     if args.silence > 0.0:
         # The abort and the retry, on purpose: the car falls silent 2 s into the first descent.
         for name in args.tracks.split(","):
-            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, tuning=args.tuning,
+            results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, world=args.world,
                                        platform=platform, silence_s=args.silence) for seed in range(args.seeds)]
             aborts: Counter = Counter()
             for r in results:

@@ -68,7 +68,7 @@ def landing_config(cfg: ChaseConfig, platform: RoofPlatform, follow_above_roof_m
 def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopilot: str = "px4",
                     faults: str = "clean", platform: RoofPlatform = RoofPlatform(), request_after_s: float = 6.0,
                     timeout_s: float = 40.0, after_disarm_s: float = 2.0, silence_s: float = 0.0,
-                    tuning: str = "stiff") -> LandingResult:
+                    world: str = "stiff") -> LandingResult:
     """Chase, land on the car after ``request_after_s`` of chase; verdict as in the module docstring.
 
     ``cfg`` is used as given (see `landing_config` for the roof height and follow height).
@@ -101,7 +101,7 @@ def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopil
     try:
         run = run_mavlink(cfg, scenario, MavlinkSimOptions(duration_s=timeout_s + after_disarm_s + 5.0, seed=seed,
                                                        autopilot=autopilot, faults=faults,
-                                                       platform=platform, tuning=tuning), during_chase=during)
+                                                       platform=platform, world=world), during_chase=during)
     except (LinkError, ChaseError) as exc:
         if "app" in seen:
             raise

@@ -42,8 +42,9 @@ class MavlinkSimOptions:
     steady_after_s: float = 10.0
     faults: str = "clean"
     tick_s: float = 0.005
+    world: str = "stock"  # sitl_mock.worlds: stock | stiff
+    tuning: str | None = None  # the mock's position controller (sitl_mock.params.TUNINGS); None: the world's
     platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
-    tuning: str = "stiff"  # the mock's position controller (sitl_mock.params.TUNINGS)
 
 
 def _free_udp_port() -> int:
@@ -82,7 +83,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
-                      platform=opts.platform, tuning=opts.tuning)
+                      world=opts.world, tuning=opts.tuning, platform=opts.platform)
     runlog = None
     rows: list[dict] = []
     try:
