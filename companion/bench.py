@@ -29,13 +29,15 @@ from companion.clock import cpu_time_s, wall_timer_s
 from companion.sim import SimOptions, lockstep_config, run_inproc
 
 
-def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None) -> dict:
+def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None,
+                 world: str = "stock") -> dict:
     cfg = lockstep_config(dataclasses.replace(cfg or PlannerConfig(), predictor=predictor))
     scenario = make_scenario(name, seed=seed)
-    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, seed=seed))
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, seed=seed, world=world))
     s = run.summary
     return {
         "scenario": name,
+        "world": world,
         "predictor": predictor,
         "seed": seed,
         "rms_m": s.rms_m,
@@ -48,12 +50,12 @@ def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: P
     }
 
 
-def scenario_table(duration_s: float = 60.0, seeds_random: int = 5, progress=None) -> list[dict]:
+def scenario_table(duration_s: float = 60.0, seeds_random: int = 5, progress=None, world: str = "stock") -> list[dict]:
     rows = []
     jobs = [(n, p, 0) for n in SCENARIO_NAMES for p in PREDICTORS]
     jobs += [("random", "ctrv", s) for s in range(1, seeds_random)]
     for name, predictor, seed in jobs:
-        rows.append(scenario_row(name, predictor, seed, duration_s))
+        rows.append(scenario_row(name, predictor, seed, duration_s, world=world))
         if progress is not None:
             progress(rows[-1])
     return rows
@@ -173,12 +175,13 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     return row
 
 
-def sim_speed(duration_s: float = 60.0) -> dict:
+def sim_speed(duration_s: float = 60.0, world: str = "stock") -> dict:
     cfg = lockstep_config(PlannerConfig())
     scenario = make_scenario("circle", seed=0)
     cpu0 = cpu_time_s()
-    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s))
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, world=world))
     cpu_s = cpu_time_s() - cpu0
     # The whole flight is simulated (take-off and chase), so the speed-up is over all of it.
-    return {"scenario": "circle", "duration_s": duration_s, "simulated_s": run.simulated_s, "wall_s": run.wall_s,
-            "speedup": run.simulated_s / run.wall_s, "cpu_s": cpu_s, "cpu_speedup": run.simulated_s / cpu_s}
+    return {"scenario": "circle", "world": world, "duration_s": duration_s, "simulated_s": run.simulated_s,
+            "wall_s": run.wall_s, "speedup": run.simulated_s / run.wall_s, "cpu_s": cpu_s,
+            "cpu_speedup": run.simulated_s / cpu_s}

@@ -55,6 +55,7 @@ class SimOptions:
     steady_after_s: float = 10.0
     autopilot: str = "px4"
     tick_s: float = 0.005
+    world: str = "stock"  # the simulated world (sitl_mock.worlds: stock | stiff)
 
 
 @dataclass
@@ -70,6 +71,8 @@ class SimRun:
     wall_s: float
     stats: LoopStats | None
     final_state: str
+    docking_events: tuple = ()  # the mock's roof contacts (sitl_mock.docking.ContactEvent), with a platform
+    truth_quad_z: np.ndarray | None = None  # the true quad's height above home, per truth sample (m)
 
     @property
     def simulated_s(self) -> float:
@@ -179,8 +182,10 @@ def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_afte
     chase_rows = [r for r in rows if r["t"] >= flight.chase_start_s and r.get("iterations") is not None]
     summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
                                 steady_after_s)
+    docking = getattr(world, "docking", None)
     return SimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
-                  flight.chase_start_s, wall_s, flight.stats, flight.final_state)
+                  flight.chase_start_s, wall_s, flight.stats, flight.final_state,
+                  tuple(docking.events) if docking is not None else (), truth.quad_p_enu_m[keep, 2])
 
 
 _worlds = 0
@@ -203,7 +208,7 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
     _worlds += 1
     pipe = f"chase-inproc-{_worlds}"  # the world's MAVLink side is built but never runs
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
-                      vehicle_endpoint=f"pipe:{pipe}", tick_s=opts.tick_s)
+                      vehicle_endpoint=f"pipe:{pipe}", tick_s=opts.tick_s, world=opts.world)
     rows: list[dict] = []
     try:
         autopilot = SimAutopilot(clock, world, Flavour(opts.autopilot))

@@ -233,7 +233,7 @@ class SimAutopilot:
 
     def telemetry(self) -> Telemetry:
         now = self.clock.now()
-        tr = self.vehicle.truth()
+        tr = self.vehicle.reported()  # what the autopilot reports: its estimate (the world's, sitl_mock.worlds)
         rates = tr.rates_body_rad_s
         if tr.on_ground and (not self.armed or self._takeoff is None):
             landed = LandedState.ON_GROUND

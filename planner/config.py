@@ -14,6 +14,11 @@ from dataclasses import dataclass, field
 from typing import ClassVar, Literal
 
 
+Controller = Literal["mpc", "follow"]
+CONTROLLERS: tuple[str, ...] = typing.get_args(Controller)
+# Simulation-only baselines (chase bench --part baselines, planner.controllers.make_baseline):
+# never a config value, so never flown.
+BENCH_ONLY_CONTROLLERS = ("px4-like", "ardupilot-like", "oracle")
 Predictor = Literal["paper", "cv", "ctrv"]
 ReferenceEnd = Literal["car", "paper"]
 ReferencePath = Literal["min_jerk", "car_relative"]
@@ -208,6 +213,11 @@ class ApproachConfig:
 
 @dataclass(frozen=True)
 class PlannerConfig:
+    # Who turns the car estimate into setpoints (planner/controllers.py): "mpc", the paper's
+    # planner; "follow", the feed-forward follower (planner/follow.py), same filters, latency
+    # lead, limits and setpoint gate. The bench's baselines (px4-like, ardupilot-like, oracle)
+    # are not config values: they exist only in simulation (chase bench --part baselines).
+    controller: Controller = "mpc"
     predictor: Predictor = "ctrv"
     reference_end: ReferenceEnd = "car"  # car: end at the car's predicted v and a; paper: zero v and a
     # The reference's path over the horizon (issue 11 "reference the predicted car trajectory at
@@ -217,7 +227,9 @@ class PlannerConfig:
     reference_path: ReferencePath = "min_jerk"
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
-    setpoint_accel_lead_s: float = 0.0
+    # 0.04 s (one planning step): random seeds 0-4 over MAVLink, PX4 flavour, RMS/p95/max 9/10/7 %
+    # lower on the stock tuning and 8/10/9 % on the stiff one; 0.12 s was worse (docs/RESULTS.md).
+    setpoint_accel_lead_s: float = 0.04
     follow_height_m: float = 2.0
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)

@@ -25,6 +25,7 @@ from sitl_mock.codec import Incoming, Outgoing
 from sitl_mock.modes import Behaviour, Flavour, ModeError, ModeSpec
 from sitl_mock.param_server import ParamServer, controller_limits
 from sitl_mock.params import ARDUCOPTER_GUIDED
+from sitl_mock.vehicle import GUIDED_STOP
 
 _log = logging.getLogger("sitl_mock")
 
@@ -404,7 +405,7 @@ class Autopilot:
             return []
         pos, vel, acc, yaw, yaw_rate = _masked_fields(f, int(f["type_mask"]))
         if frame == codec.MAV_FRAME_LOCAL_OFFSET_NED:
-            pos = pos + np.asarray(self.vehicle.truth().p_ned_m, dtype=float)
+            pos = pos + np.asarray(self._believed().p_ned_m, dtype=float)
         self._accept_setpoint(pos, vel, acc, yaw, yaw_rate)
         return []
 
@@ -485,6 +486,12 @@ class Autopilot:
         self._statustext(codec.MAV_SEVERITY_INFO, f"RC mode switch: {spec.name}")
         self._enter_mode(spec)
 
+    def crash(self, text: str) -> None:
+        """The vehicle hit something (`sitl_mock.docking`): say so, and the motors stop."""
+        self._statustext(codec.MAV_SEVERITY_CRITICAL, f"Crash: {text}")
+        if self.armed:
+            self._do_disarm("crash")
+
     def set_battery(self, remaining: float) -> None:
         """The battery suddenly at ``remaining`` (0..1) of its charge (a failing cell, a cold pack)."""
         remaining = min(max(float(remaining), 0.0), 1.0)
@@ -529,8 +536,14 @@ class Autopilot:
         if self._is_px4 and self.mode.behaviour in (Behaviour.LAND, Behaviour.RTL, Behaviour.TAKEOFF):
             self._enter_mode(self.flavour.spec(self.flavour.hold_mode))
 
+    def _believed(self) -> Any:
+        """The vehicle's state as the autopilot knows it: its estimate (``reported``) if the
+        vehicle has one, else the truth (sitl_mock.estimate)."""
+        reported = getattr(self.vehicle, "reported", None)
+        return reported() if reported is not None else self.vehicle.truth()
+
     def _start_takeoff(self, alt_m: float) -> None:
-        truth = self.vehicle.truth()
+        truth = self._believed()
         self._takeoff_target_z = -float(alt_m)
         self._takeoff_start = (self._t, np.asarray(truth.p_ned_m, dtype=float).copy())
         self._statustext(codec.MAV_SEVERITY_INFO, f"Takeoff to {alt_m:.1f} m")
@@ -541,7 +554,7 @@ class Autopilot:
         dt = max(0.0, float(t_s) - self._battery_t)
         self._battery_t = max(self._battery_t, float(t_s))
         self._t = max(self._t, float(t_s))
-        truth = self.vehicle.truth()
+        truth = self._believed()
         self._update_landed(truth)
         self._update_battery(truth, dt)
         if self.armed:
@@ -644,8 +657,10 @@ class Autopilot:
                     self._sp_has_vel_or_acc = False
             return
         if b is Behaviour.OFFBOARD:
-            if self._sp is None or self._guided_stopped:
+            if self._sp is None:
                 self._apply(None)
+            elif self._guided_stopped:
+                self._apply(GUIDED_STOP)
             else:
                 self._apply(self._sp)
         elif b is Behaviour.LAND:

@@ -23,7 +23,9 @@ __all__ = [
     "MeasurementModel",
     "Scenario",
     "ScenarioError",
+    "circle_scenario",
     "make_scenario",
+    "straight_scenario",
 ]
 
 
@@ -72,6 +74,7 @@ class Scenario:
     car_speed_max_m_s : the car's true top speed in this scenario (for the planner's V-bar).
     start_p_enu_m : (2,) where the car is at t = 0 [m ENU]; the quad's home is the origin.
     field_half_m : half side of the square the car stays in [m] (inf if unbounded).
+    environment : ``"indoor"`` or ``"outdoor"`` (the world's estimate and wind follow it).
     """
 
     name: str
@@ -82,6 +85,9 @@ class Scenario:
     car_speed_max_m_s: float
     start_p_enu_m: np.ndarray
     field_half_m: float = math.inf
+    # "indoor" (mocap, still air) or "outdoor" (GNSS, wind): picks the world's estimate and wind
+    # (sitl_mock.worlds).
+    environment: str = "indoor"
 
 
 # ----------------------------------------------------------------------------- drivers
@@ -256,6 +262,28 @@ def _circle(seed: int) -> Scenario:
                     60.0, speed, np.zeros(2), 2.0 * radius)
 
 
+def circle_scenario(speed_m_s: float, radius_m: float = 2.0) -> Scenario:
+    """The ``circle`` at another speed or radius (the docking benchmark's circle tracks, issue 12)."""
+    if not (math.isfinite(speed_m_s) and speed_m_s > 0.0 and math.isfinite(radius_m) and radius_m > 0.0):
+        raise ScenarioError(f"circle needs speed and radius > 0, got {speed_m_s!r} m/s, {radius_m!r} m")
+    rate = speed_m_s / radius_m
+    car = CarTrajectory(ConstantDriver(speed_m_s, rate),
+                        CarLimits(speed_m_s, 2.0, 2.0, max(1.0, 1.5 * rate), 2.0), p0_enu_m=(0.0, 0.0),
+                        heading0_rad=0.0, speed0_m_s=speed_m_s, yaw_rate0_rad_s=rate)
+    return Scenario(f"circle-{speed_m_s:g}", f"circle r = {radius_m:g} m at {speed_m_s:g} m/s, 10 Hz mocap (5 mm)",
+                    car, MOCAP_10HZ, 60.0, speed_m_s, np.zeros(2), 2.0 * radius_m)
+
+
+def straight_scenario(speed_m_s: float, heading_rad: float = 0.0) -> Scenario:
+    """A car on a straight road at a constant speed from the origin (issue 12's straight track)."""
+    if not (math.isfinite(speed_m_s) and speed_m_s > 0.0 and math.isfinite(heading_rad)):
+        raise ScenarioError(f"straight needs a speed > 0 and a finite heading, got {speed_m_s!r}, {heading_rad!r}")
+    car = CarTrajectory(ConstantDriver(speed_m_s, 0.0), CarLimits(speed_m_s, 2.0, 2.0, 1.0, 2.0),
+                        p0_enu_m=(0.0, 0.0), heading0_rad=float(heading_rad), speed0_m_s=speed_m_s)
+    return Scenario(f"straight-{speed_m_s:g}", f"straight road at {speed_m_s:g} m/s, 10 Hz mocap (5 mm)", car,
+                    MOCAP_10HZ, 60.0, speed_m_s, np.zeros(2), math.inf)
+
+
 def _random(seed: int) -> Scenario:
     half = 4.0
     limits = CarLimits(speed_max_m_s=1.5, accel_max_m_s2=0.8, decel_max_m_s2=1.2, yaw_rate_max_rad_s=1.0,
@@ -301,7 +329,7 @@ def _outdoor(seed: int) -> Scenario:
     heading0 = float(np.random.default_rng(seed).uniform(-math.pi, math.pi))
     car = CarTrajectory(driver, limits, speed0_m_s=5.0, heading0_rad=heading0)
     return Scenario("outdoor", "road car at 5-10 m/s with turns in a 300 m square; GPS 5 Hz, 0.5 m, 100 ms",
-                    car, GPS_5HZ, 120.0, 10.0, np.zeros(2), half)
+                    car, GPS_5HZ, 120.0, 10.0, np.zeros(2), half, environment="outdoor")
 
 
 _BUILDERS = {
@@ -344,4 +372,5 @@ def make_scenario(name: str, seed: int = 0, car_path=None) -> Scenario:
         car_speed_max_m_s=path.speed_max_m_s,
         start_p_enu_m=path.state(0.0).p_enu_m,
         field_half_m=math.inf,
+        environment=scenario.environment,
     )

@@ -21,6 +21,16 @@ FILES_INPROC = ("run.csv", "summary.json", "chase.png")
 FILES_MAVLINK = ("run.csv", "cycles.csv", "config.yaml", "flight.tlog", "summary.json", "chase.png")
 
 
+def add_world_argument(parser: argparse.ArgumentParser) -> None:
+    """``--world stock|stiff``: the simulated world (sitl_mock.worlds; docs/sitl_mock.md "Worlds")."""
+    from sitl_mock.worlds import DEFAULT_WORLD, WORLD_NAMES
+
+    parser.add_argument("--world", default=DEFAULT_WORLD, choices=WORLD_NAMES, metavar="NAME",
+                        help="simulated world: stock (upstream autopilot tuning, EKF-like estimate, link latency, "
+                        "outdoor wind) | stiff (stiff controller, perfect estimate, ideal link, still air) "
+                        f"(default {DEFAULT_WORLD})")
+
+
 def register(sub) -> None:
     from companion.sim_catalog import QUAD_PRESET_NAMES as QUAD_PRESETS
     from companion.sim_catalog import SCENARIO_NAMES
@@ -55,6 +65,7 @@ def register(sub) -> None:
                    "process, no MAVLink (default mavlink)")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                    help="autopilot flavour (mode names, climb and descent; over MAVLink the mock's whole dialect) (default px4)")
+    add_world_argument(p)
     add_config_arguments(p)
     p.set_defaults(func=run)
 
@@ -106,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
     if args.transport == "mavlink":
         return _run_mavlink(args, dataclasses.replace(chase_cfg, planner=cfg), scenario, out,
                             budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s)
-    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad, autopilot=args.autopilot)
+    opts = SimOptions(duration_s=args.duration, seed=args.seed, quad=args.quad, autopilot=args.autopilot,
+                      world=args.world)
     with Progress(args.duration, f"sim {scenario.name}", enabled=not args.quiet) as bar:
         try:
             result = run_inproc(dataclasses.replace(chase_cfg, planner=cfg), scenario, opts, progress=bar.update)
@@ -120,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "scenario": scenario.name,
         "transport": "inproc",
+        "world": args.world,
         "predictor": cfg.predictor,
         "horizon": cfg.mpc.horizon,
         "seed": args.seed,
@@ -133,13 +146,13 @@ def run(args: argparse.Namespace) -> int:
         **s.as_dict(),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
-    print(s.one_line(f"{scenario.name} [{cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
+    print(s.one_line(f"{scenario.name} [world {args.world}, {cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
           + f" | {result.simulated_s / result.wall_s:.0f}x real time")
     written = [out / "run.csv", out / "summary.json"]
     if not args.no_plot:
         from companion.plotting import plot_chase
 
-        written.append(plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor})",
+        written.append(plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor}, world {args.world})",
                                   summary=s, budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s))
     _print_written(args, written)
     return 0
@@ -170,7 +183,8 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
 
     t0 = unix_time_s()
     _start_outputs(out, FILES_MAVLINK)
-    opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad)
+    opts = MavlinkSimOptions(duration_s=args.duration, seed=args.seed, autopilot=args.autopilot, quad=args.quad,
+                             world=args.world)
     with Progress(args.duration, f"sim {scenario.name} (mavlink)", enabled=not args.quiet) as bar:
         try:
             result = run_mavlink(cfg, scenario, opts, out_dir=out, progress=bar.update)
@@ -182,6 +196,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
     summary = {
         "scenario": scenario.name,
         "transport": "mavlink",
+        "world": args.world,
         "autopilot": args.autopilot,
         "predictor": cfg.planner.predictor,
         "horizon": cfg.planner.mpc.horizon,
@@ -196,7 +211,7 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     sim_s = result.simulated_s
-    print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
+    print(s.one_line(f"{scenario.name} over MAVLink [world {args.world}, {args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
     written = [out / n for n in FILES_MAVLINK if n != "chase.png"]
     if not args.no_plot:
@@ -205,6 +220,6 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
         # cycles.csv: the same true positions as run.csv plus the mission state (the phases).
         written.append(plot_chase(out / "cycles.csv", out / "chase.png", summary=s, budget_ms=budget_ms,
                                   title=f"chase sim: {scenario.name} over MAVLink ({args.autopilot}, "
-                                  f"{cfg.planner.predictor})"))
+                                  f"{cfg.planner.predictor}, world {args.world})"))
     _print_written(args, written)
     return 0
