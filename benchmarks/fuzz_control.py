@@ -80,6 +80,9 @@ class FuzzApp:
     def start_chase(self):
         self._act("chase")
 
+    def land_on_car(self):
+        self._act("land-on-car")
+
     def status(self) -> dict:
         return {"mission": "chasing", "mode": "OFFBOARD", "armed": self.armed, "position_enu_m": [1.0, math.nan, 2.0]}
 

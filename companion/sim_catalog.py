@@ -9,3 +9,5 @@ that would load it into the flight service (issue 10). The names are kept here; 
 SCENARIO_NAMES = ("circle", "random", "rc-driver", "figure8", "outdoor")  # sitl_mock.scenarios.SCENARIO_NAMES
 QUAD_PRESET_NAMES = ("px4", "crazyflie", "arducopter-sitl")  # sitl_mock.params.QUAD_PRESETS
 FAULT_PROFILE_NAMES = ("clean", "rc-lab", "lossy", "outage")  # sitl_mock.link_faults.PROFILES
+WORLD_NAMES = ("stock", "stiff")  # sitl_mock.worlds.WORLD_NAMES
+DEFAULT_WORLD = "stock"  # sitl_mock.worlds.DEFAULT_WORLD

@@ -23,7 +23,7 @@ FILES_MAVLINK = ("run.csv", "cycles.csv", "config.yaml", "flight.tlog", "summary
 
 def add_world_argument(parser: argparse.ArgumentParser) -> None:
     """``--world stock|stiff``: the simulated world (sitl_mock.worlds; docs/sitl_mock.md "Worlds")."""
-    from sitl_mock.worlds import DEFAULT_WORLD, WORLD_NAMES
+    from companion.sim_catalog import DEFAULT_WORLD, WORLD_NAMES
 
     parser.add_argument("--world", default=DEFAULT_WORLD, choices=WORLD_NAMES, metavar="NAME",
                         help="simulated world: stock (upstream autopilot tuning, EKF-like estimate, link latency, "

@@ -206,9 +206,9 @@ def test_every_matrix_case_has_a_test():
     assert all(math.isfinite(c.chase_duration_s) and c.expected for c in CASES.values())
 
 
-@pytest.mark.xfail(strict=True, reason="companion bug found by the stock world: after an autopilot reboot "
-                   "with a 3+-1 ms link the vehicle estimate stays 'not fresh' (companion/loop.py) and the "
-                   "chase holds while the car drives off; with an ideal link it recovers in 1 s")
 def test_stock_world_reboot_on_the_ground_recovers(tmp_path):
+    # Found by the stock world (a strict xfail on its branch): after an autopilot reboot with a
+    # 3+-1 ms link the vehicle estimate stayed 'not fresh' and the chase held while the car drove
+    # off; on the merged tree (the one loop's schedule and vehicle feed) it recovers like the ideal link.
     r = _fly("autopilot_reboot", tmp_path, world="stock")
     assert r.flight.recovery_s(r.flight.chase_started_s) <= 2.0

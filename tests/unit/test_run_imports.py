@@ -32,7 +32,9 @@ def test_the_cli_offers_exactly_sitl_mocks_names():
     from sitl_mock.link_faults import PROFILES
     from sitl_mock.params import QUAD_PRESETS
     from sitl_mock.scenarios import SCENARIO_NAMES
+    from sitl_mock.worlds import DEFAULT_WORLD, WORLD_NAMES
 
     assert sim_catalog.SCENARIO_NAMES == tuple(SCENARIO_NAMES)
     assert sim_catalog.QUAD_PRESET_NAMES == tuple(QUAD_PRESETS)
     assert sim_catalog.FAULT_PROFILE_NAMES == tuple(PROFILES)
+    assert sim_catalog.WORLD_NAMES == tuple(WORLD_NAMES) and sim_catalog.DEFAULT_WORLD == DEFAULT_WORLD
