@@ -32,7 +32,7 @@ CASES = [(fl, s, v) for fl in ("ardupilot", "px4") for s, v in ((2.0, 1.0), (5.0
 def test_a_far_start_converges_without_overshoot_and_then_chases(flavour, start_m, speed_m_s):
     # Long enough for the capture plus >= 5 s of steady state (a car at 8 m/s is caught after 12-17 s).
     duration_s = 16.0 if speed_m_s <= 1.0 else 26.0
-    r = far_start.run_far_start(flavour, start_m, speed_m_s, tuning="stock", duration_s=duration_s)
+    r = far_start.run_far_start(flavour, start_m, speed_m_s, world="stock", duration_s=duration_s)
     assert math.isfinite(r.capture_s), f"never within 0.2 m of the car: {r}"
     assert r.overshoot_m <= 1.0, r
     assert r.growth <= 1.5, r
@@ -52,6 +52,6 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9():
     old = dataclasses.replace(cfg.planner, x0_reset_m=0.5, x0_reset_m_s=1.0,
                               autopilot=AutopilotLimitsConfig(100.0, 100.0, 1000.0, 1.5),
                               approach=ApproachConfig(distance_m=1e6))
-    r = far_start.run_far_start("ardupilot", 2.0, 1.0, tuning="stock", duration_s=16.0,
+    r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
                                 cfg=dataclasses.replace(cfg, planner=old))
     assert r.max_m > 5.0 and r.rms_last10_m > 2.0, r
