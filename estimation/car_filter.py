@@ -9,9 +9,10 @@ velocity, heading and yaw rate at "now + link latency", so the filter
   state (all counted);
 - gates outliers by the squared Mahalanobis distance of the innovation against a chi-square
   quantile, and any fix farther than ``max_innovation_m`` (plus ``reinit_max_speed_m_s`` times
-  the time since the last fix) from the prediction whatever the noise level, but re-initialises once the track is lost, or onto a measurement that agrees with
-  a run of ``reinit_after_rejections`` consecutive rejections that agree with each other and
-  span ``reinit_min_span_s``, so a real jump is not gated forever while a flood of scattered
+  the time since the last fix) from the prediction whatever the noise level, but re-initialises
+  once the track is lost, or onto a measurement that agrees with a run of
+  ``reinit_after_rejections`` consecutive rejections that agree with each other and span
+  ``reinit_min_span_s``, so a real jump is not gated forever while a flood of scattered
   spoofed fixes, or one interleaved with the real car's stream (every accepted fix breaks the
   run), never takes the track (issue 8);
 - estimates the course and, for CTRV, the yaw rate from the track when the car does not send
@@ -64,7 +65,7 @@ def _finite_or_nan(value: float) -> bool:
     return not math.isinf(value)
 
 
-class CarFilter(StampedFilter):
+class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
     """Tracks one car from time-stamped observations (see the module docstring).
 
     Parameters
@@ -127,7 +128,7 @@ class CarFilter(StampedFilter):
         if self._first is not None:
             # The track has one position and no velocity yet: start it properly now.
             if obs.v_m_s is None:
-                self._initialise_two_point(obs, sigma)
+                self._initialise_two_point(self._first, obs, sigma)
             else:
                 self._initialise(obs, sigma, "")
             return True
@@ -142,7 +143,7 @@ class CarFilter(StampedFilter):
             Before the first accepted measurement, or for a non-finite ``t_s``.
         """
         t_s, dt = self._query_time(t_s)
-        x, P = self._predict(self._x, self._P, dt, self._q_scale)
+        x, P = self._predict(*self._state(), dt, self._q_scale)
         if self._ctrv:
             h, s, w = x[2], x[3], x[4]
             c, sn = math.cos(h), math.sin(h)
@@ -238,7 +239,7 @@ class CarFilter(StampedFilter):
         # the noise level (the manoeuvre level alone took a 50 m jump within 0.2 s; issue 8).
         # The car's own unpredicted motion grows with the time since the last fix, up to the time
         # a jump takes to be confirmed (reinit_min_span_s): rejections do not widen it further.
-        miss = float(np.linalg.norm(obs.p_m - self._predict(self._x, self._P, dt)[0][:2]))
+        miss = float(np.linalg.norm(obs.p_m - self._predict(*self._state(), dt)[0][:2]))
         if miss > cfg.max_innovation_m + cfg.reinit_max_speed_m_s * min(dt, cfg.reinit_min_span_s):
             return self._reject(obs, math.inf)
         z, r_diag, rows = self._measurement(obs, sigma)
@@ -271,7 +272,7 @@ class CarFilter(StampedFilter):
     ) -> tuple[np.ndarray, np.ndarray, float]:
         """filterpy update from the prediction over ``dt``; returns (x, P, squared distance)."""
         kf = self._kf
-        kf.x, kf.P = self._predict(self._x, self._P, dt, q_scale)
+        kf.x, kf.P = self._predict(*self._state(), dt, q_scale)
         if self._ctrv:
             layout = CtrvRows(rows)
             kf.update(z, layout.jacobian, layout.predict, R=R, residual=layout.residual)
@@ -371,9 +372,9 @@ class CarFilter(StampedFilter):
         self._reinit_logged_t_s = t_s
         self._reinit_unlogged = 0
 
-    def _initialise_two_point(self, obs: CarObservation, sigma: float) -> None:
-        """Second position of a new track: velocity by finite difference over the two stamps."""
-        t0, p0, sigma0 = self._first
+    def _initialise_two_point(self, first: tuple[float, np.ndarray, float], obs: CarObservation, sigma: float) -> None:
+        """Second position of a new track (``first``: the first one's t, p, sigma): velocity by finite difference."""
+        t0, p0, sigma0 = first
         dt = obs.t_s - t0
         v = (obs.p_m - p0) / dt
         # The chord's velocity is the mean over dt; the acceleration noise adds the rest.

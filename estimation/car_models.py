@@ -137,7 +137,7 @@ class CtrvRows:
         self.heading_row = rows.index("heading") if "heading" in rows else -1
 
     def residual(self, z_meas: np.ndarray, z_pred: np.ndarray) -> np.ndarray:
-        y = z_meas - z_pred
+        y: np.ndarray = z_meas - z_pred
         if self.heading_row >= 0:
             y[self.heading_row] = wrap_angle(y[self.heading_row])
         return y

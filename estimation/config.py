@@ -61,7 +61,8 @@ class CarFilterConfig:
     rejects a measurement whose squared Mahalanobis distance exceeds the chi-square quantile
     ``gate_probability`` for its dimension (1.0 disables gating), and one farther than
     ``max_innovation_m`` plus ``reinit_max_speed_m_s`` times its time step from the prediction
-    at any noise level (a jump, not a manoeuvre); after ``reinit_after_rejections`` consecutive rejections that agree with each other (each within
+    at any noise level (a jump, not a manoeuvre); after ``reinit_after_rejections`` consecutive
+    rejections that agree with each other (each within
     ``reinit_agree_m`` of the previous one moved at up to ``reinit_max_speed_m_s``) and span at
     least ``reinit_min_span_s``, or once the track is lost, a measurement that agrees with them
     re-initialises the filter: a real jump is not gated forever, a flood of scattered or

@@ -9,24 +9,28 @@ time ``t_s`` and is answered from the last accepted measurement, whose age gives
 from __future__ import annotations
 
 import math
+from typing import Generic, TypeVar
 
 import numpy as np
 
 from estimation.types import EstimationError, FilterCounters
 
+CfgT = TypeVar("CfgT")
+ObsT = TypeVar("ObsT")
 
-class StampedFilter:
+
+class StampedFilter(Generic[CfgT, ObsT]):
     """Base of `estimation.car_filter.CarFilter` and `estimation.vehicle_filter.VehicleFilter`.
 
     A subclass names its config and observation types and what it tracks (``_subject``, for
     error messages), calls ``super().__init__(cfg)`` first and ``self.reset()`` last.
     """
 
-    _config_type: type
-    _observation_type: type
+    _config_type: type[CfgT]
+    _observation_type: type[ObsT]
     _subject: str
 
-    def __init__(self, cfg) -> None:
+    def __init__(self, cfg: CfgT) -> None:
         if not isinstance(cfg, self._config_type):
             raise EstimationError(
                 f"{type(self).__name__}: expected a {self._config_type.__name__}, got {type(cfg).__name__}"
@@ -41,7 +45,7 @@ class StampedFilter:
         self._t_last_s = math.nan
 
     @property
-    def config(self):
+    def config(self) -> CfgT:
         return self._cfg
 
     @property
@@ -59,7 +63,13 @@ class StampedFilter:
         """A snapshot of what happened to the measurements so far (the vehicle filter never gates)."""
         return FilterCounters(**self._counts)
 
-    def _check_observation(self, obs) -> None:
+    def _state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The state and its covariance; only called once a measurement was accepted."""
+        if self._x is None or self._P is None:
+            raise EstimationError(f"{type(self).__name__}: no {self._subject} measurement accepted yet")
+        return self._x, self._P
+
+    def _check_observation(self, obs: object) -> None:
         if not isinstance(obs, self._observation_type):
             raise EstimationError(
                 f"{type(self).__name__}.update: expected a {self._observation_type.__name__}, got {type(obs).__name__}"

@@ -14,6 +14,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -59,7 +60,8 @@ def _frozen_vector(owner: object, name: str, value: object, n: int) -> None:
     object.__setattr__(owner, name, arr)
 
 
-def _float_field(owner: object, name: str, value: object) -> None:
+def _float_field(owner: object, name: str, value: Any) -> None:
+    # Any: the caller's field holds whatever was passed in; float() is the check.
     try:
         object.__setattr__(owner, name, float(value))
     except (TypeError, ValueError) as exc:

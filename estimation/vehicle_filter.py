@@ -107,7 +107,7 @@ def _noise_polynomial(cfg: VehicleFilterConfig) -> np.ndarray:
     return C
 
 
-class VehicleFilter(StampedFilter):
+class VehicleFilter(StampedFilter[VehicleFilterConfig, VehicleObservation]):
     """Smooths the vehicle's reported state and predicts it to query times (module docstring).
 
     Parameters
@@ -224,7 +224,7 @@ class VehicleFilter(StampedFilter):
             self._counts["reinitialised"] += 1
             self._counts["jump_reinits"] += 1
             _log.warning("vehicle filter re-initialised at t=%.3f s onto %d agreeing gated measurements (a jump of %.1f m)",
-                         obs.t_s, n, float(np.linalg.norm(self._pv(z)[0] - self._pv(self._x)[0])))
+                         obs.t_s, n, float(np.linalg.norm(self._pv(z)[0] - self._pv(self._state()[0])[0])))
             self._init(obs, z)
             return True
         return False
@@ -252,10 +252,11 @@ class VehicleFilter(StampedFilter):
 
     def _predict(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance ``dt`` (s) after the last update (backwards: mean only)."""
+        x0, P0 = self._state()
         if dt == 0.0:
-            return self._x.copy(), self._P.copy()
+            return x0.copy(), P0.copy()
         F = vehicle_transition(dt, self._cfg.g_m_s2)
-        x = F @ self._x
+        x = F @ x0
         if dt < 0.0:
-            return x, self._P.copy()
-        return x, F @ self._P @ F.T + vehicle_process_noise(dt, self._cfg)
+            return x, P0.copy()
+        return x, F @ P0 @ F.T + vehicle_process_noise(dt, self._cfg)

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from planner.bounds_learner import wrap_angle
 from planner.errors import PlanningError
@@ -58,7 +59,7 @@ class PredictedSet:
         return wrap_angle(self.angle_lo_rad + self.half_angle_rad)
 
 
-def predicted_set(apex_m, dir_lo_rad: float, dir_hi_rad: float, radius_m: float) -> PredictedSet:
+def predicted_set(apex_m: ArrayLike, dir_lo_rad: float, dir_hi_rad: float, radius_m: float) -> PredictedSet:
     """Build C_f from its apex, its two bounding directions and its radius.
 
     Parameters
@@ -91,7 +92,7 @@ def predicted_set(apex_m, dir_lo_rad: float, dir_hi_rad: float, radius_m: float)
         if span < 0.0:
             span += _TWO_PI
     lo_wrapped = wrap_angle(lo)
-    return PredictedSet(apex_m, lo_wrapped, lo_wrapped + span, radius_m)
+    return PredictedSet(np.asarray(apex_m, dtype=float), lo_wrapped, lo_wrapped + span, radius_m)
 
 
 def chebyshev_centre(s: PredictedSet) -> tuple[np.ndarray, float]:
@@ -157,7 +158,7 @@ def polygon(s: PredictedSet, n: int = 720) -> np.ndarray:
     return arc
 
 
-def contains(s: PredictedSet, p, tol: float = 1e-9) -> bool:
+def contains(s: PredictedSet, p: ArrayLike, tol: float = 1e-9) -> bool:
     """Whether point ``p`` (m, shape (2,)) lies in C_f, allowing a distance ``tol`` (m) outside.
 
     C_f is the disk of radius R intersected, for ``a <= pi/2``, with the two half-planes of

@@ -29,7 +29,7 @@ class ConvergenceMonitor:
 
     def __init__(self, cfg: ConvergenceConfig = ConvergenceConfig()) -> None:
         self.cfg = cfg
-        self._hist: deque = deque()
+        self._hist: deque[tuple[float, float, bool]] = deque()  # (t_s, distance_m, bad)
         self.hold_until_s = -float("inf")
         self.episodes = 0
         self.last_episode: tuple[float, float, float] | None = None  # (t_s, distance_m, bad fraction)

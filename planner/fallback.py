@@ -12,6 +12,7 @@ from planner.model import DiscreteModel
 from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, N_INPUTS, N_STATES, PlanResult
 
 _IPOS = np.array([IX, IY])
+_ITILT_CMD = np.array([0, 1])  # the two tilt-command inputs
 
 
 def shifted_plan(
@@ -56,7 +57,7 @@ def terminal_controller_input(
     second-order vehicle overshoot a close target and oscillate. The paper's zero thrust would
     be free fall; we hold hover thrust (zero vertical change).
     """
-    b_dag = model.b[np.ix_(_IPOS, [0, 1])]
+    b_dag = model.b[np.ix_(_IPOS, _ITILT_CMD)]
     drift = (model.a @ x - x)[_IPOS]
     to_car = np.asarray(car_p_m, dtype=float) - x[_IPOS]
     dist = float(np.hypot(*to_car))

@@ -10,26 +10,29 @@ terminal angles to zero). Tilt follows from acceleration and tilt rate from jerk
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from planner.errors import PlanningError
 from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, N_STATES
 
 
-def quintic_coefficients(p0, v0, a0, pf, vf, af, duration_s: float) -> np.ndarray:
+def quintic_coefficients(
+    p0: ArrayLike, v0: ArrayLike, a0: ArrayLike, pf: ArrayLike, vf: ArrayLike, af: ArrayLike, duration_s: float
+) -> np.ndarray:
     """Coefficients ``c[0..5]`` (per column) of ``p(s) = sum c_i s^i`` meeting both boundary states.
 
     All arguments broadcast to the same shape (D,); the result is (6, D).
     """
     if not duration_s > 0.0:
         raise PlanningError(f"min-jerk duration must be positive, got {duration_s}")
-    p0, v0, a0, pf, vf, af = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (p0, v0, a0, pf, vf, af))
+    p0_, v0_, a0_, pf_, vf_, af_ = (np.atleast_1d(np.asarray(v, dtype=float)) for v in (p0, v0, a0, pf, vf, af))
     t = duration_s
     t2, t3, t4, t5 = t * t, t**3, t**4, t**5
-    c0, c1, c2 = p0, v0, 0.5 * a0
+    c0, c1, c2 = p0_, v0_, 0.5 * a0_
     # Closed form of the 3x3 solve for c3..c5 (standard minimum-jerk boundary value problem).
-    dp = pf - (c0 + c1 * t + c2 * t2)
-    dv = vf - (c1 + 2.0 * c2 * t)
-    da = af - 2.0 * c2
+    dp = pf_ - (c0 + c1 * t + c2 * t2)
+    dv = vf_ - (c1 + 2.0 * c2 * t)
+    da = af_ - 2.0 * c2
     c3 = (10.0 * dp - 4.0 * dv * t + 0.5 * da * t2) / t3
     c4 = (-15.0 * dp + 7.0 * dv * t - da * t2) / t4
     c5 = (6.0 * dp - 3.0 * dv * t + 0.5 * da * t2) / t5
@@ -63,9 +66,8 @@ class MinJerkBasis:
         s = np.arange(horizon + 1) * dt_s
         basis = np.empty((4 * (horizon + 1), 6))
         for i in range(6):
-            unit = np.zeros(6)
-            unit[i] = 1.0
-            c = quintic_coefficients(*unit, horizon * dt_s)
+            p0, v0, a0, pf, vf, af = (1.0 if k == i else 0.0 for k in range(6))
+            c = quintic_coefficients(p0, v0, a0, pf, vf, af, horizon * dt_s)
             basis[:, i] = np.concatenate(evaluate_quintic(c, s))[:, 0]
         self._basis = basis
 
@@ -76,7 +78,7 @@ class MinJerkBasis:
         return out[:k], out[k : 2 * k], out[2 * k : 3 * k], out[3 * k :]
 
 
-def reference_from_samples(p, v, a, j, g_m_s2: float) -> np.ndarray:
+def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray, g_m_s2: float) -> np.ndarray:
     """The (N+1, 10) state reference from sampled 3-D position, velocity, acceleration, jerk."""
     ref = np.empty((p.shape[0], N_STATES))
     ref[:, IX], ref[:, IY], ref[:, IZ] = p[:, 0], p[:, 1], p[:, 2]

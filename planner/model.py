@@ -80,7 +80,8 @@ class DiscreteModel:
     g_m_s2: float
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return self.a @ x + self.b @ u + self.c
+        x_next: np.ndarray = self.a @ x + self.b @ u + self.c
+        return x_next
 
 
 def discrete_model(cfg: QuadModelConfig, dt_s: float) -> DiscreteModel:

@@ -9,7 +9,7 @@ then ``k = 0..N`` at ``t_s + k*dt``. Chosen by ``PlannerConfig.predictor``.
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -91,7 +91,10 @@ class _LatestMeasurement:
         # car's clock and ours) is taken as current rather than extrapolated backwards.
         return max(latency, 0.0)
 
-    def _result(self, t_s, p, v, a, centre=None, radius=math.nan) -> CarPrediction:
+    def _result(
+        self, t_s: float, p: np.ndarray, v: np.ndarray, a: np.ndarray,
+        centre: np.ndarray | None = None, radius: float = math.nan,
+    ) -> CarPrediction:
         if centre is None:
             centre = np.full(2, math.nan)
         return CarPrediction(
@@ -183,6 +186,8 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
         self._ref = (car.t_s, direction, from_heading)
 
     def _omega(self) -> float:
+        if self._car is None:
+            raise PlanningError("predict called before any car measurement")
         w = self._car.yaw_rate_rad_s
         if math.isfinite(w):
             return float(w)
@@ -283,7 +288,7 @@ class PaperPredictor(_LatestMeasurement):
         return self._result(t_s, p, v, np.zeros_like(p), centre, cheb_radius)
 
 
-_STRATEGIES = {
+_STRATEGIES: dict[str, Callable[[PlannerConfig], Predictor]] = {
     "paper": PaperPredictor,
     "cv": ConstantVelocityPredictor,
     "ctrv": ConstantTurnRatePredictor,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -26,7 +27,7 @@ class PlanSample:
     a_m_s2: np.ndarray  # (3,)
 
 
-def _hermite(y0, m0, y1, m1, h, s):
+def _hermite(y0: np.ndarray, m0: np.ndarray, y1: np.ndarray, m1: np.ndarray, h: float, s: float) -> np.ndarray:
     """Cubic Hermite on [0, h] at fraction ``s`` in [0, 1]."""
     s2, s3 = s * s, s * s * s
     return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * m1
@@ -55,7 +56,10 @@ def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float) -> 
     return PlanSample(t_s=t_s, p_m=p, v_m_s=v, a_m_s2=a)
 
 
-def yaw_toward(quad_xy_m, car_xy_m, previous_yaw_rad: float, min_distance_m: float) -> float:
+def yaw_toward(
+    quad_xy_m: Sequence[float] | np.ndarray, car_xy_m: Sequence[float] | np.ndarray, previous_yaw_rad: float,
+    min_distance_m: float,
+) -> float:
     """Yaw (ENU, from +x counter-clockwise) pointing from the quad at the car.
 
     Closer than ``min_distance_m`` the direction is dominated by noise (the quad is over the
