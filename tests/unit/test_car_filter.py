@@ -160,7 +160,7 @@ def test_a_consistent_spoof_interleaved_with_the_real_car_never_takes_the_track(
     # fix is accepted and breaks the run of rejections.
     f = CarFilter(CarFilterConfig(model=model))
     t = np.arange(0.0, 12.0, 0.04)
-    for k, tk in enumerate(t):
+    for tk in t:
         real = np.array([1.0 * tk, 0.0])
         if tk >= 2.0:
             for j in range(1, 5):
@@ -414,11 +414,16 @@ def test_ctrv_process_noise_is_the_integral_of_the_linearised_noise_on_a_straigh
     A[2, 4] = 1.0
     G = np.zeros((5, 2))
     G[3, 0] = G[4, 1] = 1.0  # white speed and yaw-rate derivatives
-    n = 2000
-    Q = np.zeros((5, 5))
-    for tau in (np.arange(n) + 0.5) * dt / n:
-        Phi_G = expm(A * tau) @ G
-        Q += Phi_G @ np.diag([qa, qw]) @ Phi_G.T * dt / n
+    n = 2000  # midpoint rule over [0, dt]
+    # expm(A tau_k) at the midpoints tau_k = (k + 1/2) dt/n by the semigroup property, one step
+    # expm(A dt/n) at a time (2000 calls of expm took 13 s on a loaded machine; this, milliseconds).
+    step = expm(A * dt / n)
+    phi = np.empty((n, 5, 5))
+    phi[0] = expm(A * 0.5 * dt / n)
+    for k in range(1, n):
+        phi[k] = phi[k - 1] @ step
+    Phi_G = phi @ G  # (n, 5, 2)
+    Q = np.einsum("kia,a,kja->ij", Phi_G, np.array([qa, qw]), Phi_G) * dt / n
     got = ctrv_process_noise(x, dt, qa, 0.0, qw)
     assert np.allclose(got, Q, rtol=1e-5, atol=1e-12)
     assert np.all(np.linalg.eigvalsh(ctrv_process_noise(np.array([0, 0, 1.0, 4.0, 0.8]), 0.1, qa, 0.02, qw, 2.0)) > 0)
