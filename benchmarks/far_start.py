@@ -140,7 +140,8 @@ def _figures(flavour, tuning, start_m, speed, t, d, plan_t, statuses) -> FarStar
     steady = plan_t >= (capture + 5.0 if math.isfinite(capture) else math.inf)
     st = [s for s, k in zip(statuses, steady) if k]
     soft = sum(s is PlanStatus.SOFT for s in st) / len(st) if st else nan
-    fb = sum(s in (PlanStatus.FALLBACK_SHIFTED, PlanStatus.FALLBACK_TERMINAL, PlanStatus.HOLD) for s in st) / len(st) if st else nan
+    fallback = (PlanStatus.FALLBACK_SHIFTED, PlanStatus.FALLBACK_TERMINAL, PlanStatus.HOLD)
+    fb = sum(s in fallback for s in st) / len(st) if st else nan
     rms10 = float(np.sqrt(np.mean(d[t > end - 10.0] ** 2)))
     return FarStartResult(flavour, tuning, start_m, speed, capture, over, rms, rms10, float(d.max()), growth, soft,
                           fb, len(statuses))
@@ -154,13 +155,15 @@ def main(argv=None) -> int:
     ap.add_argument("--speeds", default="1,5,10")
     ap.add_argument("--flavours", default="ardupilot,px4")
     args = ap.parse_args(argv)
-    print("| flavour | start (m) | car (m/s) | capture (s) | overshoot (m) | steady RMS (m) | RMS last 10 s (m) | max (m) | growth | soft | fallback |")
+    print("| flavour | start (m) | car (m/s) | capture (s) | overshoot (m) | steady RMS (m) | RMS last 10 s (m) | max (m) "
+          "| growth | soft | fallback |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for fl in args.flavours.split(","):
         for s in (float(x) for x in args.starts.split(",")):
             for v in (float(x) for x in args.speeds.split(",")):
                 r = run_far_start(fl, s, v, tuning=args.tuning, duration_s=args.duration)
-                print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} | {r.rms_last10_m:.2f} | {r.max_m:.1f} | "
+                print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} "
+                      f"| {r.rms_last10_m:.2f} | {r.max_m:.1f} | "
                       f"{r.growth:.2f} | {100 * r.soft:.0f} % | {100 * r.fallback:.0f} % |", flush=True)
     return 0
 

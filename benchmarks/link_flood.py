@@ -142,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"link_flood: setpoints sent at {sent[0] / (args.phase_s + 1.0):.1f} Hz, then {sent[1] / args.phase_s:.1f} Hz "
           f"(target {args.rate:g}); received by the autopilot: "
           f"{r1:.1f} Hz without flood, {r2:.1f} Hz while {args.ports} source ports flood udpin "
-          f"(then {args.flood_hz:g} datagrams/s from fresh ports; {flooded.value} flood datagrams sent{seen}){lost}; companion CPU {(cpu[1] - cpu[0]) / (args.phase_s + 1.0):.0%} "
+          f"(then {args.flood_hz:g} datagrams/s from fresh ports; {flooded.value} flood datagrams sent{seen}){lost}; "
+          f"companion CPU {(cpu[1] - cpu[0]) / (args.phase_s + 1.0):.0%} "
           f"then {(cpu[2] - cpu[1]) / args.phase_s:.0%} of a core")
     return 0
 

@@ -95,7 +95,9 @@ def _osqp_solver(qp: dict, eps: float):
     return solver, qp["A"].shape[0], qp["G"].shape[0]
 
 
-def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tuple[float, ...] = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)) -> dict:
+def planner_timing(
+    horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tuple[float, ...] = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+) -> dict:
     """Cycle and QP times at one horizon, PIQP vs warm-started OSQP on the same hard QPs."""
     base = lockstep_config(PlannerConfig())
     cfg = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=horizon))

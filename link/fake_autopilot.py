@@ -29,7 +29,8 @@ from link.ports import (
 )
 
 _MODES = {
-    Flavour.PX4: {"offboard": "OFFBOARD", "hold": "AUTO.LOITER", "land": "AUTO.LAND", "rtl": "AUTO.RTL", "takeoff": "AUTO.TAKEOFF"},
+    Flavour.PX4: {"offboard": "OFFBOARD", "hold": "AUTO.LOITER", "land": "AUTO.LAND", "rtl": "AUTO.RTL",
+                  "takeoff": "AUTO.TAKEOFF"},
     Flavour.ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "rtl": "RTL", "takeoff": "GUIDED"},
 }
 

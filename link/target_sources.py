@@ -238,7 +238,8 @@ class TlogTargetSource:
         t_first = None
         for t_us, msg in _codec.iter_tlog(data):
             kind = msg.get_type()
-            if origin is None and kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION") and (msg.get_srcSystem(), msg.get_srcComponent()) != (sysid, compid):
+            from_other = (msg.get_srcSystem(), msg.get_srcComponent()) != (sysid, compid)
+            if origin is None and kind in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION") and from_other:
                 d = decoder.decode(msg, 0.0)
                 if isinstance(d, M.GpsGlobalOrigin):
                     origin = GeodeticOrigin(d.lat_deg, d.lon_deg, d.alt_msl_m)

@@ -9,6 +9,7 @@ GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17, ...). The autopilot logic works on
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Mapping
@@ -126,7 +127,7 @@ class Flavour:
 
 
 def _finite(x: float) -> bool:
-    return x == x and x not in (float("inf"), float("-inf"))
+    return math.isfinite(x)
 
 
 def _table(specs: list[ModeSpec]) -> Mapping[str, ModeSpec]:

@@ -117,7 +117,8 @@ ARDUCOPTER_GUIDED = GuidedParams()
 """ArduCopter 4.7 GUIDED at the stock copter parameters."""
 
 # The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0.
-ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0, att_p_rp_1_s=20.0, rate_p_rp_1_s=60.0)
+ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0, att_p_rp_1_s=20.0,
+                                         rate_p_rp_1_s=60.0)
 
 TUNINGS = ("stock", "stiff")
 """``stock``: each flavour's position controller at its upstream defaults (PX4 offboard's

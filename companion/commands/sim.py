@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import sys
 from pathlib import Path
 
 from companion.config import add_config_arguments, config_from_args

@@ -71,7 +71,8 @@ def _matrix(soak, seed: int) -> int:
     import tempfile
     from pathlib import Path
 
-    print("| case | outcome | states from the fault on | failsafe after | recovery | max error | max setpoint speed | cycles.csv |")
+    print("| case | outcome | states from the fault on | failsafe after | recovery | max error | max setpoint speed "
+          "| cycles.csv |")
     print("|---|---|---|---|---|---|---|---|")
     crashed = False
     with tempfile.TemporaryDirectory(prefix="chase-matrix-") as tmp:
@@ -88,7 +89,8 @@ def format_report(r, gap_bound_s: float) -> str:
     mb = 2 ** 20
     a = r.audit
     lines = [
-        f"soak {r.minutes:g} min (seed {r.seed}) in {r.wall_s:.0f} s wall ({60.0 * r.minutes / max(r.wall_s, 1e-9):.1f}x real time)",
+        f"soak {r.minutes:g} min (seed {r.seed}) in {r.wall_s:.0f} s wall "
+        f"({60.0 * r.minutes / max(r.wall_s, 1e-9):.1f}x real time)",
         f"  {'faults injected':<28} {sum(r.faults.values())}",
     ]
     lines += [f"    {k:<26} {n}" for k, n in sorted(r.faults.items())]
@@ -97,7 +99,8 @@ def format_report(r, gap_bound_s: float) -> str:
         f"  {'chasing':<28} {r.chase_s / 60.0:.1f} min",
         f"  {'operator retries':<28} {r.operator_retries}",
         f"  {'setpoints audited':<28} {a.setpoints}",
-        f"  {'setpoint gap p99 / max':<28} {1e3 * a.gap_p99_s:.0f} / {1e3 * a.gap_max_s:.0f} ms (bound {1e3 * gap_bound_s:.0f} ms)",
+        f"  {'setpoint gap p99 / max':<28} {1e3 * a.gap_p99_s:.0f} / {1e3 * a.gap_max_s:.0f} ms "
+        f"(bound {1e3 * gap_bound_s:.0f} ms)",
         f"  {'RSS start / end / growth':<28} {r.rss_start_b / mb:.1f} / {r.rss_end_b / mb:.1f} / {r.rss_growth_b / mb:+.2f} MB",
         f"  {'crashes':<28} {len(r.crashes)}",
         f"  {'audit violations':<28} {sum(a.violations.values())}",

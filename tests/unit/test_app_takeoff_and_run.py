@@ -119,7 +119,8 @@ def test_direct_takeoff_returns_airborne_and_fails_clearly_when_it_does_not_clim
     ap = FakeAutopilot(clock, Flavour.ARDUPILOT)
     ap.arm()
     res = via_vehicle(OperatorRequest("takeoff", 3.0), ap, clock, 2.0, "fake")
-    assert res.line == "takeoff: airborne at 3.0 m (mode GUIDED, armed), done directly over fake" and ap.p[2] == pytest.approx(3.0, abs=0.31)
+    assert res.line == "takeoff: airborne at 3.0 m (mode GUIDED, armed), done directly over fake"
+    assert ap.p[2] == pytest.approx(3.0, abs=0.31)
     stuck = FakeAutopilot(clock)
     stuck.climb_rate_m_s = 0.0
     stuck.arm()

@@ -17,7 +17,6 @@ from companion.control import (
     ACCEPT_PER_POLL,
     MAX_CONNECTIONS,
     MAX_MESSAGE_BYTES,
-    MAX_REQUEST_BYTES,
     AlreadyRunning,
     UnsafeSocketPath,
     UntrustedService,

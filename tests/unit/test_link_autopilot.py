@@ -246,7 +246,6 @@ def test_px4_offboard_prestreams_setpoints_then_switches_and_setpoints_arrive_in
     before = [t for t, _ in peer.setpoints if t < first_mode_cmd]
     assert len(before) >= 10 and before[-1] - before[0] >= 0.25  # >= 0.3 s of pre-stream at 50 Hz
     assert ap.mode == "OFFBOARD" and ap.telemetry().in_control
-    n = len(peer.setpoints)
     ap.send_setpoint(position_enu_m=[3.0, 4.0, 5.0], velocity_enu_m_s=[1.0, 0.0, -0.5], yaw_rad=0.0)
     clock.sleep(0.002)
     sp = peer.setpoints[-1][1]

@@ -6,7 +6,7 @@ import pytest
 from pymavlink.dialects.v20 import common
 
 from link.codec import Codec
-from link.framing import StreamScanner, frame_size, scan_datagram
+from link.framing import frame_size, scan_datagram
 from link.signing import key_from_passphrase, signing_timestamp
 
 KEY = key_from_passphrase("chase")

@@ -266,8 +266,8 @@ def _fake_run(root, name, files=("cycles.csv", "config.yaml")):
 
 def test_prune_keeps_the_newest_runs_and_touches_nothing_that_is_not_a_run(tmp_path):
     root = tmp_path / "runs"
-    old = [_fake_run(root, n) for n in ("20261201T000000Z", "20261202T000000Z", "20261202T000000Z-2",
-                                         "20261202T000000Z-10")]
+    for n in ("20261201T000000Z", "20261202T000000Z", "20261202T000000Z-2", "20261202T000000Z-10"):
+        _fake_run(root, n)
     current = _fake_run(root, "20261203T000000Z", files=("cycles.csv",))
     foreign = [
         _fake_run(root, "notes", files=("a.txt",)),

@@ -66,7 +66,8 @@ def make_app(tmp_path=None, flavour=Flavour.PX4, mission=None, service=None):
     if service is not None:
         cfg = dataclasses.replace(cfg, service=service)
     solver = dataclasses.replace(cfg.planner.mpc.solver, time_budget_s=0.0)
-    cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, mpc=dataclasses.replace(cfg.planner.mpc, solver=solver)))
+    mpc = dataclasses.replace(cfg.planner.mpc, solver=solver)
+    cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, mpc=mpc))
     clock = SimClock(tick_s=0.005)
     ap = FakeAutopilot(clock, flavour=flavour)
     car = CircleCar(clock)
@@ -315,7 +316,7 @@ def test_car_stamps_are_the_same_number_whether_arrival_times_carry_last_bit_noi
         exact = 0.2 + 0.1 * k
         noisy = 0.005 + (exact - 0.005)  # the same time reached by another float path
         noisy = np.nextafter(noisy, -np.inf) if k % 3 == 0 else noisy
-        obs = lambda arrival: TargetObservation(t_s=arrival, t_arrival_s=arrival, t_sender_s=sender,  # noqa: E731
+        obs = lambda arrival, sender=sender: TargetObservation(t_s=arrival, t_arrival_s=arrival, t_sender_s=sender,  # noqa: E731
                                                 position_enu_m=np.zeros(3), velocity_enu_m_s=np.zeros(3),
                                                 heading_rad=0.0, source="x")
         assert live.stamp(obs(exact)) == replay.stamp(obs(noisy))

@@ -16,7 +16,7 @@ def test_exact_zoh_matches_a_fine_ode_integration_to_1e_minus_9():
     for _ in range(5):
         x0 = rng.normal(size=10)
         u = rng.normal(size=3)
-        sol = solve_ivp(lambda t, x: a @ x + b @ u + g, (0.0, 0.1), x0, method="DOP853", rtol=1e-13, atol=1e-13)
+        sol = solve_ivp(lambda t, x, u=u: a @ x + b @ u + g, (0.0, 0.1), x0, method="DOP853", rtol=1e-13, atol=1e-13)
         assert np.max(np.abs(sol.y[:, -1] - (ad @ x0 + bd @ u + gd))) < 1e-9
 
 

@@ -43,7 +43,8 @@ def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
     lo = np.isfinite(hl)
     a_ub = sp.vstack([g[up], -g[lo]])
     b_ub = np.r_[hu[up], -hl[lo]]
-    bounds = list(zip(np.where(np.isfinite(mpc._xl[keep]), mpc._xl[keep], None), np.where(np.isfinite(mpc._xu[keep]), mpc._xu[keep], None)))
+    xl, xu = mpc._xl[keep], mpc._xu[keep]
+    bounds = list(zip(np.where(np.isfinite(xl), xl, None), np.where(np.isfinite(xu), xu, None)))
     res = linprog(np.zeros(keep.sum()), A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
     return res.status == 0
 
@@ -111,10 +112,10 @@ def test_piqp_first_input_matches_osqp_near_saturation():
     # The same QP in OSQP's form l <= A z <= u.
     big = 1e20
     a = sp.vstack([mpc._a_eq, mpc._g, sp.eye(mpc.nz)]).tocsc()
-    l = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hl), mpc._hl, -big), np.where(np.isfinite(mpc._xl), mpc._xl, -big)]
-    u = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hu), mpc._hu, big), np.where(np.isfinite(mpc._xu), mpc._xu, big)]
+    lower = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hl), mpc._hl, -big), np.where(np.isfinite(mpc._xl), mpc._xl, -big)]
+    upper = np.r_[mpc._b_eq, np.where(np.isfinite(mpc._hu), mpc._hu, big), np.where(np.isfinite(mpc._xu), mpc._xu, big)]
     prob = osqp.OSQP()
-    prob.setup(mpc._p, mpc._c, a, l, u, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+    prob.setup(mpc._p, mpc._c, a, lower, upper, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
     z = prob.solve(raise_error=False).x
     assert np.max(np.abs(sol.inputs[0, :2] - z[mpc.iu[0, :2]])) < 1e-5  # rad
     assert abs(sol.inputs[0, 2] - z[mpc.iu[0, 2]]) < 1e-5 * MODEL.u_hover[2]  # relative thrust

@@ -79,7 +79,8 @@ def test_forced_solver_failure_after_a_good_plan_shifts_the_previous_plan():
 
 def test_a_late_solve_falls_back_when_a_budget_is_set():
     cfg = PlannerConfig()
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
+    solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=solver))
     p = Planner(cfg)
     p.update_car(_car(0.0))
     assert p.plan(0.0, _x0()).status is PlanStatus.FALLBACK_TERMINAL

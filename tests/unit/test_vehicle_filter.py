@@ -288,7 +288,8 @@ def test_a_scattered_flood_at_the_current_time_never_re_initialises():
         tk = t0 + 0.002 * (k + 1)
         f.update(_at(tk, manoeuvre(np.array([tk]))[0], dp=rng.uniform(-50.0, 50.0, 3)))
     assert f.counters.reinitialised == 0 and f.counters.gated >= 295  # a draw within the gate may pass
-    assert np.linalg.norm(f.estimate(t0 + 0.6).x[[IX, IY, IZ]] - manoeuvre(np.array([t0 + 0.6]))[0][[IX, IY, IZ]]) < 0.1  # 0.6 s of prediction
+    truth = manoeuvre(np.array([t0 + 0.6]))[0][[IX, IY, IZ]]
+    assert np.linalg.norm(f.estimate(t0 + 0.6).x[[IX, IY, IZ]] - truth) < 0.1  # 0.6 s of prediction
 
 
 @pytest.mark.parametrize("field", ["gate_position_m", "gate_velocity_m_s", "max_stamp_lead_s", "reinit_min_span_s"])
