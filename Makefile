@@ -20,7 +20,7 @@ $(shell rm -rf $(VENV))
 endif
 endif
 
-.PHONY: demo test bench clean
+.PHONY: demo test test-quick lint bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -42,8 +42,17 @@ demo: $(STAMP)
 	mkdir -p runs
 	$(BIN)/chase sim --scenario circle --out runs/demo
 
-test: $(STAMP_TEST)
-	$(BIN)/python -m pytest
+# The whole check: lint and types first (seconds), then every test on all cores (pytest-xdist).
+test: lint
+	$(BIN)/python -m pytest -n auto
+
+# Unit tests only (no simulations of whole flights, no processes): the edit-run loop.
+test-quick: $(STAMP_TEST)
+	$(BIN)/python -m pytest -n auto tests/unit
+
+lint: $(STAMP_TEST)
+	$(BIN)/python -m ruff check .
+	$(BIN)/python -m mypy
 
 bench: $(STAMP_BENCH)
 	mkdir -p runs

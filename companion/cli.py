@@ -13,6 +13,7 @@ import importlib
 import logging
 import os
 import sys
+from typing import NoReturn
 
 # One BLAS thread: the planner's matrices are tiny, and a thread pool spinning on them doubled the
 # CPU of a lock-step run at no gain in wall time (a companion board has cores to spare for nothing).
@@ -44,7 +45,7 @@ _log = logging.getLogger("companion")
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors and exit code 2."""
 
-    def error(self, message: str) -> None:  # noqa: D401 - argparse API
+    def error(self, message: str) -> NoReturn:  # noqa: D401 - argparse API
         self.exit(2, f"chase: error: {message}\n")
 
 
