@@ -1,0 +1,37 @@
+"""`chase --help` and every `chase COMMAND --help` start without the heavy libraries (issue 10:
+filterpy's import pulled scipy.stats into every CLI start). Which modules load is checked, not
+how long they take: a fresh interpreter, as a user's shell starts one."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# Each is needed by some subcommands only; none is needed to print help.
+HEAVY = ("scipy", "filterpy", "piqp", "osqp", "pymavlink", "mavsdk", "matplotlib", "tqdm", "pymap3d", "hypothesis")
+
+SCRIPT = """
+import contextlib, io, json, sys
+from companion.cli import build_parser, main
+commands = list(build_parser()._subparsers._group_actions[0].choices)
+loaded = {}
+for argv in [["--help"]] + [[c, "--help"] for c in commands]:
+    with contextlib.redirect_stdout(io.StringIO()):
+        code = main(argv)
+    loaded[" ".join(argv)] = (code, sorted({m.split(".")[0] for m in sys.modules}))
+print(json.dumps(loaded))
+"""
+
+
+def test_help_of_chase_and_of_every_command_loads_none_of_the_heavy_libraries():
+    res = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert res.returncode == 0, res.stderr
+    loaded = json.loads(res.stdout)
+    assert len(loaded) >= 10 and "sim --help" in loaded and "run --help" in loaded  # every command was asked
+    for argv, (code, modules) in loaded.items():
+        assert code == 0, argv
+        assert not set(HEAVY) & set(modules), f"chase {argv} imported {sorted(set(HEAVY) & set(modules))}"
