@@ -30,6 +30,9 @@ _HEADING_MIN_SPEED_M_S = 0.05
 
 
 _CHUNK = 262_144  # knots per array operation: bounds the temporaries of a long path to a few MB
+_BLOCK_KNOTS = 65_536  # knots per solve of the spline's second derivatives (3 MB; ~5 ms)
+_MARGIN_KNOTS = 128  # knots solved on each side of a block and dropped (0.42**128 < 1e-48)
+_BLOCKS_KEPT = 4  # solved blocks kept (a replay moves forward through them)
 _LINES_PER_READ = 32_768  # lines handed to numpy's reader at a time (their text is the parse's memory)
 _BLOCK_BYTES = 1 << 20  # bytes of the file the decimal parser takes at a time (its temporaries: ~15x)
 _ODD_CELLS_MAX = 4096  # cells per block the decimal parser hands to float() (exponents, 16+ digits)
@@ -80,6 +83,16 @@ class RecordedCarPath(CarTrajectory):
     (there is no driver to integrate) and keeps ``sample``. ``duration_s`` is the recording's
     length and ``speed_max_m_s`` its top speed (for the planner's V-bar).
 
+    Only the samples are kept (24 bytes a knot: 48 MB for 2 000 000 rows). The spline's second
+    derivatives are solved a block of `_BLOCK_KNOTS` knots at a time, when a time in the block is
+    asked for (the last few blocks are kept), from the block's knots and `_MARGIN_KNOTS` more on
+    each side: the natural spline's system is strictly diagonally dominant, so the influence of a
+    knot decays by a factor of at least 0.42 per knot (Demko's bound for its Jacobi-scaled matrix,
+    condition number <= 5.8) and the cut at 128 knots changes nothing a double can hold. Each
+    block is always solved from the same knots, so a replay gives the same numbers bit for bit
+    whatever the order of the queries. The heading held through slow stretches is kept per run of
+    slow knots, not per knot.
+
     Parameters
     ----------
     t_s : (n,) strictly increasing sample times [s] (shifted so the first is 0).
@@ -93,71 +106,135 @@ class RecordedCarPath(CarTrajectory):
             raise ScenarioError(f"car path: positions must be ({len(t)}, 2), got {p.shape}")
         if len(t) < 3:
             raise ScenarioError(f"car path: needs at least 3 samples, got {len(t)}")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
-            raise ScenarioError("car path: times and positions must be finite")
-        not_after = np.diff(t) <= 0.0
-        if np.any(not_after):
-            i = int(np.argmax(not_after))
-            raise ScenarioError(f"car path: t must increase strictly; sample {i + 1} (t = {t[i + 1]}) "
-                                f"is not after sample {i} (t = {t[i]})")
-        del not_after
+        n = len(t)
+        for sl in _chunks(n):
+            if not (np.all(np.isfinite(t[sl])) and np.all(np.isfinite(p[sl]))):
+                raise ScenarioError("car path: times and positions must be finite")
+        for sl in _chunks(n - 1):
+            not_after = t[sl.start + 1:sl.stop + 1] <= t[sl]
+            if np.any(not_after):
+                i = sl.start + int(np.argmax(not_after))
+                raise ScenarioError(f"car path: t must increase strictly; sample {i + 1} (t = {t[i + 1]}) "
+                                    f"is not after sample {i} (t = {t[i]})")
         self._t = t if t[0] == 0.0 else t - t[0]
         self._p = p
-        self._m = _natural_spline_second_derivatives(self._t, p)
+        self._blocks: dict[int, np.ndarray] = {}  # block index -> second derivatives of its knots
         self.duration_s = float(self._t[-1])
-        # Headings at the knots, held through slow stretches (the first moving heading before it;
-        # 0 if nothing moves), and the top speed, at the knots and mid-segment.
-        n = len(t)
-        heading = np.empty(n)
-        moving = np.empty(n, dtype=bool)
+        # The top speed, at the knots and mid-segment, and the runs of knots slower than the heading
+        # threshold with the heading each holds (the first moving heading before the first; 0 if
+        # nothing moves).
         self.speed_max_m_s = 0.0
-        for sl in _chunks(n):
-            v = self._knot_velocities(sl)
+        starts: list[np.ndarray] = []
+        ends: list[np.ndarray] = []
+        held: list[float] = []
+        last_heading = math.nan  # of the last moving knot so far
+        for w in range(self._n_blocks()):
+            a, b = w * _BLOCK_KNOTS, min((w + 1) * _BLOCK_KNOTS, n - 1)
+            last = b + 1 if b == n - 1 else b  # knots a .. last - 1 are this block's
+            v = self._knot_velocities(a, last)
             speed = np.hypot(v[:, 0], v[:, 1])
-            heading[sl] = np.arctan2(v[:, 1], v[:, 0])
-            moving[sl] = speed >= _HEADING_MIN_SPEED_M_S
-            self.speed_max_m_s = max(self.speed_max_m_s, float(np.max(speed)))
-        for sl in _chunks(n - 1):
-            self.speed_max_m_s = max(self.speed_max_m_s, self._max_mid_segment_speed(sl))
-        if np.any(moving):
-            last_moving = np.arange(n, dtype=np.int32)
-            last_moving[~moving] = -1
-            np.maximum.accumulate(last_moving, out=last_moving)
-            last_moving[last_moving < 0] = int(np.argmax(moving))
-            heading = heading[last_moving]
-            del last_moving
-        else:
-            heading[:] = 0.0
-        self._heading_knots = heading
+            self.speed_max_m_s = max(self.speed_max_m_s, float(np.max(speed)), self._max_mid_segment_speed(a, b))
+            moving = speed >= _HEADING_MIN_SPEED_M_S
+            if np.all(moving):
+                last_heading = math.atan2(v[-1, 1], v[-1, 0])
+                continue
+            # Runs of slow knots inside the block: [start, end) in block-local indices.
+            edges = np.flatnonzero(np.diff(np.concatenate([[True], moving, [True]]).astype(np.int8)))
+            run_starts, run_ends = edges[0::2], edges[1::2]
+            for r0 in run_starts.tolist():
+                if r0 > 0:
+                    last_heading = math.atan2(v[r0 - 1, 1], v[r0 - 1, 0])
+                held.append(last_heading)
+            starts.append(run_starts + a)
+            ends.append(run_ends + a)
+            if moving[-1]:
+                last_heading = math.atan2(v[-1, 1], v[-1, 0])
+        self._slow_start = np.concatenate(starts) if starts else np.zeros(0, dtype=np.intp)
+        self._slow_end = np.concatenate(ends) if ends else np.zeros(0, dtype=np.intp)
+        self._slow_heading = np.array(held, dtype=float)
+        self._join_runs_across_blocks()
+        if len(held) and math.isnan(self._slow_heading[0]):
+            # Before the car first moves: the heading it first moves with (0 if it never does).
+            first_moving = int(self._slow_end[0])
+            self._slow_heading[0] = self._knot_heading(first_moving) if first_moving < n else 0.0
 
-    def _knot_velocities(self, sl: slice) -> np.ndarray:
-        """Spline velocity at knots ``sl``: from the segment each starts, the last knot from the one it ends."""
-        a, b = sl.start, min(sl.stop, len(self._t) - 1)
-        t, p, m = self._t, self._p, self._m
-        h = (t[a + 1:b + 1] - t[a:b])[:, None]
-        v = (p[a + 1:b + 1] - p[a:b]) / h - h * (2.0 * m[a:b] + m[a + 1:b + 1]) / 6.0
-        if sl.stop == len(t):  # the last knot, at the end of the last segment
+    def _join_runs_across_blocks(self) -> None:
+        """One run for slow knots that a block edge split in two (the second holds the first's heading)."""
+        if len(self._slow_start) < 2:
+            return
+        split = self._slow_start[1:] == self._slow_end[:-1]
+        if not np.any(split):
+            return
+        keep = np.concatenate([[True], ~split])
+        self._slow_end = np.maximum.reduceat(self._slow_end, np.flatnonzero(keep))
+        self._slow_start = self._slow_start[keep]
+        self._slow_heading = self._slow_heading[keep]
+
+    # ------------------------------------------------------------------ the spline, a block at a time
+    def _n_blocks(self) -> int:
+        return max(1, -(-(len(self._t) - 1) // _BLOCK_KNOTS))
+
+    def _second_derivatives(self, w: int) -> np.ndarray:
+        """Second derivatives (k, 2) at knots ``w * _BLOCK_KNOTS`` .. that + k - 1 (the block's
+        segments' both ends: one knot more than the block has segments)."""
+        m = self._blocks.get(w)
+        if m is None:
+            n = len(self._t)
+            a, b = w * _BLOCK_KNOTS, min((w + 1) * _BLOCK_KNOTS, n - 1)
+            lo, hi = max(a - _MARGIN_KNOTS, 0), min(b + _MARGIN_KNOTS, n - 1)
+            m = _natural_spline_second_derivatives(self._t[lo:hi + 1], self._p[lo:hi + 1])[a - lo:b - lo + 1]
+            m = np.ascontiguousarray(m)
+            if len(self._blocks) >= _BLOCKS_KEPT:
+                del self._blocks[next(iter(self._blocks))]  # the oldest
+            self._blocks[w] = m
+        return m
+
+    def _knot_velocities(self, a: int, b: int) -> np.ndarray:
+        """Spline velocity at knots ``a .. b - 1`` of one block: from the segment each starts, the
+        last knot of the path from the one it ends."""
+        n = len(self._t)
+        w = a // _BLOCK_KNOTS
+        m = self._second_derivatives(w)
+        o = w * _BLOCK_KNOTS
+        e = min(b, n - 1)
+        t, p = self._t, self._p
+        h = (t[a + 1:e + 1] - t[a:e])[:, None]
+        v = (p[a + 1:e + 1] - p[a:e]) / h - h * (2.0 * m[a - o:e - o] + m[a + 1 - o:e + 1 - o]) / 6.0
+        if b == n:  # the last knot, at the end of the last segment
             h1 = t[-1] - t[-2]
-            v_end = (p[-1] - p[-2]) / h1 + h1 * (m[-2] + 2.0 * m[-1]) / 6.0
+            v_end = (p[-1] - p[-2]) / h1 + h1 * (m[n - 2 - o] + 2.0 * m[n - 1 - o]) / 6.0
             v = np.vstack([v, v_end[None, :]])
         return v
 
-    def _max_mid_segment_speed(self, sl: slice) -> float:
-        """Top speed at the middles of segments ``sl``: there the velocity is the chord minus (m1 - m0) h / 24."""
-        a, b = sl.start, sl.stop
-        t, p, m = self._t, self._p, self._m
+    def _max_mid_segment_speed(self, a: int, b: int) -> float:
+        """Top speed at the middles of segments ``a .. b - 1`` (one block): there the velocity is the
+        chord minus (m1 - m0) h / 24."""
+        m = self._second_derivatives(a // _BLOCK_KNOTS)
+        t, p = self._t, self._p
         h = (t[a + 1:b + 1] - t[a:b])[:, None]
-        v = (p[a + 1:b + 1] - p[a:b]) / h - (m[a + 1:b + 1] - m[a:b]) * h / 24.0
+        v = (p[a + 1:b + 1] - p[a:b]) / h - (m[1:] - m[:-1]) * h / 24.0
         return float(np.max(np.hypot(v[:, 0], v[:, 1])))
 
+    def _knot_heading(self, i: int) -> float:
+        """The heading at knot ``i``: its velocity's direction, or the held one on a slow knot."""
+        r = int(np.searchsorted(self._slow_start, i, side="right")) - 1
+        if r >= 0 and i < self._slow_end[r]:
+            return float(self._slow_heading[r])
+        v = self._knot_velocities(i, i + 1)[-1] if i < len(self._t) - 1 else self._knot_velocities(i - 1, i + 1)[-1]
+        return math.atan2(v[1], v[0])
+
     def _segment(self, t: float) -> int:
-        return int(min(max(np.searchsorted(self._t, t, side="right") - 1, 0), len(self._t) - 2))
+        i = int(np.searchsorted(self._t, t, side="right")) - 1
+        return min(max(i, 0), len(self._t) - 2)
 
     def _eval(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        w = i // _BLOCK_KNOTS
+        m = self._second_derivatives(w)
+        j = i - w * _BLOCK_KNOTS
         t0, t1 = self._t[i], self._t[i + 1]
         h = t1 - t0
         a, b = (t1 - t), (t - t0)
-        m0, m1 = self._m[i], self._m[i + 1]
+        m0, m1 = m[j], m[j + 1]
         y0, y1 = self._p[i], self._p[i + 1]
         c0 = y0 / h - m0 * h / 6.0
         c1 = y1 / h - m1 * h / 6.0
@@ -172,7 +249,7 @@ class RecordedCarPath(CarTrajectory):
             raise ScenarioError(f"car state asked for t = {t_s!r} s; must be finite and >= 0")
         if t_s >= self.duration_s:
             return CarTruth(float(t_s), self._p[-1].copy(), np.zeros(2), np.zeros(2),
-                            float(self._heading_knots[-1]), 0.0)
+                            self._knot_heading(len(self._t) - 1), 0.0)
         i = self._segment(t_s)
         p, v, acc = self._eval(i, t_s)
         speed2 = float(v[0] ** 2 + v[1] ** 2)
@@ -180,7 +257,7 @@ class RecordedCarPath(CarTrajectory):
             heading = math.atan2(v[1], v[0])
             rate = float(v[0] * acc[1] - v[1] * acc[0]) / speed2
         else:
-            heading = float(self._heading_knots[i])
+            heading = self._knot_heading(i)
             rate = 0.0
         return CarTruth(float(t_s), p, v, acc, heading, rate)
 
@@ -222,11 +299,10 @@ def _read_header(file: Path) -> tuple[int, list[int], int]:
     """(line number of the header, indices of t, x, y in it, number of columns)."""
     with _open(file) as fh:
         try:
-            for line_no, row in enumerate(csv.reader(fh), start=1):
-                if any(cell.strip() for cell in row):
-                    break
-            else:
+            found = next(((n, r) for n, r in enumerate(csv.reader(fh), start=1) if any(c.strip() for c in r)), None)
+            if found is None:
                 raise ScenarioError(f"car path {file}: empty file; expected a header row 't,x,y'")
+            line_no, row = found
         except (UnicodeDecodeError, csv.Error) as exc:
             raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
     header = [cell.strip().lower() for cell in row]
@@ -301,22 +377,23 @@ def _decimal_block(block: bytes, n_cols: int, cols: list[int]) -> np.ndarray | N
     order = sorted(cols)  # the cells in file order (the searches below need them sorted)
     padded = b"00000000" + block  # every cell has 8 bytes before its end
     b = np.frombuffer(padded, dtype=np.uint8)
-    seps = np.flatnonzero((b == 44) | (b == 10))
-    if len(seps) == 0 or len(seps) % n_cols:
+    sep_at = np.flatnonzero((b == 44) | (b == 10))
+    if len(sep_at) == 0 or len(sep_at) % n_cols:
         return None
-    rows = len(seps) // n_cols
-    seps = seps.reshape(rows, n_cols)
+    rows = len(sep_at) // n_cols
+    seps = sep_at.reshape(rows, n_cols)
+    del sep_at
     kinds = b[seps]
     if not (bool(np.all(kinds[:, -1] == 10)) and bool(np.all(kinds[:, :-1] == 44))):
         return None  # a line with more or fewer cells than the header
     del kinds
     end = seps[:, order].ravel()
-    start = np.empty_like(seps)
-    start[:, 1:] = seps[:, :-1] + 1
-    start[1:, 0] = seps[:-1, -1] + 1
-    start[0, 0] = 8
-    start = start[:, order].ravel()
-    del seps
+    starts = np.empty_like(seps)
+    starts[:, 1:] = seps[:, :-1] + 1
+    starts[1:, 0] = seps[:-1, -1] + 1
+    starts[0, 0] = 8
+    start = starts[:, order].ravel()
+    del seps, starts
     odd = np.zeros(len(start), dtype=bool)  # cells float() parses instead
     first = b[start]
     negative = first == 45

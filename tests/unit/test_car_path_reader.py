@@ -36,6 +36,34 @@ def test_spline_is_the_natural_cubic_spline_through_the_samples():
         np.testing.assert_allclose(s.a_enu_m_s2, ref(tq, 2), atol=1e-7)
 
 
+def test_the_spline_solved_a_block_at_a_time_is_the_whole_spline(monkeypatch):
+    # Spacings from 0.1 ms to 10 s next to each other and stops across block edges: the blocks'
+    # cut-off margins must still give the spline through all the samples, the same headings held
+    # through the stops, and the same top speed.
+    rng = np.random.default_rng(9)
+    n = 1500
+    t = np.concatenate([[0.0], np.cumsum(10.0 ** rng.uniform(-4.0, 1.0, n - 1))])
+    xy = np.cumsum(rng.normal(0.0, 0.1, (n, 2)), axis=0)
+    xy[:40] = xy[40]
+    xy[300:700] = xy[300]
+    whole = RecordedCarPath(t, xy)
+    assert whole._n_blocks() == 1
+    monkeypatch.setattr("sitl_mock.car_path._BLOCK_KNOTS", 64)
+    blocks = RecordedCarPath(t, xy)
+    assert blocks._n_blocks() == 24
+    ref = CubicSpline(t, xy, bc_type="natural")
+    for tq in np.sort(rng.uniform(0.0, t[-1], 500)):
+        s, w = blocks.state(float(tq)), whole.state(float(tq))
+        scale = 1.0 + np.abs(ref(tq, 2)).max()
+        np.testing.assert_allclose(s.p_enu_m, ref(tq), atol=1e-9)
+        np.testing.assert_allclose(s.a_enu_m_s2, ref(tq, 2), atol=1e-11 * scale)
+        np.testing.assert_allclose(s.v_enu_m_s, w.v_enu_m_s, rtol=0, atol=1e-12)
+        assert s.heading_rad == pytest.approx(w.heading_rad, abs=1e-12)
+    assert [blocks._knot_heading(i) for i in range(0, n, 7)] == pytest.approx(
+        [whole._knot_heading(i) for i in range(0, n, 7)], abs=1e-12)
+    assert blocks.speed_max_m_s == pytest.approx(whole.speed_max_m_s, rel=1e-12)
+
+
 def test_top_speed_is_the_splines_to_within_a_percent():
     t, xy = _random_path()
     path = RecordedCarPath(t, xy)
@@ -48,9 +76,10 @@ def test_heading_is_held_through_a_stop_and_before_the_car_first_moves():
     t = np.arange(8.0)
     xy = np.array([[0, 0], [0, 0], [0, 0], [1, 1], [2, 2], [2, 2], [2, 2], [2, 2]], dtype=float)
     path = RecordedCarPath(t, xy)
-    assert np.all(np.isfinite(path._heading_knots))
-    assert path._heading_knots[0] == path._heading_knots[int(np.argmax(np.hypot(*np.diff(xy, axis=0).T) > 0))]
-    assert path.state(7.0).heading_rad == path._heading_knots[-1]
+    heading_knots = [path._knot_heading(i) for i in range(len(t))]
+    assert np.all(np.isfinite(heading_knots))
+    assert heading_knots[0] == heading_knots[int(np.argmax(np.hypot(*np.diff(xy, axis=0).T) > 0))]
+    assert path.state(7.0).heading_rad == heading_knots[-1]
 
 
 def test_fast_reader_and_row_by_row_reader_give_the_same_path(tmp_path):
