@@ -44,11 +44,11 @@ demo: $(STAMP)
 
 # The whole check: lint and types first (seconds), then every test on all cores (pytest-xdist).
 test: lint
-	$(BIN)/python -m pytest -n auto
+	$(BIN)/python -m pytest -n auto --dist loadgroup
 
 # Unit tests only (no simulations of whole flights, no processes): the edit-run loop.
 test-quick: $(STAMP_TEST)
-	$(BIN)/python -m pytest -n auto tests/unit
+	$(BIN)/python -m pytest -n auto --dist loadgroup tests/unit
 
 lint: $(STAMP_TEST)
 	$(BIN)/python -m ruff check .

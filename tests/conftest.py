@@ -22,3 +22,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         mark = _MARK_BY_DIR.get(rel.split(os.sep, 1)[0])
         if mark is not None:
             item.add_marker(mark)
+
+
+@pytest.fixture(scope="session")
+def recorded_run(tmp_path_factory: pytest.TempPathFactory):
+    """A short chase through MAVLink in lock-step (flight.tlog, cycles.csv, config.yaml), flown once
+    per session for the modules that plot and replay it (they copy it before changing anything)."""
+    from companion.config import ChaseConfig
+    from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
+    from sitl_mock.scenarios import make_scenario
+
+    folder = tmp_path_factory.mktemp("run") / "20261213T120000Z"
+    run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=2.0), out_dir=folder)
+    return folder

@@ -14,18 +14,11 @@ import pytest
 from companion import cli
 from companion.commands import replay as replay_cmd
 from companion.commands.conventions import Progress
-from companion.config import ChaseConfig
 
 
-@pytest.fixture(scope="module")
-def recorded_run(tmp_path_factory):
-    """A short chase through MAVLink in lock-step: flight.tlog, cycles.csv, config.yaml."""
-    from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
-    from sitl_mock.scenarios import make_scenario
-
-    folder = tmp_path_factory.mktemp("run") / "20261213T120000Z"
-    run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=2.0), out_dir=folder)
-    return folder
+# recorded_run: tests/conftest.py (one lock-step flight per session, shared with the other module
+# that replays it; xdist runs both modules on one worker so that it is flown once).
+pytestmark = pytest.mark.xdist_group("recorded_run")
 
 
 def _planning_cycles(folder) -> int:
