@@ -35,6 +35,10 @@ KNOWN_GAPS = {
 }
 
 
+# The figures fixture replays all 16 cases (the module's cost): one xdist worker runs the module.
+pytestmark = pytest.mark.xdist_group("mock_reference")
+
+
 @pytest.fixture(scope="module")
 def figures():
     out = {}
