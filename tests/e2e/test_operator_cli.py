@@ -8,6 +8,8 @@ nothing sent to the vehicle. Every wait is bounded.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import socket
@@ -15,8 +17,11 @@ import subprocess
 import sys
 import tempfile
 import time
+from unittest import mock
 
 import pytest
+
+from companion import cli
 
 from support import ChaseProcess, free_udp_port
 
@@ -51,13 +56,28 @@ def _status(shell, *args: str) -> dict:
     return json.loads(out[0])
 
 
+def _status_in_process(shell, *args: str) -> dict:
+    """`chase status --json ARGS` through the same `companion.cli.main`, without a new interpreter."""
+    out = io.StringIO()
+    with mock.patch.dict(os.environ, shell.env), contextlib.redirect_stdout(out):
+        code = cli.main(["status", "--json", *args])
+    assert code == 0, f"chase status exited {code}"
+    lines = out.getvalue().strip().splitlines()
+    assert len(lines) == 1, lines  # one JSON object, one line
+    return json.loads(lines[0])
+
+
 def _wait_status(shell, args, cond, timeout_s: float, what: str) -> dict:
+    """Poll the status until ``cond`` holds. The polls run `chase status` in this process: each
+    command the operator types is still its own process, but a new interpreter per poll (0.5-1 s of
+    CPU on a loaded 2-core machine) only delayed the vehicle it was waiting for."""
     end = time.monotonic() + timeout_s
     st: dict = {}
     while time.monotonic() < end:
-        st = _status(shell, *args)
+        st = _status_in_process(shell, *args)
         if cond(st):
             return st
+        time.sleep(0.1)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; last status {st}")
 
 

@@ -286,8 +286,7 @@ def test_run_with_the_mavsdk_adapter_chases_the_mock_px4_and_sigterm_lands(tmp_p
         svc.wait_line("chasing", 25.0)
         deadline = time.monotonic() + 10.0
         while True:  # the car's FOLLOW_TARGET needs the origin (GPS_GLOBAL_ORIGIN through MAVSDK)
-            status = _operator(sockets_dir, "status", "--json")
-            st = json.loads(status.stdout) if status.returncode == 0 else {}
+            st = _service_status(sockets_dir) or {}  # polled in this process; the status below is a command
             if st.get("target_freshness") == "fresh" or time.monotonic() > deadline:
                 break
             time.sleep(0.2)

@@ -21,7 +21,11 @@ def _circle(t: float):
             np.array([-r * w * w * c, -r * w * w * s, 0.0]))
 
 
-def _circle_errors(params, setpoint_period_s: float, duration_s: float = 30.0, settle_s: float = 10.0):
+# Settling, then one whole lap (2 pi / 0.5 rad/s = 12.6 s): every direction of the circle is flown.
+CIRCLE_S = 10.0 + 2.0 * math.pi / OMEGA_RAD_S + 0.5
+
+
+def _circle_errors(params, setpoint_period_s: float, duration_s: float = CIRCLE_S, settle_s: float = 10.0):
     """Distance to the continuous circle, sampled 10x per setpoint period after ``settle_s``."""
     sim = VehicleSim(params)
     sim.reset(0.0, _circle(0.0)[0], airborne=True)
@@ -51,7 +55,7 @@ def test_circle_without_feed_forward_lags_by_more_than_with_it():
     sim = VehicleSim(PX4)
     sim.reset(0.0, _circle(0.0)[0], airborne=True)
     errs = []
-    for k in range(1500):
+    for k in range(int(CIRCLE_S / 0.02)):
         t = 0.02 * k
         sim.set_setpoint(LocalSetpoint(position_ned_m=_circle(t)[0]))
         sim.advance(t + 0.02)
