@@ -115,6 +115,10 @@ class ChaseConfig:
         if not s.alt_min_m < self.planner.follow_height_m <= s.alt_max_m:
             raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
                              f"planner.follow_height_m ({self.planner.follow_height_m})")
+        up = self.planner.offset.up_m
+        if up is not None and not s.alt_min_m < up <= s.alt_max_m:
+            raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
+                             f"planner.offset.up_m ({up})")
         if self.mission.safe_altitude_m > s.alt_max_m:
             raise ValueError(f"safety.alt_max_m: must be >= mission.safe_altitude_m ({self.mission.safe_altitude_m}), "
                              f"got {s.alt_max_m}")

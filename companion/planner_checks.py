@@ -22,6 +22,8 @@ from planner.config import (
     REFERENCE_ENDS,
     X0_SOURCES,
     YAW_MODES,
+    OFFSET_FRAMES,
+    OffsetConfig,
     ApproachConfig,
     AutopilotLimitsConfig,
     BoundsConfig,
@@ -71,6 +73,13 @@ RANGES: dict[type, dict[str, tuple[float, float, bool]]] = {
     },
     ApproachConfig: {"distance_m": (0.0, 1000.0, True), "speed_m_s": (0.0, 50.0, True),
                      "accel_fraction": (0.0, 1.0, True)},
+    OffsetConfig: {
+        "behind_m": (-100.0, 100.0, False), "left_m": (-100.0, 100.0, False),
+        "north_m": (-100.0, 100.0, False), "east_m": (-100.0, 100.0, False),
+        "heading_min_speed_m_s": (0.0, 50.0, False), "heading_rate_max_rad_s": (0.0, 20.0, True),
+        "speed_max_m_s": (0.0, 20.0, True), "accel_max_m_s2": (0.0, 20.0, True),
+        "horizontal_max_m": (0.0, 100.0, False), "up_min_m": (0.0, 500.0, False), "up_max_m": (0.0, 500.0, True),
+    },
     SolverConfig: {
         **{f.name: (0.0, 1.0, True) for f in dataclasses.fields(SolverConfig) if f.name.startswith("eps_")},
         "max_iter": (1, 10_000, False),
@@ -167,6 +176,19 @@ def _check_solver(cfg: SolverConfig) -> None:
         raise ValueError(f"time_budget_s: must be >= 0, got {cfg.time_budget_s}")
 
 
+def _check_offset(cfg: OffsetConfig) -> None:
+    if cfg.frame not in OFFSET_FRAMES:
+        raise ValueError(f"frame: expected one of {', '.join(OFFSET_FRAMES)}, got {cfg.frame!r}")
+    if cfg.up_min_m > cfg.up_max_m:
+        raise ValueError(f"up_min_m: must be <= up_max_m ({cfg.up_max_m}), got {cfg.up_min_m}")
+    if cfg.up_m is not None and not (math.isfinite(cfg.up_m) and cfg.up_min_m <= cfg.up_m <= cfg.up_max_m):
+        raise ValueError(f"up_m: must be in [up_min_m, up_max_m] = [{cfg.up_min_m:g}, {cfg.up_max_m:g}], got {cfg.up_m}")
+    horizontal = math.hypot(cfg.behind_m, cfg.left_m) if cfg.frame == "car" else math.hypot(cfg.north_m, cfg.east_m)
+    if horizontal > cfg.horizontal_max_m:
+        raise ValueError(f"horizontal_max_m: the {cfg.frame} offset is {horizontal:g} m from the car, more than "
+                         f"horizontal_max_m ({cfg.horizontal_max_m:g})")
+
+
 def _positive(cfg: object, *names: str) -> None:
     for name in names:
         value = getattr(cfg, name)
@@ -185,5 +207,6 @@ _CHECKS: dict[type, Callable[[Any], None] | None] = {
     ApproachConfig: _check_approach,
     CostConfig: _check_cost,
     SolverConfig: _check_solver,
+    OffsetConfig: _check_offset,
 }
 EXTERNAL_CHECKS: dict[type, Callable[[Any], None]] = {t: _ranged(check, RANGES.get(t, {})) for t, check in _CHECKS.items()}

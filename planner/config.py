@@ -141,10 +141,37 @@ class ApproachConfig:
 
 
 @dataclass(frozen=True)
+class OffsetConfig:
+    """The follow offset (planner/offset.py, issue 12): where the quad sits relative to the car.
+
+    ``frame: car``: ``behind_m`` / ``left_m`` along the car's heading (its velocity direction,
+    held below ``heading_min_speed_m_s``, turning at most ``heading_rate_max_rad_s``);
+    ``frame: local``: ``north_m`` / ``east_m``. ``up_m`` is the height above the car's ground in
+    both; None (the default) means ``planner.follow_height_m``. ``chase offset`` changes the
+    offset in flight, moving it at most ``speed_max_m_s`` / ``accel_max_m_s2``, inside
+    ``horizontal_max_m`` and ``[up_min_m, up_max_m]``.
+    """
+
+    frame: str = "car"  # car | local
+    behind_m: float = 0.0
+    left_m: float = 0.0
+    north_m: float = 0.0
+    east_m: float = 0.0
+    up_m: float | None = None  # None: planner.follow_height_m
+    heading_min_speed_m_s: float = 0.5
+    heading_rate_max_rad_s: float = 1.5
+    speed_max_m_s: float = 1.0
+    accel_max_m_s2: float = 0.5
+    horizontal_max_m: float = 20.0
+    up_min_m: float = 1.0
+    up_max_m: float = 30.0
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     predictor: str = "ctrv"  # paper | cv | ctrv
     reference_end: str = "car"  # car: end at the car's predicted v and a; paper: zero v and a
-    follow_height_m: float = 2.0
+    follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
     # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
@@ -168,9 +195,11 @@ class PlannerConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     autopilot: AutopilotLimitsConfig = field(default_factory=AutopilotLimitsConfig)
     approach: ApproachConfig = field(default_factory=ApproachConfig)
+    offset: OffsetConfig = field(default_factory=OffsetConfig)
 
 
 PREDICTORS = ("paper", "cv", "ctrv")
 REFERENCE_ENDS = ("car", "paper")
 X0_SOURCES = ("plan", "measured")
 YAW_MODES = ("hold", "car")
+OFFSET_FRAMES = ("car", "local")

@@ -20,6 +20,7 @@ from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
 from planner.mpc import SLACK_TOL, TrackingMpc
+from planner.offset import FollowOffset, OffsetGoal
 from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
@@ -70,6 +71,7 @@ class Planner:
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
         self.monitor = ConvergenceMonitor()
+        self.offset = FollowOffset(cfg.offset, cfg.follow_height_m)
 
     def restart(self) -> None:
         """Forget the previous plan: the next solve starts from the measured state.
@@ -136,16 +138,19 @@ class Planner:
             return self.previous
         x0, from_plan = self.initial_state(t_s, x_measured)
         prediction = self.predictor.predict(t_s)
-        far = approach and far_from_car(self.cfg, x0, prediction)
-        reference = self.reference(x0, prediction, far)
-        car_now = prediction.p_m[0]
+        # Reference, terminal set and fallbacks aim at the offset point (planner/offset.py).
+        goal = self.offset.goal(t_s, prediction, self.last_car.heading_rad)
+        far = approach and far_from_car(self.cfg, x0, goal.prediction)
+        reference = self.reference(x0, goal.prediction, far, goal)
+        car_now = goal.prediction.p_m[0]
+        centre = goal.terminal_centre_m
         radius = prediction.bf_radius_m
         if far:
             # Approaching: the terminal set is the disk B_f widened to hold the approach's end
             # point (the car cannot be reached in N*dt within the autopilot's limits).
             end = reference[-1, [IX, IY]]
-            radius = max(radius, float(np.hypot(*(end - car_now))) + radius)
-        sol = self.mpc.solve(x0, reference, car_now, radius)
+            radius = max(radius, float(np.hypot(*(end - centre))) + radius)
+        sol = self.mpc.solve(x0, reference, centre, radius)
         budget = self.cfg.mpc.solver.time_budget_s
         late = budget > 0.0 and sol.solve_time_s > budget
         if sol.ok and not late and all_finite(sol.states, sol.inputs):
@@ -162,11 +167,13 @@ class Planner:
                 reference=reference,
                 prediction=prediction,
                 x0_from_plan=from_plan,
+                offset_enu_m=goal.offset_enu_m,
             )
         else:
             why = "late" if late else f"solver status {sol.status}"
             _log.warning("QP %s at t=%.3f: falling back", why, t_s)
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
+            result = dataclasses.replace(result, offset_enu_m=goal.offset_enu_m)
         distance = math.hypot(x_measured[IX] - car_now[0], x_measured[IY] - car_now[1])
         if self.monitor.update(t_s, distance, result.status is not PlanStatus.OPTIMAL):
             _log.warning("chase not converging at t=%.2f s (%.1f m from the car, most plans soft or "
@@ -176,15 +183,20 @@ class Planner:
         self.previous = result
         return result
 
-    def reference(self, x0: np.ndarray, prediction: CarPrediction, far: bool | None = None) -> np.ndarray:
-        """The 10-state reference to ``follow_height`` above the predicted end point."""
+    def reference(self, x0: np.ndarray, prediction: CarPrediction, far: bool | None = None,
+                  goal: OffsetGoal | None = None) -> np.ndarray:
+        """The 10-state reference to the predicted end point: ``prediction`` is the offset
+        point's (``goal.prediction``) at height ``goal.up_m``; without a goal, the car's at
+        ``follow_height``."""
         g = self.cfg.model.g_m_s2
         end = np.zeros((3, 3))
         end[0, :2] = prediction.p_m[-1]
-        end[0, 2] = self.cfg.follow_height_m
+        end[0, 2] = self.cfg.follow_height_m if goal is None else goal.up_m[-1]
         if self.cfg.reference_end == "car":
             end[1, :2] = prediction.v_m_s[-1]
             end[2, :2] = prediction.a_m_s2[-1]
+            if goal is not None:
+                end[1, 2], end[2, 2] = goal.up_v_m_s[-1], goal.up_a_m_s2[-1]
         p, v, a, j = self._min_jerk.sample(quad_boundary_state(x0, g), end)
         if far_from_car(self.cfg, x0, prediction) if far is None else far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
@@ -216,6 +228,11 @@ class Planner:
             reference=reference,
             prediction=prediction,
         )
+
+    def set_offset(self, t_s: float, frame: str, vector) -> None:
+        """Change the follow offset from ``t_s`` on (planner/offset.py: a rate-limited move);
+        `PlanningError` and nothing changed when ``vector`` is not finite or out of range."""
+        self.offset.set(t_s, frame, vector)
 
     def hold(self, t_s: float, x0: np.ndarray) -> PlanResult:
         """A HOLD plan at ``x0`` (for the companion when it has nothing to chase)."""

@@ -1,0 +1,322 @@
+"""The follow offset: where the quad sits relative to the car (issue 12, "Follow offset").
+
+The planner's reference, terminal set and prediction are built from the *offset point*, the
+predicted car plus a per-stage offset ``offset_enu`` (N+1, 3), instead of the car itself:
+
+- ``frame: car``: ``behind_m`` / ``left_m`` follow the car's heading (PX4 FLW_TGT_DST/ANG,
+  ArduPilot FOLL_OFS_TYPE 1). The heading is the direction of the car's (filtered, predicted)
+  velocity, held while the car is slower than ``heading_min_speed_m_s`` (there the direction is
+  noise: a parked car's velocity points anywhere) and rate-limited to ``heading_rate_max_rad_s``
+  (`CarHeading`); each stage of the horizon continues the same rule along the predicted
+  velocities, so the offset turns with a turning car's prediction.
+- ``frame: local``: ``north_m`` / ``east_m`` fixed in the local frame (FOLL_OFS_TYPE 0).
+- ``up_m``: height above the car's ground in either frame; unset (None) it is
+  ``planner.follow_height_m``, so configs written before offsets behave as before.
+
+A change of offset in flight (``chase offset``) is an `OffsetTransition`: the offset vector moves
+on a straight line at most ``speed_max_m_s`` and ``accel_max_m_s2`` (it first brakes any motion
+left from an earlier change, then a rest-to-rest trapezoid), a closed-form function of time, so
+every stage of the horizon sees where the offset will be at its own time.
+
+Pure: every call takes the time; nothing reads a clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.bounds_learner import wrap_angle
+from planner.config import OFFSET_FRAMES, OffsetConfig
+from planner.errors import PlanningError
+from planner.types import CarPrediction
+
+
+def offset_vector(cfg: OffsetConfig, follow_height_m: float) -> tuple[str, np.ndarray]:
+    """(frame, vector) of the configured offset: car ``(behind, left, up)``, local ``(north, east, up)``."""
+    up = follow_height_m if cfg.up_m is None else cfg.up_m
+    if cfg.frame == "car":
+        return "car", np.array([cfg.behind_m, cfg.left_m, up], dtype=float)
+    return "local", np.array([cfg.north_m, cfg.east_m, up], dtype=float)
+
+
+def check_offset(frame: str, vector, cfg: OffsetConfig) -> np.ndarray:
+    """The offset ``vector`` as a (3,) array, or `PlanningError` saying what is wrong with it.
+
+    Finite, horizontal length <= ``horizontal_max_m``, ``up`` within ``[up_min_m, up_max_m]``.
+    """
+    if frame not in OFFSET_FRAMES:
+        raise PlanningError(f"offset frame: expected one of {', '.join(OFFSET_FRAMES)}, got {frame!r}")
+    try:
+        v = np.asarray(vector, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise PlanningError(f"offset: expected 3 numbers, got {vector!r}") from exc
+    if v.shape != (3,):
+        raise PlanningError(f"offset: expected 3 numbers, got {v.size}")
+    if not np.all(np.isfinite(v)):
+        raise PlanningError(f"offset: every value must be finite, got {v.tolist()}")
+    horizontal = float(np.hypot(v[0], v[1]))
+    if horizontal > cfg.horizontal_max_m + 1e-9:
+        raise PlanningError(f"offset: horizontal distance {horizontal:.2f} m exceeds planner.offset.horizontal_max_m "
+                            f"({cfg.horizontal_max_m:g} m)")
+    if not cfg.up_min_m - 1e-9 <= v[2] <= cfg.up_max_m + 1e-9:
+        raise PlanningError(f"offset: up {v[2]:g} m outside planner.offset.up_min_m..up_max_m "
+                            f"[{cfg.up_min_m:g}, {cfg.up_max_m:g}] m")
+    return v
+
+
+def _profile_1d(d: float, v0: float, v_max: float, a_max: float, tau: float) -> tuple[float, float]:
+    """(distance, speed) at ``tau`` along a move of length ``d`` >= 0 starting at speed ``v0``
+    (0 <= v0 <= v_max, stopping distance <= d), ending at rest: accelerate, cruise, brake."""
+    if d <= 0.0 and v0 <= 0.0:
+        return 0.0, 0.0
+    # Peak speed: reached from v0 then braked to 0 within d, at most v_max.
+    v_peak = min(v_max, math.sqrt(max(a_max * d + 0.5 * v0 * v0, v0 * v0)))
+    t1 = (v_peak - v0) / a_max
+    d1 = (v0 + v_peak) * 0.5 * t1
+    t3 = v_peak / a_max
+    d3 = 0.5 * v_peak * t3
+    t2 = max(d - d1 - d3, 0.0) / v_peak if v_peak > 0.0 else 0.0
+    if tau <= 0.0:
+        return 0.0, v0
+    if tau < t1:
+        return v0 * tau + 0.5 * a_max * tau * tau, v0 + a_max * tau
+    if tau < t1 + t2:
+        return d1 + v_peak * (tau - t1), v_peak
+    s = tau - t1 - t2
+    if s < t3:
+        return d1 + v_peak * t2 + v_peak * s - 0.5 * a_max * s * s, v_peak - a_max * s
+    return d, 0.0
+
+
+@dataclass(frozen=True)
+class OffsetTransition:
+    """The offset vector over time: from ``start`` (moving at ``v0``) at ``t0_s`` to ``target``.
+
+    Components are the frame's (car: behind, left, up; local: north, east, up), metres. The
+    path brakes ``v0`` to rest along its own direction at ``accel_max_m_s2``, then moves on a
+    straight line to ``target`` with speed <= ``speed_max_m_s`` and acceleration
+    <= ``accel_max_m_s2``, ending at rest: position and velocity are continuous, also across
+    `retarget`. A transition whose start is its target is a constant offset.
+    """
+
+    frame: str
+    t0_s: float
+    start: np.ndarray
+    v0: np.ndarray
+    target: np.ndarray
+    speed_max_m_s: float
+    accel_max_m_s2: float
+
+    @staticmethod
+    def constant(frame: str, vector, t_s: float, cfg: OffsetConfig) -> "OffsetTransition":
+        v = np.asarray(vector, dtype=float).copy()
+        return OffsetTransition(frame, float(t_s), v, np.zeros(3), v.copy(), cfg.speed_max_m_s, cfg.accel_max_m_s2)
+
+    def _brake(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(braking time, where the braking ends, unit direction of v0)."""
+        s0 = float(np.linalg.norm(self.v0))
+        if s0 <= 1e-12:
+            return 0.0, self.start, np.zeros(3)
+        u = self.v0 / s0
+        tb = s0 / self.accel_max_m_s2
+        return tb, self.start + u * (0.5 * s0 * tb), u
+
+    def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(offset, its rate) at ``t_s`` (before ``t0_s``: the start)."""
+        tau = max(float(t_s) - self.t0_s, 0.0)
+        a = self.accel_max_m_s2
+        s0 = float(np.linalg.norm(self.v0))
+        tb, p_stop, u = self._brake()
+        if tau < tb:
+            return self.start + u * (s0 * tau - 0.5 * a * tau * tau), u * (s0 - a * tau)
+        rest = self.target - p_stop
+        d = float(np.linalg.norm(rest))
+        if d <= 1e-12:
+            return self.target.copy(), np.zeros(3)
+        w = rest / d
+        dist, speed = _profile_1d(d, 0.0, self.speed_max_m_s, a, tau - tb)
+        return p_stop + w * dist, w * speed
+
+    def end_s(self) -> float:
+        """When the offset reaches its target and rests."""
+        tb, p_stop, _ = self._brake()
+        d = float(np.linalg.norm(self.target - p_stop))
+        a, v = self.accel_max_m_s2, self.speed_max_m_s
+        v_peak = min(v, math.sqrt(a * d))
+        t_move = 2.0 * v_peak / a + (max(d - v_peak * v_peak / a, 0.0) / v_peak if v_peak > 0.0 else 0.0)
+        return self.t0_s + tb + t_move
+
+    def retarget(self, t_s: float, target, frame: str | None = None, heading_rad: float = 0.0) -> "OffsetTransition":
+        """A new transition from where this one is at ``t_s`` (same velocity) to ``target``.
+
+        ``frame`` other than this one's: the current offset and rate are expressed in the new
+        frame first, with the car's heading ``heading_rad`` (ENU) at ``t_s``.
+        """
+        p, v = self.at(t_s)
+        frame = self.frame if frame is None else frame
+        if frame != self.frame:
+            p = convert_frame(p, self.frame, frame, heading_rad)
+            v = convert_frame(v, self.frame, frame, heading_rad)
+        return OffsetTransition(frame, float(t_s), p, v, np.asarray(target, dtype=float).copy(),
+                                self.speed_max_m_s, self.accel_max_m_s2)
+
+
+def _car_to_enu(vec: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
+    """(…, 3) car-frame (behind, left, up) to ENU (east, north, up) at ``heading_rad`` (…,)."""
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    back, left = vec[..., 0], vec[..., 1]
+    # forward = (c, s), left = (-s, c): offset = -behind * forward + left * left_unit
+    return np.stack([-back * c - left * s, -back * s + left * c, vec[..., 2]], axis=-1)
+
+
+def convert_frame(vec, frm: str, to: str, heading_rad: float) -> np.ndarray:
+    """One offset vector from frame ``frm`` to ``to`` (car: behind, left, up; local: north, east, up)."""
+    vec = np.asarray(vec, dtype=float)
+    if frm == to:
+        return vec.copy()
+    if frm == "car":
+        e = _car_to_enu(vec, np.asarray(heading_rad))
+        return np.array([e[1], e[0], e[2]])
+    east, north = vec[1], vec[0]
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    return np.array([-(east * c + north * s), -east * s + north * c, vec[2]])
+
+
+def stage_headings(heading0_rad: float, v_m_s: np.ndarray, dt_s: float, cfg: OffsetConfig) -> np.ndarray:
+    """The car-frame heading at each stage: ``heading0_rad`` at stage 0, then the `CarHeading`
+    rule (follow the predicted velocity's direction when fast enough, at most
+    ``heading_rate_max_rad_s``) along the predicted velocities ``v_m_s`` (N+1, 2)."""
+    v = np.asarray(v_m_s, dtype=float)
+    h = np.empty(v.shape[0])
+    h[0] = heading0_rad
+    step = cfg.heading_rate_max_rad_s * dt_s
+    speed = np.hypot(v[:, 0], v[:, 1])
+    direction = np.arctan2(v[:, 1], v[:, 0])
+    for k in range(1, v.shape[0]):
+        if speed[k] >= cfg.heading_min_speed_m_s:
+            h[k] = h[k - 1] + min(max(wrap_angle(direction[k] - h[k - 1]), -step), step)
+        else:
+            h[k] = h[k - 1]
+    return h
+
+
+def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading0_rad: float,
+               cfg: OffsetConfig) -> np.ndarray:
+    """The offset (east, north, up) at each stage ``k = 0..N`` of ``prediction``, (N+1, 3), m.
+
+    Stage ``k`` is at ``prediction.t_s + k*dt``: the transition is evaluated there, and in the
+    car frame it is turned by that stage's heading (`stage_headings`, from ``heading0_rad``, the
+    smoothed heading at ``prediction.t_s``).
+    """
+    n1 = prediction.p_m.shape[0]
+    t = prediction.t_s + prediction.dt_s * np.arange(n1)
+    vec = np.array([transition.at(tk)[0] for tk in t])
+    if transition.frame == "local":
+        return np.stack([vec[:, 1], vec[:, 0], vec[:, 2]], axis=1)
+    return _car_to_enu(vec, stage_headings(heading0_rad, prediction.v_m_s, prediction.dt_s, cfg))
+
+
+class CarHeading:
+    """The car-frame offset's heading: the car's velocity direction, smoothed (issue 12).
+
+    Held while the car is slower than ``heading_min_speed_m_s``, turned at most
+    ``heading_rate_max_rad_s`` toward the velocity's direction otherwise. Before the car ever
+    moved fast enough: its body heading when known, else +x (East).
+    """
+
+    def __init__(self, cfg: OffsetConfig) -> None:
+        self.cfg = cfg
+        self.heading_rad: float | None = None
+        self._t_s = math.nan
+
+    def update(self, t_s: float, v_m_s, body_heading_rad: float = math.nan) -> float:
+        v = np.asarray(v_m_s, dtype=float)
+        speed = math.hypot(v[0], v[1]) if np.all(np.isfinite(v[:2])) else 0.0
+        direction = math.atan2(v[1], v[0]) if speed > 0.0 else math.nan
+        if self.heading_rad is None:
+            if speed >= self.cfg.heading_min_speed_m_s:
+                self.heading_rad = direction
+            else:
+                self.heading_rad = body_heading_rad if math.isfinite(body_heading_rad) else 0.0
+        elif speed >= self.cfg.heading_min_speed_m_s:
+            dt = max(t_s - self._t_s, 0.0) if math.isfinite(self._t_s) else 0.0
+            step = self.cfg.heading_rate_max_rad_s * dt
+            self.heading_rad = wrap_angle(self.heading_rad + min(max(wrap_angle(direction - self.heading_rad), -step), step))
+        self._t_s = float(t_s)
+        return self.heading_rad
+
+
+@dataclass(frozen=True)
+class OffsetGoal:
+    """What the planner aims at: the offset point over the horizon.
+
+    ``prediction`` is the car's prediction moved by the offset (p, v, a of the offset point,
+    (N+1, 2); the derivatives of a turning or changing offset included); ``up_m``, ``up_v_m_s``,
+    ``up_a_m_s2`` (N+1,) its height; ``offset_enu_m`` (N+1, 3) the offset itself;
+    ``terminal_centre_m`` (2,) the centre of the terminal set: the car now plus the offset at
+    the horizon's end (``B_f`` holds the car at ``t + N*dt``, so ``B_f`` + that offset holds the
+    offset point).
+    """
+
+    prediction: CarPrediction
+    up_m: np.ndarray
+    up_v_m_s: np.ndarray
+    up_a_m_s2: np.ndarray
+    offset_enu_m: np.ndarray
+    terminal_centre_m: np.ndarray
+
+
+def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
+    """The `OffsetGoal` of ``prediction`` moved by the per-stage offset ``off`` (N+1, 3)."""
+    dt = prediction.dt_s
+    n1 = off.shape[0]
+    if n1 >= 3:
+        d1 = np.gradient(off, dt, axis=0)
+        d2 = np.gradient(d1, dt, axis=0)
+    elif n1 == 2:
+        d1 = np.repeat((off[1:] - off[:1]) / dt, 2, axis=0)
+        d2 = np.zeros_like(off)
+    else:
+        d1 = d2 = np.zeros_like(off)
+    moved = dataclasses.replace(
+        prediction,
+        p_m=prediction.p_m + off[:, :2],
+        v_m_s=prediction.v_m_s + d1[:, :2],
+        a_m_s2=prediction.a_m_s2 + d2[:, :2],
+        centre_m=prediction.centre_m + off[-1, :2],
+    )
+    return OffsetGoal(moved, off[:, 2].copy(), d1[:, 2].copy(), d2[:, 2].copy(), off, prediction.p_m[0] + off[-1, :2])
+
+
+class FollowOffset:
+    """The planner's offset state: the current transition and the car-frame heading.
+
+    ``goal(t_s, prediction, body_heading_rad)`` once per planning cycle; ``set(t_s, frame,
+    vector)`` changes the offset (validated first: nothing changes on bad input).
+    """
+
+    def __init__(self, cfg: OffsetConfig, follow_height_m: float) -> None:
+        frame, vec = offset_vector(cfg, follow_height_m)
+        self.cfg = cfg
+        self.transition = OffsetTransition.constant(frame, check_offset(frame, vec, cfg), 0.0, cfg)
+        self.heading = CarHeading(cfg)
+
+    def goal(self, t_s: float, prediction: CarPrediction, body_heading_rad: float = math.nan) -> OffsetGoal:
+        h0 = self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad)
+        return goal_from(prediction, offset_enu(prediction, self.transition, h0, self.cfg))
+
+    def set(self, t_s: float, frame: str, vector) -> OffsetTransition:
+        """Move to ``vector`` in ``frame`` from now (``t_s``) on; `PlanningError` on bad input."""
+        target = check_offset(frame, vector, self.cfg)
+        heading = self.heading.heading_rad if self.heading.heading_rad is not None else 0.0
+        self.transition = self.transition.retarget(t_s, target, frame, heading)
+        return self.transition
+
+    def current(self, t_s: float) -> tuple[str, np.ndarray, np.ndarray]:
+        """(frame, offset now, target) in the transition's frame."""
+        p, _ = self.transition.at(t_s)
+        return self.transition.frame, p, self.transition.target.copy()

@@ -1,0 +1,223 @@
+"""planner/offset.py: the follow offset's math, its transition and the planner aiming at it."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from planner.config import OffsetConfig, PlannerConfig
+from planner.errors import PlanningError
+from planner.offset import (
+    CarHeading,
+    FollowOffset,
+    OffsetTransition,
+    check_offset,
+    convert_frame,
+    goal_from,
+    offset_enu,
+)
+from planner.planner import Planner
+from planner.types import IX, IY, IZ, CarMeasurement, CarPrediction
+
+CFG = OffsetConfig()
+
+
+def _prediction(v=(1.0, 0.0), n=20, dt=0.04, t=0.0, omega=0.0):
+    """A car at the origin driving at ``v`` (turning at ``omega``), as a predictor returns it."""
+    k = np.arange(n + 1)
+    speed = math.hypot(*v)
+    h0 = math.atan2(v[1], v[0])
+    h = h0 + omega * k * dt
+    vel = np.stack([speed * np.cos(h), speed * np.sin(h)], axis=1)
+    p = np.cumsum(np.vstack([np.zeros((1, 2)), vel[:-1] * dt]), axis=0)
+    acc = np.stack([-omega * vel[:, 1], omega * vel[:, 0]], axis=1)
+    return CarPrediction(t, dt, p, vel, acc, 2.0, np.full(2, math.nan), math.nan)
+
+
+def test_car_frame_offset_behind_points_against_the_heading():
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, CFG)
+    off = offset_enu(_prediction(v=(0.0, 2.0)), tr, math.pi / 2, CFG)  # driving north
+    np.testing.assert_allclose(off[0], [0.0, -5.0, 3.0], atol=1e-12)
+    np.testing.assert_allclose(off[-1], [0.0, -5.0, 3.0], atol=1e-12)
+
+
+def test_car_frame_offset_left_is_left_of_the_heading():
+    tr = OffsetTransition.constant("car", [0.0, 4.0, 2.0], 0.0, CFG)
+    off = offset_enu(_prediction(v=(2.0, 0.0)), tr, 0.0, CFG)  # driving east: left is north
+    np.testing.assert_allclose(off[0], [0.0, 4.0, 2.0], atol=1e-12)
+
+
+def test_local_frame_offset_ignores_the_heading():
+    tr = OffsetTransition.constant("local", [1.0, -2.0, 3.0], 0.0, CFG)  # north 1, east -2
+    off = offset_enu(_prediction(v=(0.0, 2.0)), tr, 1.0, CFG)
+    np.testing.assert_allclose(off, np.tile([-2.0, 1.0, 3.0], (21, 1)))
+
+
+def test_offset_turns_with_a_turning_prediction_at_most_at_the_rate_limit():
+    cfg = dataclasses.replace(CFG, heading_rate_max_rad_s=0.5)
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, cfg)
+    off = offset_enu(_prediction(v=(1.0, 0.0), omega=2.0), tr, 0.0, cfg)
+    heading_end = math.atan2(-off[-1, 1], -off[-1, 0])
+    assert heading_end == pytest.approx(0.5 * 20 * 0.04, abs=1e-9)  # rate-limited, not 2 rad/s
+    slow = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, 0.0, cfg)
+    assert math.atan2(-slow[-1, 1], -slow[-1, 0]) == pytest.approx(0.3 * 20 * 0.04, abs=1e-9)
+
+
+def test_heading_is_held_below_the_speed_threshold_and_rate_limited_above():
+    h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5, heading_rate_max_rad_s=1.0))
+    assert h.update(0.0, [2.0, 0.0]) == pytest.approx(0.0)
+    assert h.update(0.1, [0.0, 0.1]) == pytest.approx(0.0)  # slow: noise, held
+    assert h.update(0.2, [0.0, 2.0]) == pytest.approx(0.1)  # fast: turns 1 rad/s * 0.1 s
+    assert h.update(10.0, [0.0, 2.0]) == pytest.approx(math.pi / 2)
+
+
+def test_heading_starts_from_the_body_heading_while_the_car_is_parked():
+    h = CarHeading(CFG)
+    assert h.update(0.0, [0.0, 0.0], body_heading_rad=1.2) == pytest.approx(1.2)
+
+
+def test_frame_conversion_round_trips():
+    v = np.array([5.0, -3.0, 2.0])
+    for heading in (0.0, 0.7, -2.5):
+        local = convert_frame(v, "car", "local", heading)
+        np.testing.assert_allclose(convert_frame(local, "local", "car", heading), v, atol=1e-12)
+    np.testing.assert_allclose(convert_frame(v, "car", "local", 0.0), [-3.0, -5.0, 2.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("vec, why", [([math.nan, 0, 3], "finite"), ([30.0, 0, 3], "horizontal"),
+                                      ([0, 0, 0.2], "up"), ([0, 0, 99], "up"), ([1, 2], "3 numbers"),
+                                      (["a", 1, 2], "3 numbers")])
+def test_bad_offsets_are_refused_with_a_reason(vec, why):
+    with pytest.raises(PlanningError, match=why):
+        check_offset("car", vec, CFG)
+
+
+def test_unknown_frame_is_refused():
+    with pytest.raises(PlanningError, match="frame"):
+        check_offset("body", [0, 0, 3], CFG)
+
+
+def test_follow_offset_unchanged_on_bad_input():
+    fo = FollowOffset(CFG, 2.0)
+    before = fo.transition
+    with pytest.raises(PlanningError):
+        fo.set(1.0, "car", [math.inf, 0.0, 3.0])
+    assert fo.transition is before
+
+
+def test_up_defaults_to_follow_height():
+    fo = FollowOffset(CFG, 2.5)
+    frame, now, _ = fo.current(0.0)
+    assert frame == "car"
+    np.testing.assert_allclose(now, [0.0, 0.0, 2.5])
+    fo = FollowOffset(dataclasses.replace(CFG, up_m=4.0, frame="local", north_m=1.0), 2.5)
+    np.testing.assert_allclose(fo.current(0.0)[1], [1.0, 0.0, 4.0])
+
+
+def _sampled(tr, t_end, dt=0.01):
+    t = np.arange(0.0, t_end, dt)
+    p = np.array([tr.at(x)[0] for x in t])
+    v = np.array([tr.at(x)[1] for x in t])
+    return t, p, v
+
+
+def test_transition_respects_speed_and_acceleration_limits_and_ends_at_target():
+    tr = OffsetTransition.constant("car", [0.0, 0.0, 2.0], 0.0, CFG).retarget(1.0, [5.0, 0.0, 3.0])
+    t, p, v = _sampled(tr, tr.end_s() + 1.0)
+    speed = np.linalg.norm(v, axis=1)
+    assert speed.max() <= CFG.speed_max_m_s + 1e-9
+    assert speed.max() > 0.99 * CFG.speed_max_m_s  # long enough to cruise
+    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / 0.01
+    assert acc.max() <= CFG.accel_max_m_s2 + 1e-6
+    np.testing.assert_allclose(p[-1], [5.0, 0.0, 3.0], atol=1e-12)
+    # The velocity is the position's derivative (the planner differentiates the offset).
+    np.testing.assert_allclose(np.diff(p, axis=0) / 0.01, 0.5 * (v[1:] + v[:-1]), atol=1e-3)
+
+
+def test_retarget_mid_move_is_continuous_and_bounded():
+    tr = OffsetTransition.constant("car", [0.0, 0.0, 2.0], 0.0, CFG).retarget(0.0, [5.0, 0.0, 3.0])
+    p_mid, v_mid = tr.at(3.0)
+    tr2 = tr.retarget(3.0, [0.0, 4.0, 2.0])
+    p2, v2 = tr2.at(3.0)
+    np.testing.assert_allclose(p2, p_mid)
+    np.testing.assert_allclose(v2, v_mid)
+    t, _, v = _sampled(tr2, tr2.end_s() + 0.5)
+    assert np.linalg.norm(v, axis=1).max() <= CFG.speed_max_m_s + 1e-9
+    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / 0.01
+    assert acc.max() <= CFG.accel_max_m_s2 + 1e-6
+    np.testing.assert_allclose(tr2.at(tr2.end_s() + 0.1)[0], [0.0, 4.0, 2.0], atol=1e-12)
+
+
+def test_retarget_across_frames_keeps_the_point_where_it_is():
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, CFG)
+    tr2 = tr.retarget(0.0, [0.0, 0.0, 3.0], frame="local", heading_rad=0.0)
+    np.testing.assert_allclose(tr2.at(0.0)[0], [0.0, -5.0, 3.0], atol=1e-12)  # 5 m behind an east-bound car
+
+
+def test_goal_moves_prediction_and_terminal_centre_by_the_offset():
+    pred = _prediction(v=(1.0, 0.0))
+    off = np.tile([-5.0, 0.0, 3.0], (21, 1))
+    g = goal_from(pred, off)
+    np.testing.assert_allclose(g.prediction.p_m, pred.p_m + [-5.0, 0.0])
+    np.testing.assert_allclose(g.prediction.v_m_s, pred.v_m_s)  # a constant offset adds no velocity
+    np.testing.assert_allclose(g.terminal_centre_m, pred.p_m[0] + [-5.0, 0.0])
+    np.testing.assert_allclose(g.up_m, 3.0)
+
+
+def test_goal_of_a_turning_car_adds_the_offsets_rotation_rate():
+    cfg = dataclasses.replace(CFG, heading_rate_max_rad_s=5.0)
+    pred = _prediction(v=(1.0, 0.0), omega=0.5)
+    tr = OffsetTransition.constant("car", [4.0, 0.0, 3.0], 0.0, cfg)
+    g = goal_from(pred, offset_enu(pred, tr, 0.0, cfg))
+    # Offset behind a car turning left at 0.5 rad/s moves at omega x r = 0.5 * 4 m/s to the right (-y) at k = 0.
+    assert g.prediction.v_m_s[1, 1] - pred.v_m_s[1, 1] == pytest.approx(-2.0, rel=0.05)
+
+
+def _planner(**offset) -> Planner:
+    cfg = PlannerConfig(offset=dataclasses.replace(OffsetConfig(), **offset))
+    return Planner(cfg)
+
+
+def _hover_over(p):
+    x = np.zeros(10)
+    x[IX], x[IY], x[IZ] = p
+    return x
+
+
+def test_planner_with_zero_offset_plans_exactly_as_before():
+    car = CarMeasurement(0.0, np.zeros(2), np.array([1.0, 0.0]))
+    a, b = Planner(PlannerConfig()), _planner()
+    for pl in (a, b):
+        pl.update_car(car)
+    ra = a.plan(0.0, _hover_over([0.0, 0.0, 2.0]))
+    rb = b.plan(0.0, _hover_over([0.0, 0.0, 2.0]))
+    np.testing.assert_array_equal(ra.states, rb.states)
+    np.testing.assert_allclose(rb.offset_enu_m, np.tile([0.0, 0.0, 2.0], (21, 1)))
+
+
+def test_planner_aims_reference_and_terminal_set_at_the_offset_point():
+    pl = _planner(behind_m=5.0, up_m=3.0)
+    pl.update_car(CarMeasurement(0.0, np.zeros(2), np.array([1.0, 0.0])))
+    res = pl.plan(0.0, _hover_over([-5.0, 0.0, 3.0]))
+    end_car = res.prediction.p_m[-1]
+    assert res.reference[-1, IX] == pytest.approx(end_car[0] - 5.0, abs=1e-6)
+    assert res.reference[-1, IY] == pytest.approx(end_car[1], abs=1e-6)
+    assert res.reference[-1, IZ] == pytest.approx(3.0)
+    assert res.status.value == "optimal"  # at the offset point: the terminal set holds it
+    # Planned end is behind the car, not over it.
+    assert res.states[-1, IX] < end_car[0] - 4.0
+
+
+def test_planner_set_offset_moves_the_goal_at_the_transition_rate():
+    pl = _planner()
+    pl.update_car(CarMeasurement(0.0, np.zeros(2), np.array([1.0, 0.0])))
+    pl.plan(0.0, _hover_over([0.0, 0.0, 2.0]))
+    pl.set_offset(0.0, "car", [5.0, 0.0, 3.0])
+    res = pl.plan(0.04, _hover_over([0.04, 0.0, 2.0]))
+    # One stage of 0.04 s at 0.5 m/s^2 from rest: millimetres, not 5 m.
+    assert np.linalg.norm(res.offset_enu_m[0] - [0.0, 0.0, 2.0]) < 0.01
+    with pytest.raises(PlanningError):
+        pl.set_offset(0.1, "car", [5.0, 0.0, 0.0])
