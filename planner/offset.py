@@ -112,7 +112,7 @@ class OffsetTransition:
     accel_max_m_s2: float
 
     @staticmethod
-    def constant(frame: str, vector, t_s: float, cfg: OffsetConfig) -> "OffsetTransition":
+    def constant(frame: str, vector, t_s: float, cfg: OffsetConfig) -> OffsetTransition:
         v = np.asarray(vector, dtype=float).copy()
         return OffsetTransition(frame, float(t_s), v, np.zeros(3), v.copy(), cfg.speed_max_m_s, cfg.accel_max_m_s2)
 
@@ -150,7 +150,7 @@ class OffsetTransition:
         t_move = 2.0 * v_peak / a + (max(d - v_peak * v_peak / a, 0.0) / v_peak if v_peak > 0.0 else 0.0)
         return self.t0_s + tb + t_move
 
-    def retarget(self, t_s: float, target, frame: str | None = None, heading_rad: float = 0.0) -> "OffsetTransition":
+    def retarget(self, t_s: float, target, frame: str | None = None, heading_rad: float = 0.0) -> OffsetTransition:
         """A new transition from where this one is at ``t_s`` (same velocity) to ``target``.
 
         ``frame`` other than this one's: the current offset and rate are expressed in the new

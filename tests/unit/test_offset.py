@@ -126,7 +126,7 @@ def _sampled(tr, t_end, dt=0.01):
 
 def test_transition_respects_speed_and_acceleration_limits_and_ends_at_target():
     tr = OffsetTransition.constant("car", [0.0, 0.0, 2.0], 0.0, CFG).retarget(1.0, [5.0, 0.0, 3.0])
-    t, p, v = _sampled(tr, tr.end_s() + 1.0)
+    _, p, v = _sampled(tr, tr.end_s() + 1.0)
     speed = np.linalg.norm(v, axis=1)
     assert speed.max() <= CFG.speed_max_m_s + 1e-9
     assert speed.max() > 0.99 * CFG.speed_max_m_s  # long enough to cruise
@@ -144,7 +144,7 @@ def test_retarget_mid_move_is_continuous_and_bounded():
     p2, v2 = tr2.at(3.0)
     np.testing.assert_allclose(p2, p_mid)
     np.testing.assert_allclose(v2, v_mid)
-    t, _, v = _sampled(tr2, tr2.end_s() + 0.5)
+    _, _, v = _sampled(tr2, tr2.end_s() + 0.5)
     assert np.linalg.norm(v, axis=1).max() <= CFG.speed_max_m_s + 1e-9
     acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / 0.01
     assert acc.max() <= CFG.accel_max_m_s2 + 1e-6
