@@ -80,14 +80,19 @@ class FuzzApp:
     def start_chase(self):
         self._act("chase")
 
+    def set_offset(self, frame, vector):
+        self._act("offset", frame, vector)
+
     def status(self) -> dict:
         return {"mission": "chasing", "mode": "OFFBOARD", "armed": self.armed, "position_enu_m": [1.0, math.nan, 2.0]}
 
 
 # ------------------------------------------------------------------------------------ inputs
 _VALID = [
-    {"cmd": c} for c in COMMANDS if c != "takeoff"
-] + [{"cmd": "takeoff", "alt_m": a} for a in (0.5, 2.0, 10, 499.9)]
+    {"cmd": c} for c in COMMANDS if c not in ("takeoff", "offset")
+] + [{"cmd": "takeoff", "alt_m": a} for a in (0.5, 2.0, 10, 499.9)] + [
+    {"cmd": "offset", "behind_m": 5.0, "left_m": 0.0, "up_m": 3.0},
+    {"cmd": "offset", "frame": "local", "north_m": -4.0, "east_m": 0.0, "up_m": 2.0}]
 
 _ODD_VALUES = [None, True, False, 0, -1, 1e308, -1e308, 1e-320, 2**64, "", "arm", "x" * 300, [], {}, [1, [2, [3]]],
                {"cmd": "land"}, "\u0000", "\ud800", "\u202e", 0.49, 500.01]

@@ -539,6 +539,15 @@ class App:
         self.loop.handle(ms.ChaseRequested())
         self.chase_started_s = self.clock.now()
 
+    def set_offset(self, frame: str, vector) -> str:
+        """Change the follow offset in flight (``chase offset``): the planner moves to it at
+        ``planner.offset``'s speed and acceleration limits (planner/offset.py). A bad offset is a
+        `ValueError` (the planner's `PlanningError`) and changes nothing."""
+        self._refuse_while_stopping("offset")
+        self.loop.planner.set_offset(self.clock.now(), frame, vector)
+        names = ("behind", "left", "up") if frame == "car" else ("north", "east", "up")
+        return "offset " + " ".join(f"{n} {v:g}" for n, v in zip(names, vector)) + f" m ({frame} frame)"
+
     def auto(self, alt_m: float, timeout_s: float | None = None) -> None:
         """``run --auto``: arm, take off to ``alt_m``, chase; each step only if no stop was requested."""
         for step in (self.arm, lambda: self.takeoff(alt_m), lambda: self.wait_airborne(alt_m, timeout_s),
@@ -590,7 +599,17 @@ class App:
             "failsafe_cause": self.mission.failsafe_cause,
             **self._convergence_status(now),
             **self.loop.safety_status(),
+            **self._offset_status(now),
         }
+
+    def _offset_status(self, now: float) -> dict:
+        """``offset_frame``, ``offset_m`` (now) and ``offset_target_m`` (planner/offset.py), in the
+        frame's order (car: behind, left, up; local: north, east, up); None without an offset."""
+        offset = getattr(self.loop.planner, "offset", None)
+        if offset is None:
+            return {"offset_frame": None, "offset_m": None, "offset_target_m": None}
+        frame, current, target = offset.current(now)
+        return {"offset_frame": frame, "offset_m": status_vector(current), "offset_target_m": status_vector(target)}
 
     def _convergence_status(self, now: float) -> dict:
         """``converging`` (None before any plan, False while the planner's convergence watch

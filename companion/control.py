@@ -64,7 +64,7 @@ from link.ports import LinkError
 _log = logging.getLogger("companion")
 
 # What the service answers. "status" reads; the others act on the vehicle.
-COMMANDS = ("ping", "status", "arm", "disarm", "takeoff", "land", "hold", "chase")
+COMMANDS = ("ping", "status", "arm", "disarm", "takeoff", "land", "hold", "chase", "offset")
 MAX_MESSAGE_BYTES = 64 * 1024  # an answer (a status is ~1 kB); anything near this is not ours
 MAX_REQUEST_BYTES = 4096  # the longest real request is ~40 bytes
 MAX_REQUEST_DEPTH = 4  # a request is a flat object; this leaves room, and stops the parser's recursion
@@ -76,6 +76,8 @@ _RECV_BYTES = 4096
 _DRAIN_RECVS = 4  # at most 256 kB of a client's surplus discarded before closing
 _SUN_PATH_MAX = 107  # bytes, unix(7): sun_path is 108 including the terminating NUL
 TAKEOFF_ALT_RANGE_M = (0.5, 500.0)  # the adapters' own range; checked before anything reaches the vehicle
+# ``offset``'s fields per frame (planner/offset.py): car (behind, left, up), local (north, east, up), metres.
+OFFSET_FIELDS = {"car": ("behind_m", "left_m", "up_m"), "local": ("north_m", "east_m", "up_m")}
 
 # Why a request was not served (the keys of ControlServer.rejections).
 REJECT_REASONS = (
@@ -131,6 +133,8 @@ class App(Protocol):
     def hold(self) -> Any: ...
 
     def start_chase(self) -> Any: ...
+
+    def set_offset(self, frame: str, vector: tuple[float, float, float]) -> Any: ...
 
     def status(self) -> dict: ...
 
@@ -247,6 +251,18 @@ def valid_takeoff_alt(alt: object) -> bool:
     return not isinstance(alt, bool) and isinstance(alt, (int, float)) and math.isfinite(alt) and lo <= alt <= hi
 
 
+def offset_vector(frame: str, request: Mapping[str, Any]) -> tuple[float, float, float] | str:
+    """``offset``'s three numbers (`OFFSET_FIELDS` of ``frame``), or why not (each a finite number,
+    not a bool). The ranges are the planner's (``planner.offset``): `App.set_offset` checks them."""
+    values = []
+    for name in OFFSET_FIELDS[frame]:
+        v = request.get(name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return f"offset: {name} must be a finite number of metres, got {str(v)[:40]!r}"
+        values.append(float(v))
+    return values[0], values[1], values[2]
+
+
 def error_answer(message: str, exit_code: int = 1, reason: str = "refused") -> dict:
     return {"ok": False, "error": message, "exit_code": int(exit_code), "reason": reason}
 
@@ -267,7 +283,9 @@ def handle_request(app: App, request: Mapping[str, Any]) -> dict:
     """Run one decoded request against ``app`` and return the answer (never raises for bad input).
 
     ``takeoff`` needs ``alt_m`` (number, 0.5..500 m, checked here so a typo never reaches the
-    vehicle). ``disarm`` of a vehicle the app reports disarmed answers "already disarmed" without
+    vehicle). ``offset`` takes ``frame`` (``car``, the default, or ``local``) and that frame's
+    `OFFSET_FIELDS`, each a finite number (the planner refuses out-of-range ones, changing
+    nothing). ``disarm`` of a vehicle the app reports disarmed answers "already disarmed" without
     acting (as the direct command does). Errors the app raises (`ChaseError`, `LinkError`,
     `ValueError`) become ``ok: false`` with their exit code; anything else propagates (the
     server answers it as ``internal_error``).
@@ -276,7 +294,12 @@ def handle_request(app: App, request: Mapping[str, Any]) -> dict:
     if not isinstance(cmd, str) or cmd not in COMMANDS:
         shown = cmd if isinstance(cmd, (str, int, float, bool, type(None))) else type(cmd).__name__
         return error_answer(f"unknown request {str(shown)[:40]!r} (known: {', '.join(COMMANDS)})", 2, "unknown_cmd")
-    extra = set(request) - {"cmd"} - ({"alt_m"} if cmd == "takeoff" else set())
+    frame = request.get("frame", "car") if cmd == "offset" else None
+    if cmd == "offset" and frame not in OFFSET_FIELDS:
+        return error_answer(f"offset: frame must be one of {', '.join(OFFSET_FIELDS)}, got {str(frame)[:40]!r}",
+                            2, "bad_value")
+    allowed = {"alt_m"} if cmd == "takeoff" else {"frame", *OFFSET_FIELDS[frame]} if cmd == "offset" else set()
+    extra = set(request) - {"cmd"} - allowed
     if extra:
         names = ", ".join(sorted(repr(str(k)[:40]) for k in extra)[:5])
         return error_answer(f"{cmd}: unexpected field(s) {names}", 2, "bad_field")
@@ -294,6 +317,11 @@ def handle_request(app: App, request: Mapping[str, Any]) -> dict:
             result = app.takeoff(float(alt))
         elif cmd == "chase":
             result = app.start_chase()
+        elif cmd == "offset":
+            vector = offset_vector(frame, request)
+            if isinstance(vector, str):
+                return error_answer(vector, 2, "bad_value")
+            result = app.set_offset(frame, vector)
         elif cmd == "disarm" and (_vehicle(app) or {}).get("armed") is False:
             result = "already disarmed"
         else:

@@ -1,4 +1,4 @@
-"""What the operator commands do: `chase arm`, `disarm`, `takeoff --alt`, `land`, `hold`, `chase`, `status`.
+"""What the operator commands do: `chase arm`, `disarm`, `takeoff --alt`, `land`, `hold`, `chase`, `offset`, `status`.
 
 DESIGN.md §5 "CLI". Each command is one action and one line of output, the same line whichever
 way it went (``disarm: disarmed (mode MANUAL, disarmed), done by the chase service on PATH`` or
@@ -15,7 +15,7 @@ way it went (``disarm: disarmed (mode MANUAL, disarmed), done by the chase servi
    confirmation inside the adapter, typed `link.ports` errors out), and closes. A service that
    holds the port but cannot be reached (its socket hidden, e.g. by ``PrivateTmp``) makes the
    command refuse, naming every socket it tried: a direct link would take the vehicle from it.
-   ``chase`` needs the service: alone it would start a chase nobody flies.
+   ``chase`` and ``offset`` need the service: alone they would change a chase nobody flies.
 
 Nothing here prints: `companion.commands.operator_cmds` prints the returned `OperatorResult`.
 """
@@ -30,7 +30,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from companion.control import TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
+from companion.control import OFFSET_FIELDS, TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
 from companion.control_paths import link_lock_name, lock_folders, lock_held, udp_port_in_use
 from companion.errors import ChaseError, UsageError
 from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s, wait_airborne
@@ -38,7 +38,8 @@ from link.ports import Autopilot, Clock, LandedState, NotReady, Telemetry, Targe
 
 _log = logging.getLogger("companion")
 
-ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "chase", "status")
+ACTIONS = ("arm", "disarm", "takeoff", "land", "hold", "chase", "offset", "status")
+NEEDS_SERVICE = ("chase", "offset")  # alone they would change a chase nobody flies
 STATUS_LISTEN_S = 1.5  # direct `status`: how long to listen for telemetry and the car
 _POLL_S = 0.02
 
@@ -65,14 +66,27 @@ class ServiceRefused(ChaseError):
 
 @dataclass(frozen=True)
 class OperatorRequest:
-    """One operator action; ``alt_m`` (m above home) only for ``takeoff``."""
+    """One operator action; ``alt_m`` (m above home) only for ``takeoff``; ``offset_m`` (three
+    numbers in ``frame``'s order, `companion.control.OFFSET_FIELDS`) only for ``offset``."""
 
     action: str
     alt_m: float | None = None
+    offset_m: tuple[float, float, float] | None = None
+    frame: str = "car"
 
     def __post_init__(self) -> None:
         if self.action not in ACTIONS:
             raise UsageError(f"unknown operator action {self.action!r} (known: {', '.join(ACTIONS)})")
+        if self.action == "offset":
+            if self.frame not in OFFSET_FIELDS:
+                raise UsageError(f"offset frame must be one of {', '.join(OFFSET_FIELDS)}, got {self.frame!r}")
+            v = self.offset_m
+            if v is None or len(v) != 3 or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+                raise UsageError(f"offset needs three finite numbers of metres ({', '.join(OFFSET_FIELDS[self.frame])}), "
+                                 f"got {v!r}")
+        elif self.offset_m is not None:
+            raise UsageError(f"{self.action} takes no offset")
         if self.action == "takeoff":
             if not valid_takeoff_alt(self.alt_m):
                 lo, hi = TAKEOFF_ALT_RANGE_M
@@ -85,6 +99,9 @@ class OperatorRequest:
         msg: dict[str, Any] = {"cmd": self.action}
         if self.action == "takeoff":
             msg["alt_m"] = float(self.alt_m)
+        if self.action == "offset":
+            msg["frame"] = self.frame
+            msg.update({name: float(v) for name, v in zip(OFFSET_FIELDS[self.frame], self.offset_m)})
         return msg
 
 
@@ -150,7 +167,7 @@ def via_service(request: OperatorRequest, socket_paths: Sequence[str], timeout_s
             p = _wait_airborne_via_service(ControlClient(path, trusted), clock, float(request.alt_m), timeout_s)
             return OperatorResult("takeoff", "service", action_line(
                 request, vehicle.get("mode"), True, f"done by the chase service on {path}", f"airborne at {_height(p)}"))
-        outcome = result if result == "already disarmed" else None
+        outcome = result if result == "already disarmed" or request.action == "offset" else None
         line = action_line(request, vehicle.get("mode"), vehicle.get("armed"), f"done by the chase service on {path}",
                            outcome)
         return OperatorResult(request.action, "service", line)
@@ -255,8 +272,8 @@ def via_vehicle(request: OperatorRequest, autopilot: Autopilot, clock: Clock, ti
     tried : sequence of str
         The control sockets that did not answer (named when the vehicle does not either).
     """
-    if request.action == "chase":
-        raise ServiceRequired("chase: needs a running `chase run` service (none answers on the control socket)")
+    if request.action in NEEDS_SERVICE:
+        raise ServiceRequired(f"{request.action}: needs a running `chase run` service (none answers on the control socket)")
     tel = wait_heard(autopilot, clock, timeout_s, where, tried)
     action = request.action
     done_by = f"done directly over {where}"
@@ -424,9 +441,9 @@ def run_request(
     if result is not None:
         return result
     tried = ", ".join(socket_paths)
-    if request.action == "chase":
+    if request.action in NEEDS_SERVICE:
         raise ServiceRequired(
-            f"chase: needs a running `chase run` service; none answers on {tried} "
+            f"{request.action}: needs a running `chase run` service; none answers on {tried} "
             "(start it with `chase run`, or set service.control_socket)"
         )
     evidence = holder(where, socket_paths)

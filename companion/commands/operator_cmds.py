@@ -1,4 +1,4 @@
-"""`chase arm | disarm | takeoff --alt M | land | hold | chase | status [--json]` (DESIGN.md §5 "CLI").
+"""`chase arm | disarm | takeoff --alt M | land | hold | chase | offset B L U [--local] | status [--json]` (DESIGN.md §5 "CLI").
 
 One action each, one line out (``status``: one screen, or one JSON object with ``--json``), the
 same line whichever way the action went. A running `chase run` service gets the request on its
@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
 
 from companion.config import add_config_arguments, config_from_args
@@ -26,26 +27,38 @@ _HELP = {
     "land": ("land now", "Switch the autopilot to its land mode; the companion stops commanding."),
     "hold": ("hold position", "Switch the autopilot to its hold mode (PX4 AUTO.LOITER, ArduPilot LOITER); a chase pauses."),
     "chase": ("start chasing now (needs `chase run`)", "Tell the running `chase run` service to start chasing the car now."),
+    "offset": ("change the follow offset in flight (needs `chase run`)",
+               ("Move the follow offset to BEHIND LEFT UP metres in the car's frame (with --local: NORTH EAST UP in "
+                "the local frame), at planner.offset's speed and acceleration limits; out-of-range values change "
+                "nothing.")),
     "status": ("one screen of vehicle and chase status", "Mode, armed, position, target freshness and the last plan status."),
 }
 
 
 def register(sub) -> None:
-    for name in ("arm", "disarm", "takeoff", "land", "hold", "chase", "status"):
+    for name in ("arm", "disarm", "takeoff", "land", "hold", "chase", "offset", "status"):
         short, long = _HELP[name]
         p = sub.add_parser(
             name,
             help=short,
             description=f"{long} When a `chase run` service answers on the control socket the request goes to it; "
             "otherwise the command connects to the vehicle itself"
-            + (" (chase cannot: it needs the service)." if name == "chase" else
+            + (f" ({name} cannot: it needs the service)." if name in ("chase", "offset") else
                ", unless a service holds that port (then it refuses and names the sockets it tried)."),
         )
         if name == "takeoff":
             p.add_argument("--alt", type=float, required=True, metavar="M", help="altitude above home, metres (0.5..500)")
+        if name == "offset":
+            p.add_argument("behind", type=finite_metres, metavar="BEHIND",
+                           help="metres behind the car (negative: ahead); with --local: NORTH")
+            p.add_argument("left", type=finite_metres, metavar="LEFT",
+                           help="metres to the car's left (negative: right); with --local: EAST")
+            p.add_argument("up", type=finite_metres, metavar="UP", help="metres above the car's ground")
+            p.add_argument("--local", action="store_true",
+                           help="the three numbers are NORTH EAST UP in the local frame, not the car's")
         if name == "status":
             p.add_argument("--json", action="store_true", help="print one JSON object instead of the screen")
-        if name != "chase":
+        if name not in ("chase", "offset"):
             p.add_argument("--connect", metavar="CONN", default=None,
                            help="vehicle connection when no service runs (default link.connect: udpin:0.0.0.0:14540)")
             p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default=None,
@@ -56,6 +69,17 @@ def register(sub) -> None:
                        help="control socket of the service (default service.control_socket)")
         add_config_arguments(p)
         p.set_defaults(func=run, action=name)
+
+
+def finite_metres(text: str) -> float:
+    """A finite number of metres (argparse type): ``nan`` and ``inf`` are usage errors."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of metres, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number of metres, got {text!r}")
+    return value
 
 
 def _link_config(args: argparse.Namespace, cfg):
@@ -74,7 +98,9 @@ def run(args: argparse.Namespace) -> int:
 
     # Everything the user typed is checked before a socket is opened (nothing reaches the vehicle).
     cfg = config_from_args(args)
-    request = OperatorRequest(args.action, getattr(args, "alt", None))
+    offset = (args.behind, args.left, args.up) if args.action == "offset" else None
+    request = OperatorRequest(args.action, getattr(args, "alt", None), offset,
+                              "local" if getattr(args, "local", False) else "car")
     link = _link_config(args, cfg)
     parse_connection_string(link.connect)
     if link.target:
