@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 import pytest
+from test_app_stop import chasing, make_app
 
 from companion import cli
 from companion.control import handle_request
 from companion.errors import UsageError
 from companion.operator import OperatorRequest, ServiceRequired, via_vehicle
-from test_app_stop import chasing, make_app
 
 
 def _offset(app, t=None):
@@ -25,9 +25,9 @@ def test_operator_request_carries_the_frame_and_the_three_numbers():
         "cmd": "offset", "frame": "local", "north_m": 1.0, "east_m": -2.0, "up_m": 3.0}
 
 
-@pytest.mark.parametrize("kwargs", [dict(offset_m=None), dict(offset_m=(1.0, math.nan, 3.0)),
-                                    dict(offset_m=(1.0, 2.0)), dict(offset_m=(True, 0, 3)),
-                                    dict(offset_m=(1, 2, 3), frame="body")])
+@pytest.mark.parametrize("kwargs", [{"offset_m": None}, {"offset_m": (1.0, math.nan, 3.0)},
+                                    {"offset_m": (1.0, 2.0)}, {"offset_m": (True, 0, 3)},
+                                    {"offset_m": (1, 2, 3), "frame": "body"}])
 def test_operator_request_refuses_bad_offsets_before_anything_is_sent(kwargs):
     with pytest.raises(UsageError):
         OperatorRequest("offset", **kwargs)
@@ -77,7 +77,7 @@ def test_offset_moves_the_running_chase_smoothly_behind_the_car():
     ({"cmd": "offset", "behind_m": 5, "left_m": 0, "up_m": 0.1}, "refused"),  # below up_min_m
 ])
 def test_bad_offsets_are_answered_with_a_reason_and_change_nothing(request_, reason):
-    app, clock, _, _ = make_app()
+    app, _clock, _, _ = make_app()
     chasing(app, 0.3)
     before = app.loop.planner.offset.transition
     answer = handle_request(app, request_)
