@@ -50,6 +50,7 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
+from planner.offset import FollowOffset
 
 _log = logging.getLogger("companion")
 
@@ -606,7 +607,7 @@ class App:
         """``offset_frame``, ``offset_m`` (now) and ``offset_target_m`` (planner/offset.py), in the
         frame's order (car: behind, left, up; local: north, east, up); None without an offset."""
         offset = getattr(self.loop.planner, "offset", None)
-        if offset is None:
+        if not isinstance(offset, FollowOffset):  # a test's planner wrapper
             return {"offset_frame": None, "offset_m": None, "offset_target_m": None}
         frame, current, target = offset.current(now)
         return {"offset_frame": frame, "offset_m": status_vector(current), "offset_target_m": status_vector(target)}

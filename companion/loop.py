@@ -44,7 +44,7 @@ from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.runlog import RunLog
 from companion.setpoint_gate import GateLimits, Setpoint, SetpointGate, clamp_into_fence
-from companion.sim import RUN_COLUMNS, quad_columns, setpoint_columns
+from companion.sim import RUN_COLUMNS, offset_columns, quad_columns, setpoint_columns
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
 from link.ports import Autopilot, LandedState, LinkError, TargetObservation, TargetSource, Telemetry
@@ -625,7 +625,7 @@ class ChaseLoop:
             pred = plan.prediction.p_m[-1] if plan.prediction is not None else (nan, nan)
             r.update(pred_x=pred[0], pred_y=pred[1], status=plan.status.value, hard_feasible=plan.hard_feasible,
                      slack_used=plan.status is PlanStatus.SOFT, solve_ms=1e3 * plan.solve_time_s, iterations=plan.iterations,
-                     x0_from_plan=plan.x0_from_plan)
+                     x0_from_plan=plan.x0_from_plan, **offset_columns(plan))
         s = self.last_sample
         if s is not None and setpoint_kind(self.mission.state) is not SetpointKind.NONE:
             r.update(setpoint_columns(s))

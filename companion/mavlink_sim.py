@@ -25,7 +25,7 @@ from companion.app import App
 from companion.clock import SimClock
 from companion.config import ChaseConfig
 from companion.loop import CYCLE_COLUMNS, Truth
-from companion.metrics import TrackingSummary, summary_from_rows
+from companion.metrics import TrackingSummary, offset_target_xy, summary_from_rows
 from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.sim import lockstep_config, scenario_filter_config, scenario_planner_config
@@ -153,7 +153,10 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     truth = world.truth.arrays()
     keep = truth.t_s >= t_chase
     chase_rows = [r for r in rows if r["t"] >= t_chase and r.get("iterations") is not None]
-    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
+    # Against the offset point (issue 12): the car itself without an offset.
+    target = offset_target_xy(truth.t_s[keep], truth.car_p_enu_m[keep], truth.car_v_enu_m_s[keep],
+                              getattr(app.loop.planner, "offset", None), truth.car_heading_rad[keep])
+    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], target, chase_rows,
                                 opts.steady_after_s)
     return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
                          t_chase, time.perf_counter() - wall0, stats, final)

@@ -2,6 +2,10 @@
 
 The error is the horizontal distance between the TRUE quad and the TRUE car (the simulator's
 ground truth, never estimates); steady state starts ``steady_after_s`` after the chase starts.
+With a follow offset (planner/offset.py, issue 12) it is measured against the *offset point*
+of the true car (`offset_target_xy`): the true car plus the offset in force at each instant,
+in the car frame turned by the true car's own heading. With no horizontal offset that point is
+the car, and the figures are today's.
 """
 
 from __future__ import annotations
@@ -10,6 +14,8 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from planner.offset import FollowOffset, offset_points
 
 
 @dataclass(frozen=True)
@@ -108,3 +114,14 @@ def summary_from_rows(
         np.array([r["status"].startswith("fallback") or r["status"] == "hold" for r in planned_rows]),
         steady_after_s=steady_after_s,
     )
+
+
+def offset_target_xy(t_s, car_xy, car_v_m_s, offset: FollowOffset | None, car_heading_rad=None) -> np.ndarray:
+    """Where the quad should be (n, 2): the true car's offset point (`planner.offset.offset_points`)
+    under the offsets ``offset`` had in force (its ``history``); the car itself when None.
+    ``car_heading_rad`` (n,): the car body's heading, for the car frame before the car first moves."""
+    car = np.asarray(car_xy, dtype=float)
+    if not isinstance(offset, FollowOffset) or car.size == 0:
+        return car
+    return offset_points(t_s, car, np.asarray(car_v_m_s, dtype=float)[:, :2], offset.history, offset.cfg,
+                         car_heading_rad)[:, :2]

@@ -5,6 +5,10 @@ outside the axes), the horizontal quad-car distance against *seconds since the c
 with the mission phases shaded, the steady-state window marked and the steady-state figures
 written on it, and the QP solve times against the per-cycle solve budget.
 
+With a follow offset (``off_*`` columns, issue 12) the top view also draws the offset point
+(car + the planner's offset) and the distance is the quad's to it; a run with camera pointing
+data (``pointing_err_deg``) gets a fourth panel: the pointing error against time.
+
 matplotlib is imported here and nowhere else (Agg backend: no screen needed).
 """
 
@@ -129,7 +133,8 @@ def chase_figure(csv_path: str | Path, title: str = "", solve_hist: bool = True,
     """
     cols = read_columns(
         csv_path,
-        ("t", "quad_x", "quad_y", "car_x", "car_y", "pred_x", "pred_y", "solve_ms", "truth_quad_x", "truth_quad_y"),
+        ("t", "quad_x", "quad_y", "car_x", "car_y", "pred_x", "pred_y", "solve_ms", "truth_quad_x", "truth_quad_y",
+         "off_x", "off_y", "pointing_err_deg"),
     )
     states = read_text_column(csv_path, "mission")
     t = cols["t"]
@@ -141,28 +146,55 @@ def chase_figure(csv_path: str | Path, title: str = "", solve_hist: bool = True,
         qx, qy, which = cols["truth_quad_x"], cols["truth_quad_y"], "truth"
     else:
         qx, qy, which = cols["quad_x"], cols["quad_y"], "estimate" if is_run_log else "truth"
-    dist = np.hypot(qx - cols["car_x"], qy - cols["car_y"])
+    # The offset point: the car plus the planner's offset (a hold row has none: the last one holds).
+    off = np.stack([_hold_last(cols["off_x"]), _hold_last(cols["off_y"])], axis=1)
+    has_offset = bool(np.any(np.hypot(off[:, 0], off[:, 1]) > 1e-9))
+    tx, ty = cols["car_x"] + off[:, 0], cols["car_y"] + off[:, 1]
+    dist = np.hypot(qx - tx, qy - ty)
     t0 = chase_start(t, states)
     tau = t - t0
     chasing = np.array([s in CHASE_STATES for s in states]) if states is not None else np.ones(t.shape, bool)
+    pointing = cols["pointing_err_deg"]
+    has_pointing = bool(np.any(np.isfinite(pointing)))
 
-    ncols = 3 if solve_hist else 2
+    ncols = (3 if solve_hist else 2) + int(has_pointing)
     fig, axes = plt.subplots(1, ncols, figsize=(5.4 * ncols, 5.4))
-    _top_view(axes[0], cols, qx, qy, which)
-    _distance(axes[1], tau, dist, states, chasing, summary, which, steady_after_s)
+    _top_view(axes[0], cols, qx, qy, which, (tx, ty) if has_offset else None)
+    _distance(axes[1], tau, dist, states, chasing, summary, which, steady_after_s,
+              "quad-offset point" if has_offset else "quad-car")
     if solve_hist:
         _solve_times(axes[2], cols["solve_ms"], budget_ms)
+    if has_pointing:
+        _pointing(axes[-1], tau, pointing, chasing, steady_after_s)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     return fig
 
 
-def _top_view(ax, cols, qx, qy, which: str) -> None:
+def _hold_last(a: np.ndarray) -> np.ndarray:
+    """NaN cells take the last finite value before them (0 before the first)."""
+    out = np.array(a, dtype=float)
+    last = 0.0
+    for i, v in enumerate(out):
+        if math.isfinite(v):
+            last = v
+        else:
+            out[i] = last
+    return out
+
+
+def _top_view(ax, cols, qx, qy, which: str, target=None) -> None:
     # Drawn bottom to top: predictions, the car (wide, so the quad's line on it leaves it visible), the quad.
     ax.plot(cols["pred_x"], cols["pred_y"], ".", color="tab:green", ms=1.5, alpha=0.35, zorder=1,
             label="predicted car, end of horizon")
     ax.plot(cols["car_x"], cols["car_y"], "-", color="tab:orange", lw=3.0, alpha=0.8, zorder=2, label=f"car ({which})")
+    if target is not None:
+        ax.plot(target[0], target[1], "--", color="tab:gray", lw=2.0, alpha=0.9, zorder=2,
+                label="offset point (car + offset)")
+        step = max(1, len(qx) // 40)  # a few quad-to-car lines: where the camera looks from
+        for i in range(0, len(qx), step):
+            ax.plot([qx[i], cols["car_x"][i]], [qy[i], cols["car_y"][i]], "-", color="0.6", lw=0.4, zorder=1)
     ax.plot(qx, qy, "-", color="tab:blue", lw=1.0, zorder=3, label=f"quad ({which})")
     ax.set_xlabel("x East [m]")
     ax.set_ylabel("y North [m]")
@@ -172,7 +204,8 @@ def _top_view(ax, cols, qx, qy, which: str) -> None:
     ax.set_title("top view")
 
 
-def _distance(ax, tau, dist, states, chasing, summary, which: str, steady_after_s: float) -> None:
+def _distance(ax, tau, dist, states, chasing, summary, which: str, steady_after_s: float,
+              what: str = "quad-car") -> None:
     if states is not None:
         seen = set()
         for state, a, b in phase_spans(tau, states):
@@ -191,7 +224,7 @@ def _distance(ax, tau, dist, states, chasing, summary, which: str, steady_after_
     ax.text(0.98, 0.97, _figures_text(rms, p95, mx, which, steady_after_s), transform=ax.transAxes, ha="right",
             va="top", fontsize=8, bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9), zorder=5)
     ax.set_xlabel("time since the chase started [s]")
-    ax.set_ylabel("horizontal quad-car distance [m]")
+    ax.set_ylabel(f"horizontal {what} distance [m]")
     ax.set_yscale("log")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, fontsize=8, frameon=False)
@@ -215,3 +248,25 @@ def _solve_times(ax, solve_ms, budget_ms: float | None) -> None:
     ax.set_xlabel("QP solve time [ms]")
     ax.set_ylabel("cycles")
     ax.set_title("QP solve time")
+
+
+def _pointing(ax, tau, err_deg, chasing, steady_after_s: float) -> None:
+    """The camera's pointing error (angle between its axis and the true car) against time."""
+    ax.axvline(0.0, color="k", lw=0.8, ls="--", zorder=1)
+    ax.axvspan(steady_after_s, max(float(np.nanmax(tau)) if tau.size else 0.0, steady_after_s), color="tab:green",
+               alpha=0.08, lw=0, zorder=0, label=f"steady state (>= {steady_after_s:g} s)")
+    ax.plot(tau, err_deg, color="tab:brown", lw=1.0, zorder=2)
+    keep = (tau >= steady_after_s) & chasing & np.isfinite(err_deg)
+    if np.any(keep):
+        e = err_deg[keep]
+        text = (f"steady state: RMS {np.sqrt(np.mean(e ** 2)):.2f} deg\n"
+                f"p95 {np.percentile(e, 95):.2f} deg   max {e.max():.2f} deg")
+    else:
+        text = "steady state: n/a"
+    ax.text(0.98, 0.97, text, transform=ax.transAxes, ha="right", va="top", fontsize=8,
+            bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9), zorder=5)
+    ax.set_xlabel("time since the chase started [s]")
+    ax.set_ylabel("pointing error (camera axis to true car) [deg]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=8, frameon=False)
+    ax.set_title("camera pointing error")

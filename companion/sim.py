@@ -29,7 +29,7 @@ from sitl_mock.scenarios import Scenario
 from sitl_mock.vehicle import LocalSetpoint, VehicleSim, VehicleTruth
 
 from companion.car_track import CarTrack
-from companion.metrics import TrackingSummary, summary_from_rows
+from companion.metrics import TrackingSummary, offset_target_xy, summary_from_rows
 
 RUN_COLUMNS = (
     "t",
@@ -60,6 +60,9 @@ RUN_COLUMNS = (
     "sp_ax",
     "sp_ay",
     "sp_az",
+    "off_x",
+    "off_y",
+    "off_z",
 )
 
 
@@ -72,6 +75,12 @@ def setpoint_columns(s: PlanSample) -> dict:
     """The ``sp_*`` columns: a setpoint's position, velocity and acceleration (ENU)."""
     return {"sp_x": s.p_m[0], "sp_y": s.p_m[1], "sp_z": s.p_m[2], "sp_vx": s.v_m_s[0], "sp_vy": s.v_m_s[1],
             "sp_vz": s.v_m_s[2], "sp_ax": s.a_m_s2[0], "sp_ay": s.a_m_s2[1], "sp_az": s.a_m_s2[2]}
+
+
+def offset_columns(plan: PlanResult) -> dict:
+    """The ``off_*`` columns: the planner's follow offset now (ENU, m; planner/offset.py), NaN for a hold."""
+    off = plan.offset_enu_m[0] if plan.offset_enu_m is not None else (math.nan,) * 3
+    return {"off_x": off[0], "off_y": off[1], "off_z": off[2]}
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,7 @@ class SimRun:
     truth_car_xy: np.ndarray
     summary: TrackingSummary
     wall_s: float
+    truth_target_xy: np.ndarray | None = None  # the offset point the error is measured against
 
 
 def scenario_planner_config(cfg: PlannerConfig, scenario: Scenario) -> PlannerConfig:
@@ -197,7 +207,7 @@ def run_inproc(
     mass, g = cfg.model.mass_kg, cfg.model.g_m_s2
 
     rows: list[dict] = []
-    tt, qxy, cxy = [], [], []
+    tt, qxy, cxy, cv, ch = [], [], [], [], []
     filter_cfg = None if opts.car_filter is None else scenario_filter_config(opts.car_filter, scenario)
     car_in = _CarInput(planner, filter_cfg)
     plan: PlanResult | None = None
@@ -235,6 +245,8 @@ def run_inproc(
             tt.append(ts + sp_period)
             qxy.append((p[0], p[1]))
             cxy.append((cs.p_enu_m[0], cs.p_enu_m[1]))
+            cv.append((cs.v_enu_m_s[0], cs.v_enu_m_s[1]))
+            ch.append(cs.heading_rad)
         pred_end = plan.prediction.p_m[-1] if plan.prediction is not None else (math.nan, math.nan)
         rows.append(
             {
@@ -253,11 +265,15 @@ def run_inproc(
                 "solve_ms": 1e3 * plan.solve_time_s,
                 "iterations": plan.iterations,
                 **setpoint_columns(first_sp),
+                **offset_columns(plan),
             }
         )
         if progress is not None:
             progress(t + dt)
 
     planned = [r for r in rows if r["status"] != PlanStatus.HOLD.value or r["iterations"] > 0]
-    summary = summary_from_rows(np.asarray(tt), np.asarray(qxy), np.asarray(cxy), planned, opts.steady_after_s)
-    return SimRun(rows, np.asarray(tt), np.asarray(qxy), np.asarray(cxy), summary, time.perf_counter() - wall0)
+    # The error is measured against the offset point (issue 12); without an offset, the car.
+    target = offset_target_xy(np.asarray(tt), np.asarray(cxy), np.asarray(cv), planner.offset, np.asarray(ch))
+    summary = summary_from_rows(np.asarray(tt), np.asarray(qxy), target, planned, opts.steady_after_s)
+    return SimRun(rows, np.asarray(tt), np.asarray(qxy), np.asarray(cxy), summary, time.perf_counter() - wall0,
+                  target)

@@ -302,8 +302,9 @@ class FollowOffset:
     def __init__(self, cfg: OffsetConfig, follow_height_m: float) -> None:
         frame, vec = offset_vector(cfg, follow_height_m)
         self.cfg = cfg
-        self.transition = OffsetTransition.constant(frame, check_offset(frame, vec, cfg), 0.0, cfg)
+        self.transition = OffsetTransition.constant(frame, check_offset(frame, vec, cfg), -math.inf, cfg)
         self.heading = CarHeading(cfg)
+        self.history: list[OffsetTransition] = [self.transition]  # every transition, in time order
 
     def goal(self, t_s: float, prediction: CarPrediction, body_heading_rad: float = math.nan) -> OffsetGoal:
         h0 = self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad)
@@ -314,9 +315,38 @@ class FollowOffset:
         target = check_offset(frame, vector, self.cfg)
         heading = self.heading.heading_rad if self.heading.heading_rad is not None else 0.0
         self.transition = self.transition.retarget(t_s, target, frame, heading)
+        self.history.append(self.transition)
         return self.transition
 
     def current(self, t_s: float) -> tuple[str, np.ndarray, np.ndarray]:
         """(frame, offset now, target) in the transition's frame."""
         p, _ = self.transition.at(t_s)
         return self.transition.frame, p, self.transition.target.copy()
+
+
+def offset_points(t_s, car_p_m, car_v_m_s, history: list[OffsetTransition], cfg: OffsetConfig,
+                  body_heading_rad=None) -> np.ndarray:
+    """The offset point (east, north, up) of a car track, (n, 3): for the tracking error.
+
+    ``t_s`` (n,) increasing, ``car_p_m`` / ``car_v_m_s`` (n, 2) the (true) car; ``history`` the
+    transitions in force (`FollowOffset.history`: at each time the latest that started by then).
+    The car frame turns with the car's own velocity direction under the `CarHeading` rule, so
+    a heading the planner estimated wrong shows as error, not as a moved target.
+    """
+    t = np.asarray(t_s, dtype=float)
+    p = np.asarray(car_p_m, dtype=float)
+    v = np.asarray(car_v_m_s, dtype=float)
+    if p.shape != (t.size, 2) or v.shape != (t.size, 2):
+        raise PlanningError(f"offset_points: expected car (n, 2) for n = {t.size} times, got {p.shape}, {v.shape}")
+    starts = np.array([tr.t0_s for tr in history])
+    heading = CarHeading(cfg)
+    out = np.empty((t.size, 3))
+    for i in range(t.size):
+        tr = history[max(int(np.searchsorted(starts, t[i], side="right")) - 1, 0)]
+        hint = math.nan if body_heading_rad is None else float(body_heading_rad[i])
+        h = heading.update(t[i], v[i], hint)
+        vec, _ = tr.at(t[i])
+        off = np.array([vec[1], vec[0], vec[2]]) if tr.frame == "local" else _car_to_enu(vec, np.asarray(h))
+        out[i, :2] = p[i] + off[:2]
+        out[i, 2] = off[2]
+    return out
