@@ -77,6 +77,7 @@ RANGES: dict[type, dict[str, tuple[float, float, bool]]] = {
         "behind_m": (-100.0, 100.0, False), "left_m": (-100.0, 100.0, False),
         "north_m": (-100.0, 100.0, False), "east_m": (-100.0, 100.0, False),
         "heading_min_speed_m_s": (0.0, 50.0, False), "heading_rate_max_rad_s": (0.0, 20.0, True),
+        "heading_smoothing_s": (0.0, 10.0, False),
         "speed_max_m_s": (0.0, 20.0, True), "accel_max_m_s2": (0.0, 20.0, True),
         "horizontal_max_m": (0.0, 100.0, False), "up_min_m": (0.0, 500.0, False), "up_max_m": (0.0, 500.0, True),
     },

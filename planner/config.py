@@ -160,6 +160,7 @@ class OffsetConfig:
     up_m: float | None = None  # None: planner.follow_height_m
     heading_min_speed_m_s: float = 0.5
     heading_rate_max_rad_s: float = 1.5
+    heading_smoothing_s: float = 0.5  # low-pass of the heading's noise around the predicted turn (0: none)
     speed_max_m_s: float = 1.0
     accel_max_m_s2: float = 0.5
     horizontal_max_m: float = 20.0

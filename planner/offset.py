@@ -187,9 +187,13 @@ def convert_frame(vec, frm: str, to: str, heading_rad: float) -> np.ndarray:
 
 
 def stage_headings(heading0_rad: float, v_m_s: np.ndarray, dt_s: float, cfg: OffsetConfig) -> np.ndarray:
-    """The car-frame heading at each stage: ``heading0_rad`` at stage 0, then the `CarHeading`
-    rule (follow the predicted velocity's direction when fast enough, at most
-    ``heading_rate_max_rad_s``) along the predicted velocities ``v_m_s`` (N+1, 2)."""
+    """The car-frame heading at each stage: ``heading0_rad`` (the smoothed heading now) at stage
+    0, then turned as the predicted velocities ``v_m_s`` (N+1, 2) turn, stage by stage, at most
+    ``heading_rate_max_rad_s`` and not while the car is slower than ``heading_min_speed_m_s``.
+
+    The prediction's *turn* is applied, not its direction: snapping to the predicted direction
+    would put the velocity's noise, which the smoothing of stage 0 removed, back into every
+    later stage (and into the reference's end point)."""
     v = np.asarray(v_m_s, dtype=float)
     h = np.empty(v.shape[0])
     h[0] = heading0_rad
@@ -197,8 +201,8 @@ def stage_headings(heading0_rad: float, v_m_s: np.ndarray, dt_s: float, cfg: Off
     speed = np.hypot(v[:, 0], v[:, 1])
     direction = np.arctan2(v[:, 1], v[:, 0])
     for k in range(1, v.shape[0]):
-        if speed[k] >= cfg.heading_min_speed_m_s:
-            h[k] = h[k - 1] + min(max(wrap_angle(direction[k] - h[k - 1]), -step), step)
+        if speed[k] >= cfg.heading_min_speed_m_s and speed[k - 1] >= cfg.heading_min_speed_m_s:
+            h[k] = h[k - 1] + min(max(wrap_angle(direction[k] - direction[k - 1]), -step), step)
         else:
             h[k] = h[k - 1]
     return h
@@ -220,6 +224,14 @@ def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading0
     return _car_to_enu(vec, stage_headings(heading0_rad, prediction.v_m_s, prediction.dt_s, cfg))
 
 
+def predicted_turn_rate(prediction: CarPrediction) -> float:
+    """The turn rate of the predicted velocity over the first step (rad/s; 0 when too slow)."""
+    v = np.asarray(prediction.v_m_s, dtype=float)
+    if v.shape[0] < 2 or min(math.hypot(*v[0]), math.hypot(*v[1])) < 1e-6:
+        return 0.0
+    return wrap_angle(math.atan2(v[1, 1], v[1, 0]) - math.atan2(v[0, 1], v[0, 0])) / prediction.dt_s
+
+
 class CarHeading:
     """The car-frame offset's heading: the car's velocity direction, smoothed (issue 12).
 
@@ -233,10 +245,19 @@ class CarHeading:
         self.heading_rad: float | None = None
         self._t_s = math.nan
 
-    def update(self, t_s: float, v_m_s, body_heading_rad: float = math.nan) -> float:
+    def update(self, t_s: float, v_m_s, body_heading_rad: float = math.nan, turn_rate_rad_s: float = math.nan,
+               smoothing_s: float | None = None) -> float:
+        """The heading at ``t_s`` (ENU, rad) from the car's velocity ``v_m_s`` (2,).
+
+        With ``smoothing_s`` > 0 (default ``heading_smoothing_s``) the velocity's direction is
+        low-passed around a prediction that turns at ``turn_rate_rad_s`` (the predicted car's
+        turn; 0 when unknown), so a steady turn is followed without lag while the direction's
+        noise, times the offset's lever arm, is filtered (a complementary filter).
+        """
         v = np.asarray(v_m_s, dtype=float)
         speed = math.hypot(v[0], v[1]) if np.all(np.isfinite(v[:2])) else 0.0
         direction = math.atan2(v[1], v[0]) if speed > 0.0 else math.nan
+        tau = self.cfg.heading_smoothing_s if smoothing_s is None else smoothing_s
         if self.heading_rad is None:
             if speed >= self.cfg.heading_min_speed_m_s:
                 self.heading_rad = direction
@@ -244,8 +265,13 @@ class CarHeading:
                 self.heading_rad = body_heading_rad if math.isfinite(body_heading_rad) else 0.0
         elif speed >= self.cfg.heading_min_speed_m_s:
             dt = max(t_s - self._t_s, 0.0) if math.isfinite(self._t_s) else 0.0
+            target = direction
+            if tau > 0.0:
+                turn = turn_rate_rad_s if math.isfinite(turn_rate_rad_s) else 0.0
+                predicted = self.heading_rad + turn * dt
+                target = predicted + min(dt / tau, 1.0) * wrap_angle(direction - predicted)
             step = self.cfg.heading_rate_max_rad_s * dt
-            self.heading_rad = wrap_angle(self.heading_rad + min(max(wrap_angle(direction - self.heading_rad), -step), step))
+            self.heading_rad = wrap_angle(self.heading_rad + min(max(wrap_angle(target - self.heading_rad), -step), step))
         self._t_s = float(t_s)
         return self.heading_rad
 
@@ -275,8 +301,10 @@ def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
     dt = prediction.dt_s
     n1 = off.shape[0]
     if n1 >= 3:
-        d1 = np.gradient(off, dt, axis=0)
-        d2 = np.gradient(d1, dt, axis=0)
+        # Second-order edges: the reference's end state is the last stage's, and first-order edge
+        # differences of a turning offset miss its centripetal acceleration by half.
+        d1 = np.gradient(off, dt, axis=0, edge_order=2)
+        d2 = np.gradient(d1, dt, axis=0, edge_order=2)
     elif n1 == 2:
         d1 = np.repeat((off[1:] - off[:1]) / dt, 2, axis=0)
         d2 = np.zeros_like(off)
@@ -307,7 +335,7 @@ class FollowOffset:
         self.history: list[OffsetTransition] = [self.transition]  # every transition, in time order
 
     def goal(self, t_s: float, prediction: CarPrediction, body_heading_rad: float = math.nan) -> OffsetGoal:
-        h0 = self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad)
+        h0 = self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction))
         return goal_from(prediction, offset_enu(prediction, self.transition, h0, self.cfg))
 
     def set(self, t_s: float, frame: str, vector) -> OffsetTransition:
@@ -344,7 +372,7 @@ def offset_points(t_s, car_p_m, car_v_m_s, history: list[OffsetTransition], cfg:
     for i in range(t.size):
         tr = history[max(int(np.searchsorted(starts, t[i], side="right")) - 1, 0)]
         hint = math.nan if body_heading_rad is None else float(body_heading_rad[i])
-        h = heading.update(t[i], v[i], hint)
+        h = heading.update(t[i], v[i], hint, smoothing_s=0.0)  # the true heading needs no smoothing
         vec, _ = tr.at(t[i])
         off = np.array([vec[1], vec[0], vec[2]]) if tr.frame == "local" else _car_to_enu(vec, np.asarray(h))
         out[i, :2] = p[i] + off[:2]
