@@ -34,6 +34,7 @@ from typing import Any, Iterator, Literal, Union
 import yaml
 
 from companion.errors import ConfigError
+from companion.camera import CameraConfig
 from companion.mission import MissionConfig
 from estimation.config import EstimationConfig
 from link.config import LinkConfig
@@ -108,6 +109,7 @@ class ChaseConfig:
     log: LogConfig = field(default_factory=LogConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def validate(self) -> None:
         # The setpoint gate's altitude band must hold the chase's and the climb's heights.

@@ -39,6 +39,7 @@ from typing import Callable
 import numpy as np
 
 from companion import mission as ms
+from companion.camera import GimbalPointer, limit_yaw_rate, predicted_car_xy
 from companion.car_track import CarTrack
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
@@ -82,6 +83,7 @@ CYCLE_COLUMNS = RUN_COLUMNS + (
     "late_cycles",
     "truth_quad_x",
     "truth_quad_y",
+    "pointing_err_deg",
 )
 
 
@@ -108,6 +110,7 @@ class Truth:
     quad_p_m: np.ndarray
     car_p_m: np.ndarray
     car_v_m_s: np.ndarray
+    pointing_err_deg: float = math.nan  # camera axis to the true car, when the simulator has a gimbal
 
 
 class CarClockMapper:
@@ -259,6 +262,7 @@ class ChaseLoop:
         self._max_late_s = 0.0
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
+        self.camera = GimbalPointer(cfg.camera) if cfg.camera.gimbal else None  # companion.camera
 
     # ------------------------------------------------------------------ schedule
     @property
@@ -530,9 +534,15 @@ class ChaseLoop:
             s = sample_plan(self.plan, t_s, self.cfg.planner.model.mass_kg, self.cfg.planner.model.g_m_s2)
             self.last_sample = s
             if self.cfg.planner.yaw_mode == "car" and self.plan.prediction is not None and yaw is not None:
-                yaw = yaw_toward(s.p_m, self.plan.prediction.p_m[0], yaw, self.cfg.planner.yaw_min_distance_m)
+                # Toward the car's predicted position when the setpoint applies, rate-limited (companion.camera).
+                car = predicted_car_xy(self.plan.prediction, t_s)
+                target = yaw_toward(s.p_m, car, yaw, self.cfg.planner.yaw_min_distance_m)
+                yaw = limit_yaw_rate(yaw, target, self.cfg.planner.yaw_rate_max_rad_s, self.period_s)
                 self.hold_yaw_rad = yaw
             self._send(s.p_m, s.v_m_s, s.a_m_s2, yaw)
+            if self.camera is not None and self._vehicle_fresh(now):
+                x = self.vehicle.estimate(now).x
+                self.camera.point(self.autopilot, self.plan, now, x[[0, 4, 8]], x[[1, 5, 9]], self.setpoint_lead_s())
             return
         if self.hold_point_m is None:
             self._latch_hold(self.mission.state)
@@ -619,7 +629,7 @@ class ChaseLoop:
         if self.truth is not None:
             tr = self.truth(now)
             r.update(car_x=tr.car_p_m[0], car_y=tr.car_p_m[1], car_vx=tr.car_v_m_s[0], car_vy=tr.car_v_m_s[1],
-                     truth_quad_x=tr.quad_p_m[0], truth_quad_y=tr.quad_p_m[1])
+                     truth_quad_x=tr.quad_p_m[0], truth_quad_y=tr.quad_p_m[1], pointing_err_deg=tr.pointing_err_deg)
         plan = self.plan
         if plan is not None and abs(plan.t0_s - now) < 1e-9:
             pred = plan.prediction.p_m[-1] if plan.prediction is not None else (nan, nan)

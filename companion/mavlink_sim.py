@@ -22,10 +22,12 @@ from typing import Callable
 import numpy as np
 
 from companion.app import App
+from companion.camera import CameraConfig, pointing_error_rad
 from companion.clock import SimClock
 from companion.config import ChaseConfig
 from companion.loop import CYCLE_COLUMNS, Truth
-from companion.metrics import TrackingSummary, offset_target_xy, summary_from_rows
+from companion.metrics import (PointingSummary, TrackingSummary, offset_target_xy, pointing_summary,
+                               summary_from_rows)
 from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.sim import lockstep_config, scenario_filter_config, scenario_planner_config
@@ -64,6 +66,7 @@ class MavlinkSimRun:
     wall_s: float
     stats: object
     final_state: str
+    pointing: PointingSummary | None = None  # with camera.gimbal: the camera's pointing error
 
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
@@ -82,11 +85,19 @@ def _free_udp_port() -> int:
         s.close()
 
 
-def _truth_fn(world: MockWorld) -> Callable[[float], Truth]:
+def _truth_fn(world: MockWorld, camera: CameraConfig | None = None) -> Callable[[float], Truth]:
     def truth(t_s: float) -> Truth:
         car = world.scenario.car.state(t_s)
-        return Truth(quad_p_m=ned_to_enu(world.vehicle.truth().p_ned_m), car_p_m=np.asarray(car.p_enu_m, dtype=float),
-                     car_v_m_s=np.asarray(car.v_enu_m_s, dtype=float))
+        vehicle = world.vehicle.truth()
+        quad = ned_to_enu(vehicle.p_ned_m)
+        pointing = math.nan
+        if camera is not None and camera.gimbal:
+            # The mock gimbal's true axis on the true vehicle, to the true car (companion.camera).
+            axis = ned_to_enu(np.array(world.autopilot.gimbal.camera_axis_ned(vehicle.yaw_rad)))
+            target = np.array([car.p_enu_m[0], car.p_enu_m[1], camera.target_height_m])
+            pointing = math.degrees(pointing_error_rad(axis, quad, target))
+        return Truth(quad_p_m=quad, car_p_m=np.asarray(car.p_enu_m, dtype=float),
+                     car_v_m_s=np.asarray(car.v_enu_m_s, dtype=float), pointing_err_deg=pointing)
     return truth
 
 
@@ -126,7 +137,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             runlog = RunLog(out_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
             runlog.write_config(cfg)
         clock.add_ticker(world.step_to)
-        app = App.open(cfg, clock, runlog=runlog, notifier=Notifier(environ={}), truth=_truth_fn(world),
+        app = App.open(cfg, clock, runlog=runlog, notifier=Notifier(environ={}), truth=_truth_fn(world, cfg.camera),
                        unix_time_s=1.7e9)
         try:
             app.loop.on_cycle.append(lambda: _keep_row(app, rows, progress))
@@ -159,7 +170,8 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], target, chase_rows,
                                 opts.steady_after_s)
     return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
-                         t_chase, time.perf_counter() - wall0, stats, final)
+                         t_chase, time.perf_counter() - wall0, stats, final,
+                         pointing_summary(chase_rows, t_chase, opts.steady_after_s))
 
 
 def _keep_row(app: App, rows: list[dict], progress) -> None:

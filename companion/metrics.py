@@ -125,3 +125,34 @@ def offset_target_xy(t_s, car_xy, car_v_m_s, offset: FollowOffset | None, car_he
         return car
     return offset_points(t_s, car, np.asarray(car_v_m_s, dtype=float)[:, :2], offset.history, offset.cfg,
                          car_heading_rad)[:, :2]
+
+
+@dataclass(frozen=True)
+class PointingSummary:
+    """The camera's pointing error (angle between its axis and the true car, issue 12) in the
+    steady state: RMS, p95 and max in degrees over ``samples`` planning cycles."""
+
+    rms_deg: float
+    p95_deg: float
+    max_deg: float
+    samples: int
+
+    def one_line(self) -> str:
+        return (f"pointing error (steady state): RMS {_fmt(self.rms_deg, 2, ' deg')}, p95 {_fmt(self.p95_deg, 2, ' deg')}, "
+                f"max {_fmt(self.max_deg, 2, ' deg')} over {self.samples} cycles")
+
+    def as_dict(self) -> dict:
+        return {f"pointing_{k}": v for k, v in asdict(self).items()}
+
+
+def pointing_summary(rows: list[dict], t_chase_s: float, steady_after_s: float = 10.0) -> PointingSummary | None:
+    """`PointingSummary` of the rows' ``pointing_err_deg`` from ``steady_after_s`` after the chase
+    started; None when no row has one (no gimbal in the run)."""
+    t = np.array([r["t"] for r in rows], dtype=float)
+    e = np.array([r.get("pointing_err_deg", math.nan) for r in rows], dtype=float)
+    if not np.any(np.isfinite(e)):
+        return None
+    e = e[(t >= t_chase_s + steady_after_s) & np.isfinite(e)]
+    if e.size == 0:
+        return PointingSummary(math.nan, math.nan, math.nan, 0)
+    return PointingSummary(float(np.sqrt(np.mean(e**2))), float(np.percentile(e, 95)), float(np.max(e)), int(e.size))

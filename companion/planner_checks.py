@@ -41,6 +41,7 @@ RANGES: dict[type, dict[str, tuple[float, float, bool]]] = {
         "follow_height_m": (0.0, 500.0, True),
         "yaw_rate_smoothing_s": (0.0, 60.0, True),
         "yaw_min_distance_m": (0.0, 1000.0, False),
+        "yaw_rate_max_rad_s": (0.0, 20.0, True),
         "x0_reset_m": (0.0, 1000.0, True),
         "x0_reset_m_s": (0.0, 100.0, True),
     },

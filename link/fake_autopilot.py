@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from link.frames import paper_tilt_from_attitude
+from link.gimbal import PitchYaw, pitchyaw_args
 from link.ports import (
     Clock,
     CommandDenied,
@@ -60,6 +61,7 @@ class FakeAutopilot:
         self._denials: dict[str, Exception] = {}
         self.commands: list[tuple[float, str]] = []
         self.setpoints: list[tuple[float, dict]] = []
+        self.gimbal_commands: list[tuple[float, float, float]] = []  # (t, pitch rad, yaw ENU rad)
         self.battery_remaining_pct = 100.0
 
     # -- scripting
@@ -191,6 +193,11 @@ class FakeAutopilot:
         self.poll()
         self._sp = fields
         self.setpoints.append((self.clock.now(), fields))
+
+    def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_enu_rad: float, gimbal_device_id: int = 0) -> None:
+        """Record a gimbal command (`link.gimbal`'s checks: finite, pitch within +-90 deg)."""
+        pitchyaw_args(0, 0, PitchYaw(float(pitch_rad), float(yaw_enu_rad), gimbal_device_id))
+        self.gimbal_commands.append((self.clock.now(), float(pitch_rad), float(yaw_enu_rad)))
 
     def telemetry(self) -> Telemetry:
         self.poll()

@@ -27,6 +27,7 @@ from link import messages as M
 from link.config import LinkConfig
 from link.connection import MavlinkConnection
 from link.frames import enu_to_ned, paper_tilt_from_attitude, yaw_enu_to_ned
+from link.gimbal import PitchYaw, send_pitchyaw
 from link.geodetic import GeodeticOrigin, GeodeticError, origin_from_home
 from link.modes import MODE_TABLES, ModeTable
 from link.ports import (
@@ -506,6 +507,14 @@ class MavlinkAutopilot:
         t_ms = int(self.clock.now() * 1000.0) & 0xFFFFFFFF
         self.conn.send("SET_POSITION_TARGET_LOCAL_NED", t_ms, sysid, compid, MAV_FRAME_LOCAL_NED, mask,
                        *map(float, p_ned), *map(float, v_ned), *map(float, a_ned), float(yaw_ned), float(yaw_rate_ned))
+
+    def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_enu_rad: float, gimbal_device_id: int = 0) -> None:
+        """Point the gimbal (Gimbal Protocol v2, `link.gimbal`): pitch from the horizon (positive
+        up), yaw as an earth-frame ENU angle; InvalidGimbalCommand (nothing sent) when not finite."""
+        self._require_autopilot()
+        cmd = PitchYaw(float(pitch_rad), yaw_enu_to_ned(float(yaw_enu_rad)) if math.isfinite(yaw_enu_rad) else math.nan,
+                       gimbal_device_id)
+        send_pitchyaw(self.conn, self.ap_id, cmd)
 
     def telemetry(self) -> Telemetry:
         now = self.clock.now()

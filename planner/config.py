@@ -183,6 +183,7 @@ class PlannerConfig:
     # the direction to it is noise, so the last yaw is kept there.
     yaw_mode: str = "hold"
     yaw_min_distance_m: float = 1.0
+    yaw_rate_max_rad_s: float = 1.0  # yaw_mode car: the setpoint's yaw turns at most this fast
     x0_source: str = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
     # Planned position / velocity this far from the measured one: restart from the measurement.

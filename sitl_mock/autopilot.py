@@ -22,6 +22,7 @@ import numpy as np
 
 from sitl_mock import codec
 from sitl_mock.codec import Incoming, Outgoing
+from sitl_mock.gimbal import GimbalDevice
 from sitl_mock.modes import Behaviour, Flavour, ModeError, ModeSpec
 from sitl_mock.params import ARDUCOPTER_GUIDED
 
@@ -192,6 +193,7 @@ class Autopilot:
         self._descent_xy: np.ndarray | None = None
         self._home_xy = np.zeros(2)
         self._rtl_z = 0.0
+        self.gimbal = GimbalDevice(sysid=self.sysid, compid=self.compid)  # the gimbal manager's device (issue 12)
         if not landed:
             self.armed = True
             vehicle.arm()
@@ -233,18 +235,19 @@ class Autopilot:
     def handle(self, msg: Incoming, t_s: float) -> list[Outgoing]:
         """Answer one decoded message; returns the replies. Never raises for bad content."""
         self._t = max(self._t, float(t_s))
+        gimbal = self.gimbal.handles(msg.name)  # Gimbal Protocol v2 (sitl_mock.gimbal)
         handler = _HANDLERS.get(msg.name)
-        if handler is None:
+        if handler is None and not gimbal:
             return []
         try:
-            return handler(self, msg)
+            return self.gimbal.handle(msg, self._t) if gimbal else handler(self, msg)
         except (KeyError, TypeError, ValueError, OverflowError) as exc:
             # A message with absurd field values is dropped, like a real stack's range checks.
             _log.debug("dropped %s with bad content: %s", msg.name, exc)
             return []
 
     def handles(self, name: str) -> bool:
-        return name in _HANDLERS
+        return name in _HANDLERS or self.gimbal.handles(name)
 
     def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
         if target_system not in (0, self.sysid):
@@ -566,6 +569,7 @@ class Autopilot:
         elif self._applied is not None:
             self.vehicle.set_setpoint(None)
             self._applied = None
+        self._events.extend(self.gimbal.update(self._t, float(getattr(truth, "yaw_rad", 0.0)), self._t - self.boot_s))
         return self.drain_events()
 
     def _update_landed(self, truth) -> None:

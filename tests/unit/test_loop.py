@@ -435,19 +435,29 @@ def test_yaw_mode_car_points_the_vehicle_at_the_car_and_holds_it_when_over_the_c
     assert yaw_toward([0.0, 0.0], [-3.0, 0.0], 0.0, 1.0) == pytest.approx(math.pi)
     assert yaw_toward([0.0, 0.0], [0.2, 0.1], 0.7, 1.0) == 0.7  # over the car: keep the last yaw
 
-    def chase_with(min_distance_m):
+    from companion.camera import predicted_car_xy
+
+    def chase_with(min_distance_m, rate_max=1000.0):
         app, clock, ap, car = make_app()
-        planner_cfg = dataclasses.replace(app.cfg.planner, yaw_mode="car", yaw_min_distance_m=min_distance_m)
+        planner_cfg = dataclasses.replace(app.cfg.planner, yaw_mode="car", yaw_min_distance_m=min_distance_m,
+                                          yaw_rate_max_rad_s=rate_max)
         app.cfg = dataclasses.replace(app.cfg, planner=planner_cfg)
         app.loop.cfg = app.cfg
         fly_to_chase(app)
         app.run(duration_s=3.0)
         return app, ap
 
-    app, ap = chase_with(0.0)  # always point: every chase setpoint looks from its position at the car
-    sp = ap.setpoints[-1][1]
-    car_p = app.loop.plan.prediction.p_m[0]
+    # Always point (no rate limit to speak of): every chase setpoint looks from its position at the
+    # car's predicted position when the setpoint applies (issue 12: now + the setpoint's lead).
+    app, ap = chase_with(0.0)
+    t_sent, sp = ap.setpoints[-1]
+    car_p = predicted_car_xy(app.loop.plan.prediction, t_sent + app.loop.setpoint_lead_s())
     assert sp["yaw"] == pytest.approx(math.atan2(car_p[1] - sp["p"][1], car_p[0] - sp["p"][0]))
+    # With the rate limit the yaw never turns faster than planner.yaw_rate_max_rad_s.
+    app, ap = chase_with(0.0, rate_max=0.5)
+    yaws = np.array([s["yaw"] for _, s in ap.setpoints[-100:]])
+    steps = np.abs(np.angle(np.exp(1j * np.diff(yaws))))
+    assert steps.max() <= 0.5 * app.loop.period_s + 1e-9 and steps.max() > 0.0
     app, ap = chase_with(100.0)  # always "over the car": the yaw the chase started with is held
     yaws = {round(s["yaw"], 12) for t, s in ap.setpoints[-100:]}
     assert len(yaws) == 1
