@@ -264,7 +264,7 @@ def _pointing(ax, tau, err_deg, chasing, steady_after_s: float) -> None:
     else:
         text = "steady state: n/a"
     ax.text(0.98, 0.97, text, transform=ax.transAxes, ha="right", va="top", fontsize=8,
-            bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9), zorder=5)
+            bbox={"boxstyle": "round", "fc": "white", "ec": "0.7", "alpha": 0.9}, zorder=5)
     ax.set_xlabel("time since the chase started [s]")
     ax.set_ylabel("pointing error (camera axis to true car) [deg]")
     ax.grid(True, alpha=0.3)
