@@ -186,42 +186,84 @@ def convert_frame(vec, frm: str, to: str, heading_rad: float) -> np.ndarray:
     return np.array([-(east * c + north * s), -east * s + north * c, vec[2]])
 
 
-def stage_headings(heading0_rad: float, v_m_s: np.ndarray, dt_s: float, cfg: OffsetConfig) -> np.ndarray:
-    """The car-frame heading at each stage: ``heading0_rad`` (the smoothed heading now) at stage
-    0, then turned as the predicted velocities ``v_m_s`` (N+1, 2) turn, stage by stage, at most
-    ``heading_rate_max_rad_s`` and not while the car is slower than ``heading_min_speed_m_s``.
+def orbit_limits(cfg: OffsetConfig, lever_m: float) -> tuple[float, float]:
+    """(heading rate, heading acceleration) limits for an offset ``lever_m`` from the car.
 
-    The prediction's *turn* is applied, not its direction: snapping to the predicted direction
-    would put the velocity's noise, which the smoothing of stage 0 removed, back into every
-    later stage (and into the reference's end point)."""
+    Turning the car frame swings the offset point around the car at ``rate * lever``: the
+    rate is held to ``orbit_speed_max_m_s / lever`` and its change to ``orbit_accel_max_m_s2 /
+    lever`` (PX4 Follow-Me limits its orbit the same way), never above
+    ``heading_rate_max_rad_s``; next to the car (no lever) only that rate limit applies.
+    """
+    if lever_m <= 1e-6:
+        return cfg.heading_rate_max_rad_s, math.inf
+    return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m), cfg.orbit_accel_max_m_s2 / lever_m
+
+
+def track_heading(h: float, w: float, target: float, turn_ff: float, dt: float, cfg: OffsetConfig,
+                  lever_m: float) -> tuple[float, float]:
+    """One step of the heading tracker: (heading, rate) after ``dt`` toward ``target`` turning at
+    ``turn_ff`` (feed-forward), rate and its change inside `orbit_limits`. A steady turn inside
+    the limits is followed without lag; a sharp one is rounded off."""
+    w_max, a_max = orbit_limits(cfg, lever_m)
+    steps = max(1, int(math.ceil(dt / 0.05 - 1e-9)))
+    h_dt = dt / steps
+    for _ in range(steps):
+        err = wrap_angle(target - h)
+        closing = err / cfg.heading_track_s
+        if math.isfinite(a_max):  # slow enough to stop on the target at the limited rate change
+            closing = math.copysign(min(abs(closing), math.sqrt(2.0 * a_max * abs(err))), err)
+        w_des = min(max(turn_ff + closing, -w_max), w_max)
+        w += min(max(w_des - w, -a_max * h_dt), a_max * h_dt)
+        h = wrap_angle(h + w * h_dt)
+        target = target + turn_ff * h_dt
+    return h, w
+
+
+def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m) -> np.ndarray:
+    """The car-frame heading at each stage: the tracker's state now (``heading``) at stage 0,
+    then the same tracker run along the prediction's turn (velocities ``v_m_s`` (N+1, 2)).
+
+    The target turns as the predicted velocity turns, starting from the smoothed target: the
+    predicted *direction* would put the velocity's noise, which the smoothing removed, back into
+    every later stage (and into the reference's end point). ``lever_m`` (N+1,) the offset's
+    horizontal length per stage.
+    """
+    cfg = heading.cfg
     v = np.asarray(v_m_s, dtype=float)
-    h = np.empty(v.shape[0])
-    h[0] = heading0_rad
-    step = cfg.heading_rate_max_rad_s * dt_s
+    n1 = v.shape[0]
+    lever = np.broadcast_to(np.asarray(lever_m, dtype=float), (n1,))
+    out = np.empty(n1)
+    h, w, target = heading.heading_rad, heading.rate_rad_s, heading.target_rad
+    out[0] = h
     speed = np.hypot(v[:, 0], v[:, 1])
     direction = np.arctan2(v[:, 1], v[:, 0])
-    for k in range(1, v.shape[0]):
-        if speed[k] >= cfg.heading_min_speed_m_s and speed[k - 1] >= cfg.heading_min_speed_m_s:
-            h[k] = h[k - 1] + min(max(wrap_angle(direction[k] - direction[k - 1]), -step), step)
-        else:
-            h[k] = h[k - 1]
-    return h
+    moving = speed >= cfg.heading_min_speed_m_s
+    for k in range(1, n1):
+        turn = wrap_angle(direction[k] - direction[k - 1]) / dt_s if moving[k] and moving[k - 1] else 0.0
+        h, w = track_heading(h, w, target, turn, dt_s, cfg, float(lever[k]))
+        target = target + turn * dt_s
+        out[k] = h
+    return out
 
 
-def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading0_rad: float,
-               cfg: OffsetConfig) -> np.ndarray:
+def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading, cfg: OffsetConfig) -> np.ndarray:
     """The offset (east, north, up) at each stage ``k = 0..N`` of ``prediction``, (N+1, 3), m.
 
     Stage ``k`` is at ``prediction.t_s + k*dt``: the transition is evaluated there, and in the
-    car frame it is turned by that stage's heading (`stage_headings`, from ``heading0_rad``, the
-    smoothed heading at ``prediction.t_s``).
+    car frame it is turned by that stage's heading (`stage_headings` from ``heading``, the
+    `CarHeading` at ``prediction.t_s``; a bare angle is a heading at rest on its target).
     """
     n1 = prediction.p_m.shape[0]
     t = prediction.t_s + prediction.dt_s * np.arange(n1)
     vec = np.array([transition.at(tk)[0] for tk in t])
     if transition.frame == "local":
         return np.stack([vec[:, 1], vec[:, 0], vec[:, 2]], axis=1)
-    return _car_to_enu(vec, stage_headings(heading0_rad, prediction.v_m_s, prediction.dt_s, cfg))
+    if not isinstance(heading, CarHeading):
+        angle = float(heading)
+        heading = CarHeading(cfg)
+        heading.heading_rad = heading.target_rad = angle
+    lever = np.hypot(vec[:, 0], vec[:, 1])
+    return _car_to_enu(vec, stage_headings(heading, prediction.v_m_s, prediction.dt_s, lever))
 
 
 def predicted_turn_rate(prediction: CarPrediction) -> float:
@@ -233,45 +275,54 @@ def predicted_turn_rate(prediction: CarPrediction) -> float:
 
 
 class CarHeading:
-    """The car-frame offset's heading: the car's velocity direction, smoothed (issue 12).
+    """The car-frame offset's heading: the car's velocity direction, smoothed and orbit-limited.
 
-    Held while the car is slower than ``heading_min_speed_m_s``, turned at most
-    ``heading_rate_max_rad_s`` toward the velocity's direction otherwise. Before the car ever
-    moved fast enough: its body heading when known, else +x (East).
+    The *target* is the velocity's direction, low-passed over ``heading_smoothing_s`` around the
+    predicted turn (its noise times the offset's lever arm is position error), held while the
+    car is slower than ``heading_min_speed_m_s``; before the car ever moved fast enough, its
+    body heading when known, else +x (East). The *heading* follows the target through
+    `track_heading` (time constant ``heading_track_s``, turn feed-forward, `orbit_limits`).
     """
 
     def __init__(self, cfg: OffsetConfig) -> None:
         self.cfg = cfg
         self.heading_rad: float | None = None
+        self.rate_rad_s = 0.0
+        self.target_rad = 0.0
         self._t_s = math.nan
 
     def update(self, t_s: float, v_m_s, body_heading_rad: float = math.nan, turn_rate_rad_s: float = math.nan,
-               smoothing_s: float | None = None) -> float:
-        """The heading at ``t_s`` (ENU, rad) from the car's velocity ``v_m_s`` (2,).
-
-        With ``smoothing_s`` > 0 (default ``heading_smoothing_s``) the velocity's direction is
-        low-passed around a prediction that turns at ``turn_rate_rad_s`` (the predicted car's
-        turn; 0 when unknown), so a steady turn is followed without lag while the direction's
-        noise, times the offset's lever arm, is filtered (a complementary filter).
-        """
+               smoothing_s: float | None = None, lever_m: float = 0.0) -> float:
+        """The heading at ``t_s`` (ENU, rad) from the car's velocity ``v_m_s`` (2,), turning at
+        ``turn_rate_rad_s`` (NaN: from the direction's own change), ``lever_m`` from the car."""
         v = np.asarray(v_m_s, dtype=float)
         speed = math.hypot(v[0], v[1]) if np.all(np.isfinite(v[:2])) else 0.0
         direction = math.atan2(v[1], v[0]) if speed > 0.0 else math.nan
+        moving = speed >= self.cfg.heading_min_speed_m_s
         tau = self.cfg.heading_smoothing_s if smoothing_s is None else smoothing_s
         if self.heading_rad is None:
-            if speed >= self.cfg.heading_min_speed_m_s:
-                self.heading_rad = direction
-            else:
-                self.heading_rad = body_heading_rad if math.isfinite(body_heading_rad) else 0.0
-        elif speed >= self.cfg.heading_min_speed_m_s:
-            dt = max(t_s - self._t_s, 0.0) if math.isfinite(self._t_s) else 0.0
-            target = direction
+            start = direction if moving else body_heading_rad if math.isfinite(body_heading_rad) else 0.0
+            self.heading_rad = self.target_rad = start
+            self._t_s = float(t_s)
+            self._direction = direction if moving else math.nan
+            return self.heading_rad
+        dt = max(t_s - self._t_s, 0.0)
+        turn = 0.0
+        if moving:
+            if math.isfinite(turn_rate_rad_s):
+                turn = turn_rate_rad_s
+            elif math.isfinite(self._direction) and dt > 0.0:
+                turn = wrap_angle(direction - self._direction) / dt
             if tau > 0.0:
-                turn = turn_rate_rad_s if math.isfinite(turn_rate_rad_s) else 0.0
-                predicted = self.heading_rad + turn * dt
-                target = predicted + min(dt / tau, 1.0) * wrap_angle(direction - predicted)
-            step = self.cfg.heading_rate_max_rad_s * dt
-            self.heading_rad = wrap_angle(self.heading_rad + min(max(wrap_angle(target - self.heading_rad), -step), step))
+                predicted = self.target_rad + turn * dt
+                self.target_rad = wrap_angle(predicted + min(dt / tau, 1.0) * wrap_angle(direction - predicted))
+            else:
+                self.target_rad = direction
+        self._direction = direction if moving else math.nan
+        # The tracker runs toward the new target (already advanced by the turn): no feed-forward
+        # drift of the target inside the step.
+        self.heading_rad, self.rate_rad_s = track_heading(self.heading_rad, self.rate_rad_s,
+                                                          self.target_rad - turn * dt, turn, dt, self.cfg, lever_m)
         self._t_s = float(t_s)
         return self.heading_rad
 
@@ -335,8 +386,10 @@ class FollowOffset:
         self.history: list[OffsetTransition] = [self.transition]  # every transition, in time order
 
     def goal(self, t_s: float, prediction: CarPrediction, body_heading_rad: float = math.nan) -> OffsetGoal:
-        h0 = self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction))
-        return goal_from(prediction, offset_enu(prediction, self.transition, h0, self.cfg))
+        vec, _ = self.transition.at(t_s)
+        lever = math.hypot(vec[0], vec[1]) if self.transition.frame == "car" else 0.0
+        self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction), lever_m=lever)
+        return goal_from(prediction, offset_enu(prediction, self.transition, self.heading, self.cfg))
 
     def set(self, t_s: float, frame: str, vector) -> OffsetTransition:
         """Move to ``vector`` in ``frame`` from now (``t_s``) on; `PlanningError` on bad input."""
@@ -372,8 +425,9 @@ def offset_points(t_s, car_p_m, car_v_m_s, history: list[OffsetTransition], cfg:
     for i in range(t.size):
         tr = history[max(int(np.searchsorted(starts, t[i], side="right")) - 1, 0)]
         hint = math.nan if body_heading_rad is None else float(body_heading_rad[i])
-        h = heading.update(t[i], v[i], hint, smoothing_s=0.0)  # the true heading needs no smoothing
         vec, _ = tr.at(t[i])
+        # The true heading needs no smoothing; the orbit limits define the offset point.
+        h = heading.update(t[i], v[i], hint, smoothing_s=0.0, lever_m=math.hypot(vec[0], vec[1]))
         off = np.array([vec[1], vec[0], vec[2]]) if tr.frame == "local" else _car_to_enu(vec, np.asarray(h))
         out[i, :2] = p[i] + off[:2]
         out[i, 2] = off[2]

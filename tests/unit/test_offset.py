@@ -56,22 +56,46 @@ def test_local_frame_offset_ignores_the_heading():
     np.testing.assert_allclose(off, np.tile([-2.0, 1.0, 3.0], (21, 1)))
 
 
-def test_offset_turns_with_a_turning_prediction_at_most_at_the_rate_limit():
-    cfg = dataclasses.replace(CFG, heading_rate_max_rad_s=0.5)
+def _heading_at(angle, rate, cfg):
+    h = CarHeading(cfg)
+    h.heading_rad = h.target_rad = angle
+    h.rate_rad_s = rate
+    return h
+
+
+def test_a_steady_turn_inside_the_orbit_limits_is_followed_without_lag():
+    # 5 m behind a car turning at 0.3 rad/s: 1.5 m/s and 0.45 m/s^2 around it, inside 3 m/s and 1.5 m/s^2.
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, CFG)
+    off = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, _heading_at(0.0, 0.3, CFG), CFG)
+    heading = np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))
+    np.testing.assert_allclose(heading, 0.3 * 0.04 * np.arange(21), atol=1e-9)
+
+
+def test_a_sharp_turn_swings_the_offset_point_no_faster_than_the_orbit_limits():
+    cfg = dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0)
     tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, cfg)
-    off = offset_enu(_prediction(v=(1.0, 0.0), omega=2.0), tr, 0.0, cfg)
-    heading_end = math.atan2(-off[-1, 1], -off[-1, 0])
-    assert heading_end == pytest.approx(0.5 * 20 * 0.04, abs=1e-9)  # rate-limited, not 2 rad/s
-    slow = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, 0.0, cfg)
-    assert math.atan2(-slow[-1, 1], -slow[-1, 0]) == pytest.approx(0.3 * 20 * 0.04, abs=1e-9)
+    h = CarHeading(cfg)
+    h.update(0.0, [1.0, 0.0], lever_m=5.0)
+    headings = []
+    for k in range(1, 1200):  # the car turns around at once: it now drives west
+        headings.append(h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0))
+    w = np.diff(np.unwrap(headings)) / 0.01
+    assert np.abs(w).max() <= 2.0 / 5.0 + 1e-9  # orbit speed / lever
+    assert np.abs(np.diff(w)).max() / 0.01 <= 1.0 / 5.0 + 1e-6  # orbit acceleration / lever
+    assert abs(abs(headings[-1]) - math.pi) < 0.01  # and it gets there (pi * 5 / 2 s plus the ramps)
+    off = offset_enu(_prediction(v=(-1.0, 0.0), omega=2.0), tr, h, cfg)
+    speed = np.hypot(*np.diff(off[:, :2], axis=0).T) / 0.04
+    assert speed.max() <= 2.0 + 1e-6
 
 
-def test_heading_is_held_below_the_speed_threshold_and_rate_limited_above():
-    h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5, heading_rate_max_rad_s=1.0))
+def test_heading_is_held_below_the_speed_threshold_and_follows_above():
+    h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5))
     assert h.update(0.0, [2.0, 0.0]) == pytest.approx(0.0)
-    assert h.update(0.1, [0.0, 0.1]) == pytest.approx(0.0)  # slow: noise, held
-    assert h.update(0.2, [0.0, 2.0]) == pytest.approx(0.1)  # fast: turns 1 rad/s * 0.1 s
-    assert h.update(10.0, [0.0, 2.0]) == pytest.approx(math.pi / 2)
+    for k in range(1, 50):
+        assert h.update(0.1 * k, [0.0, 0.1]) == pytest.approx(0.0)  # slow: the direction is noise, held
+    for k in range(50, 200):
+        h.update(0.1 * k, [0.0, 2.0])
+    assert h.heading_rad == pytest.approx(math.pi / 2, abs=1e-3)
 
 
 def test_heading_starts_from_the_body_heading_while_the_car_is_parked():
@@ -168,12 +192,16 @@ def test_goal_moves_prediction_and_terminal_centre_by_the_offset():
 
 
 def test_goal_of_a_turning_car_adds_the_offsets_rotation_rate():
-    cfg = dataclasses.replace(CFG, heading_rate_max_rad_s=5.0)
+    cfg = CFG
     pred = _prediction(v=(1.0, 0.0), omega=0.5)
     tr = OffsetTransition.constant("car", [4.0, 0.0, 3.0], 0.0, cfg)
-    g = goal_from(pred, offset_enu(pred, tr, 0.0, cfg))
-    # Offset behind a car turning left at 0.5 rad/s moves at omega x r = 0.5 * 4 m/s to the right (-y) at k = 0.
-    assert g.prediction.v_m_s[1, 1] - pred.v_m_s[1, 1] == pytest.approx(-2.0, rel=0.05)
+    g = goal_from(pred, offset_enu(pred, tr, _heading_at(0.0, 0.5, cfg), cfg))
+    # Offset behind a car turning left at 0.5 rad/s moves at omega x r = 0.5 * 4 m/s to the right (-y) at k = 0,
+    # with the centripetal acceleration omega^2 r = 1 m/s^2 toward the car, up to the horizon's end.
+    for k in (0, 10, 20):
+        o = g.offset_enu_m[k, :2]
+        np.testing.assert_allclose(g.prediction.v_m_s[k] - pred.v_m_s[k], 0.5 * np.array([-o[1], o[0]]), atol=2e-3)
+        np.testing.assert_allclose(g.prediction.a_m_s2[k] - pred.a_m_s2[k], -0.25 * o, atol=0.03)
 
 
 def _planner(**offset) -> Planner:

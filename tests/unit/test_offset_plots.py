@@ -1,0 +1,68 @@
+"""`chase plot` for issue 12: the offset point in the top view, the distance to it, the pointing panel."""
+
+from __future__ import annotations
+
+import csv
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from companion import cli
+from companion.loop import CYCLE_COLUMNS
+from companion.plotting import chase_figure
+
+
+def _log(path, behind_m=5.0, err_m=0.05, pointing=True):
+    """A cycles.csv of a chase 5 m west of a circling car (a local-frame offset), the quad ``err_m``
+    off the offset point; every 7th row (a hold) has no offset."""
+    rows = []
+    for k in range(int(30.0 / 0.04)):
+        t = 0.04 * k
+        car = np.array([2.0 * np.cos(0.5 * t), 2.0 * np.sin(0.5 * t)])
+        off = np.array([-behind_m, 0.0])
+        quad = car + off + [err_m, 0.0]
+        rows.append({"t": t, "mission": "chasing", "car_x": car[0], "car_y": car[1], "quad_x": quad[0],
+                     "quad_y": quad[1], "pred_x": car[0], "pred_y": car[1], "solve_ms": 1.0,
+                     "off_x": off[0] if k % 7 else "", "off_y": off[1] if k % 7 else "", "off_z": 3.0,
+                     "pointing_err_deg": 0.5 + 0.1 * np.sin(t) if pointing else ""})
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(CYCLE_COLUMNS), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def test_an_offset_chase_is_measured_against_the_offset_point_and_drawn(tmp_path):
+    fig = chase_figure(_log(tmp_path / "c.csv"))
+    try:
+        top, dist = fig.axes[0], fig.axes[1]
+        assert "offset point (car + offset)" in [t.get_text() for t in top.get_legend().get_texts()]
+        assert dist.get_ylabel() == "horizontal quad-offset point distance [m]"
+        # 5 cm off the offset point, not 5 m off the car (rows without an offset hold the last one).
+        assert "RMS 0.050 m" in " ".join(t.get_text() for t in dist.texts)
+    finally:
+        plt.close(fig)
+
+
+def test_a_run_with_pointing_data_gets_the_pointing_panel_and_one_without_does_not(tmp_path):
+    fig = chase_figure(_log(tmp_path / "p.csv"))
+    try:
+        assert len(fig.axes) == 4
+        ax = fig.axes[-1]
+        assert ax.get_title() == "camera pointing error"
+        text = " ".join(t.get_text() for t in ax.texts)
+        assert "p95 0.60 deg" in text
+    finally:
+        plt.close(fig)
+    fig = chase_figure(_log(tmp_path / "n.csv", pointing=False))
+    try:
+        assert len(fig.axes) == 3
+    finally:
+        plt.close(fig)
+
+
+def test_chase_plot_writes_the_pointing_figure(tmp_path):
+    src = _log(tmp_path / "cycles.csv")
+    out = tmp_path / "chase.png"
+    assert cli.main(["-q", "plot", str(src), "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000
