@@ -92,3 +92,15 @@ def test_local_offset_request_reaches_the_planner_in_the_local_frame():
     assert answer["ok"], answer
     frame, _, target = _offset(app)
     assert frame == "local" and np.allclose(target, [0.0, 4.0, 2.0])
+
+
+@pytest.mark.parametrize("name, expected", [("offset-behind", (5.0, 0.0, 3.0)), ("offset-beside", (0.0, 4.0, 3.0))])
+def test_the_offset_presets_load_and_set_the_offset_and_the_camera(name, expected):
+    from pathlib import Path
+
+    from companion.config import load_config
+
+    cfg = load_config(str(Path(__file__).resolve().parents[2] / "docs" / "presets" / f"{name}.yaml"))
+    o = cfg.planner.offset
+    assert (o.frame, o.behind_m, o.left_m, o.up_m) == ("car", *expected)
+    assert cfg.camera.gimbal and cfg.planner.yaw_mode == "car"
