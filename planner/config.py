@@ -160,10 +160,10 @@ class OffsetConfig:
     up_m: float | None = None  # None: planner.follow_height_m
     heading_min_speed_m_s: float = 0.5
     heading_rate_max_rad_s: float = 1.5
-    heading_smoothing_s: float = 0.5  # low-pass of the heading's noise around the predicted turn (0: none)
+    heading_smoothing_s: float = 0.0  # low-pass of the heading's noise around the predicted turn (0: none)
     heading_track_s: float = 0.3  # the heading follows its target with this time constant (+ turn feed-forward)
-    orbit_speed_max_m_s: float = 3.0  # heading rate <= this / lever: the offset point's speed around the car
-    orbit_accel_max_m_s2: float = 1.5  # heading rate change <= this / lever
+    orbit_speed_max_m_s: float = 4.0  # heading rate <= this / lever: the offset point's speed around the car
+    orbit_accel_max_m_s2: float = 2.0  # heading rate^2 and its change <= this / lever
     speed_max_m_s: float = 1.0
     accel_max_m_s2: float = 0.5
     horizontal_max_m: float = 20.0

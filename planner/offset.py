@@ -189,14 +189,17 @@ def convert_frame(vec, frm: str, to: str, heading_rad: float) -> np.ndarray:
 def orbit_limits(cfg: OffsetConfig, lever_m: float) -> tuple[float, float]:
     """(heading rate, heading acceleration) limits for an offset ``lever_m`` from the car.
 
-    Turning the car frame swings the offset point around the car at ``rate * lever``: the
-    rate is held to ``orbit_speed_max_m_s / lever`` and its change to ``orbit_accel_max_m_s2 /
+    Turning the car frame swings the offset point around the car at ``rate * lever`` with a
+    centripetal acceleration ``rate^2 * lever``: the rate is held to ``orbit_speed_max_m_s /
+    lever`` and ``sqrt(orbit_accel_max_m_s2 / lever)``, its change to ``orbit_accel_max_m_s2 /
     lever`` (PX4 Follow-Me limits its orbit the same way), never above
-    ``heading_rate_max_rad_s``; next to the car (no lever) only that rate limit applies.
+    ``heading_rate_max_rad_s``; next to the car (no lever) only that rate limit applies. A car
+    turning faster than that is followed with a lag: behind it means behind where it was heading.
     """
     if lever_m <= 1e-6:
         return cfg.heading_rate_max_rad_s, math.inf
-    return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m), cfg.orbit_accel_max_m_s2 / lever_m
+    a = cfg.orbit_accel_max_m_s2 / lever_m
+    return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m, math.sqrt(a)), a
 
 
 def track_heading(h: float, w: float, target: float, turn_ff: float, dt: float, cfg: OffsetConfig,
