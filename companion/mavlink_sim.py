@@ -26,8 +26,8 @@ from companion.camera import CameraConfig, pointing_error_rad
 from companion.clock import SimClock
 from companion.config import ChaseConfig
 from companion.loop import CYCLE_COLUMNS, Truth
-from companion.metrics import (PointingSummary, TrackingSummary, offset_target_xy, pointing_summary,
-                               summary_from_rows)
+from companion.metrics import (OffsetFrameSummary, PointingSummary, TrackingSummary, offset_frame_summary,
+                               offset_target_xy, pointing_summary, summary_from_rows)
 from companion.notify import Notifier
 from companion.runlog import RunLog
 from companion.sim import lockstep_config, scenario_filter_config, scenario_planner_config
@@ -67,6 +67,7 @@ class MavlinkSimRun:
     stats: object
     final_state: str
     pointing: PointingSummary | None = None  # with camera.gimbal: the camera's pointing error
+    offset_frame: OffsetFrameSummary | None = None  # with a car-frame offset: its heading's error x lever
 
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
@@ -165,13 +166,15 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     keep = truth.t_s >= t_chase
     chase_rows = [r for r in rows if r["t"] >= t_chase and r.get("iterations") is not None]
     # Against the offset point (issue 12): the car itself without an offset.
-    target = offset_target_xy(truth.t_s[keep], truth.car_p_enu_m[keep], truth.car_v_enu_m_s[keep],
-                              getattr(app.loop.planner, "offset", None), truth.car_heading_rad[keep])
+    target = offset_target_xy(truth.t_s[keep], truth.car_p_enu_m[keep], rows)
+    frame = offset_frame_summary(truth.t_s[keep], truth.car_p_enu_m[keep], truth.car_v_enu_m_s[keep], rows,
+                                 getattr(app.loop.planner, "offset", None), t_chase + opts.steady_after_s,
+                                 truth.car_heading_rad[keep])
     summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], target, chase_rows,
                                 opts.steady_after_s)
     return MavlinkSimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
                          t_chase, time.perf_counter() - wall0, stats, final,
-                         pointing_summary(chase_rows, t_chase, opts.steady_after_s))
+                         pointing_summary(chase_rows, t_chase, opts.steady_after_s), frame)
 
 
 def _keep_row(app: App, rows: list[dict], progress) -> None:

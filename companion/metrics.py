@@ -3,9 +3,11 @@
 The error is the horizontal distance between the TRUE quad and the TRUE car (the simulator's
 ground truth, never estimates); steady state starts ``steady_after_s`` after the chase starts.
 With a follow offset (planner/offset.py, issue 12) it is measured against the *offset point*
-of the true car (`offset_target_xy`): the true car plus the offset in force at each instant,
-in the car frame turned by the true car's own heading. With no horizontal offset that point is
-the car, and the figures are today's.
+(`offset_target_xy`): the TRUE car plus the offset the planner had in force at that instant
+(in the car frame, turned by the companion's own smoothed, orbit-limited heading of the car).
+How far that heading was from the true car's is a separate figure (`offset_frame_summary`):
+the lever arm times the heading's estimation error, which no tracking can remove. With no
+offset the point is the car, and the figures are today's.
 """
 
 from __future__ import annotations
@@ -116,15 +118,61 @@ def summary_from_rows(
     )
 
 
-def offset_target_xy(t_s, car_xy, car_v_m_s, offset: FollowOffset | None, car_heading_rad=None) -> np.ndarray:
-    """Where the quad should be (n, 2): the true car's offset point (`planner.offset.offset_points`)
-    under the offsets ``offset`` had in force (its ``history``); the car itself when None.
-    ``car_heading_rad`` (n,): the car body's heading, for the car frame before the car first moves."""
+def planner_offset_xy(t_s, rows: list[dict]) -> np.ndarray:
+    """The planner's horizontal offset (n, 2) at the times ``t_s``: the rows' ``off_x``/``off_y``
+    (the offset each plan aimed at, `companion.sim.offset_columns`) interpolated, held beyond
+    the first and last; zero when no row has one (a run without offsets, or an old log)."""
+    t = np.asarray(t_s, dtype=float)
+    rt = np.array([r["t"] for r in rows], dtype=float)
+    ox = np.array([r.get("off_x", math.nan) for r in rows], dtype=float)
+    oy = np.array([r.get("off_y", math.nan) for r in rows], dtype=float)
+    ok = np.isfinite(rt) & np.isfinite(ox) & np.isfinite(oy)
+    if not np.any(ok):
+        return np.zeros((t.size, 2))
+    return np.stack([np.interp(t, rt[ok], ox[ok]), np.interp(t, rt[ok], oy[ok])], axis=1)
+
+
+def offset_target_xy(t_s, car_xy, rows: list[dict]) -> np.ndarray:
+    """Where the quad should be (n, 2): the TRUE car plus the offset the planner had in force
+    (`planner_offset_xy`); the car itself without an offset."""
     car = np.asarray(car_xy, dtype=float)
-    if not isinstance(offset, FollowOffset) or car.size == 0:
+    if car.size == 0:
         return car
-    return offset_points(t_s, car, np.asarray(car_v_m_s, dtype=float)[:, :2], offset.history, offset.cfg,
-                         car_heading_rad)[:, :2]
+    return car + planner_offset_xy(t_s, rows)
+
+
+@dataclass(frozen=True)
+class OffsetFrameSummary:
+    """How far the planner's offset point was from the ideal one, the same offset turned by the
+    TRUE car's heading (`planner.offset.offset_points`): the car-frame heading's estimation error
+    times the lever arm, steady state, m. Not part of the tracking error (module docstring)."""
+
+    rms_m: float
+    p95_m: float
+    max_m: float
+
+    def one_line(self) -> str:
+        return (f"offset frame vs the true heading (steady state): RMS {_fmt(self.rms_m, 3, ' m')}, "
+                f"p95 {_fmt(self.p95_m, 3, ' m')}, max {_fmt(self.max_m, 3, ' m')}")
+
+    def as_dict(self) -> dict:
+        return {f"offset_frame_{k}": v for k, v in asdict(self).items()}
+
+
+def offset_frame_summary(t_s, car_xy, car_v_m_s, rows: list[dict], offset: FollowOffset | None, t_from_s: float,
+                         car_heading_rad=None) -> OffsetFrameSummary | None:
+    """`OffsetFrameSummary` from ``t_from_s`` on; None without a car-frame offset (nothing to turn)."""
+    if not isinstance(offset, FollowOffset) or not any(
+            tr.frame == "car" and (np.any(tr.start[:2] != 0.0) or np.any(tr.target[:2] != 0.0)) for tr in offset.history):
+        return None
+    t = np.asarray(t_s, dtype=float)
+    car = np.asarray(car_xy, dtype=float)
+    ideal = offset_points(t, car, np.asarray(car_v_m_s, dtype=float)[:, :2], offset.history, offset.cfg,
+                          car_heading_rad)[:, :2]
+    err = np.hypot(*(car + planner_offset_xy(t, rows) - ideal).T)[t >= t_from_s]
+    if err.size == 0:
+        return OffsetFrameSummary(math.nan, math.nan, math.nan)
+    return OffsetFrameSummary(float(np.sqrt(np.mean(err**2))), float(np.percentile(err, 95)), float(np.max(err)))
 
 
 @dataclass(frozen=True)

@@ -207,7 +207,7 @@ def run_inproc(
     mass, g = cfg.model.mass_kg, cfg.model.g_m_s2
 
     rows: list[dict] = []
-    tt, qxy, cxy, cv, ch = [], [], [], [], []
+    tt, qxy, cxy = [], [], []
     filter_cfg = None if opts.car_filter is None else scenario_filter_config(opts.car_filter, scenario)
     car_in = _CarInput(planner, filter_cfg)
     plan: PlanResult | None = None
@@ -245,8 +245,6 @@ def run_inproc(
             tt.append(ts + sp_period)
             qxy.append((p[0], p[1]))
             cxy.append((cs.p_enu_m[0], cs.p_enu_m[1]))
-            cv.append((cs.v_enu_m_s[0], cs.v_enu_m_s[1]))
-            ch.append(cs.heading_rad)
         pred_end = plan.prediction.p_m[-1] if plan.prediction is not None else (math.nan, math.nan)
         rows.append(
             {
@@ -273,7 +271,7 @@ def run_inproc(
 
     planned = [r for r in rows if r["status"] != PlanStatus.HOLD.value or r["iterations"] > 0]
     # The error is measured against the offset point (issue 12); without an offset, the car.
-    target = offset_target_xy(np.asarray(tt), np.asarray(cxy), np.asarray(cv), planner.offset, np.asarray(ch))
+    target = offset_target_xy(np.asarray(tt), np.asarray(cxy), rows)
     summary = summary_from_rows(np.asarray(tt), np.asarray(qxy), target, planned, opts.steady_after_s)
     return SimRun(rows, np.asarray(tt), np.asarray(qxy), np.asarray(cxy), summary, time.perf_counter() - wall0,
                   target)

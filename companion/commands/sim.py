@@ -189,11 +189,14 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
         "final_state": result.final_state,
         **s.as_dict(),
         **(result.pointing.as_dict() if result.pointing is not None else {}),
+        **(result.offset_frame.as_dict() if result.offset_frame is not None else {}),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     sim_s = result.chase_start_s + args.duration
     print(s.one_line(f"{scenario.name} over MAVLink [{args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
+    if result.offset_frame is not None:
+        print(result.offset_frame.one_line())
     if result.pointing is not None:
         print(result.pointing.one_line())
     written = [out / n for n in FILES_MAVLINK if n != "chase.png"]
