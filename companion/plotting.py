@@ -267,6 +267,7 @@ def _pointing(ax, tau, err_deg, chasing, steady_after_s: float) -> None:
             bbox={"boxstyle": "round", "fc": "white", "ec": "0.7", "alpha": 0.9}, zorder=5)
     ax.set_xlabel("time since the chase started [s]")
     ax.set_ylabel("pointing error (camera axis to true car) [deg]")
-    ax.grid(True, alpha=0.3)
+    ax.set_yscale("log")  # the take-off's tens of degrees and the chase's tenths on one axis
+    ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=8, frameon=False)
     ax.set_title("camera pointing error")
