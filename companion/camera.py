@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -41,13 +42,14 @@ class CameraConfig:
     pitch_min_rad: float = -1.5708  # the gimbal's pitch range (positive up); aims are clamped into it
     pitch_max_rad: float = 0.5236
 
+    RANGES: ClassVar[dict[str, str]] = {
+        "gimbal_device_id": "[0, 255]", "target_height_m": "[0, 10]", "extra_lead_s": "[0, 1]",
+        "pitch_min_rad": "[-1.5708, 1.5708]", "pitch_max_rad": "[-1.5708, 1.5708]",
+    }
+
     def validate(self) -> None:
-        if not 0 <= self.gimbal_device_id <= 255:
-            raise ValueError(f"gimbal_device_id: must be in 0..255, got {self.gimbal_device_id}")
-        if not (math.isfinite(self.target_height_m) and 0.0 <= self.target_height_m <= 10.0):
-            raise ValueError(f"target_height_m: must be in [0, 10] m, got {self.target_height_m}")
-        if not (math.isfinite(self.extra_lead_s) and 0.0 <= self.extra_lead_s <= 1.0):
-            raise ValueError(f"extra_lead_s: must be in [0, 1] s, got {self.extra_lead_s}")
+        if not (math.isfinite(self.target_height_m) and math.isfinite(self.extra_lead_s)):
+            raise ValueError("target_height_m: must be finite")
         if not -math.pi / 2 - 1e-4 <= self.pitch_min_rad < self.pitch_max_rad <= math.pi / 2 + 1e-4:
             raise ValueError(f"pitch_min_rad: need -pi/2 <= pitch_min_rad < pitch_max_rad <= pi/2, got "
                              f"{self.pitch_min_rad} and {self.pitch_max_rad}")

@@ -15,7 +15,7 @@ import json
 import math
 import time
 
-from companion.config import add_config_arguments, config_from_args
+from companion.config import add_config_arguments, check, config_from_args
 from companion.control import client_paths, jsonable, trusted_uids
 from companion.errors import UsageError
 from companion.operator import OperatorRequest, run_request
@@ -89,7 +89,7 @@ def _link_config(args: argparse.Namespace, cfg):
         changes["connect"] = args.connect
     if getattr(args, "autopilot", None) is not None:
         changes["autopilot"] = args.autopilot
-    return dataclasses.replace(cfg.link, **changes)
+    return check(dataclasses.replace(cfg.link, **changes), "link")
 
 
 def run(args: argparse.Namespace) -> int:

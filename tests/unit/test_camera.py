@@ -135,8 +135,11 @@ def test_gimbal_pointer_sends_every_cycle_and_survives_a_link_error():
     assert pointer.point(ap, None, 0.08, [0, 0, 3], [0, 0, 0], 0.0) is None  # no plan: nothing sent
 
 
-def test_camera_config_rejects_bad_ranges():
-    for bad in (CameraConfig(gimbal_device_id=256), CameraConfig(extra_lead_s=-0.1),
-                CameraConfig(pitch_min_rad=0.6), CameraConfig(target_height_m=math.nan)):
-        with pytest.raises(ValueError):
-            bad.validate()
+@pytest.mark.parametrize("key, value", [("gimbal_device_id", 256), ("extra_lead_s", -0.1), ("pitch_min_rad", 0.6),
+                                        ("target_height_m", 11.0)])
+def test_camera_config_rejects_bad_values_naming_the_key(key, value):
+    from companion.config import load_config
+    from companion.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=f"camera.{key}"):
+        load_config(None, [f"camera.{key}={value}"])
