@@ -208,7 +208,7 @@ def track_heading(h: float, w: float, target: float, turn_ff: float, dt: float, 
     ``turn_ff`` (feed-forward), rate and its change inside `orbit_limits`. A steady turn inside
     the limits is followed without lag; a sharp one is rounded off."""
     w_max, a_max = orbit_limits(cfg, lever_m)
-    steps = max(1, int(math.ceil(dt / 0.05 - 1e-9)))
+    steps = max(1, math.ceil(dt / 0.05 - 1e-9))
     h_dt = dt / steps
     for _ in range(steps):
         err = wrap_angle(target - h)

@@ -7,7 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from companion.metrics import offset_frame_summary, offset_target_xy, planner_offset_xy, pointing_summary
+from companion.metrics import (
+    offset_frame_summary,
+    offset_target_xy,
+    planner_offset_xy,
+    pointing_summary,
+)
 from planner.config import OffsetConfig
 from planner.offset import FollowOffset
 
