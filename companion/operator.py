@@ -392,6 +392,12 @@ def format_status(status: Mapping[str, Any]) -> str:
         ("target", target),
         ("last plan", plan if plan is not None else "- (no service)"),
     ]
+    offset = status.get("offset_m")
+    if offset is not None:  # the follow offset (planner/offset.py): now, and where it is moving to
+        names = "behind/left/up" if status.get("offset_frame") == "car" else "north/east/up"
+        target = status.get("offset_target_m")
+        moving = f" -> {'/'.join(f'{v:g}' for v in target)}" if target is not None and target != offset else ""
+        rows.append(("offset", f"{'/'.join(f'{v:g}' for v in offset)} m {names}{moving}"))
     if status.get("battery_remaining_pct") is not None:
         rows.append(("battery", f"{float(status['battery_remaining_pct']):.0f} %"))
     control = status.get("control")

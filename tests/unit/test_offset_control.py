@@ -104,3 +104,12 @@ def test_the_offset_presets_load_and_set_the_offset_and_the_camera(name, expecte
     o = cfg.planner.offset
     assert (o.frame, o.behind_m, o.left_m, o.up_m) == ("car", *expected)
     assert cfg.camera.gimbal and cfg.planner.yaw_mode == "car"
+
+
+def test_status_screen_shows_the_offset_and_where_it_is_moving():
+    from companion.operator import format_status
+
+    screen = format_status({"source": "service", "offset_frame": "car", "offset_m": [1.2, 0.0, 2.5],
+                            "offset_target_m": [5.0, 0.0, 3.0]})
+    assert "offset     1.2/0/2.5 m behind/left/up -> 5/0/3" in screen
+    assert "offset" not in format_status({"source": "vehicle"})
