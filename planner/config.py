@@ -16,11 +16,13 @@ from typing import ClassVar, Literal
 
 Predictor = Literal["paper", "cv", "ctrv"]
 ReferenceEnd = Literal["car", "paper"]
+ReferencePath = Literal["min_jerk", "car_relative"]
 X0Source = Literal["plan", "measured"]
 YawMode = Literal["hold", "car"]
 OffsetFrame = Literal["car", "local"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
 REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
+REFERENCE_PATHS: tuple[str, ...] = typing.get_args(ReferencePath)
 X0_SOURCES: tuple[str, ...] = typing.get_args(X0Source)
 YAW_MODES: tuple[str, ...] = typing.get_args(YawMode)
 OFFSET_FRAMES: tuple[str, ...] = typing.get_args(OffsetFrame)
@@ -130,7 +132,7 @@ class CostConfig:
 
 @dataclass(frozen=True)
 class SolverConfig:
-    """PIQP settings and the per-cycle time budget."""
+    """PIQP settings and the per-cycle time budget (held by the companion, not the planner)."""
 
     # PIQP's defaults leave ~1e-3 rad first-input errors near saturation; these keep the first
     # input within ~1e-6 rad of a 1e-10 solve at N = 20, 1e-4 at N = 10 (chase bench --part timing;
@@ -143,7 +145,9 @@ class SolverConfig:
     # PIQP's Ruiz equilibration passes. The QP is already well scaled (SI units, weights of
     # similar size); equilibrating it costs ~4 extra interior-point iterations per solve.
     preconditioner_iter: int = 0
-    time_budget_s: float = 0.05  # a solve slower than this is "late": fall back (0: no budget)
+    # A planning step slower than this on the run's clock is "late": the companion flies the
+    # previous plan shifted instead (companion/plan_budget.py). 0 = no budget.
+    time_budget_s: float = 0.05
 
     RANGES: ClassVar[dict[str, str]] = {
         "eps_abs": "(0, 1]", "eps_rel": "(0, 1]", "eps_duality_gap_abs": "(0, 1]", "eps_duality_gap_rel": "(0, 1]",
@@ -260,6 +264,14 @@ class OffsetConfig:
 class PlannerConfig:
     predictor: Predictor = "ctrv"
     reference_end: ReferenceEnd = "car"  # car: end at the car's predicted v and a; paper: zero v and a
+    # The reference's path over the horizon (issue 11 "reference the predicted car trajectory at
+    # every stage"): "min_jerk" = one quintic from the quad to the predicted end state;
+    # "car_relative" = the predicted car state at every stage plus a quintic offset from the
+    # quad's offset to zero at N (the follower's path once converged). Measured the same.
+    reference_path: ReferencePath = "min_jerk"
+    # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
+    # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
+    setpoint_accel_lead_s: float = 0.0
     follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
@@ -291,4 +303,5 @@ class PlannerConfig:
         "follow_height_m": "(0, 500]", "yaw_rate_smoothing_s": "(0, 60]", "yaw_min_distance_m": "[0, 1000]",
         "yaw_rate_max_rad_s": "(0, 20]",
         "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
+        "setpoint_accel_lead_s": "[0, 1]",
     }

@@ -1,7 +1,9 @@
 """One planning cycle: prediction -> minimum-jerk reference -> MPC -> fallbacks (paper III).
 
-Pure: every call takes the time ``t_s``; the planner never reads a clock except to measure
-its own solve time, which it reports and (when ``solver.time_budget_s > 0``) holds to.
+Pure and deterministic: every call takes the time ``t_s`` and the planner reads no clock, so the
+same inputs give the same plan whatever the machine's load. The solve time it reports is the QP
+solver's own measurement (PIQP's ``info.run_time``), for logs; whether a plan came too late is the
+companion's decision, on the run's clock (`companion.plan_budget`).
 """
 
 from __future__ import annotations
@@ -13,13 +15,13 @@ import math
 import numpy as np
 
 from planner.approach import approach_xy, far_from_car
-from planner.config import PlannerConfig
+from planner.config import MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
-from planner.mpc import SLACK_TOL, TrackingMpc
+from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
 from planner.offset import FollowOffset, OffsetGoal
 from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
@@ -28,7 +30,7 @@ _log = logging.getLogger("planner")
 _IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
 
 
-def autopilot_bounded(cfg: PlannerConfig):
+def autopilot_bounded(cfg: PlannerConfig) -> MpcConfig:
     """The MPC config with its boxes inside the autopilot's limits (``planner.autopilot``).
 
     Horizontal speed <= speed_max; tilt and tilt command <= atan(accel_max / g) and the tilt
@@ -50,7 +52,7 @@ def autopilot_bounded(cfg: PlannerConfig):
 class Planner:
     """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
 
-    def __init__(self, cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
+    def __init__(self, cfg: PlannerConfig, kkt_solver: str = DEFAULT_KKT_SOLVER) -> None:
         # cfg is a checked config (companion.config.check): ranges and choices hold.
         self.cfg = cfg
         self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
@@ -117,7 +119,7 @@ class Planner:
         two closing speeds would add up.
         """
         x_measured = np.asarray(x_measured, dtype=float)
-        if x_measured.shape != (N_STATES,) or not np.all(np.isfinite(x_measured)):
+        if x_measured.shape != (N_STATES,) or not np.isfinite(x_measured).all():
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
@@ -140,9 +142,7 @@ class Planner:
             end = reference[-1, [IX, IY]]
             radius = max(radius, float(np.hypot(*(end - centre))) + radius)
         sol = self.mpc.solve(x0, reference, centre, radius)
-        budget = self.cfg.mpc.solver.time_budget_s
-        late = budget > 0.0 and sol.solve_time_s > budget
-        if sol.ok and not late and all_finite(sol.states, sol.inputs):
+        if sol.ok and sol.states is not None and sol.inputs is not None and all_finite(sol.states, sol.inputs):
             hard = sol.max_slack <= SLACK_TOL
             result = PlanResult(
                 t0_s=t_s,
@@ -159,8 +159,7 @@ class Planner:
                 offset_enu_m=goal.offset_enu_m,
             )
         else:
-            why = "late" if late else f"solver status {sol.status}"
-            _log.warning("QP %s at t=%.3f: falling back", why, t_s)
+            _log.warning("QP solver status %s at t=%.3f: falling back", sol.status, t_s)
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
             result = dataclasses.replace(result, offset_enu_m=goal.offset_enu_m)
         distance = math.hypot(x_measured[IX] - car_now[0], x_measured[IY] - car_now[1])
@@ -186,12 +185,41 @@ class Planner:
             end[2, :2] = prediction.a_m_s2[-1]
             if goal is not None:
                 end[1, 2], end[2, 2] = goal.up_v_m_s[-1], goal.up_a_m_s2[-1]
-        p, v, a, j = self._min_jerk.sample(quad_boundary_state(x0, g), end)
+        start = quad_boundary_state(x0, g)
+        if self.cfg.reference_path == "car_relative" and self.cfg.reference_end == "car":
+            p, v, a, j = self._car_relative(start, prediction, goal)
+        else:
+            p, v, a, j = self._min_jerk.sample(start, end)
         if far_from_car(self.cfg, x0, prediction) if far is None else far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
 
-    def _fallback(self, t_s, x0, car_now, reference, prediction, solve_time_s, iterations) -> PlanResult:
+    def _car_relative(self, start: np.ndarray, prediction: CarPrediction, goal: OffsetGoal | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The predicted car (at follow height) at every stage plus a minimum-jerk offset.
+
+        The offset starts at the quad's (position, velocity, acceleration) minus the car's at k = 0
+        and ends at zero at k = N: once the quad is on the car the reference is the car's own
+        predicted path, stage by stage, and the plan a feed-forward follower would fly costs
+        nothing; away from it the offset closes as smoothly as the plain minimum-jerk reference.
+        """
+        n1 = prediction.p_m.shape[0]
+        car = [np.zeros((n1, 3)) for _ in range(4)]  # p, v, a, j of the car, ENU, follow height
+        car[0][:, :2] = prediction.p_m
+        car[0][:, 2] = self.cfg.follow_height_m if goal is None else goal.up_m
+        car[1][:, :2] = prediction.v_m_s
+        car[2][:, :2] = prediction.a_m_s2
+        if goal is not None:  # the offset's height moves too (planner/offset.py)
+            car[1][:, 2], car[2][:, 2] = goal.up_v_m_s, goal.up_a_m_s2
+        if n1 > 1:
+            car[3][:, :2] = np.gradient(prediction.a_m_s2, prediction.dt_s, axis=0)
+        car0 = np.stack([car[0][0], car[1][0], car[2][0]])
+        offset = self._min_jerk.sample(start - car0, np.zeros((3, 3)))
+        p, v, a, j = (c + o for c, o in zip(car, offset))
+        return p, v, a, j
+
+    def _fallback(self, t_s: float, x0: np.ndarray, car_now: np.ndarray, reference: np.ndarray,
+                  prediction: CarPrediction, solve_time_s: float, iterations: int) -> PlanResult:
         n, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt_s
         plan = None
         status = PlanStatus.HOLD

@@ -1,6 +1,7 @@
 """One contract every `Autopilot` adapter keeps (issue 10): the companion may swap them blindly.
 
-The same checks run on each adapter: the in-process fake, the pymavlink adapter against
+The same checks run on each adapter: the in-process fake, the simulator's in-process adapter
+(`companion.sim_ports.SimAutopilot`, both flavours), the pymavlink adapter against
 sitl_mock over UDP loopback in lock-step (PX4 and ArduPilot flavours) and the MAVSDK adapter
 against a `chase mock` process in real time (PX4 only; marked e2e). The flight: input checks
 before anything, ready, arm, take-off to the asked height, take control holding a given point,
@@ -18,7 +19,7 @@ import pytest
 
 from companion.clock import RealClock, SimClock
 from link.config import LinkConfig
-from link.ports import Autopilot, Flavour, InvalidSetpoint
+from link.ports import Autopilot, Flavour, InvalidSetpoint, SetpointEnu
 
 from support import free_udp_port
 
@@ -40,10 +41,10 @@ class Rig:
             self.clock.sleep(self.step_s)
             self.ap.poll()
 
-    def stream(self, seconds: float, **setpoint: Any) -> None:
+    def stream(self, seconds: float, **fields: Any) -> None:
         end = self.clock.now() + seconds
         while self.clock.now() < end:
-            self.ap.send_setpoint(**setpoint)
+            self.ap.send_setpoint(SetpointEnu(self.clock.now(), **fields))
             self.clock.sleep(self.step_s)
             self.ap.poll()
 
@@ -78,6 +79,19 @@ def _mavlink_rig(flavour: str) -> tuple[Rig, Callable[[], None]]:
     return Rig(f"pymavlink-{flavour}", ap, clock, Flavour(flavour)), close
 
 
+def _sim_rig(flavour: str) -> tuple[Rig, Callable[[], None]]:
+    from companion.sim_ports import SimAutopilot
+    from sitl_mock.scenarios import make_scenario
+    from sitl_mock.world import MockWorld
+
+    clock = SimClock(tick_s=0.005)
+    world = MockWorld(autopilot=flavour, scenario=make_scenario("circle", seed=1), seed=1,
+                      vehicle_endpoint=f"pipe:contract-{flavour}")  # its MAVLink side never runs
+    ap = SimAutopilot(clock, world, Flavour(flavour))
+    clock.add_ticker(ap.step_to)
+    return Rig(f"sim-{flavour}", ap, clock, Flavour(flavour)), world.close
+
+
 def _mavsdk_rig(start_mock) -> tuple[Rig, Callable[[], None]]:
     from link.mavsdk_autopilot import MavsdkAutopilot
 
@@ -98,6 +112,8 @@ ADAPTERS = [
     "fake",
     "pymavlink-px4",
     "pymavlink-ardupilot",
+    "sim-px4",
+    "sim-ardupilot",
     "mavsdk-px4",
 ]
 
@@ -108,6 +124,8 @@ def rig(request):
         made = _fake_rig()
     elif request.param.startswith("pymavlink-"):
         made = _mavlink_rig(request.param.removeprefix("pymavlink-"))
+    elif request.param.startswith("sim-"):
+        made = _sim_rig(request.param.removeprefix("sim-"))
     else:
         made = _mavsdk_rig(request.getfixturevalue("start_mock"))
     r, close = made
@@ -118,10 +136,10 @@ def rig(request):
 
 
 BAD_SETPOINTS = [
-    {"position_enu_m": [math.nan, 0.0, 2.0]},
-    {"velocity_enu_m_s": [0.0, math.inf, 0.0]},
-    {"position_enu_m": [0.0, 0.0]},  # not 3 numbers
-    {},  # no field at all
+    SetpointEnu(0.0, position_m=np.array([math.nan, 0.0, 2.0])),
+    SetpointEnu(0.0, velocity_m_s=np.array([0.0, math.inf, 0.0])),
+    SetpointEnu(0.0, position_m=np.array([0.0, 0.0])),  # not 3 numbers
+    SetpointEnu(0.0),  # no field at all
 ]
 
 
@@ -130,7 +148,7 @@ def test_every_adapter_flies_the_same_contract(rig):
     assert isinstance(ap, Autopilot)
     for bad in BAD_SETPOINTS:  # input checks come before any state: refused even unconnected
         with pytest.raises(InvalidSetpoint):
-            ap.send_setpoint(**bad)
+            ap.send_setpoint(bad)
     with pytest.raises(InvalidSetpoint):
         ap.takeoff(math.nan)
 
@@ -148,15 +166,15 @@ def test_every_adapter_flies_the_same_contract(rig):
     ap.start_offboard(hold_position_enu_m=here)
     assert ap.telemetry().in_control
     target = here + np.array([1.0, -0.5, 0.5])
-    rig.stream(6.0, position_enu_m=target, velocity_enu_m_s=np.zeros(3))
+    rig.stream(6.0, position_m=target, velocity_m_s=np.zeros(3))
     tel = ap.telemetry()
     assert np.linalg.norm(tel.position_enu_m - target) < 0.4, f"{rig.name} flew to {tel.position_enu_m}"
     assert not tel.operator_took_over
 
     for bad in BAD_SETPOINTS:  # in control too: refused, and the vehicle keeps holding the target
         with pytest.raises(InvalidSetpoint):
-            ap.send_setpoint(**bad)
-    rig.stream(1.0, position_enu_m=target)
+            ap.send_setpoint(bad)
+    rig.stream(1.0, position_m=target)
     assert np.linalg.norm(ap.telemetry().position_enu_m - target) < 0.4
 
     ap.land()
