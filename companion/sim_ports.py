@@ -88,6 +88,7 @@ class SimAutopilot:
         self._truth_period_s = float(truth_period_s)
         self._next_truth_s = self._t
         self.setpoints = 0
+        self._gimbal_used = False
 
     # ------------------------------------------------------------------ simulated time
     def step_to(self, t_s: float) -> None:
@@ -95,6 +96,8 @@ class SimAutopilot:
         self._update(self._t)
         self.vehicle.advance(t_s)
         self._t = t_s
+        if self._gimbal_used:  # the world's gimbal (issue 12) moves with the vehicle under it; no messages in process
+            self.world.autopilot.gimbal.update(t_s, float(self.vehicle.truth().yaw_rad))
         if self.world.truth is not None and t_s >= self._next_truth_s - 1e-9:
             self.world.truth.record(t_s)
             self._next_truth_s += self._truth_period_s
@@ -223,8 +226,9 @@ class SimAutopilot:
                              PitchYaw(float(pitch_rad), yaw_enu_to_ned(float(yaw_enu_rad)), gimbal_device_id))
         names = ("target_system", "target_component", "flags", "gimbal_device_id", "pitch", "yaw", "pitch_rate",
                  "yaw_rate")
-        self.world.autopilot.handle(Incoming("GIMBAL_MANAGER_SET_PITCHYAW", 287, 1, 191, dict(zip(names, args))),
-                                    self.clock.now())
+        self.world.autopilot.gimbal.handle(Incoming("GIMBAL_MANAGER_SET_PITCHYAW", 287, 1, 191, dict(zip(names, args))),
+                                           self.clock.now())
+        self._gimbal_used = True
 
     def send_setpoint(self, setpoint: SetpointEnu) -> None:
         sp = setpoint.checked()

@@ -64,3 +64,13 @@ def test_chase_offset_in_flight_moves_the_quad_smoothly_to_the_new_offset():
     assert speed_away.max() < 1.5
     # After the move the error is measured against the new offset point and is small again.
     assert run.summary.p95_m <= 0.15, run.summary.one_line("after chase offset")
+
+
+def test_in_process_the_gimbal_is_pointed_too():
+    """`chase sim --transport inproc`: SimAutopilot hands the command to the world's gimbal."""
+    from companion.sim import SimOptions, run_inproc
+
+    run = run_inproc(_config(behind_m=5.0, up_m=3.0), make_scenario("circle", seed=0),
+                     SimOptions(duration_s=12.0, steady_after_s=5.0))
+    assert run.pointing is not None and run.pointing.p95_deg <= 2.0, run.pointing
+    assert run.summary.p95_m <= 0.15, run.summary.one_line("inproc circle behind")
