@@ -37,6 +37,7 @@ import yaml
 
 from companion.docking import DockingConfig
 from companion.errors import ConfigError
+from companion.camera import CameraConfig
 from companion.mission import MissionConfig
 from estimation.config import EstimationConfig
 from link.config import LinkConfig
@@ -106,6 +107,7 @@ class ChaseConfig:
     service: ServiceConfig = field(default_factory=ServiceConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     docking: DockingConfig = field(default_factory=DockingConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def validate(self) -> None:
         # The setpoint gate's altitude band must hold the chase's and the climb's heights.
@@ -113,6 +115,10 @@ class ChaseConfig:
         if not s.alt_min_m < self.planner.follow_height_m <= s.alt_max_m:
             raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
                              f"planner.follow_height_m ({self.planner.follow_height_m})")
+        up = self.planner.offset.up_m
+        if up is not None and not s.alt_min_m < up <= s.alt_max_m:
+            raise ValueError(f"safety.alt_min_m: the band [{s.alt_min_m}, {s.alt_max_m}] m must hold "
+                             f"planner.offset.up_m ({up})")
         # A run that ends on the car must be able to land on it (`chase land-on-car` checks the same).
         if self.mission.end == "land-on-car":
             problem = docking_problem(self)
@@ -133,6 +139,8 @@ def docking_problem(cfg: ChaseConfig) -> str | None:
     """Why ``cfg`` cannot land on the car (the chase above the roof, the pressed-in reference
     above the setpoint gate's floor), naming the key; None when it can."""
     d, s = cfg.docking, cfg.safety
+    if cfg.planner.controller != "mpc":  # the descent lowers the MPC's reference (Planner.docking_height_m)
+        return f"planner.controller: landing on the car needs mpc, got {cfg.planner.controller}"
     if not d.roof_height_m < cfg.planner.follow_height_m:
         return (f"docking.roof_height_m: must be below planner.follow_height_m ({cfg.planner.follow_height_m}), "
                 f"got {d.roof_height_m}")

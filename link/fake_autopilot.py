@@ -15,6 +15,7 @@ import numpy as np
 
 from link.frames import paper_tilt_from_attitude
 from link.params import ParamReadResult
+from link.gimbal import PitchYaw, pitchyaw_args
 from link.ports import (
     Clock,
     CommandDenied,
@@ -61,6 +62,7 @@ class FakeAutopilot:
         self._denials: dict[str, Exception] = {}
         self.commands: list[tuple[float, str]] = []
         self.setpoints: list[tuple[float, SetpointEnu]] = []
+        self.gimbal_commands: list[tuple[float, float, float]] = []  # (t, pitch rad, yaw ENU rad)
         self.battery_remaining_pct = 100.0
         self.params: dict[str, float] = {}  # what read_params answers (decoded values); none by default
         self.param_reads: list[tuple[str, ...]] = []  # the names of each read_params call
@@ -192,6 +194,11 @@ class FakeAutopilot:
         self.poll()
         self._sp = sp
         self.setpoints.append((self.clock.now(), sp))
+
+    def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_enu_rad: float, gimbal_device_id: int = 0) -> None:
+        """Record a gimbal command (`link.gimbal`'s checks: finite, pitch within +-90 deg)."""
+        pitchyaw_args(0, 0, PitchYaw(float(pitch_rad), float(yaw_enu_rad), gimbal_device_id))
+        self.gimbal_commands.append((self.clock.now(), float(pitch_rad), float(yaw_enu_rad)))
 
     def telemetry(self) -> Telemetry:
         self.poll()

@@ -28,7 +28,9 @@ from link import messages as M
 from link.command_protocol import CommandProtocol, check_ack
 from link.config import LinkConfig
 from link.connection import MavlinkConnection
+from link.frames import yaw_enu_to_ned
 from link.geodetic import GeodeticOrigin
+from link.gimbal import PitchYaw, send_pitchyaw
 from link.modes import MODE_TABLES, ModeTable
 from link.offboard_session import OffboardSession, setpoint_type_mask
 from link.params import ParamReader, ParamReadResult, ParamValue
@@ -363,6 +365,15 @@ class MavlinkAutopilot:
         finally:
             self._param_reader = None
         return reader.finish()
+
+    def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_enu_rad: float, gimbal_device_id: int = 0) -> None:
+        """Point the gimbal (Gimbal Protocol v2, `link.gimbal`): pitch from the horizon (positive
+        up), yaw as an earth-frame ENU angle; InvalidGimbalCommand (nothing sent) when not finite."""
+        if self.ap_id is None:
+            raise NotReady("gimbal: no autopilot heartbeat yet")
+        cmd = PitchYaw(float(pitch_rad), yaw_enu_to_ned(float(yaw_enu_rad)) if math.isfinite(yaw_enu_rad) else math.nan,
+                       gimbal_device_id)
+        send_pitchyaw(self.conn, self.ap_id, cmd)
 
     def telemetry(self) -> Telemetry:
         return Telemetry(
