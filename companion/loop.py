@@ -47,8 +47,9 @@ from typing import Callable
 import numpy as np
 
 from companion import mission as ms
+from companion.camera import GimbalPointer
 from companion.car_track import CarTrack
-from companion.cycle_record import CYCLE_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (CYCLE_COLUMNS re-exported)
+from companion.cycle_record import CYCLE_COLUMNS, offset_columns, quad_columns, setpoint_columns  # noqa: F401 (CYCLE_COLUMNS re-exported)
 from companion.docking import DockingSession, on_roof, press_setpoint, touched_down
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
@@ -98,6 +99,7 @@ class Truth:
     quad_p_m: np.ndarray
     car_p_m: np.ndarray
     car_v_m_s: np.ndarray
+    pointing_err_deg: float = math.nan  # camera axis to the true car, when the simulator has a gimbal
 
 
 class CarClockMapper:
@@ -243,6 +245,7 @@ class ChaseLoop:
         self._wait_next_s = -math.inf
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
+        self.camera = GimbalPointer(cfg.camera) if cfg.camera.gimbal else None  # companion.camera
 
     # ------------------------------------------------------------------ schedule
     @property
@@ -409,7 +412,7 @@ class ChaseLoop:
             d.abort(now, step.abort)
             self.handle(ms.DockAborted(step.abort), now)
         elif step is not None:
-            self.planner.height_above_car_m = self.cfg.docking.roof_height_m + step.height_ref_m
+            self.planner.docking_height_m = self.cfg.docking.roof_height_m + step.height_ref_m
 
     def _docking_entered(self, old: MissionState, new: MissionState, now: float) -> None:
         S, d = MissionState, self.docking
@@ -417,7 +420,7 @@ class ChaseLoop:
             z = self.vehicle.estimate(now).x[8] if self.vehicle.ready else self.cfg.planner.follow_height_m
             d.start(now, z - self.cfg.docking.roof_height_m)
             return
-        self.planner.height_above_car_m = self.cfg.planner.follow_height_m  # the chase's height again
+        self.planner.docking_height_m = None  # the chase's (offset) height again
         if new is S.ARMED:
             tel = self.telemetry
             x = self.vehicle.estimate(now).x if self.vehicle.ready else [math.nan] * 10
@@ -588,6 +591,11 @@ class ChaseLoop:
         self.last_sample = choice.sample
         self.hold_yaw_rad = choice.hold_yaw_rad
         self._send(choice.setpoint)
+        if (self.camera is not None and self.plan is not None and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
+                and self._vehicle_fresh(now)):
+            # The gimbal on the car's prediction at now + lead (companion.camera, Gimbal Protocol v2).
+            x = self.vehicle.estimate(now).x
+            self.camera.point(self.autopilot, self.plan, now, x[[0, 4, 8]], x[[1, 5, 9]], self.setpoint_lead_s())
 
     def _send(self, candidate: SetpointEnu) -> None:
         """Gate the setpoint (`companion.setpoint_gate`) and send it, or the gate's safe hold instead."""
@@ -659,13 +667,13 @@ class ChaseLoop:
         if self.truth is not None:
             tr = self.truth(now)
             r.update(car_x=tr.car_p_m[0], car_y=tr.car_p_m[1], car_vx=tr.car_v_m_s[0], car_vy=tr.car_v_m_s[1],
-                     truth_quad_x=tr.quad_p_m[0], truth_quad_y=tr.quad_p_m[1])
+                     truth_quad_x=tr.quad_p_m[0], truth_quad_y=tr.quad_p_m[1], pointing_err_deg=tr.pointing_err_deg)
         plan = self.plan
         if plan is not None and abs(plan.t0_s - now) < 1e-9:
             pred = plan.prediction.p_m[-1] if plan.prediction is not None else (nan, nan)
             r.update(pred_x=pred[0], pred_y=pred[1], status=plan.status.value, hard_feasible=plan.hard_feasible,
                      slack_used=plan.status is PlanStatus.SOFT, solve_ms=1e3 * plan.solve_time_s, iterations=plan.iterations,
-                     x0_from_plan=plan.x0_from_plan)
+                     x0_from_plan=plan.x0_from_plan, **offset_columns(plan))
         s = self.last_sample
         if s is not None and setpoint_kind(self.mission.state) is not SetpointKind.NONE:
             r.update(setpoint_columns(s))

@@ -29,13 +29,16 @@ from companion.clock import SimClock, wall_timer_s
 from companion.config import ChaseConfig
 from companion.cycle_record import RUN_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (re-exported)
 from companion.loop import LoopStats, Truth
-from companion.metrics import TrackingSummary, summary_from_rows
+from companion.camera import CameraConfig, pointing_error_rad
+from companion.metrics import (OffsetFrameSummary, PointingSummary, TrackingSummary, offset_frame_summary,
+                               offset_target_xy, pointing_summary, summary_from_rows)
 from companion.notify import Notifier
 from companion.sim_ports import SensorTargetSource, SimAutopilot
 from estimation.config import CarFilterConfig
 from link.frames import ned_to_enu
 from link.ports import Flavour
 from planner.config import PlannerConfig
+from planner.offset import FollowOffset
 from sitl_mock import transport
 from sitl_mock.car import ParkedCar
 from sitl_mock.scenarios import Scenario
@@ -73,6 +76,8 @@ class SimRun:
     final_state: str
     docking_events: tuple = ()  # the mock's roof contacts (sitl_mock.docking.ContactEvent), with a platform
     truth_quad_z: np.ndarray | None = None  # the true quad's height above home, per truth sample (m)
+    pointing: PointingSummary | None = None  # with camera.gimbal: the camera's pointing error (issue 12)
+    offset_frame: OffsetFrameSummary | None = None  # with a car-frame offset: its heading's error x lever
 
     @property
     def simulated_s(self) -> float:
@@ -113,12 +118,20 @@ def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
     return dataclasses.replace(cfg, planner=planner, estimation=estimation)
 
 
-def truth_fn(world: MockWorld) -> Callable[[float], Truth]:
-    """The world's ground truth for the loop's log (``truth_quad_*``, ``car_*``)."""
+def truth_fn(world: MockWorld, camera: CameraConfig | None = None) -> Callable[[float], Truth]:
+    """The world's ground truth for the loop's log (``truth_quad_*``, ``car_*``; with ``camera.gimbal``
+    the pointing error: the mock gimbal's true axis on the true vehicle to the true car, issue 12)."""
     def truth(t_s: float) -> Truth:
         car = world.scenario.car.state(t_s)
-        return Truth(quad_p_m=ned_to_enu(world.vehicle.truth().p_ned_m), car_p_m=np.asarray(car.p_enu_m, dtype=float),
-                     car_v_m_s=np.asarray(car.v_enu_m_s, dtype=float))
+        vehicle = world.vehicle.truth()
+        quad = ned_to_enu(vehicle.p_ned_m)
+        pointing = math.nan
+        if camera is not None and camera.gimbal:
+            axis = ned_to_enu(np.array(world.autopilot.gimbal.camera_axis_ned(vehicle.yaw_rad)))
+            target = np.array([car.p_enu_m[0], car.p_enu_m[1], camera.target_height_m])
+            pointing = math.degrees(pointing_error_rad(axis, quad, target))
+        return Truth(quad_p_m=quad, car_p_m=np.asarray(car.p_enu_m, dtype=float),
+                     car_v_m_s=np.asarray(car.v_enu_m_s, dtype=float), pointing_err_deg=pointing)
     return truth
 
 
@@ -175,17 +188,24 @@ def _keep_row(app: App, rows: list[dict], progress) -> None:
         progress(row["t"] - app.chase_started_s)
 
 
-def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_after_s: float, wall_s: float) -> SimRun:
-    """The flight's figures from the world's truth after the chase start (`companion.metrics`)."""
+def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_after_s: float, wall_s: float,
+                 offset: FollowOffset | None = None) -> SimRun:
+    """The flight's figures from the world's truth after the chase start (`companion.metrics`):
+    the error against the offset point (the car itself without an offset, issue 12), the offset
+    frame's heading error (``offset``: the planner's), the pointing error when logged."""
     truth = world.truth.arrays()
     keep = truth.t_s >= flight.chase_start_s
     chase_rows = [r for r in rows if r["t"] >= flight.chase_start_s and r.get("iterations") is not None]
-    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], chase_rows,
-                                steady_after_s)
+    target = offset_target_xy(truth.t_s[keep], truth.car_p_enu_m[keep], rows)
+    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], target, chase_rows, steady_after_s)
+    frame = offset_frame_summary(truth.t_s[keep], truth.car_p_enu_m[keep], truth.car_v_enu_m_s[keep], rows, offset,
+                                 flight.chase_start_s + steady_after_s, truth.car_heading_rad[keep])
     docking = getattr(world, "docking", None)
     return SimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
                   flight.chase_start_s, wall_s, flight.stats, flight.final_state,
-                  tuple(docking.events) if docking is not None else (), truth.quad_p_enu_m[keep, 2])
+                  docking_events=tuple(docking.events) if docking is not None else (),
+                  truth_quad_z=truth.quad_p_enu_m[keep, 2],
+                  pointing=pointing_summary(chase_rows, flight.chase_start_s, steady_after_s), offset_frame=frame)
 
 
 _worlds = 0
@@ -214,7 +234,8 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
         autopilot = SimAutopilot(clock, world, Flavour(opts.autopilot))
         clock.add_ticker(autopilot.step_to)
         target = SensorTargetSource(world.car.sensor, clock)
-        app = App(cfg, clock, autopilot, target, runlog=runlog, notifier=Notifier(environ={}), truth=truth_fn(world))
+        app = App(cfg, clock, autopilot, target, runlog=runlog, notifier=Notifier(environ={}),
+                  truth=truth_fn(world, cfg.camera))
         try:
             flight = fly_chase(app, car, opts.duration_s, rows, progress)
         finally:
@@ -222,4 +243,5 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
     finally:
         world.close()
         transport.close_pipe(pipe)
-    return finished_run(world, rows, flight, opts.steady_after_s, wall_timer_s() - wall0)
+    return finished_run(world, rows, flight, opts.steady_after_s, wall_timer_s() - wall0,
+                        getattr(app.loop.planner, "offset", None))

@@ -24,11 +24,13 @@ ReferenceEnd = Literal["car", "paper"]
 ReferencePath = Literal["min_jerk", "car_relative"]
 X0Source = Literal["plan", "measured"]
 YawMode = Literal["hold", "car"]
+OffsetFrame = Literal["car", "local"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
 REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
 REFERENCE_PATHS: tuple[str, ...] = typing.get_args(ReferencePath)
 X0_SOURCES: tuple[str, ...] = typing.get_args(X0Source)
 YAW_MODES: tuple[str, ...] = typing.get_args(YawMode)
+OFFSET_FRAMES: tuple[str, ...] = typing.get_args(OffsetFrame)
 
 
 @dataclass(frozen=True)
@@ -212,6 +214,58 @@ class ApproachConfig:
 
 
 @dataclass(frozen=True)
+class OffsetConfig:
+    """The follow offset (planner/offset.py, issue 12): where the quad sits relative to the car.
+
+    ``frame: car``: ``behind_m`` / ``left_m`` along the car's heading (its velocity direction,
+    held below ``heading_min_speed_m_s``, turning at most ``heading_rate_max_rad_s``);
+    ``frame: local``: ``north_m`` / ``east_m``. ``up_m`` is the height above the car's ground in
+    both; None (the default) means ``planner.follow_height_m``. ``chase offset`` changes the
+    offset in flight, moving it at most ``speed_max_m_s`` / ``accel_max_m_s2``, inside
+    ``horizontal_max_m`` and ``[up_min_m, up_max_m]``.
+    """
+
+    frame: OffsetFrame = "car"
+    behind_m: float = 0.0
+    left_m: float = 0.0
+    north_m: float = 0.0
+    east_m: float = 0.0
+    up_m: float | None = None  # None: planner.follow_height_m
+    heading_min_speed_m_s: float = 0.5
+    heading_rate_max_rad_s: float = 1.5
+    heading_smoothing_s: float = 0.0  # low-pass of the heading's noise around the predicted turn (0: none)
+    heading_track_s: float = 0.3  # the heading follows its target with this time constant (+ turn feed-forward)
+    orbit_speed_max_m_s: float = 4.0  # heading rate <= this / lever: the offset point's speed around the car
+    orbit_accel_max_m_s2: float = 2.0  # heading rate^2 and its change <= this / lever
+    speed_max_m_s: float = 1.0
+    accel_max_m_s2: float = 0.5
+    horizontal_max_m: float = 20.0
+    up_min_m: float = 1.0
+    up_max_m: float = 30.0
+
+    RANGES: ClassVar[dict[str, str]] = {
+        "behind_m": "[-100, 100]", "left_m": "[-100, 100]", "north_m": "[-100, 100]", "east_m": "[-100, 100]",
+        "heading_min_speed_m_s": "[0, 50]", "heading_rate_max_rad_s": "(0, 20]", "heading_smoothing_s": "[0, 10]",
+        "heading_track_s": "(0, 10]", "orbit_speed_max_m_s": "(0, 50]", "orbit_accel_max_m_s2": "(0, 50]",
+        "speed_max_m_s": "(0, 20]", "accel_max_m_s2": "(0, 20]", "horizontal_max_m": "[0, 100]",
+        "up_min_m": "[0, 500]", "up_max_m": "(0, 500]",
+    }
+
+    def validate(self) -> None:
+        if self.up_min_m > self.up_max_m:
+            raise ValueError(f"up_min_m: must be <= up_max_m ({self.up_max_m}), got {self.up_min_m}")
+        up = self.up_m
+        if up is not None and not (isinstance(up, (int, float)) and math.isfinite(up)
+                                   and self.up_min_m <= up <= self.up_max_m):
+            raise ValueError(f"up_m: must be in [up_min_m, up_max_m] = [{self.up_min_m:g}, {self.up_max_m:g}], got {up}")
+        horizontal = math.hypot(self.behind_m, self.left_m) if self.frame == "car" else math.hypot(self.north_m,
+                                                                                                   self.east_m)
+        if horizontal > self.horizontal_max_m:
+            raise ValueError(f"horizontal_max_m: the {self.frame} offset is {horizontal:g} m from the car, more than "
+                             f"horizontal_max_m ({self.horizontal_max_m:g})")
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     # Who turns the car estimate into setpoints (planner/controllers.py): "mpc", the paper's
     # planner; "follow", the feed-forward follower (planner/follow.py), same filters, latency
@@ -230,7 +284,7 @@ class PlannerConfig:
     # 0.04 s (one planning step): random seeds 0-4 over MAVLink, PX4 flavour, RMS/p95/max 9/10/7 %
     # lower on the stock tuning and 8/10/9 % on the stiff one; 0.12 s was worse (docs/RESULTS.md).
     setpoint_accel_lead_s: float = 0.04
-    follow_height_m: float = 2.0
+    follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
     # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
@@ -241,6 +295,7 @@ class PlannerConfig:
     # the direction to it is noise, so the last yaw is kept there.
     yaw_mode: YawMode = "hold"
     yaw_min_distance_m: float = 1.0
+    yaw_rate_max_rad_s: float = 1.0  # yaw_mode car: the setpoint's yaw turns at most this fast
     x0_source: X0Source = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
     # Planned position / velocity this far from the measured one: restart from the measurement.
@@ -254,9 +309,11 @@ class PlannerConfig:
     mpc: MpcConfig = field(default_factory=MpcConfig)
     autopilot: AutopilotLimitsConfig = field(default_factory=AutopilotLimitsConfig)
     approach: ApproachConfig = field(default_factory=ApproachConfig)
+    offset: OffsetConfig = field(default_factory=OffsetConfig)
 
     RANGES: ClassVar[dict[str, str]] = {
         "follow_height_m": "(0, 500]", "yaw_rate_smoothing_s": "(0, 60]", "yaw_min_distance_m": "[0, 1000]",
+        "yaw_rate_max_rad_s": "(0, 20]",
         "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
         "setpoint_accel_lead_s": "[0, 1]",
     }

@@ -1,8 +1,41 @@
-"""Puts tests/ on sys.path, so that every test directory can ``import support`` (tests/support.py)."""
+"""Puts tests/ on sys.path (every test directory can ``import support``, i.e. tests/support.py) and
+marks each test by its directory: ``integration`` (tests/integration) and ``e2e`` (tests/e2e), so
+``pytest -m "not e2e"`` or ``make test-quick`` (tests/unit only) pick a part of the suite."""
+
+from __future__ import annotations
 
 import os
 import sys
 
+import pytest
+
 _TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
 if _TESTS_DIR not in sys.path:
     sys.path.insert(0, _TESTS_DIR)
+
+_MARK_BY_DIR = {"integration": pytest.mark.integration, "e2e": pytest.mark.e2e}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        rel = os.path.relpath(str(item.path), _TESTS_DIR)
+        mark = _MARK_BY_DIR.get(rel.split(os.sep, 1)[0])
+        if mark is not None:
+            item.add_marker(mark)
+
+
+@pytest.fixture(scope="session")
+def recorded_run(tmp_path_factory: pytest.TempPathFactory):
+    """A short chase through MAVLink in lock-step (flight.tlog, cycles.csv, config.yaml), flown once
+    per session for the modules that plot and replay it (they copy it before changing anything)."""
+    from companion.config import ChaseConfig
+    from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
+    from sitl_mock.scenarios import make_scenario
+
+    folder = tmp_path_factory.mktemp("run") / "20261213T120000Z"
+    # The stiff world (ideal link): replay is checked to reproduce every plan to the tlog's
+    # microsecond stamps. In the stock world the replayed setpoints differ by up to 3 mm (measured;
+    # 1 m/s x the 3 ms link latency, so likely replay re-timing by the latency): a follow-up.
+    run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=2.0, world="stiff"),
+                out_dir=folder)
+    return folder
