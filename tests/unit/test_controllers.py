@@ -73,7 +73,7 @@ def test_bench_only_baselines_are_refused_in_a_flight_config(name, tmp_path):
         make_controller(dataclasses.replace(CFG, controller=name))
     path = tmp_path / "chase.yaml"
     path.write_text(f"planner:\n  controller: {name}\n")
-    with pytest.raises(ConfigError, match="planner.controller: .px4-like.|planner.controller: .ardupilot-like.|planner.controller: .oracle."):
+    with pytest.raises(ConfigError, match=rf"planner\.controller: '{name}' is a simulation-only baseline"):
         load_config(str(path))
 
 
