@@ -113,8 +113,8 @@ def with_ratios(rows: list[dict]) -> list[dict]:
         ref = mpc.get((r["scenario"], r["seed"], r["world"]))
         extra = {}
         for m in METRICS:
-            ok = ref is not None and math.isfinite(ref[m]) and ref[m] > 0.0
-            extra[f"{m}_ratio"] = r[m] / ref[m] if ok else math.nan
+            den = ref[m] if ref is not None else math.nan
+            extra[f"{m}_ratio"] = r[m] / den if math.isfinite(den) and den > 0.0 else math.nan
         out.append({**r, **extra})
     return out
 

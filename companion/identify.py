@@ -135,6 +135,8 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
                                x_scale=[0.05, 1.0, 0.1])
             if best2 is None or s2.cost < best2.cost:
                 best2 = s2
+    if best1 is None or best2 is None:  # unreachable: the loops above run
+        raise UsageError(f"axis {axis}: no fit")
     rms1 = float(np.sqrt(np.mean(best1.fun ** 2)))
     rms2 = float(np.sqrt(np.mean(best2.fun ** 2)))
     order = 2 if rms2 < SECOND_ORDER_GAIN * rms1 else 1

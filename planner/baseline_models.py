@@ -36,8 +36,9 @@ import math
 
 import numpy as np
 
-from planner.follow import SetpointPlanner
-from planner.types import IX, IY
+from planner.config import PlannerConfig
+from planner.follow import Horizontal, SetpointPlanner
+from planner.types import IX, IY, CarPrediction
 
 PX4_POSE_FILTER_OMEGA_RAD_S = 1.0  # TARGET_POSE_FILTER_NATURAL_FREQUENCY
 PX4_POSE_FILTER_DAMPING = 0.7071  # TARGET_POSE_FILTER_DAMPING_RATIO
@@ -49,7 +50,7 @@ ARDUPILOT_PSC_POSXY_P = 1.0  # PSC_POSXY_P default: the square-root controller's
 APPROACH_BEYOND_M = 5.0
 
 
-def _constant_velocity(n: int, dt: float, p0: np.ndarray, v0: np.ndarray):
+def _constant_velocity(n: int, dt: float, p0: np.ndarray, v0: np.ndarray) -> Horizontal:
     tau = dt * np.arange(n + 1)[:, None]
     return p0 + tau * v0, np.tile(v0, (n + 1, 1)), np.zeros((n + 1, 2))
 
@@ -70,7 +71,7 @@ class Px4FollowMeModel(SetpointPlanner):
     name = "px4-like"
     approach_beyond_m = APPROACH_BEYOND_M
 
-    def __init__(self, cfg) -> None:
+    def __init__(self, cfg: PlannerConfig) -> None:
         super().__init__(cfg)
         self._t_s = math.nan
         self._p = np.zeros(2)
@@ -98,7 +99,7 @@ class Px4FollowMeModel(SetpointPlanner):
             self._p = self._p + h * self._v
         self._t_s = t_s
 
-    def horizontal(self, t_s, x0, prediction, far):
+    def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool) -> Horizontal:
         self.filter_step(t_s, np.asarray(prediction.p_m[0], dtype=float), np.asarray(prediction.v_m_s[0], dtype=float))
         if far:
             return self.approach(t_s, x0, prediction)
@@ -111,7 +112,7 @@ class ArduPilotFollowModel(SetpointPlanner):
     name = "ardupilot-like"
     approach_beyond_m = APPROACH_BEYOND_M
 
-    def __init__(self, cfg, pos_p: float = ARDUPILOT_FOLL_POS_P) -> None:
+    def __init__(self, cfg: PlannerConfig, pos_p: float = ARDUPILOT_FOLL_POS_P) -> None:
         super().__init__(cfg)
         self.pos_p = float(pos_p)
         self._t_s = math.nan
@@ -134,9 +135,10 @@ class ArduPilotFollowModel(SetpointPlanner):
         v = rel + car_v
         n = float(np.hypot(*v))
         vmax = self.speed_max_m_s
-        return v * (vmax / n) if n > vmax else v
+        out: np.ndarray = v * (vmax / n) if n > vmax else v
+        return out
 
-    def horizontal(self, t_s, x0, prediction, far):
+    def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool) -> Horizontal:
         quad = np.array([x0[IX], x0[IY]])
         if far:
             self._t_s = math.nan

@@ -14,14 +14,14 @@ import dataclasses
 from planner.baseline_models import ArduPilotFollowModel, Px4FollowMeModel
 from planner.config import BENCH_ONLY_CONTROLLERS, CONTROLLERS, PlannerConfig
 from planner.errors import PlanningError
-from planner.follow import FollowController
+from planner.follow import FollowController, SetpointPlanner
 from planner.oracle import Future, make_oracle
 from planner.planner import Planner
 
 BASELINES = CONTROLLERS + BENCH_ONLY_CONTROLLERS  # the bench's controller column, MPC first
 
 
-def make_controller(cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
+def make_controller(cfg: PlannerConfig, kkt_solver: str = "sparse_multistage") -> Planner | SetpointPlanner:
     """The flight controller ``cfg.controller`` names (``mpc`` or ``follow``)."""
     if cfg.controller == "mpc":
         return Planner(cfg, kkt_solver=kkt_solver)
@@ -33,7 +33,7 @@ def make_controller(cfg: PlannerConfig, kkt_solver: str = "sparse_multistage"):
     raise PlanningError(f"planner.controller: unknown {cfg.controller!r} (choose from {', '.join(CONTROLLERS)})")
 
 
-def make_baseline(name: str, cfg: PlannerConfig, future: Future | None = None):
+def make_baseline(name: str, cfg: PlannerConfig, future: Future | None = None) -> Planner | SetpointPlanner:
     """Any controller of the bench's table; ``oracle`` needs the car's true ``future``."""
     if name in CONTROLLERS:
         return make_controller(dataclasses.replace(cfg, controller=name))

@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from planner.approach import approach_xy
+from planner.config import PlannerConfig
 from planner.errors import PlanningError
 from planner.fallback import hold_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
@@ -29,6 +30,9 @@ from planner.model import discrete_model
 from planner.planner import autopilot_bounded
 from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IX, IY, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
+
+
+Horizontal = tuple[np.ndarray, np.ndarray, np.ndarray]  # p, v, a: each (N+1, 2) at t + k*dt
 
 
 def _clip_rows(v: np.ndarray, m: float) -> np.ndarray:
@@ -51,7 +55,7 @@ class SetpointPlanner:
     # Beyond this distance from the car (m; None: planner.approach.distance_m) the bounded approach.
     approach_beyond_m: float | None = None
 
-    def __init__(self, cfg) -> None:
+    def __init__(self, cfg: PlannerConfig) -> None:
         if cfg.mpc.horizon < 1 or not cfg.mpc.dt_s > 0.0:
             raise PlanningError(f"planner.mpc: horizon >= 1 and dt_s > 0 needed, got {cfg.mpc.horizon}, "
                                 f"{cfg.mpc.dt_s}")
@@ -76,10 +80,10 @@ class SetpointPlanner:
         self.predictor.update(car)
         self.last_car = car
 
-    def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool):
+    def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool) -> Horizontal:
         raise NotImplementedError
 
-    def approach(self, t_s: float, x_measured: np.ndarray, prediction: CarPrediction):
+    def approach(self, t_s: float, x_measured: np.ndarray, prediction: CarPrediction) -> Horizontal:
         """The bounded approach's horizontal (p, v, a) (`planner.approach`), from `_approach_start`."""
         p, v, a, _ = approach_xy(self.cfg, self._approach_start(t_s, x_measured), prediction)
         return p, v, a
@@ -157,7 +161,7 @@ class FollowController(SetpointPlanner):
 
     name = "follow"
 
-    def horizontal(self, t_s, x0, prediction, far):
+    def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool) -> Horizontal:
         if far:
             return self.approach(t_s, x0, prediction)
         return (np.array(prediction.p_m, dtype=float), np.array(prediction.v_m_s, dtype=float),

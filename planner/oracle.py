@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 
+from planner.config import PlannerConfig
 from planner.errors import PlanningError
 from planner.planner import Planner
 from planner.types import CarMeasurement, CarPrediction
@@ -25,7 +26,7 @@ Future = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 class TrueFuturePredictor:
     """A predictor (`planner.predictors.Predictor`) that reads the true car trajectory."""
 
-    def __init__(self, cfg, future: Future) -> None:
+    def __init__(self, cfg: PlannerConfig, future: Future) -> None:
         self._future = future
         self._n = cfg.mpc.horizon
         self._dt_s = cfg.mpc.dt_s
@@ -45,7 +46,7 @@ class TrueFuturePredictor:
                              bf_radius_m=self._bf_radius_m, centre_m=p[-1].copy(), radius_m=0.0)
 
 
-def make_oracle(cfg, future: Future, kkt_solver: str = "sparse_multistage") -> Planner:
+def make_oracle(cfg: PlannerConfig, future: Future, kkt_solver: str = "sparse_multistage") -> Planner:
     """The MPC of ``cfg`` predicting with ``future`` instead of the car filter."""
     planner = Planner(cfg, kkt_solver=kkt_solver)
     planner.predictor = TrueFuturePredictor(cfg, future)
