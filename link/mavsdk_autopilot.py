@@ -185,6 +185,21 @@ class MavsdkAutopilot:
         return self.config.command_timeout_s * (self.config.command_retries + 1)
 
     # ------------------------------------------------------------------ connection and telemetry
+    async def _autopilot_system(self, timeout_s: float):
+        """The first autopilot MAVSDK discovers that is not the configured car (``link.target_sysid``).
+
+        MAVSDK's own ``first_autopilot`` takes whichever system with a component 1 speaks first:
+        a car beacon on the same link (sysid 2, compid 1) can be it, and the vehicle is never flown.
+        """
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        while loop.time() < end:
+            for system in await self._mavsdk.get_systems():
+                if await system.has_autopilot() and await system.get_system_id() != self.config.target_sysid:
+                    return system
+            await asyncio.sleep(0.05)
+        return None
+
     async def _connect(self, timeout_s: float):
         cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         cfg.component_id = self.config.own_compid
@@ -192,7 +207,7 @@ class MavsdkAutopilot:
             cfg.system_id = self.config.own_sysid
         self._mavsdk = Mavsdk(cfg)
         await self._mavsdk.add_any_connection(self._url)
-        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+        system = await self._autopilot_system(timeout_s)
         if system is None:
             return False
         self._system = system

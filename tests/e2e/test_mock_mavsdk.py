@@ -36,11 +36,24 @@ async def _until(probe, timeout_s: float, what: str, period_s: float = 0.1):
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
+async def _vehicle(mavsdk, timeout_s: float = 10.0):
+    """The mock's vehicle (sysid 1): the car beacon on the same link (sysid 2, compid 1) is an
+    "autopilot" to MAVSDK too, and may be heard first (MAVSDK's first_autopilot would take it)."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while loop.time() < end:
+        for system in await mavsdk.get_systems():
+            if await system.has_autopilot() and await system.get_system_id() == 1:
+                return system
+        await asyncio.sleep(0.05)
+    return None
+
+
 async def _fly(port: int) -> dict:
     config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
     async with Mavsdk(config) as mavsdk:
         await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await mavsdk.first_autopilot(timeout_s=10.0)
+        system = await _vehicle(mavsdk)
         assert system is not None, "no autopilot discovered"
         action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
         await _until(telemetry.health_all_ok, 10.0, "health all ok")
@@ -123,7 +136,7 @@ async def _fly_ardupilot(port: int) -> dict:
     config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
     async with Mavsdk(config) as mavsdk:
         await mavsdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await mavsdk.first_autopilot(timeout_s=10.0)
+        system = await _vehicle(mavsdk)
         assert system is not None, "no autopilot discovered"
         action, offboard, telemetry = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
 
