@@ -184,7 +184,7 @@ class CascadedController:
             return
         self._guided.stop()
         self._vel_ff[2] = self._acc_ff[2] = 0.0
-        if self._vel_sp[2] == self._vel_sp[2]:
+        if not math.isnan(self._vel_sp[2]):
             self._vel_sp[2] = 0.0
 
     def set_target(
@@ -308,7 +308,7 @@ class CascadedController:
         pv = [0.0, 0.0, 0.0]
         for i in range(3):
             ps = self._pos_sp[i]
-            if ps == ps:
+            if not math.isnan(ps):
                 pv[i] = self._kp[i] * (ps - p[i])
         # Far from the position setpoint the P velocity is capped at what can still be braked
         # from: v <= sqrt(2 a e). Linear P alone overshoots a 10 m step by metres; PX4 relies on
@@ -324,22 +324,22 @@ class CascadedController:
             pv[2] = math.copysign(v_cap_z, pv[2])
         for i in range(3):
             ps = self._pos_sp[i]
-            if ps == ps:
+            if not math.isnan(ps):
                 vsp[i] = pv[i] + self._vel_ff[i]
             else:
                 vsp[i] = self._vel_sp[i]
         # Velocity limits (PX4 constrains the velocity setpoint, feed-forward included).
         vm = self._vmax_xy
-        if vsp[0] == vsp[0] and vsp[1] == vsp[1]:
+        if not math.isnan(vsp[0]) and not math.isnan(vsp[1]):
             n = math.hypot(vsp[0], vsp[1])
             if n > vm:
                 vsp[0] *= vm / n
                 vsp[1] *= vm / n
         else:
             for i in range(2):
-                if vsp[i] == vsp[i]:
+                if not math.isnan(vsp[i]):
                     vsp[i] = min(max(vsp[i], -vm), vm)
-        if vsp[2] == vsp[2]:
+        if not math.isnan(vsp[2]):
             vsp[2] = min(max(vsp[2], -self._vmax_z), self._vmax_z)
 
         acc = [0.0, 0.0, 0.0]
@@ -347,7 +347,7 @@ class CascadedController:
         integ = self._integ
         if body.on_ground:
             integ[0] = integ[1] = integ[2] = 0.0
-            climbing = vsp[2] < -_TAKEOFF_SPEED_M_S if vsp[2] == vsp[2] else self._acc_ff[2] < 0.0
+            climbing = vsp[2] < -_TAKEOFF_SPEED_M_S if not math.isnan(vsp[2]) else self._acc_ff[2] < 0.0
             if self._guided is not None:
                 self._guided.reset_desired(p[0], p[1], 0.0, 0.0)
             if not climbing:
@@ -356,7 +356,7 @@ class CascadedController:
                 self._thrust_n = self._m * self._acc_min
                 return
         for i in range(3):
-            if vsp[i] == vsp[i]:
+            if not math.isnan(vsp[i]):
                 e = vsp[i] - v[i]
                 ev[i] = e
                 a_ref = self._acc_ff[i]
@@ -381,9 +381,9 @@ class CascadedController:
         # Anti-windup: integrate only while the output is not saturated (or the error unwinds it).
         lim = self._i_lim
         for i in range(2):
-            if vsp[i] == vsp[i] and (not sat_xy or ev[i] * integ[i] < 0.0):
+            if not math.isnan(vsp[i]) and (not sat_xy or ev[i] * integ[i] < 0.0):
                 integ[i] = min(max(integ[i] + self._ki[i] * ev[i] * dt, -lim), lim)
-        if vsp[2] == vsp[2] and (not sat_z or (fu_raw < fu) == (ev[2] < 0.0)):
+        if not math.isnan(vsp[2]) and (not sat_z or (fu_raw < fu) == (ev[2] < 0.0)):
             integ[2] = min(max(integ[2] + self._ki[2] * ev[2] * dt, -lim), lim)
 
         if self._yaw_integrates:
