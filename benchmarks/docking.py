@@ -76,7 +76,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
     ap.add_argument("--world", default="stiff", choices=("stiff", "stock"),
-                    help="sitl_mock world (stiff: the controller these landings were measured on; stock: upstream tuning, estimate noise)")
+                    help="sitl_mock world (stiff: the controller these landings were measured on; "
+                         "stock: upstream tuning, estimate noise)")
     ap.add_argument("--faults", default="clean,rc-lab",
                     help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
                 total += len(results)
                 ok += len(landed)
 
-                def worst(key: str) -> str:
+                def worst(key: str, contacts: list = contacts) -> str:
                     vals = [getattr(r, key) for r in contacts]
                     return f"{max(vals):.3f}" if vals else "-"
 

@@ -74,7 +74,8 @@ def run_far_start(flavour: str, start_m: float, car_speed_m_s: float, world: str
     d = np.hypot(*(run.truth_quad_xy - run.truth_car_xy).T)
     rows = [r for r in run.rows if r["t"] >= run.chase_start_s and r.get("status")]
     plan_t = np.array([r["t"] - run.chase_start_s for r in rows])
-    return _figures(flavour, world, start_m, car_speed_m_s, t, d, plan_t, [getattr(r["status"], "value", r["status"]) for r in rows])
+    statuses = [getattr(r["status"], "value", r["status"]) for r in rows]
+    return _figures(flavour, world, start_m, car_speed_m_s, t, d, plan_t, statuses)
 
 
 def _figures(flavour, world, start_m, speed, t, d, plan_t, statuses) -> FarStartResult:
@@ -105,13 +106,15 @@ def main(argv=None) -> int:
     ap.add_argument("--speeds", default="1,5,10")
     ap.add_argument("--flavours", default="ardupilot,px4")
     args = ap.parse_args(argv)
-    print("| flavour | start (m) | car (m/s) | capture (s) | overshoot (m) | steady RMS (m) | RMS last 10 s (m) | max (m) | growth | soft | fallback |")
+    print("| flavour | start (m) | car (m/s) | capture (s) | overshoot (m) | steady RMS (m) | RMS last 10 s (m) "
+          "| max (m) | growth | soft | fallback |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for fl in args.flavours.split(","):
         for s in (float(x) for x in args.starts.split(",")):
             for v in (float(x) for x in args.speeds.split(",")):
                 r = run_far_start(fl, s, v, world=args.world, duration_s=args.duration)
-                print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} | {r.rms_last10_m:.2f} | {r.max_m:.1f} | "
+                print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} "
+                      f"| {r.rms_last10_m:.2f} | {r.max_m:.1f} | "
                       f"{r.growth:.2f} | {100 * r.soft:.0f} % | {100 * r.fallback:.0f} % |", flush=True)
     return 0
 

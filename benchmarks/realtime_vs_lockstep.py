@@ -124,7 +124,8 @@ def realtime(cfg: ChaseConfig, scenario_name: str, seed: int, duration_s: float,
         cfg = sim_config(cfg, scenario)  # the same car speed bound and sensor noise as lock-step...
     budget = ChaseConfig().planner.mpc.solver.time_budget_s  # ...but chase run's wall-clock solve budget
     solver = dataclasses.replace(cfg.planner.mpc.solver, time_budget_s=budget)
-    cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, mpc=dataclasses.replace(cfg.planner.mpc, solver=solver)),
+    planner = dataclasses.replace(cfg.planner, mpc=dataclasses.replace(cfg.planner.mpc, solver=solver))
+    cfg = dataclasses.replace(cfg, planner=planner,
                               link=dataclasses.replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", target="",
                                                        autopilot=autopilot))
     ctx = mp.get_context("fork")

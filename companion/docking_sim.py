@@ -65,8 +65,12 @@ def landing_config(cfg: ChaseConfig, platform: RoofPlatform, follow_above_roof_m
     return dataclasses.replace(cfg, docking=docking, planner=planner)
 
 
+# The default roof (frozen, so one shared instance is safe as a default argument).
+_DEFAULT_PLATFORM = RoofPlatform()
+
+
 def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopilot: str = "px4",
-                    faults: str = "clean", platform: RoofPlatform = RoofPlatform(), request_after_s: float = 6.0,
+                    faults: str = "clean", platform: RoofPlatform = _DEFAULT_PLATFORM, request_after_s: float = 6.0,
                     timeout_s: float = 40.0, after_disarm_s: float = 2.0, silence_s: float = 0.0,
                     world: str = "stiff") -> LandingResult:
     """Chase, land on the car after ``request_after_s`` of chase; verdict as in the module docstring.

@@ -31,7 +31,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from companion.autopilot_limits import format_limits
-from companion.control import OFFSET_FIELDS, TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable, valid_takeoff_alt
+from companion.control import (OFFSET_FIELDS, TAKEOFF_ALT_RANGE_M, ControlClient, ControlError, ServiceUnavailable,
+                               valid_takeoff_alt)
 from companion.control_paths import link_lock_name, lock_folders, lock_held, udp_port_in_use
 from companion.errors import ChaseError, UsageError
 from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s, wait_airborne

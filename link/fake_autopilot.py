@@ -108,7 +108,8 @@ class FakeAutopilot:
             self.v = np.zeros(3)
             return
         v = np.zeros(3)
-        if self.mode == self._modes["offboard"] and self._sp is not None and (self.in_control or self.flavour is Flavour.ARDUPILOT):
+        follows_setpoints = self.in_control or self.flavour is Flavour.ARDUPILOT
+        if self.mode == self._modes["offboard"] and self._sp is not None and follows_setpoints:
             sp = self._sp
             v = sp.velocity_m_s.copy() if sp.velocity_m_s is not None else np.zeros(3)
             if sp.position_m is not None:

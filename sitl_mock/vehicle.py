@@ -191,7 +191,9 @@ class VehicleSim:
         self._ctrl = CascadedController(ctrl_params, guided=guided_params)
         self.estimate = est
         # Its own stream: the estimate's noise does not move the gusts' (and vice versa).
-        self._est = None if est.is_truth else StateEstimator(est, seed=int(np.random.SeedSequence([seed, 11]).generate_state(1)[0]))
+        self._est: StateEstimator | None = None
+        if not est.is_truth:
+            self._est = StateEstimator(est, seed=int(np.random.SeedSequence([seed, 11]).generate_state(1)[0]))
         self._ctrl.estimator = self._est
         self._armed = False
         self._t = 0.0

@@ -50,7 +50,8 @@ def register(sub) -> None:
 
 def _print_scenario(r: dict) -> None:
     print(
-        f"  {r['scenario']:<10} {r['predictor']:<6} seed {r['seed']} world {r.get('world', '?')}: RMS {r['rms_m']:.3f}  p95 {r['p95_m']:.3f}  "
+        f"  {r['scenario']:<10} {r['predictor']:<6} seed {r['seed']} world {r.get('world', '?')}: "
+        f"RMS {r['rms_m']:.3f}  p95 {r['p95_m']:.3f}  "
         f"max {r['max_m']:.3f} m | infeasible {r['infeasible_pct']:.1f} % | fallback {r['fallback_pct']:.1f} %",
         flush=True,
     )

@@ -157,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_plot:
         from companion.plotting import plot_chase
 
-        written.append(plot_chase(out / "run.csv", out / "chase.png", title=f"chase sim: {scenario.name} ({cfg.predictor}, world {args.world})",
+        title = f"chase sim: {scenario.name} ({cfg.predictor}, world {args.world})"
+        written.append(plot_chase(out / "run.csv", out / "chase.png", title=title,
                                   summary=s, budget_ms=1e3 * chase_cfg.planner.mpc.solver.time_budget_s))
     _print_written(args, written)
     return 0

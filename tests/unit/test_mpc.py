@@ -109,10 +109,10 @@ def test_piqp_first_input_matches_osqp_near_saturation():
     q = qp_instance(mpc.qp, MODEL, x0, ref, car, 5.0)
     big = 1e20
     a = sp.vstack([q.a, q.g, sp.eye(q.layout.nz)]).tocsc()
-    l = np.r_[q.b, np.where(np.isfinite(q.h_l), q.h_l, -big), np.where(np.isfinite(q.x_l), q.x_l, -big)]
-    u = np.r_[q.b, np.where(np.isfinite(q.h_u), q.h_u, big), np.where(np.isfinite(q.x_u), q.x_u, big)]
+    lo = np.r_[q.b, np.where(np.isfinite(q.h_l), q.h_l, -big), np.where(np.isfinite(q.x_l), q.x_l, -big)]
+    up = np.r_[q.b, np.where(np.isfinite(q.h_u), q.h_u, big), np.where(np.isfinite(q.x_u), q.x_u, big)]
     prob = osqp.OSQP()
-    prob.setup(q.p, q.c, a, l, u, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+    prob.setup(q.p, q.c, a, lo, up, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
     z = prob.solve(raise_error=False).x
     iu0 = q.layout.iu[0]
     assert np.max(np.abs(sol.inputs[0, :2] - z[iu0[:2]])) < 1e-5  # rad

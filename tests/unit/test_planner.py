@@ -80,7 +80,8 @@ def test_forced_solver_failure_after_a_good_plan_shifts_the_previous_plan():
 
 def test_a_budget_in_the_config_does_not_change_the_plan_the_companion_holds_it():
     cfg = PlannerConfig()
-    tight = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)))
+    tight_solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=1e-9)
+    tight = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=tight_solver))
     plans = []
     for c in (cfg, tight):
         p = Planner(c)
