@@ -22,10 +22,14 @@ autopilot with a perfect estimator).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from sitl_mock.guided import GuidedXY
 from sitl_mock.params import GRAVITY_M_S2, GuidedParams, QuadParams
 from sitl_mock.quadrotor import QuadrotorBody
+
+if TYPE_CHECKING:
+    from sitl_mock.estimate import StateEstimator
 
 _NAN = math.nan
 # Hold ("brake"): below this horizontal speed the position to hold is latched.
@@ -101,7 +105,7 @@ class CascadedController:
         self.params = params
         self._guided = GuidedXY(guided) if guided is not None else None
         # sitl_mock.estimate.StateEstimator the outer loops read, or None (the truth).
-        self.estimator = None
+        self.estimator: StateEstimator | None = None
         self._cap_far = params.gains.cap_far_speed
         g = params.gains
         self._kp = (g.pos_p_xy_1_s, g.pos_p_xy_1_s, g.pos_p_z_1_s)

@@ -27,8 +27,11 @@ under a parked car at home) is not a contact.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
+from sitl_mock.car import CarTruth
 from sitl_mock.params import GRAVITY_M_S2
 
 CONTACT_KINDS = ("attach", "detach", "crash_edge", "crash_vertical", "crash_horizontal", "crash_ground")
@@ -136,6 +139,12 @@ def ground_crash(platform: RoofPlatform, t_s: float, vz_down_m_s: float, vxy_m_s
     return None
 
 
+class CarTruthSource(Protocol):
+    """Where the car is: ``state(t_s)`` in ENU (`sitl_mock.car.CarTrajectory`, a scripted path, a fault wrapper)."""
+
+    def state(self, t_s: float) -> CarTruth: ...
+
+
 @dataclass
 class RoofContact:
     """The contact model in the physics loop: ``step(t_s, body)`` after every physics step.
@@ -145,9 +154,9 @@ class RoofContact:
     """
 
     platform: RoofPlatform
-    car: object
+    car: CarTruthSource
     mass_kg: float
-    on_crash: object = None
+    on_crash: Callable[[ContactEvent], None] | None = None
     attached: bool = False
     crashed: bool = False
     events: list[ContactEvent] = field(default_factory=list)
