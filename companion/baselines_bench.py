@@ -23,7 +23,7 @@ import numpy as np
 
 from companion.config import ChaseConfig
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
-from planner.config import CONTROLLERS
+from planner.config import is_controller
 from planner.controllers import BASELINES, make_baseline
 from sitl_mock.scenarios import make_scenario
 
@@ -59,7 +59,7 @@ def baseline_run(scenario: str, seed: int, world: str, controller: str, duration
         raise ValueError(f"unknown controller {controller!r}; known: {', '.join(BASELINES)}")
     cfg = cfg or ChaseConfig()
     before = None
-    if controller in CONTROLLERS:
+    if is_controller(controller):
         cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, controller=controller))
     else:
         def before(app, w):

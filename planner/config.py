@@ -11,11 +11,18 @@ from __future__ import annotations
 import math
 import typing
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import ClassVar, Literal, TypeGuard
 
 
 Controller = Literal["mpc", "follow"]
 CONTROLLERS: tuple[str, ...] = typing.get_args(Controller)
+
+
+def is_controller(name: str) -> TypeGuard[Controller]:
+    """``name`` is a flyable ``planner.controller`` value (narrows a ``str`` to `Controller`)."""
+    return name in CONTROLLERS
+
+
 # Simulation-only baselines (chase bench --part baselines, planner.controllers.make_baseline):
 # never a config value, so never flown.
 BENCH_ONLY_CONTROLLERS = ("px4-like", "ardupilot-like", "oracle")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 
 from planner.baseline_models import ArduPilotFollowModel, Px4FollowMeModel
-from planner.config import BENCH_ONLY_CONTROLLERS, CONTROLLERS, PlannerConfig
+from planner.config import BENCH_ONLY_CONTROLLERS, CONTROLLERS, PlannerConfig, is_controller
 from planner.errors import PlanningError
 from planner.follow import FollowController, SetpointPlanner
 from planner.oracle import Future, make_oracle
@@ -35,7 +35,7 @@ def make_controller(cfg: PlannerConfig, kkt_solver: str = "sparse_multistage") -
 
 def make_baseline(name: str, cfg: PlannerConfig, future: Future | None = None) -> Planner | SetpointPlanner:
     """Any controller of the bench's table; ``oracle`` needs the car's true ``future``."""
-    if name in CONTROLLERS:
+    if is_controller(name):
         return make_controller(dataclasses.replace(cfg, controller=name))
     if name == "px4-like":
         return Px4FollowMeModel(cfg)
