@@ -71,11 +71,12 @@ class SimAutopilot:
 
     def __init__(self, clock: Clock, world: MockWorld, flavour: Flavour = Flavour.PX4,
                  truth_period_s: float = 0.02) -> None:
-        if world.vehicle is None:
+        if world.vehicle is None or world.autopilot is None:  # both or neither: MockWorld makes them together
             raise NotReady("the simulated world has no vehicle (car-only)")
         self.clock = clock
         self.world = world
         self.vehicle = world.vehicle
+        self._world_autopilot = world.autopilot  # the world's mode logic and gimbal manager (never replaced)
         self.flavour = flavour
         self._modes = _MODES[flavour]
         self.mode = self._modes["hold"] if flavour is Flavour.PX4 else "STABILIZE"
@@ -98,7 +99,7 @@ class SimAutopilot:
         self.vehicle.advance(t_s)
         self._t = t_s
         if self._gimbal_used:  # the world's gimbal (issue 12) moves with the vehicle under it; no messages in process
-            self.world.autopilot.gimbal.update(t_s, float(self.vehicle.truth().yaw_rad))
+            self._world_autopilot.gimbal.update(t_s, float(self.vehicle.truth().yaw_rad))
         if self.world.truth is not None and t_s >= self._next_truth_s - 1e-9:
             self.world.truth.record(t_s)
             self._next_truth_s += self._truth_period_s
@@ -223,11 +224,11 @@ class SimAutopilot:
     def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_enu_rad: float, gimbal_device_id: int = 0) -> None:
         """The gimbal command the pymavlink adapter sends (`link.gimbal`), handed to the world's
         gimbal manager as the decoded message (issue 12)."""
-        args = pitchyaw_args(self.world.autopilot.sysid, self.world.autopilot.compid,
+        args = pitchyaw_args(self._world_autopilot.sysid, self._world_autopilot.compid,
                              PitchYaw(float(pitch_rad), yaw_enu_to_ned(float(yaw_enu_rad)), gimbal_device_id))
         names = ("target_system", "target_component", "flags", "gimbal_device_id", "pitch", "yaw", "pitch_rate",
                  "yaw_rate")
-        self.world.autopilot.gimbal.handle(Incoming("GIMBAL_MANAGER_SET_PITCHYAW", 287, 1, 191, dict(zip(names, args))),
+        self._world_autopilot.gimbal.handle(Incoming("GIMBAL_MANAGER_SET_PITCHYAW", 287, 1, 191, dict(zip(names, args))),
                                            self.clock.now())
         self._gimbal_used = True
 
