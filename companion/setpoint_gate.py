@@ -239,7 +239,9 @@ class SetpointGate:
 
     def sent(self, sp: SetpointEnu, accepted: bool = True) -> None:
         """Record ``sp`` as sent; ``accepted`` (a setpoint that passed, not a hold) ends a streak."""
-        if self.last_sent is not None:
+        if sp.position_m is None:  # what is sent is a checked setpoint or a hold: both have a position
+            raise ValueError("setpoint gate: a sent setpoint without a position")
+        if self.last_sent is not None and self.last_sent.position_m is not None:  # always, by the check above
             step = np.abs(sp.position_m - self.last_sent.position_m)
             self.max_step_m = max(self.max_step_m, float(np.max(step)))
             dt = max(sp.t_s - self.last_sent.t_s, 0.0)

@@ -53,11 +53,13 @@ def choose_setpoint(cfg: ChaseConfig, kind: SetpointKind, now_s: float, plan: Pl
             yaw = limit_yaw_rate(yaw, target, cfg.planner.yaw_rate_max_rad_s, dt)
         return SetpointChoice(SetpointEnu(now_s, s.p_m, s.v_m_s, s.a_m_s2, yaw), s, yaw)
     p, v = np.array(hold_point_m, dtype=float), np.zeros(3)
-    if kind is SetpointKind.CLIMB and last_sent is not None:
+    # What was sent has a position (a gated setpoint or a hold, companion.setpoint_gate).
+    if kind is SetpointKind.CLIMB and last_sent is not None and last_sent.position_m is not None:
         vz = cfg.planner.mpc.limits.v_z_max_m_s
-        dz = p[2] - last_sent.position_m[2]
+        last_z = float(last_sent.position_m[2])
+        dz = p[2] - last_z
         step = vz * max(now_s - last_sent.t_s, 0.0)
         if abs(dz) > step:
-            p[2] = last_sent.position_m[2] + math.copysign(step, dz)
+            p[2] = last_z + math.copysign(step, dz)
             v[2] = math.copysign(vz, dz)
     return SetpointChoice(SetpointEnu(now_s, p, v, None, yaw), PlanSample(now_s, p.copy(), v.copy(), np.zeros(3)), yaw)
