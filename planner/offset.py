@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from planner.bounds_learner import wrap_angle
 from planner.config import OFFSET_FRAMES, OffsetConfig
@@ -43,7 +45,7 @@ def offset_vector(cfg: OffsetConfig, follow_height_m: float) -> tuple[str, np.nd
     return "local", np.array([cfg.north_m, cfg.east_m, up], dtype=float)
 
 
-def check_offset(frame: str, vector, cfg: OffsetConfig) -> np.ndarray:
+def check_offset(frame: str, vector: ArrayLike, cfg: OffsetConfig) -> np.ndarray:
     """The offset ``vector`` as a (3,) array, or `PlanningError` saying what is wrong with it.
 
     Finite, horizontal length <= ``horizontal_max_m``, ``up`` within ``[up_min_m, up_max_m]``.
@@ -112,7 +114,7 @@ class OffsetTransition:
     accel_max_m_s2: float
 
     @staticmethod
-    def constant(frame: str, vector, t_s: float, cfg: OffsetConfig) -> OffsetTransition:
+    def constant(frame: str, vector: ArrayLike, t_s: float, cfg: OffsetConfig) -> OffsetTransition:
         v = np.asarray(vector, dtype=float).copy()
         return OffsetTransition(frame, float(t_s), v, np.zeros(3), v.copy(), cfg.speed_max_m_s, cfg.accel_max_m_s2)
 
@@ -150,7 +152,7 @@ class OffsetTransition:
         t_move = 2.0 * v_peak / a + (max(d - v_peak * v_peak / a, 0.0) / v_peak if v_peak > 0.0 else 0.0)
         return self.t0_s + tb + t_move
 
-    def retarget(self, t_s: float, target, frame: str | None = None, heading_rad: float = 0.0) -> OffsetTransition:
+    def retarget(self, t_s: float, target: ArrayLike, frame: str | None = None, heading_rad: float = 0.0) -> OffsetTransition:
         """A new transition from where this one is at ``t_s`` (same velocity) to ``target``.
 
         ``frame`` other than this one's: the current offset and rate are expressed in the new
@@ -173,9 +175,9 @@ def _car_to_enu(vec: np.ndarray, heading_rad: np.ndarray) -> np.ndarray:
     return np.stack([-back * c - left * s, -back * s + left * c, vec[..., 2]], axis=-1)
 
 
-def convert_frame(vec, frm: str, to: str, heading_rad: float) -> np.ndarray:
+def convert_frame(vector: ArrayLike, frm: str, to: str, heading_rad: float) -> np.ndarray:
     """One offset vector from frame ``frm`` to ``to`` (car: behind, left, up; local: north, east, up)."""
-    vec = np.asarray(vec, dtype=float)
+    vec = np.asarray(vector, dtype=float)
     if frm == to:
         return vec.copy()
     if frm == "car":
@@ -222,7 +224,7 @@ def track_heading(h: float, w: float, target: float, turn_ff: float, dt: float, 
     return h, w
 
 
-def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m) -> np.ndarray:
+def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m: ArrayLike) -> np.ndarray:
     """The car-frame heading at each stage: the tracker's state now (``heading``) at stage 0,
     then the same tracker run along the prediction's turn (velocities ``v_m_s`` (N+1, 2)).
 
@@ -236,6 +238,8 @@ def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m)
     n1 = v.shape[0]
     lever = np.broadcast_to(np.asarray(lever_m, dtype=float), (n1,))
     out = np.empty(n1)
+    if heading.heading_rad is None:  # FollowOffset.goal updates it first; offset_enu starts one from an angle
+        raise PlanningError("stage_headings: the heading tracker has not started (no CarHeading.update yet)")
     h, w, target = heading.heading_rad, heading.rate_rad_s, heading.target_rad
     out[0] = h
     speed = np.hypot(v[:, 0], v[:, 1])
@@ -249,7 +253,8 @@ def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m)
     return out
 
 
-def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading, cfg: OffsetConfig) -> np.ndarray:
+def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading: CarHeading | float,
+               cfg: OffsetConfig) -> np.ndarray:
     """The offset (east, north, up) at each stage ``k = 0..N`` of ``prediction``, (N+1, 3), m.
 
     Stage ``k`` is at ``prediction.t_s + k*dt``: the transition is evaluated there, and in the
@@ -294,7 +299,7 @@ class CarHeading:
         self.target_rad = 0.0
         self._t_s = math.nan
 
-    def update(self, t_s: float, v_m_s, body_heading_rad: float = math.nan, turn_rate_rad_s: float = math.nan,
+    def update(self, t_s: float, v_m_s: ArrayLike, body_heading_rad: float = math.nan, turn_rate_rad_s: float = math.nan,
                smoothing_s: float | None = None, lever_m: float = 0.0) -> float:
         """The heading at ``t_s`` (ENU, rad) from the car's velocity ``v_m_s`` (2,), turning at
         ``turn_rate_rad_s`` (NaN: from the direction's own change), ``lever_m`` from the car."""
@@ -394,7 +399,7 @@ class FollowOffset:
         self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction), lever_m=lever)
         return goal_from(prediction, offset_enu(prediction, self.transition, self.heading, self.cfg))
 
-    def set(self, t_s: float, frame: str, vector) -> OffsetTransition:
+    def set(self, t_s: float, frame: str, vector: ArrayLike) -> OffsetTransition:
         """Move to ``vector`` in ``frame`` from now (``t_s``) on; `PlanningError` on bad input."""
         target = check_offset(frame, vector, self.cfg)
         heading = self.heading.heading_rad if self.heading.heading_rad is not None else 0.0
@@ -408,8 +413,8 @@ class FollowOffset:
         return self.transition.frame, p, self.transition.target.copy()
 
 
-def offset_points(t_s, car_p_m, car_v_m_s, history: list[OffsetTransition], cfg: OffsetConfig,
-                  body_heading_rad=None) -> np.ndarray:
+def offset_points(t_s: ArrayLike, car_p_m: ArrayLike, car_v_m_s: ArrayLike, history: list[OffsetTransition],
+                  cfg: OffsetConfig, body_heading_rad: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     """The offset point (east, north, up) of a car track, (n, 3): for the tracking error.
 
     ``t_s`` (n,) increasing, ``car_p_m`` / ``car_v_m_s`` (n, 2) the (true) car; ``history`` the

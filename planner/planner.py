@@ -13,6 +13,7 @@ import logging
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from planner.approach import approach_xy, far_from_car
 from planner.config import MpcConfig, PlannerConfig
@@ -258,7 +259,7 @@ class Planner:
         """The reference's height above the car now (m): the docking descent's, else the follow height."""
         return self.docking_height_m if self.docking_height_m is not None else self.cfg.follow_height_m
 
-    def set_offset(self, t_s: float, frame: str, vector) -> None:
+    def set_offset(self, t_s: float, frame: str, vector: ArrayLike) -> None:
         """Change the follow offset from ``t_s`` on (planner/offset.py: a rate-limited move);
         `PlanningError` and nothing changed when ``vector`` is not finite or out of range."""
         self.offset.set(t_s, frame, vector)
