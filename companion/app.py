@@ -24,17 +24,20 @@ land that was not yet sent is sent), and no wait runs any longer: the process ex
 autopilot finishes the landing by itself. No request ever cancels a stop.
 
 ``with App.open(...) as app:`` (crazyflie's MotionCommander habit) stops and closes on the way
-out whatever happened inside, exceptions included.
+out whatever happened inside, exceptions included; ``with app.flight(alt_m):`` is the whole of
+MotionCommander's habit: arm and take off on the way in (returning once airborne), stop on the
+way out.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import logging
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Iterator
 
 from companion.clock import unix_time_s as wall_unix_s
 from companion import mission as ms
@@ -405,6 +408,21 @@ class App:
             self.stop()
         finally:
             self.close()
+
+    @contextlib.contextmanager
+    def flight(self, alt_m: float, timeout_s: float | None = None) -> Iterator["App"]:
+        """Arm, take off to ``alt_m`` and wait until airborne; on the way out, whatever happened
+        inside (an exception included, or a failed take-off), `stop` as `STOP_TABLE` says.
+
+        The links stay open (`close` is the `App` context's): ``with App.open(...) as app, app.flight(2.0):``.
+        """
+        try:
+            self.arm()
+            self.takeoff(alt_m)
+            self.wait_airborne(alt_m, timeout_s)
+            yield self
+        finally:
+            self.stop()
 
     def close(self) -> None:
         """Close the links and the log (after `stop`)."""

@@ -27,7 +27,7 @@ from companion.config import ChaseConfig, ServiceConfig
 from companion.mission import MissionConfig, MissionState
 from companion.notify import Notifier
 from link.fake_autopilot import FakeAutopilot
-from link.ports import Flavour, TargetObservation
+from link.ports import CommandDenied, Flavour, TargetObservation
 
 S = MissionState
 ROOT = Path(__file__).resolve().parents[2]
@@ -349,6 +349,31 @@ def test_leaving_the_app_context_on_an_exception_stops_and_lands():
             raise RuntimeError("boom")
     assert app.stop_outcome.phase == "chasing" and app.stop_outcome.done == "land+waited"
     assert_landed(ap)
+
+
+def test_a_flight_context_takes_off_on_entry_and_stops_on_an_exception_inside():
+    app, clock, ap, car = make_app()
+    app.connect(5.0)
+    with pytest.raises(RuntimeError, match="boom"):
+        with app.flight(2.0):
+            assert app.mission.state is S.AIRBORNE and ap.p[2] > 1.5  # returned once airborne
+            app.start_chase()
+            app.run(duration_s=0.5)
+            raise RuntimeError("boom")
+    assert commands(ap)[:2] == ["arm", "takeoff"]
+    assert app.stop_outcome.phase == "chasing" and app.stop_outcome.done == "land+waited"
+    assert_landed(ap)
+
+
+def test_a_flight_context_stops_when_the_take_off_itself_fails():
+    app, clock, ap, car = make_app()
+    app.connect(5.0)
+    ap.deny("takeoff")
+    with pytest.raises(CommandDenied):
+        with app.flight(2.0):
+            raise AssertionError("never reached: the take-off was refused")
+    assert app.stop_outcome is not None and commands(ap)[0] == "arm"
+    assert not ap.armed  # armed on the ground and refused: disarmed by the stop (STOP_TABLE "armed")
 
 
 def test_stop_is_idempotent():
