@@ -42,7 +42,7 @@ ALLOW: dict[str, dict[str, set[str]]] = {
         "first": {"sitl_mock", "link.frames"},  # the one frame convention, nothing else of link/
     },
     "companion": {
-        "stdlib": _PURE_STDLIB | {"argparse", "csv", "datetime", "difflib", "errno", "fcntl", "importlib", "io", "json",
+        "stdlib": _PURE_STDLIB | {"argparse", "contextlib", "csv", "datetime", "difflib", "errno", "fcntl", "importlib", "io", "json",
                                   "os", "pathlib", "pwd", "re", "shutil", "signal", "socket", "stat", "struct", "sys",
                                   "tempfile", "time", "types"},
         "third": {"numpy", "scipy", "matplotlib", "yaml", "osqp", "tqdm"},
