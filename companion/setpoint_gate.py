@@ -133,12 +133,34 @@ class Verdict:
         return self.setpoint is not None
 
 
-def _clamp_box(x: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float) -> tuple[np.ndarray, bool, bool]:
-    """(x clamped into [lo, hi], clamped?, beyond the tolerance band?)."""
-    span = tol * np.maximum(np.abs(lo), np.abs(hi))
-    beyond = bool(np.any(x < lo - span) or np.any(x > hi + span))
-    y = np.clip(x, lo, hi)
-    return y, bool(np.any(y != x)), beyond
+def _clamp_box(x: list[float], lo: tuple[float, ...], hi: tuple[float, ...], tol: float) -> tuple[np.ndarray, bool, bool]:
+    """(x clamped into [lo, hi], clamped?, beyond the tolerance band?), per component.
+
+    Scalar arithmetic on three components (as ``np.clip`` computes them: ``min(max(x, lo), hi)``):
+    numpy's per-call overhead made the gate a tenth of the in-process sim's time (issue 10).
+    """
+    y = []
+    beyond = clamped = False
+    for xi, l, h in zip(x, lo, hi):
+        span = tol * max(abs(l), abs(h))
+        if xi < l - span or xi > h + span:
+            beyond = True
+        yi = min(max(xi, l), h)
+        clamped = clamped or yi != xi
+        y.append(yi)
+    return np.array(y), clamped, beyond
+
+
+def _vector3(x) -> tuple[np.ndarray, list[float] | None]:
+    """``x`` as a float array and, when it is a finite (3,) vector, its components (else None)."""
+    a = np.asarray(x, dtype=float)
+    if a.shape != (3,):
+        return a, None
+    c = a.tolist()
+    return a, c if all(map(math.isfinite, c)) else None
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
 
 
 def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLimits, home_enu_m,
@@ -157,35 +179,40 @@ def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLi
     margin_m : float, optional
         The step margin left in the bucket (default: all of ``limits.step_margin_m``).
     """
-    p = np.asarray(sp.position_m if sp.position_m is not None else np.full(3, math.nan), dtype=float)
-    v = np.asarray(sp.velocity_m_s if sp.velocity_m_s is not None else np.full(3, math.nan), dtype=float)
-    a = None if sp.accel_m_s2 is None else np.asarray(sp.accel_m_s2, dtype=float)
-    fields = [p, v] + ([a] if a is not None else [])
-    if (any(f.shape != (3,) or not np.all(np.isfinite(f)) for f in fields) or not math.isfinite(sp.t_s)
+    p, pc = _vector3(sp.position_m if sp.position_m is not None else _NAN3)
+    _, vc = _vector3(sp.velocity_m_s if sp.velocity_m_s is not None else _NAN3)
+    ac = None
+    if sp.accel_m_s2 is not None:
+        _, ac = _vector3(sp.accel_m_s2)
+    if (pc is None or vc is None or (sp.accel_m_s2 is not None and ac is None) or not math.isfinite(sp.t_s)
             or (sp.yaw_rad is not None and not math.isfinite(sp.yaw_rad))):
         return Verdict(None, "non_finite")
-    home = np.where(np.isfinite(home_enu_m), home_enu_m, 0.0)
-    if math.hypot(p[0] - home[0], p[1] - home[1]) > limits.fence_radius_m:
+    home = [h if math.isfinite(h) else 0.0 for h in np.asarray(home_enu_m, dtype=float).tolist()]
+    if math.hypot(pc[0] - home[0], pc[1] - home[1]) > limits.fence_radius_m:
         return Verdict(None, "fence")
-    if not limits.alt_min_m <= p[2] - home[2] <= limits.alt_max_m:
+    if not limits.alt_min_m <= pc[2] - home[2] <= limits.alt_max_m:
         return Verdict(None, "altitude")
     clamped = []
-    v_hi = np.array([limits.v_xy_max_m_s, limits.v_xy_max_m_s, limits.v_z_max_m_s])
-    v, was, beyond = _clamp_box(v, -v_hi, v_hi, limits.tolerance)
+    v_hi = (limits.v_xy_max_m_s, limits.v_xy_max_m_s, limits.v_z_max_m_s)
+    v, was, beyond = _clamp_box(vc, tuple(-h for h in v_hi), v_hi, limits.tolerance)
     if beyond:
         return Verdict(None, "velocity")
     if was:
         clamped.append("velocity")
-    if a is not None:
-        a_lo = np.array([-limits.a_xy_max_m_s2, -limits.a_xy_max_m_s2, limits.a_z_min_m_s2])
-        a_hi = np.array([limits.a_xy_max_m_s2, limits.a_xy_max_m_s2, limits.a_z_max_m_s2])
-        a, was, beyond = _clamp_box(a, a_lo, a_hi, limits.tolerance)
+    a = None
+    if ac is not None:
+        a_lo = (-limits.a_xy_max_m_s2, -limits.a_xy_max_m_s2, limits.a_z_min_m_s2)
+        a_hi = (limits.a_xy_max_m_s2, limits.a_xy_max_m_s2, limits.a_z_max_m_s2)
+        a, was, beyond = _clamp_box(ac, a_lo, a_hi, limits.tolerance)
         if beyond:
             return Verdict(None, "acceleration")
         if was:
             clamped.append("acceleration")
-    if previous is not None and np.any(np.abs(p - previous.position_m) > limits.max_step_m(sp.t_s - previous.t_s, margin_m)):
-        return Verdict(None, "step")
+    if previous is not None:
+        step = limits.max_step_m(sp.t_s - previous.t_s, margin_m).tolist()
+        prev = np.asarray(previous.position_m, dtype=float).tolist()
+        if any(abs(x - q) > m for x, q, m in zip(pc, prev, step)):
+            return Verdict(None, "step")
     return Verdict(SetpointEnu(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
 
 
@@ -240,10 +267,11 @@ class SetpointGate:
     def sent(self, sp: SetpointEnu, accepted: bool = True) -> None:
         """Record ``sp`` as sent; ``accepted`` (a setpoint that passed, not a hold) ends a streak."""
         if self.last_sent is not None:
-            step = np.abs(sp.position_m - self.last_sent.position_m)
-            self.max_step_m = max(self.max_step_m, float(np.max(step)))
+            step = [abs(x - q) for x, q in zip(np.asarray(sp.position_m, dtype=float).tolist(),
+                                               np.asarray(self.last_sent.position_m, dtype=float).tolist())]
+            self.max_step_m = max(self.max_step_m, max(step))
             dt = max(sp.t_s - self.last_sent.t_s, 0.0)
-            excess = float(np.max(np.maximum(step - self.limits.top_speed_step_m(dt), 0.0)))
+            excess = max(max(d - top, 0.0) for d, top in zip(step, self.limits.top_speed_step_m(dt).tolist()))
             full = self.limits.step_margin_m
             self.margin_m = min(full, max(0.0, self.margin_m - excess) + full * dt / MARGIN_REFILL_S)
         self.last_sent = sp

@@ -5,7 +5,7 @@ The planner needs ``X0 = [x, vx, theta, dtheta, y, vy, phi, dphi, z, vz]`` (DESI
 filtered) and the tilts and body rates from its attitude estimator, late by the link. So this
 is deliberately a *light* filter:
 
-- one linear Kalman filter (filterpy) over the whole state whose horizontal axes are the
+- one linear Kalman filter over the whole state whose horizontal axes are the
   chains ``p -> v -> tilt -> tilt rate`` with ``ddx = g*theta`` and ``ddy = -g*phi``, driven
   by white noise on the tilt acceleration, and a vertical ``[z, vz]`` with white
   acceleration;
@@ -43,7 +43,6 @@ import logging
 import math
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from estimation.config import VehicleFilterConfig
 from estimation.stamped_filter import StampedFilter
@@ -59,6 +58,14 @@ _IZ = 8
 
 def vehicle_transition(dt_s: float, g_m_s2: float) -> np.ndarray:
     """The (10, 10) transition over ``dt_s`` (s, any sign) of the constant-tilt-rate model."""
+    return _transition(float(dt_s), float(g_m_s2)).copy()
+
+
+# The loop's updates and queries come at a few distinct steps (the telemetry and planning
+# periods), so F and Q are built once per step and reused, read-only (issue 10: the filter was
+# a fifth of the in-process sim's time, mostly in rebuilding them).
+@functools.lru_cache(maxsize=256)
+def _transition(dt_s: float, g_m_s2: float) -> np.ndarray:
     F = np.eye(N_VEHICLE_STATES)
     dt2 = dt_s * dt_s
     for i, sign in _TILT_AXES:
@@ -70,6 +77,7 @@ def vehicle_transition(dt_s: float, g_m_s2: float) -> np.ndarray:
         F[i + 1, i + 3] = sg * dt2 / 2.0
         F[i + 2, i + 3] = dt_s
     F[_IZ, _IZ + 1] = dt_s
+    F.setflags(write=False)
     return F
 
 
@@ -83,7 +91,14 @@ def vehicle_process_noise(dt_s: float, cfg: VehicleFilterConfig) -> np.ndarray:
     ``vert_accel_psd_m2_s3`` on the vertical one. A polynomial in ``dt_s`` with
     coefficients fixed by ``cfg``, evaluated in one product.
     """
-    return np.tensordot(dt_s ** np.arange(8.0), _noise_polynomial(cfg), axes=1)
+    return _process_noise(float(dt_s), cfg).copy()
+
+
+@functools.lru_cache(maxsize=256)
+def _process_noise(dt_s: float, cfg: VehicleFilterConfig) -> np.ndarray:
+    Q = np.tensordot(dt_s ** np.arange(8.0), _noise_polynomial(cfg), axes=1)
+    Q.setflags(write=False)
+    return Q
 
 
 @functools.lru_cache(maxsize=8)
@@ -125,9 +140,8 @@ class VehicleFilter(StampedFilter):
         n = N_VEHICLE_STATES
         sig = np.array([cfg.pos_sigma_m, cfg.vel_sigma_m_s, cfg.tilt_sigma_rad, cfg.tilt_rate_sigma_rad_s] * 2)
         self._r_diag = np.concatenate([sig, [cfg.pos_sigma_m, cfg.vel_sigma_m_s]]) ** 2
-        self._kf = KalmanFilter(dim_x=n, dim_z=n)
-        self._kf.H = np.eye(n)
-        self._kf.R = np.diag(self._r_diag)
+        self._R = np.diag(self._r_diag)
+        self._I = np.eye(n)
         self.reset()
 
     def reset(self) -> None:
@@ -161,12 +175,18 @@ class VehicleFilter(StampedFilter):
         x, P = self._predict(obs.t_s - self._t_last_s)
         if self._implausible(z, x, P):
             return self._gated(obs, z)
-        kf = self._kf
-        kf.x, kf.P = x, P
-        kf.update(z)
-        self._x, self._P = kf.x, kf.P
+        self._x, self._P = self._correct(x, P, z)
         self._accept(obs)
         return True
+
+    def _correct(self, x: np.ndarray, P: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Kalman update with the Joseph-form covariance, as filterpy's ``KalmanFilter.update``
+        computes it, written out for ``H = I`` (every product with ``H`` is exact, so the numbers
+        are filterpy's) and a diagonal ``R`` (``K R = K * r``, also exact)."""
+        K = P @ np.linalg.inv(P + self._R)
+        x = x + K @ (z - x)
+        I_KH = self._I - K
+        return x, I_KH @ P @ I_KH.T + (K * self._r_diag) @ K.T
 
     def _init(self, obs: VehicleObservation, z: np.ndarray) -> None:
         self._x, self._P = z, np.diag(self._r_diag)
@@ -196,14 +216,15 @@ class VehicleFilter(StampedFilter):
     def _implausible(self, z: np.ndarray, x: np.ndarray, P: np.ndarray | None) -> bool:
         """Position or velocity of ``z`` beyond the gates around ``x`` (``P``: the prediction's spread)."""
         cfg = self._cfg
-        zp, zv = self._pv(z)
-        xp, xv = self._pv(x)
         sig_p = sig_v = 0.0
         if P is not None:
-            d = np.diag(P)
-            sig_p, sig_v = 3.0 * math.sqrt(max(d[[0, 4, 8]])), 3.0 * math.sqrt(max(d[[1, 5, 9]]))
-        return bool(np.linalg.norm(zp - xp) > cfg.gate_position_m + sig_p
-                    or np.linalg.norm(zv - xv) > cfg.gate_velocity_m_s + sig_v)
+            sig_p = 3.0 * math.sqrt(max(P[0, 0], P[4, 4], P[8, 8]))
+            sig_v = 3.0 * math.sqrt(max(P[1, 1], P[5, 5], P[9, 9]))
+        # Scalar arithmetic: on three components numpy's per-call overhead was most of the filter's cost.
+        zl, xl = z.tolist(), x.tolist()
+        d_p = math.hypot(zl[0] - xl[0], zl[4] - xl[4], zl[8] - xl[8])
+        d_v = math.hypot(zl[1] - xl[1], zl[5] - xl[5], zl[9] - xl[9])
+        return d_p > cfg.gate_position_m + sig_p or d_v > cfg.gate_velocity_m_s + sig_v
 
     def _gated(self, obs: VehicleObservation, z: np.ndarray) -> bool:
         """Count a gated measurement; re-initialise on a long enough run of agreeing ones."""
@@ -254,8 +275,8 @@ class VehicleFilter(StampedFilter):
         """Mean and covariance ``dt`` (s) after the last update (backwards: mean only)."""
         if dt == 0.0:
             return self._x.copy(), self._P.copy()
-        F = vehicle_transition(dt, self._cfg.g_m_s2)
+        F = _transition(dt, self._cfg.g_m_s2)
         x = F @ self._x
         if dt < 0.0:
             return x, self._P.copy()
-        return x, F @ self._P @ F.T + vehicle_process_noise(dt, self._cfg)
+        return x, F @ self._P @ F.T + _process_noise(dt, self._cfg)

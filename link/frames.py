@@ -21,13 +21,21 @@ def wrap_angle(a: float) -> float:
 
 def ned_to_enu(v_ned) -> np.ndarray:
     """(north, east, down) -> (east, north, up); works on (3,) or (..., 3) arrays."""
-    v = np.asarray(v_ned, dtype=float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    return _swap_xy_flip_z(v_ned)
 
 
 def enu_to_ned(v_enu) -> np.ndarray:
     """(east, north, up) -> (north, east, down); works on (3,) or (..., 3) arrays."""
-    v = np.asarray(v_enu, dtype=float)
+    return _swap_xy_flip_z(v_enu)
+
+
+def _swap_xy_flip_z(v) -> np.ndarray:
+    """``(a, b, c) -> (b, a, -c)``, the conversion both ways (an involution)."""
+    v = np.asarray(v, dtype=float)
+    if v.shape == (3,):
+        # One vector (every call in the loop): Python floats, ~5x cheaper than np.stack, same numbers.
+        a, b, c = v.tolist()
+        return np.array((b, a, -c))
     return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
 
 

@@ -298,3 +298,29 @@ def test_vehicle_gate_settings_must_be_positive(field):
         check(VehicleFilterConfig(**{field: 0.0}))
     with pytest.raises(ConfigKeyError, match="reinit_after_rejections"):
         check(VehicleFilterConfig(reinit_after_rejections=0))
+
+
+def test_correction_gives_filterpys_numbers_bit_for_bit():
+    # The update is written out for H = I (speed, issue 10); it must stay filterpy's KalmanFilter.update.
+    from filterpy.kalman import KalmanFilter
+
+    rng = np.random.default_rng(3)
+    f = VehicleFilter(VehicleFilterConfig())
+    for _ in range(20):
+        a = rng.normal(size=(10, 10))
+        P = a @ a.T * 1e-3 + np.eye(10) * 1e-4
+        x, z = rng.normal(size=10), rng.normal(size=10)
+        kf = KalmanFilter(dim_x=10, dim_z=10)
+        kf.H, kf.R, kf.x, kf.P = np.eye(10), np.diag(f._r_diag), x.copy(), P.copy()
+        kf.update(z)
+        x_new, P_new = f._correct(x, P, z)
+        assert np.array_equal(x_new, kf.x) and np.array_equal(P_new, kf.P)
+
+
+def test_cached_transition_and_noise_are_copies_of_read_only_tables():
+    F = vehicle_transition(0.02, G)
+    F[0, 0] = 7.0  # the caller's copy; the cache is untouched
+    assert vehicle_transition(0.02, G)[0, 0] == 1.0
+    Q = vehicle_process_noise(0.02, VehicleFilterConfig())
+    Q[0, 0] = 7.0
+    assert vehicle_process_noise(0.02, VehicleFilterConfig())[0, 0] != 7.0
