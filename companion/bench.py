@@ -7,7 +7,8 @@ Three parts, each a function returning plain rows (lists of dicts):
 * ``planner_timing``: the planning cycle (prediction + reference + QP update + solve) at several
   horizons on the problems a chase produces, with PIQP's QP time beside warm-started OSQP on the
   very same QPs, both against a 1e-10 reference solve for accuracy;
-* ``sim_speed``: wall time of a 60 s circle simulation (take-off and chase, in process).
+* ``sim_speed``: wall and CPU time of a 60 s circle simulation (take-off and chase), in process
+  and over MAVLink lock-step.
 
 OSQP comes from the ``bench`` extra and is imported here only.
 """
@@ -173,12 +174,31 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     return row
 
 
-def sim_speed(duration_s: float = 60.0) -> dict:
-    cfg = lockstep_config(PlannerConfig())
-    scenario = make_scenario("circle", seed=0)
-    cpu0 = cpu_time_s()
-    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s))
-    cpu_s = cpu_time_s() - cpu0
-    # The whole flight is simulated (take-off and chase), so the speed-up is over all of it.
-    return {"scenario": "circle", "duration_s": duration_s, "simulated_s": run.simulated_s, "wall_s": run.wall_s,
-            "speedup": run.simulated_s / run.wall_s, "cpu_s": cpu_s, "cpu_speedup": run.simulated_s / cpu_s}
+def sim_speed(duration_s: float = 60.0, transports: tuple[str, ...] = ("inproc", "mavlink")) -> dict:
+    """A ``duration_s`` circle (take-off and chase) over each transport: simulated s per wall and CPU s.
+
+    The CPU figure (``time.process_time`` of this process: the companion and, in lock-step, the
+    mock too) is the one to compare on a loaded machine (issue 10's goals: >= 60x in process,
+    >= 25x over MAVLink); wall time also counts the other processes' load. The top-level keys are
+    the in-process run's (as before), ``transports`` holds one entry per transport.
+    """
+    from companion.config import ChaseConfig
+    from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
+
+    out: dict = {"scenario": "circle", "duration_s": duration_s, "transports": {}}
+    for transport in transports:
+        scenario = make_scenario("circle", seed=0)
+        cpu0 = cpu_time_s()
+        if transport == "inproc":
+            run = run_inproc(lockstep_config(PlannerConfig()), scenario, SimOptions(duration_s=duration_s))
+        elif transport == "mavlink":
+            run = run_mavlink(ChaseConfig(), scenario, MavlinkSimOptions(duration_s=duration_s))
+        else:
+            raise ValueError(f"transport: expected inproc or mavlink, got {transport!r}")
+        cpu_s = cpu_time_s() - cpu0
+        # The whole flight is simulated (take-off and chase), so the speed-up is over all of it.
+        out["transports"][transport] = {
+            "simulated_s": run.simulated_s, "wall_s": run.wall_s, "speedup": run.simulated_s / run.wall_s,
+            "cpu_s": cpu_s, "cpu_speedup": run.simulated_s / cpu_s, "rms_m": run.summary.rms_m}
+    out.update(out["transports"].get("inproc", {}))
+    return out

@@ -29,6 +29,12 @@ def enu_to_ned(v_enu) -> np.ndarray:
     return _swap_xy_flip_z(v_enu)
 
 
+def ned_to_enu_floats(v_ned) -> tuple[float, float, float]:
+    """`ned_to_enu` of one (3,) vector as three Python floats (same numbers, no array: for hot loops)."""
+    n, e, d = np.asarray(v_ned, dtype=float).tolist()
+    return e, n, -d
+
+
 def _swap_xy_flip_z(v) -> np.ndarray:
     """``(a, b, c) -> (b, a, -c)``, the conversion both ways (an involution)."""
     v = np.asarray(v, dtype=float)

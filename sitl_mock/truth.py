@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from link.frames import ned_to_enu
+from link.frames import ned_to_enu_floats
 from sitl_mock.car import CarTrajectory
 from sitl_mock.vehicle import VehicleSim, VehicleSimError
 
@@ -58,8 +58,8 @@ class TruthRecorder:
         if self._rows and t_s < self._rows[-1][0]:
             raise VehicleSimError(f"truth record at t = {t_s} s is before the previous record ({self._rows[-1][0]} s)")
         car = self.car.state(t_s)
-        p = ned_to_enu(tr.p_ned_m)
-        v = ned_to_enu(tr.v_ned_m_s)
+        # Floats, not arrays: the MAVLink lock-step records every tick.
+        p, v = ned_to_enu_floats(tr.p_ned_m), ned_to_enu_floats(tr.v_ned_m_s)
         self._rows.append((float(t_s), *p, *v, *car.p_enu_m, *car.v_enu_m_s, car.heading_rad))
 
     def arrays(self) -> TruthArrays:

@@ -71,13 +71,14 @@ def _measure(args: argparse.Namespace, horizons: list[int]) -> dict:
     out: dict = {}
     if args.part in ("all", "speed"):
         if not args.quiet:
-            print(f"simulation speed: running a {args.duration:g} s circle in process ...", file=sys.stderr, flush=True)
+            print(f"simulation speed: running a {args.duration:g} s circle in process and over MAVLink ...",
+                  file=sys.stderr, flush=True)
         s = bench.sim_speed(args.duration)
         out["speed"] = s
-        print(f"simulation speed: {s['duration_s']:.0f} s circle ({s['simulated_s']:.1f} s with the take-off) in "
-              f"{s['wall_s']:.2f} s = {s['speedup']:.0f}x real time ({s['cpu_s']:.2f} s CPU = "
-              f"{s['cpu_speedup']:.0f}x)",
-              flush=True)
+        for name, t in s["transports"].items():
+            print(f"simulation speed ({name}): {s['duration_s']:.0f} s circle ({t['simulated_s']:.1f} s with the "
+                  f"take-off) in {t['wall_s']:.2f} s = {t['speedup']:.0f}x real time ({t['cpu_s']:.2f} s CPU = "
+                  f"{t['cpu_speedup']:.1f}x)", flush=True)
     if args.part in ("all", "timing"):
         if not bench.osqp_available():
             raise UsageError("the timing part compares with OSQP: pip install -e '.[bench]'")
