@@ -42,7 +42,7 @@ from companion.schedule import RecordedSchedule
 from link.ports import LinkError
 from link.target_sources import TlogTargetSource
 from link.tlog import EPS_S, TlogAutopilot, TlogReadError, VehicleTrack, clock_times, first_car_stamp_s, read_vehicle_track
-from planner.planner import Planner
+from planner.controllers import make_controller
 from planner.types import PlanStatus
 
 _log = logging.getLogger("companion")
@@ -254,7 +254,7 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     except (LinkError, TlogReadError) as exc:
         raise ReplayError(str(exc)) from exc
     autopilot = TlogAutopilot(vehicle, clock, offset)
-    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=Planner(cfg.planner),
+    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=make_controller(cfg.planner),
                      schedule=RecordedSchedule(times, period, per_plan))
     chase_t = next((_num(r, "t") for r in rows if ms.streams_setpoints(_state(r.get("mission", "")))), times[0])
 
