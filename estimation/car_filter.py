@@ -49,7 +49,7 @@ from estimation.car_models import (
     wrap_angle,
 )
 from estimation.config import CarFilterConfig
-from estimation.stamped_filter import StampedFilter
+from estimation.stamped_filter import StampedFilter, _same_query
 from estimation.types import CarEstimate, CarObservation, Freshness
 
 _log = logging.getLogger("estimation")
@@ -93,6 +93,7 @@ class CarFilter(StampedFilter):
     def reset(self) -> None:
         """Forget the track (the counters are kept); the next measurement initialises."""
         super().reset()
+        self._memo: tuple[tuple, CarEstimate] | None = None  # (query key, answer) of `estimate`
         self._rejections = 0
         self._run: list[tuple[float, np.ndarray]] = []  # the consecutive rejections (t, p) that agree
         self._nis_avg = 1.0  # fading-memory mean of d2 / dim(z); 1 when the model fits
@@ -142,6 +143,16 @@ class CarFilter(StampedFilter):
             Before the first accepted measurement, or for a non-finite ``t_s``.
         """
         t_s, dt = self._query_time(t_s)
+        # Asked several times per cycle at the same time: the immutable answer is kept (`_same_query`).
+        values, arrays = (t_s, self._t_last_s, self._q_scale, self._heading), (self._x, self._P)
+        memo = self._memo
+        if memo is not None and _same_query(memo[0], values, arrays):
+            return memo[1]
+        est = self._estimate(t_s, dt)
+        self._memo = ((values, arrays), est)
+        return est
+
+    def _estimate(self, t_s: float, dt: float) -> CarEstimate:
         x, P = self._predict(self._x, self._P, dt, self._q_scale)
         if self._ctrv:
             h, s, w = x[2], x[3], x[4]

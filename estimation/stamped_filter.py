@@ -92,3 +92,12 @@ class StampedFilter:
         if not math.isfinite(t_s):
             raise EstimationError(f"{name}.estimate: t_s must be finite, got {t_s}")
         return t_s, t_s - self._t_last_s
+
+
+def _same_query(key: tuple, values: tuple, arrays: tuple) -> bool:
+    """A memoised estimate's key (``(values, arrays)``) matches: equal values, the very same arrays.
+
+    The key holds the state arrays it was computed from, so their ids cannot be reused while it
+    lives; the filters replace their state arrays on every change and never write into them.
+    """
+    return key[0] == values and all(a is b for a, b in zip(key[1], arrays))

@@ -45,7 +45,7 @@ import math
 import numpy as np
 
 from estimation.config import VehicleFilterConfig
-from estimation.stamped_filter import StampedFilter
+from estimation.stamped_filter import StampedFilter, _same_query
 from estimation.types import N_VEHICLE_STATES, Freshness, VehicleEstimate, VehicleObservation
 
 _log = logging.getLogger("estimation")
@@ -147,6 +147,7 @@ class VehicleFilter(StampedFilter):
     def reset(self) -> None:
         """Forget the state (the counters are kept); the next measurement initialises."""
         super().reset()
+        self._memo: tuple[tuple, VehicleEstimate] | None = None  # (query key, answer)
         self._t_arrival_last_s = math.nan
         self._run: list[tuple[float, np.ndarray]] = []  # consecutive gated measurements (t, z)
 
@@ -259,17 +260,24 @@ class VehicleFilter(StampedFilter):
             Before the first accepted measurement, or for a non-finite ``t_s``.
         """
         t_s, dt = self._query_time(t_s)
+        # The loop asks several times per cycle at the same time: the (immutable) answer is kept
+        # while the state it came from is (the key holds the arrays, so no id is reused).
+        memo = self._memo
+        if memo is not None and _same_query(memo[0], (t_s, self._t_last_s), (self._x, self._P)):
+            return memo[1]
         x, P = self._predict(dt)
         x.setflags(write=False)
         P.setflags(write=False)
         cfg = self._cfg
-        return VehicleEstimate(
+        est = VehicleEstimate(
             t_s=t_s,
             x=x,
             cov=P,
             freshness=Freshness.from_age(dt, cfg.stale_after_s, cfg.lost_after_s),
             age_s=dt,
         )
+        self._memo = (((t_s, self._t_last_s), (self._x, self._P)), est)
+        return est
 
     def _predict(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance ``dt`` (s) after the last update (backwards: mean only)."""

@@ -517,3 +517,14 @@ def test_reinitialisation_lines_are_rate_limited_with_a_count(caplog):
     assert "not logged" in lines[-1]
     counted = len(lines) + sum(int(line.split("; ")[1].split()[0]) for line in lines[1:] if "not logged" in line)
     assert counted <= n and counted >= n - math.ceil(REINIT_LOG_INTERVAL_S)  # the tail after the last line waits
+
+
+def test_an_estimate_is_reused_at_the_same_time_and_recomputed_after_an_update():
+    f = CarFilter(CarFilterConfig())
+    f.update(CarObservation(0.0, np.array([0.0, 0.0]), np.array([1.0, 0.0])))
+    first = f.estimate(0.1)
+    assert f.estimate(0.1) is first  # memoised: same time, same state
+    f.update(CarObservation(0.05, np.array([0.05, 0.0]), np.array([1.0, 0.0])))
+    second = f.estimate(0.1)
+    assert second is not first and second.t_s == 0.1
+    assert CarFilter(CarFilterConfig()).ready is False

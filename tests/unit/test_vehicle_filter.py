@@ -324,3 +324,15 @@ def test_cached_transition_and_noise_are_copies_of_read_only_tables():
     Q = vehicle_process_noise(0.02, VehicleFilterConfig())
     Q[0, 0] = 7.0
     assert vehicle_process_noise(0.02, VehicleFilterConfig())[0, 0] != 7.0
+
+
+def test_an_estimate_is_reused_at_the_same_time_and_recomputed_after_an_update():
+    f = VehicleFilter(VehicleFilterConfig())
+    x = np.zeros(10)
+    x[IVX] = 1.0
+    f.update(observation(0.0, x))
+    first = f.estimate(0.05)
+    assert f.estimate(0.05) is first
+    x[IX] = 0.02
+    f.update(observation(0.02, x))
+    assert f.estimate(0.05) is not first
