@@ -185,14 +185,18 @@ class Codec:
         self._mav = self._mod.MAVLink(None, srcSystem=int(sysid), srcComponent=int(compid))
         # Robust parsing turns garbage and CRC failures into BAD_DATA instead of exceptions.
         self._mav.robust_parsing = True
+        self._classes: dict[str, type] = {}  # message name -> pymavlink class (a lookup per encode was measurable)
         self.sysid = int(sysid)
         self.compid = int(compid)
 
     def encode(self, name: str, **fields: Any) -> bytes:
         """Pack one message (name as in the XML, e.g. ``"HEARTBEAT"``) into MAVLink 2 bytes."""
-        cls = getattr(self._mod, f"MAVLink_{name.lower()}_message", None)
+        cls = self._classes.get(name)
         if cls is None:
-            raise CodecError(f"unknown MAVLink message {name!r}")
+            cls = getattr(self._mod, f"MAVLink_{name.lower()}_message", None)
+            if cls is None:
+                raise CodecError(f"unknown MAVLink message {name!r}")
+            self._classes[name] = cls
         for key, value in list(fields.items()):
             if isinstance(value, str):
                 fields[key] = value.encode("ascii", errors="replace")

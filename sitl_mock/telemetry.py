@@ -133,6 +133,7 @@ class StreamScheduler:
         # Deterministic phase offsets so streams do not all fire in the same tick.
         self._next: dict[str, float] = {n: t0_s + (i % 7) * 0.0013 for i, n in enumerate(self._interval)}
         self._requested: list[str] = []
+        self._update_earliest()
 
     def interval_s(self, name: str) -> float | None:
         """Current interval of a stream in seconds, or None when disabled/not streamed."""
@@ -146,16 +147,14 @@ class StreamScheduler:
         if interval_us < -0.5:
             self._interval.pop(name, None)
             self._next.pop(name, None)
-            return True
-        if interval_us < 0.5:
-            if name not in self._defaults:
-                self._interval.pop(name, None)
-                return True
-            interval = 1.0 / self._defaults[name]
+        elif interval_us < 0.5 and name not in self._defaults:
+            self._interval.pop(name, None)
         else:
-            interval = max(float(interval_us) * 1e-6, 0.002)  # faster than 500 Hz is clamped
-        self._interval[name] = interval
-        self._next.setdefault(name, -math.inf)
+            # 0 restores the default; faster than 500 Hz is clamped
+            interval = 1.0 / self._defaults[name] if interval_us < 0.5 else max(float(interval_us) * 1e-6, 0.002)
+            self._interval[name] = interval
+            self._next.setdefault(name, -math.inf)
+        self._update_earliest()
         return True
 
     def request(self, msg_id: int) -> bool:
@@ -168,6 +167,8 @@ class StreamScheduler:
 
     def due(self, t_s: float) -> list[str]:
         """Names due at ``t_s`` (requested ones first), each at most once per call."""
+        if not self._requested and t_s + 1e-9 < self._earliest:
+            return []  # most ticks: nothing due (the same answer as the loop below, without it)
         out, self._requested = list(dict.fromkeys(self._requested)), []
         for name, interval in self._interval.items():
             nxt = self._next.get(name, -math.inf)
@@ -175,7 +176,12 @@ class StreamScheduler:
                 out.append(name)
                 # Catch up without bursts after a long step: skip missed periods.
                 self._next[name] = nxt + interval if t_s - nxt < interval else t_s + interval
+        self._update_earliest()
         return out
+
+    def _update_earliest(self) -> None:
+        """The soonest time a stream is due (a stream without a next time is due at once)."""
+        self._earliest = min((self._next.get(n, -math.inf) for n in self._interval), default=math.inf)
 
 
 @dataclass(frozen=True)
