@@ -49,6 +49,7 @@ import numpy as np
 from companion import mission as ms
 from companion.car_track import CarTrack
 from companion.cycle_record import CYCLE_COLUMNS, quad_columns, setpoint_columns  # noqa: F401 (CYCLE_COLUMNS re-exported)
+from companion.docking import DockingSession, on_roof, press_setpoint, touched_down
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
 from companion.mission_events import BATTERY_LOW_PCT, LINK_TIMEOUT_S, heard, takeover_event, telemetry_events  # noqa: F401
@@ -60,7 +61,7 @@ from companion.setpoint_policy import choose_setpoint
 from companion.state_effects import Effect, effects
 from estimation.types import EstimationError, Freshness, VehicleObservation
 from estimation.vehicle_filter import VehicleFilter
-from link.ports import Autopilot, LinkError, SetpointEnu, TargetObservation, TargetSource, Telemetry
+from link.ports import Autopilot, LandedState, LinkError, SetpointEnu, TargetObservation, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.errors import PlanningError
 from planner.controllers import make_controller
@@ -237,6 +238,9 @@ class ChaseLoop:
         self._vehicle_t_s = math.nan
         self._c = dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
                        holds_not_sent=0)
+        self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
+        self._disarming_on_car = False
+        self._wait_next_s = -math.inf
         self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
         self.on_cycle: list[Callable[[], None]] = []
 
@@ -268,6 +272,8 @@ class ChaseLoop:
         now = self.clock.now()
         self.sync(now)
         planning = self.schedule.begin_cycle(now)
+        if planning:
+            self._docking(now)
         kind = setpoint_kind(self.mission.state)
         if planning and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION):
             self._plan(now)
@@ -368,6 +374,8 @@ class ChaseLoop:
         elif effect is Effect.START_APPROACH:
             if self.car.ready:
                 self.car.start_approach(now, self.hold_point_m)
+        elif effect in (Effect.START_DESCENT, Effect.END_DESCENT):
+            self._docking_entered(old, new, now)  # landing on the car (issue 12)
         elif effect is Effect.COMMAND_LAND:
             self._command("land", self.autopilot.land)
         elif effect is Effect.COMMAND_RETURN:
@@ -381,6 +389,79 @@ class ChaseLoop:
             self.autopilot.stop_offboard()
             _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
                          old.value, self.mission.failsafe_cause or "?")
+
+    # ------------------------------------------------------------------ landing on the car (issue 12)
+    def _docking(self, now: float) -> None:
+        """Each planning step: start a requested descent in ``chasing``; in ``docking`` lower the
+        planner's height above the car as `companion.docking.Descent` says, or abort."""
+        S, d = MissionState, self.docking
+        if d.should_start(now, self.mission.state is S.CHASING):
+            self.handle(ms.DockRequested(), now)
+        if self.mission.state is not S.DOCKING or not (self.vehicle.ready and self.car.ready):
+            return
+        x = self.vehicle.estimate(now).x
+        car = self.car.estimate(now).p_m
+        step = d.step(now, x[8] - self.cfg.docking.roof_height_m, math.hypot(x[0] - car[0], x[4] - car[1]),
+                      self.target_age_s(now))
+        if step is not None and step.abort is not None:
+            _log.warning("docking aborted (%s) at %.2f m above the roof: chasing again", step.abort,
+                         x[8] - self.cfg.docking.roof_height_m)
+            d.abort(now, step.abort)
+            self.handle(ms.DockAborted(step.abort), now)
+        elif step is not None:
+            self.planner.height_above_car_m = self.cfg.docking.roof_height_m + step.height_ref_m
+
+    def _docking_entered(self, old: MissionState, new: MissionState, now: float) -> None:
+        S, d = MissionState, self.docking
+        if new is S.DOCKING:
+            z = self.vehicle.estimate(now).x[8] if self.vehicle.ready else self.cfg.planner.follow_height_m
+            d.start(now, z - self.cfg.docking.roof_height_m)
+            return
+        self.planner.height_above_car_m = self.cfg.planner.follow_height_m  # the chase's height again
+        if new is S.ARMED:
+            tel = self.telemetry
+            x = self.vehicle.estimate(now).x if self.vehicle.ready else [math.nan] * 10
+            landed = tel is not None and tel.landed_state is LandedState.ON_GROUND
+            if touched_down(self.cfg.docking, landed, x[8] - self.cfg.docking.roof_height_m, x[9]):
+                d.landed(now)
+                _log.info("touchdown on the car at t=%.2f s: disarming", now)
+                self._disarming_on_car = True
+                try:
+                    self._command("disarm", self.autopilot.disarm)
+                finally:
+                    self._disarming_on_car = False
+            else:
+                _log.warning("landed while docking but not on the roof (%.2f m above it): not disarming",
+                             x[8] - self.cfg.docking.roof_height_m)
+            d.cancel()
+        elif new in (S.COASTING, S.SAFE_HOLD):
+            d.abort(now, "target_lost" if new is S.COASTING else "safe_hold")  # tried again once chasing
+        elif new is not S.CHASING:
+            d.cancel()  # the operator (hold, land, return) or a failsafe decided otherwise
+
+    def stream_during_wait(self, now: float) -> None:
+        """From inside a blocking command wait (the link clock's sleeps, `companion.app.KeepAliveClock`):
+        while the disarm on the car's roof waits for its ACK, keep streaming the last plan (it moves
+        with the car, pressed into the roof). A lost COMMAND_LONG or ACK costs a retry of
+        ``link.command_timeout_s``; without setpoints PX4 declares offboard loss after
+        COM_OF_LOSS_T (1 s) and holds a point the car drives away from, pulling the quad off."""
+        if not self._disarming_on_car or now < self._wait_next_s - 1e-9:
+            return
+        self._wait_next_s = now + self.period_s
+        self._press(now, force=True)
+
+    def _press(self, now: float, force: bool = False) -> bool:
+        """In ``docking`` with the quad on the roof (or ``force``: disarming there), send the press
+        setpoint (`companion.docking.press_setpoint`) instead of the plan; True when sent."""
+        if not (force or self.mission.state is MissionState.DOCKING) or not (self.vehicle.ready and self.car.ready):
+            return False
+        x = self.vehicle.estimate(now).x
+        if not force and not on_roof(self.cfg.docking, x[8] - self.cfg.docking.roof_height_m, x[9]):
+            return False
+        p, v = press_setpoint(self.cfg.docking, (x[0], x[4]), self.car.estimate(now).v_m_s, self.setpoint_lead_s())
+        self.last_sample = PlanSample(now, np.array(p), np.array(v), np.zeros(3))
+        self._send(SetpointEnu(now, np.array(p), np.array(v), None, self.hold_yaw_rad))
+        return True
 
     def _drop_plan(self) -> None:
         """No plan streams, and the next one starts from the measured state (`Planner.restart`)."""
@@ -480,6 +561,8 @@ class ChaseLoop:
         return self.latency_s() + 0.5 * self.period_s
 
     def _stream(self, now: float) -> None:
+        if self._press(now):
+            return
         kind = setpoint_kind(self.mission.state)
         if self.hold_point_m is None and not (kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
                                               and self.plan is not None):

@@ -28,6 +28,8 @@ class Effect(str, enum.Enum):
     COMMAND_RETURN = "command_return"  # the autopilot's return (a failure is counted, not raised)
     COMMAND_HOLD = "command_hold"  # the autopilot's hold mode (a failure is raised to the operator)
     STOP_COMMANDING = "stop_commanding"  # failsafe: the autopilot is in charge
+    START_DESCENT = "start_descent"  # docking: a descent onto the car begins (companion.docking)
+    END_DESCENT = "end_descent"  # left docking: the follow height again; disarm after a touchdown
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,12 @@ ENTRY_TABLE: dict[MissionState, tuple[Rule, ...]] = {
     S.LANDING: (Rule(Effect.COMMAND_LAND),),
     S.RETURNING: (Rule(Effect.COMMAND_RETURN),),
     S.FAILSAFE: (Rule(Effect.DROP_PLAN), Rule(Effect.STOP_COMMANDING)),
+    S.DOCKING: (Rule(Effect.START_DESCENT),),
 }
+# Leaving docking, whatever comes next (an abort, a touchdown, the ladder, the operator, a failsafe).
+for _state in MissionState:
+    if _state is not S.DOCKING:
+        ENTRY_TABLE[_state] = (Rule(Effect.END_DESCENT, frozenset({S.DOCKING})),) + ENTRY_TABLE.get(_state, ())
 
 
 def effects(old: MissionState, new: MissionState, event: object) -> tuple[Effect, ...]:
