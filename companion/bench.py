@@ -30,13 +30,15 @@ from companion.clock import cpu_time_s, wall_timer_s
 from companion.sim import SimOptions, lockstep_config, run_inproc
 
 
-def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None) -> dict:
+def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: PlannerConfig | None = None,
+                 world: str = "stock") -> dict:
     cfg = lockstep_config(dataclasses.replace(cfg or PlannerConfig(), predictor=predictor))
     scenario = make_scenario(name, seed=seed)
-    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, seed=seed))
+    run = run_inproc(cfg, scenario, SimOptions(duration_s=duration_s, seed=seed, world=world))
     s = run.summary
     return {
         "scenario": name,
+        "world": world,
         "predictor": predictor,
         "seed": seed,
         "rms_m": s.rms_m,
@@ -49,12 +51,12 @@ def scenario_row(name: str, predictor: str, seed: int, duration_s: float, cfg: P
     }
 
 
-def scenario_table(duration_s: float = 60.0, seeds_random: int = 5, progress=None) -> list[dict]:
+def scenario_table(duration_s: float = 60.0, seeds_random: int = 5, progress=None, world: str = "stock") -> list[dict]:
     rows = []
     jobs = [(n, p, 0) for n in SCENARIO_NAMES for p in PREDICTORS]
     jobs += [("random", "ctrv", s) for s in range(1, seeds_random)]
     for name, predictor, seed in jobs:
-        rows.append(scenario_row(name, predictor, seed, duration_s))
+        rows.append(scenario_row(name, predictor, seed, duration_s, world=world))
         if progress is not None:
             progress(rows[-1])
     return rows
@@ -174,8 +176,8 @@ def planner_timing(horizon: int, cycles: int = 600, seed: int = 0, osqp_eps: tup
     return row
 
 
-def sim_speed(duration_s: float = 60.0, transports: tuple[str, ...] = ("inproc", "mavlink")) -> dict:
-    """A ``duration_s`` circle (take-off and chase) over each transport: simulated s per wall and CPU s.
+def sim_speed(duration_s: float = 60.0, world: str = "stock", transports: tuple[str, ...] = ("inproc", "mavlink")) -> dict:
+    """A ``duration_s`` circle (take-off and chase) on ``world`` over each transport: simulated s per wall and CPU s.
 
     The CPU figure (``time.process_time`` of this process: the companion and, in lock-step, the
     mock too) is the one to compare on a loaded machine (issue 10's goals: >= 60x in process,
@@ -185,14 +187,14 @@ def sim_speed(duration_s: float = 60.0, transports: tuple[str, ...] = ("inproc",
     from companion.config import ChaseConfig
     from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 
-    out: dict = {"scenario": "circle", "duration_s": duration_s, "transports": {}}
+    out: dict = {"scenario": "circle", "world": world, "duration_s": duration_s, "transports": {}}
     for transport in transports:
         scenario = make_scenario("circle", seed=0)
         cpu0 = cpu_time_s()
         if transport == "inproc":
-            run = run_inproc(lockstep_config(PlannerConfig()), scenario, SimOptions(duration_s=duration_s))
+            run = run_inproc(lockstep_config(PlannerConfig()), scenario, SimOptions(duration_s=duration_s, world=world))
         elif transport == "mavlink":
-            run = run_mavlink(ChaseConfig(), scenario, MavlinkSimOptions(duration_s=duration_s))
+            run = run_mavlink(ChaseConfig(), scenario, MavlinkSimOptions(duration_s=duration_s, world=world))
         else:
             raise ValueError(f"transport: expected inproc or mavlink, got {transport!r}")
         cpu_s = cpu_time_s() - cpu0

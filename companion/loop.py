@@ -67,7 +67,7 @@ from planner.errors import PlanningError
 from planner.controllers import make_controller
 from planner.planner import Planner
 from planner.setpoint import PlanSample
-from planner.types import PlanResult, PlanStatus
+from planner.types import IX, IY, IZ, N_STATES, PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
 
@@ -321,7 +321,7 @@ class ChaseLoop:
         self._vehicle_jumps = jumps
         car_jumped = self.car.reacquired
         self.car.reacquired = False
-        if (vehicle_jumped or car_jumped) and self.mission.state in ms.LADDER_STATES:
+        if (vehicle_jumped or car_jumped) and self.mission.state in ms.SAFE_HOLD_FROM:
             _log.warning("%s jumped: safe hold", "the vehicle estimate" if vehicle_jumped else "the car track")
             self.handle(ms.TargetReacquired(), now)
 
@@ -541,6 +541,8 @@ class ChaseLoop:
                 self._latch_safe_hold(now)
             self.plan = None
             return
+        if self._vehicle_stale:
+            self._resume_from_hold(now)
         self._vehicle_stale = False
         # The planner reads no clock: the budget is held here, on the run's clock (companion.plan_budget).
         x_now, started_s = self.vehicle.estimate(now).x, self.clock.now()
@@ -550,6 +552,20 @@ class ChaseLoop:
         except PlanningError as exc:  # a counted fallback, never the end of the service
             self.plan = self.budget.failed(exc, now, self.plan, x_now)
         self._c["plans"] += 1
+
+    def _resume_from_hold(self, now: float) -> None:
+        """After a stale-estimate hold the plan (and a running approach) starts at the held setpoint,
+        at rest: the old plan moved on along its horizon and the approach point by its velocity
+        times the hold, and resuming from either stepped the setpoint by up to ~1 m (the 1 h soak's
+        audit violation, docs/RELIABILITY.md; tests/unit/test_resume_after_stale_hold.py)."""
+        p = self.hold_point_m
+        if p is None or not np.all(np.isfinite(p)):
+            return
+        x = np.zeros(N_STATES)
+        x[[IX, IY, IZ]] = p
+        self.planner.previous = self.planner.hold(now, x)  # the next solve starts from it (x0_source plan)
+        if self.car.approach is not None:
+            self.car.start_approach(now, p)
 
     def latency_s(self) -> float:
         """The link's one-way latency the setpoints make up for (0 when not compensating), s."""
@@ -589,7 +605,7 @@ class ChaseLoop:
             self.last_sample = PlanSample(now, sp.position_m.copy(), np.zeros(3), np.zeros(3))
         self._send_checked(sp, accepted=verdict.ok)
         if not verdict.ok and self.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
-            if self.mission.state in ms.LADDER_STATES:
+            if self.mission.state in ms.SAFE_HOLD_FROM:
                 self.handle(ms.SetpointsRejected(), now)
 
     def _send_checked(self, sp: SetpointEnu, accepted: bool) -> None:

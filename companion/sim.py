@@ -55,6 +55,7 @@ class SimOptions:
     steady_after_s: float = 10.0
     autopilot: str = "px4"
     tick_s: float = 0.005
+    world: str = "stock"  # the simulated world (sitl_mock.worlds: stock | stiff)
 
 
 @dataclass
@@ -207,7 +208,7 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
     _worlds += 1
     pipe = f"chase-inproc-{_worlds}"  # the world's MAVLink side is built but never runs
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
-                      vehicle_endpoint=f"pipe:{pipe}", tick_s=opts.tick_s)
+                      vehicle_endpoint=f"pipe:{pipe}", tick_s=opts.tick_s, world=opts.world)
     rows: list[dict] = []
     try:
         autopilot = SimAutopilot(clock, world, Flavour(opts.autopilot))

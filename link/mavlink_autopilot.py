@@ -31,6 +31,7 @@ from link.connection import MavlinkConnection
 from link.geodetic import GeodeticOrigin
 from link.modes import MODE_TABLES, ModeTable
 from link.offboard_session import OffboardSession, setpoint_type_mask
+from link.params import ParamReader, ParamReadResult, ParamValue
 from link.ports import (
     Clock,
     Flavour,
@@ -104,6 +105,7 @@ class MavlinkAutopilot:
         self.session = OffboardSession(self.conn, clock, config.setpoint_rate_hz)
         self._stream_requested_at: dict[str, float] = {}
         self._next_timesync_s = -math.inf
+        self._param_reader: ParamReader | None = None
 
     # The session's flags, read by the companion and the tests as the adapter's own.
     @property
@@ -142,6 +144,9 @@ class MavlinkAutopilot:
             reply = self.timesync.handle(d.tc1_ns, d.ts1_ns, t)
             if reply is not None:
                 self.conn.send("TIMESYNC", *reply)
+        elif isinstance(d, ParamValue):
+            if self._param_reader is not None:
+                self._param_reader.handle(d)
         elif isinstance(d, M.StatusText):
             self.session.on_text(d.text, t)
 
@@ -342,6 +347,22 @@ class MavlinkAutopilot:
         target = self.commands.require_autopilot()
         self.session.send(target, sp.position_m, sp.velocity_m_s, sp.accel_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s)
         self.session.t_setpoint_s = self.clock.now()
+
+    def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
+        """Read parameters by name (PARAM_REQUEST_READ, re-sent every 0.5 s, at most
+        ``timeout_s``); `link.params`. PX4 packs integers bytewise, ArduPilot C-casts them."""
+        sysid, compid = self.commands.require_autopilot()
+        reader = ParamReader(names, bytewise=self.flavour is Flavour.PX4, timeout_s=timeout_s)
+        self._param_reader = reader
+        try:
+            reader.start(self.clock.now())
+            while not reader.finished(self.clock.now()):
+                for name in reader.due(self.clock.now()):
+                    self.conn.send("PARAM_REQUEST_READ", sysid, compid, name.encode("ascii"), -1)
+                self.commands.sleep_poll()
+        finally:
+            self._param_reader = None
+        return reader.finish()
 
     def telemetry(self) -> Telemetry:
         return Telemetry(
