@@ -74,7 +74,10 @@ class FaultProfile:
 
     @property
     def is_clean(self) -> bool:
-        return self == FaultProfile()
+        return self == _CLEAN
+
+
+_CLEAN = FaultProfile()  # compared with on every datagram: built once
 
 
 PROFILES: Mapping[str, FaultProfile] = MappingProxyType({

@@ -195,6 +195,8 @@ class VehicleSim:
         self._ctrl.estimator = self._est
         self._armed = False
         self._t = 0.0
+        self._steps = 0  # physics steps and resets so far: what `truth` is cached against
+        self._truth: tuple[tuple, VehicleTruth] | None = None
         self._ctrl.reset(self._body)
         # A contact model (sitl_mock.docking.RoofContact) stepped after every physics step; its
         # ``attached`` counts as on the ground for the land detector.
@@ -217,6 +219,7 @@ class VehicleSim:
             raise VehicleSimError(f"a reset on the ground needs z = 0 (NED), got z = {p[2]}; use airborne=True")
         rotor = self.params.hover_thrust_n / 4.0 if airborne else 0.0
         self._body.place(p[0], p[1], p[2], yaw_rad, rotor)
+        self._steps += 1
         self._armed = bool(airborne)
         self._gust = [0.0, 0.0, 0.0]
         self._t = float(t_s)
@@ -297,6 +300,7 @@ class VehicleSim:
             if est is not None:
                 est.update(h, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
             t += h
+            self._steps += 1
             if self.contact is not None:
                 self.contact.step(t, body)
         self._t = max(t_s, self._t)
@@ -325,7 +329,22 @@ class VehicleSim:
         return dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
 
     def truth(self) -> VehicleTruth:
-        """The true state now."""
+        """The true state now (read-only arrays).
+
+        Kept until the next physics step or reset: the autopilot, the telemetry, the truth
+        recorder and the companion's in-process port all ask at the same instant (3-4 calls a
+        tick; building it was a tenth of the MAVLink lock-step's mock time).
+        """
+        key = (self._steps, self._t, self._armed, self.contact is not None and self.contact.attached)
+        if self._truth is not None and self._truth[0] == key:
+            return self._truth[1]
+        tr = self._build_truth()
+        for a in (tr.p_ned_m, tr.v_ned_m_s, tr.a_ned_m_s2, tr.q_wxyz, tr.rates_body_rad_s):
+            a.setflags(write=False)
+        self._truth = (key, tr)
+        return tr
+
+    def _build_truth(self) -> VehicleTruth:
         b = self._body
         qw, qx, qy, qz = b.qw, b.qx, b.qy, b.qz
         roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
