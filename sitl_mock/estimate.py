@@ -132,9 +132,10 @@ class StateEstimator:
         self._tau = (p.bias_tau_s,) * 3 + (p.noise_tau_s,) * 6
         n = self._rng.standard_normal(9)
         self._e = [s_ * float(x) for s_, x in zip(self._sigma, n)]
-        self._noise = np.empty((0, 9))
+        self._noise: list = []  # rows of standard normals, drawn in blocks
         self._noise_i = 0
         self._dt_cached = -1.0
+        self._ab: dict[float, tuple[tuple, tuple]] = {}  # step (s) -> (a, b) of the Gauss-Markov update
         self._a: tuple = ()
         self._b: tuple = ()
         self._history: deque = deque()
@@ -159,17 +160,21 @@ class StateEstimator:
             hist.popleft()
         if dt != self._dt_cached:
             self._dt_cached = dt
-            self._a = tuple(math.exp(-dt / tau) for tau in self._tau)
-            self._b = tuple(s_ * math.sqrt(max(1.0 - a * a, 0.0)) for s_, a in zip(self._sigma, self._a))
+            # The steps alternate (a 5 ms tick is 2 + 2 + 1 ms): keep the coefficients of each step.
+            ab = self._ab.get(dt)
+            if ab is None:
+                a_ = tuple(math.exp(-dt / tau) for tau in self._tau)
+                ab = self._ab[dt] = (a_, tuple(s_ * math.sqrt(max(1.0 - a * a, 0.0)) for s_, a in zip(self._sigma, a_)))
+            self._a, self._b = ab
         if self._noise_i >= len(self._noise):
             # One generator call per 1024 steps, not per step.
-            self._noise = self._rng.standard_normal((1024, 9))
+            self._noise = self._rng.standard_normal((1024, 9)).tolist()
             self._noise_i = 0
         n = self._noise[self._noise_i]
         self._noise_i += 1
         e, a, b = self._e, self._a, self._b
         for i in range(9):
-            e[i] = a[i] * e[i] + b[i] * float(n[i])
+            e[i] = a[i] * e[i] + b[i] * n[i]
 
     @property
     def p_ned_m(self) -> np.ndarray:

@@ -177,7 +177,7 @@ class VehicleSim:
         self._gust_sigma = (self._gust_std, self._gust_std, g_z)
         self._gust_tau = float(gust_tau_s)
         self._rng = np.random.default_rng(seed)
-        self._noise = np.empty((0, 3))
+        self._noise: list = []  # rows of standard normals, drawn in blocks
         self._noise_i = 0
         self._gust = [0.0, 0.0, 0.0]
         self._body = QuadrotorBody(params)
@@ -308,7 +308,7 @@ class VehicleSim:
     def _gust_step(self, h: float) -> list[float]:
         if self._noise_i >= len(self._noise):
             # Draw noise in blocks: one generator call per 2048 steps, not per step.
-            self._noise = self._rng.standard_normal((2048, 3))
+            self._noise = self._rng.standard_normal((2048, 3)).tolist()  # floats: one conversion per block
             self._noise_i = 0
         n = self._noise[self._noise_i]
         self._noise_i += 1
@@ -316,7 +316,7 @@ class VehicleSim:
         k = math.sqrt(2.0 * a)
         g, sig = self._gust, self._gust_sigma
         for i in range(3):
-            g[i] += -a * g[i] + sig[i] * k * float(n[i])
+            g[i] += -a * g[i] + sig[i] * k * n[i]
         return g
 
     # ----------------------------------------------------------------- output
