@@ -170,13 +170,17 @@ class StreamScheduler:
         if not self._requested and t_s + 1e-9 < self._earliest:
             return []  # most ticks: nothing due (the same answer as the loop below, without it)
         out, self._requested = list(dict.fromkeys(self._requested)), []
+        earliest = math.inf
         for name, interval in self._interval.items():
             nxt = self._next.get(name, -math.inf)
             if t_s + 1e-9 >= nxt:
                 out.append(name)
                 # Catch up without bursts after a long step: skip missed periods.
-                self._next[name] = nxt + interval if t_s - nxt < interval else t_s + interval
-        self._update_earliest()
+                nxt = nxt + interval if t_s - nxt < interval else t_s + interval
+                self._next[name] = nxt
+            if nxt < earliest:
+                earliest = nxt
+        self._earliest = earliest
         return out
 
     def _update_earliest(self) -> None:

@@ -197,6 +197,7 @@ class VehicleSim:
         self._t = 0.0
         self._steps = 0  # physics steps and resets so far: what `truth` is cached against
         self._truth: tuple[tuple, VehicleTruth] | None = None
+        self._reported: tuple[VehicleTruth, VehicleTruth] | None = None  # (the truth it was made from, it)
         self._ctrl.reset(self._body)
         # A contact model (sitl_mock.docking.RoofContact) stepped after every physics step; its
         # ``attached`` counts as on the ground for the land detector.
@@ -326,7 +327,14 @@ class VehicleSim:
         tr = self.truth()
         if self._est is None:
             return tr
-        return dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
+        # Cached with the truth (the estimate moves only with the physics steps and resets).
+        if self._reported is not None and self._reported[0] is tr:
+            return self._reported[1]
+        rep = dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
+        rep.p_ned_m.setflags(write=False)
+        rep.v_ned_m_s.setflags(write=False)
+        self._reported = (tr, rep)
+        return rep
 
     def truth(self) -> VehicleTruth:
         """The true state now (read-only arrays).
