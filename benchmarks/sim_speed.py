@@ -1,4 +1,4 @@
-"""Wall time of a 60 s circle simulation (in process): how much faster than real time.
+"""Wall and CPU time of a 60 s circle simulation, in process and over MAVLink lock-step: how much faster than real time.
 
 Run: .venv/bin/python benchmarks/sim_speed.py      Same as `chase bench --part speed`.
 """
