@@ -178,7 +178,7 @@ class StreamScheduler:
                 # Catch up without bursts after a long step: skip missed periods.
                 nxt = nxt + interval if t_s - nxt < interval else t_s + interval
                 self._next[name] = nxt
-            if nxt < earliest:
+            if nxt < earliest:  # noqa: PLR1730 - not min(): a call per stream and tick
                 earliest = nxt
         self._earliest = earliest
         return out
