@@ -52,6 +52,7 @@ from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
 from planner.planner import Planner
+from planner.offset import FollowOffset
 
 _log = logging.getLogger("companion")
 
@@ -563,6 +564,18 @@ class App:
         if self.mission.state is not S.DOCKING:
             self.loop.docking.request(self.clock.now())  # the loop starts the descent when chasing
 
+    def set_offset(self, frame: str, vector) -> str:
+        """Change the follow offset in flight (``chase offset``): the planner moves to it at
+        ``planner.offset``'s speed and acceleration limits (planner/offset.py). A bad offset is a
+        `ValueError` (the planner's `PlanningError`) and changes nothing."""
+        self._refuse_while_stopping("offset")
+        if not hasattr(self.loop.planner, "set_offset"):
+            raise AppError(f"cannot change the offset: planner.controller {self.cfg.planner.controller} has none "
+                           "(the offset moves the MPC's reference: planner.controller mpc)")
+        self.loop.planner.set_offset(self.clock.now(), frame, vector)
+        names = ("behind", "left", "up") if frame == "car" else ("north", "east", "up")
+        return "offset " + " ".join(f"{n} {v:g}" for n, v in zip(names, vector)) + f" m ({frame} frame)"
+
     def auto(self, alt_m: float, timeout_s: float | None = None) -> None:
         """``run --auto``: arm, take off to ``alt_m``, chase; each step only if no stop was requested.
 
@@ -621,7 +634,17 @@ class App:
             "autopilot_limits": self.autopilot_limits.as_dict() if self.autopilot_limits is not None else None,
             **self.loop.safety_status(),
             "docking": self.loop.docking.status(),
+            **self._offset_status(now),
         }
+
+    def _offset_status(self, now: float) -> dict:
+        """``offset_frame``, ``offset_m`` (now) and ``offset_target_m`` (planner/offset.py), in the
+        frame's order (car: behind, left, up; local: north, east, up); None without an offset."""
+        offset = getattr(self.loop.planner, "offset", None)
+        if not isinstance(offset, FollowOffset):  # a test's planner wrapper
+            return {"offset_frame": None, "offset_m": None, "offset_target_m": None}
+        frame, current, target = offset.current(now)
+        return {"offset_frame": frame, "offset_m": status_vector(current), "offset_target_m": status_vector(target)}
 
     def _convergence_status(self, now: float) -> dict:
         """``converging`` (None before any plan, False while the planner's convergence watch

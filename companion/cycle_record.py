@@ -7,9 +7,12 @@ simulator (issue 10: ``chase run`` must not import sitl_mock).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.setpoint import PlanSample
+from planner.types import PlanResult
 
 # chase sim's run.csv: the quad, the car, the prediction, the planner's result and the setpoint (ENU, m, m/s).
 RUN_COLUMNS = (
@@ -41,6 +44,9 @@ RUN_COLUMNS = (
     "sp_ax",
     "sp_ay",
     "sp_az",
+    "off_x",
+    "off_y",
+    "off_z",
 )
 
 # chase sim's run.csv columns first (same meaning; quad_* are the vehicle estimate, car_* the ground
@@ -66,6 +72,7 @@ CYCLE_COLUMNS = RUN_COLUMNS + (
     "late_cycles",
     "truth_quad_x",
     "truth_quad_y",
+    "pointing_err_deg",
 )
 
 
@@ -78,3 +85,9 @@ def setpoint_columns(s: PlanSample) -> dict:
     """The ``sp_*`` columns: a setpoint's position, velocity and acceleration (ENU)."""
     return {"sp_x": s.p_m[0], "sp_y": s.p_m[1], "sp_z": s.p_m[2], "sp_vx": s.v_m_s[0], "sp_vy": s.v_m_s[1],
             "sp_vz": s.v_m_s[2], "sp_ax": s.a_m_s2[0], "sp_ay": s.a_m_s2[1], "sp_az": s.a_m_s2[2]}
+
+
+def offset_columns(plan: PlanResult) -> dict:
+    """The ``off_*`` columns: the planner's follow offset now (ENU, m; planner/offset.py), NaN for a hold."""
+    off = plan.offset_enu_m[0] if plan.offset_enu_m is not None else (math.nan,) * 3
+    return {"off_x": off[0], "off_y": off[1], "off_z": off[2]}

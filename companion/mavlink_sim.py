@@ -91,7 +91,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             runlog = RunLog(out_dir, CYCLE_COLUMNS, now_s=clock.now, flush_interval_s=cfg.log.flush_interval_s)
             runlog.write_config(cfg)
         clock.add_ticker(world.step_to)
-        app = App.open(cfg, clock, runlog=runlog, notifier=Notifier(environ={}), truth=truth_fn(world),
+        app = App.open(cfg, clock, runlog=runlog, notifier=Notifier(environ={}), truth=truth_fn(world, cfg.camera),
                        unix_time_s=1.7e9)
         try:
             flight = fly_chase(app, car, opts.duration_s, rows, progress,
@@ -101,4 +101,5 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
             app.close()
     finally:
         world.close()
-    return finished_run(world, rows, flight, opts.steady_after_s, wall_timer_s() - wall0)
+    return finished_run(world, rows, flight, opts.steady_after_s, wall_timer_s() - wall0,
+                        getattr(app.loop.planner, "offset", None))

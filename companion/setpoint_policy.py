@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.camera import limit_yaw_rate, predicted_car_xy
 from companion.config import ChaseConfig
 from companion.mission import SetpointKind
 from link.ports import SetpointEnu
@@ -44,7 +45,12 @@ def choose_setpoint(cfg: ChaseConfig, kind: SetpointKind, now_s: float, plan: Pl
         s = sample_plan(plan, now_s + lead_s, cfg.planner.model.mass_kg, cfg.planner.model.g_m_s2,
                         cfg.planner.setpoint_accel_lead_s)
         if cfg.planner.yaw_mode == "car" and plan.prediction is not None and yaw is not None:
-            yaw = yaw_toward(s.p_m, plan.prediction.p_m[0], yaw, cfg.planner.yaw_min_distance_m)
+            # Toward the car's predicted position when the setpoint applies, turning at most
+            # planner.yaw_rate_max_rad_s since the last setpoint sent (companion.camera, issue 12).
+            target = yaw_toward(s.p_m, predicted_car_xy(plan.prediction, now_s + lead_s), yaw,
+                                cfg.planner.yaw_min_distance_m)
+            dt = now_s - last_sent.t_s if last_sent is not None else math.inf
+            yaw = limit_yaw_rate(yaw, target, cfg.planner.yaw_rate_max_rad_s, dt)
         return SetpointChoice(SetpointEnu(now_s, s.p_m, s.v_m_s, s.a_m_s2, yaw), s, yaw)
     p, v = np.array(hold_point_m, dtype=float), np.zeros(3)
     if kind is SetpointKind.CLIMB and last_sent is not None:

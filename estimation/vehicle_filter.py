@@ -45,7 +45,7 @@ import math
 import numpy as np
 
 from estimation.config import VehicleFilterConfig
-from estimation.stamped_filter import StampedFilter, _same_query
+from estimation.stamped_filter import MemoKey, StampedFilter, _same_query
 from estimation.types import N_VEHICLE_STATES, Freshness, VehicleEstimate, VehicleObservation
 
 _log = logging.getLogger("estimation")
@@ -122,7 +122,7 @@ def _noise_polynomial(cfg: VehicleFilterConfig) -> np.ndarray:
     return C
 
 
-class VehicleFilter(StampedFilter):
+class VehicleFilter(StampedFilter[VehicleFilterConfig, VehicleObservation]):
     """Smooths the vehicle's reported state and predicts it to query times (module docstring).
 
     Parameters
@@ -147,7 +147,7 @@ class VehicleFilter(StampedFilter):
     def reset(self) -> None:
         """Forget the state (the counters are kept); the next measurement initialises."""
         super().reset()
-        self._memo: tuple[tuple, VehicleEstimate] | None = None  # (query key, answer)
+        self._memo: tuple[MemoKey, VehicleEstimate] | None = None  # (query key, answer)
         self._t_arrival_last_s = math.nan
         self._run: list[tuple[float, np.ndarray]] = []  # consecutive gated measurements (t, z)
 
@@ -246,7 +246,7 @@ class VehicleFilter(StampedFilter):
             self._counts["reinitialised"] += 1
             self._counts["jump_reinits"] += 1
             _log.warning("vehicle filter re-initialised at t=%.3f s onto %d agreeing gated measurements (a jump of %.1f m)",
-                         obs.t_s, n, float(np.linalg.norm(self._pv(z)[0] - self._pv(self._x)[0])))
+                         obs.t_s, n, float(np.linalg.norm(self._pv(z)[0] - self._pv(self._state()[0])[0])))
             self._init(obs, z)
             return True
         return False
@@ -281,10 +281,11 @@ class VehicleFilter(StampedFilter):
 
     def _predict(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance ``dt`` (s) after the last update (backwards: mean only)."""
+        x0, P0 = self._state()
         if dt == 0.0:
-            return self._x.copy(), self._P.copy()
+            return x0.copy(), P0.copy()
         F = _transition(dt, self._cfg.g_m_s2)
-        x = F @ self._x
+        x = F @ x0
         if dt < 0.0:
-            return x, self._P.copy()
-        return x, F @ self._P @ F.T + _process_noise(dt, self._cfg)
+            return x, P0.copy()
+        return x, F @ P0 @ F.T + _process_noise(dt, self._cfg)

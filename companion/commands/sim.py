@@ -23,7 +23,7 @@ FILES_MAVLINK = ("run.csv", "cycles.csv", "config.yaml", "flight.tlog", "summary
 
 def add_world_argument(parser: argparse.ArgumentParser) -> None:
     """``--world stock|stiff``: the simulated world (sitl_mock.worlds; docs/sitl_mock.md "Worlds")."""
-    from sitl_mock.worlds import DEFAULT_WORLD, WORLD_NAMES
+    from companion.sim_catalog import DEFAULT_WORLD, WORLD_NAMES
 
     parser.add_argument("--world", default=DEFAULT_WORLD, choices=WORLD_NAMES, metavar="NAME",
                         help="simulated world: stock (upstream autopilot tuning, EKF-like estimate, link latency, "
@@ -144,10 +144,15 @@ def run(args: argparse.Namespace) -> int:
         "setpoints_sent": result.stats.setpoints_sent,
         "final_state": result.final_state,
         **s.as_dict(),
+        **(result.pointing.as_dict() if result.pointing is not None else {}),
+        **(result.offset_frame.as_dict() if result.offset_frame is not None else {}),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     print(s.one_line(f"{scenario.name} [world {args.world}, {cfg.predictor}, N={cfg.mpc.horizon}, seed {args.seed}]")
           + f" | {result.simulated_s / result.wall_s:.0f}x real time")
+    for extra in (result.offset_frame, result.pointing):  # issue 12's figures, when the run has them
+        if extra is not None:
+            print(extra.one_line())
     written = [out / "run.csv", out / "summary.json"]
     if not args.no_plot:
         from companion.plotting import plot_chase
@@ -208,11 +213,17 @@ def _run_mavlink(args: argparse.Namespace, cfg, scenario, out: Path, budget_ms: 
         "setpoints_sent": result.stats.setpoints_sent,
         "final_state": result.final_state,
         **s.as_dict(),
+        **(result.pointing.as_dict() if result.pointing is not None else {}),
+        **(result.offset_frame.as_dict() if result.offset_frame is not None else {}),
     }
     write_summary_json(out / "summary.json", summary)  # NaN (no steady-state window) as null
     sim_s = result.simulated_s
     print(s.one_line(f"{scenario.name} over MAVLink [world {args.world}, {args.autopilot}, {cfg.planner.predictor}, "
                      f"N={cfg.planner.mpc.horizon}, seed {args.seed}]") + f" | {sim_s / result.wall_s:.0f}x real time")
+    if result.offset_frame is not None:
+        print(result.offset_frame.one_line())
+    if result.pointing is not None:
+        print(result.pointing.one_line())
     written = [out / n for n in FILES_MAVLINK if n != "chase.png"]
     if not args.no_plot:
         from companion.plotting import plot_chase
