@@ -133,6 +133,7 @@ class StreamScheduler:
         # Deterministic phase offsets so streams do not all fire in the same tick.
         self._next: dict[str, float] = {n: t0_s + (i % 7) * 0.0013 for i, n in enumerate(self._interval)}
         self._requested: list[str] = []
+        self._earliest = math.inf  # the soonest next time of any stream (s)
         self._update_earliest()
 
     def interval_s(self, name: str) -> float | None:
