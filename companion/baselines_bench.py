@@ -23,7 +23,7 @@ import numpy as np
 
 from companion.config import ChaseConfig
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
-from planner.config import CONTROLLERS
+from planner.config import is_controller
 from planner.controllers import BASELINES, make_baseline
 from sitl_mock.scenarios import make_scenario
 
@@ -59,7 +59,7 @@ def baseline_run(scenario: str, seed: int, world: str, controller: str, duration
         raise ValueError(f"unknown controller {controller!r}; known: {', '.join(BASELINES)}")
     cfg = cfg or ChaseConfig()
     before = None
-    if controller in CONTROLLERS:
+    if is_controller(controller):
         cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, controller=controller))
     else:
         def before(app, w):
@@ -113,8 +113,8 @@ def with_ratios(rows: list[dict]) -> list[dict]:
         ref = mpc.get((r["scenario"], r["seed"], r["world"]))
         extra = {}
         for m in METRICS:
-            ok = ref is not None and math.isfinite(ref[m]) and ref[m] > 0.0
-            extra[f"{m}_ratio"] = r[m] / ref[m] if ok else math.nan
+            den = ref[m] if ref is not None else math.nan
+            extra[f"{m}_ratio"] = r[m] / den if math.isfinite(den) and den > 0.0 else math.nan
         out.append({**r, **extra})
     return out
 

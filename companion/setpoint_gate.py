@@ -266,7 +266,9 @@ class SetpointGate:
 
     def sent(self, sp: SetpointEnu, accepted: bool = True) -> None:
         """Record ``sp`` as sent; ``accepted`` (a setpoint that passed, not a hold) ends a streak."""
-        if self.last_sent is not None:
+        if sp.position_m is None:  # what is sent is a checked setpoint or a hold: both have a position
+            raise ValueError("setpoint gate: a sent setpoint without a position")
+        if self.last_sent is not None and self.last_sent.position_m is not None:  # always, by the check above
             step = [abs(x - q) for x, q in zip(np.asarray(sp.position_m, dtype=float).tolist(),
                                                np.asarray(self.last_sent.position_m, dtype=float).tolist())]
             self.max_step_m = max(self.max_step_m, max(step))
