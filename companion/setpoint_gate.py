@@ -141,11 +141,11 @@ def _clamp_box(x: list[float], lo: tuple[float, ...], hi: tuple[float, ...], tol
     """
     y = []
     beyond = clamped = False
-    for xi, l, h in zip(x, lo, hi):
-        span = tol * max(abs(l), abs(h))
-        if xi < l - span or xi > h + span:
+    for xi, lo_i, hi_i in zip(x, lo, hi):
+        span = tol * max(abs(lo_i), abs(hi_i))
+        if xi < lo_i - span or xi > hi_i + span:
             beyond = True
-        yi = min(max(xi, l), h)
+        yi = min(max(xi, lo_i), hi_i)
         clamped = clamped or yi != xi
         y.append(yi)
     return np.array(y), clamped, beyond
