@@ -177,7 +177,7 @@ class VehicleSim:
         self._gust_sigma = (self._gust_std, self._gust_std, g_z)
         self._gust_tau = float(gust_tau_s)
         self._rng = np.random.default_rng(seed)
-        self._noise = np.empty((0, 3))
+        self._noise: list = []  # rows of standard normals, drawn in blocks
         self._noise_i = 0
         self._gust = [0.0, 0.0, 0.0]
         self._body = QuadrotorBody(params)
@@ -197,6 +197,9 @@ class VehicleSim:
         self._ctrl.estimator = self._est
         self._armed = False
         self._t = 0.0
+        self._steps = 0  # physics steps and resets so far: what `truth` is cached against
+        self._truth: tuple[tuple, VehicleTruth] | None = None
+        self._reported: tuple[VehicleTruth, VehicleTruth] | None = None  # (the truth it was made from, it)
         self._ctrl.reset(self._body)
         # A contact model (sitl_mock.docking.RoofContact) stepped after every physics step; its
         # ``attached`` counts as on the ground for the land detector.
@@ -219,6 +222,7 @@ class VehicleSim:
             raise VehicleSimError(f"a reset on the ground needs z = 0 (NED), got z = {p[2]}; use airborne=True")
         rotor = self.params.hover_thrust_n / 4.0 if airborne else 0.0
         self._body.place(p[0], p[1], p[2], yaw_rad, rotor)
+        self._steps += 1
         self._armed = bool(airborne)
         self._gust = [0.0, 0.0, 0.0]
         self._t = float(t_s)
@@ -299,6 +303,7 @@ class VehicleSim:
             if est is not None:
                 est.update(h, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
             t += h
+            self._steps += 1
             if self.contact is not None:
                 self.contact.step(t, body)
         self._t = max(t_s, self._t)
@@ -306,7 +311,7 @@ class VehicleSim:
     def _gust_step(self, h: float) -> list[float]:
         if self._noise_i >= len(self._noise):
             # Draw noise in blocks: one generator call per 2048 steps, not per step.
-            self._noise = self._rng.standard_normal((2048, 3))
+            self._noise = self._rng.standard_normal((2048, 3)).tolist()  # floats: one conversion per block
             self._noise_i = 0
         n = self._noise[self._noise_i]
         self._noise_i += 1
@@ -314,7 +319,7 @@ class VehicleSim:
         k = math.sqrt(2.0 * a)
         g, sig = self._gust, self._gust_sigma
         for i in range(3):
-            g[i] += -a * g[i] + sig[i] * k * float(n[i])
+            g[i] += -a * g[i] + sig[i] * k * n[i]
         return g
 
     # ----------------------------------------------------------------- output
@@ -324,10 +329,32 @@ class VehicleSim:
         tr = self.truth()
         if self._est is None:
             return tr
-        return dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
+        # Cached with the truth (the estimate moves only with the physics steps and resets).
+        if self._reported is not None and self._reported[0] is tr:
+            return self._reported[1]
+        rep = dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
+        rep.p_ned_m.setflags(write=False)
+        rep.v_ned_m_s.setflags(write=False)
+        self._reported = (tr, rep)
+        return rep
 
     def truth(self) -> VehicleTruth:
-        """The true state now."""
+        """The true state now (read-only arrays).
+
+        Kept until the next physics step or reset: the autopilot, the telemetry, the truth
+        recorder and the companion's in-process port all ask at the same instant (3-4 calls a
+        tick; building it was a tenth of the MAVLink lock-step's mock time).
+        """
+        key = (self._steps, self._t, self._armed, self.contact is not None and self.contact.attached)
+        if self._truth is not None and self._truth[0] == key:
+            return self._truth[1]
+        tr = self._build_truth()
+        for a in (tr.p_ned_m, tr.v_ned_m_s, tr.a_ned_m_s2, tr.q_wxyz, tr.rates_body_rad_s):
+            a.setflags(write=False)
+        self._truth = (key, tr)
+        return tr
+
+    def _build_truth(self) -> VehicleTruth:
         b = self._body
         qw, qx, qy, qz = b.qw, b.qx, b.qy, b.qz
         roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
