@@ -42,9 +42,9 @@ ALLOW: dict[str, dict[str, set[str]]] = {
         "first": {"sitl_mock", "link.frames"},  # the one frame convention, nothing else of link/
     },
     "companion": {
-        "stdlib": _PURE_STDLIB | {"argparse", "contextlib", "csv", "datetime", "difflib", "errno", "fcntl", "importlib", "io", "json",
-                                  "os", "pathlib", "pwd", "re", "shutil", "signal", "socket", "stat", "struct", "sys",
-                                  "tempfile", "time", "types"},
+        "stdlib": _PURE_STDLIB | {"argparse", "contextlib", "csv", "datetime", "difflib", "errno", "fcntl",
+                                  "importlib", "io", "json", "os", "pathlib", "pwd", "re", "shutil", "signal",
+                                  "socket", "stat", "struct", "sys", "tempfile", "time", "types"},
         "third": {"numpy", "scipy", "matplotlib", "yaml", "osqp", "tqdm"},
         "first": {"companion", "link", "planner", "estimation", "sitl_mock"},
         # MAVLink's bytes, messages and TIMESYNC are link's: the companion gets ports and values.
