@@ -22,6 +22,7 @@ import numpy as np
 
 from link.params import ParamReadResult
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
+from link.modes import MODE_TABLES
 from link.ports import (
     Clock,
     Flavour,
@@ -39,11 +40,6 @@ from sitl_mock.codec import Incoming
 from sitl_mock.vehicle import LocalSetpoint
 from sitl_mock.world import MockWorld
 
-_MODES = {
-    Flavour.PX4: {"offboard": "OFFBOARD", "hold": "AUTO.LOITER", "land": "AUTO.LAND", "rtl": "AUTO.RTL",
-                  "takeoff": "AUTO.TAKEOFF"},
-    Flavour.ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "rtl": "RTL", "takeoff": "GUIDED"},
-}
 # The flavours' own figures (PX4 MPC_TKO_SPEED / MPC_LAND_SPEED; ArduCopter WPNAV_SPEED_UP / LAND_SPEED),
 # as sitl_mock's autopilot uses them.
 TAKEOFF_SPEED_M_S = {Flavour.PX4: 1.5, Flavour.ARDUPILOT: 2.5}
@@ -78,8 +74,8 @@ class SimAutopilot:
         self.vehicle = world.vehicle
         self._world_autopilot = world.autopilot  # the world's mode logic and gimbal manager (never replaced)
         self.flavour = flavour
-        self._modes = _MODES[flavour]
-        self.mode = self._modes["hold"] if flavour is Flavour.PX4 else "STABILIZE"
+        self._modes = MODE_TABLES[flavour]  # the mode names, one table (link.modes)
+        self.mode = self._modes.hold if flavour is Flavour.PX4 else "STABILIZE"
         self.armed = False
         self.in_control = False
         self._takeoff: tuple[float, np.ndarray, float] | None = None  # (t0, start p NED, target z NED)
@@ -123,12 +119,12 @@ class SimAutopilot:
             if abs(truth.p_ned_m[2] - z_target) < TAKEOFF_DONE_M and abs(truth.v_ned_m_s[2]) < 0.3:
                 self._takeoff = None
                 if self.flavour is Flavour.PX4:
-                    self.mode = self._modes["hold"]
+                    self.mode = self._modes.hold
                 self._set(np.array([p0[0], p0[1], z_target]))
             return
-        if self.mode == self._modes["rtl"]:
+        if self.mode == self._modes.rtl:
             self._rtl(self.vehicle.truth())
-        if self.mode == self._modes["land"] and self._landed(t):
+        if self.mode == self._modes.land and self._landed(t):
             self._disarm()
 
     def _landed(self, t: float) -> bool:
@@ -141,7 +137,7 @@ class SimAutopilot:
             if math.hypot(p[0] - self._home_ned[0], p[1] - self._home_ned[1]) < 0.3:
                 self._rtl_phase = "land"
                 self._descend(self._home_ned[:2])
-                self.mode = self._modes["land"]
+                self.mode = self._modes.land
 
     def _set(self, p_ned, v_ned=None, a_ned=None, yaw_ned: float | None = None) -> None:
         def vec(x):
@@ -166,7 +162,7 @@ class SimAutopilot:
         self.vehicle.disarm()
         self.vehicle.set_setpoint(None)
         if self.flavour is Flavour.PX4:
-            self.mode = self._modes["hold"]
+            self.mode = self._modes.hold
 
     # ------------------------------------------------------------------ the port
     def wait_ready(self, timeout_s: float) -> None:
@@ -191,12 +187,12 @@ class SimAutopilot:
             raise NotReady("takeoff needs an armed vehicle")
         p0 = np.asarray(self.vehicle.truth().p_ned_m, dtype=float).copy()
         self._takeoff = (self.clock.now(), p0, self._home_ned[2] - alt_m)
-        self.mode = self._modes["takeoff"]
+        self.mode = self._modes.takeoff
 
     def _set_mode(self, role: str) -> None:
         self.in_control = False
         self._takeoff = None
-        self.mode = self._modes[role]
+        self.mode = getattr(self._modes, role)
 
     def land(self) -> None:
         self._set_mode("land")
@@ -213,7 +209,7 @@ class SimAutopilot:
     def start_offboard(self, hold_position_enu_m=None) -> None:
         hold = check_vector3("hold_position_enu_m", hold_position_enu_m)
         self._takeoff = None
-        self.mode = self._modes["offboard"]
+        self.mode = self._modes.offboard
         self.in_control = True
         if hold is not None:
             self._set(enu_to_ned(hold))
@@ -236,7 +232,7 @@ class SimAutopilot:
         sp = setpoint.checked()
         p, v, a, yaw, rate = sp.position_m, sp.velocity_m_s, sp.accel_m_s2, sp.yaw_rad, sp.yaw_rate_rad_s
         self.setpoints += 1
-        if self.mode != self._modes["offboard"] or not self.armed:
+        if self.mode != self._modes.offboard or not self.armed:
             return  # not in offboard: the autopilot ignores it, as PX4 and ArduPilot do
         self.vehicle.set_setpoint(LocalSetpoint(
             position_ned_m=None if p is None else enu_to_ned(p), velocity_ned_m_s=None if v is None else enu_to_ned(v),
@@ -256,7 +252,7 @@ class SimAutopilot:
             landed = LandedState.ON_GROUND
         elif self._takeoff is not None:
             landed = LandedState.TAKEOFF
-        elif self.mode == self._modes["land"]:
+        elif self.mode == self._modes.land:
             landed = LandedState.LANDING
         else:
             landed = LandedState.IN_AIR

@@ -16,6 +16,7 @@ import numpy as np
 from link.frames import paper_tilt_from_attitude
 from link.params import ParamReadResult
 from link.gimbal import PitchYaw, pitchyaw_args
+from link.modes import MODE_TABLES
 from link.ports import (
     Clock,
     CommandDenied,
@@ -29,11 +30,6 @@ from link.ports import (
     check_vector3,
 )
 
-_MODES = {
-    Flavour.PX4: {"offboard": "OFFBOARD", "hold": "AUTO.LOITER", "land": "AUTO.LAND", "rtl": "AUTO.RTL",
-                  "takeoff": "AUTO.TAKEOFF"},
-    Flavour.ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "rtl": "RTL", "takeoff": "GUIDED"},
-}
 
 
 class FakeAutopilot:
@@ -43,8 +39,8 @@ class FakeAutopilot:
                  climb_rate_m_s: float = 1.5, position_gain_1_s: float = 2.0) -> None:
         self.clock = clock
         self.flavour = flavour
-        self._modes = _MODES[flavour]
-        self.mode = self._modes["hold"] if flavour is Flavour.PX4 else "STABILIZE"
+        self._modes = MODE_TABLES[flavour]  # the mode names, one table (link.modes)
+        self.mode = self._modes.hold if flavour is Flavour.PX4 else "STABILIZE"
         self.armed = False
         self.in_control = False
         self.offboard_hold_enu_m: np.ndarray | None = None  # what start_offboard was asked to hold
@@ -109,7 +105,7 @@ class FakeAutopilot:
             return
         v = np.zeros(3)
         follows_setpoints = self.in_control or self.flavour is Flavour.ARDUPILOT
-        if self.mode == self._modes["offboard"] and self._sp is not None and follows_setpoints:
+        if self.mode == self._modes.offboard and self._sp is not None and follows_setpoints:
             sp = self._sp
             v = sp.velocity_m_s.copy() if sp.velocity_m_s is not None else np.zeros(3)
             if sp.position_m is not None:
@@ -119,8 +115,8 @@ class FakeAutopilot:
             if self.p[2] >= self._takeoff_alt_m - 1e-6:
                 self._takeoff_alt_m = 0.0
                 if self.flavour is Flavour.PX4:
-                    self.mode = self._modes["hold"]
-        if self.mode == self._modes["land"]:
+                    self.mode = self._modes.hold
+        if self.mode == self._modes.land:
             v = np.array([0.0, 0.0, -0.7])
         speed = float(np.linalg.norm(v))
         if speed > self.max_speed_m_s:
@@ -130,7 +126,7 @@ class FakeAutopilot:
         if self.p[2] <= 0.0:
             self.p[2] = 0.0
             self.v[2] = max(self.v[2], 0.0)
-            if self.mode == self._modes["land"]:
+            if self.mode == self._modes.land:
                 self.armed = False
 
     # -- the port
@@ -158,13 +154,13 @@ class FakeAutopilot:
             raise NotReady("takeoff needs an armed vehicle")
         self._cmd("takeoff")
         self._takeoff_alt_m = alt_m
-        self.mode = self._modes["takeoff"]
+        self.mode = self._modes.takeoff
 
     def _set_mode(self, role: str) -> None:
         self._cmd(role)
         self.in_control = False
         self._takeoff_alt_m = 0.0
-        self.mode = self._modes[role]
+        self.mode = getattr(self._modes, role)
 
     def land(self) -> None:
         self._set_mode("land")
@@ -182,7 +178,7 @@ class FakeAutopilot:
         self._cmd("start_offboard")
         self._takeoff_alt_m = 0.0
         self.operator_took_over = False
-        self.mode = self._modes["offboard"]
+        self.mode = self._modes.offboard
         self.in_control = True
 
     def stop_offboard(self) -> None:
