@@ -38,6 +38,16 @@ from planner.types import PlanStatus
 BACKENDS = ("sparse_ldlt", "sparse_multistage")
 
 
+def _timed_cycle(planner: Planner, car, t: float, x: np.ndarray, wall_s: list[float], cpu_s: list[float]):
+    """One planner cycle (car update + plan) at ``t`` from ``x``; its wall and CPU time appended."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    planner.update_car(car)
+    res = planner.plan(t, x)
+    cpu_s.append(time.process_time() - c0)
+    wall_s.append(time.perf_counter() - t0)
+    return res
+
+
 def _config(horizon: int) -> PlannerConfig:
     base = lockstep_config(PlannerConfig())
     return dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=horizon))
@@ -67,11 +77,7 @@ def backends(horizon: int, cycles: int) -> dict:
         order = BACKENDS if k % 2 == 0 else BACKENDS[::-1]
         res = {}
         for b in order:
-            t0, c0 = time.perf_counter(), time.process_time()
-            planners[b].update_car(car)
-            res[b] = planners[b].plan(t, x)
-            cpu[b].append(time.process_time() - c0)
-            cycle[b].append(time.perf_counter() - t0)
+            res[b] = _timed_cycle(planners[b], car, t, x, cycle[b], cpu[b])
             qp[b].append(res[b].solve_time_s)
         a, m = res[BACKENDS[0]], res[BACKENDS[1]]
         soft += a.status is not PlanStatus.OPTIMAL
@@ -147,11 +153,7 @@ def beside_osqp(cycles: int, eps_list: tuple[float, ...] = (1e-4, 1e-6)) -> dict
         order = names if k % 2 == 0 else names[::-1]
         res = {}
         for n in order:
-            t0, c0 = time.perf_counter(), time.process_time()
-            planners[n].update_car(car)
-            res[n] = planners[n].plan(t, x)
-            cpu[n].append(time.process_time() - c0)
-            cycle[n].append(time.perf_counter() - t0)
+            res[n] = _timed_cycle(planners[n], car, t, x, cycle[n], cpu[n])
         if ref.status is PlanStatus.OPTIMAL:
             for n in names:
                 if res[n].status is PlanStatus.OPTIMAL:

@@ -34,21 +34,10 @@ import numpy as np
 from companion.app import App
 from companion.clock import RealClock
 from companion.config import ChaseConfig
-from companion.mavlink_sim import MavlinkSimOptions, sim_config
+from companion.mavlink_sim import MavlinkSimOptions, free_udp_port, sim_config
 from companion.notify import Notifier
 
 STEADY_AFTER_S = 10.0
-
-
-def _free_udp_port() -> int:
-    import socket
-
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-    finally:
-        s.close()
 
 
 def _mock_child(pipe, port: int, scenario_name: str, seed: int, autopilot: str, tick_s: float) -> None:
@@ -118,7 +107,7 @@ def realtime(cfg: ChaseConfig, scenario_name: str, seed: int, duration_s: float,
              tick_s: float = 0.005, as_sim: bool = True) -> dict:
     from sitl_mock.scenarios import make_scenario
 
-    port = _free_udp_port()
+    port = free_udp_port()
     scenario = make_scenario(scenario_name, seed=seed)
     if as_sim:
         cfg = sim_config(cfg, scenario)  # the same car speed bound and sensor noise as lock-step...

@@ -47,7 +47,7 @@ class MavlinkSimOptions:
     platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
 
 
-def _free_udp_port() -> int:
+def free_udp_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         s.bind(("127.0.0.1", 0))
@@ -75,7 +75,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
         A hook may call ``app.request_stop()``: the chase then ends as ``service.on_sigterm`` says.
     """
     wall0 = wall_timer_s()
-    port = _free_udp_port()
+    port = free_udp_port()
     cfg = sim_config(cfg, scenario)
     cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, connect=f"udpin:127.0.0.1:{port}",
                                                             target="", autopilot=opts.autopilot))

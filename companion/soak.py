@@ -36,7 +36,7 @@ from companion.clock import SimClock
 from companion.config import ChaseConfig
 from companion.errors import ChaseError
 from companion.loop import CYCLE_COLUMNS
-from companion.mavlink_sim import CONNECT_TIMEOUT_S, TAKEOFF_TIMEOUT_S, _free_udp_port, sim_config
+from companion.mavlink_sim import CONNECT_TIMEOUT_S, TAKEOFF_TIMEOUT_S, free_udp_port, sim_config
 from companion.mission import MissionState, streams_setpoints
 from companion.notify import Notifier
 from companion.runlog import RunLog
@@ -159,7 +159,7 @@ class FaultFlight:
             car = LapCar(car, 2.0 * math.pi / 0.5)  # r = 2 m at 1 m/s: one lap in 4*pi s
         self.parked = ParkedCar(car)
         scenario = dataclasses.replace(scenario, car=self.parked)
-        self.port = _free_udp_port()
+        self.port = free_udp_port()
         cfg = sim_config(cfg, scenario)
         self.cfg = dataclasses.replace(cfg, link=dataclasses.replace(
             cfg.link, connect=f"udpin:127.0.0.1:{self.port}", target="", autopilot=opts.autopilot))

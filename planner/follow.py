@@ -16,6 +16,7 @@ so the loop builds either with `planner.controllers.make_controller`.
 
 from __future__ import annotations
 
+import abc
 import math
 
 import numpy as np
@@ -41,7 +42,7 @@ def _clip_rows(v: np.ndarray, m: float) -> np.ndarray:
     return v * scale[:, None]
 
 
-class SetpointPlanner:
+class SetpointPlanner(abc.ABC):
     """Shared by the non-MPC controllers: a horizontal trajectory in, a `PlanResult` out.
 
     Subclasses implement ``horizontal(t_s, x0, prediction, far)`` returning ``(p, v, a)``, each
@@ -55,9 +56,7 @@ class SetpointPlanner:
     approach_beyond_m: float | None = None
 
     def __init__(self, cfg: PlannerConfig) -> None:
-        if cfg.mpc.horizon < 1 or not cfg.mpc.dt_s > 0.0:
-            raise PlanningError(f"planner.mpc: horizon >= 1 and dt_s > 0 needed, got {cfg.mpc.horizon}, "
-                                f"{cfg.mpc.dt_s}")
+        # cfg is a checked config (companion.config.check): horizon >= 1, dt_s > 0.
         self.cfg = cfg
         self.model = discrete_model(cfg.model, cfg.mpc.dt_s)
         self.predictor = make_predictor(cfg)
@@ -79,8 +78,9 @@ class SetpointPlanner:
         self.predictor.update(car)
         self.last_car = car
 
+    @abc.abstractmethod
     def horizontal(self, t_s: float, x0: np.ndarray, prediction: CarPrediction, far: bool) -> Horizontal:
-        raise NotImplementedError
+        """The horizontal ``(p, v, a)``, each (N+1, 2) at ``t_s + k*dt`` (``far``: beyond the approach distance)."""
 
     def approach(self, t_s: float, x_measured: np.ndarray, prediction: CarPrediction) -> Horizontal:
         """The bounded approach's horizontal (p, v, a) (`planner.approach`), from `_approach_start`."""

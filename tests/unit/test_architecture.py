@@ -13,7 +13,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("companion", "link", "estimation", "planner", "sitl_mock")
 
-_PURE_STDLIB = {"__future__", "collections", "dataclasses", "enum", "functools", "logging", "math", "typing"}
+_PURE_STDLIB = {"__future__", "abc", "collections", "dataclasses", "enum", "functools", "logging", "math", "typing"}
 
 # Per package: the standard-library modules, third-party libraries and first-party modules it may
 # import (a first-party entry allows that module and everything under it), and first-party
