@@ -20,9 +20,13 @@ of the algorithm, in SI units and for North/East only:
    limited at WPNAV_ACCEL) plus the desired velocity, then the velocity PID (PSC_VELXY_P/I/D
    with its error and derivative filters FLTE/FLTD and IMAX), plus the desired acceleration,
    limited by the lean angle ANGLE_MAX.
-4. **Attitude input shaping** (ATC_INPUT_TC with ATC_ACCEL_R/P_MAX, rate feed-forward on): the
-   lean-angle target moves toward the command at the rate of a square-root controller with gain
-   ``1/ATC_INPUT_TC``, its angular rate changing at most by the angular acceleration limit.
+4. **Attitude input shaping** (ATC_INPUT_TC with ATC_ACCEL_R/P_MAX): the lean-angle target moves
+   toward the command at the rate of a square-root controller with gain ``1/ATC_INPUT_TC``, its
+   angular rate changing at most by the angular acceleration limit. With ATC_RATE_FF_ENAB = 1
+   (stock) that shaped rate is fed forward to the rate loop, so the vehicle flies the shaped
+   attitude instead of lagging it by the attitude loop: the mock's attitude loop is a P loop
+   (``GuidedParams.attitude_p_1_s``), for which the feed-forward is the lean target led by
+   ``rate / P`` (``P (target + rate/P - angle) = rate + P (target - angle)``).
 
 What is left out: the "limit vector" that stops the desired state from running away while the
 vehicle is saturated (it needs a vehicle far slower than its limits), terrain following,
@@ -241,7 +245,7 @@ class GuidedXY:
             ox, oy = _limit(ox, oy, self._lean_acc_max)
         else:
             self._integ = [ix, iy]
-        # 4. Attitude input shaping of the lean angles (per axis, rate feed-forward on).
+        # 4. Attitude input shaping of the lean angles (per axis; the rate is fed forward in _lean_acc).
         tc = max(p.input_tc_s, 0.01)
         acc_lim = p.ang_accel_max_rad_s2
         for i, a in enumerate((ox, oy)):
@@ -253,4 +257,6 @@ class GuidedXY:
         return self._lean_acc()
 
     def _lean_acc(self) -> tuple[float, float]:
-        return GRAVITY_M_S2 * math.tan(self._ang[0]), GRAVITY_M_S2 * math.tan(self._ang[1])
+        ang, rate = self._ang, self._ang_rate
+        lead = 1.0 / self.params.attitude_p_1_s if self.params.rate_ff_enab else 0.0
+        return GRAVITY_M_S2 * math.tan(ang[0] + lead * rate[0]), GRAVITY_M_S2 * math.tan(ang[1] + lead * rate[1])

@@ -94,6 +94,11 @@ class GuidedParams:
     angle_max_rad: float = math.radians(30.0)
     input_tc_s: float = 0.15
     ang_accel_max_rad_s2: float = math.radians(1100.0)
+    # ATC_RATE_FF_ENAB = 1: the shaped angular rate goes to the rate loop as a feed-forward. The
+    # mock's attitude loop is a P loop of gain ``attitude_p_1_s`` (ARDUCOPTER_STOCK_GAINS), for
+    # which a rate feed-forward is the same as leading the lean target by rate / P.
+    rate_ff_enab: bool = True
+    attitude_p_1_s: float = 20.0
     # An extra delay on top of the vehicle's estimate (sitl_mock.estimate, the world's); 0 by
     # default: the GUIDED loops see exactly what LOCAL_POSITION_NED reports.
 
@@ -101,7 +106,7 @@ class GuidedParams:
 
     def __post_init__(self) -> None:
         for name in ("wpnav_speed_m_s", "wpnav_accel_m_s2", "jerk_xy_m_s3", "pos_p_1_s", "vel_p_1_s",
-                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2"):
+                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2", "attitude_p_1_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be a positive number, got {value!r}")
@@ -116,9 +121,10 @@ class GuidedParams:
 ARDUCOPTER_GUIDED = GuidedParams()
 """ArduCopter 4.7 GUIDED at the stock copter parameters."""
 
-# The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0.
-ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0, att_p_rp_1_s=20.0,
-                                         rate_p_rp_1_s=60.0)
+# The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0; its
+# attitude P is the one GuidedParams.attitude_p_1_s leads the lean target for (rate feed-forward).
+ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0,
+                                         att_p_rp_1_s=ARDUCOPTER_GUIDED.attitude_p_1_s, rate_p_rp_1_s=60.0)
 
 TUNINGS = ("stock", "stiff")
 """``stock``: each flavour's position controller at its upstream defaults (PX4 offboard's

@@ -159,7 +159,10 @@ def metrics(case: str, resp: dict[str, np.ndarray]) -> StepFigures:
         if is_vel:
             final = float(np.nanmax(ref["sp_v" + ax][after])) if case.startswith("09") else 0.0
         else:
-            final = float(ref["sp_" + ax][after][-1])
+            # Relative to the hover: the commanded change added to where the vehicle rested (the
+            # reference rests 1-3 cm off its setpoint, an EKF velocity bias; README, figures.json).
+            sp = ref["sp_" + ax]
+            final = y0 + float(sp[after][-1]) - float(np.mean(sp[(ref["t_s"] < 0.0) & (ref["t_s"] >= -0.5)]))
         step = final - y0
         yr = (y - y0) / step
         ta, ya = t[after], yr[after]

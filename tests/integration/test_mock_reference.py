@@ -22,16 +22,13 @@ REL = 0.20
 FLOOR = {"rise_s": 0.1, "overshoot": 0.03, "settle_s": 0.5, "lag_m": 0.05, "peak_speed_m_s": 0.1}
 # Figures the mock does not yet reproduce within 20 % (measured; docs/sitl_mock.md, "Reference
 # tests", says what was tried): metric -> allowed |mock - reference| instead. ArduCopter overshoots
-# position steps by more than the mock (0.08 / 0.22 / 0.42 m at 1 / 4 / 10 m against 0.03 / 0.13 /
-# 0.31 m) and returns from it slowly, so its 1 m step leaves the 5 cm band later (5.6 s against
-# 2.1 s); velocity steps settle ~0.8 s later in the mock (2.8-2.9 s against 2.0-2.1 s).
+# the 4 m step by more than the mock (0.197 against 0.149 m); its 1 m step overshoots by 0.056 m,
+# just past the 5 cm band, so it leaves the band late (3.7 s), while the mock's 0.038 m stays inside
+# (2.2 s); the mock's 0 -> 2 m/s velocity step settles 0.5 s later (2.66 against 2.12 s).
 KNOWN_GAPS = {
-    ("01_pos_step_1m", "overshoot"): 0.06,
-    ("01_pos_step_1m", "settle_s"): 4.0,
-    ("02_pos_step_4m", "overshoot"): 0.12,
-    ("03_pos_step_10m", "overshoot"): 0.13,
-    ("09_vel_step_0_to_2mps_east", "settle_s"): 1.0,
-    ("10_vel_step_2_to_0mps_east", "settle_s"): 1.0,
+    ("01_pos_step_1m", "settle_s"): 1.8,
+    ("02_pos_step_4m", "overshoot"): 0.06,
+    ("09_vel_step_0_to_2mps_east", "settle_s"): 0.65,
 }
 
 
