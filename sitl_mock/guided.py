@@ -4,6 +4,11 @@ What ArduCopter 4.7 does with a SET_POSITION_TARGET_LOCAL_NED in GUIDED (ModeGui
 AC_PosControl.cpp, AP_Math/control.cpp, AC_AttitudeControl.cpp), rewritten from the description
 of the algorithm, in SI units and for North/East only:
 
+0. **What the loops see**: ArduCopter SITL's EKF output, which trails the truth during motion by
+   ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s`` (fitted to the reference's
+   LOCAL_POSITION_NED against its truth): position ``p - k lp(v)``, velocity ``v - k (v - lp(v)) / tau``
+   (the derivative of that position). It reads the vehicle behind while it accelerates and catches
+   up after it stops, so the vehicle runs past a step by more than on a perfect estimate.
 1. **The guided target** (position, velocity, acceleration of the last message) is moved forward
    every loop (``pos += v dt + a dt^2/2``, ``v += a dt``): between messages, and in a gap shorter
    than GUID_TIMEOUT, a moving point keeps moving. After GUID_TIMEOUT without a message the
@@ -145,6 +150,7 @@ class GuidedXY:
         self._ang_rate = [0.0, 0.0]
         self._clock = 0.0
         self._history: deque = deque()
+        self._v_lp = [vn, ve]  # the EKF-lag model's low-passed velocity
 
     def reset_desired(self, pn: float, pe: float, vn: float, ve: float) -> None:
         """Restart the shaped path and the loops from the vehicle's state; keep the target."""
@@ -208,6 +214,16 @@ class GuidedXY:
         while len(hist) > 1 and hist[1][0] <= self._clock - p.estimate_delay_s + 1e-9:
             hist.popleft()
         _, pn, pe, vn, ve = hist[0]
+        # 0. The EKF's lag behind the motion (module docstring).
+        k = p.ekf_lag_s
+        if k > 0.0:
+            lp = self._v_lp
+            a = min(dt / p.ekf_lag_tau_s, 1.0)
+            lp[0] += (vn - lp[0]) * a
+            lp[1] += (ve - lp[1]) * a
+            kt = k / p.ekf_lag_tau_s
+            pn, pe = pn - k * lp[0], pe - k * lp[1]
+            vn, ve = vn - kt * (vn - lp[0]), ve - kt * (ve - lp[1])
         # 1. The guided target moves on (ModeGuided passes it by reference to the controller).
         if self.mode == "pos":
             for i in range(2):

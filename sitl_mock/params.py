@@ -99,18 +99,22 @@ class GuidedParams:
     # which a rate feed-forward is the same as leading the lean target by rate / P.
     rate_ff_enab: bool = True
     attitude_p_1_s: float = 20.0
-    # An extra delay on top of the vehicle's estimate (sitl_mock.estimate, the world's); 0 by
-    # default: the GUIDED loops see exactly what LOCAL_POSITION_NED reports.
-
+    # ArduCopter SITL's EKF output (LOCAL_POSITION_NED, what its loops fly on) trails the truth
+    # during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``: the
+    # least-squares fit of (EKF - truth) over the 16 reference cases (RMS 7 mm; a pure delay fits
+    # 14 mm). 0 turns it off. An extra pure delay on top: ``estimate_delay_s`` (0).
+    ekf_lag_s: float = 0.034
+    ekf_lag_tau_s: float = 1.0
     estimate_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("wpnav_speed_m_s", "wpnav_accel_m_s2", "jerk_xy_m_s3", "pos_p_1_s", "vel_p_1_s",
-                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2", "attitude_p_1_s"):
+                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2", "attitude_p_1_s",
+                     "ekf_lag_tau_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be a positive number, got {value!r}")
-        for name in ("vel_i_1_s2", "vel_d", "vel_imax_m_s2", "estimate_delay_s"):
+        for name in ("vel_i_1_s2", "vel_d", "vel_imax_m_s2", "estimate_delay_s", "ekf_lag_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be >= 0, got {value!r}")

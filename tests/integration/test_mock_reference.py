@@ -21,14 +21,11 @@ REL = 0.20
 # settling times are where that wander leaves a 2 % band.
 FLOOR = {"rise_s": 0.1, "overshoot": 0.03, "settle_s": 0.5, "lag_m": 0.05, "peak_speed_m_s": 0.1}
 # Figures the mock does not yet reproduce within 20 % (measured; docs/sitl_mock.md, "Reference
-# tests", says what was tried): metric -> allowed |mock - reference| instead. ArduCopter overshoots
-# the 4 m step by more than the mock (0.197 against 0.149 m); its 1 m step overshoots by 0.056 m,
-# just past the 5 cm band, so it leaves the band late (3.7 s), while the mock's 0.038 m stays inside
-# (2.2 s); the mock's 0 -> 2 m/s velocity step settles 0.5 s later (2.66 against 2.12 s).
+# tests", says why): metric -> allowed |mock - reference| instead. ArduCopter's 1 m step overshoots
+# by 0.056 m, just past its 5 cm band, so it leaves the band late (3.74 s); the mock's 0.047 m stays
+# inside and settles when it first enters (2.14 s).
 KNOWN_GAPS = {
     ("01_pos_step_1m", "settle_s"): 1.8,
-    ("02_pos_step_4m", "overshoot"): 0.06,
-    ("09_vel_step_0_to_2mps_east", "settle_s"): 0.65,
 }
 
 
@@ -56,8 +53,9 @@ def test_the_mock_responds_to_the_recorded_setpoints_as_arducopter_did(figures, 
     truth, ekf, mock = figures[case]
     compared = 0
     for name in ("rise_s", "overshoot", "settle_s", "lag_m", "peak_speed_m_s"):
-        # The lag is what the controller sees: against the EKF (the mock flies on its truth).
-        want = getattr(ekf if name == "lag_m" else truth, name)
+        # Truth against truth: the mock's loops fly on ArduCopter SITL's EKF lag (GuidedParams.ekf_lag_s)
+        # as the reference's flew on its EKF, so the truths are what compare.
+        want = getattr(truth, name)
         got = getattr(mock, name)
         if math.isnan(want):
             continue
@@ -69,8 +67,10 @@ def test_the_mock_responds_to_the_recorded_setpoints_as_arducopter_did(figures, 
 
 
 def test_a_gap_longer_than_guid_timeout_brakes_and_a_shorter_one_does_not(figures):
-    # 15: 1 s gap, the target keeps moving (lag unchanged); 16: 4 s gap, braked, behind on resume.
-    _, ekf15, mock15 = figures["15_gap_1s_posvelacc_1mps"]
-    _, ekf16, mock16 = figures["16_gap_4s_posvelacc_1mps"]
-    assert abs(mock15.lag_m) < 0.05
-    assert mock16.lag_m > 0.2 and ekf16.lag_m > 0.2
+    # 15: 1 s gap, the target keeps moving (lag as without a gap, case 06); 16: 4 s gap, braked,
+    # behind on resume. Both on the truth, as the reference's.
+    truth06, _, mock06 = figures["06_posvelacc_moving_1mps"]
+    truth15, _, mock15 = figures["15_gap_1s_posvelacc_1mps"]
+    truth16, _, mock16 = figures["16_gap_4s_posvelacc_1mps"]
+    assert abs(mock15.lag_m - mock06.lag_m) < 0.02 and abs(truth15.lag_m - truth06.lag_m) < 0.02
+    assert mock16.lag_m > 0.2 and truth16.lag_m > 0.2
