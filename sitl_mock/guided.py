@@ -4,11 +4,12 @@ What ArduCopter 4.7 does with a SET_POSITION_TARGET_LOCAL_NED in GUIDED (ModeGui
 AC_PosControl.cpp, AP_Math/control.cpp, AC_AttitudeControl.cpp), rewritten from the description
 of the algorithm, in SI units and for North/East only:
 
-0. **What the loops see**: ArduCopter SITL's EKF output, which trails the truth during motion by
-   ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s`` (fitted to the reference's
-   LOCAL_POSITION_NED against its truth): position ``p - k lp(v)``, velocity ``v - k (v - lp(v)) / tau``
-   (the derivative of that position). It reads the vehicle behind while it accelerates and catches
-   up after it stops, so the vehicle runs past a step by more than on a perfect estimate.
+0. **What the loops see**: the vehicle's estimate, optionally through an EKF lag: it trails the
+   truth during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``
+   (``ARDUCOPTER_SITL_GUIDED``: ArduCopter SITL's, fitted to the reference's LOCAL_POSITION_NED
+   against its truth): position ``p - k lp(v)``, velocity ``v - k (v - lp(v)) / tau`` (the
+   derivative of that position). It reads the vehicle behind while it accelerates and catches up
+   after it stops, so the vehicle runs past a step by more than on a perfect estimate.
 1. **The guided target** (position, velocity, acceleration of the last message) is moved forward
    every loop (``pos += v dt + a dt^2/2``, ``v += a dt``): between messages, and in a gap shorter
    than GUID_TIMEOUT, a moving point keeps moving. After GUID_TIMEOUT without a message the

@@ -99,11 +99,11 @@ class GuidedParams:
     # which a rate feed-forward is the same as leading the lean target by rate / P.
     rate_ff_enab: bool = True
     attitude_p_1_s: float = 20.0
-    # ArduCopter SITL's EKF output (LOCAL_POSITION_NED, what its loops fly on) trails the truth
-    # during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``: the
-    # least-squares fit of (EKF - truth) over the 16 reference cases (RMS 7 mm; a pure delay fits
-    # 14 mm). 0 turns it off. An extra pure delay on top: ``estimate_delay_s`` (0).
-    ekf_lag_s: float = 0.034
+    # An EKF lag on what the loops see (sitl_mock.guided, item 0): the estimate trails the truth
+    # during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``. Off (0) by
+    # default, where the world's estimate (sitl_mock.estimate) is what the loops fly on;
+    # ARDUCOPTER_SITL_GUIDED sets ArduCopter SITL's. An extra pure delay: ``estimate_delay_s`` (0).
+    ekf_lag_s: float = 0.0
     ekf_lag_tau_s: float = 1.0
     estimate_delay_s: float = 0.0
 
@@ -124,6 +124,12 @@ class GuidedParams:
 
 ARDUCOPTER_GUIDED = GuidedParams()
 """ArduCopter 4.7 GUIDED at the stock copter parameters."""
+
+ARDUCOPTER_SITL_GUIDED = dataclasses.replace(ARDUCOPTER_GUIDED, ekf_lag_s=0.034, ekf_lag_tau_s=1.0)
+"""The same, flying on ArduCopter SITL's EKF output (the reference recordings' estimate, with the truth
+as the vehicle's own estimate): LOCAL_POSITION_NED trails the truth by 0.034 s x the velocity
+low-passed at 1.0 s, the least-squares fit of (EKF - truth) over the 16 reference cases (RMS 7 mm; the
+best pure delay, 26 ms, fits 14 mm)."""
 
 # The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0; its
 # attitude P is the one GuidedParams.attitude_p_1_s leads the lean target for (rate feed-forward).

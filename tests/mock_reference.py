@@ -22,7 +22,7 @@ import numpy as np
 from sitl_mock import codec, modes
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.codec import Incoming
-from sitl_mock.params import QUAD_PRESETS
+from sitl_mock.params import ARDUCOPTER_SITL_GUIDED, QUAD_PRESETS
 from sitl_mock.vehicle import VehicleSim
 from sitl_mock.world import _make_setpoint
 
@@ -62,9 +62,15 @@ def _setpoint_msg(ref: dict, i: int) -> Incoming:
 
 
 def replay(case: str, flavour: str = "ardupilot", tuning: str = "stock", guided=None) -> dict[str, np.ndarray]:
-    """The mock's response to the case's setpoint stream: t_s, n, e, vn, ve (truth, 50 Hz rows)."""
+    """The mock's response to the case's setpoint stream: t_s, n, e, vn, ve (truth, 50 Hz rows).
+
+    The ArduPilot flavour flies ``ARDUCOPTER_SITL_GUIDED`` unless ``guided`` is given: the stock
+    GUIDED parameters on ArduCopter SITL's EKF output, the estimate the recordings were flown on."""
     ref = load(case)
     t_rows = ref["t_s"]
+    if guided is None and flavour == "ardupilot":
+        # The reference's estimate: the truth as seen through ArduCopter SITL's EKF lag.
+        guided = ARDUCOPTER_SITL_GUIDED
     vehicle = VehicleSim(QUAD_PRESETS["arducopter-sitl"], flavour=flavour, tuning=tuning, guided=guided,
                          physics_dt_s=PHYSICS_DT_S)
     p0 = np.array([ref["sp_n"][0], ref["sp_e"][0], -5.0])
