@@ -4,6 +4,12 @@ What ArduCopter 4.7 does with a SET_POSITION_TARGET_LOCAL_NED in GUIDED (ModeGui
 AC_PosControl.cpp, AP_Math/control.cpp, AC_AttitudeControl.cpp), rewritten from the description
 of the algorithm, in SI units and for North/East only:
 
+0. **What the loops see**: the vehicle's estimate, optionally through an EKF lag: it trails the
+   truth during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``
+   (``ARDUCOPTER_SITL_GUIDED``: ArduCopter SITL's, fitted to the reference's LOCAL_POSITION_NED
+   against its truth): position ``p - k lp(v)``, velocity ``v - k (v - lp(v)) / tau`` (the
+   derivative of that position). It reads the vehicle behind while it accelerates and catches up
+   after it stops, so the vehicle runs past a step by more than on a perfect estimate.
 1. **The guided target** (position, velocity, acceleration of the last message) is moved forward
    every loop (``pos += v dt + a dt^2/2``, ``v += a dt``): between messages, and in a gap shorter
    than GUID_TIMEOUT, a moving point keeps moving. After GUID_TIMEOUT without a message the
@@ -20,9 +26,13 @@ of the algorithm, in SI units and for North/East only:
    limited at WPNAV_ACCEL) plus the desired velocity, then the velocity PID (PSC_VELXY_P/I/D
    with its error and derivative filters FLTE/FLTD and IMAX), plus the desired acceleration,
    limited by the lean angle ANGLE_MAX.
-4. **Attitude input shaping** (ATC_INPUT_TC with ATC_ACCEL_R/P_MAX, rate feed-forward on): the
-   lean-angle target moves toward the command at the rate of a square-root controller with gain
-   ``1/ATC_INPUT_TC``, its angular rate changing at most by the angular acceleration limit.
+4. **Attitude input shaping** (ATC_INPUT_TC with ATC_ACCEL_R/P_MAX): the lean-angle target moves
+   toward the command at the rate of a square-root controller with gain ``1/ATC_INPUT_TC``, its
+   angular rate changing at most by the angular acceleration limit. With ATC_RATE_FF_ENAB = 1
+   (stock) that shaped rate is fed forward to the rate loop, so the vehicle flies the shaped
+   attitude instead of lagging it by the attitude loop: the mock's attitude loop is a P loop
+   (``GuidedParams.attitude_p_1_s``), for which the feed-forward is the lean target led by
+   ``rate / P`` (``P (target + rate/P - angle) = rate + P (target - angle)``).
 
 What is left out: the "limit vector" that stops the desired state from running away while the
 vehicle is saturated (it needs a vehicle far slower than its limits), terrain following,
@@ -141,6 +151,7 @@ class GuidedXY:
         self._ang_rate = [0.0, 0.0]
         self._clock = 0.0
         self._history: deque = deque()
+        self._v_lp = [vn, ve]  # the EKF-lag model's low-passed velocity
 
     def reset_desired(self, pn: float, pe: float, vn: float, ve: float) -> None:
         """Restart the shaped path and the loops from the vehicle's state; keep the target."""
@@ -204,6 +215,16 @@ class GuidedXY:
         while len(hist) > 1 and hist[1][0] <= self._clock - p.estimate_delay_s + 1e-9:
             hist.popleft()
         _, pn, pe, vn, ve = hist[0]
+        # 0. The EKF's lag behind the motion (module docstring).
+        k = p.ekf_lag_s
+        if k > 0.0:
+            lp = self._v_lp
+            a = min(dt / p.ekf_lag_tau_s, 1.0)
+            lp[0] += (vn - lp[0]) * a
+            lp[1] += (ve - lp[1]) * a
+            kt = k / p.ekf_lag_tau_s
+            pn, pe = pn - k * lp[0], pe - k * lp[1]
+            vn, ve = vn - kt * (vn - lp[0]), ve - kt * (ve - lp[1])
         # 1. The guided target moves on (ModeGuided passes it by reference to the controller).
         if self.mode == "pos":
             for i in range(2):
@@ -241,7 +262,7 @@ class GuidedXY:
             ox, oy = _limit(ox, oy, self._lean_acc_max)
         else:
             self._integ = [ix, iy]
-        # 4. Attitude input shaping of the lean angles (per axis, rate feed-forward on).
+        # 4. Attitude input shaping of the lean angles (per axis; the rate is fed forward in _lean_acc).
         tc = max(p.input_tc_s, 0.01)
         acc_lim = p.ang_accel_max_rad_s2
         for i, a in enumerate((ox, oy)):
@@ -253,4 +274,6 @@ class GuidedXY:
         return self._lean_acc()
 
     def _lean_acc(self) -> tuple[float, float]:
-        return GRAVITY_M_S2 * math.tan(self._ang[0]), GRAVITY_M_S2 * math.tan(self._ang[1])
+        ang, rate = self._ang, self._ang_rate
+        lead = 1.0 / self.params.attitude_p_1_s if self.params.rate_ff_enab else 0.0
+        return GRAVITY_M_S2 * math.tan(ang[0] + lead * rate[0]), GRAVITY_M_S2 * math.tan(ang[1] + lead * rate[1])

@@ -94,18 +94,27 @@ class GuidedParams:
     angle_max_rad: float = math.radians(30.0)
     input_tc_s: float = 0.15
     ang_accel_max_rad_s2: float = math.radians(1100.0)
-    # An extra delay on top of the vehicle's estimate (sitl_mock.estimate, the world's); 0 by
-    # default: the GUIDED loops see exactly what LOCAL_POSITION_NED reports.
-
+    # ATC_RATE_FF_ENAB = 1: the shaped angular rate goes to the rate loop as a feed-forward. The
+    # mock's attitude loop is a P loop of gain ``attitude_p_1_s`` (ARDUCOPTER_STOCK_GAINS), for
+    # which a rate feed-forward is the same as leading the lean target by rate / P.
+    rate_ff_enab: bool = True
+    attitude_p_1_s: float = 20.0
+    # An EKF lag on what the loops see (sitl_mock.guided, item 0): the estimate trails the truth
+    # during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``. Off (0) by
+    # default, where the world's estimate (sitl_mock.estimate) is what the loops fly on;
+    # ARDUCOPTER_SITL_GUIDED sets ArduCopter SITL's. An extra pure delay: ``estimate_delay_s`` (0).
+    ekf_lag_s: float = 0.0
+    ekf_lag_tau_s: float = 1.0
     estimate_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("wpnav_speed_m_s", "wpnav_accel_m_s2", "jerk_xy_m_s3", "pos_p_1_s", "vel_p_1_s",
-                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2"):
+                     "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2", "attitude_p_1_s",
+                     "ekf_lag_tau_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be a positive number, got {value!r}")
-        for name in ("vel_i_1_s2", "vel_d", "vel_imax_m_s2", "estimate_delay_s"):
+        for name in ("vel_i_1_s2", "vel_d", "vel_imax_m_s2", "estimate_delay_s", "ekf_lag_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be >= 0, got {value!r}")
@@ -116,9 +125,16 @@ class GuidedParams:
 ARDUCOPTER_GUIDED = GuidedParams()
 """ArduCopter 4.7 GUIDED at the stock copter parameters."""
 
-# The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0.
-ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0, att_p_rp_1_s=20.0,
-                                         rate_p_rp_1_s=60.0)
+ARDUCOPTER_SITL_GUIDED = dataclasses.replace(ARDUCOPTER_GUIDED, ekf_lag_s=0.034, ekf_lag_tau_s=1.0)
+"""The same, flying on ArduCopter SITL's EKF output (the reference recordings' estimate, with the truth
+as the vehicle's own estimate): LOCAL_POSITION_NED trails the truth by 0.034 s x the velocity
+low-passed at 1.0 s, the least-squares fit of (EKF - truth) over the 16 reference cases (RMS 7 mm; the
+best pure delay, 26 ms, fits 14 mm)."""
+
+# The ArduCopter stock tuning flies z with the mock's cascade at PSC_POSZ_P 1.0, PSC_VELZ_P 5.0; its
+# attitude P is the one GuidedParams.attitude_p_1_s leads the lean target for (rate feed-forward).
+ARDUCOPTER_STOCK_GAINS = ControllerGains(pos_p_z_1_s=1.0, vel_p_z_1_s=5.0, vel_i_z_1_s2=2.0,
+                                         att_p_rp_1_s=ARDUCOPTER_GUIDED.attitude_p_1_s, rate_p_rp_1_s=60.0)
 
 TUNINGS = ("stock", "stiff")
 """``stock``: each flavour's position controller at its upstream defaults (PX4 offboard's
