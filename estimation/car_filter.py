@@ -24,7 +24,9 @@ velocity, heading and yaw rate at "now + link latency", so the filter
   the last accepted measurement.
 
 Both models use filterpy's update step (``KalmanFilter`` for CV, ``ExtendedKalmanFilter``
-with a wrapped angle residual for CTRV); the models themselves (transitions, process noise,
+with a wrapped angle residual for CTRV), written out here in the same operations so the numbers
+are filterpy's bit for bit (`CarFilter._try_update`; importing ``filterpy.kalman`` loads scipy.stats,
+40 MB a process, issue 13); the models themselves (transitions, process noise,
 measurement functions) are in `estimation.car_models`. The CTRV speed is kept non-negative
 (a reversing car turns its course around), except with ``fuse_heading_as_course``, where the
 angle is pinned to the body heading and the speed is signed.
@@ -36,7 +38,7 @@ import logging
 import math
 
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+import scipy.linalg
 from scipy.special import chdtri
 
 from estimation.car_models import (
@@ -82,7 +84,9 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
         super().__init__(cfg)
         self._ctrv = cfg.model == "ctrv"
         n = 5 if self._ctrv else 4
-        self._kf = ExtendedKalmanFilter(dim_x=n, dim_z=2) if self._ctrv else KalmanFilter(dim_x=n, dim_z=2)
+        self._eye = np.eye(n)
+        self._y = np.zeros(2)  # the last update's innovation and its covariance
+        self._S = np.eye(2)
         # Index k holds the squared-distance gate for a k-dimensional measurement.
         self._gate = [math.inf] + [float(chdtri(k, 1.0 - cfg.gate_probability)) for k in range(1, _MAX_MEAS_DIM + 1)]
         self._reinit_logged_t_s = -math.inf  # measurement time of the last re-initialisation line
@@ -281,15 +285,31 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
     def _try_update(
         self, dt: float, z: np.ndarray, R: np.ndarray, rows: list[str], q_scale: float
     ) -> tuple[np.ndarray, np.ndarray, float]:
-        """filterpy update from the prediction over ``dt``; returns (x, P, squared distance)."""
-        kf = self._kf
-        kf.x, kf.P = self._predict(*self._state(), dt, q_scale)
-        if self._ctrv:
+        """filterpy's update from the prediction over ``dt``; returns (x, P, squared distance)."""
+        x, P = self._predict(*self._state(), dt, q_scale)
+        if self._ctrv:  # ExtendedKalmanFilter.update
             layout = CtrvRows(rows)
-            kf.update(z, layout.jacobian, layout.predict, R=R, residual=layout.residual)
-        else:
-            kf.update(z, R=R, H=cv_h(rows))
-        return kf.x, kf.P, float(kf.y @ kf.SI @ kf.y)
+            H = layout.jacobian(x)
+            PHT = np.dot(P, H.T)
+            S = np.dot(H, PHT) + R
+            SI = scipy.linalg.inv(S)
+            K = PHT.dot(SI)
+            y = layout.residual(z, layout.predict(x))
+            x = x + np.dot(K, y)
+            I_KH = self._eye - np.dot(K, H)
+            P = np.dot(I_KH, P).dot(I_KH.T) + np.dot(K, R).dot(K.T)
+        else:  # KalmanFilter.update with H given
+            H = cv_h(rows)
+            y = z - np.dot(H, x)
+            PHT = np.dot(P, H.T)
+            S = np.dot(H, PHT) + R
+            SI = np.linalg.inv(S)
+            K = np.dot(PHT, SI)
+            x = x + np.dot(K, y)
+            I_KH = self._eye - np.dot(K, H)
+            P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+        self._y, self._S = y, S
+        return x, P, float(y @ SI @ y)
 
     def _reject(self, obs: CarObservation, d2: float) -> bool:
         """Count a gated fix and add it to the run of rejections (a new run if it disagrees)."""
@@ -320,8 +340,8 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
 
     def _position_d2(self) -> float:
         """Squared Mahalanobis distance of the last update's position innovation alone."""
-        y = self._kf.y[:2]
-        return float(y @ np.linalg.solve(self._kf.S[:2, :2], y))
+        y = self._y[:2]
+        return float(y @ np.linalg.solve(self._S[:2, :2], y))
 
     def _measurement(self, obs: CarObservation, sigma: float) -> tuple[np.ndarray, list[float], list[str]]:
         cfg = self._cfg

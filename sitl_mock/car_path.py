@@ -12,7 +12,9 @@ cells (``-12.345``, what a logger's ``%.Nf`` writes) are parsed by array operati
 bytes a block at a time (`_decimal_values`), anything else by numpy's C reader
 (`numpy.loadtxt`), and everything the car needs is computed with array operations; only a file
 both readers reject is read again row by row, so the error names the line (issue 13: 200 000
-rows took 76 s and 650 MB before, 2 000 000 did not finish; figures in docs/RESULTS.md).
+rows took 76 s and 650 MB before, 2 000 000 did not finish; figures in docs/RESULTS.md). A
+simulation of a known length (``chase sim``) keeps only the rows it will drive
+(``load_car_path(..., keep_until_s=)``), still checking every row of the file.
 """
 
 from __future__ import annotations
@@ -120,6 +122,7 @@ class RecordedCarPath(CarTrajectory):
         self._p = p
         self._blocks: dict[int, np.ndarray] = {}  # block index -> second derivatives of its knots
         self.duration_s = float(self._t[-1])
+        self.rows_read = n  # rows of the file (`load_car_path` with ``keep_until_s`` keeps fewer)
         # The top speed, at the knots and mid-segment, and the runs of knots slower than the heading
         # threshold with the heading each holds (the first moving heading before the first; 0 if
         # nothing moves).
@@ -262,28 +265,101 @@ class RecordedCarPath(CarTrajectory):
         return CarTruth(float(t_s), p, v, acc, heading, rate)
 
 
-def load_car_path(path) -> RecordedCarPath:
+def load_car_path(path, keep_until_s: float | None = None) -> RecordedCarPath:
     """Read a ``t, x, y`` CSV (header row) into a ``RecordedCarPath``.
+
+    Every row is read and checked. With ``keep_until_s`` (>= 0, in the path's time: the first row
+    is t = 0) only the rows a run that far needs are kept (`_kept_rows`: the path up to that time,
+    rounded up to the end of its spline block and `_MARGIN_KNOTS` knots more, so the car's state up
+    to ``keep_until_s`` is the whole path's bit for bit); ``duration_s`` and ``speed_max_m_s`` are
+    then those of the kept part, and ``rows_read`` says how many rows the file had.
 
     Raises
     ------
     ScenarioError
         Missing/unreadable file, header without t, x and y, a non-numeric or non-finite cell
-        (naming its line), t not strictly increasing (naming the line), or fewer than 3 rows.
+        (naming its line), t not strictly increasing (naming the line), or fewer than 3 rows,
+        anywhere in the file (kept or not).
     """
+    if keep_until_s is not None and not (math.isfinite(keep_until_s) and keep_until_s >= 0.0):
+        raise ScenarioError(f"car path: keep_until_s must be finite and >= 0, got {keep_until_s!r}")
     file = Path(path)
     header_line, cols, n_cols = _read_header(file)
-    values = _decimal_values(file, header_line, cols, n_cols)
+    try:
+        values = _decimal_values(file, header_line, cols, n_cols, keep_until_s)
+        if values is None:
+            values = _fast_values(file, header_line, cols, keep_until_s)
+    except _BadRow:
+        values = None
     if values is None:
-        values = _fast_values(file, header_line, cols)
-    if values is None or not _values_ok(*values):
         arr, lines = _slow_values(file, header_line, cols)  # the line numbers for the error
         _check_values(file, arr, lines)
-        values = (arr[:, 0].copy(), np.ascontiguousarray(arr[:, 1:3]))
+        n_read = len(arr)
+        k = n_read if keep_until_s is None else _kept_rows(
+            int(np.searchsorted(arr[:, 0] - arr[0, 0], keep_until_s, side="right")), n_read)
+        values = (arr[:k, 0].copy(), np.ascontiguousarray(arr[:k, 1:3]), n_read)
         del arr
-    t, p = values
+    t, p, n_read = values
     t -= t[0]
-    return RecordedCarPath(t, p)
+    path_ = RecordedCarPath(t, p)
+    path_.rows_read = n_read
+    return path_
+
+
+def _kept_rows(inside: int, n: int) -> int:
+    """Rows to keep of ``n`` when the first ``inside`` (>= 1) are at or before the time asked for:
+    up to the end of the spline block of the segment that time is in and `_MARGIN_KNOTS` knots
+    more, so that block is solved from the same knots as in the whole path."""
+    if inside >= n:
+        return n
+    return min(n, ((inside - 1) // _BLOCK_KNOTS + 1) * _BLOCK_KNOTS + _MARGIN_KNOTS + 1)
+
+
+class _BadRow(Exception):
+    """A row a streaming reader refuses (not finite, t not increasing): the row-by-row reader names its line."""
+
+
+class _Rows:
+    """The rows of a streaming reader, a block at a time: every block is checked (finite, t strictly
+    increasing, also across blocks); only the first `_kept_rows` are stored (into arrays sized from
+    the line count: the pages past the kept rows are never written)."""
+
+    def __init__(self, n_lines: int, keep_until_s: float | None) -> None:
+        self.t = np.empty(n_lines)
+        self.p = np.empty((n_lines, 2))
+        self.n = 0  # rows read so far
+        self.limit = n_lines  # rows stored at most (fixed once a row after keep_until_s is read)
+        self._keep_until_s = keep_until_s
+        self._t0 = math.nan
+        self._last_t = -math.inf
+
+    def add(self, t: np.ndarray, p: np.ndarray) -> None:
+        if len(t) == 0:
+            return
+        if not (bool(np.all(np.isfinite(t))) and bool(np.all(np.isfinite(p)))):
+            raise _BadRow
+        if not (t[0] > self._last_t and bool(np.all(t[1:] > t[:-1]))):
+            raise _BadRow
+        if self.n == 0:
+            self._t0 = float(t[0])
+        if self._keep_until_s is not None and self.limit == len(self.t):
+            inside = int(np.searchsorted(t - self._t0, self._keep_until_s, side="right"))
+            if inside < len(t):
+                self.limit = _kept_rows(self.n + inside, len(self.t))
+        store = max(0, min(len(t), self.limit - self.n))
+        self.t[self.n:self.n + store] = t[:store]
+        self.p[self.n:self.n + store] = p[:store]
+        self.n += len(t)
+        self._last_t = float(t[-1])
+
+    def values(self) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """(t, positions, rows read); None with fewer than 3 rows (the row-by-row reader says so)."""
+        if self.n < 3:
+            return None
+        k = min(self.n, self.limit)
+        if k < self.n:  # cut: copies, so the arrays sized for every line go
+            return self.t[:k].copy(), self.p[:k].copy(), self.n
+        return self.t[:k], self.p[:k], self.n
 
 
 def _open(file: Path):
@@ -433,16 +509,14 @@ def _decimal_block(block: bytes, n_cols: int, cols: list[int]) -> np.ndarray | N
     return values.reshape(rows, len(cols))[:, [order.index(c) for c in cols]]
 
 
-def _decimal_values(file: Path, header_line: int, cols: list[int], n_cols: int
-                    ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(t, positions) of every row by `_decimal_block`, a block of whole lines at a time into
-    arrays sized from the line count; None when a block is not plain decimal cells."""
+def _decimal_values(file: Path, header_line: int, cols: list[int], n_cols: int, keep_until_s: float | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """(t, positions, rows read) of the rows by `_decimal_block`, a block of whole lines at a time
+    into `_Rows`; None when a block is not plain decimal cells (`_BadRow`: a bad value)."""
     try:
         with open(file, "rb") as fh:
             n_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b"")) + 1
-        t = np.empty(n_lines)
-        p = np.empty((n_lines, 2))
-        n = 0
+        rows = _Rows(n_lines, keep_until_s)
         with open(file, "rb") as fh:
             for _ in range(header_line):
                 fh.readline()
@@ -472,46 +546,35 @@ def _decimal_values(file: Path, header_line: int, cols: list[int], n_cols: int
                 values = _decimal_block(block, n_cols, cols)
                 if values is None:
                     return None
-                t[n:n + len(values)] = values[:, 0]
-                p[n:n + len(values)] = values[:, 1:3]
-                n += len(values)
+                rows.add(values[:, 0], values[:, 1:3])
                 if not chunk:
                     break
     except OSError as exc:
         raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
-    return t[:n], p[:n]
+    return rows.values()
 
 
-def _fast_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray] | None:
-    """(t, positions) of every row by numpy's C reader, a block of lines at a time into arrays sized
-    from the line count (no second copy of the file's numbers); None when it rejects a line (the slow
-    reader then names it)."""
+def _fast_values(file: Path, header_line: int, cols: list[int], keep_until_s: float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """(t, positions, rows read) by numpy's C reader, a block of lines at a time into `_Rows` (no
+    second copy of the file's numbers); None when it rejects a line (the slow reader then names it)."""
     from itertools import islice
 
     try:
         with open(file, "rb") as fh:
             n_lines = sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b"")) + 1
-        t = np.empty(n_lines)
-        p = np.empty((n_lines, 2))
-        n = 0
+        rows = _Rows(n_lines, keep_until_s)
         with open(file, newline="", encoding="utf-8") as fh:
             for _ in islice(fh, header_line):
                 pass
             while block := list(islice(fh, _LINES_PER_READ)):
                 arr = np.loadtxt(block, delimiter=",", usecols=cols, ndmin=2, comments=None, dtype=float)
-                t[n:n + len(arr)] = arr[:, 0]
-                p[n:n + len(arr)] = arr[:, 1:3]
-                n += len(arr)
+                rows.add(arr[:, 0], arr[:, 1:3])
     except (ValueError, IndexError, UnicodeDecodeError):
         return None
     except OSError as exc:
         raise ScenarioError(f"car path {file}: cannot read ({exc})") from None
-    return t[:n], p[:n]
-
-
-def _values_ok(t: np.ndarray, p: np.ndarray) -> bool:
-    return len(t) >= 3 and bool(np.all(np.isfinite(t))) and bool(np.all(np.isfinite(p))) and bool(
-        np.all(np.diff(t) > 0.0))
+    return rows.values()
 
 
 def _slow_values(file: Path, header_line: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray]:

@@ -342,12 +342,13 @@ _BUILDERS = {
 SCENARIO_NAMES: tuple[str, ...] = tuple(_BUILDERS)
 
 
-def make_scenario(name: str, seed: int = 0, car_path=None) -> Scenario:
+def make_scenario(name: str, seed: int = 0, car_path=None, car_path_until_s: float | None = None) -> Scenario:
     """Build scenario ``name`` with ``seed``.
 
     With ``car_path`` (a CSV file, see ``sitl_mock.car_path``) the car replays the recorded path
     and the named scenario contributes only its measurement model; duration and top speed then
-    come from the path.
+    come from the path. ``car_path_until_s``: a run that long (car time) keeps only the rows it
+    drives (`sitl_mock.car_path.load_car_path`'s ``keep_until_s``; every row is still checked).
 
     Raises
     ------
@@ -362,7 +363,7 @@ def make_scenario(name: str, seed: int = 0, car_path=None) -> Scenario:
     scenario = builder(int(seed))
     if car_path is None:
         return scenario
-    path = load_car_path(car_path)
+    path = load_car_path(car_path, keep_until_s=car_path_until_s)
     return Scenario(
         name=f"{name}+car-path",
         description=f"recorded path {car_path} with the {name} measurement model",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import math
 from pathlib import Path
 
 from companion.config import add_config_arguments, check, config_from_args
@@ -111,7 +112,10 @@ def run(args: argparse.Namespace) -> int:
     chase_cfg = config_from_args(args)
     cfg = _planner_config(args, chase_cfg.planner)
     try:
-        scenario = make_scenario(args.scenario, seed=args.seed, car_path=args.car_path)
+        # The car drives at most the chase's duration (it is parked until the chase starts): a recorded
+        # path keeps only that, plus the planner's horizon and a second (issue 13).
+        until = max(0.0, args.duration + cfg.mpc.horizon * cfg.mpc.dt_s + 1.0) if math.isfinite(args.duration) else None
+        scenario = make_scenario(args.scenario, seed=args.seed, car_path=args.car_path, car_path_until_s=until)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from exc
     if args.transport == "mavlink":

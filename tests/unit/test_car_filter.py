@@ -533,3 +533,52 @@ def test_an_estimate_is_reused_at_the_same_time_and_recomputed_after_an_update()
     second = f.estimate(0.1)
     assert second is not first and second.t_s == 0.1
     assert CarFilter(CarFilterConfig()).ready is False
+
+
+@pytest.mark.parametrize("model", ["cv", "ctrv"])
+def test_the_written_out_update_gives_filterpys_numbers_bit_for_bit(model):
+    # The update is written out so filterpy.kalman (and scipy.stats with it) is not imported (issue 13);
+    # it must stay filterpy's KalmanFilter.update (CV) and ExtendedKalmanFilter.update (CTRV).
+    from filterpy.kalman import ExtendedKalmanFilter, KalmanFilter
+
+    from estimation.car_models import CtrvRows, cv_h
+
+    t = np.arange(0.0, 3.0, 0.05)
+    p, v, course, w = circle(t)
+    f = CarFilter(CarFilterConfig(model=model))
+    rng = np.random.default_rng(11)
+    n = 5 if model == "ctrv" else 4
+    compared = 0
+    for k, tk in enumerate(t):
+        obs = CarObservation(tk, p[k] + rng.normal(0.0, 0.05, 2), v[k] + rng.normal(0.0, 0.05, 2), pos_sigma_m=0.05,
+                             heading_rad=course[k], yaw_rate_rad_s=w)
+        if k > 0:
+            z, r_diag, rows = f._measurement(obs, 0.05)
+            R = np.diag(r_diag)
+            x0, P0 = f._state()
+            kf = ExtendedKalmanFilter(dim_x=n, dim_z=len(z)) if model == "ctrv" else KalmanFilter(dim_x=n, dim_z=len(z))
+            kf.x, kf.P = f._predict(x0, P0, tk - t[k - 1], 1.0)
+            if model == "ctrv":
+                layout = CtrvRows(rows)
+                kf.update(z, layout.jacobian, layout.predict, R=R, residual=layout.residual)
+            else:
+                kf.update(z, R=R, H=cv_h(rows))
+            x, P, d2 = f._try_update(tk - t[k - 1], z, R, rows, 1.0)
+            assert np.array_equal(x, kf.x) and np.array_equal(P, kf.P)
+            assert d2 == float(kf.y @ kf.SI @ kf.y)
+            compared += 1
+        f.update(obs)
+    assert compared == len(t) - 1
+
+
+def test_the_car_filter_does_not_import_filterpy():
+    # filterpy.kalman imports filterpy.stats and so scipy.stats: ~40 MB in every chase process (issue 13).
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys, estimation.car_filter, estimation.vehicle_filter; "
+            "print(sorted(m for m in sys.modules if m.startswith(('filterpy', 'scipy.stats'))))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True,
+                         cwd=Path(__file__).resolve().parents[2])
+    assert res.stdout.strip() == "[]"

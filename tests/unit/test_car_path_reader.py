@@ -239,3 +239,69 @@ def test_a_lone_carriage_return_or_bad_utf8_goes_to_the_row_by_row_reader(tmp_pa
     assert _decimal_values(g, 1, [0, 1, 2], 4) is None
     with pytest.raises(ScenarioError, match="cannot read"):
         load_car_path(g)
+
+
+def _long_circle(path, rows, rate_hz=10.0, bad_line=None, bad_cells="oops,0,0"):
+    """A 1 m/s circle of ``rows`` rows (line 1 the header); ``bad_line`` replaced by ``bad_cells``."""
+    lines = ["t,x,y"]
+    for i in range(rows):
+        t = i / rate_hz
+        lines.append(f"{t:.3f},{2.0 * math.cos(0.5 * t):.6f},{2.0 * math.sin(0.5 * t):.6f}")
+    if bad_line is not None:
+        lines[bad_line - 1] = bad_cells
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("reader", ["decimal", "numpy", "row-by-row"])
+def test_a_long_path_beyond_the_runs_end_is_checked_but_not_kept(tmp_path, monkeypatch, reader):
+    import sitl_mock.car_path as cp
+
+    monkeypatch.setattr(cp, "_BLOCK_KNOTS", 256)  # a small block: the cut is 256 + 128 + 1 knots
+    if reader != "decimal":
+        monkeypatch.setattr(cp, "_decimal_values", lambda *a: None)
+    if reader == "row-by-row":
+        monkeypatch.setattr(cp, "_fast_values", lambda *a: None)
+    f = _long_circle(tmp_path / "long.csv", 5000)  # 500 s at 10 Hz
+    whole = cp.load_car_path(f)
+    cut = cp.load_car_path(f, keep_until_s=12.0)
+    assert whole.rows_read == cut.rows_read == len(whole._t) == 5000
+    assert len(cut._t) == 256 + 128 + 1 and cut.duration_s == pytest.approx(38.4)
+    for tq in np.linspace(0.0, 12.0, 241):  # the run's car is the whole path's, bit for bit
+        a, b = whole.state(float(tq)), cut.state(float(tq))
+        assert np.array_equal(a.p_enu_m, b.p_enu_m) and np.array_equal(a.v_enu_m_s, b.v_enu_m_s)
+        assert np.array_equal(a.a_enu_m_s2, b.a_enu_m_s2) and a.heading_rad == b.heading_rad
+    # A path shorter than the cut is kept whole, the same arrays as without the cut.
+    short = cp.load_car_path(f, keep_until_s=1000.0)
+    assert np.array_equal(short._t, whole._t) and np.array_equal(short._p, whole._p)
+    # A bad row far beyond the cut still fails the load, naming its line.
+    bad = _long_circle(tmp_path / "bad.csv", 5000, bad_line=4321)
+    with pytest.raises(ScenarioError, match="line 4321"):
+        cp.load_car_path(bad, keep_until_s=12.0)
+    late = _long_circle(tmp_path / "late.csv", 5000, bad_line=4000, bad_cells="1.0,0,0")  # t goes back
+    with pytest.raises(ScenarioError, match="line 4000"):
+        cp.load_car_path(late, keep_until_s=12.0)
+    with pytest.raises(ScenarioError, match="keep_until_s"):
+        cp.load_car_path(f, keep_until_s=math.nan)
+
+
+def test_a_cut_path_holds_only_the_kept_rows_in_memory(tmp_path):
+    import tracemalloc
+
+    f = _long_circle(tmp_path / "long.csv", 200_000, rate_hz=1000.0)  # 200 s at 1 kHz: 4.8 MB of samples
+    tracemalloc.start()
+    try:
+        cut = load_car_path(f, keep_until_s=12.0)
+        cut_bytes = tracemalloc.get_traced_memory()[0]
+        del cut
+        tracemalloc.reset_peak()
+        whole = load_car_path(f)
+        whole_bytes = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    assert len(whole._t) == 200_000
+    # Held after the load: t and x, y as float64 (24 bytes a knot) and the spline blocks solved for
+    # the top speed (16 bytes a knot, the last 4 blocks kept): 8.0 MB for the whole path, 2.6 MB
+    # for the 65 665 knots kept (two blocks).
+    assert whole_bytes > 200_000 * 24 + 3 * 65_536 * 16
+    assert cut_bytes < 65_665 * 24 + 2 * 65_537 * 16 + 100_000
