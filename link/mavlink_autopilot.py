@@ -55,6 +55,7 @@ __all__ = ["MavlinkAutopilot", "POSITION_FRESH_S", "check_ack", "setpoint_type_m
 
 TIMESYNC_PERIOD_S = 1.0
 STREAM_RECHECK_S = 3.0
+SYS_STATUS_WAIT_S = 3.0  # disarmed, how long the ready check waits for a SYS_STATUS (1 Hz asked: 3 periods)
 
 C = _codec.const
 MAV_CMD_COMPONENT_ARM_DISARM = C("MAV_CMD_COMPONENT_ARM_DISARM")
@@ -99,6 +100,7 @@ class MavlinkAutopilot:
         self.conn.add_handler(self)
         self.timesync = TimeSync()
         self.ap_id: tuple[int, int] | None = None
+        self._locked_at_s = math.nan  # when the autopilot was first heard
         self.flavour: Flavour | None = None if config.autopilot == "auto" else Flavour(config.autopilot)
         self._modes: ModeTable | None = MODE_TABLES.get(self.flavour) if self.flavour else None
         self.state = TelemetryReducer(own_sysid=lambda: self.conn.codec.sysid)
@@ -176,6 +178,7 @@ class MavlinkAutopilot:
             self.flavour = flavour
         self._modes = MODE_TABLES[self.flavour]
         self.ap_id = (hb.sysid, hb.compid)
+        self._locked_at_s = self.clock.now()
         self.conn.lock_peer(hb.sysid, hb.compid)  # reply only to its address (issue 8)
         self.conn.set_flavour(self.flavour)
         if self.config.own_sysid == 0:
@@ -236,7 +239,13 @@ class MavlinkAutopilot:
     # ------------------------------------------------------------------ the port
     def wait_ready(self, timeout_s: float) -> None:
         """Until the autopilot is heard, LOCAL_POSITION_NED is fresh and, when disarmed and the
-        autopilot reports it in SYS_STATUS, its pre-arm check passes. NotReady names what is missing."""
+        autopilot reports it in SYS_STATUS, its pre-arm check passes. NotReady names what is missing.
+
+        Disarmed, a SYS_STATUS is waited for (`SYS_STATUS_WAIT_S` after the autopilot is first heard):
+        without it the pre-arm verdict is unknown, and on a lossy link the first ones (not ready yet,
+        at boot) may be lost while LOCAL_POSITION_NED already arrives (issue 12: "Arming denied:
+        estimator not ready" after the ready check passed). An autopilot that never sends one is
+        taken as ready after the wait."""
         deadline = self.clock.now() + timeout_s
         self.poll()
         while (missing := self._missing()) is not None:
@@ -251,6 +260,9 @@ class MavlinkAutopilot:
             return "valid local position (LOCAL_POSITION_NED)"
         if not self.armed and self.state.prearm_ok is False:
             return "pre-arm check pass (SYS_STATUS)"
+        if (not self.armed and "SYS_STATUS" not in self.state.last_seen
+                and self.clock.now() - self._locked_at_s < SYS_STATUS_WAIT_S):
+            return "pre-arm check report (SYS_STATUS)"
         return None
 
     @property

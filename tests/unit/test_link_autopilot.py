@@ -58,6 +58,7 @@ class ScriptedAutopilot:
         self.next_stream = {}
         self.landed_state = 1
         self.prearm_ok = True
+        self.sys_status_from_s = 0.0  # no SYS_STATUS before (lost on the link)
         self.system_status = 4  # MAV_STATE_ACTIVE; 5 = CRITICAL (PX4 in failsafe)
         clock.add_ticker(self.tick)
 
@@ -90,7 +91,7 @@ class ScriptedAutopilot:
             elif msg_id == common.MAVLINK_MSG_ID_HOME_POSITION:
                 self.send(self.mav.home_position_encode(473977420, 85455940, 488000, 0.0, 0.0, 0.0, [1, 0, 0, 0],
                                                         0.0, 0.0, 0.0))
-            elif msg_id == common.MAVLINK_MSG_ID_SYS_STATUS:
+            elif msg_id == common.MAVLINK_MSG_ID_SYS_STATUS and t >= self.sys_status_from_s:
                 bit = common.MAV_SYS_STATUS_PREARM_CHECK
                 self.send(self.mav.sys_status_encode(bit, bit, bit if self.prearm_ok else 0, 0, 16000, -1, 80,
                                                      0, 0, 0, 0, 0, 0))
@@ -176,6 +177,23 @@ def test_wait_ready_waits_for_the_pre_arm_check_the_autopilot_reports():
     peer.prearm_ok = True
     ap.wait_ready(timeout_s=3.0)
     assert ap.telemetry().battery_remaining_pct == 80.0
+
+
+def test_wait_ready_waits_for_a_sys_status_before_calling_a_disarmed_vehicle_ready():
+    # Issue 12: on a lossy link the first SYS_STATUS (pre-arm check failing at boot) was lost, the
+    # position arrived, the check passed and the arm was refused ("estimator not ready").
+    from link.mavlink_autopilot import SYS_STATUS_WAIT_S
+
+    clock, peer, ap = _setup()
+    peer.sys_status_from_s = 1.5
+    ap.wait_ready(timeout_s=5.0)
+    assert clock.now() >= 1.5 and ap.telemetry().battery_remaining_pct == 80.0
+    clock, peer, ap = _setup()
+    peer.sys_status_from_s = math.inf  # an autopilot that never sends one: ready after the wait
+    with pytest.raises(NotReady, match="SYS_STATUS"):
+        ap.wait_ready(timeout_s=1.0)
+    ap.wait_ready(timeout_s=5.0)
+    assert SYS_STATUS_WAIT_S <= clock.now() < SYS_STATUS_WAIT_S + 0.5
 
 
 def test_command_without_ack_is_retried_with_confirmation_incremented_then_times_out():
