@@ -17,7 +17,8 @@ on the roof), the worst contact's distance from the roof centre, vertical and ho
 relative speed (max over seeds), the median time from request to touchdown, aborted descents
 by reason, and the failures by outcome.
 
-    PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--faults clean,rc-lab]
+    PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--world stock]
+        [--faults clean,rc-lab]
     PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle \
         --speeds 2 --faults rc-lab
 """
@@ -75,9 +76,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
-    ap.add_argument("--world", default="stiff", choices=("stiff", "stock"),
-                    help="sitl_mock world (stiff: the controller these landings were measured on; "
-                         "stock: upstream tuning, estimate noise)")
+    ap.add_argument("--world", default="stock", choices=("stiff", "stock"),
+                    help="sitl_mock world (stock, the default: upstream tuning, estimate noise; "
+                         "stiff: the controller the first landings were measured on)")
     ap.add_argument("--faults", default="clean,rc-lab",
                     help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
@@ -97,7 +98,7 @@ def main(argv=None) -> int:
     print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
           "| aborts | failures |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     total, ok = 0, 0
     for faults in args.faults.split(",") if args.faults else ():
         for name in args.tracks.split(","):
@@ -154,7 +155,8 @@ def main(argv=None) -> int:
                   f"| {max(r.vxy_rel_m_s for r in results):.3f} m/s "
                   f"| {float(np.median(times)):.1f} s | {', '.join(f'{k} {v}' for k, v in sorted(aborts.items()))} "
                   f"| {', '.join(sorted(r.outcome for r in results if not r.success)) or '-'} |", flush=True)
-    print(f"\n{ok}/{total} landings ({100.0 * ok / max(total, 1):.1f} %), {time.perf_counter() - wall0:.0f} s wall")
+    print(f"\n{ok}/{total} landings ({100.0 * ok / max(total, 1):.1f} %), {time.perf_counter() - wall0:.0f} s wall, "
+          f"{time.process_time() - cpu0:.0f} s CPU")
     return 0
 
 

@@ -72,7 +72,7 @@ _DEFAULT_PLATFORM = RoofPlatform()
 def fly_land_on_car(cfg: ChaseConfig, scenario: Scenario, seed: int = 0, autopilot: str = "px4",
                     faults: str = "clean", platform: RoofPlatform = _DEFAULT_PLATFORM, request_after_s: float = 6.0,
                     timeout_s: float = 40.0, after_disarm_s: float = 2.0, silence_s: float = 0.0,
-                    world: str = "stiff") -> LandingResult:
+                    world: str = "stock") -> LandingResult:
     """Chase, land on the car after ``request_after_s`` of chase; verdict as in the module docstring.
 
     ``cfg`` is used as given (see `landing_config` for the roof height and follow height).

@@ -29,6 +29,7 @@ import threading
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
+from mavsdk.asyncio.plugins.gimbal import ControlMode, GimbalAsync, GimbalError, GimbalMode, SendMode
 from mavsdk.asyncio.plugins.offboard import (
     AccelerationNed,
     OffboardAsync,
@@ -43,6 +44,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, Telemet
 from link.config import LinkConfig
 from link.connection import parse_connection_string
 from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu
+from link.gimbal import PitchYaw, pitchyaw_args
 from link.offboard_session import FAILSAFE_TEXT_WINDOW_S, OFFBOARD_QUIET_S  # the same takeover rule
 from link.params import ParamReadResult, check_param_id
 from link.frames import enu_to_ned, ned_to_enu, paper_tilt_from_attitude, yaw_enu_to_ned, yaw_ned_to_enu
@@ -144,6 +146,9 @@ class MavsdkAutopilot:
         self._system = None
         self._action = self._offboard = self._telemetry = None
         self._param = None
+        self._gimbal = None
+        self._gimbal_pending = None  # the last set_angles submitted
+        self._gimbal_controlled: set[int] = set()  # gimbal ids we took primary control of
         self._tasks: list = []
         self._latest: dict = {}
         self.in_control = False
@@ -215,6 +220,7 @@ class MavsdkAutopilot:
         self._offboard = OffboardAsync(system)
         self._telemetry = TelemetryAsync(system)
         self._param = ParamAsync(system)
+        self._gimbal = GimbalAsync(system)
         t = self._telemetry
         for name, gen in (("pv", t.subscribe_position_velocity_ned()), ("att", t.subscribe_attitude_euler()),
                           ("rates", t.subscribe_attitude_angular_velocity_body()), ("armed", t.subscribe_armed()),
@@ -438,6 +444,45 @@ class MavsdkAutopilot:
                                   "velocity+acceleration)")
         self._pending = self._submit(coro)
         self._t_setpoint_s = self.clock.now()
+
+    # ------------------------------------------------------------------ gimbal
+    def send_gimbal_pitchyaw(self, pitch_rad: float, yaw_enu_rad: float, gimbal_device_id: int = 0) -> None:
+        """Point the gimbal: the pymavlink adapter's contract (`link.gimbal`: pitch from the horizon,
+        positive up; yaw an earth-frame ENU angle; InvalidGimbalCommand, nothing sent, when not
+        finite or out of range; NotReady before the autopilot is found), through MAVSDK's gimbal plugin.
+
+        The first command to a gimbal takes primary control of it (``take_control``, i.e.
+        MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: PX4's manager follows only the client in control;
+        a refusal is logged once and the angles are sent anyway), then ``set_angles`` in
+        ``GimbalMode.YAW_LOCK`` (earth-frame yaw) and ``SendMode.STREAM`` (GIMBAL_MANAGER_SET_ATTITUDE,
+        no ACK: a high-rate aim, like the pymavlink adapter's GIMBAL_MANAGER_SET_PITCHYAW).
+        ``gimbal_device_id`` is MAVSDK's gimbal id (0: the first/all, as MAVLink's 0). Submitted
+        without waiting; a command still in flight makes this one dropped (the next aim follows
+        within a cycle), and the previous one's error is raised here as a LinkError.
+        """
+        yaw_ned = yaw_enu_to_ned(float(yaw_enu_rad)) if math.isfinite(yaw_enu_rad) else math.nan
+        fields = pitchyaw_args(0, 0, PitchYaw(float(pitch_rad), yaw_ned, gimbal_device_id))  # validates
+        gimbal_id, pitch, yaw = fields[3], fields[4], fields[5]
+        self._require()
+        pending = self._gimbal_pending
+        if pending is not None:
+            if not pending.done():
+                return
+            self._gimbal_pending = None
+            exc = pending.exception()
+            if exc is not None:
+                raise LinkError(f"gimbal command: {exc}") from exc
+        self._gimbal_pending = self._submit(self._aim_gimbal(gimbal_id, math.degrees(pitch), math.degrees(yaw)))
+
+    async def _aim_gimbal(self, gimbal_id: int, pitch_deg: float, yaw_deg: float) -> None:
+        g = self._gimbal
+        if gimbal_id not in self._gimbal_controlled:
+            self._gimbal_controlled.add(gimbal_id)
+            try:
+                await g.take_control(gimbal_id, ControlMode.PRIMARY)
+            except GimbalError as exc:
+                _log.warning("gimbal %d: taking control refused (%s); sending the angles anyway", gimbal_id, exc)
+        await g.set_angles(gimbal_id, 0.0, pitch_deg, yaw_deg, GimbalMode.YAW_LOCK, SendMode.STREAM)
 
     # ------------------------------------------------------------------ state
     @property

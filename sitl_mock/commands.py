@@ -23,6 +23,8 @@ _log = logging.getLogger("sitl_mock")
 
 # MAV_CMD_COMPONENT_ARM_DISARM param2 magic that skips the checks (PX4 and ArduPilot).
 FORCE_ARM_MAGIC = 21196.0
+MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000  # Gimbal Protocol v2's commands (MAVLink common.xml)
+MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE = 1001
 # PX4 refuses offboard unless a setpoint arrived this recently (issue 3).
 OFFBOARD_ENTRY_WINDOW_S = 0.5
 
@@ -68,6 +70,12 @@ class CommandsMixin(ArmingMixin):
                 return codec.MAV_RESULT_DENIED
             ok = self._telemetry.request(int(p[0]))
             return codec.MAV_RESULT_ACCEPTED if ok else codec.MAV_RESULT_UNSUPPORTED
+        if cmd == MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:  # pitch, yaw (deg), rates, flags, -, device id
+            self.gimbal.command(math.radians(p[0]), math.radians(p[1]), int(p[4]) if math.isfinite(p[4]) else 0,
+                                int(p[6]) if math.isfinite(p[6]) else 0)
+            return codec.MAV_RESULT_ACCEPTED
+        if cmd == MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:  # who is in control: any client may take it
+            return codec.MAV_RESULT_ACCEPTED
         if cmd == codec.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._telemetry.request(codec.message_id("AUTOPILOT_VERSION"))
             return codec.MAV_RESULT_ACCEPTED

@@ -76,16 +76,27 @@ class GimbalDevice:
 
     @staticmethod
     def handles(name: str) -> bool:
-        return name == "GIMBAL_MANAGER_SET_PITCHYAW"
+        return name in ("GIMBAL_MANAGER_SET_PITCHYAW", "GIMBAL_MANAGER_SET_ATTITUDE")
 
     def handle(self, msg: Incoming, t_s: float) -> list[Outgoing]:
-        """Take a GIMBAL_MANAGER_SET_PITCHYAW for us (system 0/ours, component 0/ours, device 0/ours)."""
+        """Take a GIMBAL_MANAGER_SET_PITCHYAW, or a GIMBAL_MANAGER_SET_ATTITUDE (what MAVSDK's
+        ``set_angles`` streams: a quaternion, ZYX with roll ignored), for us (system 0/ours,
+        component 0/ours, device 0/ours)."""
         f = msg.fields
         if f["target_system"] not in (0, self.sysid) or f["target_component"] not in (0, self.compid):
             return []
-        if f["gimbal_device_id"] not in (0, DEVICE_ID, self.compid):
+        if msg.name == "GIMBAL_MANAGER_SET_ATTITUDE":
+            w, x, y, z = (float(c) for c in f["q"])
+            pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+            yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            return self.command(pitch, yaw, int(f["flags"]), int(f["gimbal_device_id"]))
+        return self.command(float(f["pitch"]), float(f["yaw"]), int(f["flags"]), int(f["gimbal_device_id"]))
+
+    def command(self, pitch: float, yaw: float, flags: int, gimbal_device_id: int) -> list[Outgoing]:
+        """Aim at ``pitch``/``yaw`` (rad; NaN leaves an axis alone), from a message or from
+        MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (`sitl_mock.commands`); another device's is ignored."""
+        if gimbal_device_id not in (0, DEVICE_ID, self.compid):
             return []
-        pitch, yaw, flags = float(f["pitch"]), float(f["yaw"]), int(f["flags"])
         if math.isfinite(pitch):
             self._target_pitch = min(max(pitch, self.limits.pitch_min_rad), self.limits.pitch_max_rad)
         if math.isfinite(yaw):

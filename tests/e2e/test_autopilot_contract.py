@@ -179,3 +179,43 @@ def test_every_adapter_flies_the_same_contract(rig):
 
     ap.land()
     rig.until(lambda: ap.telemetry().position_enu_m[2] < 0.3, 30.0, "landed")
+
+
+def test_the_mavsdk_adapter_points_the_mock_gimbal_at_the_commanded_angles(start_mock):
+    # The pymavlink adapter's gimbal contract (link.gimbal) through MAVSDK's gimbal plugin (issue 12):
+    # take control, set_angles in YAW_LOCK streamed; the mock's gimbal device reports the angles back
+    # in GIMBAL_DEVICE_ATTITUDE_STATUS, read here through MAVSDK's own gimbal telemetry.
+    import asyncio
+
+    from link.gimbal import InvalidGimbalCommand
+    from link.ports import NotReady
+
+    r, close = _mavsdk_rig(start_mock)
+    try:
+        ap = r.ap
+        with pytest.raises(NotReady):
+            ap.send_gimbal_pitchyaw(-0.3, 0.5)  # before the autopilot is found
+        ap.wait_ready(timeout_s=20.0)
+        for bad in ((math.nan, 0.0), (0.0, math.inf), (math.radians(120.0), 0.0)):
+            with pytest.raises(InvalidGimbalCommand):
+                ap.send_gimbal_pitchyaw(*bad)
+        pitch_deg, yaw_enu_deg = -20.0, 30.0  # ENU 30 deg from East = NED heading 60 deg
+        end = r.clock.now() + 1.0
+        while r.clock.now() < end:
+            ap.send_gimbal_pitchyaw(math.radians(pitch_deg), math.radians(yaw_enu_deg))
+            r.clock.sleep(0.05)
+            ap.poll()
+
+        async def attitude():
+            for _ in range(80):  # the mock announces its gimbal every 5 s (GIMBAL_MANAGER_INFORMATION)
+                if (await ap._gimbal.gimbal_list()).gimbals:
+                    return await ap._gimbal.get_attitude(1)
+                await asyncio.sleep(0.1)
+            return None
+
+        att = asyncio.run_coroutine_threadsafe(attitude(), ap._loop).result(timeout=15.0)
+        assert att is not None, "MAVSDK never listed the mock's gimbal"
+        assert att.euler_angle_north.pitch_deg == pytest.approx(pitch_deg, abs=1.0)
+        assert att.euler_angle_north.yaw_deg == pytest.approx(90.0 - yaw_enu_deg, abs=1.0)
+    finally:
+        close()

@@ -112,3 +112,31 @@ def test_over_mavlink_bytes_the_commanded_attitude_comes_back_in_the_status(dial
     yaw_rel = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     assert pitch == pytest.approx(-0.4, abs=1e-5)
     assert back.delta_yaw + yaw_rel == pytest.approx(0.8, abs=1e-5)  # earth-frame yaw = delta_yaw + yaw(q)
+
+
+def test_a_set_attitude_quaternion_and_the_pitchyaw_command_aim_the_gimbal_as_set_pitchyaw_does():
+    # MAVSDK's set_angles streams GIMBAL_MANAGER_SET_ATTITUDE (ZYX quaternion, YAW_LOCK: earth
+    # frame); MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW is the acknowledged form (degrees).
+    import math
+
+    from sitl_mock.codec import Incoming
+    from sitl_mock.gimbal import GimbalDevice
+
+    pitch, yaw = math.radians(-20.0), math.radians(60.0)
+    cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    q = [cy * cp, -sy * sp, cy * sp, sy * cp]
+    g = GimbalDevice()
+    assert g.handles("GIMBAL_MANAGER_SET_ATTITUDE")
+    g.handle(Incoming("GIMBAL_MANAGER_SET_ATTITUDE", 282, 1, 191, {"target_system": 1, "target_component": 1,
+                                                                    "flags": 16, "gimbal_device_id": 0, "q": q}), 0.0)
+    for k in range(100):
+        g.update(0.01 * k, 0.0)
+    assert math.isclose(g.pitch_rad, pitch, abs_tol=1e-6) and math.isclose(g.yaw_rel_rad, yaw, abs_tol=1e-6)
+    g.command(math.radians(10.0), math.radians(-45.0), 16, 0)
+    for k in range(100, 300):
+        g.update(0.01 * k, math.radians(10.0))  # earth-frame yaw held while the vehicle turns
+    assert math.isclose(g.pitch_rad, math.radians(10.0), abs_tol=1e-6)
+    assert math.isclose(g.yaw_rel_rad, math.radians(-55.0), abs_tol=1e-6)
+    g.command(0.0, 0.0, 16, 5)  # another device's: ignored
+    g.update(3.1, math.radians(10.0))
+    assert math.isclose(g.pitch_rad, math.radians(10.0), abs_tol=1e-6)
