@@ -29,3 +29,15 @@ def test_land_on_car_on_the_1_m_s_circle_touches_down_inside_the_bounds_and_disa
     # It came down in docking, not in a LAND mode: the mission went chasing -> docking -> armed.
     missions = [r["mission"] for r in result.run.rows]
     assert "docking" in missions and "landing" not in missions
+
+
+@pytest.mark.timeout(600)
+def test_ardupilot_in_the_stock_world_lands_on_the_1_m_s_circle_and_disarms_on_the_roof():
+    # Issue 12: ArduPilot's flavour in the stock world (the default) had never reached the chase.
+    platform = RoofPlatform()
+    result = fly_land_on_car(landing_config(ChaseConfig(), platform), circle_scenario(1.0), seed=0,
+                             autopilot="ardupilot", world="stock", platform=platform, request_after_s=4.0)
+    assert result.outcome == "landed", (result.outcome, [e.describe() for e in result.run.docking_events])
+    assert result.offset_m <= TOUCHDOWN_BOUNDS["offset_m"] and result.vz_m_s <= TOUCHDOWN_BOUNDS["vz_m_s"]
+    assert result.vxy_rel_m_s <= TOUCHDOWN_BOUNDS["vxy_rel_m_s"]
+    assert result.final_state == "connected" and not result.autopilot_failsafe
