@@ -300,12 +300,15 @@ class VehicleSim:
             else:
                 f_cmd = ctrl.update(body, h, armed)
                 body.step(h, f_cmd, wn, we, wd)
-            if est is not None:
-                est.update(h, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
             t += h
             self._steps += 1
             if self.contact is not None:
+                # Before the estimate sees the step: resting on the roof, quadrotor.step puts the body
+                # on the ground plane and the contact model puts it back (issue 12: the stock world's
+                # estimate read ground level under a quad sitting on the roof, and it never disarmed).
                 self.contact.step(t, body)
+            if est is not None:
+                est.update(h, (body.px, body.py, body.pz), (body.vx, body.vy, body.vz))
         self._t = max(t_s, self._t)
 
     def _gust_step(self, h: float) -> list[float]:

@@ -62,10 +62,11 @@ def test_a_platform_the_quad_cannot_stand_on_is_refused():
         RoofPlatform(height_m=0.0)
 
 
-def _descend_onto(car, start_enu, vz_down: float, until_s: float, disarm_at_s: float | None = None):
+def _descend_onto(car, start_enu, vz_down: float, until_s: float, disarm_at_s: float | None = None,
+                  estimate: str = "truth"):
     """A quad above the car descending at ``vz_down`` (velocity setpoint, xy following the car)."""
     params = QUAD_PRESETS["px4"]
-    v = VehicleSim(params, seed=0)
+    v = VehicleSim(params, seed=0, estimate=estimate)
     contact = RoofContact(ROOF, car, params.mass_kg)
     v.contact = contact
     e, n, u = start_enu
@@ -96,6 +97,23 @@ def test_a_quad_that_lands_on_the_roof_moves_with_the_car_and_stays_when_disarme
     car_now = car.state(tr.t_s)
     assert tr.p_ned_m[1] == pytest.approx(car_now.p_enu_m[0] + first.along_m, abs=1e-9)
     assert tr.v_ned_m_s[1] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("estimate", ["mocap", "rtk"])
+def test_the_autopilots_estimate_of_a_quad_on_the_roof_is_the_roof_not_the_ground(estimate):
+    # Issue 12: the estimate was updated between the physics step (which rests a landed body on the
+    # ground plane) and the contact model (which puts it back on the roof): the stock world's PX4
+    # reported ground level under a quad sitting on the roof, and the companion never disarmed.
+    car = StraightCar(2.0)
+    v, contact = _descend_onto(car, (0.0, 0.0, 2.5), 0.4, 5.0, estimate=estimate)
+    assert contact.attached
+    heights = []
+    t = 5.0
+    for _ in range(200):  # 2 s on the roof: every reported height is the roof's, within the estimate's noise
+        t += 0.01
+        v.advance(t)
+        heights.append(-float(v.reported().p_ned_m[2]))
+    assert min(heights) > ROOF.height_m - 0.2 and max(heights) < ROOF.height_m + 0.2
 
 
 def test_a_quad_that_comes_down_beside_the_roof_edge_crashes_and_its_motors_stop():
