@@ -137,7 +137,7 @@ def aim_from_plan(plan: PlanResult, t_s: float, quad_p_m, quad_v_m_s, lead_s: fl
 class GimbalPointer:
     """Sends the aim to the autopilot's gimbal manager every setpoint cycle (``camera.gimbal``).
 
-    Autopilot adapters without ``send_gimbal_pitchyaw`` (MAVSDK) are skipped, said once. A link
+    Autopilot adapters without ``send_gimbal_pitchyaw`` are skipped, said once. A link
     error is counted and logged once: the camera is never a reason to stop the chase.
     """
 

@@ -17,7 +17,8 @@ FOLLOW_TARGET needs) is PX4's GPS_GLOBAL_ORIGIN, asked for with ``get_gps_global
 it answers; ``home_enu_m`` is MAVSDK's home converted with it. ``takeover_cause`` follows the
 pymavlink adapter's rule: a mode change under us within `FAILSAFE_TEXT_WINDOW_S` of a STATUSTEXT
 about a failsafe is the autopilot's failsafe (``offboard_loss`` when the text names offboard or
-our setpoints had stopped), otherwise the ``operator``.
+our setpoints had stopped), otherwise the ``operator``. The gimbal (`send_gimbal_pitchyaw`, issue
+12) goes through MAVSDK's gimbal plugin with the pymavlink adapter's contract (`link.gimbal`).
 """
 
 from __future__ import annotations
