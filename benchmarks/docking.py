@@ -75,6 +75,7 @@ def plot_one(cfg, platform: RoofPlatform, args) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
     ap.add_argument("--world", default="stock", choices=("stiff", "stock"),
                     help="sitl_mock world (stock, the default: upstream tuning, estimate noise; "
@@ -93,7 +94,8 @@ def main(argv=None) -> int:
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
-    print(f"land-on-car, {args.autopilot} ({args.world} world), {args.seeds} seeds per cell; bounds: "
+    print(f"land-on-car, {args.autopilot} ({args.world} world), seeds {args.first_seed}..{args.first_seed + args.seeds - 1}; "
+          f"bounds: "
           f"<= {b['offset_m']} m from the roof centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
     print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
           "| aborts | failures |")
@@ -104,7 +106,7 @@ def main(argv=None) -> int:
         for name in args.tracks.split(","):
             for speed in (float(s) for s in args.speeds.split(",")):
                 results, not_flown = [], []
-                for seed in range(args.seeds):
+                for seed in range(args.first_seed, args.first_seed + args.seeds):
                     try:
                         results.append(fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
                                                        world=args.world, faults=faults, platform=platform))
@@ -142,7 +144,8 @@ def main(argv=None) -> int:
         # The abort and the retry, on purpose: the car falls silent 2 s into the first descent.
         for name in args.tracks.split(","):
             results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, world=args.world,
-                                       platform=platform, silence_s=args.silence) for seed in range(args.seeds)]
+                                       platform=platform, silence_s=args.silence)
+                       for seed in range(args.first_seed, args.first_seed + args.seeds)]
             aborts: Counter = Counter()
             for r in results:
                 aborts.update(r.aborts)
