@@ -17,7 +17,8 @@ on the roof), the worst contact's distance from the roof centre, vertical and ho
 relative speed (max over seeds), the median time from request to touchdown, aborted descents
 by reason, and the failures by outcome.
 
-    PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--faults clean,rc-lab]
+    PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--world stock]
+        [--faults clean,rc-lab]
     PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle \
         --speeds 2 --faults rc-lab
 """
@@ -74,10 +75,11 @@ def plot_one(cfg, platform: RoofPlatform, args) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + seeds - 1")
     ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"))
-    ap.add_argument("--world", default="stiff", choices=("stiff", "stock"),
-                    help="sitl_mock world (stiff: the controller these landings were measured on; "
-                         "stock: upstream tuning, estimate noise)")
+    ap.add_argument("--world", default="stock", choices=("stiff", "stock"),
+                    help="sitl_mock world (stock, the default: upstream tuning, estimate noise; "
+                         "stiff: the controller the first landings were measured on)")
     ap.add_argument("--faults", default="clean,rc-lab",
                     help="link presets of the grid ('': no grid, the extra rows only)")
     ap.add_argument("--tracks", default="straight,circle")
@@ -92,18 +94,19 @@ def main(argv=None) -> int:
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
-    print(f"land-on-car, {args.autopilot} ({args.world} world), {args.seeds} seeds per cell; bounds: "
+    print(f"land-on-car, {args.autopilot} ({args.world} world), seeds {args.first_seed}..{args.first_seed + args.seeds - 1}; "
+          f"bounds: "
           f"<= {b['offset_m']} m from the roof centre, <= {b['vz_m_s']} m/s down, <= {b['vxy_rel_m_s']} m/s across")
     print("| track | speed | link | landed | max offset | max v_down | max v_rel | median request->touchdown "
           "| aborts | failures |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     total, ok = 0, 0
     for faults in args.faults.split(",") if args.faults else ():
         for name in args.tracks.split(","):
             for speed in (float(s) for s in args.speeds.split(",")):
                 results, not_flown = [], []
-                for seed in range(args.seeds):
+                for seed in range(args.first_seed, args.first_seed + args.seeds):
                     try:
                         results.append(fly_land_on_car(cfg, track(name, speed), seed=seed, autopilot=args.autopilot,
                                                        world=args.world, faults=faults, platform=platform))
@@ -141,7 +144,8 @@ def main(argv=None) -> int:
         # The abort and the retry, on purpose: the car falls silent 2 s into the first descent.
         for name in args.tracks.split(","):
             results = [fly_land_on_car(cfg, track(name, 1.0), seed=seed, autopilot=args.autopilot, world=args.world,
-                                       platform=platform, silence_s=args.silence) for seed in range(args.seeds)]
+                                       platform=platform, silence_s=args.silence)
+                       for seed in range(args.first_seed, args.first_seed + args.seeds)]
             aborts: Counter = Counter()
             for r in results:
                 aborts.update(r.aborts)
@@ -154,7 +158,8 @@ def main(argv=None) -> int:
                   f"| {max(r.vxy_rel_m_s for r in results):.3f} m/s "
                   f"| {float(np.median(times)):.1f} s | {', '.join(f'{k} {v}' for k, v in sorted(aborts.items()))} "
                   f"| {', '.join(sorted(r.outcome for r in results if not r.success)) or '-'} |", flush=True)
-    print(f"\n{ok}/{total} landings ({100.0 * ok / max(total, 1):.1f} %), {time.perf_counter() - wall0:.0f} s wall")
+    print(f"\n{ok}/{total} landings ({100.0 * ok / max(total, 1):.1f} %), {time.perf_counter() - wall0:.0f} s wall, "
+          f"{time.process_time() - cpu0:.0f} s CPU")
     return 0
 
 
