@@ -4,7 +4,7 @@ CTRV state ``[x, y, course, speed, yaw_rate]``: its position step is
 ``p += speed*dt*sinc(w*dt/2)*(cos, sin)(course + w*dt/2)``, which is exact for a constant turn
 and smooth through ``w -> 0`` (no division by the yaw rate). CV state ``[x, y, vx, vy]``.
 The prediction is written out here because filterpy's EKF predicts linearly; `CarFilter`
-(``estimation.car_filter``) uses filterpy's update steps with the measurement functions below.
+(``estimation.car_filter``) uses filterpy's update steps (written out) with the measurement functions below.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ ALLOW: dict[str, dict[str, set[str]]] = {
     },
     "estimation": {
         "stdlib": _PURE_STDLIB,
-        "third": {"numpy", "scipy", "filterpy"},
+        "third": {"numpy", "scipy"},  # filterpy is a test dependency (estimation/__init__.py)
         "first": {"estimation"},
     },
     "link": {
