@@ -22,8 +22,12 @@ number of periods makes one planning step ``planner.mpc.dt_s``), on the injected
    through a speed-bounded approach, `companion.car_track`);
 5. log every planning step to the `RunLog` (`companion.cycle_record`).
 
-When cycles run and which of them plan is the injected schedule's (`companion.schedule`): the
-flight's fixed rate, or a replay's recorded planning steps. The same loop flies a vehicle, the
+`ChaseLoop` is the coordinator; each job has one home: when cycles run and which of them plan is
+the injected schedule's (`companion.schedule`: the flight's fixed rate, or a replay's recorded
+planning steps), the filters and what last came from the ports are `companion.estimates.Estimates`,
+events from telemetry `companion.mission_events`, what entering a state does
+`companion.state_effects`, the setpoint to send `companion.setpoint_policy`; the stream's state is
+a `StreamState`, the log's a `LoopRecord`. The same loop flies a vehicle, the
 in-process and the MAVLink simulation and the replay; only the ports differ (issue 10).
 
 Single-threaded on purpose: the solve runs between two sends and is bounded by the planner's
@@ -40,8 +44,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -60,9 +63,9 @@ from companion.schedule import CycleSchedule
 from companion.setpoint_gate import GateLimits, SetpointGate, clamp_into_fence
 from companion.setpoint_policy import choose_setpoint
 from companion.state_effects import Effect, effects
-from estimation.types import EstimationError, Freshness, VehicleObservation
+from companion.estimates import Estimates
 from estimation.vehicle_filter import VehicleFilter
-from link.ports import Autopilot, LandedState, LinkError, SetpointEnu, TargetObservation, TargetSource, Telemetry
+from link.ports import Autopilot, LandedState, LinkError, SetpointEnu, TargetSource, Telemetry
 from link.ports import OperatorTookOver as OperatorTookOverError
 from planner.errors import PlanningError
 from planner.controllers import make_controller
@@ -72,7 +75,6 @@ from planner.types import IX, IY, IZ, N_STATES, PlanResult, PlanStatus
 
 _log = logging.getLogger("companion")
 
-CAR_CLOCK_WINDOW = 100  # car samples over which the smallest transit delay is sought
 
 @dataclass(frozen=True)
 class LoopStats:
@@ -102,80 +104,11 @@ class Truth:
     pointing_err_deg: float = math.nan  # camera axis to the true car, when the simulator has a gimbal
 
 
-class CarClockMapper:
-    """Stamps car observations on our clock from the car's own timestamps.
-
-    The car's clock is not ours and it does not answer TIMESYNC, so the offset is estimated
-    the one-way way: ``arrival - sender`` is offset plus transit delay, and the smallest value
-    over the last ``window`` samples is the offset plus the smallest delay. Stamps then keep the
-    car's own sample spacing (no arrival jitter, no tick quantisation) and are never later than
-    the arrival (to the microsecond). Without a sender time the arrival time is used.
-
-    The offset is kept to whole microseconds, a .tlog's resolution: arrival times rebuilt from a
-    tlog (`chase replay`) differ from the live clock's in the last bits (0.005 + 0.195 is not
-    0.2), the minimum keeps the most negative of those errors for good, and stamps a few 1e-16 s
-    off flip ties such as the car filter's ``t - t_maneuver < maneuver_hold_s``. Rounded, the
-    live and the replayed offset are the same number and so are the stamps.
-
-    A batch (what one drain returned) is learnt whole before any of it is stamped: a backlog
-    read at once (the link buffered while the loop was not reading: the start-up wait, a long
-    command) shares one arrival time, so only its newest sample's offset is near the truth.
-    Stamped one by one, the first sample of a backlog (no window yet) got "now" and its
-    position seconds old, the track started there and the live samples after it were rejected
-    until the filter re-initialised (issue 9: a burst of ``car filter re-initialised ... 5
-    consecutive rejections`` at connect).
-    """
-
-    def __init__(self, window: int = CAR_CLOCK_WINDOW) -> None:
-        self._offsets: deque[float] = deque(maxlen=window)
-
-    def stamp(self, obs: TargetObservation) -> float:
-        return self.stamp_all([obs])[0]
-
-    def stamp_all(self, batch) -> list[float]:
-        """Stamps of ``batch`` (observations in arrival order), on our clock."""
-        for obs in batch:
-            if math.isfinite(obs.t_sender_s):
-                self._offsets.append(obs.t_arrival_s - obs.t_sender_s)
-        if not self._offsets:
-            return [float(obs.t_s) for obs in batch]
-        offset = round(min(self._offsets) * 1e6) / 1e6
-        return [float(obs.t_sender_s + offset) if math.isfinite(obs.t_sender_s) else float(obs.t_s) for obs in batch]
-
-
 def setpoint_periods(cfg: ChaseConfig) -> tuple[float, int]:
     """(setpoint period s, setpoint periods per planning step), the rate never below the configured one."""
     dt = cfg.planner.mpc.dt_s
     per_plan = max(1, int(math.ceil(dt * cfg.link.setpoint_rate_hz - 1e-9)))
     return dt / per_plan, per_plan
-
-
-def feed_vehicle(vehicle: VehicleFilter, t_s: float, p_m, v_m_s, tilt, t_arrival_s: float = math.nan) -> bool:
-    """One position + velocity (ENU) with the tilt ``(theta, dtheta, phi, dphi)`` into the vehicle filter.
-
-    ``t_arrival_s`` (when it arrived, same clock) lets the filter reject stamps from the future.
-    False when the observation is malformed or the filter does not take it.
-    """
-    try:
-        obs = VehicleObservation(t_s=float(t_s), p_m=p_m, v_m_s=v_m_s, theta_rad=tilt[0], dtheta_rad_s=tilt[1],
-                                 phi_rad=tilt[2], dphi_rad_s=tilt[3], t_arrival_s=float(t_arrival_s))
-    except EstimationError:
-        return False
-    return vehicle.update(obs)
-
-
-def feed_car(track: CarTrack, mapper: CarClockMapper, obs: TargetObservation) -> None:
-    """One car observation into the car filter, stamped on our clock by ``mapper``."""
-    feed_cars(track, mapper, [obs])
-
-
-def feed_cars(track: CarTrack, mapper: CarClockMapper, batch) -> None:
-    """What one drain returned into the car filter, stamped together by ``mapper`` (`CarClockMapper`)."""
-    batch = list(batch)
-    for obs, t_s in zip(batch, mapper.stamp_all(batch)):
-        # The car filter is planar: the car's altitude is not the chase's business.
-        v = obs.velocity_enu_m_s[:2] if np.all(np.isfinite(obs.velocity_enu_m_s[:2])) else None
-        track.observe(t_s, obs.position_enu_m[:2], v, obs.heading_rad)
 
 
 def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: float) -> tuple[PlanResult, np.ndarray]:
@@ -185,6 +118,44 @@ def plan_step(planner: Planner, track: CarTrack, vehicle: VehicleFilter, t_s: fl
     planner.update_car(car)
     # While the target is the re-acquisition's bounded approach point, no second approach on top.
     return planner.plan(t_s, np.array(x0), approach=track.approach is None), x0
+
+
+@dataclass
+class StreamState:
+    """What the setpoint stream flies from and what it last sent (`ChaseLoop`'s streaming state).
+
+    ``plan`` is the plan streamed (None: nothing to stream from the planner), ``last_sample`` the
+    setpoint last made (logged), ``hold_point_m`` / ``hold_yaw_rad`` the latched hold (ENU m, rad),
+    ``vehicle_stale`` that the last planning step found the vehicle estimate stale and held,
+    ``disarming_on_car`` / ``wait_next_s`` the press setpoints streamed while the disarm on the
+    car's roof waits for its ACK (`ChaseLoop.stream_during_wait`).
+    """
+
+    gate: SetpointGate
+    camera: GimbalPointer | None = None  # companion.camera, with camera.gimbal
+    plan: PlanResult | None = None
+    last_sample: PlanSample | None = None
+    hold_point_m: np.ndarray | None = None
+    hold_yaw_rad: float | None = None
+    vehicle_stale: bool = False
+    disarming_on_car: bool = False
+    wait_next_s: float = -math.inf
+
+
+def _counts() -> dict[str, int]:
+    return dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0, holds_not_sent=0)
+
+
+@dataclass
+class LoopRecord:
+    """Where the loop's cycles go (`ChaseLoop`'s log state): the run log, the simulator's truth for
+    it, the last planning row, the after-cycle hooks and the counters of `LoopStats`."""
+
+    runlog: RunLog | None = None
+    truth: Callable[[float], Truth] | None = None
+    last_row: dict | None = None  # this cycle's log row (planning cycles only)
+    on_cycle: list[Callable[[], None]] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=_counts)
 
 
 class ChaseLoop:
@@ -217,42 +188,69 @@ class ChaseLoop:
         self.autopilot = autopilot
         self.target = target
         self.mission = mission
-        self.runlog = runlog
-        self.truth = truth
         self.planner = planner if planner is not None else make_controller(cfg.planner)
-        self.vehicle = VehicleFilter(cfg.estimation.vehicle)
-        sf = cfg.safety
-        self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m,
-                            sf.approach_accel_m_s2, cfg.planner.mpc.horizon * cfg.planner.mpc.dt_s)
-        self.gate = SetpointGate(GateLimits.from_config(sf, cfg.planner.mpc.limits, cfg.planner.model.g_m_s2))
-        self._vehicle_jumps = 0
-        self._vehicle_stale = False
-        self.car_clock = CarClockMapper()
-        self.period_s, self.per_plan = setpoint_periods(cfg)
-        self.schedule = schedule if schedule is not None else CycleSchedule(clock, self.period_s, self.per_plan)
+        period_s, per_plan = setpoint_periods(cfg)
+        self.schedule = schedule if schedule is not None else CycleSchedule(clock, period_s, per_plan)
         self.budget = PlanBudget.from_config(cfg.planner)
-        self.plan: PlanResult | None = None
-        self.telemetry: Telemetry | None = None
-        self.last_sample: PlanSample | None = None
-        self.last_target: TargetObservation | None = None
-        self.hold_point_m: np.ndarray | None = None
-        self.hold_yaw_rad: float | None = None
-        self._vehicle_t_s = math.nan
-        self._c = dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0,
-                       holds_not_sent=0)
+        self.est = Estimates(cfg)
+        gate = SetpointGate(GateLimits.from_config(cfg.safety, cfg.planner.mpc.limits, cfg.planner.model.g_m_s2))
+        self.stream = StreamState(gate, GimbalPointer(cfg.camera) if cfg.camera.gimbal else None)
         self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
-        self._disarming_on_car = False
-        self._wait_next_s = -math.inf
-        self.last_row: dict | None = None  # this cycle's log row (planning cycles only)
-        self.on_cycle: list[Callable[[], None]] = []
-        self.camera = GimbalPointer(cfg.camera) if cfg.camera.gimbal else None  # companion.camera
+        self.record = LoopRecord(runlog, truth)
+
+    # ------------------------------------------------------------------ the parts' state, read by the App and tests
+    @property
+    def vehicle(self) -> VehicleFilter:
+        return self.est.vehicle
+
+    @property
+    def car(self) -> CarTrack:
+        return self.est.car
+
+    @property
+    def telemetry(self) -> Telemetry | None:
+        return self.est.telemetry
+
+    @property
+    def plan(self) -> PlanResult | None:
+        return self.stream.plan
+
+    @property
+    def last_sample(self) -> PlanSample | None:
+        return self.stream.last_sample
+
+    @property
+    def last_row(self) -> dict | None:
+        """This cycle's log row (planning cycles only)."""
+        return self.record.last_row
+
+    @property
+    def on_cycle(self) -> list[Callable[[], None]]:
+        """Hooks called after every cycle."""
+        return self.record.on_cycle
+
+    @property
+    def runlog(self) -> RunLog | None:
+        return self.record.runlog
+
+    @runlog.setter
+    def runlog(self, runlog: RunLog | None) -> None:
+        self.record.runlog = runlog
+
+    @property
+    def period_s(self) -> float:
+        return self.schedule.period_s
+
+    @property
+    def per_plan(self) -> int:
+        return self.schedule.per_plan
 
     # ------------------------------------------------------------------ schedule
     @property
     def stats(self) -> LoopStats:
         return LoopStats(late_cycles=self.schedule.late_cycles, max_lateness_s=self.schedule.max_late_s,
-                         gate_rejections=self.gate.rejections,
-                         gate_clamped=sum(self.gate.clamped.values()), **self.budget.status(), **self._c)
+                         gate_rejections=self.stream.gate.rejections,
+                         gate_clamped=sum(self.stream.gate.clamped.values()), **self.budget.status(), **self.record.counts)
 
     def run(self, until: Callable[[], bool] | None = None, duration_s: float | None = None) -> None:
         """Cycle at the fixed rate until ``until()`` is true or ``duration_s`` (s) have passed."""
@@ -282,11 +280,11 @@ class ChaseLoop:
             self._plan(now)
         if setpoint_kind(self.mission.state) is not SetpointKind.NONE:
             self._stream(now)
-        self.last_row = self.row(now) if planning else None
-        if self.last_row is not None and self.runlog is not None and not self.runlog.closed:
-            self.runlog.write_cycle(self.last_row)
-        self._c["cycles"] += 1
-        for hook in self.on_cycle:
+        self.record.last_row = self.row(now) if planning else None
+        if self.record.last_row is not None and self.record.runlog is not None and not self.record.runlog.closed:
+            self.record.runlog.write_cycle(self.record.last_row)
+        self.record.counts["cycles"] += 1
+        for hook in self.record.on_cycle:
             hook()
 
     def sync(self, now: float | None = None) -> None:
@@ -297,45 +295,28 @@ class ChaseLoop:
         except LinkError as exc:
             _log.warning("autopilot poll failed: %s", exc)
         tel = self.autopilot.telemetry()
-        self.telemetry = tel
-        self._feed_vehicle(tel)
+        self.est.feed_telemetry(tel)
         self.drain_target()
         self._mission_events(tel, now)
 
     def drain_target(self) -> None:
         """Read the car's link into the car filter (also while the vehicle is awaited: no backlog)."""
-        batch = self.target.drain()
-        if batch:
-            self.last_target = batch[-1]
-            feed_cars(self.car, self.car_clock, batch)
-
-    def _feed_vehicle(self, tel: Telemetry) -> None:
-        t = tel.t_position_sender_s if math.isfinite(tel.t_position_sender_s) else tel.t_position_s
-        if not math.isfinite(t) or t == self._vehicle_t_s:
-            return
-        # Whatever the filter decides, this stamp has been judged: not again next cycle.
-        self._vehicle_t_s = t
-        feed_vehicle(self.vehicle, t, tel.position_enu_m, tel.velocity_enu_m_s, tel.tilt, tel.t_position_s)
+        self.est.feed_targets(self.target.drain())
 
     def _jump_events(self, now: float) -> None:
         """A vehicle estimate or a car track that restarted far away: hold before chasing on (issue 8)."""
-        jumps = self.vehicle.counters.jump_reinits
-        vehicle_jumped = jumps > self._vehicle_jumps
-        self._vehicle_jumps = jumps
-        car_jumped = self.car.reacquired
-        self.car.reacquired = False
+        vehicle_jumped, car_jumped = self.est.jumped()
         if (vehicle_jumped or car_jumped) and self.mission.state in ms.SAFE_HOLD_FROM:
             _log.warning("%s jumped: safe hold", "the vehicle estimate" if vehicle_jumped else "the car track")
             self.handle(ms.TargetReacquired(), now)
 
     def healthy_cycle(self) -> bool:
         """The last cycle heard the autopilot within `LINK_TIMEOUT_S` (what WATCHDOG=1 vouches for)."""
-        return self.telemetry is not None and heard(self.telemetry, self.clock.now())
+        return self.est.telemetry is not None and heard(self.est.telemetry, self.clock.now())
 
     def target_age_s(self, now: float) -> float:
         """Seconds since the last car measurement the filter accepted (inf before the first)."""
-        t = self.car.filter.last_measurement_t_s
-        return max(0.0, now - t) if math.isfinite(t) else math.inf
+        return self.est.target_age_s(now)
 
     # ------------------------------------------------------------------ mission
     def handle(self, event: ms.Event, now: float | None = None) -> MissionState:
@@ -360,10 +341,7 @@ class ChaseLoop:
     def _may_resume(self, now: float) -> bool:
         """``safe_hold`` may end: held ``safety.safe_hold_s``, target fresh, vehicle estimate fresh."""
         return (self.mission.time_in_state_s(now) >= self.cfg.safety.safe_hold_s - 1e-9
-                and self.target_age_s(now) <= self.cfg.mission.coast_s and self._vehicle_fresh(now))
-
-    def _vehicle_fresh(self, now: float) -> bool:
-        return self.vehicle.ready and self.vehicle.estimate(now).freshness is Freshness.FRESH
+                and self.target_age_s(now) <= self.cfg.mission.coast_s and self.est.vehicle_fresh(now))
 
     def _apply(self, effect: Effect, old: MissionState, now: float) -> None:
         """One side effect of entering a state (`companion.state_effects`)."""
@@ -375,8 +353,8 @@ class ChaseLoop:
         elif effect is Effect.DROP_PLAN:
             self._drop_plan()  # never stream a plan from before the pause
         elif effect is Effect.START_APPROACH:
-            if self.car.ready:
-                self.car.start_approach(now, self.hold_point_m)
+            if self.est.car.ready:
+                self.est.car.start_approach(now, self.stream.hold_point_m)
         elif effect in (Effect.START_DESCENT, Effect.END_DESCENT):
             self._docking_entered(old, new, now)  # landing on the car (issue 12)
         elif effect is Effect.COMMAND_LAND:
@@ -400,10 +378,10 @@ class ChaseLoop:
         S, d = MissionState, self.docking
         if d.should_start(now, self.mission.state is S.CHASING):
             self.handle(ms.DockRequested(), now)
-        if self.mission.state is not S.DOCKING or not (self.vehicle.ready and self.car.ready):
+        if self.mission.state is not S.DOCKING or not (self.est.vehicle.ready and self.est.car.ready):
             return
-        x = self.vehicle.estimate(now).x
-        car = self.car.estimate(now).p_m
+        x = self.est.vehicle.estimate(now).x
+        car = self.est.car.estimate(now).p_m
         step = d.step(now, x[8] - self.cfg.docking.roof_height_m, math.hypot(x[0] - car[0], x[4] - car[1]),
                       self.target_age_s(now))
         if step is not None and step.abort is not None:
@@ -417,22 +395,22 @@ class ChaseLoop:
     def _docking_entered(self, old: MissionState, new: MissionState, now: float) -> None:
         S, d = MissionState, self.docking
         if new is S.DOCKING:
-            z = self.vehicle.estimate(now).x[8] if self.vehicle.ready else self.cfg.planner.follow_height_m
+            z = self.est.vehicle.estimate(now).x[8] if self.est.vehicle.ready else self.cfg.planner.follow_height_m
             d.start(now, z - self.cfg.docking.roof_height_m)
             return
         self.planner.docking_height_m = None  # the chase's (offset) height again
         if new is S.ARMED:
-            tel = self.telemetry
-            x = self.vehicle.estimate(now).x if self.vehicle.ready else [math.nan] * 10
+            tel = self.est.telemetry
+            x = self.est.vehicle.estimate(now).x if self.est.vehicle.ready else [math.nan] * 10
             landed = tel is not None and tel.landed_state is LandedState.ON_GROUND
             if touched_down(self.cfg.docking, landed, x[8] - self.cfg.docking.roof_height_m, x[9]):
                 d.landed(now)
                 _log.info("touchdown on the car at t=%.2f s: disarming", now)
-                self._disarming_on_car = True
+                self.stream.disarming_on_car = True
                 try:
                     self._command("disarm", self.autopilot.disarm)
                 finally:
-                    self._disarming_on_car = False
+                    self.stream.disarming_on_car = False
             else:
                 _log.warning("landed while docking but not on the roof (%.2f m above it): not disarming",
                              x[8] - self.cfg.docking.roof_height_m)
@@ -448,195 +426,196 @@ class ChaseLoop:
         with the car, pressed into the roof). A lost COMMAND_LONG or ACK costs a retry of
         ``link.command_timeout_s``; without setpoints PX4 declares offboard loss after
         COM_OF_LOSS_T (1 s) and holds a point the car drives away from, pulling the quad off."""
-        if not self._disarming_on_car or now < self._wait_next_s - 1e-9:
+        if not self.stream.disarming_on_car or now < self.stream.wait_next_s - 1e-9:
             return
-        self._wait_next_s = now + self.period_s
+        self.stream.wait_next_s = now + self.schedule.period_s
         self._press(now, force=True)
 
     def _press(self, now: float, force: bool = False) -> bool:
         """In ``docking`` with the quad on the roof (or ``force``: disarming there), send the press
         setpoint (`companion.docking.press_setpoint`) instead of the plan; True when sent."""
-        if not (force or self.mission.state is MissionState.DOCKING) or not (self.vehicle.ready and self.car.ready):
+        if not (force or self.mission.state is MissionState.DOCKING) or not (self.est.vehicle.ready and self.est.car.ready):
             return False
-        x = self.vehicle.estimate(now).x
+        x = self.est.vehicle.estimate(now).x
         if not force and not on_roof(self.cfg.docking, x[8] - self.cfg.docking.roof_height_m, x[9]):
             return False
-        p, v = press_setpoint(self.cfg.docking, (x[0], x[4]), self.car.estimate(now).v_m_s, self.setpoint_lead_s())
-        self.last_sample = PlanSample(now, np.array(p), np.array(v), np.zeros(3))
-        self._send(SetpointEnu(now, np.array(p), np.array(v), None, self.hold_yaw_rad))
+        p, v = press_setpoint(self.cfg.docking, (x[0], x[4]), self.est.car.estimate(now).v_m_s, self.setpoint_lead_s())
+        self.stream.last_sample = PlanSample(now, np.array(p), np.array(v), np.zeros(3))
+        self._send(SetpointEnu(now, np.array(p), np.array(v), None, self.stream.hold_yaw_rad))
         return True
 
     def _drop_plan(self) -> None:
         """No plan streams, and the next one starts from the measured state (`Planner.restart`)."""
-        self.plan = None
+        self.stream.plan = None
         self.planner.restart()
 
     def _latch_safe_hold(self, now: float) -> None:
         """``safe_hold``'s point: the gate's last good setpoint, clamped into the fence."""
-        home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
-        fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
-        hold = self.gate.safe_hold(now, fallback, home, self.hold_yaw_rad)
+        home = self.est.home_enu_m()
+        fallback = self.stream.hold_point_m if self.stream.hold_point_m is not None else self._vehicle_position(now)
+        hold = self.stream.gate.safe_hold(now, fallback, home, self.stream.hold_yaw_rad)
         if hold is not None:
-            self.hold_point_m = hold.position_m
-        self.plan = None
+            self.stream.hold_point_m = hold.position_m
+        self.stream.plan = None
 
     def _vehicle_position(self, now: float) -> np.ndarray:
         """The gated vehicle estimate's position when fresh, else the last setpoint sent, else the
         raw telemetry's (ENU, m)."""
-        if self._vehicle_fresh(now):
-            x = self.vehicle.estimate(now).x
+        if self.est.vehicle_fresh(now):
+            x = self.est.vehicle.estimate(now).x
             return np.array([x[0], x[4], x[8]])
-        if self.gate.last_sent is not None:
-            return self.gate.last_sent.position_m.copy()
-        tel = self.telemetry
+        if self.stream.gate.last_sent is not None:
+            return self.stream.gate.last_sent.position_m.copy()
+        tel = self.est.telemetry
         return np.array(tel.position_enu_m, dtype=float) if tel is not None else np.full(3, math.nan)
 
     def offboard_hold_point(self, now: float | None = None) -> np.ndarray | None:
         """What the autopilot holds while control is taken (PX4's pre-stream): the vehicle's gated
         estimate (or the last setpoint sent) clamped into the fence; None when nothing finite."""
         now = self.clock.now() if now is None else now
-        home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
+        home = self.est.home_enu_m()
         p = self._vehicle_position(now)
         if not np.all(np.isfinite(p)):
             return None
-        return clamp_into_fence(p, self.gate.limits, home)
+        return clamp_into_fence(p, self.stream.gate.limits, home)
 
     def took_control(self, hold_p_m) -> None:
         """Control was taken holding ``hold_p_m`` (PX4's pre-stream): the gate's previous setpoint,
         so the first streamed setpoint is stepped from what the autopilot really holds."""
         if hold_p_m is not None:
-            self.gate.sent(SetpointEnu(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
+            self.stream.gate.sent(SetpointEnu(self.clock.now(), np.array(hold_p_m, dtype=float), np.zeros(3)), accepted=True)
 
     def _latch_hold(self, state: MissionState) -> None:
-        tel = self.telemetry
+        tel = self.est.telemetry
         # The filter's estimate, not the raw telemetry: a spoofed LOCAL_POSITION_NED is gated there.
         p = self._vehicle_position(self.clock.now())
         if not np.all(np.isfinite(p)):
-            p = self.hold_point_m if self.hold_point_m is not None else np.zeros(3)
+            p = self.stream.hold_point_m if self.stream.hold_point_m is not None else np.zeros(3)
         p = np.array(p, dtype=float)
         if state is MissionState.CLIMBING:
-            if self.hold_point_m is not None and np.all(np.isfinite(self.hold_point_m)):
-                p[:2] = self.hold_point_m[:2]  # straight up from where the hold was
+            if self.stream.hold_point_m is not None and np.all(np.isfinite(self.stream.hold_point_m)):
+                p[:2] = self.stream.hold_point_m[:2]  # straight up from where the hold was
             home_z = tel.home_enu_m[2] if tel is not None and math.isfinite(tel.home_enu_m[2]) else 0.0
             p[2] = max(p[2], home_z + self.cfg.mission.safe_altitude_m)  # never descends to it
-        self.hold_point_m = p
-        if tel is not None and math.isfinite(tel.yaw_enu_rad) and (self.hold_yaw_rad is None or state is MissionState.CHASING):
-            self.hold_yaw_rad = float(tel.yaw_enu_rad)
+        self.stream.hold_point_m = p
+        st = self.stream
+        if tel is not None and math.isfinite(tel.yaw_enu_rad) and (st.hold_yaw_rad is None or state is MissionState.CHASING):
+            st.hold_yaw_rad = float(tel.yaw_enu_rad)
 
     def _command(self, what: str, fn: Callable[[], None]) -> None:
         try:
             fn()
         except LinkError as exc:
-            self._c["command_errors"] += 1
+            self.record.counts["command_errors"] += 1
             _log.error("%s failed: %s", what, exc)
         finally:
             self.resync()  # a mode change waits for its confirmation: not a late cycle
 
     # ------------------------------------------------------------------ plan and stream
     def _plan(self, now: float) -> None:
-        if not (self.car.ready and self.vehicle.ready):
+        if not (self.est.car.ready and self.est.vehicle.ready):
             return
-        if not self._vehicle_fresh(now):
+        if not self.est.vehicle_fresh(now):
             # No plan from a stale X0 (telemetry gone, or every frame gated): hold the last good setpoint.
-            if not self._vehicle_stale:
-                self._vehicle_stale = True
+            if not self.stream.vehicle_stale:
+                self.stream.vehicle_stale = True
                 _log.warning("vehicle estimate not fresh at t=%.2f s: holding the last good setpoint", now)
                 self._latch_safe_hold(now)
-            self.plan = None
+            self.stream.plan = None
             return
-        if self._vehicle_stale:
+        if self.stream.vehicle_stale:
             self._resume_from_hold(now)
-        self._vehicle_stale = False
+        self.stream.vehicle_stale = False
         # The planner reads no clock: the budget is held here, on the run's clock (companion.plan_budget).
-        x_now, started_s = self.vehicle.estimate(now).x, self.clock.now()
+        x_now, started_s = self.est.vehicle.estimate(now).x, self.clock.now()
         try:
-            plan, _ = plan_step(self.planner, self.car, self.vehicle, now)
-            self.plan = self.budget.check(plan, self.clock.now() - started_s, self.plan, x_now)
+            plan, _ = plan_step(self.planner, self.est.car, self.est.vehicle, now)
+            self.stream.plan = self.budget.check(plan, self.clock.now() - started_s, self.stream.plan, x_now)
         except PlanningError as exc:  # a counted fallback, never the end of the service
-            self.plan = self.budget.failed(exc, now, self.plan, x_now)
-        self._c["plans"] += 1
+            self.stream.plan = self.budget.failed(exc, now, self.stream.plan, x_now)
+        self.record.counts["plans"] += 1
 
     def _resume_from_hold(self, now: float) -> None:
         """After a stale-estimate hold the plan (and a running approach) starts at the held setpoint,
         at rest: the old plan moved on along its horizon and the approach point by its velocity
         times the hold, and resuming from either stepped the setpoint by up to ~1 m (the 1 h soak's
         audit violation, docs/RELIABILITY.md; tests/unit/test_resume_after_stale_hold.py)."""
-        p = self.hold_point_m
+        p = self.stream.hold_point_m
         if p is None or not np.all(np.isfinite(p)):
             return
         x = np.zeros(N_STATES)
         x[[IX, IY, IZ]] = p
         self.planner.previous = self.planner.hold(now, x)  # the next solve starts from it (x0_source plan)
-        if self.car.approach is not None:
-            self.car.start_approach(now, p)
+        if self.est.car.approach is not None:
+            self.est.car.start_approach(now, p)
 
     def latency_s(self) -> float:
         """The link's one-way latency the setpoints make up for (0 when not compensating), s."""
-        measured = self.telemetry.link_latency_s if self.telemetry is not None else math.nan
+        measured = self.est.telemetry.link_latency_s if self.est.telemetry is not None else math.nan
         return self.cfg.estimation.query_time_s(0.0, measured)
 
     def setpoint_lead_s(self) -> float:
         """How far ahead of now the plan is sampled for a setpoint: latency + half a period, s."""
-        return self.latency_s() + 0.5 * self.period_s
+        return self.latency_s() + 0.5 * self.schedule.period_s
 
     def _stream(self, now: float) -> None:
         if self._press(now):
             return
         kind = setpoint_kind(self.mission.state)
-        if self.hold_point_m is None and not (kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
-                                              and self.plan is not None):
+        if self.stream.hold_point_m is None and not (kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
+                                              and self.stream.plan is not None):
             self._latch_hold(self.mission.state)
-        choice = choose_setpoint(self.cfg, kind, now, self.plan, self.setpoint_lead_s(), self.hold_point_m,
-                                 self.hold_yaw_rad, self.gate.last_sent)
-        self.last_sample = choice.sample
-        self.hold_yaw_rad = choice.hold_yaw_rad
+        choice = choose_setpoint(self.cfg, kind, now, self.stream.plan, self.setpoint_lead_s(), self.stream.hold_point_m,
+                                 self.stream.hold_yaw_rad, self.stream.gate.last_sent)
+        self.stream.last_sample = choice.sample
+        self.stream.hold_yaw_rad = choice.hold_yaw_rad
         self._send(choice.setpoint)
-        if (self.camera is not None and self.plan is not None and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
-                and self._vehicle_fresh(now)):
+        streaming_plan = self.stream.plan is not None and kind in (SetpointKind.CHASE, SetpointKind.PREDICTION)
+        if self.stream.camera is not None and streaming_plan and self.est.vehicle_fresh(now):
             # The gimbal on the car's prediction at now + lead (companion.camera, Gimbal Protocol v2).
-            x = self.vehicle.estimate(now).x
-            self.camera.point(self.autopilot, self.plan, now, x[[0, 4, 8]], x[[1, 5, 9]], self.setpoint_lead_s())
+            x = self.est.vehicle.estimate(now).x
+            self.stream.camera.point(self.autopilot, self.stream.plan, now, x[[0, 4, 8]], x[[1, 5, 9]], self.setpoint_lead_s())
 
     def _send(self, candidate: SetpointEnu) -> None:
         """Gate the setpoint (`companion.setpoint_gate`) and send it, or the gate's safe hold instead."""
         now = self.clock.now()
-        home = self.telemetry.home_enu_m if self.telemetry is not None else np.full(3, math.nan)
-        verdict = self.gate.check(dataclasses.replace(candidate, t_s=now), home)
+        home = self.est.home_enu_m()
+        verdict = self.stream.gate.check(dataclasses.replace(candidate, t_s=now), home)
         sp = verdict.setpoint
         if sp is None:
             # Before any setpoint was sent: the latched hold point, else where the vehicle is (never the rejected p).
-            fallback = self.hold_point_m if self.hold_point_m is not None else self._vehicle_position(now)
-            sp = self.gate.safe_hold(now, fallback, home, candidate.yaw_rad)
+            fallback = self.stream.hold_point_m if self.stream.hold_point_m is not None else self._vehicle_position(now)
+            sp = self.stream.gate.safe_hold(now, fallback, home, candidate.yaw_rad)
             if sp is None:
-                self._c["holds_not_sent"] += 1
+                self.record.counts["holds_not_sent"] += 1
                 return
-            self.last_sample = PlanSample(now, sp.position_m.copy(), np.zeros(3), np.zeros(3))
+            self.stream.last_sample = PlanSample(now, sp.position_m.copy(), np.zeros(3), np.zeros(3))
         self._send_checked(sp, accepted=verdict.ok)
-        if not verdict.ok and self.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
+        if not verdict.ok and self.stream.gate.streak_s(now) >= self.cfg.safety.reject_hold_s - 1e-9:
             if self.mission.state in ms.SAFE_HOLD_FROM:
                 self.handle(ms.SetpointsRejected(), now)
 
     def _send_checked(self, sp: SetpointEnu, accepted: bool) -> None:
         try:
             self.autopilot.send_setpoint(sp)
-            self._c["setpoints_sent"] += 1
-            self.gate.sent(sp, accepted)
+            self.record.counts["setpoints_sent"] += 1
+            self.stream.gate.sent(sp, accepted)
         except OperatorTookOverError:
             tel = self.autopilot.telemetry()
             self.handle(takeover_event(tel))
         except LinkError as exc:
-            self._c["setpoint_errors"] += 1
+            self.record.counts["setpoint_errors"] += 1
             _log.warning("setpoint not sent: %s", exc)
 
     def safety_status(self) -> dict:
         """The gate's and the filters' rejection counters, for ``chase status`` (`companion.app.App.status`)."""
-        vc, cc = self.vehicle.counters, self.car.filter.counters
-        out = self.gate.status()
+        vc, cc = self.est.vehicle.counters, self.est.car.filter.counters
+        out = self.stream.gate.status()
         out.update(
             safe_hold=self.mission.state is MissionState.SAFE_HOLD,
-            approach=self.car.approach is not None,
+            approach=self.est.car.approach is not None,
             planning=self.budget.status(),
-            car_reacquisitions=self.car.reacquisitions,
+            car_reacquisitions=self.est.car.reacquisitions,
             vehicle_rejected={"time_jumps": vc.time_jumps, "gated": vc.gated, "out_of_order": vc.out_of_order,
                               "invalid": vc.invalid, "jump_reinits": vc.jump_reinits},
             car_rejected={"gated": cc.gated, "out_of_order": cc.out_of_order, "invalid": cc.invalid,
@@ -650,31 +629,31 @@ class ChaseLoop:
         nan = math.nan
         r: dict = {"t": now, "mission": self.mission.state.value, "late_cycles": self.schedule.late_cycles,
                    "latency_ms": 1e3 * self.setpoint_lead_s(), "target_age_s": self.target_age_s(now)}
-        if self.telemetry is not None and math.isfinite(self.telemetry.link_latency_s):
-            r["link_latency_ms"] = 1e3 * self.telemetry.link_latency_s
-        if self.telemetry is not None:
-            r["mode"] = self.telemetry.mode
-        if self.vehicle.ready:
-            x = self.vehicle.estimate(now).x
+        if self.est.telemetry is not None and math.isfinite(self.est.telemetry.link_latency_s):
+            r["link_latency_ms"] = 1e3 * self.est.telemetry.link_latency_s
+        if self.est.telemetry is not None:
+            r["mode"] = self.est.telemetry.mode
+        if self.est.vehicle.ready:
+            x = self.est.vehicle.estimate(now).x
             r.update(quad_columns(x))
-        if self.car.ready:
-            est = self.car.estimate(now)
+        if self.est.car.ready:
+            est = self.est.car.estimate(now)
             r.update(est_x=est.p_m[0], est_y=est.p_m[1], est_vx=est.v_m_s[0], est_vy=est.v_m_s[1],
                      est_heading=est.heading_rad, est_yaw_rate=est.yaw_rate_rad_s, car_freshness=est.freshness.value,
                      car_x=est.p_m[0], car_y=est.p_m[1], car_vx=est.v_m_s[0], car_vy=est.v_m_s[1])
-        if self.last_target is not None:
-            r.update(meas_x=self.last_target.position_enu_m[0], meas_y=self.last_target.position_enu_m[1])
-        if self.truth is not None:
-            tr = self.truth(now)
+        if self.est.last_target is not None:
+            r.update(meas_x=self.est.last_target.position_enu_m[0], meas_y=self.est.last_target.position_enu_m[1])
+        if self.record.truth is not None:
+            tr = self.record.truth(now)
             r.update(car_x=tr.car_p_m[0], car_y=tr.car_p_m[1], car_vx=tr.car_v_m_s[0], car_vy=tr.car_v_m_s[1],
                      truth_quad_x=tr.quad_p_m[0], truth_quad_y=tr.quad_p_m[1], pointing_err_deg=tr.pointing_err_deg)
-        plan = self.plan
+        plan = self.stream.plan
         if plan is not None and abs(plan.t0_s - now) < 1e-9:
             pred = plan.prediction.p_m[-1] if plan.prediction is not None else (nan, nan)
             r.update(pred_x=pred[0], pred_y=pred[1], status=plan.status.value, hard_feasible=plan.hard_feasible,
                      slack_used=plan.status is PlanStatus.SOFT, solve_ms=1e3 * plan.solve_time_s, iterations=plan.iterations,
                      x0_from_plan=plan.x0_from_plan, **offset_columns(plan))
-        s = self.last_sample
+        s = self.stream.last_sample
         if s is not None and setpoint_kind(self.mission.state) is not SetpointKind.NONE:
             r.update(setpoint_columns(s))
         return r

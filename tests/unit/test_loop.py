@@ -13,7 +13,8 @@ import pytest
 from companion.app import App, AppError
 from companion.clock import SimClock
 from companion.config import ChaseConfig, ServiceConfig
-from companion.loop import CYCLE_COLUMNS, CarClockMapper
+from companion.loop import CYCLE_COLUMNS
+from companion.estimates import CarClockMapper
 from companion.mission import MissionConfig, MissionState
 from companion.notify import Notifier
 from companion.runlog import RunLog
@@ -342,7 +343,7 @@ def test_a_backlog_read_at_connect_is_stamped_as_sent_and_restarts_no_track(batc
     """Issue 9: the car's link buffered while the vehicle was awaited; read at once, the first
     stamps all became "now" with positions seconds old, and the car filter re-initialised."""
     from companion.car_track import CarTrack
-    from companion.loop import feed_car, feed_cars
+    from companion.estimates import feed_car, feed_cars
     from estimation.config import CarFilterConfig
 
     backlog, live = _backlog_then_live()
@@ -559,7 +560,7 @@ def test_a_rejected_first_setpoint_holds_where_the_vehicle_is_not_where_the_reje
     app, clock, ap, car = make_app()
     fly_to_chase(app)
     loop = app.loop
-    loop.gate.last_sent, loop.hold_point_m = None, None  # nothing sent yet, nothing latched
+    loop.stream.gate.last_sent, loop.stream.hold_point_m = None, None  # nothing sent yet, nothing latched
     n0 = len(ap.setpoints)
     loop._send(SetpointEnu(clock.now(), np.array([1e12, 0.0, 2.0]), np.zeros(3)))
     p = ap.setpoints[n0][1].position_m
