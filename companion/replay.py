@@ -23,6 +23,7 @@ source ids, TIMESYNC) is read in `link.tlog`.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -33,6 +34,7 @@ from typing import Callable
 import numpy as np
 
 from companion import mission as ms
+from companion.autopilot_limits import read_autopilot_limits
 from companion.config import ChaseConfig, load_config
 from companion.errors import ChaseError, UsageError
 from companion.loop import ChaseLoop, setpoint_periods
@@ -43,6 +45,7 @@ from link.ports import LinkError
 from link.target_sources import TlogTargetSource
 from link.tlog import EPS_S, TlogAutopilot, TlogReadError, VehicleTrack, clock_times, first_car_stamp_s, read_vehicle_track
 from planner.controllers import make_controller
+from planner.planner import Planner
 from planner.types import PlanStatus
 
 _log = logging.getLogger("companion")
@@ -51,7 +54,6 @@ MAX_LISTED = 10  # status mismatches listed by time in the report
 _PLAN_STATUSES = frozenset(s.value for s in PlanStatus)
 _OFFSET_ROWS = 400  # rows used to line up the tlog with cycles.csv
 _OFFSET_MARGIN_S = 0.5
-_WARMUP_S = 3.0  # vehicle telemetry fed before the first planning row (the filter's memory is shorter)
 
 
 class ReplayError(ChaseError):
@@ -248,15 +250,21 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
 
     times = [t for t in (_num(r, "t") for r in planned) if math.isfinite(t)]
     period, per_plan = setpoint_periods(cfg)
-    clock = _SetClock(max(float(clock_times(vehicle.pos_stamp_s[:1], offset)[0]), times[0] - _WARMUP_S))
+    chase_t = next((_num(r, "t") for r in rows if ms.streams_setpoints(_state(r.get("mission", "")))), times[0])
+    first_pos = float(clock_times(vehicle.pos_stamp_s[:1], offset)[0])
+    cycles = [c for c in live_cycle_times([_num(r, "t") for r in rows], period, per_plan) if c >= first_pos - EPS_S]
+    if not cycles or cycles[0] > times[0] + 1e-9:
+        cycles = [times[0]]  # no row before the first plan that the tlog covers
+    t_request = chase_request_time(cycles, chase_t, period, clock_times(vehicle.control_stamp_s, offset))
+    clock = _SetClock(cycles[0])
     try:
         cars = _CarReplay(tlog, car_id, offset, clock)
     except (LinkError, TlogReadError) as exc:
         raise ReplayError(str(exc)) from exc
     autopilot = TlogAutopilot(vehicle, clock, offset)
-    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=make_controller(cfg.planner),
+    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=_planner(cfg, autopilot),
                      schedule=RecordedSchedule(times, period, per_plan))
-    chase_t = next((_num(r, "t") for r in rows if ms.streams_setpoints(_state(r.get("mission", "")))), times[0])
+    chase = _ChaseRequest(loop, clock, t_request, chase_t)
 
     pred_d: list[float] = []
     sp_d: list[float] = []
@@ -265,25 +273,23 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     n_mismatch = 0
     replayed = 0
     last_t = -math.inf
+    i_cycle = 0
     for n, row in enumerate(planned):
         t = _num(row, "t")
         if not math.isfinite(t) or t <= last_t:
             if progress is not None:
                 progress(n + 1, len(planned))
             continue
-        # Every loop cycle since the previous planning row (before the first: the warm-up).
-        start = last_t if math.isfinite(last_t) else clock.t
-        k = max(1, int(round((t - start) / period)))
+        # Every loop cycle of the live run up to this planning row (before the first: from the tlog's start).
         last_t = t
-        for ts in [t - j * period for j in range(k - 1, -1, -1)]:
-            clock.t = ts
-            if ts >= chase_t - 1e-9 and not ms.streams_setpoints(loop.mission.state):
-                _request_chase(loop, ts)
+        while i_cycle < len(cycles) and cycles[i_cycle] <= t + 1e-9:
+            chase.before_cycle(cycles[i_cycle])
             loop.cycle()
+            i_cycle += 1
         if progress is not None:
             progress(n + 1, len(planned))
         got = loop.last_row or {}
-        if got.get("status") is None:
+        if got.get("status") is None or abs(got["t"] - t) > 1e-9:
             continue  # no estimate yet in the replay
         replayed += 1
         recorded = row.get("status", "")
@@ -317,12 +323,75 @@ def _state(value: str) -> ms.MissionState:
         return ms.MissionState.IDLE
 
 
-def _request_chase(loop: ChaseLoop, now: float) -> None:
-    """What `companion.app.App.start_chase` did where the recorded mission began to chase."""
-    loop.sync(now)
-    if loop.mission.state in (ms.MissionState.AIRBORNE, ms.MissionState.LANDING, ms.MissionState.RETURNING):
-        loop.took_control(loop.offboard_hold_point(now))
-        loop.handle(ms.ChaseRequested(), now)
+def _planner(cfg: ChaseConfig, autopilot: TlogAutopilot):
+    """The planner as the live `companion.app.App.connect` made it: the config's limits lowered to the
+    autopilot's parameters recorded in the tlog (`companion.autopilot_limits`, issue 9)."""
+    limits = read_autopilot_limits(autopilot, cfg.planner.autopilot, autopilot.track.flavour).limits
+    if limits != cfg.planner.autopilot:
+        return Planner(dataclasses.replace(cfg.planner, autopilot=limits))
+    return make_controller(cfg.planner)
+
+
+def live_cycle_times(row_times, period_s: float, per_plan: int) -> list[float]:
+    """When the live loop cycled (s, run clock): at every recorded row (each one a planning cycle,
+    `companion.schedule.CycleSchedule`) and at the ``per_plan - 1`` cycles a period apart after it,
+    before the next row. A gap between rows (a blocking command: arming, taking control) has no
+    cycles in it, as live: the vehicle filter was not fed there, and replaying cycles in it fed the
+    replay's filter positions the live one never saw (3 mm in the stock world's setpoints)."""
+    ts = sorted({float(t) for t in row_times if math.isfinite(float(t))})
+    out: list[float] = []
+    for i, t in enumerate(ts):
+        nxt = ts[i + 1] if i + 1 < len(ts) else t + 1e-6  # after the last row: nothing to compare
+        out.extend(c for c in (t + j * period_s for j in range(per_plan)) if c < nxt - 1e-9)
+    return out
+
+
+def chase_request_time(cycles: list[float], chase_t: float, period_s: float, control_s) -> float:
+    """When the live `companion.app.App.start_chase` read the vehicle for its hold point (s, run clock).
+
+    It runs at the slot after the last cycle before the chase (the loop's schedule), before it sends
+    anything to take control (``control_s``: our setpoints and mode commands, `link.tlog`); the
+    chase itself starts at ``chase_t`` (the first recorded row in a streaming state), once control
+    was taken."""
+    before = [c for c in cycles if c < chase_t - 1e-9]
+    if not before:
+        return chase_t
+    slot = before[-1] + period_s
+    after = [float(c) for c in np.asarray(control_s, dtype=float) if c > before[-1] + EPS_S]
+    return min(slot, after[0], chase_t) if after else min(slot, chase_t)
+
+
+class _ChaseRequest:
+    """What `companion.app.App.start_chase` did, on the replay's clock: at ``t_request`` the loop read
+    the vehicle and took the hold point for the take-over (`ChaseLoop.offboard_hold_point`); at
+    ``chase_t`` (control taken) the gate was told it (`ChaseLoop.took_control`) and the chase asked for."""
+
+    _FROM = (ms.MissionState.AIRBORNE, ms.MissionState.LANDING, ms.MissionState.RETURNING)
+
+    def __init__(self, loop: ChaseLoop, clock: _SetClock, t_request: float, chase_t: float) -> None:
+        self.loop, self.clock = loop, clock
+        self.t_request, self.chase_t = t_request, chase_t
+        self.hold: np.ndarray | None = None
+        self.read = False
+
+    def before_cycle(self, ts: float) -> None:
+        """Called with the clock about to be set to cycle ``ts``."""
+        loop = self.loop
+        if not self.read and self.t_request <= ts + 1e-9:
+            self.read = True
+            self.clock.t = self.t_request
+            loop.sync(self.t_request)
+            if loop.mission.state in self._FROM:
+                self.hold = loop.offboard_hold_point(self.t_request)
+        self.clock.t = ts
+        if ts >= self.chase_t - 1e-9 and not ms.streams_setpoints(loop.mission.state):
+            if self.hold is None:  # the replay's mission was not airborne at the request: read it now
+                loop.sync(ts)
+                self.hold = loop.offboard_hold_point(ts) if loop.mission.state in self._FROM else None
+            if loop.mission.state in self._FROM:
+                loop.took_control(self.hold)
+                loop.handle(ms.ChaseRequested(), ts)
+            self.hold = None
 
 
 class _CarReplay:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Callable
 
@@ -31,11 +31,13 @@ import numpy as np
 from link import codec as _codec
 from link import messages as _messages
 from link.frames import paper_tilt_from_attitude
-from link.ports import Clock, LandedState, LinkError, SetpointEnu, Telemetry
+from link.params import ParamReader, ParamReadResult, ParamValue
+from link.ports import Clock, Flavour, LandedState, LinkError, SetpointEnu, Telemetry
 from link.timesync import NS_PER_S, TimeSync
 
 _log = logging.getLogger("link")
 
+_DO_SET_MODE = _codec.const("MAV_CMD_DO_SET_MODE")
 FLUSH_INTERVAL_S = 0.5  # longest time (run clock) between flushes: a crash loses less, a full disk shows sooner
 
 
@@ -190,6 +192,9 @@ class VehicleTrack:
     sync_tc1_ns: np.ndarray
     sync_ts1_ns: np.ndarray
     request_offsets_s: np.ndarray  # our TIMESYNC requests: tlog stamp minus the send time they carry (s)
+    control_stamp_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # ours taking control: see below
+    flavour: Flavour | None = None  # from the autopilot's HEARTBEAT
+    params: tuple[ParamValue, ...] = ()  # the autopilot's PARAM_VALUE answers, as recorded
 
 
 def _tlog_bytes(path: Path) -> bytes:
@@ -205,17 +210,29 @@ def read_vehicle_track(path: str | Path, car_id: tuple[int, int]) -> VehicleTrac
     Our own TIMESYNC requests (``tc1 = 0`` from neither the autopilot nor the car) carry the
     run-clock time they were sent at (`link.timesync`): ``request_offsets_s`` is each one's tlog
     stamp minus that time, i.e. the tlog's offset to the run clock as it was recorded.
+    ``control_stamp_s`` are the stamps of what we sent taking or holding control, sorted: our
+    SET_POSITION_TARGET_LOCAL_NED (a PX4 pre-stream's first one is where the chase was asked for)
+    and MAV_CMD_DO_SET_MODE commands (ArduPilot's GUIDED). ``flavour`` and ``params`` are the
+    autopilot's HEARTBEAT type and PARAM_VALUE answers (the limits the live planner was built with).
     """
     decoder = _messages.Decoder()
     pos: list[tuple[float, float, np.ndarray, np.ndarray]] = []
     att: list[tuple[float, tuple]] = []
     syncs: list[tuple[float, tuple[int, int], int, int]] = []
     source: tuple[int, int] | None = None
+    control: list[tuple[float, tuple[int, int]]] = []
+    others: list[tuple[float, tuple[int, int], object]] = []
     for t_us, msg in _codec.iter_tlog(_tlog_bytes(Path(path))):
         kind = msg.get_type()
-        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE", "TIMESYNC"):
+        if kind == "SET_POSITION_TARGET_LOCAL_NED" or (kind == "COMMAND_LONG" and msg.command == _DO_SET_MODE):
+            control.append((t_us * 1e-6, (msg.get_srcSystem(), msg.get_srcComponent())))
+            continue
+        if kind not in ("LOCAL_POSITION_NED", "ATTITUDE", "TIMESYNC", "HEARTBEAT", "PARAM_VALUE"):
             continue
         src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind in ("HEARTBEAT", "PARAM_VALUE"):
+            others.append((t_us * 1e-6, src, decoder.decode(msg, t_us * 1e-6)))
+            continue
         if kind == "TIMESYNC":
             d = decoder.decode(msg, t_us * 1e-6)
             if isinstance(d, _messages.Timesync):
@@ -231,6 +248,9 @@ def read_vehicle_track(path: str | Path, car_id: tuple[int, int]) -> VehicleTrac
         elif isinstance(d, _messages.LocalPosition):
             pos.append((t_us * 1e-6, d.t_sender_s, d.position_enu_m, d.velocity_enu_m_s))
     requests = [x for x in syncs if x[2] == 0 and x[1] not in (source, car_id)]
+    beats = [d for _, src, d in others if src == source and isinstance(d, _messages.Heartbeat)]
+    flavour = _codec.flavour_from_autopilot(beats[0].autopilot) if beats else None
+    params = tuple(d for _, src, d in others if src == source and isinstance(d, ParamValue))
     syncs = [x for x in syncs if x[1] == source and x[2] != 0]
     return VehicleTrack(
         pos_stamp_s=np.array([r[0] for r in pos]), pos_sender_s=np.array([r[1] for r in pos]),
@@ -239,6 +259,8 @@ def read_vehicle_track(path: str | Path, car_id: tuple[int, int]) -> VehicleTrac
         sync_stamp_s=np.array([x[0] for x in syncs]), sync_tc1_ns=np.array([x[2] for x in syncs], dtype=np.int64),
         sync_ts1_ns=np.array([x[3] for x in syncs], dtype=np.int64),
         request_offsets_s=np.array([x[0] - (x[3] - 1) / NS_PER_S for x in requests]),
+        control_stamp_s=np.array(sorted(t for t, src in control if src not in (source, car_id))),
+        flavour=flavour, params=params,
     )
 
 
@@ -339,6 +361,14 @@ class TlogAutopilot:
     def send_setpoint(self, setpoint: SetpointEnu) -> None:
         setpoint.checked()
         self.setpoints += 1
+
+    def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
+        """The recorded answers to ``names`` (`link.params`: PX4 packs integers bytewise), whenever
+        they arrived: the live read made the planner's limits once, at connect."""
+        reader = ParamReader(names, bytewise=self.track.flavour is Flavour.PX4, timeout_s=max(timeout_s, 1e-3))
+        for pv in self.track.params:
+            reader.handle(pv)
+        return reader.finish()
 
     def close(self) -> None:
         return None

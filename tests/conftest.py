@@ -33,9 +33,7 @@ def recorded_run(tmp_path_factory: pytest.TempPathFactory):
     from sitl_mock.scenarios import make_scenario
 
     folder = tmp_path_factory.mktemp("run") / "20261213T120000Z"
-    # The stiff world (ideal link): replay is checked to reproduce every plan to the tlog's
-    # microsecond stamps. In the stock world the replayed setpoints differ by up to 3 mm (measured;
-    # 1 m/s x the 3 ms link latency, so likely replay re-timing by the latency): a follow-up.
-    run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=2.0, world="stiff"),
-                out_dir=folder)
+    # The stock world (EKF-like estimate, link latency): replay is checked to reproduce every plan to
+    # the tlog's microsecond stamps (it replays the live loop's own cycle times, companion.replay).
+    run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=2.0), out_dir=folder)
     return folder

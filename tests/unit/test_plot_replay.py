@@ -11,7 +11,8 @@ import pytest
 
 from companion import cli
 from companion.errors import ConfigError, UsageError
-from companion.replay import ReplayError, estimate_tlog_offset, format_report, replay_run
+from companion.replay import (ReplayError, chase_request_time, estimate_tlog_offset, format_report, live_cycle_times,
+                              replay_run)
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 RUN_EPOCH_S = 1.7e9  # companion.mavlink_sim stamps its tlog from this Unix time
@@ -89,7 +90,9 @@ def test_plot_bad_input_is_a_one_line_usage_error_and_writes_nothing(tmp_path, c
 
 
 # ------------------------------------------------------------------------------------ replay
-def test_replaying_a_lock_step_run_reproduces_every_plan_exactly(recorded_run):
+def test_replaying_a_stock_world_lock_step_run_reproduces_every_plan_exactly(recorded_run):
+    # The stock world: the vehicle filter is fed as live (measured: every difference below 1e-11 m;
+    # it was 3 mm in the setpoints and X0 when the replay also cycled through the take-over's wait).
     r = replay_run(recorded_run)
     assert r.planning_cycles > 20 and r.replayed == r.planning_cycles
     assert r.offset_source == "timesync" and r.tlog_offset_s == pytest.approx(RUN_EPOCH_S, abs=1e-6)
@@ -178,3 +181,39 @@ def test_replay_cli_exit_codes_for_bad_input(sim_folder, capsys):
     assert cli.main(["replay", str(sim_folder), "--tlog-offset", "nan"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("chase: error: ") for line in err)
+
+
+def test_the_replay_cycles_where_the_live_loop_did_and_not_in_a_blocking_wait():
+    # Rows every 2 cycles of 0.02 s, then the take-over's wait (no cycle from 0.14 to 1.40 s).
+    rows = [0.0, 0.04, 0.08, 0.12, 1.40, 1.44]
+    got = live_cycle_times(rows, 0.02, 2)
+    assert got == pytest.approx([0.0, 0.02, 0.04, 0.06, 0.08, 0.10, 0.12, 0.14, 1.40, 1.42, 1.44])
+    assert live_cycle_times(rows, 0.04, 1) == pytest.approx(rows)
+
+
+def test_the_chase_was_asked_for_at_the_slot_after_the_last_cycle_before_taking_control():
+    cycles = [0.10, 0.12, 1.40]
+    # PX4: the pre-stream's first setpoint one poll after the request, OFFBOARD at 1.38.
+    assert chase_request_time(cycles, 1.40, 0.02, [0.145, 0.15, 1.38]) == pytest.approx(0.14)
+    # A request between two slots: bounded by what we sent first.
+    assert chase_request_time(cycles, 1.40, 0.02, [0.13, 1.38]) == pytest.approx(0.13)
+    assert chase_request_time([1.40], 1.40, 0.02, []) == pytest.approx(1.40)  # nothing before: at the chase
+
+
+def test_the_tlog_autopilot_answers_parameters_as_the_autopilot_did(recorded_run):
+    from link.ports import Flavour
+    from link.tlog import TlogAutopilot, read_vehicle_track
+
+    track = read_vehicle_track(recorded_run / "flight.tlog", (2, 1))
+    assert track.flavour is Flavour.PX4 and len(track.params) > 0
+    ap = TlogAutopilot(track, _FixedClock(), 1.7e9)
+    res = ap.read_params(["MPC_XY_VEL_MAX", "NO_SUCH_PARAM"])
+    assert res.values == {"MPC_XY_VEL_MAX": pytest.approx(12.0)} and res.missing == ("NO_SUCH_PARAM",)
+
+
+class _FixedClock:
+    def now(self) -> float:
+        return 0.0
+
+    def sleep(self, duration_s: float) -> None:
+        raise AssertionError("a replay never sleeps")
