@@ -231,7 +231,7 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
                       vehicle_endpoint=f"pipe:{pipe}", tick_s=opts.tick_s, world=opts.world)
     rows: list[dict] = []
     try:
-        autopilot = SimAutopilot(clock, world, Flavour(opts.autopilot))
+        autopilot = SimAutopilot(clock, world, Flavour(opts.autopilot), prestream_s=cfg.link.offboard_prestream_s)
         clock.add_ticker(autopilot.step_to)
         target = SensorTargetSource(world.car.sensor, clock)
         app = App(cfg, clock, autopilot, target, runlog=runlog, notifier=Notifier(environ={}),
