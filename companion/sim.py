@@ -59,6 +59,7 @@ class SimOptions:
     autopilot: str = "px4"
     tick_s: float = 0.005
     world: str = "stock"  # the simulated world (sitl_mock.worlds: stock | stiff)
+    chase_at_s: float | None = None  # hover until the chase can start at this simulated time (lines up two runs)
 
 
 @dataclass
@@ -208,6 +209,13 @@ def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_afte
                   pointing=pointing_summary(chase_rows, flight.chase_start_s, steady_after_s), offset_frame=frame)
 
 
+def _hover_until(chase_at_s: float | None, takeover_s: float) -> Callable[[App], None] | None:
+    """`fly_chase`'s hook that waits, airborne, so that taking control (``takeover_s``) ends at ``chase_at_s``."""
+    if chase_at_s is None:
+        return None
+    return lambda app: app.run(until=lambda: app.clock.now() >= chase_at_s - takeover_s - 1e-9)
+
+
 _worlds = 0
 
 
@@ -237,7 +245,8 @@ def run_inproc(cfg: ChaseConfig | PlannerConfig, scenario: Scenario, opts: SimOp
         app = App(cfg, clock, autopilot, target, runlog=runlog, notifier=Notifier(environ={}),
                   truth=truth_fn(world, cfg.camera))
         try:
-            flight = fly_chase(app, car, opts.duration_s, rows, progress)
+            flight = fly_chase(app, car, opts.duration_s, rows, progress,
+                               before_chase=_hover_until(opts.chase_at_s, autopilot.takeover_s))
         finally:
             app.close()
     finally:

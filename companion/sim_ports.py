@@ -212,6 +212,11 @@ class SimAutopilot:
         """Nothing to read: the clock's ticker keeps the vehicle current."""
 
     @property
+    def takeover_s(self) -> float:
+        """How long `start_offboard` takes (simulated s): PX4's pre-stream; ArduPilot's GUIDED at once."""
+        return self.prestream_s if self.flavour is Flavour.PX4 else 0.0
+
+    @property
     def armed(self) -> bool:
         return self.ap.armed
 

@@ -1,14 +1,18 @@
 """One loop, two transports: the in-process sim and the MAVLink lock-step sim fly the same chase (issue 10).
 
-Both are `App` + `ChaseLoop` on a `SimClock` against the same sitl_mock vehicle (preset, tuning,
-seed) and the same seeded car sensor; only the ports differ (`companion.sim_ports` in process,
-pymavlink over UDP loopback). The take-off takes longer over MAVLink (the mock is ready after
-1 s, commands wait for their ACKs, PX4 pre-streams before OFFBOARD), so the chase starts later;
-from the chase start on the two flights must agree.
+Both are `App` + `ChaseLoop` on a `SimClock` against the same sitl_mock vehicle and autopilot
+(preset, tuning, seed; `companion.sim_ports` drives the world's own `sitl_mock.autopilot.Autopilot`
+in process) and the same seeded car sensor; only the ports differ (decoded messages in process,
+pymavlink over UDP loopback). The take-off takes longer over MAVLink (1 Hz HEARTBEATs confirm
+arming and modes), so the in-process run hovers until its chase starts when the MAVLink one's did
+(``SimOptions.chase_at_s``, to the loop's 20 ms cycle): the seeded estimate noise and car sensor
+draws then fall alike. What remains is the link (3 ms latency, 50 Hz telemetry; none in process).
 
-Tolerance (measured on the circle, seed 0, 20 s, PX4 flavour): the steady-state figures differ by
-0.0002 m RMS, 0.0009 m p95 and 0.0003 m max; the tracking error at the same chase time by at most
-0.011 m in steady state. Asserted: 0.005 m on each figure, 0.03 m on the error trace.
+Tolerance (measured on the circle, stock world, PX4 flavour, 20 s): seed 0: the steady-state figures
+differ by 0.05 mm RMS, 0.11 mm p95 and 0.68 mm max, the tracking error at the same chase time by at
+most 1.5 mm (seeds 1 and 2: figures <= 1.0 mm, trace <= 2.9 mm). Without lining the chases up, the
+trace differed by 11-13 mm (before and after the adapter drove the mock's autopilot). Asserted:
+2 mm on each figure, 5 mm on the error trace.
 """
 
 import numpy as np
@@ -18,8 +22,8 @@ from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from companion.sim import SimOptions, run_inproc
 from sitl_mock.scenarios import make_scenario
 
-FIGURE_TOL_M = 0.005
-TRACE_TOL_M = 0.03
+FIGURE_TOL_M = 0.002
+TRACE_TOL_M = 0.005
 
 
 def _error_at(run, grid):
@@ -29,8 +33,10 @@ def _error_at(run, grid):
 
 def test_in_process_and_mavlink_runs_of_the_same_seed_agree():
     duration = 20.0
-    inproc = run_inproc(ChaseConfig(), make_scenario("circle", seed=0), SimOptions(duration_s=duration, seed=0))
     mavlink = run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=duration, seed=0))
+    inproc = run_inproc(ChaseConfig(), make_scenario("circle", seed=0),
+                        SimOptions(duration_s=duration, seed=0, chase_at_s=mavlink.chase_start_s))
+    assert abs(inproc.chase_start_s - mavlink.chase_start_s) <= 0.02 + 1e-9  # one loop cycle
     for run in (inproc, mavlink):
         assert run.final_state == "chasing"
         assert run.stats.late_cycles == 0
