@@ -253,8 +253,8 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     chase_t = next((_num(r, "t") for r in rows if ms.streams_setpoints(_state(r.get("mission", "")))), times[0])
     first_pos = float(clock_times(vehicle.pos_stamp_s[:1], offset)[0])
     cycles = [c for c in live_cycle_times([_num(r, "t") for r in rows], period, per_plan) if c >= first_pos - EPS_S]
-    if not cycles or cycles[0] > times[0] + 1e-9:
-        cycles = [times[0]]  # no row before the first plan that the tlog covers
+    if not cycles:
+        cycles = [times[-1]]  # the tlog starts after the last plan: nothing to replay
     t_request = chase_request_time(cycles, chase_t, period, clock_times(vehicle.control_stamp_s, offset))
     clock = _SetClock(cycles[0])
     try:
