@@ -565,3 +565,15 @@ def test_a_rejected_first_setpoint_holds_where_the_vehicle_is_not_where_the_reje
     loop._send(SetpointEnu(clock.now(), np.array([1e12, 0.0, 2.0]), np.zeros(3)))
     p = ap.setpoints[n0][1].position_m
     assert np.linalg.norm(p - ap.p) < 0.1 and app.status()["gate_last_reason"] == "fence"
+
+
+def test_the_loop_is_a_coordinator_each_job_in_its_own_part():
+    # Issue 10: ChaseLoop had ~30 attributes and six jobs; each job now has one home.
+    app, clock, ap, car = make_app()
+    parts = set(vars(app.loop))
+    assert parts == {"cfg", "clock", "autopilot", "target", "mission", "planner", "schedule", "budget", "est",
+                     "stream", "docking", "record"}, parts
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    assert app.loop.vehicle is app.loop.est.vehicle and app.loop.plan is app.loop.stream.plan
+    assert app.loop.last_row is app.loop.record.last_row and app.loop.last_row is not None
