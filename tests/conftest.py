@@ -7,7 +7,14 @@ from __future__ import annotations
 import os
 import sys
 
-import pytest
+# One OpenBLAS thread in every test process and every process a test starts (xdist workers and
+# `chase` subprocesses inherit the environment; this conftest loads before they start and before
+# numpy). The suite's matrices are a few rows: OpenBLAS's thread pool only adds hand-offs, and on
+# a loaded 2-core machine its spinning threads made a 3x3 expm cost 8 ms of CPU instead of 0.03 ms
+# (test_identify.py: 16.5 s -> 1.5 s). The results are the same (no sum is split across threads).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
 
 _TESTS_DIR = os.path.dirname(os.path.abspath(__file__))
 if _TESTS_DIR not in sys.path:
