@@ -20,6 +20,10 @@ from sitl_mock.scenarios import make_scenario
 
 SHIFT_S = 0.1
 
+# The module fixture flies two 20 s lock-step runs; one xdist worker runs all three tests, so
+# they are flown once, not once per worker (measured before: set up on both workers, 42 + 52 s).
+pytestmark = pytest.mark.xdist_group("identify_runs")
+
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):

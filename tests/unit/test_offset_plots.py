@@ -6,6 +6,7 @@ import csv
 
 import matplotlib.pyplot as plt
 import numpy as np
+import pytest
 
 from companion import cli
 from companion.loop import CYCLE_COLUMNS
@@ -32,28 +33,29 @@ def _log(path, behind_m=5.0, err_m=0.05, pointing=True):
     return path
 
 
-def test_an_offset_chase_is_measured_against_the_offset_point_and_drawn(tmp_path):
-    fig = chase_figure(_log(tmp_path / "c.csv"))
-    try:
-        top, dist = fig.axes[0], fig.axes[1]
-        assert "offset point (car + offset)" in [t.get_text() for t in top.get_legend().get_texts()]
-        assert dist.get_ylabel() == "horizontal quad-offset point distance [m]"
-        # 5 cm off the offset point, not 5 m off the car (rows without an offset hold the last one).
-        assert "RMS 0.050 m" in " ".join(t.get_text() for t in dist.texts)
-    finally:
-        plt.close(fig)
+@pytest.fixture(scope="module")
+def offset_figure(tmp_path_factory):
+    """The figure of the default `_log` (offset and pointing data), read (never changed) by the two
+    tests below; building it is most of their time, and each built the same one."""
+    fig = chase_figure(_log(tmp_path_factory.mktemp("offset_plots") / "c.csv"))
+    yield fig
+    plt.close(fig)
 
 
-def test_a_run_with_pointing_data_gets_the_pointing_panel_and_one_without_does_not(tmp_path):
-    fig = chase_figure(_log(tmp_path / "p.csv"))
-    try:
-        assert len(fig.axes) == 4
-        ax = fig.axes[-1]
-        assert ax.get_title() == "camera pointing error"
-        text = " ".join(t.get_text() for t in ax.texts)
-        assert "p95 0.60 deg" in text
-    finally:
-        plt.close(fig)
+def test_an_offset_chase_is_measured_against_the_offset_point_and_drawn(offset_figure):
+    top, dist = offset_figure.axes[0], offset_figure.axes[1]
+    assert "offset point (car + offset)" in [t.get_text() for t in top.get_legend().get_texts()]
+    assert dist.get_ylabel() == "horizontal quad-offset point distance [m]"
+    # 5 cm off the offset point, not 5 m off the car (rows without an offset hold the last one).
+    assert "RMS 0.050 m" in " ".join(t.get_text() for t in dist.texts)
+
+
+def test_a_run_with_pointing_data_gets_the_pointing_panel_and_one_without_does_not(offset_figure, tmp_path):
+    assert len(offset_figure.axes) == 4
+    ax = offset_figure.axes[-1]
+    assert ax.get_title() == "camera pointing error"
+    text = " ".join(t.get_text() for t in ax.texts)
+    assert "p95 0.60 deg" in text
     fig = chase_figure(_log(tmp_path / "n.csv", pointing=False))
     try:
         assert len(fig.axes) == 3

@@ -47,39 +47,37 @@ def test_phases_run_back_to_back():
         ("armed", 0.0, 2.0), ("airborne", 2.0, 3.0), ("chasing", 3.0, 4.0)]
 
 
-def test_distance_panel_counts_time_from_the_chase_start_and_marks_phases_and_steady_state(tmp_path):
-    fig = chase_figure(_run_log(tmp_path / "cycles.csv"), budget_ms=50.0)
-    try:
-        ax = fig.axes[1]
-        assert ax.get_xlabel() == "time since the chase started [s]"
-        x = ax.lines[-1].get_xdata()
-        assert x[0] == pytest.approx(-4.0) and x[-1] == pytest.approx(2.0 + 0.04 * 849 - 6.0, abs=1e-6)
-        assert {"armed", "airborne", "steady state (>= 10 s)"} <= set(_legend(ax))
-        # 4 m on the ground is a phase, not an error: the figures are the chase's 0.1 m.
-        assert "RMS 0.100 m   p95 0.100 m   max 0.100 m" in _texts(ax)
-    finally:
-        plt.close(fig)
+@pytest.fixture(scope="module")
+def run_figure(tmp_path_factory):
+    """One figure of `_run_log` with a 50 ms budget, read (never changed) by the panel tests below:
+    building it is most of their time (~3000 artists), and each built the same one."""
+    fig = chase_figure(_run_log(tmp_path_factory.mktemp("plots") / "cycles.csv"), budget_ms=50.0)
+    yield fig
+    plt.close(fig)
 
 
-def test_solve_panel_draws_the_budget_and_counts_the_solves_over_it(tmp_path):
-    fig = chase_figure(_run_log(tmp_path / "cycles.csv"), budget_ms=50.0)
-    try:
-        assert _legend(fig.axes[2]) == ["solve budget 50 ms (8 over)"]
-        assert "median 1.00 ms" in _texts(fig.axes[2])
-    finally:
-        plt.close(fig)
+def test_distance_panel_counts_time_from_the_chase_start_and_marks_phases_and_steady_state(run_figure):
+    ax = run_figure.axes[1]
+    assert ax.get_xlabel() == "time since the chase started [s]"
+    x = ax.lines[-1].get_xdata()
+    assert x[0] == pytest.approx(-4.0) and x[-1] == pytest.approx(2.0 + 0.04 * 849 - 6.0, abs=1e-6)
+    assert {"armed", "airborne", "steady state (>= 10 s)"} <= set(_legend(ax))
+    # 4 m on the ground is a phase, not an error: the figures are the chase's 0.1 m.
+    assert "RMS 0.100 m   p95 0.100 m   max 0.100 m" in _texts(ax)
 
 
-def test_top_view_draws_the_car_above_the_predictions_with_the_legend_below_the_axes(tmp_path):
-    fig = chase_figure(_run_log(tmp_path / "cycles.csv"))
-    try:
-        ax = fig.axes[0]
-        z = {line.get_label(): line.get_zorder() for line in ax.lines}
-        assert z["predicted car, end of horizon"] < z["car (estimate)"] < z["quad (estimate)"]
-        anchor = ax.get_legend().get_bbox_to_anchor().transformed(ax.transAxes.inverted())
-        assert anchor.y1 < 0.0  # below the plot, never on the circle
-    finally:
-        plt.close(fig)
+def test_solve_panel_draws_the_budget_and_counts_the_solves_over_it(run_figure):
+    assert _legend(run_figure.axes[2]) == ["solve budget 50 ms (8 over)"]
+    assert "median 1.00 ms" in _texts(run_figure.axes[2])
+
+
+def test_top_view_draws_the_car_above_the_predictions_with_the_legend_below_the_axes(run_figure):
+    # The top view does not depend on the budget (it draws in the third panel only).
+    ax = run_figure.axes[0]
+    z = {line.get_label(): line.get_zorder() for line in ax.lines}
+    assert z["predicted car, end of horizon"] < z["car (estimate)"] < z["quad (estimate)"]
+    anchor = ax.get_legend().get_bbox_to_anchor().transformed(ax.transAxes.inverted())
+    assert anchor.y1 < 0.0  # below the plot, never on the circle
 
 
 def test_a_chase_shorter_than_the_steady_state_window_says_n_a(tmp_path):
