@@ -17,25 +17,34 @@ from link.mavlink_autopilot import MAV_CMD_DO_SET_MODE
 from link.modes import MODE_TABLES
 from sitl_mock.scenarios import make_scenario
 
+from shared_flights import CIRCLE_S
+
 S = MissionState
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_the_circle_is_chased_within_5_cm_over_mavlink(autopilot, tmp_path):
-    run = run_mavlink(ChaseConfig(), make_scenario("circle", seed=0),
-                      MavlinkSimOptions(duration_s=25.0, autopilot=autopilot), out_dir=tmp_path / "run")
+# The PX4 circle and the random car are tests/integration/conftest.py's shared flights (the same
+# flights as before: 25 s and 40 s, seed 0), also read by test_sim_transports and test_identify_sim.
+@pytest.mark.parametrize("autopilot", [pytest.param("px4", marks=pytest.mark.xdist_group("circle_px4")), "ardupilot"])
+def test_the_circle_is_chased_within_5_cm_over_mavlink(autopilot, tmp_path, request):
+    if autopilot == "px4":
+        run, folder = request.getfixturevalue("circle_px4_run")
+    else:
+        folder = tmp_path / "run"
+        run = run_mavlink(ChaseConfig(), make_scenario("circle", seed=0),
+                          MavlinkSimOptions(duration_s=CIRCLE_S, autopilot=autopilot), out_dir=folder)
     s = run.summary
     assert s.max_m <= 0.05, s.one_line("circle")
     assert run.final_state == "chasing" and run.stats.late_cycles == 0
     assert s.fallback_fraction == 0.0
-    assert (tmp_path / "run" / "cycles.csv").stat().st_size > 0 and (tmp_path / "run" / "flight.tlog").stat().st_size > 0
+    assert (folder / "cycles.csv").stat().st_size > 0 and (folder / "flight.tlog").stat().st_size > 0
     # >= 20 Hz setpoints for the whole chase
-    assert run.stats.setpoints_sent >= 20 * 25.0
+    assert run.stats.setpoints_sent >= 20 * CIRCLE_S
     assert run.stats.gate_rejections == 0  # the setpoint gate never fires on a normal chase
 
 
-def test_the_random_car_is_chased_within_the_planner_figures_over_mavlink():
-    run = run_mavlink(ChaseConfig(), make_scenario("random", seed=0), MavlinkSimOptions(duration_s=40.0))
+@pytest.mark.xdist_group("random_px4")
+def test_the_random_car_is_chased_within_the_planner_figures_over_mavlink(random_px4_run):
+    run, _ = random_px4_run  # RANDOM_S = 40 s of chase: the bounds below were measured on that length
     s = run.summary
     # Stock world (PX4 stock gains, mocap estimate, 3 ms link): measured p95 0.117 m, max 0.177 m
     # (the stiff world gave p95 <= 0.10); bounds = measurement + ~10 %.

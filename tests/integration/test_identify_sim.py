@@ -18,21 +18,26 @@ from companion.identify import identify_run
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from sitl_mock.scenarios import make_scenario
 
+from shared_flights import first_seconds_of_chase
+
 SHIFT_S = 0.1
 
-# The module fixture flies two 20 s lock-step runs; one xdist worker runs all three tests, so
-# they are flown once, not once per worker (measured before: set up on both workers, 42 + 52 s).
-pytestmark = pytest.mark.xdist_group("identify_runs")
+# The module fixture's flights are set up once on one xdist worker (they were set up on both:
+# --durations showed 42 s and 52 s of setup), with test_companion_loop's random-car test, whose
+# 40 s flight gives the stock run (tests/integration/conftest.py).
+pytestmark = pytest.mark.xdist_group("random_px4")
+RUN_S = 20.0
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    out = {}
-    for tuning in ("stock", "stiff"):
-        d = tmp_path_factory.mktemp(f"identify_{tuning}")
-        run_mavlink(ChaseConfig(), make_scenario("random", seed=0), MavlinkSimOptions(duration_s=20.0, tuning=tuning),
-                    out_dir=d)
-        out[tuning] = d
+def runs(tmp_path_factory, random_px4_run):
+    # stock: the first 20 s of chase of the shared 40 s flight (the world's tuning is "stock"), the
+    # same cycles.csv as a 20 s flight (checked: equal fits, every column equal but solve_ms).
+    out = {"stock": first_seconds_of_chase(*random_px4_run, RUN_S, tmp_path_factory.mktemp("identify_stock") / "run")}
+    d = tmp_path_factory.mktemp("identify_stiff")
+    run_mavlink(ChaseConfig(), make_scenario("random", seed=0), MavlinkSimOptions(duration_s=RUN_S, tuning="stiff"),
+                out_dir=d)
+    out["stiff"] = d
     return out
 
 

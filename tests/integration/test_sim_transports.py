@@ -6,17 +6,21 @@ pymavlink over UDP loopback). The take-off takes longer over MAVLink (the mock i
 1 s, commands wait for their ACKs, PX4 pre-streams before OFFBOARD), so the chase starts later;
 from the chase start on the two flights must agree.
 
-Tolerance (measured on the circle, seed 0, 20 s, PX4 flavour): the steady-state figures differ by
-0.0002 m RMS, 0.0009 m p95 and 0.0003 m max; the tracking error at the same chase time by at most
-0.011 m in steady state. Asserted: 0.005 m on each figure, 0.03 m on the error trace.
+Tolerance (measured on the circle, seed 0, PX4 flavour): over 20 s of chase the steady-state
+figures differed by 0.0002 m RMS, 0.0009 m p95 and 0.0003 m max, over 25 s (the flight
+test_companion_loop's circle test shares, tests/integration/conftest.py) by 0.0010 m RMS,
+0.0020 m p95 and 0.0031 m max; the tracking error at the same chase time by at most 0.011 m in
+steady state (both lengths). Asserted: 0.005 m on each figure, 0.03 m on the error trace.
 """
 
 import numpy as np
+import pytest
 
 from companion.config import ChaseConfig
-from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from companion.sim import SimOptions, run_inproc
 from sitl_mock.scenarios import make_scenario
+
+from shared_flights import CIRCLE_S
 
 FIGURE_TOL_M = 0.005
 TRACE_TOL_M = 0.03
@@ -27,10 +31,11 @@ def _error_at(run, grid):
     return np.interp(grid, run.truth_t_s - run.chase_start_s, e)
 
 
-def test_in_process_and_mavlink_runs_of_the_same_seed_agree():
-    duration = 20.0
+@pytest.mark.xdist_group("circle_px4")
+def test_in_process_and_mavlink_runs_of_the_same_seed_agree(circle_px4_run):
+    duration = CIRCLE_S
     inproc = run_inproc(ChaseConfig(), make_scenario("circle", seed=0), SimOptions(duration_s=duration, seed=0))
-    mavlink = run_mavlink(ChaseConfig(), make_scenario("circle", seed=0), MavlinkSimOptions(duration_s=duration, seed=0))
+    mavlink, _ = circle_px4_run  # run_mavlink(ChaseConfig(), circle seed 0, MavlinkSimOptions(duration_s=CIRCLE_S, seed=0))
     for run in (inproc, mavlink):
         assert run.final_state == "chasing"
         assert run.stats.late_cycles == 0
