@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 
 # One OpenBLAS thread in every test process and every process a test starts (xdist workers and
 # `chase` subprocesses inherit the environment; this conftest loads before they start and before
@@ -13,6 +14,18 @@ import sys
 # a loaded 2-core machine its spinning threads made a 3x3 expm cost 8 ms of CPU instead of 0.03 ms
 # (test_identify.py: 16.5 s -> 1.5 s). The results are the same (no sum is split across threads).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+# With PYTHONDONTWRITEBYTECODE set (as on the shared machine), every xdist worker and every `chase`
+# process a test starts compiled all its modules again, and pytest re-rewrote every test module:
+# collecting tests/unit took 8.6 s of CPU per process, 3.7 s with cached bytecode. The cache goes
+# outside the tree (a pycache prefix in the temp dir; Python checks each entry against its source's
+# mtime), so nothing is written next to the sources; an explicit PYTHONPYCACHEPREFIX wins.
+if sys.dont_write_bytecode and not os.environ.get("PYTHONPYCACHEPREFIX"):
+    _PREFIX = os.path.join(tempfile.gettempdir(), f"chase-tests-pycache-{os.getuid()}")
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    os.environ["PYTHONPYCACHEPREFIX"] = _PREFIX
+    sys.dont_write_bytecode = False
+    sys.pycache_prefix = _PREFIX
 
 import pytest  # noqa: E402
 
