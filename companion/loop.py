@@ -358,9 +358,20 @@ class ChaseLoop:
             self.handle(ms.ResumeChase(), now)
 
     def _may_resume(self, now: float) -> bool:
-        """``safe_hold`` may end: held ``safety.safe_hold_s``, target fresh, vehicle estimate fresh."""
+        """``safe_hold`` may end: held ``safety.safe_hold_s``, target fresh, vehicle estimate fresh,
+        and the vehicle at its hold point (within ``safety.step_margin_m``): the resumed plan starts
+        where the vehicle is, and from a vehicle still braking metres past the point the first
+        setpoint was a step the gate refused, back to safe_hold, again and again (issue 9)."""
         return (self.mission.time_in_state_s(now) >= self.cfg.safety.safe_hold_s - 1e-9
-                and self.target_age_s(now) <= self.cfg.mission.coast_s and self._vehicle_fresh(now))
+                and self.target_age_s(now) <= self.cfg.mission.coast_s and self._vehicle_fresh(now)
+                and self._at_hold_point(now))
+
+    def _at_hold_point(self, now: float) -> bool:
+        p = self.hold_point_m
+        if p is None or not np.all(np.isfinite(p)):
+            return True
+        q = self._vehicle_position(now)
+        return bool(np.max(np.abs(q - p)) <= self.cfg.safety.step_margin_m)
 
     def _vehicle_fresh(self, now: float) -> bool:
         return self.vehicle.ready and self.vehicle.estimate(now).freshness is Freshness.FRESH

@@ -29,7 +29,9 @@ companion streams in each state. Rules that are easy to get wrong, stated once:
   good setpoint. Only the loop's `ResumeChase` (after ``safety.safe_hold_s``, with a fresh
   target) returns to ``chasing``, and then through a speed-bounded approach
   (`companion.car_track`), never a sprint; a target lost for ``hold_s`` meanwhile joins the
-  ladder at ``holding``, and ``land_s`` in ``safe_hold`` ends in the last step.
+  ladder at ``holding``, and ``land_s`` in ``safe_hold`` ends in the last step. A chase that
+  keeps falling back (``mission.safe_hold_repeats`` resumes in a row back in ``safe_hold``
+  within ``mission.safe_hold_grace_s``) is not resumed again: `SafeHoldRepeated`, the last step.
 - **``docking`` is the chase, descending** (issue 12): `DockRequested` enters it from
   ``chasing`` only; `DockAborted` (the cone or the target's age, `companion.docking`) returns to
   ``chasing``; `Landed` (touchdown on the roof) ends it in ``armed``, where the loop disarms. A
@@ -94,11 +96,17 @@ class MissionConfig:
     last_step: LastStep = "land"
     end: MissionEnd = "chase"  # run --auto: chase until stopped, or land-on-car after end_after_s of chase
     end_after_s: float = 30.0
+    # A chase resumed from safe_hold that is back in safe_hold within safe_hold_grace_s failed to
+    # make progress; after safe_hold_repeats of those in a row the mission stops resuming and
+    # takes the last step (`SafeHoldRepeated`) instead of cycling chasing <-> safe_hold (issue 9).
+    safe_hold_repeats: int = 3
+    safe_hold_grace_s: float = 10.0
 
     # coast_s .. land_s: each after the previous one (validate), the whole ladder within an hour.
     RANGES: ClassVar[dict[str, str]] = {"coast_s": "(0, 3600]", "hold_s": "(0, 3600]", "climb_s": "(0, 3600]",
                                         "land_s": "(0, 3600]", "safe_altitude_m": "(0, 500]",
-                                        "end_after_s": "[0, 86400]"}
+                                        "end_after_s": "[0, 86400]", "safe_hold_repeats": "[1, 1000]",
+                                        "safe_hold_grace_s": "(0, 3600]"}
 
     def validate(self) -> None:
         # Each threshold after the previous one (the first one that is not names itself), the
@@ -215,6 +223,13 @@ class ResumeChase:
 
 
 @dataclass(frozen=True)
+class SafeHoldRepeated:
+    """``safe_hold`` again and again: ``mission.safe_hold_repeats`` resumed chases in a row fell
+    back into it within ``mission.safe_hold_grace_s`` (`Mission.handle` turns the next
+    `ResumeChase` into this): no more resumes, the ladder's last step."""
+
+
+@dataclass(frozen=True)
 class Tick:
     """One loop cycle: drives the target-loss ladder.
 
@@ -235,7 +250,7 @@ class Tick:
 Event = Union[
     LinkUp, LinkLost, Armed, Disarmed, Airborne, Landed, ChaseRequested, HoldRequested, DockRequested, DockAborted,
     LandRequested, ReturnRequested, OperatorTookOver, AutopilotFailsafe, BatteryLow, SetpointsRejected,
-    TargetReacquired, ResumeChase, Tick,
+    TargetReacquired, ResumeChase, SafeHoldRepeated, Tick,
 ]
 
 # The name a failsafe is reported under (mission log line, ``chase status``'s failsafe_cause).
@@ -357,6 +372,10 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
         return S.SAFE_HOLD if state in SAFE_HOLD_FROM else state
     if isinstance(event, ResumeChase):
         return S.CHASING if state is S.SAFE_HOLD else state
+    if isinstance(event, SafeHoldRepeated):
+        if state is not S.SAFE_HOLD:
+            return state
+        return S.LANDING if cfg.last_step == "land" else S.RETURNING
     if isinstance(event, Tick):
         if state is S.SAFE_HOLD:
             # Not resumed: a target gone for hold_s joins the loss ladder; land_s in it ends it.
@@ -384,13 +403,31 @@ class Mission:
         self.state = MissionState(state)
         self.entered_s = t_s
         self.failsafe_cause: str | None = None  # why the mission is in failsafe (FAILSAFE_CAUSES)
+        self.failed_resumes = 0  # resumed chases in a row back in safe_hold within safe_hold_grace_s
+        self._resumed_s = -math.inf  # when the last ResumeChase took the mission back to chasing
 
     def time_in_state_s(self, t_s: float) -> float:
         return max(0.0, t_s - self.entered_s)
 
     def handle(self, event: Event, t_s: float) -> MissionState:
-        """Apply ``event`` at time ``t_s``; returns the (possibly unchanged) state."""
+        """Apply ``event`` at time ``t_s``; returns the (possibly unchanged) state.
+
+        Counts the resumes that failed (module docstring): a `ResumeChase` after
+        ``safe_hold_repeats`` of them is a `SafeHoldRepeated`.
+        """
+        if isinstance(event, ResumeChase) and self.state is S.SAFE_HOLD and \
+                self.failed_resumes >= self.cfg.safe_hold_repeats:
+            _log.error("mission: safe_hold %d times in a row within %.0f s of resuming the chase, no progress: "
+                       "not resuming again, %s", self.failed_resumes + 1, self.cfg.safe_hold_grace_s,
+                       self.cfg.last_step)
+            event = SafeHoldRepeated()
+        old = self.state
         new = transition(self.state, event, self.cfg)
+        if new is S.SAFE_HOLD and old is not S.SAFE_HOLD:
+            recent = t_s - self._resumed_s <= self.cfg.safe_hold_grace_s + 1e-9
+            self.failed_resumes = self.failed_resumes + 1 if recent else 0
+        elif new is S.CHASING and old is S.SAFE_HOLD:
+            self._resumed_s = t_s
         if new is not self.state:
             cause = failsafe_cause(event) if new is S.FAILSAFE else None
             self.failsafe_cause = cause

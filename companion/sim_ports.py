@@ -240,9 +240,12 @@ class SimAutopilot:
             yaw_rate_rad_s=None if rate is None else -rate))
 
     def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
-        """No parameter protocol in process: every name is missing (the config's limits stay)."""
+        """The world autopilot's own parameter values (what its param server answers over MAVLink),
+        so the in-process run plans with the limits the MAVLink run reads (issue 9)."""
+        values = self._world_autopilot.params
         names = tuple(names)
-        return ParamReadResult(missing=names)
+        return ParamReadResult(values={n: float(values[n]) for n in names if n in values},
+                               missing=tuple(n for n in names if n not in values))
 
     def telemetry(self) -> Telemetry:
         now = self.clock.now()

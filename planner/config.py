@@ -30,6 +30,7 @@ Predictor = Literal["paper", "cv", "ctrv"]
 ReferenceEnd = Literal["car", "paper"]
 ReferencePath = Literal["min_jerk", "car_relative"]
 X0Source = Literal["plan", "measured"]
+X0Reset = Literal["leash", "restart"]
 YawMode = Literal["hold", "car"]
 OffsetFrame = Literal["car", "local"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
@@ -311,6 +312,12 @@ class PlannerConfig:
     # the chase diverges (issue 9; docs/method.md).
     x0_reset_m: float = 3.0
     x0_reset_m_s: float = 3.0
+    # Beyond the reset thresholds: "leash" = the plan's state pulled to within them of the
+    # measurement (the setpoint moves with the vehicle, never steps: planner.planner.leashed);
+    # "restart" = the measurement itself (before issue 9's fix: on ArduCopter GUIDED, lagging a
+    # fast car by 3 m, it stepped the setpoint back by 3 m, the gate refused it, and the mission
+    # cycled chasing -> safe_hold: outdoor RMS 37 m over MAVLink).
+    x0_reset: X0Reset = "leash"
     model: QuadModelConfig = field(default_factory=QuadModelConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)

@@ -50,6 +50,31 @@ def autopilot_bounded(cfg: PlannerConfig) -> MpcConfig:
     return dataclasses.replace(cfg.mpc, limits=bounded)
 
 
+def _pull(plan: np.ndarray, meas: np.ndarray, leash: float) -> np.ndarray:
+    """``plan`` moved toward ``meas`` until it is within ``leash`` of it (unchanged when already)."""
+    d = meas - plan
+    n = float(np.linalg.norm(d))
+    return plan if n <= leash else plan + d * (1.0 - leash / n)
+
+
+def leashed(x_plan: np.ndarray, x_measured: np.ndarray, leash_m: float, leash_m_s: float) -> np.ndarray:
+    """The plan's state pulled to within ``leash_m`` (horizontal position, altitude) and
+    ``leash_m_s`` (horizontal, vertical velocity) of the measurement; tilt and tilt rate the plan's.
+
+    Where a solve starts once the vehicle lags its plan beyond the reset thresholds (issue 9).
+    Restarting from the measurement itself stepped the setpoint back by the whole lag (3 m and
+    more on ArduCopter GUIDED, whose shaper lags a fast car's turns at WPNAV_ACCEL): the setpoint
+    gate refused the step and the mission cycled chasing -> safe_hold. On the leash the setpoint
+    moves with the vehicle, never jumps, and the plan still starts where the vehicle can fly from.
+    """
+    x = x_plan.copy()
+    x[[IX, IY]] = _pull(x_plan[[IX, IY]], x_measured[[IX, IY]], leash_m)
+    x[[IZ]] = _pull(x_plan[[IZ]], x_measured[[IZ]], leash_m)
+    x[[IVX, IVY]] = _pull(x_plan[[IVX, IVY]], x_measured[[IVX, IVY]], leash_m_s)
+    x[[IVZ]] = _pull(x_plan[[IVZ]], x_measured[[IVZ]], leash_m_s)
+    return x
+
+
 class Planner:
     """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
 
@@ -105,10 +130,11 @@ class Planner:
         s = tau - k
         x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
         err = x_measured - x_plan
-        if math.hypot(err[IX], err[IY]) > cfg.x0_reset_m or abs(err[IZ]) > cfg.x0_reset_m:
-            return x_measured, False
-        if math.hypot(err[IVX], err[IVY]) > cfg.x0_reset_m_s or abs(err[IVZ]) > cfg.x0_reset_m_s:
-            return x_measured, False
+        if (math.hypot(err[IX], err[IY]) > cfg.x0_reset_m or abs(err[IZ]) > cfg.x0_reset_m
+                or math.hypot(err[IVX], err[IVY]) > cfg.x0_reset_m_s or abs(err[IVZ]) > cfg.x0_reset_m_s):
+            if cfg.x0_reset == "restart":
+                return x_measured, False
+            return leashed(x_plan, x_measured, cfg.x0_reset_m, cfg.x0_reset_m_s), False
         if cfg.x0_source == "measured":
             x0 = x_plan.copy()
             x0[_IPOS_VEL] = x_measured[_IPOS_VEL]

@@ -12,7 +12,7 @@ from planner.errors import PlanningError
 from planner.fallback import terminal_controller_input
 from planner.planner import Planner
 from planner.setpoint import sample_plan
-from planner.types import IVX, IVY, IX, IY, IZ, CarMeasurement, PlanStatus
+from planner.types import IVX, IVY, IVZ, IX, IY, IZ, CarMeasurement, PlanStatus
 from companion.config import ConfigKeyError, check
 
 
@@ -141,7 +141,7 @@ def test_paper_reference_end_is_at_rest():
     assert np.allclose(res.reference[-1, [IVX, IVY]], 0.0)
 
 
-def test_each_solve_starts_from_the_previous_plan_and_resets_to_the_measurement_when_far():
+def test_each_solve_starts_from_the_previous_plan_and_is_leashed_to_the_measurement_when_far():
     p = _planner()
     p.update_car(_car(0.0))
     first = p.plan(0.0, _x0())
@@ -151,9 +151,14 @@ def test_each_solve_starts_from_the_previous_plan_and_resets_to_the_measurement_
     x0, from_plan = p.initial_state(dt, near)
     assert from_plan and np.allclose(x0, first.states[1])
     far = first.states[1].copy()
-    far[IX] += 2.0 * p.cfg.x0_reset_m  # beyond x0_reset_m: start again from the measurement
+    far[IX] += 2.0 * p.cfg.x0_reset_m  # beyond x0_reset_m: pulled to within it, not stepped onto the measurement
+    far[IVY] += 2.0 * p.cfg.x0_reset_m_s
     x0, from_plan = p.initial_state(dt, far)
-    assert not from_plan and np.allclose(x0, far)
+    assert not from_plan
+    assert x0[IX] == pytest.approx(far[IX] - p.cfg.x0_reset_m) and x0[IY] == pytest.approx(far[IY])
+    assert x0[IVY] == pytest.approx(far[IVY] - p.cfg.x0_reset_m_s)
+    keep = [i for i in range(len(x0)) if i not in (IX, IY, IVX, IVY, IZ, IVZ)]
+    assert np.allclose(x0[keep], first.states[1][keep])  # the plan's tilt: never the measured trim
 
 
 def test_measured_source_takes_position_and_velocity_but_never_the_measured_tilt():
