@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
+
+from companion.config import ChaseConfig, check
+from companion.errors import ConfigError
 
 from companion.mission import (
     Airborne,
@@ -12,6 +16,7 @@ from companion.mission import (
     AutopilotFailsafe,
     BatteryLow,
     ResumeChase,
+    SafeHoldRepeated,
     SetpointsRejected,
     TargetReacquired,
     ChaseRequested,
@@ -63,6 +68,7 @@ EVENTS = {
     "setpoints_rejected": SetpointsRejected(),
     "target_reacquired": TargetReacquired(),
     "resume_chase": ResumeChase(),
+    "safe_hold_repeated": SafeHoldRepeated(),
     "dock_requested": DockRequested(),
     "dock_aborted": DockAborted("cone"),
     "tick_fresh": FRESH,
@@ -110,6 +116,7 @@ CHANGES: dict[tuple[MissionState, str], MissionState] = {
     # loop's ResumeChase returns to the chase; a target gone for hold_s joins the ladder, and
     # land_s in it (these ticks say 100 s) ends in the last step
     (S.SAFE_HOLD, "resume_chase"): S.CHASING,
+    (S.SAFE_HOLD, "safe_hold_repeated"): S.LANDING,  # the last step (issue 9)
     (S.SAFE_HOLD, "tick_old"): S.HOLDING,
     (S.SAFE_HOLD, "tick_very_old"): S.HOLDING,
     (S.SAFE_HOLD, "tick_gone"): S.HOLDING,
@@ -314,6 +321,43 @@ def test_safe_hold_resumes_only_on_the_loops_request_and_streams_a_hold():
     assert transition(S.SAFE_HOLD, held, CFG) is S.SAFE_HOLD  # a fresh target alone does not end it
     assert transition(S.SAFE_HOLD, ResumeChase(), CFG) is S.CHASING
     assert transition(S.CHASING, ResumeChase(), CFG) is S.CHASING
+
+
+@pytest.mark.parametrize("last_step, final", [("land", S.LANDING), ("return", S.RETURNING)])
+def test_a_chase_that_keeps_falling_back_into_safe_hold_takes_the_last_step(last_step, final, caplog):
+    # Issue 9: chasing -> safe_hold -> chasing -> ... while the car drove away, forever. Each
+    # resume that is back in safe_hold within safe_hold_grace_s counts; after safe_hold_repeats
+    # of them the next resume is the ladder's last step.
+    cfg = MissionConfig(last_step=last_step)
+    m = Mission(cfg, 0.0, S.CHASING)
+    t = 0.0
+    m.handle(SetpointsRejected(), t)  # the first safe_hold: not after a resume, counts nothing
+    assert m.failed_resumes == 0
+    for n in range(1, cfg.safe_hold_repeats + 1):
+        t += cfg.safe_hold_grace_s / 2
+        assert m.handle(ResumeChase(), t) is S.CHASING
+        t += 1.0  # back in safe_hold 1 s after resuming: no progress
+        assert m.handle(SetpointsRejected(), t) is S.SAFE_HOLD
+        assert m.failed_resumes == n
+    with caplog.at_level("ERROR", logger="companion"):
+        assert m.handle(ResumeChase(), t + 2.0) is final
+    assert "not resuming again" in caplog.text
+
+
+def test_a_resumed_chase_that_lasts_the_grace_starts_the_count_again():
+    m = Mission(CFG, 0.0, S.SAFE_HOLD)
+    t = 0.0
+    for _ in range(CFG.safe_hold_repeats - 1):  # one short of giving up
+        m.handle(ResumeChase(), t)
+        m.handle(SetpointsRejected(), t + 1.0)
+        t += 3.0
+    assert m.failed_resumes == CFG.safe_hold_repeats - 1
+    m.handle(ResumeChase(), t)
+    m.handle(SetpointsRejected(), t + CFG.safe_hold_grace_s + 1.0)  # chased longer than the grace: progress
+    assert m.failed_resumes == 0 and m.state is S.SAFE_HOLD
+    assert m.handle(ResumeChase(), t + 20.0) is S.CHASING
+    with pytest.raises(ConfigError, match="safe_hold_repeats"):
+        check(dataclasses.replace(ChaseConfig(), mission=MissionConfig(safe_hold_repeats=0)))
 
 
 @pytest.mark.parametrize("event, cause", [
