@@ -52,6 +52,8 @@ class FarStartResult:
     soft: float
     fallback: float
     plans: int
+    soft_last10: float = math.nan  # soft / fallback over the last 10 s (also when the car was never reached)
+    fallback_last10: float = math.nan
 
 
 def car_for(speed_m_s: float, start_m: float) -> CarTrajectory:
@@ -94,8 +96,11 @@ def _figures(flavour, world, start_m, speed, t, d, plan_t, statuses) -> FarStart
     soft = sum(s == "soft" for s in st) / len(st) if st else nan
     fb = sum(s in FALLBACK_STATUSES for s in st) / len(st) if st else nan
     rms10 = float(np.sqrt(np.mean(d[t > end - 10.0] ** 2)))
+    last = [s for s, k in zip(statuses, plan_t > plan_t[-1] - 10.0) if k] if len(plan_t) else []
+    soft10 = sum(s == "soft" for s in last) / len(last) if last else nan
+    fb10 = sum(s in FALLBACK_STATUSES for s in last) / len(last) if last else nan
     return FarStartResult(flavour, world, start_m, speed, capture, over, rms, rms10, float(d.max()), growth, soft,
-                          fb, len(statuses))
+                          fb, len(statuses), soft10, fb10)
 
 
 def main(argv=None) -> int:
@@ -113,9 +118,12 @@ def main(argv=None) -> int:
         for s in (float(x) for x in args.starts.split(",")):
             for v in (float(x) for x in args.speeds.split(",")):
                 r = run_far_start(fl, s, v, world=args.world, duration_s=args.duration)
+                # Never reached (a car at the autopilot's top speed): soft / fallback over the last 10 s, marked *.
+                caught = math.isfinite(r.capture_s)
+                soft, fb, mark = (r.soft, r.fallback, "") if caught else (r.soft_last10, r.fallback_last10, "*")
                 print(f"| {fl} | {s:g} | {v:g} | {r.capture_s:.1f} | {r.overshoot_m:.2f} | {r.rms_m:.3f} "
                       f"| {r.rms_last10_m:.2f} | {r.max_m:.1f} | "
-                      f"{r.growth:.2f} | {100 * r.soft:.0f} % | {100 * r.fallback:.0f} % |", flush=True)
+                      f"{r.growth:.2f} | {100 * soft:.0f} %{mark} | {100 * fb:.0f} %{mark} |", flush=True)
     return 0
 
 

@@ -60,3 +60,18 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch
     r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
                                 cfg=dataclasses.replace(cfg, planner=old))
     assert r.max_m > 5.0 and r.rms_last10_m > 2.0, r
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_a_far_start_behind_a_10_m_s_car_never_oscillates_or_diverges(flavour):
+    # 10 m behind-left of a car at 10 m/s. PX4 (MPC_XY_VEL_MAX 12 m/s) catches it; ArduCopter
+    # cannot: the car drives at WPNAV_SPEED (10 m/s), the top speed GUIDED lets a setpoint fly, so
+    # the gap opened while the quad accelerates (at WPNAV_ACCEL, PSC_JERK_XY) is only held, closing
+    # a little in the bend. Either way: no growing error, no oscillation, no slack or fallback.
+    r = far_start.run_far_start(flavour, 10.0, 10.0, world="stock", duration_s=25.0)
+    assert r.growth <= 1.0, r
+    assert r.soft_last10 <= 0.05 and r.fallback_last10 == 0.0, r
+    if flavour == "px4":
+        assert math.isfinite(r.capture_s) and r.overshoot_m <= 1.0, r
+    else:
+        assert r.max_m <= 35.0, r  # the gap of the acceleration (10 m + ~20 m), never more
