@@ -521,6 +521,30 @@ def test_a_setpoint_the_gate_refuses_is_never_sent_a_hold_goes_instead_then_safe
     assert status["mission"] == "safe_hold"
 
 
+def test_safe_hold_resumes_only_once_the_vehicle_is_at_its_hold_point():
+    # Issue 9: the quad braked 11 m past its safe_hold point at 7 m/s; resumed after safe_hold_s
+    # from there, the first chase setpoint was a step from the held one, refused, safe_hold again.
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=2.0)
+    real = app.loop.planner
+    app.loop.planner = MadPlanner(real, 1, (0.0, 12.0, 0.0))  # a step: safe_hold
+    app.run(duration_s=1.0)
+    assert app.mission.state is S.SAFE_HOLD
+    app.loop.planner = real
+    x = app.loop.vehicle.estimate(clock.now()).x
+    far = np.array([x[0] + 15.0, x[4], x[8]])  # the held point 15 m from the vehicle (the fake flies <= 5 m/s)
+    app.loop.hold_point_m = far
+    app.loop.gate.sent(SetpointEnu(clock.now(), far.copy(), np.zeros(3)), accepted=True)
+    entered, margin = app.mission.entered_s, app.cfg.safety.step_margin_m
+    while app.mission.state is S.SAFE_HOLD and clock.now() < entered + 10.0:
+        app.run(duration_s=0.05)
+    assert app.mission.state is S.CHASING
+    assert clock.now() - entered >= app.cfg.safety.safe_hold_s + 0.5  # not at safe_hold_s: still flying back
+    x = app.loop.vehicle.estimate(clock.now()).x
+    assert np.max(np.abs(np.array([x[0], x[4], x[8]]) - far)) <= margin + 0.3  # <= 0.25 m flown in the last step
+
+
 def test_refused_setpoints_while_docking_go_to_safe_hold_too():
     # Docking is the chase descending: the gate's safety net holds there as in the chase.
     app, clock, ap, car = make_app()
