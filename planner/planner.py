@@ -115,7 +115,9 @@ class Planner:
         rate. Never the measured tilt while a plan exists: it carries the trim against drag and
         wind, which the model reads as acceleration, and streaming it back as the acceleration
         feed-forward closes a positive loop (measured: the chase diverges at dt = 0.04 s).
-        Beyond ``x0_reset_m`` / ``x0_reset_m_s`` from the plan, or without one, the solve starts
+        Beyond ``x0_reset_m`` / ``x0_reset_m_s`` from the plan (False is returned) the solve
+        starts from the plan pulled to within them of the measurement (`leashed`, ``x0_reset``
+        ``leash``) or from the measurement (``restart``); without a plan inside its horizon,
         from the measurement.
         """
         cfg = self.cfg
