@@ -22,6 +22,7 @@ growing); ``soft`` / ``fallback`` = fractions of plans from ``capture + 5 s`` on
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass
@@ -54,10 +55,12 @@ class FarStartResult:
     plans: int
     soft_last10: float = math.nan  # soft / fallback over the last 10 s (also when the car was never reached)
     fallback_last10: float = math.nan
+    safe_holds: int = 0  # times the mission entered safe_hold during the chase
 
 
-def car_for(speed_m_s: float, start_m: float) -> CarTrajectory:
-    rate = 0.5 if speed_m_s <= 1.0 + 1e-9 else 0.05
+def car_for(speed_m_s: float, start_m: float, yaw_rate_rad_s: float | None = None) -> CarTrajectory:
+    """The far start's car; ``yaw_rate_rad_s`` (None: 0.5 rad/s at 1 m/s, else 0.05) sets its turn."""
+    rate = (0.5 if speed_m_s <= 1.0 + 1e-9 else 0.05) if yaw_rate_rad_s is None else float(yaw_rate_rad_s)
     ang = math.radians(-45.0)  # the quad at home is behind-left (135 deg) of a car heading East
     p0 = (start_m * math.cos(ang), start_m * math.sin(ang))
     return CarTrajectory(ConstantDriver(speed_m_s, rate), CarLimits(speed_m_s + 1e-6, 3.0, 3.0, 1.0, 2.0),
@@ -65,9 +68,10 @@ def car_for(speed_m_s: float, start_m: float) -> CarTrajectory:
 
 
 def run_far_start(flavour: str, start_m: float, car_speed_m_s: float, world: str = "stock",
-                  duration_s: float = 30.0, cfg: ChaseConfig | None = None) -> FarStartResult:
+                  duration_s: float = 30.0, cfg: ChaseConfig | None = None,
+                  yaw_rate_rad_s: float | None = None) -> FarStartResult:
     """One far-start chase through the one loop; see the module docstring for the figures."""
-    car = car_for(car_speed_m_s, start_m)
+    car = car_for(car_speed_m_s, start_m, yaw_rate_rad_s)
     scenario = Scenario("far-start", f"{car_speed_m_s} m/s from {start_m} m", car, MOCAP_10HZ, duration_s,
                         car_speed_m_s, np.array(car.state(0.0).p_enu_m, dtype=float))
     run = run_inproc(cfg or ChaseConfig(), scenario,
@@ -77,7 +81,10 @@ def run_far_start(flavour: str, start_m: float, car_speed_m_s: float, world: str
     rows = [r for r in run.rows if r["t"] >= run.chase_start_s and r.get("status")]
     plan_t = np.array([r["t"] - run.chase_start_s for r in rows])
     statuses = [getattr(r["status"], "value", r["status"]) for r in rows]
-    return _figures(flavour, world, start_m, car_speed_m_s, t, d, plan_t, statuses)
+    states = [r.get("mission") for r in run.rows if r["t"] >= run.chase_start_s]
+    entries = sum(1 for a, b in zip(states, states[1:]) if b == "safe_hold" and a != "safe_hold")
+    return dataclasses.replace(_figures(flavour, world, start_m, car_speed_m_s, t, d, plan_t, statuses),
+                               safe_holds=entries)
 
 
 def _figures(flavour, world, start_m, speed, t, d, plan_t, statuses) -> FarStartResult:

@@ -75,3 +75,15 @@ def test_a_far_start_behind_a_10_m_s_car_never_oscillates_or_diverges(flavour):
         assert math.isfinite(r.capture_s) and r.overshoot_m <= 1.0, r
     else:
         assert r.max_m <= 35.0, r  # the gap of the acceleration (10 m + ~20 m), never more
+
+
+def test_a_far_start_onto_a_car_turning_at_guideds_limit_never_cycles_through_safe_hold():
+    # 10 m behind a car at 8 m/s turning at 0.3 rad/s: 2.4 m/s^2 of the 2.5 GUIDED flies, no room
+    # left to close in. Before issue 9's fix the quad's lag passed x0_reset_m, the restart stepped
+    # the setpoint, and the mission cycled chasing -> safe_hold (max 47.9 m, growth 4.3). Now the
+    # chase stays a chase; it still swings 3-26 m with the car's turn (docs/RESULTS.md, a limit of
+    # the 0.8 s horizon against a car at the autopilot's acceleration, not fixed here).
+    r = far_start.run_far_start("ardupilot", 10.0, 8.0, world="stock", duration_s=25.0, yaw_rate_rad_s=0.3)
+    assert r.safe_holds == 0, r
+    assert r.max_m < 30.0, r
+    assert r.soft_last10 <= 0.05 and r.fallback_last10 == 0.0, r
