@@ -55,9 +55,36 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch
     monkeypatch.setattr(SimAutopilot, "read_params", lambda self, names, timeout_s=3.0: ParamReadResult(missing=tuple(names)))
 
     cfg = ChaseConfig()
-    old = dataclasses.replace(cfg.planner, x0_reset_m=0.5, x0_reset_m_s=1.0,
+    old = dataclasses.replace(cfg.planner, x0_reset="restart", x0_reset_m=0.5, x0_reset_m_s=1.0,
                               autopilot=AutopilotLimitsConfig(100.0, 100.0, 1000.0, 1.5),
                               approach=ApproachConfig(distance_m=1e6))
     r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
                                 cfg=dataclasses.replace(cfg, planner=old))
     assert r.max_m > 5.0 and r.rms_last10_m > 2.0, r
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_a_far_start_behind_a_10_m_s_car_never_oscillates_or_diverges(flavour):
+    # 10 m behind-left of a car at 10 m/s. PX4 (MPC_XY_VEL_MAX 12 m/s) catches it; ArduCopter
+    # cannot: the car drives at WPNAV_SPEED (10 m/s), the top speed GUIDED lets a setpoint fly, so
+    # the gap opened while the quad accelerates (at WPNAV_ACCEL, PSC_JERK_XY) is only held, closing
+    # a little in the bend. Either way: no growing error, no oscillation, no slack or fallback.
+    r = far_start.run_far_start(flavour, 10.0, 10.0, world="stock", duration_s=25.0)
+    assert r.growth <= 1.0, r
+    assert r.soft_last10 <= 0.05 and r.fallback_last10 == 0.0, r
+    if flavour == "px4":
+        assert math.isfinite(r.capture_s) and r.overshoot_m <= 1.0, r
+    else:
+        assert r.max_m <= 35.0, r  # the gap of the acceleration (10 m + ~20 m), never more
+
+
+def test_a_far_start_onto_a_car_turning_at_guideds_limit_never_cycles_through_safe_hold():
+    # 10 m behind a car at 8 m/s turning at 0.3 rad/s: 2.4 m/s^2 of the 2.5 GUIDED flies, no room
+    # left to close in. Before issue 9's fix the quad's lag passed x0_reset_m, the restart stepped
+    # the setpoint, and the mission cycled chasing -> safe_hold (max 47.9 m, growth 4.3). Now the
+    # chase stays a chase; it still swings 3-26 m with the car's turn (docs/RESULTS.md, a limit of
+    # the 0.8 s horizon against a car at the autopilot's acceleration, not fixed here).
+    r = far_start.run_far_start("ardupilot", 10.0, 8.0, world="stock", duration_s=25.0, yaw_rate_rad_s=0.3)
+    assert r.safe_holds == 0, r
+    assert r.max_m < 30.0, r
+    assert r.soft_last10 <= 0.05 and r.fallback_last10 == 0.0, r
