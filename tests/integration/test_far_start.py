@@ -60,7 +60,11 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch
                               approach=ApproachConfig(distance_m=1e6))
     r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
                                 cfg=dataclasses.replace(cfg, planner=old))
-    assert r.max_m > 5.0 and r.rms_last10_m > 2.0, r
+    # Diverging: the error grows (1.9x from the first to the last 5 s), ~44 % of plans soft and ~22 %
+    # fallbacks (SITL: ~90 % soft). Since the mock's GUIDED gained ATC_RATE_FF_ENAB (issue 9, better
+    # damped, as the reference is), the 16 s run peaks at 3.9 m rather than > 5 m; flown 30 s it
+    # reaches 7.6 m with RMS 5.2 m over the last 10 s and the convergence watch holding twice.
+    assert r.max_m > 3.0 and r.growth > 1.3 and r.soft > 0.3 and r.fallback > 0.1, r
 
 
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
