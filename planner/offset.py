@@ -24,6 +24,7 @@ Pure: every call takes the time; nothing reads a clock.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -120,26 +121,33 @@ class OffsetTransition:
 
     def _brake(self) -> tuple[float, np.ndarray, np.ndarray]:
         """(braking time, where the braking ends, unit direction of v0)."""
+        return self._shape[1:4]
+
+    @functools.cached_property
+    def _shape(self) -> tuple[float, float, np.ndarray, np.ndarray, float, np.ndarray | None]:
+        """(|v0|, braking time, where the braking ends, unit direction of v0, length of the move
+        after it, its unit direction or None): fixed per transition, computed once (`at` runs
+        22 times a planning cycle; recomputing them was ~1 s CPU per simulated minute, issue 10)."""
         s0 = float(np.linalg.norm(self.v0))
         if s0 <= 1e-12:
-            return 0.0, self.start, np.zeros(3)
-        u = self.v0 / s0
-        tb = s0 / self.accel_max_m_s2
-        return tb, self.start + u * (0.5 * s0 * tb), u
+            tb, p_stop, u = 0.0, self.start, np.zeros(3)
+        else:
+            u = self.v0 / s0
+            tb = s0 / self.accel_max_m_s2
+            p_stop = self.start + u * (0.5 * s0 * tb)
+        rest = self.target - p_stop
+        d = float(np.linalg.norm(rest))
+        return s0, tb, p_stop, u, d, (rest / d if d > 1e-12 else None)
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(offset, its rate) at ``t_s`` (before ``t0_s``: the start)."""
         tau = max(float(t_s) - self.t0_s, 0.0)
         a = self.accel_max_m_s2
-        s0 = float(np.linalg.norm(self.v0))
-        tb, p_stop, u = self._brake()
+        s0, tb, p_stop, u, d, w = self._shape
         if tau < tb:
             return self.start + u * (s0 * tau - 0.5 * a * tau * tau), u * (s0 - a * tau)
-        rest = self.target - p_stop
-        d = float(np.linalg.norm(rest))
-        if d <= 1e-12:
+        if w is None:
             return self.target.copy(), np.zeros(3)
-        w = rest / d
         dist, speed = _profile_1d(d, 0.0, self.speed_max_m_s, a, tau - tb)
         return p_stop + w * dist, w * speed
 

@@ -197,9 +197,9 @@ class Codec:
             if cls is None:
                 raise CodecError(f"unknown MAVLink message {name!r}")
             self._classes[name] = cls
-        for key, value in list(fields.items()):
+        for key, value in fields.items():
             if isinstance(value, str):
-                fields[key] = value.encode("ascii", errors="replace")
+                fields[key] = value.encode("ascii", errors="replace")  # a value changes, not the keys
         try:
             msg = cls(**fields)
             data = bytes(msg.pack(self._mav))

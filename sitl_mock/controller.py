@@ -396,12 +396,12 @@ class CascadedController:
         self._thrust_n = self._m * math.sqrt(fx * fx + fy * fy + fu * fu)
 
     def _inner(self, body: QuadrotorBody) -> None:
-        q = (body.qw, body.qx, body.qy, body.qz)
-        qw, qx, qy, qz = q
-        qd = self._qd
+        # Scalar floats with the quaternion products written out (the same operations in the same
+        # order as `_qmul`, so the same bits): this runs at every physics step (issue 10).
+        qw, qx, qy, qz = body.qw, body.qx, body.qy, body.qz
+        dw, dx, dy, dz = self._qd
         # PX4 AttitudeControl::update: reduced attitude first, yaw blended in with weight yaw_w.
         ezx, ezy, ezz = 2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-        dw, dx, dy, dz = qd
         edx, edy, edz = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy)
         dot = ezx * edx + ezy * edy + ezz * edz
         cx, cy, cz = ezy * edz - ezz * edy, ezz * edx - ezx * edz, ezx * edy - ezy * edx
@@ -409,18 +409,35 @@ class CascadedController:
         rn = math.sqrt(rw * rw + cx * cx + cy * cy + cz * cz)
         red_ok = rn > 1e-6
         if red_ok:
-            r = (rw / rn, cx / rn, cy / rn, cz / rn)
-            red_ok = abs(r[1]) <= 1.0 - 1e-5 and abs(r[2]) <= 1.0 - 1e-5
+            aw, ax, ay, az = rw / rn, cx / rn, cy / rn, cz / rn
+            red_ok = abs(ax) <= 1.0 - 1e-5 and abs(ay) <= 1.0 - 1e-5
         if red_ok:
-            qd_red = _qmul(r, q)
-            mw, mx, my, mz = _qmul((qd_red[0], -qd_red[1], -qd_red[2], -qd_red[3]), qd)
+            # qd_red = r * q
+            rw_ = aw * qw - ax * qx - ay * qy - az * qz
+            rx_ = aw * qx + ax * qw + ay * qz - az * qy
+            ry_ = aw * qy - ax * qz + ay * qw + az * qx
+            rz_ = aw * qz + ax * qy - ay * qx + az * qw
+            # m = conj(qd_red) * qd (only its w and z are used)
+            nx_, ny_, nz_ = -rx_, -ry_, -rz_
+            mw = rw_ * dw - nx_ * dx - ny_ * dy - nz_ * dz
+            mz = rw_ * dz + nx_ * dy - ny_ * dx + nz_ * dw
             if mw < 0.0:
                 mw, mz = -mw, -mz
             mw = min(max(mw, -1.0), 1.0)
             mz = min(max(mz, -1.0), 1.0)
             yw = self._yaw_w
-            qd = _qmul(qd_red, (math.cos(yw * math.acos(mw)), 0.0, 0.0, math.sin(yw * math.asin(mz))))
-        ew, ex, ey, ez = _qmul((qw, -qx, -qy, -qz), qd)
+            bw, bz = math.cos(yw * math.acos(mw)), math.sin(yw * math.asin(mz))
+            # qd = qd_red * (bw, 0, 0, bz)
+            dw = rw_ * bw - rx_ * 0.0 - ry_ * 0.0 - rz_ * bz
+            dx = rw_ * 0.0 + rx_ * bw + ry_ * bz - rz_ * 0.0
+            dy = rw_ * 0.0 - rx_ * bz + ry_ * bw + rz_ * 0.0
+            dz = rw_ * bz + rx_ * 0.0 - ry_ * 0.0 + rz_ * bw
+        # e = conj(q) * qd
+        iw, ix, iy, iz = qw, -qx, -qy, -qz
+        ew = iw * dw - ix * dx - iy * dy - iz * dz
+        ex = iw * dx + ix * dw + iy * dz - iz * dy
+        ey = iw * dy - ix * dz + iy * dw + iz * dx
+        ez = iw * dz + ix * dy - iy * dx + iz * dw
         k = 2.0 * self._k_att if ew >= 0.0 else -2.0 * self._k_att
         yr = self._yaw_rate_ff
         # World-z yaw-rate feed-forward expressed in body axes (third row of R).

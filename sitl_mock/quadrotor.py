@@ -93,14 +93,18 @@ class QuadrotorBody:
         alpha = self._lag_alpha
         f_max = self._f_max
         f = self.f
-        for i in range(4):
-            c = f_cmd[i]
-            if c < 0.0:
-                c = 0.0
-            elif c > f_max:
-                c = f_max
-            f[i] += alpha * (c - f[i])
         f0, f1, f2, f3 = f
+        c0, c1, c2, c3 = f_cmd
+        # Each rotor: command clipped to [0, f_max], first-order lag (unrolled: every physics step).
+        c0 = 0.0 if c0 < 0.0 else (f_max if c0 > f_max else c0)
+        c1 = 0.0 if c1 < 0.0 else (f_max if c1 > f_max else c1)
+        c2 = 0.0 if c2 < 0.0 else (f_max if c2 > f_max else c2)
+        c3 = 0.0 if c3 < 0.0 else (f_max if c3 > f_max else c3)
+        f0 += alpha * (c0 - f0)
+        f1 += alpha * (c1 - f1)
+        f2 += alpha * (c2 - f2)
+        f3 += alpha * (c3 - f3)
+        f[0], f[1], f[2], f[3] = f0, f1, f2, f3
         thrust = f0 + f1 + f2 + f3
         d = self._d
         tx = d * (-f0 + f1 + f2 - f3)
@@ -113,13 +117,14 @@ class QuadrotorBody:
         bzy = 2.0 * (qy * qz - qw * qx)
         bzz = 1.0 - 2.0 * (qx * qx + qy * qy)
         t_m = thrust / self._m
+        vx, vy, vz = self.vx, self.vy, self.vz
+        rx, ry, rz = vx - wind_n, vy - wind_e, vz - wind_d  # air-relative velocity
         k = self._drag_per_kg
         if self._drag_quad_per_kg > 0.0:
-            k += self._drag_quad_per_kg * math.sqrt((self.vx - wind_n) ** 2 + (self.vy - wind_e) ** 2
-                                                    + (self.vz - wind_d) ** 2)
-        ax = -t_m * bzx - k * (self.vx - wind_n)
-        ay = -t_m * bzy - k * (self.vy - wind_e)
-        az = GRAVITY_M_S2 - t_m * bzz - k * (self.vz - wind_d)
+            k += self._drag_quad_per_kg * math.sqrt(rx ** 2 + ry ** 2 + rz ** 2)
+        ax = -t_m * bzx - k * rx
+        ay = -t_m * bzy - k * ry
+        az = GRAVITY_M_S2 - t_m * bzz - k * rz
 
         if self.on_ground:
             if az >= 0.0:
@@ -148,11 +153,13 @@ class QuadrotorBody:
             self.qw, self.qx, self.qy, self.qz = nw * inv, nx * inv, ny * inv, nz * inv
 
         self.ax, self.ay, self.az = ax, ay, az
-        self.vx += h * ax
-        self.vy += h * ay
-        self.vz += h * az
-        self.px += h * self.vx
-        self.py += h * self.vy
-        self.pz += h * self.vz
-        if self.pz >= 0.0:
+        vx += h * ax
+        vy += h * ay
+        vz += h * az
+        self.vx, self.vy, self.vz = vx, vy, vz
+        self.px += h * vx
+        self.py += h * vy
+        pz = self.pz + h * vz
+        self.pz = pz
+        if pz >= 0.0:
             self._rest_on_ground()

@@ -198,6 +198,11 @@ class Identity:
     compid: int = 1
 
 
+def _floats(vector) -> list[float]:
+    """A vector (array or sequence) as a list of Python floats."""
+    return np.asarray(vector, dtype=float).tolist()
+
+
 def _heading_cdeg(yaw_rad: float) -> int:
     return int(round(math.degrees(yaw_rad) % 360.0 * 100.0)) % 36000
 
@@ -277,28 +282,29 @@ class TelemetryBuilder:
     def _extended_sys_state(self, t_s, truth, ap):
         return {"vtol_state": codec.MAV_VTOL_STATE_UNDEFINED, "landed_state": ap.landed_state}
 
+    # The vectors as lists of floats (`_floats`): the same values as indexing the arrays, a
+    # conversion per message instead of one per element (these run ~200 times a simulated second).
     def _attitude(self, t_s, truth, ap):
-        w = np.asarray(truth.rates_body_rad_s, dtype=float)
+        w = _floats(truth.rates_body_rad_s)
         return {"time_boot_ms": int(t_s * 1000.0), "roll": float(truth.roll_rad), "pitch": float(truth.pitch_rad),
-                "yaw": float(truth.yaw_rad), "rollspeed": float(w[0]), "pitchspeed": float(w[1]),
-                "yawspeed": float(w[2])}
+                "yaw": float(truth.yaw_rad), "rollspeed": w[0], "pitchspeed": w[1], "yawspeed": w[2]}
 
     def _attitude_quaternion(self, t_s, truth, ap):
-        q = np.asarray(truth.q_wxyz, dtype=float)
-        w = np.asarray(truth.rates_body_rad_s, dtype=float)
-        return {"time_boot_ms": int(t_s * 1000.0), "q1": float(q[0]), "q2": float(q[1]), "q3": float(q[2]),
-                "q4": float(q[3]), "rollspeed": float(w[0]), "pitchspeed": float(w[1]), "yawspeed": float(w[2]),
+        q = _floats(truth.q_wxyz)
+        w = _floats(truth.rates_body_rad_s)
+        return {"time_boot_ms": int(t_s * 1000.0), "q1": q[0], "q2": q[1], "q3": q[2],
+                "q4": q[3], "rollspeed": w[0], "pitchspeed": w[1], "yawspeed": w[2],
                 "repr_offset_q": [0.0, 0.0, 0.0, 0.0]}
 
     def _local_position(self, t_s, truth, ap):
-        p = np.asarray(truth.p_ned_m, dtype=float)
-        v = np.asarray(truth.v_ned_m_s, dtype=float)
-        return {"time_boot_ms": int(t_s * 1000.0), "x": float(p[0]), "y": float(p[1]), "z": float(p[2]),
-                "vx": float(v[0]), "vy": float(v[1]), "vz": float(v[2])}
+        p = _floats(truth.p_ned_m)
+        v = _floats(truth.v_ned_m_s)
+        return {"time_boot_ms": int(t_s * 1000.0), "x": p[0], "y": p[1], "z": p[2],
+                "vx": v[0], "vy": v[1], "vz": v[2]}
 
     def _global_position(self, t_s, truth, ap):
-        p = np.asarray(truth.p_ned_m, dtype=float)
-        v = np.asarray(truth.v_ned_m_s, dtype=float)
+        p = _floats(truth.p_ned_m)
+        v = _floats(truth.v_ned_m_s)
         lat, lon, alt = self.tangent.ned_to_geodetic(p)
         return {"time_boot_ms": int(t_s * 1000.0), "lat": int(round(lat * 1e7)), "lon": int(round(lon * 1e7)),
                 "alt": int(round(alt * 1000.0)), "relative_alt": int(round(-p[2] * 1000.0)),

@@ -42,7 +42,8 @@ def _vec3_or_none(name: str, value) -> np.ndarray | None:
     arr = np.array(value, dtype=float).reshape(-1)
     if arr.shape != (3,):
         raise VehicleSimError(f"LocalSetpoint.{name} must have 3 elements, got shape {np.shape(value)}")
-    if np.any(np.isinf(arr)):
+    x, y, z = arr.tolist()  # three floats: math on them is cheaper than a numpy reduction per setpoint
+    if math.isinf(x) or math.isinf(y) or math.isinf(z):
         raise VehicleSimError(f"LocalSetpoint.{name} must be finite (NaN marks an absent axis), got {arr}")
     arr.setflags(write=False)
     return arr
@@ -257,9 +258,9 @@ class VehicleSim:
             return
         if not isinstance(sp, LocalSetpoint):
             raise VehicleSimError(f"set_setpoint takes a LocalSetpoint or None, got {type(sp).__name__}")
-        pos = _NAN3 if sp.position_ned_m is None else tuple(float(x) for x in sp.position_ned_m)
-        vel = _NAN3 if sp.velocity_ned_m_s is None else tuple(float(x) for x in sp.velocity_ned_m_s)
-        acc = _NAN3 if sp.accel_ned_m_s2 is None else tuple(float(x) for x in sp.accel_ned_m_s2)
+        pos = _NAN3 if sp.position_ned_m is None else tuple(sp.position_ned_m.tolist())
+        vel = _NAN3 if sp.velocity_ned_m_s is None else tuple(sp.velocity_ned_m_s.tolist())
+        acc = _NAN3 if sp.accel_ned_m_s2 is None else tuple(sp.accel_ned_m_s2.tolist())
         yaw = math.nan if sp.yaw_rad is None else sp.yaw_rad
         yaw_rate = math.nan if sp.yaw_rate_rad_s is None else sp.yaw_rate_rad_s
         self._ctrl.set_target(body, pos, vel, acc, yaw, yaw_rate)
@@ -332,9 +333,13 @@ class VehicleSim:
         # Cached with the truth (the estimate moves only with the physics steps and resets).
         if self._reported is not None and self._reported[0] is tr:
             return self._reported[1]
-        rep = dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
-        rep.p_ned_m.setflags(write=False)
-        rep.v_ned_m_s.setflags(write=False)
+        pv = self._est.p_v
+        p, v = np.array(pv[:3]), np.array(pv[3:])
+        p.setflags(write=False)
+        v.setflags(write=False)
+        # The constructor, not dataclasses.replace (which re-reads every field by name): once per tick.
+        rep = VehicleTruth(tr.t_s, p, v, tr.a_ned_m_s2, tr.q_wxyz, tr.roll_rad, tr.pitch_rad, tr.yaw_rad,
+                           tr.rates_body_rad_s, tr.on_ground, tr.armed, tr.thrust_ratio)
         self._reported = (tr, rep)
         return rep
 

@@ -386,7 +386,7 @@ class MockWorld:
             return
         for m in msgs:
             try:
-                data = cdc.encode(m.name, **dict(m.fields))
+                data = cdc.encode(m.name, **m.fields)
             except CodecError as exc:
                 self._c["encode_errors"] += 1
                 _log.error("cannot pack %s: %s", m.name, exc)
