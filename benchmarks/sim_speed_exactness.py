@@ -9,8 +9,10 @@ machine), e.g.::
     done
 
 Each prints one JSON line per run: CPU seconds (``time.process_time``), simulated seconds, the
-speed-up, the RMS and ``digest``, a sha1 of every logged row (solve times left out) and of the
-truth arrays. Equal digests: the two trees flew bit for bit the same flight.
+speed-up, the RMS, p95 and max, ``digest``, a sha1 of every logged row (solve times left out)
+and of the truth arrays, and ``rows_digest``, the rows' alone. Equal digests: the two trees flew
+bit for bit the same flight (equal ``rows_digest`` and figures with different ``digest``: the same
+flight, its truth sampled differently).
 """
 
 from __future__ import annotations
@@ -28,15 +30,17 @@ from companion.sim import SimOptions, run_inproc
 from sitl_mock.scenarios import make_scenario
 
 
-def digest(run) -> str:
-    """sha1 (12 hex digits) of the rows (values as floats, ``solve_ms`` left out) and the truth."""
+def digest(run, truth: bool = True) -> str:
+    """sha1 (12 hex digits) of the rows (values as floats, ``solve_ms`` left out) and the truth
+    (``truth=False``: the rows alone, the flight as the companion logged it)."""
     h = hashlib.sha1()
     for row in run.rows:
         items = sorted((k, v if isinstance(v, (str, bool, type(None))) else float(v))
                        for k, v in row.items() if k != "solve_ms")
         h.update(repr(items).encode())
-    h.update(np.ascontiguousarray(run.truth_quad_xy).tobytes())
-    h.update(np.ascontiguousarray(run.truth_t_s).tobytes())
+    if truth:
+        h.update(np.ascontiguousarray(run.truth_quad_xy).tobytes())
+        h.update(np.ascontiguousarray(run.truth_t_s).tobytes())
     return h.hexdigest()[:12]
 
 
@@ -52,7 +56,8 @@ def main(transports: list[str]) -> None:
         cpu_s = time.process_time() - cpu0
         out[transport] = {"cpu_s": round(cpu_s, 3), "sim_s": run.simulated_s, "x": round(run.simulated_s / cpu_s, 2),
                           "wall_s": round(run.wall_s, 2), "rms_m": run.summary.rms_m, "rows": len(run.rows),
-                          "digest": digest(run)}
+                          "p95_m": run.summary.p95_m, "max_m": run.summary.max_m,
+                          "digest": digest(run), "rows_digest": digest(run, truth=False)}
     print(json.dumps(out))
 
 
