@@ -22,9 +22,6 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from companion.commands.conventions import INTERRUPTED_EXIT_CODE, Interrupted
 from companion.errors import ChaseError
-from estimation.types import EstimationError
-from link.ports import LinkError
-from planner.errors import PlanningError
 
 # Subcommand modules, in the order `chase --help` lists them.
 COMMAND_MODULES = (
@@ -38,6 +35,34 @@ COMMAND_MODULES = (
     "companion.commands.identify",
     "companion.commands.soak",
     "companion.commands.config_cmd",
+)
+
+_OPERATOR = "companion.commands.operator_cmds"
+# Every command's module and one-line help, in COMMAND_MODULES' order: `chase --help` lists them from
+# here without importing any command module (their imports are numpy, the config, the link: most of a
+# start's time, issue 10: "`chase --help` <= 0.3 s"). The modules' own parsers give the same help
+# (tests/unit/test_cli_startup.py compares them).
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("run", "companion.commands.run", "the companion service: connect, then chase when commanded (or at once with --auto)"),
+    ("arm", _OPERATOR, "arm the vehicle"),
+    ("disarm", _OPERATOR, "disarm the vehicle"),
+    ("takeoff", _OPERATOR, "take off to --alt metres"),
+    ("land", _OPERATOR, "land now"),
+    ("hold", _OPERATOR, "hold position"),
+    ("chase", _OPERATOR, "start chasing now (needs `chase run`)"),
+    ("land-on-car", _OPERATOR, "land on the moving car (needs `chase run`)"),
+    ("offset", _OPERATOR, "change the follow offset in flight (needs `chase run`)"),
+    ("status", _OPERATOR, "one screen of vehicle and chase status"),
+    ("sim", "companion.commands.sim", "fly a named car scenario in simulation (faster than real time)"),
+    ("mock", "companion.commands.mock", "run the simulated vehicle and car as a MAVLink process (for MAVSDK, MAVProxy, QGC)"),
+    ("plot", "companion.commands.plot", "draw the paper's figures from a run folder (top view, tracking distance, solve times)"),
+    ("replay", "companion.commands.replay",
+     "push a run's flight.tlog through estimation + planner and compare with its cycles.csv"),
+    ("bench", "companion.commands.bench", "benchmarks: scenario table, planner timing vs horizon, simulation speed"),
+    ("identify", "companion.commands.identify",
+     "fit the autopilot's per-axis response (first/second order + delay) from a run's cycles.csv"),
+    ("soak", "companion.commands.soak", "fly a long simulated session with random faults (lock-step), check the setpoint audit"),
+    ("config", "companion.commands.config_cmd", "print the default config or check a config file"),
 )
 
 _log = logging.getLogger("companion")
@@ -88,7 +113,15 @@ class _SubParsers(argparse._SubParsersAction):
         return parser
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_named(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is not an option (chase's own options
+    take no values), or None."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command; given ``argv``, only the command it names is built in full
+    (imported), the others are listed with their one-line help."""
     parser = _Parser(prog="chase", description="A multirotor that chases a ground vehicle (MAVLink companion).",
                      epilog="Exit codes: 0 ok, 1 runtime failure, 2 bad usage or config, 130 interrupted (Ctrl-C). "
                      "`chase COMMAND --help` for each command.")
@@ -97,14 +130,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser.register("action", "parsers", _SubParsers)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    if argv is None:
+        wanted = set(COMMAND_MODULES)
+    else:
+        named = command_named(argv)
+        wanted = {module for name, module, _ in COMMANDS if name == named}
+    registered: set[str] = set()
+    for name, module, help_text in COMMANDS:
+        if module in registered:
+            continue
+        if module in wanted:
+            importlib.import_module(module).register(sub)
+            registered.add(module)
+        else:
+            sub.add_parser(name, help=help_text)  # listed only: never parsed with (argv names another command)
     return parser
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Parsed arguments; ``verbose`` and ``quiet`` count the flags on both sides of the subcommand."""
-    args = build_parser().parse_args(argv)
+    args = build_parser(sys.argv[1:] if argv is None else argv).parse_args(argv)
     args.verbose += getattr(args, "sub_verbose", 0)
     args.quiet += getattr(args, "sub_quiet", 0)
     if args.verbose and args.quiet:
@@ -117,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv)
     except SystemExit as exc:  # --help, --version (0) or a usage error (2, its line already printed)
         return exc.code if isinstance(exc.code, int) else 2
+    # The pure packages' errors, imported once a command runs (they bring numpy: not for --help).
+    from estimation.types import EstimationError
+    from link.ports import LinkError
+    from planner.errors import PlanningError
+
     level = logging.ERROR if args.quiet else logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:

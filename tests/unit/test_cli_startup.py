@@ -35,3 +35,32 @@ def test_help_of_chase_and_of_every_command_loads_none_of_the_heavy_libraries():
     for argv, (code, modules) in loaded.items():
         assert code == 0, argv
         assert not set(HEAVY) & set(modules), f"chase {argv} imported {sorted(set(HEAVY) & set(modules))}"
+
+
+def test_the_listing_of_chase_help_is_the_commands_own_names_and_help_in_order():
+    import argparse
+
+    from companion import cli
+
+    action = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    full = [(c.dest, c.help) for c in action._choices_actions]
+    assert full == [(name, help_text) for name, _, help_text in cli.COMMANDS]
+    assert {module for _, module, _ in cli.COMMANDS} == set(cli.COMMAND_MODULES)
+
+
+def test_chase_help_imports_no_command_module_and_not_numpy():
+    code = ("import contextlib, io, sys\nfrom companion.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n    main(['--help'])\n"
+            "print(','.join(sorted(m for m in sys.modules if m == 'numpy' or m.startswith('companion.commands.'))))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "companion.commands.conventions"
+
+
+def test_a_command_is_parsed_by_its_own_module_when_the_others_are_only_listed():
+    from companion import cli
+
+    args = cli.parse_args(["-v", "sim", "--scenario", "circle", "-v", "--seed", "3"])
+    assert args.command == "sim" and args.seed == 3 and args.verbose == 2 and args.quiet == 0
+    assert cli.command_named(["-vv", "--quiet", "offset", "1", "2", "3"]) == "offset"
+    assert cli.command_named(["--help"]) is None
