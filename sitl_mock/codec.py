@@ -1,14 +1,18 @@
 """MAVLink 2 encode/decode for the mock: the only module in ``sitl_mock`` that imports pymavlink.
 
 pymavlink is used for what it is good at, its generated dialect classes (``common`` for the PX4
-flavour, ``ardupilotmega`` for ArduPilot): every byte the mock sends is packed by them, so a
-field-order or CRC-extra mistake cannot hide in hand-written packing (DESIGN.md §6). Decoded
+flavour, ``ardupilotmega`` for ArduPilot): every byte the mock sends is laid out by them (field
+order, struct format, CRC extra, CRC), so a mistake cannot hide in hand-written packing
+(DESIGN.md §6). `Codec.encode` packs with each class's own ``unpacker`` struct and CRC without
+building the message object (`_Packer`; pymavlink's object path cost ~30 us a message, issue 10);
+tests/unit/test_mock_codec_packer.py checks it against ``cls(...).pack`` byte for byte. Decoded
 messages are handed to the rest of the mock as :class:`Incoming` values, so no other module
 sees a pymavlink object. The MAVLink constants the mock needs are re-exported here by name.
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
 import struct
 from dataclasses import dataclass, field
@@ -168,6 +172,58 @@ def _dialect_module(dialect: str):
         raise CodecError(f"unknown dialect {dialect!r}; expected one of {sorted(DIALECTS)}") from None
 
 
+class _Packer:
+    """One message class's MAVLink 2 frame, packed from a dict of its fields without the object:
+    the class's wire order (``ordered_fieldnames``, arrays expanded by ``array_lengths``, char arrays
+    as one bytes value), its ``unpacker`` struct, CRC extra and the dialect's ``x25crc``, header and
+    trailing-zero truncation as ``MAVLink_message._pack`` does them (unsigned frames only)."""
+
+    def __init__(self, mod, cls) -> None:
+        self.x25crc = mod.x25crc
+        self.mcrf4xx = getattr(mod, "mcrf4xx", None)  # fastcrc's function when pymavlink found it: no object
+        self.msgid = int(cls.id)
+        self.crc_extra = bytes([cls.crc_extra])
+        self.struct = cls.unpacker
+        char = {n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char"}
+        self.layout = tuple((name, 0 if name in char else int(n)) for name, n in zip(cls.ordered_fieldnames,
+                                                                                   cls.array_lengths))
+        params = inspect.signature(cls.__init__).parameters
+        self.defaults = {n: p.default for n, p in params.items() if p.default is not inspect.Parameter.empty}
+        self.names = frozenset(cls.ordered_fieldnames)
+
+    def pack(self, fields: dict, seq: int, sysid: int, compid: int) -> bytes | None:
+        """The frame, or None when the fields are not exactly the class's (the object path then
+        raises what it raises)."""
+        if not self.names.issuperset(fields):
+            return None
+        values: list = []
+        for name, n in self.layout:
+            v = fields[name] if name in fields else self.defaults.get(name, _MISSING)
+            if v is _MISSING:
+                return None
+            if n:
+                if len(v) != n:
+                    return None
+                values.extend(v)
+            else:
+                values.append(v)
+        payload = self.struct.pack(*values)
+        payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps one byte
+        msgid = self.msgid
+        frame = struct.pack("<BBBBBBBHB", 253, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+        frame += payload
+        if self.mcrf4xx is not None:
+            crc = self.mcrf4xx(frame[1:] + self.crc_extra, 0xFFFF)
+        else:
+            x25 = self.x25crc(frame[1:])
+            x25.accumulate(self.crc_extra)
+            crc = x25.crc
+        return frame + struct.pack("<H", crc)
+
+
+_MISSING = object()
+
+
 class Codec:
     """Packs messages as one (sysid, compid) and parses datagrams, MAVLink 2 only.
 
@@ -186,6 +242,7 @@ class Codec:
         # Robust parsing turns garbage and CRC failures into BAD_DATA instead of exceptions.
         self._mav.robust_parsing = True
         self._classes: dict[str, type] = {}  # message name -> pymavlink class (a lookup per encode was measurable)
+        self._packers: dict[str, _Packer] = {}
         self.sysid = int(sysid)
         self.compid = int(compid)
 
@@ -200,9 +257,14 @@ class Codec:
         for key, value in fields.items():
             if isinstance(value, str):
                 fields[key] = value.encode("ascii", errors="replace")  # a value changes, not the keys
+        packer = self._packers.get(name)
+        if packer is None:
+            packer = self._packers[name] = _Packer(self._mod, cls)
+        mav = self._mav
         try:
-            msg = cls(**fields)
-            data = bytes(msg.pack(self._mav))
+            data = None if mav.signing.sign_outgoing else packer.pack(fields, mav.seq, mav.srcSystem, mav.srcComponent)
+            if data is None:
+                data = bytes(cls(**fields).pack(mav))
         except (TypeError, ValueError, OverflowError, struct.error) as exc:
             raise CodecError(f"cannot encode {name}: {exc}") from exc
         self._mav.seq = (self._mav.seq + 1) % 256

@@ -172,7 +172,9 @@ class StateEstimator:
             self._noise_i = 0
         n = self._noise[self._noise_i]
         self._noise_i += 1
-        self._e = [a_ * e_ + b_ * n_ for a_, e_, b_, n_ in zip(self._a, self._e, self._b, n)]
+        e, a, b = self._e, self._a, self._b
+        for i in range(9):
+            e[i] = a[i] * e[i] + b[i] * n[i]
 
     @property
     def p_ned_m(self) -> np.ndarray:

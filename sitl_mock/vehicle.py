@@ -333,10 +333,9 @@ class VehicleSim:
         # Cached with the truth (the estimate moves only with the physics steps and resets).
         if self._reported is not None and self._reported[0] is tr:
             return self._reported[1]
-        pv = self._est.p_v
-        p, v = np.array(pv[:3]), np.array(pv[3:])
-        p.setflags(write=False)
-        v.setflags(write=False)
+        pv = np.array(self._est.p_v)
+        pv.setflags(write=False)
+        p, v = pv[:3], pv[3:]
         # The constructor, not dataclasses.replace (which re-reads every field by name): once per tick.
         rep = VehicleTruth(tr.t_s, p, v, tr.a_ned_m_s2, tr.q_wxyz, tr.roll_rad, tr.pitch_rad, tr.yaw_rad,
                            tr.rates_body_rad_s, tr.on_ground, tr.armed, tr.thrust_ratio)
@@ -354,8 +353,6 @@ class VehicleSim:
         if self._truth is not None and self._truth[0] == key:
             return self._truth[1]
         tr = self._build_truth()
-        for a in (tr.p_ned_m, tr.v_ned_m_s, tr.a_ned_m_s2, tr.q_wxyz, tr.rates_body_rad_s):
-            a.setflags(write=False)
         self._truth = (key, tr)
         return tr
 
@@ -365,16 +362,19 @@ class VehicleSim:
         roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
         pitch = math.asin(min(max(2.0 * (qw * qy - qz * qx), -1.0), 1.0))
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        # One read-only array, the vectors are views of it (read-only too): built every tick.
+        a = np.array([b.px, b.py, b.pz, b.vx, b.vy, b.vz, b.ax, b.ay, b.az, qw, qx, qy, qz, b.wx, b.wy, b.wz])
+        a.setflags(write=False)
         return VehicleTruth(
             t_s=self._t,
-            p_ned_m=np.array([b.px, b.py, b.pz]),
-            v_ned_m_s=np.array([b.vx, b.vy, b.vz]),
-            a_ned_m_s2=np.array([b.ax, b.ay, b.az]),
-            q_wxyz=np.array([qw, qx, qy, qz]),
+            p_ned_m=a[0:3],
+            v_ned_m_s=a[3:6],
+            a_ned_m_s2=a[6:9],
+            q_wxyz=a[9:13],
             roll_rad=roll,
             pitch_rad=pitch,
             yaw_rad=yaw,
-            rates_body_rad_s=np.array([b.wx, b.wy, b.wz]),
+            rates_body_rad_s=a[13:16],
             on_ground=b.on_ground or (self.contact is not None and self.contact.attached),
             armed=self._armed,
             thrust_ratio=b.thrust_n() / self.params.max_thrust_n,
