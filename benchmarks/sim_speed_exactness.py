@@ -31,11 +31,12 @@ from sitl_mock.scenarios import make_scenario
 
 
 def digest(run, truth: bool = True) -> str:
-    """sha1 (12 hex digits) of the rows (values as floats, ``solve_ms`` left out) and the truth
-    (``truth=False``: the rows alone, the flight as the companion logged it)."""
+    """sha1 (12 hex digits) of the rows (values as floats, ``solve_ms`` left out, -0.0 as 0.0) and
+    the truth (``truth=False``: the rows alone, the flight as the companion logged it)."""
     h = hashlib.sha1()
     for row in run.rows:
-        items = sorted((k, v if isinstance(v, (str, bool, type(None))) else float(v))
+        # + 0.0: -0.0 and 0.0 are one value (a logged zero offset's sign follows the heading it was turned by)
+        items = sorted((k, v if isinstance(v, (str, bool, type(None))) else float(v) + 0.0)
                        for k, v in row.items() if k != "solve_ms")
         h.update(repr(items).encode())
     if truth:

@@ -279,6 +279,8 @@ def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading:
         heading = CarHeading(cfg)
         heading.heading_rad = heading.target_rad = angle
     lever = np.hypot(vec[:, 0], vec[:, 1])
+    if not lever.any():  # straight above the car: the heading turns nothing (skipping its tracker: issue 10)
+        return _car_to_enu(vec, np.zeros(n1))
     return _car_to_enu(vec, stage_headings(heading, prediction.v_m_s, prediction.dt_s, lever))
 
 
