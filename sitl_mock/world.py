@@ -67,7 +67,7 @@ def _make_setpoint(pos, vel, acc, yaw, yaw_rate) -> LocalSetpoint:
     """Autopilot setpoint parts (NaN = not controlled) -> the vehicle's LocalSetpoint."""
     def vec(v):
         a = np.asarray(v, dtype=float)
-        return None if not np.isfinite(a).any() else a
+        return a if any(math.isfinite(x) for x in a.reshape(-1).tolist()) else None  # floats: cheaper than numpy
 
     return LocalSetpoint(position_ned_m=vec(pos), velocity_ned_m_s=vec(vel), accel_ned_m_s2=vec(acc),
                          yaw_rad=None if not math.isfinite(yaw) else float(yaw),
@@ -364,14 +364,16 @@ class MockWorld:
                 if self._next_truth_s <= t_next:  # every tick (0), or a tick longer than the period
                     self._next_truth_s = t_next + self._truth_period_s
             if not self.silent:
-                # Telemetry reports what the autopilot believes: its estimate (sitl_mock.estimate).
-                truth = self.vehicle.reported()
-                state = self.autopilot.state()
-                t_boot = t_next - self._boot_s  # what time_boot_ms counts
-                for name in self.streams.due(t_next):
-                    m = self.builder.build(name, t_boot, truth, state)
-                    if m is not None:
-                        out.append(m)
+                due = self.streams.due(t_next)
+                if due:  # the snapshot only when a message is due (not every tick; both are pure reads)
+                    # Telemetry reports what the autopilot believes: its estimate (sitl_mock.estimate).
+                    truth = self.vehicle.reported()
+                    state = self.autopilot.state()
+                    t_boot = t_next - self._boot_s  # what time_boot_ms counts
+                    for name in due:
+                        m = self.builder.build(name, t_boot, truth, state)
+                        if m is not None:
+                            out.append(m)
                 out = self.injector.alter_telemetry(t_next, out)
             for g in self.injector.garbage(t_next):
                 self._downlink.submit(t_next, g)
