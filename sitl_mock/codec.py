@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+import operator
 import struct
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -185,8 +186,12 @@ class _Packer:
         self.crc_extra = bytes([cls.crc_extra])
         self.struct = cls.unpacker
         char = {n for n, t in zip(cls.fieldnames, cls.fieldtypes) if t == "char"}
+        self.char_fields = tuple(sorted(char))
         self.layout = tuple((name, 0 if name in char else int(n)) for name, n in zip(cls.ordered_fieldnames,
                                                                                    cls.array_lengths))
+        # No arrays (most messages): the values in wire order in one call (a tuple; KeyError when one is missing).
+        plain = all(n == 0 for _, n in self.layout) and len(self.layout) > 1
+        self.getter = operator.itemgetter(*cls.ordered_fieldnames) if plain else None
         params = inspect.signature(cls.__init__).parameters
         self.defaults = {n: p.default for n, p in params.items() if p.default is not inspect.Parameter.empty}
         self.names = frozenset(cls.ordered_fieldnames)
@@ -196,6 +201,8 @@ class _Packer:
         raises what it raises)."""
         if not self.names.issuperset(fields):
             return None
+        if self.getter is not None and len(fields) == len(self.layout):
+            return self._frame(self.struct.pack(*self.getter(fields)), seq, sysid, compid)
         values: list = []
         for name, n in self.layout:
             v = fields[name] if name in fields else self.defaults.get(name, _MISSING)
@@ -207,7 +214,9 @@ class _Packer:
                 values.extend(v)
             else:
                 values.append(v)
-        payload = self.struct.pack(*values)
+        return self._frame(self.struct.pack(*values), seq, sysid, compid)
+
+    def _frame(self, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
         payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps one byte
         msgid = self.msgid
         frame = struct.pack("<BBBBBBBHB", 253, len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
@@ -248,18 +257,18 @@ class Codec:
 
     def encode(self, name: str, **fields: Any) -> bytes:
         """Pack one message (name as in the XML, e.g. ``"HEARTBEAT"``) into MAVLink 2 bytes."""
-        cls = self._classes.get(name)
-        if cls is None:
+        packer = self._packers.get(name)
+        if packer is None:
             cls = getattr(self._mod, f"MAVLink_{name.lower()}_message", None)
             if cls is None:
                 raise CodecError(f"unknown MAVLink message {name!r}")
             self._classes[name] = cls
-        for key, value in fields.items():
-            if isinstance(value, str):
-                fields[key] = value.encode("ascii", errors="replace")  # a value changes, not the keys
-        packer = self._packers.get(name)
-        if packer is None:
             packer = self._packers[name] = _Packer(self._mod, cls)
+        cls = self._classes[name]
+        for key in packer.char_fields:  # text fields go out as ASCII bytes
+            value = fields.get(key)
+            if isinstance(value, str):
+                fields[key] = value.encode("ascii", errors="replace")
         mav = self._mav
         try:
             data = None if mav.signing.sign_outgoing else packer.pack(fields, mav.seq, mav.srcSystem, mav.srcComponent)
