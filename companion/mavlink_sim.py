@@ -45,15 +45,6 @@ class MavlinkSimOptions:
     world: str = "stock"  # sitl_mock.worlds: stock | stiff
     tuning: str | None = None  # the mock's position controller (sitl_mock.params.TUNINGS); None: the world's
     platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
-    # The mock's truth recorder's period (s): None is 0.02 s (the setpoint rate; the metrics are the same
-    # to 0.1 mm as at every 5 ms tick, docs/RESULTS.md "Simulation speed"), or every tick with a platform
-    # (the docking figures read the touchdown from it).
-    truth_period_s: float | None = None
-
-    def truth_period(self) -> float:
-        if self.truth_period_s is not None:
-            return self.truth_period_s
-        return 0.0 if self.platform is not None else 0.02
 
 
 def free_udp_port() -> int:
@@ -92,8 +83,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
-                      world=opts.world, tuning=opts.tuning, platform=opts.platform,
-                      truth_period_s=opts.truth_period())
+                      world=opts.world, tuning=opts.tuning, platform=opts.platform)
     runlog = None
     rows: list[dict] = []
     try:

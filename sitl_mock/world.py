@@ -120,11 +120,7 @@ class MockWorld:
         Audit every SET_POSITION_TARGET_LOCAL_NED as it arrives at the endpoint, before the
         uplink's faults (`sitl_mock.setpoint_audit`; ``world.audit``).
     record_truth : bool
-        Keep the ground truth (``world.truth``); off for long soaks (memory).
-    truth_period_s : float
-        How often the truth is recorded (s, on the simulated clock): 0 every tick; longer, the
-        first tick at or after each period (a lock-step run's metrics need the setpoint rate, and
-        recording every tick was a twentieth of its CPU, issue 10).
+        Keep the ground truth of every tick (``world.truth``); off for long soaks (memory).
     platform : RoofPlatform or None
         A landing platform on the car's roof with its contact model (`sitl_mock.docking`;
         ``world.docking``, its events and crashes); None: the car has no roof to land on.
@@ -138,8 +134,7 @@ class MockWorld:
                  start_airborne: bool = False, heartbeat_hz: float = 1.0, car_only: bool = False,
                  car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005,
                  world: str = DEFAULT_WORLD, tuning: str | None = None, audit: AuditLimits | None = None,
-                 record_truth: bool = True, platform: RoofPlatform | None = None,
-                 truth_period_s: float = 0.0) -> None:
+                 record_truth: bool = True, platform: RoofPlatform | None = None) -> None:
         try:
             self.flavour = modes.flavour(autopilot)
             fault = link_faults.profile(faults)
@@ -157,10 +152,6 @@ class MockWorld:
             raise WorldError(f"car_sysid must be in 2..255 (the vehicle is 1), got {car_sysid}")
         if not (0.0005 <= tick_s <= 0.05):
             raise WorldError(f"tick_s must be in [0.0005, 0.05] s, got {tick_s}")
-        if not (math.isfinite(truth_period_s) and 0.0 <= truth_period_s <= 1.0):
-            raise WorldError(f"truth_period_s must be in [0, 1] s, got {truth_period_s}")
-        self._truth_period_s = float(truth_period_s)
-        self._next_truth_s = 0.0
         if car_only and car_endpoint is None:
             car_endpoint = vehicle_endpoint
         if car_only and car_endpoint is None:
@@ -222,7 +213,6 @@ class MockWorld:
             self.truth: TruthRecorder | None = TruthRecorder(self.vehicle, scenario.car) if record_truth else None
             if self.truth is not None:
                 self.truth.record(0.0)
-                self._next_truth_s = self._truth_period_s
         else:
             self.truth = None
             self.docking = None
@@ -358,11 +348,8 @@ class MockWorld:
             self.vehicle.advance(t_next)
         self._t = t_next
         if self.autopilot is not None:
-            if self.truth is not None and t_next >= self._next_truth_s - 1e-9:
+            if self.truth is not None:
                 self.truth.record(t_next)
-                self._next_truth_s += self._truth_period_s
-                if self._next_truth_s <= t_next:  # every tick (0), or a tick longer than the period
-                    self._next_truth_s = t_next + self._truth_period_s
             if not self.silent:
                 due = self.streams.due(t_next)
                 if due:  # the snapshot only when a message is due (not every tick; both are pure reads)
