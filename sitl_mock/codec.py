@@ -12,9 +12,7 @@ sees a pymavlink object. The MAVLink constants the mock needs are re-exported he
 
 from __future__ import annotations
 
-import inspect
 import logging
-import operator
 import struct
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -189,11 +187,13 @@ class _Packer:
         self.char_fields = tuple(sorted(char))
         self.layout = tuple((name, 0 if name in char else int(n)) for name, n in zip(cls.ordered_fieldnames,
                                                                                    cls.array_lengths))
-        # No arrays (most messages): the values in wire order in one call (a tuple; KeyError when one is missing).
-        plain = all(n == 0 for _, n in self.layout) and len(self.layout) > 1
-        self.getter = operator.itemgetter(*cls.ordered_fieldnames) if plain else None
-        params = inspect.signature(cls.__init__).parameters
-        self.defaults = {n: p.default for n, p in params.items() if p.default is not inspect.Parameter.empty}
+        # No arrays (most messages): the values straight from the dict in wire order.
+        self.plain = all(n == 0 for _, n in self.layout)
+        self.order = tuple(cls.ordered_fieldnames)
+        init = cls.__init__  # the generated constructor's defaults (MAVLink 2 extension fields)
+        args = init.__code__.co_varnames[1:init.__code__.co_argcount]
+        defaults = init.__defaults__ or ()
+        self.defaults = dict(zip(args[len(args) - len(defaults):], defaults))
         self.names = frozenset(cls.ordered_fieldnames)
 
     def pack(self, fields: dict, seq: int, sysid: int, compid: int) -> bytes | None:
@@ -201,8 +201,8 @@ class _Packer:
         raises what it raises)."""
         if not self.names.issuperset(fields):
             return None
-        if self.getter is not None and len(fields) == len(self.layout):
-            return self._frame(self.struct.pack(*self.getter(fields)), seq, sysid, compid)
+        if self.plain and len(fields) == len(self.layout):  # every field given (a subset of the names)
+            return self._frame(self.struct.pack(*map(fields.__getitem__, self.order)), seq, sysid, compid)
         values: list = []
         for name, n in self.layout:
             v = fields[name] if name in fields else self.defaults.get(name, _MISSING)
