@@ -40,17 +40,6 @@ _TAKEOFF_SPEED_M_S = 0.1
 _BRAKE_Z_M_S2 = 3.0
 
 
-def _qmul(a: tuple, b: tuple) -> tuple:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
 def _quat_from_axes(x: tuple, y: tuple, z: tuple) -> tuple:
     """Quaternion of the rotation whose matrix has columns x, y, z (Shepperd's method)."""
     m00, m10, m20 = x
@@ -396,8 +385,9 @@ class CascadedController:
         self._thrust_n = self._m * math.sqrt(fx * fx + fy * fy + fu * fu)
 
     def _inner(self, body: QuadrotorBody) -> None:
-        # Scalar floats with the quaternion products written out (the same operations in the same
-        # order as `_qmul`, so the same bits): this runs at every physics step (issue 10).
+        # Scalar floats with the Hamilton products written out (a * b = (aw bw - ax bx - ay by - az bz,
+        # aw bx + ax bw + ay bz - az by, aw by - ax bz + ay bw + az bx, aw bz + ax by - ay bx + az bw), term
+        # for term as the helper they replace, so the same bits): this runs at every physics step (issue 10).
         qw, qx, qy, qz = body.qw, body.qx, body.qy, body.qz
         dw, dx, dy, dz = self._qd
         # PX4 AttitudeControl::update: reduced attitude first, yaw blended in with weight yaw_w.
