@@ -42,7 +42,8 @@ def _vec3_or_none(name: str, value) -> np.ndarray | None:
     arr = np.array(value, dtype=float).reshape(-1)
     if arr.shape != (3,):
         raise VehicleSimError(f"LocalSetpoint.{name} must have 3 elements, got shape {np.shape(value)}")
-    if np.any(np.isinf(arr)):
+    x, y, z = arr.tolist()  # three floats: math on them is cheaper than a numpy reduction per setpoint
+    if math.isinf(x) or math.isinf(y) or math.isinf(z):
         raise VehicleSimError(f"LocalSetpoint.{name} must be finite (NaN marks an absent axis), got {arr}")
     arr.setflags(write=False)
     return arr
@@ -257,9 +258,9 @@ class VehicleSim:
             return
         if not isinstance(sp, LocalSetpoint):
             raise VehicleSimError(f"set_setpoint takes a LocalSetpoint or None, got {type(sp).__name__}")
-        pos = _NAN3 if sp.position_ned_m is None else tuple(float(x) for x in sp.position_ned_m)
-        vel = _NAN3 if sp.velocity_ned_m_s is None else tuple(float(x) for x in sp.velocity_ned_m_s)
-        acc = _NAN3 if sp.accel_ned_m_s2 is None else tuple(float(x) for x in sp.accel_ned_m_s2)
+        pos = _NAN3 if sp.position_ned_m is None else tuple(sp.position_ned_m.tolist())
+        vel = _NAN3 if sp.velocity_ned_m_s is None else tuple(sp.velocity_ned_m_s.tolist())
+        acc = _NAN3 if sp.accel_ned_m_s2 is None else tuple(sp.accel_ned_m_s2.tolist())
         yaw = math.nan if sp.yaw_rad is None else sp.yaw_rad
         yaw_rate = math.nan if sp.yaw_rate_rad_s is None else sp.yaw_rate_rad_s
         self._ctrl.set_target(body, pos, vel, acc, yaw, yaw_rate)
@@ -335,9 +336,12 @@ class VehicleSim:
         # Cached with the truth (the estimate moves only with the physics steps and resets).
         if self._reported is not None and self._reported[0] is tr:
             return self._reported[1]
-        rep = dataclasses.replace(tr, p_ned_m=self._est.p_ned_m, v_ned_m_s=self._est.v_ned_m_s)
-        rep.p_ned_m.setflags(write=False)
-        rep.v_ned_m_s.setflags(write=False)
+        pv = np.array(self._est.p_v)
+        pv.setflags(write=False)
+        p, v = pv[:3], pv[3:]
+        # The constructor, not dataclasses.replace (which re-reads every field by name): once per tick.
+        rep = VehicleTruth(tr.t_s, p, v, tr.a_ned_m_s2, tr.q_wxyz, tr.roll_rad, tr.pitch_rad, tr.yaw_rad,
+                           tr.rates_body_rad_s, tr.on_ground, tr.armed, tr.thrust_ratio)
         self._reported = (tr, rep)
         return rep
 
@@ -352,8 +356,6 @@ class VehicleSim:
         if self._truth is not None and self._truth[0] == key:
             return self._truth[1]
         tr = self._build_truth()
-        for a in (tr.p_ned_m, tr.v_ned_m_s, tr.a_ned_m_s2, tr.q_wxyz, tr.rates_body_rad_s):
-            a.setflags(write=False)
         self._truth = (key, tr)
         return tr
 
@@ -363,16 +365,19 @@ class VehicleSim:
         roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
         pitch = math.asin(min(max(2.0 * (qw * qy - qz * qx), -1.0), 1.0))
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        # One read-only array, the vectors are views of it (read-only too): built every tick.
+        a = np.array([b.px, b.py, b.pz, b.vx, b.vy, b.vz, b.ax, b.ay, b.az, qw, qx, qy, qz, b.wx, b.wy, b.wz])
+        a.setflags(write=False)
         return VehicleTruth(
             t_s=self._t,
-            p_ned_m=np.array([b.px, b.py, b.pz]),
-            v_ned_m_s=np.array([b.vx, b.vy, b.vz]),
-            a_ned_m_s2=np.array([b.ax, b.ay, b.az]),
-            q_wxyz=np.array([qw, qx, qy, qz]),
+            p_ned_m=a[0:3],
+            v_ned_m_s=a[3:6],
+            a_ned_m_s2=a[6:9],
+            q_wxyz=a[9:13],
             roll_rad=roll,
             pitch_rad=pitch,
             yaw_rad=yaw,
-            rates_body_rad_s=np.array([b.wx, b.wy, b.wz]),
+            rates_body_rad_s=a[13:16],
             on_ground=b.on_ground or (self.contact is not None and self.contact.attached),
             armed=self._armed,
             thrust_ratio=b.thrust_n() / self.params.max_thrust_n,
