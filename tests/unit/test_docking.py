@@ -154,3 +154,14 @@ def test_on_the_roof_the_press_setpoint_is_where_the_quad_is_at_the_car_velocity
     p, v = press_setpoint(CFG, (10.0, 5.0), (2.0, -1.0), 0.1)
     assert p == pytest.approx([10.2, 4.9, CFG.roof_height_m - CFG.push_m])
     assert v == pytest.approx([2.0, -1.0, -CFG.final_speed_m_s])
+
+
+def test_a_quad_still_flying_a_few_centimetres_above_the_roof_gets_no_press_but_touchdown_keeps_its_tolerance():
+    # ArduPilot circle 2 m/s rc-lab seed 1: the estimate read 0.097 m above the roof at 0.22 m/s
+    # down (truth: 0.09 m, still flying); the press (0.3 m inside the roof) made GUIDED dive.
+    from companion.docking import on_roof, touched_down
+
+    assert not on_roof(CFG, 0.097, -0.22)
+    assert not on_roof(CFG, 0.05, -0.1)
+    assert on_roof(CFG, 0.03, -0.1) and on_roof(CFG, -0.02, 0.0)
+    assert touched_down(CFG, True, 0.08, 0.1) and not touched_down(CFG, False, 0.0, 0.0)
