@@ -57,7 +57,8 @@ class DockingConfig:
     target_age_abort_s: float = 0.5  # no fresh car measurement for this long: abort
     touchdown_height_m: float = 0.1  # |height above the roof| within this ...
     touchdown_speed_m_s: float = 0.25  # ... and |vertical speed| within this, with the autopilot landed
-    press_height_m: float = 0.04  # the press setpoint only this close to the roof (and touchdown_speed_m_s)
+    press_height_m: float = 0.04  # the press setpoint only this close to the roof ...
+    press_speed_m_s: float = 0.1  # ... and this slow vertically (estimate): sitting on it, not flying down
     retry_after_s: float = 4.0  # after an abort, chase this long before trying again
     max_attempts: int = 3  # descents tried per request
 
@@ -66,7 +67,7 @@ class DockingConfig:
         "roof_height_m": "(0, 10]", "cone_r0_m": "(0, 2]", "cone_k": "[0, 5]", "descent_speed_m_s": "(0, 3]",
         "final_speed_m_s": "(0, 3]", "final_height_m": "(0, 10]", "push_m": "(0, 2]", "outside_abort_s": "(0, 60]",
         "target_age_abort_s": "(0, 10]", "touchdown_height_m": "(0, 1]", "touchdown_speed_m_s": "(0, 2]",
-        "press_height_m": "(0, 1]", "retry_after_s": "(0, 600]", "max_attempts": "[1, 20]",
+        "press_height_m": "(0, 1]", "press_speed_m_s": "(0, 2]", "retry_after_s": "(0, 600]", "max_attempts": "[1, 20]",
     }
 
     def validate(self) -> None:
@@ -92,14 +93,15 @@ def _near_roof(height_m: float, vz_m_s: float, height_tol_m: float, speed_tol_m_
 
 def on_roof(cfg: DockingConfig, height_m: float, vz_m_s: float) -> bool:
     """The vehicle estimate says it sits on the roof (time for `press_setpoint`): within
-    ``press_height_m`` of it and ~0 m/s vertically.
+    ``press_height_m`` of it and within ``press_speed_m_s`` vertically.
 
     Tighter than the touchdown check: a quad still flying ~0.1 m above the roof at 0.2 m/s (the
     estimate's lag at the final speed reads it slower than that) must not get the press, whose
     position is ``push_m`` inside the roof: the autopilot's vertical position loop dives at that
-    0.4 m error (ArduPilot circle 2 m/s, rc-lab, seed 1: 0.22 -> 0.51 m/s down in the last 0.09 m).
+    0.4 m error (ArduPilot circle 2 m/s, rc-lab, seed 1: 0.22 -> 0.51 m/s down in the last 0.09 m;
+    with the height alone, 0.04 m, the press still came 0.03 m up at 0.18 m/s: 0.35 m/s at contact).
     """
-    return _near_roof(height_m, vz_m_s, cfg.press_height_m, cfg.touchdown_speed_m_s)
+    return _near_roof(height_m, vz_m_s, cfg.press_height_m, cfg.press_speed_m_s)
 
 
 def touched_down(cfg: DockingConfig, landed: bool, height_m: float, vz_m_s: float) -> bool:

@@ -161,7 +161,8 @@ def test_a_quad_still_flying_a_few_centimetres_above_the_roof_gets_no_press_but_
     # down (truth: 0.09 m, still flying); the press (0.3 m inside the roof) made GUIDED dive.
     from companion.docking import on_roof, touched_down
 
-    assert not on_roof(CFG, 0.097, -0.22)
-    assert not on_roof(CFG, 0.05, -0.1)
-    assert on_roof(CFG, 0.03, -0.1) and on_roof(CFG, -0.02, 0.0)
+    # With the height alone (0.04 m) it still came 0.027 m up at 0.18 m/s down: 0.35 m/s at contact.
+    assert not on_roof(CFG, 0.097, -0.22) and not on_roof(CFG, 0.027, -0.18)
+    assert not on_roof(CFG, 0.05, -0.05)
+    assert on_roof(CFG, 0.03, -0.08) and on_roof(CFG, -0.02, 0.0)
     assert touched_down(CFG, True, 0.08, 0.1) and not touched_down(CFG, False, 0.0, 0.0)
