@@ -41,3 +41,19 @@ def test_ardupilot_in_the_stock_world_lands_on_the_1_m_s_circle_and_disarms_on_t
     assert result.offset_m <= TOUCHDOWN_BOUNDS["offset_m"] and result.vz_m_s <= TOUCHDOWN_BOUNDS["vz_m_s"]
     assert result.vxy_rel_m_s <= TOUCHDOWN_BOUNDS["vxy_rel_m_s"]
     assert result.final_state == "connected" and not result.autopilot_failsafe
+
+
+@pytest.mark.timeout(600)
+def test_ardupilot_on_the_2_m_s_circle_under_rc_lab_touches_down_at_the_final_speed_not_diving():
+    # Issue 12: the r = 2 m circle at 2 m/s was ArduPilot's failing cell. Seed 1 under rc-lab came
+    # down at 0.49 m/s: the press setpoint (0.3 m inside the roof) was sent while the quad was
+    # still flying 0.1 m above it at 0.22 m/s (the touchdown's 0.1 m / 0.25 m/s tolerance), and
+    # GUIDED's vertical loop dived at that 0.4 m error. With the press only on the roof
+    # (docking.press_height_m, press_speed_m_s) the contact is at the final speed (0.23 m/s).
+    platform = RoofPlatform()
+    result = fly_land_on_car(landing_config(ChaseConfig(), platform), circle_scenario(2.0, 2.0), seed=1,
+                             autopilot="ardupilot", world="stock", faults="rc-lab", platform=platform)
+    assert result.outcome == "landed", (result.outcome, [e.describe() for e in result.run.docking_events])
+    assert result.offset_m <= TOUCHDOWN_BOUNDS["offset_m"]
+    assert result.vz_m_s <= ChaseConfig().docking.final_speed_m_s + 0.1, result.vz_m_s
+    assert result.final_state == "connected" and not result.autopilot_failsafe
