@@ -19,7 +19,8 @@ MPC, the setpoint gate) is the same as in ``chasing``.
   target older than ``target_age_abort_s`` (``target_age``: the car's position is a guess).
   The loop counts aborts by reason and tries again after ``retry_after_s`` of chasing, at most
   ``max_attempts`` times.
-- **On the roof** (`on_roof`: the vehicle estimate ~0 m above it, ~0 m/s): the setpoint becomes
+- **On the roof** (`on_roof`: the vehicle estimate within ``press_height_m`` of it and
+  ``press_speed_m_s`` vertically, sitting, not still flying down onto it): the setpoint becomes
   `press_setpoint` (where the quad is, at the car's velocity, pressed down) until the disarm, so
   the autopilot's integrators do not wind up against the roof that carries the quad.
 - **Touchdown** (`touched_down`): the autopilot says landed (EXTENDED_SYS_STATE
