@@ -240,8 +240,11 @@ class OffsetConfig:
     up_m: float | None = None  # None: planner.follow_height_m
     heading_min_speed_m_s: float = 0.5
     heading_rate_max_rad_s: float = 1.5
-    heading_smoothing_s: float = 0.0  # low-pass of the heading's noise around the predicted turn (0: none)
-    heading_track_s: float = 0.3  # the heading follows its target with this time constant (+ turn feed-forward)
+    # Low-pass of the heading's noise around the predicted turn (0: none) and the time constant the
+    # heading follows it with (+ turn feed-forward); 1.0 / 0.6 s (were 0 / 0.3): the offset point's
+    # error 8 % lower on the circle and 6 % on random seeds 0-4, stock world (docs/RESULTS.md).
+    heading_smoothing_s: float = 1.0
+    heading_track_s: float = 0.6
     orbit_speed_max_m_s: float = 4.0  # heading rate <= this / lever: the offset point's speed around the car
     orbit_accel_max_m_s2: float = 2.0  # heading rate^2 and its change <= this / lever
     speed_max_m_s: float = 1.0
