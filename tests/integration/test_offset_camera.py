@@ -25,11 +25,12 @@ def _config(**offset) -> ChaseConfig:
     return dataclasses.replace(cfg, planner=planner, camera=dataclasses.replace(cfg.camera, gimbal=True))
 
 
-# p95 bounds against the offset point on the default (stock) world. ArduPilot's stock GUIDED
-# (PSC_JERK_XY 5 m/s^3, WPNAV_ACCEL 2.5 m/s^2) tracks the point 5 m behind the circle, which moves
-# at 2.7 m/s and 1.35 m/s^2, with p95 0.36 m (measured, seed 0): a known miss of issue 12's target,
-# in docs/RESULTS.md; on the stiff world both flavours stay under 0.09 m.
-@pytest.mark.parametrize("autopilot, p95_max_m", [("px4", 0.15), ("ardupilot", 0.45)])
+# p95 bounds against the offset point on the default (stock) world, 15 s chases from 5 s on (so
+# the settling is in): measured (seed 0) 0.074 m PX4 and 0.325 m ArduPilot, whose stock GUIDED
+# (PSC_JERK_XY 5 m/s^3, WPNAV_ACCEL 2.5 m/s^2) settles onto the point 5 m behind the circle (2.7
+# m/s, 1.35 m/s^2) slowly; over 60 s from 10 s on it is 0.083 / 0.104 m (docs/RESULTS.md, a known
+# miss of issue 12's 1.5x target).
+@pytest.mark.parametrize("autopilot, p95_max_m", [("px4", 0.10), ("ardupilot", 0.40)])
 def test_five_metres_behind_the_circle_with_the_camera_on_the_car(autopilot, p95_max_m):
     run = run_mavlink(_config(behind_m=5.0, up_m=3.0), make_scenario("circle", seed=0),
                       MavlinkSimOptions(duration_s=15.0, autopilot=autopilot, steady_after_s=5.0))
