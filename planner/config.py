@@ -300,7 +300,7 @@ class PlannerConfig:
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
     # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
     # measurement by x0_blend; "measured" = measured position and velocity with the plan's tilt
-    # states. Both restart from the full measurement beyond the reset thresholds.
+    # states. Beyond the reset thresholds both start as x0_reset says (below).
     # Setpoint yaw (DESIGN.md §3): "hold" the heading the chase started with (the paper's fixed
     # yaw) or point at the "car" (a camera on board), beyond yaw_min_distance_m; on top of the car
     # the direction to it is noise, so the last yaw is kept there.
@@ -309,7 +309,7 @@ class PlannerConfig:
     yaw_rate_max_rad_s: float = 1.0  # yaw_mode car: the setpoint's yaw turns at most this fast
     x0_source: X0Source = "plan"
     x0_blend: float = 0.0  # 0..1: fraction of (measured - planned) fed back each cycle
-    # Planned position / velocity this far from the measured one: restart from the measurement.
+    # Planned position / velocity this far from the measured one: reset (x0_reset).
     # Far beyond an autopilot's tracking lag of a plan inside its limits (ArduCopter GUIDED lags
     # a 2.5 m/s^2 approach by up to ~1 m): a reset inside that lag closes a loop through it, and
     # the chase diverges (issue 9; docs/method.md).
