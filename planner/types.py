@@ -73,7 +73,7 @@ class PlanResult:
     inputs: np.ndarray
     reference: np.ndarray  # (N+1, 10)
     prediction: CarPrediction | None
-    x0_from_plan: bool = False  # the solve started from the previous plan, not the measurement
+    x0_from_plan: bool = False  # the solve started from the previous plan (False: no plan, or a reset: planner.x0_reset)
     # The follow offset (east, north, up) at each stage (planner/offset.py), (N+1, 3); None for a
     # hold. ``prediction`` stays the car's: the offset point is ``prediction.p_m + offset[:, :2]``.
     offset_enu_m: np.ndarray | None = None
