@@ -27,8 +27,8 @@ companion streams in each state. Rules that are easy to get wrong, stated once:
   refused the stream for ``safety.reject_hold_s``) and `TargetReacquired` (the car track
   restarted far from its last estimate) move a ladder state there; the companion holds the last
   good setpoint. Only the loop's `ResumeChase` (after ``safety.safe_hold_s``, with a fresh
-  target) returns to ``chasing``, and then through a speed-bounded approach
-  (`companion.car_track`), never a sprint; a target lost for ``hold_s`` meanwhile joins the
+  target, the vehicle back at its hold point) returns to ``chasing``, and then through a
+  speed-bounded approach (`companion.car_track`), never a sprint; a target lost for ``hold_s`` meanwhile joins the
   ladder at ``holding``, and ``land_s`` in ``safe_hold`` ends in the last step. A chase that
   keeps falling back (``mission.safe_hold_repeats`` resumes in a row back in ``safe_hold``
   within ``mission.safe_hold_grace_s``) is not resumed again: `SafeHoldRepeated`, the last step.
@@ -219,7 +219,7 @@ class TargetReacquired:
 
 @dataclass(frozen=True)
 class ResumeChase:
-    """``safe_hold`` is over (held ``safety.safe_hold_s``, target fresh, gate clear): chase again."""
+    """``safe_hold`` is over (held ``safety.safe_hold_s``, target fresh, at the hold point): chase again."""
 
 
 @dataclass(frozen=True)
