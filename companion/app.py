@@ -54,7 +54,7 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
-from planner.planner import Planner
+from planner.controllers import make_controller
 from planner.offset import FollowOffset
 
 _log = logging.getLogger("companion")
@@ -248,7 +248,8 @@ class App:
         # The planner's limits: min(planner.autopilot, the autopilot's parameters) (issue 9).
         self.autopilot_limits = read_autopilot_limits(self.autopilot, self.cfg.planner.autopilot, self.loop.telemetry.flavour)
         if self.autopilot_limits.limits != self.cfg.planner.autopilot:
-            self.loop.planner = Planner(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits))
+            # The configured controller (planner.controller), not always the MPC: `follow` stays `follow`.
+            self.loop.planner = make_controller(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits))
         self.ready = True
         tel = self.loop.telemetry
         self.notifier.ready(status=f"{self.mission.state.value}: {tel.flavour.value if tel.flavour else '?'} "

@@ -45,7 +45,6 @@ from link.ports import LinkError
 from link.target_sources import TlogTargetSource
 from link.tlog import EPS_S, TlogAutopilot, TlogReadError, VehicleTrack, clock_times, first_car_stamp_s, read_vehicle_track
 from planner.controllers import make_controller
-from planner.planner import Planner
 from planner.types import PlanStatus
 
 _log = logging.getLogger("companion")
@@ -327,9 +326,7 @@ def _planner(cfg: ChaseConfig, autopilot: TlogAutopilot):
     """The planner as the live `companion.app.App.connect` made it: the config's limits lowered to the
     autopilot's parameters recorded in the tlog (`companion.autopilot_limits`, issue 9)."""
     limits = read_autopilot_limits(autopilot, cfg.planner.autopilot, autopilot.track.flavour).limits
-    if limits != cfg.planner.autopilot:
-        return Planner(dataclasses.replace(cfg.planner, autopilot=limits))
-    return make_controller(cfg.planner)
+    return make_controller(dataclasses.replace(cfg.planner, autopilot=limits))  # planner.controller's, as live
 
 
 def live_cycle_times(row_times, period_s: float, per_plan: int) -> list[float]:

@@ -23,7 +23,7 @@ from sitl_mock.world import MockWorld
 from support import free_udp_port
 
 
-def _connect(flavour: str, params: dict[str, float], silent=(), tuning="stock"):
+def _connect(flavour: str, params: dict[str, float], silent=(), tuning="stock", planner=None):
     port = free_udp_port()
     clock = SimClock(tick_s=0.005)
     world = MockWorld(autopilot=flavour, scenario=make_scenario("circle", seed=1), seed=1,
@@ -35,6 +35,8 @@ def _connect(flavour: str, params: dict[str, float], silent=(), tuning="stock"):
     cfg = ChaseConfig()
     cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, connect=f"udpin:127.0.0.1:{port}", target="",
                                                             autopilot=flavour))
+    if planner is not None:
+        cfg = dataclasses.replace(cfg, planner=planner)
     app = App.open(cfg, clock, notifier=Notifier(environ={}), unix_time_s=1.7e9)
     t0 = clock.now()
     try:
@@ -95,5 +97,18 @@ def test_the_stock_px4_mock_changes_nothing():
     app, world, _ = _connect("px4", {})
     try:
         assert app.loop.planner.cfg.autopilot == AutopilotLimitsConfig()
+    finally:
+        _close(app, world)
+
+
+def test_the_follow_controller_stays_the_follow_controller_with_the_autopilots_lower_limits():
+    # A lowered limit rebuilt the planner as the MPC whatever planner.controller said.
+    from planner.follow import FollowController
+
+    follow = dataclasses.replace(ChaseConfig().planner, controller="follow")
+    app, world, _ = _connect("ardupilot", {"WPNAV_SPEED": 500.0}, planner=follow)
+    try:
+        assert isinstance(app.loop.planner, FollowController)
+        assert app.loop.planner.cfg.autopilot.speed_max_m_s == pytest.approx(5.0)
     finally:
         _close(app, world)
