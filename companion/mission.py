@@ -423,7 +423,12 @@ class Mission:
             event = SafeHoldRepeated()
         old = self.state
         new = transition(self.state, event, self.cfg)
-        if new is S.SAFE_HOLD and old is not S.SAFE_HOLD:
+        if isinstance(event, (SafeHoldRepeated, ChaseRequested)):
+            # The count is of one unattended run of resumes: after the last step, or when the
+            # operator asks to chase again, it starts over (else a new chase could be ended at its
+            # first safe_hold by the resumes of the one before).
+            self.failed_resumes, self._resumed_s = 0, -math.inf
+        elif new is S.SAFE_HOLD and old is not S.SAFE_HOLD:
             recent = t_s - self._resumed_s <= self.cfg.safe_hold_grace_s + 1e-9
             self.failed_resumes = self.failed_resumes + 1 if recent else 0
         elif new is S.CHASING and old is S.SAFE_HOLD:

@@ -342,6 +342,23 @@ def test_a_chase_that_keeps_falling_back_into_safe_hold_takes_the_last_step(last
     with caplog.at_level("ERROR", logger="companion"):
         assert m.handle(ResumeChase(), t + 2.0) is final
     assert "not resuming again" in caplog.text
+    assert m.failed_resumes == 0  # the last step taken: the count starts over
+
+
+def test_the_operators_chase_request_starts_the_count_of_failed_resumes_over():
+    m = Mission(CFG, 0.0, S.SAFE_HOLD)
+    t = 0.0
+    for _ in range(CFG.safe_hold_repeats):
+        m.handle(ResumeChase(), t)
+        m.handle(SetpointsRejected(), t + 1.0)
+        t += 2.0
+    assert m.failed_resumes == CFG.safe_hold_repeats  # the next resume would take the last step
+    m.handle(HoldRequested(), t)
+    m.handle(ChaseRequested(), t + 1.0)  # the operator chases again, well within the grace
+    assert m.state is S.CHASING and m.failed_resumes == 0
+    m.handle(SetpointsRejected(), t + 2.0)
+    assert m.state is S.SAFE_HOLD and m.failed_resumes == 0
+    assert m.handle(ResumeChase(), t + 10.0) is S.CHASING  # not the last step
 
 
 def test_a_resumed_chase_that_lasts_the_grace_starts_the_count_again():
