@@ -39,6 +39,7 @@ AXES = (("x", "sp_ax", "quad_vx"), ("y", "sp_ay", "quad_vy"), ("z", "sp_az", "qu
 MIN_EXCITATION_M_S2 = 0.05  # an axis commanded less than this (std) is not fitted: nothing to see
 MIN_SAMPLES = 50
 DELAY_MAX_S = 0.5
+DRAG_MAX_1_S = 2.0
 SECOND_ORDER_GAIN = 0.9  # the second-order model is chosen when its RMS is below this x the first order's
 
 
@@ -58,6 +59,7 @@ class AxisFit:
     rms2: float
     samples: int
     excitation: float  # standard deviation of the command over the stretch (m/s^2): how much there was to fit
+    drag_1_s: float = 0.0  # of the chosen model: acceleration missing per m/s of the vehicle's velocity
 
     @property
     def loop(self) -> tuple[float, float]:
@@ -108,9 +110,13 @@ def simulate_second(t, u, y0, tau, wn, zeta):
     return _respond(ad, bd, t, u, y0, tau)
 
 
-def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settle_s: float = 0.5) -> AxisFit:
+def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settle_s: float = 0.5,
+             v: np.ndarray | None = None) -> AxisFit:
     """Both models fitted to one axis: uniform ``t`` (s), command ``u``, response ``y`` (same unit).
 
+    With the vehicle's velocity ``v`` (m/s) the response is ``model(u) - drag_1_s * v``: the
+    acceleration the vehicle lacks in proportion to its speed (air drag, less what the
+    autopilot's velocity loop makes up for), fitted as a third (or fourth) parameter >= 0.
     The simulations start from rest at ``y[0]``; the first ``settle_s`` of the residual are left
     out (the true start was not at rest).
     """
@@ -118,21 +124,25 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
     if t.size < MIN_SAMPLES:
         raise UsageError(f"axis {axis}: {t.size} samples, at least {MIN_SAMPLES} needed")
     w = t >= t[0] + settle_s
+    vel = np.zeros_like(t) if v is None else np.asarray(v, dtype=float)
+    drag_hi = 0.0 if v is None else DRAG_MAX_1_S
 
     def r1(p):
-        return (simulate_first(t, u, y[0], p[0], p[1]) - y)[w]
+        return (simulate_first(t, u, y[0], p[0], p[1]) - p[2] * vel - y)[w]
 
     def r2(p):
-        return (simulate_second(t, u, y[0], p[0], p[1], p[2]) - y)[w]
+        return (simulate_second(t, u, y[0], p[0], p[1], p[2]) - p[3] * vel - y)[w]
 
     best1 = best2 = None
     for tau0 in (0.0, 0.1):
-        s1 = least_squares(r1, [tau0, 0.1], bounds=([0.0, 0.002], [DELAY_MAX_S, 5.0]), x_scale=[0.05, 0.1])
+        s1 = least_squares(r1, [tau0, 0.1, 0.5 * drag_hi], bounds=([0.0, 0.002, 0.0], [DELAY_MAX_S, 5.0, drag_hi + 1e-12]),
+                           x_scale=[0.05, 0.1, 0.05])
         if best1 is None or s1.cost < best1.cost:
             best1 = s1
         for wn0 in (5.0, 20.0):
-            s2 = least_squares(r2, [tau0, wn0, 0.8], bounds=([0.0, 0.3, 0.05], [DELAY_MAX_S, 200.0, 3.0]),
-                               x_scale=[0.05, 1.0, 0.1])
+            s2 = least_squares(r2, [tau0, wn0, 0.8, 0.5 * drag_hi],
+                               bounds=([0.0, 0.3, 0.05, 0.0], [DELAY_MAX_S, 200.0, 3.0, drag_hi + 1e-12]),
+                               x_scale=[0.05, 1.0, 0.1, 0.05])
             if best2 is None or s2.cost < best2.cost:
                 best2 = s2
     if best1 is None or best2 is None:  # unreachable: the loops above run
@@ -140,11 +150,11 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
     rms1 = float(np.sqrt(np.mean(best1.fun ** 2)))
     rms2 = float(np.sqrt(np.mean(best2.fun ** 2)))
     order = 2 if rms2 < SECOND_ORDER_GAIN * rms1 else 1
-    tau1, T = (float(x) for x in best1.x)
-    tau2, wn, zeta = (float(x) for x in best2.x)
+    tau1, T, k1 = (float(x) for x in best1.x)
+    tau2, wn, zeta, k2 = (float(x) for x in best2.x)
     return AxisFit(axis=axis, order=order, delay_s=tau2 if order == 2 else tau1, time_constant_s=T, delay1_s=tau1,
                    rms1=rms1, wn_rad_s=wn, zeta=zeta, delay2_s=tau2, rms2=rms2, samples=int(t.size),
-                   excitation=float(np.std(u)))
+                   excitation=float(np.std(u)), drag_1_s=k2 if order == 2 else k1)
 
 
 # ------------------------------------------------------------------------------ run folders
@@ -205,7 +215,7 @@ def identify_run(run_dir: str | Path, skip_s: float = 2.0) -> list[AxisFit]:
     if not path.is_file():
         raise UsageError(f"{run_dir}: no cycles.csv")
     d = read_chase(path, skip_s)
-    fits = [fit_axis(d["t"], d[sp], d[f"acc_{axis}"], axis) for axis, sp, _ in AXES
+    fits = [fit_axis(d["t"], d[sp], d[f"acc_{axis}"], axis, v=d[vq] if axis != "z" else None) for axis, sp, vq in AXES
             if np.std(d[sp]) >= MIN_EXCITATION_M_S2]
     if not any(f.axis in ("x", "y") for f in fits):
         raise UsageError(f"{path}: the horizontal acceleration was never commanded (std < {MIN_EXCITATION_M_S2} "
@@ -222,7 +232,7 @@ def config_yaml(fits: list[AxisFit], source: str) -> str:
         m2 = "*" if f.order == 2 else " "
         lines.append(f"#   {f.axis}: {m1}1st order T {f.time_constant_s:.3f} s, delay {f.delay1_s:.3f} s "
                      f"(RMS {f.rms1:.3f}) | {m2}2nd order wn {f.wn_rad_s:.2f} rad/s, zeta {f.zeta:.2f}, "
-                     f"delay {f.delay2_s:.3f} s (RMS {f.rms2:.3f}) | command std {f.excitation:.2f}")
+                     f"delay {f.delay2_s:.3f} s (RMS {f.rms2:.3f}) | drag {f.drag_1_s:.3f} 1/s | command std {f.excitation:.2f}")
     by = {f.axis: f for f in fits}
     delays = ", ".join(f"{f.axis} {f.delay_s:.3f} s" for f in fits)
     lines += ["# planner.model's attitude loops from the horizontal fits: a = b0 = wn^2, b1 = 2 zeta wn, with the",

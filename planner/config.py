@@ -62,8 +62,13 @@ class QuadModelConfig:
     roll: AxisLoop = field(default_factory=AxisLoop)  # phi: ddy = -g*phi
     mass_kg: float = 1.5
     g_m_s2: float = 9.81
+    # Horizontal linear drag (issue 11, "a planner model identified from the autopilot it flies"):
+    # ``ddx = g*theta - drag_1_s*vx``. The tilt the plan holds then carries the drag, so the
+    # acceleration feed-forward streamed (g*tilt) makes up for it instead of the autopilot's slow
+    # velocity integrator. 0 = the paper's model.
+    drag_1_s: float = 0.0
 
-    RANGES: ClassVar[dict[str, str]] = {"mass_kg": "(0, 100]", "g_m_s2": "[1, 30]"}
+    RANGES: ClassVar[dict[str, str]] = {"mass_kg": "(0, 100]", "g_m_s2": "[1, 30]", "drag_1_s": "[0, 10]"}
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 State ``X = [x, vx, theta, dtheta, y, vy, phi, dphi, z, vz]``, input ``U = [theta_cmd, phi_cmd,
 Tz]``, ``dX/dt = A X + B U + G``. Signs as DESIGN.md §2: ``ddx = g*theta``, ``ddy = -g*phi``,
-``dd_angle = -b0*angle - b1*d_angle + a*cmd`` with ``a > 0``, ``ddz = Tz/m - g``.
+``dd_angle = -b0*angle - b1*d_angle + a*cmd`` with ``a > 0``, ``ddz = Tz/m - g``; optionally a
+horizontal linear drag ``- drag_1_s * v`` on ``ddx``, ``ddy`` (`QuadModelConfig.drag_1_s`).
 """
 
 from __future__ import annotations
@@ -29,11 +30,13 @@ def continuous_model(cfg: QuadModelConfig) -> tuple[np.ndarray, np.ndarray, np.n
     b = np.zeros((N_STATES, N_INPUTS))
     a[IX, IVX] = 1.0
     a[IVX, ITH] = g
+    a[IVX, IVX] = -cfg.drag_1_s
     a[ITH, IDTH] = 1.0
     a[IDTH, ITH] = -cfg.pitch.b0
     a[IDTH, IDTH] = -cfg.pitch.b1
     a[IY, IVY] = 1.0
     a[IVY, IPHI] = -g
+    a[IVY, IVY] = -cfg.drag_1_s
     a[IPHI, IDPHI] = 1.0
     a[IDPHI, IPHI] = -cfg.roll.b0
     a[IDPHI, IDPHI] = -cfg.roll.b1

@@ -262,8 +262,16 @@ def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading:
     `CarHeading` at ``prediction.t_s``; a bare angle is a heading at rest on its target).
     """
     n1 = prediction.p_m.shape[0]
-    t = prediction.t_s + prediction.dt_s * np.arange(n1)
-    vec = np.array([transition.at(tk)[0] for tk in t])
+    resting = prediction.t_s >= transition.end_s()  # the same vector at every stage (the usual case)
+    if resting:
+        vec = np.tile(transition.target, (n1, 1))
+    else:
+        t = prediction.t_s + prediction.dt_s * np.arange(n1)
+        vec = np.array([transition.at(tk)[0] for tk in t])
+    if resting and vec[0, 0] == 0.0 and vec[0, 1] == 0.0:  # straight above: no heading to turn by (issue 11: time)
+        out = np.zeros((n1, 3))
+        out[:, 2] = vec[:, 2]
+        return out
     if transition.frame == "local":
         return np.stack([vec[:, 1], vec[:, 0], vec[:, 2]], axis=1)
     if not isinstance(heading, CarHeading):
@@ -359,7 +367,9 @@ def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
     """The `OffsetGoal` of ``prediction`` moved by the per-stage offset ``off`` (N+1, 3)."""
     dt = prediction.dt_s
     n1 = off.shape[0]
-    if n1 >= 3:
+    if not (off[1:] - off[:1]).any():  # a resting offset: no rates (issue 11: the gradients cost ~10 % of a cycle)
+        d1 = d2 = np.zeros_like(off)
+    elif n1 >= 3:
         # Second-order edges: the reference's end state is the last stage's, and first-order edge
         # differences of a turning offset miss its centripetal acceleration by half.
         d1 = np.gradient(off, dt, axis=0, edge_order=2)
