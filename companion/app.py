@@ -54,7 +54,8 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
-from planner.planner import Planner
+from planner.config import with_model_preset
+from planner.controllers import make_controller
 from planner.offset import FollowOffset
 
 _log = logging.getLogger("companion")
@@ -189,6 +190,7 @@ class App:
         self._takeoff_spell_s = math.nan  # mission.entered_s of the ARMED spell a take-off was commanded in
         self.control = None  # an object with poll(app), e.g. companion.control.ControlServer
         self.autopilot_limits: AutopilotLimits | None = None  # read at connect (companion.autopilot_limits)
+        self.planner_cfg = cfg.planner  # the controller's config: planner.autopilot and the model preset applied at connect
 
     @classmethod
     def open(cls, cfg: ChaseConfig, clock, runlog: RunLog | None = None, notifier: Notifier | None = None,
@@ -247,8 +249,15 @@ class App:
         self.loop.sync()
         # The planner's limits: min(planner.autopilot, the autopilot's parameters) (issue 9).
         self.autopilot_limits = read_autopilot_limits(self.autopilot, self.cfg.planner.autopilot, self.loop.telemetry.flavour)
-        if self.autopilot_limits.limits != self.cfg.planner.autopilot:
-            self.loop.planner = Planner(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits))
+        # ... and the flavour's identified model (planner.model_preset, issue 11).
+        flavour = self.loop.telemetry.flavour
+        planner_cfg = with_model_preset(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits),
+                                        flavour.value if flavour is not None else None)
+        if planner_cfg.model != self.cfg.planner.model:
+            _log.info("planner model: the %s preset `chase identify` fitted (planner.model_preset auto)", flavour.value)
+        self.planner_cfg = planner_cfg  # what the controller flies with (the bench builds its baselines from it)
+        if planner_cfg != self.cfg.planner:
+            self.loop.planner = make_controller(planner_cfg)
         self.ready = True
         tel = self.loop.telemetry
         self.notifier.ready(status=f"{self.mission.state.value}: {tel.flavour.value if tel.flavour else '?'} "

@@ -63,7 +63,7 @@ def baseline_run(scenario: str, seed: int, world: str, controller: str, duration
         cfg = dataclasses.replace(cfg, planner=dataclasses.replace(cfg.planner, controller=controller))
     else:
         def before(app, w):
-            app.loop.planner = make_baseline(controller, app.loop.cfg.planner, future=_car_future(w))
+            app.loop.planner = make_baseline(controller, app.planner_cfg, future=_car_future(w))
     opts = MavlinkSimOptions(duration_s=duration_s, seed=seed, steady_after_s=steady_after_s, world=world)
     run = run_mavlink(cfg, make_scenario(scenario, seed=seed), opts, progress=progress, before_chase=before)
     s = run.summary

@@ -238,11 +238,15 @@ def config_yaml(fits: list[AxisFit], source: str) -> str:
     lines += ["# planner.model's attitude loops from the horizontal fits: a = b0 = wn^2, b1 = 2 zeta wn, with the",
               "# fit's mean lag delay included (wn = 2 zeta / (delay + 2 zeta / wn_fit), or 2 / (delay + T) for a first",
               "# order fit, zeta 1); pitch accelerates +x East, roll +y North.",
-              f"# command -> response delay: {delays} (no planner key for it yet)",
-              "planner:", "  model:"]
+              f"# command -> response delay: {delays} (planner.setpoint_accel_lead_s leads the acceleration",
+              "# feed-forward by about this delay plus the lag: docs/method.md)",
+              "planner:", "  model_preset: none  # fly this model, not the flavour's preset", "  model:"]
+    drags = []
     for key, axis in (("pitch", "x"), ("roll", "y")):
         if axis not in by:
             continue
         wn, zeta = by[axis].loop
+        drags.append(by[axis].drag_1_s)
         lines.append(f"    {key}: {{a: {wn * wn:.2f}, b0: {wn * wn:.2f}, b1: {2.0 * zeta * wn:.2f}}}")
+    lines.append(f"    drag_1_s: {float(np.mean(drags)):.3f}")
     return "\n".join(lines) + "\n"

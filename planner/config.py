@@ -8,6 +8,7 @@ here reads files.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import typing
 from dataclasses import dataclass, field
@@ -32,12 +33,14 @@ ReferencePath = Literal["min_jerk", "car_relative"]
 X0Source = Literal["plan", "measured"]
 YawMode = Literal["hold", "car"]
 OffsetFrame = Literal["car", "local"]
+ModelPreset = Literal["auto", "none"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
 REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
 REFERENCE_PATHS: tuple[str, ...] = typing.get_args(ReferencePath)
 X0_SOURCES: tuple[str, ...] = typing.get_args(X0Source)
 YAW_MODES: tuple[str, ...] = typing.get_args(YawMode)
 OFFSET_FRAMES: tuple[str, ...] = typing.get_args(OffsetFrame)
+MODEL_PRESETS: tuple[str, ...] = typing.get_args(ModelPreset)
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,36 @@ class QuadModelConfig:
     drag_1_s: float = 0.0
 
     RANGES: ClassVar[dict[str, str]] = {"mass_kg": "(0, 100]", "g_m_s2": "[1, 30]", "drag_1_s": "[0, 10]"}
+
+
+def identified_model(pitch_wn_rad_s: float, roll_wn_rad_s: float, drag_1_s: float) -> QuadModelConfig:
+    """A critically damped attitude loop per axis (``a = b0 = wn^2``, ``b1 = 2 wn``) and a drag, as
+    `chase identify` prints them from a first-order fit (companion/identify.py)."""
+    def loop(wn: float) -> AxisLoop:
+        return AxisLoop(a=round(wn * wn, 1), b0=round(wn * wn, 1), b1=round(2.0 * wn, 2))
+    return QuadModelConfig(pitch=loop(pitch_wn_rad_s), roll=loop(roll_wn_rad_s), drag_1_s=drag_1_s)
+
+
+# The model `chase identify` fitted to sitl_mock's stock world per autopilot flavour (issue 11;
+# docs/RESULTS.md "An MPC that wins": random seed 0, 40 s, over MAVLink): commanded acceleration
+# -> vehicle acceleration, first order T + delay (the mean lag 2/wn) and the velocity-proportional
+# acceleration the vehicle lacks. PX4 offboard: T 0.070 s + 0.066 s (x), 0.074 + 0.064 s (y), drag
+# 0.031 / 0.030 1/s. ArduCopter GUIDED (its jerk-limited shaper adds lag): T 0.057 + 0.154 s,
+# 0.064 + 0.173 s, drag 0.094 / 0.083 1/s. ``planner.model_preset: auto`` flies the flavour's.
+FLAVOUR_MODELS: dict[str, QuadModelConfig] = {
+    "px4": identified_model(14.7, 14.5, 0.03),
+    "ardupilot": identified_model(9.5, 8.4, 0.09),
+}
+
+
+def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
+    """``cfg`` with ``planner.model`` replaced by the flavour's identified model (`FLAVOUR_MODELS`)
+    when ``model_preset`` is ``auto`` and the flavour is known; ``cfg`` itself otherwise."""
+    if cfg.model_preset != "auto" or flavour not in FLAVOUR_MODELS:
+        return cfg
+    model = FLAVOUR_MODELS[flavour]
+    return dataclasses.replace(cfg, model=dataclasses.replace(model, mass_kg=cfg.model.mass_kg,
+                                                              g_m_s2=cfg.model.g_m_s2))
 
 
 @dataclass(frozen=True)
@@ -316,6 +349,10 @@ class PlannerConfig:
     # the chase diverges (issue 9; docs/method.md).
     x0_reset_m: float = 3.0
     x0_reset_m_s: float = 3.0
+    # Which attitude-loop model the MPC plans with (issue 11): "auto" = the one `chase identify`
+    # fitted to the autopilot flavour met at connect (FLAVOUR_MODELS; planner.model before that, and
+    # for an unknown flavour); "none" = planner.model as configured (e.g. your own vehicle's fit).
+    model_preset: ModelPreset = "auto"
     model: QuadModelConfig = field(default_factory=QuadModelConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)

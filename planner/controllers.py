@@ -15,13 +15,14 @@ from planner.baseline_models import ArduPilotFollowModel, Px4FollowMeModel
 from planner.config import BENCH_ONLY_CONTROLLERS, CONTROLLERS, PlannerConfig, is_controller
 from planner.errors import PlanningError
 from planner.follow import FollowController, SetpointPlanner
+from planner.mpc import DEFAULT_KKT_SOLVER
 from planner.oracle import Future, make_oracle
 from planner.planner import Planner
 
 BASELINES = CONTROLLERS + BENCH_ONLY_CONTROLLERS  # the bench's controller column, MPC first
 
 
-def make_controller(cfg: PlannerConfig, kkt_solver: str = "sparse_multistage") -> Planner | SetpointPlanner:
+def make_controller(cfg: PlannerConfig, kkt_solver: str = DEFAULT_KKT_SOLVER) -> Planner | SetpointPlanner:
     """The flight controller ``cfg.controller`` names (``mpc`` or ``follow``)."""
     if cfg.controller == "mpc":
         return Planner(cfg, kkt_solver=kkt_solver)

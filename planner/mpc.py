@@ -63,8 +63,17 @@ class TrackingMpc:
         self.model = model
         self.n = cfg.horizon
         self.qp: QpData = build_qp(model, cfg)
-        self._last: tuple[FloatArray, FloatArray, FloatArray] = (self.qp.c, self.qp.b, self.qp.h_u)
         q, h = self.qp, self.qp.hard
+        # (reference, x0, terminal h_u) of the last solve, for `hard_qp`.
+        self._last: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros((self.n + 1, NX)), np.zeros(NX),
+                                                                 q.h_u[q.terminal_rows].copy())
+        # Per-cycle data written straight into the hard QP's own vectors (its columns of the
+        # reference cost; the first stage's dynamics rows): no soft vectors unless the hard QP fails.
+        self._hard_state_cols = h.ix[1:].ravel()
+        self._q_weights = np.vstack([np.tile(q.q_stage, (self.n - 1, 1)), q.q_term])
+        self._c_hard = h.c.copy()
+        self._b = q.b.copy()
+        self._b0 = model.c.copy()
         self.solver = self._new_solver(kkt_solver)
         self.solver.setup(q.p, q.c, q.a, q.b, q.g, q.h_l, q.h_u, q.x_l, q.x_u)
         self.hard_solver = self._new_solver(kkt_solver)
@@ -106,11 +115,14 @@ class TrackingMpc:
             raise PlanningError(f"mpc.solve: terminal radius must be positive, got {bf_radius_m}")
 
         q, hard = self.qp, self.qp.hard
-        c = linear_cost(q, reference)
-        b = dynamics_rhs(q, self.model, x0)
+        # The hard QP's vectors, as `linear_cost` / `dynamics_rhs` make them for the soft one.
+        c_hard = self._c_hard
+        c_hard[self._hard_state_cols] = -(reference[1:] * self._q_weights).ravel()
+        b = self._b
+        b[:NX] = self.model.a @ x0 + self._b0
         hu_term = terminal_bounds(q, car_p_m, bf_radius_m)
-        self._last = (c, b, hu_term)
-        self.hard_solver.update(c=c[hard.keep], b=b, h_u=hu_term)
+        self._last = (reference.copy(), x0.copy(), hu_term)
+        self.hard_solver.update(c=c_hard, b=b, h_u=hu_term)
         status = self.hard_solver.solve()
         res = self.hard_solver.result
         iterations = int(res.info.iter)
@@ -119,6 +131,7 @@ class TrackingMpc:
         if status == piqp.PIQP_SOLVED and np.isfinite(z).all():
             return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
         # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
+        c = linear_cost(q, reference)
         h_u = q.h_u.copy()
         h_u[q.terminal_rows] = hu_term
         self.solver.update(c=c, b=b, h_u=h_u)
@@ -149,7 +162,9 @@ class TrackingMpc:
         first input in ``z``.
         """
         h = self.qp.hard
-        c, b, hu_term = self._last
+        reference, x0, hu_term = self._last
+        c = linear_cost(self.qp, reference)
+        b = dynamics_rhs(self.qp, self.model, x0)
         return {
             "P": h.p, "c": c[h.keep].copy(), "A": h.a, "b": b.copy(), "G": h.g,
             "h_u": hu_term.copy(), "x_l": h.x_l, "x_u": h.x_u, "iu0": h.iu[0].copy(),

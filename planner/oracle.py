@@ -18,6 +18,7 @@ import numpy as np
 from planner.config import PlannerConfig
 from planner.errors import PlanningError
 from planner.planner import Planner
+from planner.mpc import DEFAULT_KKT_SOLVER
 from planner.types import CarMeasurement, CarPrediction
 
 Future = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -46,7 +47,7 @@ class TrueFuturePredictor:
                              bf_radius_m=self._bf_radius_m, centre_m=p[-1].copy(), radius_m=0.0)
 
 
-def make_oracle(cfg: PlannerConfig, future: Future, kkt_solver: str = "sparse_multistage") -> Planner:
+def make_oracle(cfg: PlannerConfig, future: Future, kkt_solver: str = DEFAULT_KKT_SOLVER) -> Planner:
     """The MPC of ``cfg`` predicting with ``future`` instead of the car filter."""
     planner = Planner(cfg, kkt_solver=kkt_solver)
     planner.predictor = TrueFuturePredictor(cfg, future)
