@@ -4,7 +4,7 @@ Run::
 
     nice -n 10 .venv/bin/python benchmarks/mpc_levers.py [--transport inproc|mavlink] [--world stock]
         [--autopilot px4] [--suite full|random|quick] [--variant NAME=KEY=VALUE;KEY=VALUE ...]
-        [--no-default] [--controller follow]
+        [--no-default] [--no-follow] [--oracle] [--only circle:0,random:3]
 
 What `chase sim --scenario S --seed N` flies (the companion's own loop in lock-step, 60 s, steady
 state from 10 s, true horizontal error), once per variant: ``baseline`` is the default config,
@@ -24,6 +24,7 @@ import sys
 
 import numpy as np
 
+from companion.baselines_bench import baseline_run
 from companion.config import ChaseConfig, load_config
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from companion.sim import SimOptions, run_inproc
@@ -46,9 +47,12 @@ def _overrides(body: str) -> list[str]:
 
 
 def fly(cfg: ChaseConfig, scenario: str, seed: int, transport: str, world: str, autopilot: str,
-        duration_s: float) -> tuple[float, float, float]:
+        duration_s: float, oracle: bool = False) -> tuple[float, float, float]:
     """One flight; (RMS, p95, max) of the true horizontal error in steady state, m."""
     sc = make_scenario(scenario, seed=seed)
+    if oracle:  # the MPC given the car's true future (over MAVLink, PX4 flavour: chase bench --part baselines)
+        row = baseline_run(scenario, seed, world, "oracle", duration_s, cfg=cfg)
+        return row["rms_m"], row["p95_m"], row["max_m"]
     if transport == "mavlink":
         run = run_mavlink(cfg, sc, MavlinkSimOptions(seed=seed, world=world, autopilot=autopilot,
                                                      duration_s=duration_s))
@@ -69,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variant", action="append", default=[], help="NAME=KEY=VALUE;KEY=VALUE (planner. implied)")
     ap.add_argument("--no-default", action="store_true", help="skip the default-config MPC")
     ap.add_argument("--no-follow", action="store_true", help="skip the follower baseline")
+    ap.add_argument("--oracle", action="store_true", help="also the oracle (MPC + the true car future; MAVLink, PX4)")
     ap.add_argument("--set", action="append", default=[], help="applied to every variant, follower included")
     args = ap.parse_args(argv)
     runs = ([(o.split(":")[0], int(o.split(":")[1])) for o in args.only.split(",")] if args.only
@@ -82,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     for v in args.variant:
         name, _, body = v.partition("=")
         variants[name] = _overrides(body)
+    if args.oracle:
+        variants["oracle"] = []
     print(f"{args.transport}, world {args.world}, {args.autopilot}, {args.duration:g} s: RMS / p95 / max (m)"
           + (f"; common {common}" if common else ""), flush=True)
     table: dict[str, dict[tuple[str, int], tuple[float, float, float]]] = {}
@@ -89,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(None, common + overrides)
         table[name] = {}
         for scenario, seed in runs:
-            r = fly(cfg, scenario, seed, args.transport, args.world, args.autopilot, args.duration)
+            r = fly(cfg, scenario, seed, args.transport, args.world, args.autopilot, args.duration, name == "oracle")
             table[name][(scenario, seed)] = r
             ratio = ""
             if "follow" in table and name != "follow" and (scenario, seed) in table["follow"]:

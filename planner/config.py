@@ -138,9 +138,11 @@ class LimitsConfig:
 
     v_xy_max_m_s: float = 12.0
     v_z_max_m_s: float = 3.0
-    tilt_max_rad: float = 0.35
+    # 0.5 rad (28.6 deg, inside PX4's MPC_TILTMAX_AIR 45 deg): was 0.35, which capped the plan at
+    # 3.6 m/s^2 while an RC car turns and brakes at up to 5 (issue 11: rc-driver p95 0.54 -> 0.40 m).
+    tilt_max_rad: float = 0.5
     tilt_rate_max_rad_s: float = 3.0
-    tilt_cmd_max_rad: float = 0.35
+    tilt_cmd_max_rad: float = 0.5
     thrust_min_ratio: float = 0.5  # Tz bounds as multiples of m*g
     thrust_max_ratio: float = 1.6
     z_min_m: float = 0.5  # lowest allowed altitude above the car's ground
@@ -224,15 +226,15 @@ class AutopilotLimitsConfig:
 
     Defaults: PX4 offboard at stock parameters, which is also what the planner's own boxes
     already allowed: MPC_XY_VEL_MAX 12 m/s; no acceleration or jerk limit below the tilt
-    (MPC_ACC_HOR and MPC_JERK_* shape only Auto/Manual, not offboard), so 3.58 m/s^2 =
-    g tan(0.35 rad) (the planner's tilt box) and 29.43 m/s^3 = 3 rad/s g (its tilt-rate box);
+    (MPC_ACC_HOR and MPC_JERK_* shape only Auto/Manual, not offboard), so 5.36 m/s^2 =
+    g tan(0.5 rad) (the planner's tilt box) and 29.43 m/s^3 = 3 rad/s g (its tilt-rate box);
     MPC_TILTMAX_AIR 45 deg. For ArduCopter set its parameters (stock: WPNAV_SPEED 1000 cm/s ->
     10.0, WPNAV_ACCEL 250 cm/s^2 -> 2.5, PSC_JERK_XY 5.0, ANGLE_MAX 3000 cdeg -> 0.5236):
     GUIDED shapes every setpoint to those, and a plan above them is flown with a lag.
     """
 
     speed_max_m_s: float = 12.0
-    accel_max_m_s2: float = 3.58
+    accel_max_m_s2: float = 5.36
     jerk_max_m_s3: float = 29.43
     tilt_max_rad: float = 0.7854  # 45 deg
 
@@ -326,9 +328,10 @@ class PlannerConfig:
     reference_path: ReferencePath = "min_jerk"
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
-    # 0.04 s (one planning step): random seeds 0-4 over MAVLink, PX4 flavour, RMS/p95/max 9/10/7 %
-    # lower on the stock tuning and 8/10/9 % on the stiff one; 0.12 s was worse (docs/RESULTS.md).
-    setpoint_accel_lead_s: float = 0.04
+    # 0.08 s with the identified model (planner.model_preset): the full suite (circle, random 0-4,
+    # rc-driver 0-1, figure8, outdoor) measured best at 0.08 among 0.04 / 0.08 / 0.10 / 0.136 (the
+    # identified mean lag, which overshoots the circle); docs/RESULTS.md "An MPC that wins".
+    setpoint_accel_lead_s: float = 0.08
     follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
