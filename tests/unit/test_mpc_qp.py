@@ -31,6 +31,8 @@ def problem(i):
     rng = np.random.default_rng(i)
     n, sides = VARIANTS[i]
     base = PlannerConfig()
+    # The saved run's autopilot limit (3.58 m/s^2 = g tan 0.35, the default until issue 11 raised the tilt box).
+    base = dataclasses.replace(base, autopilot=dataclasses.replace(base.autopilot, accel_max_m_s2=3.58))
     lim = dataclasses.replace(base.mpc.limits, v_xy_max_m_s=float(rng.uniform(2, 12)),
                               tilt_max_rad=float(rng.uniform(0.2, 0.4)))
     cfg = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=n, terminal_polygon_sides=sides,

@@ -43,7 +43,7 @@ def test_a_chase_at_top_speed_passes_every_period():
     prev = None
     for k in range(200):
         t = k * PERIOD
-        cand = sp(t, (12.0 * t, 0.0, 2.0), (12.0, 0.0, 0.0), (G * 0.35, 0.0, 0.0))
+        cand = sp(t, (12.0 * t, 0.0, 2.0), (12.0, 0.0, 0.0), (G * LimitsConfig().tilt_max_rad, 0.0, 0.0))
         verdict = check_setpoint(cand, prev, LIMITS, HOME)
         assert verdict.ok and not verdict.clamped, verdict
         prev = verdict.setpoint
@@ -60,7 +60,7 @@ def test_a_chase_at_top_speed_passes_every_period():
     (sp(p=(0.0, 0.0, 121.0)), "altitude"),
     (sp(v=(3e7, 0.0, 0.0)), "velocity"),
     (sp(v=(0.0, 0.0, -3.0 * 1.21)), "velocity"),
-    (sp(a=(0.0, 5.0, 0.0)), "acceleration"),
+    (sp(a=(0.0, 1.5 * G * LimitsConfig().tilt_max_rad, 0.0)), "acceleration"),  # beyond the tilt box + tolerance
     (sp(a=(0.0, 0.0, -9.0)), "acceleration"),
 ])
 def test_a_bad_setpoint_is_rejected_with_its_reason(cand, reason):
@@ -79,10 +79,11 @@ def test_the_fence_is_around_home_not_the_origin():
 
 
 def test_a_velocity_or_acceleration_within_the_tolerance_is_clamped_to_the_limit():
-    verdict = check_setpoint(sp(v=(13.0, -12.5, 0.0), a=(3.6, 0.0, 0.0)), None, LIMITS, HOME)
+    a_max = G * LimitsConfig().tilt_max_rad
+    verdict = check_setpoint(sp(v=(13.0, -12.5, 0.0), a=(1.05 * a_max, 0.0, 0.0)), None, LIMITS, HOME)
     assert verdict.ok and set(verdict.clamped) == {"velocity", "acceleration"}
     assert np.allclose(verdict.setpoint.velocity_m_s, [12.0, -12.0, 0.0])
-    assert verdict.setpoint.accel_m_s2[0] == pytest.approx(G * 0.35)
+    assert verdict.setpoint.accel_m_s2[0] == pytest.approx(a_max)
 
 
 def test_a_step_beyond_top_speed_times_the_time_plus_the_margin_is_rejected():
