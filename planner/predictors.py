@@ -138,6 +138,7 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
         if not (math.isfinite(tau) and tau >= 0.0):
             raise PlanningError(f"yaw_rate_smoothing_s must be >= 0, got {tau!r}")
         self._tau_s = float(tau)
+        self._k_dt = self._dt_s * np.arange(self._n + 1)
         self._omega_est: float | None = None
         # (t_s, direction_rad, from_heading) of the last sample used for differencing.
         self._ref: tuple[float, float, bool] | None = None
@@ -195,18 +196,18 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
         cancellation), replaced by their Taylor series ``tau(1 - x^2/6)``, ``tau(x/2 - x^3/24)``
         when ``|x| < 1e-6``; ``v(tau)`` is ``v`` rotated by ``x``; ``a = omega x v``.
         """
-        tau = self._latency_s(t_s) + self._dt_s * np.arange(self._n + 1)
+        tau = self._latency_s(t_s) + self._k_dt
         omega = self._omega()
         x = omega * tau
-        small = np.abs(x) < _SMALL_TURN_RAD
-        safe_omega = omega if omega != 0.0 else 1.0  # only read where not small, so omega != 0
         cos_x, sin_x = np.cos(x), np.sin(x)
-        s = sin_x / safe_omega
-        c = 2.0 * np.sin(0.5 * x) ** 2 / safe_omega
-        if small.any():
-            ts, xs = tau[small], x[small]
-            s[small] = ts * (1.0 - xs * xs / 6.0)
-            c[small] = ts * (0.5 * xs - xs**3 / 24.0)
+        if abs(omega) * tau[-1] < _SMALL_TURN_RAD:  # every |x| small (omega may be 0): the series
+            s = tau * (1.0 - x * x / 6.0)
+            c = tau * (0.5 * x - x**3 / 24.0)
+        else:
+            # |omega| >= 1e-6 / tau_max: the closed form is exact to rounding at every stage, also at
+            # the small |x| of the first ones (no cancellation in either formula).
+            s = sin_x / omega
+            c = 2.0 * np.sin(0.5 * x) ** 2 / omega
         vx, vy = self._v_m_s
         # Columns written in place (np.column_stack costs more than the arithmetic at N = 20).
         p = np.empty((tau.shape[0], 2))
