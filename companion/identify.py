@@ -114,35 +114,31 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
              v: np.ndarray | None = None) -> AxisFit:
     """Both models fitted to one axis: uniform ``t`` (s), command ``u``, response ``y`` (same unit).
 
-    With the vehicle's velocity ``v`` (m/s) the response is ``model(u) - drag_1_s * v``: the
-    acceleration the vehicle lacks in proportion to its speed (air drag, less what the
-    autopilot's velocity loop makes up for), fitted as a third (or fourth) parameter >= 0.
     The simulations start from rest at ``y[0]``; the first ``settle_s`` of the residual are left
-    out (the true start was not at rest).
+    out (the true start was not at rest). With the vehicle's velocity ``v`` (m/s), the chosen
+    model's residual is then regressed on it: ``drag_1_s`` >= 0 is the acceleration the vehicle
+    lacks per m/s of speed (air drag, less what the autopilot's velocity loop makes up for),
+    fitted after the lag so the lag's fit is the same with or without it.
     """
     t, u, y = (np.asarray(a, dtype=float) for a in (t, u, y))
     if t.size < MIN_SAMPLES:
         raise UsageError(f"axis {axis}: {t.size} samples, at least {MIN_SAMPLES} needed")
     w = t >= t[0] + settle_s
-    vel = np.zeros_like(t) if v is None else np.asarray(v, dtype=float)
-    drag_hi = 0.0 if v is None else DRAG_MAX_1_S
 
     def r1(p):
-        return (simulate_first(t, u, y[0], p[0], p[1]) - p[2] * vel - y)[w]
+        return (simulate_first(t, u, y[0], p[0], p[1]) - y)[w]
 
     def r2(p):
-        return (simulate_second(t, u, y[0], p[0], p[1], p[2]) - p[3] * vel - y)[w]
+        return (simulate_second(t, u, y[0], p[0], p[1], p[2]) - y)[w]
 
     best1 = best2 = None
     for tau0 in (0.0, 0.1):
-        s1 = least_squares(r1, [tau0, 0.1, 0.5 * drag_hi], bounds=([0.0, 0.002, 0.0], [DELAY_MAX_S, 5.0, drag_hi + 1e-12]),
-                           x_scale=[0.05, 0.1, 0.05])
+        s1 = least_squares(r1, [tau0, 0.1], bounds=([0.0, 0.002], [DELAY_MAX_S, 5.0]), x_scale=[0.05, 0.1])
         if best1 is None or s1.cost < best1.cost:
             best1 = s1
         for wn0 in (5.0, 20.0):
-            s2 = least_squares(r2, [tau0, wn0, 0.8, 0.5 * drag_hi],
-                               bounds=([0.0, 0.3, 0.05, 0.0], [DELAY_MAX_S, 200.0, 3.0, drag_hi + 1e-12]),
-                               x_scale=[0.05, 1.0, 0.1, 0.05])
+            s2 = least_squares(r2, [tau0, wn0, 0.8], bounds=([0.0, 0.3, 0.05], [DELAY_MAX_S, 200.0, 3.0]),
+                               x_scale=[0.05, 1.0, 0.1])
             if best2 is None or s2.cost < best2.cost:
                 best2 = s2
     if best1 is None or best2 is None:  # unreachable: the loops above run
@@ -150,11 +146,17 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
     rms1 = float(np.sqrt(np.mean(best1.fun ** 2)))
     rms2 = float(np.sqrt(np.mean(best2.fun ** 2)))
     order = 2 if rms2 < SECOND_ORDER_GAIN * rms1 else 1
-    tau1, T, k1 = (float(x) for x in best1.x)
-    tau2, wn, zeta, k2 = (float(x) for x in best2.x)
+    tau1, T = (float(x) for x in best1.x)
+    tau2, wn, zeta = (float(x) for x in best2.x)
+    drag = 0.0
+    if v is not None:
+        vw = np.asarray(v, dtype=float)[w]
+        residual = (best2 if order == 2 else best1).fun  # model - response: the acceleration not delivered
+        den = float(vw @ vw)
+        drag = min(max(float(residual @ vw) / den, 0.0), DRAG_MAX_1_S) if den > 0.0 else 0.0
     return AxisFit(axis=axis, order=order, delay_s=tau2 if order == 2 else tau1, time_constant_s=T, delay1_s=tau1,
                    rms1=rms1, wn_rad_s=wn, zeta=zeta, delay2_s=tau2, rms2=rms2, samples=int(t.size),
-                   excitation=float(np.std(u)), drag_1_s=k2 if order == 2 else k1)
+                   excitation=float(np.std(u)), drag_1_s=drag)
 
 
 # ------------------------------------------------------------------------------ run folders

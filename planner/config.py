@@ -87,10 +87,12 @@ def identified_model(pitch_wn_rad_s: float, roll_wn_rad_s: float, drag_1_s: floa
 # -> vehicle acceleration, first order T + delay (the mean lag 2/wn) and the velocity-proportional
 # acceleration the vehicle lacks. PX4 offboard: T 0.070 s + 0.066 s (x), 0.074 + 0.064 s (y), drag
 # 0.031 / 0.030 1/s. ArduCopter GUIDED (its jerk-limited shaper adds lag): T 0.057 + 0.154 s,
-# 0.064 + 0.173 s, drag 0.094 / 0.083 1/s. ``planner.model_preset: auto`` flies the flavour's.
+# 0.064 + 0.173 s; its drag fit (0.08-0.09 1/s) is not used: GUIDED's own velocity integrator
+# (PSC_VELXY_I 1.0) already holds the drag, and 0.09 put the vehicle 4 cm ahead on the circle (p95
+# 0.062 m against 0.017 with none). ``planner.model_preset: auto`` flies the flavour's.
 FLAVOUR_MODELS: dict[str, QuadModelConfig] = {
     "px4": identified_model(14.7, 14.5, 0.03),
-    "ardupilot": identified_model(9.5, 8.4, 0.09),
+    "ardupilot": identified_model(9.5, 8.4, 0.0),
 }
 
 

@@ -1,0 +1,63 @@
+"""Issue 11's model levers: the drag term, the per-flavour identified presets, the drag fit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from companion.identify import fit_axis, simulate_first
+from planner.config import FLAVOUR_MODELS, PlannerConfig, QuadModelConfig, with_model_preset
+from planner.model import continuous_model, discrete_model
+from planner.types import ITH, IVX, IVY
+
+
+def test_drag_decelerates_the_model_and_a_held_tilt_balances_it():
+    cfg = QuadModelConfig(drag_1_s=0.1)
+    a, _, _ = continuous_model(cfg)
+    assert a[IVX, IVX] == -0.1 and a[IVY, IVY] == -0.1
+    m = discrete_model(cfg, 0.04)
+    x = np.zeros(10)
+    x[IVX] = 2.0
+    x[ITH] = 0.1 * 2.0 / cfg.g_m_s2  # the tilt that holds 2 m/s against the drag
+    u = np.array([x[ITH], 0.0, cfg.mass_kg * cfg.g_m_s2])
+    for _ in range(50):
+        x = m.step(x, u)
+    assert x[IVX] == pytest.approx(2.0, abs=1e-9)
+
+
+def test_without_drag_the_model_is_the_papers():
+    a, _, _ = continuous_model(QuadModelConfig())
+    assert a[IVX, IVX] == 0.0 and a[IVY, IVY] == 0.0
+
+
+def test_auto_preset_flies_the_flavours_identified_model_and_keeps_mass_and_gravity():
+    cfg = PlannerConfig(model=dataclasses.replace(QuadModelConfig(), mass_kg=2.0))
+    px4 = with_model_preset(cfg, "px4")
+    assert px4.model.pitch == FLAVOUR_MODELS["px4"].pitch and px4.model.drag_1_s == FLAVOUR_MODELS["px4"].drag_1_s
+    assert px4.model.mass_kg == 2.0
+    assert with_model_preset(cfg, "ardupilot").model.roll == FLAVOUR_MODELS["ardupilot"].roll
+    assert FLAVOUR_MODELS["px4"].pitch.b0 > QuadModelConfig().pitch.b0  # the stock autopilot is faster than 8 rad/s
+
+
+def test_preset_none_or_an_unknown_flavour_keeps_the_configured_model():
+    cfg = PlannerConfig()
+    assert with_model_preset(dataclasses.replace(cfg, model_preset="none"), "px4").model == cfg.model
+    assert with_model_preset(cfg, None).model == cfg.model
+    assert with_model_preset(cfg, "betaflight").model == cfg.model
+
+
+def test_a_known_drag_is_recovered_beside_the_lag():
+    dt = 0.04
+    t = dt * np.arange(1500)
+    rng = np.random.default_rng(7)
+    kernel = np.exp(-0.5 * (np.arange(-12, 13) / 4.0) ** 2)
+    u = np.convolve(rng.normal(size=t.size), kernel / kernel.sum(), mode="same") * 3.0
+    v = np.cumsum(u) * dt
+    v -= np.convolve(v, np.ones(75) / 75, mode="same")  # a velocity that wanders about zero
+    y = simulate_first(t, u, 0.0, 0.06, 0.08) - 0.05 * v + rng.normal(0.0, 0.02, t.size)
+    fit = fit_axis(t, u, y, v=v)
+    assert fit.drag_1_s == pytest.approx(0.05, abs=0.01)
+    assert fit.delay1_s == pytest.approx(0.06, abs=0.01)
+    assert fit_axis(t, u, y).drag_1_s == 0.0  # no velocity given: no drag fitted
