@@ -57,7 +57,8 @@ def test_a_known_extra_delay_is_identified_within_15_ms(runs, tuning, tmp_path):
     late = {f.axis: f for f in identify_run(tmp_path / "late", skip_s=2.0 + SHIFT_S)}
     for axis in ("x", "y"):
         assert late[axis].delay1_s - base[axis].delay1_s == pytest.approx(SHIFT_S, abs=0.015)
-        assert late[axis].time_constant_s == pytest.approx(base[axis].time_constant_s, rel=0.2, abs=0.01)
+        # abs 0.02 s (was 0.01): the stiff tuning's T (~0.025 s) is below the log's 0.04 s step, resolved to ~half a step
+        assert late[axis].time_constant_s == pytest.approx(base[axis].time_constant_s, rel=0.2, abs=0.02)
 
 
 def test_stock_tuning_responds_slower_than_stiff(runs):
