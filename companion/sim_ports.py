@@ -240,9 +240,13 @@ class SimAutopilot:
             yaw_rate_rad_s=None if rate is None else -rate))
 
     def read_params(self, names, timeout_s: float = 3.0) -> ParamReadResult:
-        """No parameter protocol in process: every name is missing (the config's limits stay)."""
+        """The world's autopilot parameters, read directly (no parameter protocol in process), so
+        the limits in force are those a MAVLink run reads (issue 11: an in-process ArduPilot chase
+        flew the config's accel limit instead of WPNAV_ACCEL)."""
+        params = self._world_autopilot.params
         names = tuple(names)
-        return ParamReadResult(missing=names)
+        return ParamReadResult(values={n: float(params[n]) for n in names if n in params},
+                               missing=tuple(n for n in names if n not in params))
 
     def telemetry(self) -> Telemetry:
         now = self.clock.now()
