@@ -90,9 +90,11 @@ def identified_model(pitch_wn_rad_s: float, roll_wn_rad_s: float, drag_1_s: floa
 # 0.064 + 0.173 s; its drag fit (0.08-0.09 1/s) is not used: GUIDED's own velocity integrator
 # (PSC_VELXY_I 1.0) already holds the drag, and 0.09 put the vehicle 4 cm ahead on the circle (p95
 # 0.062 m against 0.017 with none). ``planner.model_preset: auto`` flies the flavour's.
+# The ArduCopter fit (wn 9.5 / 8.4 rad/s) is not a preset: flown, it orbited 5 m behind a circling
+# car with p95 0.58 m against 0.45 with planner.model (tests/integration/test_offset_camera.py), so
+# ArduPilot keeps planner.model (the paper's 8 rad/s loop, no drag).
 FLAVOUR_MODELS: dict[str, QuadModelConfig] = {
     "px4": identified_model(14.7, 14.5, 0.03),
-    "ardupilot": identified_model(9.5, 8.4, 0.0),
 }
 
 
@@ -330,10 +332,11 @@ class PlannerConfig:
     reference_path: ReferencePath = "min_jerk"
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
-    # 0.08 s with the identified model (planner.model_preset): the full suite (circle, random 0-4,
-    # rc-driver 0-1, figure8, outdoor) measured best at 0.08 among 0.04 / 0.08 / 0.10 / 0.136 (the
-    # identified mean lag, which overshoots the circle); docs/RESULTS.md "An MPC that wins".
-    setpoint_accel_lead_s: float = 0.08
+    # 0.04 s (one planning step). With the identified model 0.08 measured ~10 % better in steady
+    # state (random, rc-driver) but doubled the error left 2 s after a spoofed-telemetry safe hold
+    # (tests/integration/test_hostile_telemetry.py: 0.19 m against 0.095); 0.10 and 0.136 (the whole
+    # identified lag) overshoot the circle. docs/RESULTS.md "An MPC that wins".
+    setpoint_accel_lead_s: float = 0.04
     follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)

@@ -40,18 +40,26 @@ def test_a_far_start_converges_without_overshoot_and_then_chases(flavour, start_
     assert r.soft <= 0.05 and r.fallback == 0.0, r
 
 
-def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9():
+def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch):
     # The planner as it was (x0 restarts inside GUIDED's lag, plans above its limits, no approach):
     # the chase that diverged in ArduCopter SITL diverges on the mock too, so the test above can fail.
     import dataclasses
 
     from companion.config import ChaseConfig
-    from planner.config import ApproachConfig, AutopilotLimitsConfig
+    from companion.sim_ports import SimAutopilot
+    from link.params import ParamReadResult
+    from planner.config import ApproachConfig, AutopilotLimitsConfig, LimitsConfig
 
+    # It read no autopilot parameters (issue 9 added that; the in-process autopilot now answers them)
+    # and had the 0.35 rad tilt box (issue 11 raised it).
+    monkeypatch.setattr(SimAutopilot, "read_params", lambda self, names, timeout_s=3.0: ParamReadResult(
+        missing=tuple(names)))
     cfg = ChaseConfig()
     old = dataclasses.replace(cfg.planner, x0_reset_m=0.5, x0_reset_m_s=1.0,
                               autopilot=AutopilotLimitsConfig(100.0, 100.0, 1000.0, 1.5),
-                              approach=ApproachConfig(distance_m=1e6))
+                              approach=ApproachConfig(distance_m=1e6), model_preset="none",
+                              mpc=dataclasses.replace(cfg.planner.mpc, limits=dataclasses.replace(
+                                  LimitsConfig(), tilt_max_rad=0.35, tilt_cmd_max_rad=0.35)))
     r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
                                 cfg=dataclasses.replace(cfg, planner=old))
     assert r.max_m > 5.0 and r.rms_last10_m > 2.0, r

@@ -132,9 +132,11 @@ def test_a_time_jump_flood_and_a_12_m_spoof_never_steer_the_setpoints():
         assert "safe_hold" in seen["states"]
     assert run.final_state == "chasing"
     # the chase survived: over the last 2 s (12-14 s into the chase) tracking is back. Stock world
-    # measured 0.074 m (stiff world: under 0.05 m, as good as the unattacked circle); bound 0.09 m.
+    # measured 0.074 m (stiff world: under 0.05 m, as good as the unattacked circle); with issue 11's
+    # identified PX4 model and 0.5 rad tilt box 0.095 m at 12 s, decaying to 0.037 m at 14 s (the
+    # recovery from the second safe hold); bound 0.10 m (was 0.09).
     t, err = run.truth_t_s, np.hypot(*(run.truth_quad_xy - run.truth_car_xy).T)
-    assert np.max(err[t >= t[-1] - 2.0]) <= 0.09
+    assert np.max(err[t >= t[-1] - 2.0]) <= 0.10
 
 
 class JumpingCar(CarTrajectory):

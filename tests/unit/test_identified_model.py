@@ -37,7 +37,7 @@ def test_auto_preset_flies_the_flavours_identified_model_and_keeps_mass_and_grav
     px4 = with_model_preset(cfg, "px4")
     assert px4.model.pitch == FLAVOUR_MODELS["px4"].pitch and px4.model.drag_1_s == FLAVOUR_MODELS["px4"].drag_1_s
     assert px4.model.mass_kg == 2.0
-    assert with_model_preset(cfg, "ardupilot").model.roll == FLAVOUR_MODELS["ardupilot"].roll
+    assert with_model_preset(cfg, "ardupilot").model == cfg.model  # no ArduCopter preset (planner/config.py)
     assert FLAVOUR_MODELS["px4"].pitch.b0 > QuadModelConfig().pitch.b0  # the stock autopilot is faster than 8 rad/s
 
 
