@@ -198,6 +198,14 @@ class FaultFlight:
         planner.mpc = self.mpc
         self.app.loop.on_cycle.append(self._on_cycle)
 
+    def _wrap_planner(self) -> None:
+        """The host's planner faults on the loop's planner again when the App rebuilt it at connect
+        (the autopilot's limits, planner.model_preset): the first wrapper went with the old one."""
+        planner = self.app.loop.planner
+        if getattr(planner, "mpc", None) is not None and planner.mpc is not self.mpc:
+            self.mpc = FaultyMpc(planner, self.clock, self.active_host, budget=self.app.loop.budget)
+            planner.mpc = self.mpc
+
     # ------------------------------------------------------------------ context
     def __enter__(self) -> "FaultFlight":
         return self
@@ -252,6 +260,7 @@ class FaultFlight:
 
     # ------------------------------------------------------------------ flying
     def _on_cycle(self) -> None:
+        self._wrap_planner()
         app = self.app
         now = self.clock.now()
         st = app.mission.state
