@@ -255,6 +255,9 @@ class App:
                                         flavour.value if flavour is not None else None)
         if planner_cfg.model != self.cfg.planner.model:
             _log.info("planner model: the %s preset `chase identify` fitted (planner.model_preset auto)", flavour.value)
+            if self.runlog is not None:  # config.yaml says which model flew (chase replay rebuilds the planner from it)
+                self.runlog.write_config(dataclasses.replace(self.cfg, planner=dataclasses.replace(
+                    self.cfg.planner, model=planner_cfg.model, model_preset="none")))
         self.planner_cfg = planner_cfg  # what the controller flies with (the bench builds its baselines from it)
         if planner_cfg != self.cfg.planner:
             self.loop.planner = make_controller(planner_cfg)
