@@ -39,6 +39,7 @@ AXES = (("x", "sp_ax", "quad_vx"), ("y", "sp_ay", "quad_vy"), ("z", "sp_az", "qu
 MIN_EXCITATION_M_S2 = 0.05  # an axis commanded less than this (std) is not fitted: nothing to see
 MIN_SAMPLES = 50
 DELAY_MAX_S = 0.5
+DRAG_MAX_1_S = 2.0
 SECOND_ORDER_GAIN = 0.9  # the second-order model is chosen when its RMS is below this x the first order's
 
 
@@ -58,6 +59,7 @@ class AxisFit:
     rms2: float
     samples: int
     excitation: float  # standard deviation of the command over the stretch (m/s^2): how much there was to fit
+    drag_1_s: float = 0.0  # of the chosen model: acceleration missing per m/s of the vehicle's velocity
 
     @property
     def loop(self) -> tuple[float, float]:
@@ -108,11 +110,15 @@ def simulate_second(t, u, y0, tau, wn, zeta):
     return _respond(ad, bd, t, u, y0, tau)
 
 
-def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settle_s: float = 0.5) -> AxisFit:
+def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settle_s: float = 0.5,
+             v: np.ndarray | None = None) -> AxisFit:
     """Both models fitted to one axis: uniform ``t`` (s), command ``u``, response ``y`` (same unit).
 
     The simulations start from rest at ``y[0]``; the first ``settle_s`` of the residual are left
-    out (the true start was not at rest).
+    out (the true start was not at rest). With the vehicle's velocity ``v`` (m/s), the chosen
+    model's residual is then regressed on it: ``drag_1_s`` >= 0 is the acceleration the vehicle
+    lacks per m/s of speed (air drag, less what the autopilot's velocity loop makes up for),
+    fitted after the lag so the lag's fit is the same with or without it.
     """
     t, u, y = (np.asarray(a, dtype=float) for a in (t, u, y))
     if t.size < MIN_SAMPLES:
@@ -142,9 +148,15 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
     order = 2 if rms2 < SECOND_ORDER_GAIN * rms1 else 1
     tau1, T = (float(x) for x in best1.x)
     tau2, wn, zeta = (float(x) for x in best2.x)
+    drag = 0.0
+    if v is not None:
+        vw = np.asarray(v, dtype=float)[w]
+        residual = (best2 if order == 2 else best1).fun  # model - response: the acceleration not delivered
+        den = float(vw @ vw)
+        drag = min(max(float(residual @ vw) / den, 0.0), DRAG_MAX_1_S) if den > 0.0 else 0.0
     return AxisFit(axis=axis, order=order, delay_s=tau2 if order == 2 else tau1, time_constant_s=T, delay1_s=tau1,
                    rms1=rms1, wn_rad_s=wn, zeta=zeta, delay2_s=tau2, rms2=rms2, samples=int(t.size),
-                   excitation=float(np.std(u)))
+                   excitation=float(np.std(u)), drag_1_s=drag)
 
 
 # ------------------------------------------------------------------------------ run folders
@@ -205,7 +217,7 @@ def identify_run(run_dir: str | Path, skip_s: float = 2.0) -> list[AxisFit]:
     if not path.is_file():
         raise UsageError(f"{run_dir}: no cycles.csv")
     d = read_chase(path, skip_s)
-    fits = [fit_axis(d["t"], d[sp], d[f"acc_{axis}"], axis) for axis, sp, _ in AXES
+    fits = [fit_axis(d["t"], d[sp], d[f"acc_{axis}"], axis, v=d[vq] if axis != "z" else None) for axis, sp, vq in AXES
             if np.std(d[sp]) >= MIN_EXCITATION_M_S2]
     if not any(f.axis in ("x", "y") for f in fits):
         raise UsageError(f"{path}: the horizontal acceleration was never commanded (std < {MIN_EXCITATION_M_S2} "
@@ -222,17 +234,21 @@ def config_yaml(fits: list[AxisFit], source: str) -> str:
         m2 = "*" if f.order == 2 else " "
         lines.append(f"#   {f.axis}: {m1}1st order T {f.time_constant_s:.3f} s, delay {f.delay1_s:.3f} s "
                      f"(RMS {f.rms1:.3f}) | {m2}2nd order wn {f.wn_rad_s:.2f} rad/s, zeta {f.zeta:.2f}, "
-                     f"delay {f.delay2_s:.3f} s (RMS {f.rms2:.3f}) | command std {f.excitation:.2f}")
+                     f"delay {f.delay2_s:.3f} s (RMS {f.rms2:.3f}) | drag {f.drag_1_s:.3f} 1/s | command std {f.excitation:.2f}")
     by = {f.axis: f for f in fits}
     delays = ", ".join(f"{f.axis} {f.delay_s:.3f} s" for f in fits)
     lines += ["# planner.model's attitude loops from the horizontal fits: a = b0 = wn^2, b1 = 2 zeta wn, with the",
               "# fit's mean lag delay included (wn = 2 zeta / (delay + 2 zeta / wn_fit), or 2 / (delay + T) for a first",
               "# order fit, zeta 1); pitch accelerates +x East, roll +y North.",
-              f"# command -> response delay: {delays} (no planner key for it yet)",
-              "planner:", "  model:"]
+              f"# command -> response delay: {delays} (planner.setpoint_accel_lead_s leads the acceleration",
+              "# feed-forward by about this delay plus the lag: docs/method.md)",
+              "planner:", "  model_preset: none  # fly this model, not the flavour's preset", "  model:"]
+    drags = []
     for key, axis in (("pitch", "x"), ("roll", "y")):
         if axis not in by:
             continue
         wn, zeta = by[axis].loop
+        drags.append(by[axis].drag_1_s)
         lines.append(f"    {key}: {{a: {wn * wn:.2f}, b0: {wn * wn:.2f}, b1: {2.0 * zeta * wn:.2f}}}")
+    lines.append(f"    drag_1_s: {float(np.mean(drags)):.3f}")
     return "\n".join(lines) + "\n"

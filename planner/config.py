@@ -8,6 +8,7 @@ here reads files.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import typing
 from dataclasses import dataclass, field
@@ -33,12 +34,14 @@ X0Source = Literal["plan", "measured"]
 X0Reset = Literal["leash", "restart"]
 YawMode = Literal["hold", "car"]
 OffsetFrame = Literal["car", "local"]
+ModelPreset = Literal["auto", "none"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
 REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
 REFERENCE_PATHS: tuple[str, ...] = typing.get_args(ReferencePath)
 X0_SOURCES: tuple[str, ...] = typing.get_args(X0Source)
 YAW_MODES: tuple[str, ...] = typing.get_args(YawMode)
 OFFSET_FRAMES: tuple[str, ...] = typing.get_args(OffsetFrame)
+MODEL_PRESETS: tuple[str, ...] = typing.get_args(ModelPreset)
 
 
 @dataclass(frozen=True)
@@ -63,8 +66,47 @@ class QuadModelConfig:
     roll: AxisLoop = field(default_factory=AxisLoop)  # phi: ddy = -g*phi
     mass_kg: float = 1.5
     g_m_s2: float = 9.81
+    # Horizontal linear drag (issue 11, "a planner model identified from the autopilot it flies"):
+    # ``ddx = g*theta - drag_1_s*vx``. The tilt the plan holds then carries the drag, so the
+    # acceleration feed-forward streamed (g*tilt) makes up for it instead of the autopilot's slow
+    # velocity integrator. 0 = the paper's model.
+    drag_1_s: float = 0.0
 
-    RANGES: ClassVar[dict[str, str]] = {"mass_kg": "(0, 100]", "g_m_s2": "[1, 30]"}
+    RANGES: ClassVar[dict[str, str]] = {"mass_kg": "(0, 100]", "g_m_s2": "[1, 30]", "drag_1_s": "[0, 10]"}
+
+
+def identified_model(pitch_wn_rad_s: float, roll_wn_rad_s: float, drag_1_s: float) -> QuadModelConfig:
+    """A critically damped attitude loop per axis (``a = b0 = wn^2``, ``b1 = 2 wn``) and a drag, as
+    `chase identify` prints them from a first-order fit (companion/identify.py)."""
+    def loop(wn: float) -> AxisLoop:
+        return AxisLoop(a=round(wn * wn, 1), b0=round(wn * wn, 1), b1=round(2.0 * wn, 2))
+    return QuadModelConfig(pitch=loop(pitch_wn_rad_s), roll=loop(roll_wn_rad_s), drag_1_s=drag_1_s)
+
+
+# The model `chase identify` fitted to sitl_mock's stock world per autopilot flavour (issue 11;
+# docs/RESULTS.md "An MPC that wins": random seed 0, 40 s, over MAVLink): commanded acceleration
+# -> vehicle acceleration, first order T + delay (the mean lag 2/wn) and the velocity-proportional
+# acceleration the vehicle lacks. PX4 offboard: T 0.070 s + 0.066 s (x), 0.074 + 0.064 s (y), drag
+# 0.031 / 0.030 1/s. ArduCopter GUIDED (its jerk-limited shaper adds lag): T 0.057 + 0.154 s,
+# 0.064 + 0.173 s; its drag fit (0.08-0.09 1/s) is not used: GUIDED's own velocity integrator
+# (PSC_VELXY_I 1.0) already holds the drag, and 0.09 put the vehicle 4 cm ahead on the circle (p95
+# 0.062 m against 0.017 with none). ``planner.model_preset: auto`` flies the flavour's.
+# The ArduCopter fit (wn 9.5 / 8.4 rad/s) is not a preset: flown, it orbited 5 m behind a circling
+# car with p95 0.58 m against 0.45 with planner.model (tests/integration/test_offset_camera.py), so
+# ArduPilot keeps planner.model (the paper's 8 rad/s loop, no drag).
+FLAVOUR_MODELS: dict[str, QuadModelConfig] = {
+    "px4": identified_model(14.7, 14.5, 0.03),
+}
+
+
+def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
+    """``cfg`` with ``planner.model`` replaced by the flavour's identified model (`FLAVOUR_MODELS`)
+    when ``model_preset`` is ``auto`` and the flavour is known; ``cfg`` itself otherwise."""
+    if cfg.model_preset != "auto" or flavour not in FLAVOUR_MODELS:
+        return cfg
+    model = FLAVOUR_MODELS[flavour]
+    return dataclasses.replace(cfg, model=dataclasses.replace(model, mass_kg=cfg.model.mass_kg,
+                                                              g_m_s2=cfg.model.g_m_s2))
 
 
 @dataclass(frozen=True)
@@ -101,9 +143,11 @@ class LimitsConfig:
 
     v_xy_max_m_s: float = 12.0
     v_z_max_m_s: float = 3.0
-    tilt_max_rad: float = 0.35
+    # 0.5 rad (28.6 deg, inside PX4's MPC_TILTMAX_AIR 45 deg): was 0.35, which capped the plan at
+    # 3.6 m/s^2 while an RC car turns and brakes at up to 5 (issue 11: rc-driver p95 0.54 -> 0.40 m).
+    tilt_max_rad: float = 0.5
     tilt_rate_max_rad_s: float = 3.0
-    tilt_cmd_max_rad: float = 0.35
+    tilt_cmd_max_rad: float = 0.5
     thrust_min_ratio: float = 0.5  # Tz bounds as multiples of m*g
     thrust_max_ratio: float = 1.6
     z_min_m: float = 0.5  # lowest allowed altitude above the car's ground
@@ -187,15 +231,15 @@ class AutopilotLimitsConfig:
 
     Defaults: PX4 offboard at stock parameters, which is also what the planner's own boxes
     already allowed: MPC_XY_VEL_MAX 12 m/s; no acceleration or jerk limit below the tilt
-    (MPC_ACC_HOR and MPC_JERK_* shape only Auto/Manual, not offboard), so 3.58 m/s^2 =
-    g tan(0.35 rad) (the planner's tilt box) and 29.43 m/s^3 = 3 rad/s g (its tilt-rate box);
+    (MPC_ACC_HOR and MPC_JERK_* shape only Auto/Manual, not offboard), so 5.36 m/s^2 =
+    g tan(0.5 rad) (the planner's tilt box) and 29.43 m/s^3 = 3 rad/s g (its tilt-rate box);
     MPC_TILTMAX_AIR 45 deg. For ArduCopter set its parameters (stock: WPNAV_SPEED 1000 cm/s ->
     10.0, WPNAV_ACCEL 250 cm/s^2 -> 2.5, PSC_JERK_XY 5.0, ANGLE_MAX 3000 cdeg -> 0.5236):
     GUIDED shapes every setpoint to those, and a plan above them is flown with a lag.
     """
 
     speed_max_m_s: float = 12.0
-    accel_max_m_s2: float = 3.58
+    accel_max_m_s2: float = 5.36
     jerk_max_m_s3: float = 29.43
     tilt_max_rad: float = 0.7854  # 45 deg
 
@@ -292,8 +336,10 @@ class PlannerConfig:
     reference_path: ReferencePath = "min_jerk"
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
-    # 0.04 s (one planning step): random seeds 0-4 over MAVLink, PX4 flavour, RMS/p95/max 9/10/7 %
-    # lower on the stock tuning and 8/10/9 % on the stiff one; 0.12 s was worse (docs/RESULTS.md).
+    # 0.04 s (one planning step). With the identified model 0.08 measured ~10 % better in steady
+    # state (random, rc-driver) but doubled the error left 2 s after a spoofed-telemetry safe hold
+    # (tests/integration/test_hostile_telemetry.py: 0.19 m against 0.095); 0.10 and 0.136 (the whole
+    # identified lag) overshoot the circle. docs/RESULTS.md "An MPC that wins".
     setpoint_accel_lead_s: float = 0.04
     follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
@@ -321,6 +367,10 @@ class PlannerConfig:
     # fast car by 3 m, it stepped the setpoint back by 3 m, the gate refused it, and the mission
     # cycled chasing -> safe_hold: outdoor RMS 37 m over MAVLink).
     x0_reset: X0Reset = "leash"
+    # Which attitude-loop model the MPC plans with (issue 11): "auto" = the one `chase identify`
+    # fitted to the autopilot flavour met at connect (FLAVOUR_MODELS; planner.model before that, and
+    # for an unknown flavour); "none" = planner.model as configured (e.g. your own vehicle's fit).
+    model_preset: ModelPreset = "auto"
     model: QuadModelConfig = field(default_factory=QuadModelConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)
