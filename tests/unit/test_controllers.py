@@ -181,3 +181,32 @@ def test_the_approach_continues_from_the_previous_plan_not_from_the_lagging_vehi
     second = c.plan(0.2, lagging)
     assert second.states[0, IX] == pytest.approx(first.states[k, IX], abs=1e-9)
     assert second.states[0, 1] == pytest.approx(first.states[k, 1], abs=1e-9)
+
+
+def _plan_position_at(plan: PlanResult, t_s: float) -> np.ndarray:
+    tau = (t_s - plan.t0_s) / plan.dt_s
+    k = min(int(tau), plan.states.shape[0] - 2)
+    s = tau - k
+    x = (1.0 - s) * plan.states[k] + s * plan.states[k + 1]
+    return np.array([x[IX], x[IY]])
+
+
+# Not px4-like: its near-car reference is the car's, 5 m (its approach distance) from the vehicle
+# here, beyond x0_reset_m: a reset to the vehicle by design.
+@pytest.mark.parametrize("name", ["follow", "ardupilot-like"])
+def test_crossing_into_the_approach_keeps_the_setpoint_where_the_previous_plan_had_it(name):
+    # The outdoor follow chase over MAVLink (seed 0): the car drives off at 5 m/s from under a
+    # vehicle still at rest; once it is approach.distance_m away the approach took over from the
+    # vehicle's own state (its velocity is far from the near-car plan's), and the setpoint jumped
+    # 1.03 m back from the car to the vehicle in one 20 ms cycle: the gate rejected it (step).
+    c = make_baseline(name, CFG)
+    d0 = c.approach_distance_m - 0.5
+    car_v = (5.0, 0.0)
+    for k in range(-25, 1):  # the estimate has settled on the car's velocity
+        c.update_car(_car(0.04 * k, p=(d0, 0.0), v=car_v))
+    near = c.plan(0.0, _quad())
+    t = 0.2  # the car is now 0.5 m beyond the approach distance
+    c.update_car(_car(t, p=(d0, 0.0), v=car_v))
+    far = c.plan(t, _quad())
+    step = np.abs(far.states[0, [IX, IY]] - _plan_position_at(near, t))
+    assert step.max() <= 1e-6  # a new plan at the same instant: the previous plan's position there
