@@ -27,7 +27,7 @@ from planner.errors import PlanningError
 from planner.fallback import hold_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
-from planner.planner import autopilot_bounded
+from planner.planner import autopilot_bounded, leashed
 from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IX, IY, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
@@ -88,18 +88,19 @@ class SetpointPlanner(abc.ABC):
         return p, v, a
 
     def _approach_start(self, t_s: float, x_measured: np.ndarray) -> np.ndarray:
-        """The previous plan's state at ``t_s`` while the vehicle is within ``x0_reset_m`` of it (as
-        the MPC's ``x0_source: plan``), else the measurement; the plan's velocity (and tilt) only
-        while the vehicle's is within ``x0_reset_m_s`` of it, else the vehicle's.
+        """The previous plan's horizontal state at ``t_s`` (as the MPC's ``x0_source: plan``);
+        beyond ``x0_reset_m`` / ``x0_reset_m_s`` of the vehicle, the plan pulled to within them
+        of it (`planner.planner.leashed`, ``x0_reset: leash``) or the measurement (``restart``).
 
         Restarted from the measurement every cycle, the approach's setpoint sits on the vehicle
         with the vehicle's own velocity: nothing brakes it, and a vehicle flying away from the car
         keeps flying away (measured: the ArduPilot model left an rc-driver car at 12 m/s).
-        The position stays the plan's when only the velocity disagrees: crossing from the near-car
+        Restarted from the measurement beyond the thresholds, the setpoint stepped back by the
+        whole gap in one cycle, a step the setpoint gate rejects: crossing from the near-car
         reference (the car's own state, with the car's velocity) into the approach while the
-        vehicle still lags it, a restart from the vehicle moved the setpoint back to the vehicle in
-        one cycle (outdoor, follow, seed 0 over MAVLink: 1.03 m in 20 ms at the chase's start, a
-        step the setpoint gate rejects).
+        vehicle still lags it (outdoor, follow, PX4, seed 0 over MAVLink: 1.03 m in 20 ms at the
+        chase's start), and ArduCopter GUIDED lagging the approach by more than 3 m (ArduPilot,
+        same run: 3 m). On the leash the setpoint moves with the vehicle and never jumps.
         """
         prev = self.previous
         if prev is None or prev.status is PlanStatus.HOLD:
@@ -112,13 +113,14 @@ class SetpointPlanner(abc.ABC):
         s = tau - k
         x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
         err = x_measured - x_plan
-        if math.hypot(err[IX], err[IY]) > self.cfg.x0_reset_m:
-            return x_measured
+        if (math.hypot(err[IX], err[IY]) > self.cfg.x0_reset_m
+                or math.hypot(err[IVX], err[IVY]) > self.cfg.x0_reset_m_s):
+            if self.cfg.x0_reset == "restart":
+                return x_measured
+            x_plan = leashed(x_plan, x_measured, self.cfg.x0_reset_m, self.cfg.x0_reset_m_s)
         x0 = x_measured.copy()
-        x0[[IX, IY]] = x_plan[[IX, IY]]
-        if math.hypot(err[IVX], err[IVY]) <= self.cfg.x0_reset_m_s:
-            x0[[IVX, IVY]] = x_plan[[IVX, IVY]]
-            x0[[2, 3, 6, 7]] = x_plan[[2, 3, 6, 7]]
+        x0[[IX, IVX, IY, IVY]] = x_plan[[IX, IVX, IY, IVY]]
+        x0[[2, 3, 6, 7]] = x_plan[[2, 3, 6, 7]]
         return x0
 
     def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:

@@ -210,3 +210,20 @@ def test_crossing_into_the_approach_keeps_the_setpoint_where_the_previous_plan_h
     far = c.plan(t, _quad())
     step = np.abs(far.states[0, [IX, IY]] - _plan_position_at(near, t))
     assert step.max() <= 1e-6  # a new plan at the same instant: the previous plan's position there
+
+
+@pytest.mark.parametrize("name", ["follow", "px4-like", "ardupilot-like"])
+def test_a_vehicle_lagging_the_approach_beyond_the_reset_distance_pulls_the_setpoint_along_not_back(name):
+    # ArduCopter GUIDED lagging the follower's approach by more than x0_reset_m (outdoor, seed 0):
+    # restarted from the vehicle, the setpoint stepped back 3 m in one cycle and the gate rejected it.
+    c = make_baseline(name, CFG)
+    c.update_car(_car(0.0, p=(40.0, 0.0), v=(0.0, 0.0)))
+    first = c.plan(0.0, _quad())
+    c.update_car(_car(0.2, p=(40.0, 0.0), v=(0.0, 0.0)))
+    k = 5
+    lag = CFG.x0_reset_m + 1.0
+    lagging = first.states[k].copy()
+    lagging[IX] -= lag
+    second = c.plan(0.2, lagging)
+    # On the leash: x0_reset_m from the vehicle, i.e. 1 m back from the plan, not the whole 4 m.
+    assert first.states[k, IX] - second.states[0, IX] == pytest.approx(lag - CFG.x0_reset_m, abs=1e-9)
