@@ -153,6 +153,11 @@ class OffsetTransition:
 
     def end_s(self) -> float:
         """When the offset reaches its target and rests."""
+        return self._end_s
+
+    @functools.cached_property
+    def _end_s(self) -> float:
+        """`end_s`, fixed per transition: computed once (it runs every planning cycle, issue 11)."""
         tb, p_stop, _ = self._brake()
         d = float(np.linalg.norm(self.target - p_stop))
         a, v = self.accel_max_m_s2, self.speed_max_m_s
@@ -295,9 +300,12 @@ def offset_enu(prediction: CarPrediction, transition: OffsetTransition, heading:
 def predicted_turn_rate(prediction: CarPrediction) -> float:
     """The turn rate of the predicted velocity over the first step (rad/s; 0 when too slow)."""
     v = np.asarray(prediction.v_m_s, dtype=float)
-    if v.shape[0] < 2 or min(math.hypot(*v[0]), math.hypot(*v[1])) < 1e-6:
+    if v.shape[0] < 2:
         return 0.0
-    return wrap_angle(math.atan2(v[1, 1], v[1, 0]) - math.atan2(v[0, 1], v[0, 0])) / prediction.dt_s
+    (x0, y0), (x1, y1) = v[:2].tolist()  # Python floats: math on numpy scalars costs more (issue 11)
+    if min(math.hypot(x0, y0), math.hypot(x1, y1)) < 1e-6:
+        return 0.0
+    return wrap_angle(math.atan2(y1, x1) - math.atan2(y0, x0)) / prediction.dt_s
 
 
 class CarHeading:
@@ -321,9 +329,9 @@ class CarHeading:
                smoothing_s: float | None = None, lever_m: float = 0.0) -> float:
         """The heading at ``t_s`` (ENU, rad) from the car's velocity ``v_m_s`` (2,), turning at
         ``turn_rate_rad_s`` (NaN: from the direction's own change), ``lever_m`` from the car."""
-        v = np.asarray(v_m_s, dtype=float)
-        speed = math.hypot(v[0], v[1]) if np.all(np.isfinite(v[:2])) else 0.0
-        direction = math.atan2(v[1], v[0]) if speed > 0.0 else math.nan
+        vx, vy = np.asarray(v_m_s, dtype=float)[:2].tolist()  # Python floats (issue 11: time)
+        speed = math.hypot(vx, vy) if math.isfinite(vx) and math.isfinite(vy) else 0.0
+        direction = math.atan2(vy, vx) if speed > 0.0 else math.nan
         moving = speed >= self.cfg.heading_min_speed_m_s
         tau = self.cfg.heading_smoothing_s if smoothing_s is None else smoothing_s
         if self.heading_rad is None:
@@ -399,6 +407,17 @@ def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
     return OffsetGoal(moved, off[:, 2].copy(), d1[:, 2].copy(), d2[:, 2].copy(), off, prediction.p_m[0] + off[-1, :2])
 
 
+def _goal_above(prediction: CarPrediction, up_m: float) -> OffsetGoal:
+    """`goal_from` for an offset resting ``up_m`` straight above the car, without its general steps
+    (the same values: every sum with the offset's zeros is kept, so a -0.0 turns +0.0 as there)."""
+    n1 = prediction.p_m.shape[0]
+    off = np.zeros((n1, 3))
+    off[:, 2] = up_m
+    moved = CarPrediction(prediction.t_s, prediction.dt_s, prediction.p_m + 0.0, prediction.v_m_s + 0.0,
+                          prediction.a_m_s2 + 0.0, prediction.bf_radius_m, prediction.centre_m + 0.0, prediction.radius_m)
+    return OffsetGoal(moved, off[:, 2].copy(), np.zeros(n1), np.zeros(n1), off, prediction.p_m[0] + 0.0)
+
+
 class FollowOffset:
     """The planner's offset state: the current transition and the car-frame heading.
 
@@ -414,10 +433,17 @@ class FollowOffset:
         self.history: list[OffsetTransition] = [self.transition]  # every transition, in time order
 
     def goal(self, t_s: float, prediction: CarPrediction, body_heading_rad: float = math.nan) -> OffsetGoal:
-        vec, _ = self.transition.at(t_s)
-        lever = math.hypot(vec[0], vec[1]) if self.transition.frame == "car" else 0.0
+        tr = self.transition
+        target = tr.target
+        if prediction.t_s >= tr.end_s() and target[0] == 0.0 and target[1] == 0.0:
+            # Resting straight above the car (the default): no lever, nothing to turn (issue 11:
+            # time). The heading still tracks the car, for a later car-frame offset to start from.
+            self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction), lever_m=0.0)
+            return _goal_above(prediction, float(target[2]))
+        vec, _ = tr.at(t_s)
+        lever = math.hypot(vec[0], vec[1]) if tr.frame == "car" else 0.0
         self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction), lever_m=lever)
-        return goal_from(prediction, offset_enu(prediction, self.transition, self.heading, self.cfg))
+        return goal_from(prediction, offset_enu(prediction, tr, self.heading, self.cfg))
 
     def set(self, t_s: float, frame: str, vector: ArrayLike) -> OffsetTransition:
         """Move to ``vector`` in ``frame`` from now (``t_s``) on; `PlanningError` on bad input."""
