@@ -67,7 +67,8 @@ def check_car_measurement(car: CarMeasurement) -> tuple[np.ndarray, np.ndarray]:
         arr = np.array(getattr(car, name), dtype=float)
         if arr.shape != (2,):
             raise PlanningError(f"car measurement {name} must have shape (2,), got {arr.shape}")
-        if not np.isfinite(arr).all():
+        x, y = arr.tolist()  # two Python floats: math.isfinite beats np.isfinite on a 2-vector (issue 11)
+        if not (math.isfinite(x) and math.isfinite(y)):
             raise PlanningError(f"car measurement {name} must be finite, got {arr.tolist()}")
         arrays.append(arr)
     for name in ("heading_rad", "yaw_rate_rad_s"):
