@@ -25,6 +25,7 @@ from planner.types import CarMeasurement, CarPrediction
 
 # Below this |omega * t| the arc formulas divide ~0 by ~0: use their Taylor series instead.
 _SMALL_TURN_RAD = 1e-6
+_SWAP_SIGN = np.array([-1.0, 1.0])  # (x, y) -> (-y, x) after a column swap: the turn by +90 degrees
 
 
 MAX_CLOCK_SKEW_S = 0.05  # a measurement this far "in the future" is clock jitter, not an error
@@ -45,6 +46,9 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_NO_CENTRE = _frozen(np.full(2, math.nan))  # read-only, shared by every prediction without a C_f (issue 11: time)
+
+
 class _LatestMeasurement:
     """Shared lifecycle: validation, time order, latency extrapolation bookkeeping."""
 
@@ -58,6 +62,7 @@ class _LatestMeasurement:
         self._car: CarMeasurement | None = None
         self._p_m = np.zeros(2)
         self._v_m_s = np.zeros(2)
+        self._v_perp = np.zeros(2)  # (-vy, vx): the velocity turned by +90 degrees
 
     def _accept(self, car: CarMeasurement) -> tuple[np.ndarray, np.ndarray]:
         """Validate ``car`` and make it the latest; raises before changing anything."""
@@ -70,6 +75,7 @@ class _LatestMeasurement:
 
     def _store(self, car: CarMeasurement, p: np.ndarray, v: np.ndarray) -> None:
         self._car, self._p_m, self._v_m_s = car, p, v
+        self._v_perp = np.array([-v[1], v[0]])
 
     def _latency_s(self, t_s: float) -> float:
         if self._car is None:
@@ -90,7 +96,7 @@ class _LatestMeasurement:
         centre: np.ndarray | None = None, radius: float = math.nan,
     ) -> CarPrediction:
         if centre is None:
-            centre = np.full(2, math.nan)
+            centre = _NO_CENTRE
         return CarPrediction(
             t_s=float(t_s),
             dt_s=self._dt_s,
@@ -208,18 +214,17 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
             # the small |x| of the first ones (no cancellation in either formula).
             s = sin_x / omega
             c = 2.0 * np.sin(0.5 * x) ** 2 / omega
-        vx, vy = self._v_m_s
-        # Columns written in place (np.column_stack costs more than the arithmetic at N = 20).
-        p = np.empty((tau.shape[0], 2))
-        p[:, 0] = s * vx - c * vy
-        p[:, 1] = c * vx + s * vy
+        # Both columns at once (issue 11: time; the same roundings as column by column): with
+        # v = (vx, vy) and its perpendicular (-vy, vx), p = (s vx - c vy, c vx + s vy) is s v + c perp
+        # (x - y is x + (-y) exactly), v the same with (cos x, sin x), a = omega (-vy, vx) per stage.
+        vel, perp = self._v_m_s, self._v_perp
+        p = s[:, None] * vel
+        p += c[:, None] * perp
         p += self._p_m
-        v = np.empty_like(p)
-        v[:, 0] = cos_x * vx - sin_x * vy
-        v[:, 1] = sin_x * vx + cos_x * vy
-        a = np.empty_like(p)
-        a[:, 0] = omega * -v[:, 1]
-        a[:, 1] = omega * v[:, 0]
+        v = cos_x[:, None] * vel
+        v += sin_x[:, None] * perp
+        a = v[:, ::-1] * _SWAP_SIGN
+        a *= omega
         return self._result(t_s, p, v, a)
 
 
