@@ -30,6 +30,7 @@ class ConvergenceMonitor:
     def __init__(self, cfg: ConvergenceConfig = ConvergenceConfig()) -> None:
         self.cfg = cfg
         self._hist: deque[tuple[float, float, bool]] = deque()  # (t_s, distance_m, bad)
+        self._bad = 0  # how many of _hist are bad (kept as it goes: issue 11, time)
         self.hold_until_s = -float("inf")
         self.episodes = 0
         self.last_episode: tuple[float, float, float] | None = None  # (t_s, distance_m, bad fraction)
@@ -42,16 +43,18 @@ class ConvergenceMonitor:
         c = self.cfg
         h = self._hist
         h.append((t_s, distance_m, bad))
+        self._bad += bool(bad)
         while h and h[0][0] < t_s - c.window_s:
-            h.popleft()
+            self._bad -= bool(h.popleft()[2])
         if len(h) < 2 or h[-1][0] - h[0][0] < 0.9 * c.window_s:
             return False
-        frac = sum(1 for _, _, b in h if b) / len(h)
+        frac = self._bad / len(h)
         d0, d1 = h[0][1], h[-1][1]
         if frac > c.bad_fraction and d1 > c.min_distance_m and d1 > c.growth * d0:
             self.hold_until_s = t_s + c.hold_s
             self.episodes += 1
             self.last_episode = (t_s, d1, frac)
             h.clear()
+            self._bad = 0
             return True
         return False

@@ -15,6 +15,13 @@ from numpy.typing import ArrayLike
 from planner.errors import PlanningError
 from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, N_STATES
 
+# The reference's columns of (x, y, z), (vx, vy, vz), (theta, phi) and their rates: every 4th
+# column in the paper's order, so plain slices (fancy indexing costs more than the copies).
+_POS, _VEL = slice(IX, IZ + 1, 4), slice(IVX, IVZ + 1, 4)
+_TILT, _TILT_RATE = slice(ITH, IPHI + 1, 4), slice(IDTH, IDPHI + 1, 4)
+if (IY - IX, IZ - IY, IVY - IVX, IVZ - IVY, IPHI - ITH, IDPHI - IDTH) != (4,) * 6:  # pragma: no cover
+    raise ImportError("planner.min_jerk: the state order changed, the reference's column slices are wrong")
+
 
 def quintic_coefficients(
     p0: ArrayLike, v0: ArrayLike, a0: ArrayLike, pf: ArrayLike, vf: ArrayLike, af: ArrayLike, duration_s: float
@@ -80,13 +87,13 @@ class MinJerkBasis:
 
 def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray, g_m_s2: float) -> np.ndarray:
     """The (N+1, 10) state reference from sampled 3-D position, velocity, acceleration, jerk."""
+    # Four block writes instead of fourteen column writes (issue 11: time): -a / g is a / (-g) exactly.
     ref = np.empty((p.shape[0], N_STATES))
-    ref[:, IX], ref[:, IY], ref[:, IZ] = p[:, 0], p[:, 1], p[:, 2]
-    ref[:, IVX], ref[:, IVY], ref[:, IVZ] = v[:, 0], v[:, 1], v[:, 2]
-    ref[:, ITH] = a[:, 0] / g_m_s2
-    ref[:, IDTH] = j[:, 0] / g_m_s2
-    ref[:, IPHI] = -a[:, 1] / g_m_s2
-    ref[:, IDPHI] = -j[:, 1] / g_m_s2
+    ref[:, _POS] = p[:, :3]
+    ref[:, _VEL] = v[:, :3]
+    g = np.array([g_m_s2, -g_m_s2])
+    ref[:, _TILT] = a[:, :2] / g
+    ref[:, _TILT_RATE] = j[:, :2] / g
     return ref
 
 
