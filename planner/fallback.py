@@ -6,6 +6,8 @@ In order: the previous plan shifted to now; the terminal controller of the paper
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.model import DiscreteModel
@@ -105,6 +107,13 @@ def hold_plan(model: DiscreteModel, x0: np.ndarray, horizon: int) -> tuple[np.nd
     return states, inputs
 
 
+def finite(a: np.ndarray) -> bool:
+    """Every value of the float array ``a`` finite: a finite sum says so in one reduction (issue 11:
+    time; NaN or inf anywhere makes it non-finite), else the elementwise test (the sum may overflow).
+    Only a non-finite or huge ``a`` gets there, and numpy's overflow or invalid-value warning of the sum with it."""
+    return math.isfinite(np.add.reduce(a, axis=None)) or bool(np.isfinite(a).all())
+
+
 def all_finite(*arrays: np.ndarray) -> bool:
-    return all(a is not None and np.isfinite(a).all() for a in arrays)
+    return all(a is not None and finite(a) for a in arrays)
 

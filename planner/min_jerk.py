@@ -9,6 +9,8 @@ terminal angles to zero). Tilt follows from acceleration and tilt rate from jerk
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -100,13 +102,14 @@ def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.nd
 def quad_boundary_state(x0: np.ndarray, g_m_s2: float) -> np.ndarray:
     """(3, 3) stack of the quad's position, velocity and acceleration (read from its tilt)."""
     x0 = np.asarray(x0, dtype=float)
-    if x0.shape != (N_STATES,) or not np.isfinite(x0).all():
+    x = x0.tolist() if x0.shape == (N_STATES,) else []  # Python floats (issue 11: time; the same products)
+    if not x or not all(map(math.isfinite, x)):
         raise PlanningError(f"x0 must be 10 finite values, got shape {x0.shape}")
     return np.array(
         [
-            [x0[IX], x0[IY], x0[IZ]],
-            [x0[IVX], x0[IVY], x0[IVZ]],
-            [g_m_s2 * x0[ITH], -g_m_s2 * x0[IPHI], 0.0],
+            [x[IX], x[IY], x[IZ]],
+            [x[IVX], x[IVY], x[IVZ]],
+            [g_m_s2 * x[ITH], -g_m_s2 * x[IPHI], 0.0],
         ]
     )
 

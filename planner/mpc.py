@@ -24,6 +24,7 @@ import piqp
 
 from planner.config import MpcConfig
 from planner.errors import PlanningError
+from planner.fallback import finite
 from planner.model import DiscreteModel
 from planner.tracking_qp import NX, FloatArray, IntArray, QpData, build_qp, dynamics_rhs, linear_cost, terminal_bounds
 
@@ -109,7 +110,7 @@ class TrackingMpc:
                 f"mpc.solve: expected x0 (10,), reference ({n + 1}, 10), car (2,); "
                 f"got {x0.shape}, {reference.shape}, {car_p_m.shape}"
             )
-        if not (np.isfinite(x0).all() and np.isfinite(reference).all() and np.isfinite(car_p_m).all()):
+        if not (finite(x0) and finite(reference) and finite(car_p_m)):
             raise PlanningError("mpc.solve: non-finite input")
         if not bf_radius_m > 0.0:
             raise PlanningError(f"mpc.solve: terminal radius must be positive, got {bf_radius_m}")
@@ -128,7 +129,7 @@ class TrackingMpc:
         iterations = int(res.info.iter)
         solve_time = float(res.info.run_time)  # PIQP's update + solve time, s
         z = np.asarray(res.x)
-        if status == piqp.PIQP_SOLVED and np.isfinite(z).all():
+        if status == piqp.PIQP_SOLVED and finite(z):
             return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
         # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
         c = linear_cost(q, reference)

@@ -19,7 +19,7 @@ from planner.approach import approach_xy, far_from_car
 from planner.config import MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
-from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
+from planner.fallback import all_finite, finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
 from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
@@ -132,8 +132,9 @@ class Planner:
         s = tau - k
         x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
         err = x_measured - x_plan
-        if (math.hypot(err[IX], err[IY]) > cfg.x0_reset_m or abs(err[IZ]) > cfg.x0_reset_m
-                or math.hypot(err[IVX], err[IVY]) > cfg.x0_reset_m_s or abs(err[IVZ]) > cfg.x0_reset_m_s):
+        e = err.tolist()  # Python floats for the scalar tests (issue 11: time)
+        if (math.hypot(e[IX], e[IY]) > cfg.x0_reset_m or abs(e[IZ]) > cfg.x0_reset_m
+                or math.hypot(e[IVX], e[IVY]) > cfg.x0_reset_m_s or abs(e[IVZ]) > cfg.x0_reset_m_s):
             if cfg.x0_reset == "restart":
                 return x_measured, False
             return leashed(x_plan, x_measured, cfg.x0_reset_m, cfg.x0_reset_m_s), False
@@ -151,7 +152,7 @@ class Planner:
         two closing speeds would add up.
         """
         x_measured = np.asarray(x_measured, dtype=float)
-        if x_measured.shape != (N_STATES,) or not np.isfinite(x_measured).all():
+        if x_measured.shape != (N_STATES,) or not finite(x_measured):
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
@@ -213,14 +214,16 @@ class Planner:
         point's (``goal.prediction``) at height ``goal.up_m``; without a goal, the car's at
         ``follow_height``."""
         g = self.cfg.model.g_m_s2
-        end = np.zeros((3, 3))
-        end[0, :2] = prediction.p_m[-1]
-        end[0, 2] = self.cfg.follow_height_m if goal is None else goal.up_m[-1]
+        # The end state (p, v, a) built from Python floats in one call (issue 11: time).
+        px, py = prediction.p_m[-1].tolist()
+        up = self.cfg.follow_height_m if goal is None else float(goal.up_m[-1])
         if self.cfg.reference_end == "car":
-            end[1, :2] = prediction.v_m_s[-1]
-            end[2, :2] = prediction.a_m_s2[-1]
-            if goal is not None:
-                end[1, 2], end[2, 2] = goal.up_v_m_s[-1], goal.up_a_m_s2[-1]
+            vx, vy = prediction.v_m_s[-1].tolist()
+            ax, ay = prediction.a_m_s2[-1].tolist()
+            up_v, up_a = (0.0, 0.0) if goal is None else (float(goal.up_v_m_s[-1]), float(goal.up_a_m_s2[-1]))
+            end = np.array([[px, py, up], [vx, vy, up_v], [ax, ay, up_a]])
+        else:
+            end = np.array([[px, py, up], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
         start = quad_boundary_state(x0, g)
         if self.cfg.reference_path == "car_relative" and self.cfg.reference_end == "car":
             p, v, a, j = self._car_relative(start, prediction, goal)
