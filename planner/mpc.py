@@ -126,8 +126,9 @@ class TrackingMpc:
         self.hard_solver.update(c=c_hard, b=b, h_u=hu_term)
         status = self.hard_solver.solve()
         res = self.hard_solver.result
-        iterations = int(res.info.iter)
-        solve_time = float(res.info.run_time)  # PIQP's update + solve time, s
+        info = res.info
+        iterations = int(info.iter)
+        solve_time = float(info.run_time)  # PIQP's update + solve time, s
         z = np.asarray(res.x)
         if status == piqp.PIQP_SOLVED and finite(z):
             return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)

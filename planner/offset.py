@@ -407,15 +407,26 @@ def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
     return OffsetGoal(moved, off[:, 2].copy(), d1[:, 2].copy(), d2[:, 2].copy(), off, prediction.p_m[0] + off[-1, :2])
 
 
-def _goal_above(prediction: CarPrediction, up_m: float) -> OffsetGoal:
-    """`goal_from` for an offset resting ``up_m`` straight above the car, without its general steps
-    (the same values: every sum with the offset's zeros is kept, so a -0.0 turns +0.0 as there)."""
-    n1 = prediction.p_m.shape[0]
+@functools.lru_cache(maxsize=8)
+def _above_constants(n1: int, up_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offset (n1, 3), its height (n1,), zeros (n1,)) of an offset resting ``up_m`` straight above
+    the car: read-only, shared by every cycle's goal (issue 11: time)."""
     off = np.zeros((n1, 3))
     off[:, 2] = up_m
+    up, zero = off[:, 2].copy(), np.zeros(n1)
+    for a in (off, up, zero):
+        a.flags.writeable = False
+    return off, up, zero
+
+
+def _goal_above(prediction: CarPrediction, up_m: float) -> OffsetGoal:
+    """`goal_from` for an offset resting ``up_m`` straight above the car, without its general steps
+    (the same values: every sum with the offset's zeros is kept, so a -0.0 turns +0.0 as there;
+    the offset's arrays are read-only and shared)."""
+    off, up, zero = _above_constants(prediction.p_m.shape[0], up_m)
     moved = CarPrediction(prediction.t_s, prediction.dt_s, prediction.p_m + 0.0, prediction.v_m_s + 0.0,
                           prediction.a_m_s2 + 0.0, prediction.bf_radius_m, prediction.centre_m + 0.0, prediction.radius_m)
-    return OffsetGoal(moved, off[:, 2].copy(), np.zeros(n1), np.zeros(n1), off, prediction.p_m[0] + 0.0)
+    return OffsetGoal(moved, up, zero, zero, off, prediction.p_m[0] + 0.0)
 
 
 class FollowOffset:
