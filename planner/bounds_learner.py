@@ -62,20 +62,17 @@ def check_car_measurement(car: CarMeasurement) -> tuple[np.ndarray, np.ndarray]:
         raise PlanningError(f"expected a CarMeasurement, got {type(car).__name__}")
     if not math.isfinite(car.t_s):
         raise PlanningError(f"car measurement t_s must be finite, got {car.t_s!r}")
-    arrays = []
-    for name in ("p_m", "v_m_s"):
-        arr = np.array(getattr(car, name), dtype=float)
+    p, v = np.array(car.p_m, dtype=float), np.array(car.v_m_s, dtype=float)
+    for name, arr in (("p_m", p), ("v_m_s", v)):
         if arr.shape != (2,):
             raise PlanningError(f"car measurement {name} must have shape (2,), got {arr.shape}")
         x, y = arr.tolist()  # two Python floats: math.isfinite beats np.isfinite on a 2-vector (issue 11)
         if not (math.isfinite(x) and math.isfinite(y)):
             raise PlanningError(f"car measurement {name} must be finite, got {arr.tolist()}")
-        arrays.append(arr)
-    for name in ("heading_rad", "yaw_rate_rad_s"):
-        value = float(getattr(car, name))
+    for name, value in (("heading_rad", float(car.heading_rad)), ("yaw_rate_rad_s", float(car.yaw_rate_rad_s))):
         if math.isinf(value):
             raise PlanningError(f"car measurement {name} must be finite or NaN, got {value!r}")
-    return arrays[0], arrays[1]
+    return p, v
 
 
 @dataclass(frozen=True)

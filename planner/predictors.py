@@ -213,7 +213,11 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
             # |omega| >= 1e-6 / tau_max: the closed form is exact to rounding at every stage, also at
             # the small |x| of the first ones (no cancellation in either formula).
             s = sin_x / omega
-            c = 2.0 * np.sin(0.5 * x) ** 2 / omega
+            c = 0.5 * x  # 2 sin^2(x/2) / omega, in place (the same operations)
+            np.sin(c, out=c)
+            np.square(c, out=c)
+            c *= 2.0
+            c /= omega
         # Both columns at once (issue 11: time; the same roundings as column by column): with
         # v = (vx, vy) and its perpendicular (-vy, vx), p = (s vx - c vy, c vx + s vy) is s v + c perp
         # (x - y is x + (-y) exactly), v the same with (cos x, sin x), a = omega (-vy, vx) per stage.
