@@ -420,13 +420,11 @@ def _above_constants(n1: int, up_m: float) -> tuple[np.ndarray, np.ndarray, np.n
 
 
 def _goal_above(prediction: CarPrediction, up_m: float) -> OffsetGoal:
-    """`goal_from` for an offset resting ``up_m`` straight above the car, without its general steps
-    (the same values: every sum with the offset's zeros is kept, so a -0.0 turns +0.0 as there;
-    the offset's arrays are read-only and shared)."""
+    """`goal_from` for an offset resting ``up_m`` straight above the car, without its general steps:
+    the offset point's prediction is the car's own (`goal_from` adds zeros to it, which changes no
+    value but a -0.0 to +0.0); the offset's arrays are read-only and shared."""
     off, up, zero = _above_constants(prediction.p_m.shape[0], up_m)
-    moved = CarPrediction(prediction.t_s, prediction.dt_s, prediction.p_m + 0.0, prediction.v_m_s + 0.0,
-                          prediction.a_m_s2 + 0.0, prediction.bf_radius_m, prediction.centre_m + 0.0, prediction.radius_m)
-    return OffsetGoal(moved, up, zero, zero, off, prediction.p_m[0] + 0.0)
+    return OffsetGoal(prediction, up, zero, zero, off, prediction.p_m[0])
 
 
 class FollowOffset:
