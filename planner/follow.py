@@ -27,7 +27,7 @@ from planner.errors import PlanningError
 from planner.fallback import hold_plan
 from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
 from planner.model import discrete_model
-from planner.planner import autopilot_bounded, leashed
+from planner.planner import autopilot_bounded, leashed, plan_state_at
 from planner.predictors import make_predictor
 from planner.types import IVX, IVY, IX, IY, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
@@ -103,15 +103,9 @@ class SetpointPlanner(abc.ABC):
         same run: 3 m). On the leash the setpoint moves with the vehicle and never jumps.
         """
         prev = self.previous
-        if prev is None or prev.status is PlanStatus.HOLD:
+        x_plan = None if prev is None or prev.status is PlanStatus.HOLD else plan_state_at(prev, t_s)
+        if x_plan is None:
             return x_measured
-        tau = (t_s - prev.t0_s) / prev.dt_s
-        n = prev.states.shape[0] - 1
-        if not 0.0 <= tau <= n:
-            return x_measured
-        k = min(int(tau), n - 1)
-        s = tau - k
-        x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
         err = x_measured - x_plan
         if (math.hypot(err[IX], err[IY]) > self.cfg.x0_reset_m
                 or math.hypot(err[IVX], err[IVY]) > self.cfg.x0_reset_m_s):

@@ -75,6 +75,21 @@ def leashed(x_plan: np.ndarray, x_measured: np.ndarray, leash_m: float, leash_m_
     return x
 
 
+def plan_state_at(plan: PlanResult | None, t_s: float) -> np.ndarray | None:
+    """The state ``plan`` has at ``t_s``, linear between its stages; None without a plan or
+    outside its horizon. Where the next solve (or the follower's approach) continues from."""
+    if plan is None:
+        return None
+    tau = (t_s - plan.t0_s) / plan.dt_s
+    n = plan.states.shape[0] - 1
+    if not 0.0 <= tau <= n:
+        return None
+    k = min(int(tau), n - 1)
+    s = tau - k
+    x: np.ndarray = (1.0 - s) * plan.states[k] + s * plan.states[k + 1]
+    return x
+
+
 class Planner:
     """The paper's planner with one configuration; keeps the previous plan for fallbacks."""
 
@@ -121,16 +136,9 @@ class Planner:
         from the measurement.
         """
         cfg = self.cfg
-        prev = self.previous
-        if prev is None:
+        x_plan = plan_state_at(self.previous, t_s)
+        if x_plan is None:
             return x_measured, False
-        tau = (t_s - prev.t0_s) / prev.dt_s
-        n = prev.states.shape[0] - 1
-        if not 0.0 <= tau <= n:
-            return x_measured, False
-        k = min(int(tau), n - 1)
-        s = tau - k
-        x_plan = (1.0 - s) * prev.states[k] + s * prev.states[k + 1]
         err = x_measured - x_plan
         e = err.tolist()  # Python floats for the scalar tests (issue 11: time)
         if (math.hypot(e[IX], e[IY]) > cfg.x0_reset_m or abs(e[IZ]) > cfg.x0_reset_m

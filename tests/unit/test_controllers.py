@@ -21,7 +21,7 @@ from planner.config import PlannerConfig
 from planner.controllers import BASELINES, make_baseline, make_controller
 from planner.errors import PlanningError
 from planner.follow import FollowController
-from planner.planner import Planner
+from planner.planner import Planner, plan_state_at
 from planner.setpoint import sample_plan
 from planner.types import IX, IY, IZ, N_INPUTS, N_STATES, CarMeasurement, PlanResult, PlanStatus
 
@@ -183,14 +183,6 @@ def test_the_approach_continues_from_the_previous_plan_not_from_the_lagging_vehi
     assert second.states[0, 1] == pytest.approx(first.states[k, 1], abs=1e-9)
 
 
-def _plan_position_at(plan: PlanResult, t_s: float) -> np.ndarray:
-    tau = (t_s - plan.t0_s) / plan.dt_s
-    k = min(int(tau), plan.states.shape[0] - 2)
-    s = tau - k
-    x = (1.0 - s) * plan.states[k] + s * plan.states[k + 1]
-    return np.array([x[IX], x[IY]])
-
-
 # Not px4-like: its near-car reference is the car's, 5 m (its approach distance) from the vehicle
 # here, beyond x0_reset_m: a reset to the vehicle by design.
 @pytest.mark.parametrize("name", ["follow", "ardupilot-like"])
@@ -208,7 +200,7 @@ def test_crossing_into_the_approach_keeps_the_setpoint_where_the_previous_plan_h
     t = 0.2  # the car is now 0.5 m beyond the approach distance
     c.update_car(_car(t, p=(d0, 0.0), v=car_v))
     far = c.plan(t, _quad())
-    step = np.abs(far.states[0, [IX, IY]] - _plan_position_at(near, t))
+    step = np.abs(far.states[0, [IX, IY]] - plan_state_at(near, t)[[IX, IY]])
     assert step.max() <= 1e-6  # a new plan at the same instant: the previous plan's position there
 
 
