@@ -287,27 +287,23 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
     ) -> tuple[np.ndarray, np.ndarray, float]:
         """filterpy's update from the prediction over ``dt``; returns (x, P, squared distance)."""
         x, P = self._predict(*self._state(), dt, q_scale)
-        if self._ctrv:  # ExtendedKalmanFilter.update
+        if self._ctrv:  # ExtendedKalmanFilter.update: the Jacobian, a wrapped-angle residual, scipy's inverse
             layout = CtrvRows(rows)
             H = layout.jacobian(x)
-            PHT = np.dot(P, H.T)
-            S = np.dot(H, PHT) + R
-            SI = scipy.linalg.inv(S)
-            K = PHT.dot(SI)
             y = layout.residual(z, layout.predict(x))
-            x = x + np.dot(K, y)
-            I_KH = self._eye - np.dot(K, H)
-            P = np.dot(I_KH, P).dot(I_KH.T) + np.dot(K, R).dot(K.T)
+            inv = scipy.linalg.inv
         else:  # KalmanFilter.update with H given
             H = cv_h(rows)
             y = z - np.dot(H, x)
-            PHT = np.dot(P, H.T)
-            S = np.dot(H, PHT) + R
-            SI = np.linalg.inv(S)
-            K = np.dot(PHT, SI)
-            x = x + np.dot(K, y)
-            I_KH = self._eye - np.dot(K, H)
-            P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+            inv = np.linalg.inv
+        # The rest is the same in both (the same products in the same order: filterpy's numbers).
+        PHT = np.dot(P, H.T)
+        S = np.dot(H, PHT) + R
+        SI = inv(S)
+        K = np.dot(PHT, SI)
+        x = x + np.dot(K, y)
+        I_KH = self._eye - np.dot(K, H)
+        P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
         self._y, self._S = y, S
         return x, P, float(y @ SI @ y)
 
