@@ -49,6 +49,7 @@ from companion.mission import IN_AIR_STATES, Mission, MissionState
 from companion.notify import Notifier
 from companion.operator import status_vector
 from companion.runlog import RunLog, log_status
+from companion.setpoint_gate import GateLimits
 from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s
 from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
@@ -261,6 +262,8 @@ class App:
         self.planner_cfg = planner_cfg  # what the controller flies with (the bench builds its baselines from it)
         if planner_cfg != self.cfg.planner:
             self.loop.planner = make_controller(planner_cfg)
+        # The gate from the same limits the controller flies with (never above the autopilot's).
+        self.loop.stream.gate.use_limits(GateLimits.from_planner(self.cfg.safety, planner_cfg, self.autopilot_limits))
         self.ready = True
         tel = self.loop.telemetry
         self.notifier.ready(status=f"{self.mission.state.value}: {tel.flavour.value if tel.flavour else '?'} "

@@ -193,7 +193,7 @@ class ChaseLoop:
         self.schedule = schedule if schedule is not None else CycleSchedule(clock, period_s, per_plan)
         self.budget = PlanBudget.from_config(cfg.planner)
         self.est = Estimates(cfg)
-        gate = SetpointGate(GateLimits.from_config(cfg.safety, cfg.planner.mpc.limits, cfg.planner.model.g_m_s2))
+        gate = SetpointGate(GateLimits.from_planner(cfg.safety, cfg.planner))  # App.connect: the autopilot's
         self.stream = StreamState(gate, GimbalPointer(cfg.camera) if cfg.camera.gimbal else None)
         self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
         self.record = LoopRecord(runlog, truth)

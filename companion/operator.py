@@ -35,6 +35,7 @@ from companion.control import (OFFSET_FIELDS, TAKEOFF_ALT_RANGE_M, ControlClient
                                valid_takeoff_alt)
 from companion.control_paths import link_lock_name, lock_folders, lock_held, udp_port_in_use
 from companion.errors import ChaseError, UsageError
+from companion.setpoint_gate import format_gate_limits
 from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s, wait_airborne
 from link.ports import Autopilot, Clock, LandedState, NotReady, Telemetry, TargetSource
 
@@ -416,6 +417,8 @@ def format_status(status: Mapping[str, Any]) -> str:
         rows.append(("converging", "yes" if status["converging"] else f"no: {status.get('converging_reason')}"))
     if isinstance(status.get("autopilot_limits"), Mapping):  # companion.autopilot_limits (issue 9)
         rows.append(("limits", format_limits(status["autopilot_limits"])))
+    if isinstance(status.get("gate_limits"), Mapping):  # the setpoint gate's v/a limits and their sources
+        rows.append(("gate lim", format_gate_limits(status["gate_limits"])))
     if status.get("failsafe_cause"):
         rows.append(("failsafe", status["failsafe_cause"]))
     if status.get("gate_rejections"):  # the setpoint gate (companion.setpoint_gate)

@@ -35,6 +35,7 @@ import numpy as np
 
 from companion import mission as ms
 from companion.autopilot_limits import read_autopilot_limits
+from companion.setpoint_gate import GateLimits
 from companion.config import ChaseConfig, load_config
 from companion.errors import ChaseError, UsageError
 from companion.loop import ChaseLoop, setpoint_periods
@@ -261,8 +262,10 @@ def replay_run(run_dir: str | Path, tlog_offset_s: float | None = None,
     except (LinkError, TlogReadError) as exc:
         raise ReplayError(str(exc)) from exc
     autopilot = TlogAutopilot(vehicle, clock, offset)
-    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=_planner(cfg, autopilot),
+    planner, gate_limits = _planner(cfg, autopilot)
+    loop = ChaseLoop(cfg, clock, autopilot, cars, Mission(cfg.mission, clock.now()), planner=planner,
                      schedule=RecordedSchedule(times, period, per_plan))
+    loop.stream.gate.use_limits(gate_limits)  # as live (App.connect)
     chase = _ChaseRequest(loop, clock, t_request, chase_t)
 
     pred_d: list[float] = []
@@ -323,10 +326,12 @@ def _state(value: str) -> ms.MissionState:
 
 
 def _planner(cfg: ChaseConfig, autopilot: TlogAutopilot):
-    """The planner as the live `companion.app.App.connect` made it: the config's limits lowered to the
-    autopilot's parameters recorded in the tlog (`companion.autopilot_limits`, issue 9)."""
-    limits = read_autopilot_limits(autopilot, cfg.planner.autopilot, autopilot.track.flavour).limits
-    return make_controller(dataclasses.replace(cfg.planner, autopilot=limits))  # planner.controller's, as live
+    """The planner and the setpoint gate's limits as the live `companion.app.App.connect` made them: the
+    config's limits lowered to the autopilot's parameters recorded in the tlog (`companion.autopilot_limits`, issue 9)."""
+    resolved = read_autopilot_limits(autopilot, cfg.planner.autopilot, autopilot.track.flavour)
+    planner_cfg = dataclasses.replace(cfg.planner, autopilot=resolved.limits)
+    # planner.controller's, as live; the gate from the same limits
+    return make_controller(planner_cfg), GateLimits.from_planner(cfg.safety, planner_cfg, resolved)
 
 
 def live_cycle_times(row_times, period_s: float, per_plan: int) -> list[float]:

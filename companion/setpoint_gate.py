@@ -8,9 +8,13 @@ was made; it only knows the vehicle's physical envelope and the geofence:
 - **fence**: horizontally within ``safety.fence_radius_m`` of home, and between
   ``safety.alt_min_m`` and ``safety.alt_max_m`` above home (a cylinder; home is
   HOME_POSITION, the local origin until it is known);
-- **limits**: velocity and acceleration within the planner's own boxes
-  (``planner.mpc.limits``: ``|vx|, |vy| <= v_xy_max_m_s``, ``|vz| <= v_z_max_m_s``,
-  ``|ax|, |ay| <= g*tilt_max_rad``, ``az`` inside the thrust range);
+- **limits**: velocity and acceleration within the planner's own boxes and never above the
+  autopilot's limits in force (`GateLimits.from_planner`): ``|vx|, |vy| <= min(v_xy_max_m_s,
+  planner.autopilot.speed_max_m_s)``, ``|vz| <= v_z_max_m_s``, ``|ax|, |ay| <= min(g*tilt_max_rad,
+  planner.autopilot.accel_max_m_s2, g*tan(planner.autopilot.tilt_max_rad))``, ``az`` inside the
+  thrust range. ``planner.autopilot`` is what `companion.autopilot_limits` resolved at connect
+  (``min(config, autopilot parameters)``): the one object the planner is built from too, so the
+  gate and the plans never disagree about WPNAV_SPEED or ANGLE_MAX (issue 9);
 - **step**: per axis, the position moved at most ``v_max * (1 + limit_tolerance) * dt +
   margin`` from the previous setpoint sent ``dt`` seconds earlier, so a fast chase at the
   planner's top speed always passes and a jump of the estimate or the target never does. The
@@ -35,7 +39,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Mapping
 
 import numpy as np
 
@@ -95,19 +99,65 @@ class GateLimits:
     a_z_max_m_s2: float
     tolerance: float
     step_margin_m: float
+    # Where each velocity / acceleration limit came from: (field, config key or autopilot parameter).
+    sources: tuple[tuple[str, str], ...] = ()
 
     @classmethod
-    def from_config(cls, safety: SafetyConfig, limits, g_m_s2: float) -> "GateLimits":
-        """From ``safety`` and the planner's `planner.config.LimitsConfig` (``limits``); the thrust
-        bounds are ratios of m*g, so the vertical acceleration range needs only ``g_m_s2``."""
+    def from_config(cls, safety: SafetyConfig, limits, g_m_s2: float, autopilot=None,
+                    autopilot_params: Mapping[str, str] | None = None) -> "GateLimits":
+        """From ``safety``, the planner's `planner.config.LimitsConfig` (``limits``) and the
+        autopilot's limits in force (``autopilot``: `planner.config.AutopilotLimitsConfig`, None:
+        the planner's boxes only); the thrust bounds are ratios of m*g, so the vertical acceleration
+        range needs only ``g_m_s2``. ``autopilot_params`` names the parameter an autopilot limit was
+        read from (`companion.autopilot_limits.LimitInForce.param`), else it is its config key."""
+        params = dict(autopilot_params or {})
+
+        def ap(limit: str) -> str:
+            return params.get(limit) or f"planner.autopilot.{limit}"
+
+        v_xy = [(limits.v_xy_max_m_s, "planner.mpc.limits.v_xy_max_m_s")]
+        a_xy = [(g_m_s2 * max(limits.tilt_max_rad, limits.tilt_cmd_max_rad),
+                 "planner.mpc.limits.tilt_max_rad" if limits.tilt_max_rad >= limits.tilt_cmd_max_rad
+                 else "planner.mpc.limits.tilt_cmd_max_rad")]
+        if autopilot is not None:
+            v_xy.append((autopilot.speed_max_m_s, ap("speed_max_m_s")))
+            a_xy.append((autopilot.accel_max_m_s2, ap("accel_max_m_s2")))
+            a_xy.append((g_m_s2 * math.tan(autopilot.tilt_max_rad), ap("tilt_max_rad")))
+        v_xy_max, v_xy_src = min(v_xy, key=lambda c: c[0])  # a tie keeps the first: the planner's own box
+        a_xy_max, a_xy_src = min(a_xy, key=lambda c: c[0])
         return cls(
             fence_radius_m=safety.fence_radius_m, alt_min_m=safety.alt_min_m, alt_max_m=safety.alt_max_m,
-            v_xy_max_m_s=limits.v_xy_max_m_s, v_z_max_m_s=limits.v_z_max_m_s,
-            a_xy_max_m_s2=g_m_s2 * max(limits.tilt_max_rad, limits.tilt_cmd_max_rad),
+            v_xy_max_m_s=v_xy_max, v_z_max_m_s=limits.v_z_max_m_s, a_xy_max_m_s2=a_xy_max,
             a_z_min_m_s2=(limits.thrust_min_ratio - 1.0) * g_m_s2,
             a_z_max_m_s2=(limits.thrust_max_ratio - 1.0) * g_m_s2,
             tolerance=safety.limit_tolerance, step_margin_m=safety.step_margin_m,
+            sources=(("v_xy_max_m_s", v_xy_src), ("v_z_max_m_s", "planner.mpc.limits.v_z_max_m_s"),
+                     ("a_xy_max_m_s2", a_xy_src), ("a_z_min_m_s2", "planner.mpc.limits.thrust_min_ratio"),
+                     ("a_z_max_m_s2", "planner.mpc.limits.thrust_max_ratio")),
         )
+
+    @classmethod
+    def from_planner(cls, safety: SafetyConfig, planner, resolved=None) -> "GateLimits":
+        """The gate of the controller ``planner`` (`planner.config.PlannerConfig`) flies with: its
+        boxes and its ``planner.autopilot``. ``resolved`` (`companion.autopilot_limits.AutopilotLimits`,
+        read at connect) names the parameters; its ``limits`` must be ``planner.autopilot`` (one
+        source of truth for the plans and the gate), else ValueError."""
+        params: dict[str, str] = {}
+        if resolved is not None:
+            if resolved.limits != planner.autopilot:
+                raise ValueError("setpoint gate: planner.autopilot is not the autopilot limits resolved at connect")
+            params = {d.limit: d.param for d in resolved.detail if d.source == "autopilot" and d.param}
+        return cls.from_config(safety, planner.mpc.limits, planner.model.g_m_s2, planner.autopilot, params)
+
+    def status(self) -> dict:
+        """``gate_limits`` for ``chase status`` / summary.json: field -> value (SI) and source."""
+        src = dict(self.sources)
+        return {f: {"value": round(float(getattr(self, f)), 4), "source": src.get(f, "")}
+                for f in ("v_xy_max_m_s", "v_z_max_m_s", "a_xy_max_m_s2", "a_z_min_m_s2", "a_z_max_m_s2")}
+
+    def describe(self) -> str:
+        """One line: each velocity / acceleration limit and where it came from (the log at connect)."""
+        return format_gate_limits(self.status())
 
     def top_speed_step_m(self, dt_s: float) -> np.ndarray:
         """Per-axis position step (m) at top speed (with the tolerance) over ``dt_s`` (s)."""
@@ -216,6 +266,20 @@ def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLi
     return Verdict(SetpointEnu(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
 
 
+_GATE_SHORT = {"v_xy_max_m_s": ("v_xy", "m/s"), "v_z_max_m_s": ("v_z", "m/s"), "a_xy_max_m_s2": ("a_xy", "m/s^2")}
+
+
+def format_gate_limits(d: Mapping) -> str:
+    """`GateLimits.status` as one line for ``chase status``: ``v_xy 10 m/s (WPNAV_SPEED), ...``."""
+    parts = []
+    for key, (label, unit) in _GATE_SHORT.items():
+        item = d.get(key)
+        if isinstance(item, Mapping) and isinstance(item.get("value"), (int, float)):
+            src = str(item.get("source") or "?").removeprefix("planner.")
+            parts.append(f"{label} {float(item['value']):.3g} {unit} ({src})")
+    return ", ".join(parts) if parts else "-"
+
+
 def clamp_into_fence(p_m, limits: GateLimits, home_enu_m) -> np.ndarray:
     """``p_m`` moved (radially, then in altitude) onto the nearest point inside the fence."""
     home = np.where(np.isfinite(home_enu_m), home_enu_m, 0.0)
@@ -241,6 +305,13 @@ class SetpointGate:
         self.max_step_m = 0.0  # largest position step between two setpoints sent (m, any axis)
         self.margin_m = limits.step_margin_m  # the step margin left (module docstring: a bucket)
         self._logged: set[str] = set()
+
+    def use_limits(self, limits: GateLimits) -> None:
+        """Gate with ``limits`` from now on (the autopilot's, read at connect); counters and the
+        previous setpoint are kept. Logged with each limit's source."""
+        self.limits = limits
+        self.margin_m = min(self.margin_m, limits.step_margin_m)
+        _log.info("setpoint gate limits: %s", limits.describe())
 
     @property
     def rejections(self) -> int:
@@ -301,4 +372,5 @@ class SetpointGate:
             "gate_clamped": sum(self.clamped.values()),
             "gate_last_reason": self.last_reason or None,
             "gate_max_step_m": round(self.max_step_m, 4),
+            "gate_limits": self.limits.status(),
         }

@@ -180,3 +180,67 @@ def test_chase_status_shows_the_gates_rejections_and_the_failsafe_cause():
                             "gate_last_reason": "step", "failsafe_cause": "offboard_loss"})
     assert "3 setpoints rejected, last: step" in screen and "offboard_loss" in screen
     assert "gate" not in format_status({"source": "service", "gate_rejections": 0})
+
+
+ARDU_STOCK_PARAMS = {"WPNAV_SPEED": 1000.0, "WPNAV_ACCEL": 250.0, "PSC_JERK_XY": 5.0, "ANGLE_MAX": 3000.0}
+
+
+def test_without_autopilot_parameters_the_gate_is_the_planners_boxes_under_the_configured_autopilot_limits():
+    cfg = ChaseConfig()
+    lim = GateLimits.from_planner(cfg.safety, cfg.planner)
+    # PX4 defaults: planner.autopilot (12 m/s, 5.36 m/s^2, 45 deg) is above the boxes: unchanged gate.
+    assert (lim.v_xy_max_m_s, lim.a_xy_max_m_s2) == (LIMITS.v_xy_max_m_s, LIMITS.a_xy_max_m_s2)
+    assert dict(lim.sources)["v_xy_max_m_s"] == "planner.mpc.limits.v_xy_max_m_s"
+    low = dataclasses.replace(cfg.planner, autopilot=dataclasses.replace(cfg.planner.autopilot, speed_max_m_s=4.0,
+                                                                         accel_max_m_s2=2.0))
+    lim = GateLimits.from_planner(cfg.safety, low)  # configured lower (docs/sitl.md's ArduCopter snippet)
+    assert (lim.v_xy_max_m_s, lim.a_xy_max_m_s2) == (4.0, 2.0)
+    assert dict(lim.sources)["a_xy_max_m_s2"] == "planner.autopilot.accel_max_m_s2"
+
+
+def test_the_gate_is_never_above_the_autopilots_limits_read_at_connect_and_status_names_their_parameters(caplog):
+    # Issue 9: the gate was built from the configured limits only, so on stock ArduCopter
+    # (WPNAV_SPEED 10 m/s, WPNAV_ACCEL 2.5 m/s^2) it passed 12.5 m/s and 5 m/s^2 setpoints the
+    # planner itself would never make. Now the resolved limits feed the planner and the gate.
+    from test_loop import make_app
+
+    from companion.operator import format_status
+    from link.ports import Flavour
+
+    app, clock, ap, car = make_app(flavour=Flavour.ARDUPILOT)
+    ap.params = dict(ARDU_STOCK_PARAMS)
+    with caplog.at_level("INFO", logger="companion"):
+        app.connect(5.0)
+    gate = app.loop.stream.gate
+    assert gate.limits.v_xy_max_m_s == pytest.approx(10.0) and gate.limits.a_xy_max_m_s2 == pytest.approx(2.5)
+    assert app.planner_cfg.autopilot == app.autopilot_limits.limits  # one object feeds both
+    src = dict(gate.limits.sources)
+    assert (src["v_xy_max_m_s"], src["a_xy_max_m_s2"]) == ("WPNAV_SPEED", "WPNAV_ACCEL")
+    assert "setpoint gate limits: v_xy 10 m/s (WPNAV_SPEED), v_z 3 m/s (mpc.limits.v_z_max_m_s), " \
+           "a_xy 2.5 m/s^2 (WPNAV_ACCEL)" in caplog.text
+    assert gate.check(sp(v=(12.5, 0.0, 0.0)), HOME).reason == "velocity"  # was clamped to 12 and sent
+    assert gate.check(sp(t=2.0, a=(3.5, 0.0, 0.0)), HOME).reason == "acceleration"  # was sent as is
+    clamped = gate.check(sp(t=3.0, v=(11.0, 0.0, 0.0), a=(2.8, 0.0, 0.0)), HOME)
+    assert clamped.ok and clamped.setpoint.velocity_m_s[0] == pytest.approx(10.0)
+    assert clamped.setpoint.accel_m_s2[0] == pytest.approx(2.5)
+    status = app.status()
+    assert status["gate_limits"]["v_xy_max_m_s"] == {"value": 10.0, "source": "WPNAV_SPEED"}
+    assert "gate lim   v_xy 10 m/s (WPNAV_SPEED)" in format_status(status)
+
+
+def test_the_gate_refuses_limits_that_are_not_the_planners():
+    from companion.autopilot_limits import resolve_limits
+    from link.ports import Flavour
+
+    cfg = ChaseConfig()
+    resolved = resolve_limits(cfg.planner.autopilot, Flavour.ARDUPILOT, ARDU_STOCK_PARAMS)
+    with pytest.raises(ValueError, match="one source|resolved at connect"):
+        GateLimits.from_planner(cfg.safety, cfg.planner, resolved)  # the planner was not given them
+    planner = dataclasses.replace(cfg.planner, autopilot=resolved.limits)
+    lim = GateLimits.from_planner(cfg.safety, planner, resolved)
+    assert dict(lim.sources)["v_xy_max_m_s"] == "WPNAV_SPEED"
+    # ANGLE_MAX 30 deg alone (the speed and accel parameters higher than the config): g tan(30 deg) bounds a
+    tilted = resolve_limits(cfg.planner.autopilot, Flavour.ARDUPILOT, {"ANGLE_MAX": 1500.0})
+    lim = GateLimits.from_planner(cfg.safety, dataclasses.replace(cfg.planner, autopilot=tilted.limits), tilted)
+    assert lim.a_xy_max_m_s2 == pytest.approx(G * math.tan(math.radians(15.0)))
+    assert dict(lim.sources)["a_xy_max_m_s2"] == "ANGLE_MAX"
