@@ -663,6 +663,7 @@ class App:
             "setpoints_sent": stats.setpoints_sent,
             **log_status(self.runlog),
             "failsafe_cause": self.mission.failsafe_cause,
+            "last_failsafe_cause": self.mission.last_cause,  # the run's latest, kept after the state moved on
             **self._convergence_status(now),
             "autopilot_limits": self.autopilot_limits.as_dict() if self.autopilot_limits is not None else None,
             **self.loop.safety_status(),

@@ -31,14 +31,19 @@ companion streams in each state. Rules that are easy to get wrong, stated once:
   speed-bounded approach (`companion.car_track`), never a sprint; a target lost for ``hold_s`` meanwhile joins the
   ladder at ``holding``, and ``land_s`` in ``safe_hold`` ends in the last step. A chase that
   keeps falling back (``mission.safe_hold_repeats`` resumes in a row back in ``safe_hold``
-  within ``mission.safe_hold_grace_s``) is not resumed again: `SafeHoldRepeated`, the last step.
+  within ``mission.safe_hold_grace_s``) is not resumed again: `SafeHoldRepeated`, the last step,
+  with the cause ``safe_hold_repeated``. The count is part of the mission's state (`Progress`)
+  and is kept by the pure `advance`, the whole transition: `transition` is its table of states.
 - **``docking`` is the chase, descending** (issue 12): `DockRequested` enters it from
   ``chasing`` only; `DockAborted` (the cone or the target's age, `companion.docking`) returns to
   ``chasing``; `Landed` (touchdown on the roof) ends it in ``armed``, where the loop disarms. A
   stale target, the safety net and the operator act on it as on ``chasing``.
 - **A failsafe names its cause** (`failsafe_cause`, kept in `Mission.failsafe_cause`):
   ``operator`` (a mode change by RC/GCS), ``offboard_loss`` (the autopilot's own offboard-loss
-  failsafe), ``autopilot_failsafe`` (another failsafe it reported), ``battery_low``, ``link_lost``.
+  failsafe), ``autopilot_failsafe`` (another failsafe it reported), ``battery_low``, ``link_lost``;
+  and so does the companion's own giving up: ``safe_hold_repeated`` (the last step after
+  `SafeHoldRepeated`). ``Mission.last_cause`` keeps the run's latest one after the state moved on
+  (a failsafe ends disarmed in ``connected``): summary.json reports it.
 """
 
 from __future__ import annotations
@@ -225,8 +230,8 @@ class ResumeChase:
 @dataclass(frozen=True)
 class SafeHoldRepeated:
     """``safe_hold`` again and again: ``mission.safe_hold_repeats`` resumed chases in a row fell
-    back into it within ``mission.safe_hold_grace_s`` (`Mission.handle` turns the next
-    `ResumeChase` into this): no more resumes, the ladder's last step."""
+    back into it within ``mission.safe_hold_grace_s`` (`advance` turns the next `ResumeChase`
+    into this): no more resumes, the ladder's last step (cause ``safe_hold_repeated``)."""
 
 
 @dataclass(frozen=True)
@@ -253,8 +258,10 @@ Event = Union[
     TargetReacquired, ResumeChase, SafeHoldRepeated, Tick,
 ]
 
-# The name a failsafe is reported under (mission log line, ``chase status``'s failsafe_cause).
-FAILSAFE_CAUSES = ("operator", "offboard_loss", "autopilot_failsafe", "battery_low", "link_lost")
+# The name a failsafe (or the companion's own last step, ``safe_hold_repeated``) is reported
+# under: the mission log line, ``chase status``'s and summary.json's failsafe_cause.
+FAILSAFE_CAUSES = ("operator", "offboard_loss", "autopilot_failsafe", "battery_low", "link_lost",
+                   "safe_hold_repeated")
 
 S = MissionState
 # Armed, so the operator, the link and the battery can send us to failsafe.
@@ -308,7 +315,10 @@ def tick_lost(tick: Tick, after_s: float) -> bool:
 
 
 def failsafe_cause(event: Event) -> str | None:
-    """The `FAILSAFE_CAUSES` name of an event that sends an armed mission to failsafe, else None."""
+    """The `FAILSAFE_CAUSES` name of an event that sends an armed mission to failsafe (or, for
+    `SafeHoldRepeated`, to the last step on the companion's own decision), else None."""
+    if isinstance(event, SafeHoldRepeated):
+        return "safe_hold_repeated"
     if isinstance(event, OperatorTookOver):
         return "operator"
     if isinstance(event, AutopilotFailsafe):
@@ -392,54 +402,112 @@ def transition(state: MissionState, event: Event, cfg: MissionConfig) -> Mission
     raise TypeError(f"not a mission event: {event!r}")
 
 
+@dataclass(frozen=True)
+class Progress:
+    """The mission's whole state: the `MissionState` and what its transitions remember.
+
+    ``failed_resumes``: resumed chases in a row back in ``safe_hold`` within
+    ``mission.safe_hold_grace_s``; ``resumed_s``: when the last `ResumeChase` took the mission
+    back to ``chasing`` (run clock, s); ``cause``: why the mission is in ``failsafe`` or took the
+    last step on its own (`FAILSAFE_CAUSES`), None otherwise; ``last_cause``: the latest cause of
+    the run, kept when the state moves on.
+    """
+
+    state: MissionState
+    failed_resumes: int = 0
+    resumed_s: float = -math.inf
+    cause: str | None = None
+    last_cause: str | None = None
+
+
+def advance(now: Progress, event: Event, t_s: float, cfg: MissionConfig) -> tuple[Progress, Event]:
+    """The mission's whole transition: pure, total; `transition` plus the count of failed resumes.
+
+    A `ResumeChase` after ``safe_hold_repeats`` failed resumes is a `SafeHoldRepeated`. A resume
+    is failed when ``safe_hold`` is entered within ``safe_hold_grace_s`` of it. The count is of one
+    unattended run of resumes: it starts over after `SafeHoldRepeated` and on `ChaseRequested`
+    (else a new chase could be ended at its first ``safe_hold`` by the resumes of the one before).
+
+    Parameters
+    ----------
+    now : Progress
+    event : one of the event dataclasses above
+    t_s : float
+        When the event happens (s, the run's clock): the grace window is measured on it.
+    cfg : MissionConfig
+
+    Returns
+    -------
+    (Progress, Event)
+        The new state and the event that was applied (``event``, or the `SafeHoldRepeated` a
+        `ResumeChase` became).
+    """
+    old = MissionState(now.state)
+    if isinstance(event, ResumeChase) and old is S.SAFE_HOLD and now.failed_resumes >= cfg.safe_hold_repeats:
+        event = SafeHoldRepeated()
+    new = transition(old, event, cfg)
+    failed, resumed = now.failed_resumes, now.resumed_s
+    if isinstance(event, (SafeHoldRepeated, ChaseRequested)):
+        failed, resumed = 0, -math.inf
+    elif new is S.SAFE_HOLD and old is not S.SAFE_HOLD:
+        failed = failed + 1 if t_s - resumed <= cfg.safe_hold_grace_s + 1e-9 else 0
+    elif new is S.CHASING and old is S.SAFE_HOLD:
+        resumed = t_s
+    cause, last = now.cause, now.last_cause
+    if new is not old:
+        cause = failsafe_cause(event) if new is S.FAILSAFE or isinstance(event, SafeHoldRepeated) else None
+        last = cause or last
+    return Progress(new, failed, resumed, cause, last), event
+
+
 class Mission:
-    """The state plus when it was entered: turns loop time into `Tick` events and logs changes.
+    """The `Progress` plus when its state was entered: turns loop time into `Tick` events and
+    logs changes; every rule is in `advance`.
 
     Time is passed in (``t_s``, the run's clock), never read here.
     """
 
     def __init__(self, cfg: MissionConfig, t_s: float, state: MissionState = MissionState.IDLE) -> None:
         self.cfg = cfg
-        self.state = MissionState(state)
+        self.progress = Progress(MissionState(state))
         self.entered_s = t_s
-        self.failsafe_cause: str | None = None  # why the mission is in failsafe (FAILSAFE_CAUSES)
-        self.failed_resumes = 0  # resumed chases in a row back in safe_hold within safe_hold_grace_s
-        self._resumed_s = -math.inf  # when the last ResumeChase took the mission back to chasing
+
+    @property
+    def state(self) -> MissionState:
+        return self.progress.state
+
+    @property
+    def failsafe_cause(self) -> str | None:
+        """Why the mission is in failsafe or took the last step on its own (`FAILSAFE_CAUSES`); else None."""
+        return self.progress.cause
+
+    @property
+    def last_cause(self) -> str | None:
+        """The run's latest `failsafe_cause`, kept after the state moved on (summary.json)."""
+        return self.progress.last_cause
+
+    @property
+    def failed_resumes(self) -> int:
+        """Resumed chases in a row back in safe_hold within ``safe_hold_grace_s``."""
+        return self.progress.failed_resumes
 
     def time_in_state_s(self, t_s: float) -> float:
         return max(0.0, t_s - self.entered_s)
 
     def handle(self, event: Event, t_s: float) -> MissionState:
-        """Apply ``event`` at time ``t_s``; returns the (possibly unchanged) state.
-
-        Counts the resumes that failed (module docstring): a `ResumeChase` after
-        ``safe_hold_repeats`` of them is a `SafeHoldRepeated`.
-        """
-        if isinstance(event, ResumeChase) and self.state is S.SAFE_HOLD and \
-                self.failed_resumes >= self.cfg.safe_hold_repeats:
+        """Apply ``event`` at time ``t_s`` (`advance`); returns the (possibly unchanged) state."""
+        old = self.progress
+        self.progress, applied = advance(old, event, t_s, self.cfg)
+        new = self.progress.state
+        if isinstance(applied, SafeHoldRepeated) and not isinstance(event, SafeHoldRepeated):
             _log.error("mission: safe_hold %d times in a row within %.0f s of resuming the chase, no progress: "
-                       "not resuming again, %s", self.failed_resumes + 1, self.cfg.safe_hold_grace_s,
+                       "not resuming again, %s", old.failed_resumes + 1, self.cfg.safe_hold_grace_s,
                        self.cfg.last_step)
-            event = SafeHoldRepeated()
-        old = self.state
-        new = transition(self.state, event, self.cfg)
-        if isinstance(event, (SafeHoldRepeated, ChaseRequested)):
-            # The count is of one unattended run of resumes: after the last step, or when the
-            # operator asks to chase again, it starts over (else a new chase could be ended at its
-            # first safe_hold by the resumes of the one before).
-            self.failed_resumes, self._resumed_s = 0, -math.inf
-        elif new is S.SAFE_HOLD and old is not S.SAFE_HOLD:
-            recent = t_s - self._resumed_s <= self.cfg.safe_hold_grace_s + 1e-9
-            self.failed_resumes = self.failed_resumes + 1 if recent else 0
-        elif new is S.CHASING and old is S.SAFE_HOLD:
-            self._resumed_s = t_s
-        if new is not self.state:
-            cause = failsafe_cause(event) if new is S.FAILSAFE else None
-            self.failsafe_cause = cause
+        if new is not old.state:
+            cause = self.progress.cause
             why = f" ({cause})" if cause else ""
-            log = _log.warning if new in (S.FAILSAFE, S.SAFE_HOLD) else _log.info
-            log("mission: %s -> %s on %s%s", self.state.value, new.value, type(event).__name__, why)
-            self.state = new
+            log = _log.warning if new in (S.FAILSAFE, S.SAFE_HOLD) or cause else _log.info
+            log("mission: %s -> %s on %s%s", old.state.value, new.value, type(applied).__name__, why)
             self.entered_s = t_s
         return new
 

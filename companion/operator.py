@@ -421,6 +421,8 @@ def format_status(status: Mapping[str, Any]) -> str:
         rows.append(("gate lim", format_gate_limits(status["gate_limits"])))
     if status.get("failsafe_cause"):
         rows.append(("failsafe", status["failsafe_cause"]))
+    elif status.get("last_failsafe_cause"):  # the mission moved on (disarmed after it): still said
+        rows.append(("failsafe", f"{status['last_failsafe_cause']} (earlier this run)"))
     if status.get("gate_rejections"):  # the setpoint gate (companion.setpoint_gate)
         rows.append(("gate", f"{status['gate_rejections']} setpoints rejected, last: {status.get('gate_last_reason')}"))
     return "\n".join(f"{name:<10} {_fmt(value)}" for name, value in rows)

@@ -96,9 +96,11 @@ def app_providers(app: Any) -> dict[str, Provider]:
         providers["link"] = lambda: connection_stats(conn)
     if car_conn is not None and car_conn is not conn:
         providers["target_link"] = lambda: connection_stats(car_conn)
-    # The setpoint gate's and the filters' rejections, and what ended a flight in failsafe (issue 8).
+    # The setpoint gate's and the filters' rejections, and what ended a flight in failsafe (issue 8)
+    # or in the last step on the companion's own decision (safe_hold_repeated): the run's latest
+    # cause, kept after the state moved on (a failsafe ends disarmed, where failsafe_cause is None).
     providers["autopilot_limits"] = lambda: app.autopilot_limits.as_dict() if app.autopilot_limits is not None else None
-    providers["safety"] = lambda: {**loop.safety_status(), "failsafe_cause": app.mission.failsafe_cause}
+    providers["safety"] = lambda: {**loop.safety_status(), "failsafe_cause": app.mission.last_cause}
     return providers
 
 

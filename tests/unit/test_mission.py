@@ -392,3 +392,90 @@ def test_a_failsafe_names_its_cause_and_the_log_line_says_it(event, cause, caplo
     assert f"chasing -> failsafe on {type(event).__name__} ({cause})" in caplog.text
     m.handle(Disarmed(), 2.0)
     assert m.failsafe_cause is None
+
+
+# --- The whole transition, counter included (advance): state in, state out.
+
+
+def _advance_all(events, cfg=CFG, state=S.CHASING):
+    """Fold ``(event, t_s)`` through `advance`; the Progress after each."""
+    from companion.mission import Progress, advance
+
+    p, out = Progress(state), []
+    for event, t in events:
+        p, _ = advance(p, event, t, cfg)
+        out.append(p)
+    return out
+
+
+def test_advance_is_pure_and_holds_the_count_of_failed_resumes_in_the_state_it_returns():
+    from companion.mission import Progress, advance
+
+    before = Progress(S.SAFE_HOLD, failed_resumes=CFG.safe_hold_repeats, resumed_s=4.0)
+    after, applied = advance(before, ResumeChase(), 5.0, CFG)
+    assert before == Progress(S.SAFE_HOLD, failed_resumes=CFG.safe_hold_repeats, resumed_s=4.0)  # untouched
+    assert isinstance(applied, SafeHoldRepeated) and after.state is S.LANDING
+    assert (after.failed_resumes, after.resumed_s) == (0, -math.inf)  # the last step: the count starts over
+    assert after.cause == after.last_cause == "safe_hold_repeated"
+    assert advance(before, ResumeChase(), 5.0, CFG) == (after, applied)  # same in, same out
+
+
+def test_advance_counts_a_resume_as_failed_only_back_in_safe_hold_within_the_grace():
+    g = CFG.safe_hold_grace_s
+    seq = _advance_all([(SetpointsRejected(), 0.0), (ResumeChase(), 3.0), (SetpointsRejected(), 4.0),  # failed: 1
+                (ResumeChase(), 7.0), (SetpointsRejected(), 7.0 + g + 0.5),  # progress: 0
+                (ResumeChase(), 30.0), (TargetReacquired(), 31.0)])  # failed: 1
+    assert [p.failed_resumes for p in seq] == [0, 0, 1, 1, 0, 0, 1]
+    assert [p.state for p in seq] == [S.SAFE_HOLD, S.CHASING] * 3 + [S.SAFE_HOLD]
+
+
+def test_advance_starts_the_count_over_on_the_operators_chase_request():
+    events = [(SetpointsRejected(), 0.0)]
+    for k in range(CFG.safe_hold_repeats):
+        events += [(ResumeChase(), 2.0 * k + 1.0), (SetpointsRejected(), 2.0 * k + 1.5)]
+    seq = _advance_all(events)
+    assert seq[-1].failed_resumes == CFG.safe_hold_repeats
+    from companion.mission import advance
+
+    paused, _ = advance(seq[-1], HoldRequested(), 20.0, CFG)
+    assert paused.failed_resumes == CFG.safe_hold_repeats  # a pause alone keeps it
+    chased, _ = advance(paused, ChaseRequested(), 21.0, CFG)
+    assert chased.state is S.CHASING and (chased.failed_resumes, chased.resumed_s) == (0, -math.inf)
+
+
+def test_the_last_step_after_repeated_safe_holds_names_its_cause_in_the_log_status_and_summary(caplog):
+    # Issue 9 review: SafeHoldRepeated ended the chase in landing with no cause anywhere.
+    from test_loop import fly_to_chase, make_app
+
+    from companion.operator import format_status
+    from companion.run_summary import app_providers
+
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    m = app.mission
+    with caplog.at_level("INFO", logger="companion"):
+        app.loop.handle(SetpointsRejected(), 10.0)
+        for k in range(CFG.safe_hold_repeats):
+            app.loop.handle(ResumeChase(), 12.0 + 2 * k)
+            app.loop.handle(SetpointsRejected(), 12.5 + 2 * k)
+        assert app.loop.handle(ResumeChase(), 30.0) is S.LANDING
+    assert "safe_hold -> landing on SafeHoldRepeated (safe_hold_repeated)" in caplog.text
+    assert m.failsafe_cause == "safe_hold_repeated"
+    assert app.status()["failsafe_cause"] == "safe_hold_repeated"
+    assert "failsafe   safe_hold_repeated" in format_status(app.status())
+    assert app_providers(app)["safety"]()["failsafe_cause"] == "safe_hold_repeated"
+    app.loop.handle(Landed(), 40.0)
+    app.loop.handle(Disarmed(), 41.0)
+    # The state moved on; the summary (and chase status, as earlier) still say what ended the chase.
+    assert m.state is S.CONNECTED and m.failsafe_cause is None
+    assert app_providers(app)["safety"]()["failsafe_cause"] == "safe_hold_repeated"
+    assert "safe_hold_repeated (earlier this run)" in format_status(app.status())
+
+
+def test_a_failsafe_cause_is_kept_for_the_summary_after_the_vehicle_disarmed():
+    m = Mission(CFG, 0.0, S.CHASING)
+    m.handle(BatteryLow(), 1.0)
+    m.handle(Disarmed(), 2.0)
+    assert m.failsafe_cause is None and m.last_cause == "battery_low"
+    m.handle(Armed(), 3.0)
+    assert m.last_cause == "battery_low"  # until a later cause replaces it
