@@ -340,7 +340,7 @@ class ChaseLoop:
 
     def _may_resume(self, now: float) -> bool:
         """``safe_hold`` may end: held ``safety.safe_hold_s``, target fresh, vehicle estimate fresh,
-        and the vehicle at its hold point (within ``safety.step_margin_m``): the resumed plan starts
+        and the vehicle at its hold point (within ``safety.safe_hold_resume_m``): the resumed plan starts
         where the vehicle is, and from a vehicle still braking metres past the point the first
         setpoint was a step the gate refused, back to safe_hold, again and again (issue 9)."""
         return (self.mission.time_in_state_s(now) >= self.cfg.safety.safe_hold_s - 1e-9
@@ -352,7 +352,7 @@ class ChaseLoop:
         if p is None or not np.all(np.isfinite(p)):
             return True
         q = self._vehicle_position(now)
-        return bool(np.max(np.abs(q - p)) <= self.cfg.safety.step_margin_m)
+        return bool(np.max(np.abs(q - p)) <= self.cfg.safety.safe_hold_resume_m)
 
     def _apply(self, effect: Effect, old: MissionState, now: float) -> None:
         """One side effect of entering a state (`companion.state_effects`)."""

@@ -65,6 +65,9 @@ class SafetyConfig:
     step_margin_m: float = 1.0  # allowed step beyond top speed x time since the previous setpoint
     reject_hold_s: float = 0.5  # a rejection streak this long: mission safe_hold
     safe_hold_s: float = 2.0  # least time in safe_hold before the chase may resume
+    # ... and only with the vehicle this close to its hold point, per axis: the resumed plan starts
+    # from the vehicle, so its first setpoint steps from the held one by about this (<= step_margin_m).
+    safe_hold_resume_m: float = 1.0
     reacquire_distance_m: float = 5.0  # a car track restarting this far from its old estimate: re-acquisition
     approach_speed_m_s: float = 3.0  # after a re-acquisition: closing speed on top of the car's velocity
     approach_done_m: float = 0.5  # the approach ends this close to the car
@@ -73,13 +76,18 @@ class SafetyConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "fence_radius_m": "(0, 100000]", "alt_min_m": "[0, 10000]", "alt_max_m": "(0, 10000]",
         "limit_tolerance": "[0, 1]", "step_margin_m": "(0, 100]", "reject_hold_s": "(0, 60]",
-        "safe_hold_s": "(0, 600]", "reacquire_distance_m": "(0, 10000]", "approach_speed_m_s": "(0, 50]",
+        "safe_hold_s": "(0, 600]", "safe_hold_resume_m": "(0, 100]",
+        "reacquire_distance_m": "(0, 10000]", "approach_speed_m_s": "(0, 50]",
         "approach_done_m": "(0, 1000]", "approach_accel_m_s2": "(0, 30]",
     }
 
     def validate(self) -> None:
         if self.alt_min_m >= self.alt_max_m:
             raise ValueError(f"alt_min_m: must be below alt_max_m ({self.alt_max_m}), got {self.alt_min_m!r}")
+        if self.safe_hold_resume_m > self.step_margin_m:
+            # A resume from farther is a first setpoint the gate refuses: safe_hold again, and again.
+            raise ValueError(f"safe_hold_resume_m: must be at most step_margin_m ({self.step_margin_m}), "
+                             f"got {self.safe_hold_resume_m}")
         if self.approach_done_m >= self.reacquire_distance_m:
             raise ValueError(f"approach_done_m: must be below reacquire_distance_m ({self.reacquire_distance_m}), "
                              f"got {self.approach_done_m}")

@@ -60,8 +60,10 @@ class CircleCar:
         pass
 
 
-def make_app(tmp_path=None, flavour=Flavour.PX4, mission=None, service=None):
+def make_app(tmp_path=None, flavour=Flavour.PX4, mission=None, service=None, safety=None):
     cfg = ChaseConfig()
+    if safety is not None:
+        cfg = dataclasses.replace(cfg, safety=safety)
     if mission is not None:
         cfg = dataclasses.replace(cfg, mission=mission)
     if service is not None:
@@ -522,10 +524,14 @@ def test_a_setpoint_the_gate_refuses_is_never_sent_a_hold_goes_instead_then_safe
     assert status["mission"] == "safe_hold"
 
 
-def test_safe_hold_resumes_only_once_the_vehicle_is_at_its_hold_point():
+@pytest.mark.parametrize("resume_m", [None, 0.3])
+def test_safe_hold_resumes_only_once_the_vehicle_is_at_its_hold_point(resume_m):
     # Issue 9: the quad braked 11 m past its safe_hold point at 7 m/s; resumed after safe_hold_s
     # from there, the first chase setpoint was a step from the held one, refused, safe_hold again.
-    app, clock, ap, car = make_app()
+    # How close is safety.safe_hold_resume_m (default 1 m; it was step_margin_m itself).
+    from companion.setpoint_gate import SafetyConfig
+
+    app, clock, ap, car = make_app(safety=None if resume_m is None else SafetyConfig(safe_hold_resume_m=resume_m))
     fly_to_chase(app)
     app.run(duration_s=2.0)
     real = app.loop.planner
@@ -537,7 +543,8 @@ def test_safe_hold_resumes_only_once_the_vehicle_is_at_its_hold_point():
     far = np.array([x[0] + 15.0, x[4], x[8]])  # the held point 15 m from the vehicle (the fake flies <= 5 m/s)
     app.loop.stream.hold_point_m = far
     app.loop.stream.gate.sent(SetpointEnu(clock.now(), far.copy(), np.zeros(3)), accepted=True)
-    entered, margin = app.mission.entered_s, app.cfg.safety.step_margin_m
+    entered, margin = app.mission.entered_s, app.cfg.safety.safe_hold_resume_m
+    assert margin == (1.0 if resume_m is None else resume_m)
     while app.mission.state is S.SAFE_HOLD and clock.now() < entered + 10.0:
         app.run(duration_s=0.05)
     assert app.mission.state is S.CHASING

@@ -159,6 +159,8 @@ def test_the_safe_hold_is_clamped_into_the_fence():
 @pytest.mark.parametrize("key, value", [
     ("fence_radius_m", 0.0), ("alt_max_m", -1.0), ("alt_min_m", 200.0), ("limit_tolerance", 2.0),
     ("step_margin_m", math.inf), ("reject_hold_s", 0.0), ("approach_done_m", 6.0),
+    ("safe_hold_resume_m", 0.0), ("safe_hold_resume_m", math.nan),
+    ("safe_hold_resume_m", 1.5),  # beyond step_margin_m: the resumed first setpoint would be refused
 ])
 def test_bad_safety_values_are_rejected_naming_the_key(key, value, tmp_path):
     with pytest.raises(ConfigError, match=f"safety.{key}"):
