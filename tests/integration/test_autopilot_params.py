@@ -65,6 +65,10 @@ def test_ardupilot_wpnav_speed_500_gives_a_5_m_s_planner():
         assert autopilot_bounded(app.loop.planner.cfg).limits.v_xy_max_m_s <= 5.0 + 1e-9
         status = app.status()["autopilot_limits"]
         assert status["speed_max_m_s"]["param"] == "WPNAV_SPEED" and status["speed_max_m_s"]["raw"] == 500.0
+        # The setpoint gate from the same limits: nothing above 5 m/s or 2.5 m/s^2 passes (review of issue 9).
+        gate = app.status()["gate_limits"]
+        assert gate["v_xy_max_m_s"] == {"value": pytest.approx(5.0), "source": "WPNAV_SPEED"}
+        assert gate["a_xy_max_m_s2"] == {"value": pytest.approx(2.5), "source": "WPNAV_ACCEL"}
     finally:
         _close(app, world)
 
