@@ -140,6 +140,12 @@ class StreamState:
     vehicle_stale: bool = False
     disarming_on_car: bool = False
     wait_next_s: float = -math.inf
+    # A LAND / RTL the autopilot did not take (NACK, no ACK): tried again every COMMAND_RETRY_S
+    # while the mission stays in the state that commanded it (`ChaseLoop._retry_command`).
+    retry: tuple[Effect, MissionState, float] | None = None
+
+
+COMMAND_RETRY_S = 2.0  # a failed LAND / RTL is sent again this often (s) while landing / returning
 
 
 def _counts() -> dict[str, int]:
@@ -337,6 +343,22 @@ class ChaseLoop:
         self.handle(ms.Tick(self.target_age_s(now), self.mission.time_in_state_s(now)), now)
         if self.mission.state is MissionState.SAFE_HOLD and self._may_resume(now):
             self.handle(ms.ResumeChase(), now)
+        self._retry_command(now)
+
+    def _retry_command(self, now: float) -> None:
+        """A LAND / RTL that failed is sent again (every `COMMAND_RETRY_S`) while the mission is
+        still in ``landing`` / ``returning``: the companion streams nothing there, so a lost
+        command left the vehicle hovering in GUIDED (or in PX4's offboard-loss action) with the
+        mission saying "landing", and a stop waited for a touchdown that never came."""
+        retry = self.stream.retry
+        if retry is None:
+            return
+        effect, state, at_s = retry
+        if self.mission.state is not state:
+            self.stream.retry = None
+        elif now >= at_s - 1e-9:
+            _log.warning("mission %s: sending the %s again (it failed)", state.value, effect.value)
+            self._apply(effect, state, now)
 
     def _may_resume(self, now: float) -> bool:
         """``safe_hold`` may end: held ``safety.safe_hold_s``, target fresh, vehicle estimate fresh,
@@ -368,10 +390,10 @@ class ChaseLoop:
                 self.est.car.start_approach(now, self.stream.hold_point_m)
         elif effect in (Effect.START_DESCENT, Effect.END_DESCENT):
             self._docking_entered(old, new, now)  # landing on the car (issue 12)
-        elif effect is Effect.COMMAND_LAND:
-            self._command("land", self.autopilot.land)
-        elif effect is Effect.COMMAND_RETURN:
-            self._command("return", self.autopilot.return_to_launch)
+        elif effect in (Effect.COMMAND_LAND, Effect.COMMAND_RETURN):
+            land = effect is Effect.COMMAND_LAND
+            ok = self._command("land" if land else "return", self.autopilot.land if land else self.autopilot.return_to_launch)
+            self.stream.retry = None if ok else (effect, new, now + COMMAND_RETRY_S)
         elif effect is Effect.COMMAND_HOLD:
             try:
                 self.autopilot.hold()  # raised to the operator (`App.hold`, `App.stop`): not counted here
@@ -513,12 +535,15 @@ class ChaseLoop:
         if tel is not None and math.isfinite(tel.yaw_enu_rad) and (st.hold_yaw_rad is None or state is MissionState.CHASING):
             st.hold_yaw_rad = float(tel.yaw_enu_rad)
 
-    def _command(self, what: str, fn: Callable[[], None]) -> None:
+    def _command(self, what: str, fn: Callable[[], None]) -> bool:
+        """``fn()``; a link failure is counted and logged, never raised. True when it went through."""
         try:
             fn()
+            return True
         except LinkError as exc:
             self.record.counts["command_errors"] += 1
             _log.error("%s failed: %s", what, exc)
+            return False
         finally:
             self.resync()  # a mode change waits for its confirmation: not a late cycle
 

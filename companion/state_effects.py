@@ -49,8 +49,9 @@ ENTRY_TABLE: dict[MissionState, tuple[Rule, ...]] = {
     S.CLIMBING: (Rule(Effect.LATCH_HOLD),),
     S.SAFE_HOLD: (Rule(Effect.LATCH_SAFE_HOLD),),
     S.AIRBORNE: (Rule(Effect.COMMAND_HOLD, on_event=ms.HoldRequested),),
-    S.LANDING: (Rule(Effect.COMMAND_LAND),),
-    S.RETURNING: (Rule(Effect.COMMAND_RETURN),),
+    # Also on a request while already there: `chase land` again re-sends a LAND the autopilot did not take.
+    S.LANDING: (Rule(Effect.COMMAND_LAND), Rule(Effect.COMMAND_LAND, on_event=ms.LandRequested)),
+    S.RETURNING: (Rule(Effect.COMMAND_RETURN), Rule(Effect.COMMAND_RETURN, on_event=ms.ReturnRequested)),
     S.FAILSAFE: (Rule(Effect.DROP_PLAN), Rule(Effect.STOP_COMMANDING)),
     S.DOCKING: (Rule(Effect.START_DESCENT),),
 }
@@ -70,5 +71,6 @@ def effects(old: MissionState, new: MissionState, event: object) -> tuple[Effect
             continue
         if rule.from_states is not None and old not in rule.from_states:
             continue
-        out.append(rule.effect)
+        if rule.effect not in out:  # an entry rule and an on_event rule of the same effect: once
+            out.append(rule.effect)
     return tuple(out)

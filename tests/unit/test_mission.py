@@ -479,3 +479,50 @@ def test_a_failsafe_cause_is_kept_for_the_summary_after_the_vehicle_disarmed():
     assert m.failsafe_cause is None and m.last_cause == "battery_low"
     m.handle(Armed(), 3.0)
     assert m.last_cause == "battery_low"  # until a later cause replaces it
+
+
+# --- A last step the autopilot did not take (review of issue 9: a state without a stop).
+
+
+def _lands(ap):
+    return [name for _, name in ap.commands if name == "land"]
+
+
+def test_a_land_the_autopilot_did_not_take_is_sent_again_while_the_mission_is_landing():
+    # The companion streams nothing in landing: a lost LAND left the vehicle hovering (GUIDED) with
+    # the mission saying "landing", and a stop waited for a touchdown that never came.
+    from test_loop import fly_to_chase, make_app
+
+    from companion.loop import COMMAND_RETRY_S
+
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    ap.deny("land")
+    app.loop.handle(LandRequested())  # as the ladder's or SafeHoldRepeated's last step would
+    assert app.mission.state is S.LANDING and "LAND" not in ap.mode and app.loop.stats.command_errors == 1
+    app.run(duration_s=COMMAND_RETRY_S - 0.2)
+    assert len(_lands(ap)) == 1  # not at once: every COMMAND_RETRY_S
+    app.run(duration_s=0.5)
+    assert len(_lands(ap)) == 2 and "LAND" in ap.mode
+    app.run(duration_s=3 * COMMAND_RETRY_S)
+    assert len(_lands(ap)) == 2  # taken: no more
+
+
+def test_chase_land_while_landing_sends_the_land_again_and_a_retry_stops_when_the_state_changes():
+    from test_loop import fly_to_chase, make_app
+
+    from companion.loop import COMMAND_RETRY_S
+
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    ap.deny("land")
+    app.loop.handle(LandRequested())
+    assert app.mission.state is S.LANDING and "LAND" not in ap.mode
+    app.land()  # the operator asks again at once (before: nothing was sent, the state did not change)
+    assert len(_lands(ap)) == 2 and "LAND" in ap.mode
+    ap.deny("land")
+    app.loop.handle(LandRequested())  # a LAND again, refused: a retry is due ...
+    app.loop.handle(ChaseRequested())  # ... but the operator chases instead
+    app.run(duration_s=2 * COMMAND_RETRY_S)
+    assert len(_lands(ap)) == 3 and app.mission.state is not S.LANDING
