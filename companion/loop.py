@@ -141,8 +141,9 @@ class StreamState:
     disarming_on_car: bool = False
     wait_next_s: float = -math.inf
     # A LAND / RTL the autopilot did not take (NACK, no ACK): tried again every COMMAND_RETRY_S
-    # while the mission stays in the state that commanded it (`ChaseLoop._retry_command`).
-    retry: tuple[Effect, MissionState, float] | None = None
+    # while the mission stays in the state that commanded it and the autopilot in the mode it was
+    # in then (`ChaseLoop._retry_command`): (effect, state, when, mode).
+    retry: tuple[Effect, MissionState, float, str] | None = None
 
 
 COMMAND_RETRY_S = 2.0  # a failed LAND / RTL is sent again this often (s) while landing / returning
@@ -353,9 +354,16 @@ class ChaseLoop:
         retry = self.stream.retry
         if retry is None:
             return
-        effect, state, at_s = retry
+        effect, state, at_s, mode = retry
+        tel = self.est.telemetry
         if self.mission.state is not state:
             self.stream.retry = None
+        elif tel is None or tel.mode != mode:
+            # The mode changed since: the command went through after all, or the operator or the
+            # autopilot's own failsafe decided. Never fight them.
+            self.stream.retry = None
+            _log.warning("mission %s: the autopilot is in %s now: not sending the %s again", state.value,
+                         tel.mode if tel is not None else "?", effect.value)
         elif now >= at_s - 1e-9:
             _log.warning("mission %s: sending the %s again (it failed)", state.value, effect.value)
             self._apply(effect, state, now)
@@ -393,7 +401,8 @@ class ChaseLoop:
         elif effect in (Effect.COMMAND_LAND, Effect.COMMAND_RETURN):
             land = effect is Effect.COMMAND_LAND
             ok = self._command("land" if land else "return", self.autopilot.land if land else self.autopilot.return_to_launch)
-            self.stream.retry = None if ok else (effect, new, now + COMMAND_RETRY_S)
+            tel = self.est.telemetry
+            self.stream.retry = None if ok else (effect, new, now + COMMAND_RETRY_S, tel.mode if tel is not None else "")
         elif effect is Effect.COMMAND_HOLD:
             try:
                 self.autopilot.hold()  # raised to the operator (`App.hold`, `App.stop`): not counted here

@@ -526,3 +526,19 @@ def test_chase_land_while_landing_sends_the_land_again_and_a_retry_stops_when_th
     app.loop.handle(ChaseRequested())  # ... but the operator chases instead
     app.run(duration_s=2 * COMMAND_RETRY_S)
     assert len(_lands(ap)) == 3 and app.mission.state is not S.LANDING
+
+
+def test_a_failed_land_is_not_sent_again_once_the_operator_changed_the_mode():
+    # The operator always wins: after a refused LAND the pilot flips to position control; the
+    # companion must not keep commanding LAND over them.
+    from test_loop import fly_to_chase, make_app
+
+    from companion.loop import COMMAND_RETRY_S
+
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    ap.deny("land")
+    app.loop.handle(LandRequested())
+    ap.operator_set_mode("POSCTL")
+    app.run(duration_s=3 * COMMAND_RETRY_S)
+    assert len(_lands(ap)) == 1 and ap.mode == "POSCTL"
