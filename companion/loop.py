@@ -92,6 +92,7 @@ class LoopStats:
     holds_not_sent: int = 0  # a rejected setpoint with no finite hold to send instead
     late_plans: int = 0  # planning steps over the budget: the previous plan flown instead (companion.plan_budget)
     planning_errors: int = 0  # PlanningError while planning: the previous plan or a hold flown instead
+    target_errors: int = 0  # the car's own link failed a read (LinkError): no car this cycle, the target ages
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,8 @@ COMMAND_RETRY_S = 2.0  # a failed LAND / RTL is sent again this often (s) while 
 
 
 def _counts() -> dict[str, int]:
-    return dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0, holds_not_sent=0)
+    return dict(cycles=0, plans=0, setpoints_sent=0, setpoint_errors=0, command_errors=0, holds_not_sent=0,
+                target_errors=0)
 
 
 @dataclass
@@ -204,6 +206,7 @@ class ChaseLoop:
         self.stream = StreamState(gate, GimbalPointer(cfg.camera) if cfg.camera.gimbal else None)
         self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
         self.record = LoopRecord(runlog, truth)
+        self._target_link_failing = False  # the last car-link read failed (logged once per run of failures)
 
     # ------------------------------------------------------------------ the parts' state, read by the App and tests
     @property
@@ -307,8 +310,21 @@ class ChaseLoop:
         self._mission_events(tel, now)
 
     def drain_target(self) -> None:
-        """Read the car's link into the car filter (also while the vehicle is awaited: no backlog)."""
-        self.est.feed_targets(self.target.drain())
+        """Read the car's link into the car filter (also while the vehicle is awaited: no backlog).
+
+        A failed read of the car's own link (a TCP reset, a serial radio unplugged: `LinkError`)
+        is counted and logged on the first of a run of them: the target ages and the loss ladder
+        acts, as for a silent car. It used to end the service (and land) mid-chase."""
+        try:
+            observations = self.target.drain()
+        except LinkError as exc:
+            if not self._target_link_failing:
+                _log.warning("car link read failed (%s): no car measurement until it reads again", exc)
+            self._target_link_failing = True
+            self.record.counts["target_errors"] += 1
+            return
+        self._target_link_failing = False  # read again: the next failure is said
+        self.est.feed_targets(observations)
 
     def _jump_events(self, now: float) -> None:
         """A vehicle estimate or a car track that restarted far away: hold before chasing on (issue 8)."""

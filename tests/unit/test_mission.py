@@ -542,3 +542,31 @@ def test_a_failed_land_is_not_sent_again_once_the_operator_changed_the_mode():
     ap.operator_set_mode("POSCTL")
     app.run(duration_s=3 * COMMAND_RETRY_S)
     assert len(_lands(ap)) == 1 and ap.mode == "POSCTL"
+
+
+def test_a_failing_car_link_is_a_silent_target_for_the_ladder_not_the_end_of_the_service(caplog):
+    # Review of issue 9: a LinkError from the car's own link (a TCP reset, an unplugged radio)
+    # propagated out of ChaseLoop.cycle and ended `chase run` mid-chase.
+    from test_loop import fly_to_chase, make_app
+
+    from link.ports import LinkError
+
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=1.0)
+    real_drain = car.drain
+    broken = {"on": True}
+
+    def drain():
+        if broken["on"]:
+            raise LinkError("tcp:10.0.0.2:5762 read failed: Connection reset by peer")
+        return real_drain()
+
+    car.drain = drain
+    with caplog.at_level("WARNING", logger="companion"):
+        app.run(duration_s=2.0)  # past coast_s (1 s): the ladder, not an exception
+    assert app.mission.state is S.COASTING
+    assert app.loop.stats.target_errors >= 90 and caplog.text.count("car link read failed") == 1
+    broken["on"] = False
+    app.run(duration_s=1.0)
+    assert app.mission.state is S.CHASING  # the car is back: chasing again
