@@ -165,6 +165,7 @@ class LoopRecord:
     last_row: dict | None = None  # this cycle's log row (planning cycles only)
     on_cycle: list[Callable[[], None]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=_counts)
+    target_link_failing: bool = False  # the last car-link read failed (logged once per run of failures)
 
 
 class ChaseLoop:
@@ -206,7 +207,6 @@ class ChaseLoop:
         self.stream = StreamState(gate, GimbalPointer(cfg.camera) if cfg.camera.gimbal else None)
         self.docking = DockingSession(cfg.docking)  # landing on the car (issue 12): `_docking`
         self.record = LoopRecord(runlog, truth)
-        self._target_link_failing = False  # the last car-link read failed (logged once per run of failures)
 
     # ------------------------------------------------------------------ the parts' state, read by the App and tests
     @property
@@ -318,12 +318,12 @@ class ChaseLoop:
         try:
             observations = self.target.drain()
         except LinkError as exc:
-            if not self._target_link_failing:
+            if not self.record.target_link_failing:
                 _log.warning("car link read failed (%s): no car measurement until it reads again", exc)
-            self._target_link_failing = True
+            self.record.target_link_failing = True
             self.record.counts["target_errors"] += 1
             return
-        self._target_link_failing = False  # read again: the next failure is said
+        self.record.target_link_failing = False  # read again: the next failure is said
         self.est.feed_targets(observations)
 
     def _jump_events(self, now: float) -> None:
