@@ -425,7 +425,9 @@ class ChaseLoop:
             finally:
                 self.resync()
         elif effect is Effect.STOP_COMMANDING:
-            self.autopilot.stop_offboard()
+            # Counted, never raised: MAVSDK's offboard.stop() is a command, and with the link lost
+            # it timed out out of the loop and ended the service in the failsafe.
+            self._command("stop offboard", self.autopilot.stop_offboard)
             _log.warning("failsafe in %s, cause %s: the companion stops commanding; the autopilot is in charge",
                          old.value, self.mission.failsafe_cause or "?")
 

@@ -570,3 +570,25 @@ def test_a_failing_car_link_is_a_silent_target_for_the_ladder_not_the_end_of_the
     broken["on"] = False
     app.run(duration_s=1.0)
     assert app.mission.state is S.CHASING  # the car is back: chasing again
+
+
+def test_a_failsafe_whose_stop_offboard_fails_is_counted_not_the_end_of_the_service():
+    # MAVSDK's offboard.stop() is a command: with the link lost it raised (a timeout) out of the
+    # loop's failsafe entry and ended `chase run` with an exception.
+    from test_loop import fly_to_chase, make_app
+
+    from link.ports import CommandTimeout
+
+    app, clock, ap, car = make_app()
+    fly_to_chase(app)
+    app.run(duration_s=0.5)
+
+    def stop_offboard():
+        ap.in_control = False
+        raise CommandTimeout(0, 1, 3.0)
+
+    ap.stop_offboard = stop_offboard
+    ap.battery_remaining_pct = 5.0
+    app.run(duration_s=0.5)
+    assert app.mission.state is S.FAILSAFE and app.loop.stats.command_errors == 1
+    assert app.status()["failsafe_cause"] == "battery_low"
