@@ -224,7 +224,8 @@ class TargetReacquired:
 
 @dataclass(frozen=True)
 class ResumeChase:
-    """``safe_hold`` is over (held ``safety.safe_hold_s``, target fresh, at the hold point): chase again."""
+    """``safe_hold`` is over (held ``safety.safe_hold_s``, target fresh, the vehicle within
+    ``safety.safe_hold_resume_m`` of the hold point): chase again."""
 
 
 @dataclass(frozen=True)
