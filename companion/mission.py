@@ -262,7 +262,7 @@ Event = Union[
 # The name a failsafe (or the companion's own last step, ``safe_hold_repeated``) is reported
 # under: the mission log line, ``chase status``'s and summary.json's failsafe_cause.
 FAILSAFE_CAUSES = ("operator", "offboard_loss", "autopilot_failsafe", "battery_low", "link_lost",
-                   "safe_hold_repeated")
+                   "safe_hold_repeated", "target_lost", "safe_hold_timeout")
 
 S = MissionState
 # Armed, so the operator, the link and the battery can send us to failsafe.
@@ -457,6 +457,9 @@ def advance(now: Progress, event: Event, t_s: float, cfg: MissionConfig) -> tupl
     cause, last = now.cause, now.last_cause
     if new is not old:
         cause = failsafe_cause(event) if new is S.FAILSAFE or isinstance(event, SafeHoldRepeated) else None
+        if isinstance(event, Tick) and new in (S.LANDING, S.RETURNING):
+            # The companion's own last step on a clock: the loss ladder ran out, or safe_hold did.
+            cause = "target_lost" if old is S.CLIMBING else "safe_hold_timeout" if old is S.SAFE_HOLD else None
         last = cause or last
     return Progress(new, failed, resumed, cause, last), event
 

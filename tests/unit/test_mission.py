@@ -472,6 +472,22 @@ def test_the_last_step_after_repeated_safe_holds_names_its_cause_in_the_log_stat
     assert "safe_hold_repeated (earlier this run)" in format_status(app.status())
 
 
+@pytest.mark.parametrize("state, tick, cause", [
+    (S.CLIMBING, "ladder", "target_lost"),  # the loss ladder ran out
+    (S.SAFE_HOLD, "land_s", "safe_hold_timeout"),  # safe_hold never resumed within land_s
+])
+def test_the_companions_own_last_steps_on_a_clock_name_their_cause(state, tick, cause):
+    # Review of issue 9: the ladder's end and land_s spent in safe_hold landed with no cause.
+    from companion.mission import Progress, Tick, advance
+
+    ticks = {"ladder": Tick(math.inf, CFG.land_s), "land_s": Tick(0.0, CFG.land_s)}
+    after, _ = advance(Progress(state), ticks[tick], 100.0, CFG)
+    assert after.state in (S.LANDING, S.RETURNING)
+    assert after.cause == after.last_cause == cause
+    # A tick that changes nothing, or one inside the ladder, names no cause.
+    assert advance(Progress(S.CHASING), Tick(math.inf, CFG.coast_s + 1.0), 100.0, CFG)[0].cause is None
+
+
 def test_a_failsafe_cause_is_kept_for_the_summary_after_the_vehicle_disarmed():
     m = Mission(CFG, 0.0, S.CHASING)
     m.handle(BatteryLow(), 1.0)
