@@ -56,7 +56,7 @@ from companion.cycle_record import CYCLE_COLUMNS, offset_columns, quad_columns, 
 from companion.docking import DockingSession, on_roof, press_setpoint, touched_down
 from companion.config import ChaseConfig
 from companion.mission import Mission, MissionState, SetpointKind, setpoint_kind
-from companion.mission_events import BATTERY_LOW_PCT, LINK_TIMEOUT_S, heard, takeover_event, telemetry_events  # noqa: F401
+from companion.mission_events import LINK_TIMEOUT_S, heard, takeover_event, telemetry_events  # noqa: F401
 from companion.plan_budget import PlanBudget
 from companion.runlog import RunLog
 from companion.schedule import CycleSchedule
@@ -352,7 +352,7 @@ class ChaseLoop:
         return new
 
     def _mission_events(self, tel: Telemetry, now: float) -> None:
-        for event in telemetry_events(tel, now, self.mission.state):
+        for event in telemetry_events(tel, now, self.mission.state, self.mission.cfg.battery_low_pct):
             self.handle(event, now)
         if not heard(tel, now):
             return

@@ -106,12 +106,16 @@ class MissionConfig:
     # takes the last step (`SafeHoldRepeated`) instead of cycling chasing <-> safe_hold (issue 9).
     safe_hold_repeats: int = 3
     safe_hold_grace_s: float = 10.0
+    # Battery remaining (%) below which the companion stops commanding and leaves the vehicle to
+    # the autopilot's own battery failsafe (set it above that failsafe's threshold, e.g. BATT_LOW_MAH
+    # / BAT_LOW_THR); 0 turns the companion's check off.
+    battery_low_pct: float = 15.0
 
     # coast_s .. land_s: each after the previous one (validate), the whole ladder within an hour.
     RANGES: ClassVar[dict[str, str]] = {"coast_s": "(0, 3600]", "hold_s": "(0, 3600]", "climb_s": "(0, 3600]",
                                         "land_s": "(0, 3600]", "safe_altitude_m": "(0, 500]",
                                         "end_after_s": "[0, 86400]", "safe_hold_repeats": "[1, 1000]",
-                                        "safe_hold_grace_s": "(0, 3600]"}
+                                        "safe_hold_grace_s": "(0, 3600]", "battery_low_pct": "[0, 100)"}
 
     def validate(self) -> None:
         # Each threshold after the previous one (the first one that is not names itself), the

@@ -15,7 +15,6 @@ from companion.mission import MissionState
 from link.ports import LandedState, Telemetry
 
 LINK_TIMEOUT_S = 3.0  # no autopilot HEARTBEAT for this long: the link is lost (MAVLink habit: 3 missed at 1 Hz)
-BATTERY_LOW_PCT = 15.0  # below this the autopilot's own battery failsafe is about to act
 
 
 def heard(tel: Telemetry, now_s: float) -> bool:
@@ -29,8 +28,9 @@ def takeover_event(tel: Telemetry) -> ms.Event:
     return ms.OperatorTookOver() if cause == "operator" else ms.AutopilotFailsafe(cause)
 
 
-def telemetry_events(tel: Telemetry, now_s: float, state: MissionState) -> list[ms.Event]:
-    """The events ``tel`` says at ``now_s``, in the order they apply, for a mission in ``state``.
+def telemetry_events(tel: Telemetry, now_s: float, state: MissionState, battery_low_pct: float) -> list[ms.Event]:
+    """The events ``tel`` says at ``now_s``, in the order they apply, for a mission in ``state``;
+    `ms.BatteryLow` below ``battery_low_pct`` (``mission.battery_low_pct``).
 
     Nothing but `ms.LinkLost` (none in ``idle``) when the autopilot was not heard.
     """
@@ -43,7 +43,7 @@ def telemetry_events(tel: Telemetry, now_s: float, state: MissionState) -> list[
         events.append(takeover_event(tel))
     if tel.autopilot_failsafe:
         events.append(ms.AutopilotFailsafe("autopilot_failsafe"))
-    if math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < BATTERY_LOW_PCT:
+    if math.isfinite(tel.battery_remaining_pct) and tel.battery_remaining_pct < battery_low_pct:
         events.append(ms.BatteryLow())
     if tel.armed:
         events.append(ms.Armed())

@@ -587,6 +587,20 @@ def test_the_operators_takeover_and_the_autopilots_failsafe_are_told_apart():
     assert app.mission.state is S.FAILSAFE and app.status()["failsafe_cause"] == "battery_low"
 
 
+@pytest.mark.parametrize("threshold, failsafe", [(30.0, True), (0.0, False)])
+def test_the_battery_threshold_is_the_configs_and_zero_leaves_it_to_the_autopilot(threshold, failsafe):
+    # mission.battery_low_pct (was a hard-coded 15 %): a pack at 20 % is low for a 30 % setting.
+    from companion.mission import MissionConfig
+
+    app, clock, ap, car = make_app(mission=MissionConfig(battery_low_pct=threshold))
+    fly_to_chase(app)
+    app.run(duration_s=0.5)
+    ap.battery_remaining_pct = 20.0 if failsafe else 1.0
+    app.run(duration_s=0.1)
+    assert (app.mission.state is S.FAILSAFE) is failsafe
+    assert app.status()["failsafe_cause"] == ("battery_low" if failsafe else None)
+
+
 def test_a_rejected_first_setpoint_holds_where_the_vehicle_is_not_where_the_rejected_one_was():
     app, clock, ap, car = make_app()
     fly_to_chase(app)
