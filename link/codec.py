@@ -89,6 +89,107 @@ class CodecStats:
         return self.rejected.total() - self.signature_rejected - self.unknown_messages
 
 
+# The message types the companion reads (link.messages.DECODED_TYPES and the car's types, a unit test
+# keeps them equal): unpacked by `_Unpacker`; every other id goes through pymavlink's decode.
+FAST_DECODED_TYPES = frozenset(("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "FOLLOW_TARGET",
+                                "ODOMETRY", "EXTENDED_SYS_STATE", "SYS_STATUS", "COMMAND_ACK", "HOME_POSITION",
+                                "GPS_GLOBAL_ORIGIN", "TIMESYNC", "STATUSTEXT", "PARAM_VALUE"))
+
+
+class _Unpacker:
+    """One message class's frame -> the message object pymavlink's ``MAVLink.decode`` would return.
+
+    The same checks (length against the header, CRC with the class's CRC extra, the payload
+    zero-padded when MAVLink 2 truncated it and cut to the struct's size) and the same object
+    (the class's own constructor on the same field list, then ``_msgbuf``, ``_payload``, ``_crc``,
+    ``_header``, ``_signed``), from precomputed offsets instead of per-frame slicing and loops
+    (issue 10: ~2.5x faster a message). Unsigned as far as pymavlink knows: like the decoder it
+    replaces (no key on the receiving object), the signature is `Codec`'s to check.
+    tests/unit/test_link_codec_unpacker.py compares it with pymavlink for every message of
+    both dialects, good and hostile.
+    """
+
+    def __init__(self, mod, cls) -> None:
+        self.mod = mod
+        self.cls = cls
+        self.crc_extra = bytes([cls.crc_extra])
+        self.mcrf4xx = getattr(mod, "mcrf4xx", None)
+        self.struct = cls.unpacker
+        self.size = cls.unpacker.size
+        self.header = mod.MAVLink_header
+        lengths, orders = cls.lengths, cls.orders
+        # pymavlink's decode: plain messages reorder the tuple; with arrays, field i of the
+        # constructor is t[tip] (a scalar or a string) or the list t[tip:tip + L].
+        self.plain = sum(lengths) == len(lengths)
+        picks = []
+        for order in orders:
+            tip = sum(lengths[:order])
+            picks.append((tip, lengths[order]))
+        self.picks = tuple(picks)
+        self.order = tuple(orders)
+        self.strings = "char" in cls.fieldtypes
+        self.ignore_crc = bool(mod.MAVLINK_IGNORE_CRC)  # pymavlink reads MAV_IGNORE_CRC once at import
+
+    def decode(self, frame: bytes, v2: bool, signature_len: int):
+        """(message, None) or (None, reason), the reasons `Codec` gives pymavlink's errors."""
+        headerlen = 10 if v2 else 6
+        end = len(frame) - 2 - signature_len
+        if frame[1] != end - headerlen:
+            return None, "bad_payload"  # pymavlink: invalid MAVLink message length
+        crc = frame[end] | frame[end + 1] << 8
+        if self.mcrf4xx is not None:
+            crc2 = self.mcrf4xx(frame[1:end] + self.crc_extra, 0xFFFF)
+        else:
+            x25 = self.mod.x25crc(frame[1:end])
+            x25.accumulate(self.crc_extra)
+            crc2 = x25.crc
+        if crc != crc2 and not self.ignore_crc:
+            return None, "bad_crc"
+        payload = frame[headerlen:end]
+        size = self.size
+        if len(payload) < size:
+            payload += bytes(size - len(payload))  # MAVLink 2 dropped trailing zeros
+        try:
+            t = self.struct.unpack(payload[:size])
+        except struct.error:
+            return None, "bad_payload"
+        if self.plain:
+            values = [t[i] for i in self.order]
+        else:
+            values = []
+            for tip, n in self.picks:
+                value = t[tip]
+                values.append(value if n == 1 or isinstance(value, bytes) else list(t[tip:tip + n]))
+        if self.strings:
+            values = [v.rstrip(b"\x00") if isinstance(v, bytes) else v for v in values]
+        try:
+            m = self.cls(*values)
+        except Exception:  # noqa: BLE001 - pymavlink turns any constructor failure into a MAVError
+            return None, "bad_payload"
+        msgbuf = bytearray(frame)
+        m._signed = False
+        m._msgbuf = msgbuf
+        m._payload = msgbuf[6:end]  # sic: pymavlink's offset, for MAVLink 2 too
+        m._crc = crc
+        if v2:
+            m._header = self.header(frame[7] | frame[8] << 8 | frame[9] << 16, frame[2], frame[3], frame[1], frame[4],
+                                    frame[5], frame[6])
+        else:
+            m._header = self.header(frame[5], 0, 0, frame[1], frame[2], frame[3], frame[4])
+        return m, None
+
+
+def _unpackers(mod) -> dict[int, _Unpacker]:
+    """The fast unpackers of one dialect by message id (built once per dialect)."""
+    table = _UNPACKERS.get(mod)
+    if table is None:
+        table = _UNPACKERS[mod] = {cls.id: _Unpacker(mod, cls) for cls in mod.mavlink_map.values()
+                                   if cls.msgname in FAST_DECODED_TYPES}
+    return table
+
+
+_UNPACKERS: dict = {}
+
 _SIGNING_REASONS = frozenset(("unsigned", "bad_signature", "replayed"))
 # A new signed stream may start at most this far (signing units, 10 us) behind our timestamp.
 _SIGNING_NEW_STREAM_SLACK = 6_000_000
@@ -115,6 +216,7 @@ class Codec:
         self.flavour = flavour
         self._mav = self._new_mav(_DIALECTS[flavour], sysid, compid)
         self._rx = self._new_mav(_DIALECTS[flavour], 0, 0)
+        self._fast = _unpackers(_DIALECTS[flavour])
         self._key: bytes | None = None
         self._allow_unsigned: Callable[[int], bool] = lambda _msg_id: False
         self._stream_ts: dict[tuple[int, int, int], int] = {}
@@ -147,6 +249,7 @@ class Codec:
         new.signing = old.signing
         self._mav = new
         self._rx = self._new_mav(_DIALECTS[flavour], 0, 0)
+        self._fast = _unpackers(_DIALECTS[flavour])
         self.flavour = flavour
         _log.info("MAVLink dialect for %s: %s", flavour, _DIALECTS[flavour].__name__)
 
@@ -232,12 +335,18 @@ class Codec:
             sysid, compid = (frame[5], frame[6]) if v2 else (frame[3], frame[4])
             if not wanted(sysid, compid, known[msg_id].msgname):
                 return None, _framing.UNWANTED
-        try:
-            msg = self._rx.decode(bytearray(frame))
-        except _MAV_ERRORS as exc:
-            return None, "bad_crc" if "CRC" in str(exc) else "bad_payload"
-        except (struct.error, ValueError, TypeError, IndexError, OverflowError, UnicodeDecodeError):
-            return None, "bad_payload"
+        fast = self._fast.get(msg_id)
+        if fast is not None:
+            msg, reason = fast.decode(frame, v2, _framing.SIGNATURE_LEN if signed else 0)
+            if reason is not None:
+                return None, reason
+        else:
+            try:
+                msg = self._rx.decode(bytearray(frame))
+            except _MAV_ERRORS as exc:
+                return None, "bad_crc" if "CRC" in str(exc) else "bad_payload"
+            except (struct.error, ValueError, TypeError, IndexError, OverflowError, UnicodeDecodeError):
+                return None, "bad_payload"
         if self._key is not None:
             reason = self._check_signature(frame, signed, msg_id)
             if reason is not None:
