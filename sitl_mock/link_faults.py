@@ -4,7 +4,10 @@ A :class:`FaultyChannel` takes datagrams with the time they were sent and hands 
 they are due: after a latency plus jitter, unless lost (independently or in a burst outage);
 some are held back extra (reordering), sent twice (duplication) or have a byte flipped so the
 MAVLink CRC fails (corruption). One channel per direction, each with its own seed, so the
-uplink's faults do not depend on how much telemetry was sent.
+uplink's faults do not depend on how much telemetry was sent; within a channel each message
+stream (the message id of the datagram's first frame) draws its faults from its own generator,
+so a stream switched off or on (SET_MESSAGE_INTERVAL) does not move the other streams' jitter
+and losses (issue 10). Burst outages are the channel's: they hit every stream alike.
 """
 
 from __future__ import annotations
@@ -117,6 +120,37 @@ class ChannelCounters:
     reordered: int
 
 
+_BLOCK = 64  # draws taken from a stream's generator at once (a numpy call per datagram was measurable)
+
+
+class _StreamDraws:
+    """One message stream's fault draws: (loss, reorder, duplicate, corrupt, corrupt position,
+    jitter) per datagram, five uniforms and a standard normal, drawn in blocks."""
+
+    def __init__(self, seed: int, key: int) -> None:
+        self._rng = np.random.default_rng(np.random.SeedSequence([seed, key + 1]))
+        self._rows: list[tuple[float, ...]] = []
+        self._i = 0
+
+    def next(self) -> tuple[float, ...]:
+        if self._i == len(self._rows):
+            u = self._rng.random((_BLOCK, 5)).tolist()
+            z = self._rng.standard_normal(_BLOCK).tolist()
+            self._rows = [(*row, zi) for row, zi in zip(u, z)]
+            self._i = 0
+        self._i += 1
+        return self._rows[self._i - 1]
+
+
+def stream_key(datagram: bytes) -> int:
+    """The message id of the datagram's first frame (MAVLink 2 or 1), -1 for anything else."""
+    if len(datagram) >= 10 and datagram[0] == 0xFD:
+        return datagram[7] | datagram[8] << 8 | datagram[9] << 16
+    if len(datagram) >= 6 and datagram[0] == 0xFE:
+        return datagram[5]
+    return -1
+
+
 class FaultyChannel:
     """One direction of a faulty link: ``submit(t, datagram)``, then ``deliver(t)``.
 
@@ -130,7 +164,9 @@ class FaultyChannel:
 
     def __init__(self, fault: FaultProfile, seed: int = 0) -> None:
         self.fault = fault
-        self._rng = np.random.default_rng(seed)
+        self._seed = int(seed)
+        self._rng = np.random.default_rng(seed)  # the outages
+        self._streams: dict[int, _StreamDraws] = {}
         self._heap: list[tuple[float, int, bytes]] = []
         self._seq = 0
         self._next_outage_t: float | None = None
@@ -159,7 +195,7 @@ class FaultyChannel:
 
         The two combine field by field, the worse value of each winning (`worse`), so a fault
         window on a lossy link is at least as bad as either. The window's random draws come
-        from the channel's own generator: the same schedule and seed give the same bytes.
+        from the channel's own generators: the same schedule and seed give the same bytes.
         """
         self.extra = None if extra is None else worse(self.fault, extra)
 
@@ -174,10 +210,13 @@ class FaultyChannel:
             self._c["outage_lost"] += 1
             return
         # Draw every random number for every datagram so one fault's setting does not shift
-        # the others' random streams.
-        u_loss, u_reorder, u_dup, u_corrupt = self._rng.random(4)
-        jitter = float(self._rng.normal(0.0, 1.0)) * f.jitter_s
-        corrupt_at = float(self._rng.random())
+        # the others' random streams; each message stream from its own generator.
+        key = stream_key(datagram)
+        draws = self._streams.get(key)
+        if draws is None:
+            draws = self._streams[key] = _StreamDraws(self._seed, key)
+        u_loss, u_reorder, u_dup, u_corrupt, corrupt_at, z = draws.next()
+        jitter = z * f.jitter_s
         if u_loss < f.loss:
             self._c["lost"] += 1
             return

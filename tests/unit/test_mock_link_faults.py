@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sitl_mock.codec import Codec
-from sitl_mock.link_faults import PROFILES, FaultProfile, FaultProfileError, FaultyChannel, profile
+from sitl_mock.link_faults import PROFILES, FaultProfile, FaultProfileError, FaultyChannel, profile, stream_key
 
 
 def _send_stream(ch: FaultyChannel, n: int, period_s: float = 0.01) -> list[tuple[float, bytes]]:
@@ -94,3 +94,28 @@ def test_bad_profiles_and_unknown_names_raise_naming_the_problem():
         FaultProfile(latency_s=-0.1)
     with pytest.raises(FaultProfileError, match="rc-lab"):
         profile("noisy")
+
+
+def _arrivals(ch: FaultyChannel, sent: list[tuple[float, bytes]]) -> list[tuple[float, bytes]]:
+    for t, d in sent:
+        ch.submit(t, d)
+    out, t = [], 0.0
+    while ch.pending():
+        out.extend((round(t, 6), d) for d in ch.deliver(t))
+        t += 0.001
+    return out
+
+
+def test_each_message_stream_draws_its_own_faults_so_stopping_one_leaves_the_others_alone():
+    codec = Codec(1, 1, "common")
+    att = [(k * 0.02, codec.encode("ATTITUDE", time_boot_ms=k, roll=0.0, pitch=0.0, yaw=0.0, rollspeed=0.0,
+                                   pitchspeed=0.0, yawspeed=0.0)) for k in range(300)]
+    quat = [(k * 0.02 + 0.001, codec.encode("ATTITUDE_QUATERNION", time_boot_ms=k, q1=1.0, q2=0.0, q3=0.0, q4=0.0,
+                                            rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0)) for k in range(300)]
+    fault = FaultProfile(latency_s=0.01, jitter_s=0.005, loss=0.1, reorder=0.05, duplicate=0.05, corrupt=0.05)
+    alone = _arrivals(FaultyChannel(fault, seed=4), att)
+    both = _arrivals(FaultyChannel(fault, seed=4), sorted(att + quat, key=lambda x: x[0]))
+    att_bytes = {d for _, d in att}
+    assert len(alone) > 200 and [x for x in both if x[1] in att_bytes] == [x for x in alone if x[1] in att_bytes]
+    assert len({t for t, _ in alone}) > 100  # jitter did vary per datagram
+    assert stream_key(att[0][1]) == 30 and stream_key(b"\x00junk") == -1
