@@ -30,7 +30,9 @@ def _check_connection(name: str, text: str) -> None:
     except ConnectionStringError as exc:
         raise ValueError(f"{name}: {exc}") from None
 
-# What the companion needs, and at what rate (Hz), by MAVLink message name.
+# What the companion needs, and at what rate (Hz), by MAVLink message name; 0 Hz asks the autopilot
+# to stop a stream (SET_MESSAGE_INTERVAL -1): those it streams by default that the companion never
+# reads (its telemetry reducer folds none of them), bandwidth a telemetry radio can use (issue 10).
 DEFAULT_STREAM_RATES_HZ = (
     ("LOCAL_POSITION_NED", 50.0),
     ("ATTITUDE", 50.0),
@@ -38,6 +40,12 @@ DEFAULT_STREAM_RATES_HZ = (
     ("EXTENDED_SYS_STATE", 2.0),
     ("SYS_STATUS", 1.0),
     ("HOME_POSITION", 0.5),
+    ("ATTITUDE_QUATERNION", 0.0),
+    ("ODOMETRY", 0.0),
+    ("GPS_RAW_INT", 0.0),
+    ("VFR_HUD", 0.0),
+    ("BATTERY_STATUS", 0.0),
+    ("SYSTEM_TIME", 0.0),
 )
 
 
@@ -64,7 +72,7 @@ class LinkConfig:
     target_sysid, target_compid : int
         The car's MAVLink identity.
     stream_rates_hz : tuple of (message name, Hz)
-        Requested with SET_MESSAGE_INTERVAL once the autopilot is seen.
+        Requested with SET_MESSAGE_INTERVAL once the autopilot is seen (0 Hz: stop the stream).
     command_timeout_s : float
         How long to wait for each COMMAND_ACK.
     command_retries : int

@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common
 
 from companion.clock import SimClock
-from link.config import LinkConfig
+from link.config import DEFAULT_STREAM_RATES_HZ, LinkConfig
 from link.connection import MavlinkConnection, pipe_pair
 from link.mavlink_autopilot import MavlinkAutopilot, setpoint_type_mask
 from link.ports import SetpointEnu
@@ -158,6 +158,22 @@ def test_wait_ready_requests_streams_with_set_message_interval_and_learns_the_fl
     assert np.allclose(t.position_enu_m, [2.0, 1.0, 0.1])  # NED (1, 2, -0.1) -> ENU
     assert t.connected and not t.armed
     assert ap.conn.codec.sysid == 1 and ap.conn.codec.compid == 191  # vehicle's sysid, onboard compid
+
+
+def test_the_streams_the_companion_never_reads_are_stopped_once_and_not_asked_for_again():
+    clock, peer, ap = _setup()
+    ap.wait_ready(timeout_s=5.0)
+    stopped = [name for name, hz in DEFAULT_STREAM_RATES_HZ if hz == 0]
+    assert {"ATTITUDE_QUATERNION", "ODOMETRY", "GPS_RAW_INT", "VFR_HUD"} <= set(stopped)
+    # what the telemetry reducer folds keeps streaming
+    assert not {"LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "SYS_STATUS", "HOME_POSITION"} & set(stopped)
+    for name in stopped:
+        assert peer.intervals[getattr(common, f"MAVLINK_MSG_ID_{name}")] == -1.0, name
+    for _ in range(int(10.0 / 0.02)):  # 10 s of polling: quiet on purpose, never re-requested
+        clock.sleep(0.02)  # the peer ticks on the clock
+        ap.poll()
+    asked = [int(m.param1) for m in peer.commands_of(common.MAV_CMD_SET_MESSAGE_INTERVAL)]
+    assert asked.count(common.MAVLINK_MSG_ID_ODOMETRY) == 1
 
 
 def test_wait_ready_times_out_with_not_ready_naming_what_is_missing():
