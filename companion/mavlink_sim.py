@@ -45,6 +45,7 @@ class MavlinkSimOptions:
     world: str = "stock"  # sitl_mock.worlds: stock | stiff
     tuning: str | None = None  # the mock's position controller (sitl_mock.params.TUNINGS); None: the world's
     platform: RoofPlatform | None = None  # a landing platform on the car's roof (sitl_mock.docking)
+    truth_period_s: float = 0.02  # the truth's sampling for the metrics, as in process (0: every tick; issue 10)
 
 
 def free_udp_port() -> int:
@@ -83,7 +84,7 @@ def run_mavlink(cfg: ChaseConfig, scenario: Scenario, opts: MavlinkSimOptions = 
     clock = SimClock(tick_s=opts.tick_s)
     world = MockWorld(autopilot=opts.autopilot, scenario=scenario, seed=opts.seed, quad=opts.quad,
                       faults=opts.faults, vehicle_endpoint=f"udpout:127.0.0.1:{port}", tick_s=opts.tick_s,
-                      world=opts.world, tuning=opts.tuning, platform=opts.platform)
+                      world=opts.world, tuning=opts.tuning, platform=opts.platform, truth_period_s=opts.truth_period_s)
     runlog = None
     rows: list[dict] = []
     try:

@@ -120,7 +120,11 @@ class MockWorld:
         Audit every SET_POSITION_TARGET_LOCAL_NED as it arrives at the endpoint, before the
         uplink's faults (`sitl_mock.setpoint_audit`; ``world.audit``).
     record_truth : bool
-        Keep the ground truth of every tick (``world.truth``); off for long soaks (memory).
+        Keep the ground truth (``world.truth``); off for long soaks (memory).
+    truth_period_s : float
+        How often the truth is recorded (s; 0: every tick). The metrics need the setpoint rate,
+        not the tick: the in-process sim records every 20 ms (`companion.sim_ports`), and so can
+        the lock-step run (issue 10).
     platform : RoofPlatform or None
         A landing platform on the car's roof with its contact model (`sitl_mock.docking`;
         ``world.docking``, its events and crashes); None: the car has no roof to land on.
@@ -134,7 +138,8 @@ class MockWorld:
                  start_airborne: bool = False, heartbeat_hz: float = 1.0, car_only: bool = False,
                  car_rate_hz: float | None = None, ready_after_s: float = 1.0, tick_s: float = 0.005,
                  world: str = DEFAULT_WORLD, tuning: str | None = None, audit: AuditLimits | None = None,
-                 record_truth: bool = True, platform: RoofPlatform | None = None) -> None:
+                 record_truth: bool = True, platform: RoofPlatform | None = None,
+                 truth_period_s: float = 0.0) -> None:
         try:
             self.flavour = modes.flavour(autopilot)
             fault = link_faults.profile(faults)
@@ -173,6 +178,10 @@ class MockWorld:
         self._heartbeat_hz = float(heartbeat_hz)
         self.seed = int(seed)
         self.tick_s = float(tick_s)
+        if not (math.isfinite(truth_period_s) and truth_period_s >= 0.0):
+            raise WorldError(f"truth_period_s must be finite and >= 0, got {truth_period_s}")
+        self._truth_period_s = float(truth_period_s)
+        self._next_truth_s = self._truth_period_s  # the first record is at 0 (below)
         self.car_only = bool(car_only)
         self._t = 0.0
         seeds = np.random.SeedSequence(self.seed).spawn(4)
@@ -209,7 +218,7 @@ class MockWorld:
                 platform, scenario.car, QUAD_PRESETS[quad].mass_kg,
                 on_crash=lambda e: self.autopilot.crash(f"{e.kind[6:]} {e.offset_m:.2f} m {e.vz_m_s:.1f} m/s"))
             self.vehicle.contact = self.docking
-            # Ground truth for the metrics, one row per tick (sitl_mock.truth).
+            # Ground truth for the metrics, one row per tick or per truth_period_s (sitl_mock.truth).
             self.truth: TruthRecorder | None = TruthRecorder(self.vehicle, scenario.car) if record_truth else None
             if self.truth is not None:
                 self.truth.record(0.0)
@@ -348,8 +357,11 @@ class MockWorld:
             self.vehicle.advance(t_next)
         self._t = t_next
         if self.autopilot is not None:
-            if self.truth is not None:
+            if self.truth is not None and t_next >= self._next_truth_s - 1e-9:
                 self.truth.record(t_next)
+                self._next_truth_s += self._truth_period_s
+                if self._next_truth_s <= t_next:
+                    self._next_truth_s = t_next + self._truth_period_s
             if not self.silent:
                 due = self.streams.due(t_next)
                 if due:  # the snapshot only when a message is due (not every tick; both are pure reads)

@@ -307,3 +307,17 @@ def test_the_stiff_world_reports_the_truth_over_an_ideal_link(world_factory):
 def test_an_unknown_world_is_a_world_error(world_factory):
     with pytest.raises(WorldError, match="unknown world"):
         world_factory(world="realistic")
+
+
+def test_truth_is_recorded_every_tick_or_every_truth_period_with_the_same_samples(world_factory):
+    every, _ = world_factory()
+    coarse, _ = world_factory(truth_period_s=0.02)
+    for w in (every, coarse):
+        w.step_to(1.0)
+    a, b = every.truth.arrays(), coarse.truth.arrays()
+    assert len(a.t_s) == 201 and len(b.t_s) == 51  # 5 ms ticks; 0, 0.02, ..., 1.0
+    assert np.allclose(np.diff(b.t_s), 0.02)
+    at = np.searchsorted(a.t_s, b.t_s - 1e-9)
+    assert np.array_equal(a.quad_p_enu_m[at], b.quad_p_enu_m) and np.array_equal(a.car_p_enu_m[at], b.car_p_enu_m)
+    with pytest.raises(WorldError, match="truth_period_s"):
+        MockWorld(scenario=make_scenario("circle"), vehicle_endpoint="pipe:x", truth_period_s=-1.0)
