@@ -206,6 +206,8 @@ class MavlinkAutopilot:
         now = self.clock.now()
         for name, rate_hz in self.config.stream_rates_hz:
             if not all_of_them:
+                if rate_hz <= 0:  # stopped once at the lock, never re-requested (most of the list: first)
+                    continue
                 quiet_for = now - self.state.last_seen.get(name, -math.inf)
                 asked_ago = now - self._stream_requested_at.get(name, -math.inf)
                 period = 1.0 / rate_hz if rate_hz > 0 else math.inf

@@ -49,6 +49,10 @@ class TimeSync:
         self.max_rtt_s = max_rtt_s
         self.rejected = 0
         self.resets = 0
+        # The estimates change only when a sample comes or goes (handle); the loop reads them
+        # every cycle (a median per telemetry read was ~1.5 % of the lock-step run, issue 10).
+        self._rtt_s: float | None = None
+        self._offset_s: float | None = None
 
     @staticmethod
     def _ns(t_s: float) -> int:
@@ -79,6 +83,7 @@ class TimeSync:
             self._samples.clear()  # the peer's clock jumped (a reboot): the old samples describe another clock
             self.resets += 1
         self._samples.append(TimesyncSample(now_s, rtt, offset))
+        self._rtt_s = self._offset_s = None
         return None
 
     @property
@@ -90,14 +95,18 @@ class TimeSync:
         """Peer clock minus ours (s); NaN before the first answer."""
         if not self._samples:
             return math.nan
-        return min(self._samples, key=lambda s: s.rtt_s).offset_s
+        if self._offset_s is None:
+            self._offset_s = min(self._samples, key=lambda s: s.rtt_s).offset_s
+        return self._offset_s
 
     @property
     def rtt_s(self) -> float:
         """Median round-trip time (s); NaN before the first answer."""
         if not self._samples:
             return math.nan
-        return float(np.median([s.rtt_s for s in self._samples]))
+        if self._rtt_s is None:
+            self._rtt_s = float(np.median([s.rtt_s for s in self._samples]))
+        return self._rtt_s
 
     @property
     def latency_s(self) -> float:
