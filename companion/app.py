@@ -249,12 +249,13 @@ class App:
         self.loop.sync()
         # The planner's limits: min(planner.autopilot, the autopilot's parameters) (issue 9).
         self.autopilot_limits = read_autopilot_limits(self.autopilot, self.cfg.planner.autopilot, self.loop.telemetry.flavour)
-        # ... and the flavour's identified model (planner.model_preset, issue 11).
+        # ... and the identified model planner.model_preset names (the flavour's with auto; issue 11).
         flavour = self.loop.telemetry.flavour
         planner_cfg = with_model_preset(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits),
                                         flavour.value if flavour is not None else None)
         if planner_cfg.model != self.cfg.planner.model:
-            _log.info("planner model: the %s preset `chase identify` fitted (planner.model_preset auto)", flavour.value)
+            _log.info("planner model: the preset `chase identify` fitted (planner.model_preset %s, %s autopilot)",
+                      self.cfg.planner.model_preset, flavour.value if flavour is not None else "unknown")
             if self.runlog is not None:  # config.yaml says which model flew (chase replay rebuilds the planner from it)
                 self.runlog.write_config(dataclasses.replace(self.cfg, planner=dataclasses.replace(
                     self.cfg.planner, model=planner_cfg.model, model_preset="none")))

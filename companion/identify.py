@@ -41,6 +41,11 @@ MIN_SAMPLES = 50
 DELAY_MAX_S = 0.5
 DRAG_MAX_1_S = 2.0
 SECOND_ORDER_GAIN = 0.9  # the second-order model is chosen when its RMS is below this x the first order's
+# The second-order fit's wn at most this x the Nyquist frequency (pi / dt): faster than that the
+# sampled response cannot tell the loop's ringing from the sampling (on the stiff world's 25 Hz log
+# the fit landed at wn 146 rad/s, zeta 0.05, above Nyquist: an alias, a loop that rings at every
+# sample; bounded, wn 15.8, zeta 0.45, docs/RESULTS.md "The stiff world with its own identified model").
+WN_MAX_NYQUIST = 0.5
 
 
 @dataclass(frozen=True)
@@ -131,13 +136,14 @@ def fit_axis(t: np.ndarray, u: np.ndarray, y: np.ndarray, axis: str = "x", settl
     def r2(p):
         return (simulate_second(t, u, y[0], p[0], p[1], p[2]) - y)[w]
 
+    wn_max = min(200.0, WN_MAX_NYQUIST * math.pi / float(t[1] - t[0]))
     best1 = best2 = None
     for tau0 in (0.0, 0.1):
         s1 = least_squares(r1, [tau0, 0.1], bounds=([0.0, 0.002], [DELAY_MAX_S, 5.0]), x_scale=[0.05, 0.1])
         if best1 is None or s1.cost < best1.cost:
             best1 = s1
         for wn0 in (5.0, 20.0):
-            s2 = least_squares(r2, [tau0, wn0, 0.8], bounds=([0.0, 0.3, 0.05], [DELAY_MAX_S, 200.0, 3.0]),
+            s2 = least_squares(r2, [tau0, min(wn0, 0.9 * wn_max), 0.8], bounds=([0.0, 0.3, 0.05], [DELAY_MAX_S, wn_max, 3.0]),
                                x_scale=[0.05, 1.0, 0.1])
             if best2 is None or s2.cost < best2.cost:
                 best2 = s2

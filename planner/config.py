@@ -34,7 +34,7 @@ X0Source = Literal["plan", "measured"]
 X0Reset = Literal["leash", "restart"]
 YawMode = Literal["hold", "car"]
 OffsetFrame = Literal["car", "local"]
-ModelPreset = Literal["auto", "none"]
+ModelPreset = Literal["auto", "none", "stiff"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
 REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
 REFERENCE_PATHS: tuple[str, ...] = typing.get_args(ReferencePath)
@@ -99,12 +99,32 @@ FLAVOUR_MODELS: dict[str, QuadModelConfig] = {
 }
 
 
+# Models named by ``planner.model_preset`` whatever the flavour (issue 11): a vehicle's own fit kept
+# under a name, as an operator puts their vehicle's `chase identify` fit in config.
+# ``stiff``: sitl_mock's stiff world (its stiff cascade, the same for both flavours), `chase identify`
+# on one stiff-world run not scored by the bench (random seed 10, 40 s, PX4, over MAVLink; docs/RESULTS.md
+# "The stiff world with its own identified model"): 2nd order wn 15.8 / 15.7 rad/s, zeta 0.45, delay 0,
+# drag 0.045 1/s (ArduPilot's run: wn 15.3 / 15.4, zeta 0.45 / 0.47, drag 0.017). As printed.
+NAMED_MODELS: dict[str, QuadModelConfig] = {
+    "stiff": QuadModelConfig(pitch=AxisLoop(a=249.70, b0=249.70, b1=14.19), roll=AxisLoop(a=246.41, b0=246.41, b1=14.28),
+                             drag_1_s=0.045),
+}
+
+
+def preset_model(preset: str, flavour: str | None) -> QuadModelConfig | None:
+    """The model ``planner.model_preset`` names: a `NAMED_MODELS` entry, ``auto``'s flavour preset
+    (`FLAVOUR_MODELS`), or None (``none``, or ``auto`` with an unknown flavour: planner.model)."""
+    if preset in NAMED_MODELS:
+        return NAMED_MODELS[preset]
+    return FLAVOUR_MODELS.get(flavour) if preset == "auto" and flavour is not None else None
+
+
 def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
-    """``cfg`` with ``planner.model`` replaced by the flavour's identified model (`FLAVOUR_MODELS`)
-    when ``model_preset`` is ``auto`` and the flavour is known; ``cfg`` itself otherwise."""
-    if cfg.model_preset != "auto" or flavour not in FLAVOUR_MODELS:
+    """``cfg`` with ``planner.model`` replaced by the model ``model_preset`` names (`preset_model`):
+    a named one, or with ``auto`` the flavour's identified model; ``cfg`` itself otherwise."""
+    model = preset_model(cfg.model_preset, flavour)
+    if model is None:
         return cfg
-    model = FLAVOUR_MODELS[flavour]
     return dataclasses.replace(cfg, model=dataclasses.replace(model, mass_kg=cfg.model.mass_kg,
                                                               g_m_s2=cfg.model.g_m_s2))
 

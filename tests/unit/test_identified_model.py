@@ -7,8 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from companion.config import load_config
+from companion.errors import ConfigError
 from companion.identify import fit_axis, simulate_first
-from planner.config import FLAVOUR_MODELS, PlannerConfig, QuadModelConfig, with_model_preset
+from planner.config import FLAVOUR_MODELS, NAMED_MODELS, PlannerConfig, QuadModelConfig, with_model_preset
 from planner.model import continuous_model, discrete_model
 from planner.types import ITH, IVX, IVY
 
@@ -46,6 +48,24 @@ def test_preset_none_or_an_unknown_flavour_keeps_the_configured_model():
     assert with_model_preset(dataclasses.replace(cfg, model_preset="none"), "px4").model == cfg.model
     assert with_model_preset(cfg, None).model == cfg.model
     assert with_model_preset(cfg, "betaflight").model == cfg.model
+
+
+def test_a_named_preset_flies_its_model_whatever_the_flavour():
+    cfg = PlannerConfig(model_preset="stiff", model=dataclasses.replace(QuadModelConfig(), mass_kg=2.0))
+    for flavour in ("px4", "ardupilot", None):
+        m = with_model_preset(cfg, flavour).model
+        assert (m.pitch, m.roll, m.drag_1_s) == (NAMED_MODELS["stiff"].pitch, NAMED_MODELS["stiff"].roll,
+                                                 NAMED_MODELS["stiff"].drag_1_s)
+        assert m.mass_kg == 2.0
+    # The stiff cascade lags less than PX4 stock's loop: mean lag 2 zeta / wn = b1 / b0.
+    stiff, stock = NAMED_MODELS["stiff"].pitch, FLAVOUR_MODELS["px4"].pitch
+    assert stiff.b1 / stiff.b0 < stock.b1 / stock.b0
+
+
+def test_the_named_preset_is_a_config_choice():
+    assert load_config(None, ["planner.model_preset=stiff"]).planner.model_preset == "stiff"
+    with pytest.raises(ConfigError, match="planner.model_preset"):
+        load_config(None, ["planner.model_preset=stif"])
 
 
 def test_a_known_drag_is_recovered_beside_the_lag():

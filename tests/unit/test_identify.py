@@ -39,6 +39,17 @@ def test_second_order_with_delay_is_recovered():
     assert abs(fit.zeta - 0.6) <= 0.08
 
 
+def test_a_lightly_damped_loop_is_fitted_below_nyquist_not_as_its_alias():
+    # The stiff world's response (wn 15.8, zeta 0.45) on a 25 Hz log: unbounded, the fit found an
+    # alias at wn 144 rad/s, zeta 0.05 (above Nyquist, 78.5 rad/s) with the same residual.
+    t, u = _command(3, n=950)
+    y = simulate_second(t, u, 0.0, 0.0, 15.8, 0.45) + np.random.default_rng(5).normal(0.0, 0.05, t.size)
+    fit = fit_axis(t, u, y)
+    assert fit.order == 2
+    assert fit.wn_rad_s == pytest.approx(15.8, rel=0.05)
+    assert fit.zeta == pytest.approx(0.45, abs=0.05)
+
+
 def _write_cycles(path, t, ax, vx, ay, vy):
     cols = ["t", "mission", "sp_ax", "sp_ay", "sp_az", "quad_vx", "quad_vy", "quad_vz"]
     with open(path, "w") as fh:
