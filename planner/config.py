@@ -343,6 +343,9 @@ class PlannerConfig:
     setpoint_accel_lead_s: float = 0.04
     follow_height_m: float = 2.0  # the offset's up_m unless planner.offset.up_m is set
     yaw_rate_smoothing_s: float = 1.0  # time constant of the turn-rate estimate (ctrv)
+    # ctrv: the predicted turn rate decays as exp(-tau / yaw_rate_decay_s) over the horizon (a
+    # car's turns end); 0 = constant over the horizon.
+    yaw_rate_decay_s: float = 0.0
     # Where each solve starts (paper III-C: "obtain the next state X(t+dT) using dynamics (qmodel)
     # ... then solving (P) again"): "plan" = the previous plan's state at t, nudged toward the
     # measurement by x0_blend; "measured" = measured position and velocity with the plan's tilt
@@ -380,6 +383,7 @@ class PlannerConfig:
 
     RANGES: ClassVar[dict[str, str]] = {
         "follow_height_m": "(0, 500]", "yaw_rate_smoothing_s": "(0, 60]", "yaw_min_distance_m": "[0, 1000]",
+        "yaw_rate_decay_s": "[0, 600]",
         "yaw_rate_max_rad_s": "(0, 20]",
         "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
         "setpoint_accel_lead_s": "[0, 1]",

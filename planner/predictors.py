@@ -28,6 +28,8 @@ _SMALL_TURN_RAD = 1e-6
 _SWAP_SIGN = np.array([-1.0, 1.0])  # (x, y) -> (-y, x) after a column swap: the turn by +90 degrees
 
 
+_DECAY_SUBSTEPS = 8  # pieces per stage of the decaying turn (ConstantTurnRatePredictor._decaying)
+
 MAX_CLOCK_SKEW_S = 0.05  # a measurement this far "in the future" is clock jitter, not an error
 
 
@@ -145,6 +147,10 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
             raise PlanningError(f"yaw_rate_smoothing_s must be >= 0, got {tau!r}")
         self._tau_s = float(tau)
         self._k_dt = self._dt_s * np.arange(self._n + 1)
+        decay = cfg.yaw_rate_decay_s
+        if not (math.isfinite(decay) and decay >= 0.0):
+            raise PlanningError(f"yaw_rate_decay_s must be >= 0, got {decay!r}")
+        self._decay_s = float(decay)
         self._omega_est: float | None = None
         # (t_s, direction_rad, from_heading) of the last sample used for differencing.
         self._ref: tuple[float, float, bool] | None = None
@@ -204,6 +210,8 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
         """
         tau = self._latency_s(t_s) + self._k_dt
         omega = self._omega()
+        if self._decay_s > 0.0 and omega != 0.0:
+            return self._decaying(t_s, tau, omega)
         x = omega * tau
         cos_x, sin_x = np.cos(x), np.sin(x)
         if abs(omega) * tau[-1] < _SMALL_TURN_RAD:  # every |x| small (omega may be 0): the series
@@ -229,6 +237,32 @@ class ConstantTurnRatePredictor(_LatestMeasurement):
         v += sin_x[:, None] * perp
         a = v[:, ::-1] * _SWAP_SIGN
         a *= omega
+        return self._result(t_s, p, v, a)
+
+
+    def _decaying(self, t_s: float, tau: np.ndarray, omega: float) -> CarPrediction:
+        """The arc of a turn rate decaying as ``omega exp(-tau / T)`` (``T = yaw_rate_decay_s``).
+
+        The heading is exact, ``psi(tau) = omega T (1 - exp(-tau / T))``; the position sums, over
+        `_DECAY_SUBSTEPS` pieces per stage (and per latency), the chord of each piece's exact
+        heading change at constant speed (``h sinc(d/2)`` along the mid heading), within
+        ``h^3 omega'^2`` of the integral per piece.
+        """
+        m, big_t = _DECAY_SUBSTEPS, self._decay_s
+        edges = np.concatenate((np.linspace(0.0, tau[0], m + 1), tau[0] + np.linspace(0.0, tau[-1] - tau[0],
+                                                                                        self._n * m + 1)[1:]))
+        psi = omega * big_t * -np.expm1(-edges / big_t)
+        d = np.diff(psi)
+        mid = psi[:-1] + 0.5 * d
+        chord = np.diff(edges) * np.sinc(d / (2.0 * math.pi))  # np.sinc(x) = sin(pi x) / (pi x)
+        cos_m, sin_m = np.cos(mid) * chord, np.sin(mid) * chord
+        s = np.concatenate(([0.0], np.cumsum(cos_m)))[m::m]  # sum h cos(mid), at each stage
+        c = np.concatenate(([0.0], np.cumsum(sin_m)))[m::m]
+        ang = psi[m::m]
+        vel, perp = self._v_m_s, self._v_perp
+        p = s[:, None] * vel + c[:, None] * perp + self._p_m
+        v = np.cos(ang)[:, None] * vel + np.sin(ang)[:, None] * perp
+        a = v[:, ::-1] * _SWAP_SIGN * (omega * np.exp(-tau / big_t))[:, None]
         return self._result(t_s, p, v, a)
 
 

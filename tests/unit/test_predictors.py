@@ -144,6 +144,49 @@ def test_ctrv_arc_is_accurate_as_the_turn_rate_goes_to_zero(omega):
     np.testing.assert_allclose(out.p_m, ref, rtol=0.0, atol=1e-13)
 
 
+def _decaying_arc(p0, v0, omega, decay_s, times, steps=200_000):
+    """The decaying turn integrated numerically (trapezoid on a fine grid): positions at ``times``."""
+    t = np.linspace(0.0, times[-1], steps + 1)
+    psi = omega * decay_s * (1.0 - np.exp(-t / decay_s))
+    c, s = np.cos(psi), np.sin(psi)
+    v = np.stack([c * v0[0] - s * v0[1], s * v0[0] + c * v0[1]], axis=1)
+    p = p0 + np.concatenate([[[0.0, 0.0]], np.cumsum(0.5 * (v[1:] + v[:-1]) * (t[1] - t[0]), axis=0)])
+    return np.array([[np.interp(x, t, p[:, 0]), np.interp(x, t, p[:, 1])] for x in times])
+
+
+@pytest.mark.parametrize("omega,latency", [(1.3, 0.0), (-2.0, 0.05)])
+def test_ctrv_turn_rate_decaying_over_the_horizon_follows_the_integrated_arc(omega, latency):
+    pred = make_predictor(config("ctrv", yaw_rate_decay_s=0.5))
+    p0, v0 = np.array([1.0, 2.0]), np.array([1.0, 0.5])
+    pred.update(CarMeasurement(t_s=1.0, p_m=p0, v_m_s=v0, heading_rad=0.46, yaw_rate_rad_s=omega))
+    out = pred.predict(1.0 + latency)
+    times = latency + DT * np.arange(N + 1)
+    # 0.1 mm: the chords of 8 pieces per stage at this test's dt = 0.1 s (~3e-5 m; 0.04 s flies: ~5 um).
+    np.testing.assert_allclose(out.p_m, _decaying_arc(p0, v0, omega, 0.5, times), atol=1e-4)
+    psi = omega * 0.5 * (1.0 - np.exp(-times / 0.5))  # the velocity turned by the exact heading change
+    np.testing.assert_allclose(np.arctan2(out.v_m_s[:, 1], out.v_m_s[:, 0]),
+                               np.unwrap(math.atan2(v0[1], v0[0]) + psi), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(out.v_m_s, axis=1), np.linalg.norm(v0), rtol=1e-12)
+    rate = omega * np.exp(-times / 0.5)  # a = rate x v: |a| = |rate| |v|, across the velocity
+    np.testing.assert_allclose(np.linalg.norm(out.a_m_s2, axis=1), np.abs(rate) * np.linalg.norm(v0), rtol=1e-12)
+    # Far shorter than the constant turn: at the end of a 2 s horizon (N dt) the heading has turned
+    # omega T (1 - e^-4) ~ 0.49 omega, not 2 omega.
+    constant = make_predictor(config("ctrv"))
+    constant.update(CarMeasurement(t_s=1.0, p_m=p0, v_m_s=v0, heading_rad=0.46, yaw_rate_rad_s=omega))
+    assert np.linalg.norm(out.p_m[-1] - constant.predict(1.0 + latency).p_m[-1]) > 0.5
+
+
+def test_ctrv_turn_rate_decaying_very_slowly_is_the_constant_turn():
+    car = CarMeasurement(t_s=0.0, p_m=np.array([1.0, 2.0]), v_m_s=np.array([1.0, 0.5]), yaw_rate_rad_s=0.9)
+    slow, constant = make_predictor(config("ctrv", yaw_rate_decay_s=1e9)), make_predictor(config("ctrv"))
+    slow.update(car)
+    constant.update(car)
+    a, b = slow.predict(0.03), constant.predict(0.03)
+    np.testing.assert_allclose(a.p_m, b.p_m, atol=1e-8)
+    np.testing.assert_allclose(a.v_m_s, b.v_m_s, atol=1e-8)
+    np.testing.assert_allclose(a.a_m_s2, b.a_m_s2, atol=1e-8)
+
+
 def test_ctrv_without_any_turn_rate_falls_back_to_constant_velocity():
     car = CarMeasurement(t_s=2.0, p_m=np.array([1.0, 1.0]), v_m_s=np.array([1.0, 2.0]))
     ctrv, cv = make_predictor(config("ctrv")), make_predictor(config("cv"))
@@ -293,6 +336,7 @@ def test_make_predictor_picks_the_strategy_by_name():
         config("cv", mpc=MpcConfig(dt_s=0.0)),
         config("paper", bounds=BoundsConfig(v_max_m_s=-1.0)),
         config("ctrv", yaw_rate_smoothing_s=-1.0),
+        config("ctrv", yaw_rate_decay_s=-1.0),
     ],
 )
 def test_invalid_configuration_is_rejected(cfg):
