@@ -47,7 +47,7 @@ def errors(cfg, scenario: str, seed: int, duration_s: float = 60.0, steady_s: fl
     sc = make_scenario(scenario, seed=seed)
     cfg = sim_config(cfg, sc)  # the sensor's noise told to the filter, the car's top speed, as every sim run
     sensor = CarSensor(sc.measurement, sc.car, seed=seed + 1000)
-    mapper = CarClockMapper()
+    mapper = CarClockMapper(latency_s=cfg.estimation.car_latency_s)
     track = CarTrack(cfg.estimation.car)
     predictor = make_predictor(cfg.planner)
     n, dt = cfg.planner.mpc.horizon, cfg.planner.mpc.dt_s

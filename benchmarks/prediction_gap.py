@@ -164,7 +164,7 @@ def prediction_errors(log: list, t0_s: float) -> dict[int, tuple[float, float, f
     return out
 
 
-def fly(cfg, scenario: str, seed: int, mode: str, duration_s: float):
+def fly(cfg, scenario: str, seed: int, mode: str, duration_s: float, true_stamps: bool = False):
     log: list = []
 
     sc = make_scenario(scenario, seed=seed)
@@ -181,6 +181,8 @@ def fly(cfg, scenario: str, seed: int, mode: str, duration_s: float):
             driver = DriverStateFuture(parked._car, parked, recorder)
         planner.predictor = GapPredictor(planner.predictor, world.scenario.car.state, mode, app.planner_cfg, log,
                                          driver)
+        if true_stamps:  # the car's clock is the simulation's: its own stamps, no transit delay left in them
+            app.loop.est.car_clock.stamp_all = lambda batch: [float(o.t_sender_s) for o in batch]
 
     run = run_mavlink(cfg, sc,
                       MavlinkSimOptions(duration_s=duration_s, seed=seed, world="stock"), before_chase=before)
@@ -195,13 +197,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--set", action="append", default=[], help="config override KEY=VALUE (full key path)")
     ap.add_argument("--no-errors", action="store_true", help="only the tracking figures")
+    ap.add_argument("--true-stamps", action="store_true", help="car samples stamped with their true time")
     args = ap.parse_args(argv)
     cfg = load_config(None, args.set)
     runs = [(o.split(":")[0], int(o.split(":")[1])) for o in args.only.split(",")]
     print(f"MAVLink lock-step, stock world, PX4, {args.duration:g} s; overrides {args.set}", flush=True)
     for scenario, seed in runs:
         for mode in args.modes.split(","):
-            track, err = fly(cfg, scenario, seed, mode, args.duration)
+            track, err = fly(cfg, scenario, seed, mode, args.duration, args.true_stamps)
             print(f"{scenario} {seed} {mode:>12}: tracking RMS / p95 / max {track[0]:.3f} / {track[1]:.3f} / "
                   f"{track[2]:.3f}", flush=True)
             if not args.no_errors:

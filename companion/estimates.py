@@ -9,6 +9,7 @@ bookkeeping that goes with them (the last vehicle stamp judged, the re-initialis
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
 
 import numpy as np
@@ -44,10 +45,17 @@ class CarClockMapper:
     position seconds old, the track started there and the live samples after it were rejected
     until the filter re-initialised (issue 9: a burst of ``car filter re-initialised ... 5
     consecutive rejections`` at connect).
+
+    With a known mean transit delay ``latency_s`` (> 0, `estimation.car_latency_s`, issue 11) the offset
+    is instead the median of ``arrival - sender`` minus that delay (clipped to within that delay below the
+    smallest value), and a stamp is at most its arrival: the smallest delay is then no longer left in
+    every stamp as a lag of the car (rc-driver's 50 +- 10 ms link: ~25 ms; the outdoor GPS's 100 +- 20 ms:
+    ~50 ms, 0.4 m at 8 m/s).
     """
 
-    def __init__(self, window: int = CAR_CLOCK_WINDOW) -> None:
+    def __init__(self, window: int = CAR_CLOCK_WINDOW, latency_s: float = 0.0) -> None:
         self._offsets: deque[float] = deque(maxlen=window)
+        self._latency_s = float(latency_s)
 
     def stamp(self, obs: TargetObservation) -> float:
         return self.stamp_all([obs])[0]
@@ -59,6 +67,14 @@ class CarClockMapper:
                 self._offsets.append(obs.t_arrival_s - obs.t_sender_s)
         if not self._offsets:
             return [float(obs.t_s) for obs in batch]
+        if self._latency_s > 0.0:
+            # The true offset lies in [smallest - latency, smallest] (no delay is negative or beyond the
+            # mean): clipped there, a backlog drained at once (one arrival, late) cannot move it further.
+            low = min(self._offsets)
+            offset = min(max(statistics.median(self._offsets) - self._latency_s, low - self._latency_s), low)
+            offset = round(offset * 1e6) / 1e6
+            return [float(min(obs.t_sender_s + offset, obs.t_arrival_s)) if math.isfinite(obs.t_sender_s)
+                    else float(obs.t_s) for obs in batch]
         offset = round(min(self._offsets) * 1e6) / 1e6
         return [float(obs.t_sender_s + offset) if math.isfinite(obs.t_sender_s) else float(obs.t_s) for obs in batch]
 
@@ -113,7 +129,7 @@ class Estimates:
         self.vehicle = VehicleFilter(cfg.estimation.vehicle)
         self.car = CarTrack(cfg.estimation.car, sf.reacquire_distance_m, sf.approach_speed_m_s, sf.approach_done_m,
                             sf.approach_accel_m_s2, cfg.planner.mpc.horizon * cfg.planner.mpc.dt_s)
-        self.car_clock = CarClockMapper()
+        self.car_clock = CarClockMapper(latency_s=cfg.estimation.car_latency_s)
         self.telemetry: Telemetry | None = None
         self.last_target: TargetObservation | None = None
         self._vehicle_t_s = math.nan  # the last position stamp judged by the vehicle filter

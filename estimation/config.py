@@ -152,8 +152,12 @@ class EstimationConfig:
     vehicle: VehicleFilterConfig = field(default_factory=VehicleFilterConfig)
     compensate_latency: bool = True
     latency_s: float = 0.0  # fixed one-way latency added to the TIMESYNC estimate (s)
+    # The car link's mean one-way delay (sensor + radio), s, when known (measured, like the car's
+    # noise sigmas); 0 = unknown: car samples are stamped at their sender time plus the smallest
+    # transit delay seen, which stays in every stamp as a lag (companion.estimates.CarClockMapper).
+    car_latency_s: float = 0.0
 
-    RANGES: ClassVar[dict[str, str]] = {"latency_s": "[0, 1]"}
+    RANGES: ClassVar[dict[str, str]] = {"latency_s": "[0, 1]", "car_latency_s": "[0, 1]"}
 
     def query_time_s(self, now_s: float, measured_latency_s: float = 0.0) -> float:
         """The time (s) to ask the filters for: now plus the link latency when compensating.
