@@ -113,12 +113,9 @@ def scenario_filter_config(cfg: CarFilterConfig, scenario: Scenario) -> CarFilte
 
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:
-    """The config a lock-step run uses: the scenario's car speed, sensor noise and link delay
-    (``estimation.car_latency_s`` when 0), no wall-clock budget."""
+    """The config a lock-step run uses: the scenario's car speed and sensor noise, no wall-clock budget."""
     planner = lockstep_config(scenario_planner_config(cfg.planner, scenario))
     estimation = dataclasses.replace(cfg.estimation, car=scenario_filter_config(cfg.estimation.car, scenario))
-    if estimation.car_latency_s == 0.0:  # the car link's mean delay, as a user measures it for their link (issue 11)
-        estimation = dataclasses.replace(estimation, car_latency_s=float(scenario.measurement.latency_s))
     return dataclasses.replace(cfg, planner=planner, estimation=estimation)
 
 
