@@ -9,7 +9,6 @@ bookkeeping that goes with them (the last vehicle stamp judged, the re-initialis
 from __future__ import annotations
 
 import math
-import statistics
 from collections import deque
 
 import numpy as np
@@ -71,7 +70,7 @@ class CarClockMapper:
             # The true offset lies in [smallest - latency, smallest] (no delay is negative or beyond the
             # mean): clipped there, a backlog drained at once (one arrival, late) cannot move it further.
             low = min(self._offsets)
-            offset = min(max(statistics.median(self._offsets) - self._latency_s, low - self._latency_s), low)
+            offset = min(max(float(np.median(self._offsets)) - self._latency_s, low - self._latency_s), low)
             offset = round(offset * 1e6) / 1e6
             return [float(min(obs.t_sender_s + offset, obs.t_arrival_s)) if math.isfinite(obs.t_sender_s)
                     else float(obs.t_s) for obs in batch]
