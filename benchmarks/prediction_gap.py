@@ -19,7 +19,9 @@ given:
 - ``driver-state``: the best any causal predictor can do (random, rc-driver, outdoor): the scenario's
   car rolled out from its TRUE state and its driver's internal state (the random driver's
   Ornstein-Uhlenbeck speed and turn-rate terms, the RC driver's current command held) with the
-  driver's future noise set to zero; what is left is the driver's future randomness.
+  driver's future noise set to zero; what is left is the driver's future randomness;
+- ``true-until-K`` (K a stage): the true future up to stage K, then the configured predictor fed the
+  true state at ``t + K dt``: how much of the horizon the MPC's figure depends on.
 
 Prints per mode RMS / p95 / max of the true horizontal tracking error (from 10 s), and the
 prediction's position error (RMS and p95 over the planning steps from 10 s) at k = 0, 2, 5, 10,
@@ -42,7 +44,7 @@ from planner.types import CarMeasurement, CarPrediction
 from sitl_mock.car import CarTrajectory
 from sitl_mock.scenarios import RandomDriver, make_scenario
 
-MODES = ("mpc", "oracle", "true-present", "true-future", "driver-state")
+MODES = ("mpc", "oracle", "true-present", "true-future", "driver-state")  # and "true-until-K"
 STAGES = (0, 2, 5, 10, 15, 20)
 
 
@@ -133,6 +135,15 @@ class GapPredictor:
             return _replace(pred, p, v, a)
         if self.mode == "true-future":
             return _replace(pred, pred.p_m[0] + (p - p[0]), pred.v_m_s[0] + (v - v[0]), a)
+        if self.mode.startswith("true-until-"):
+            k = int(self.mode.rsplit("-", 1)[1])
+            far = make_predictor(self.cfg)
+            s = self.truth(t_s + k * self.dt)
+            far.update(CarMeasurement(s.t_s, s.p_enu_m.copy(), s.v_enu_m_s.copy(), s.heading_rad, s.yaw_rate_rad_s))
+            tail = far.predict(s.t_s)
+            n = self.n - k + 1
+            return _replace(pred, np.vstack([p[:k], tail.p_m[:n]]), np.vstack([v[:k], tail.v_m_s[:n]]),
+                            np.vstack([a[:k], tail.a_m_s2[:n]]))
         if self.mode == "driver-state" and self.driver is not None:
             return _replace(pred, *self.driver(t_s, self.dt * np.arange(self.n + 1)))
         shadow = self.shadow if self.shadow is not None else make_predictor(self.cfg)

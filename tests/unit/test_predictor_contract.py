@@ -21,11 +21,17 @@ from planner.types import CarMeasurement
 N, DT = 20, 0.04
 
 
+# Options that change how a predictor rolls out keep the contract too: "NAME+OPTION".
+VARIANTS = {"ctrv+decay": ("ctrv", {"yaw_rate_decay_s": 1.0})}
+
+
 def _make(name: str) -> Predictor:
-    return make_predictor(dataclasses.replace(PlannerConfig(), predictor=name, mpc=MpcConfig(horizon=N, dt_s=DT)))
+    base, changes = VARIANTS.get(name, (name, {}))
+    return make_predictor(dataclasses.replace(PlannerConfig(), predictor=base, mpc=MpcConfig(horizon=N, dt_s=DT),
+                                              **changes))
 
 
-@pytest.fixture(params=PREDICTORS)
+@pytest.fixture(params=PREDICTORS + tuple(VARIANTS))
 def name(request) -> str:
     return request.param
 
