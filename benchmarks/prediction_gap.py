@@ -21,7 +21,9 @@ given:
   Ornstein-Uhlenbeck speed and turn-rate terms, the RC driver's current command held) with the
   driver's future noise set to zero; what is left is the driver's future randomness;
 - ``true-until-K`` (K a stage): the true future up to stage K, then the configured predictor fed the
-  true state at ``t + K dt``: how much of the horizon the MPC's figure depends on.
+  true state at ``t + K dt``: how much of the horizon the MPC's figure depends on;
+- ``MODE@D`` (e.g. ``oracle@0.02``): MODE's prediction moved D seconds back along its velocity
+  (``p - D v``): the car as it was D s earlier, the frame of an autopilot estimate D s late.
 
 Prints per mode RMS / p95 / max of the true horizontal tracking error (from 10 s), and the
 prediction's position error (RMS and p95 over the planning steps from 10 s) at k = 0, 2, 5, 10,
@@ -121,7 +123,12 @@ class GapPredictor:
                 np.array([r.a_enu_m_s2 for r in rows]), rows[0])
 
     def predict(self, t_s: float) -> CarPrediction:
+        mode, _, lag = self.mode.partition("@")
+        self.mode = mode
         out = self._given(t_s)
+        self.mode = self.mode if not lag else f"{mode}@{lag}"
+        if lag:
+            out = _replace(out, out.p_m - float(lag) * out.v_m_s, out.v_m_s, out.a_m_s2)
         p, v, _, _ = self._true(t_s)
         self.log.append((t_s, out.p_m.copy(), p, v))
         return out
