@@ -290,8 +290,10 @@ class OffsetConfig:
     # error 8 % lower on the circle and 6 % on random seeds 0-4, stock world (docs/RESULTS.md).
     heading_smoothing_s: float = 1.0
     heading_track_s: float = 0.6
+    turn_smoothing_s: float = 0.0  # low-pass of the car's turn rate for the heading's feed-forward and prediction (0: none)
     orbit_speed_max_m_s: float = 4.0  # heading rate <= this / lever: the offset point's speed around the car
     orbit_accel_max_m_s2: float = 2.0  # heading rate^2 and its change <= this / lever
+    orbit_jerk_max_m_s3: float = 0.0  # the change of the heading's change <= this / lever (0: no limit)
     speed_max_m_s: float = 1.0
     accel_max_m_s2: float = 0.5
     horizontal_max_m: float = 20.0
@@ -301,7 +303,9 @@ class OffsetConfig:
     RANGES: ClassVar[dict[str, str]] = {
         "behind_m": "[-100, 100]", "left_m": "[-100, 100]", "north_m": "[-100, 100]", "east_m": "[-100, 100]",
         "heading_min_speed_m_s": "[0, 50]", "heading_rate_max_rad_s": "(0, 20]", "heading_smoothing_s": "[0, 10]",
-        "heading_track_s": "(0, 10]", "orbit_speed_max_m_s": "(0, 50]", "orbit_accel_max_m_s2": "(0, 50]",
+        "heading_track_s": "(0, 10]", "turn_smoothing_s": "[0, 10]",
+        "orbit_speed_max_m_s": "(0, 50]", "orbit_accel_max_m_s2": "(0, 50]",
+        "orbit_jerk_max_m_s3": "[0, 500]",
         "speed_max_m_s": "(0, 20]", "accel_max_m_s2": "(0, 20]", "horizontal_max_m": "[0, 100]",
         "up_min_m": "[0, 500]", "up_max_m": "(0, 500]",
     }

@@ -201,40 +201,79 @@ def convert_frame(vector: ArrayLike, frm: str, to: str, heading_rad: float) -> n
     return np.array([-(east * c + north * s), -east * s + north * c, vec[2]])
 
 
-def orbit_limits(cfg: OffsetConfig, lever_m: float) -> tuple[float, float]:
-    """(heading rate, heading acceleration) limits for an offset ``lever_m`` from the car.
+def orbit_limits(cfg: OffsetConfig, lever_m: float) -> tuple[float, float, float]:
+    """(heading rate, heading acceleration, heading jerk) limits for an offset ``lever_m`` from the car.
 
     Turning the car frame swings the offset point around the car at ``rate * lever`` with a
     centripetal acceleration ``rate^2 * lever``: the rate is held to ``orbit_speed_max_m_s /
     lever`` and ``sqrt(orbit_accel_max_m_s2 / lever)``, its change to ``orbit_accel_max_m_s2 /
     lever`` (PX4 Follow-Me limits its orbit the same way), never above
-    ``heading_rate_max_rad_s``; next to the car (no lever) only that rate limit applies. A car
-    turning faster than that is followed with a lag: behind it means behind where it was heading.
+    ``heading_rate_max_rad_s``; the change of that change to ``orbit_jerk_max_m_s3 / lever`` (the
+    offset point's tangential jerk: the autopilot's own jerk limit, ArduPilot PSC_JERK_XY, PX4
+    MPC_JERK_AUTO, cannot follow an orbit acceleration that steps; 0: no jerk limit). Next to the
+    car (no lever) only the rate limit applies. A car turning faster than that is followed with a
+    lag: behind it means behind where it was heading.
     """
     if lever_m <= 1e-6:
-        return cfg.heading_rate_max_rad_s, math.inf
+        return cfg.heading_rate_max_rad_s, math.inf, math.inf
     a = cfg.orbit_accel_max_m_s2 / lever_m
-    return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m, math.sqrt(a)), a
+    j = cfg.orbit_jerk_max_m_s3 / lever_m if cfg.orbit_jerk_max_m_s3 > 0.0 else math.inf
+    return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m, math.sqrt(a)), a, j
+
+
+def _closing_limit(err: float, a_max: float, j_max: float, tau_w: float) -> float:
+    """The fastest rate (>= 0) from which the heading still stops within ``|err|``: braking at
+    ``a_max`` (``w^2 / 2a``), plus, under a jerk limit, the ramp of the braking itself (``w a / 2j``)
+    and the rate's lag behind its demand (``2 w tau_w``: measured, no overshoot of a half-turn)."""
+    e = abs(err)
+    if not math.isfinite(j_max):
+        return math.sqrt(2.0 * a_max * e)
+    b = 0.5 * a_max / j_max + 2.0 * tau_w
+    return a_max * (math.sqrt(b * b + 2.0 * e / a_max) - b)
 
 
 def track_heading(h: float, w: float, target: float, turn_ff: float, dt: float, cfg: OffsetConfig,
-                  lever_m: float) -> tuple[float, float]:
-    """One step of the heading tracker: (heading, rate) after ``dt`` toward ``target`` turning at
-    ``turn_ff`` (feed-forward), rate and its change inside `orbit_limits`. A steady turn inside
-    the limits is followed without lag; a sharp one is rounded off."""
-    w_max, a_max = orbit_limits(cfg, lever_m)
+                  lever_m: float, alpha: float = 0.0) -> tuple[float, float, float]:
+    """One step of the heading tracker: (heading, rate, angular acceleration) after ``dt`` toward
+    ``target`` turning at ``turn_ff`` (feed-forward), rate, its change and (``orbit_jerk_max_m_s3``)
+    the change of that inside `orbit_limits`. A steady turn inside the limits is followed
+    without lag; a sharp one is rounded off.
+
+    Under a jerk limit the angular acceleration ``alpha`` is a state: it moves toward what
+    would bring the rate onto its demand and stop there (``sqrt(2 j |rate error|)``, at most
+    ``a_max``) by at most ``j dt``, so the offset point's acceleration around the car is
+    continuous; without one the rate itself steps by at most ``a_max dt`` (and ``alpha`` is
+    the last step's).
+    """
+    w_max, a_max, j_max = orbit_limits(cfg, lever_m)
+    jerk_limited = math.isfinite(a_max) and math.isfinite(j_max)
+    if jerk_limited and dt <= 0.0:
+        return h, w, alpha
     steps = max(1, math.ceil(dt / 0.05 - 1e-9))
     h_dt = dt / steps
+    tau_w = max(0.25 * cfg.heading_track_s, h_dt)  # the rate's own time constant: the loop critically damped
     for _ in range(steps):
         err = wrap_angle(target - h)
         closing = err / cfg.heading_track_s
         if math.isfinite(a_max):  # slow enough to stop on the target at the limited rate change
-            closing = math.copysign(min(abs(closing), math.sqrt(2.0 * a_max * abs(err))), err)
+            closing = math.copysign(min(abs(closing), _closing_limit(err, a_max, j_max, tau_w)), err)
         w_des = min(max(turn_ff + closing, -w_max), w_max)
-        w += min(max(w_des - w, -a_max * h_dt), a_max * h_dt)
-        h = wrap_angle(h + w * h_dt)
+        if jerk_limited:
+            e_w = w_des - w
+            # ~ |e_w| / tau_w when small, ~ sqrt(2 j |e_w|) when large; it falls no faster than the jerk limit
+            # lets alpha fall as the rate closes in (d a_des/dt = -j alpha / (alpha + j tau_w)): no overshoot.
+            jt = j_max * tau_w
+            a_des = math.copysign(min(a_max, math.sqrt(2.0 * j_max * abs(e_w) + jt * jt) - jt), e_w)
+            alpha += min(max(a_des - alpha, -j_max * h_dt), j_max * h_dt)
+            alpha = min(max(alpha, -a_max), a_max)
+            w_new = min(max(w + alpha * h_dt, -w_max), w_max)
+        else:
+            w_new = w + min(max(w_des - w, -a_max * h_dt), a_max * h_dt)
+            alpha = (w_new - w) / h_dt if h_dt > 0.0 else 0.0
+        h = wrap_angle(h + w_new * h_dt)
+        w = w_new
         target = target + turn_ff * h_dt
-    return h, w
+    return h, w, alpha
 
 
 def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m: ArrayLike) -> np.ndarray:
@@ -253,14 +292,15 @@ def stage_headings(heading: CarHeading, v_m_s: np.ndarray, dt_s: float, lever_m:
     out = np.empty(n1)
     if heading.heading_rad is None:  # FollowOffset.goal updates it first; offset_enu starts one from an angle
         raise PlanningError("stage_headings: the heading tracker has not started (no CarHeading.update yet)")
-    h, w, target = heading.heading_rad, heading.rate_rad_s, heading.target_rad
+    h, w, alpha, target = heading.heading_rad, heading.rate_rad_s, heading.accel_rad_s2, heading.target_rad
     out[0] = h
     speed = np.hypot(v[:, 0], v[:, 1])
     direction = np.arctan2(v[:, 1], v[:, 0])
     moving = speed >= cfg.heading_min_speed_m_s
     for k in range(1, n1):
-        turn = wrap_angle(direction[k] - direction[k - 1]) / dt_s if moving[k] and moving[k - 1] else 0.0
-        h, w = track_heading(h, w, target, turn, dt_s, cfg, float(lever[k]))
+        turn = (wrap_angle(direction[k] - direction[k - 1]) / dt_s - heading.turn_bias_rad_s
+                if moving[k] and moving[k - 1] else 0.0)
+        h, w, alpha = track_heading(h, w, target, turn, dt_s, cfg, float(lever[k]), alpha)
         target = target + turn * dt_s
         out[k] = h
     return out
@@ -322,6 +362,9 @@ class CarHeading:
         self.cfg = cfg
         self.heading_rad: float | None = None
         self.rate_rad_s = 0.0
+        self.accel_rad_s2 = 0.0  # the tracker's angular acceleration (a state under the jerk limit)
+        self.turn_rad_s = math.nan  # the low-passed turn rate (turn_smoothing_s), NaN until moving
+        self.turn_bias_rad_s = 0.0  # the raw turn rate minus that: taken off the prediction's turns
         self.target_rad = 0.0
         self._t_s = math.nan
 
@@ -347,16 +390,30 @@ class CarHeading:
                 turn = turn_rate_rad_s
             elif math.isfinite(self._direction) and dt > 0.0:
                 turn = wrap_angle(direction - self._direction) / dt
+            tau_turn = self.cfg.turn_smoothing_s if smoothing_s is None else 0.0
+            if tau_turn > 0.0:
+                # The turn rate's own noise (the car filter's yaw rate: ~0.013 rad/s on the circle) turns
+                # the offset's feed-forward and every stage of its prediction: low-passed, and the
+                # prediction's turns shifted by what it removed (`stage_headings`).
+                raw = turn
+                self.turn_rad_s = turn if not math.isfinite(self.turn_rad_s) else (
+                    self.turn_rad_s + min(dt / tau_turn, 1.0) * (turn - self.turn_rad_s))
+                turn = self.turn_rad_s
+                self.turn_bias_rad_s = raw - turn
             if tau > 0.0:
                 predicted = self.target_rad + turn * dt
                 self.target_rad = wrap_angle(predicted + min(dt / tau, 1.0) * wrap_angle(direction - predicted))
             else:
                 self.target_rad = direction
+        else:
+            self.turn_rad_s = math.nan
+            self.turn_bias_rad_s = 0.0
         self._direction = direction if moving else math.nan
         # The tracker runs toward the new target (already advanced by the turn): no feed-forward
         # drift of the target inside the step.
-        self.heading_rad, self.rate_rad_s = track_heading(self.heading_rad, self.rate_rad_s,
-                                                          self.target_rad - turn * dt, turn, dt, self.cfg, lever_m)
+        self.heading_rad, self.rate_rad_s, self.accel_rad_s2 = track_heading(
+            self.heading_rad, self.rate_rad_s, self.target_rad - turn * dt, turn, dt, self.cfg, lever_m,
+            self.accel_rad_s2)
         self._t_s = float(t_s)
         return self.heading_rad
 

@@ -143,3 +143,49 @@ def test_thrust_that_lifts_the_weight_detaches_the_quad_from_the_roof():
     v.advance(v.t_s + 2.0)
     assert not contact.attached and [e.kind for e in contact.events] == ["attach", "detach"]
     assert -v.truth().p_ned_m[2] > ROOF.height_m + 0.3
+
+
+class _Body:
+    """The few fields of sitl_mock.quadrotor.QuadrotorBody that RoofContact reads and writes (NED)."""
+
+    def __init__(self, n: float, e: float, height: float, vn: float, ve: float, vd: float) -> None:
+        self.px, self.py, self.pz = n, e, -height
+        self.vx, self.vy, self.vz = vn, ve, vd
+        self.on_ground = False
+
+    def yaw_rad(self) -> float:
+        return 0.0
+
+    def thrust_n(self) -> float:
+        return 0.0
+
+
+@pytest.mark.parametrize("heading", [0.0, 0.7])
+def test_the_touchdown_figure_is_measured_from_the_true_roof_centre_at_the_contact_time(heading):
+    # Issue 12's "touchdown within 0.15 m of the roof centre" is the mock's contact event: the body
+    # where it crossed the roof's plane minus the TRUE car at that same instant, in the car's frame.
+    # A car at 3 m/s moves 3 cm per 10 ms step: a car state one step old would show here.
+    speed, dt = 3.0, 0.01
+    c, s = math.cos(heading), math.sin(heading)
+
+    class Car:
+        def state(self, t_s: float) -> CarTruth:
+            return CarTruth(t_s, np.array([speed * c * t_s, speed * s * t_s]), np.array([speed * c, speed * s]),
+                            np.zeros(2), heading, 0.0)
+
+    along, across = 0.05, -0.03  # where the quad comes down, from the roof centre
+    contact = RoofContact(ROOF, Car(), 1.0)
+
+    def body_at(t_s: float, height: float) -> _Body:
+        car = Car().state(t_s)
+        e = car.p_enu_m[0] + c * along - s * across
+        n = car.p_enu_m[1] + s * along + c * across
+        return _Body(n, e, height, speed * s + 0.02, speed * c, 0.3)  # 0.02 m/s North relative to the car
+
+    contact.step(1.0, body_at(1.0, ROOF.height_m + 0.002))
+    contact.step(1.0 + dt, body_at(1.0 + dt, ROOF.height_m - 0.001))
+    first = contact.touchdown
+    assert first is not None and first.kind == "attach"
+    assert first.along_m == pytest.approx(along, abs=1e-9) and first.across_m == pytest.approx(across, abs=1e-9)
+    assert first.offset_m == pytest.approx(math.hypot(along, across), abs=1e-9)
+    assert first.vz_m_s == pytest.approx(0.3) and first.vxy_rel_m_s == pytest.approx(0.02, abs=1e-9)

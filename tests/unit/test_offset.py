@@ -88,6 +88,36 @@ def test_a_sharp_turn_swings_the_offset_point_no_faster_than_the_orbit_limits():
     assert speed.max() <= 2.0 + 1e-6
 
 
+def test_a_jerk_limited_heading_changes_its_orbit_acceleration_no_faster_than_the_jerk_limit():
+    # The same about-turn under orbit_jerk_max_m_s3: rate, acceleration and now its change inside
+    # the limits / lever, no overshoot of the half-turn worth a centimetre, and it still gets there.
+    for jerk in (1.0, 2.0, 5.0):
+        cfg = dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0, orbit_jerk_max_m_s3=jerk)
+        h = CarHeading(cfg)
+        h.update(0.0, [1.0, 0.0], lever_m=5.0)
+        headings = np.unwrap([h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0) for k in range(1, 1500)])
+        w = np.diff(headings) / 0.01
+        a = np.diff(w) / 0.01
+        assert np.abs(w).max() <= 2.0 / 5.0 + 1e-9
+        assert np.abs(a).max() <= 1.0 / 5.0 + 1e-6
+        assert np.abs(np.diff(a)).max() / 0.01 <= jerk / 5.0 + 1e-6
+        assert np.abs(headings).max() - math.pi < 0.01  # 5 cm at the 5 m lever
+        assert abs(abs(headings[-1]) - math.pi) < 1e-3
+    # Without the jerk limit the same turn steps its acceleration (what the limit is for).
+    h = CarHeading(dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0))
+    h.update(0.0, [1.0, 0.0], lever_m=5.0)
+    w = np.diff(np.unwrap([h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0) for k in range(1, 400)])) / 0.01
+    assert np.abs(np.diff(np.diff(w) / 0.01)).max() / 0.01 > 10.0
+
+
+def test_a_jerk_limited_steady_turn_inside_the_limits_is_still_followed_without_lag():
+    cfg = dataclasses.replace(CFG, orbit_jerk_max_m_s3=2.0)
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, cfg)
+    off = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, _heading_at(0.0, 0.3, cfg), cfg)
+    heading = np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))
+    np.testing.assert_allclose(heading, 0.3 * 0.04 * np.arange(21), atol=1e-9)
+
+
 def test_heading_is_held_below_the_speed_threshold_and_follows_above():
     h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5))
     assert h.update(0.0, [2.0, 0.0]) == pytest.approx(0.0)
