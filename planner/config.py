@@ -293,7 +293,9 @@ class OffsetConfig:
     turn_smoothing_s: float = 0.0  # low-pass of the car's turn rate for the heading's feed-forward and prediction (0: none)
     orbit_speed_max_m_s: float = 4.0  # heading rate <= this / lever: the offset point's speed around the car
     orbit_accel_max_m_s2: float = 2.0  # heading rate^2 and its change <= this / lever
-    orbit_jerk_max_m_s3: float = 0.0  # the change of the heading's change <= this / lever (0: no limit)
+    # The change of the heading's change <= this / lever (0: no limit); 2.0 (was none): the offset point's
+    # error 22 % lower on the circle and 16 % on random seed 0 5 m behind (PX4, in process), docs/RESULTS.md.
+    orbit_jerk_max_m_s3: float = 2.0
     speed_max_m_s: float = 1.0
     accel_max_m_s2: float = 0.5
     horizontal_max_m: float = 20.0

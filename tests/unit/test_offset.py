@@ -104,7 +104,7 @@ def test_a_jerk_limited_heading_changes_its_orbit_acceleration_no_faster_than_th
         assert np.abs(headings).max() - math.pi < 0.01  # 5 cm at the 5 m lever
         assert abs(abs(headings[-1]) - math.pi) < 1e-3
     # Without the jerk limit the same turn steps its acceleration (what the limit is for).
-    h = CarHeading(dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0))
+    h = CarHeading(dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0, orbit_jerk_max_m_s3=0.0))
     h.update(0.0, [1.0, 0.0], lever_m=5.0)
     w = np.diff(np.unwrap([h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0) for k in range(1, 400)])) / 0.01
     assert np.abs(np.diff(np.diff(w) / 0.01)).max() / 0.01 > 10.0
