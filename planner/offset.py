@@ -254,6 +254,11 @@ def track_heading(h: float, w: float, target: float, turn_ff: float, dt: float, 
     tau_w = max(0.25 * cfg.heading_track_s, h_dt)  # the rate's own time constant: the loop critically damped
     for _ in range(steps):
         err = wrap_angle(target - h)
+        if err * w < 0.0 and abs(err) > 0.5 * math.pi and abs(w) >= 0.5 * w_max:
+            # Turning hard and more than half a turn behind (a car that turns faster than the orbit
+            # limits): keep turning the same way, not back the short way round. The flip is where two
+            # trackers fed slightly different headings (the estimate, the truth) part for good.
+            err += math.copysign(2.0 * math.pi, w)
         closing = err / cfg.heading_track_s
         if math.isfinite(a_max):  # slow enough to stop on the target at the limited rate change
             closing = math.copysign(min(abs(closing), _closing_limit(err, a_max, j_max, tau_w)), err)

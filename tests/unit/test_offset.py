@@ -118,6 +118,25 @@ def test_a_jerk_limited_steady_turn_inside_the_limits_is_still_followed_without_
     np.testing.assert_allclose(heading, 0.3 * 0.04 * np.arange(21), atol=1e-9)
 
 
+def test_a_car_turning_faster_than_the_orbit_is_followed_the_same_way_round_and_two_trackers_stay_together():
+    # 4 m beside a car turning at 1 rad/s for 20 s, the orbit limited to 0.5 rad/s: the heading falls
+    # behind by more than half a turn. It keeps turning the car's way (no flip back the short way
+    # round), and a second tracker fed the same headings with 5 mrad of noise stays within 0.3 rad
+    # of it (with the flip they parted by 1.9 rad: the offset frame's metres on the random car).
+    cfg = dataclasses.replace(CFG, orbit_accel_max_m_s2=1.0, heading_smoothing_s=0.0)
+    rng = np.random.default_rng(0)
+    trackers, out = (CarHeading(cfg), CarHeading(cfg)), ([], [])
+    for k in range(3000):
+        t = 0.01 * k
+        angle = min(t, 20.0)
+        for i, h in enumerate(trackers):
+            a = angle + (0.005 * rng.standard_normal() if i else 0.0)
+            out[i].append(h.update(t, [2.0 * math.cos(a), 2.0 * math.sin(a)], smoothing_s=0.0, lever_m=4.0))
+    u0, u1 = np.unwrap(out[0]), np.unwrap(out[1])
+    assert (np.diff(u0) / 0.01).min() > -0.01  # never back the other way
+    assert np.abs(np.angle(np.exp(1j * (u0 - u1)))).max() < 0.3
+
+
 def test_heading_is_held_below_the_speed_threshold_and_follows_above():
     h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5))
     assert h.update(0.0, [2.0, 0.0]) == pytest.approx(0.0)
