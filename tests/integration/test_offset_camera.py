@@ -25,15 +25,16 @@ def _config(**offset) -> ChaseConfig:
     return dataclasses.replace(cfg, planner=planner, camera=dataclasses.replace(cfg.camera, gimbal=True))
 
 
-# p95 bounds against the offset point on the default (stock) world, 15 s chases from 5 s on (so
-# the settling is in): measured (seed 0) 0.074 m PX4 and 0.325 m ArduPilot, whose stock GUIDED
-# (PSC_JERK_XY 5 m/s^3, WPNAV_ACCEL 2.5 m/s^2) settles onto the point 5 m behind the circle (2.7
-# m/s, 1.35 m/s^2) slowly; over 60 s from 10 s on it is 0.083 / 0.104 m (docs/RESULTS.md, a known
-# miss of issue 12's 1.5x target).
-@pytest.mark.parametrize("autopilot, p95_max_m", [("px4", 0.10), ("ardupilot", 0.40)])
+# p95 bounds against the offset point on the default (stock) world, 18 s chases from 10 s on:
+# the car starts turning at 0.5 rad/s at once, and the jerk-limited heading (orbit_jerk_max_m_s3,
+# issue 12's third pass) swings the point onto that turn over ~5 s, ArduPilot's stock GUIDED
+# (PSC_JERK_XY 5 m/s^3, WPNAV_ACCEL 2.5 m/s^2) is on it from ~9 s (6 s before the jerk limit; from
+# 5 s on its p95 was 0.33 m, and 1.26 m with it). Over 60 s from 10 s on: 0.028 m PX4, 0.068 m
+# ArduPilot (docs/RESULTS.md "Offsets, third pass").
+@pytest.mark.parametrize("autopilot, p95_max_m", [("px4", 0.06), ("ardupilot", 0.15)])
 def test_five_metres_behind_the_circle_with_the_camera_on_the_car(autopilot, p95_max_m):
     run = run_mavlink(_config(behind_m=5.0, up_m=3.0), make_scenario("circle", seed=0),
-                      MavlinkSimOptions(duration_s=15.0, autopilot=autopilot, steady_after_s=5.0))
+                      MavlinkSimOptions(duration_s=18.0, autopilot=autopilot, steady_after_s=10.0))
     s, p = run.summary, run.pointing
     assert run.final_state == "chasing" and run.stats.gate_rejections == 0
     assert s.p95_m <= p95_max_m, s.one_line("circle behind")  # against the offset point, not the car
