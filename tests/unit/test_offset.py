@@ -137,6 +137,32 @@ def test_a_car_turning_faster_than_the_orbit_is_followed_the_same_way_round_and_
     assert np.abs(np.angle(np.exp(1j * (u0 - u1)))).max() < 0.3
 
 
+def test_turn_smoothing_takes_the_turn_rates_noise_out_of_the_heading_and_its_prediction():
+    # A car on a steady 0.5 rad/s turn whose reported turn rate carries 0.013 rad/s of noise (the
+    # car filter's, on the circle): the low-passed turn rate moves the heading's rate less, and the
+    # predicted stages turn at the smoothed rate (the prediction's turns shifted by the bias).
+    def run(tau):
+        cfg = dataclasses.replace(CFG, turn_smoothing_s=tau, orbit_jerk_max_m_s3=0.0)
+        h, rng, rates = CarHeading(cfg), np.random.default_rng(1), []
+        for k in range(400):
+            t = 0.04 * k
+            a = 0.5 * t
+            h.update(t, [math.cos(a), math.sin(a)],
+                     turn_rate_rad_s=0.5 + 0.013 * rng.standard_normal(), lever_m=5.0)
+            rates.append(h.rate_rad_s)
+        return h, np.std(rates[100:])
+    smooth, noisy = run(1.0), run(0.0)
+    assert smooth[1] < 0.5 * noisy[1]
+    h = smooth[0]
+    h.update(16.0, [math.cos(8.0), math.sin(8.0)], turn_rate_rad_s=0.6, lever_m=5.0)  # one outlier of 0.1 rad/s
+    assert abs(h.turn_rad_s - 0.5) < 0.015 and h.turn_bias_rad_s > 0.08
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, h.cfg)
+    off = offset_enu(_prediction(v=(math.cos(h.heading_rad), math.sin(h.heading_rad)), omega=0.5 + h.turn_bias_rad_s),
+                     tr, h, h.cfg)
+    turn = np.diff(np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))) / 0.04
+    assert np.abs(turn[-5:] - h.turn_rad_s).max() < 0.02  # the stages turn at the smoothed rate
+
+
 def test_heading_is_held_below_the_speed_threshold_and_follows_above():
     h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5))
     assert h.update(0.0, [2.0, 0.0]) == pytest.approx(0.0)
