@@ -88,6 +88,81 @@ def test_a_sharp_turn_swings_the_offset_point_no_faster_than_the_orbit_limits():
     assert speed.max() <= 2.0 + 1e-6
 
 
+def test_a_jerk_limited_heading_changes_its_orbit_acceleration_no_faster_than_the_jerk_limit():
+    # The same about-turn under orbit_jerk_max_m_s3: rate, acceleration and now its change inside
+    # the limits / lever, no overshoot of the half-turn worth a centimetre, and it still gets there.
+    for jerk in (1.0, 2.0, 5.0):
+        cfg = dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0, orbit_jerk_max_m_s3=jerk)
+        h = CarHeading(cfg)
+        h.update(0.0, [1.0, 0.0], lever_m=5.0)
+        headings = np.unwrap([h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0) for k in range(1, 1500)])
+        w = np.diff(headings) / 0.01
+        a = np.diff(w) / 0.01
+        assert np.abs(w).max() <= 2.0 / 5.0 + 1e-9
+        assert np.abs(a).max() <= 1.0 / 5.0 + 1e-6
+        assert np.abs(np.diff(a)).max() / 0.01 <= jerk / 5.0 + 1e-6
+        assert np.abs(headings).max() - math.pi < 0.01  # 5 cm at the 5 m lever
+        assert abs(abs(headings[-1]) - math.pi) < 1e-3
+    # Without the jerk limit the same turn steps its acceleration (what the limit is for).
+    h = CarHeading(dataclasses.replace(CFG, orbit_speed_max_m_s=2.0, orbit_accel_max_m_s2=1.0, orbit_jerk_max_m_s3=0.0))
+    h.update(0.0, [1.0, 0.0], lever_m=5.0)
+    w = np.diff(np.unwrap([h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0) for k in range(1, 400)])) / 0.01
+    assert np.abs(np.diff(np.diff(w) / 0.01)).max() / 0.01 > 10.0
+
+
+def test_a_jerk_limited_steady_turn_inside_the_limits_is_still_followed_without_lag():
+    cfg = dataclasses.replace(CFG, orbit_jerk_max_m_s3=2.0)
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, cfg)
+    off = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, _heading_at(0.0, 0.3, cfg), cfg)
+    heading = np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))
+    np.testing.assert_allclose(heading, 0.3 * 0.04 * np.arange(21), atol=1e-9)
+
+
+def test_a_car_turning_faster_than_the_orbit_is_followed_the_same_way_round_and_two_trackers_stay_together():
+    # 4 m beside a car turning at 1 rad/s for 20 s, the orbit limited to 0.5 rad/s: the heading falls
+    # behind by more than half a turn. It keeps turning the car's way (no flip back the short way
+    # round), and a second tracker fed the same headings with 5 mrad of noise stays within 0.3 rad
+    # of it (with the flip they parted by 1.9 rad: the offset frame's metres on the random car).
+    cfg = dataclasses.replace(CFG, orbit_accel_max_m_s2=1.0, heading_smoothing_s=0.0)
+    rng = np.random.default_rng(0)
+    trackers, out = (CarHeading(cfg), CarHeading(cfg)), ([], [])
+    for k in range(3000):
+        t = 0.01 * k
+        angle = min(t, 20.0)
+        for i, h in enumerate(trackers):
+            a = angle + (0.005 * rng.standard_normal() if i else 0.0)
+            out[i].append(h.update(t, [2.0 * math.cos(a), 2.0 * math.sin(a)], smoothing_s=0.0, lever_m=4.0))
+    u0, u1 = np.unwrap(out[0]), np.unwrap(out[1])
+    assert (np.diff(u0) / 0.01).min() > -0.01  # never back the other way
+    assert np.abs(np.angle(np.exp(1j * (u0 - u1)))).max() < 0.3
+
+
+def test_turn_smoothing_takes_the_turn_rates_noise_out_of_the_heading_and_its_prediction():
+    # A car on a steady 0.5 rad/s turn whose reported turn rate carries 0.013 rad/s of noise (the
+    # car filter's, on the circle): the low-passed turn rate moves the heading's rate less, and the
+    # predicted stages turn at the smoothed rate (the prediction's turns shifted by the bias).
+    def run(tau):
+        cfg = dataclasses.replace(CFG, turn_smoothing_s=tau, orbit_jerk_max_m_s3=0.0)
+        h, rng, rates = CarHeading(cfg), np.random.default_rng(1), []
+        for k in range(400):
+            t = 0.04 * k
+            a = 0.5 * t
+            h.update(t, [math.cos(a), math.sin(a)],
+                     turn_rate_rad_s=0.5 + 0.013 * rng.standard_normal(), lever_m=5.0)
+            rates.append(h.rate_rad_s)
+        return h, np.std(rates[100:])
+    smooth, noisy = run(1.0), run(0.0)
+    assert smooth[1] < 0.5 * noisy[1]
+    h = smooth[0]
+    h.update(16.0, [math.cos(8.0), math.sin(8.0)], turn_rate_rad_s=0.6, lever_m=5.0)  # one outlier of 0.1 rad/s
+    assert abs(h.turn_rad_s - 0.5) < 0.015 and h.turn_bias_rad_s > 0.08
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, h.cfg)
+    off = offset_enu(_prediction(v=(math.cos(h.heading_rad), math.sin(h.heading_rad)), omega=0.5 + h.turn_bias_rad_s),
+                     tr, h, h.cfg)
+    turn = np.diff(np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))) / 0.04
+    assert np.abs(turn[-5:] - h.turn_rad_s).max() < 0.02  # the stages turn at the smoothed rate
+
+
 def test_heading_is_held_below_the_speed_threshold_and_follows_above():
     h = CarHeading(dataclasses.replace(CFG, heading_min_speed_m_s=0.5))
     assert h.update(0.0, [2.0, 0.0]) == pytest.approx(0.0)
