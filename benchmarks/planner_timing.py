@@ -110,7 +110,7 @@ class OsqpMpc:
 
     def _bounds(self, c, b, h_u):
         h, big = self.mpc.qp.hard, self.big
-        lo = np.r_[b, np.full(h.g.shape[0], -big), np.where(np.isfinite(h.x_l), h.x_l, -big)]
+        lo = np.r_[b, np.maximum(h.h_l, -big), np.where(np.isfinite(h.x_l), h.x_l, -big)]
         hi = np.r_[b, h_u, np.where(np.isfinite(h.x_u), h.x_u, big)]
         return lo, hi
 

@@ -88,7 +88,7 @@ def _osqp_solver(qp: dict, eps: float):
     n = qp["P"].shape[0]
     a = sp.vstack([qp["A"], qp["G"], sp.eye(n, format="csc")]).tocsc()
     big = 1e30
-    lo = np.r_[qp["b"], np.full(qp["G"].shape[0], -big), np.where(np.isfinite(qp["x_l"]), qp["x_l"], -big)]
+    lo = np.r_[qp["b"], np.maximum(qp["h_l"], -big), np.where(np.isfinite(qp["x_l"]), qp["x_l"], -big)]
     hi = np.r_[qp["b"], qp["h_u"], np.where(np.isfinite(qp["x_u"]), qp["x_u"], big)]
     solver = osqp.OSQP()
     solver.setup(
@@ -142,7 +142,7 @@ def planner_timing(
                 osqp_solvers[eps] = _osqp_solver(qp, eps)
             solver, n_eq, n_g = osqp_solvers[eps]
             big = 1e30
-            lo = np.r_[qp["b"], np.full(n_g, -big), np.where(np.isfinite(qp["x_l"]), qp["x_l"], -big)]
+            lo = np.r_[qp["b"], np.maximum(qp["h_l"], -big), np.where(np.isfinite(qp["x_l"]), qp["x_l"], -big)]
             hi = np.r_[qp["b"], qp["h_u"], np.where(np.isfinite(qp["x_u"]), qp["x_u"], big)]
             t1 = wall_timer_s()
             solver.update(q=qp["c"], l=lo, u=hi)

@@ -152,14 +152,23 @@ class LimitsConfig:
     thrust_max_ratio: float = 1.6
     z_min_m: float = 0.5  # lowest allowed altitude above the car's ground
     z_max_m: float = 30.0  # H: the terminal set's top (the "captured" height)
+    # Horizontal speed, tilt and tilt rate are total limits (ArduCopter WPNAV_SPEED / WPNAV_ACCEL /
+    # PSC_JERK_XY / ANGLE_MAX and PX4 MPC_XY_VEL_MAX / MPC_TILTMAX_AIR bound the vector): each is the
+    # regular polygon with this many sides INSCRIBED in its disk (never above the limit; 92.4 % of it
+    # along the axes at 8). 0 = the per-axis boxes of before issue 9/11, whose corners ask sqrt 2 x.
+    disk_polygon_sides: int = 8
 
     RANGES: ClassVar[dict[str, str]] = {
+        "disk_polygon_sides": "[0, 64]",
         "v_xy_max_m_s": "(0, 50]", "v_z_max_m_s": "(0, 20]", "tilt_max_rad": "(0, 1.2]",
         "tilt_rate_max_rad_s": "(0, 20]", "tilt_cmd_max_rad": "(0, 1.2]", "thrust_min_ratio": "[0, 1)",
         "thrust_max_ratio": "(1, 10]", "z_min_m": "[0, 500)", "z_max_m": "(0, 500]",
     }
 
     def validate(self) -> None:
+        if self.disk_polygon_sides != 0 and (self.disk_polygon_sides < 4 or self.disk_polygon_sides % 2):
+            raise ValueError(f"disk_polygon_sides: must be 0 (per-axis boxes) or an even number >= 4, "
+                             f"got {self.disk_polygon_sides}")
         if self.z_min_m >= self.z_max_m:
             raise ValueError(f"z_min_m: need z_min_m < z_max_m, got {self.z_min_m} and {self.z_max_m}")
 

@@ -73,6 +73,7 @@ class TrackingMpc:
         self._hard_state_cols = h.ix[1:].ravel()
         self._q_weights = np.vstack([np.tile(q.q_stage, (self.n - 1, 1)), q.q_term])
         self._c_hard = h.c.copy()
+        self._hu_hard = h.h_u.copy()  # its terminal rows are written per cycle
         self._b = q.b.copy()
         self._b0 = model.c.copy()
         self.solver = self._new_solver(kkt_solver)
@@ -123,7 +124,9 @@ class TrackingMpc:
         b[:NX] = self.model.a @ x0 + self._b0
         hu_term = terminal_bounds(q, car_p_m, bf_radius_m)
         self._last = (reference.copy(), x0.copy(), hu_term)
-        self.hard_solver.update(c=c_hard, b=b, h_u=hu_term)
+        hu_hard = self._hu_hard
+        hu_hard[hard.terminal_rows] = hu_term
+        self.hard_solver.update(c=c_hard, b=b, h_u=hu_hard)
         status = self.hard_solver.solve()
         res = self.hard_solver.result
         info = res.info
@@ -158,7 +161,7 @@ class TrackingMpc:
 
     # -------------------------------------------------------------------------- accessors
     def hard_qp(self) -> dict[str, Any]:
-        """The hard QP as last solved, ``min 1/2 z'Pz + c'z, A z = b, g z <= h_u, x_l <= z <= x_u``.
+        """The hard QP as last solved, ``min 1/2 z'Pz + c'z, A z = b, h_l <= G z <= h_u, x_l <= z <= x_u``.
 
         For benchmarks that hand the very same problem to another solver; ``iu0`` indexes the
         first input in ``z``.
@@ -167,7 +170,9 @@ class TrackingMpc:
         reference, x0, hu_term = self._last
         c = linear_cost(self.qp, reference)
         b = dynamics_rhs(self.qp, self.model, x0)
+        h_u = h.h_u.copy()
+        h_u[h.terminal_rows] = hu_term
         return {
-            "P": h.p, "c": c[h.keep].copy(), "A": h.a, "b": b.copy(), "G": h.g,
-            "h_u": hu_term.copy(), "x_l": h.x_l, "x_u": h.x_u, "iu0": h.iu[0].copy(),
+            "P": h.p, "c": c[h.keep].copy(), "A": h.a, "b": b.copy(), "G": h.g, "h_l": h.h_l.copy(),
+            "h_u": h_u, "x_l": h.x_l, "x_u": h.x_u, "iu0": h.iu[0].copy(),
         }

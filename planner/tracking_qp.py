@@ -6,8 +6,9 @@ Decision vector, stage by stage so a sparse solver sees the multistage structure
 
 (``x_0`` is the measured state, not a variable: it enters the first dynamics row's right-hand side.)
 
-``s_k`` (one per `Slack`, per stage) soften the stage's state boxes (horizontal speed, vertical
-speed, tilt, tilt rate, altitude) and ``s_f`` the terminal polygon (DESIGN.md §3): a regular M-gon
+``s_k`` (one per `Slack`, per stage) soften the stage's state limits (horizontal speed, tilt and
+tilt rate as total limits: a regular polygon inscribed in each disk, `disk_rows`; vertical speed and
+altitude boxes) and ``s_f`` the terminal polygon (DESIGN.md §3): a regular M-gon
 inscribed in ``B_f = {|p - p_car| <= V*N*dt}``. Every slack costs an exact (large) L1 plus a small
 L2 penalty, so the QP is always feasible and the slacks are zero whenever the hard problem is.
 
@@ -45,10 +46,10 @@ Sparse = Any  # scipy.sparse.csc_matrix (scipy ships no type information for it)
 class Slack(enum.IntEnum):
     """The slack of one stage, by the box it softens (its offset inside ``s_k``)."""
 
-    V_XY = 0  # |v_x|, |v_y| <= v_xy_max
+    V_XY = 0  # |(v_x, v_y)| <= v_xy_max (the inscribed polygon)
     V_Z = 1  # |v_z| <= v_z_max
-    TILT = 2  # |theta|, |phi| <= tilt_max
-    TILT_RATE = 3  # |dtheta|, |dphi| <= tilt_rate_max
+    TILT = 2  # |(theta, phi)| <= tilt_max (the inscribed polygon)
+    TILT_RATE = 3  # |(dtheta, dphi)| <= tilt_rate_max (the inscribed polygon)
     Z = 4  # z_min <= z <= z_max
 
 
@@ -194,31 +195,87 @@ def dynamics_equality(lay: QpLayout, model: DiscreteModel) -> Equality:
 # ------------------------------------------------------------------------------ inequalities
 @dataclass(frozen=True)
 class SoftRow:
-    """One softened state row per stage: ``h_l <= x[state] + sign * s[slack] <= h_u``."""
+    """One softened row per stage: ``h_l <= sum_i coefs[i] * x[states[i]] + sign * s[slack] <= h_u``.
 
-    state: int
+    A box row has one state with coefficient 1 (the hard QP makes it a variable bound); a face of
+    a total-limit polygon (`disk_rows`) has two.
+    """
+
+    states: tuple[int, ...]
+    coefs: tuple[float, ...]
     slack: Slack
     sign: float  # -1: an upper bound (x - s <= h_u); +1: a lower bound (x + s >= h_l)
     h_l: float
     h_u: float
 
+    @property
+    def is_box(self) -> bool:
+        """One state, unit coefficient: a plain bound on that state."""
+        return len(self.states) == 1 and self.coefs == (1.0,)
+
+
+def box_rows(state: int, slack: Slack, lo: float, hi: float) -> list[SoftRow]:
+    """``lo <= x[state] <= hi``, softened by ``slack``: the upper row, then the lower (infinite sides dropped)."""
+    rows = []
+    if math.isfinite(hi):
+        rows.append(SoftRow((state,), (1.0,), slack, -1.0, -math.inf, hi))
+    if math.isfinite(lo):
+        rows.append(SoftRow((state,), (1.0,), slack, 1.0, lo, math.inf))
+    return rows
+
+
+def disk_normals(sides: int) -> FloatArray:
+    """One outward unit normal per pair of opposite faces of the regular ``sides``-gon whose faces
+    include the axes' (angles ``2 pi i / sides``, i < sides/2), (sides/2, 2)."""
+    if sides < 4 or sides % 2:
+        raise PlanningError(f"mpc.limits.disk_polygon_sides must be 0 or an even number >= 4, got {sides}")
+    ang = 2.0 * np.pi * np.arange(sides // 2) / sides
+    n = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    n[np.abs(n) < 1e-12] = 0.0
+    return n
+
+
+def disk_rows(states: tuple[int, int], slack: Slack, radius: float, sides: int) -> list[SoftRow]:
+    """``|(x[a], x[b])| <= radius`` as the regular ``sides``-gon INSCRIBED in the disk, softened by ``slack``.
+
+    Inscribed, not circumscribed: every point of the polygon is inside the disk, so a plan inside
+    it never exceeds the total limit (a circumscribed polygon's corners would exceed it by
+    ``1/cos(pi/sides)``, 8 % for an octagon, and the per-axis box's by sqrt 2); the price is that
+    along a face's normal it allows only the apothem ``radius cos(pi/sides)`` (92.4 % for 8 sides).
+    The faces normal to an axis are box rows (variable bounds in the hard QP, almost free); the
+    others are two-state rows. ``sides == 0``: the per-axis box ``|x[a]|, |x[b]| <= radius``.
+    """
+    a, b = states
+    if sides == 0:
+        return box_rows(a, slack, -radius, radius) + box_rows(b, slack, -radius, radius)
+    apothem = radius * math.cos(math.pi / sides)
+    rows: list[SoftRow] = []
+    for c, s in disk_normals(sides):
+        if s == 0.0 or c == 0.0:
+            rows += box_rows(a if s == 0.0 else b, slack, -apothem, apothem)
+        else:
+            rows += [SoftRow((a, b), (float(c), float(s)), slack, -1.0, -math.inf, apothem),
+                     SoftRow((a, b), (float(c), float(s)), slack, 1.0, -apothem, math.inf)]
+    return rows
+
 
 def soft_rows(lim: LimitsConfig) -> tuple[SoftRow, ...]:
-    """The state boxes of the paper's X, row by row in the order they sit in ``G``."""
-    inf = math.inf
+    """The state limits of the paper's X, row by row in the order they sit in ``G``.
+
+    Horizontal speed, tilt and tilt rate are TOTAL limits (issues 9/11: ArduCopter's WPNAV_SPEED,
+    WPNAV_ACCEL, PSC_JERK_XY and ANGLE_MAX, PX4's MPC_XY_VEL_MAX and MPC_TILTMAX_AIR bound the
+    horizontal vector, not each axis): each is the polygon of `disk_rows` with
+    ``lim.disk_polygon_sides`` sides. Vertical speed and altitude are boxes.
+    """
+    sides = lim.disk_polygon_sides
     rows: list[SoftRow] = []
-    for state, slack, bound in (
-        (IVX, Slack.V_XY, lim.v_xy_max_m_s),
-        (IVY, Slack.V_XY, lim.v_xy_max_m_s),
-        (IVZ, Slack.V_Z, lim.v_z_max_m_s),
-        (ITH, Slack.TILT, lim.tilt_max_rad),
-        (IPHI, Slack.TILT, lim.tilt_max_rad),
-        (IDTH, Slack.TILT_RATE, lim.tilt_rate_max_rad_s),
-        (IDPHI, Slack.TILT_RATE, lim.tilt_rate_max_rad_s),
-    ):
-        rows += [SoftRow(state, slack, -1.0, -inf, bound), SoftRow(state, slack, 1.0, -bound, inf)]
+    rows += disk_rows((IVX, IVY), Slack.V_XY, lim.v_xy_max_m_s, sides)
+    rows += box_rows(IVZ, Slack.V_Z, -lim.v_z_max_m_s, lim.v_z_max_m_s)
+    rows += disk_rows((ITH, IPHI), Slack.TILT, lim.tilt_max_rad, sides)
+    rows += disk_rows((IDTH, IDPHI), Slack.TILT_RATE, lim.tilt_rate_max_rad_s, sides)
     # z_min <= z + s ; z - s <= z_max (the terminal altitude band is the same box)
-    rows += [SoftRow(IZ, Slack.Z, 1.0, lim.z_min_m, inf), SoftRow(IZ, Slack.Z, -1.0, -inf, lim.z_max_m)]
+    rows += [SoftRow((IZ,), (1.0,), Slack.Z, 1.0, lim.z_min_m, math.inf),
+             SoftRow((IZ,), (1.0,), Slack.Z, -1.0, -math.inf, lim.z_max_m)]
     return tuple(rows)
 
 
@@ -232,16 +289,43 @@ class Inequality:
 
 
 def soft_state_boxes(lay: QpLayout, spec: tuple[SoftRow, ...]) -> Inequality:
-    """Every `SoftRow` at every stage k = 1..N (stage-major), two entries per row."""
+    """Every `SoftRow` at every stage k = 1..N (stage-major): its states' coefficients and its slack."""
     n, m = lay.horizon, len(spec)
-    state = np.array([r.state for r in spec])
-    slack = np.array([int(r.slack) for r in spec])
-    sign = np.array([r.sign for r in spec])
-    row = np.arange(n * m).repeat(2)
-    col = np.stack([lay.ix[1:, state], lay.isl[1:, slack]], axis=-1).ravel()
-    val = np.tile(np.stack([np.ones(m), sign], axis=-1).ravel(), n)
-    g = sp.csc_matrix((val, (row, col)), shape=(n * m, lay.nz))
+    row_l: list[IntArray] = []
+    col_l: list[IntArray] = []
+    val_l: list[FloatArray] = []
+    stage_row = m * np.arange(n)
+    for j, r in enumerate(spec):
+        for state, coef in zip(r.states, r.coefs):
+            row_l.append(stage_row + j)
+            col_l.append(lay.ix[1:, state])
+            val_l.append(np.full(n, coef))
+        row_l.append(stage_row + j)
+        col_l.append(lay.isl[1:, r.slack])
+        val_l.append(np.full(n, r.sign))
+    g = sp.csc_matrix((np.concatenate(val_l), (np.concatenate(row_l), np.concatenate(col_l))), shape=(n * m, lay.nz))
     return Inequality(g, np.tile([r.h_l for r in spec], n), np.tile([r.h_u for r in spec], n))
+
+
+def hard_face_rows(lay: QpLayout, spec: tuple[SoftRow, ...], keep: NDArray[np.bool_]) -> Inequality:
+    """The hard QP's rows for the `SoftRow` s that are not boxes: one two-sided row per face pair
+    (the upper and lower soft rows of one normal merged), per stage, stage-major, on ``keep``'s columns."""
+    faces: dict[tuple[tuple[int, ...], tuple[float, ...]], list[float]] = {}
+    for r in spec:
+        if r.is_box:
+            continue
+        lo_hi = faces.setdefault((r.states, r.coefs), [-math.inf, math.inf])
+        lo_hi[0] = max(lo_hi[0], r.h_l)
+        lo_hi[1] = min(lo_hi[1], r.h_u)
+    n, m = lay.horizon, len(faces)
+    g = sp.lil_matrix((n * m, lay.nz))
+    for k in range(1, n + 1):
+        for j, (states, coefs) in enumerate(faces):
+            for state, coef in zip(states, coefs):
+                g[(k - 1) * m + j, lay.ix[k, state]] = coef
+    h_l = np.tile([v[0] for v in faces.values()], n)
+    h_u = np.tile([v[1] for v in faces.values()], n)
+    return Inequality(sp.csc_matrix(g)[:, keep].tocsc(), h_l, h_u)
 
 
 @dataclass(frozen=True)
@@ -283,9 +367,11 @@ def variable_bounds(lay: QpLayout, lim: LimitsConfig, u_hover: ArrayLike) -> tup
 # ------------------------------------------------------------------------------ the hard QP
 @dataclass(frozen=True)
 class HardQp:
-    """The QP without slacks: the state boxes become plain variable bounds, the terminal rows stay.
+    """The QP without slacks: the state boxes become plain variable bounds; the total-limit
+    polygons' other faces (two-sided rows) and the terminal rows stay in ``G``, in that order.
 
-    ``keep`` selects its columns from the soft ``z``; ``ix``/``iu`` index its own ``z``.
+    ``keep`` selects its columns from the soft ``z``; ``ix``/``iu`` index its own ``z``;
+    ``terminal_rows`` slices ``G``'s rows.
     """
 
     p: Sparse
@@ -299,34 +385,41 @@ class HardQp:
     keep: NDArray[np.bool_]
     ix: IntArray
     iu: IntArray
+    terminal_rows: slice
 
 
 def hard_qp(lay: QpLayout, cost: QuadraticCost, dyn: Equality, term: TerminalPolygon,
             spec: tuple[SoftRow, ...], x_l: FloatArray, x_u: FloatArray) -> HardQp:
-    """Drop the slack columns, turn every `SoftRow` into the bound it softens."""
+    """Drop the slack columns, turn every box `SoftRow` into the bound it softens and every other
+    into a hard row (`hard_face_rows`)."""
     keep = np.ones(lay.nz, dtype=bool)
     keep[lay.slacks] = False
     hard_index = np.cumsum(keep) - 1
     hix = hard_index[lay.ix]
     xl_h, xu_h = x_l[keep].copy(), x_u[keep].copy()
     for r in spec:
-        cols = hix[1:, r.state]
+        if not r.is_box:
+            continue
+        cols = hix[1:, r.states[0]]
         if r.sign > 0.0:
             xl_h[cols] = r.h_l
         else:
             xu_h[cols] = r.h_u
+    faces = hard_face_rows(lay, spec, keep)
+    n_face = faces.g.shape[0]
     return HardQp(
         p=cost.p[keep][:, keep].tocsc(),
         c=cost.c[keep].copy(),
         a=dyn.a[:, keep].tocsc(),
-        g=term.rows.g[:, keep].tocsc(),
-        h_l=term.rows.h_l.copy(),
-        h_u=term.rows.h_u.copy(),
+        g=sp.vstack([faces.g, term.rows.g[:, keep]], format="csc"),
+        h_l=np.r_[faces.h_l, term.rows.h_l],
+        h_u=np.r_[faces.h_u, term.rows.h_u],
         x_l=xl_h,
         x_u=xu_h,
         keep=keep,
         ix=hix,
         iu=hard_index[lay.iu],
+        terminal_rows=slice(n_face, n_face + term.rows.g.shape[0]),
     )
 
 
@@ -424,5 +517,7 @@ def qp_instance(qp: QpData, model: DiscreteModel, x0: ArrayLike, reference: Arra
     c = linear_cost(qp, ref)
     h_u = qp.h_u.copy()
     h_u[qp.terminal_rows] = terminal_bounds(qp, car, bf_radius_m)
-    hard = dataclasses.replace(qp.hard, c=c[qp.hard.keep], h_u=h_u[qp.terminal_rows])
+    hard_h_u = qp.hard.h_u.copy()
+    hard_h_u[qp.hard.terminal_rows] = h_u[qp.terminal_rows]
+    hard = dataclasses.replace(qp.hard, c=c[qp.hard.keep], h_u=hard_h_u)
     return dataclasses.replace(qp, c=c, b=dynamics_rhs(qp, model, x), h_u=h_u, hard=hard)

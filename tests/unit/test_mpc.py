@@ -63,14 +63,32 @@ def test_returned_plan_obeys_dynamics_and_every_constraint():
         assert np.all(np.abs(u[:, :2]) <= lim.tilt_cmd_max_rad + tol)
         mg = MODEL.u_hover[2]
         assert np.all(u[:, 2] >= lim.thrust_min_ratio * mg - tol) and np.all(u[:, 2] <= lim.thrust_max_ratio * mg + tol)
-        assert np.all(np.abs(x[1:, [ITH, IPHI]]) <= lim.tilt_max_rad + tol)
-        assert np.all(np.abs(x[1:, [IDTH, IDPHI]]) <= lim.tilt_rate_max_rad_s + tol)
-        assert np.all(np.abs(x[1:, [IVX, IVY]]) <= lim.v_xy_max_m_s + tol)
+        # Total limits: the inscribed polygons lie inside the disks.
+        assert np.all(np.hypot(x[1:, ITH], x[1:, IPHI]) <= lim.tilt_max_rad + tol)
+        assert np.all(np.hypot(x[1:, IDTH], x[1:, IDPHI]) <= lim.tilt_rate_max_rad_s + tol)
+        assert np.all(np.hypot(x[1:, IVX], x[1:, IVY]) <= lim.v_xy_max_m_s + tol)
         assert np.all(np.abs(x[1:, IVZ]) <= lim.v_z_max_m_s + tol)
         assert np.all(x[1:, IZ] >= lim.z_min_m - tol)
         # Terminal position inside the inscribed 16-gon, hence inside B_f.
         d = x[-1, [IX, IY]] - car
         assert np.all(mpc.qp.normals @ d <= 5.0 * mpc.qp.apothem_factor + tol)
+
+
+@pytest.mark.parametrize("sides", [0, 8, 16])
+def test_a_diagonal_chase_never_plans_more_than_the_total_tilt(sides):
+    """ArduCopter's WPNAV_ACCEL and ANGLE_MAX, PX4's MPC_TILTMAX_AIR bound the total lean: a car far
+    off on the diagonal saturates both axes, which the per-axis box (sides 0) let reach sqrt 2 x."""
+    cfg = MpcConfig(limits=LimitsConfig(tilt_max_rad=0.25, tilt_cmd_max_rad=0.25, disk_polygon_sides=sides))
+    mpc = TrackingMpc(discrete_model(CFG.model, cfg.dt_s), cfg)
+    x0 = _hover()
+    car = np.array([6.0, 6.0])
+    sol = mpc.solve(x0, _ref(x0, car), car, 20.0)
+    assert sol.ok and sol.max_slack <= SLACK_TOL
+    total = float(np.max(np.hypot(sol.states[1:, ITH], sol.states[1:, IPHI])))
+    if sides == 0:
+        assert total > 1.3 * 0.25  # the box's corner: both axes at the limit
+    else:
+        assert 0.25 * np.cos(np.pi / sides) - 1e-6 <= total <= 0.25 + 1e-6  # up to the polygon, never beyond
 
 
 def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
@@ -105,16 +123,20 @@ def test_piqp_first_input_matches_osqp_near_saturation():
     sol = mpc.solve(x0, ref, car, 5.0)
     assert sol.ok and sol.max_slack <= SLACK_TOL  # hard-feasible: no L1 term active
     assert abs(sol.inputs[0, 0]) > 0.9 * CFG.mpc.limits.tilt_cmd_max_rad
-    # The same QP in OSQP's form l <= A z <= u.
-    q = qp_instance(mpc.qp, MODEL, x0, ref, car, 5.0)
+    # The same (hard) QP in OSQP's form l <= A z <= u: the one PIQP solved (no slack). OSQP does not
+    # reach 1e-10 on the soft QP since the total-tilt polygon's rows (200000 iterations, thrust off
+    # by 3e-5 relative); on the hard one it does.
+    h = mpc.hard_qp()
     big = 1e20
-    a = sp.vstack([q.a, q.g, sp.eye(q.layout.nz)]).tocsc()
-    lo = np.r_[q.b, np.where(np.isfinite(q.h_l), q.h_l, -big), np.where(np.isfinite(q.x_l), q.x_l, -big)]
-    up = np.r_[q.b, np.where(np.isfinite(q.h_u), q.h_u, big), np.where(np.isfinite(q.x_u), q.x_u, big)]
+    a = sp.vstack([h["A"], h["G"], sp.eye(h["P"].shape[0])]).tocsc()
+    lo = np.r_[h["b"], np.maximum(h["h_l"], -big), np.where(np.isfinite(h["x_l"]), h["x_l"], -big)]
+    up = np.r_[h["b"], np.minimum(h["h_u"], big), np.where(np.isfinite(h["x_u"]), h["x_u"], big)]
     prob = osqp.OSQP()
-    prob.setup(q.p, q.c, a, lo, up, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
-    z = prob.solve(raise_error=False).x
-    iu0 = q.layout.iu[0]
+    prob.setup(h["P"], h["c"], a, lo, up, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True, verbose=False)
+    out = prob.solve(raise_error=False)
+    assert out.info.status == "solved"
+    z = out.x
+    iu0 = h["iu0"]
     assert np.max(np.abs(sol.inputs[0, :2] - z[iu0[:2]])) < 1e-5  # rad
     assert abs(sol.inputs[0, 2] - z[iu0[2]]) < 1e-5 * MODEL.u_hover[2]  # relative thrust
 

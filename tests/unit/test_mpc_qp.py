@@ -7,6 +7,7 @@ Same matrices (values and sparsity pattern), same vectors, same solution.
 """
 
 import dataclasses
+import math
 import pathlib
 
 import numpy as np
@@ -20,7 +21,7 @@ from planner.model import discrete_model
 from planner.mpc import TrackingMpc
 from planner.planner import autopilot_bounded
 from planner.tracking_qp import NS, Slack, build_qp, qp_instance, qp_layout, soft_rows
-from planner.types import IVX, IVY, IZ
+from planner.types import IPHI, ITH, IVX, IVY, IZ
 
 REFERENCE = pathlib.Path(__file__).resolve().parents[1] / "data" / "mpc_qp_reference.npz"
 VARIANTS = [(20, 16), (20, 16), (10, 8), (12, 12), (5, 3)]  # (horizon, polygon sides)
@@ -33,8 +34,9 @@ def problem(i):
     base = PlannerConfig()
     # The saved run's autopilot limit (3.58 m/s^2 = g tan 0.35, the default until issue 11 raised the tilt box).
     base = dataclasses.replace(base, autopilot=dataclasses.replace(base.autopilot, accel_max_m_s2=3.58))
+    # The saved run's per-axis boxes (disk_polygon_sides 0: before the total limits of issue 9/11).
     lim = dataclasses.replace(base.mpc.limits, v_xy_max_m_s=float(rng.uniform(2, 12)),
-                              tilt_max_rad=float(rng.uniform(0.2, 0.4)))
+                              tilt_max_rad=float(rng.uniform(0.2, 0.4)), disk_polygon_sides=0)
     cfg = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=n, terminal_polygon_sides=sides,
                                                             limits=lim))
     x0 = np.zeros(10)
@@ -110,13 +112,15 @@ def test_each_soft_row_softens_its_box_with_its_named_slack():
     for k in range(1, lay.horizon + 1):
         for j, row in enumerate(spec):
             r = g[(k - 1) * len(spec) + j]
-            assert r[lay.ix[k, row.state]] == 1.0 and r[lay.isl[k, row.slack]] == row.sign
-            assert np.count_nonzero(r) == 2
-    by_state = {(r.state, r.slack) for r in spec}
+            assert all(r[lay.ix[k, s]] == c for s, c in zip(row.states, row.coefs))
+            assert r[lay.isl[k, row.slack]] == row.sign
+            assert np.count_nonzero(r) == len(row.states) + 1
+    by_state = {(r.states[0], r.slack) for r in spec if r.is_box}
     assert {(IVX, Slack.V_XY), (IVY, Slack.V_XY), (IZ, Slack.Z)} <= by_state
     # The hard QP bounds the same states by the same numbers.
+    # (the velocity octagon's faces normal to the axes sit at its apothem, v_max cos(pi/8))
     hard_v = qp.hard.x_u[qp.hard.ix[1:, IVX]]
-    assert np.all(hard_v == cfg.limits.v_xy_max_m_s)
+    assert np.allclose(hard_v, cfg.limits.v_xy_max_m_s * math.cos(math.pi / 8), rtol=0, atol=1e-12)
     assert np.all(qp.hard.x_l[qp.hard.ix[1:, IZ]] == cfg.limits.z_min_m)
 
 
@@ -130,3 +134,36 @@ def test_builders_name_the_argument_with_a_wrong_shape():
         build_qp(dataclasses.replace(model, b=np.zeros((10, 2))), cfg)
     with pytest.raises(PlanningError, match="horizon"):
         build_qp(model, dataclasses.replace(cfg, horizon=0))
+
+
+@pytest.mark.parametrize("sides", [4, 6, 8, 16])
+def test_total_limits_are_inscribed_polygons_whose_axis_faces_are_hard_bounds(sides):
+    cfg = PlannerConfig().mpc
+    cfg = dataclasses.replace(cfg, horizon=5, limits=dataclasses.replace(cfg.limits, disk_polygon_sides=sides))
+    qp = build_qp(discrete_model(PlannerConfig().model, cfg.dt_s), cfg)
+    h, n = qp.hard, cfg.horizon
+    axis_faces = 2 if sides % 4 == 0 else 1  # faces normal to an axis: variable bounds
+    per_disk = sides // 2 - axis_faces
+    # speed, tilt and tilt rate: their other faces are two-sided rows, then the terminal polygon.
+    assert h.terminal_rows == slice(3 * per_disk * n, 3 * per_disk * n + cfg.terminal_polygon_sides)
+    faces = h.g[: h.terminal_rows.start].tocsr()
+    assert np.all(np.diff(faces.indptr) == 2) and faces.shape[0] == 3 * per_disk * n  # two states per face
+    ap = cfg.limits.tilt_max_rad * math.cos(math.pi / sides)
+    tilt = [i for i in range(faces.shape[0]) if set(faces[i].indices) <= set(h.ix[1:, [ITH, IPHI]].ravel())
+            and faces[i].nnz == 2]
+    assert len(tilt) == per_disk * n and np.allclose(h.h_u[tilt], ap) and np.allclose(h.h_l[tilt], -ap)
+    assert np.allclose(h.x_u[h.ix[1:, ITH]], ap) and np.allclose(h.x_l[h.ix[1:, ITH]], -ap)  # the face normal to x
+    # Every corner of the polygon is on the disk: nothing inside it exceeds the total limit.
+    ang = np.pi / sides * (2 * np.arange(sides) + 1)
+    corners = cfg.limits.tilt_max_rad * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    for row in soft_rows(cfg.limits):
+        if row.slack is Slack.TILT and len(row.states) == 2:
+            v = corners @ np.array(row.coefs)
+            assert np.max(v) <= ap + 1e-12 and np.isclose(np.max(v), ap)
+
+
+def test_the_polygon_sides_must_be_zero_or_even():
+    from companion.config import ChaseConfig, ConfigError, check, from_dict
+
+    with pytest.raises(ConfigError, match="disk_polygon_sides"):
+        check(from_dict(ChaseConfig, {"planner": {"mpc": {"limits": {"disk_polygon_sides": 7}}}}))
