@@ -138,7 +138,7 @@ def beside_osqp(cycles: int, eps_list: tuple[float, ...] = (1e-4, 1e-6)) -> dict
         p.mpc = OsqpMpc(p.mpc, e)  # type: ignore[assignment]
         planners[name] = p
     reference = Planner(cfg, kkt_solver="sparse_ldlt")
-    for s in (reference.mpc.hard_solver.settings, reference.mpc.solver.settings):
+    for s in (solver.settings for solver in reference.mpc.solvers):
         s.eps_abs = s.eps_rel = s.eps_duality_gap_abs = s.eps_duality_gap_rel = 1e-10
         s.max_iter = 300
     cars = _chase_problems(cfg, cycles, seed=0)

@@ -106,7 +106,7 @@ def planner_timing(
     cfg = dataclasses.replace(base, mpc=dataclasses.replace(base.mpc, horizon=horizon))
     planner = Planner(cfg, kkt_solver="sparse_ldlt")
     reference = Planner(cfg, kkt_solver="sparse_ldlt")
-    for s in (reference.mpc.hard_solver.settings, reference.mpc.solver.settings):
+    for s in (solver.settings for solver in reference.mpc.solvers):
         s.eps_abs = s.eps_rel = s.eps_duality_gap_abs = s.eps_duality_gap_rel = 1e-10
         s.max_iter = 300
     cars = _chase_problems(cfg, cycles, seed)

@@ -3,12 +3,16 @@
 The QP itself (decision vector, cost, dynamics, soft boxes, terminal polygon, bounds) is built by
 the pure builders of `planner.tracking_qp` into a frozen `QpData`; this module only solves it.
 
-Two PIQP solvers are set up once, and each cycle updates vectors only (x0, reference, terminal
-offsets). The *hard* QP (no slacks: the state boxes become plain variable bounds, which PIQP
-handles at almost no cost) is solved first; only when it is infeasible (or fails) is the
-*soft* QP solved. With an exact penalty both have the same minimiser whenever the hard problem
-is feasible, so this changes nothing but the time (the hard QP is ~2.5x cheaper), and "slack
-is zero whenever the hard problem is feasible" holds by construction. PIQP is imported here
+Up to three PIQP solvers are set up once, and each cycle updates vectors only (x0, reference,
+terminal offsets). The *box* QP is solved first: the hard QP (no slacks: the state boxes become
+plain variable bounds, which PIQP handles at almost no cost) without the total-limit polygons'
+diagonal faces, so the x and y axes stay decoupled (the coupling rows cost ~50 % of the QP time
+in fill). Its feasible set contains the hard QP's, so when its minimiser satisfies those faces
+(most cycles: the plan is not at a diagonal limit) it IS the hard QP's minimiser. Otherwise the
+*hard* QP with the faces is solved, and only when that is infeasible (or fails) the *soft* QP.
+With an exact penalty all have the same minimiser whenever the hard problem is feasible, so this
+changes nothing but the time, and "slack is zero whenever the hard problem is feasible" holds
+by construction. PIQP is imported here
 and nowhere else. The solve time reported is PIQP's own (``info.run_time``): the planner reads
 no clock.
 """
@@ -29,6 +33,7 @@ from planner.model import DiscreteModel
 from planner.tracking_qp import NX, FloatArray, IntArray, QpData, build_qp, dynamics_rhs, linear_cost, terminal_bounds
 
 SLACK_TOL = 1.0e-6  # a slack above this means the hard problem was infeasible
+FACE_TOL = 1.0e-6  # the box QP's plan may cross a polygon face by this fraction of its apothem (PIQP's accuracy)
 DEFAULT_KKT_SOLVER = "sparse_ldlt"  # the fastest measured at N = 20, 40, 80 (benchmarks/planner_timing.py)
 
 
@@ -80,6 +85,21 @@ class TrackingMpc:
         self.solver.setup(q.p, q.c, q.a, q.b, q.g, q.h_l, q.h_u, q.x_l, q.x_u)
         self.hard_solver = self._new_solver(kkt_solver)
         self.hard_solver.setup(h.p, h.c, h.a, q.b, h.g, h.h_l, h.h_u, h.x_l, h.x_u)
+        # The polygons' diagonal faces (hard QP rows before the terminal rows) and the box QP without them.
+        nf = h.terminal_rows.start
+        faces = h.g[:nf].tocoo()  # two states per face: |z[a]*c_a + z[b]*c_b| <= apothem, row by row
+        if not np.array_equal(h.h_l[:nf], -h.h_u[:nf]):
+            raise PlanningError("the total-limit polygons' faces must be symmetric (h_l = -h_u)")
+        order = np.lexsort((faces.col, faces.row))
+        self._face_cols = faces.col[order].reshape(nf, 2).T.astype(np.intp)
+        # Divided by the apothem: every face then reads |v| <= 1.
+        self._face_coefs = faces.data[order].reshape(nf, 2).T / h.h_u[:nf]
+        self.box_solver = self.hard_solver
+        if nf:
+            t = h.terminal_rows
+            self.box_solver = self._new_solver(kkt_solver)
+            self.box_solver.setup(h.p, h.c, h.a, q.b, h.g[t], h.h_l[t], h.h_u[t], h.x_l, h.x_u)
+        self.solvers: tuple[Any, ...] = tuple(dict.fromkeys((self.box_solver, self.hard_solver, self.solver)))
 
     def _new_solver(self, kkt_solver: str) -> Any:
         solver = piqp.SparseSolver()
@@ -124,17 +144,20 @@ class TrackingMpc:
         b[:NX] = self.model.a @ x0 + self._b0
         hu_term = terminal_bounds(q, car_p_m, bf_radius_m)
         self._last = (reference.copy(), x0.copy(), hu_term)
-        hu_hard = self._hu_hard
-        hu_hard[hard.terminal_rows] = hu_term
-        self.hard_solver.update(c=c_hard, b=b, h_u=hu_hard)
-        status = self.hard_solver.solve()
-        res = self.hard_solver.result
-        info = res.info
-        iterations = int(info.iter)
-        solve_time = float(info.run_time)  # PIQP's update + solve time, s
-        z = np.asarray(res.x)
-        if status == piqp.PIQP_SOLVED and finite(z):
-            return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
+        iterations, solve_time = 0, 0.0
+        infeasible = False
+        if self.box_solver is not self.hard_solver:
+            ok, z, it, st, infeasible = self._run(self.box_solver, c=c_hard, b=b, h_u=hu_term)
+            iterations, solve_time = it, st
+            if ok and self._inside_faces(z):
+                return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
+        if not infeasible:  # the box QP infeasible: so is the hard one (a subset of it)
+            hu_hard = self._hu_hard
+            hu_hard[hard.terminal_rows] = hu_term
+            ok, z, it, st, _ = self._run(self.hard_solver, c=c_hard, b=b, h_u=hu_hard)
+            iterations, solve_time = iterations + it, solve_time + st
+            if ok:
+                return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
         # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
         c = linear_cost(q, reference)
         h_u = q.h_u.copy()
@@ -143,7 +166,7 @@ class TrackingMpc:
         status = self.solver.solve()
         res = self.solver.result
         iterations += int(res.info.iter)
-        solve_time += float(res.info.run_time)
+        solve_time += float(res.info.run_time)  # PIQP's update + solve time, s, summed over the solvers run
         z = np.asarray(res.x)
         if not (status == piqp.PIQP_SOLVED and np.isfinite(z).all()):
             return QpSolution(False, str(status), None, None, math.inf, iterations, solve_time)
@@ -152,6 +175,22 @@ class TrackingMpc:
             True, "solved", self._states(x0, z, lay.ix), z[lay.iu], float(np.max(z[lay.slacks])), iterations,
             solve_time,
         )
+
+    @staticmethod
+    def _run(solver: Any, **update: np.ndarray) -> tuple[bool, np.ndarray, int, float, bool]:
+        """Update and solve one PIQP solver: (solved with a finite z, z, iterations, PIQP's time, primal infeasible)."""
+        solver.update(**update)
+        status = solver.solve()
+        res = solver.result
+        z = np.asarray(res.x)
+        ok = status == piqp.PIQP_SOLVED and finite(z)
+        return ok, z, int(res.info.iter), float(res.info.run_time), status == piqp.PIQP_PRIMAL_INFEASIBLE
+
+    def _inside_faces(self, z: np.ndarray) -> bool:
+        """The box QP's ``z`` satisfies every polygon face (within `FACE_TOL`)."""
+        cols, coefs = self._face_cols, self._face_coefs
+        v = z.take(cols[0]) * coefs[0] + z.take(cols[1]) * coefs[1]
+        return float(np.abs(v).max()) <= 1.0 + FACE_TOL
 
     def _states(self, x0: np.ndarray, z: np.ndarray, index: IntArray) -> np.ndarray:
         states = np.empty((self.n + 1, NX))

@@ -91,6 +91,28 @@ def test_a_diagonal_chase_never_plans_more_than_the_total_tilt(sides):
         assert 0.25 * np.cos(np.pi / sides) - 1e-6 <= total <= 0.25 + 1e-6  # up to the polygon, never beyond
 
 
+def test_the_decoupled_box_qp_first_changes_no_plan():
+    """The box QP (no diagonal faces) is solved first; its plan is kept only inside every face,
+    where it is the hard QP's minimiser: the same plans as solving the hard QP directly."""
+    cfg = MpcConfig(limits=LimitsConfig(tilt_max_rad=0.25, tilt_cmd_max_rad=0.25))
+    model = discrete_model(CFG.model, cfg.dt_s)
+    chained, direct = TrackingMpc(model, cfg), TrackingMpc(model, cfg)
+    direct.box_solver = direct.hard_solver  # hard QP with the faces, straight away
+    rng = np.random.default_rng(3)
+    ap = 0.25 * np.cos(np.pi / 8)
+    active = 0
+    for i in range(20):
+        x0 = _hover()
+        x0[[IVX, IVY]] = rng.uniform(-2, 2, 2) * (i % 2)
+        car = rng.uniform(-6, 6, 2) * (1.0 if i % 2 else 0.1)  # far and moving / near and still
+        a, b = chained.solve(x0, _ref(x0, car), car, 10.0), direct.solve(x0, _ref(x0, car), car, 10.0)
+        assert a.ok and b.ok and a.max_slack == pytest.approx(b.max_slack, abs=1e-6)
+        assert np.max(np.abs(a.inputs[:, :2] - b.inputs[:, :2])) < 1e-5
+        th, ph = b.states[1:, ITH], b.states[1:, IPHI]
+        active += np.max(np.abs(np.r_[th + ph, th - ph])) / np.sqrt(2.0) > ap - 1e-6  # a diagonal face holds
+    assert 0 < active < 20  # both paths exercised
+
+
 def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
     lim = LimitsConfig(v_xy_max_m_s=2.0, tilt_max_rad=0.3)
     cfg = MpcConfig(limits=lim)
@@ -143,11 +165,12 @@ def test_piqp_first_input_matches_osqp_near_saturation():
 
 def test_updates_reuse_the_solver_without_rebuilding_it():
     mpc = TrackingMpc(MODEL, CFG.mpc)
-    solvers = (mpc.hard_solver, mpc.solver)
+    solvers = mpc.solvers
+    assert len(solvers) == 3  # box, hard (with the polygons' diagonal faces), soft
     for i in range(3):
         x0 = _hover(0.1 * i)
         assert mpc.solve(x0, _ref(x0, [1.0, 0.0]), np.array([1.0, 0.0]), 5.0).ok
-    assert (mpc.hard_solver, mpc.solver) == solvers
+    assert mpc.solvers == solvers
 
 
 def test_an_infeasible_hard_problem_is_solved_softly_with_the_violation_in_the_slack():

@@ -47,7 +47,7 @@ def test_a_cycle_on_the_circle_is_optimal_and_aims_at_the_predicted_car():
 
 
 def _force_failure(p: Planner):
-    for solver in (p.mpc.hard_solver, p.mpc.solver):
+    for solver in p.mpc.solvers:
         solver.settings.max_iter = 1  # a real PIQP failure: iteration limit
 
 
