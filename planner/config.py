@@ -154,9 +154,11 @@ class LimitsConfig:
     z_max_m: float = 30.0  # H: the terminal set's top (the "captured" height)
     # Horizontal speed, tilt and tilt rate are total limits (ArduCopter WPNAV_SPEED / WPNAV_ACCEL /
     # PSC_JERK_XY / ANGLE_MAX and PX4 MPC_XY_VEL_MAX / MPC_TILTMAX_AIR bound the vector): each is the
-    # regular polygon with this many sides INSCRIBED in its disk (never above the limit; 92.4 % of it
-    # along the axes at 8). 0 = the per-axis boxes of before issue 9/11, whose corners ask sqrt 2 x.
-    disk_polygon_sides: int = 8
+    # regular polygon with this many sides INSCRIBED in its disk (never above the limit; 98.1 % of it
+    # at worst with 16, 92.4 % with 8: a 10 m/s car at WPNAV_SPEED 10 then out-ran the plan, ArduPilot
+    # outdoor RMS 2.47 m at 16 against 2.76 at 8). 0 = the per-axis boxes of before issue 9/11, whose
+    # corners ask sqrt 2 x the limit.
+    disk_polygon_sides: int = 16
 
     RANGES: ClassVar[dict[str, str]] = {
         "disk_polygon_sides": "[0, 64]",

@@ -9,7 +9,7 @@ from planner.config import LimitsConfig, MpcConfig, PlannerConfig
 from planner.min_jerk import min_jerk_reference
 from planner.model import discrete_model
 from planner.mpc import SLACK_TOL, TrackingMpc
-from planner.tracking_qp import qp_instance
+from planner.tracking_qp import disk_normals, qp_instance
 from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ
 
 CFG = PlannerConfig()
@@ -99,7 +99,9 @@ def test_the_decoupled_box_qp_first_changes_no_plan():
     chained, direct = TrackingMpc(model, cfg), TrackingMpc(model, cfg)
     direct.box_solver = direct.hard_solver  # hard QP with the faces, straight away
     rng = np.random.default_rng(3)
-    ap = 0.25 * np.cos(np.pi / 8)
+    ap = 0.25 * np.cos(np.pi / cfg.limits.disk_polygon_sides)
+    normals = disk_normals(cfg.limits.disk_polygon_sides)
+    diagonal = normals[np.all(normals != 0.0, axis=1)]
     active = 0
     for i in range(20):
         x0 = _hover()
@@ -108,8 +110,8 @@ def test_the_decoupled_box_qp_first_changes_no_plan():
         a, b = chained.solve(x0, _ref(x0, car), car, 10.0), direct.solve(x0, _ref(x0, car), car, 10.0)
         assert a.ok and b.ok and a.max_slack == pytest.approx(b.max_slack, abs=1e-6)
         assert np.max(np.abs(a.inputs[:, :2] - b.inputs[:, :2])) < 1e-5
-        th, ph = b.states[1:, ITH], b.states[1:, IPHI]
-        active += np.max(np.abs(np.r_[th + ph, th - ph])) / np.sqrt(2.0) > ap - 1e-6  # a diagonal face holds
+        faces = np.abs(b.states[1:][:, [ITH, IPHI]] @ diagonal.T)
+        active += np.max(faces) > ap - 1e-6  # a diagonal face holds
     assert 0 < active < 20  # both paths exercised
 
 

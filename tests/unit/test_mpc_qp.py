@@ -118,9 +118,10 @@ def test_each_soft_row_softens_its_box_with_its_named_slack():
     by_state = {(r.states[0], r.slack) for r in spec if r.is_box}
     assert {(IVX, Slack.V_XY), (IVY, Slack.V_XY), (IZ, Slack.Z)} <= by_state
     # The hard QP bounds the same states by the same numbers.
-    # (the velocity octagon's faces normal to the axes sit at its apothem, v_max cos(pi/8))
+    # (the velocity polygon's faces normal to the axes sit at its apothem, v_max cos(pi/sides))
     hard_v = qp.hard.x_u[qp.hard.ix[1:, IVX]]
-    assert np.allclose(hard_v, cfg.limits.v_xy_max_m_s * math.cos(math.pi / 8), rtol=0, atol=1e-12)
+    apothem = cfg.limits.v_xy_max_m_s * math.cos(math.pi / cfg.limits.disk_polygon_sides)
+    assert np.allclose(hard_v, apothem, rtol=0, atol=1e-12)
     assert np.all(qp.hard.x_l[qp.hard.ix[1:, IZ]] == cfg.limits.z_min_m)
 
 
