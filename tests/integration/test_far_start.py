@@ -53,7 +53,8 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch
     from planner.config import ApproachConfig, AutopilotLimitsConfig, LimitsConfig
 
     # It read no autopilot parameters (issue 9 added that; the in-process autopilot now answers them)
-    # and had the 0.35 rad tilt box (issue 11 raised it).
+    # and had the 0.35 rad tilt box (issue 11 raised it), per axis (disk_polygon_sides 0: since branch
+    # aptilt the limits are total, and with them alone this run peaks at 2.84 m, not > 3).
     monkeypatch.setattr(SimAutopilot, "read_params", lambda self, names, timeout_s=3.0: ParamReadResult(
         missing=tuple(names)))
     cfg = ChaseConfig()
@@ -61,7 +62,7 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch
                               autopilot=AutopilotLimitsConfig(100.0, 100.0, 1000.0, 1.5),
                               approach=ApproachConfig(distance_m=1e6), model_preset="none",
                               mpc=dataclasses.replace(cfg.planner.mpc, limits=dataclasses.replace(
-                                  LimitsConfig(), tilt_max_rad=0.35, tilt_cmd_max_rad=0.35)))
+                                  LimitsConfig(), tilt_max_rad=0.35, tilt_cmd_max_rad=0.35, disk_polygon_sides=0)))
     r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
                                 cfg=dataclasses.replace(cfg, planner=old))
     # Diverging: the error grows (1.9x from the first to the last 5 s), ~44 % of plans soft and ~22 %
