@@ -155,9 +155,9 @@ class LimitsConfig:
     # Horizontal speed, tilt and tilt rate are total limits (ArduCopter WPNAV_SPEED / WPNAV_ACCEL /
     # PSC_JERK_XY / ANGLE_MAX and PX4 MPC_XY_VEL_MAX / MPC_TILTMAX_AIR bound the vector): each is the
     # regular polygon with this many sides INSCRIBED in its disk (never above the limit; 98.1 % of it
-    # at worst with 16, 92.4 % with 8: a 10 m/s car at WPNAV_SPEED 10 then out-ran the plan, ArduPilot
-    # outdoor RMS 2.47 m at 16 against 2.76 at 8). 0 = the per-axis boxes of before issue 9/11, whose
-    # corners ask sqrt 2 x the limit.
+    # at worst with 16, 92.4 % with 8, with which a 10 m/s car at WPNAV_SPEED 10 out-ran the plan on
+    # the straights; docs/RESULTS.md "Total tilt"). 0 = the per-axis boxes of before issue 9/11,
+    # whose corners ask sqrt 2 x the limit.
     disk_polygon_sides: int = 16
 
     RANGES: ClassVar[dict[str, str]] = {
