@@ -17,9 +17,9 @@ Per flavour (docs/sitl.md lists them with their stock values):
   trajectory generator, not offboard setpoints (applying them anyway cost the random car's p95
   0.079 -> 0.135 m in the mock for no protection; docs/sitl.md).
 
-Every one of them bounds the horizontal VECTOR (speed, acceleration, jerk, total lean), and the
-planner holds a plan to each as a magnitude (the inscribed polygons of
-``planner.tracking_qp.disk_rows``), never per axis, whose corners would ask sqrt 2 x.
+Every one of them bounds the horizontal VECTOR (speed, acceleration, jerk, total lean); with
+``planner.mpc.limits.disk_polygon_sides`` the planner holds a plan to each as a magnitude (the
+inscribed polygons of ``planner.tracking_qp.disk_rows``), by default per axis (corners up to sqrt 2 x).
 
 A parameter that does not answer keeps the configured value (said once, at the read); a value
 that is not finite, not positive or outside the parameter's plausible range is refused with

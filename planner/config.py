@@ -156,9 +156,12 @@ class LimitsConfig:
     # PSC_JERK_XY / ANGLE_MAX and PX4 MPC_XY_VEL_MAX / MPC_TILTMAX_AIR bound the vector): each is the
     # regular polygon with this many sides INSCRIBED in its disk (never above the limit; 98.1 % of it
     # at worst with 16, 92.4 % with 8, with which a 10 m/s car at WPNAV_SPEED 10 out-ran the plan on
-    # the straights; docs/RESULTS.md "Total tilt"). 0 = the per-axis boxes of before issue 9/11,
-    # whose corners ask sqrt 2 x the limit.
-    disk_polygon_sides: int = 16
+    # the straights). 0 (the default) = the per-axis boxes, whose corners ask sqrt 2 x the limit.
+    # 16 gains 11-41 % RMS on ArduPilot rc-driver / outdoor, but is not the default yet: with less
+    # acceleration to spare the MPC falls into a pursuit limit cycle once a car needs ~80 % of the
+    # limit (ArduPilot, 2 m/s on a 2 m circle: 1.2 m behind for good; the boxes do the same at 2.42
+    # of 2.5 m/s^2). docs/RESULTS.md "Total tilt and ArduPilot fast cars".
+    disk_polygon_sides: int = 0
 
     RANGES: ClassVar[dict[str, str]] = {
         "disk_polygon_sides": "[0, 64]",

@@ -45,10 +45,13 @@ def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
     return res.status == 0
 
 
+TOTAL = MpcConfig(limits=LimitsConfig(disk_polygon_sides=16))  # total limits (not the default yet)
+
+
 def test_returned_plan_obeys_dynamics_and_every_constraint():
-    mpc = TrackingMpc(MODEL, CFG.mpc)
+    mpc = TrackingMpc(MODEL, TOTAL)
     rng = np.random.default_rng(0)
-    lim = CFG.mpc.limits
+    lim = TOTAL.limits
     for _ in range(10):
         x0 = _hover(*rng.uniform(-2, 2, 2))
         x0[[IVX, IVY]] = rng.uniform(-2, 2, 2)
@@ -94,7 +97,7 @@ def test_a_diagonal_chase_never_plans_more_than_the_total_tilt(sides):
 def test_the_decoupled_box_qp_first_changes_no_plan():
     """The box QP (no diagonal faces) is solved first; its plan is kept only inside every face,
     where it is the hard QP's minimiser: the same plans as solving the hard QP directly."""
-    cfg = MpcConfig(limits=LimitsConfig(tilt_max_rad=0.25, tilt_cmd_max_rad=0.25))
+    cfg = MpcConfig(limits=LimitsConfig(tilt_max_rad=0.25, tilt_cmd_max_rad=0.25, disk_polygon_sides=16))
     model = discrete_model(CFG.model, cfg.dt_s)
     chained, direct = TrackingMpc(model, cfg), TrackingMpc(model, cfg)
     direct.box_solver = direct.hard_solver  # hard QP with the faces, straight away
@@ -116,7 +119,7 @@ def test_the_decoupled_box_qp_first_changes_no_plan():
 
 
 def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
-    lim = LimitsConfig(v_xy_max_m_s=2.0, tilt_max_rad=0.3)
+    lim = LimitsConfig(v_xy_max_m_s=2.0, tilt_max_rad=0.3, disk_polygon_sides=16)
     cfg = MpcConfig(limits=lim)
     mpc = TrackingMpc(discrete_model(CFG.model, cfg.dt_s), cfg)
     rng = np.random.default_rng(1)
@@ -139,7 +142,7 @@ def test_slack_is_zero_whenever_the_hard_problem_is_feasible():
 
 def test_piqp_first_input_matches_osqp_near_saturation():
     osqp = pytest.importorskip("osqp")
-    mpc = TrackingMpc(MODEL, CFG.mpc)
+    mpc = TrackingMpc(MODEL, TOTAL)
     x0 = _hover()
     x0[IVX] = -1.0  # moving the wrong way: the first tilt commands saturate
     car = np.array([4.0, 2.0])
@@ -166,7 +169,8 @@ def test_piqp_first_input_matches_osqp_near_saturation():
 
 
 def test_updates_reuse_the_solver_without_rebuilding_it():
-    mpc = TrackingMpc(MODEL, CFG.mpc)
+    assert len(TrackingMpc(MODEL, CFG.mpc).solvers) == 2  # per-axis boxes (the default): hard, soft
+    mpc = TrackingMpc(MODEL, TOTAL)
     solvers = mpc.solvers
     assert len(solvers) == 3  # box, hard (with the polygons' diagonal faces), soft
     for i in range(3):

@@ -104,8 +104,10 @@ def test_the_layout_names_every_column_once():
     assert len(lay.slacks) == 7 * NS + 1
 
 
-def test_each_soft_row_softens_its_box_with_its_named_slack():
+@pytest.mark.parametrize("sides", [0, 16])
+def test_each_soft_row_softens_its_box_with_its_named_slack(sides):
     cfg = PlannerConfig().mpc
+    cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, disk_polygon_sides=sides))
     qp = build_qp(discrete_model(PlannerConfig().model, cfg.dt_s), cfg)
     lay, spec = qp.layout, soft_rows(cfg.limits)
     g = qp.g[qp.box_rows].toarray()
@@ -118,9 +120,9 @@ def test_each_soft_row_softens_its_box_with_its_named_slack():
     by_state = {(r.states[0], r.slack) for r in spec if r.is_box}
     assert {(IVX, Slack.V_XY), (IVY, Slack.V_XY), (IZ, Slack.Z)} <= by_state
     # The hard QP bounds the same states by the same numbers.
-    # (the velocity polygon's faces normal to the axes sit at its apothem, v_max cos(pi/sides))
+    # (the velocity polygon's faces normal to the axes sit at its apothem, v_max cos(pi/sides); boxes at v_max)
     hard_v = qp.hard.x_u[qp.hard.ix[1:, IVX]]
-    apothem = cfg.limits.v_xy_max_m_s * math.cos(math.pi / cfg.limits.disk_polygon_sides)
+    apothem = cfg.limits.v_xy_max_m_s * (math.cos(math.pi / sides) if sides else 1.0)
     assert np.allclose(hard_v, apothem, rtol=0, atol=1e-12)
     assert np.all(qp.hard.x_l[qp.hard.ix[1:, IZ]] == cfg.limits.z_min_m)
 
