@@ -172,14 +172,28 @@ class LimitsConfig:
     thrust_max_ratio: float = 1.6
     z_min_m: float = 0.5  # lowest allowed altitude above the car's ground
     z_max_m: float = 30.0  # H: the terminal set's top (the "captured" height)
+    # Horizontal speed, tilt and tilt rate are total limits (ArduCopter WPNAV_SPEED / WPNAV_ACCEL /
+    # PSC_JERK_XY / ANGLE_MAX and PX4 MPC_XY_VEL_MAX / MPC_TILTMAX_AIR bound the vector): each is the
+    # regular polygon with this many sides INSCRIBED in its disk (never above the limit; 98.1 % of it
+    # at worst with 16, 92.4 % with 8, with which a 10 m/s car at WPNAV_SPEED 10 out-ran the plan on
+    # the straights). 0 (the default) = the per-axis boxes, whose corners ask sqrt 2 x the limit.
+    # 16 gains 11-41 % RMS on ArduPilot rc-driver / outdoor, but is not the default yet: with less
+    # acceleration to spare the MPC falls into a pursuit limit cycle once a car needs ~80 % of the
+    # limit (ArduPilot, 2 m/s on a 2 m circle: 1.2 m behind for good; the boxes do the same at 2.42
+    # of 2.5 m/s^2). docs/RESULTS.md "Total tilt and ArduPilot fast cars".
+    disk_polygon_sides: int = 0
 
     RANGES: ClassVar[dict[str, str]] = {
+        "disk_polygon_sides": "[0, 64]",
         "v_xy_max_m_s": "(0, 50]", "v_z_max_m_s": "(0, 20]", "tilt_max_rad": "(0, 1.2]",
         "tilt_rate_max_rad_s": "(0, 20]", "tilt_cmd_max_rad": "(0, 1.2]", "thrust_min_ratio": "[0, 1)",
         "thrust_max_ratio": "(1, 10]", "z_min_m": "[0, 500)", "z_max_m": "(0, 500]",
     }
 
     def validate(self) -> None:
+        if self.disk_polygon_sides != 0 and (self.disk_polygon_sides < 4 or self.disk_polygon_sides % 2):
+            raise ValueError(f"disk_polygon_sides: must be 0 (per-axis boxes) or an even number >= 4, "
+                             f"got {self.disk_polygon_sides}")
         if self.z_min_m >= self.z_max_m:
             raise ValueError(f"z_min_m: need z_min_m < z_max_m, got {self.z_min_m} and {self.z_max_m}")
 
