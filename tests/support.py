@@ -15,6 +15,18 @@ import tempfile
 import threading
 import time
 
+# The landings of the companion's e2e flights (the service's SIGTERM landing, the operator's `chase land`
+# through the service, the MAVSDK adapter's contract), as `chase mock` arguments: the fastest descent
+# inside the autopilots' own parameter ranges (PX4 MPC_LAND_SPEED up to MPC_Z_VEL_MAX_DN = 1.5 m/s,
+# stock 0.7; ArduCopter LAND_SPEED 30..200 cm/s, stock 50) and PX4's disarm 0.5 s after touchdown
+# (COM_DISARM_LAND, stock 2 s; ArduCopter disarms at touchdown in LAND). Those tests check that the
+# vehicle lands and disarms, not how fast: a landing from 2 m took ~5 s of real time at the stock
+# values. The tests of the mock itself (tests/e2e/test_mock_*.py) keep the stock values.
+QUICK_LANDING = {
+    "px4": ("--param", "MPC_LAND_SPEED=1.5", "--param", "COM_DISARM_LAND=0.5"),
+    "ardupilot": ("--param", "LAND_SPEED=150"),
+}
+
 
 def free_udp_port() -> int:
     """A loopback UDP port the OS says is free right now (for whoever binds it next)."""

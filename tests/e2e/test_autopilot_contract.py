@@ -21,7 +21,7 @@ from companion.clock import RealClock, SimClock
 from link.config import LinkConfig
 from link.ports import Autopilot, Flavour, InvalidSetpoint, SetpointEnu
 
-from support import free_udp_port
+from support import QUICK_LANDING, free_udp_port
 
 
 @dataclass
@@ -96,7 +96,7 @@ def _mavsdk_rig(start_mock) -> tuple[Rig, Callable[[], None]]:
     from link.mavsdk_autopilot import MavsdkAutopilot
 
     port = free_udp_port()
-    mock = start_mock(port, "--duration", "90")
+    mock = start_mock(port, "--duration", "90", *QUICK_LANDING["px4"])
     clock = RealClock()
     ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1),
                          clock)

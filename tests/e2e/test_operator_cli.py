@@ -17,13 +17,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from unittest import mock
 
 import pytest
 
 from companion import cli
 
-from support import ChaseProcess, free_udp_port
+from support import QUICK_LANDING, ChaseProcess, free_udp_port
 
 CMD_TIMEOUT_S = 25.0
 COMMAND_LONG_ID = 76
@@ -87,7 +88,7 @@ def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_
     # Climbs and descents take a third of the wall time; each operator command is a new process
     # (seconds to start on a loaded machine): the pre-flight auto-disarm must not beat them.
     disarm_param = "COM_DISARM_PRFLT" if flavour == "px4" else "DISARM_DELAY"
-    start_mock(port, "--speedup", "3", "--param", f"{disarm_param}=60", autopilot=flavour)
+    start_mock(port, "--speedup", "3", "--param", f"{disarm_param}=60", *QUICK_LANDING[flavour], autopilot=flavour)
     conn = ["--connect", f"udpin:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
 
     st = _status(shell, *conn)
@@ -143,24 +144,31 @@ def test_bad_input_is_one_line_with_the_right_exit_code_and_nothing_reaches_the_
         (["arm", "--config", os.path.join(shell.folder, "missing.yaml"), *out], 2, "cannot read config"),
         (["chase", "--socket", out[3]], 1, "needs a running `chase run`"),
     ]
-    for argv, code, words in cases:
-        p = shell(*argv)
+    # Each command is its own process, as typed; they run side by side (none reaches a vehicle),
+    # so the test waits for the slowest start-up instead of the sum of eight.
+    with ThreadPoolExecutor(len(cases)) as pool:
+        results = list(pool.map(lambda case: shell(*case[0]), cases))
+    for (argv, code, words), p in zip(cases, results):
         assert p.returncode == code, (argv, p.returncode, p.stderr)
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("chase: error:") and words in lines[0], (argv, p.stderr)
         assert p.stdout == ""
     assert _received_msgids(vehicle) == []  # not even a heartbeat
 
-    # Unreachable: a heartbeat goes out (udpout peers learn us that way), but no command.
-    p = shell("arm", *out, "--timeout", "1.5")  # the shell's own time limit catches a hang
+    # Unreachable: a heartbeat goes out (udpout peers learn us that way), but no command. The status
+    # waits on another port, beside it.
+    with ThreadPoolExecutor(2) as pool:
+        arm = pool.submit(shell, "arm", *out, "--timeout", "1.5")  # the shell's own time limit catches a hang
+        status = pool.submit(shell, "status", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1",
+                             "--socket", out[3])
+        p, q = arm.result(), status.result()
     assert p.returncode == 1, p.stderr
     assert p.stderr.strip() == (f"chase: error: no chase service on {out[3]} and no vehicle heard on "
                                 f"udpout:127.0.0.1:{port} within 1.5 s "
                                 "(is it running and sending to this port? check --connect, --socket)")
     assert COMMAND_LONG_ID not in _received_msgids(vehicle)
-    p = shell("status", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1", "--socket", out[3])
-    assert p.returncode == 1 and "no vehicle heard" in p.stderr and p.stderr.count("\n") == 1
-    assert f"no chase service on {out[3]}" in p.stderr  # issue 13: it names the socket it tried
+    assert q.returncode == 1 and "no vehicle heard" in q.stderr and q.stderr.count("\n") == 1
+    assert f"no chase service on {out[3]}" in q.stderr  # issue 13: it names the socket it tried
     vehicle.close()
 
 
@@ -195,7 +203,7 @@ def service(shell):
 @pytest.mark.parametrize("flavour", ["px4"])
 def test_operator_commands_go_through_a_running_chase_run_service(start_mock, shell, service, flavour):
     port = free_udp_port()
-    start_mock(port, autopilot=flavour)
+    start_mock(port, *QUICK_LANDING[flavour], autopilot=flavour)
     sock = os.path.join(shell.folder, "chase.sock")
     runs = os.path.join(shell.folder, "runs")
     run = service("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "15", "--set", f"service.control_socket={sock}",
@@ -227,10 +235,14 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
     assert len(folders) == 1 and os.path.getsize(os.path.join(runs, folders[0], "cycles.csv")) > 1000
     folder = os.path.join(runs, folders[0])
 
-    # The run folder feeds the analysis commands.
-    png = _ok(shell("plot", folder)).strip()
+    # The run folder feeds the analysis commands (side by side: replay only reads the folder; the
+    # limit is a hang guard, doubled as the two share the CPU).
+    with ThreadPoolExecutor(2) as pool:
+        plotted, replayed = pool.map(lambda args: shell(*args, timeout_s=2 * CMD_TIMEOUT_S),
+                                     (("plot", folder), ("replay", folder, "--json")))
+    png = _ok(plotted).strip()
     assert png == os.path.join(folder, "chase.png") and os.path.getsize(png) > 20_000
-    report = json.loads(_ok(shell("replay", folder, "--json")))
+    report = json.loads(_ok(replayed))
     assert report["offset_source"] == "timesync" and report["replayed"] > 10
     # Real time: a replayed plan may differ by a solve that ran late, not by the estimates.
     assert report["x0_delta_max_m"] < 0.01, report
@@ -252,10 +264,14 @@ def test_a_starting_service_answers_status_owns_its_port_and_a_second_one_exits_
     assert p.returncode == 0 and p.stdout.splitlines()[0] == f"source     service ({sock})"
 
     # A second service on the same socket, or on the same port through another socket, exits 2 at once.
-    for other in (sock, os.path.join(shell.folder, "other.sock")):
-        second = subprocess.run([sys.executable, "-m", "companion.cli", "run", *args,
-                                 "--set", f"service.control_socket={other}"],
-                                capture_output=True, text=True, env=shell.env, timeout=CMD_TIMEOUT_S)
+    # (The two start side by side: each meets the first service, not the other.)
+    def second_service(other: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "companion.cli", "run", *args, "--set", f"service.control_socket={other}"],
+                              capture_output=True, text=True, env=shell.env, timeout=CMD_TIMEOUT_S)
+
+    with ThreadPoolExecutor(2) as pool:
+        seconds = list(pool.map(second_service, (sock, os.path.join(shell.folder, "other.sock"))))
+    for second in seconds:
         lines = second.stderr.strip().splitlines()
         assert second.returncode == 2 and len(lines) == 1 and "already holds" in lines[0], second.stderr
         assert second.stdout == ""

@@ -9,6 +9,8 @@ Every wait has a hard timeout; each test stays well under 40 s.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import signal
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from support import ChaseProcess, free_udp_port
+from support import QUICK_LANDING, ChaseProcess, free_udp_port
 
 HARD_TIMEOUT_S = 35.0
 STARTUP_S = 30.0  # to "connecting": python, numpy, scipy, piqp, pymavlink on a busy 2-core board
@@ -108,7 +110,7 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     try:
         svc.wait_line("connecting", STARTUP_S)
         # 1 Hz heartbeats like a real autopilot: mode and arming confirmations then take up to 1 s each
-        mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", autopilot=autopilot)
+        mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", *QUICK_LANDING[autopilot], autopilot=autopilot)
         svc.wait_line("ready", 15.0)
         if how == "auto":
             svc.wait_line("chasing", 20.0)
@@ -162,12 +164,17 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
 
 
 def _vehicle_status(port: int, sockets_dir: Path) -> dict:
-    """`chase status --json` straight to the mock (no service answers any more): its end state."""
-    res = subprocess.run([sys.executable, "-m", "companion.cli", "status", "--json", "--connect",
-                          f"udpin:127.0.0.1:{port}", "--socket", str(sockets_dir / "none.sock"), "--timeout", "5"],
-                         capture_output=True, text=True, timeout=15.0)
-    assert res.returncode == 0, res.stderr
-    return json.loads(res.stdout)
+    """`chase status --json` straight to the mock (no service answers any more): its end state.
+    Run through `companion.cli.main` in this process: it only reads the vehicle, and a new
+    interpreter (1-5 s on a loaded 2-core machine) only delayed the end of the test."""
+    from companion import cli
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli.main(["status", "--json", "--connect", f"udpin:127.0.0.1:{port}",
+                         "--socket", str(sockets_dir / "none.sock"), "--timeout", "5"])
+    assert code == 0, f"chase status exited {code}"
+    return json.loads(out.getvalue())
 
 
 def _service_status(sockets_dir: Path) -> dict | None:
@@ -190,7 +197,7 @@ def test_sigterm_during_the_take_off_climb_lands_or_holds_the_mock(autopilot, ac
                    "--set", f"service.on_sigterm={action}")
     try:
         svc.wait_line("connecting", STARTUP_S)
-        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", autopilot=autopilot)
+        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", *QUICK_LANDING[autopilot], autopilot=autopilot)
         svc.wait_line("ready", 15.0)
         deadline = time.monotonic() + 15.0
         while True:  # climbing: armed (the land detector says TAKEOFF), already off the ground
@@ -281,7 +288,8 @@ def test_run_with_the_mavsdk_adapter_chases_the_mock_px4_and_sigterm_lands(tmp_p
                    "--target", f"udpin:127.0.0.1:{car_port}", "--auto", "--set", "service.on_sigterm=land")
     try:
         svc.wait_line("connecting", STARTUP_S)
-        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", "--car", f"udpout:127.0.0.1:{car_port}")
+        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", "--car", f"udpout:127.0.0.1:{car_port}",
+                   *QUICK_LANDING["px4"])
         svc.wait_line("ready", 20.0)
         svc.wait_line("chasing", 25.0)
         deadline = time.monotonic() + 10.0
