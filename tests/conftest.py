@@ -35,6 +35,32 @@ if _TESTS_DIR not in sys.path:
 
 _MARK_BY_DIR = {"integration": pytest.mark.integration, "e2e": pytest.mark.e2e}
 
+# `pytest -n auto` (make test): how many xdist workers. The e2e tests run `chase` processes in real
+# time and mostly wait (for a process to start, the vehicle to be ready, a climb, a landing): their
+# 42 tests took ~420 s of test time for ~110 s of CPU, serially on a loaded 2-core machine. With one
+# worker per core each of them held a core while it waited; extra workers let the CPU-bound tests
+# run beside them. A worker costs its collection (~5-9 s of CPU for the whole suite), so a run
+# without e2e tests (make test-quick: tests/unit, all CPU-bound) keeps one worker per core.
+# PYTEST_XDIST_AUTO_NUM_WORKERS overrides both, as for xdist itself.
+E2E_EXTRA_WORKERS = 2
+
+
+def _selects_e2e(config: pytest.Config) -> bool:
+    markexpr = config.getoption("markexpr", "") or ""
+    if "not e2e" in markexpr:
+        return False
+    paths = [os.path.abspath(str(a).split("::", 1)[0]) for a in config.args] or [_TESTS_DIR]
+    e2e_dir = os.path.join(_TESTS_DIR, "e2e")
+    return any(e2e_dir == p or e2e_dir.startswith(p + os.sep) or p.startswith(e2e_dir + os.sep) for p in paths)
+
+
+@pytest.hookimpl(optionalhook=True, tryfirst=True)  # optional: runs with -p no:xdist have no such hook
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # xdist's own reading of it
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores + E2E_EXTRA_WORKERS if _selects_e2e(config) else cores
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
