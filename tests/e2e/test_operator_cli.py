@@ -235,14 +235,10 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
     assert len(folders) == 1 and os.path.getsize(os.path.join(runs, folders[0], "cycles.csv")) > 1000
     folder = os.path.join(runs, folders[0])
 
-    # The run folder feeds the analysis commands (side by side: replay only reads the folder; the
-    # limit is a hang guard, doubled as the two share the CPU).
-    with ThreadPoolExecutor(2) as pool:
-        plotted, replayed = pool.map(lambda args: shell(*args, timeout_s=2 * CMD_TIMEOUT_S),
-                                     (("plot", folder), ("replay", folder, "--json")))
-    png = _ok(plotted).strip()
+    # The run folder feeds the analysis commands.
+    png = _ok(shell("plot", folder)).strip()
     assert png == os.path.join(folder, "chase.png") and os.path.getsize(png) > 20_000
-    report = json.loads(_ok(replayed))
+    report = json.loads(_ok(shell("replay", folder, "--json")))
     assert report["offset_source"] == "timesync" and report["replayed"] > 10
     # Real time: a replayed plan may differ by a solve that ran late, not by the estimates.
     assert report["x0_delta_max_m"] < 0.01, report
