@@ -42,7 +42,8 @@ demo: $(STAMP)
 	mkdir -p runs
 	$(BIN)/chase sim --scenario circle --out runs/demo
 
-# The whole check: lint and types first (seconds), then every test on all cores (pytest-xdist).
+# The whole check: lint and types first (seconds), then every test on all cores (pytest-xdist; -n auto
+# starts two workers more than cores, as the e2e tests mostly wait on real-time processes: tests/conftest.py).
 test: lint
 	$(BIN)/python -m pytest -n auto --dist loadgroup
 
