@@ -203,7 +203,9 @@ def service(shell):
 @pytest.mark.parametrize("flavour", ["px4"])
 def test_operator_commands_go_through_a_running_chase_run_service(start_mock, shell, service, flavour):
     port = free_udp_port()
-    start_mock(port, *QUICK_LANDING[flavour], autopilot=flavour)
+    # As in the test above: the pre-flight auto-disarm (10 s) must not beat a command's start-up (at
+    # machine load ~28 `chase takeoff` was refused "in state connected": the vehicle had disarmed).
+    start_mock(port, "--param", "COM_DISARM_PRFLT=60", *QUICK_LANDING[flavour], autopilot=flavour)
     sock = os.path.join(shell.folder, "chase.sock")
     runs = os.path.join(shell.folder, "runs")
     run = service("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "15", "--set", f"service.control_socket={sock}",
