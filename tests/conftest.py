@@ -43,7 +43,7 @@ _MARK_BY_DIR = {"integration": pytest.mark.integration, "e2e": pytest.mark.e2e}
 # without e2e tests (make test-quick: tests/unit, all CPU-bound) keeps one worker per core.
 # PYTEST_XDIST_AUTO_NUM_WORKERS overrides both, as for xdist itself.
 E2E_EXTRA_WORKERS = 2
-# The e2e tests go to this many xdist groups ("lanes", alternating in collection order; --dist
+# The e2e tests go to this many xdist groups ("lanes"; --dist
 # loadgroup runs a group's tests one after the other on one worker): at most this many real-time
 # tests run at once, as with one worker per core before, while the other workers run CPU-bound tests.
 # With every e2e test free to run at once (4 workers on 2 cores, machine load ~28) status commands
@@ -69,15 +69,18 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    e2e = 0
+    # Lanes alternate within each e2e file, each file starting one lane on (the long service tests
+    # sit together in two files): measured durations split 110 / 102 s rather than 117 / 95 s.
+    files: dict[str, int] = {}
     for item in items:
         rel = os.path.relpath(str(item.path), _TESTS_DIR)
         mark = _MARK_BY_DIR.get(rel.split(os.sep, 1)[0])
         if mark is not None:
             item.add_marker(mark)
         if mark is _MARK_BY_DIR["e2e"] and item.get_closest_marker("xdist_group") is None:
-            item.add_marker(pytest.mark.xdist_group(f"e2e-lane-{e2e % E2E_LANES}"))
-            e2e += 1
+            k = files.setdefault(rel, 0)
+            item.add_marker(pytest.mark.xdist_group(f"e2e-lane-{(k + list(files).index(rel)) % E2E_LANES}"))
+            files[rel] = k + 1
 
 
 @pytest.fixture(scope="session")
