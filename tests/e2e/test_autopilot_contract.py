@@ -166,7 +166,9 @@ def test_every_adapter_flies_the_same_contract(rig):
     ap.start_offboard(hold_position_enu_m=here)
     assert ap.telemetry().in_control
     target = here + np.array([1.0, -0.5, 0.5])
-    rig.stream(6.0, position_m=target, velocity_m_s=np.zeros(3))
+    # Inside 0.4 m for good after 1.3-1.4 s (PX4) and 2.7-2.8 s (ArduPilot) of the stream, in
+    # process and over MAVLink in lock-step (seed 1); 4 s leaves both a margin (was 6 s).
+    rig.stream(4.0, position_m=target, velocity_m_s=np.zeros(3))
     tel = ap.telemetry()
     assert np.linalg.norm(tel.position_enu_m - target) < 0.4, f"{rig.name} flew to {tel.position_enu_m}"
     assert not tel.operator_took_over
