@@ -43,9 +43,9 @@ _MARK_BY_DIR = {"integration": pytest.mark.integration, "e2e": pytest.mark.e2e}
 # without e2e tests (make test-quick: tests/unit, all CPU-bound) keeps one worker per core.
 # PYTEST_XDIST_AUTO_NUM_WORKERS overrides both, as for xdist itself.
 E2E_EXTRA_WORKERS = 2
-# The e2e tests go to this many xdist groups ("lanes"; --dist
-# loadgroup runs a group's tests one after the other on one worker): at most this many real-time
-# tests run at once, as with one worker per core before, while the other workers run CPU-bound tests.
+# The e2e tests go to this many xdist groups ("lanes"; --dist loadgroup runs a group's tests one
+# after the other on one worker): at most this many real-time tests run at once, as with one worker
+# per core before, while the other workers run CPU-bound tests.
 # With every e2e test free to run at once (4 workers on 2 cores, machine load ~28) status commands
 # missed their 25 s limit and a PX4 pre-flight auto-disarm beat the next operator command.
 E2E_LANES = 2
@@ -53,8 +53,8 @@ E2E_LANES = 2
 
 def _selects_e2e(config: pytest.Config) -> bool:
     markexpr = config.getoption("markexpr", "") or ""
-    if "not e2e" in markexpr:
-        return False
+    if markexpr and ("e2e" not in markexpr or "not e2e" in markexpr):
+        return False  # -m integration, -m "not e2e": a guess that errs towards one worker per core
     paths = [os.path.abspath(str(a).split("::", 1)[0]) for a in config.args] or [_TESTS_DIR]
     e2e_dir = os.path.join(_TESTS_DIR, "e2e")
     return any(e2e_dir == p or e2e_dir.startswith(p + os.sep) or p.startswith(e2e_dir + os.sep) for p in paths)
