@@ -35,13 +35,52 @@ if _TESTS_DIR not in sys.path:
 
 _MARK_BY_DIR = {"integration": pytest.mark.integration, "e2e": pytest.mark.e2e}
 
+# `pytest -n auto` (make test): how many xdist workers. The e2e tests run `chase` processes in real
+# time and mostly wait (for a process to start, the vehicle to be ready, a climb, a landing): their
+# 42 tests took ~420 s of test time for ~110 s of CPU, serially on a loaded 2-core machine. With one
+# worker per core each of them held a core while it waited; extra workers let the CPU-bound tests
+# run beside them. A worker costs its collection (~5-9 s of CPU for the whole suite), so a run
+# without e2e tests (make test-quick: tests/unit, all CPU-bound) keeps one worker per core.
+# PYTEST_XDIST_AUTO_NUM_WORKERS overrides both, as for xdist itself.
+E2E_EXTRA_WORKERS = 2
+# The e2e tests go to this many xdist groups ("lanes"; --dist loadgroup runs a group's tests one
+# after the other on one worker): at most this many real-time tests run at once, as with one worker
+# per core before, while the other workers run CPU-bound tests.
+# With every e2e test free to run at once (4 workers on 2 cores, machine load ~28) status commands
+# missed their 25 s limit and a PX4 pre-flight auto-disarm beat the next operator command.
+E2E_LANES = 2
+
+
+def _selects_e2e(config: pytest.Config) -> bool:
+    markexpr = config.getoption("markexpr", "") or ""
+    if markexpr and ("e2e" not in markexpr or "not e2e" in markexpr):
+        return False  # -m integration, -m "not e2e": a guess that errs towards one worker per core
+    paths = [os.path.abspath(str(a).split("::", 1)[0]) for a in config.args] or [_TESTS_DIR]
+    e2e_dir = os.path.join(_TESTS_DIR, "e2e")
+    return any(e2e_dir == p or e2e_dir.startswith(p + os.sep) or p.startswith(e2e_dir + os.sep) for p in paths)
+
+
+@pytest.hookimpl(optionalhook=True, tryfirst=True)  # optional: runs with -p no:xdist have no such hook
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None  # xdist's own reading of it
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores + E2E_EXTRA_WORKERS if _selects_e2e(config) else cores
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # Lanes alternate within each e2e file, each file starting one lane on (the long service tests
+    # sit together in two files): measured durations split 110 / 102 s rather than 117 / 95 s.
+    files: dict[str, int] = {}
     for item in items:
         rel = os.path.relpath(str(item.path), _TESTS_DIR)
         mark = _MARK_BY_DIR.get(rel.split(os.sep, 1)[0])
         if mark is not None:
             item.add_marker(mark)
+        if mark is _MARK_BY_DIR["e2e"] and item.get_closest_marker("xdist_group") is None:
+            k = files.setdefault(rel, 0)
+            item.add_marker(pytest.mark.xdist_group(f"e2e-lane-{(k + list(files).index(rel)) % E2E_LANES}"))
+            files[rel] = k + 1
 
 
 @pytest.fixture(scope="session")

@@ -21,7 +21,7 @@ from companion.clock import RealClock, SimClock
 from link.config import LinkConfig
 from link.ports import Autopilot, Flavour, InvalidSetpoint, SetpointEnu
 
-from support import free_udp_port
+from support import QUICK_LANDING, free_udp_port
 
 
 @dataclass
@@ -96,7 +96,7 @@ def _mavsdk_rig(start_mock) -> tuple[Rig, Callable[[], None]]:
     from link.mavsdk_autopilot import MavsdkAutopilot
 
     port = free_udp_port()
-    mock = start_mock(port, "--duration", "90")
+    mock = start_mock(port, "--duration", "90", *QUICK_LANDING["px4"])
     clock = RealClock()
     ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1),
                          clock)
@@ -166,7 +166,9 @@ def test_every_adapter_flies_the_same_contract(rig):
     ap.start_offboard(hold_position_enu_m=here)
     assert ap.telemetry().in_control
     target = here + np.array([1.0, -0.5, 0.5])
-    rig.stream(6.0, position_m=target, velocity_m_s=np.zeros(3))
+    # Inside 0.4 m for good after 1.3-1.4 s (PX4) and 2.7-2.8 s (ArduPilot) of the stream, in
+    # process and over MAVLink in lock-step (seed 1); 4 s leaves both a margin (was 6 s).
+    rig.stream(4.0, position_m=target, velocity_m_s=np.zeros(3))
     tel = ap.telemetry()
     assert np.linalg.norm(tel.position_enu_m - target) < 0.4, f"{rig.name} flew to {tel.position_enu_m}"
     assert not tel.operator_took_over
