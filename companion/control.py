@@ -643,7 +643,7 @@ class ControlServer:
 
 
 def _link_lock_name(conn: str) -> str | None:
-    from link.connection import parse_connection_string
+    from link.connection_strings import parse_connection_string
 
     spec = parse_connection_string(conn)
     return link_lock_name(spec.kind, spec.host, spec.port, spec.device)

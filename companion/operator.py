@@ -191,7 +191,7 @@ def service_holding_link(where: str, socket_paths: Sequence[str]) -> str:
       listens there, whatever their namespace (the link shares ports with SO_REUSEADDR, which is
       how a second listener used to steal the autopilot's datagrams silently).
     """
-    from link.connection import parse_connection_string
+    from link.connection_strings import parse_connection_string
 
     spec = parse_connection_string(where)
     name = link_lock_name(spec.kind, spec.host, spec.port, spec.device)

@@ -22,7 +22,7 @@ MAX_STREAM_RATE_HZ = 500.0  # a telemetry rate no autopilot sustains on a compan
 
 def _check_connection(name: str, text: str) -> None:
     # Imported here: the parser lives with the transports, which load pymavlink's codec.
-    from link.connection import parse_connection_string
+    from link.connection_strings import parse_connection_string
     from link.ports import ConnectionStringError
 
     try:

@@ -43,7 +43,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamError, ParamResult
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, TelemetryError
 
 from link.config import LinkConfig
-from link.connection import parse_connection_string
+from link.connection_strings import parse_connection_string
 from link.geodetic import GeodeticError, GeodeticOrigin, geodetic_to_enu
 from link.gimbal import PitchYaw, pitchyaw_args
 from link.offboard_session import FAILSAFE_TEXT_WINDOW_S, OFFBOARD_QUIET_S  # the same takeover rule

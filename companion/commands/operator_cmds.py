@@ -97,7 +97,7 @@ def _link_config(args: argparse.Namespace, cfg):
 
 def run(args: argparse.Namespace) -> int:
     from companion.clock import RealClock
-    from link.connection import parse_connection_string
+    from link.connection_strings import parse_connection_string
 
     # Everything the user typed is checked before a socket is opened (nothing reaches the vehicle).
     cfg = config_from_args(args)

@@ -65,7 +65,7 @@ def register(sub) -> None:
 
 def _config(args: argparse.Namespace):
     from link.config import LinkConfig
-    from link.connection import parse_connection_string
+    from link.connection_strings import parse_connection_string
 
     cfg = config_from_args(args)
     given = (("connect", args.connect), ("target", args.target), ("autopilot", args.autopilot),

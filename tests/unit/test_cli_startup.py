@@ -64,3 +64,23 @@ def test_a_command_is_parsed_by_its_own_module_when_the_others_are_only_listed()
     assert args.command == "sim" and args.seed == 3 and args.verbose == 2 and args.quiet == 0
     assert cli.command_named(["-vv", "--quiet", "offset", "1", "2", "3"]) == "offset"
     assert cli.command_named(["--help"]) is None
+
+
+SERVICE_ONLY = """
+import json, sys
+from companion.cli import main
+code = main(["chase", "--socket", sys.argv[1]])
+print(json.dumps([code, sorted({m.split(".")[0] for m in sys.modules})]))
+"""
+
+
+def test_a_command_for_the_service_checks_its_input_without_loading_mavlink(tmp_path):
+    # The operator commands parse the connection strings before a socket opens (link.connection_strings);
+    # that used to import the whole MAVLink stack (pymavlink's dialects) into every `chase chase`.
+    folder = tmp_path / "ctl"
+    folder.mkdir(mode=0o700)
+    res = subprocess.run([sys.executable, "-c", SERVICE_ONLY, str(folder / "none.sock")], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    code, modules = json.loads(res.stdout)
+    assert code == 1 and "needs a running `chase run` service" in res.stderr  # no service: a clear error
+    assert "pymavlink" not in modules and "mavsdk" not in modules
