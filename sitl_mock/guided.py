@@ -9,7 +9,10 @@ of the algorithm, in SI units and for North/East only:
    (``ARDUCOPTER_SITL_GUIDED``: ArduCopter SITL's, fitted to the reference's LOCAL_POSITION_NED
    against its truth): position ``p - k lp(v)``, velocity ``v - k (v - lp(v)) / tau`` (the
    derivative of that position). It reads the vehicle behind while it accelerates and catches up
-   after it stops, so the vehicle runs past a step by more than on a perfect estimate.
+   after it stops, so the vehicle runs past a step by more than on a perfect estimate. Plus a
+   constant error (``ekf_pos_bias_ne_m``, ``ekf_vel_bias_ne_m_s``): with a velocity reading ``b``
+   off, the loops hold the position ``b / PSC_POSXY_P`` off the target, as ArduCopter SITL's
+   hovers rest 1.5-4 cm off their setpoint and run 1.5 cm ahead of a moving one.
 1. **The guided target** (position, velocity, acceleration of the last message) is moved forward
    every loop (``pos += v dt + a dt^2/2``, ``v += a dt``): between messages, and in a gap shorter
    than GUID_TIMEOUT, a moving point keeps moving. After GUID_TIMEOUT without a message the
@@ -225,6 +228,8 @@ class GuidedXY:
             kt = k / p.ekf_lag_tau_s
             pn, pe = pn - k * lp[0], pe - k * lp[1]
             vn, ve = vn - kt * (vn - lp[0]), ve - kt * (ve - lp[1])
+        bp, bv = p.ekf_pos_bias_ne_m, p.ekf_vel_bias_ne_m_s
+        pn, pe, vn, ve = pn + bp[0], pe + bp[1], vn + bv[0], ve + bv[1]
         # 1. The guided target moves on (ModeGuided passes it by reference to the controller).
         if self.mode == "pos":
             for i in range(2):

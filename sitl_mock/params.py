@@ -106,6 +106,11 @@ class GuidedParams:
     ekf_lag_s: float = 0.0
     ekf_lag_tau_s: float = 1.0
     estimate_delay_s: float = 0.0
+    # A constant error of that estimate, North/East (sitl_mock.guided, item 0): position [m] and
+    # velocity [m/s] as read minus the truth. (0, 0) by default; the reference replay flies the one
+    # ArduCopter SITL's EKF showed in the hovers of the recorded flight (tests/mock_reference.py).
+    ekf_pos_bias_ne_m: tuple[float, float] = (0.0, 0.0)
+    ekf_vel_bias_ne_m_s: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("wpnav_speed_m_s", "wpnav_accel_m_s2", "jerk_xy_m_s3", "pos_p_1_s", "vel_p_1_s",
@@ -118,6 +123,10 @@ class GuidedParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be >= 0, got {value!r}")
+        for name in ("ekf_pos_bias_ne_m", "ekf_vel_bias_ne_m_s"):
+            value = getattr(self, name)
+            if len(value) != 2 or not all(math.isfinite(x) for x in value):
+                raise QuadParamsError(f"GuidedParams.{name} must be 2 finite numbers (North, East), got {value!r}")
         if not (0.0 < self.angle_max_rad < math.pi / 2.0):
             raise QuadParamsError(f"GuidedParams.angle_max_rad must be in (0, pi/2), got {self.angle_max_rad!r}")
 

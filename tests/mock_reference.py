@@ -13,6 +13,8 @@ truth alike.
 from __future__ import annotations
 
 import csv
+import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,8 +71,9 @@ def replay(case: str, flavour: str = "ardupilot", tuning: str = "stock", guided=
     ref = load(case)
     t_rows = ref["t_s"]
     if guided is None and flavour == "ardupilot":
-        # The reference's estimate: the truth as seen through ArduCopter SITL's EKF lag.
-        guided = ARDUCOPTER_SITL_GUIDED
+        # The reference's estimate: the truth as seen through ArduCopter SITL's EKF lag, with the
+        # constant error its EKF showed in the flight's hovers (sitl_ekf_bias).
+        guided = dataclasses.replace(ARDUCOPTER_SITL_GUIDED, **sitl_ekf_bias())
     vehicle = VehicleSim(QUAD_PRESETS["arducopter-sitl"], flavour=flavour, tuning=tuning, guided=guided,
                          physics_dt_s=PHYSICS_DT_S)
     p0 = np.array([ref["sp_n"][0], ref["sp_e"][0], -5.0])
@@ -112,6 +115,27 @@ def replay(case: str, flavour: str = "ardupilot", tuning: str = "stock", guided=
     return {k: np.array(v) for k, v in out.items()}
 
 
+def ekf_bias(case: str, k_s: float = ARDUCOPTER_SITL_GUIDED.ekf_lag_s) -> dict[str, tuple[float, float]]:
+    """The reference EKF's constant error in the last 1 s before the case (LOCAL_POSITION_NED minus the
+    step-free truth, North/East), as ``GuidedParams`` fields: velocity as read minus the truth's; position
+    the same less the lag model's ``-k v`` (case 10 starts from a cruise, the others from a hover)."""
+    ref = load(case)
+    pre = ref["t_s"] < 0.0
+    vel = tuple(float(np.mean(ref[f"lpn_v{a}"][pre] - ref[f"truth_v{b}"][pre])) for a, b in (("x", "n"), ("y", "e")))
+    pos = tuple(float(np.mean(ref[f"lpn_{a}"][pre] - ref[f"truthf_{b}"][pre] + k_s * ref[f"truth_v{b}"][pre]))
+                for a, b in (("x", "n"), ("y", "e")))
+    return {"ekf_pos_bias_ne_m": pos, "ekf_vel_bias_ne_m_s": vel}
+
+
+@functools.cache
+def sitl_ekf_bias() -> dict[str, tuple[float, float]]:
+    """The reference EKF's constant error over the recorded flight: the median over the 16 cases of
+    :func:`ekf_bias` (each measured in the 1 s before its case, outside every figure's window)."""
+    per_case = [ekf_bias(c) for c in CASES]
+    return {k: tuple(float(np.median([b[k][i] for b in per_case])) for i in range(2))  # type: ignore[misc]
+            for k in ("ekf_pos_bias_ne_m", "ekf_vel_bias_ne_m_s")}
+
+
 def reference_response(case: str, frame: str = "truth") -> dict[str, np.ndarray]:
     """The recorded response in the same form as :func:`replay`: the truth (step-free
     ``truthf``) or, ``frame="ekf"``, LOCAL_POSITION_NED (the estimate ArduCopter flies on)."""
@@ -144,7 +168,8 @@ def metrics(case: str, resp: dict[str, np.ndarray]) -> StepFigures:
       last 0.5 s before t = 0, with ``step`` = commanded change: rise = time from 10 % to 90 %
       of the step (first crossings); overshoot = max beyond the commanded final value, in the
       step's unit (m or m/s); settling = the last time after t = 0 the response is outside
-      +-2 % of the step (+-5 cm / +-5 cm/s floor: the reference's EKF wander) around the final value.
+      +-2 % of the step around the final value (the reference README's band, no floor: 2 cm on the
+      1 m step; NaN if it is outside at the end of the case).
     * moving points (05-08, 11-16): lag = mean over 7-10 s of (setpoint - vehicle) along the
       motion direction (the ideal moving point ``p0 + v t`` for the gap cases; the circle's
       along-track component for 08).
@@ -175,7 +200,7 @@ def metrics(case: str, resp: dict[str, np.ndarray]) -> StepFigures:
         t10 = ta[np.argmax(ya >= 0.1)]
         t90 = ta[np.argmax(ya >= 0.9)]
         over = max(0.0, float(np.max((y[after] - final) * np.sign(step))))
-        band = max(0.02 * abs(step), 0.05)
+        band = 0.02 * abs(step)
         outside = np.abs(y[after] - final) > band
         settle = float(ta[np.nonzero(outside)[0][-1]]) if outside.any() else 0.0
         if outside[-1]:

@@ -3,9 +3,9 @@
 Every case of tests/data/arducopter_sitl is replayed into the mock exactly as recorded (the same
 SET_POSITION_TARGET_LOCAL_NED messages at the same 20 ms ticks, 10 Hz and gaps included; see
 tests/mock_reference.py) and the figures defined in docs/sitl_mock.md ("Reference tests") are
-compared with the reference's: within 20 % (with an absolute floor at the reference's own
-measurement noise), except the entries of KNOWN_GAPS, which docs/sitl_mock.md lists with both
-figures and which are held to their looser bound so that they cannot get worse unnoticed.
+compared with the reference's: within 20 %, with no absolute floor, except the entries of
+KNOWN_GAPS, which docs/sitl_mock.md lists with both figures and which are held to their looser
+bound so that they cannot get worse unnoticed.
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ import pytest
 import mock_reference as mr
 
 REL = 0.20
-# Absolute floors: the reference's truth wanders +-2-3 cm around the EKF (README), and its
-# settling times are where that wander leaves a 2 % band.
-FLOOR = {"rise_s": 0.1, "overshoot": 0.03, "settle_s": 0.5, "lag_m": 0.05, "peak_speed_m_s": 0.1}
 # Figures the mock does not yet reproduce within 20 % (measured; docs/sitl_mock.md, "Reference
-# tests", says why): metric -> allowed |mock - reference| instead. ArduCopter's 1 m step overshoots
-# by 0.056 m, just past its 5 cm band, so it leaves the band late (3.74 s); the mock's 0.047 m stays
-# inside and settles when it first enters (2.14 s).
+# tests", says why): metric -> allowed |mock - reference| instead, the measured gap plus ~0.01 m.
+# 07 / 08: ArduCopter comes back from its catch-up overshoot about twice as fast as the mock (the
+# same faster return as after the position steps), so at 7-10 s the mock is still 5 cm further
+# ahead of the 3 m/s point (-0.170 m against -0.116 m) and 5 cm less behind on the circle
+# (0.017 m against 0.068 m).
 KNOWN_GAPS = {
-    ("01_pos_step_1m", "settle_s"): 1.8,
+    ("07_posvelacc_moving_3mps", "lag_m"): 0.065,
+    ("08_posvelacc_circle_r2_1mps", "lag_m"): 0.062,
 }
 
 
@@ -61,7 +61,7 @@ def test_the_mock_responds_to_the_recorded_setpoints_as_arducopter_did(figures, 
             continue
         compared += 1
         assert not math.isnan(got), f"{case} {name}: the mock never settles (reference {want:.3f})"
-        tol = KNOWN_GAPS.get((case, name), max(REL * abs(want), FLOOR[name]))
+        tol = KNOWN_GAPS.get((case, name), REL * abs(want))
         assert abs(got - want) <= tol, f"{case} {name}: mock {got:.3f}, reference {want:.3f} (tolerance {tol:.3f})"
     assert compared >= 2
 

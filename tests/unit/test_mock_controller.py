@@ -369,3 +369,25 @@ def test_guided_carries_a_moving_target_on_between_messages_and_stop_freezes_it(
     for _ in range(100):
         g.update(0.01, 0.0, 0.0, 0.0, 0.0)
     assert g.pos_t[1] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_guided_on_a_biased_ekf_velocity_rests_off_its_setpoint_by_bias_over_psc_posxy_p():
+    # ArduCopter SITL's hovers rest 1.5-4 cm off the setpoint because its EKF velocity reads ~2 cm/s
+    # off (reference/arducopter README): the loop holds the position error PSC_POSXY_P turns into it.
+    import dataclasses
+
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    bias = (-0.02, 0.01)
+    guided = dataclasses.replace(G, ekf_vel_bias_ne_m_s=bias, ekf_pos_bias_ne_m=(0.005, 0.0))
+    sim = VehicleSim(PX4, flavour="ardupilot", tuning="stock", guided=guided)
+    sim.reset(0.0, [0.0, 0.0, ALT_NED_M], airborne=True)
+    sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 0.0, ALT_NED_M]))
+    sim.advance(30.0)
+    p, v = sim.truth().p_ned_m, sim.truth().v_ned_m_s
+    # Seen = truth + bias: seen position rests at setpoint - b_v / P, so truth at -b_v / P - b_p.
+    assert p[0] == pytest.approx(-bias[0] / G.pos_p_1_s - 0.005, abs=2e-3)
+    assert p[1] == pytest.approx(-bias[1] / G.pos_p_1_s, abs=2e-3)
+    assert np.hypot(v[0], v[1]) < 1e-3
+    with pytest.raises(ValueError):
+        dataclasses.replace(G, ekf_vel_bias_ne_m_s=(math.nan, 0.0))
