@@ -9,6 +9,21 @@ latency is half the median RTT. A sample whose offset differs from the window's 
 `CLOCK_JUMP_S` (plus its own round trip) means the peer's clock jumped (an autopilot reboot
 restarts ``time_boot``): the window is cleared and starts again from that sample, instead of
 mapping the new clock with the old offset for a whole window (``resets`` counts them).
+
+**The read wait** (issue 9). An answer is seen when the link is *read*, not when it arrives: a
+companion that reads once per loop cycle adds the wait for its next read (0 to one loop period)
+to ``t1``, so ``t1 - t0`` overstates the round trip by it and the offset is off by half of it
+(against the mock: latency ~13 ms for a true 3 ms at a 20 ms loop). The two legs can be measured
+apart instead, each free of that wait where it can be: ``a = tc1 - t0`` (the peer's time when
+the request reached it, minus our send time: uplink + offset, no read involved) and, for every
+message the peer stamps with its clock (:meth:`note_stamp`: LOCAL_POSITION_NED, ATTITUDE, ...,
+``time_boot_ms``), ``b = t_read - t_stamp`` (downlink - offset + the read wait + the peer's
+stamp-to-send lag). Over the many stamped messages of a window, at phases that drift against the
+reads, the smallest ``b`` is one read just after it arrived: ``min b`` = downlink - offset. Then,
+on a symmetric link, offset = ``(min a - min b) / 2`` and latency = ``(median a + min b) / 2``
+(the median: the typical uplink, as before). Used when the window has stamps and the legs are
+consistent (``0 <= min a + min b <= min(t1 - t0)``, within 2 ms: the peer stamps its messages on
+the clock it answers TIMESYNC with); otherwise the estimates above.
 """
 
 from __future__ import annotations
@@ -21,13 +36,20 @@ import numpy as np
 
 NS_PER_S = 1_000_000_000
 CLOCK_JUMP_S = 0.1  # far beyond any drift between two TIMESYNC answers, far below a reboot
+STAMP_BUCKET_S = 1.0  # note_stamp keeps the smallest read-minus-stamp per bucket of our time...
+STAMP_BUCKETS = 16  # ...for this many buckets (the TIMESYNC window at its 1 Hz)
+STAMP_SLACK_S = 0.002  # two of the peers' millisecond stamps
 
 
 @dataclass(frozen=True)
 class TimesyncSample:
+    """One answer read at ``t_s``: round trip (read wait included), offset, and ``up_s`` =
+    ``tc1 - t0`` (uplink + offset)."""
+
     t_s: float
     rtt_s: float
     offset_s: float
+    up_s: float = math.nan
 
 
 class TimeSync:
@@ -46,6 +68,7 @@ class TimeSync:
             raise ValueError("window must be >= 1 and max_rtt_s > 0")
         self._samples: deque[TimesyncSample] = deque(maxlen=window)
         self._pending: dict[int, float] = {}
+        self._stamps: deque[list[float]] = deque(maxlen=STAMP_BUCKETS)  # [bucket, min(read - stamp)]
         self.max_rtt_s = max_rtt_s
         self.rejected = 0
         self.resets = 0
@@ -62,6 +85,30 @@ class TimeSync:
         self._pending[ts1] = now_s
         return 0, ts1
 
+    def note_stamp(self, t_peer_s: float, now_s: float) -> None:
+        """A message the peer stamped ``t_peer_s`` on its clock was read at ``now_s`` (ours)."""
+        if not math.isfinite(t_peer_s):
+            return
+        b = now_s - t_peer_s
+        k = math.floor(now_s / STAMP_BUCKET_S)
+        if self._stamps and self._stamps[-1][0] == k:
+            if b < self._stamps[-1][1]:
+                self._stamps[-1][1] = b
+        else:
+            self._stamps.append([k, b])
+
+    def _legs(self) -> tuple[float, float, float] | None:
+        """(min a, median a, min b) when both legs are measured and consistent (module docstring)."""
+        if not self._samples or not self._stamps:
+            return None
+        ups = [s.up_s for s in self._samples]
+        b = min(x[1] for x in self._stamps)
+        a = min(ups)
+        # Consistent within the peers' millisecond stamps (time_boot_ms), else two different clocks.
+        if not -STAMP_SLACK_S <= a + b <= min(s.rtt_s for s in self._samples) + STAMP_SLACK_S:
+            return None
+        return a, float(np.median(ups)), b
+
     def handle(self, tc1_ns: int, ts1_ns: int, now_s: float) -> tuple[int, int] | None:
         """Process a received TIMESYNC. Returns ``(tc1, ts1)`` to send back for a peer's request."""
         if tc1_ns == 0:
@@ -77,8 +124,11 @@ class TimeSync:
         offset = tc1_ns / NS_PER_S - 0.5 * (t0 + now_s)
         if self._samples and abs(offset - self.offset_s) > CLOCK_JUMP_S + rtt:
             self._samples.clear()  # the peer's clock jumped (a reboot): the old samples describe another clock
+            self._stamps.clear()
             self.resets += 1
-        self._samples.append(TimesyncSample(now_s, rtt, offset))
+        self._samples.append(TimesyncSample(now_s, rtt, offset, tc1_ns / NS_PER_S - t0))
+        # The answer is itself stamped (tc1) and read now.
+        self.note_stamp(tc1_ns / NS_PER_S, now_s)
         return None
 
     @property
@@ -90,6 +140,9 @@ class TimeSync:
         """Peer clock minus ours (s); NaN before the first answer."""
         if not self._samples:
             return math.nan
+        legs = self._legs()
+        if legs is not None:
+            return 0.5 * (legs[0] - legs[2])
         return min(self._samples, key=lambda s: s.rtt_s).offset_s
 
     @property
@@ -101,7 +154,11 @@ class TimeSync:
 
     @property
     def latency_s(self) -> float:
-        """One-way latency estimate, half the median round trip (s)."""
+        """One-way latency estimate (s): half the round trip without the read wait (module
+        docstring), else half the median round trip."""
+        legs = self._legs()
+        if legs is not None:
+            return max(0.0, 0.5 * (legs[1] + legs[2]))
         return 0.5 * self.rtt_s
 
     def to_local_s(self, t_peer_s: float) -> float:
