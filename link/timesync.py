@@ -20,10 +20,11 @@ message the peer stamps with its clock (:meth:`note_stamp`: LOCAL_POSITION_NED, 
 ``time_boot_ms``), ``b = t_read - t_stamp`` (downlink - offset + the read wait + the peer's
 stamp-to-send lag). Over the many stamped messages of a window, at phases that drift against the
 reads, the smallest ``b`` is one read just after it arrived: ``min b`` = downlink - offset. Then,
-on a symmetric link, offset = ``(min a - min b) / 2`` and latency = ``(median a + min b) / 2``
-(the median: the typical uplink, as before). Used when the window has stamps and the legs are
-consistent (``0 <= min a + min b <= min(t1 - t0)``, within 2 ms: the peer stamps its messages on
-the clock it answers TIMESYNC with); otherwise the estimates above.
+on a symmetric link, offset = ``(median a - min b) / 2`` and latency = ``(median a + min b) / 2``
+(the median of ``a``: the typical uplink, and robust to a peer whose clock stalls under load, as
+the real-time mock's does when its process falls behind). Used when the window has stamps and the
+legs are consistent (``0 <= median a + min b <= min(t1 - t0)``, within 2 ms: the peer stamps its
+messages on the clock it answers TIMESYNC with); otherwise the estimates above.
 """
 
 from __future__ import annotations
@@ -97,17 +98,16 @@ class TimeSync:
         else:
             self._stamps.append([k, b])
 
-    def _legs(self) -> tuple[float, float, float] | None:
-        """(min a, median a, min b) when both legs are measured and consistent (module docstring)."""
+    def _legs(self) -> tuple[float, float] | None:
+        """(median a, min b) when both legs are measured and consistent (module docstring)."""
         if not self._samples or not self._stamps:
             return None
-        ups = [s.up_s for s in self._samples]
+        a = float(np.median([s.up_s for s in self._samples]))
         b = min(x[1] for x in self._stamps)
-        a = min(ups)
         # Consistent within the peers' millisecond stamps (time_boot_ms), else two different clocks.
         if not -STAMP_SLACK_S <= a + b <= min(s.rtt_s for s in self._samples) + STAMP_SLACK_S:
             return None
-        return a, float(np.median(ups)), b
+        return a, b
 
     def handle(self, tc1_ns: int, ts1_ns: int, now_s: float) -> tuple[int, int] | None:
         """Process a received TIMESYNC. Returns ``(tc1, ts1)`` to send back for a peer's request."""
@@ -142,7 +142,7 @@ class TimeSync:
             return math.nan
         legs = self._legs()
         if legs is not None:
-            return 0.5 * (legs[0] - legs[2])
+            return 0.5 * (legs[0] - legs[1])
         return min(self._samples, key=lambda s: s.rtt_s).offset_s
 
     @property
@@ -158,7 +158,7 @@ class TimeSync:
         docstring), else half the median round trip."""
         legs = self._legs()
         if legs is not None:
-            return max(0.0, 0.5 * (legs[1] + legs[2]))
+            return max(0.0, 0.5 * (legs[0] + legs[1]))
         return 0.5 * self.rtt_s
 
     def to_local_s(self, t_peer_s: float) -> float:
