@@ -144,9 +144,9 @@ class MavlinkAutopilot:
             self._on_heartbeat(d, msg_type, t)
             return
         self.state.handle(d, msg_type, t)
-        stamp = getattr(d, "t_sender_s", None)
-        if stamp is not None:
-            self.timesync.note_stamp(stamp, t)  # the downlink leg without the read wait (link.timesync)
+        if isinstance(d, M.LocalPosition):
+            # The downlink leg without the read wait (link.timesync); the tlog replay feeds the same.
+            self.timesync.note_stamp(d.t_sender_s, t)
         if isinstance(d, M.Timesync):
             reply = self.timesync.handle(d.tc1_ns, d.ts1_ns, t)
             if reply is not None:

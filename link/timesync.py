@@ -16,8 +16,8 @@ to ``t1``, so ``t1 - t0`` overstates the round trip by it and the offset is off 
 (against the mock: latency ~13 ms for a true 3 ms at a 20 ms loop). The two legs can be measured
 apart instead, each free of that wait where it can be: ``a = tc1 - t0`` (the peer's time when
 the request reached it, minus our send time: uplink + offset, no read involved) and, for every
-message the peer stamps with its clock (:meth:`note_stamp`: LOCAL_POSITION_NED, ATTITUDE, ...,
-``time_boot_ms``), ``b = t_read - t_stamp`` (downlink - offset + the read wait + the peer's
+message the peer stamps with its clock (:meth:`note_stamp`; the adapter and the tlog replay pass
+every LOCAL_POSITION_NED's ``time_boot_ms``), ``b = t_read - t_stamp`` (downlink - offset + the read wait + the peer's
 stamp-to-send lag). Over the many stamped messages of a window, at phases that drift against the
 reads, the smallest ``b`` is one read just after it arrived: ``min b`` = downlink - offset. Then,
 on a symmetric link, offset = ``(median a - min b) / 2`` and latency = ``(median a + min b) / 2``

@@ -300,15 +300,26 @@ class TlogAutopilot:
         self._att_t = clock_times(track.att_stamp_s, offset_s)
         self._sync_t = clock_times(track.sync_stamp_s, offset_s)
         self._n_sync = 0
+        self._n_pos = 0
         self.timesync = TimeSync()
         self.setpoints = 0
 
     def poll(self) -> None:
         now = self.clock.now()
-        while self._n_sync < len(self._sync_t) and self._sync_t[self._n_sync] <= now + EPS_S:
+        # The answers and the positions' stamps in arrival order, as the live adapter fed them.
+        n_pos, n_sync = len(self._pos_t), len(self._sync_t)
+        while True:
+            t_pos = float(self._pos_t[self._n_pos]) if self._n_pos < n_pos else math.inf
+            t_sync = float(self._sync_t[self._n_sync]) if self._n_sync < n_sync else math.inf
+            if min(t_pos, t_sync) > now + EPS_S:
+                break
+            if t_pos <= t_sync:
+                self.timesync.note_stamp(float(self.track.pos_sender_s[self._n_pos]), t_pos)
+                self._n_pos += 1
+                continue
             ts1 = int(self.track.sync_ts1_ns[self._n_sync])
             self.timesync.make_request((ts1 - 1) / NS_PER_S)  # the request's send time (link.timesync: ns + 1)
-            self.timesync.handle(int(self.track.sync_tc1_ns[self._n_sync]), ts1, float(self._sync_t[self._n_sync]))
+            self.timesync.handle(int(self.track.sync_tc1_ns[self._n_sync]), ts1, t_sync)
             self._n_sync += 1
 
     def telemetry(self) -> Telemetry:
