@@ -394,7 +394,7 @@ class MavlinkAutopilot:
         return Telemetry(
             t_s=self.clock.now(), connected=self.ap_id is not None, flavour=self.flavour, mode=self.mode,
             in_control=self.session.in_control, operator_took_over=self.session.operator_took_over,
-            takeover_cause=self.session.takeover_cause, link_latency_s=self.timesync.latency_s,
+            takeover_cause=self.session.takeover_cause, link_latency_s=self.timesync.read_latency_s,
             **self.state.fields(self.timesync.to_local_s),
         )
 

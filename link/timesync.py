@@ -25,6 +25,14 @@ on a symmetric link, offset = ``(median a - min b) / 2`` and latency = ``(median
 the real-time mock's does when its process falls behind). Used when the window has stamps and the
 legs are consistent (``0 <= median a + min b <= min(t1 - t0)``, within 2 ms: the peer stamps its
 messages on the clock it answers TIMESYNC with); otherwise the estimates above.
+
+**The lead.** The adapters still report :attr:`read_latency_s` as ``Telemetry.link_latency_s``
+(the loop's setpoint lead, ``companion.loop``): against the mock that lead, one-way latency plus
+half the read wait, is what makes a MAVLink chase fly like the in-process one (the read wait
+stands in for the age of the telemetry the plan starts from, which the lead does not add).
+With :attr:`latency_s` there instead, the circle is 4 mm RMS worse over MAVLink than in process
+(tests/integration/test_sim_transports.py). Switching is the loop's change (lead = one-way
+latency + the position's age, now measurable with this offset): docs/RESULTS.md, issue 9, refgap.
 """
 
 from __future__ import annotations
@@ -151,6 +159,12 @@ class TimeSync:
         if not self._samples:
             return math.nan
         return float(np.median([s.rtt_s for s in self._samples]))
+
+    @property
+    def read_latency_s(self) -> float:
+        """Half the median round trip as read (s), the read wait included: the estimate before
+        issue 9, still what `Telemetry.link_latency_s` reports (module docstring, "The lead")."""
+        return 0.5 * self.rtt_s
 
     @property
     def latency_s(self) -> float:

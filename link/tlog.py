@@ -336,7 +336,7 @@ class TlogAutopilot:
         return Telemetry(t_s=now, connected=True, flavour=None, armed=True, mode="replay",
                          landed_state=LandedState.IN_AIR, in_control=True, operator_took_over=False,
                          t_attitude_s=float(self._att_t[j]) if j >= 0 else math.nan, tilt=tilt, home_enu_m=nan3,
-                         link_latency_s=self.timesync.latency_s, t_heartbeat_s=now, **kw)
+                         link_latency_s=self.timesync.read_latency_s, t_heartbeat_s=now, **kw)
 
     @property
     def finished(self) -> bool:
