@@ -144,6 +144,9 @@ class MavlinkAutopilot:
             self._on_heartbeat(d, msg_type, t)
             return
         self.state.handle(d, msg_type, t)
+        if isinstance(d, M.LocalPosition):
+            # The downlink leg without the read wait (link.timesync); the tlog replay feeds the same.
+            self.timesync.note_stamp(d.t_sender_s, t)
         if isinstance(d, M.Timesync):
             reply = self.timesync.handle(d.tc1_ns, d.ts1_ns, t)
             if reply is not None:
@@ -393,7 +396,7 @@ class MavlinkAutopilot:
         return Telemetry(
             t_s=self.clock.now(), connected=self.ap_id is not None, flavour=self.flavour, mode=self.mode,
             in_control=self.session.in_control, operator_took_over=self.session.operator_took_over,
-            takeover_cause=self.session.takeover_cause, link_latency_s=self.timesync.latency_s,
+            takeover_cause=self.session.takeover_cause, link_latency_s=self.timesync.read_latency_s,
             **self.state.fields(self.timesync.to_local_s),
         )
 

@@ -20,7 +20,9 @@ def test_the_estimates_follow_every_new_sample_and_a_clock_jump():
     for k, rtt in enumerate(rtts):
         _answer(ts, 1.0 + k, rtt, 5.0)
         window = rtts[max(0, k - 3):k + 1]
-        assert abs(ts.rtt_s - float(np.median(window))) < 1e-12 and ts.latency_s == 0.5 * ts.rtt_s  # read twice: the same
+        assert abs(ts.rtt_s - float(np.median(window))) < 1e-12 and ts.read_latency_s == 0.5 * ts.rtt_s  # read twice: the same
+        # The one-way estimate leaves the read wait out (refgap): never above half the median round trip.
+        assert 0.0 <= ts.latency_s <= ts.read_latency_s + 1e-12
         assert abs(ts.offset_s - 5.0) < 1e-6
     _answer(ts, 10.0, 0.040, 105.0)  # the peer rebooted: its clock jumped 100 s
     assert ts.resets == 1 and ts.n_samples == 1
