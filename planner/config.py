@@ -354,6 +354,12 @@ class PlannerConfig:
     # "car_relative" = the predicted car state at every stage plus a quintic offset from the
     # quad's offset to zero at N (the follower's path once converged). Measured the same.
     reference_path: ReferencePath = "min_jerk"
+    # Seconds over which the car_relative reference's offset closes the gap to the car (issue 11,
+    # a deviation from the paper's one quintic over the horizon): the offset reaches zero at this
+    # time and stays there, so the rest of the horizon references the predicted car itself.
+    # None (the default) = the horizon, N * dt (today's plans, bit for bit). In (0, N * dt];
+    # below N * dt it needs reference_path car_relative and reference_end car.
+    reference_converge_s: float | None = None
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
     # 0.04 s (one planning step). With the identified model 0.08 measured ~10 % better in steady
@@ -404,3 +410,19 @@ class PlannerConfig:
         "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
         "setpoint_accel_lead_s": "[0, 1]",
     }
+
+    def converge_s(self) -> float:
+        """The reference's convergence time, s: ``reference_converge_s``, or the horizon N * dt."""
+        c = self.reference_converge_s
+        return self.mpc.horizon * self.mpc.dt_s if c is None else float(c)
+
+    def validate(self) -> None:
+        c = self.reference_converge_s
+        if c is None:
+            return
+        span = self.mpc.horizon * self.mpc.dt_s
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not (math.isfinite(c) and 0.0 < c <= span * (1 + 1e-9)):
+            raise ValueError(f"reference_converge_s: must be in (0, horizon * dt] = (0, {span:g}] s, got {c!r}")
+        if c < span * (1 - 1e-9) and (self.reference_path != "car_relative" or self.reference_end != "car"):
+            raise ValueError("reference_converge_s: closing before the horizon's end needs reference_path car_relative "
+                             f"and reference_end car, got {self.reference_path} / {self.reference_end}")

@@ -65,19 +65,35 @@ class MinJerkBasis:
     The quintic is linear in its boundary values, so ``[p, v, a, j]`` at the N+1 knots are one
     (4(N+1), 6) matrix times ``[p0, v0, a0, pf, vf, af]`` per axis: the planner's hot path pays
     one small matrix product per cycle instead of solving and evaluating polynomials.
+
+    ``duration_s`` (default ``horizon * dt_s``) is the quintic's length: a shorter one reaches the
+    end state at ``duration_s`` and the knots after it hold that state (its p, v, a with zero
+    jerk; `Planner` samples only offsets that end at zero, issue 11 ``reference_converge_s``).
     """
 
-    def __init__(self, horizon: int, dt_s: float):
+    def __init__(self, horizon: int, dt_s: float, duration_s: float | None = None):
         if horizon < 1:
             raise PlanningError(f"horizon must be >= 1, got {horizon}")
         self.horizon = horizon
         self.dt_s = dt_s
+        duration = horizon * dt_s if duration_s is None else duration_s
+        if not 0.0 < duration <= horizon * dt_s * (1.0 + 1e-9):
+            raise PlanningError(f"min-jerk duration must be in (0, horizon * dt] = (0, {horizon * dt_s:g}], got {duration}")
+        self.duration_s = duration
         s = np.arange(horizon + 1) * dt_s
         basis = np.empty((4 * (horizon + 1), 6))
         for i in range(6):
             p0, v0, a0, pf, vf, af = (1.0 if k == i else 0.0 for k in range(6))
-            c = quintic_coefficients(p0, v0, a0, pf, vf, af, horizon * dt_s)
+            c = quintic_coefficients(p0, v0, a0, pf, vf, af, duration)
             basis[:, i] = np.concatenate(evaluate_quintic(c, s))[:, 0]
+        after = s > duration * (1.0 + 1e-9)  # knots past the quintic's end: hold the end state
+        if after.any():
+            k = horizon + 1
+            for block in range(4):
+                rows = basis[block * k : (block + 1) * k]
+                rows[after] = 0.0
+                if block < 3:  # p, v, a = the end's (columns 3..5 of [p0, v0, a0, pf, vf, af])
+                    rows[after, 3 + block] = 1.0
         self._basis = basis
 
     def sample(self, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

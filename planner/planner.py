@@ -100,6 +100,10 @@ class Planner:
         self.mpc = TrackingMpc(self.model, autopilot_bounded(cfg), kkt_solver=kkt_solver)
         self.predictor = make_predictor(cfg)
         self._min_jerk = MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s)
+        # The car_relative offset's quintic (planner.reference_converge_s): the same basis at the default.
+        converge = cfg.reference_converge_s
+        self._offset_basis = (self._min_jerk if converge is None or converge >= cfg.mpc.horizon * cfg.mpc.dt_s
+                              else MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s, float(converge)))
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
         self.monitor = ConvergenceMonitor()
@@ -246,9 +250,10 @@ class Planner:
         """The predicted car (at follow height) at every stage plus a minimum-jerk offset.
 
         The offset starts at the quad's (position, velocity, acceleration) minus the car's at k = 0
-        and ends at zero at k = N: once the quad is on the car the reference is the car's own
-        predicted path, stage by stage, and the plan a feed-forward follower would fly costs
-        nothing; away from it the offset closes as smoothly as the plain minimum-jerk reference.
+        and ends at zero at ``planner.reference_converge_s`` (default k = N), zero after it: once the
+        quad is on the car the reference is the car's own predicted path, stage by stage, and the
+        plan a feed-forward follower would fly costs nothing; away from it the offset closes as
+        smoothly as the plain minimum-jerk reference (issue 11: faster when converge_s < N * dt).
         """
         n1 = prediction.p_m.shape[0]
         car = [np.zeros((n1, 3)) for _ in range(4)]  # p, v, a, j of the car, ENU, follow height
@@ -261,7 +266,7 @@ class Planner:
         if n1 > 1:
             car[3][:, :2] = np.gradient(prediction.a_m_s2, prediction.dt_s, axis=0)
         car0 = np.stack([car[0][0], car[1][0], car[2][0]])
-        offset = self._min_jerk.sample(start - car0, np.zeros((3, 3)))
+        offset = self._offset_basis.sample(start - car0, np.zeros((3, 3)))
         p, v, a, j = (c + o for c, o in zip(car, offset))
         return p, v, a, j
 
