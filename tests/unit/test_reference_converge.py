@@ -1,7 +1,5 @@
 """planner.reference_converge_s (issue 11): the car_relative offset closes in a set time."""
 
-import dataclasses
-import math
 
 import numpy as np
 import pytest
@@ -10,20 +8,10 @@ from companion.config import ConfigError, load_config
 from planner.config import PlannerConfig
 from planner.errors import PlanningError
 from planner.min_jerk import MinJerkBasis
-from planner.planner import Planner
-from planner.types import IPHI, ITH, IVX, IVY, IX, IY, IZ, CarMeasurement
+from planner.types import IPHI, ITH, IVX, IVY, IX, IY, IZ
 
 
-def _planner(**kw):
-    return Planner(dataclasses.replace(PlannerConfig(), **kw))
-
-
-def _circle(p, r=2.0, w=0.8, until=1.0):
-    for k in range(round(until / 0.1) + 1):
-        t = 0.1 * k
-        p.update_car(CarMeasurement(t, np.array([r * math.cos(w * t), r * math.sin(w * t)]),
-                                    np.array([-r * w * math.sin(w * t), r * w * math.cos(w * t)]),
-                                    heading_rad=w * t + math.pi / 2, yaw_rate_rad_s=w))
+from test_planner_reference import _circle, _planner  # the same planner and car circle
 
 
 def _off_the_car(pred, height=1.5, dx=0.5, dvy=0.3):
