@@ -1,6 +1,5 @@
 """planner.reference_converge_s (issue 11): the car_relative offset closes in a set time."""
 
-
 import numpy as np
 import pytest
 
@@ -9,8 +8,6 @@ from planner.config import PlannerConfig
 from planner.errors import PlanningError
 from planner.min_jerk import MinJerkBasis
 from planner.types import IPHI, ITH, IVX, IVY, IX, IY, IZ
-
-
 from test_planner_reference import _circle, _planner  # the same planner and car circle
 
 
