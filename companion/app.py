@@ -55,7 +55,7 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
-from planner.config import with_model_preset
+from planner.config import FLAVOUR_TUNING, with_flavour_tuning, with_model_preset
 from planner.controllers import make_controller
 from planner.offset import FollowOffset
 
@@ -252,14 +252,21 @@ class App:
         self.autopilot_limits = read_autopilot_limits(self.autopilot, self.cfg.planner.autopilot, self.loop.telemetry.flavour)
         # ... and the identified model planner.model_preset names (the flavour's with auto; issue 11).
         flavour = self.loop.telemetry.flavour
+        flavour_name = flavour.value if flavour is not None else None
         planner_cfg = with_model_preset(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits),
-                                        flavour.value if flavour is not None else None)
+                                        flavour_name)
+        tuned = with_flavour_tuning(planner_cfg, flavour_name)  # planner.flavour_tuning (issue 9, pursuit)
+        if tuned != planner_cfg:
+            _log.info("planner tuning for the %s autopilot (planner.flavour_tuning auto): %s", flavour_name,
+                      ", ".join(f"{k} {v}" for k, v in FLAVOUR_TUNING[flavour_name or ""].items()))
+        planner_cfg = tuned
         if planner_cfg.model != self.cfg.planner.model:
             _log.info("planner model: the preset `chase identify` fitted (planner.model_preset %s, %s autopilot)",
                       self.cfg.planner.model_preset, flavour.value if flavour is not None else "unknown")
-            if self.runlog is not None:  # config.yaml says which model flew (chase replay rebuilds the planner from it)
-                self.runlog.write_config(dataclasses.replace(self.cfg, planner=dataclasses.replace(
-                    self.cfg.planner, model=planner_cfg.model, model_preset="none")))
+        if self.runlog is not None and dataclasses.replace(planner_cfg, autopilot=self.cfg.planner.autopilot) != self.cfg.planner:
+            # config.yaml says which model and tuning flew (chase replay rebuilds the planner from it)
+            self.runlog.write_config(dataclasses.replace(self.cfg, planner=dataclasses.replace(
+                planner_cfg, autopilot=self.cfg.planner.autopilot, model_preset="none", flavour_tuning="none")))
         self.planner_cfg = planner_cfg  # what the controller flies with (the bench builds its baselines from it)
         if planner_cfg != self.cfg.planner:
             self.loop.planner = make_controller(planner_cfg)

@@ -35,6 +35,7 @@ X0Reset = Literal["leash", "restart"]
 YawMode = Literal["hold", "car"]
 OffsetFrame = Literal["car", "local"]
 ModelPreset = Literal["auto", "none", "stiff"]
+FlavourTuning = Literal["auto", "none"]
 PREDICTORS: tuple[str, ...] = typing.get_args(Predictor)
 REFERENCE_ENDS: tuple[str, ...] = typing.get_args(ReferenceEnd)
 REFERENCE_PATHS: tuple[str, ...] = typing.get_args(ReferencePath)
@@ -42,6 +43,7 @@ X0_SOURCES: tuple[str, ...] = typing.get_args(X0Source)
 YAW_MODES: tuple[str, ...] = typing.get_args(YawMode)
 OFFSET_FRAMES: tuple[str, ...] = typing.get_args(OffsetFrame)
 MODEL_PRESETS: tuple[str, ...] = typing.get_args(ModelPreset)
+FLAVOUR_TUNINGS: tuple[str, ...] = typing.get_args(FlavourTuning)
 
 
 @dataclass(frozen=True)
@@ -127,6 +129,39 @@ def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
         return cfg
     return dataclasses.replace(cfg, model=dataclasses.replace(model, mass_kg=cfg.model.mass_kg,
                                                               g_m_s2=cfg.model.g_m_s2))
+
+
+# ``planner.flavour_tuning: auto`` (issue 9, branch pursuit; docs/RESULTS.md "The pursuit at the
+# acceleration limit"): ArduCopter GUIDED limits the horizontal speed and acceleration as vectors,
+# so its plans hold them as totals (`mpc.limits.disk_polygon_sides` 16: outdoor seed 0 RMS 4.16 ->
+# 2.63 m); the car_relative reference, its offset's closing stretched up to 3.2 s in a turn near the
+# limit, keeps the MPC out of the pursuit 1.2 m behind a car on a 2 m circle the total limits fell
+# into. PX4 keeps the boxes (its rc-driver p95 0.417 m, 0.449 with these). Dotted keys under planner.
+FLAVOUR_TUNING: dict[str, dict[str, object]] = {
+    "ardupilot": {"mpc.limits.disk_polygon_sides": 16, "reference_path": "car_relative", "reference_stretch_max_s": 3.2},
+}
+
+
+def _replace_dotted(obj: typing.Any, key: str, value: object) -> typing.Any:
+    head, _, rest = key.partition(".")
+    return dataclasses.replace(obj, **{head: _replace_dotted(getattr(obj, head), rest, value) if rest else value})
+
+
+def _get_dotted(obj: typing.Any, key: str) -> object:
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def with_flavour_tuning(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
+    """``cfg`` with `FLAVOUR_TUNING`'s values for ``flavour`` where ``cfg`` has the default
+    (``planner.flavour_tuning: auto``); ``cfg`` itself with ``none`` or an unknown flavour."""
+    tuning = FLAVOUR_TUNING.get(flavour or "", {}) if cfg.flavour_tuning == "auto" else {}
+    default = PlannerConfig()
+    for key, value in tuning.items():
+        if _get_dotted(cfg, key) == _get_dotted(default, key):
+            cfg = _replace_dotted(cfg, key, value)
+    return cfg
 
 
 @dataclass(frozen=True)
@@ -380,6 +415,12 @@ class PlannerConfig:
     # None (the default) = the horizon, N * dt (today's plans, bit for bit). In (0, N * dt];
     # below N * dt it needs reference_path car_relative and reference_end car.
     reference_converge_s: float | None = None
+    # At most this long, s, the car_relative offset may take to close when closing it in
+    # reference_converge_s would ask more acceleration than the plan's tilt limit allows (issue 9,
+    # branch pursuit: at the limit, a reference that cannot be flown kept the MPC in a pursuit
+    # 1.2 m behind a car on a 2 m circle). Only while the car's own predicted acceleration is
+    # within the limit (otherwise nothing is gained by a slower closing). 0 = never stretched.
+    reference_stretch_max_s: float = 0.0
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
     # 0.04 s (one planning step). With the identified model 0.08 measured ~10 % better in steady
@@ -420,6 +461,10 @@ class PlannerConfig:
     # fitted to the autopilot flavour met at connect (FLAVOUR_MODELS; planner.model before that, and
     # for an unknown flavour); "none" = planner.model as configured (e.g. your own vehicle's fit).
     model_preset: ModelPreset = "auto"
+    # Planner settings per autopilot flavour (issue 9, branch pursuit): "auto" = FLAVOUR_TUNING's
+    # values for the flavour met at connect, for each of its keys still at its default here (a key
+    # you set to another value keeps yours); "none" = this config as it is.
+    flavour_tuning: FlavourTuning = "auto"
     model: QuadModelConfig = field(default_factory=QuadModelConfig)
     bounds: BoundsConfig = field(default_factory=BoundsConfig)
     mpc: MpcConfig = field(default_factory=MpcConfig)
@@ -432,7 +477,7 @@ class PlannerConfig:
         "yaw_rate_decay_s": "[0, 600]",
         "yaw_rate_max_rad_s": "(0, 20]",
         "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
-        "setpoint_accel_lead_s": "[0, 1]",
+        "setpoint_accel_lead_s": "[0, 1]", "reference_stretch_max_s": "[0, 10]",
     }
 
     def converge_s(self) -> float:
@@ -441,6 +486,9 @@ class PlannerConfig:
         return self.mpc.horizon * self.mpc.dt_s if c is None else float(c)
 
     def validate(self) -> None:
+        if self.reference_stretch_max_s > 0.0 and (self.reference_path != "car_relative" or self.reference_end != "car"):
+            raise ValueError("reference_stretch_max_s: stretching the offset's closing needs reference_path car_relative "
+                             f"and reference_end car, got {self.reference_path} / {self.reference_end}")
         c = self.reference_converge_s
         if c is None:
             return

@@ -68,7 +68,8 @@ class MinJerkBasis:
 
     ``duration_s`` (default ``horizon * dt_s``) is the quintic's length: a shorter one reaches the
     end state at ``duration_s`` and the knots after it hold that state (its p, v, a with zero
-    jerk; `Planner` samples only offsets that end at zero, issue 11 ``reference_converge_s``).
+    jerk; `Planner` samples only offsets that end at zero, issue 11 ``reference_converge_s``); a
+    longer one is sampled over the horizon only (its end lies beyond it).
     """
 
     def __init__(self, horizon: int, dt_s: float, duration_s: float | None = None):
@@ -77,8 +78,8 @@ class MinJerkBasis:
         self.horizon = horizon
         self.dt_s = dt_s
         duration = horizon * dt_s if duration_s is None else duration_s
-        if not 0.0 < duration <= horizon * dt_s * (1.0 + 1e-9):
-            raise PlanningError(f"min-jerk duration must be in (0, horizon * dt] = (0, {horizon * dt_s:g}], got {duration}")
+        if not 0.0 < duration:
+            raise PlanningError(f"min-jerk duration must be positive, got {duration}")
         self.duration_s = duration
         s = np.arange(horizon + 1) * dt_s
         basis = np.empty((4 * (horizon + 1), 6))

@@ -29,6 +29,10 @@ from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, C
 
 _log = logging.getLogger("planner")
 _IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
+# planner.reference_stretch_max_s stretches only while the car's own predicted acceleration is
+# at least this fraction of the plan's limit (a turn near the limit; not on a straight, where a
+# pursuit at full tilt is the fastest catch-up) and at most the limit.
+STRETCH_TURN_FRACTION = 0.5
 
 
 def autopilot_bounded(cfg: PlannerConfig) -> MpcConfig:
@@ -75,6 +79,20 @@ def leashed(x_plan: np.ndarray, x_measured: np.ndarray, leash_m: float, leash_m_
     return x
 
 
+def stretch_times(cfg: PlannerConfig) -> list[float]:
+    """The offset's closing times `Planner` may stretch to (``planner.reference_stretch_max_s``):
+    the convergence time times 1.25, 1.5, 2, 2.5, 3, 4, ... up to the maximum (which is always
+    the last); none when the maximum is not above the convergence time."""
+    c, top = cfg.converge_s(), cfg.reference_stretch_max_s
+    times = [c * f for f in (1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0, 8.0) if c * f < top * (1 - 1e-9)]
+    return times + [top] if top > c * (1 + 1e-9) else []
+
+
+def _peak_xy(a: np.ndarray) -> float:
+    """The largest horizontal norm over the rows of ``a`` (N+1, 3)."""
+    return float(np.sqrt((a[:, 0] ** 2 + a[:, 1] ** 2).max()))
+
+
 def plan_state_at(plan: PlanResult | None, t_s: float) -> np.ndarray | None:
     """The state ``plan`` has at ``t_s``, linear between its stages; None without a plan or
     outside its horizon. Where the next solve (or the follower's approach) continues from."""
@@ -104,6 +122,12 @@ class Planner:
         converge = cfg.reference_converge_s
         self._offset_basis = (self._min_jerk if converge is None or converge >= cfg.mpc.horizon * cfg.mpc.dt_s
                               else MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s, float(converge)))
+        # The stretched closings (planner.reference_stretch_max_s), shortest first, and the
+        # acceleration the reference may ask: the tilt polygon's apothem (or the box's side).
+        self._stretch_bases = [MinJerkBasis(cfg.mpc.horizon, cfg.mpc.dt_s, t) for t in stretch_times(cfg)]
+        lim = self.mpc.cfg.limits
+        sides = lim.disk_polygon_sides
+        self._accel_max = cfg.model.g_m_s2 * math.tan(lim.tilt_max_rad) * (math.cos(math.pi / sides) if sides else 1.0)
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
         self.monitor = ConvergenceMonitor()
@@ -267,6 +291,16 @@ class Planner:
             car[3][:, :2] = np.gradient(prediction.a_m_s2, prediction.dt_s, axis=0)
         car0 = np.stack([car[0][0], car[1][0], car[2][0]])
         offset = self._offset_basis.sample(start - car0, np.zeros((3, 3)))
+        car_a = _peak_xy(car[2])
+        if (self._stretch_bases and STRETCH_TURN_FRACTION * self._accel_max <= car_a <= self._accel_max
+                and _peak_xy(car[2] + offset[2]) > self._accel_max):
+            # The car turns near the limit and closing in converge_s asks more than the tilt limit
+            # flies: the shortest longer closing that fits, else the longest (docs/RESULTS.md "The
+            # pursuit at the acceleration limit").
+            for basis in self._stretch_bases:
+                offset = basis.sample(start - car0, np.zeros((3, 3)))
+                if _peak_xy(car[2] + offset[2]) <= self._accel_max:
+                    break
         p, v, a, j = (c + o for c, o in zip(car, offset))
         return p, v, a, j
 

@@ -93,15 +93,18 @@ def test_a_shorter_convergence_changes_the_plan():
     assert not np.allclose(states[0], states[1], atol=1e-3)
 
 
-def test_the_basis_holds_the_end_state_after_a_short_quintic_and_refuses_a_long_one():
+def test_the_basis_holds_the_end_state_after_a_short_quintic_and_samples_a_long_one_over_the_horizon():
     b = MinJerkBasis(10, 0.1, 0.5)
     start, end = np.array([[1.0], [2.0], [3.0]]), np.array([[4.0], [0.0], [0.0]])
     p, v, a, j = b.sample(start, end)
     assert p[0, 0] == pytest.approx(1.0) and v[0, 0] == pytest.approx(2.0) and a[0, 0] == pytest.approx(3.0)
     assert np.allclose(p[5:, 0], 4.0) and np.allclose(v[5:, 0], 0.0) and np.allclose(a[5:, 0], 0.0)
     assert np.allclose(j[6:, 0], 0.0)
-    with pytest.raises(PlanningError, match="duration"):
-        MinJerkBasis(10, 0.1, 1.5)
+    # Longer than the horizon (planner.reference_stretch_max_s, branch pursuit; was refused):
+    # the quintic's first knots, not yet at its end.
+    p, v, a, _ = MinJerkBasis(10, 0.1, 1.5).sample(start, end)
+    assert p[0, 0] == pytest.approx(1.0) and v[0, 0] == pytest.approx(2.0) and a[0, 0] == pytest.approx(3.0)
+    assert abs(p[-1, 0] - 4.0) > 0.01 and abs(v[-1, 0]) > 0.01
     with pytest.raises(PlanningError, match="duration"):
         MinJerkBasis(10, 0.1, 0.0)
 
