@@ -54,13 +54,14 @@ def test_the_stock_arducopter_mock_catches_the_divergence_of_issue_9(monkeypatch
 
     # It read no autopilot parameters (issue 9 added that; the in-process autopilot now answers them)
     # and had the 0.35 rad tilt box (issue 11 raised it), per axis (disk_polygon_sides 0: since branch
-    # aptilt the limits are total, and with them alone this run peaks at 2.84 m, not > 3).
+    # aptilt the limits are total, and with them alone this run peaks at 2.84 m, not > 3; so no
+    # flavour tuning either, which since branch pursuit gives ArduPilot the total limits by default).
     monkeypatch.setattr(SimAutopilot, "read_params", lambda self, names, timeout_s=3.0: ParamReadResult(
         missing=tuple(names)))
     cfg = ChaseConfig()
     old = dataclasses.replace(cfg.planner, x0_reset="restart", x0_reset_m=0.5, x0_reset_m_s=1.0,
                               autopilot=AutopilotLimitsConfig(100.0, 100.0, 1000.0, 1.5),
-                              approach=ApproachConfig(distance_m=1e6), model_preset="none",
+                              approach=ApproachConfig(distance_m=1e6), model_preset="none", flavour_tuning="none",
                               mpc=dataclasses.replace(cfg.planner.mpc, limits=dataclasses.replace(
                                   LimitsConfig(), tilt_max_rad=0.35, tilt_cmd_max_rad=0.35, disk_polygon_sides=0)))
     r = far_start.run_far_start("ardupilot", 2.0, 1.0, world="stock", duration_s=16.0,
