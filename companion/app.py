@@ -55,7 +55,7 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
-from planner.config import FLAVOUR_TUNING, with_flavour_tuning, with_model_preset
+from planner.config import flavour_tuning_changes, with_flavour_tuning, with_model_preset
 from planner.controllers import make_controller
 from planner.offset import FollowOffset
 
@@ -255,14 +255,14 @@ class App:
         flavour_name = flavour.value if flavour is not None else None
         planner_cfg = with_model_preset(dataclasses.replace(self.cfg.planner, autopilot=self.autopilot_limits.limits),
                                         flavour_name)
-        tuned = with_flavour_tuning(planner_cfg, flavour_name)  # planner.flavour_tuning (issue 9, pursuit)
-        if tuned != planner_cfg:
+        tuning = flavour_tuning_changes(planner_cfg, flavour_name)  # planner.flavour_tuning (issue 9, pursuit)
+        if tuning:  # only the keys applied: one the operator set keeps its value and is not named here
             _log.info("planner tuning for the %s autopilot (planner.flavour_tuning auto): %s", flavour_name,
-                      ", ".join(f"{k} {v}" for k, v in FLAVOUR_TUNING[flavour_name or ""].items()))
-        planner_cfg = tuned
+                      ", ".join(f"{k} {v}" for k, v in tuning.items()))
+        planner_cfg = with_flavour_tuning(planner_cfg, flavour_name)
         if planner_cfg.model != self.cfg.planner.model:
             _log.info("planner model: the preset `chase identify` fitted (planner.model_preset %s, %s autopilot)",
-                      self.cfg.planner.model_preset, flavour.value if flavour is not None else "unknown")
+                      self.cfg.planner.model_preset, flavour_name or "unknown")
         if self.runlog is not None and dataclasses.replace(planner_cfg, autopilot=self.cfg.planner.autopilot) != self.cfg.planner:
             # config.yaml says which model and tuning flew (chase replay rebuilds the planner from it)
             self.runlog.write_config(dataclasses.replace(self.cfg, planner=dataclasses.replace(

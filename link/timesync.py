@@ -181,7 +181,7 @@ class TimeSync:
         legs = self._legs()
         if legs is not None:
             return max(0.0, 0.5 * (legs[0] + legs[1]))
-        return 0.5 * self.rtt_s
+        return self.read_latency_s
 
     def to_local_s(self, t_peer_s: float) -> float:
         """A time on the peer's clock (e.g. ``time_boot_ms/1000``) on ours; NaN if unsynced."""

@@ -153,14 +153,18 @@ def _get_dotted(obj: typing.Any, key: str) -> object:
     return obj
 
 
-def with_flavour_tuning(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
-    """``cfg`` with `FLAVOUR_TUNING`'s values for ``flavour`` where ``cfg`` has the default
-    (``planner.flavour_tuning: auto``); ``cfg`` itself with ``none`` or an unknown flavour."""
+def flavour_tuning_changes(cfg: PlannerConfig, flavour: str | None) -> dict[str, object]:
+    """The `FLAVOUR_TUNING` values for ``flavour`` that apply to ``cfg``: the keys it still has at
+    their default (``planner.flavour_tuning: auto``); none with ``none`` or an unknown flavour."""
     tuning = FLAVOUR_TUNING.get(flavour or "", {}) if cfg.flavour_tuning == "auto" else {}
     default = PlannerConfig()
-    for key, value in tuning.items():
-        if _get_dotted(cfg, key) == _get_dotted(default, key):
-            cfg = _replace_dotted(cfg, key, value)
+    return {key: value for key, value in tuning.items() if _get_dotted(cfg, key) == _get_dotted(default, key)}
+
+
+def with_flavour_tuning(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
+    """``cfg`` with `flavour_tuning_changes` applied; ``cfg`` itself when there are none."""
+    for key, value in flavour_tuning_changes(cfg, flavour).items():
+        cfg = _replace_dotted(cfg, key, value)
     return cfg
 
 

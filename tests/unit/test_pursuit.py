@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from companion.config import ConfigError, load_config
-from planner.config import ARDUCOPTER_STOCK_LIMITS, FLAVOUR_TUNING, PlannerConfig, with_flavour_tuning
+from planner.config import ARDUCOPTER_STOCK_LIMITS, FLAVOUR_TUNING, PlannerConfig, flavour_tuning_changes, with_flavour_tuning
 from planner.planner import Planner, plan_state_at, stretch_times
 from planner.types import IDTH, IVX, IVY, IX, IY, IZ, CarMeasurement
 
@@ -96,6 +96,10 @@ def test_flavour_tuning_applies_the_flavours_values_only_where_the_config_has_th
     assert with_flavour_tuning(none, "ardupilot") == none
     mine = dataclasses.replace(cfg, reference_stretch_max_s=2.0)  # set by the operator: kept
     assert with_flavour_tuning(mine, "ardupilot").reference_stretch_max_s == 2.0
+    # What applies (and what the connect log names): the flavour's values minus the operator's key.
+    assert flavour_tuning_changes(mine, "ardupilot") == {"mpc.limits.disk_polygon_sides": 16,
+                                                         "reference_path": "car_relative"}
+    assert flavour_tuning_changes(none, "ardupilot") == {} == flavour_tuning_changes(cfg, "px4")
 
 
 def test_the_stretch_needs_the_car_relative_path_and_its_times_end_at_the_maximum():
