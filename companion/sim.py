@@ -33,8 +33,8 @@ from companion.camera import CameraConfig, pointing_error_rad
 from companion.metrics import (OffsetFrameSummary, PointingSummary, TrackingSummary, offset_frame_summary,
                                offset_target_xy, pointing_summary, summary_from_rows)
 from companion.notify import Notifier
+from companion.scenario_config import scenario_filter_config, scenario_planner_config
 from companion.sim_ports import SensorTargetSource, SimAutopilot
-from estimation.config import CarFilterConfig
 from link.frames import ned_to_enu
 from link.ports import Flavour
 from planner.config import PlannerConfig
@@ -86,30 +86,10 @@ class SimRun:
         return float(self.truth_t_s[-1]) if len(self.truth_t_s) else 0.0
 
 
-def scenario_planner_config(cfg: PlannerConfig, scenario: Scenario) -> PlannerConfig:
-    """The planner's known car top speed (the paper's V-bar) from the scenario's."""
-    bounds = dataclasses.replace(cfg.bounds, v_max_m_s=float(scenario.car_speed_max_m_s))
-    return dataclasses.replace(cfg, bounds=bounds)
-
-
 def lockstep_config(cfg: PlannerConfig) -> PlannerConfig:
     """``cfg`` with no wall-clock solve budget: a lock-step run must not depend on the machine's speed."""
     solver = dataclasses.replace(cfg.mpc.solver, time_budget_s=0.0)
     return dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=solver))
-
-
-def scenario_filter_config(cfg: CarFilterConfig, scenario: Scenario) -> CarFilterConfig:
-    """The car filter told the sensor's noise, as a user configures it for their sensor.
-
-    Zero-noise sensors get a small floor so the filter's covariance stays well conditioned.
-    """
-    m = scenario.measurement
-    return dataclasses.replace(
-        cfg,
-        pos_sigma_m=max(m.pos_noise_m, 1e-3),
-        vel_sigma_m_s=max(m.vel_noise_m_s, 1e-3),
-        heading_sigma_rad=max(m.heading_noise_rad, 1e-3),
-    )
 
 
 def sim_config(cfg: ChaseConfig, scenario: Scenario) -> ChaseConfig:

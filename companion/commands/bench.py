@@ -6,8 +6,8 @@ import argparse
 import json
 import sys
 
-from companion.commands.conventions import Interrupted, Progress, add_duration_argument, check_out_dir, positive_int
-from companion.commands.sim import add_world_argument
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, add_world_argument, check_out_dir,
+                                            positive_int)
 from companion.errors import UsageError
 
 PARTS = ("all", "scenarios", "timing", "speed", "baselines")

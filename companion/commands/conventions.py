@@ -90,6 +90,17 @@ def add_duration_argument(parser: argparse.ArgumentParser, help_text: str, defau
 
 # ---------------------------------------------------------------- output folders
 
+def add_world_argument(parser: argparse.ArgumentParser) -> None:
+    """``--world stock|stiff``: the simulated world (sitl_mock.worlds; docs/sitl_mock.md "Worlds"), for
+    `chase sim` and `chase mock` (here, not in the sim command: a mock start must not load the config)."""
+    from companion.sim_catalog import DEFAULT_WORLD, WORLD_NAMES
+
+    parser.add_argument("--world", default=DEFAULT_WORLD, choices=WORLD_NAMES, metavar="NAME",
+                        help="simulated world: stock (upstream autopilot tuning, EKF-like estimate, link latency, "
+                        "outdoor wind) | stiff (stiff controller, perfect estimate, ideal link, still air) "
+                        f"(default {DEFAULT_WORLD})")
+
+
 def check_out_dir(path: str | Path, option: str = "--out", make_parents: bool = False) -> Path:
     """``path`` as an output folder this run can write, else `UsageError`; nothing is created.
 

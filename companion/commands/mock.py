@@ -12,9 +12,8 @@ import math
 import signal
 import sys
 
-from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, nonnegative_seconds,
-                                            positive_number)
-from companion.commands.sim import add_world_argument
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, add_world_argument,
+                                            nonnegative_seconds, positive_number)
 from companion.errors import UsageError
 
 DEFAULT_VEHICLE = {"px4": "udpout:127.0.0.1:14540", "ardupilot": "udpout:127.0.0.1:14550"}
@@ -85,13 +84,14 @@ def _parse_params(items: list[str]) -> dict[str, float]:
 
 def car_overrides(scenario) -> list[str]:
     """``--set`` options that tell ``chase run`` the scenario's car as ``chase sim`` tells it
-    (`companion.sim.scenario_filter_config`, `scenario_planner_config`): sensor noise, top speed."""
-    from companion.config import ChaseConfig
-    from companion.sim import scenario_filter_config, scenario_planner_config
+    (`companion.scenario_config`): sensor noise, top speed. The default configs are ChaseConfig's
+    (not loaded here: companion.config and companion.sim cost a mock start ~0.4-0.7 s of CPU, issue 10)."""
+    from companion.scenario_config import scenario_filter_config, scenario_planner_config
+    from estimation.config import CarFilterConfig
+    from planner.config import PlannerConfig
 
-    cfg = ChaseConfig()
-    car = scenario_filter_config(cfg.estimation.car, scenario)
-    v_max = scenario_planner_config(cfg.planner, scenario).bounds.v_max_m_s
+    car = scenario_filter_config(CarFilterConfig(), scenario)
+    v_max = scenario_planner_config(PlannerConfig(), scenario).bounds.v_max_m_s
     return [f"--set estimation.car.pos_sigma_m={car.pos_sigma_m:g}", f"--set estimation.car.vel_sigma_m_s={car.vel_sigma_m_s:g}",
             f"--set estimation.car.heading_sigma_rad={car.heading_sigma_rad:g}", f"--set planner.bounds.v_max_m_s={v_max:g}"]
 

@@ -9,8 +9,8 @@ import math
 from pathlib import Path
 
 from companion.config import add_config_arguments, check, config_from_args
-from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, check_out_dir,
-                                            left_behind, positive_int)
+from companion.commands.conventions import (Interrupted, Progress, add_duration_argument, add_world_argument,
+                                            check_out_dir, left_behind, positive_int)
 from companion.errors import UsageError
 from companion.runlog import write_summary_json
 from planner.config import PREDICTORS, PlannerConfig
@@ -20,16 +20,6 @@ DEFAULT_OUT = "runs/sim"
 # What a sim writes in --out, per transport (the help names them; a test checks it against a run).
 FILES_INPROC = ("run.csv", "summary.json", "chase.png")
 FILES_MAVLINK = ("run.csv", "cycles.csv", "config.yaml", "flight.tlog", "summary.json", "chase.png")
-
-
-def add_world_argument(parser: argparse.ArgumentParser) -> None:
-    """``--world stock|stiff``: the simulated world (sitl_mock.worlds; docs/sitl_mock.md "Worlds")."""
-    from companion.sim_catalog import DEFAULT_WORLD, WORLD_NAMES
-
-    parser.add_argument("--world", default=DEFAULT_WORLD, choices=WORLD_NAMES, metavar="NAME",
-                        help="simulated world: stock (upstream autopilot tuning, EKF-like estimate, link latency, "
-                        "outdoor wind) | stiff (stiff controller, perfect estimate, ideal link, still air) "
-                        f"(default {DEFAULT_WORLD})")
 
 
 def register(sub) -> None:
