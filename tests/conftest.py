@@ -43,12 +43,21 @@ _MARK_BY_DIR = {"integration": pytest.mark.integration, "e2e": pytest.mark.e2e}
 # without e2e tests (make test-quick: tests/unit, all CPU-bound) keeps one worker per core.
 # PYTEST_XDIST_AUTO_NUM_WORKERS overrides both, as for xdist itself.
 E2E_EXTRA_WORKERS = 2
-# The e2e tests go to this many xdist groups ("lanes"; --dist loadgroup runs a group's tests one
-# after the other on one worker): at most this many real-time tests run at once, as with one worker
-# per core before, while the other workers run CPU-bound tests.
-# With every e2e test free to run at once (4 workers on 2 cores, machine load ~28) status commands
-# missed their 25 s limit and a PX4 pre-flight auto-disarm beat the next operator command.
-E2E_LANES = 2
+# The e2e tests that wait in real time (a `chase mock`, a `chase run`, a vehicle) go to this many
+# xdist groups ("lanes"; --dist loadgroup runs a group's tests one after the other on one worker):
+# at most this many real-time tests run at once, as with one worker per core before, while the other
+# workers run CPU-bound tests. With every e2e test free to run at once (4 workers on 2 cores, machine
+# load ~28) status commands missed their 25 s limit and a PX4 pre-flight auto-disarm beat the next
+# operator command. The environment's E2E_LANES overrides it (measuring a third lane).
+E2E_LANES = int(os.environ.get("E2E_LANES", "2"))
+# e2e tests marked `cpu_only` wait for nothing in real time (a lock-step or in-process flight, a bad
+# option's exit code, an unreachable address's short timeout): any worker runs them, as a unit test,
+# and the lanes hold only the waits (issue 10: a lane's time bounds the suite's).
+CPU_ONLY = "cpu_only"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", f"{CPU_ONLY}: an e2e test with no real-time wait, run outside the e2e lanes")
 
 
 def _selects_e2e(config: pytest.Config) -> bool:
@@ -69,18 +78,18 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    # Lanes alternate within each e2e file, each file starting one lane on (the long service tests
-    # sit together in two files): measured durations split 110 / 102 s rather than 117 / 95 s.
-    files: dict[str, int] = {}
+    # Lanes alternate over the real-time e2e tests in collection order (the long operator and service
+    # tests sit together in two files, and now alternate inside them as across them).
+    lane = 0
     for item in items:
         rel = os.path.relpath(str(item.path), _TESTS_DIR)
         mark = _MARK_BY_DIR.get(rel.split(os.sep, 1)[0])
         if mark is not None:
             item.add_marker(mark)
-        if mark is _MARK_BY_DIR["e2e"] and item.get_closest_marker("xdist_group") is None:
-            k = files.setdefault(rel, 0)
-            item.add_marker(pytest.mark.xdist_group(f"e2e-lane-{(k + list(files).index(rel)) % E2E_LANES}"))
-            files[rel] = k + 1
+        if (mark is _MARK_BY_DIR["e2e"] and item.get_closest_marker("xdist_group") is None
+                and item.get_closest_marker(CPU_ONLY) is None):
+            item.add_marker(pytest.mark.xdist_group(f"e2e-lane-{lane % E2E_LANES}"))
+            lane += 1
 
 
 @pytest.fixture(scope="session")

@@ -26,6 +26,15 @@ QUICK_LANDING = {
     "px4": ("--param", "MPC_LAND_SPEED=1.5", "--param", "COM_DISARM_LAND=0.5"),
     "ardupilot": ("--param", "LAND_SPEED=150"),
 }
+# And the take-offs of the same flights: PX4's climb at MPC_TKO_SPEED 3 m/s (stock 1.5; its range ends
+# at MPC_Z_VEL_MAX_UP 3): from `takeoff` to airborne at 2 m 2.43 -> 1.23 s, at 5 m 4.35 -> 2.62 s of
+# simulated time (sitl_mock.world.MockWorld + companion.sim_ports.SimAutopilot on a SimClock, seed 1,
+# docs/RESULTS.md "Test time, fourth pass"). ArduCopter's WPNAV_SPEED_UP 500 (stock 250 cm/s) was no
+# faster (2.18 -> 2.26 s at 2 m): its take-off stays stock.
+QUICK_FLIGHT = {
+    "px4": ("--param", "MPC_TKO_SPEED=3", *QUICK_LANDING["px4"]),
+    "ardupilot": QUICK_LANDING["ardupilot"],
+}
 
 
 def free_udp_port() -> int:

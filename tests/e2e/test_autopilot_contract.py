@@ -21,7 +21,7 @@ from companion.clock import RealClock, SimClock
 from link.config import LinkConfig
 from link.ports import Autopilot, Flavour, InvalidSetpoint, SetpointEnu
 
-from support import QUICK_LANDING, free_udp_port
+from support import QUICK_FLIGHT, free_udp_port
 
 
 @dataclass
@@ -96,7 +96,7 @@ def _mavsdk_rig(start_mock) -> tuple[Rig, Callable[[], None]]:
     from link.mavsdk_autopilot import MavsdkAutopilot
 
     port = free_udp_port()
-    mock = start_mock(port, "--duration", "90", *QUICK_LANDING["px4"])
+    mock = start_mock(port, "--duration", "90", *QUICK_FLIGHT["px4"])
     clock = RealClock()
     ap = MavsdkAutopilot(LinkConfig(connect=f"udpin:127.0.0.1:{port}", command_timeout_s=2.0, command_retries=1),
                          clock)
@@ -116,9 +116,12 @@ ADAPTERS = [
     "sim-ardupilot",
     "mavsdk-px4",
 ]
+# Only the MAVSDK adapter flies in real time (a `chase mock` process); the others run on a SimClock,
+# in process or in lock-step, and need no e2e lane (tests/conftest.py).
+_REAL_TIME = {"mavsdk-px4"}
 
 
-@pytest.fixture(params=ADAPTERS)
+@pytest.fixture(params=[a if a in _REAL_TIME else pytest.param(a, marks=pytest.mark.cpu_only) for a in ADAPTERS])
 def rig(request):
     if request.param == "fake":
         made = _fake_rig()

@@ -51,6 +51,7 @@ def _run_under_pty(argv: list[str], timeout_s: float) -> tuple[int, str]:
     return rc, out.decode("utf-8", "replace")
 
 
+@pytest.mark.cpu_only  # an in-process sim: CPU, no real-time wait
 def test_sim_draws_a_progress_bar_on_a_pseudo_terminal_that_reports_no_width(tmp_path):
     master, slave = pty.openpty()
     try:

@@ -12,6 +12,7 @@ from support import free_udp_port
 pytestmark = pytest.mark.e2e
 
 
+@pytest.mark.cpu_only
 def test_connection_strings_become_mavsdk_urls():
     assert mavsdk_url("udpin:0.0.0.0:14540") == "udpin://0.0.0.0:14540"
     assert mavsdk_url("udp://:14540") == "udpin://0.0.0.0:14540"

@@ -301,6 +301,7 @@ def test_car_only_mock_publishes_the_car_and_no_vehicle_and_exits_cleanly_on_sig
     assert mock.stop() == 0
 
 
+@pytest.mark.cpu_only  # a process start and its exit code: no vehicle
 @pytest.mark.parametrize("args, word", [
     (["--faults", "awful"], "awful"),
     (["--autopilot", "inav"], "inav"),

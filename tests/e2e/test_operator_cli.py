@@ -24,9 +24,10 @@ import pytest
 
 from companion import cli
 
-from support import QUICK_LANDING, ChaseProcess, free_udp_port
+from support import QUICK_FLIGHT, ChaseProcess, free_udp_port
 
 CMD_TIMEOUT_S = 25.0
+ANALYSIS_TIMEOUT_S = 60.0  # `chase plot` and `chase replay` of a run folder, side by side
 COMMAND_LONG_ID = 76
 
 
@@ -88,7 +89,7 @@ def test_operator_arms_takes_off_reads_status_and_lands_without_a_service(start_
     # Climbs and descents take a third of the wall time; each operator command is a new process
     # (seconds to start on a loaded machine): the pre-flight auto-disarm must not beat them.
     disarm_param = "COM_DISARM_PRFLT" if flavour == "px4" else "DISARM_DELAY"
-    start_mock(port, "--speedup", "3", "--param", f"{disarm_param}=60", *QUICK_LANDING[flavour], autopilot=flavour)
+    start_mock(port, "--speedup", "3", "--param", f"{disarm_param}=60", *QUICK_FLIGHT[flavour], autopilot=flavour)
     conn = ["--connect", f"udpin:127.0.0.1:{port}", "--socket", os.path.join(shell.folder, "none.sock")]
 
     st = _status(shell, *conn)
@@ -130,6 +131,7 @@ def _received_msgids(s: socket.socket) -> list[int]:
             ids.append(data[7] | data[8] << 8 | data[9] << 16)
 
 
+@pytest.mark.cpu_only  # no vehicle: process starts, exit codes, 1-1.5 s timeouts
 def test_bad_input_is_one_line_with_the_right_exit_code_and_nothing_reaches_the_vehicle(shell):
     vehicle = _vehicle_listener()
     port = vehicle.getsockname()[1]
@@ -205,11 +207,13 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
     port = free_udp_port()
     # As in the test above: the pre-flight auto-disarm (10 s) must not beat a command's start-up (at
     # machine load ~28 `chase takeoff` was refused "in state connected": the vehicle had disarmed).
-    start_mock(port, "--param", "COM_DISARM_PRFLT=60", *QUICK_LANDING[flavour], autopilot=flavour)
     sock = os.path.join(shell.folder, "chase.sock")
     runs = os.path.join(shell.folder, "runs")
     run = service("--connect", f"udpin:127.0.0.1:{port}", "--timeout", "15", "--set", f"service.control_socket={sock}",
                   "--set", f"log.runs_dir={runs}", "--set", "service.on_sigterm=land")
+    # The mock starts while the service does (its first datagrams may come before the service listens:
+    # it keeps sending, as a real autopilot does).
+    start_mock(port, "--param", "COM_DISARM_PRFLT=60", *QUICK_FLIGHT[flavour], autopilot=flavour)
     run.wait_line("chase run: ready", 20.0)
     # --connect points nowhere: a command that bypassed the service would fail.
     via = ["--socket", sock, "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "1"]
@@ -237,10 +241,16 @@ def test_operator_commands_go_through_a_running_chase_run_service(start_mock, sh
     assert len(folders) == 1 and os.path.getsize(os.path.join(runs, folders[0], "cycles.csv")) > 1000
     folder = os.path.join(runs, folders[0])
 
-    # The run folder feeds the analysis commands.
-    png = _ok(shell("plot", folder)).strip()
+    # The run folder feeds the analysis commands. They read it side by side (plot writes only
+    # chase.png, which replay does not read), each its own process; both are CPU-bound, so their
+    # hang guard is ANALYSIS_TIMEOUT_S rather than an operator command's 25 s (at machine load 24-30
+    # a replay beside a plot passed 25 s: testtime3, docs/RESULTS.md).
+    with ThreadPoolExecutor(2) as pool:
+        plot = pool.submit(shell, "plot", folder, timeout_s=ANALYSIS_TIMEOUT_S)
+        replay = pool.submit(shell, "replay", folder, "--json", timeout_s=ANALYSIS_TIMEOUT_S)
+        png, report_text = _ok(plot.result()).strip(), _ok(replay.result())
     assert png == os.path.join(folder, "chase.png") and os.path.getsize(png) > 20_000
-    report = json.loads(_ok(shell("replay", folder, "--json")))
+    report = json.loads(report_text)
     assert report["offset_source"] == "timesync" and report["replayed"] > 10
     # Real time: a replayed plan may differ by a solve that ran late, not by the estimates.
     assert report["x0_delta_max_m"] < 0.01, report
@@ -256,29 +266,31 @@ def test_a_starting_service_answers_status_owns_its_port_and_a_second_one_exits_
     run = service(*args, "--set", f"service.control_socket={sock}")
     run.wait_line("chase run: connecting", 20.0)
 
-    st = _status(shell, "--socket", sock, "--timeout", "1")
-    assert st["source"] == "service" and st["mission"] == "idle" and st["connected"] is False
-    p = shell("status", "--socket", sock)
-    assert p.returncode == 0 and p.stdout.splitlines()[0] == f"source     service ({sock})"
-
     # A second service on the same socket, or on the same port through another socket, exits 2 at once.
-    # (The two start side by side: each meets the first service, not the other.)
     def second_service(other: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "companion.cli", "run", *args, "--set", f"service.control_socket={other}"],
                               capture_output=True, text=True, env=shell.env, timeout=CMD_TIMEOUT_S)
 
-    with ThreadPoolExecutor(2) as pool:
-        seconds = list(pool.map(second_service, (sock, os.path.join(shell.folder, "other.sock"))))
+    # The operator looks elsewhere (the socket hidden, as PrivateTmp did): no direct link on the service's port.
+    hidden = os.path.join(shell.folder, "elsewhere.sock")
+    # The five commands only read the first service's state (none changes it): they start side by side,
+    # each its own process as typed; each second service meets the first service, not the other.
+    with ThreadPoolExecutor(5) as pool:
+        status_json = pool.submit(_status, shell, "--socket", sock, "--timeout", "1")
+        screen = pool.submit(shell, "status", "--socket", sock)
+        second_futures = [pool.submit(second_service, other) for other in (sock, os.path.join(shell.folder, "other.sock"))]
+        land = pool.submit(shell, "land", "--socket", hidden, "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1")
+        st, p, q = status_json.result(), screen.result(), land.result()
+        seconds = [f.result() for f in second_futures]
+
+    assert st["source"] == "service" and st["mission"] == "idle" and st["connected"] is False
+    assert p.returncode == 0 and p.stdout.splitlines()[0] == f"source     service ({sock})"
     for second in seconds:
         lines = second.stderr.strip().splitlines()
         assert second.returncode == 2 and len(lines) == 1 and "already holds" in lines[0], second.stderr
         assert second.stdout == ""
     assert len(os.listdir(runs)) == 1  # only the first service made a run folder
-
-    # The operator looks elsewhere (the socket hidden, as PrivateTmp did): no direct link on the service's port.
-    hidden = os.path.join(shell.folder, "elsewhere.sock")
-    p = shell("land", "--socket", hidden, "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "1")
-    lines = p.stderr.strip().splitlines()
-    assert p.returncode == 1 and len(lines) == 1, p.stderr
+    lines = q.stderr.strip().splitlines()
+    assert q.returncode == 1 and len(lines) == 1, q.stderr
     assert f"a chase service holds udpin:127.0.0.1:{port}" in lines[0] and hidden in lines[0]
     assert run.stop() == 0

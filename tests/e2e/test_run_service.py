@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from support import QUICK_LANDING, ChaseProcess, free_udp_port
+from support import QUICK_FLIGHT, ChaseProcess, free_udp_port
 
 HARD_TIMEOUT_S = 35.0
 STARTUP_S = 30.0  # to "connecting": python, numpy, scipy, piqp, pymavlink on a busy 2-core board
@@ -110,7 +110,7 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     try:
         svc.wait_line("connecting", STARTUP_S)
         # 1 Hz heartbeats like a real autopilot: mode and arming confirmations then take up to 1 s each
-        mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", *QUICK_LANDING[autopilot], autopilot=autopilot)
+        mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", *QUICK_FLIGHT[autopilot], autopilot=autopilot)
         svc.wait_line("ready", 15.0)
         if how == "auto":
             svc.wait_line("chasing", 20.0)
@@ -197,7 +197,7 @@ def test_sigterm_during_the_take_off_climb_lands_or_holds_the_mock(autopilot, ac
                    "--set", f"service.on_sigterm={action}")
     try:
         svc.wait_line("connecting", STARTUP_S)
-        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", *QUICK_LANDING[autopilot], autopilot=autopilot)
+        start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", *QUICK_FLIGHT[autopilot], autopilot=autopilot)
         svc.wait_line("ready", 15.0)
         deadline = time.monotonic() + 15.0
         while True:  # climbing: armed (the land detector says TAKEOFF), already off the ground
@@ -228,15 +228,20 @@ def test_sigterm_during_start_up_exits_cleanly_and_leaves_the_mock_untouched(tmp
     notify_path, _ = notify_socket
     port = free_udp_port()
     runs = tmp_path / "runs"
-    early = _service(port, runs / "early", sockets_dir, notify_path, "--auto")
-    time.sleep(1.0)  # interpreter up, imports under way
-    early.proc.send_signal(signal.SIGTERM)
-    rc_early = early.proc.wait(timeout=15.0)
-    early.kill()
-    # Before the handlers (~0.7 s) nothing exists to clean up; after them the stop is clean.
-    assert rc_early == 0 or (rc_early == -signal.SIGTERM and not (runs / "early").exists()), early.stderr_text()
+    # The early stop runs beside the late one (its own port and control socket): the two wait in
+    # real time, not on each other.
+    early = _service(free_udp_port(), runs / "early", sockets_dir, notify_path, "--auto",
+                     "--set", f"service.control_socket={sockets_dir / 'early.sock'}")
     svc = _service(port, runs / "late", sockets_dir, notify_path, "--auto")
     try:
+        time.sleep(1.0)  # interpreter up, imports under way
+        early.proc.send_signal(signal.SIGTERM)
+        try:
+            rc_early = early.proc.wait(timeout=15.0)
+        finally:
+            early.kill()
+        # Before the handlers (~0.7 s) nothing exists to clean up; after them the stop is clean.
+        assert rc_early == 0 or (rc_early == -signal.SIGTERM and not (runs / "early").exists()), early.stderr_text()
         svc.wait_line("connecting", STARTUP_S)  # the link is open, the vehicle not yet heard
         svc.proc.send_signal(signal.SIGTERM)
         rc = svc.proc.wait(timeout=10.0)
@@ -256,6 +261,7 @@ def _run_once(args: list[str], timeout_s: float = 20.0) -> subprocess.CompletedP
                           timeout=timeout_s)
 
 
+@pytest.mark.cpu_only  # no vehicle: a process start and its exit code
 def test_run_with_a_bad_connection_string_is_a_one_line_usage_error(tmp_path):
     res = _run_once(["--connect", "udp:nowhere", "--set", f"log.runs_dir={tmp_path}"])
     assert res.returncode == 2
@@ -263,12 +269,14 @@ def test_run_with_a_bad_connection_string_is_a_one_line_usage_error(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no run folder: nothing happened
 
 
+@pytest.mark.cpu_only  # no vehicle: a process start and its exit code
 def test_run_with_a_bad_config_is_a_one_line_usage_error(tmp_path):
     res = _run_once(["--set", "planner.mpc.horizon=twenty", "--set", f"log.runs_dir={tmp_path}"])
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [res.stderr.strip()] and "planner.mpc.horizon" in res.stderr
 
 
+@pytest.mark.cpu_only  # no vehicle: a process start and its exit code
 def test_run_against_an_unreachable_vehicle_times_out_with_a_clear_message(tmp_path):
     port = free_udp_port()  # nobody sends there
     # --timeout 1.5 is honoured: _run_once's own 20 s limit would fail the test if it waited 60 s.
@@ -289,7 +297,7 @@ def test_run_with_the_mavsdk_adapter_chases_the_mock_px4_and_sigterm_lands(tmp_p
     try:
         svc.wait_line("connecting", STARTUP_S)
         start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", "--car", f"udpout:127.0.0.1:{car_port}",
-                   *QUICK_LANDING["px4"])
+                   *QUICK_FLIGHT["px4"])
         svc.wait_line("ready", 20.0)
         svc.wait_line("chasing", 25.0)
         deadline = time.monotonic() + 10.0
@@ -319,6 +327,7 @@ def test_run_with_the_mavsdk_adapter_chases_the_mock_px4_and_sigterm_lands(tmp_p
     assert summary["final"] is True and summary["safety"]["gate_rejections"] == 0
 
 
+@pytest.mark.cpu_only  # no vehicle: a process start and its exit code
 def test_run_with_the_mavsdk_adapter_and_no_car_link_is_a_one_line_config_error(tmp_path):
     for extra in ([], ["--autopilot", "ardupilot", "--target", "udpin:127.0.0.1:14541"]):
         res = _run_once(["--api", "mavsdk", *extra, "--set", f"log.runs_dir={tmp_path}"])
