@@ -1,6 +1,8 @@
 """`chase run` as a process against `chase mock` as a process, as an operator or systemd runs them.
 
-Real time on loopback UDP: the service listens (udpin) before the mock starts sending to it.
+Real time on loopback UDP. The flights start the mock while the service starts (as after a
+companion reboot: the autopilot already sends, its first datagrams may find no listener); the
+start-up test starts it only once the service has stopped.
 One flight starts with ``--auto``, the other with the operator commands (``chase arm``,
 ``takeoff``, ``chase``, ``status --json``) through the service's control socket.
 A fake ``NOTIFY_SOCKET`` (an AF_UNIX datagram socket) records what the service tells systemd.
@@ -108,9 +110,9 @@ def test_run_chases_the_mock_and_sigterm_ends_landed_or_holding(autopilot, how, 
     svc = _service(port, runs, sockets_dir, notify_path, *extra, "--set", f"service.on_sigterm={action}")
     mock = None
     try:
-        svc.wait_line("connecting", STARTUP_S)
         # 1 Hz heartbeats like a real autopilot: mode and arming confirmations then take up to 1 s each
         mock = start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", *QUICK_FLIGHT[autopilot], autopilot=autopilot)
+        svc.wait_line("connecting", STARTUP_S)
         svc.wait_line("ready", 15.0)
         if how == "auto":
             svc.wait_line("chasing", 20.0)
@@ -196,8 +198,8 @@ def test_sigterm_during_the_take_off_climb_lands_or_holds_the_mock(autopilot, ac
     svc = _service(port, tmp_path / "runs", sockets_dir, notify_path, "--auto", "--alt", alt,
                    "--set", f"service.on_sigterm={action}")
     try:
-        svc.wait_line("connecting", STARTUP_S)
         start_mock(port, "--scenario", "circle", "--heartbeat-hz", "2", *QUICK_FLIGHT[autopilot], autopilot=autopilot)
+        svc.wait_line("connecting", STARTUP_S)
         svc.wait_line("ready", 15.0)
         deadline = time.monotonic() + 15.0
         while True:  # climbing: armed (the land detector says TAKEOFF), already off the ground
@@ -295,9 +297,9 @@ def test_run_with_the_mavsdk_adapter_chases_the_mock_px4_and_sigterm_lands(tmp_p
     svc = _service(port, runs, sockets_dir, notify_path, "--api", "mavsdk", "--autopilot", "px4",
                    "--target", f"udpin:127.0.0.1:{car_port}", "--auto", "--set", "service.on_sigterm=land")
     try:
-        svc.wait_line("connecting", STARTUP_S)
         start_mock(port, "--scenario", "circle", "--heartbeat-hz", "1", "--car", f"udpout:127.0.0.1:{car_port}",
                    *QUICK_FLIGHT["px4"])
+        svc.wait_line("connecting", STARTUP_S)
         svc.wait_line("ready", 20.0)
         svc.wait_line("chasing", 25.0)
         deadline = time.monotonic() + 10.0
