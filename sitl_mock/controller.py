@@ -125,6 +125,7 @@ class CascadedController:
         self._vel_ff = [0.0, 0.0, 0.0]
         self._acc_ff = [0.0, 0.0, 0.0]
         self._yaw_sp = 0.0
+        self._yaw_follows_track = False
         self._yaw_rate_ff = 0.0
         self._yaw_integrates = False
         self._braking = False
@@ -221,6 +222,9 @@ class CascadedController:
         if math.isfinite(yaw_rad):
             self._yaw_sp = yaw_rad
         self._yaw_integrates = not math.isfinite(yaw_rad) and math.isfinite(yaw_rate_rad_s)
+        # ArduCopter GUIDED without a yaw or a yaw rate: WP_YAW_BEHAVIOR turns the nose along the track.
+        self._yaw_follows_track = (self._guided is not None and self._guided.params.yaw_follows_track
+                                   and not math.isfinite(yaw_rad) and not math.isfinite(yaw_rate_rad_s))
         self._yaw_rate_ff = yaw_rate_rad_s if math.isfinite(yaw_rate_rad_s) else 0.0
         # Run the outer loop at once so a new setpoint acts at the next step.
         self._outer_due = True
@@ -358,7 +362,11 @@ class CascadedController:
                 acc[i] = self._acc_ff[i]
 
         if self._guided is not None and not body.on_ground:
-            acc[0], acc[1] = self._guided.update(dt, p[0], p[1], v[0], v[1])
+            if self._yaw_follows_track and (heading := self._guided.track_heading()) is not None:
+                step = self._guided.params.yaw_slew_rad_s * dt
+                turn = min(max(math.remainder(heading - self._yaw_sp, 2.0 * math.pi), -step), step)
+                self._yaw_sp = math.remainder(self._yaw_sp + turn, 2.0 * math.pi)
+            acc[0], acc[1] = self._guided.update(dt, p[0], p[1], v[0], v[1], self._yaw_sp)
             vsp[0] = vsp[1] = _NAN  # no PX4 xy integrator
         # Thrust vector per unit mass, NED; thrust acts upward so its z is negative.
         fx, fy = acc[0], acc[1]

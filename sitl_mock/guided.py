@@ -35,7 +35,13 @@ of the algorithm, in SI units and for North/East only:
    (stock) that shaped rate is fed forward to the rate loop, so the vehicle flies the shaped
    attitude instead of lagging it by the attitude loop: the mock's attitude loop is a P loop
    (``GuidedParams.attitude_p_1_s``), for which the feed-forward is the lean target led by
-   ``rate / P`` (``P (target + rate/P - angle) = rate + P (target - angle)``).
+   ``rate / P`` (``P (target + rate/P - angle) = rate + P (target - angle)``). The shaping
+   runs in the body frame (``input_thrust_vector_heading`` shapes the attitude error about the
+   target's body axes), so when the heading turns by ``dpsi`` the shaped lean and its rate turn
+   with it (``update``'s ``yaw_rad``): on a circle flown nose-first (WP_YAW_BEHAVIOR = 2, see
+   :meth:`GuidedXY.track_heading`) the body-frame lean is constant and the shaping adds no lag, where
+   shaping North and East apart would make the lean trail the turning command by ~ATC_INPUT_TC x the
+   turn rate (a forward push of that angle x the centripetal acceleration).
 
 What is left out: the "limit vector" that stops the desired state from running away while the
 vehicle is saturated (it needs a vehicle far slower than its limits), terrain following,
@@ -155,6 +161,7 @@ class GuidedXY:
         self._clock = 0.0
         self._history: deque = deque()
         self._v_lp = [vn, ve]  # the EKF-lag model's low-passed velocity
+        self._yaw: float | None = None  # the heading the shaped lean was last expressed at
 
     def reset_desired(self, pn: float, pe: float, vn: float, ve: float) -> None:
         """Restart the shaped path and the loops from the vehicle's state; keep the target."""
@@ -183,6 +190,25 @@ class GuidedXY:
         self.vel_t = [0.0, 0.0]
         self.acc_t = [0.0, 0.0]
 
+    def track_heading(self) -> float | None:
+        """WP_YAW_BEHAVIOR = 2's heading [rad]: along the desired velocity once it exceeds 5 % of
+        WPNAV_SPEED (AC_PosControl::calculate_yaw_and_rate_yaw), None below (hold the heading)."""
+        vx, vy = self.vel_d
+        if math.hypot(vx, vy) <= 0.05 * self.params.wpnav_speed_m_s:
+            return None
+        return math.atan2(vy, vx)
+
+    def _turn_with_heading(self, yaw_rad: float) -> None:
+        """The heading moved: the lean shaped in the body frame turns with it (module docstring, 4)."""
+        if self._yaw is not None:
+            d = math.remainder(yaw_rad - self._yaw, 2.0 * math.pi)
+            if d != 0.0:
+                c, s = math.cos(d), math.sin(d)
+                a, r = self._ang, self._ang_rate
+                self._ang = [c * a[0] - s * a[1], s * a[0] + c * a[1]]
+                self._ang_rate = [c * r[0] - s * r[1], s * r[0] + c * r[1]]
+        self._yaw = yaw_rad
+
     # ------------------------------------------------------------------ loop
     def _shape(self, dt: float) -> None:
         p = self.params
@@ -205,10 +231,14 @@ class GuidedXY:
         self.acc_d[0] += dx
         self.acc_d[1] += dy
 
-    def update(self, dt: float, pn: float, pe: float, vn: float, ve: float) -> tuple[float, float]:
-        """One controller step of ``dt`` [s] from the measured position [m] and velocity [m/s] N, E."""
+    def update(self, dt: float, pn: float, pe: float, vn: float, ve: float,
+               yaw_rad: float | None = None) -> tuple[float, float]:
+        """One controller step of ``dt`` [s] from the measured position [m] and velocity [m/s] N, E
+        and the attitude target's heading [rad] (None: shaped North and East, as without a heading)."""
         if dt <= 0.0:
             return self._lean_acc()
+        if yaw_rad is not None:
+            self._turn_with_heading(yaw_rad)
         p = self.params
         h2 = 0.5 * dt * dt
         # The estimate the loops see: the state ``estimate_delay_s`` ago.

@@ -99,6 +99,13 @@ class GuidedParams:
     # which a rate feed-forward is the same as leading the lean target by rate / P.
     rate_ff_enab: bool = True
     attitude_p_1_s: float = 20.0
+    # The heading (sitl_mock.guided, item 4): ArduCopter shapes the lean in the body frame
+    # (AC_AttitudeControl::input_thrust_vector_heading), so a lean held there turns with the
+    # heading; with a message that ignores yaw and yaw rate, WP_YAW_BEHAVIOR = 2 (stock) turns the
+    # nose along the desired velocity once it exceeds 5 % of WPNAV_SPEED
+    # (AC_PosControl::calculate_yaw_and_rate_yaw), at most ATC_SLEW_YAW 6000 cdeg/s.
+    yaw_follows_track: bool = True
+    yaw_slew_rad_s: float = math.radians(60.0)
     # An EKF lag on what the loops see (sitl_mock.guided, item 0): the estimate trails the truth
     # during motion by ``ekf_lag_s`` times the velocity low-passed at ``ekf_lag_tau_s``. Off (0) by
     # default, where the world's estimate (sitl_mock.estimate) is what the loops fly on;
@@ -115,7 +122,7 @@ class GuidedParams:
     def __post_init__(self) -> None:
         for name in ("wpnav_speed_m_s", "wpnav_accel_m_s2", "jerk_xy_m_s3", "pos_p_1_s", "vel_p_1_s",
                      "vel_err_filter_hz", "vel_d_filter_hz", "input_tc_s", "ang_accel_max_rad_s2", "attitude_p_1_s",
-                     "ekf_lag_tau_s"):
+                     "ekf_lag_tau_s", "yaw_slew_rad_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise QuadParamsError(f"GuidedParams.{name} must be a positive number, got {value!r}")

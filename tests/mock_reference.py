@@ -155,6 +155,9 @@ class StepFigures:
     settle_s: float
     lag_m: float
     peak_speed_m_s: float
+    # The circle (08) only: its along-track lag over the last 10 s (t >= 10 s), the reference README's
+    # and figures.json's own figure for that case (``along_track_lag_m_last10s``).
+    lag_late_m: float = math.nan
 
 
 def _axis(case: str) -> str:
@@ -172,7 +175,8 @@ def metrics(case: str, resp: dict[str, np.ndarray]) -> StepFigures:
       1 m step; NaN if it is outside at the end of the case).
     * moving points (05-08, 11-16): lag = mean over 7-10 s of (setpoint - vehicle) along the
       motion direction (the ideal moving point ``p0 + v t`` for the gap cases; the circle's
-      along-track component for 08).
+      along-track component for 08). For 08 also ``lag_late_m``, the same over t >= 10 s (the
+      README's circle figure: 0.8 of a lap, where 7-10 s is a quarter of one).
     * peak speed: max horizontal speed after t = 0.
     """
     ref = load(case)
@@ -211,14 +215,17 @@ def metrics(case: str, resp: dict[str, np.ndarray]) -> StepFigures:
         # Circle centre 2 m south of the start point; along-track = tangential direction of travel.
         sp_n, sp_e = ref["sp_n"], ref["sp_e"]
         c = np.array([sp_n[ref["t_s"] >= 0][0] - 2.0, sp_e[ref["t_s"] >= 0][0]])
-        idx = np.nonzero(win)[0]
-        lag = []
-        for j in idx:
-            k = int(np.argmin(np.abs(ref["t_s"] - t[j])))
-            s = np.array([sp_n[k], sp_e[k]]) - c
-            q = np.array([resp["n"][j], resp["e"][j]]) - c
-            lag.append(2.0 * math.remainder(math.atan2(s[1], s[0]) - math.atan2(q[1], q[0]), 2.0 * math.pi))
-        return StepFigures(nan, nan, nan, float(np.mean(lag)), peak)
+
+        def along(window: np.ndarray) -> float:
+            lag = []
+            for j in np.nonzero(window)[0]:
+                k = int(np.argmin(np.abs(ref["t_s"] - t[j])))
+                s = np.array([sp_n[k], sp_e[k]]) - c
+                q = np.array([resp["n"][j], resp["e"][j]]) - c
+                lag.append(2.0 * math.remainder(math.atan2(s[1], s[0]) - math.atan2(q[1], q[0]), 2.0 * math.pi))
+            return float(np.mean(lag))
+
+        return StepFigures(nan, nan, nan, along(win), peak, lag_late_m=along(t >= 10.0))
     # Moving east: ideal point p0 + v t with p0, v from the setpoints sent after t = 0.
     sent = (ref["t_s"] >= 0.0) & (ref["sp_sent"] > 0.5)
     ts, se = ref["t_s"][sent], ref["sp_e"][sent]

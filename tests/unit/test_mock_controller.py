@@ -391,3 +391,61 @@ def test_guided_on_a_biased_ekf_velocity_rests_off_its_setpoint_by_bias_over_psc
     assert np.hypot(v[0], v[1]) < 1e-3
     with pytest.raises(ValueError):
         dataclasses.replace(G, ekf_vel_bias_ne_m_s=(math.nan, 0.0))
+
+
+def test_guided_without_a_yaw_turns_the_nose_along_the_track_at_atc_slew_yaw():
+    # WP_YAW_BEHAVIOR = 2 (stock): a message that ignores yaw and yaw rate turns the nose along the
+    # desired velocity (once above 5 % of WPNAV_SPEED) at most ATC_SLEW_YAW (60 deg/s), as ArduCopter
+    # SITL's recorded yaw does (reference 09: -55 -> 92 deg in ~2.5 s); a yaw in the message is kept.
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    def fly(yaw):
+        sim = VehicleSim(QUAD_PRESETS["arducopter-sitl"], flavour="ardupilot", tuning="stock", guided=G)
+        sim.reset(0.0, [0.0, 0.0, ALT_NED_M], yaw_rad=-1.0, airborne=True)
+        yaws = []
+        for k in range(400):  # 8 s at 50 Hz, a point moving east at 2 m/s
+            t = 0.02 * k
+            sim.set_setpoint(LocalSetpoint(position_ned_m=[0.0, 2.0 * t, ALT_NED_M], velocity_ned_m_s=[0.0, 2.0, 0.0],
+                                           yaw_rad=yaw))
+            sim.advance(t + 0.02)
+            yaws.append(sim.truth().yaw_rad)
+        return np.array(yaws)
+
+    free = fly(None)
+    assert free[-1] == pytest.approx(math.pi / 2.0, abs=0.02)
+    rate = np.abs(np.diff(np.unwrap(free))) / 0.02
+    assert rate.max() <= G.yaw_slew_rad_s * 1.15  # the attitude loop's own overshoot on top of the slew
+    assert np.argmax(free > math.pi / 2.0 - 0.05) * 0.02 > (math.pi / 2.0 + 1.0 - 0.05) / G.yaw_slew_rad_s
+    held = fly(-1.0)
+    assert np.max(np.abs(held + 1.0)) < 0.02
+
+
+def test_guided_lean_shaped_in_the_body_frame_turns_with_the_heading():
+    # AC_AttitudeControl shapes the attitude error about the body axes: a lean held there turns with
+    # the heading, so on a circle flown nose-first the lean does not trail the turning command.
+    from sitl_mock.guided import GuidedXY
+    from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    def lean_lag(yaw_follows: bool) -> float:
+        g, dt, w = GuidedXY(G), 0.0025, 0.5
+        g.reset(2.0, 0.0, 0.0, 2.0 * w)
+        lags = []
+        for k in range(int(20.0 / dt)):
+            t = k * dt
+            c, s = math.cos(w * t), math.sin(w * t)
+            # A 2 m circle at 1 m/s flown by a vehicle on the shaped path: the lean asked for is the
+            # shaped centripetal acceleration, turning at w.
+            g.set_position(2.0 * c, 2.0 * s, -2.0 * w * s, 2.0 * w * c, -2.0 * w * w * c, -2.0 * w * w * s)
+            yaw = math.atan2(c, -s) if yaw_follows else None
+            # where the shaped path is after this step (the PID then sees no error)
+            pd = [g.pos_d[i] + g.vel_d[i] * dt + 0.5 * g.acc_d[i] * dt * dt for i in range(2)]
+            vd = [g.vel_d[i] + g.acc_d[i] * dt for i in range(2)]
+            an, ae = g.update(dt, pd[0], pd[1], vd[0], vd[1], yaw)
+            if t > 15.0:
+                ad = g.acc_d
+                lags.append(math.remainder(math.atan2(ad[1], ad[0]) - math.atan2(ae, an), 2.0 * math.pi))
+        return float(np.mean(lags))
+
+    # North/East shaping trails the command by about ATC_INPUT_TC x w; body-frame shaping does not.
+    assert lean_lag(False) > 0.5 * G.input_tc_s * 0.5
+    assert abs(lean_lag(True)) < 0.1 * lean_lag(False)
