@@ -33,10 +33,12 @@ def _check_connection(name: str, text: str) -> None:
 # What the companion needs, and at what rate (Hz), by MAVLink message name; 0 Hz asks the autopilot
 # to stop a stream (SET_MESSAGE_INTERVAL -1): those it streams by default that the companion never
 # reads (its telemetry reducer folds none of them), bandwidth a telemetry radio can use (issue 10).
+# GLOBAL_POSITION_INT: the car's is read (link.target_sources, another system), the autopilot's
+# never (the origin comes from GPS_GLOBAL_ORIGIN / HOME_POSITION): stopped too (issue 9).
 DEFAULT_STREAM_RATES_HZ = (
     ("LOCAL_POSITION_NED", 50.0),
     ("ATTITUDE", 50.0),
-    ("GLOBAL_POSITION_INT", 10.0),
+    ("GLOBAL_POSITION_INT", 0.0),
     ("EXTENDED_SYS_STATE", 2.0),
     ("SYS_STATUS", 1.0),
     ("HOME_POSITION", 0.5),

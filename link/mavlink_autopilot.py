@@ -56,6 +56,11 @@ __all__ = ["MavlinkAutopilot", "POSITION_FRESH_S", "check_ack", "setpoint_type_m
 TIMESYNC_PERIOD_S = 1.0
 STREAM_RECHECK_S = 3.0
 SYS_STATUS_WAIT_S = 3.0  # disarmed, how long the ready check waits for a SYS_STATUS (1 Hz asked: 3 periods)
+# An autopilot reboot forgets every SET_MESSAGE_INTERVAL: seen as its time_boot_ms going back by
+# more than this (per stamped stream: far beyond any reordering on the link) or as a heartbeat
+# after this long a silence (ArduPilot's FS_GCS_TIMEOUT default), the stream rates are applied again.
+REBOOT_BACKSTEP_S = 1.0
+HEARTBEAT_GAP_S = 5.0
 
 C = _codec.const
 MAV_CMD_COMPONENT_ARM_DISARM = C("MAV_CMD_COMPONENT_ARM_DISARM")
@@ -108,6 +113,9 @@ class MavlinkAutopilot:
                                         poll=self.poll)
         self.session = OffboardSession(self.conn, clock, config.setpoint_rate_hz)
         self._stream_requested_at: dict[str, float] = {}
+        self._boot_stamp_s: dict[str, float] = {}  # latest time_boot of each stamped stream (reboot check)
+        self.autopilot_restarts = 0  # reboots (or silences) after which the stream rates were re-applied
+        self._restarted_at_s = -math.inf
         self._next_timesync_s = -math.inf
         self._param_reader: ParamReader | None = None
 
@@ -144,6 +152,8 @@ class MavlinkAutopilot:
             self._on_heartbeat(d, msg_type, t)
             return
         self.state.handle(d, msg_type, t)
+        if isinstance(d, (M.LocalPosition, M.Attitude)):
+            self._check_boot_stamp(msg_type, d.t_sender_s)
         if isinstance(d, M.LocalPosition):
             # The downlink leg without the read wait (link.timesync); the tlog replay feeds the same.
             self.timesync.note_stamp(d.t_sender_s, t)
@@ -161,7 +171,11 @@ class MavlinkAutopilot:
         if self.ap_id is None and not self._lock_autopilot(hb):
             return
         first = self.state.hb is None
+        gap = math.inf if first else t - self.state.hb.t_arrival_s
         self.state.handle(hb, msg_type, t)
+        # (unless its stamps already said so since the last heartbeat)
+        if not first and gap > HEARTBEAT_GAP_S and self._restarted_at_s < t - gap:
+            self._autopilot_restarted(f"no HEARTBEAT for {gap:.1f} s")
         if not first:
             self.session.on_mode(hb, self._modes.name(hb.custom_mode), self._modes.offboard)
 
@@ -190,6 +204,24 @@ class MavlinkAutopilot:
                   self.conn.codec.sysid, self.conn.codec.compid)
         self._request_streams(all_of_them=True)
         return True
+
+    def _check_boot_stamp(self, msg_type: str, t_sender_s: float) -> None:
+        """A stamp far behind the stream's latest: the autopilot's time_boot restarted (a reboot)."""
+        last = self._boot_stamp_s.get(msg_type)
+        if last is not None and t_sender_s < last - REBOOT_BACKSTEP_S:
+            self._autopilot_restarted(f"its {msg_type} time_boot_ms went back {last - t_sender_s:.1f} s")
+            self._boot_stamp_s[msg_type] = t_sender_s
+        elif last is None or t_sender_s > last:
+            self._boot_stamp_s[msg_type] = t_sender_s
+
+    def _autopilot_restarted(self, why: str) -> None:
+        """A rebooted autopilot streams its defaults again (those we stopped included) and may have a
+        new origin: every configured stream rate is sent again, and the origin and home asked for."""
+        self.autopilot_restarts += 1
+        self._restarted_at_s = self.clock.now()
+        self._boot_stamp_s.clear()  # its clock starts again: the next stamps are the new reference
+        _log.warning("autopilot %d/%d restarted? (%s): stream rates applied again", *self.ap_id, why)
+        self._request_streams(all_of_them=True)
 
     # ------------------------------------------------------------------ periodic traffic
     def poll(self) -> None:

@@ -164,7 +164,7 @@ def test_the_streams_the_companion_never_reads_are_stopped_once_and_not_asked_fo
     clock, peer, ap = _setup()
     ap.wait_ready(timeout_s=5.0)
     stopped = [name for name, hz in DEFAULT_STREAM_RATES_HZ if hz == 0]
-    assert {"ATTITUDE_QUATERNION", "ODOMETRY", "GPS_RAW_INT", "VFR_HUD"} <= set(stopped)
+    assert {"ATTITUDE_QUATERNION", "ODOMETRY", "GPS_RAW_INT", "VFR_HUD", "GLOBAL_POSITION_INT"} <= set(stopped)
     # what the telemetry reducer folds keeps streaming
     assert not {"LOCAL_POSITION_NED", "ATTITUDE", "EXTENDED_SYS_STATE", "SYS_STATUS", "HOME_POSITION"} & set(stopped)
     for name in stopped:
@@ -448,3 +448,79 @@ def test_timesync_and_landed_state_reach_the_telemetry():
     assert clock.now() - tel.t_heartbeat_s <= 1.0 and not tel.autopilot_failsafe
     # nose North, roll right: thrust tilts East, the tilt that accelerates +x (DESIGN §2)
     assert tel.tilt[0] == pytest.approx(math.tan(0.1), rel=1e-6) and tel.tilt[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def _reboot(peer, t, silent_s):
+    """The scripted autopilot reboots at ``t``: silent for ``silent_s``, then its clock starts again
+    from 0 and it streams its defaults, the intervals it had been asked for forgotten."""
+    peer.silent_until = t + silent_s
+    peer.boot_s = t + silent_s
+    peer.intervals = {common.MAVLINK_MSG_ID_ATTITUDE: 250_000.0, common.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 250_000.0,
+                      common.MAVLINK_MSG_ID_VFR_HUD: 250_000.0}
+    peer.next_stream = {}
+
+
+class RebootingAutopilot(ScriptedAutopilot):
+    """ScriptedAutopilot whose time_boot_ms restarts at a reboot (`_reboot`), silent meanwhile."""
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        self.boot_s = -5.0  # booted 5 s before our clock's 0, as the LOCAL_POSITION_NED stamps say
+        self.silent_until = -math.inf
+
+    def tick(self, t):
+        if t < self.silent_until:
+            while self.end.read():
+                pass  # it neither listens nor talks
+            return
+        super().tick(t)
+
+    def send(self, msg):
+        if hasattr(msg, "time_boot_ms"):
+            msg.time_boot_ms = int((self.clock.now() - self.boot_s) * 1000)
+        super().send(msg)
+
+
+def _setup_rebooting():
+    clock = SimClock(tick_s=0.001)
+    ours, theirs = pipe_pair()
+    config = LinkConfig(connect="pipe:unit", command_timeout_s=0.2, command_retries=2)
+    conn = MavlinkConnection(ours, clock, sysid=1, compid=191)
+    peer = RebootingAutopilot(theirs, clock, "ardupilot")
+    return clock, peer, MavlinkAutopilot(config, clock, connection=conn)
+
+
+def _poll_for(clock, ap, seconds):
+    for _ in range(int(seconds / 0.02)):
+        clock.sleep(0.02)
+        ap.poll()
+
+
+@pytest.mark.parametrize("silent_s", [0.5, 8.0])
+def test_after_an_autopilot_reboot_the_stream_rates_are_applied_again(silent_s):
+    # A reboot forgets every SET_MESSAGE_INTERVAL: the autopilot streams its defaults again (VFR_HUD,
+    # which the companion had stopped; ATTITUDE at 4 Hz instead of 50). Seen by time_boot_ms going
+    # back (a short reboot) or by the heartbeat's silence (a long one), the rates are sent again.
+    clock, peer, ap = _setup_rebooting()
+    ap.wait_ready(timeout_s=5.0)
+    _poll_for(clock, ap, 3.0)
+    vfr, att = common.MAVLINK_MSG_ID_VFR_HUD, common.MAVLINK_MSG_ID_ATTITUDE
+    assert peer.intervals[vfr] == -1.0 and ap.autopilot_restarts == 0
+    _reboot(peer, clock.now(), silent_s)
+    _poll_for(clock, ap, silent_s + 3.0)
+    assert ap.autopilot_restarts >= 1
+    assert peer.intervals[vfr] == -1.0
+    assert peer.intervals[att] == pytest.approx(1e6 / 50.0)
+    asked = [int(m.param1) for m in peer.commands_of(common.MAV_CMD_SET_MESSAGE_INTERVAL)]
+    assert asked.count(vfr) == 2
+    _poll_for(clock, ap, 10.0)  # and only once per reboot
+    assert [int(m.param1) for m in peer.commands_of(common.MAV_CMD_SET_MESSAGE_INTERVAL)].count(vfr) == 2
+
+
+def test_a_late_or_reordered_stamp_is_not_taken_for_a_reboot():
+    clock, peer, ap = _setup_rebooting()
+    ap.wait_ready(timeout_s=5.0)
+    _poll_for(clock, ap, 2.0)
+    peer.boot_s += 0.2  # its stamps step back 0.2 s (a reordering, a stalled clock): no reboot
+    _poll_for(clock, ap, 2.0)
+    assert ap.autopilot_restarts == 0
