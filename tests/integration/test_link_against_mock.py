@@ -231,3 +231,34 @@ def test_a_ten_thousand_port_flood_changes_neither_the_setpoints_nor_whom_we_sen
         attacker.close()
         ap.close()
         world.close()
+
+
+def test_after_the_mock_autopilot_reboots_the_streams_it_stopped_stay_stopped(rig):
+    # The mock's reboot fault: silent for 2 s, then time_boot from zero and its default streams
+    # (ATTITUDE_QUATERNION at 50 Hz, LOCAL_POSITION_NED at 30 Hz, ...): the companion sees the
+    # restart and applies link.stream_rates_hz again (issue 9).
+    from sitl_mock.faults import Fault
+
+    _, clock, world, ap, _ = rig
+    ap.wait_ready(timeout_s=15.0)
+    _run(clock, ap, 3.0)
+    wanted = dict(ap.config.stream_rates_hz)
+
+    def rates():
+        return {name: world.streams.interval_s(name) for name in wanted}
+
+    def datagrams_per_s():
+        n0 = ap.conn.stats.datagrams_in
+        _run(clock, ap, 2.0)
+        return (ap.conn.stats.datagrams_in - n0) / 2.0
+
+    assert rates()["ATTITUDE_QUATERNION"] is None and rates()["LOCAL_POSITION_NED"] == pytest.approx(0.02)
+    steady = datagrams_per_s()
+    world.schedule(Fault("reboot", clock.now() + 0.5, 2.0))
+    _run(clock, ap, 3.6)
+    assert ap.autopilot_restarts == 1
+    for name, hz in wanted.items():
+        got = rates()[name]
+        assert (got is None) if hz <= 0 else got == pytest.approx(1.0 / hz), name
+    assert datagrams_per_s() == pytest.approx(steady, rel=0.05)
+    assert ap.autopilot_restarts == 1
