@@ -35,13 +35,13 @@ of the algorithm, in SI units and for North/East only:
    (stock) that shaped rate is fed forward to the rate loop, so the vehicle flies the shaped
    attitude instead of lagging it by the attitude loop: the mock's attitude loop is a P loop
    (``GuidedParams.attitude_p_1_s``), for which the feed-forward is the lean target led by
-   ``rate / P`` (``P (target + rate/P - angle) = rate + P (target - angle)``). The shaping
-   runs in the body frame (``input_thrust_vector_heading`` shapes the attitude error about the
-   target's body axes), so when the heading turns by ``dpsi`` the shaped lean and its rate turn
-   with it (``update``'s ``yaw_rad``): on a circle flown nose-first (WP_YAW_BEHAVIOR = 2, see
-   :meth:`GuidedXY.track_heading`) the body-frame lean is constant and the shaping adds no lag, where
-   shaping North and East apart would make the lean trail the turning command by ~ATC_INPUT_TC x the
-   turn rate (a forward push of that angle x the centripetal acceleration).
+   ``rate / P`` (``P (target + rate/P - angle) = rate + P (target - angle)``). ArduCopter keeps
+   the lean as the attitude target's thrust vector and its shaped rate about the target's body
+   axes (``_attitude_target *= from_axis_angle(_ang_vel_target dt)``): a turn of the heading
+   (about the thrust axis) leaves the lean where it is and turns the shaped lean rate with the body
+   (``update``'s ``yaw_rad``). With a yaw-ignored message WP_YAW_BEHAVIOR = 2 turns the nose along
+   the track (:meth:`GuidedXY.track_heading`), so on a circle the lean still trails the turning
+   command by ~(ATC_INPUT_TC - 1/P) x the turn rate, as shaping North and East apart does.
 
 What is left out: the "limit vector" that stops the desired state from running away while the
 vehicle is saturated (it needs a vehicle far slower than its limits), terrain following,
@@ -199,13 +199,13 @@ class GuidedXY:
         return math.atan2(vy, vx)
 
     def _turn_with_heading(self, yaw_rad: float) -> None:
-        """The heading moved: the lean shaped in the body frame turns with it (module docstring, 4)."""
+        """The heading moved: the shaped lean rate, a body-frame rate, turns with it; the lean (the
+        thrust vector) does not (module docstring, 4)."""
         if self._yaw is not None:
             d = math.remainder(yaw_rad - self._yaw, 2.0 * math.pi)
             if d != 0.0:
                 c, s = math.cos(d), math.sin(d)
-                a, r = self._ang, self._ang_rate
-                self._ang = [c * a[0] - s * a[1], s * a[0] + c * a[1]]
+                r = self._ang_rate
                 self._ang_rate = [c * r[0] - s * r[1], s * r[0] + c * r[1]]
         self._yaw = yaw_rad
 

@@ -99,11 +99,10 @@ class GuidedParams:
     # which a rate feed-forward is the same as leading the lean target by rate / P.
     rate_ff_enab: bool = True
     attitude_p_1_s: float = 20.0
-    # The heading (sitl_mock.guided, item 4): ArduCopter shapes the lean in the body frame
-    # (AC_AttitudeControl::input_thrust_vector_heading), so a lean held there turns with the
-    # heading; with a message that ignores yaw and yaw rate, WP_YAW_BEHAVIOR = 2 (stock) turns the
-    # nose along the desired velocity once it exceeds 5 % of WPNAV_SPEED
-    # (AC_PosControl::calculate_yaw_and_rate_yaw), at most ATC_SLEW_YAW 6000 cdeg/s.
+    # The heading (sitl_mock.guided, item 4): with a message that ignores yaw and yaw rate,
+    # WP_YAW_BEHAVIOR = 2 (stock) turns the nose along the desired velocity once it exceeds 5 % of
+    # WPNAV_SPEED (AC_PosControl::calculate_yaw_and_rate_yaw), at most ATC_SLEW_YAW 6000 cdeg/s;
+    # the shaped lean rate, a body-frame rate in AC_AttitudeControl, turns with the heading.
     yaw_follows_track: bool = True
     yaw_slew_rad_s: float = math.radians(60.0)
     # An EKF lag on what the loops see (sitl_mock.guided, item 0): the estimate trails the truth

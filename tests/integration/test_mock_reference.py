@@ -19,16 +19,16 @@ import mock_reference as mr
 REL = 0.20
 # Figures the mock does not yet reproduce within 20 % (measured; docs/sitl_mock.md, "Reference
 # tests", says why): metric -> allowed |mock - reference| instead, the measured gap plus ~0.01 m.
-# 07: ArduCopter comes back from its catch-up overshoot about twice as fast as the mock (the same
-# faster return as after the position steps), so at 7-10 s the mock is still 5 cm further ahead of
-# the 3 m/s point (-0.170 m against -0.116 m). 08 at 7-10 s: 0.028 m against 0.068 m (branch
-# refgap4; 0.017 m before the lean was shaped in the body frame): a quarter lap, where the flight's
-# fixed North/East EKF error projected on the turning track swings the lag by +-0.025 m with the
-# lap, in another phase in the mock than in the recording. Over the last 10 s (lag_late_m, the
-# README's circle figure) it is within 20 %.
+# 07 / 08: ArduCopter comes back from its catch-up overshoot about twice as fast as the mock (the
+# same faster return as after the position steps), so at 7-10 s the mock is still 5 cm further
+# ahead of the 3 m/s point (-0.170 m against -0.116 m) and 5 cm less behind on the circle
+# (0.017 m against 0.068 m). 08 over the last 10 s (lag_late_m, the README's own circle figure):
+# 0.036 m against 0.054 m; the 7-10 s window is a quarter lap, where the flight's fixed North/East
+# EKF error projected on the turning track swings the mock's lag by +-0.03 m.
 KNOWN_GAPS = {
     ("07_posvelacc_moving_3mps", "lag_m"): 0.065,
-    ("08_posvelacc_circle_r2_1mps", "lag_m"): 0.050,
+    ("08_posvelacc_circle_r2_1mps", "lag_m"): 0.062,
+    ("08_posvelacc_circle_r2_1mps", "lag_late_m"): 0.028,
 }
 
 

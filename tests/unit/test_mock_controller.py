@@ -420,11 +420,22 @@ def test_guided_without_a_yaw_turns_the_nose_along_the_track_at_atc_slew_yaw():
     assert np.max(np.abs(held + 1.0)) < 0.02
 
 
-def test_guided_lean_shaped_in_the_body_frame_turns_with_the_heading():
-    # AC_AttitudeControl shapes the attitude error about the body axes: a lean held there turns with
-    # the heading, so on a circle flown nose-first the lean does not trail the turning command.
+def test_guided_a_turn_of_the_heading_leaves_the_lean_and_turns_its_shaped_rate():
+    # AC_AttitudeControl keeps the lean as the target's thrust vector and its shaped rate about the
+    # target's body axes: yawing (about the thrust axis) does not move the lean, it turns the rate.
+    # So a circle flown nose-first trails the turning command as one flown with a fixed nose.
     from sitl_mock.guided import GuidedXY
     from sitl_mock.params import ARDUCOPTER_GUIDED as G
+
+    g = GuidedXY(G)
+    g.set_velocity(1.0, 0.0, 0.0, 0.0)
+    for _ in range(40):  # mid-way through the speed-up: leaning North, the lean still rising
+        g.update(0.0025, 0.0, 0.0, 0.0, 0.0, 0.0)
+    ang, rate = list(g._ang), list(g._ang_rate)
+    assert ang[0] > 0.01 and rate[0] > 0.05 and abs(ang[1]) < 1e-9
+    g._turn_with_heading(math.pi / 2.0)
+    assert g._ang == ang
+    assert g._ang_rate[0] == pytest.approx(-rate[1], abs=1e-12) and g._ang_rate[1] == pytest.approx(rate[0])
 
     def lean_lag(yaw_follows: bool) -> float:
         g, dt, w = GuidedXY(G), 0.0025, 0.5
@@ -446,6 +457,7 @@ def test_guided_lean_shaped_in_the_body_frame_turns_with_the_heading():
                 lags.append(math.remainder(math.atan2(ad[1], ad[0]) - math.atan2(ae, an), 2.0 * math.pi))
         return float(np.mean(lags))
 
-    # North/East shaping trails the command by about ATC_INPUT_TC x w; body-frame shaping does not.
-    assert lean_lag(False) > 0.5 * G.input_tc_s * 0.5
-    assert abs(lean_lag(True)) < 0.1 * lean_lag(False)
+    # The shaping trails the command by about (ATC_INPUT_TC - the rate feed-forward's lead 1/P) x w,
+    # nose-first or not.
+    assert lean_lag(False) == pytest.approx((G.input_tc_s - 1.0 / G.attitude_p_1_s) * 0.5, rel=0.1)
+    assert lean_lag(True) == pytest.approx(lean_lag(False), rel=0.05)
