@@ -30,7 +30,7 @@ from planner.config import MpcConfig
 from planner.errors import PlanningError
 from planner.fallback import finite
 from planner.model import DiscreteModel
-from planner.tracking_qp import NX, FloatArray, IntArray, QpData, build_qp, dynamics_rhs, linear_cost, terminal_bounds
+from planner.tracking_qp import NX, FloatArray, IntArray, QpData, build_qp, dynamics_rhs, linear_cost
 
 SLACK_TOL = 1.0e-6  # a slack above this means the hard problem was infeasible
 FACE_TOL = 1.0e-6  # the box QP's plan may cross a polygon face by this fraction of its apothem (PIQP's accuracy)
@@ -73,14 +73,24 @@ class TrackingMpc:
         # (reference, x0, terminal h_u) of the last solve, for `hard_qp`.
         self._last: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros((self.n + 1, NX)), np.zeros(NX),
                                                                  q.h_u[q.terminal_rows].copy())
-        # Per-cycle data written straight into the hard QP's own vectors (its columns of the
-        # reference cost; the first stage's dynamics rows): no soft vectors unless the hard QP fails.
+        # Per-cycle data written in place into the hard QP's own vectors (issue 11: time): its columns
+        # of the reference cost, the first stage's dynamics rows, the terminal rows of h_u. No soft
+        # vectors unless the hard QP fails.
         self._hard_state_cols = h.ix[1:].ravel()
-        self._q_weights = np.vstack([np.tile(q.q_stage, (self.n - 1, 1)), q.q_term])
+        self._hard_ix = h.ix[1:]  # (N, NX): the solution's states, x_1..x_N
+        self._hard_iu = h.iu  # (N, NU)
+        # -Q per stage: the cost's -(r_k * q) is r_k * (-q) exactly (IEEE negation is exact).
+        self._neg_q_weights = -np.vstack([np.tile(q.q_stage, (self.n - 1, 1)), q.q_term])
+        self._qref = np.empty((self.n, NX))
         self._c_hard = h.c.copy()
         self._hu_hard = h.h_u.copy()  # its terminal rows are written per cycle
+        self._hu_term = self._hu_hard[h.terminal_rows]  # a view: written in place
+        self._apothem = q.apothem_factor
         self._b = q.b.copy()
+        self._b_head = self._b[:NX]  # a view: A x0 + c, written in place
         self._b0 = model.c.copy()
+        self._model_a = np.ascontiguousarray(model.a)
+        self._zeros = (np.zeros(NX), np.zeros((self.n + 1) * NX), np.zeros(2))  # for the finiteness test
         self.solver = self._new_solver(kkt_solver)
         self.solver.setup(q.p, q.c, q.a, q.b, q.g, q.h_l, q.h_u, q.x_l, q.x_u)
         self.hard_solver = self._new_solver(kkt_solver)
@@ -131,33 +141,37 @@ class TrackingMpc:
                 f"mpc.solve: expected x0 (10,), reference ({n + 1}, 10), car (2,); "
                 f"got {x0.shape}, {reference.shape}, {car_p_m.shape}"
             )
-        if not (finite(x0) and finite(reference) and finite(car_p_m)):
+        zx, zr, zc = self._zeros
+        # One exact finiteness test of all three (x * 0 is 0 for every finite x, NaN for NaN and inf;
+        # no overflow): three dot products, the elementwise tests only to name nothing (issue 11: time).
+        if not math.isfinite(x0 @ zx + reference.reshape(-1) @ zr + car_p_m @ zc):
             raise PlanningError("mpc.solve: non-finite input")
         if not bf_radius_m > 0.0:
             raise PlanningError(f"mpc.solve: terminal radius must be positive, got {bf_radius_m}")
 
-        q, hard = self.qp, self.qp.hard
-        # The hard QP's vectors, as `linear_cost` / `dynamics_rhs` make them for the soft one.
+        q = self.qp
+        # The hard QP's vectors, in place, as `linear_cost` / `dynamics_rhs` / `terminal_bounds` make them
+        # for the soft one (the same floating-point operations: the plans are bit for bit the same).
         c_hard = self._c_hard
-        c_hard[self._hard_state_cols] = -(reference[1:] * self._q_weights).ravel()
+        qref = np.multiply(reference[1:], self._neg_q_weights, out=self._qref)
+        c_hard[self._hard_state_cols] = qref.reshape(-1)
         b = self._b
-        b[:NX] = self.model.a @ x0 + self._b0
-        hu_term = terminal_bounds(q, car_p_m, bf_radius_m)
-        self._last = (reference.copy(), x0.copy(), hu_term)
+        head = np.matmul(self._model_a, x0, out=self._b_head)
+        np.add(head, self._b0, out=head)
+        hu_term = np.matmul(q.normals, car_p_m, out=self._hu_term)
+        np.add(hu_term, bf_radius_m * self._apothem, out=hu_term)
+        self._last = (reference.copy(), x0.copy(), hu_term.copy())
         iterations, solve_time = 0, 0.0
         infeasible = False
         if self.box_solver is not self.hard_solver:
-            ok, z, it, st, infeasible = self._run(self.box_solver, c=c_hard, b=b, h_u=hu_term)
-            iterations, solve_time = it, st
+            ok, z, iterations, solve_time, infeasible = self._run(self.box_solver, c_hard, b, hu_term)
             if ok and self._inside_faces(z):
-                return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
+                return self._solution(x0, z, iterations, solve_time)
         if not infeasible:  # the box QP infeasible: so is the hard one (a subset of it)
-            hu_hard = self._hu_hard
-            hu_hard[hard.terminal_rows] = hu_term
-            ok, z, it, st, _ = self._run(self.hard_solver, c=c_hard, b=b, h_u=hu_hard)
+            ok, z, it, st, _ = self._run(self.hard_solver, c_hard, b, self._hu_hard)
             iterations, solve_time = iterations + it, solve_time + st
             if ok:
-                return QpSolution(True, "solved", self._states(x0, z, hard.ix), z[hard.iu], 0.0, iterations, solve_time)
+                return self._solution(x0, z, iterations, solve_time)
         # Hard problem infeasible (or the solve failed): the softened QP is always feasible.
         c = linear_cost(q, reference)
         h_u = q.h_u.copy()
@@ -165,8 +179,9 @@ class TrackingMpc:
         self.solver.update(c=c, b=b, h_u=h_u)
         status = self.solver.solve()
         res = self.solver.result
-        iterations += int(res.info.iter)
-        solve_time += float(res.info.run_time)  # PIQP's update + solve time, s, summed over the solvers run
+        info = res.info
+        iterations += int(info.iter)
+        solve_time += float(info.run_time)  # PIQP's update + solve time, s, summed over the solvers run
         z = np.asarray(res.x)
         if not (status == piqp.PIQP_SOLVED and np.isfinite(z).all()):
             return QpSolution(False, str(status), None, None, math.inf, iterations, solve_time)
@@ -176,15 +191,23 @@ class TrackingMpc:
             solve_time,
         )
 
+    def _solution(self, x0: np.ndarray, z: np.ndarray, iterations: int, solve_time: float) -> QpSolution:
+        """The hard (or box) QP's solution ``z`` as a plan: x0 then x_1..x_N, the inputs; no slack."""
+        states = np.empty((self.n + 1, NX))
+        states[0] = x0
+        np.take(z, self._hard_ix, out=states[1:])
+        return QpSolution(True, "solved", states, z.take(self._hard_iu), 0.0, iterations, solve_time)
+
     @staticmethod
-    def _run(solver: Any, **update: np.ndarray) -> tuple[bool, np.ndarray, int, float, bool]:
+    def _run(solver: Any, c: np.ndarray, b: np.ndarray, h_u: np.ndarray) -> tuple[bool, np.ndarray, int, float, bool]:
         """Update and solve one PIQP solver: (solved with a finite z, z, iterations, PIQP's time, primal infeasible)."""
-        solver.update(**update)
+        solver.update(c=c, b=b, h_u=h_u)
         status = solver.solve()
         res = solver.result
         z = np.asarray(res.x)
+        info = res.info
         ok = status == piqp.PIQP_SOLVED and finite(z)
-        return ok, z, int(res.info.iter), float(res.info.run_time), status == piqp.PIQP_PRIMAL_INFEASIBLE
+        return ok, z, int(info.iter), float(info.run_time), status == piqp.PIQP_PRIMAL_INFEASIBLE
 
     def _inside_faces(self, z: np.ndarray) -> bool:
         """The box QP's ``z`` satisfies every polygon face (within `FACE_TOL`)."""
