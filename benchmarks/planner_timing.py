@@ -1,6 +1,6 @@
 """Planner cycle time: PIQP's KKT backends at N = 20, 40, 80, and N = 20 beside OSQP, in one run.
 
-Run: nice -n 10 .venv/bin/python benchmarks/planner_timing.py [--cycles 400] [--horizons 20,40,80]
+Run: nice -n 10 .venv/bin/python benchmarks/planner_timing.py [--cycles 400] [--horizons 20,40,80] [--json]
 (needs the 'bench' extra for OSQP: pip install -e '.[bench]'). `chase bench --part timing` is the
 older per-horizon table (PIQP's QP beside OSQP at several tolerances).
 
@@ -15,12 +15,15 @@ older per-horizon table (PIQP's QP beside OSQP at several tolerances).
    warm-started OSQP instead (same matrices, `planner.tracking_qp.qp_instance`), at two
    tolerances, with each one's first-input error against a 1e-10 PIQP solve.
 Figures only: nothing here is asserted; ratios within one run are what the load leaves comparable.
+``--json`` prints the figures as one JSON line instead (for `benchmarks/planner_side_by_side.py`,
+which runs this file against two trees alternately).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import time
 
@@ -87,7 +90,8 @@ def backends(horizon: int, cycles: int) -> dict:
     row = {"horizon": horizon, "cycles": cycles, "not_optimal": soft, "u0_diff_max_rad": du0, "plan_diff_max_m": dplan}
     for b in BACKENDS:
         row[b] = {"cycle_median_ms": _ms(cycle[b], 50), "cycle_p90_ms": _ms(cycle[b], 90),
-                  "cycle_cpu_median_ms": _ms(cpu[b], 50),
+                  "cycle_p95_ms": _ms(cycle[b], 95), "cycle_cpu_median_ms": _ms(cpu[b], 50),
+                  "cycle_cpu_p95_ms": _ms(cpu[b], 95),
                   "qp_median_ms": _ms(qp[b], 50), "qp_p90_ms": _ms(qp[b], 90)}
     return row
 
@@ -160,7 +164,8 @@ def beside_osqp(cycles: int, eps_list: tuple[float, ...] = (1e-4, 1e-6)) -> dict
                     err[n].append(float(np.max(np.abs(res[n].inputs[0, :2] - ref.inputs[0, :2]))))
         x = res[DEFAULT_KKT_SOLVER].states[1]
     return {n: {"cycle_median_ms": _ms(cycle[n], 50), "cycle_p90_ms": _ms(cycle[n], 90),
-                "cycle_cpu_median_ms": _ms(cpu[n], 50),
+                "cycle_p95_ms": _ms(cycle[n], 95), "cycle_cpu_median_ms": _ms(cpu[n], 50),
+                "cycle_cpu_p95_ms": _ms(cpu[n], 95),
                 "u0_err_p99_rad": float(np.percentile(err[n], 99)) if err[n] else math.nan} for n in names}
 
 
@@ -168,18 +173,30 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=400)
     ap.add_argument("--horizons", default="20,40,80")
+    ap.add_argument("--json", action="store_true", help="one JSON line of every figure instead of the tables")
     args = ap.parse_args(argv)
+    horizons = [int(h) for h in args.horizons.split(",")]
+    if args.json:
+        out: dict = {"cycles": args.cycles, "backends": [backends(n, args.cycles) for n in horizons]}
+        try:
+            import osqp  # noqa: F401
+        except ImportError:
+            out["beside_osqp"] = None
+        else:
+            out["beside_osqp"] = beside_osqp(args.cycles)
+        print(json.dumps(out))
+        return 0
     print(f"PIQP KKT backends ({args.cycles} cycles of the random chase, seed 0; default: {DEFAULT_KKT_SOLVER})")
-    print(f"{'N':>4} {'backend':>18} {'cycle med':>10} {'cycle p90':>10} {'CPU med':>9} {'QP med':>8} {'QP p90':>8}"
+    print(f"{'N':>4} {'backend':>18} {'cycle med':>10} {'cycle p95':>10} {'CPU med':>9} {'QP med':>8} {'QP p90':>8}"
           "   answers")
-    for n in (int(h) for h in args.horizons.split(",")):
+    for n in horizons:
         row = backends(n, args.cycles)
         base = row[BACKENDS[1]]["cycle_median_ms"]
         for b in BACKENDS:
             r = row[b]
             note = (f"|du0| <= {row['u0_diff_max_rad']:.1e} rad, |dp| <= {row['plan_diff_max_m']:.1e} m"
                     if b == BACKENDS[0] else f"ldlt/multistage cycle {row[BACKENDS[0]]['cycle_median_ms'] / base:.2f}")
-            print(f"{n:>4} {b:>18} {r['cycle_median_ms']:>8.3f}ms {r['cycle_p90_ms']:>8.3f}ms "
+            print(f"{n:>4} {b:>18} {r['cycle_median_ms']:>8.3f}ms {r['cycle_p95_ms']:>8.3f}ms "
                   f"{r['cycle_cpu_median_ms']:>7.3f}ms "
                   f"{r['qp_median_ms']:>6.3f}ms {r['qp_p90_ms']:>6.3f}ms   {note}")
     try:
@@ -191,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
           "(warm-started, hard QP)")
     for name, r in beside_osqp(args.cycles).items():
         print(f"{name:>22}: cycle median {r['cycle_median_ms']:.3f} ms (CPU {r['cycle_cpu_median_ms']:.3f} ms), "
-              f"p90 {r['cycle_p90_ms']:.3f} ms, "
+              f"p95 {r['cycle_p95_ms']:.3f} ms, "
               f"first-input error p99 {r['u0_err_p99_rad']:.1e} rad")
     return 0
 

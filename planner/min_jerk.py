@@ -99,9 +99,15 @@ class MinJerkBasis:
 
     def sample(self, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``start``/``end`` are (3, D) stacks of (p, v, a); returns p, v, a, j each (N+1, D)."""
-        out = self._basis @ np.concatenate([start, end])
+        out = self.samples(np.concatenate([start, end]))
         k = self.horizon + 1
         return out[:k], out[k : 2 * k], out[2 * k : 3 * k], out[3 * k :]
+
+
+    def samples(self, boundary: np.ndarray) -> np.ndarray:
+        """``[p; v; a; j]`` stacked, (4(N+1), D), from the (6, D) stack ``[p0, v0, a0, pf, vf, af]``."""
+        out: np.ndarray = self._basis @ boundary
+        return out
 
 
 def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray, g_m_s2: float) -> np.ndarray:
@@ -113,6 +119,20 @@ def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.nd
     g = np.array([g_m_s2, -g_m_s2])
     ref[:, _TILT] = a[:, :2] / g
     ref[:, _TILT_RATE] = j[:, :2] / g
+    return ref
+
+
+def reference_from_stacked(samples: np.ndarray, g_m_s2: float) -> np.ndarray:
+    """`reference_from_samples` of `MinJerkBasis.samples`' ``[p; v; a; j]`` (4(N+1), 3): the same
+    values, with one contiguous division of a and j by (g, -g, 1) instead of two strided ones
+    (issue 11: time; x / 1 is x)."""
+    k = samples.shape[0] // 4
+    ref = np.empty((k, N_STATES))
+    ref[:, _POS] = samples[:k]
+    ref[:, _VEL] = samples[k : 2 * k]
+    aj = samples[2 * k :] / np.array([g_m_s2, -g_m_s2, 1.0])
+    ref[:, _TILT] = aj[:k, :2]
+    ref[:, _TILT_RATE] = aj[k:, :2]
     return ref
 
 

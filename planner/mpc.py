@@ -90,7 +90,6 @@ class TrackingMpc:
         self._b_head = self._b[:NX]  # a view: A x0 + c, written in place
         self._b0 = model.c.copy()
         self._model_a = np.ascontiguousarray(model.a)
-        self._zeros = (np.zeros(NX), np.zeros((self.n + 1) * NX), np.zeros(2))  # for the finiteness test
         self.solver = self._new_solver(kkt_solver)
         self.solver.setup(q.p, q.c, q.a, q.b, q.g, q.h_l, q.h_u, q.x_l, q.x_u)
         self.hard_solver = self._new_solver(kkt_solver)
@@ -141,10 +140,9 @@ class TrackingMpc:
                 f"mpc.solve: expected x0 (10,), reference ({n + 1}, 10), car (2,); "
                 f"got {x0.shape}, {reference.shape}, {car_p_m.shape}"
             )
-        zx, zr, zc = self._zeros
-        # One exact finiteness test of all three (x * 0 is 0 for every finite x, NaN for NaN and inf;
-        # no overflow): three dot products, the elementwise tests only to name nothing (issue 11: time).
-        if not math.isfinite(x0 @ zx + reference.reshape(-1) @ zr + car_p_m @ zc):
+        # The small vectors tested as Python floats, the reference by its sum (issue 11: time).
+        if not (all(map(math.isfinite, x0.tolist())) and all(map(math.isfinite, car_p_m.tolist()))
+                and finite(reference)):
             raise PlanningError("mpc.solve: non-finite input")
         if not bf_radius_m > 0.0:
             raise PlanningError(f"mpc.solve: terminal radius must be positive, got {bf_radius_m}")
@@ -195,7 +193,7 @@ class TrackingMpc:
         """The hard (or box) QP's solution ``z`` as a plan: x0 then x_1..x_N, the inputs; no slack."""
         states = np.empty((self.n + 1, NX))
         states[0] = x0
-        np.take(z, self._hard_ix, out=states[1:])
+        states[1:] = z[self._hard_ix]
         return QpSolution(True, "solved", states, z.take(self._hard_iu), 0.0, iterations, solve_time)
 
     @staticmethod

@@ -20,12 +20,12 @@ from planner.config import MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, finite, hold_plan, shifted_plan, terminal_plan
-from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
+from planner.min_jerk import MinJerkBasis, reference_from_samples, reference_from_stacked
 from planner.model import discrete_model
 from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
 from planner.offset import FollowOffset, OffsetGoal, goal_from
 from planner.predictors import make_predictor
-from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
+from planner.types import IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
 _log = logging.getLogger("planner")
 _IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
@@ -215,7 +215,8 @@ class Planner:
             end = reference[-1, [IX, IY]]
             radius = max(radius, float(np.hypot(*(end - centre))) + radius)
         sol = self.mpc.solve(x0, reference, centre, radius)
-        if sol.ok and sol.states is not None and sol.inputs is not None and all_finite(sol.states, sol.inputs):
+        # A solved QP's plan is finite: TrackingMpc checks x0 and the solver's z (no second test).
+        if sol.ok and sol.states is not None and sol.inputs is not None:
             hard = sol.max_slack <= SLACK_TOL
             result = PlanResult(
                 t0_s=t_s,
@@ -235,7 +236,8 @@ class Planner:
             _log.warning("QP solver status %s at t=%.3f: falling back", sol.status, t_s)
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
             result = dataclasses.replace(result, offset_enu_m=goal.offset_enu_m)
-        distance = math.hypot(x_measured[IX] - car_now[0], x_measured[IY] - car_now[1])
+        cx, cy = car_now.tolist()
+        distance = math.hypot(float(x_measured[IX]) - cx, float(x_measured[IY]) - cy)
         if self.monitor.update(t_s, distance, result.status is not PlanStatus.OPTIMAL):
             _log.warning("chase not converging at t=%.2f s (%.1f m from the car, most plans soft or "
                          "fallbacks for %.0f s): holding for %.0f s", t_s, distance,
@@ -250,22 +252,32 @@ class Planner:
         point's (``goal.prediction``) at height ``goal.up_m``; without a goal, the car's at
         ``follow_height``."""
         g = self.cfg.model.g_m_s2
-        # The end state (p, v, a) built from Python floats in one call (issue 11: time).
+        x0 = np.asarray(x0, dtype=float)
+        x = x0.tolist() if x0.shape == (N_STATES,) else []  # Python floats: the same products, fewer numpy calls
+        if not x or not all(map(math.isfinite, x)):
+            raise PlanningError(f"x0 must be 10 finite values, got shape {x0.shape}")
         px, py = prediction.p_m[-1].tolist()
         up = self.cfg.follow_height_m if goal is None else float(goal.up_m[-1])
+        vx = vy = ax = ay = up_v = up_a = 0.0  # reference_end "paper": the end at rest
         if self.cfg.reference_end == "car":
             vx, vy = prediction.v_m_s[-1].tolist()
             ax, ay = prediction.a_m_s2[-1].tolist()
-            up_v, up_a = (0.0, 0.0) if goal is None else (float(goal.up_v_m_s[-1]), float(goal.up_a_m_s2[-1]))
-            end = np.array([[px, py, up], [vx, vy, up_v], [ax, ay, up_a]])
-        else:
-            end = np.array([[px, py, up], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-        start = quad_boundary_state(x0, g)
+            if goal is not None:
+                up_v, up_a = float(goal.up_v_m_s[-1]), float(goal.up_a_m_s2[-1])
+        # The quad's (p, v, a) (`quad_boundary_state`: a from its tilt) over the end's, in one array
+        # built from Python floats (issue 11: time; the same values as the two stacks concatenated).
+        boundary = np.array([x[IX], x[IY], x[IZ], x[IVX], x[IVY], x[IVZ], g * x[ITH], -g * x[IPHI], 0.0,
+                             px, py, up, vx, vy, up_v, ax, ay, up_a]).reshape(6, 3)
+        far = far_from_car(self.cfg, x0, prediction) if far is None else far
         if self.cfg.reference_path == "car_relative" and self.cfg.reference_end == "car":
-            p, v, a, j = self._car_relative(start, prediction, goal)
+            p, v, a, j = self._car_relative(boundary[:3], prediction, goal)
         else:
-            p, v, a, j = self._min_jerk.sample(start, end)
-        if far_from_car(self.cfg, x0, prediction) if far is None else far:
+            samples = self._min_jerk.samples(boundary)  # [p; v; a; j], (4(N+1), 3)
+            if not far:
+                return reference_from_stacked(samples, g)
+            k = samples.shape[0] // 4
+            p, v, a, j = samples[:k], samples[k : 2 * k], samples[2 * k : 3 * k], samples[3 * k :]
+        if far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
 
