@@ -19,7 +19,7 @@ from planner.approach import approach_xy, far_from_car
 from planner.config import MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
-from planner.fallback import all_finite, finite, hold_plan, shifted_plan, terminal_plan
+from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
 from planner.min_jerk import MinJerkBasis, reference_from_samples, reference_from_stacked
 from planner.model import discrete_model
 from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
@@ -188,7 +188,8 @@ class Planner:
         two closing speeds would add up.
         """
         x_measured = np.asarray(x_measured, dtype=float)
-        if x_measured.shape != (N_STATES,) or not finite(x_measured):
+        xm = x_measured.tolist() if x_measured.shape == (N_STATES,) else []  # Python floats (issue 11: time)
+        if not xm or not all(map(math.isfinite, xm)):
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
@@ -237,7 +238,7 @@ class Planner:
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
             result = dataclasses.replace(result, offset_enu_m=goal.offset_enu_m)
         cx, cy = car_now.tolist()
-        distance = math.hypot(float(x_measured[IX]) - cx, float(x_measured[IY]) - cy)
+        distance = math.hypot(xm[IX] - cx, xm[IY] - cy)
         if self.monitor.update(t_s, distance, result.status is not PlanStatus.OPTIMAL):
             _log.warning("chase not converging at t=%.2f s (%.1f m from the car, most plans soft or "
                          "fallbacks for %.0f s): holding for %.0f s", t_s, distance,
