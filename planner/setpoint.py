@@ -16,6 +16,9 @@ import numpy as np
 
 from planner.types import IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, PlanResult
 
+if (IY - IX, IZ - IY, IVY - IVX, IVZ - IVY) != (4,) * 4:  # pragma: no cover
+    raise ImportError("planner.setpoint: the state order changed, the knots' x/y/z strides are wrong")
+
 
 @dataclass(frozen=True)
 class PlanSample:
@@ -25,12 +28,6 @@ class PlanSample:
     p_m: np.ndarray  # (3,)
     v_m_s: np.ndarray  # (3,)
     a_m_s2: np.ndarray  # (3,)
-
-
-def _hermite(y0: np.ndarray, m0: np.ndarray, y1: np.ndarray, m1: np.ndarray, h: float, s: float) -> np.ndarray:
-    """Cubic Hermite on [0, h] at fraction ``s`` in [0, 1]."""
-    s2, s3 = s * s, s * s * s
-    return (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * h * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * h * m1
 
 
 def _knot(plan: PlanResult, t_s: float) -> tuple[int, float]:
@@ -48,25 +45,36 @@ def sample_plan(plan: PlanResult, t_s: float, mass_kg: float, g_m_s2: float, acc
     that much later in the plan, for an autopilot whose acceleration responds to its setpoint
     that much late (its attitude loop); position and velocity stay at ``t_s``.
     """
-    x = plan.states
-    n = plan.inputs.shape[0]
+    # Only the knots used, as Python floats (issue 10: time; 50 Hz in every flight and simulation):
+    # each value takes the same floating-point operations as the whole-plan arrays did.
     h = plan.dt_s
     k, s = _knot(plan, t_s)
-    acc = np.empty((n + 1, 3))
-    acc[:, 0] = g_m_s2 * x[:, ITH]
-    acc[:, 1] = -g_m_s2 * x[:, IPHI]
-    az = plan.inputs[:, 2] / mass_kg - g_m_s2
-    acc[:n, 2] = az
-    acc[n, 2] = az[-1]
-    p0, p1 = x[k, [IX, IY, IZ]], x[k + 1, [IX, IY, IZ]]
-    v0, v1 = x[k, [IVX, IVY, IVZ]], x[k + 1, [IVX, IVY, IVZ]]
-    p = _hermite(p0, v0, p1, v1, h, s)
-    v = _hermite(v0, acc[k], v1, acc[k + 1], h, s)
+    x0, x1 = plan.states[k].tolist(), plan.states[k + 1].tolist()
+    acc0, acc1 = _accel(plan, k, x0, mass_kg, g_m_s2), _accel(plan, k + 1, x1, mass_kg, g_m_s2)
+    p = _hermite3(x0, x0[IVX::4], x1, x1[IVX::4], h, s, IX)
+    v = _hermite3(x0, acc0, x1, acc1, h, s, IVX)
     if accel_lead_s != 0.0:
         k, s = _knot(plan, t_s + accel_lead_s)
-    a = (1.0 - s) * acc[k] + s * acc[k + 1]
-    a[2] = acc[k, 2]
-    return PlanSample(t_s=t_s, p_m=p, v_m_s=v, a_m_s2=a)
+        acc0 = _accel(plan, k, plan.states[k].tolist(), mass_kg, g_m_s2)
+        acc1 = _accel(plan, k + 1, plan.states[k + 1].tolist(), mass_kg, g_m_s2)
+    a = [(1.0 - s) * acc0[0] + s * acc1[0], (1.0 - s) * acc0[1] + s * acc1[1], acc0[2]]
+    return PlanSample(t_s=t_s, p_m=np.array(p), v_m_s=np.array(v), a_m_s2=np.array(a))
+
+
+def _accel(plan: PlanResult, i: int, x: list[float], mass_kg: float, g_m_s2: float) -> list[float]:
+    """The planned acceleration at knot ``i`` (state ``x``): ``g*theta``, ``-g*phi`` and ``Tz/m - g``
+    of the step it starts (the last knot: of the last step)."""
+    tz = float(plan.inputs[min(i, plan.inputs.shape[0] - 1), 2])
+    return [g_m_s2 * x[ITH], -g_m_s2 * x[IPHI], tz / mass_kg - g_m_s2]
+
+
+def _hermite3(y0: list[float], m0: list[float], y1: list[float], m1: list[float], h: float, s: float,
+              first: int) -> list[float]:
+    """Cubic Hermite on [0, h] at fraction ``s`` in [0, 1] of the x, y, z components of ``y0``/``y1``
+    (the states ``first``, ``first + 4``, ``first + 8``: the paper's order) with slopes ``m0``/``m1``."""
+    s2, s3 = s * s, s * s * s
+    c0, c1, c2, c3 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h
+    return [c0 * y0[first + 4 * i] + c1 * m0[i] + c2 * y1[first + 4 * i] + c3 * m1[i] for i in range(3)]
 
 
 def yaw_toward(
