@@ -9,6 +9,7 @@ terminal angles to zero). Tilt follows from acceleration and tilt rate from jerk
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -21,7 +22,8 @@ from planner.types import IDPHI, IDTH, IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, N_S
 # column in the paper's order, so plain slices (fancy indexing costs more than the copies).
 _POS, _VEL = slice(IX, IZ + 1, 4), slice(IVX, IVZ + 1, 4)
 _TILT, _TILT_RATE = slice(ITH, IPHI + 1, 4), slice(IDTH, IDPHI + 1, 4)
-if (IY - IX, IZ - IY, IVY - IVX, IVZ - IVY, IPHI - ITH, IDPHI - IDTH) != (4,) * 6:  # pragma: no cover
+if ((IY - IX, IZ - IY, IVY - IVX, IVZ - IVY, IPHI - ITH, IDPHI - IDTH) != (4,) * 6
+        or (IX, IVX, ITH, IDTH) != (0, 1, 2, 3)):  # pragma: no cover
     raise ImportError("planner.min_jerk: the state order changed, the reference's column slices are wrong")
 
 
@@ -124,16 +126,22 @@ def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.nd
 
 def reference_from_stacked(samples: np.ndarray, g_m_s2: float) -> np.ndarray:
     """`reference_from_samples` of `MinJerkBasis.samples`' ``[p; v; a; j]`` (4(N+1), 3): the same
-    values, with one contiguous division of a and j by (g, -g, 1) instead of two strided ones
-    (issue 11: time; x / 1 is x)."""
+    values from one division (issue 11: time). Read as (N+1, axis, [p, v, a, j]) the stack is the
+    paper's state order ``[x, vx, theta, dtheta, y, vy, phi, dphi, z, vz]`` (plus z's a and j, dropped):
+    divided by ``[[1, 1, g, g], [1, 1, -g, -g], [1, 1, 1, 1]]`` (x / 1 is x) it is the reference."""
     k = samples.shape[0] // 4
-    ref = np.empty((k, N_STATES))
-    ref[:, _POS] = samples[:k]
-    ref[:, _VEL] = samples[k : 2 * k]
-    aj = samples[2 * k :] / np.array([g_m_s2, -g_m_s2, 1.0])
-    ref[:, _TILT] = aj[:k, :2]
-    ref[:, _TILT_RATE] = aj[k:, :2]
-    return ref
+    out = np.empty((k, 3, 4))
+    np.divide(samples.reshape(4, k, 3).transpose(1, 2, 0), _divisor(g_m_s2), out=out)
+    return out.reshape(k, 12)[:, :N_STATES].copy()
+
+
+@functools.lru_cache(maxsize=4)
+def _divisor(g_m_s2: float) -> np.ndarray:
+    d = np.ones((3, 4))
+    d[0, 2:] = g_m_s2
+    d[1, 2:] = -g_m_s2
+    d.flags.writeable = False
+    return d
 
 
 def quad_boundary_state(x0: np.ndarray, g_m_s2: float) -> np.ndarray:

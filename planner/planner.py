@@ -96,6 +96,13 @@ def _peak_xy(a: np.ndarray) -> float:
 def plan_state_at(plan: PlanResult | None, t_s: float) -> np.ndarray | None:
     """The state ``plan`` has at ``t_s``, linear between its stages; None without a plan or
     outside its horizon. Where the next solve (or the follower's approach) continues from."""
+    x = _plan_state_floats(plan, t_s)
+    return None if x is None else np.array(x)
+
+
+def _plan_state_floats(plan: PlanResult | None, t_s: float) -> list[float] | None:
+    """`plan_state_at` as Python floats: ``(1 - s) x_k + s x_{k+1}`` element by element, the same
+    operations as on the rows (issue 11: time)."""
     if plan is None:
         return None
     tau = (t_s - plan.t0_s) / plan.dt_s
@@ -104,8 +111,8 @@ def plan_state_at(plan: PlanResult | None, t_s: float) -> np.ndarray | None:
         return None
     k = min(int(tau), n - 1)
     s = tau - k
-    x: np.ndarray = (1.0 - s) * plan.states[k] + s * plan.states[k + 1]
-    return x
+    r = 1.0 - s
+    return [r * a + s * b for a, b in zip(plan.states[k].tolist(), plan.states[k + 1].tolist())]
 
 
 class Planner:
@@ -164,21 +171,22 @@ class Planner:
         from the measurement.
         """
         cfg = self.cfg
-        x_plan = plan_state_at(self.previous, t_s)
-        if x_plan is None:
+        xp = _plan_state_floats(self.previous, t_s)
+        if xp is None:
             return x_measured, False
-        err = x_measured - x_plan
-        e = err.tolist()  # Python floats for the scalar tests (issue 11: time)
+        # Python floats for the tests and the blend (issue 11: time; the same operations per element)
+        e = [m - p for m, p in zip(np.asarray(x_measured, dtype=float).tolist(), xp)]
         if (math.hypot(e[IX], e[IY]) > cfg.x0_reset_m or abs(e[IZ]) > cfg.x0_reset_m
                 or math.hypot(e[IVX], e[IVY]) > cfg.x0_reset_m_s or abs(e[IVZ]) > cfg.x0_reset_m_s):
             if cfg.x0_reset == "restart":
                 return x_measured, False
-            return leashed(x_plan, x_measured, cfg.x0_reset_m, cfg.x0_reset_m_s), False
+            return leashed(np.array(xp), x_measured, cfg.x0_reset_m, cfg.x0_reset_m_s), False
         if cfg.x0_source == "measured":
-            x0 = x_plan.copy()
+            x0 = np.array(xp)
             x0[_IPOS_VEL] = x_measured[_IPOS_VEL]
             return x0, True
-        return x_plan + cfg.x0_blend * err, True
+        blend = cfg.x0_blend
+        return np.array([p + blend * d for p, d in zip(xp, e)]), True
 
     def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:
         """Plan at time ``t_s`` given the measured quad state (paper order, ENU).
