@@ -15,8 +15,9 @@ load and the caches fall on all alike; at N = 20 this tree's planner with its ha
 wall and CPU time (median, p95), PIQP's own time, the cycle minus PIQP's time (the Python
 around the QP), and whether the two trees' plans are equal bit for bit. ``--repeats`` runs the
 whole loop that many times (medians of the per-run medians). ``--sim K`` then runs
-`benchmarks/sim_speed_exactness.py inproc` (a 60 s circle in process: CPU s and the flight's
-digest) K times per tree in alternating order, each in its own process. On a shared machine only
+`benchmarks/sim_planner_share.py` (a 60 s circle in process: CPU s, the part in `Planner.plan`
+and `sample_plan`, the flight's digest) K times per tree in alternating order, each in its own
+process. On a shared machine only
 the ratios within one run compare (issue 11: "measured side by side").
 """
 
@@ -117,7 +118,7 @@ def run_once(horizon: int, cycles: int, mods: dict) -> dict:
 
 def _sim(tree: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
-    out = subprocess.run([sys.executable, str(HERE / "sim_speed_exactness.py"), "inproc"], cwd=tree, env=env,
+    out = subprocess.run([sys.executable, str(HERE / "sim_planner_share.py")], cwd=tree, env=env,
                          check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])["inproc"]
 
@@ -158,14 +159,20 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(args.sim):
             for name in (list(trees) if i % 2 == 0 else list(trees)[::-1]):
                 sims[name].append(_sim(trees[name]))
-                print(f"circle {i + 1} {name:>6}: CPU {sims[name][-1]['cpu_s']:.2f} s", flush=True)
+                r = sims[name][-1]
+                print(f"circle {i + 1} {name:>6}: CPU {r['cpu_s']:.2f} s, Planner.plan {r['plan_cpu_s']:.3f} s "
+                      f"({r['plan_calls']} calls), sample_plan {r['sample_cpu_s']:.3f} s ({r['sample_calls']} calls)",
+                      flush=True)
         for name, s in sims.items():
             cpu = [r["cpu_s"] for r in s]
             print(f"circle 60 s in process, {name:>6}: CPU s {', '.join(f'{c:.2f}' for c in cpu)} (median {np.median(cpu):.2f}"
-                  f" = {s[0]['sim_s'] / np.median(cpu):.1f}x real time), RMS/p95/max {s[0]['rms_m']:.4f}/"
+                  f" = {s[0]['sim_s'] / np.median(cpu):.1f}x real time), Planner.plan median "
+                  f"{np.median([r['plan_cpu_s'] for r in s]):.3f} s, sample_plan median "
+                  f"{np.median([r['sample_cpu_s'] for r in s]):.3f} s, RMS/p95/max {s[0]['rms_m']:.4f}/"
                   f"{s[0]['p95_m']:.4f}/{s[0]['max_m']:.4f} m, digests {sorted({r['digest'] for r in s})}")
-        b_cpu, a_cpu = (float(np.median([r["cpu_s"] for r in sims[k]])) for k in trees)
-        print(f"circle CPU after / before: {a_cpu / b_cpu:.3f}")
+        for key in ("cpu_s", "plan_cpu_s", "sample_cpu_s"):
+            b_cpu, a_cpu = (float(np.median([r[key] for r in sims[k]])) for k in trees)
+            print(f"circle {key} after / before: {a_cpu / b_cpu:.3f}")
     return 0
 
 
