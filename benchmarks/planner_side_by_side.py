@@ -9,7 +9,7 @@ The ``before`` tree's ``planner`` package is copied to a temporary directory as 
 (its ``from planner.`` imports renamed: the package is pure, it imports nothing else of the
 project) and imported beside this tree's ``planner``. At each horizon both planners are fed the
 same chase as `benchmarks/planner_timing.py` (the `random` car of seed 0, each solve from this
-tree's plan one step on), one cycle each in an order rotated cycle by cycle, so the machine's
+tree's plan one step on), one cycle each in a seeded random order per cycle, so the machine's
 load and the caches fall on all alike; at N = 20 this tree's planner with its hard QP handed to a warm-started OSQP
 (`planner_timing.OsqpMpc`, eps 1e-4 and 1e-6) runs in the same loop. Per planner: the cycle's
 wall and CPU time (median, p95), PIQP's own time, the cycle minus PIQP's time (the Python
@@ -87,11 +87,13 @@ def run_once(horizon: int, cycles: int, mods: dict) -> dict:
     cpu = {n: [] for n in names}
     qp = {n: [] for n in names}
     identical, optimal = True, 0
+    rng = np.random.default_rng(horizon)
     for k in range(cycles):
         t = k * new_cfg.mpc.dt_s
         res = {}
-        # Rotated, not reversed: no planner runs twice in a row (warm caches) more often than another.
-        for n in names[k % len(names):] + names[:k % len(names)]:
+        # A seeded random order each cycle: every planner follows every other (and itself: warm
+        # caches) equally often on average. A fixed rotation or reversal favours one of them.
+        for n in (names[i] for i in rng.permutation(len(names))):
             car = old_cars[k] if n == "before" else cars[k]
             p = planners[n]
             t0, c0 = time.perf_counter(), time.process_time()
