@@ -105,7 +105,6 @@ class MinJerkBasis:
         k = self.horizon + 1
         return out[:k], out[k : 2 * k], out[2 * k : 3 * k], out[3 * k :]
 
-
     def samples(self, boundary: np.ndarray) -> np.ndarray:
         """``[p; v; a; j]`` stacked, (4(N+1), D), from the (6, D) stack ``[p0, v0, a0, pf, vf, af]``."""
         out: np.ndarray = self._basis @ boundary
