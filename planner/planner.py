@@ -19,13 +19,13 @@ from planner.approach import approach_xy, far_from_car
 from planner.config import MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
-from planner.fallback import all_finite, finite, hold_plan, shifted_plan, terminal_plan
-from planner.min_jerk import MinJerkBasis, quad_boundary_state, reference_from_samples
+from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
+from planner.min_jerk import MinJerkBasis, reference_from_samples, reference_from_stacked
 from planner.model import discrete_model
 from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
 from planner.offset import FollowOffset, OffsetGoal, goal_from
 from planner.predictors import make_predictor
-from planner.types import IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
+from planner.types import IPHI, ITH, IVX, IVY, IVZ, IX, IY, IZ, N_STATES, CarMeasurement, CarPrediction, PlanResult, PlanStatus
 
 _log = logging.getLogger("planner")
 _IPOS_VEL = np.array([IX, IVX, IY, IVY, IZ, IVZ])
@@ -96,6 +96,13 @@ def _peak_xy(a: np.ndarray) -> float:
 def plan_state_at(plan: PlanResult | None, t_s: float) -> np.ndarray | None:
     """The state ``plan`` has at ``t_s``, linear between its stages; None without a plan or
     outside its horizon. Where the next solve (or the follower's approach) continues from."""
+    x = _plan_state_floats(plan, t_s)
+    return None if x is None else np.array(x)
+
+
+def _plan_state_floats(plan: PlanResult | None, t_s: float) -> list[float] | None:
+    """`plan_state_at` as Python floats: ``(1 - s) x_k + s x_{k+1}`` element by element, the same
+    operations as on the rows (issue 11: time)."""
     if plan is None:
         return None
     tau = (t_s - plan.t0_s) / plan.dt_s
@@ -104,8 +111,8 @@ def plan_state_at(plan: PlanResult | None, t_s: float) -> np.ndarray | None:
         return None
     k = min(int(tau), n - 1)
     s = tau - k
-    x: np.ndarray = (1.0 - s) * plan.states[k] + s * plan.states[k + 1]
-    return x
+    r = 1.0 - s
+    return [r * a + s * b for a, b in zip(plan.states[k].tolist(), plan.states[k + 1].tolist())]
 
 
 class Planner:
@@ -164,21 +171,22 @@ class Planner:
         from the measurement.
         """
         cfg = self.cfg
-        x_plan = plan_state_at(self.previous, t_s)
-        if x_plan is None:
+        xp = _plan_state_floats(self.previous, t_s)
+        if xp is None:
             return x_measured, False
-        err = x_measured - x_plan
-        e = err.tolist()  # Python floats for the scalar tests (issue 11: time)
+        # Python floats for the tests and the blend (issue 11: time; the same operations per element)
+        e = [m - p for m, p in zip(np.asarray(x_measured, dtype=float).tolist(), xp)]
         if (math.hypot(e[IX], e[IY]) > cfg.x0_reset_m or abs(e[IZ]) > cfg.x0_reset_m
                 or math.hypot(e[IVX], e[IVY]) > cfg.x0_reset_m_s or abs(e[IVZ]) > cfg.x0_reset_m_s):
             if cfg.x0_reset == "restart":
                 return x_measured, False
-            return leashed(x_plan, x_measured, cfg.x0_reset_m, cfg.x0_reset_m_s), False
+            return leashed(np.array(xp), x_measured, cfg.x0_reset_m, cfg.x0_reset_m_s), False
         if cfg.x0_source == "measured":
-            x0 = x_plan.copy()
+            x0 = np.array(xp)
             x0[_IPOS_VEL] = x_measured[_IPOS_VEL]
             return x0, True
-        return x_plan + cfg.x0_blend * err, True
+        blend = cfg.x0_blend
+        return np.array([p + blend * d for p, d in zip(xp, e)]), True
 
     def plan(self, t_s: float, x_measured: np.ndarray, approach: bool = True) -> PlanResult:
         """Plan at time ``t_s`` given the measured quad state (paper order, ENU).
@@ -188,7 +196,8 @@ class Planner:
         two closing speeds would add up.
         """
         x_measured = np.asarray(x_measured, dtype=float)
-        if x_measured.shape != (N_STATES,) or not finite(x_measured):
+        xm = x_measured.tolist() if x_measured.shape == (N_STATES,) else []  # Python floats (issue 11: time)
+        if not xm or not all(map(math.isfinite, xm)):
             raise PlanningError(f"x0 must be 10 finite values, got {x_measured!r}")
         if self.last_car is None:
             raise PlanningError("plan() before any car measurement")
@@ -215,7 +224,8 @@ class Planner:
             end = reference[-1, [IX, IY]]
             radius = max(radius, float(np.hypot(*(end - centre))) + radius)
         sol = self.mpc.solve(x0, reference, centre, radius)
-        if sol.ok and sol.states is not None and sol.inputs is not None and all_finite(sol.states, sol.inputs):
+        # A solved QP's plan is finite: TrackingMpc checks x0 and the solver's z (no second test).
+        if sol.ok and sol.states is not None and sol.inputs is not None:
             hard = sol.max_slack <= SLACK_TOL
             result = PlanResult(
                 t0_s=t_s,
@@ -235,7 +245,8 @@ class Planner:
             _log.warning("QP solver status %s at t=%.3f: falling back", sol.status, t_s)
             result = self._fallback(t_s, x0, car_now, reference, prediction, sol.solve_time_s, sol.iterations)
             result = dataclasses.replace(result, offset_enu_m=goal.offset_enu_m)
-        distance = math.hypot(x_measured[IX] - car_now[0], x_measured[IY] - car_now[1])
+        cx, cy = car_now.tolist()
+        distance = math.hypot(xm[IX] - cx, xm[IY] - cy)
         if self.monitor.update(t_s, distance, result.status is not PlanStatus.OPTIMAL):
             _log.warning("chase not converging at t=%.2f s (%.1f m from the car, most plans soft or "
                          "fallbacks for %.0f s): holding for %.0f s", t_s, distance,
@@ -250,22 +261,32 @@ class Planner:
         point's (``goal.prediction``) at height ``goal.up_m``; without a goal, the car's at
         ``follow_height``."""
         g = self.cfg.model.g_m_s2
-        # The end state (p, v, a) built from Python floats in one call (issue 11: time).
+        x0 = np.asarray(x0, dtype=float)
+        x = x0.tolist() if x0.shape == (N_STATES,) else []  # Python floats: the same products, fewer numpy calls
+        if not x or not all(map(math.isfinite, x)):
+            raise PlanningError(f"x0 must be 10 finite values, got shape {x0.shape}")
         px, py = prediction.p_m[-1].tolist()
         up = self.cfg.follow_height_m if goal is None else float(goal.up_m[-1])
+        vx = vy = ax = ay = up_v = up_a = 0.0  # reference_end "paper": the end at rest
         if self.cfg.reference_end == "car":
             vx, vy = prediction.v_m_s[-1].tolist()
             ax, ay = prediction.a_m_s2[-1].tolist()
-            up_v, up_a = (0.0, 0.0) if goal is None else (float(goal.up_v_m_s[-1]), float(goal.up_a_m_s2[-1]))
-            end = np.array([[px, py, up], [vx, vy, up_v], [ax, ay, up_a]])
-        else:
-            end = np.array([[px, py, up], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-        start = quad_boundary_state(x0, g)
+            if goal is not None:
+                up_v, up_a = float(goal.up_v_m_s[-1]), float(goal.up_a_m_s2[-1])
+        # The quad's (p, v, a) (`quad_boundary_state`: a from its tilt) over the end's, in one array
+        # built from Python floats (issue 11: time; the same values as the two stacks concatenated).
+        boundary = np.array([x[IX], x[IY], x[IZ], x[IVX], x[IVY], x[IVZ], g * x[ITH], -g * x[IPHI], 0.0,
+                             px, py, up, vx, vy, up_v, ax, ay, up_a]).reshape(6, 3)
+        far = far_from_car(self.cfg, x0, prediction) if far is None else far
         if self.cfg.reference_path == "car_relative" and self.cfg.reference_end == "car":
-            p, v, a, j = self._car_relative(start, prediction, goal)
+            p, v, a, j = self._car_relative(boundary[:3], prediction, goal)
         else:
-            p, v, a, j = self._min_jerk.sample(start, end)
-        if far_from_car(self.cfg, x0, prediction) if far is None else far:
+            samples = self._min_jerk.samples(boundary)  # [p; v; a; j], (4(N+1), 3)
+            if not far:
+                return reference_from_stacked(samples, g)
+            k = samples.shape[0] // 4
+            p, v, a, j = samples[:k], samples[k : 2 * k], samples[2 * k : 3 * k], samples[3 * k :]
+        if far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
 
