@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.interpolate import CubicSpline
 
 from sitl_mock.car import ScenarioError
 from sitl_mock.car_path import RecordedCarPath, load_car_path
@@ -26,6 +25,7 @@ def _random_path(n=400, seed=3):
 
 
 def test_spline_is_the_natural_cubic_spline_through_the_samples():
+    from scipy.interpolate import CubicSpline  # at use: not loaded by every xdist worker's collection
     t, xy = _random_path()
     path = RecordedCarPath(t, xy)
     ref = CubicSpline(t - t[0], xy, bc_type="natural")
@@ -37,6 +37,7 @@ def test_spline_is_the_natural_cubic_spline_through_the_samples():
 
 
 def test_the_spline_solved_a_block_at_a_time_is_the_whole_spline(monkeypatch):
+    from scipy.interpolate import CubicSpline  # at use: not loaded by every xdist worker's collection
     # Spacings from 0.1 ms to 10 s next to each other and stops across block edges: the blocks'
     # cut-off margins must still give the spline through all the samples, the same headings held
     # through the stops, and the same top speed.
@@ -65,6 +66,7 @@ def test_the_spline_solved_a_block_at_a_time_is_the_whole_spline(monkeypatch):
 
 
 def test_top_speed_is_the_splines_to_within_a_percent():
+    from scipy.interpolate import CubicSpline  # at use: not loaded by every xdist worker's collection
     t, xy = _random_path()
     path = RecordedCarPath(t, xy)
     ref = CubicSpline(t - t[0], xy, bc_type="natural")

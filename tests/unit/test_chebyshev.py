@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog
 
 from planner.chebyshev import PredictedSet, chebyshev_centre, contains, polygon, predicted_set
 from planner.errors import PlanningError
@@ -14,6 +13,7 @@ ALPHAS = [0.05, 0.3, 0.8, 1.2, math.pi / 2.0, 1.9, 2.4, 2.9, math.pi - 0.02]
 
 def lp_chebyshev(vertices):
     """max r s.t. a_i^T c + r ||a_i|| <= b_i over the edges of a counter-clockwise polygon."""
+    from scipy.optimize import linprog  # at use: not loaded by every xdist worker's collection
     nxt = np.roll(vertices, -1, axis=0)
     edge = nxt - vertices
     normal = np.column_stack([edge[:, 1], -edge[:, 0]])  # outward for counter-clockwise order

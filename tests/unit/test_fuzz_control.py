@@ -10,6 +10,7 @@ import random
 import sys
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -22,6 +23,11 @@ from companion.control import (
     encode_message,
     handle_request,
 )
+
+# hypothesis's first draws in a process scan every loaded source module for constants (cached in
+# .hypothesis/constants, ~2.5 s of CPU when cold) and build its character tables: the modules that
+# draw share one xdist group, so one worker pays for that.
+pytestmark = pytest.mark.xdist_group("hypothesis")
 
 _spec = importlib.util.spec_from_file_location(
     "fuzz_control", Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_control.py")

@@ -18,6 +18,11 @@ from hypothesis import strategies as st
 from link.codec import Codec
 from link.messages import DECODED_TYPES, Decoder
 
+# hypothesis's first draws in a process scan every loaded source module for constants (cached in
+# .hypothesis/constants, ~2.5 s of CPU when cold) and build its character tables: the modules that
+# draw share one xdist group, so one worker pays for that.
+pytestmark = pytest.mark.xdist_group("hypothesis")
+
 _PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_link.py"
 _spec = importlib.util.spec_from_file_location("fuzz_link", _PATH)
 fuzz = importlib.util.module_from_spec(_spec)

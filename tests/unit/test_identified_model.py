@@ -9,10 +9,26 @@ import pytest
 
 from companion.config import load_config
 from companion.errors import ConfigError
-from companion.identify import fit_axis, simulate_first
 from planner.config import FLAVOUR_MODELS, NAMED_MODELS, PlannerConfig, QuadModelConfig, with_model_preset
 from planner.model import continuous_model, discrete_model
 from planner.types import ITH, IVX, IVY
+
+
+# companion.identify loads scipy.signal and scipy.optimize (~0.9 s of CPU): imported by the tests
+# that fit, not by every xdist worker that collects this module; the two modules that fit share
+# one xdist group, so one worker pays for it.
+pytestmark = pytest.mark.xdist_group("identify")
+
+
+def fit_axis(*args, **kwargs):
+    from companion.identify import fit_axis
+    return fit_axis(*args, **kwargs)
+
+
+def simulate_first(*args, **kwargs):
+    from companion.identify import simulate_first
+    return simulate_first(*args, **kwargs)
+
 
 
 def test_drag_decelerates_the_model_and_a_held_tilt_balances_it():

@@ -7,7 +7,38 @@ import pytest
 
 from companion.config import load_config
 from companion.errors import UsageError
-from companion.identify import config_yaml, fit_axis, identify_run, simulate_first, simulate_second
+
+
+# companion.identify loads scipy.signal and scipy.optimize (~0.9 s of CPU): imported by the tests
+# that fit, not by every xdist worker that collects this module; the two modules that fit share
+# one xdist group, so one worker pays for it.
+pytestmark = pytest.mark.xdist_group("identify")
+
+
+def config_yaml(*args, **kwargs):
+    from companion.identify import config_yaml
+    return config_yaml(*args, **kwargs)
+
+
+def fit_axis(*args, **kwargs):
+    from companion.identify import fit_axis
+    return fit_axis(*args, **kwargs)
+
+
+def identify_run(*args, **kwargs):
+    from companion.identify import identify_run
+    return identify_run(*args, **kwargs)
+
+
+def simulate_first(*args, **kwargs):
+    from companion.identify import simulate_first
+    return simulate_first(*args, **kwargs)
+
+
+def simulate_second(*args, **kwargs):
+    from companion.identify import simulate_second
+    return simulate_second(*args, **kwargs)
+
 
 
 def _command(seed: int, n: int = 900, dt: float = 0.04) -> tuple[np.ndarray, np.ndarray]:

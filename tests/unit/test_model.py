@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from planner.config import AxisLoop, QuadModelConfig
 from planner.errors import PlanningError
@@ -9,6 +8,7 @@ from planner.types import IDTH, IPHI, ITH, IVX, IVY, IVZ
 
 
 def test_exact_zoh_matches_a_fine_ode_integration_to_1e_minus_9():
+    from scipy.integrate import solve_ivp  # at use: not loaded by every xdist worker's collection
     cfg = QuadModelConfig(pitch=AxisLoop(a=50.0, b0=55.0, b1=12.0), roll=AxisLoop(a=40.0, b0=45.0, b1=9.0))
     a, b, g = continuous_model(cfg)
     ad, bd, gd = discretize(a, b, g, 0.1)

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 from planner.config import LimitsConfig, MpcConfig, PlannerConfig
 from planner.min_jerk import min_jerk_reference
@@ -30,6 +29,7 @@ def _ref(x0, end_xy, end_v=(0.0, 0.0)):
 
 def _hard_feasible(mpc: TrackingMpc, x0, car_p, radius) -> bool:
     """Feasibility of the hard problem (all slacks forced to zero) by an LP."""
+    from scipy.optimize import linprog  # at use: not loaded by every xdist worker's collection
     q = qp_instance(mpc.qp, mpc.model, x0, np.zeros((mpc.n + 1, 10)), car_p, radius)
     keep = np.ones(q.layout.nz, dtype=bool)
     keep[q.layout.slacks] = False

@@ -4,13 +4,27 @@ from __future__ import annotations
 
 import csv
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
 from companion import cli
 from companion.loop import CYCLE_COLUMNS
-from companion.plotting import chase_figure
+
+# companion.plotting loads matplotlib (~0.6 s of CPU, and the first figure of a process loads its
+# fonts): imported by the tests that draw, not by every xdist worker that collects this module, and
+# the modules that draw share one xdist group with the recorded flight's (test_plot_replay), so one
+# worker pays for it.
+pytestmark = pytest.mark.xdist_group("recorded_run")
+
+
+def chase_figure(*args, **kwargs):
+    from companion.plotting import chase_figure
+    return chase_figure(*args, **kwargs)
+
+
+def _close(fig) -> None:
+    import matplotlib.pyplot as plt
+    plt.close(fig)
 
 
 def _log(path, behind_m=5.0, err_m=0.05, pointing=True):
@@ -39,7 +53,7 @@ def offset_figure(tmp_path_factory):
     tests below; building it is most of their time, and each built the same one."""
     fig = chase_figure(_log(tmp_path_factory.mktemp("offset_plots") / "c.csv"))
     yield fig
-    plt.close(fig)
+    _close(fig)
 
 
 def test_an_offset_chase_is_measured_against_the_offset_point_and_drawn(offset_figure):
@@ -60,7 +74,7 @@ def test_a_run_with_pointing_data_gets_the_pointing_panel_and_one_without_does_n
     try:
         assert len(fig.axes) == 3
     finally:
-        plt.close(fig)
+        _close(fig)
 
 
 def test_chase_plot_writes_the_pointing_figure(tmp_path):

@@ -6,13 +6,32 @@ from __future__ import annotations
 
 import csv
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
 from companion import cli
 from companion.loop import CYCLE_COLUMNS
-from companion.plotting import chase_figure, phase_spans
+
+# companion.plotting loads matplotlib (~0.6 s of CPU, and the first figure of a process loads its
+# fonts): imported by the tests that draw, not by every xdist worker that collects this module, and
+# the modules that draw share one xdist group with the recorded flight's (test_plot_replay), so one
+# worker pays for it.
+pytestmark = pytest.mark.xdist_group("recorded_run")
+
+
+def chase_figure(*args, **kwargs):
+    from companion.plotting import chase_figure
+    return chase_figure(*args, **kwargs)
+
+
+def _close(fig) -> None:
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def phase_spans(*args, **kwargs):
+    from companion.plotting import phase_spans
+    return phase_spans(*args, **kwargs)
 
 
 def _run_log(path, ground_m=4.0, chase_m=0.1):
@@ -53,7 +72,7 @@ def run_figure(tmp_path_factory):
     building it is most of their time (~3000 artists), and each built the same one."""
     fig = chase_figure(_run_log(tmp_path_factory.mktemp("plots") / "cycles.csv"), budget_ms=50.0)
     yield fig
-    plt.close(fig)
+    _close(fig)
 
 
 def test_distance_panel_counts_time_from_the_chase_start_and_marks_phases_and_steady_state(run_figure):
@@ -90,7 +109,7 @@ def test_a_chase_shorter_than_the_steady_state_window_says_n_a(tmp_path):
     try:
         assert "n/a" in _texts(fig.axes[1])
     finally:
-        plt.close(fig)
+        _close(fig)
 
 
 def test_chase_plot_on_a_run_folder_uses_its_config_budget_and_writes_a_whole_png(tmp_path, monkeypatch):
