@@ -14,13 +14,19 @@ import numpy as np
 import pytest
 
 from companion.config import ChaseConfig
-from companion.identify import identify_run
 from companion.mavlink_sim import MavlinkSimOptions, run_mavlink
 from sitl_mock.scenarios import make_scenario
 
 from shared_flights import first_seconds_of_chase
 
 SHIFT_S = 0.1
+
+
+def identify_run(*args, **kwargs):
+    # companion.identify loads scipy.signal and scipy.optimize (~0.9 s of CPU): imported here, on the
+    # one worker of this module's group, not by every xdist worker that collects the module.
+    from companion.identify import identify_run
+    return identify_run(*args, **kwargs)
 
 # The module fixture's flights are set up once on one xdist worker (they were set up on both:
 # --durations showed 42 s and 52 s of setup), with test_companion_loop's random-car test, whose

@@ -139,6 +139,8 @@ def test_sim_help_names_every_file_either_transport_writes():
         assert name in text, name
 
 
+# It draws chase.png: with the other drawing modules (test_plot_replay's group), so one xdist worker loads matplotlib.
+@pytest.mark.xdist_group("recorded_run")
 def test_inprocess_sim_writes_exactly_the_files_its_help_names(tmp_path, capsys):
     out = tmp_path / "sim"
     assert cli.main(["sim", "--transport", "inproc", "--duration", "1", "--out", str(out)]) == 0
