@@ -47,7 +47,9 @@ demo: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest -n auto --dist loadgroup
 
-# Unit tests only (no simulations of whole flights, no processes): the edit-run loop.
+# Unit tests only (no simulations of whole flights, no processes): the edit-run loop. -n auto is one
+# worker per core here (tests/conftest.py): a second collection costs ~2.5 s of CPU and halves the
+# ~60 s of test CPU on two cores; -n 0 would run serially (docs/RESULTS.md, test time, fourth pass).
 test-quick: $(STAMP_TEST)
 	$(BIN)/python -m pytest -n auto --dist loadgroup tests/unit
 
