@@ -168,7 +168,11 @@ def chase_figure(csv_path: str | Path, title: str = "", solve_hist: bool = True,
         _pointing(axes[-1], tau, pointing, chasing, steady_after_s)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    # Margins fixed in inches, not fig.tight_layout(): that measures every label's text extent and
+    # was ~35 % of a plot's CPU (0.85 -> 0.55 s on a 60 s run), for a layout that does not change.
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(left=0.75 / width, right=1.0 - 0.2 / width, bottom=0.6 / height,
+                        top=1.0 - (0.75 if title else 0.45) / height, wspace=1.0 / 5.4)
     return fig
 
 
