@@ -425,10 +425,6 @@ class PlannerConfig:
     # 1.2 m behind a car on a 2 m circle). Only while the car's own predicted acceleration is
     # within the limit (otherwise nothing is gained by a slower closing). 0 = never stretched.
     reference_stretch_max_s: float = 0.0
-    # ... and only while the car's predicted speed is at most this fraction of the plan's speed
-    # limit (min(planner, the autopilot's WPNAV_SPEED / MPC_XY_VEL_MAX); issue 9, branch apfast2):
-    # a car near the autopilot's top speed leaves nothing to fly a slower closing with. 0 = at any speed.
-    reference_stretch_speed_fraction: float = 0.0
     # The autopilot's setpoint -> response delay (issue 11): the acceleration feed-forward of each
     # setpoint is sampled this much later in the plan (planner.setpoint.sample_plan), s. 0 = off.
     # 0.04 s (one planning step). With the identified model 0.08 measured ~10 % better in steady
@@ -486,7 +482,6 @@ class PlannerConfig:
         "yaw_rate_max_rad_s": "(0, 20]",
         "x0_blend": "[0, 1]", "x0_reset_m": "(0, 1000]", "x0_reset_m_s": "(0, 100]",
         "setpoint_accel_lead_s": "[0, 1]", "reference_stretch_max_s": "[0, 10]",
-        "reference_stretch_speed_fraction": "[0, 1]",
     }
 
     def converge_s(self) -> float:

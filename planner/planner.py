@@ -128,8 +128,6 @@ class Planner:
         lim = self.mpc.cfg.limits
         sides = lim.disk_polygon_sides
         self._accel_max = cfg.model.g_m_s2 * math.tan(lim.tilt_max_rad) * (math.cos(math.pi / sides) if sides else 1.0)
-        # ... and the car's speed it may stretch up to (planner.reference_stretch_speed_fraction; 0: any).
-        self._stretch_speed_max = cfg.reference_stretch_speed_fraction * lim.v_xy_max_m_s
         self.previous: PlanResult | None = None
         self.last_car: CarMeasurement | None = None
         self.monitor = ConvergenceMonitor()
@@ -295,7 +293,6 @@ class Planner:
         offset = self._offset_basis.sample(start - car0, np.zeros((3, 3)))
         car_a = _peak_xy(car[2])
         if (self._stretch_bases and STRETCH_TURN_FRACTION * self._accel_max <= car_a <= self._accel_max
-                and (self._stretch_speed_max <= 0.0 or _peak_xy(car[1]) <= self._stretch_speed_max)
                 and _peak_xy(car[2] + offset[2]) > self._accel_max):
             # The car turns near the limit and closing in converge_s asks more than the tilt limit
             # flies: the shortest longer closing that fits, else the longest (docs/RESULTS.md "The

@@ -109,36 +109,3 @@ def test_the_stretch_needs_the_car_relative_path_and_its_times_end_at_the_maximu
     assert stretch_times(cfg) == pytest.approx([1.0, 1.2, 1.6, 2.0, 2.4, 3.2])
     assert stretch_times(PlannerConfig()) == []
     assert load_config(None, ["planner.flavour_tuning=none"]).planner.flavour_tuning == "none"
-
-
-def _plans_on_the_fast_circle(**tuning):
-    """The plain car_relative plan and the ArduPilot-tuned one (with ``tuning``) 0.5 m outside a
-    car at 2 m/s on the 2 m circle (2.0 of the 2.45 m/s^2: where the stretch fires), WPNAV_SPEED 10."""
-    plain = dataclasses.replace(_total(reference_path="car_relative"), autopilot=ARDUCOPTER_STOCK_LIMITS)
-    tuned = dataclasses.replace(with_flavour_tuning(PlannerConfig(), "ardupilot"), autopilot=ARDUCOPTER_STOCK_LIMITS,
-                                **tuning)
-    c, s = math.cos(1.0), math.sin(1.0)  # the car at t = 1 s; the quad 0.5 m farther out, at its velocity
-    x = np.zeros(10)
-    x[[IX, IY, IZ]] = [2.5 * c, 2.5 * s, 2.0]
-    x[[IVX, IVY]] = [-2.0 * s, 2.0 * c]
-    plans = []
-    for cfg in (plain, tuned):
-        p = Planner(cfg)
-        for k in range(11):
-            t = 0.1 * k
-            p.update_car(CarMeasurement(t, np.array([2 * math.cos(t), 2 * math.sin(t)]),
-                                        np.array([-2 * math.sin(t), 2 * math.cos(t)]), t + math.pi / 2, 1.0))
-        plans.append(p.plan(1.0, x).states)
-    return plans
-
-
-def test_the_stretch_speed_fraction_leaves_a_car_near_the_autopilots_top_speed_on_the_plain_closing():
-    assert ARDUCOPTER_STOCK_LIMITS.speed_max_m_s == 10.0
-    plain, stretched = _plans_on_the_fast_circle(reference_stretch_speed_fraction=0.0)  # any speed
-    assert not np.allclose(plain, stretched)
-    plain, slow_enough = _plans_on_the_fast_circle(reference_stretch_speed_fraction=0.5)  # 2 <= 5 m/s
-    assert np.array_equal(slow_enough, stretched)
-    plain, too_fast = _plans_on_the_fast_circle(reference_stretch_speed_fraction=0.1)  # 2 > 1 m/s
-    assert np.array_equal(plain, too_fast)
-    with pytest.raises(ConfigError, match="reference_stretch_speed_fraction"):
-        load_config(None, ["planner.reference_stretch_speed_fraction=1.5"])
