@@ -19,6 +19,7 @@ by reason, and the failures by outcome.
 
     PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--world stock]
         [--faults clean,rc-lab]
+    PYTHONPATH=$PWD python benchmarks/docking.py --autopilot ardupilot --set planner.flavour_tuning=none
     PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle \
         --speeds 2 --faults rc-lab
 """
@@ -33,7 +34,7 @@ from collections import Counter
 
 import numpy as np
 
-from companion.config import ChaseConfig
+from companion.config import ChaseConfig, load_config
 from companion.docking_sim import TOUCHDOWN_BOUNDS, RunNotFlown, fly_land_on_car, landing_config
 from sitl_mock.docking import RoofPlatform
 from sitl_mock.scenarios import circle_scenario, straight_scenario
@@ -88,9 +89,12 @@ def main(argv=None) -> int:
                     help="extra rows: the car silent S s in the middle of the first descent (0: none)")
     ap.add_argument("--plot", metavar="PNG", help="fly one landing (--tracks/--speeds/--faults: the first of each, "
                     "seed 0) and draw its height and error against time instead of the table")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override one config key as `chase sim --set` does (repeatable), e.g. "
+                         "planner.flavour_tuning=none")
     args = ap.parse_args(argv)
     platform = RoofPlatform()
-    cfg = landing_config(ChaseConfig(), platform)
+    cfg = landing_config(load_config(None, args.set) if args.set else ChaseConfig(), platform)
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
