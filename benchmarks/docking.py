@@ -46,6 +46,11 @@ def track(name: str, speed_m_s: float):
     return circle_scenario(speed_m_s, 2.0 if speed_m_s <= 2.0 else 4.5)
 
 
+def bench_config(overrides: list[str], platform: RoofPlatform) -> ChaseConfig:
+    """The landing config: the defaults with ``--set``'s overrides, the roof's heights (`landing_config`)."""
+    return landing_config(load_config(None, overrides) if overrides else ChaseConfig(), platform)
+
+
 def plot_one(cfg, platform: RoofPlatform, args) -> int:
     from companion.docking import cone_radius_m
     from companion.plotting import plot_landing
@@ -94,7 +99,7 @@ def main(argv=None) -> int:
                          "planner.flavour_tuning=none")
     args = ap.parse_args(argv)
     platform = RoofPlatform()
-    cfg = landing_config(load_config(None, args.set) if args.set else ChaseConfig(), platform)
+    cfg = bench_config(args.set, platform)
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
