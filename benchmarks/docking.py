@@ -19,6 +19,7 @@ by reason, and the failures by outcome.
 
     PYTHONPATH=$PWD nice -n 15 python benchmarks/docking.py [--seeds 5] [--autopilot px4] [--world stock]
         [--faults clean,rc-lab]
+    PYTHONPATH=$PWD python benchmarks/docking.py --autopilot ardupilot --set planner.flavour_tuning=none
     PYTHONPATH=$PWD python benchmarks/docking.py --plot docs/img/landing_circle.png --tracks circle \
         --speeds 2 --faults rc-lab
 """
@@ -33,7 +34,7 @@ from collections import Counter
 
 import numpy as np
 
-from companion.config import ChaseConfig
+from companion.config import ChaseConfig, load_config
 from companion.docking_sim import TOUCHDOWN_BOUNDS, RunNotFlown, fly_land_on_car, landing_config
 from sitl_mock.docking import RoofPlatform
 from sitl_mock.scenarios import circle_scenario, straight_scenario
@@ -43,6 +44,11 @@ def track(name: str, speed_m_s: float):
     if name == "straight":
         return straight_scenario(speed_m_s)
     return circle_scenario(speed_m_s, 2.0 if speed_m_s <= 2.0 else 4.5)
+
+
+def bench_config(overrides: list[str], platform: RoofPlatform) -> ChaseConfig:
+    """The landing config: the defaults with ``--set``'s overrides, the roof's heights (`landing_config`)."""
+    return landing_config(load_config(None, overrides) if overrides else ChaseConfig(), platform)
 
 
 def plot_one(cfg, platform: RoofPlatform, args) -> int:
@@ -88,9 +94,12 @@ def main(argv=None) -> int:
                     help="extra rows: the car silent S s in the middle of the first descent (0: none)")
     ap.add_argument("--plot", metavar="PNG", help="fly one landing (--tracks/--speeds/--faults: the first of each, "
                     "seed 0) and draw its height and error against time instead of the table")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override one config key as `chase sim --set` does (repeatable), e.g. "
+                         "planner.flavour_tuning=none")
     args = ap.parse_args(argv)
     platform = RoofPlatform()
-    cfg = landing_config(ChaseConfig(), platform)
+    cfg = bench_config(args.set, platform)
     if args.plot:
         return plot_one(cfg, platform, args)
     b = TOUCHDOWN_BOUNDS
