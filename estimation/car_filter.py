@@ -106,6 +106,7 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
         self._q_scale = 1.0  # process-noise level in effect after the last update
         self._first: tuple[float, np.ndarray, float] | None = None  # awaiting a 2nd position
         self._heading: tuple[float, float] | None = None  # last measured body heading (t, rad)
+        self._trend_reset()
 
     def update(self, obs: CarObservation) -> bool:
         """Fuse one observation; True when accepted.
@@ -160,6 +161,7 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
     def _estimate(self, t_s: float, dt: float) -> CarEstimate:
         x, P = self._predict(*self._state(), dt, self._q_scale)
         if self._ctrv:
+            x = self._follow_trend(x, dt)
             h, s, w = x[2], x[3], x[4]
             c, sn = math.cos(h), math.sin(h)
             v = np.array([s * c, s * sn])
@@ -192,6 +194,43 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
         )
 
     # -- internals --------------------------------------------------------------------------
+
+    def _trend_reset(self) -> None:
+        self._trend = np.zeros(2)  # fading-memory rates of the posterior's (speed, yaw rate): m/s^2, rad/s^2
+        self._trend_from: tuple[float, float, float] | None = None  # (t_s, speed, yaw rate) of the last update
+
+    def _trend_update(self, t_s: float, x: np.ndarray) -> None:
+        """Fold the change of the posterior's speed and yaw rate since the last update into the trend."""
+        prev = self._trend_from
+        if prev is not None and t_s > prev[0]:
+            h = t_s - prev[0]
+            raw = np.array([(x[3] - prev[1]) / h, (x[4] - prev[2]) / h])
+            a = self._cfg.trend_memory
+            self._trend = a * self._trend + (1.0 - a) * raw
+        self._trend_from = (t_s, float(x[3]), float(x[4]))
+
+    def _follow_trend(self, x: np.ndarray, dt: float) -> np.ndarray:
+        """The CTRV mean at ``dt`` after the last update moved along the trend of its speed and yaw rate.
+
+        Between fixes CTRV holds the speed and the yaw rate; through a manoeuvre (a speed or turn
+        ramp at the car's limits) they keep changing, so the present is late by up to a sample
+        interval. Over ``min(dt, trend_lead_s)`` the speed and yaw rate continue at the trend's
+        rates (``x`` is already the CTRV step: only the second-order terms are added).
+        """
+        lead = min(dt, self._cfg.trend_lead_s)
+        if lead <= 0.0:
+            return x
+        ds, dw = self._trend
+        x = x.copy()
+        h = x[2]
+        half = 0.5 * lead * lead
+        x[0] += half * ds * math.cos(h)
+        x[1] += half * ds * math.sin(h)
+        x[2] = wrap_angle(h + half * dw)
+        s = x[3] + ds * lead
+        x[3] = 0.0 if s * x[3] < 0.0 else s  # a braking car stops, it does not reverse
+        x[4] += dw * lead
+        return x
 
     def _position_sigma(self, obs: CarObservation) -> float | None:
         """The position sigma to use (m), or None when any value is unusable."""
@@ -278,6 +317,7 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
         if self._ctrv:
             x, P = normalise_ctrv(x, P, fold_speed=not cfg.fuse_heading_as_course)
         self._x, self._P = x, P
+        self._trend_update(obs.t_s, x)
         self._q_scale = cfg.maneuver_q_factor if obs.t_s - self._t_maneuver_s < cfg.maneuver_hold_s else 1.0
         self._accept(obs)
         return True
@@ -374,6 +414,7 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
             self._counts["reinitialised"] += 1
             self._log_reinit(obs.t_s, reason)
         self._heading = None
+        self._trend_reset()
         self._rejections = 0
         self._nis_avg = 1.0
         self._t_maneuver_s = -math.inf
