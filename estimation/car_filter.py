@@ -19,7 +19,9 @@ velocity, heading and yaw rate at "now + link latency", so the filter
   them (a second position without velocity initialises the velocity by finite difference);
 - switches its process noise between a quiet and a manoeuvre level by the innovations
   (see ``CarFilter._fuse``), so it averages well on steady motion and still follows sharp
-  turns and bursts without gating them;
+  turns and bursts without gating them; at the manoeuvre level the estimate between fixes
+  follows the speed's and the yaw rate's change over the last update for up to
+  ``trend_lead_s`` (``CarFilter._follow_trend``) instead of holding them (issue 11);
 - predicts to any query time without changing its state, and reports freshness by the age of
   the last accepted measurement.
 
@@ -196,29 +198,30 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
     # -- internals --------------------------------------------------------------------------
 
     def _trend_reset(self) -> None:
-        self._trend = np.zeros(2)  # fading-memory rates of the posterior's (speed, yaw rate): m/s^2, rad/s^2
+        self._trend = np.zeros(2)  # the posterior's (speed, yaw rate) rates over the last update: m/s^2, rad/s^2
         self._trend_from: tuple[float, float, float] | None = None  # (t_s, speed, yaw rate) of the last update
 
     def _trend_update(self, t_s: float, x: np.ndarray) -> None:
-        """Fold the change of the posterior's speed and yaw rate since the last update into the trend."""
+        """The change of the posterior's speed and yaw rate since the previous update, per second."""
         prev = self._trend_from
         if prev is not None and t_s > prev[0]:
             h = t_s - prev[0]
-            raw = np.array([(x[3] - prev[1]) / h, (x[4] - prev[2]) / h])
-            a = self._cfg.trend_memory
-            self._trend = a * self._trend + (1.0 - a) * raw
+            self._trend = np.array([(x[3] - prev[1]) / h, (x[4] - prev[2]) / h])
         self._trend_from = (t_s, float(x[3]), float(x[4]))
 
     def _follow_trend(self, x: np.ndarray, dt: float) -> np.ndarray:
-        """The CTRV mean at ``dt`` after the last update moved along the trend of its speed and yaw rate.
+        """The CTRV mean at ``dt`` after the last update, moved along the trend while the car manoeuvres.
 
         Between fixes CTRV holds the speed and the yaw rate; through a manoeuvre (a speed or turn
-        ramp at the car's limits) they keep changing, so the present is late by up to a sample
-        interval. Over ``min(dt, trend_lead_s)`` the speed and yaw rate continue at the trend's
-        rates (``x`` is already the CTRV step: only the second-order terms are added).
+        ramp at the car's limits: an RC car brakes at 5 m/s^2, turns in at 8 rad/s^2) they keep
+        changing, so the estimate is late by up to a sample interval. At the manoeuvre noise level
+        (`_fuse`) the speed and yaw rate continue at their rates over the last update for
+        ``min(dt, trend_lead_s)`` (``x`` is already the CTRV step: the second-order terms are added;
+        a braking car stops, it does not reverse). At the quiet level the rates are the sensor's
+        noise differentiated, and are not followed (circle p95 0.016 -> 0.019 m when they were).
         """
         lead = min(dt, self._cfg.trend_lead_s)
-        if lead <= 0.0:
+        if lead <= 0.0 or self._q_scale == 1.0:
             return x
         ds, dw = self._trend
         x = x.copy()
@@ -228,7 +231,7 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
         x[1] += half * ds * math.sin(h)
         x[2] = wrap_angle(h + half * dw)
         s = x[3] + ds * lead
-        x[3] = 0.0 if s * x[3] < 0.0 else s  # a braking car stops, it does not reverse
+        x[3] = 0.0 if s * x[3] < 0.0 else s
         x[4] += dw * lead
         return x
 

@@ -76,11 +76,9 @@ class CarFilterConfig:
     maneuver_nis_threshold: float = 3.0  # fading-memory NIS per dimension that means "manoeuvre"
     maneuver_hold_s: float = 1.0
     nis_memory: float = 0.8  # fading factor of the NIS average (effective window 1/(1-a))
-    # CTRV: between fixes the estimate follows the trend of the speed and yaw rate (their fading-memory
-    # rates of change over the updates, factor trend_memory) for up to trend_lead_s after the last fix
-    # (0 = off: CTRV holds them).
-    trend_lead_s: float = 0.0
-    trend_memory: float = 0.0
+    # CTRV, while manoeuvring: between fixes the estimate's speed and yaw rate keep changing at their
+    # rates over the last update, for up to trend_lead_s after the last fix (0 = off: CTRV holds them).
+    trend_lead_s: float = 0.15
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0
     init_speed_sigma_m_s: float = 10.0  # before the track gives a velocity
@@ -94,7 +92,7 @@ class CarFilterConfig:
         "reinit_agree_m": _SIGMA, "reinit_max_speed_m_s": _SIGMA, "maneuver_q_factor": "[1, 1e6]",
         "maneuver_nis_threshold": "(0, 1e3]", "maneuver_hold_s": _STALE, "nis_memory": "[0, 1)",
         "init_speed_sigma_m_s": _SIGMA, "init_yaw_rate_sigma_rad_s": _SIGMA, "trend_lead_s": "[0, 1]",
-        "trend_memory": "[0, 1)", **_THRESHOLDS,
+        **_THRESHOLDS,
     }
 
     def validate(self) -> None:
