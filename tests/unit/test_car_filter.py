@@ -12,6 +12,7 @@ from estimation.car_models import ctrv_process_noise, ctrv_transition, wrap_angl
 from estimation.config import CarFilterConfig, EstimationConfig
 from estimation.types import CarObservation, EstimationError, Freshness
 from companion.config import ConfigKeyError, check
+from sitl_mock.scenarios import make_scenario
 
 MOCAP_SIGMA_M = 0.005
 
@@ -455,6 +456,8 @@ def test_estimate_before_any_measurement_is_an_error_and_bad_types_are_refused()
         ("lost_after_s", 0.4),  # not above stale_after_s
         ("maneuver_q_factor", 0.5),
         ("nis_memory", 1.0),
+        ("trend_lead_s", -0.1),
+        ("trend_lead_s", 2.0),
     ],
 )
 def test_car_config_rejects_bad_values_naming_the_field(field, value):
@@ -582,3 +585,60 @@ def test_the_car_filter_does_not_import_filterpy():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True,
                          cwd=Path(__file__).resolve().parents[2])
     assert res.stdout.strip() == "[]"
+
+
+
+def _rc_car_between_fixes(seed: int, lead_s: float, stamp_lag_s: float = 0.04) -> np.ndarray:
+    """The RC driver's car (sitl_mock's rc-driver scenario) at 10 Hz, mocap noise, each fix stamped
+    ``stamp_lag_s`` late (CarClockMapper's smallest-transit stamps on its 50 +- 10 ms link); the
+    (yaw rate, speed, position) errors of the estimate 20, 50 and 80 ms after each fix, from 5 s."""
+    car = make_scenario("rc-driver", seed=seed).car
+    rng = np.random.default_rng(seed)
+    f = CarFilter(CarFilterConfig(pos_sigma_m=MOCAP_SIGMA_M, vel_sigma_m_s=0.02, heading_sigma_rad=0.01,
+                                  trend_lead_s=lead_s))
+    out = []
+    for i in range(300):
+        t = 0.1 * i
+        s = car.state(t)
+        f.update(CarObservation(t + stamp_lag_s, np.asarray(s.p_enu_m) + rng.normal(0.0, MOCAP_SIGMA_M, 2),
+                                np.asarray(s.v_enu_m_s) + rng.normal(0.0, 0.02, 2),
+                                heading_rad=s.heading_rad + rng.normal(0.0, 0.01), pos_sigma_m=MOCAP_SIGMA_M))
+        for q in (0.02, 0.05, 0.08) if t >= 5.0 else ():
+            e, truth = f.estimate(t + stamp_lag_s + q), car.state(t + stamp_lag_s + q)
+            out.append((e.yaw_rate_rad_s - truth.yaw_rate_rad_s, e.speed_m_s - math.hypot(*truth.v_enu_m_s),
+                        float(np.linalg.norm(e.p_m - truth.p_enu_m))))
+    return np.array(out)
+
+
+def test_between_fixes_the_rc_car_is_followed_along_its_speed_and_turn_trend():
+    # CTRV holds the speed and the yaw rate between fixes; through the RC car's turn-ins, stops and
+    # bursts they keep changing (issue 11: the filter's lag through the manoeuvres was ~30 % of the
+    # chase's error). Measured: yaw rate 0.93-0.97x, speed 0.94-0.97x per seed; position the same.
+    held, trend = (np.concatenate([_rc_car_between_fixes(seed, lead) for seed in (0, 1, 2)]) for lead in (0.0, 0.15))
+    ratio = np.sqrt(np.mean(trend**2, axis=0)) / np.sqrt(np.mean(held**2, axis=0))
+    assert ratio[0] < 0.97 and ratio[1] < 0.97 and ratio[2] < 1.01
+
+
+def test_a_braking_car_followed_along_its_trend_stops_and_does_not_reverse():
+    f = CarFilter(CarFilterConfig(trend_lead_s=0.15))
+    f.update(CarObservation(0.0, np.zeros(2), np.array([0.3, 0.0]), heading_rad=0.0))
+    f._q_scale, f._trend = 1000.0, np.array([-5.0, 1.0])  # braking at 5 m/s^2, turning in at 1 rad/s^2
+    e = f.estimate(0.1)
+    assert e.speed_m_s == 0.0 and e.yaw_rate_rad_s == pytest.approx(0.1)
+    assert f.estimate(0.04).speed_m_s == pytest.approx(0.3 - 5.0 * 0.04)
+    assert f.estimate(0.3).yaw_rate_rad_s == pytest.approx(0.15)  # followed for trend_lead_s at most
+    f._q_scale = 1.0
+    assert f.estimate(0.1).speed_m_s == pytest.approx(0.3)  # the quiet level holds them
+
+
+def test_on_a_steady_circle_the_trend_is_not_followed():
+    # At the quiet level the change of the posterior over one update is the sensor's noise
+    # differentiated: following it made the circle chase 3 mm worse (p95 0.016 -> 0.019 m).
+    t = np.arange(0.0, 20.0, 0.1)
+    p, v, course, w = circle(t)
+    a, b = CarFilter(CarFilterConfig(trend_lead_s=0.15)), CarFilter(CarFilterConfig(trend_lead_s=0.0))
+    feed(a, t, p, MOCAP_SIGMA_M, seed=4, v=v, v_sigma=0.02)
+    feed(b, t, p, MOCAP_SIGMA_M, seed=4, v=v, v_sigma=0.02)
+    assert a._q_scale == 1.0
+    ea, eb = a.estimate(t[-1] + 0.08), b.estimate(t[-1] + 0.08)
+    assert np.array_equal(ea.p_m, eb.p_m) and ea.yaw_rate_rad_s == eb.yaw_rate_rad_s
