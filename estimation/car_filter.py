@@ -319,7 +319,8 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
             self._t_maneuver_s = obs.t_s
         if self._ctrv:
             x, P = normalise_ctrv(x, P, fold_speed=not cfg.fuse_heading_as_course)
-            self._trend_update(obs.t_s, x)
+            if cfg.trend_lead_s > 0.0:
+                self._trend_update(obs.t_s, x)
         self._x, self._P = x, P
         self._q_scale = cfg.maneuver_q_factor if obs.t_s - self._t_maneuver_s < cfg.maneuver_hold_s else 1.0
         self._accept(obs)
