@@ -78,8 +78,8 @@ class CarFilterConfig:
     nis_memory: float = 0.8  # fading factor of the NIS average (effective window 1/(1-a))
     # CTRV, while manoeuvring: between fixes the estimate's speed and yaw rate keep changing at their
     # rates over the last update, for up to trend_lead_s after the last fix (0 = off: CTRV holds them).
-    # Off by default: 0.15 flies every PX4 row better or the same but ArduPilot's worse (random 0 p95
-    # 0.137 -> 0.150 m; docs/RESULTS.md "The car filter through manoeuvres").
+    # Off by default: 0.05-0.15 flies every PX4 row better or the same but ArduPilot's p95 2-17 % worse
+    # (docs/RESULTS.md "The car filter through manoeuvres").
     trend_lead_s: float = 0.0
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0
