@@ -78,9 +78,10 @@ class CarFilterConfig:
     nis_memory: float = 0.8  # fading factor of the NIS average (effective window 1/(1-a))
     # CTRV, while manoeuvring: between fixes the estimate's speed and yaw rate keep changing at their
     # rates over the last update, for up to trend_lead_s after the last fix (0 = off: CTRV holds them).
-    # Off by default: 0.05-0.15 flies every PX4 row better or the same but ArduPilot's p95 2-17 % worse
-    # (docs/RESULTS.md "The car filter through manoeuvres").
-    trend_lead_s: float = 0.0
+    # 0.05 s: every PX4 row better or the same (random p95 -1..-6 %, rc-driver -1..-6 %), ArduPilot's
+    # p95 +2..+5 % (0.15: PX4 within mm of it, ArduPilot +10..+17 %); docs/RESULTS.md "The car filter
+    # through manoeuvres" and "The trend lead as the default".
+    trend_lead_s: float = 0.05
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0
     init_speed_sigma_m_s: float = 10.0  # before the track gives a velocity
