@@ -132,6 +132,25 @@ def planner_offset_xy(t_s, rows: list[dict]) -> np.ndarray:
     return np.stack([np.interp(t, rt[ok], ox[ok]), np.interp(t, rt[ok], oy[ok])], axis=1)
 
 
+def offset_known(t_s, rows: list[dict]) -> np.ndarray:
+    """(n,) bool: where the planner's offset at ``t_s`` is known, no later than the last row with one.
+
+    A horizontal offset turns with the car: held past the last planning row, it stays where
+    that row had it while the true car moves on, and the few truth samples after the chase's
+    last step read the offset point's own speed times the gap (PX4 circle 5 m behind: 0.099 m
+    "max" 35 ms after the last row, against 0.035 m within the chase; issue 12, offset4).
+    Everywhere True without a horizontal offset (overhead figures unchanged) or offset columns.
+    """
+    t = np.asarray(t_s, dtype=float)
+    rt = np.array([r["t"] for r in rows], dtype=float)
+    ox = np.array([r.get("off_x", math.nan) for r in rows], dtype=float)
+    oy = np.array([r.get("off_y", math.nan) for r in rows], dtype=float)
+    ok = np.isfinite(rt) & np.isfinite(ox) & np.isfinite(oy)
+    if not np.any(ok) or not np.any(np.hypot(ox[ok], oy[ok]) > 0.0):
+        return np.ones(t.shape, dtype=bool)
+    return t <= rt[ok].max()
+
+
 def offset_target_xy(t_s, car_xy, rows: list[dict]) -> np.ndarray:
     """Where the quad should be (n, 2): the TRUE car plus the offset the planner had in force
     (`planner_offset_xy`); the car itself without an offset."""

@@ -31,7 +31,8 @@ from companion.cycle_record import RUN_COLUMNS, quad_columns, setpoint_columns  
 from companion.loop import LoopStats, Truth
 from companion.camera import CameraConfig, pointing_error_rad
 from companion.metrics import (OffsetFrameSummary, PointingSummary, TrackingSummary, offset_frame_summary,
-                               offset_target_xy, pointing_summary, summary_from_rows)
+                               offset_known, offset_target_xy, pointing_summary,
+                               summary_from_rows)
 from companion.notify import Notifier
 from companion.sim_ports import SensorTargetSource, SimAutopilot
 from estimation.config import CarFilterConfig
@@ -197,10 +198,11 @@ def finished_run(world: MockWorld, rows: list[dict], flight: Flight, steady_afte
     truth = world.truth.arrays()
     keep = truth.t_s >= flight.chase_start_s
     chase_rows = [r for r in rows if r["t"] >= flight.chase_start_s and r.get("iterations") is not None]
-    target = offset_target_xy(truth.t_s[keep], truth.car_p_enu_m[keep], rows)
-    summary = summary_from_rows(truth.t_s[keep], truth.quad_p_enu_m[keep, :2], target, chase_rows, steady_after_s)
-    frame = offset_frame_summary(truth.t_s[keep], truth.car_p_enu_m[keep], truth.car_v_enu_m_s[keep], rows, offset,
-                                 flight.chase_start_s + steady_after_s, truth.car_heading_rad[keep])
+    known = keep & offset_known(truth.t_s, rows)  # no offset point past the last planning row (issue 12)
+    target = offset_target_xy(truth.t_s[known], truth.car_p_enu_m[known], rows)
+    summary = summary_from_rows(truth.t_s[known], truth.quad_p_enu_m[known, :2], target, chase_rows, steady_after_s)
+    frame = offset_frame_summary(truth.t_s[known], truth.car_p_enu_m[known], truth.car_v_enu_m_s[known], rows, offset,
+                                 flight.chase_start_s + steady_after_s, truth.car_heading_rad[known])
     docking = getattr(world, "docking", None)
     return SimRun(rows, truth.t_s[keep], truth.quad_p_enu_m[keep, :2], truth.car_p_enu_m[keep], summary,
                   flight.chase_start_s, wall_s, flight.stats, flight.final_state,

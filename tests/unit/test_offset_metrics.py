@@ -9,6 +9,7 @@ import pytest
 
 from companion.metrics import (
     offset_frame_summary,
+    offset_known,
     offset_target_xy,
     planner_offset_xy,
     pointing_summary,
@@ -29,6 +30,15 @@ def test_offset_target_is_the_true_car_plus_the_planners_offset_interpolated():
 def test_without_offset_columns_the_target_is_the_car_itself():
     car = np.array([[1.0, 2.0], [3.0, 4.0]])
     assert np.array_equal(offset_target_xy([0.0, 1.0], car, [{"t": 0.0}, {"t": 1.0}]), car)
+
+
+def test_a_turning_offset_is_not_known_past_the_last_planning_row_and_an_overhead_one_everywhere():
+    rows = [{"t": 0.0, "off_x": 0.0, "off_y": -5.0}, {"t": 1.0, "off_x": math.nan, "off_y": math.nan},
+            {"t": 2.0, "off_x": 2.0, "off_y": -5.0}, {"t": 3.0}]
+    t = np.array([-1.0, 0.5, 2.0, 2.01, 3.0])
+    assert offset_known(t, rows).tolist() == [True, True, True, False, False]
+    above = [{"t": 0.0, "off_x": 0.0, "off_y": 0.0, "off_z": 2.0}, {"t": 1.0, "off_x": 0.0, "off_y": 0.0}]
+    assert offset_known(t, above).all() and offset_known(t, [{"t": 0.0}]).all()
 
 
 def test_offset_frame_error_is_the_planners_offset_against_the_true_heading():
