@@ -221,6 +221,33 @@ def orbit_limits(cfg: OffsetConfig, lever_m: float) -> tuple[float, float, float
     return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m, math.sqrt(a)), a, j
 
 
+def heading_spread_m(cfg: OffsetConfig, lever_m: float, horizon_s: float) -> float:
+    """How far (m) the car-frame offset point can end from its predicted place after ``horizon_s``.
+
+    The prediction turns the offset with the tracker run along the car's predicted turn
+    (`stage_headings`); the car's real turn may differ in any way, but the tracker's angular
+    acceleration changes at most ``j = orbit_jerk_max / lever`` per second (at most ``a =
+    orbit_accel_max / lever``) and its rate stays within ``w_max`` (`orbit_limits`), so two
+    futures part by at most ``j T^3 / 3`` (``a T^2`` without a jerk limit) and ``2 w_max T``
+    in angle: the chord of that at ``lever_m``. The terminal set of the offset point is ``B_f``
+    (the car's reachable disk, ``V-bar N dt``) moved by the predicted offset and widened by this:
+    without it the set holds the car's future but not the offset's, and on a car driving at
+    V-bar (the inscribed polygon's apothem 0.981 V-bar N dt, the circle car's chord 0.994) the
+    terminal rows bind every cycle and pull the plan's end back along the car's path, which 5 m
+    behind a circling car is outward across the offset point's own circle (issue 12, offset4).
+    """
+    if lever_m <= 1e-6 or horizon_s <= 0.0:
+        return 0.0
+    w_max, a_max, j_max = orbit_limits(cfg, lever_m)
+    t = horizon_s
+    angle = 2.0 * w_max * t
+    if math.isfinite(j_max):
+        angle = min(angle, j_max * t ** 3 / 3.0)
+    elif math.isfinite(a_max):
+        angle = min(angle, a_max * t * t)
+    return 2.0 * lever_m * math.sin(0.5 * min(angle, math.pi))
+
+
 def _closing_limit(err: float, a_max: float, j_max: float, tau_w: float) -> float:
     """The fastest rate (>= 0) from which the heading still stops within ``|err|``: braking at
     ``a_max`` (``w^2 / 2a``), plus, under a jerk limit, the ramp of the braking itself (``w a / 2j``)
@@ -432,7 +459,8 @@ class OffsetGoal:
     ``up_a_m_s2`` (N+1,) its height; ``offset_enu_m`` (N+1, 3) the offset itself;
     ``terminal_centre_m`` (2,) the centre of the terminal set: the car now plus the offset at
     the horizon's end (``B_f`` holds the car at ``t + N*dt``, so ``B_f`` + that offset holds the
-    offset point).
+    offset point); ``terminal_margin_m`` how much wider than ``B_f`` it is: the car-frame
+    offset's own spread over the horizon (`heading_spread_m`), 0 for a local or no lever.
     """
 
     prediction: CarPrediction
@@ -441,10 +469,12 @@ class OffsetGoal:
     up_a_m_s2: np.ndarray
     offset_enu_m: np.ndarray
     terminal_centre_m: np.ndarray
+    terminal_margin_m: float = 0.0
 
 
-def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
-    """The `OffsetGoal` of ``prediction`` moved by the per-stage offset ``off`` (N+1, 3)."""
+def goal_from(prediction: CarPrediction, off: np.ndarray, terminal_margin_m: float = 0.0) -> OffsetGoal:
+    """The `OffsetGoal` of ``prediction`` moved by the per-stage offset ``off`` (N+1, 3), its
+    terminal set ``terminal_margin_m`` wider than ``B_f``."""
     dt = prediction.dt_s
     n1 = off.shape[0]
     if not (off[1:] - off[:1]).any():  # a resting offset: no rates (issue 11: the gradients cost ~10 % of a cycle)
@@ -466,7 +496,8 @@ def goal_from(prediction: CarPrediction, off: np.ndarray) -> OffsetGoal:
         a_m_s2=prediction.a_m_s2 + d2[:, :2],
         centre_m=prediction.centre_m + off[-1, :2],
     )
-    return OffsetGoal(moved, off[:, 2].copy(), d1[:, 2].copy(), d2[:, 2].copy(), off, prediction.p_m[0] + off[-1, :2])
+    return OffsetGoal(moved, off[:, 2].copy(), d1[:, 2].copy(), d2[:, 2].copy(), off, prediction.p_m[0] + off[-1, :2],
+                      float(terminal_margin_m))
 
 
 @functools.lru_cache(maxsize=8)
@@ -514,7 +545,12 @@ class FollowOffset:
         vec, _ = tr.at(t_s)
         lever = math.hypot(vec[0], vec[1]) if tr.frame == "car" else 0.0
         self.heading.update(t_s, prediction.v_m_s[0], body_heading_rad, predicted_turn_rate(prediction), lever_m=lever)
-        return goal_from(prediction, offset_enu(prediction, tr, self.heading, self.cfg))
+        off = offset_enu(prediction, tr, self.heading, self.cfg)
+        margin = 0.0
+        if tr.frame == "car":
+            horizon_s = prediction.dt_s * (off.shape[0] - 1)
+            margin = heading_spread_m(self.cfg, math.hypot(off[-1, 0], off[-1, 1]), horizon_s)
+        return goal_from(prediction, off, margin)
 
     def set(self, t_s: float, frame: str, vector: ArrayLike) -> OffsetTransition:
         """Move to ``vector`` in ``frame`` from now (``t_s``) on; `PlanningError` on bad input."""

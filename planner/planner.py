@@ -208,7 +208,7 @@ class Planner:
         reference = self.reference(x0, goal.prediction, far, goal)
         car_now = goal.prediction.p_m[0]
         centre = goal.terminal_centre_m
-        radius = prediction.bf_radius_m
+        radius = prediction.bf_radius_m + goal.terminal_margin_m  # B_f, widened by a car-frame offset's spread
         if far:
             # Approaching: the terminal set is the disk B_f widened to hold the approach's end
             # point (the car cannot be reached in N*dt within the autopilot's limits).
