@@ -221,30 +221,35 @@ def orbit_limits(cfg: OffsetConfig, lever_m: float) -> tuple[float, float, float
     return min(cfg.heading_rate_max_rad_s, cfg.orbit_speed_max_m_s / lever_m, math.sqrt(a)), a, j
 
 
-def heading_spread_m(cfg: OffsetConfig, lever_m: float, horizon_s: float) -> float:
-    """How far (m) the car-frame offset point can end from its predicted place after ``horizon_s``.
+def heading_spread_m(cfg: OffsetConfig, lever_m: float, dt_s: float, stages: int) -> float:
+    """How far (m) the car-frame offset point can end from its predicted place after ``stages``
+    steps of ``dt_s`` (the horizon).
 
     The prediction turns the offset with the tracker run along the car's predicted turn
     (`stage_headings`); the car's real turn may differ in any way, but the tracker's angular
-    acceleration changes at most ``j = orbit_jerk_max / lever`` per second (at most ``a =
-    orbit_accel_max / lever``) and its rate stays within ``w_max`` (`orbit_limits`), so two
-    futures part by at most ``j T^3 / 3`` (``a T^2`` without a jerk limit) and ``2 w_max T``
-    in angle: the chord of that at ``lever_m``. The terminal set of the offset point is ``B_f``
-    (the car's reachable disk, ``V-bar N dt``) moved by the predicted offset and widened by this:
-    without it the set holds the car's future but not the offset's, and on a car driving at
-    V-bar (the inscribed polygon's apothem 0.981 V-bar N dt, the circle car's chord 0.994) the
-    terminal rows bind every cycle and pull the plan's end back along the car's path, which 5 m
-    behind a circling car is outward across the offset point's own circle (issue 12, offset4).
+    acceleration changes by at most ``j = orbit_jerk_max / lever`` per second (without a jerk
+    limit its rate by ``a = orbit_accel_max / lever``) and its rate stays within ``w_max``
+    (`orbit_limits`), so two futures part by at most ``2 j h^3 n (n+1) (n+2) / 6`` in angle
+    (``j T^3 / 3`` as the tracker's ``n`` sub-steps ``h`` get finer; ``a h^2 n (n+1)``
+    without a jerk limit) and ``2 w_max T``: the chord of that at ``lever_m``.
+
+    The terminal set of the offset point is ``B_f`` (the car's reachable disk, ``V-bar N dt``)
+    moved by the predicted offset and widened by this: without it the set holds the car's future
+    but not the offset's, and on a car driving at V-bar (the inscribed polygon's apothem is 0.981
+    V-bar N dt, the circle car's chord 0.994) the terminal rows bind every cycle and pull the
+    plan's end back along the car's path, which 5 m behind a circling car is outward across the
+    offset point's own circle (issue 12, offset4).
     """
-    if lever_m <= 1e-6 or horizon_s <= 0.0:
+    if lever_m <= 1e-6 or stages <= 0 or dt_s <= 0.0:
         return 0.0
     w_max, a_max, j_max = orbit_limits(cfg, lever_m)
-    t = horizon_s
-    angle = 2.0 * w_max * t
+    sub = max(1, math.ceil(dt_s / 0.05 - 1e-9))  # `track_heading`'s sub-steps
+    h, n = dt_s / sub, stages * sub
+    angle = 2.0 * w_max * n * h
     if math.isfinite(j_max):
-        angle = min(angle, j_max * t ** 3 / 3.0)
+        angle = min(angle, 2.0 * j_max * h ** 3 * n * (n + 1) * (n + 2) / 6.0)
     elif math.isfinite(a_max):
-        angle = min(angle, a_max * t * t)
+        angle = min(angle, a_max * h * h * n * (n + 1))
     return 2.0 * lever_m * math.sin(0.5 * min(angle, math.pi))
 
 
@@ -548,8 +553,7 @@ class FollowOffset:
         off = offset_enu(prediction, tr, self.heading, self.cfg)
         margin = 0.0
         if tr.frame == "car":
-            horizon_s = prediction.dt_s * (off.shape[0] - 1)
-            margin = heading_spread_m(self.cfg, math.hypot(off[-1, 0], off[-1, 1]), horizon_s)
+            margin = heading_spread_m(self.cfg, math.hypot(off[-1, 0], off[-1, 1]), prediction.dt_s, off.shape[0] - 1)
         return goal_from(prediction, off, margin)
 
     def set(self, t_s: float, frame: str, vector: ArrayLike) -> OffsetTransition:

@@ -17,10 +17,13 @@ from planner.offset import (
     check_offset,
     convert_frame,
     goal_from,
+    heading_spread_m,
     offset_enu,
+    orbit_limits,
+    track_heading,
 )
 from planner.planner import Planner
-from planner.types import IX, IY, IZ, CarMeasurement, CarPrediction
+from planner.types import IVX, IX, IY, IZ, CarMeasurement, CarPrediction
 
 CFG = OffsetConfig()
 
@@ -324,3 +327,49 @@ def test_planner_set_offset_moves_the_goal_at_the_transition_rate():
     assert np.linalg.norm(res.offset_enu_m[0] - [0.0, 0.0, 2.0]) < 0.01
     with pytest.raises(PlanningError):
         pl.set_offset(0.1, "car", [5.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("lever_m,jerk", [(4.0, 2.0), (5.0, 2.0), (10.0, 2.0), (5.0, 0.0), (5.0, 1.0)])
+def test_the_terminal_margin_holds_every_heading_the_orbit_limits_allow_over_the_horizon(lever_m, jerk):
+    cfg = dataclasses.replace(CFG, orbit_jerk_max_m_s3=jerk)
+    spread = heading_spread_m(cfg, lever_m, 0.04, 20)
+    w_max = orbit_limits(cfg, lever_m)[0]
+    for w0 in (0.0, 0.5 * w_max, -w_max):
+        ends = []
+        for sign in (1.0, -1.0):  # the car turning hard one way, and the other
+            h, w, alpha, target = 0.0, w0, 0.0, 0.0
+            for _ in range(20):
+                target += sign * 3.0 * 0.04
+                h, w, alpha = track_heading(h, w, target, sign * 3.0, 0.04, cfg, lever_m, alpha)
+            ends.append(h)
+        chord = 2.0 * lever_m * abs(math.sin(0.5 * (ends[0] - ends[1])))
+        assert chord <= spread + 1e-9
+        if w0 == 0.0:
+            assert chord >= 0.9 * spread  # and it is not a loose bound
+    assert heading_spread_m(cfg, 0.0, 0.04, 20) == 0.0
+
+
+def test_a_car_frame_goal_widens_its_terminal_set_and_a_local_or_overhead_one_does_not():
+    pred = _prediction(v=(1.0, 0.0))
+    for offset, margin in (({"behind_m": 5.0, "up_m": 3.0}, heading_spread_m(CFG, 5.0, 0.04, 20)),
+                           ({"frame": "local", "north_m": -5.0, "up_m": 3.0}, 0.0), ({}, 0.0)):
+        fo = FollowOffset(dataclasses.replace(CFG, **offset), 2.0)
+        assert fo.goal(0.0, pred).terminal_margin_m == pytest.approx(margin)
+    assert heading_spread_m(CFG, 5.0, 0.04, 20) > 0.3
+
+
+def test_a_car_at_its_top_speed_5_m_behind_is_planned_onto_the_offset_point_not_held_back_by_b_f():
+    """B_f's inscribed polygon (apothem 0.981 V-bar N dt) is shorter than a car at V-bar drives in N dt:
+    overhead (the paper's set) the plan's end falls ~1.5 cm short; the offset point's set is wider."""
+    short = {}
+    for name, offset in (("overhead", {}), ("behind", {"behind_m": 5.0, "up_m": 3.0})):
+        pc = PlannerConfig(offset=dataclasses.replace(OffsetConfig(), **offset))
+        pl = Planner(dataclasses.replace(pc, bounds=dataclasses.replace(pc.bounds, v_max_m_s=1.0)))
+        for k in range(30):
+            pl.update_car(CarMeasurement(0.04 * k, np.array([0.04 * k, 0.0]), np.array([1.0, 0.0])))
+        x = _hover_over([0.04 * 29 - offset.get("behind_m", 0.0), 0.0, offset.get("up_m", 2.0)])
+        x[IVX] = 1.0
+        res = pl.plan(0.04 * 29, x)
+        short[name] = float(np.hypot(*(res.states[-1, [IX, IY]] - res.reference[-1, [IX, IY]])))
+    assert short["overhead"] > 0.01
+    assert short["behind"] < 1e-4
