@@ -137,8 +137,13 @@ def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
 # 2.63 m); the car_relative reference, its offset's closing stretched up to 3.2 s in a turn near the
 # limit, keeps the MPC out of the pursuit 1.2 m behind a car on a 2 m circle the total limits fell
 # into. PX4 keeps the boxes (its rc-driver p95 0.417 m, 0.449 with these). Dotted keys under planner.
+# A car-frame follow offset's orbit at 1.5 m/s^2 and 1.0 m/s^3 (issue 12, offset4): GUIDED does not
+# follow the orbit's acceleration on top of a manoeuvring car's at 2.0 / 2.0 (random 4 m beside 0.862 m
+# RMS, 13.7x overhead; now 0.099 m, 1.6x); 1.0 m/s^2 lets the heading slip round a car circling at
+# 0.5 rad/s 5 m behind. docs/RESULTS.md "Offsets, fourth pass".
 FLAVOUR_TUNING: dict[str, dict[str, object]] = {
-    "ardupilot": {"mpc.limits.disk_polygon_sides": 16, "reference_path": "car_relative", "reference_stretch_max_s": 3.2},
+    "ardupilot": {"mpc.limits.disk_polygon_sides": 16, "reference_path": "car_relative", "reference_stretch_max_s": 3.2,
+                  "offset.orbit_accel_max_m_s2": 1.5, "offset.orbit_jerk_max_m_s3": 1.0},
 }
 
 

@@ -1,8 +1,7 @@
 # Film the car from 4 m to its left, 3 m up, the camera on it (issue 12; docs/RESULTS.md "Follow offsets").
 #   chase sim --scenario random --config docs/presets/offset-beside.yaml
-# ArduPilot (GUIDED at stock WPNAV_ACCEL / PSC_JERK_XY): on a manoeuvring car the offset point's orbit
-# acceleration on top of the car's own is more than GUIDED follows; add `planner.offset.orbit_accel_max_m_s2: 1.0`
-# and `orbit_jerk_max_m_s3: 1.0` (docs/RESULTS.md "Offsets, third pass": random 4 m beside, no seed lost).
+# ArduPilot (GUIDED at stock WPNAV_ACCEL / PSC_JERK_XY) flies the orbit at orbit_accel_max_m_s2 1.5 and
+# orbit_jerk_max_m_s3 1.0 (planner.flavour_tuning: auto; docs/RESULTS.md "Offsets, fourth pass").
 planner:
   yaw_mode: car
   offset:

@@ -98,7 +98,9 @@ def test_flavour_tuning_applies_the_flavours_values_only_where_the_config_has_th
     assert with_flavour_tuning(mine, "ardupilot").reference_stretch_max_s == 2.0
     # What applies (and what the connect log names): the flavour's values minus the operator's key.
     assert flavour_tuning_changes(mine, "ardupilot") == {"mpc.limits.disk_polygon_sides": 16,
-                                                         "reference_path": "car_relative"}
+                                                         "reference_path": "car_relative",
+                                                         "offset.orbit_accel_max_m_s2": 1.5,
+                                                         "offset.orbit_jerk_max_m_s3": 1.0}
     assert flavour_tuning_changes(none, "ardupilot") == {} == flavour_tuning_changes(cfg, "px4")
 
 
