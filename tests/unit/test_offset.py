@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.config import OffsetConfig, PlannerConfig
+from planner.config import OffsetConfig, PlannerConfig, with_flavour_tuning
 from planner.errors import PlanningError
 from planner.offset import (
     CarHeading,
@@ -373,3 +373,21 @@ def test_a_car_at_its_top_speed_5_m_behind_is_planned_onto_the_offset_point_not_
         short[name] = float(np.hypot(*(res.states[-1, [IX, IY]] - res.reference[-1, [IX, IY]])))
     assert short["overhead"] > 0.01
     assert short["behind"] < 1e-4
+
+
+@pytest.mark.parametrize("lever_m", [5.0, 4.0])
+def test_the_ardupilot_orbit_still_gets_behind_a_car_circling_at_half_a_radian_per_second(lever_m):
+    ap = with_flavour_tuning(PlannerConfig(), "ardupilot").offset
+    assert (ap.orbit_accel_max_m_s2, ap.orbit_jerk_max_m_s3) == (1.5, 1.0)
+    slow = dataclasses.replace(ap, orbit_accel_max_m_s2=1.0)  # the old presets' recipe
+    lags = {}
+    for name, cfg in (("ardupilot", ap), ("recipe 1.0", slow)):
+        h = CarHeading(cfg)
+        for k in range(1001):  # 40 s of a car at 1 m/s turning left at 0.5 rad/s, 25 Hz
+            t = 0.04 * k
+            course = 0.5 * t
+            h.update(t, [math.cos(course), math.sin(course)], turn_rate_rad_s=0.5, lever_m=lever_m)
+        lags[name] = abs(math.remainder(course - h.heading_rad, 2.0 * math.pi))
+    assert lags["ardupilot"] < 0.02
+    if lever_m == 5.0:
+        assert lags["recipe 1.0"] > 0.3  # sqrt(1.0 / 5) = 0.45 rad/s: it slips round the car
