@@ -113,6 +113,44 @@ NAMED_MODELS: dict[str, QuadModelConfig] = {
 }
 
 
+def _replace_dotted(obj: typing.Any, key: str, value: object) -> typing.Any:
+    head, _, rest = key.partition(".")
+    return dataclasses.replace(obj, **{head: _replace_dotted(getattr(obj, head), rest, value) if rest else value})
+
+
+def _get_dotted(obj: typing.Any, key: str) -> object:
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+# Planner settings a named preset carries beside its model (issue 11, branch stiff2): tuned for that
+# vehicle as its model was identified on it, applied like `FLAVOUR_TUNING` (each key the config still
+# has at its default; dotted keys under planner). ``stiff``: the 15.8 rad/s loop tracks the plan to
+# 1-3 cm, so the car_relative reference closes its offset to the car in 0.2 s instead of the whole
+# 0.8 s horizon. docs/RESULTS.md "The stiff world, second pass".
+NAMED_TUNING: dict[str, dict[str, object]] = {
+    "stiff": {"reference_path": "car_relative", "reference_converge_s": 0.2},
+}
+
+
+def preset_tuning_changes(cfg: PlannerConfig) -> dict[str, object]:
+    """The `NAMED_TUNING` values of ``cfg.model_preset`` that apply to ``cfg``: the keys it still has
+    at their default; none when the result would not validate (e.g. ``reference_end: paper``, or a
+    horizon shorter than the preset's convergence time), so an operator's own choice always wins."""
+    tuning = NAMED_TUNING.get(cfg.model_preset, {})
+    default = PlannerConfig()
+    changes = {key: value for key, value in tuning.items() if _get_dotted(cfg, key) == _get_dotted(default, key)}
+    tuned = cfg
+    for key, value in changes.items():
+        tuned = _replace_dotted(tuned, key, value)
+    try:
+        tuned.validate()
+    except ValueError:
+        return {}
+    return changes
+
+
 def preset_model(preset: str, flavour: str | None) -> QuadModelConfig | None:
     """The model ``planner.model_preset`` names: a `NAMED_MODELS` entry, ``auto``'s flavour preset
     (`FLAVOUR_MODELS`), or None (``none``, or ``auto`` with an unknown flavour: planner.model)."""
@@ -123,10 +161,13 @@ def preset_model(preset: str, flavour: str | None) -> QuadModelConfig | None:
 
 def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
     """``cfg`` with ``planner.model`` replaced by the model ``model_preset`` names (`preset_model`):
-    a named one, or with ``auto`` the flavour's identified model; ``cfg`` itself otherwise."""
+    a named one, or with ``auto`` the flavour's identified model; ``cfg`` itself otherwise. A named
+    preset's planner settings (`preset_tuning_changes`) come with its model."""
     model = preset_model(cfg.model_preset, flavour)
     if model is None:
         return cfg
+    for key, value in preset_tuning_changes(cfg).items():
+        cfg = _replace_dotted(cfg, key, value)
     return dataclasses.replace(cfg, model=dataclasses.replace(model, mass_kg=cfg.model.mass_kg,
                                                               g_m_s2=cfg.model.g_m_s2))
 
@@ -140,17 +181,6 @@ def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
 FLAVOUR_TUNING: dict[str, dict[str, object]] = {
     "ardupilot": {"mpc.limits.disk_polygon_sides": 16, "reference_path": "car_relative", "reference_stretch_max_s": 3.2},
 }
-
-
-def _replace_dotted(obj: typing.Any, key: str, value: object) -> typing.Any:
-    head, _, rest = key.partition(".")
-    return dataclasses.replace(obj, **{head: _replace_dotted(getattr(obj, head), rest, value) if rest else value})
-
-
-def _get_dotted(obj: typing.Any, key: str) -> object:
-    for part in key.split("."):
-        obj = getattr(obj, part)
-    return obj
 
 
 def flavour_tuning_changes(cfg: PlannerConfig, flavour: str | None) -> dict[str, object]:

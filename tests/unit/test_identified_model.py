@@ -10,7 +10,8 @@ import pytest
 from companion.config import load_config
 from companion.errors import ConfigError
 from companion.identify import fit_axis, simulate_first
-from planner.config import FLAVOUR_MODELS, NAMED_MODELS, PlannerConfig, QuadModelConfig, with_model_preset
+from planner.config import (FLAVOUR_MODELS, NAMED_MODELS, NAMED_TUNING, MpcConfig, PlannerConfig, QuadModelConfig,
+                            preset_tuning_changes, with_model_preset)
 from planner.model import continuous_model, discrete_model
 from planner.types import ITH, IVX, IVY
 
@@ -60,6 +61,34 @@ def test_a_named_preset_flies_its_model_whatever_the_flavour():
     # The stiff cascade lags less than PX4 stock's loop: mean lag 2 zeta / wn = b1 / b0.
     stiff, stock = NAMED_MODELS["stiff"].pitch, FLAVOUR_MODELS["px4"].pitch
     assert stiff.b1 / stiff.b0 < stock.b1 / stock.b0
+
+
+def test_the_stiff_preset_carries_its_reference_tuning_and_the_operators_keys_win():
+    tuned = with_model_preset(PlannerConfig(model_preset="stiff"), "px4")
+    assert tuned.reference_path == "car_relative"
+    assert tuned.reference_converge_s == NAMED_TUNING["stiff"]["reference_converge_s"]
+    assert tuned.converge_s() < tuned.mpc.horizon * tuned.mpc.dt_s  # closes before the horizon's end
+    tuned.validate()
+    # A key the operator set keeps its value; the rest of the preset's tuning still applies.
+    own = with_model_preset(PlannerConfig(model_preset="stiff", reference_converge_s=0.6,
+                                          reference_path="car_relative"), "px4")
+    assert own.reference_converge_s == 0.6
+    # A tuning that would not validate with the operator's keys is left out whole (their reference wins).
+    paper = PlannerConfig(model_preset="stiff", reference_end="paper")
+    assert preset_tuning_changes(paper) == {}
+    assert with_model_preset(paper, "px4").reference_path == "min_jerk"
+    assert with_model_preset(paper, "px4").model.pitch == NAMED_MODELS["stiff"].pitch  # the model still does
+    short = PlannerConfig(model_preset="stiff", mpc=MpcConfig(horizon=4))  # 0.16 s of horizon
+    assert with_model_preset(short, "px4").reference_converge_s is None
+
+
+def test_the_default_world_keeps_its_planner_settings_bit_for_bit():
+    # auto and none name no tuning: the stock world's planner is the config's own but for the model.
+    cfg = PlannerConfig()
+    for preset in ("auto", "none"):
+        for flavour in ("px4", "ardupilot", None):
+            c = dataclasses.replace(cfg, model_preset=preset)
+            assert dataclasses.replace(with_model_preset(c, flavour), model=c.model) == c
 
 
 def test_the_named_preset_is_a_config_choice():
