@@ -11,8 +11,8 @@ and each controller's ratio to the MPC's on the same run.
 Each world flies the planner model `chase identify` fitted in it, as an operator puts their
 vehicle's fit in config: ``stock`` the flavour's preset (``planner.model_preset: auto``),
 ``stiff`` the ``stiff`` preset (`WORLD_MODEL_PRESETS`; fitted on a stiff-world run the table does
-not score, planner/config.py ``NAMED_MODELS``). A config whose ``model_preset`` is not ``auto``
-keeps its own in every world. The row names the preset (``model_preset``).
+not score, planner/config.py ``NAMED_MODELS``, with its planner settings ``NAMED_TUNING``). A
+config whose ``model_preset`` is not ``auto`` keeps its own in every world. The row names the preset (``model_preset``).
 
 ``mpc`` and ``follow`` are built by the loop from ``planner.controller`` (the flight path); the
 bench-only baselines are swapped in before the chase starts (``before_chase``), the oracle with
