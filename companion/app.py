@@ -55,6 +55,7 @@ from companion.takeoff_wait import wait_airborne as _wait_airborne
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
+from estimation.config import car_flavour_tuning_changes
 from planner.config import flavour_tuning_changes, with_flavour_tuning, with_model_preset
 from planner.controllers import make_controller
 from planner.offset import FollowOffset
@@ -260,12 +261,22 @@ class App:
             _log.info("planner tuning for the %s autopilot (planner.flavour_tuning auto): %s", flavour_name,
                       ", ".join(f"{k} {v}" for k, v in tuning.items()))
         planner_cfg = with_flavour_tuning(planner_cfg, flavour_name)
+        # ... and the car filter's under the same switch (estimation.config.FLAVOUR_CAR_TUNING).
+        car_tuning = (car_flavour_tuning_changes(self.cfg.estimation.car, flavour_name)
+                      if planner_cfg.flavour_tuning == "auto" else {})
+        estimation_cfg = self.cfg.estimation
+        if car_tuning:
+            _log.info("car filter tuning for the %s autopilot (planner.flavour_tuning auto): %s", flavour_name,
+                      ", ".join(f"estimation.car.{k} {v}" for k, v in car_tuning.items()))
+            estimation_cfg = dataclasses.replace(estimation_cfg, car=dataclasses.replace(estimation_cfg.car, **car_tuning))
+            self.loop.est.car.filter.retune(estimation_cfg.car)
         if planner_cfg.model != self.cfg.planner.model:
             _log.info("planner model: the preset `chase identify` fitted (planner.model_preset %s, %s autopilot)",
                       self.cfg.planner.model_preset, flavour_name or "unknown")
-        if self.runlog is not None and dataclasses.replace(planner_cfg, autopilot=self.cfg.planner.autopilot) != self.cfg.planner:
-            # config.yaml says which model and tuning flew (chase replay rebuilds the planner from it)
-            self.runlog.write_config(dataclasses.replace(self.cfg, planner=dataclasses.replace(
+        if self.runlog is not None and (estimation_cfg != self.cfg.estimation or dataclasses.replace(
+                planner_cfg, autopilot=self.cfg.planner.autopilot) != self.cfg.planner):
+            # config.yaml says which model and tuning flew (chase replay rebuilds the planner and filters from it)
+            self.runlog.write_config(dataclasses.replace(self.cfg, estimation=estimation_cfg, planner=dataclasses.replace(
                 planner_cfg, autopilot=self.cfg.planner.autopilot, model_preset="none", flavour_tuning="none")))
         self.planner_cfg = planner_cfg  # what the controller flies with (the bench builds its baselines from it)
         if planner_cfg != self.cfg.planner:

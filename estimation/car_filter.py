@@ -36,8 +36,10 @@ angle is pinned to the body heading and the speed is signed.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+import typing
 
 import numpy as np
 import scipy.linalg
@@ -97,10 +99,26 @@ class CarFilter(StampedFilter[CarFilterConfig, CarObservation]):
 
     # -- public interface -------------------------------------------------------------------
 
+    _memo: tuple[MemoKey, CarEstimate] | None  # (query key, answer) of `estimate`
+    # The keys `retune` may change on a running filter: read live, nothing derived from them.
+    RETUNABLE: typing.ClassVar[frozenset[str]] = frozenset({"trend_lead_s"})
+
+    def retune(self, cfg: CarFilterConfig) -> None:
+        """Fly ``cfg`` from now on, keeping the track: it may differ from the config in force only in
+        `RETUNABLE` keys (the flavour's tuning at connect, `estimation.config.FLAVOUR_CAR_TUNING`)."""
+        cfg.validate()
+        changed = {f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(self._cfg, f.name)}
+        if not changed <= self.RETUNABLE:
+            raise ValueError(f"retune: only {sorted(self.RETUNABLE)} can change on a running car filter, "
+                             f"not {sorted(changed - self.RETUNABLE)}")
+        self._cfg = cfg
+        self._memo = None
+        self._trend_reset()
+
     def reset(self) -> None:
         """Forget the track (the counters are kept); the next measurement initialises."""
         super().reset()
-        self._memo: tuple[MemoKey, CarEstimate] | None = None  # (query key, answer) of `estimate`
+        self._memo = None
         self._rejections = 0
         self._run: list[tuple[float, np.ndarray]] = []  # the consecutive rejections (t, p) that agree
         self._nis_avg = 1.0  # fading-memory mean of d2 / dim(z); 1 when the model fits

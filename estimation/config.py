@@ -78,9 +78,9 @@ class CarFilterConfig:
     nis_memory: float = 0.8  # fading factor of the NIS average (effective window 1/(1-a))
     # CTRV, while manoeuvring: between fixes the estimate's speed and yaw rate keep changing at their
     # rates over the last update, for up to trend_lead_s after the last fix (0 = off: CTRV holds them).
-    # 0.05 s: every PX4 row better or the same (random p95 -1..-6 %, rc-driver -1..-6 %), ArduPilot's
-    # p95 +2..+5 % (0.15: PX4 within mm of it, ArduPilot +10..+17 %); docs/RESULTS.md "The car filter
-    # through manoeuvres" and "The trend lead as the default".
+    # 0.05 s: every PX4 row better or the same (random p95 -1..-6 %, rc-driver -1..-6 %); ArduPilot
+    # flies 0 (`FLAVOUR_CAR_TUNING`: its p95 +2..+15 % with the trend); docs/RESULTS.md "The car
+    # filter through manoeuvres" and "The trend lead per flavour".
     trend_lead_s: float = 0.05
     stale_after_s: float = 0.5
     lost_after_s: float = 3.0
@@ -100,6 +100,22 @@ class CarFilterConfig:
 
     def validate(self) -> None:
         _check_thresholds(self)
+
+
+# The car filter's values per autopilot flavour, applied at connect like `planner.config.FLAVOUR_TUNING`
+# and under the same switch (``planner.flavour_tuning: auto``) to each key still at its default: on
+# ArduPilot the trend lead costs GUIDED more than it gains (its shaped 2.5 m/s^2 follows a car estimate
+# that moves more between fixes worse: stock world, seed 0, p95 random 0.137 -> 0.143, rc-driver
+# 2.76 -> 2.89, outdoor 5.51 -> 6.34 m with 0.05 s; docs/RESULTS.md "The trend lead per flavour").
+FLAVOUR_CAR_TUNING: dict[str, dict[str, float]] = {"ardupilot": {"trend_lead_s": 0.0}}
+
+
+def car_flavour_tuning_changes(cfg: CarFilterConfig, flavour: str | None) -> dict[str, float]:
+    """The `FLAVOUR_CAR_TUNING` values for ``flavour`` that apply to ``cfg``: the keys it still has at
+    their default (the caller applies them only with ``planner.flavour_tuning: auto``)."""
+    default = CarFilterConfig()
+    return {key: value for key, value in FLAVOUR_CAR_TUNING.get(flavour or "", {}).items()
+            if getattr(cfg, key) == getattr(default, key)}
 
 
 @dataclass(frozen=True)

@@ -426,3 +426,15 @@ def test_a_stop_whose_last_resort_fails_too_reports_it_and_does_not_raise():
     ap.stop_offboard = broken
     out = stop_now(app)
     assert out.phase == "failsafe" and out.done == "failed (autopilot)" and "link gone" in out.errors[0]
+
+
+def test_at_connect_the_car_filter_takes_the_flavour_s_tuning_under_planner_flavour_tuning_auto():
+    # estimation.config.FLAVOUR_CAR_TUNING: ArduPilot flies without the trend lead (its p95 worse with it).
+    for flavour, lead in ((Flavour.PX4, 0.05), (Flavour.ARDUPILOT, 0.0)):
+        app, _, _, _ = make_app(flavour=flavour)
+        app.connect(5.0)
+        assert app.loop.est.car.filter.config.trend_lead_s == lead, flavour
+    app, _, _, _ = make_app(flavour=Flavour.ARDUPILOT)
+    app.cfg = dataclasses.replace(app.cfg, planner=dataclasses.replace(app.cfg.planner, flavour_tuning="none"))
+    app.connect(5.0)
+    assert app.loop.est.car.filter.config.trend_lead_s == 0.05

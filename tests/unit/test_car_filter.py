@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -642,3 +643,25 @@ def test_on_a_steady_circle_the_trend_is_not_followed():
     assert a._q_scale == 1.0
     ea, eb = a.estimate(t[-1] + 0.08), b.estimate(t[-1] + 0.08)
     assert np.array_equal(ea.p_m, eb.p_m) and ea.yaw_rate_rad_s == eb.yaw_rate_rad_s
+
+
+def test_the_trend_lead_is_the_default_but_not_on_ardupilot_unless_the_operator_set_it():
+    from estimation.config import car_flavour_tuning_changes
+
+    assert CarFilterConfig().trend_lead_s == 0.05
+    assert car_flavour_tuning_changes(CarFilterConfig(), "ardupilot") == {"trend_lead_s": 0.0}
+    assert car_flavour_tuning_changes(CarFilterConfig(), "px4") == {} == car_flavour_tuning_changes(CarFilterConfig(), None)
+    mine = dataclasses.replace(CarFilterConfig(), trend_lead_s=0.15)
+    assert car_flavour_tuning_changes(mine, "ardupilot") == {}  # the operator's own value flies
+
+
+def test_retune_changes_the_trend_lead_of_a_running_filter_keeps_its_track_and_refuses_other_keys():
+    f = CarFilter(CarFilterConfig())
+    for k in range(5):
+        f.update(CarObservation(0.1 * k, np.array([1.0 * 0.1 * k, 0.0]), np.array([1.0, 0.0])))
+    before = f.estimate(0.45)
+    f.retune(dataclasses.replace(CarFilterConfig(), trend_lead_s=0.0))
+    assert f.config.trend_lead_s == 0.0 and f.ready
+    assert np.allclose(f.estimate(0.45).p_m, before.p_m)  # a quiet track: the trend was not followed anyway
+    with pytest.raises(ValueError, match="pos_sigma_m"):
+        f.retune(dataclasses.replace(CarFilterConfig(), pos_sigma_m=1.0))
