@@ -12,7 +12,12 @@ was made; it only knows the vehicle's physical envelope and the geofence:
   autopilot's limits in force (`GateLimits.from_planner`): ``|vx|, |vy| <= min(v_xy_max_m_s,
   planner.autopilot.speed_max_m_s)``, ``|vz| <= v_z_max_m_s``, ``|ax|, |ay| <= min(g*tilt_max_rad,
   planner.autopilot.accel_max_m_s2, g*tan(planner.autopilot.tilt_max_rad))``, ``az`` inside the
-  thrust range. ``planner.autopilot`` is what `companion.autopilot_limits` resolved at connect
+  thrust range; and the horizontal magnitudes, which is how both autopilots limit them (MPC_XY_VEL_MAX,
+  MPC_ACC_HOR, MPC_TILTMAX_AIR; WPNAV_SPEED, WPNAV_ACCEL, ANGLE_MAX), ``hypot(vx, vy) <=
+  planner.autopilot.speed_max_m_s`` and ``hypot(ax, ay) <= min(planner.autopilot.accel_max_m_s2,
+  g*tan(planner.autopilot.tilt_max_rad))``: a plan in a corner of the per-axis boxes is sqrt(2) past
+  them (the stiff world's planner_fail case sent 6.36 m/s^2 against the autopilot's 5.36 m/s^2).
+  ``planner.autopilot`` is what `companion.autopilot_limits` resolved at connect
   (``min(config, autopilot parameters)``): the one object the planner is built from too, so the
   gate and the plans never disagree about WPNAV_SPEED or ANGLE_MAX (issue 9);
 - **step**: per axis, the position moved at most ``v_max * (1 + limit_tolerance) * dt +
@@ -24,7 +29,8 @@ was made; it only knows the vehicle's physical envelope and the geofence:
 
 **Clamped vs rejected.** A velocity or acceleration above its limit by at most
 ``limit_tolerance`` (a fraction) is the MPC's soft constraints and the plan's interpolation at
-work, not a fault: it is *clamped* to the limit, sent, and counted (``clamped``). Anything else
+work, not a fault: it is *clamped* to the limit, sent, and counted (``clamped``). A horizontal
+magnitude past the autopilot's (each axis already inside its box) is scaled down to it: clamped. Anything else
 that fails (non-finite, outside the fence, a limit exceeded by more than the tolerance, a step
 too large) is *rejected*: never sent. The loop then sends the gate's `safe_hold` instead (the
 last good setpoint's position clamped into the fence, zero velocity) and counts the reason;
@@ -109,6 +115,9 @@ class GateLimits:
     step_margin_m: float
     # Where each velocity / acceleration limit came from: (field, config key or autopilot parameter).
     sources: tuple[tuple[str, str], ...] = ()
+    # The horizontal magnitudes (the autopilot's; inf without one): the vector is scaled down to them.
+    v_xy_norm_max_m_s: float = math.inf
+    a_xy_norm_max_m_s2: float = math.inf
 
     @classmethod
     def from_config(cls, safety: SafetyConfig, limits, g_m_s2: float, autopilot=None,
@@ -133,6 +142,10 @@ class GateLimits:
             a_xy.append((g_m_s2 * math.tan(autopilot.tilt_max_rad), ap("tilt_max_rad")))
         v_xy_max, v_xy_src = min(v_xy, key=lambda c: c[0])  # a tie keeps the first: the planner's own box
         a_xy_max, a_xy_src = min(a_xy, key=lambda c: c[0])
+        v_norm, v_norm_src, a_norm, a_norm_src = math.inf, "", math.inf, ""
+        if autopilot is not None:  # the autopilot's limits are on the horizontal vector
+            v_norm, v_norm_src = v_xy[1]
+            a_norm, a_norm_src = min(a_xy[1:], key=lambda c: c[0])
         return cls(
             fence_radius_m=safety.fence_radius_m, alt_min_m=safety.alt_min_m, alt_max_m=safety.alt_max_m,
             v_xy_max_m_s=v_xy_max, v_z_max_m_s=limits.v_z_max_m_s, a_xy_max_m_s2=a_xy_max,
@@ -141,7 +154,9 @@ class GateLimits:
             tolerance=safety.limit_tolerance, step_margin_m=safety.step_margin_m,
             sources=(("v_xy_max_m_s", v_xy_src), ("v_z_max_m_s", "planner.mpc.limits.v_z_max_m_s"),
                      ("a_xy_max_m_s2", a_xy_src), ("a_z_min_m_s2", "planner.mpc.limits.thrust_min_ratio"),
-                     ("a_z_max_m_s2", "planner.mpc.limits.thrust_max_ratio")),
+                     ("a_z_max_m_s2", "planner.mpc.limits.thrust_max_ratio"),
+                     ("v_xy_norm_max_m_s", v_norm_src), ("a_xy_norm_max_m_s2", a_norm_src)),
+            v_xy_norm_max_m_s=v_norm, a_xy_norm_max_m_s2=a_norm,
         )
 
     @classmethod
@@ -209,6 +224,17 @@ def _clamp_box(x: list[float], lo: tuple[float, ...], hi: tuple[float, ...], tol
     return np.array(y), clamped, beyond
 
 
+def _scale_xy(x: np.ndarray, norm_max: float) -> bool:
+    """Scale ``x``'s horizontal part (in place) down to ``norm_max``; True when it was longer."""
+    n = math.hypot(x[0], x[1])
+    if n <= norm_max:
+        return False
+    k = norm_max / n
+    x[0] *= k
+    x[1] *= k
+    return True
+
+
 def _vector3(x) -> tuple[np.ndarray, list[float] | None]:
     """``x`` as a float array and, when it is a finite (3,) vector, its components (else None)."""
     a = np.asarray(x, dtype=float)
@@ -255,6 +281,7 @@ def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLi
     v, was, beyond = _clamp_box(vc, tuple(-h for h in v_hi), v_hi, limits.tolerance)
     if beyond:
         return Verdict(None, "velocity")
+    was = _scale_xy(v, limits.v_xy_norm_max_m_s) or was
     if was:
         clamped.append("velocity")
     a = None
@@ -264,6 +291,7 @@ def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLi
         a, was, beyond = _clamp_box(ac, a_lo, a_hi, limits.tolerance)
         if beyond:
             return Verdict(None, "acceleration")
+        was = _scale_xy(a, limits.a_xy_norm_max_m_s2) or was
         if was:
             clamped.append("acceleration")
     if previous is not None:

@@ -246,3 +246,23 @@ def test_the_gate_refuses_limits_that_are_not_the_planners():
     lim = GateLimits.from_planner(cfg.safety, dataclasses.replace(cfg.planner, autopilot=tilted.limits), tilted)
     assert lim.a_xy_max_m_s2 == pytest.approx(G * math.tan(math.radians(15.0)))
     assert dict(lim.sources)["a_xy_max_m_s2"] == "ANGLE_MAX"
+
+
+def test_the_horizontal_vector_is_held_to_the_autopilots_magnitude_limits_not_only_per_axis():
+    # Both autopilots limit the horizontal speed and acceleration as vectors; a plan in a corner of
+    # the per-axis boxes is sqrt(2) past them (stiff world planner_fail: 6.36 m/s^2 against 5.36).
+    cfg = ChaseConfig()
+    lim = GateLimits.from_planner(cfg.safety, cfg.planner)
+    ap = cfg.planner.autopilot
+    a_norm = min(ap.accel_max_m_s2, G * math.tan(ap.tilt_max_rad))
+    assert (lim.v_xy_norm_max_m_s, lim.a_xy_norm_max_m_s2) == (ap.speed_max_m_s, a_norm)
+    corner = lim.a_xy_max_m_s2
+    verdict = check_setpoint(sp(v=(11.0, -11.0, 0.0), a=(corner, corner, 0.0)), None, lim, HOME)
+    assert verdict.ok and set(verdict.clamped) == {"velocity", "acceleration"}
+    v, a = verdict.setpoint.velocity_m_s, verdict.setpoint.accel_m_s2
+    assert math.hypot(v[0], v[1]) == pytest.approx(ap.speed_max_m_s) and v[0] == pytest.approx(-v[1])  # direction kept
+    assert math.hypot(a[0], a[1]) == pytest.approx(a_norm) and a[0] == pytest.approx(a[1])
+    inside = check_setpoint(sp(v=(8.0, 8.0, 0.0), a=(3.0, 3.0, 0.0)), None, lim, HOME)
+    assert inside.ok and inside.clamped == ()
+    # Without an autopilot's limits the gate is the planner's boxes alone (per axis).
+    assert check_setpoint(sp(v=(11.0, -11.0, 0.0)), None, LIMITS, HOME).clamped == ()
