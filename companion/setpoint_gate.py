@@ -176,7 +176,8 @@ class GateLimits:
         """``gate_limits`` for ``chase status`` / summary.json: field -> value (SI) and source."""
         src = dict(self.sources)
         return {f: {"value": round(float(getattr(self, f)), 4), "source": src.get(f, "")}
-                for f in ("v_xy_max_m_s", "v_z_max_m_s", "a_xy_max_m_s2", "a_z_min_m_s2", "a_z_max_m_s2")}
+                for f in ("v_xy_max_m_s", "v_z_max_m_s", "a_xy_max_m_s2", "a_z_min_m_s2", "a_z_max_m_s2",
+                          "v_xy_norm_max_m_s", "a_xy_norm_max_m_s2")}
 
     def describe(self) -> str:
         """One line: each velocity / acceleration limit and where it came from (the log at connect)."""
@@ -302,7 +303,8 @@ def check_setpoint(sp: SetpointEnu, previous: SetpointEnu | None, limits: GateLi
     return Verdict(SetpointEnu(sp.t_s, p.copy(), v, a, sp.yaw_rad), "", tuple(clamped))
 
 
-_GATE_SHORT = {"v_xy_max_m_s": ("v_xy", "m/s"), "v_z_max_m_s": ("v_z", "m/s"), "a_xy_max_m_s2": ("a_xy", "m/s^2")}
+_GATE_SHORT = {"v_xy_max_m_s": ("v_xy", "m/s"), "v_z_max_m_s": ("v_z", "m/s"), "a_xy_max_m_s2": ("a_xy", "m/s^2"),
+               "v_xy_norm_max_m_s": ("|v_xy|", "m/s"), "a_xy_norm_max_m_s2": ("|a_xy|", "m/s^2")}
 
 
 def format_gate_limits(d: Mapping) -> str:
@@ -310,7 +312,7 @@ def format_gate_limits(d: Mapping) -> str:
     parts = []
     for key, (label, unit) in _GATE_SHORT.items():
         item = d.get(key)
-        if isinstance(item, Mapping) and isinstance(item.get("value"), (int, float)):
+        if isinstance(item, Mapping) and isinstance(item.get("value"), (int, float)) and math.isfinite(item["value"]):
             src = str(item.get("source") or "?").removeprefix("planner.")
             parts.append(f"{label} {float(item['value']):.3g} {unit} ({src})")
     return ", ".join(parts) if parts else "-"
