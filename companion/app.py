@@ -52,10 +52,10 @@ from companion.runlog import RunLog, log_status
 from companion.setpoint_gate import GateLimits
 from companion.takeoff_wait import TakeoffProgress, mission_progress, takeoff_wait_s
 from companion.takeoff_wait import wait_airborne as _wait_airborne
+from estimation.config import car_flavour_tuning_changes
 from link.mavlink_autopilot import MavlinkAutopilot
 from link.ports import Autopilot, LandedState, LinkError, NotReady, TargetSource
 from link.target_sources import open_mavlink_car
-from estimation.config import car_flavour_tuning_changes
 from planner.config import flavour_tuning_changes, with_flavour_tuning, with_model_preset
 from planner.controllers import make_controller
 from planner.offset import FollowOffset

@@ -30,9 +30,9 @@ was made; it only knows the vehicle's physical envelope and the geofence:
 **Clamped vs rejected.** A velocity or acceleration above its limit by at most
 ``limit_tolerance`` (a fraction) is the MPC's soft constraints and the plan's interpolation at
 work, not a fault: it is *clamped* to the limit, sent, and counted (``clamped``). A horizontal
-magnitude past the autopilot's (each axis already inside its box) is scaled down to it: clamped. Anything else
-that fails (non-finite, outside the fence, a limit exceeded by more than the tolerance, a step
-too large) is *rejected*: never sent. The loop then sends the gate's `safe_hold` instead (the
+magnitude past the autopilot's (each axis already inside its box) is scaled down to it, keeping its
+direction: clamped too. Anything else that fails (non-finite, outside the fence, a limit exceeded
+by more than the tolerance, a step too large) is *rejected*: never sent. The loop then sends the gate's `safe_hold` instead (the
 last good setpoint's position clamped into the fence, zero velocity) and counts the reason;
 each reason is logged once (and the count in ``chase status``). A rejection streak of
 ``reject_hold_s`` sends the mission to ``safe_hold`` (`companion.mission`).
