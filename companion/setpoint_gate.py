@@ -12,11 +12,12 @@ was made; it only knows the vehicle's physical envelope and the geofence:
   autopilot's limits in force (`GateLimits.from_planner`): ``|vx|, |vy| <= min(v_xy_max_m_s,
   planner.autopilot.speed_max_m_s)``, ``|vz| <= v_z_max_m_s``, ``|ax|, |ay| <= min(g*tilt_max_rad,
   planner.autopilot.accel_max_m_s2, g*tan(planner.autopilot.tilt_max_rad))``, ``az`` inside the
-  thrust range; and the horizontal magnitudes, which is how both autopilots limit them (MPC_XY_VEL_MAX,
-  MPC_ACC_HOR, MPC_TILTMAX_AIR; WPNAV_SPEED, WPNAV_ACCEL, ANGLE_MAX), ``hypot(vx, vy) <=
-  planner.autopilot.speed_max_m_s`` and ``hypot(ax, ay) <= min(planner.autopilot.accel_max_m_s2,
+  thrust range; and the horizontal magnitudes, which is how the autopilots limit them (PX4 offboard:
+  MPC_XY_VEL_MAX, MPC_TILTMAX_AIR; ArduCopter: WPNAV_SPEED, WPNAV_ACCEL, ANGLE_MAX), ``hypot(vx, vy)
+  <= planner.autopilot.speed_max_m_s`` and ``hypot(ax, ay) <= min(planner.autopilot.accel_max_m_s2,
   g*tan(planner.autopilot.tilt_max_rad))``: a plan in a corner of the per-axis boxes is sqrt(2) past
-  them (the stiff world's planner_fail case sent 6.36 m/s^2 against the autopilot's 5.36 m/s^2).
+  them (the stiff world's planner_fail case sent 6.36 m/s^2 against 5.36 m/s^2, PX4's default
+  ``accel_max_m_s2``: g*tan(0.5), the planner's tilt box as a total tilt).
   ``planner.autopilot`` is what `companion.autopilot_limits` resolved at connect
   (``min(config, autopilot parameters)``): the one object the planner is built from too, so the
   gate and the plans never disagree about WPNAV_SPEED or ANGLE_MAX (issue 9);
