@@ -66,10 +66,13 @@ def _heading_at(angle, rate, cfg):
     return h
 
 
-def test_a_steady_turn_inside_the_orbit_limits_is_followed_without_lag():
-    # 5 m behind a car turning at 0.3 rad/s: 1.5 m/s and 0.45 m/s^2 around it, inside 3 m/s and 1.5 m/s^2.
-    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, CFG)
-    off = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, _heading_at(0.0, 0.3, CFG), CFG)
+@pytest.mark.parametrize("jerk", [CFG.orbit_jerk_max_m_s3, 0.0, 2.0])
+def test_a_steady_turn_inside_the_orbit_limits_is_followed_without_lag(jerk):
+    # 5 m behind a car turning at 0.3 rad/s: 1.5 m/s and 0.45 m/s^2 around it, inside 3 m/s and 1.5 m/s^2;
+    # with or without the orbit's jerk limit.
+    cfg = dataclasses.replace(CFG, orbit_jerk_max_m_s3=jerk)
+    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, cfg)
+    off = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, _heading_at(0.0, 0.3, cfg), cfg)
     heading = np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))
     np.testing.assert_allclose(heading, 0.3 * 0.04 * np.arange(21), atol=1e-9)
 
@@ -111,14 +114,6 @@ def test_a_jerk_limited_heading_changes_its_orbit_acceleration_no_faster_than_th
     h.update(0.0, [1.0, 0.0], lever_m=5.0)
     w = np.diff(np.unwrap([h.update(0.01 * k, [-1.0, 0.0], smoothing_s=0.0, lever_m=5.0) for k in range(1, 400)])) / 0.01
     assert np.abs(np.diff(np.diff(w) / 0.01)).max() / 0.01 > 10.0
-
-
-def test_a_jerk_limited_steady_turn_inside_the_limits_is_still_followed_without_lag():
-    cfg = dataclasses.replace(CFG, orbit_jerk_max_m_s3=2.0)
-    tr = OffsetTransition.constant("car", [5.0, 0.0, 3.0], 0.0, cfg)
-    off = offset_enu(_prediction(v=(1.0, 0.0), omega=0.3), tr, _heading_at(0.0, 0.3, cfg), cfg)
-    heading = np.unwrap(np.arctan2(-off[:, 1], -off[:, 0]))
-    np.testing.assert_allclose(heading, 0.3 * 0.04 * np.arange(21), atol=1e-9)
 
 
 def test_a_car_turning_faster_than_the_orbit_is_followed_the_same_way_round_and_two_trackers_stay_together():
