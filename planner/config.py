@@ -124,6 +124,19 @@ def _get_dotted(obj: typing.Any, key: str) -> object:
     return obj
 
 
+def _at_default(cfg: PlannerConfig, tuning: dict[str, object]) -> dict[str, object]:
+    """The entries of ``tuning`` (dotted keys under planner) whose key ``cfg`` still has at its
+    default: a tuning table never overrides a value the operator set."""
+    default = PlannerConfig()
+    return {key: value for key, value in tuning.items() if _get_dotted(cfg, key) == _get_dotted(default, key)}
+
+
+def _with_changes(cfg: PlannerConfig, changes: dict[str, object]) -> PlannerConfig:
+    for key, value in changes.items():
+        cfg = _replace_dotted(cfg, key, value)
+    return cfg
+
+
 # Planner settings a named preset carries beside its model (issue 11, branch stiff2): tuned for that
 # vehicle as its model was identified on it, applied like `FLAVOUR_TUNING` (each key the config still
 # has at its default; dotted keys under planner). ``stiff``: the 15.8 rad/s loop tracks the plan to
@@ -138,14 +151,9 @@ def preset_tuning_changes(cfg: PlannerConfig) -> dict[str, object]:
     """The `NAMED_TUNING` values of ``cfg.model_preset`` that apply to ``cfg``: the keys it still has
     at their default; none when the result would not validate (e.g. ``reference_end: paper``, or a
     horizon shorter than the preset's convergence time), so an operator's own choice always wins."""
-    tuning = NAMED_TUNING.get(cfg.model_preset, {})
-    default = PlannerConfig()
-    changes = {key: value for key, value in tuning.items() if _get_dotted(cfg, key) == _get_dotted(default, key)}
-    tuned = cfg
-    for key, value in changes.items():
-        tuned = _replace_dotted(tuned, key, value)
+    changes = _at_default(cfg, NAMED_TUNING.get(cfg.model_preset, {}))
     try:
-        tuned.validate()
+        _with_changes(cfg, changes).validate()
     except ValueError:
         return {}
     return changes
@@ -166,8 +174,7 @@ def with_model_preset(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
     model = preset_model(cfg.model_preset, flavour)
     if model is None:
         return cfg
-    for key, value in preset_tuning_changes(cfg).items():
-        cfg = _replace_dotted(cfg, key, value)
+    cfg = _with_changes(cfg, preset_tuning_changes(cfg))
     return dataclasses.replace(cfg, model=dataclasses.replace(model, mass_kg=cfg.model.mass_kg,
                                                               g_m_s2=cfg.model.g_m_s2))
 
@@ -191,16 +198,12 @@ FLAVOUR_TUNING: dict[str, dict[str, object]] = {
 def flavour_tuning_changes(cfg: PlannerConfig, flavour: str | None) -> dict[str, object]:
     """The `FLAVOUR_TUNING` values for ``flavour`` that apply to ``cfg``: the keys it still has at
     their default (``planner.flavour_tuning: auto``); none with ``none`` or an unknown flavour."""
-    tuning = FLAVOUR_TUNING.get(flavour or "", {}) if cfg.flavour_tuning == "auto" else {}
-    default = PlannerConfig()
-    return {key: value for key, value in tuning.items() if _get_dotted(cfg, key) == _get_dotted(default, key)}
+    return _at_default(cfg, FLAVOUR_TUNING.get(flavour or "", {}) if cfg.flavour_tuning == "auto" else {})
 
 
 def with_flavour_tuning(cfg: PlannerConfig, flavour: str | None) -> PlannerConfig:
     """``cfg`` with `flavour_tuning_changes` applied; ``cfg`` itself when there are none."""
-    for key, value in flavour_tuning_changes(cfg, flavour).items():
-        cfg = _replace_dotted(cfg, key, value)
-    return cfg
+    return _with_changes(cfg, flavour_tuning_changes(cfg, flavour))
 
 
 @dataclass(frozen=True)
