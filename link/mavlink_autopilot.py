@@ -245,8 +245,7 @@ class MavlinkAutopilot:
                     continue
                 quiet_for = now - self.state.last_seen.get(name, -math.inf)
                 asked_ago = now - self._stream_requested_at.get(name, -math.inf)
-                period = 1.0 / rate_hz if rate_hz > 0 else math.inf
-                if rate_hz <= 0 or quiet_for < max(STREAM_RECHECK_S, 3 * period) or asked_ago < STREAM_RECHECK_S:
+                if quiet_for < max(STREAM_RECHECK_S, 3.0 / rate_hz) or asked_ago < STREAM_RECHECK_S:
                     continue
             interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
             self.commands.send(MAV_CMD_SET_MESSAGE_INTERVAL, _codec.message_id(name), interval_us)
