@@ -101,14 +101,18 @@ class MinJerkBasis:
 
     def sample(self, start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``start``/``end`` are (3, D) stacks of (p, v, a); returns p, v, a, j each (N+1, D)."""
-        out = self.samples(np.concatenate([start, end]))
-        k = self.horizon + 1
-        return out[:k], out[k : 2 * k], out[2 * k : 3 * k], out[3 * k :]
+        return split_samples(self.samples(np.concatenate([start, end])))
 
     def samples(self, boundary: np.ndarray) -> np.ndarray:
         """``[p; v; a; j]`` stacked, (4(N+1), D), from the (6, D) stack ``[p0, v0, a0, pf, vf, af]``."""
         out: np.ndarray = self._basis @ boundary
         return out
+
+
+def split_samples(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`MinJerkBasis.samples`' ``[p; v; a; j]`` stack (4(N+1), D) as its four (N+1, D) views."""
+    k = samples.shape[0] // 4
+    return samples[:k], samples[k : 2 * k], samples[2 * k : 3 * k], samples[3 * k :]
 
 
 def reference_from_samples(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray, g_m_s2: float) -> np.ndarray:

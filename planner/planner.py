@@ -20,7 +20,7 @@ from planner.config import MpcConfig, PlannerConfig
 from planner.convergence import ConvergenceMonitor
 from planner.errors import PlanningError
 from planner.fallback import all_finite, hold_plan, shifted_plan, terminal_plan
-from planner.min_jerk import MinJerkBasis, reference_from_samples, reference_from_stacked
+from planner.min_jerk import MinJerkBasis, reference_from_samples, reference_from_stacked, split_samples
 from planner.model import discrete_model
 from planner.mpc import DEFAULT_KKT_SOLVER, SLACK_TOL, TrackingMpc
 from planner.offset import FollowOffset, OffsetGoal, goal_from
@@ -284,8 +284,7 @@ class Planner:
             samples = self._min_jerk.samples(boundary)  # [p; v; a; j], (4(N+1), 3)
             if not far:
                 return reference_from_stacked(samples, g)
-            k = samples.shape[0] // 4
-            p, v, a, j = samples[:k], samples[k : 2 * k], samples[2 * k : 3 * k], samples[3 * k :]
+            p, v, a, j = split_samples(samples)
         if far:
             p[:, :2], v[:, :2], a[:, :2], j[:, :2] = approach_xy(self.cfg, x0, prediction)
         return reference_from_samples(p, v, a, j, g)
